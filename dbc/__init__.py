@@ -1,0 +1,198 @@
+"""The frames between the nodes: ``pump.dbc`` and the codec both nodes use for it.
+
+This folder is the only contract between ``firmware_sim`` (the pump ECU) and ``plant_sim``
+(the tank). It is imported as ``pump_dbc`` and depends on cantools alone, so each node can
+use it without knowing the other or the harness.
+
+Frames that carry ``Crc`` and ``Counter`` signals are protected by AUTOSAR E2E profile 2:
+byte 0 is a CRC8H2F (polynomial 0x2F, init 0xFF, final xor 0xFF) over bytes 1..n-1 followed
+by one DataID byte, and the low nibble of byte 1 is an alive counter 0..15. The DataID comes
+from the message attribute ``E2EDataID``; profile 2's DataIDList has every entry equal to it.
+This is exactly what ``cantools.autosar.compute_profile2_crc(payload, data_id)`` computes;
+the tests check our table-driven CRC against it and against AUTOSAR's published vectors.
+"""
+
+from __future__ import annotations
+
+import enum
+from importlib import resources
+from pathlib import Path
+
+import cantools
+from cantools.database.can import Database, Message
+from cantools.database.errors import EncodeError
+
+__all__ = [
+    "DBC_PATH",
+    "E2EStatus",
+    "E2EReceiver",
+    "FrameCodec",
+    "crc8h2f",
+    "cycle_time_s",
+    "profile2_crc",
+    "load",
+]
+
+#: The bench's DBC, as installed with the package.
+DBC_PATH: Path = Path(str(resources.files(__name__).joinpath("pump.dbc")))
+
+
+def load(path: str | Path = DBC_PATH) -> Database:
+    """Load a DBC strictly (overlapping signals and similar mistakes raise)."""
+    db = cantools.database.load_file(str(path), strict=True)
+    if not isinstance(db, Database):
+        raise ValueError(f"{path}: not a CAN database")
+    return db
+
+
+def cycle_time_s(message: Message) -> float | None:
+    """The message's ``GenMsgCycleTime`` in seconds (DBC cycle times are in ms)."""
+    return None if not message.cycle_time else message.cycle_time / 1000.0
+
+
+def _crc8h2f_table() -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x2F) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_CRC8H2F = _crc8h2f_table()
+
+
+def crc8h2f(data: bytes | bytearray) -> int:
+    """AUTOSAR CRC8H2F (SWS CRC Library): poly 0x2F, init 0xFF, xor-out 0xFF."""
+    table = _CRC8H2F
+    crc = 0xFF
+    for byte in data:
+        crc = table[crc ^ byte]
+    return crc ^ 0xFF
+
+
+class E2EStatus(enum.Enum):
+    """Outcome of a profile 2 check (the subset of AUTOSAR's statuses a single frame can give)."""
+
+    OK = "ok"
+    INITIAL = "initial"  # first frame seen: nothing to compare the counter with
+    OK_SOME_LOST = "ok_some_lost"  # counter skipped ahead: frames were lost, data is fresh
+    REPEATED = "repeated"  # same counter as the last accepted frame: stale data
+    WRONG_CRC = "wrong_crc"
+    WRONG_LENGTH = "wrong_length"
+
+    @property
+    def accepted(self) -> bool:
+        """Whether the frame's data may be used."""
+        return self in (E2EStatus.OK, E2EStatus.INITIAL, E2EStatus.OK_SOME_LOST)
+
+
+def profile2_crc(raw: bytes | bytearray, data_id: int) -> int:
+    """E2E profile 2 CRC of a frame: CRC8H2F over bytes 1..n-1, then the DataID byte."""
+    return crc8h2f(bytes(raw[1:]) + bytes((data_id,)))
+
+
+class FrameCodec:
+    """Encode and decode one DBC message, with E2E profile 2 where the message has it.
+
+    Everything that can be looked up once is looked up here, so the per-frame work is the
+    cantools encode or decode and, for protected frames, one CRC over eight bytes.
+    The sender's alive counter lives here: one codec per sending node and message.
+    """
+
+    __slots__ = (
+        "message", "frame_id", "length", "protected", "counted", "data_id", "limits", "_counter"
+    )
+
+    def __init__(self, db: Database, name: str) -> None:
+        self.message: Message = db.get_message_by_name(name)
+        self.frame_id: int = self.message.frame_id
+        self.length: int = self.message.length
+        names = {s.name for s in self.message.signals}
+        #: E2E profile 2 (CRC in byte 0, counter in byte 1); ``counted``: an alive counter.
+        self.protected: bool = {"Crc", "Counter"} <= names
+        self.counted: bool = "Counter" in names
+        attr = self.message.dbc.attributes.get("E2EDataID") if self.message.dbc else None
+        self.data_id: int = int(attr.value) if attr is not None else 0
+        #: Physical (minimum, maximum) of each signal, as the DBC states them.
+        self.limits: dict[str, tuple[float, float]] = {
+            s.name: (
+                float(s.minimum) if s.minimum is not None else float("-inf"),
+                float(s.maximum) if s.maximum is not None else float("inf"),
+            )
+            for s in self.message.signals
+        }
+        self._counter = 0
+
+    def clip(self, signal: str, value: float) -> tuple[float, bool]:
+        """``value`` limited to the signal's DBC range, and whether it had to be limited.
+
+        NaN is returned unchanged (not clipped): callers decide what a NaN means.
+        """
+        low, high = self.limits[signal]
+        if value < low:
+            return low, True
+        if value > high:
+            return high, True
+        return value, False
+
+    def encode(self, values: dict[str, float]) -> bytes:
+        """Encode physical values, adding the alive counter and the CRC if the frame has them.
+
+        Every signal must be given (but ``Counter`` and ``Crc``) and lie within its DBC range,
+        or ``cantools`` ``EncodeError`` is raised: the check cantools' ``strict=True`` makes,
+        done here from the precomputed ``limits`` at a fraction of the cost (the nodes call
+        this once per frame). ``values`` is updated in place with ``Counter`` and ``Crc``
+        (it saves a copy per frame); pass a dict you own.
+        """
+        limits = self.limits
+        for name, value in values.items():
+            low, high = limits[name]
+            if not low <= value <= high:  # also rejects NaN
+                raise EncodeError(
+                    f"{self.message.name}.{name} = {value!r} is outside [{low}, {high}]"
+                )
+        if self.counted:
+            values["Counter"] = self._counter
+            self._counter = (self._counter + 1) & 0x0F
+        if not self.protected:
+            return self.message.encode(values, strict=False)
+        values["Crc"] = 0
+        raw = bytearray(self.message.encode(values, strict=False))
+        raw[0] = profile2_crc(raw, self.data_id)
+        return bytes(raw)
+
+    def decode(self, data: bytes | bytearray) -> dict[str, float]:
+        """Physical values of a frame (choices as their numbers, not their names)."""
+        return self.message.decode(  # type: ignore[return-value]
+            data, decode_choices=False, scaling=True
+        )
+
+
+class E2EReceiver:
+    """Receiver side of profile 2 for one message: length, CRC and alive counter."""
+
+    __slots__ = ("codec", "last_counter")
+
+    def __init__(self, codec: FrameCodec) -> None:
+        self.codec = codec
+        self.last_counter: int | None = None
+
+    def check(self, data: bytes | bytearray) -> E2EStatus:
+        """Check one received payload and, if it is accepted, remember its counter."""
+        if len(data) != self.codec.length:
+            return E2EStatus.WRONG_LENGTH
+        if not self.codec.protected:
+            return E2EStatus.OK
+        if data[0] != profile2_crc(data, self.codec.data_id):
+            return E2EStatus.WRONG_CRC
+        counter = data[1] & 0x0F
+        last, self.last_counter = self.last_counter, counter
+        if last is None:
+            return E2EStatus.INITIAL
+        delta = (counter - last) & 0x0F
+        if delta == 0:
+            self.last_counter = last
+            return E2EStatus.REPEATED
+        return E2EStatus.OK if delta == 1 else E2EStatus.OK_SOME_LOST

@@ -1,0 +1,251 @@
+"""The pump ECU application: receives level, speed and setpoint; runs the PID; drives the pump.
+
+Like every node it is a step function (see ``plant_sim.node``): no clock, no bus. The control
+task runs at ``period_s`` on an integer-nanosecond schedule starting at t = 0; the latest
+accepted level frame is the measurement. Before any level frame has been accepted the ECU
+stays in INIT and commands 0 V. Status frames go out at their DBC cycle time (or every
+control cycle if that is slower).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from enum import IntEnum
+
+import can
+from cantools.database.can import Database
+
+import pump_dbc
+
+from .pid import DerivativeOn, Pid, PidTerms
+
+__all__ = ["EcuConfig", "EcuCounters", "EcuState", "Mode", "PumpEcu"]
+
+
+class EcuState(IntEnum):
+    """``EcuStatus.State``."""
+
+    INIT = 0  #: no valid level yet: 0 V
+    RUN = 1
+
+
+class Mode(IntEnum):
+    """``LevelSetpoint.Mode``, what the tester asks for."""
+
+    STOP = 0  #: 0 V, PID reset
+    AUTO = 1  #: closed loop: the PID on the level error
+    OPEN_LOOP = 2  #: the paper's uncontrolled system: voltage = setpoint x 1 V/m
+
+
+@dataclass(frozen=True)
+class EcuConfig:
+    """The ECU's calibration. Voltage limits default to the DBC range of ``Voltage``."""
+
+    kp: float
+    ki: float = 0.0
+    kd: float = 0.0
+    period_s: float | None = None  #: control period; default: MotorVoltage's cycle time
+    derivative_on: DerivativeOn = DerivativeOn.ERROR
+    derivative_filter_s: float = 0.0
+    voltage_min_v: float | None = None
+    voltage_max_v: float | None = None
+
+    def to_dict(self) -> dict[str, object]:
+        d = asdict(self)
+        d["derivative_on"] = self.derivative_on.value
+        return d
+
+
+@dataclass
+class EcuCounters:
+    """What the ECU saw; faults on the bus are counted, never raised."""
+
+    control_cycles: int = 0
+    accepted: dict[str, int] = field(default_factory=dict)  # message name -> frames used
+    rejected: dict[str, int] = field(default_factory=dict)  # "Msg:reason" -> frames
+    ignored_frames: int = 0  # ids the ECU does not receive
+    output_limited_cycles: int = 0
+
+
+class PumpEcu:
+    """The pump ECU node."""
+
+    name = "ecu"
+
+    def __init__(self, db: Database, config: EcuConfig) -> None:
+        self.config = config
+        c = {m.name: pump_dbc.FrameCodec(db, m.name) for m in db.messages}
+        self._voltage = c["MotorVoltage"]
+        self._status = c["EcuStatus"]
+        self._terms1 = c["EcuPidTerms1"]
+        self._terms2 = c["EcuPidTerms2"]
+        period_s = config.period_s or pump_dbc.cycle_time_s(self._voltage.message)
+        if period_s is None or not period_s > 0:
+            raise ValueError(f"ECU period must be positive, got {config.period_s!r} s")
+        self.period_ns = round(period_s * 1e9)
+        if self.period_ns <= 0:
+            raise ValueError(f"ECU period must be at least 1 ns, got {period_s!r} s")
+        self.period_s = self.period_ns * 1e-9
+        status_s = pump_dbc.cycle_time_s(self._status.message) or period_s
+        self.status_period_ns = max(round(status_s * 1e9), self.period_ns)
+        vmin, vmax = self._voltage.limits["Voltage"]
+        self.voltage_min_v = vmin if config.voltage_min_v is None else config.voltage_min_v
+        self.voltage_max_v = vmax if config.voltage_max_v is None else config.voltage_max_v
+        self.pid = Pid(
+            config.kp,
+            config.ki,
+            config.kd,
+            derivative_on=config.derivative_on,
+            derivative_filter_s=config.derivative_filter_s,
+            output_min=self.voltage_min_v,
+            output_max=self.voltage_max_v,
+        )
+        # Receive side: id -> (receiver, handler). Only what the DBC says the ECU receives.
+        self._rx = {
+            c["TankLevel"].frame_id: (pump_dbc.E2EReceiver(c["TankLevel"]), self._on_level),
+            c["PumpSpeed"].frame_id: (pump_dbc.E2EReceiver(c["PumpSpeed"]), self._on_speed),
+            c["LevelSetpoint"].frame_id: (
+                pump_dbc.E2EReceiver(c["LevelSetpoint"]),
+                self._on_setpoint,
+            ),
+        }
+        self.state = EcuState.INIT
+        self.mode = Mode.STOP
+        self.setpoint_m = 0.0
+        self.level_m: float | None = None
+        self.speed_rad_s: float | None = None
+        self.voltage_v = 0.0
+        self.terms: PidTerms | None = None
+        self.counters = EcuCounters()
+        self._fault_crc = False
+        self._fault_counter = False
+        self._control_due_ns = 0
+        self._status_due_ns = 0
+
+    # -- the node interface ---------------------------------------------------------------
+
+    def next_deadline(self) -> float:
+        return self._control_due_ns * 1e-9
+
+    def step(self, now: float, inbox: list[can.Message]) -> list[can.Message]:
+        for msg in inbox:
+            self._receive(msg)
+        now_ns = round(now * 1e9)
+        if now_ns < self._control_due_ns:
+            return []
+        self._control_due_ns += self.period_ns
+        out = [self._control(now)]
+        if now_ns >= self._status_due_ns:
+            out.extend(self._status_frames(now))
+            self._status_due_ns += self.status_period_ns
+        return out
+
+    # -- receiving ------------------------------------------------------------------------
+
+    def _receive(self, msg: can.Message) -> None:
+        entry = None if msg.is_extended_id else self._rx.get(msg.arbitration_id)
+        if entry is None:
+            self.counters.ignored_frames += 1
+            return
+        receiver, handler = entry
+        status = receiver.check(msg.data)
+        name = receiver.codec.message.name
+        if not status.accepted:
+            key = f"{name}:{status.value}"
+            self.counters.rejected[key] = self.counters.rejected.get(key, 0) + 1
+            if status is pump_dbc.E2EStatus.WRONG_CRC:
+                self._fault_crc = True
+            elif status is pump_dbc.E2EStatus.REPEATED:
+                self._fault_counter = True
+            return
+        if status is pump_dbc.E2EStatus.OK_SOME_LOST:
+            self._fault_counter = True
+        if handler(receiver.codec.decode(msg.data)):
+            self.counters.accepted[name] = self.counters.accepted.get(name, 0) + 1
+
+    def _on_level(self, values: dict[str, float]) -> bool:
+        self.level_m = values["Level"]
+        return True
+
+    def _on_speed(self, values: dict[str, float]) -> bool:
+        self.speed_rad_s = values["Speed"]
+        return True
+
+    def _on_setpoint(self, values: dict[str, float]) -> bool:
+        try:
+            mode = Mode(int(values["Mode"]))
+        except ValueError:
+            key = "LevelSetpoint:bad_mode"
+            self.counters.rejected[key] = self.counters.rejected.get(key, 0) + 1
+            return False
+        if mode is not self.mode:
+            self.pid.reset()  # bumpless entry into AUTO: no integral carried from before
+        self.mode = mode
+        self.setpoint_m = values["Setpoint"]
+        return True
+
+    # -- the control task -----------------------------------------------------------------
+
+    def _control(self, now: float) -> can.Message:
+        self.counters.control_cycles += 1
+        self.terms = None
+        if self.level_m is None:
+            self.state = EcuState.INIT
+            voltage = 0.0
+        else:
+            self.state = EcuState.RUN
+            if self.mode is Mode.AUTO:
+                self.terms = self.pid.update(self.setpoint_m, self.level_m, self.period_s)
+                voltage = self.terms.output
+                self.counters.output_limited_cycles += self.terms.limited
+            elif self.mode is Mode.OPEN_LOOP:
+                voltage = min(max(self.setpoint_m, self.voltage_min_v), self.voltage_max_v)
+            else:
+                voltage = 0.0
+        self.voltage_v = voltage
+        return can.Message(
+            timestamp=now,
+            arbitration_id=self._voltage.frame_id,
+            is_extended_id=False,
+            data=self._voltage.encode({"Voltage": voltage}),
+        )
+
+    def _status_frames(self, now: float) -> list[can.Message]:
+        t = self.terms
+        level = self.level_m
+        error = (self.setpoint_m - level) if level is not None else math.nan
+        rejected = sum(self.counters.rejected.values())
+        status = {
+            "State": int(self.state),
+            "FaultNoLevel": int(level is None),
+            "FaultRxCrc": int(self._fault_crc),
+            "FaultRxCounter": int(self._fault_counter),
+            "OutputLimited": int(t is not None and t.limited),
+            "Mode": int(self.mode),
+            "RxErrorCount": min(rejected, 0xFFFF),
+            "ControlError": 0.0 if math.isnan(error) else error,
+        }
+        self._fault_crc = self._fault_counter = False
+        zero = 0.0
+        frames = [
+            (self._status, status),
+            (self._terms1, {"PTerm": t.p if t else zero, "ITerm": t.i if t else zero}),
+            (self._terms2, {"DTerm": t.d if t else zero, "Demand": t.demand if t else zero}),
+        ]
+        return [
+            can.Message(
+                timestamp=now,
+                arbitration_id=codec.frame_id,
+                is_extended_id=False,
+                data=codec.encode(_clip_all(codec, values)),
+            )
+            for codec, values in frames
+        ]
+
+
+def _clip_all(codec: pump_dbc.FrameCodec, values: dict[str, float]) -> dict[str, float]:
+    """Diagnostics saturate at their DBC range rather than stop the ECU."""
+    for name, value in values.items():
+        values[name] = codec.clip(name, value)[0]
+    return values

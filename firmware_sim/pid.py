@@ -1,0 +1,111 @@
+"""A discrete PID with an explicit time step, as a pump MCU would run it.
+
+``update(setpoint, measurement, dt_s)`` is one control cycle; it never reads a clock and never
+skips a call (no hidden gating: the caller owns the schedule). Discretisation of eq. (9),
+``v = Kp e + Ki int(e) dt + Kd de/dt``:
+
+- integral: backward rectangle, ``I_k = I_{k-1} + Ki e_k dt`` (the current error counts at once);
+- derivative: backward difference of the error (eq. (9), the default) or of the negated
+  measurement (no kick on a setpoint step), optionally through a first-order low-pass
+  ``Kd s / (Tf s + 1)`` discretised by backward Euler:
+  ``D_k = Tf / (Tf + dt) D_{k-1} + Kd / (Tf + dt) (x_k - x_{k-1})``; with ``Tf = 0`` this is
+  the plain difference ``Kd (x_k - x_{k-1}) / dt``;
+- output limits with anti-windup by conditional integration: while the output is limited
+  and the error would drive it further into the limit, the integral is held.
+
+On the first call there is no previous sample, so the derivative term is zero.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+__all__ = ["DerivativeOn", "Pid", "PidTerms"]
+
+
+class DerivativeOn(str, Enum):
+    """What the derivative term differentiates."""
+
+    ERROR = "error"  #: eq. (9): de/dt, kicks on a setpoint step
+    MEASUREMENT = "measurement"  #: -dy/dt: same on a constant setpoint, no kick on a step
+
+
+@dataclass(frozen=True)
+class PidTerms:
+    """One cycle's terms, for the status frame and for tests (V, V, V, V, V, m)."""
+
+    p: float
+    i: float
+    d: float
+    demand: float  #: p + i + d before the limits
+    output: float  #: demand after the limits
+    error: float
+    limited: bool
+
+
+class Pid:
+    """Positional PID: ``output = P + I + D`` limited to ``[output_min, output_max]``."""
+
+    def __init__(
+        self,
+        kp: float,
+        ki: float = 0.0,
+        kd: float = 0.0,
+        *,
+        derivative_on: DerivativeOn | str = DerivativeOn.ERROR,
+        derivative_filter_s: float = 0.0,
+        output_min: float = -math.inf,
+        output_max: float = math.inf,
+    ) -> None:
+        for name, value in (("kp", kp), ("ki", ki), ("kd", kd)):
+            if not math.isfinite(value):
+                raise ValueError(f"PID gain {name} must be finite, got {value!r}")
+        if not (math.isfinite(derivative_filter_s) and derivative_filter_s >= 0):
+            raise ValueError(
+                f"derivative filter time constant must be >= 0 s, got {derivative_filter_s!r}"
+            )
+        if not output_min < output_max:
+            raise ValueError(f"output limits must satisfy min < max, got [{output_min}, {output_max}]")
+        self.kp = float(kp)
+        self.ki = float(ki)
+        self.kd = float(kd)
+        self.derivative_on = DerivativeOn(derivative_on)
+        self.derivative_filter_s = float(derivative_filter_s)
+        self.output_min = float(output_min)
+        self.output_max = float(output_max)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the integral and the derivative's memory."""
+        self.integral = 0.0
+        self.d_term = 0.0
+        self._last_x: float | None = None  # last differentiated quantity (e or -y)
+
+    def update(self, setpoint: float, measurement: float, dt_s: float) -> PidTerms:
+        """One control cycle of ``dt_s`` seconds; returns the terms and the limited output."""
+        if not dt_s > 0:
+            raise ValueError(f"dt_s must be positive, got {dt_s!r}")
+        error = setpoint - measurement
+        p = self.kp * error
+        x = error if self.derivative_on is DerivativeOn.ERROR else -measurement
+        if self._last_x is None or self.kd == 0.0:
+            d = 0.0
+        else:
+            tf = self.derivative_filter_s
+            d = (tf * self.d_term + self.kd * (x - self._last_x)) / (tf + dt_s)
+        self._last_x = x
+        self.d_term = d
+        integral = self.integral + self.ki * error * dt_s
+        demand = p + integral + d
+        output = min(max(demand, self.output_min), self.output_max)
+        limited = output != demand
+        # Conditional integration: hold the integral while it would deepen the saturation.
+        if limited and (demand - output) * error > 0:
+            demand = p + self.integral + d
+            output = min(max(demand, self.output_min), self.output_max)
+            limited = output != demand
+        else:
+            self.integral = integral
+        return PidTerms(p, self.integral, d, demand, output, error, limited)

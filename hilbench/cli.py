@@ -1,0 +1,51 @@
+"""``hilbench``: the bench's command line. ``main(argv)`` takes its arguments, so tests call it."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from . import __version__
+from .commands import COMMANDS
+from .errors import BenchError
+
+__all__ = ["main", "build_parser"]
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line (naming the option) and exit status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="hilbench",
+        description="Hardware-in-the-loop bench over CAN: pump ECU, water tank, DBC frames.",
+    )
+    parser.add_argument("--version", action="version", version=f"hilbench {__version__}")
+    sub = parser.add_subparsers(title="commands", dest="command", required=True,
+                                parser_class=_Parser)
+    for command in COMMANDS:
+        command.add_subparser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI; returns the exit status (0 ok, 1 criteria not met, 2 bad input, 130 Ctrl-C)."""
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except BenchError as err:
+        print(f"hilbench {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"hilbench {args.command}: interrupted; logs written so far are complete",
+              file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

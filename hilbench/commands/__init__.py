@@ -1,0 +1,10 @@
+"""One module per CLI subcommand, each with ``add_subparser(subparsers)`` (cantools' pattern).
+
+The list is explicit (no discovery by directory listing): add a module here to add a command.
+"""
+
+from . import paper
+
+COMMANDS = (paper,)
+
+__all__ = ["COMMANDS"]

@@ -1,0 +1,63 @@
+"""Option types and groups shared by subcommands (python-can ``cli.add_bus_arguments`` style)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+
+from ..scenario import INTERFACES
+
+
+def positive_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text!r}")
+    return value
+
+
+def nonnegative_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be zero or a positive number of seconds, got {text!r}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {text!r}")
+    return value
+
+
+def default_jobs() -> int:
+    """Both cores of a two-core machine; the runs are independent processes."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return os.cpu_count() or 1
+
+
+def add_run_options(parser: argparse.ArgumentParser, *, ecu_period_default: float) -> None:
+    """Timing and bus options of a virtual-time run."""
+    g = parser.add_argument_group("run")
+    g.add_argument("--ecu-period", type=positive_seconds, default=ecu_period_default,
+                   metavar="SECONDS", help=f"ECU control period (default {ecu_period_default})")
+    g.add_argument("--sensor-period", type=positive_seconds, default=None, metavar="SECONDS",
+                   help="level and speed sensor period (default: the ECU period, the paper preset)")
+    g.add_argument("--duration", type=positive_seconds, default=10.0, metavar="SECONDS",
+                   help="simulated time after the step (default 10)")
+    g.add_argument("--step-at", type=nonnegative_seconds, default=0.5, metavar="SECONDS",
+                   help="when the tester applies the step, once the ECU runs (default 0.5)")
+    g.add_argument("--interface", choices=INTERFACES, default="hilbench",
+                   help="python-can interface for virtual time (default hilbench, the lean bus)")
+    g.add_argument("--dbc", default=None, metavar="FILE",
+                   help="DBC file (default: the bench's dbc/pump.dbc)")

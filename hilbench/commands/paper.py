@@ -1,0 +1,223 @@
+"""``hilbench paper``: the paper's open loop and five controllers through the bench.
+
+For each case it prints Table I's printed figure, the continuous reference computed from
+the paper's equations, and the bench's measured figure, with the verdict against the
+paper's design criteria; it writes a candump log per run, a JSON result and a PNG like
+the paper's Fig. 9.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+from concurrent.futures import Executor, ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+from ..dbc import load_dbc
+from ..errors import ConfigError
+from ..metrics import PAPER_CRITERIA, StepMetrics
+from ..paper import PAPER_CASES, SETPOINT_M, PaperCase
+from ..reference import reference_metrics, reference_response
+from ..scenario import RunResult, Scenario, run_scenario, slug
+from .options import add_run_options, default_jobs, positive_int
+
+__all__ = ["add_subparser", "run_paper", "paper_scenarios"]
+
+DEFAULT_OUT = Path("hilbench-out")
+
+
+def add_subparser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "paper",
+        help="reproduce the paper's Table I through the bench",
+        description=__doc__.splitlines()[0] if __doc__ else None,
+    )
+    add_run_options(p, ecu_period_default=0.001)
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR",
+                   help=f"where logs, JSON and plot go (default ./{DEFAULT_OUT})")
+    p.add_argument("--json", type=Path, default=None, metavar="FILE",
+                   help="JSON result file (default DIR/paper.json)")
+    p.add_argument("--jobs", type=positive_int, default=default_jobs(), metavar="N",
+                   help="runs in parallel, one process each (default: the cores available)")
+    p.add_argument("--no-plot", action="store_true", help="skip the PNG")
+    p.set_defaults(func=_main)
+
+
+def paper_scenarios(
+    *,
+    ecu_period_s: float = 0.001,
+    sensor_period_s: float | None = None,
+    duration_s: float = 10.0,
+    step_at_s: float = 0.5,
+    interface: str = "hilbench",
+    dbc: str | None = None,
+) -> list[Scenario]:
+    """The paper preset: sensors sample at the ECU period unless told otherwise."""
+    sensor = sensor_period_s or ecu_period_s
+    return [
+        Scenario(
+            name=case.name,
+            kp=case.kp,
+            ki=case.ki,
+            kd=case.kd,
+            open_loop=case.open_loop,
+            ecu_period_s=ecu_period_s,
+            level_period_s=sensor,
+            speed_period_s=sensor,
+            step_at_s=step_at_s,
+            setpoint_m=SETPOINT_M,
+            duration_s=duration_s,
+            interface=interface,
+            dbc=dbc,
+        )
+        for case in PAPER_CASES
+    ]
+
+
+def _run_one(job: tuple[Scenario, Path]) -> RunResult:
+    scenario, log = job
+    return run_scenario(scenario, log)
+
+
+def run_paper(
+    scenarios: list[Scenario], out: Path, *, executor: Executor | None = None
+) -> list[RunResult]:
+    """Run the cases (in ``executor`` if given), logs under ``out/runs/``, results in order."""
+    jobs = [(s, out / "runs" / f"{slug(s.name)}.log") for s in scenarios]
+    if executor is None:
+        return [_run_one(job) for job in jobs]
+    return list(executor.map(_run_one, jobs))
+
+
+def _fmt(value: float | None, digits: int) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    return f"{value:.{digits}f}"
+
+
+_FIGURES = (
+    ("rise_time_s", "rise time (s)", 3),
+    ("settling_time_s", "settling (s)", 3),
+    ("overshoot_pct", "overshoot (%)", 2),
+    ("steady_state", "steady state", 3),
+)
+
+
+def _table(rows: list[dict[str, Any]]) -> str:
+    head1 = f"{'':14}" + "".join(f"{title:^22}" for _, title, _ in _FIGURES) + "  criteria"
+    head2 = f"{'run':14}" + "".join(f"{'paper':>7}{'ref':>7}{'bench':>8}" for _ in _FIGURES)
+    head2 += "  ref/bench"
+    lines = [head1, head2]
+    for row in rows:
+        cells = "".join(
+            f"{_fmt(row['paper'][k], d):>7}{_fmt(row['reference'][k], d):>7}"
+            f"{_fmt(row['bench'][k], d):>8}"
+            for k, _, d in _FIGURES
+        )
+        verdict = "/".join("meets" if row["meets_criteria"][w] else "fails"
+                           for w in ("reference", "bench"))
+        lines.append(f"{row['name']:14}{cells}  {verdict}")
+    return "\n".join(lines)
+
+
+def _row(case: PaperCase, ref: StepMetrics, result: RunResult, json_dir: Path) -> dict[str, Any]:
+    keys = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state")
+    pick = lambda m: {k: m.to_dict()[k] for k in keys}  # noqa: E731
+    target = result.scenario.setpoint_m
+    return {
+        "name": case.name,
+        "open_loop": case.open_loop,
+        **case.gains_dict(),
+        "paper": case.paper_dict(),
+        "reference": pick(ref),
+        "bench": pick(result.bench),
+        "bus": pick(result.bus),
+        "meets_criteria": {
+            "reference": PAPER_CRITERIA.met(ref, target),
+            "bench": result.meets_criteria,
+        },
+        "criteria_detail": {"bench": PAPER_CRITERIA.check(result.bench, target)},
+        "steady_state_error": {
+            "reference": ref.steady_state_error(target),
+            "bench": result.bench.steady_state_error(target),
+        },
+        "peak": {"bench": result.bench.peak, "reference": ref.peak},
+        "step_time_s": result.step_time_s,
+        "frames": result.frames,
+        "ecu": result.ecu,
+        "plant": result.plant,
+        "log": os.path.relpath(result.log, json_dir),
+    }
+
+
+def _main(args: argparse.Namespace) -> int:
+    load_dbc(args.dbc)  # a bad DBC is a one-line error before any process starts
+    scenarios = paper_scenarios(
+        ecu_period_s=args.ecu_period,
+        sensor_period_s=args.sensor_period,
+        duration_s=args.duration,
+        step_at_s=args.step_at,
+        interface=args.interface,
+        dbc=args.dbc,
+    )
+    out: Path = args.out
+    json_path: Path = args.json or out / "paper.json"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f"--out/--json: cannot create {err.filename}: {err.strerror}") from err
+    jobs = min(args.jobs, len(scenarios))
+    if jobs > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            results = run_paper(scenarios, out, executor=pool)
+    else:
+        results = run_paper(scenarios, out)
+    refs = [reference_metrics(c.kp, c.ki, c.kd, open_loop=c.open_loop) for c in PAPER_CASES]
+    rows = [_row(c, ref, res, json_path.parent) for c, ref, res in zip(PAPER_CASES, refs, results)]
+    s0 = scenarios[0]
+    settings = {
+        "ecu_period_s": s0.ecu_period_s,
+        "level_period_s": s0.level_period_s,
+        "speed_period_s": s0.speed_period_s,
+        "truth_period_s": s0.probe_period_s,
+        "duration_s": s0.duration_s,
+        "step_at_s": s0.step_at_s,
+        "setpoint_m": s0.setpoint_m,
+        "interface": s0.interface,
+        "dbc": str(s0.dbc) if s0.dbc else "dbc/pump.dbc",
+        "criteria": {
+            "settling_time_s": PAPER_CRITERIA.settling_time_s,
+            "overshoot_pct": PAPER_CRITERIA.overshoot_pct,
+            "steady_state_error": PAPER_CRITERIA.steady_state_error,
+        },
+    }
+    json_path.write_text(json.dumps({"settings": settings, "runs": rows}, indent=2) + "\n")
+    print(f"hilbench paper: ECU period {_ms(s0.ecu_period_s)}, sensors {_ms(s0.level_period_s)}, "
+          f"{s0.duration_s:g} s after the step, interface {s0.interface}")
+    print(_table(rows))
+    print(f"logs: {out / 'runs'}   json: {json_path}", end="")
+    if not args.no_plot:
+        png = json_path.with_suffix(".png")
+        curves = [
+            (r.scenario.name, r.t, r.level_m,
+             reference_response(c.kp, c.ki, c.kd, r.t, open_loop=c.open_loop))
+            for c, r in zip(PAPER_CASES, results)
+        ]
+        from ..plot import plot_step_responses
+
+        plot_step_responses(
+            curves, png,
+            title=f"Step responses through the bench (ECU period {_ms(s0.ecu_period_s)})",
+        )
+        print(f"   plot: {png}", end="")
+    print()
+    return 0
+
+
+def _ms(seconds: float | None) -> str:
+    return "-" if seconds is None else f"{seconds * 1e3:g} ms"
+

@@ -1,0 +1,31 @@
+"""hilbench's one exception tree (python-can's ``CanError`` tree is the model).
+
+Anything a user can get wrong (a DBC path, an option, a log) raises a ``BenchError``
+subclass whose message names the culprit in one line; the CLI prints it and exits with
+status 2. Wrong arguments from code that calls the library get plain ``ValueError`` or
+``TypeError``, as in the standard library.
+"""
+
+from __future__ import annotations
+
+__all__ = ["BenchError", "ConfigError", "DbcError", "BusOpenError", "RuntimeFault"]
+
+
+class BenchError(Exception):
+    """Root of hilbench's errors: something the user can fix, said in one line."""
+
+
+class ConfigError(BenchError):
+    """A bad option or setting (names the option and what is wrong)."""
+
+
+class DbcError(BenchError):
+    """A DBC file that is missing, malformed, or lacks what the bench needs (names the file)."""
+
+
+class BusOpenError(BenchError):
+    """A bus that cannot be opened (names the interface and why)."""
+
+
+class RuntimeFault(BenchError):
+    """A node broke the runtime's contract (for example, did not advance its deadline)."""

@@ -1,0 +1,43 @@
+"""The paper's Fig. 9, from the bench: every step response on one plot."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["plot_step_responses"]
+
+
+def plot_step_responses(
+    curves: Sequence[tuple[str, np.ndarray, np.ndarray, np.ndarray | None]],
+    path: str | Path,
+    *,
+    title: str,
+    setpoint_m: float = 1.0,
+) -> Path:
+    """``curves``: (label, t after the step in s, bench level in m, reference level or None)."""
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only: no display is needed or wanted
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 5.5), dpi=110)
+    for label, t, y, ref in curves:
+        (line,) = ax.plot(t, y, lw=1.6, label=label)
+        if ref is not None:
+            ax.plot(t, ref, lw=0.9, ls="--", color=line.get_color(), alpha=0.8)
+    ax.axhline(setpoint_m, color="k", lw=0.6, ls=":")
+    ax.set_xlabel("time after the step (s)")
+    ax.set_ylabel("water level h (m)")
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="lower right", fontsize=9, title="solid: bench, dashed: continuous reference",
+              title_fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path

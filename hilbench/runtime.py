@@ -1,0 +1,123 @@
+"""The virtual-time runtime: a discrete-event loop over step-function nodes.
+
+Each node has ``name``, ``next_deadline() -> float`` and
+``step(now, inbox) -> list[can.Message]`` (see ``plant_sim.node``). Each node gets its own
+python-can ``Bus`` on one shared channel; every frame a node returns is sent on its bus and
+is in the other nodes' receive queues at once (vcan and the virtual buses add no wire time).
+
+The loop advances a simulated clock to the earliest deadline and steps every node due then,
+in the order given, draining its bus into its inbox first. Order matters only for instants
+where several nodes are due: pass sensors before the controller that reads them (the
+tester, then the plant, then the ECU) and the ECU sees the level sampled at the same
+instant, which is the paper's ideal sampled-data loop. No clock is read: same nodes, same
+result, to the byte.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import can
+
+from .errors import RuntimeFault
+
+__all__ = ["Node", "RuntimeStats", "VirtualRuntime"]
+
+
+class Node(Protocol):
+    """What the runtime needs of a node."""
+
+    name: str
+
+    def next_deadline(self) -> float: ...
+
+    def step(self, now: float, inbox: list[can.Message]) -> list[can.Message]: ...
+
+
+@dataclass
+class RuntimeStats:
+    """What one ``run`` did."""
+
+    events: int = 0  #: distinct instants stepped
+    steps: int = 0  #: node steps
+    frames_sent: int = 0
+    end_s: float = 0.0  #: simulated time reached
+
+
+class VirtualRuntime:
+    """Steps ``nodes`` in virtual time over buses from ``open_bus``; feeds ``listeners``.
+
+    ``open_bus()`` returns a new python-can bus on the shared channel; the runtime opens one
+    per node and one for the listeners (a recorder sees the bus as any other receiver
+    would), and shuts them all down in ``close()``.
+    """
+
+    def __init__(
+        self,
+        nodes: Sequence[Node],
+        open_bus: Callable[[], can.BusABC],
+        listeners: Sequence[can.Listener] = (),
+    ) -> None:
+        if not nodes:
+            raise ValueError("the runtime needs at least one node")
+        self.nodes = list(nodes)
+        self.listeners = list(listeners)
+        self._buses: list[can.BusABC] = []
+        try:
+            self._listen_bus = open_bus()
+            self._buses.append(self._listen_bus)
+            for _ in self.nodes:
+                self._buses.append(open_bus())
+        except BaseException:
+            self.close()
+            raise
+        self.now = 0.0
+        self.stats = RuntimeStats()
+
+    def run(self, until_s: float) -> RuntimeStats:
+        """Advance simulated time through every deadline up to and including ``until_s``."""
+        nodes = self.nodes
+        pairs = list(zip(nodes, self._buses[1:]))
+        listen = self._listen_bus
+        listeners = self.listeners
+        stats = self.stats
+        while True:
+            deadlines = [node.next_deadline() for node in nodes]
+            now = min(deadlines)
+            if now > until_s:
+                break
+            if now < self.now:
+                raise RuntimeFault(f"a node asked to run at {now} s, before {self.now} s")
+            self.now = now
+            stats.events += 1
+            for (node, bus), due in zip(pairs, deadlines):
+                if due != now:
+                    continue
+                inbox = []
+                while (msg := bus.recv(0.0)) is not None:
+                    inbox.append(msg)
+                out = node.step(now, inbox)
+                for msg in out:
+                    bus.send(msg)
+                stats.steps += 1
+                stats.frames_sent += len(out)
+                if node.next_deadline() <= now:
+                    raise RuntimeFault(f"node {node.name} did not advance past t = {now} s")
+            while (msg := listen.recv(0.0)) is not None:
+                for listener in listeners:
+                    listener.on_message_received(msg)
+        stats.end_s = self.now
+        return stats
+
+    def close(self) -> None:
+        """Shut down every bus (idempotent); listeners are the caller's to stop."""
+        while self._buses:
+            self._buses.pop().shutdown()
+
+    def __enter__(self) -> VirtualRuntime:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

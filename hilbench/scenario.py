@@ -1,0 +1,234 @@
+"""One bench run in virtual time: tester, plant and ECU on a python-can bus, recorded.
+
+``Scenario`` says what to run; ``run_scenario`` builds the three nodes, steps them in virtual
+time, records every frame to a candump log through ``can.Logger``, and returns a
+``RunResult`` with the step metrics of the plant's true level (what the paper plots) and of
+the level as it was seen on the bus.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from array import array
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from firmware_sim import DerivativeOn, EcuConfig, PumpEcu
+from plant_sim import PlantNode, PumpTankParams
+
+from .dbc import load_dbc
+from .errors import BusOpenError, ConfigError
+from .metrics import PAPER_CRITERIA, StepMetrics, step_metrics
+from .runtime import RuntimeStats, VirtualRuntime
+
+__all__ = ["INTERFACES", "RunResult", "Scenario", "run_scenario", "slug"]
+
+#: python-can interfaces the virtual-time runtime can use. ``hilbench`` is our lean bus
+#: (``hilbench.vbus``); ``virtual`` is python-can's own, kept selectable to compare.
+INTERFACES = ("hilbench", "virtual")
+
+
+def slug(name: str) -> str:
+    """A file name from a run name: ``"PID 12/15/3"`` -> ``"pid-12-15-3"``."""
+    return re.sub(r"[^a-z0-9.]+", "-", name.lower()).strip("-")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A step test of the loop. Times in seconds; ``None`` periods mean the DBC cycle time."""
+
+    name: str
+    kp: float = 0.0
+    ki: float = 0.0
+    kd: float = 0.0
+    open_loop: bool = False
+    ecu_period_s: float | None = 0.001
+    level_period_s: float | None = None
+    speed_period_s: float | None = None
+    probe_period_s: float = 0.001  #: how often the plant's true level is recorded
+    step_at_s: float = 0.5
+    setpoint_m: float = 1.0
+    duration_s: float = 10.0  #: simulated time after the step
+    derivative_on: str = "error"
+    derivative_filter_s: float = 0.0
+    interface: str = "hilbench"
+    channel: str = "vcan0"
+    dbc: str | None = None  #: DBC path; None: the bench's pump.dbc
+    plant: PumpTankParams = field(default_factory=PumpTankParams)
+
+    def __post_init__(self) -> None:
+        for key in ("ecu_period_s", "level_period_s", "speed_period_s", "probe_period_s"):
+            value = getattr(self, key)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"{key} must be a positive number of seconds, got {value!r}")
+        if not (math.isfinite(self.duration_s) and self.duration_s > 0):
+            raise ConfigError(f"duration_s must be a positive number of seconds, got {self.duration_s!r}")
+        if not (math.isfinite(self.step_at_s) and self.step_at_s >= 0):
+            raise ConfigError(f"step_at_s must be >= 0 s, got {self.step_at_s!r}")
+        if self.interface not in INTERFACES:
+            raise ConfigError(f"interface {self.interface!r} is not one of {', '.join(INTERFACES)}")
+        try:
+            DerivativeOn(self.derivative_on)
+        except ValueError:
+            raise ConfigError(
+                f"derivative_on must be 'error' or 'measurement', got {self.derivative_on!r}"
+            ) from None
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def with_(self, **changes: Any) -> Scenario:
+        return replace(self, **changes)
+
+
+@dataclass
+class RunResult:
+    """What one run measured. Series are numpy arrays (seconds after the step)."""
+
+    scenario: Scenario
+    step_time_s: float
+    bench: StepMetrics  #: from the plant's true level
+    bus: StepMetrics  #: from the level frames on the bus
+    meets_criteria: bool
+    frames: dict[str, int]  #: frames on the bus per message name
+    ecu: dict[str, Any]
+    plant: dict[str, Any]
+    runtime: RuntimeStats
+    log: Path
+    t: np.ndarray = field(repr=False)
+    level_m: np.ndarray = field(repr=False)
+    bus_t: np.ndarray = field(repr=False)
+    bus_level_m: np.ndarray = field(repr=False)
+
+
+class _Truth:
+    """The plant probe: keeps (t, h) in compact arrays."""
+
+    def __init__(self) -> None:
+        self.t = array("d")
+        self.h = array("d")
+
+    def __call__(self, now: float, x: np.ndarray, u_v: float) -> None:
+        self.t.append(now)
+        self.h.append(x[2])
+
+
+class _BusTap(can.Listener):
+    """Counts frames per id and keeps the level as the bus carried it (decoded by the DBC)."""
+
+    def __init__(self, level_codec: Any) -> None:
+        self.counts: dict[int, int] = {}
+        self._level_id = level_codec.frame_id
+        self._decode = level_codec.decode
+        self.t = array("d")
+        self.level = array("d")
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.counts[msg.arbitration_id] = self.counts.get(msg.arbitration_id, 0) + 1
+        if msg.arbitration_id == self._level_id:
+            self.t.append(msg.timestamp)
+            self.level.append(self._decode(msg.data)["Level"])
+
+
+def _open_bus_factory(scenario: Scenario) -> Any:
+    kwargs: dict[str, Any] = {"interface": scenario.interface, "channel": scenario.channel}
+    if scenario.interface == "virtual":
+        kwargs.update(preserve_timestamps=True, receive_own_messages=False)
+
+    def open_bus() -> can.BusABC:
+        try:
+            return can.Bus(**kwargs)
+        except Exception as err:
+            raise BusOpenError(f"cannot open bus {scenario.interface}:{scenario.channel}: {err}") from err
+
+    return open_bus
+
+
+def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
+    """Run ``scenario`` in virtual time, writing its candump log to ``log_path``."""
+    import pump_dbc
+
+    from .tester import Tester
+
+    db = load_dbc(scenario.dbc)
+    truth = _Truth()
+    tester = Tester(
+        db,
+        step_at_s=scenario.step_at_s,
+        setpoint_after_m=scenario.setpoint_m,
+        mode="OPEN_LOOP" if scenario.open_loop else "AUTO",
+    )
+    plant = PlantNode(
+        db,
+        params=scenario.plant,
+        level_period_s=scenario.level_period_s,
+        speed_period_s=scenario.speed_period_s,
+        probe_period_s=scenario.probe_period_s,
+        probe=truth,
+    )
+    try:
+        ecu = PumpEcu(
+            db,
+            EcuConfig(
+                kp=scenario.kp,
+                ki=scenario.ki,
+                kd=scenario.kd,
+                period_s=scenario.ecu_period_s,
+                derivative_on=DerivativeOn(scenario.derivative_on),
+                derivative_filter_s=scenario.derivative_filter_s,
+            ),
+        )
+    except ValueError as err:
+        raise ConfigError(str(err)) from err
+    tap = _BusTap(pump_dbc.FrameCodec(db, "TankLevel"))
+    log_path = Path(log_path)
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    # Sensors before the controller that reads them: see hilbench.runtime.
+    nodes = [tester, plant, ecu]
+    end_s = scenario.step_at_s + scenario.duration_s
+    logger = can.Logger(str(log_path))
+    try:
+        with VirtualRuntime(nodes, _open_bus_factory(scenario), [logger, tap]) as runtime:
+            stats = runtime.run(end_s)
+            # The step may have waited for the ECU; keep the promised time after it.
+            if tester.step_time_s is not None and tester.step_time_s > scenario.step_at_s:
+                stats = runtime.run(tester.step_time_s + scenario.duration_s)
+    finally:
+        logger.stop()
+    if tester.step_time_s is None:
+        raise ConfigError(f"{scenario.name}: the ECU never reached RUN, so no step was applied")
+    t_step = tester.step_time_s
+    t = np.frombuffer(truth.t)
+    h = np.frombuffer(truth.h)
+    bus_t = np.frombuffer(tap.t)
+    bus_h = np.frombuffer(tap.level)
+    bench = step_metrics(t, h, t_step=t_step)
+    bus = step_metrics(bus_t, bus_h, t_step=t_step)
+    names = {m.frame_id: m.name for m in db.messages}
+    keep = t >= t_step
+    bus_keep = bus_t >= t_step
+    return RunResult(
+        scenario=scenario,
+        step_time_s=t_step,
+        bench=bench,
+        bus=bus,
+        meets_criteria=PAPER_CRITERIA.met(bench, scenario.setpoint_m),
+        frames={names.get(i, f"0x{i:X}"): n for i, n in sorted(tap.counts.items())},
+        ecu=_counters(ecu.counters),
+        plant=_counters(plant.counters),
+        runtime=stats,
+        log=log_path,
+        t=t[keep] - t_step,
+        level_m=h[keep],
+        bus_t=bus_t[bus_keep] - t_step,
+        bus_level_m=bus_h[bus_keep],
+    )
+
+
+def _counters(counters: Any) -> dict[str, Any]:
+    return asdict(counters)

@@ -1,0 +1,92 @@
+"""The bench tester node: holds a setpoint, applies the reference step once the ECU runs.
+
+It speaks only through the DBC: ``LevelSetpoint`` out (cyclically at its cycle time, and at
+once on a change, as ``GenMsgSendType`` says), ``EcuStatus`` in. Mode names come from the
+DBC's value table, so a variant DBC with other numbers still works.
+"""
+
+from __future__ import annotations
+
+import can
+from cantools.database.can import Database
+
+import pump_dbc
+
+from .errors import ConfigError
+
+__all__ = ["Tester"]
+
+
+class Tester:
+    """Sends ``setpoint_before_m`` until ``step_at_s``, then ``setpoint_after_m``.
+
+    The step waits for the ECU's status to say RUN (a step into an ECU still in INIT would
+    measure its start-up, not the loop); ``step_time_s`` is when the step frame went out.
+    """
+
+    name = "tester"
+
+    def __init__(
+        self,
+        db: Database,
+        *,
+        step_at_s: float,
+        setpoint_before_m: float = 0.0,
+        setpoint_after_m: float = 1.0,
+        mode: str = "AUTO",
+        period_s: float | None = None,
+    ) -> None:
+        self._setpoint = pump_dbc.FrameCodec(db, "LevelSetpoint")
+        status = pump_dbc.FrameCodec(db, "EcuStatus")
+        self._status_id = status.frame_id
+        self._status = status
+        modes = {str(v): int(k) for k, v in (self._setpoint.message.get_signal_by_name("Mode").choices or {}).items()}
+        if mode not in modes:
+            raise ConfigError(f"mode {mode!r} is not in the DBC's LevelSetpoint.Mode values {sorted(modes)}")
+        self._mode = modes[mode]
+        states = status.message.get_signal_by_name("State").choices or {}
+        self._run_state = next((int(k) for k, v in states.items() if str(v) == "RUN"), None)
+        if self._run_state is None:
+            raise ConfigError("the DBC's EcuStatus.State has no RUN value")
+        period = period_s or pump_dbc.cycle_time_s(self._setpoint.message)
+        if not period or period <= 0:
+            raise ConfigError("LevelSetpoint has no cycle time in the DBC: give the tester a period")
+        self.period_ns = round(period * 1e9)
+        self.step_at_ns = round(step_at_s * 1e9)
+        if self.step_at_ns < 0:
+            raise ConfigError(f"step time must be >= 0 s, got {step_at_s!r}")
+        self.before = setpoint_before_m
+        self.after = setpoint_after_m
+        self.setpoint_m = setpoint_before_m
+        self.ecu_running = False
+        self.step_time_s: float | None = None
+        self._due_ns = 0
+
+    def next_deadline(self) -> float:
+        due = self._due_ns
+        if self.step_time_s is None and self.step_at_ns < due:
+            due = self.step_at_ns
+        return due * 1e-9
+
+    def step(self, now: float, inbox: list[can.Message]) -> list[can.Message]:
+        for msg in inbox:
+            if msg.arbitration_id == self._status_id and len(msg.data) == self._status.length:
+                state = self._status.decode(msg.data)["State"]
+                self.ecu_running = int(state) == self._run_state
+        now_ns = round(now * 1e9)
+        send = now_ns >= self._due_ns
+        if self.step_time_s is None and now_ns >= self.step_at_ns and self.ecu_running:
+            self.step_time_s = now
+            self.setpoint_m = self.after
+            send = True  # on change, at once
+        if not send:
+            return []
+        self._due_ns = now_ns + self.period_ns
+        return [
+            can.Message(
+                timestamp=now,
+                arbitration_id=self._setpoint.frame_id,
+                is_extended_id=False,
+                data=self._setpoint.encode({"Setpoint": self.setpoint_m, "Mode": self._mode}),
+            )
+        ]

@@ -1,0 +1,9 @@
+"""The physical world of the bench: the paper's DC-motor pump and tank, and their CAN node.
+
+``plant_sim`` never imports ``firmware_sim`` or ``hilbench``: it meets the ECU on the bus.
+"""
+
+from .model import PumpTankModel, PumpTankParams
+from .node import PlantCounters, PlantNode, Probe
+
+__all__ = ["PlantCounters", "PlantNode", "Probe", "PumpTankModel", "PumpTankParams"]

@@ -1,0 +1,88 @@
+"""The paper's DC-motor pump and tank as a linear state-space model.
+
+States ``x = [i, omega, h]``: armature current (A), shaft speed (rad/s), water level (m).
+Input ``u = V``: armature voltage (V). Derived from
+
+- eq. (4): ``J domega/dt + b omega = Kt i``
+- eq. (5): ``L di/dt + R i = V - Ke omega``
+- eqs. (1)-(3), (11): ``A dh/dt = q_in - q_o`` with ``q_in = omega / Kf`` and ``q_o = h / Rf``
+
+whose transfer functions are eq. (8) (``V -> omega``) and eq. (13) (``omega -> h``).
+
+The input is piecewise constant between CAN frames, so the model is advanced exactly with
+the matrix exponential (zero-order hold), ``x(t + d) = Phi(d) x(t) + Gamma(d) u``; there is
+no integration step to tune.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.linalg import expm
+
+__all__ = ["PumpTankParams", "PumpTankModel"]
+
+
+@dataclass(frozen=True)
+class PumpTankParams:
+    """Physical parameters, named after the paper's symbols; defaults are the paper's."""
+
+    J: float = 0.01  #: rotor moment of inertia, kg m^2
+    b: float = 0.1  #: viscous friction, N m s
+    Kt: float = 0.1  #: torque constant, N m / A
+    Ke: float = 0.01  #: back-emf constant, V s / rad
+    R: float = 1.0  #: armature resistance, ohm
+    L: float = 0.5  #: armature inductance, H
+    A: float = 0.5  #: tank cross-section, m^2
+    Rf: float = 0.5  #: outlet flow resistance, s / m^2
+    Kf: float = 1.0  #: speed to inflow constant of eq. (3), rad / m^3
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not (isinstance(value, (int, float)) and value > 0):
+                raise ValueError(f"plant parameter {f.name} must be a positive number, got {value!r}")
+
+    def to_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+class PumpTankModel:
+    """Continuous-time matrices and their exact discretisation, cached per step length."""
+
+    def __init__(self, params: PumpTankParams | None = None) -> None:
+        self.params = p = params or PumpTankParams()
+        self.a_matrix: NDArray[np.float64] = np.array(
+            [
+                [-p.R / p.L, -p.Ke / p.L, 0.0],  # eq. (5)
+                [p.Kt / p.J, -p.b / p.J, 0.0],  # eq. (4)
+                [0.0, 1.0 / (p.A * p.Kf), -1.0 / (p.A * p.Rf)],  # eq. (11)
+            ]
+        )
+        self.b_vector: NDArray[np.float64] = np.array([1.0 / p.L, 0.0, 0.0])
+        self._discretise = lru_cache(maxsize=1024)(self._discretise_ns)
+
+    @property
+    def dc_gain(self) -> NDArray[np.float64]:
+        """Steady state of ``x`` per volt: ``-A^-1 B``."""
+        return -np.linalg.solve(self.a_matrix, self.b_vector)
+
+    def _discretise_ns(self, d_ns: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        # expm of the augmented matrix [[A, B], [0, 0]] d gives Phi and Gamma at once.
+        m = np.zeros((4, 4))
+        m[:3, :3] = self.a_matrix
+        m[:3, 3] = self.b_vector
+        e = expm(m * (d_ns * 1e-9))
+        return e[:3, :3].copy(), e[:3, 3].copy()
+
+    def step_matrices(self, d_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(Phi, Gamma)`` for a hold of ``d_s`` seconds, resolved to the nanosecond."""
+        return self._discretise(round(d_s * 1e9))
+
+    def advance(self, x: NDArray[np.float64], u_v: float, d_s: float) -> NDArray[np.float64]:
+        """State after holding voltage ``u_v`` for ``d_s`` seconds from state ``x``."""
+        phi, gamma = self._discretise(round(d_s * 1e9))
+        return phi @ x + gamma * u_v
