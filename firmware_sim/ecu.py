@@ -80,9 +80,11 @@ class PumpEcu:
         self._status = c["EcuStatus"]
         self._terms1 = c["EcuPidTerms1"]
         self._terms2 = c["EcuPidTerms2"]
-        period_s = config.period_s or pump_dbc.cycle_time_s(self._voltage.message)
-        if period_s is None or not period_s > 0:
-            raise ValueError(f"ECU period must be positive, got {config.period_s!r} s")
+        period_s = config.period_s
+        if period_s is None:
+            period_s = pump_dbc.cycle_time_s(self._voltage.message)
+        if period_s is None or not (math.isfinite(period_s) and period_s > 0):
+            raise ValueError(f"ECU period must be a positive number of seconds, got {period_s!r}")
         self.period_ns = round(period_s * 1e9)
         if self.period_ns <= 0:
             raise ValueError(f"ECU period must be at least 1 ns, got {period_s!r} s")

@@ -49,10 +49,20 @@ def reference_response(
     open_loop: bool = False,
     params: PumpTankParams | None = None,
 ) -> np.ndarray:
-    """Unit-step response on the grid ``t`` (seconds from the step)."""
+    """Unit-step response at the times ``t`` (seconds from the step), in closed form.
+
+    The step response is the inverse Laplace transform of ``T(s) / s``; its partial
+    fractions give ``y(t) = sum_i r_i exp(p_i t)``, evaluated on the whole grid at once
+    (``scipy.signal.step`` would integrate sample by sample). The paper's loops have
+    distinct poles; with repeated ones it falls back to ``scipy.signal.step``.
+    """
     num, den = transfer_function(kp, ki, kd, open_loop=open_loop, params=params)
-    _, y = signal.step((num, den), T=t)
-    return np.asarray(y)
+    t = np.asarray(t, dtype=float)
+    residues, poles, direct = signal.residue(num, np.polymul(den, [1.0, 0.0]))
+    if len(direct) or len(np.unique(np.round(poles, 9))) < len(poles):
+        _, y = signal.step((num, den), T=t)
+        return np.asarray(y)
+    return np.real(np.exp(np.outer(t, poles)) @ residues)
 
 
 def reference_metrics(

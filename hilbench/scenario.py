@@ -191,7 +191,10 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
     # Sensors before the controller that reads them: see hilbench.runtime.
     nodes = [tester, plant, ecu]
     end_s = scenario.step_at_s + scenario.duration_s
-    logger = can.Logger(str(log_path))
+    try:
+        logger = can.Logger(str(log_path))
+    except ValueError as err:  # python-can names the suffixes it writes
+        raise ConfigError(f"{log_path}: {err}") from err
     try:
         with VirtualRuntime(nodes, _open_bus_factory(scenario), [logger, tap]) as runtime:
             stats = runtime.run(end_s)

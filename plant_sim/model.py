@@ -16,6 +16,7 @@ no integration step to tune.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, fields
 from functools import lru_cache
 
@@ -43,8 +44,9 @@ class PumpTankParams:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if not (isinstance(value, (int, float)) and value > 0):
-                raise ValueError(f"plant parameter {f.name} must be a positive number, got {value!r}")
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+            if not (ok and math.isfinite(value) and value > 0):
+                raise ValueError(f"plant parameter {f.name} must be a finite positive number, got {value!r}")
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)

@@ -1,0 +1,32 @@
+# The two commands of the quick start. Each sets up .venv (once, and again when
+# pyproject.toml changes) and then does its job.
+#
+#   make paper   # hilbench paper: Table I through the bench, into ./hilbench-out
+#   make test    # the whole test suite
+#
+# PYTHON picks the interpreter for the venv (3.11 or newer); ARGS passes options on,
+# e.g. make paper ARGS="--ecu-period 0.01", make test ARGS="-k metrics".
+
+PYTHON ?= python3
+VENV   := .venv
+STAMP  := $(VENV)/.installed
+
+.PHONY: paper test bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(VENV)/bin/python -m pip install --quiet -e ".[test]"
+	touch $(STAMP)
+
+paper: $(STAMP)
+	$(VENV)/bin/hilbench paper $(ARGS)
+
+test: $(STAMP)
+	$(VENV)/bin/python -m pytest $(ARGS)
+
+bench: $(STAMP)
+	$(VENV)/bin/python tools/benchmark.py $(ARGS)
+
+clean:
+	rm -rf $(VENV) hilbench-out .pytest_cache *.egg-info

@@ -1,0 +1,109 @@
+"""Bad input at the command line: one line naming the culprit, exit status 2, no traceback."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from conftest import DBC
+from hilbench.cli import main
+
+
+def _run(args, capsys):
+    """``main(args)``: (exit status, stderr). argparse's own errors exit via SystemExit."""
+    try:
+        status = main(args)
+    except SystemExit as exit_:
+        status = exit_.code
+    return status, capsys.readouterr().err
+
+
+def _one_line(err):
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+@pytest.fixture
+def broken_dbcs(tmp_path):
+    garbage = tmp_path / "garbage.dbc"
+    garbage.write_text("this is not a DBC\nBO_ what\n")
+    no_level = tmp_path / "no_level.dbc"
+    no_level.write_text("".join(
+        line for line in DBC.read_text().splitlines(keepends=True)
+        if not line.startswith(" SG_ Level ") and " Level " not in line
+    ))
+    empty = tmp_path / "empty.dbc"
+    empty.write_text("")
+    return {"garbage": garbage, "no_level": no_level, "empty": empty}
+
+
+# (arguments, what the one line must name)
+BAD_OPTIONS = [
+    (["paper", "--ecu-period", "0"], "--ecu-period"),
+    (["paper", "--ecu-period", "-0.001"], "--ecu-period"),
+    (["paper", "--ecu-period", "fast"], "--ecu-period"),
+    (["paper", "--ecu-period", "nan"], "--ecu-period"),
+    (["paper", "--duration", "0"], "--duration"),
+    (["paper", "--sensor-period", "-1"], "--sensor-period"),
+    (["paper", "--step-at", "-1"], "--step-at"),
+    (["paper", "--jobs", "0"], "--jobs"),
+    (["paper", "--interface", "kvaser"], "--interface"),
+    (["paper", "--frobnicate"], "--frobnicate"),
+    (["paper", "extra"], "extra"),
+    (["frobnicate"], "frobnicate"),
+    ([], "command"),
+]
+
+
+@pytest.mark.parametrize("args,culprit", BAD_OPTIONS, ids=[" ".join(a) or "none" for a, _ in BAD_OPTIONS])
+def test_bad_option(args, culprit, capsys):
+    status, err = _run(args, capsys)
+    assert status == 2
+    assert culprit in _one_line(err)
+
+
+def test_missing_dbc(tmp_path, capsys):
+    path = tmp_path / "nope.dbc"
+    status, err = _run(["paper", "--dbc", str(path), "--out", str(tmp_path)], capsys)
+    assert status == 2
+    line = _one_line(err)
+    assert str(path) in line and "no such" in line
+
+
+@pytest.mark.parametrize("kind,says", [("garbage", "not a valid DBC"),
+                                       ("empty", "missing"),
+                                       ("no_level", "TankLevel.Level is missing")])
+def test_broken_dbc(broken_dbcs, kind, says, tmp_path, capsys):
+    status, err = _run(["paper", "--dbc", str(broken_dbcs[kind]), "--out", str(tmp_path)], capsys)
+    assert status == 2
+    line = _one_line(err)
+    assert str(broken_dbcs[kind]) in line and says in line
+
+
+def test_unwritable_out(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    status, err = _run(["paper", "--out", str(blocker / "sub")], capsys)
+    assert status == 2
+    assert "--out" in _one_line(err)
+
+
+def test_as_a_new_user_sees_it(tmp_path):
+    """Through the installed console script, as a user types it."""
+    proc = subprocess.run([sys.executable, "-m", "hilbench", "paper", "--ecu-period", "-1"],
+                          capture_output=True, text=True, cwd=tmp_path)
+    assert proc.returncode == 2
+    assert _one_line(proc.stderr).startswith("hilbench paper: error: argument --ecu-period")
+    assert proc.stdout == ""
+
+
+def test_help_works(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["paper", "--help"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    assert "--ecu-period" in out and "--json" in out
