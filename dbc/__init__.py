@@ -15,6 +15,7 @@ the tests check our table-driven CRC against it and against AUTOSAR's published 
 from __future__ import annotations
 
 import enum
+from itertools import islice
 from importlib import resources
 from pathlib import Path
 
@@ -90,7 +91,11 @@ class E2EStatus(enum.Enum):
 
 def profile2_crc(raw: bytes | bytearray, data_id: int) -> int:
     """E2E profile 2 CRC of a frame: CRC8H2F over bytes 1..n-1, then the DataID byte."""
-    return crc8h2f(bytes(raw[1:]) + bytes((data_id,)))
+    table = _CRC8H2F
+    crc = 0xFF
+    for byte in islice(raw, 1, None):  # no copy of the payload: this runs twice per frame
+        crc = table[crc ^ byte]
+    return table[crc ^ data_id] ^ 0xFF
 
 
 class FrameCodec:

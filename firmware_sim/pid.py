@@ -19,8 +19,8 @@ On the first call there is no previous sample, so the derivative term is zero.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from enum import Enum
+from typing import NamedTuple
 
 __all__ = ["DerivativeOn", "Pid", "PidTerms"]
 
@@ -32,8 +32,7 @@ class DerivativeOn(str, Enum):
     MEASUREMENT = "measurement"  #: -dy/dt: same on a constant setpoint, no kick on a step
 
 
-@dataclass(frozen=True)
-class PidTerms:
+class PidTerms(NamedTuple):
     """One cycle's terms, for the status frame and for tests (V, V, V, V, V, m)."""
 
     p: float

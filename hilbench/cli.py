@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 
@@ -34,13 +35,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the CLI; returns the exit status (0 ok, 1 criteria not met, 2 bad input, 130 Ctrl-C)."""
+    """Run the CLI; returns the exit status (0 ok, 2 bad input, 130 Ctrl-C, 141 broken pipe)."""
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
     except BenchError as err:
         print(f"hilbench {args.command}: error: {err}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # The reader went away (``hilbench paper | head``): say nothing more, as cat does.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141
     except KeyboardInterrupt:
         print(f"hilbench {args.command}: interrupted; logs written so far are complete",
               file=sys.stderr)

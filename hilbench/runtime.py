@@ -79,37 +79,50 @@ class VirtualRuntime:
     def run(self, until_s: float) -> RuntimeStats:
         """Advance simulated time through every deadline up to and including ``until_s``."""
         nodes = self.nodes
-        pairs = list(zip(nodes, self._buses[1:]))
-        listen = self._listen_bus
-        listeners = self.listeners
+        # Bound methods looked up once: this loop runs once per simulated instant.
+        deadline_of = [node.next_deadline for node in nodes]
+        per_node = [(node.step, bus.recv, bus.send) for node, bus in zip(nodes, self._buses[1:])]
         stats = self.stats
-        while True:
-            deadlines = [node.next_deadline() for node in nodes]
-            now = min(deadlines)
-            if now > until_s:
-                break
-            if now < self.now:
-                raise RuntimeFault(f"a node asked to run at {now} s, before {self.now} s")
-            self.now = now
-            stats.events += 1
-            for (node, bus), due in zip(pairs, deadlines):
-                if due != now:
-                    continue
-                inbox = []
-                while (msg := bus.recv(0.0)) is not None:
-                    inbox.append(msg)
-                out = node.step(now, inbox)
-                for msg in out:
-                    bus.send(msg)
-                stats.steps += 1
-                stats.frames_sent += len(out)
-                if node.next_deadline() <= now:
-                    raise RuntimeFault(f"node {node.name} did not advance past t = {now} s")
-            while (msg := listen.recv(0.0)) is not None:
-                for listener in listeners:
-                    listener.on_message_received(msg)
+        deliver = self._deliver
+        try:
+            while True:
+                deadlines = [deadline() for deadline in deadline_of]
+                now = min(deadlines)
+                if now > until_s:
+                    break
+                if now <= self.now and stats.events:
+                    # Every node due at self.now was stepped then: one did not move on.
+                    stuck = [n.name for n, d in zip(nodes, deadlines) if d <= self.now]
+                    raise RuntimeFault(
+                        f"node {', '.join(stuck)} did not advance past t = {self.now} s"
+                    )
+                self.now = now
+                stats.events += 1
+                for (step, recv, send), due in zip(per_node, deadlines):
+                    if due != now:
+                        continue
+                    inbox = []
+                    while (msg := recv(0.0)) is not None:
+                        inbox.append(msg)
+                    out = step(now, inbox)
+                    for msg in out:
+                        send(msg)
+                    stats.steps += 1
+                    stats.frames_sent += len(out)
+                deliver()
+        finally:
+            # Frames already sent reach the listeners even if a node raised (Ctrl-C
+            # included): an interrupted run leaves a log of everything that was sent.
+            deliver()
         stats.end_s = self.now
         return stats
+
+    def _deliver(self) -> None:
+        """Hand every frame on the bus since the last call to each listener, in order."""
+        listen = self._listen_bus
+        while (msg := listen.recv(0.0)) is not None:
+            for listener in self.listeners:
+                listener.on_message_received(msg)
 
     def close(self) -> None:
         """Shut down every bus (idempotent); listeners are the caller's to stop."""

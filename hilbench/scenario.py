@@ -107,15 +107,19 @@ class RunResult:
 
 
 class _Truth:
-    """The plant probe: keeps (t, h) in compact arrays."""
+    """The plant probe: keeps the true level's batches, joined once at the end."""
 
-    def __init__(self) -> None:
-        self.t = array("d")
-        self.h = array("d")
+    def __init__(self, period_s: float) -> None:
+        self.period_ns = round(period_s * 1e9)
+        self._h: list[np.ndarray] = []
 
-    def __call__(self, now: float, x: np.ndarray, u_v: float) -> None:
-        self.t.append(now)
-        self.h.append(x[2])
+    def __call__(self, first_s: float, states: np.ndarray, u_v: float) -> None:
+        self._h.append(states[:, 2])
+
+    def series(self) -> tuple[np.ndarray, np.ndarray]:
+        """(t, h): the probe's batches have no gaps, so the n-th sample is at n periods."""
+        h = np.concatenate(self._h) if self._h else np.empty(0)
+        return np.arange(h.size) * self.period_ns * 1e-9, h
 
 
 class _BusTap(can.Listener):
@@ -156,7 +160,7 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
     from .tester import Tester
 
     db = load_dbc(scenario.dbc)
-    truth = _Truth()
+    truth = _Truth(scenario.probe_period_s)
     tester = Tester(
         db,
         step_at_s=scenario.step_at_s,
@@ -206,8 +210,7 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
     if tester.step_time_s is None:
         raise ConfigError(f"{scenario.name}: the ECU never reached RUN, so no step was applied")
     t_step = tester.step_time_s
-    t = np.frombuffer(truth.t)
-    h = np.frombuffer(truth.h)
+    t, h = truth.series()
     bus_t = np.frombuffer(tap.t)
     bus_h = np.frombuffer(tap.level)
     bench = step_metrics(t, h, t_step=t_step)

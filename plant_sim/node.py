@@ -23,8 +23,10 @@ from .model import PumpTankModel, PumpTankParams
 
 __all__ = ["PlantNode", "PlantCounters", "Probe"]
 
-#: Called at each probe instant with the time (s), the state ``[i, omega, h]`` and the
-#: voltage being applied (V). The harness uses it to record the true level.
+#: Called with the first of ``k`` consecutive probe instants (s), the true states at them
+#: (shape ``(k, 3)``, a row ``[i, omega, h]`` per instant, one probe period apart) and the
+#: voltage held over them (V). Batches follow each other without gaps from t = 0, so the
+#: n-th row overall is at ``n * probe_period_s``. The harness records the true level so.
 Probe = Callable[[float, NDArray[np.float64], float], None]
 
 
@@ -89,6 +91,7 @@ class PlantNode:
         self._due = [0, 0]
         # The probe needs no steps of its own: _advance_to stops at each probe instant.
         self._probe_due_ns = 0 if probe is not None else _NEVER
+        self._stack: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self.x: NDArray[np.float64] = np.zeros(3)
         self.t = 0.0  # the time the state refers to, s
         self.u_v = 0.0  # the voltage being held, V
@@ -106,14 +109,41 @@ class PlantNode:
             self.t = t
 
     def _probe_until(self, t: float) -> None:
-        t_ns = round(t * 1e9)
-        while self._probe_due_ns <= t_ns:
-            tp = self._probe_due_ns * 1e-9
-            if tp > self.t:
-                self.x = self.model.advance(self.x, self.u_v, tp - self.t)
-                self.t = tp
-            self._probe(tp, self.x, self.u_v)  # type: ignore[misc]
-            self._probe_due_ns += self.probe_period_ns
+        """Report every probe instant up to ``t`` in one batch, advancing the state to the last.
+
+        Between two frames the voltage is constant, so the states at ``k`` probe instants
+        are ``Phi(j p) x + Gamma(j p) u`` for ``j = 0..k-1``: one stacked product instead of
+        ``k`` steps (this is what keeps a 1 ms probe cheap behind a 10 ms ECU).
+        """
+        period = self.probe_period_ns
+        due = self._probe_due_ns
+        n = (round(t * 1e9) - due) // period + 1
+        first = due * 1e-9
+        if first > self.t:
+            self.x = self.model.advance(self.x, self.u_v, first - self.t)
+        if n == 1:
+            states = self.x[np.newaxis, :]
+        else:
+            phis, gammas = self._probe_stack(n)
+            states = phis @ self.x + gammas * self.u_v
+            self.x = states[-1]
+        self.t = (due + (n - 1) * period) * 1e-9
+        self._probe_due_ns = due + n * period
+        self._probe(first, states, self.u_v)  # type: ignore[misc]
+
+    def _probe_stack(self, n: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``Phi(j p)`` and ``Gamma(j p)`` for ``j = 0..n-1``, ``p`` the probe period."""
+        if self._stack is None or len(self._stack[0]) < n:
+            size = max(n, 16)
+            phi, gamma = self.model.step_matrices(self.probe_period_ns * 1e-9)
+            phis = np.empty((size, 3, 3))
+            gammas = np.empty((size, 3))
+            phis[0], gammas[0] = np.eye(3), 0.0
+            for j in range(1, size):
+                phis[j] = phi @ phis[j - 1]
+                gammas[j] = phi @ gammas[j - 1] + gamma
+            self._stack = (phis, gammas)
+        return self._stack[0][:n], self._stack[1][:n]
 
     def step(self, now: float, inbox: list[can.Message]) -> list[can.Message]:
         """Apply each voltage frame at its own timestamp, then sample what is due at ``now``."""

@@ -103,3 +103,31 @@ def test_metrics_from_the_decoded_log_equal_the_json(paper_run, case):
     assert info["Overshoot"] == pytest.approx(bus["overshoot_pct"], abs=1e-3)
     assert info["RiseTime"] == pytest.approx(bus["rise_time_s"], abs=1.01e-3)
     assert info["SettlingTime"] == pytest.approx(bus["settling_time_s"], abs=1.01e-3)
+
+
+def test_an_interrupted_run_leaves_a_complete_log(tmp_path, monkeypatch):
+    """Ctrl-C in the middle of a run: every frame sent until then is in the log, whole.
+
+    The interrupt is injected by patching the plant's step to raise KeyboardInterrupt at
+    t = 0.3 s (a fake for a test about logging). By then, at 1 ms everywhere: the plant sent
+    2 frames per ms for 300 ms, the ECU 300 voltage frames and 30 x 3 status frames, and the
+    tester setpoints at 0, 0.1, 0.2 and 0.3 s (it runs before the plant at an instant).
+    """
+    from plant_sim import PlantNode
+
+    real_step = PlantNode.step
+
+    def step(self, now, inbox):
+        if now >= 0.3:
+            raise KeyboardInterrupt
+        return real_step(self, now, inbox)
+
+    monkeypatch.setattr(PlantNode, "step", step)
+    with pytest.raises(KeyboardInterrupt):
+        run_scenario(_short(), tmp_path / "cut.log")
+    lines = (tmp_path / "cut.log").read_text().splitlines()
+    assert all(LINE.match(x) for x in lines)
+    assert len(lines) == 600 + 300 + 90 + 4
+    assert lines[-1].startswith("(0.300000) vcan0 200#")
+    with can.LogReader(str(tmp_path / "cut.log")) as reader:
+        assert sum(1 for _ in reader) == len(lines)

@@ -267,7 +267,8 @@ def test_node_ignores_unknown_ids(db):
 
 
 def test_node_probe_every_instant_with_true_state(db):
-    """probe_period 1 ms, 0..10 ms: called at 0, 0.001, ..., 0.01 with the exact state."""
+    """probe_period 1 ms, 0..10 ms: every instant 0, 0.001, ..., 0.01 reported once, in
+    order, with the exact state (batches may hold several instants)."""
     calls = []
     node = PlantNode(
         db,
@@ -278,9 +279,15 @@ def test_node_probe_every_instant_with_true_state(db):
     )
     node.step(0.0, [voltage_frame(db, 2.0, 0.0)])
     node.step(0.01, [])
-    times = [c[0] for c in calls]
+    # Each batch starts where the last ended, one period per row.
+    times = np.concatenate([c[0] + 0.001 * np.arange(len(c[1])) for c in calls])
+    starts = [c[0] for c in calls]
+    assert starts == sorted(starts)
+    states = np.concatenate([c[1] for c in calls])
     np.testing.assert_allclose(times, [0.001 * k for k in range(11)], rtol=0, atol=1e-12)
-    for t, x, u in calls:
+    assert states.shape == (11, 3)
+    for t, x in zip(times, states):
         np.testing.assert_allclose(x, exact_step(np.zeros(3), 2.0, t), rtol=1e-9, atol=1e-300)
+    for t, _, u in calls:
         if t > 0:
             assert u == pytest.approx(2.0, abs=1e-4)

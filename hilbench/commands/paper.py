@@ -98,6 +98,11 @@ def _fmt(value: float | None, digits: int) -> str:
     return f"{value:.{digits}f}"
 
 
+def _printed(value: float | None) -> str:
+    """The paper's figure as the paper prints it (2.95, not 2.950)."""
+    return "-" if value is None else str(value)
+
+
 _FIGURES = (
     ("rise_time_s", "rise time (s)", 3),
     ("settling_time_s", "settling (s)", 3),
@@ -113,7 +118,7 @@ def _table(rows: list[dict[str, Any]]) -> str:
     lines = [head1, head2]
     for row in rows:
         cells = "".join(
-            f"{_fmt(row['paper'][k], d):>7}{_fmt(row['reference'][k], d):>7}"
+            f"{_printed(row['paper'][k]):>7}{_fmt(row['reference'][k], d):>7}"
             f"{_fmt(row['bench'][k], d):>8}"
             for k, _, d in _FIGURES
         )
