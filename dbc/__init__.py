@@ -24,6 +24,7 @@ from cantools.database.can import Database, Message
 from cantools.database.errors import EncodeError
 
 __all__ = [
+    "ACCEPTED",
     "DBC_PATH",
     "E2EStatus",
     "E2EReceiver",
@@ -85,8 +86,12 @@ class E2EStatus(enum.Enum):
 
     @property
     def accepted(self) -> bool:
-        """Whether the frame's data may be used."""
-        return self in (E2EStatus.OK, E2EStatus.INITIAL, E2EStatus.OK_SOME_LOST)
+        """Whether the frame's data may be used (``status in ACCEPTED`` is the fast form)."""
+        return self in ACCEPTED
+
+
+#: The statuses whose data may be used.
+ACCEPTED = frozenset((E2EStatus.OK, E2EStatus.INITIAL, E2EStatus.OK_SOME_LOST))
 
 
 def profile2_crc(raw: bytes | bytearray, data_id: int) -> int:
@@ -142,7 +147,7 @@ class FrameCodec:
             return high, True
         return value, False
 
-    def encode(self, values: dict[str, float]) -> bytes:
+    def encode(self, values: dict[str, float]) -> bytearray:
         """Encode physical values, adding the alive counter and the CRC if the frame has them.
 
         Every signal must be given (but ``Counter`` and ``Crc``) and lie within its DBC range,
@@ -161,12 +166,13 @@ class FrameCodec:
         if self.counted:
             values["Counter"] = self._counter
             self._counter = (self._counter + 1) & 0x0F
-        if not self.protected:
-            return self.message.encode(values, strict=False)
-        values["Crc"] = 0
+            if self.protected:
+                values["Crc"] = 0
+        # A bytearray, because can.Message keeps one as it is (it copies anything else).
         raw = bytearray(self.message.encode(values, strict=False))
-        raw[0] = profile2_crc(raw, self.data_id)
-        return bytes(raw)
+        if self.protected:
+            raw[0] = profile2_crc(raw, self.data_id)
+        return raw
 
     def decode(self, data: bytes | bytearray) -> dict[str, float]:
         """Physical values of a frame (choices as their numbers, not their names)."""

@@ -17,6 +17,7 @@ import can
 from cantools.database.can import Database
 
 import pump_dbc
+from pump_dbc import ACCEPTED, E2EStatus
 
 from .pid import DerivativeOn, Pid, PidTerms
 
@@ -105,12 +106,12 @@ class PumpEcu:
         )
         # Receive side: id -> (receiver, handler). Only what the DBC says the ECU receives.
         self._rx = {
-            c["TankLevel"].frame_id: (pump_dbc.E2EReceiver(c["TankLevel"]), self._on_level),
-            c["PumpSpeed"].frame_id: (pump_dbc.E2EReceiver(c["PumpSpeed"]), self._on_speed),
-            c["LevelSetpoint"].frame_id: (
-                pump_dbc.E2EReceiver(c["LevelSetpoint"]),
-                self._on_setpoint,
-            ),
+            c[name].frame_id: (pump_dbc.E2EReceiver(c[name]), handler, name)
+            for name, handler in (
+                ("TankLevel", self._on_level),
+                ("PumpSpeed", self._on_speed),
+                ("LevelSetpoint", self._on_setpoint),
+            )
         }
         self.state = EcuState.INIT
         self.mode = Mode.STOP
@@ -119,7 +120,8 @@ class PumpEcu:
         self.speed_rad_s: float | None = None
         self.voltage_v = 0.0
         self.terms: PidTerms | None = None
-        self.counters = EcuCounters()
+        self._accepted = {name: 0 for _, _, name in self._rx.values()}
+        self.counters = EcuCounters(accepted=self._accepted)
         self._fault_crc = False
         self._fault_counter = False
         self._control_due_ns = 0
@@ -150,21 +152,20 @@ class PumpEcu:
         if entry is None:
             self.counters.ignored_frames += 1
             return
-        receiver, handler = entry
+        receiver, handler, name = entry
         status = receiver.check(msg.data)
-        name = receiver.codec.message.name
-        if not status.accepted:
+        if status not in ACCEPTED:
             key = f"{name}:{status.value}"
             self.counters.rejected[key] = self.counters.rejected.get(key, 0) + 1
-            if status is pump_dbc.E2EStatus.WRONG_CRC:
+            if status is E2EStatus.WRONG_CRC:
                 self._fault_crc = True
-            elif status is pump_dbc.E2EStatus.REPEATED:
+            elif status is E2EStatus.REPEATED:
                 self._fault_counter = True
             return
-        if status is pump_dbc.E2EStatus.OK_SOME_LOST:
+        if status is E2EStatus.OK_SOME_LOST:
             self._fault_counter = True
         if handler(receiver.codec.decode(msg.data)):
-            self.counters.accepted[name] = self.counters.accepted.get(name, 0) + 1
+            self._accepted[name] += 1
 
     def _on_level(self, values: dict[str, float]) -> bool:
         self.level_m = values["Level"]

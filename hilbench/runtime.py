@@ -64,6 +64,7 @@ class VirtualRuntime:
             raise ValueError("the runtime needs at least one node")
         self.nodes = list(nodes)
         self.listeners = list(listeners)
+        self._handlers = [listener.on_message_received for listener in self.listeners]
         self._buses: list[can.BusABC] = []
         try:
             self._listen_bus = open_bus()
@@ -84,9 +85,12 @@ class VirtualRuntime:
         per_node = [(node.step, bus.recv, bus.send) for node, bus in zip(nodes, self._buses[1:])]
         stats = self.stats
         deliver = self._deliver
+        steps = frames = 0
+        # A node's deadline changes only when it is stepped: ask again only then.
+        deadlines = [deadline() for deadline in deadline_of]
+        indices = range(len(nodes))
         try:
             while True:
-                deadlines = [deadline() for deadline in deadline_of]
                 now = min(deadlines)
                 if now > until_s:
                     break
@@ -98,31 +102,36 @@ class VirtualRuntime:
                     )
                 self.now = now
                 stats.events += 1
-                for (step, recv, send), due in zip(per_node, deadlines):
-                    if due != now:
+                for i in indices:
+                    if deadlines[i] != now:
                         continue
+                    step, recv, send = per_node[i]
                     inbox = []
                     while (msg := recv(0.0)) is not None:
                         inbox.append(msg)
                     out = step(now, inbox)
                     for msg in out:
                         send(msg)
-                    stats.steps += 1
-                    stats.frames_sent += len(out)
+                    deadlines[i] = deadline_of[i]()
+                    steps += 1
+                    frames += len(out)
                 deliver()
         finally:
             # Frames already sent reach the listeners even if a node raised (Ctrl-C
             # included): an interrupted run leaves a log of everything that was sent.
             deliver()
+            stats.steps += steps
+            stats.frames_sent += frames
         stats.end_s = self.now
         return stats
 
     def _deliver(self) -> None:
         """Hand every frame on the bus since the last call to each listener, in order."""
-        listen = self._listen_bus
-        while (msg := listen.recv(0.0)) is not None:
-            for listener in self.listeners:
-                listener.on_message_received(msg)
+        recv = self._listen_bus.recv
+        handlers = self._handlers
+        while (msg := recv(0.0)) is not None:
+            for handler in handlers:
+                handler(msg)
 
     def close(self) -> None:
         """Shut down every bus (idempotent); listeners are the caller's to stop."""

@@ -21,6 +21,7 @@ import numpy as np
 from firmware_sim import DerivativeOn, EcuConfig, PumpEcu
 from plant_sim import PlantNode, PumpTankParams
 
+from .columns import signal_column
 from .dbc import load_dbc
 from .errors import BusOpenError, ConfigError
 from .metrics import PAPER_CRITERIA, StepMetrics, step_metrics
@@ -114,29 +115,43 @@ class _Truth:
         self._h: list[np.ndarray] = []
 
     def __call__(self, first_s: float, states: np.ndarray, u_v: float) -> None:
-        self._h.append(states[:, 2])
+        self._h.append(states)  # the plant never writes into a state it has handed out
 
     def series(self) -> tuple[np.ndarray, np.ndarray]:
         """(t, h): the probe's batches have no gaps, so the n-th sample is at n periods."""
-        h = np.concatenate(self._h) if self._h else np.empty(0)
+        h = np.concatenate(self._h)[:, 2] if self._h else np.empty(0)
         return np.arange(h.size) * self.period_ns * 1e-9, h
 
 
 class _BusTap(can.Listener):
-    """Counts frames per id and keeps the level as the bus carried it (decoded by the DBC)."""
+    """Keeps the id of every frame and the level frames as the bus carried them.
 
-    def __init__(self, level_codec: Any) -> None:
-        self.counts: dict[int, int] = {}
-        self._level_id = level_codec.frame_id
-        self._decode = level_codec.decode
-        self.t = array("d")
-        self.level = array("d")
+    Counting and decoding wait for the end of the run (``counts``, ``level_series``), where
+    numpy does them for all frames at once; per frame there are only two appends.
+    """
+
+    def __init__(self, level_message: Any) -> None:
+        self._level = level_message
+        self._level_id = level_message.frame_id
+        self._ids = array("I")  # 32 bits: a CAN id has 29 at most
+        self._t = array("d")
+        self._payloads: list[bytes] = []
 
     def on_message_received(self, msg: can.Message) -> None:
-        self.counts[msg.arbitration_id] = self.counts.get(msg.arbitration_id, 0) + 1
-        if msg.arbitration_id == self._level_id:
-            self.t.append(msg.timestamp)
-            self.level.append(self._decode(msg.data)["Level"])
+        frame_id = msg.arbitration_id
+        self._ids.append(frame_id)
+        if frame_id == self._level_id:
+            self._t.append(msg.timestamp)
+            self._payloads.append(bytes(msg.data))
+
+    def counts(self) -> dict[int, int]:
+        """Frames per id."""
+        ids, n = np.unique(np.array(self._ids, dtype=np.uint32), return_counts=True)
+        return {int(i): int(k) for i, k in zip(ids, n)}
+
+    def level_series(self) -> tuple[np.ndarray, np.ndarray]:
+        t = np.frombuffer(self._t) if len(self._t) else np.empty(0)
+        return t, signal_column(self._level, "Level", self._payloads)
 
 
 def _open_bus_factory(scenario: Scenario) -> Any:
@@ -155,8 +170,6 @@ def _open_bus_factory(scenario: Scenario) -> Any:
 
 def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
     """Run ``scenario`` in virtual time, writing its candump log to ``log_path``."""
-    import pump_dbc
-
     from .tester import Tester
 
     db = load_dbc(scenario.dbc)
@@ -189,7 +202,7 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
         )
     except ValueError as err:
         raise ConfigError(str(err)) from err
-    tap = _BusTap(pump_dbc.FrameCodec(db, "TankLevel"))
+    tap = _BusTap(db.get_message_by_name("TankLevel"))
     log_path = Path(log_path)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     # Sensors before the controller that reads them: see hilbench.runtime.
@@ -211,8 +224,7 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
         raise ConfigError(f"{scenario.name}: the ECU never reached RUN, so no step was applied")
     t_step = tester.step_time_s
     t, h = truth.series()
-    bus_t = np.frombuffer(tap.t)
-    bus_h = np.frombuffer(tap.level)
+    bus_t, bus_h = tap.level_series()
     bench = step_metrics(t, h, t_step=t_step)
     bus = step_metrics(bus_t, bus_h, t_step=t_step)
     names = {m.frame_id: m.name for m in db.messages}
@@ -224,7 +236,7 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
         bench=bench,
         bus=bus,
         meets_criteria=PAPER_CRITERIA.met(bench, scenario.setpoint_m),
-        frames={names.get(i, f"0x{i:X}"): n for i, n in sorted(tap.counts.items())},
+        frames={names.get(i, f"0x{i:X}"): n for i, n in sorted(tap.counts().items())},
         ecu=_counters(ecu.counters),
         plant=_counters(plant.counters),
         runtime=stats,

@@ -67,24 +67,30 @@ class PumpTankModel:
         self.b_vector: NDArray[np.float64] = np.array([1.0 / p.L, 0.0, 0.0])
         self._discretise = lru_cache(maxsize=1024)(self._discretise_ns)
 
+
     @property
     def dc_gain(self) -> NDArray[np.float64]:
         """Steady state of ``x`` per volt: ``-A^-1 B``."""
         return -np.linalg.solve(self.a_matrix, self.b_vector)
 
-    def _discretise_ns(self, d_ns: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        # expm of the augmented matrix [[A, B], [0, 0]] d gives Phi and Gamma at once.
+    def _discretise_ns(self, d_ns: int) -> NDArray[np.float64]:
+        # expm of the augmented matrix [[A, B], [0, 0]] d is [[Phi, Gamma], [0, 1]]: it maps
+        # [x; u] to [x(t + d); u] for a held u, in one product.
         m = np.zeros((4, 4))
         m[:3, :3] = self.a_matrix
         m[:3, 3] = self.b_vector
-        e = expm(m * (d_ns * 1e-9))
-        return e[:3, :3].copy(), e[:3, 3].copy()
+        return expm(m * (d_ns * 1e-9))
+
+    def hold_matrix_ns(self, d_ns: int) -> NDArray[np.float64]:
+        """The 4x4 map of ``[i, omega, h, V]`` over a hold of ``d_ns`` ns (cached, read-only)."""
+        return self._discretise(d_ns)
 
     def step_matrices(self, d_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(Phi, Gamma)`` for a hold of ``d_s`` seconds, resolved to the nanosecond."""
-        return self._discretise(round(d_s * 1e9))
+        e = self._discretise(round(d_s * 1e9))
+        return e[:3, :3], e[:3, 3]
 
     def advance(self, x: NDArray[np.float64], u_v: float, d_s: float) -> NDArray[np.float64]:
         """State after holding voltage ``u_v`` for ``d_s`` seconds from state ``x``."""
-        phi, gamma = self._discretise(round(d_s * 1e9))
+        phi, gamma = self.step_matrices(d_s)
         return phi @ x + gamma * u_v

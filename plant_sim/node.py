@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 import pump_dbc
+from pump_dbc import ACCEPTED
 from cantools.database.can import Database
 
 from .model import PumpTankModel, PumpTankParams
@@ -87,29 +88,53 @@ class PlantNode:
         self.speed_period_ns = _ns(speed_s, "speed sensor period")
         self.probe_period_ns = _ns(probe_period_s or level_s, "probe period")
         self._probe = probe
-        # Next due instants (ns) of the level sensor and the tachometer; both start at t = 0.
+        # The sensors: (codec, signal, state row, period in ns), and their next due instants
+        # (ns); both start at t = 0.
+        self._sensors = (
+            (self._level, "Level", 2, self.level_period_ns),
+            (self._speed, "Speed", 1, self.speed_period_ns),
+        )
         self._due = [0, 0]
         # The probe needs no steps of its own: _advance_to stops at each probe instant.
         self._probe_due_ns = 0 if probe is not None else _NEVER
-        self._stack: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
-        self.x: NDArray[np.float64] = np.zeros(3)
-        self.t = 0.0  # the time the state refers to, s
-        self.u_v = 0.0  # the voltage being held, V
+        self._stack: NDArray[np.float64] | None = None
+        # The state and the held voltage in one vector [i, omega, h, V]: a hold is then one
+        # product with the model's augmented matrix exponential.
+        self.z: NDArray[np.float64] = np.zeros(4)
+        self.t_ns = 0  # the time the state refers to, ns
         self.counters = PlantCounters()
 
     def next_deadline(self) -> float:
         return min(self._due) * 1e-9
 
-    def _advance_to(self, t: float) -> None:
-        """Hold the voltage from ``self.t`` to ``t``, reporting each probe instant on the way."""
-        if self._probe_due_ns <= round(t * 1e9):
-            self._probe_until(t)
-        if t > self.t:
-            self.x = self.model.advance(self.x, self.u_v, t - self.t)
-            self.t = t
+    @property
+    def t(self) -> float:
+        """The time the state refers to, s."""
+        return self.t_ns * 1e-9
 
-    def _probe_until(self, t: float) -> None:
-        """Report every probe instant up to ``t`` in one batch, advancing the state to the last.
+    @property
+    def x(self) -> NDArray[np.float64]:
+        """The state ``[i, omega, h]`` (A, rad/s, m) at ``t``."""
+        return self.z[:3]
+
+    @property
+    def u_v(self) -> float:
+        """The voltage being held, V."""
+        return float(self.z[3])
+
+    def _hold(self, d_ns: int) -> None:
+        self.z = self.model.hold_matrix_ns(d_ns) @ self.z
+
+    def _advance_to(self, t_ns: int) -> None:
+        """Hold the voltage from ``t_ns`` to ``t``, reporting each probe instant on the way."""
+        if self._probe_due_ns <= t_ns:
+            self._probe_until(t_ns)
+        if t_ns > self.t_ns:
+            self._hold(t_ns - self.t_ns)
+            self.t_ns = t_ns
+
+    def _probe_until(self, t_ns: int) -> None:
+        """Report every probe instant up to ``t_ns`` in one batch, advancing the state to the last.
 
         Between two frames the voltage is constant, so the states at ``k`` probe instants
         are ``Phi(j p) x + Gamma(j p) u`` for ``j = 0..k-1``: one stacked product instead of
@@ -117,76 +142,71 @@ class PlantNode:
         """
         period = self.probe_period_ns
         due = self._probe_due_ns
-        n = (round(t * 1e9) - due) // period + 1
-        first = due * 1e-9
-        if first > self.t:
-            self.x = self.model.advance(self.x, self.u_v, first - self.t)
+        n = (t_ns - due) // period + 1
+        if due > self.t_ns:
+            self._hold(due - self.t_ns)
         if n == 1:
-            states = self.x[np.newaxis, :]
+            states = self.z[np.newaxis, :3]
         else:
-            phis, gammas = self._probe_stack(n)
-            states = phis @ self.x + gammas * self.u_v
-            self.x = states[-1]
-        self.t = (due + (n - 1) * period) * 1e-9
+            zs = self._probe_stack(n) @ self.z
+            self.z = zs[-1]
+            states = zs[:, :3]
+        self.t_ns = due + (n - 1) * period
         self._probe_due_ns = due + n * period
-        self._probe(first, states, self.u_v)  # type: ignore[misc]
+        self._probe(due * 1e-9, states, float(self.z[3]))  # type: ignore[misc]
 
-    def _probe_stack(self, n: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``Phi(j p)`` and ``Gamma(j p)`` for ``j = 0..n-1``, ``p`` the probe period."""
-        if self._stack is None or len(self._stack[0]) < n:
+    def _probe_stack(self, n: int) -> NDArray[np.float64]:
+        """The hold maps over ``j`` probe periods, ``j = 0..n-1``, stacked ``(n, 4, 4)``."""
+        if self._stack is None or len(self._stack) < n:
             size = max(n, 16)
-            phi, gamma = self.model.step_matrices(self.probe_period_ns * 1e-9)
-            phis = np.empty((size, 3, 3))
-            gammas = np.empty((size, 3))
-            phis[0], gammas[0] = np.eye(3), 0.0
+            m = self.model.hold_matrix_ns(self.probe_period_ns)
+            stack = np.empty((size, 4, 4))
+            stack[0] = np.eye(4)
             for j in range(1, size):
-                phis[j] = phi @ phis[j - 1]
-                gammas[j] = phi @ gammas[j - 1] + gamma
-            self._stack = (phis, gammas)
-        return self._stack[0][:n], self._stack[1][:n]
+                stack[j] = m @ stack[j - 1]
+            self._stack = stack
+        return self._stack[:n]
 
     def step(self, now: float, inbox: list[can.Message]) -> list[can.Message]:
         """Apply each voltage frame at its own timestamp, then sample what is due at ``now``."""
+        voltage_id = self._voltage_id
         for msg in inbox:
-            if msg.arbitration_id != self._voltage_id or msg.is_extended_id:
+            if msg.arbitration_id != voltage_id or msg.is_extended_id:
                 self.counters.ignored_frames += 1
                 continue
             status = self._voltage_rx.check(msg.data)
-            if not status.accepted:
+            if status not in ACCEPTED:
                 self.counters.reject(status.value)
                 continue
-            self._advance_to(msg.timestamp)
-            self.u_v = self._voltage_rx.codec.decode(msg.data)["Voltage"]
+            self._advance_to(round(msg.timestamp * 1e9))
+            self.z[3] = self._voltage_rx.codec.decode(msg.data)["Voltage"]
             self.counters.voltage_frames += 1
-        self._advance_to(now)
         now_ns = round(now * 1e9)
+        self._advance_to(now_ns)
         due = self._due
         out = []
-        if due[0] <= now_ns:
-            out.append(self._sample(now, self._level, "Level", float(self.x[2])))
-            due[0] = _next_due(due[0], self.level_period_ns, now_ns)
-        if due[1] <= now_ns:
-            out.append(self._sample(now, self._speed, "Speed", float(self.x[1])))
-            due[1] = _next_due(due[1], self.speed_period_ns, now_ns)
+        z = None
+        for k, (codec, signal, row, period) in enumerate(self._sensors):
+            if due[k] > now_ns:
+                continue
+            if z is None:
+                z = self.z.tolist()
+            # A sensor saturates at the end of its range, as a real one does; it is counted.
+            value = z[row]
+            low, high = codec.limits[signal]
+            if not low <= value <= high:
+                value = min(max(value, low), high)
+                self.counters.sensor_clipped += 1
+            out.append(
+                can.Message(
+                    timestamp=now,
+                    arbitration_id=codec.frame_id,
+                    is_extended_id=False,
+                    data=codec.encode({signal: value}),
+                )
+            )
+            # The next instant of the schedule after now (skipping any a late call missed).
+            due[k] += period
+            if due[k] <= now_ns:
+                due[k] += ((now_ns - due[k]) // period + 1) * period
         return out
-
-    def _sample(
-        self, now: float, codec: pump_dbc.FrameCodec, signal: str, value: float
-    ) -> can.Message:
-        # A sensor saturates at the end of its range, as a real one does; it is counted.
-        value, clipped = codec.clip(signal, value)
-        self.counters.sensor_clipped += clipped
-        return can.Message(
-            timestamp=now,
-            arbitration_id=codec.frame_id,
-            is_extended_id=False,
-            data=codec.encode({signal: value}),
-        )
-
-
-def _next_due(due_ns: int, period_ns: int, now_ns: int) -> int:
-    """The first instant of the schedule after ``now_ns`` (skips samples a late call missed)."""
-    due_ns += period_ns
-    if due_ns <= now_ns:
-        due_ns += ((now_ns - due_ns) // period_ns + 1) * period_ns
-    return due_ns

@@ -154,14 +154,16 @@ def test_advance_matches_expm_oracle(model):
 
 
 def test_step_matrices_cached_to_the_nanosecond(model):
-    """0.001 s and 0.001 + 1e-13 s round to the same ns: the very same cached object."""
-    a = model.step_matrices(0.001)
-    b = model.step_matrices(0.001 + 1e-13)
+    """0.001 s and 0.001 + 1e-13 s round to the same ns: the very same cached hold matrix."""
+    a = model.hold_matrix_ns(round(0.001 * 1e9))
+    b = model.hold_matrix_ns(round((0.001 + 1e-13) * 1e9))
     assert a is b
-    c = model.step_matrices(0.001 + 1e-9)  # one ns more: a different entry
+    c = model.hold_matrix_ns(round((0.001 + 1e-9) * 1e9))  # one ns more: a different entry
     assert c is not a
     phi = linalg.expm(A_PAPER * 0.001)
-    np.testing.assert_allclose(a[0], phi, rtol=1e-12)
+    np.testing.assert_allclose(model.step_matrices(0.001)[0], phi, rtol=1e-12)
+    np.testing.assert_allclose(a[:3, :3], phi, rtol=1e-12)
+    np.testing.assert_array_equal(a[3], [0, 0, 0, 1])  # the held voltage stays held
 
 
 def test_advance_two_halves_equal_one_whole(model):

@@ -5,38 +5,35 @@ from __future__ import annotations
 import argparse
 import math
 import os
+from collections.abc import Callable
+from typing import Any
 
 from ..scenario import INTERFACES
 
 
-def positive_seconds(text: str) -> float:
+def _number(text: str, convert: type, what: str, ok: Callable[[float], bool], need: str) -> Any:
+    """Parse ``text`` with ``convert``; argparse names the option in front of the message."""
     try:
-        value = float(text)
+        value = convert(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if not (math.isfinite(value) and ok(value)):
+        raise argparse.ArgumentTypeError(f"must be {need}, got {text!r}")
     return value
+
+
+def positive_seconds(text: str) -> float:
+    return _number(text, float, "a number of seconds", lambda v: v > 0,
+                   "a positive number of seconds")
 
 
 def nonnegative_seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"must be zero or a positive number of seconds, got {text!r}")
-    return value
+    return _number(text, float, "a number of seconds", lambda v: v >= 0,
+                   "zero or a positive number of seconds")
 
 
 def positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {text!r}")
-    return value
+    return _number(text, int, "a whole number", lambda v: v >= 1, "at least 1")
 
 
 def default_jobs() -> int:

@@ -33,7 +33,8 @@ def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "paper",
         help="reproduce the paper's Table I through the bench",
-        description=__doc__.splitlines()[0] if __doc__ else None,
+        description="Run the paper's open loop and its five controllers through the bench and "
+        "compare each with Table I and with the continuous reference.",
     )
     add_run_options(p, ecu_period_default=0.001)
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR",

@@ -1,0 +1,46 @@
+"""Decoding one signal from many frames at once (for series the harness records).
+
+cantools decodes a frame at a time (about 1.5 us each here); the harness wants one signal
+from every level frame of a run, which numpy can do for all of them in one pass. The fast
+path covers what the bench's DBCs use for such series, little-endian integer signals in
+frames of up to 8 bytes; anything else goes through cantools frame by frame. The tests
+check both paths against ``cantools`` ``Message.decode`` on random payloads.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from cantools.database.can import Message
+
+__all__ = ["signal_column"]
+
+
+def signal_column(message: Message, signal: str, payloads: Sequence[bytes]) -> np.ndarray:
+    """Physical values of ``signal`` in each payload (all of ``message``'s length)."""
+    sig = message.get_signal_by_name(signal)
+    n = len(payloads)
+    if n == 0:
+        return np.empty(0)
+    fast = (
+        sig.byte_order == "little_endian"
+        and not sig.is_float
+        and message.length <= 8
+        and all(len(p) == message.length for p in payloads)
+    )
+    if not fast:
+        return np.array(
+            [message.decode(p, decode_choices=False)[signal] for p in payloads], dtype=float
+        )
+    raw8 = np.zeros((n, 8), dtype=np.uint8)
+    raw8[:, : message.length] = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(
+        n, message.length
+    )
+    words = raw8.view("<u8")[:, 0]
+    values = (words >> np.uint64(sig.start)) & np.uint64((1 << sig.length) - 1)
+    ints = values.astype(np.int64)
+    if sig.is_signed:
+        ints = np.where(ints >= 1 << (sig.length - 1), ints - (1 << sig.length), ints)
+    # The same float operations as cantools' LinearConversion: raw * scale + offset.
+    return ints * float(sig.scale) + float(sig.offset)
