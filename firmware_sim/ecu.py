@@ -67,6 +67,7 @@ class EcuCounters:
     rejected: dict[str, int] = field(default_factory=dict)  # "Msg:reason" -> frames
     ignored_frames: int = 0  # ids the ECU does not receive
     output_limited_cycles: int = 0
+    diagnostics_clipped: int = 0  # status values saturated at their DBC range
 
 
 class PumpEcu:
@@ -217,8 +218,7 @@ class PumpEcu:
     def _status_frames(self, now: float) -> list[can.Message]:
         t = self.terms
         level = self.level_m
-        error = (self.setpoint_m - level) if level is not None else math.nan
-        rejected = sum(self.counters.rejected.values())
+        clip = self._diagnostic
         status = {
             "State": int(self.state),
             "FaultNoLevel": int(level is None),
@@ -226,29 +226,33 @@ class PumpEcu:
             "FaultRxCounter": int(self._fault_counter),
             "OutputLimited": int(t is not None and t.limited),
             "Mode": int(self.mode),
-            "RxErrorCount": min(rejected, 0xFFFF),
-            "ControlError": 0.0 if math.isnan(error) else error,
+            "RxErrorCount": min(sum(self.counters.rejected.values()), 0xFFFF),
+            "ControlError": clip(self._status, "ControlError",
+                                 0.0 if level is None else self.setpoint_m - level),
         }
         self._fault_crc = self._fault_counter = False
-        zero = 0.0
-        frames = [
-            (self._status, status),
-            (self._terms1, {"PTerm": t.p if t else zero, "ITerm": t.i if t else zero}),
-            (self._terms2, {"DTerm": t.d if t else zero, "Demand": t.demand if t else zero}),
-        ]
+        if t is None:
+            terms1 = {"PTerm": 0.0, "ITerm": 0.0}
+            terms2 = {"DTerm": 0.0, "Demand": 0.0}
+        else:
+            terms1 = {"PTerm": clip(self._terms1, "PTerm", t.p),
+                      "ITerm": clip(self._terms1, "ITerm", t.i)}
+            terms2 = {"DTerm": clip(self._terms2, "DTerm", t.d),
+                      "Demand": clip(self._terms2, "Demand", t.demand)}
         return [
             can.Message(
                 timestamp=now,
                 arbitration_id=codec.frame_id,
                 is_extended_id=False,
-                data=codec.encode(_clip_all(codec, values)),
+                data=codec.encode(values),
             )
-            for codec, values in frames
+            for codec, values in ((self._status, status), (self._terms1, terms1),
+                                  (self._terms2, terms2))
         ]
 
-
-def _clip_all(codec: pump_dbc.FrameCodec, values: dict[str, float]) -> dict[str, float]:
-    """Diagnostics saturate at their DBC range rather than stop the ECU."""
-    for name, value in values.items():
-        values[name] = codec.clip(name, value)[0]
-    return values
+    def _diagnostic(self, codec: pump_dbc.FrameCodec, signal: str, value: float) -> float:
+        """A diagnostic value as the status frames can carry it: saturated at the DBC range
+        (counted), never stopping the ECU."""
+        value, clipped = codec.clip(signal, value)
+        self.counters.diagnostics_clipped += clipped
+        return value

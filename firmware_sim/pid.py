@@ -71,6 +71,7 @@ class Pid:
         self.ki = float(ki)
         self.kd = float(kd)
         self.derivative_on = DerivativeOn(derivative_on)
+        self._on_error = self.derivative_on is DerivativeOn.ERROR
         self.derivative_filter_s = float(derivative_filter_s)
         self.output_min = float(output_min)
         self.output_max = float(output_max)
@@ -88,7 +89,7 @@ class Pid:
             raise ValueError(f"dt_s must be positive, got {dt_s!r}")
         error = setpoint - measurement
         p = self.kp * error
-        x = error if self.derivative_on is DerivativeOn.ERROR else -measurement
+        x = error if self._on_error else -measurement
         if self._last_x is None or self.kd == 0.0:
             d = 0.0
         else:

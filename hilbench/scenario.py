@@ -134,12 +134,13 @@ class _BusTap(can.Listener):
         self._level = level_message
         self._level_id = level_message.frame_id
         self._ids = array("I")  # 32 bits: a CAN id has 29 at most
+        self._append_id = self._ids.append
         self._t = array("d")
         self._payloads: list[bytes] = []
 
     def on_message_received(self, msg: can.Message) -> None:
         frame_id = msg.arbitration_id
-        self._ids.append(frame_id)
+        self._append_id(frame_id)
         if frame_id == self._level_id:
             self._t.append(msg.timestamp)
             self._payloads.append(bytes(msg.data))

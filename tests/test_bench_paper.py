@@ -72,6 +72,7 @@ def test_bench_counts_no_faults(paper_run):
         assert run["ecu"]["rejected"] == {}
         assert run["ecu"]["ignored_frames"] == 0
         assert run["ecu"]["output_limited_cycles"] == 0
+        assert run["ecu"]["diagnostics_clipped"] == 0
         assert run["plant"]["rejected"] == {}
         assert run["plant"]["sensor_clipped"] == 0
         # 1 ms ECU over 10.5 s: 10501 control cycles, one voltage frame each.
