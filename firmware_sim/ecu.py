@@ -134,8 +134,21 @@ class PumpEcu:
         return self._control_due_ns * 1e-9
 
     def step(self, now: float, inbox: list[can.Message]) -> list[can.Message]:
+        rx = self._rx
         for msg in inbox:
-            self._receive(msg)
+            entry = None if msg.is_extended_id else rx.get(msg.arbitration_id)
+            if entry is None:
+                self.counters.ignored_frames += 1
+                continue
+            receiver, handler, name = entry
+            status = receiver.check(msg.data)
+            if status not in ACCEPTED:
+                self._reject(name, status)
+                continue
+            if status is E2EStatus.OK_SOME_LOST:
+                self._fault_counter = True
+            if handler(receiver.codec.decode(msg.data)):
+                self._accepted[name] += 1
         now_ns = round(now * 1e9)
         if now_ns < self._control_due_ns:
             return []
@@ -147,26 +160,16 @@ class PumpEcu:
         return out
 
     # -- receiving ------------------------------------------------------------------------
+    # Only what the DBC says the ECU receives is looked at; a frame is used only if its
+    # length, CRC and counter pass (pump_dbc.E2EReceiver). Everything else is counted.
 
-    def _receive(self, msg: can.Message) -> None:
-        entry = None if msg.is_extended_id else self._rx.get(msg.arbitration_id)
-        if entry is None:
-            self.counters.ignored_frames += 1
-            return
-        receiver, handler, name = entry
-        status = receiver.check(msg.data)
-        if status not in ACCEPTED:
-            key = f"{name}:{status.value}"
-            self.counters.rejected[key] = self.counters.rejected.get(key, 0) + 1
-            if status is E2EStatus.WRONG_CRC:
-                self._fault_crc = True
-            elif status is E2EStatus.REPEATED:
-                self._fault_counter = True
-            return
-        if status is E2EStatus.OK_SOME_LOST:
+    def _reject(self, name: str, status: E2EStatus) -> None:
+        key = f"{name}:{status.value}"
+        self.counters.rejected[key] = self.counters.rejected.get(key, 0) + 1
+        if status is E2EStatus.WRONG_CRC:
+            self._fault_crc = True
+        elif status is E2EStatus.REPEATED:
             self._fault_counter = True
-        if handler(receiver.codec.decode(msg.data)):
-            self._accepted[name] += 1
 
     def _on_level(self, values: dict[str, float]) -> bool:
         self.level_m = values["Level"]

@@ -114,8 +114,8 @@ class _Truth:
         self.period_ns = round(period_s * 1e9)
         self._h: list[np.ndarray] = []
 
-    def __call__(self, first_s: float, states: np.ndarray, u_v: float) -> None:
-        self._h.append(states)  # the plant never writes into a state it has handed out
+    def __call__(self, first_s: float, rows: np.ndarray) -> None:
+        self._h.append(rows)
 
     def series(self) -> tuple[np.ndarray, np.ndarray]:
         """(t, h): the probe's batches have no gaps, so the n-th sample is at n periods."""

@@ -65,7 +65,9 @@ class PumpTankModel:
             ]
         )
         self.b_vector: NDArray[np.float64] = np.array([1.0 / p.L, 0.0, 0.0])
-        self._discretise = lru_cache(maxsize=1024)(self._discretise_ns)
+        #: ``hold_matrix_ns(d_ns)``: the 4x4 map of ``[i, omega, h, V]`` over a hold of
+        #: ``d_ns`` nanoseconds (cached per length; treat the result as read-only).
+        self.hold_matrix_ns = lru_cache(maxsize=1024)(self._discretise_ns)
 
 
     @property
@@ -81,13 +83,9 @@ class PumpTankModel:
         m[:3, 3] = self.b_vector
         return expm(m * (d_ns * 1e-9))
 
-    def hold_matrix_ns(self, d_ns: int) -> NDArray[np.float64]:
-        """The 4x4 map of ``[i, omega, h, V]`` over a hold of ``d_ns`` ns (cached, read-only)."""
-        return self._discretise(d_ns)
-
     def step_matrices(self, d_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(Phi, Gamma)`` for a hold of ``d_s`` seconds, resolved to the nanosecond."""
-        e = self._discretise(round(d_s * 1e9))
+        e = self.hold_matrix_ns(round(d_s * 1e9))
         return e[:3, :3], e[:3, 3]
 
     def advance(self, x: NDArray[np.float64], u_v: float, d_s: float) -> NDArray[np.float64]:

@@ -24,11 +24,12 @@ from .model import PumpTankModel, PumpTankParams
 
 __all__ = ["PlantNode", "PlantCounters", "Probe"]
 
-#: Called with the first of ``k`` consecutive probe instants (s), the true states at them
-#: (shape ``(k, 3)``, a row ``[i, omega, h]`` per instant, one probe period apart) and the
-#: voltage held over them (V). Batches follow each other without gaps from t = 0, so the
-#: n-th row overall is at ``n * probe_period_s``. The harness records the true level so.
-Probe = Callable[[float, NDArray[np.float64], float], None]
+#: Called with the first of ``k`` consecutive probe instants (s) and the true state at
+#: each, shape ``(k, 3)``: a row ``[i, omega, h]`` (A, rad/s, m) per instant, one probe
+#: period apart. Batches follow each other without gaps from t = 0, so the n-th row
+#: overall is at ``n * probe_period_s``. The rows stay valid (the plant never writes into
+#: them). The harness records the true level so.
+Probe = Callable[[float, NDArray[np.float64]], None]
 
 
 @dataclass
@@ -98,6 +99,7 @@ class PlantNode:
         # The probe needs no steps of its own: _advance_to stops at each probe instant.
         self._probe_due_ns = 0 if probe is not None else _NEVER
         self._stack: NDArray[np.float64] | None = None
+        self._hold_matrix = self.model.hold_matrix_ns
         # The state and the held voltage in one vector [i, omega, h, V]: a hold is then one
         # product with the model's augmented matrix exponential.
         self.z: NDArray[np.float64] = np.zeros(4)
@@ -122,38 +124,35 @@ class PlantNode:
         """The voltage being held, V."""
         return float(self.z[3])
 
-    def _hold(self, d_ns: int) -> None:
-        self.z = self.model.hold_matrix_ns(d_ns) @ self.z
-
     def _advance_to(self, t_ns: int) -> None:
         """Hold the voltage from ``t_ns`` to ``t``, reporting each probe instant on the way."""
         if self._probe_due_ns <= t_ns:
             self._probe_until(t_ns)
         if t_ns > self.t_ns:
-            self._hold(t_ns - self.t_ns)
+            self.z = self._hold_matrix(t_ns - self.t_ns) @ self.z
             self.t_ns = t_ns
 
     def _probe_until(self, t_ns: int) -> None:
         """Report every probe instant up to ``t_ns`` in one batch, advancing the state to the last.
 
         Between two frames the voltage is constant, so the states at ``k`` probe instants
-        are ``Phi(j p) x + Gamma(j p) u`` for ``j = 0..k-1``: one stacked product instead of
-        ``k`` steps (this is what keeps a 1 ms probe cheap behind a 10 ms ECU).
+        are ``M(j p) z`` for ``j = 0..k-1`` (``M`` the hold map): one stacked product instead
+        of ``k`` steps (this is what keeps a 1 ms probe cheap behind a 10 ms ECU).
         """
         period = self.probe_period_ns
         due = self._probe_due_ns
         n = (t_ns - due) // period + 1
         if due > self.t_ns:
-            self._hold(due - self.t_ns)
+            self.z = self._hold_matrix(due - self.t_ns) @ self.z
         if n == 1:
-            states = self.z[np.newaxis, :3]
+            rows = self.z.reshape(1, 4)
         else:
-            zs = self._probe_stack(n) @ self.z
-            self.z = zs[-1]
-            states = zs[:, :3]
+            rows = self._probe_stack(n) @ self.z
+            self.z = rows[-1]
         self.t_ns = due + (n - 1) * period
         self._probe_due_ns = due + n * period
-        self._probe(due * 1e-9, states, float(self.z[3]))  # type: ignore[misc]
+        # Only z[3] (the voltage) is ever written in place, so these views stay true.
+        self._probe(due * 1e-9, rows[:, :3])  # type: ignore[misc]
 
     def _probe_stack(self, n: int) -> NDArray[np.float64]:
         """The hold maps over ``j`` probe periods, ``j = 0..n-1``, stacked ``(n, 4, 4)``."""
@@ -178,7 +177,9 @@ class PlantNode:
             if status not in ACCEPTED:
                 self.counters.reject(status.value)
                 continue
-            self._advance_to(round(msg.timestamp * 1e9))
+            t_ns = round(msg.timestamp * 1e9)
+            if t_ns > self.t_ns:  # (at the paper preset it arrives at the plant's own time)
+                self._advance_to(t_ns)
             self.z[3] = self._voltage_rx.codec.decode(msg.data)["Voltage"]
             self.counters.voltage_frames += 1
         now_ns = round(now * 1e9)

@@ -277,7 +277,7 @@ def test_node_probe_every_instant_with_true_state(db):
         level_period_s=0.01,
         speed_period_s=0.01,
         probe_period_s=0.001,
-        probe=lambda t, x, u: calls.append((t, np.array(x, copy=True), u)),
+        probe=lambda t, x: calls.append((t, np.array(x, copy=True))),
     )
     node.step(0.0, [voltage_frame(db, 2.0, 0.0)])
     node.step(0.01, [])
@@ -290,6 +290,20 @@ def test_node_probe_every_instant_with_true_state(db):
     assert states.shape == (11, 3)
     for t, x in zip(times, states):
         np.testing.assert_allclose(x, exact_step(np.zeros(3), 2.0, t), rtol=1e-9, atol=1e-300)
-    for t, _, u in calls:
-        if t > 0:
-            assert u == pytest.approx(2.0, abs=1e-4)
+    assert node.u_v == pytest.approx(2.0, abs=1e-4)
+
+
+def test_probe_rows_stay_true_after_later_frames(db):
+    """The probe keeps the plant's rows without copying: a later voltage frame (applied at
+    the very instant of the last probe) must not change what was reported."""
+    kept = []
+    node = PlantNode(db, level_period_s=0.001, speed_period_s=0.001, probe_period_s=0.001,
+                     probe=lambda t, rows: kept.append(rows))
+    codec = pump_dbc.FrameCodec(db, "MotorVoltage")  # one sender: counters 0, 1, ...
+    node.step(0.0, [voltage_frame(db, 2.0, 0.0, codec)])
+    node.step(0.001, [])
+    before = [r.copy() for r in kept]
+    node.step(0.002, [voltage_frame(db, -5.0, 0.001, codec)])
+    assert node.counters.voltage_frames == 2
+    for old, now in zip(before, kept):
+        np.testing.assert_array_equal(old, now)
