@@ -49,6 +49,9 @@ class RuntimeStats:
 class VirtualRuntime:
     """Steps ``nodes`` in virtual time over buses from ``open_bus``; feeds ``listeners``.
 
+    Listeners get every frame in bus order, in batches (every 64 instants, and whenever
+    ``run`` returns or raises), since nothing in virtual time waits for them.
+
     ``open_bus()`` returns a new python-can bus on the shared channel; the runtime opens one
     per node and one for the listeners (a recorder sees the bus as any other receiver
     would), and shuts them all down in ``close()``.
@@ -115,7 +118,8 @@ class VirtualRuntime:
                     deadlines[i] = deadline_of[i]()
                     steps += 1
                     frames += len(out)
-                deliver()
+                if stats.events & 63 == 0:  # listeners are fed every 64 instants, and at the end
+                    deliver()
         finally:
             # Frames already sent reach the listeners even if a node raised (Ctrl-C
             # included): an interrupted run leaves a log of everything that was sent.

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import re
-from array import array
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -21,11 +20,12 @@ import numpy as np
 from firmware_sim import DerivativeOn, EcuConfig, PumpEcu
 from plant_sim import PlantNode, PumpTankParams
 
-from .columns import signal_column
 from .dbc import load_dbc
 from .errors import BusOpenError, ConfigError
 from .metrics import PAPER_CRITERIA, StepMetrics, step_metrics
+from .recorder import Recorder
 from .runtime import RuntimeStats, VirtualRuntime
+from .tester import Tester
 
 __all__ = ["INTERFACES", "RunResult", "Scenario", "run_scenario", "slug"]
 
@@ -123,38 +123,6 @@ class _Truth:
         return np.arange(h.size) * self.period_ns * 1e-9, h
 
 
-class _BusTap(can.Listener):
-    """Keeps the id of every frame and the level frames as the bus carried them.
-
-    Counting and decoding wait for the end of the run (``counts``, ``level_series``), where
-    numpy does them for all frames at once; per frame there are only two appends.
-    """
-
-    def __init__(self, level_message: Any) -> None:
-        self._level = level_message
-        self._level_id = level_message.frame_id
-        self._ids = array("I")  # 32 bits: a CAN id has 29 at most
-        self._append_id = self._ids.append
-        self._t = array("d")
-        self._payloads: list[bytes] = []
-
-    def on_message_received(self, msg: can.Message) -> None:
-        frame_id = msg.arbitration_id
-        self._append_id(frame_id)
-        if frame_id == self._level_id:
-            self._t.append(msg.timestamp)
-            self._payloads.append(bytes(msg.data))
-
-    def counts(self) -> dict[int, int]:
-        """Frames per id."""
-        ids, n = np.unique(np.array(self._ids, dtype=np.uint32), return_counts=True)
-        return {int(i): int(k) for i, k in zip(ids, n)}
-
-    def level_series(self) -> tuple[np.ndarray, np.ndarray]:
-        t = np.frombuffer(self._t) if len(self._t) else np.empty(0)
-        return t, signal_column(self._level, "Level", self._payloads)
-
-
 def _open_bus_factory(scenario: Scenario) -> Any:
     kwargs: dict[str, Any] = {"interface": scenario.interface, "channel": scenario.channel}
     if scenario.interface == "virtual":
@@ -171,8 +139,6 @@ def _open_bus_factory(scenario: Scenario) -> Any:
 
 def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
     """Run ``scenario`` in virtual time, writing its candump log to ``log_path``."""
-    from .tester import Tester
-
     db = load_dbc(scenario.dbc)
     truth = _Truth(scenario.probe_period_s)
     tester = Tester(
@@ -203,29 +169,23 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
         )
     except ValueError as err:
         raise ConfigError(str(err)) from err
-    tap = _BusTap(db.get_message_by_name("TankLevel"))
-    log_path = Path(log_path)
-    log_path.parent.mkdir(parents=True, exist_ok=True)
     # Sensors before the controller that reads them: see hilbench.runtime.
     nodes = [tester, plant, ecu]
     end_s = scenario.step_at_s + scenario.duration_s
+    recorder = Recorder(log_path, db.get_message_by_name("TankLevel"))
     try:
-        logger = can.Logger(str(log_path))
-    except ValueError as err:  # python-can names the suffixes it writes
-        raise ConfigError(f"{log_path}: {err}") from err
-    try:
-        with VirtualRuntime(nodes, _open_bus_factory(scenario), [logger, tap]) as runtime:
+        with VirtualRuntime(nodes, _open_bus_factory(scenario), [recorder]) as runtime:
             stats = runtime.run(end_s)
             # The step may have waited for the ECU; keep the promised time after it.
             if tester.step_time_s is not None and tester.step_time_s > scenario.step_at_s:
                 stats = runtime.run(tester.step_time_s + scenario.duration_s)
     finally:
-        logger.stop()
+        recorder.stop()
     if tester.step_time_s is None:
         raise ConfigError(f"{scenario.name}: the ECU never reached RUN, so no step was applied")
     t_step = tester.step_time_s
     t, h = truth.series()
-    bus_t, bus_h = tap.level_series()
+    bus_t, bus_h = recorder.level_series()
     bench = step_metrics(t, h, t_step=t_step)
     bus = step_metrics(bus_t, bus_h, t_step=t_step)
     names = {m.frame_id: m.name for m in db.messages}
@@ -237,11 +197,11 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
         bench=bench,
         bus=bus,
         meets_criteria=PAPER_CRITERIA.met(bench, scenario.setpoint_m),
-        frames={names.get(i, f"0x{i:X}"): n for i, n in sorted(tap.counts().items())},
+        frames={names.get(i, f"0x{i:X}"): n for i, n in sorted(recorder.counts().items())},
         ecu=_counters(ecu.counters),
         plant=_counters(plant.counters),
         runtime=stats,
-        log=log_path,
+        log=recorder.path,
         t=t[keep] - t_step,
         level_m=h[keep],
         bus_t=bus_t[bus_keep] - t_step,

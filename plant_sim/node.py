@@ -144,15 +144,16 @@ class PlantNode:
         n = (t_ns - due) // period + 1
         if due > self.t_ns:
             self.z = self._hold_matrix(due - self.t_ns) @ self.z
+        # Only z[3] (the voltage) is ever written in place, so these views stay true.
         if n == 1:
-            rows = self.z.reshape(1, 4)
+            rows = self.z[np.newaxis, :3]
         else:
-            rows = self._probe_stack(n) @ self.z
-            self.z = rows[-1]
+            zs = self._probe_stack(n) @ self.z
+            self.z = zs[-1]
+            rows = zs[:, :3]
         self.t_ns = due + (n - 1) * period
         self._probe_due_ns = due + n * period
-        # Only z[3] (the voltage) is ever written in place, so these views stay true.
-        self._probe(due * 1e-9, rows[:, :3])  # type: ignore[misc]
+        self._probe(due * 1e-9, rows)  # type: ignore[misc]
 
     def _probe_stack(self, n: int) -> NDArray[np.float64]:
         """The hold maps over ``j`` probe periods, ``j = 0..n-1``, stacked ``(n, 4, 4)``."""
