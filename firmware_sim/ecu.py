@@ -106,12 +106,14 @@ class PumpEcu:
             output_max=self.voltage_max_v,
         )
         # Receive side: id -> (receiver, handler). Only what the DBC says the ECU receives.
+        # id -> (receiver, handler, message, signal, attribute): a measurement's value goes
+        # to the attribute; a command has a handler that may refuse it.
         self._rx = {
-            c[name].frame_id: (pump_dbc.E2EReceiver(c[name]), handler, name)
-            for name, handler in (
-                ("TankLevel", self._on_level),
-                ("PumpSpeed", self._on_speed),
-                ("LevelSetpoint", self._on_setpoint),
+            c[name].frame_id: (pump_dbc.E2EReceiver(c[name]), handler, name, signal, attribute)
+            for name, handler, signal, attribute in (
+                ("TankLevel", None, "Level", "level_m"),
+                ("PumpSpeed", None, "Speed", "speed_rad_s"),
+                ("LevelSetpoint", self._on_setpoint, "", ""),
             )
         }
         self.state = EcuState.INIT
@@ -121,7 +123,7 @@ class PumpEcu:
         self.speed_rad_s: float | None = None
         self.voltage_v = 0.0
         self.terms: PidTerms | None = None
-        self._accepted = {name: 0 for _, _, name in self._rx.values()}
+        self._accepted = {entry[2]: 0 for entry in self._rx.values()}
         self.counters = EcuCounters(accepted=self._accepted)
         self._fault_crc = False
         self._fault_counter = False
@@ -140,15 +142,19 @@ class PumpEcu:
             if entry is None:
                 self.counters.ignored_frames += 1
                 continue
-            receiver, handler, name = entry
+            receiver, handler, name, signal, attribute = entry
             status = receiver.check(msg.data)
             if status not in ACCEPTED:
                 self._reject(name, status)
                 continue
             if status is E2EStatus.OK_SOME_LOST:
                 self._fault_counter = True
-            if handler(receiver.codec.decode(msg.data)):
-                self._accepted[name] += 1
+            values = receiver.codec.decode(msg.data)
+            if handler is None:  # a measurement: keep its value (the common case, inline)
+                setattr(self, attribute, values[signal])
+            elif not handler(values):
+                continue
+            self._accepted[name] += 1
         now_ns = round(now * 1e9)
         if now_ns < self._control_due_ns:
             return []
@@ -170,14 +176,6 @@ class PumpEcu:
             self._fault_crc = True
         elif status is E2EStatus.REPEATED:
             self._fault_counter = True
-
-    def _on_level(self, values: dict[str, float]) -> bool:
-        self.level_m = values["Level"]
-        return True
-
-    def _on_speed(self, values: dict[str, float]) -> bool:
-        self.speed_rad_s = values["Speed"]
-        return True
 
     def _on_setpoint(self, values: dict[str, float]) -> bool:
         try:
