@@ -27,7 +27,11 @@ from .recorder import Recorder
 from .runtime import RuntimeStats, VirtualRuntime
 from .tester import Tester
 
-__all__ = ["INTERFACES", "RunResult", "Scenario", "run_scenario", "slug"]
+__all__ = ["INTERFACES", "MIN_PERIOD_S", "RunResult", "Scenario", "run_scenario", "slug"]
+
+#: The shortest period a node may run at: one 8-byte CAN frame alone takes about 111 us at
+#: 1 Mbit/s, so anything faster is a typo, and it would make a run of seconds last hours.
+MIN_PERIOD_S = 1e-5
 
 #: python-can interfaces the virtual-time runtime can use. ``hilbench`` is our lean bus
 #: (``hilbench.vbus``); ``virtual`` is python-can's own, kept selectable to compare.
@@ -65,8 +69,8 @@ class Scenario:
     def __post_init__(self) -> None:
         for key in ("ecu_period_s", "level_period_s", "speed_period_s", "probe_period_s"):
             value = getattr(self, key)
-            if value is not None and not (math.isfinite(value) and value > 0):
-                raise ConfigError(f"{key} must be a positive number of seconds, got {value!r}")
+            if value is not None and not (math.isfinite(value) and value >= MIN_PERIOD_S):
+                raise ConfigError(f"{key} must be at least {MIN_PERIOD_S:g} s, got {value!r}")
         if not (math.isfinite(self.duration_s) and self.duration_s > 0):
             raise ConfigError(f"duration_s must be a positive number of seconds, got {self.duration_s!r}")
         if not (math.isfinite(self.step_at_s) and self.step_at_s >= 0):
@@ -147,15 +151,15 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
         setpoint_after_m=scenario.setpoint_m,
         mode="OPEN_LOOP" if scenario.open_loop else "AUTO",
     )
-    plant = PlantNode(
-        db,
-        params=scenario.plant,
-        level_period_s=scenario.level_period_s,
-        speed_period_s=scenario.speed_period_s,
-        probe_period_s=scenario.probe_period_s,
-        probe=truth,
-    )
     try:
+        plant = PlantNode(
+            db,
+            params=scenario.plant,
+            level_period_s=scenario.level_period_s,
+            speed_period_s=scenario.speed_period_s,
+            probe_period_s=scenario.probe_period_s,
+            probe=truth,
+        )
         ecu = PumpEcu(
             db,
             EcuConfig(

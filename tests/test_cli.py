@@ -49,6 +49,8 @@ BAD_OPTIONS = [
     (["paper", "--ecu-period", "nan"], "--ecu-period"),
     (["paper", "--duration", "0"], "--duration"),
     (["paper", "--sensor-period", "-1"], "--sensor-period"),
+    (["paper", "--sensor-period", "1e-9"], "--sensor-period"),  # would run for hours
+    (["paper", "--ecu-period", "1e-9"], "--ecu-period"),
     (["paper", "--step-at", "-1"], "--step-at"),
     (["paper", "--jobs", "0"], "--jobs"),
     (["paper", "--interface", "kvaser"], "--interface"),
@@ -90,6 +92,16 @@ def test_unwritable_out(tmp_path, capsys):
     status, err = _run(["paper", "--out", str(blocker / "sub")], capsys)
     assert status == 2
     assert "--out" in _one_line(err)
+
+
+def test_json_path_that_is_a_folder(tmp_path, capsys):
+    folder = tmp_path / "taken"
+    folder.mkdir()
+    status, err = _run(["paper", "--out", str(tmp_path / "o"), "--json", str(folder),
+                        "--duration", "0.5", "--jobs", "1", "--no-plot"], capsys)
+    assert status == 2
+    line = _one_line(err)
+    assert "--json" in line and str(folder) in line
 
 
 def test_as_a_new_user_sees_it(tmp_path):

@@ -8,7 +8,7 @@ import os
 from collections.abc import Callable
 from typing import Any
 
-from ..scenario import INTERFACES
+from ..scenario import INTERFACES, MIN_PERIOD_S
 
 
 def _number(text: str, convert: type, what: str, ok: Callable[[float], bool], need: str) -> Any:
@@ -25,6 +25,11 @@ def _number(text: str, convert: type, what: str, ok: Callable[[float], bool], ne
 def positive_seconds(text: str) -> float:
     return _number(text, float, "a number of seconds", lambda v: v > 0,
                    "a positive number of seconds")
+
+
+def period_seconds(text: str) -> float:
+    return _number(text, float, "a number of seconds", lambda v: v >= MIN_PERIOD_S,
+                   f"a period of at least {MIN_PERIOD_S:g} s")
 
 
 def nonnegative_seconds(text: str) -> float:
@@ -46,9 +51,9 @@ def default_jobs() -> int:
 def add_run_options(parser: argparse.ArgumentParser, *, ecu_period_default: float) -> None:
     """Timing and bus options of a virtual-time run."""
     g = parser.add_argument_group("run")
-    g.add_argument("--ecu-period", type=positive_seconds, default=ecu_period_default,
+    g.add_argument("--ecu-period", type=period_seconds, default=ecu_period_default,
                    metavar="SECONDS", help=f"ECU control period (default {ecu_period_default})")
-    g.add_argument("--sensor-period", type=positive_seconds, default=None, metavar="SECONDS",
+    g.add_argument("--sensor-period", type=period_seconds, default=None, metavar="SECONDS",
                    help="level and speed sensor period (default: the ECU period, the paper preset)")
     g.add_argument("--duration", type=positive_seconds, default=10.0, metavar="SECONDS",
                    help="simulated time after the step (default 10)")

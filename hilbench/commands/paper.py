@@ -201,13 +201,16 @@ def _main(args: argparse.Namespace) -> int:
             "steady_state_error": PAPER_CRITERIA.steady_state_error,
         },
     }
-    json_path.write_text(json.dumps({"settings": settings, "runs": rows}, indent=2) + "\n")
+    try:
+        json_path.write_text(json.dumps({"settings": settings, "runs": rows}, indent=2) + "\n")
+    except OSError as err:
+        raise ConfigError(f"--json {json_path}: cannot write: {err.strerror}") from err
     print(f"hilbench paper: ECU period {_ms(s0.ecu_period_s)}, sensors {_ms(s0.level_period_s)}, "
           f"{s0.duration_s:g} s after the step, interface {s0.interface}")
     print(_table(rows))
     print(f"logs: {out / 'runs'}   json: {json_path}", end="")
     if not args.no_plot:
-        png = json_path.with_suffix(".png")
+        png = out / "paper.png"
         curves = [
             (r.scenario.name, r.t, r.level_m,
              reference_response(c.kp, c.ki, c.kd, r.t, open_loop=c.open_loop))
