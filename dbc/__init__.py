@@ -15,6 +15,7 @@ the tests check our table-driven CRC against it and against AUTOSAR's published 
 from __future__ import annotations
 
 import enum
+from collections.abc import Iterable
 from itertools import islice
 from importlib import resources
 from pathlib import Path
@@ -65,7 +66,7 @@ def _crc8h2f_table() -> tuple[int, ...]:
 _CRC8H2F = _crc8h2f_table()
 
 
-def crc8h2f(data: bytes | bytearray) -> int:
+def crc8h2f(data: Iterable[int]) -> int:
     """AUTOSAR CRC8H2F (SWS CRC Library): poly 0x2F, init 0xFF, xor-out 0xFF."""
     table = _CRC8H2F
     crc = 0xFF
@@ -96,9 +97,11 @@ ACCEPTED = frozenset((E2EStatus.OK, E2EStatus.INITIAL, E2EStatus.OK_SOME_LOST))
 
 def profile2_crc(raw: bytes | bytearray, data_id: int) -> int:
     """E2E profile 2 CRC of a frame: CRC8H2F over bytes 1..n-1, then the DataID byte."""
+    # crc8h2f's loop, written out over a view of the payload: this runs twice per frame,
+    # and chaining the DataID onto an iterator costs more than the CRC itself.
     table = _CRC8H2F
     crc = 0xFF
-    for byte in islice(raw, 1, None):  # no copy of the payload: this runs twice per frame
+    for byte in islice(raw, 1, None):
         crc = table[crc ^ byte]
     return table[crc ^ data_id] ^ 0xFF
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cantools.database.can import Database
+from cantools.database.can import Database, Message
 
 import pump_dbc
 
@@ -42,4 +42,19 @@ def load_dbc(path: str | Path | None = None) -> Database:
         for signal in signals:
             if signal not in have:
                 raise DbcError(f"{path}: signal {message}.{signal} is missing")
+        _check_e2e_layout(path, db.get_message_by_name(message))
     return db
+
+
+def _check_e2e_layout(path: Path, message: Message) -> None:
+    """Profile 2 fixes where the CRC and the counter are: byte 0, and bits 0-3 of byte 1."""
+    names = {s.name for s in message.signals}
+    for signal, start, length in (("Crc", 0, 8), ("Counter", 8, 4)):
+        if signal not in names or "Crc" not in names:
+            continue
+        s = message.get_signal_by_name(signal)
+        if (s.start, s.length, s.byte_order, s.is_signed) != (start, length, "little_endian", False):
+            raise DbcError(
+                f"{path}: signal {message.name}.{signal} must be unsigned bits {start}.."
+                f"{start + length - 1} (little endian) for E2E profile 2"
+            )

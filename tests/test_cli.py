@@ -119,3 +119,19 @@ def test_help_works(capsys):
     assert exit_.value.code == 0
     out = capsys.readouterr().out
     assert "--ecu-period" in out and "--json" in out
+
+
+def test_e2e_signals_in_the_wrong_place(tmp_path, capsys):
+    """Profile 2 puts the CRC in byte 0: a DBC that moves it is refused, naming the signal."""
+    moved = tmp_path / "moved.dbc"
+    text = DBC.read_text().replace(
+        ' SG_ Crc : 0|8@1+ (1,0) [0|255] "" ECU\n SG_ Counter : 8|4@1+ (1,0) [0|15] "" ECU\n'
+        ' SG_ Level : 16|32@1-',
+        ' SG_ Crc : 56|8@1+ (1,0) [0|255] "" ECU\n SG_ Counter : 8|4@1+ (1,0) [0|15] "" ECU\n'
+        ' SG_ Level : 16|32@1-', 1)
+    assert text != DBC.read_text()
+    moved.write_text(text)
+    status, err = _run(["paper", "--dbc", str(moved), "--out", str(tmp_path)], capsys)
+    assert status == 2
+    line = _one_line(err)
+    assert str(moved) in line and "TankLevel.Crc" in line and "profile 2" in line
