@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Iterable
-from itertools import islice
 from importlib import resources
+from itertools import islice
 from pathlib import Path
 
 import cantools
@@ -27,13 +27,13 @@ from cantools.database.errors import EncodeError
 __all__ = [
     "ACCEPTED",
     "DBC_PATH",
-    "E2EStatus",
     "E2EReceiver",
+    "E2EStatus",
     "FrameCodec",
     "crc8h2f",
     "cycle_time_s",
-    "profile2_crc",
     "load",
+    "profile2_crc",
 ]
 
 #: The bench's DBC, as installed with the package.
@@ -115,7 +115,14 @@ class FrameCodec:
     """
 
     __slots__ = (
-        "message", "frame_id", "length", "protected", "counted", "data_id", "limits", "_counter"
+        "_counter",
+        "counted",
+        "data_id",
+        "frame_id",
+        "length",
+        "limits",
+        "message",
+        "protected"
     )
 
     def __init__(self, db: Database, name: str) -> None:
@@ -179,8 +186,9 @@ class FrameCodec:
 
     def decode(self, data: bytes | bytearray) -> dict[str, float]:
         """Physical values of a frame (choices as their numbers, not their names)."""
+        # cantools takes a bytearray (can.Message.data) as it is; its hint says bytes.
         return self.message.decode(  # type: ignore[return-value]
-            data, decode_choices=False, scaling=True
+            data, decode_choices=False, scaling=True  # type: ignore[arg-type]
         )
 
 

@@ -14,9 +14,8 @@ from dataclasses import asdict, dataclass, field
 from enum import IntEnum
 
 import can
-from cantools.database.can import Database
-
 import pump_dbc
+from cantools.database.can import Database
 from pump_dbc import ACCEPTED, E2EStatus
 
 from .pid import DerivativeOn, Pid, PidTerms

@@ -13,13 +13,13 @@ from .scenario import RunResult, Scenario, run_scenario
 __version__ = "0.1.0"
 
 __all__ = [
+    "PAPER_CRITERIA",
     "BenchError",
     "BusOpenError",
     "ConfigError",
     "Criteria",
     "DbcError",
     "Node",
-    "PAPER_CRITERIA",
     "RunResult",
     "RuntimeFault",
     "Scenario",

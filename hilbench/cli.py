@@ -11,7 +11,7 @@ from . import __version__
 from .commands import COMMANDS
 from .errors import BenchError
 
-__all__ = ["main", "build_parser"]
+__all__ = ["build_parser", "main"]
 
 
 class _Parser(argparse.ArgumentParser):

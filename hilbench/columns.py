@@ -10,6 +10,7 @@ check both paths against ``cantools`` ``Message.decode`` on random payloads.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import cast
 
 import numpy as np
 from cantools.database.can import Message
@@ -30,9 +31,8 @@ def signal_column(message: Message, signal: str, payloads: Sequence[bytes]) -> n
         and all(len(p) == message.length for p in payloads)
     )
     if not fast:
-        return np.array(
-            [message.decode(p, decode_choices=False)[signal] for p in payloads], dtype=float
-        )
+        decoded = (cast(dict, message.decode(p, decode_choices=False)) for p in payloads)
+        return np.array([values[signal] for values in decoded], dtype=float)
     raw8 = np.zeros((n, 8), dtype=np.uint8)
     raw8[:, : message.length] = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(
         n, message.length

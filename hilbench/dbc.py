@@ -4,9 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cantools.database.can import Database, Message
-
 import pump_dbc
+from cantools.database.can import Database, Message
 
 from .errors import DbcError
 

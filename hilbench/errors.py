@@ -8,7 +8,7 @@ status 2. Wrong arguments from code that calls the library get plain ``ValueErro
 
 from __future__ import annotations
 
-__all__ = ["BenchError", "ConfigError", "DbcError", "BusOpenError", "RuntimeFault"]
+__all__ = ["BenchError", "BusOpenError", "ConfigError", "DbcError", "RuntimeFault"]
 
 
 class BenchError(Exception):

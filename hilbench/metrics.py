@@ -25,7 +25,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = ["Criteria", "StepMetrics", "step_metrics", "PAPER_CRITERIA"]
+__all__ = ["PAPER_CRITERIA", "Criteria", "StepMetrics", "step_metrics"]
 
 
 @dataclass(frozen=True)

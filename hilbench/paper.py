@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["PaperCase", "PAPER_CASES", "SETPOINT_M"]
+__all__ = ["PAPER_CASES", "SETPOINT_M", "PaperCase"]
 
 #: The paper's reference: a unit step of the level, in metres.
 SETPOINT_M = 1.0

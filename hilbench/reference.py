@@ -14,7 +14,7 @@ from plant_sim import PumpTankParams
 
 from .metrics import StepMetrics, step_metrics
 
-__all__ = ["transfer_function", "reference_response", "reference_metrics"]
+__all__ = ["reference_metrics", "reference_response", "transfer_function"]
 
 #: Time grid for the reference: fine enough that interpolated metrics match the paper's
 #: printed precision with margin (0.1 ms over 20 s).

@@ -24,7 +24,7 @@ from .dbc import load_dbc
 from .errors import BusOpenError, ConfigError
 from .metrics import PAPER_CRITERIA, StepMetrics, step_metrics
 from .recorder import Recorder
-from .runtime import RuntimeStats, VirtualRuntime
+from .runtime import Node, RuntimeStats, VirtualRuntime
 from .tester import Tester
 
 __all__ = ["INTERFACES", "MIN_PERIOD_S", "RunResult", "Scenario", "run_scenario", "slug"]
@@ -174,7 +174,7 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
     except ValueError as err:
         raise ConfigError(str(err)) from err
     # Sensors before the controller that reads them: see hilbench.runtime.
-    nodes = [tester, plant, ecu]
+    nodes: list[Node] = [tester, plant, ecu]
     end_s = scenario.step_at_s + scenario.duration_s
     recorder = Recorder(log_path, db.get_message_by_name("TankLevel"))
     try:

@@ -8,9 +8,8 @@ DBC's value table, so a variant DBC with other numbers still works.
 from __future__ import annotations
 
 import can
-from cantools.database.can import Database
-
 import pump_dbc
+from cantools.database.can import Database
 
 from .errors import ConfigError
 

@@ -73,8 +73,8 @@ class VirtualTimeBus(can.BusABC):
             msg = queue.popleft()
             if self._filters is None or self._matches_filters(msg):
                 return msg
-        msg, _ = self._recv_internal(timeout)
-        return msg
+        nothing, _ = self._recv_internal(timeout)  # None, or raises for a blocking call
+        return nothing
 
     def pending(self) -> int:
         """Frames waiting to be received."""

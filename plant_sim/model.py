@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import expm
 
-__all__ = ["PumpTankParams", "PumpTankModel"]
+__all__ = ["PumpTankModel", "PumpTankParams"]
 
 
 @dataclass(frozen=True)
@@ -69,11 +69,10 @@ class PumpTankModel:
         #: ``d_ns`` nanoseconds (cached per length; treat the result as read-only).
         self.hold_matrix_ns = lru_cache(maxsize=1024)(self._discretise_ns)
 
-
     @property
     def dc_gain(self) -> NDArray[np.float64]:
         """Steady state of ``x`` per volt: ``-A^-1 B``."""
-        return -np.linalg.solve(self.a_matrix, self.b_vector)
+        return np.asarray(-np.linalg.solve(self.a_matrix, self.b_vector), dtype=np.float64)
 
     def _discretise_ns(self, d_ns: int) -> NDArray[np.float64]:
         # expm of the augmented matrix [[A, B], [0, 0]] d is [[Phi, Gamma], [0, 1]]: it maps
@@ -81,7 +80,7 @@ class PumpTankModel:
         m = np.zeros((4, 4))
         m[:3, :3] = self.a_matrix
         m[:3, 3] = self.b_vector
-        return expm(m * (d_ns * 1e-9))
+        return np.asarray(expm(m * (d_ns * 1e-9)), dtype=np.float64)
 
     def step_matrices(self, d_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(Phi, Gamma)`` for a hold of ``d_s`` seconds, resolved to the nanosecond."""

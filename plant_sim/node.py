@@ -14,15 +14,14 @@ from dataclasses import dataclass, field
 
 import can
 import numpy as np
-from numpy.typing import NDArray
-
 import pump_dbc
-from pump_dbc import ACCEPTED
 from cantools.database.can import Database
+from numpy.typing import NDArray
+from pump_dbc import ACCEPTED
 
 from .model import PumpTankModel, PumpTankParams
 
-__all__ = ["PlantNode", "PlantCounters", "Probe"]
+__all__ = ["PlantCounters", "PlantNode", "Probe"]
 
 #: Called with the first of ``k`` consecutive probe instants (s) and the true state at
 #: each, shape ``(k, 3)``: a row ``[i, omega, h]`` (A, rad/s, m) per instant, one probe

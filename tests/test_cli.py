@@ -6,8 +6,8 @@ import subprocess
 import sys
 
 import pytest
-
 from conftest import DBC
+
 from hilbench.cli import main
 
 
@@ -106,7 +106,7 @@ def test_json_path_that_is_a_folder(tmp_path, capsys):
 
 def test_as_a_new_user_sees_it(tmp_path):
     """Through the installed console script, as a user types it."""
-    proc = subprocess.run([sys.executable, "-m", "hilbench", "paper", "--ecu-period", "-1"],
+    proc = subprocess.run([sys.executable, "-m", "hilbench", "paper", "--ecu-period", "-1"], check=False,
                           capture_output=True, text=True, cwd=tmp_path)
     assert proc.returncode == 2
     assert _one_line(proc.stderr).startswith("hilbench paper: error: argument --ecu-period")

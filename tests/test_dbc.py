@@ -8,7 +8,6 @@ import sys
 import can
 import cantools
 import pytest
-
 from conftest import DBC
 
 #: Signals with a physical value (not flags, enums, counters): these must never clip.

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.linalg import expm
 from scipy.signal import cont2discrete
 
 from hilbench.metrics import step_metrics

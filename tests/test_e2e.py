@@ -5,12 +5,11 @@ import math
 import re
 
 import cantools.autosar
+import pump_dbc
 import pytest
 from cantools.database.errors import EncodeError
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-import pump_dbc
 from pump_dbc import E2EReceiver, E2EStatus, FrameCodec
 
 # AUTOSAR SWS CRC Library, CRC8H2F (poly 0x2F, init 0xFF, xor-out 0xFF) check table,
@@ -35,7 +34,7 @@ def db():
 def dbc_data_id(frame_id):
     """The E2EDataID attribute of a frame, read from the DBC text itself."""
     text = pump_dbc.DBC_PATH.read_text()
-    m = re.search(rf'^BA_ "E2EDataID" BO_ {frame_id} (\d+);', text, re.M)
+    m = re.search(rf'^BA_ "E2EDataID" BO_ {frame_id} (\d+);', text, re.MULTILINE)
     assert m, f"no E2EDataID for {frame_id} in the DBC"
     return int(m.group(1))
 

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import can
 import cantools
-import pytest
-
 import pump_dbc
+import pytest
 from conftest import DBC
+
 from firmware_sim import EcuConfig, EcuState, Mode, PumpEcu
 
 DB = cantools.database.load_file(str(DBC), strict=True)

@@ -10,8 +10,8 @@ import can
 import control
 import numpy as np
 import pytest
-
 from conftest import DBC
+
 from hilbench.metrics import step_metrics
 from hilbench.scenario import Scenario, run_scenario
 

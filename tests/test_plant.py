@@ -9,10 +9,10 @@ from dataclasses import fields
 
 import can
 import numpy as np
+import pump_dbc
 import pytest
 from scipy import linalg, signal
 
-import pump_dbc
 from plant_sim.model import PumpTankModel, PumpTankParams
 from plant_sim.node import PlantNode
 

@@ -75,9 +75,9 @@ from typing import Any
 
 import can
 import numpy as np
-
 import pump_dbc
 from cantools.database.can import Database
+
 from hilbench.commands.options import positive_int, positive_seconds
 from hilbench.commands.paper import paper_scenarios
 from hilbench.dbc import load_dbc

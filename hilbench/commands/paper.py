@@ -24,7 +24,7 @@ from ..reference import reference_metrics, reference_response
 from ..scenario import RunResult, Scenario, run_scenario, slug
 from .options import add_run_options, default_jobs, positive_int
 
-__all__ = ["add_subparser", "run_paper", "paper_scenarios"]
+__all__ = ["add_subparser", "paper_scenarios", "run_paper"]
 
 DEFAULT_OUT = Path("hilbench-out")
 
@@ -131,7 +131,7 @@ def _table(rows: list[dict[str, Any]]) -> str:
 
 def _row(case: PaperCase, ref: StepMetrics, result: RunResult, json_dir: Path) -> dict[str, Any]:
     keys = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state")
-    pick = lambda m: {k: m.to_dict()[k] for k in keys}  # noqa: E731
+    pick = lambda m: {k: m.to_dict()[k] for k in keys}
     target = result.scenario.setpoint_m
     return {
         "name": case.name,
