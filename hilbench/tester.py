@@ -60,10 +60,13 @@ class Tester:
         self.ecu_running = False
         self.step_time_s: float | None = None
         self._due_ns = 0
+        self._now_ns = -1  # the last instant stepped
 
     def next_deadline(self) -> float:
         due = self._due_ns
-        if self.step_time_s is None and self.step_at_ns < due:
+        # The step time is a deadline of its own only until it has passed: a step that had
+        # to wait for the ECU goes out at a later cyclic tick.
+        if self.step_time_s is None and self._now_ns < self.step_at_ns < due:
             due = self.step_at_ns
         return due * 1e-9
 
@@ -72,7 +75,7 @@ class Tester:
             if msg.arbitration_id == self._status_id and len(msg.data) == self._status.length:
                 state = self._status.decode(msg.data)["State"]
                 self.ecu_running = int(state) == self._run_state
-        now_ns = round(now * 1e9)
+        now_ns = self._now_ns = round(now * 1e9)
         send = now_ns >= self._due_ns
         if self.step_time_s is None and now_ns >= self.step_at_ns and self.ecu_running:
             self.step_time_s = now
