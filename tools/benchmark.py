@@ -68,7 +68,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -398,7 +398,7 @@ def warm_up(log_dir: Path) -> None:
     """Short untimed runs of everything, so imports and first-call costs are not timed."""
     for interface in INTERFACES:
         scenario = paper_scenarios(ecu_period_s=0.001, duration_s=0.2, interface=interface)[4]
-        run_scenario(scenario.with_(step_at_s=0.05), log_dir / "warmup.log")
+        run_scenario(replace(scenario, step_at_s=0.05), log_dir / "warmup.log")
         bare_run(interface, 0.001, 0.2, log_dir / "warmup-bare.log")
         minimal_run(interface, 0.001, 0.2, log_dir / "warmup-min.log")
 
