@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -135,3 +136,38 @@ def test_e2e_signals_in_the_wrong_place(tmp_path, capsys):
     assert status == 2
     line = _one_line(err)
     assert str(moved) in line and "TankLevel.Crc" in line and "profile 2" in line
+
+
+def test_ctrl_c_stops_the_suite_and_leaves_complete_logs(tmp_path):
+    """SIGINT to the process group (what Ctrl-C does) while two runs are under way: exit 130
+    with one line, no further run starts, and both logs parse to their last line."""
+    import signal
+    import time
+
+    import can
+
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hilbench", "paper", "--out", str(out), "--duration", "600",
+         "--jobs", "2", "--no-plot"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    runs = out / "runs"
+    try:
+        for _ in range(600):  # wait (up to a minute) until both runs are writing
+            if runs.is_dir() and len([p for p in runs.glob("*.log") if p.stat().st_size]) == 2:
+                break
+            time.sleep(0.1)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130
+    assert "interrupted" in _one_line(err)
+    logs = sorted(runs.glob("*.log"))
+    assert len(logs) == 2  # the other four never started
+    for log in logs:
+        text = log.read_text()
+        assert text.endswith("\n")
+        with can.LogReader(str(log)) as reader:
+            assert sum(1 for _ in reader) == text.count("\n") > 0

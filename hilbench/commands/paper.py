@@ -12,7 +12,8 @@ import argparse
 import json
 import math
 import os
-from concurrent.futures import Executor, ProcessPoolExecutor
+import signal
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Any
 
@@ -78,19 +79,63 @@ def paper_scenarios(
     ]
 
 
+# In a worker process: whether a run is under way. Ctrl-C (SIGINT to the whole process
+# group) stops a run, which closes its log; a worker waiting for work ignores it.
+_RUNNING = False
+
+
+def _worker_init() -> None:
+    signal.signal(signal.SIGINT, _worker_sigint)
+
+
+def _worker_sigint(signum: int, frame: Any) -> None:
+    if _RUNNING:
+        raise KeyboardInterrupt
+
+
 def _run_one(job: tuple[Scenario, Path]) -> RunResult:
+    global _RUNNING
     scenario, log = job
-    return run_scenario(scenario, log)
+    _RUNNING = True
+    try:
+        return run_scenario(scenario, log)
+    finally:
+        _RUNNING = False
 
 
 def run_paper(
-    scenarios: list[Scenario], out: Path, *, executor: Executor | None = None
+    scenarios: list[Scenario],
+    out: Path,
+    *,
+    executor: Executor | None = None,
+    window: int = 2,
 ) -> list[RunResult]:
-    """Run the cases (in ``executor`` if given), logs under ``out/runs/``, results in order."""
+    """Run the cases (in ``executor`` if given), logs under ``out/runs/``, results in order.
+
+    At most ``window`` runs are handed to the executor at a time, so that when one fails or
+    is interrupted nothing queued behind it starts (an executor's own queue could not be
+    taken back).
+    """
     jobs = [(s, out / "runs" / f"{slug(s.name)}.log") for s in scenarios]
     if executor is None:
         return [_run_one(job) for job in jobs]
-    return list(executor.map(_run_one, jobs))
+    results: list[RunResult | None] = [None] * len(jobs)
+    todo = iter(enumerate(jobs))
+    pending: dict[Future[RunResult], int] = {}
+
+    def submit_next() -> None:
+        item = next(todo, None)
+        if item is not None:
+            pending[executor.submit(_run_one, item[1])] = item[0]
+
+    for _ in range(max(1, window)):
+        submit_next()
+    while pending:
+        done, _ = wait(pending, return_when=FIRST_COMPLETED)
+        for future in done:
+            results[pending.pop(future)] = future.result()
+            submit_next()
+    return [r for r in results if r is not None]
 
 
 def _fmt(value: float | None, digits: int) -> str:
@@ -183,8 +228,12 @@ def _main(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out/--json: cannot create {err.filename}: {err.strerror}") from err
     jobs = min(args.jobs, len(scenarios))
     if jobs > 1:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            results = run_paper(scenarios, out, executor=pool)
+        pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init)
+        try:
+            results = run_paper(scenarios, out, executor=pool, window=jobs)
+        finally:
+            # After Ctrl-C, the runs under way stop by themselves (see _worker_sigint).
+            pool.shutdown(wait=True, cancel_futures=True)
     else:
         results = run_paper(scenarios, out)
     refs = [reference_metrics(c.kp, c.ki, c.kd, open_loop=c.open_loop) for c in PAPER_CASES]
