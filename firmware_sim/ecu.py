@@ -104,9 +104,9 @@ class PumpEcu:
             output_min=self.voltage_min_v,
             output_max=self.voltage_max_v,
         )
-        # Receive side: id -> (receiver, handler). Only what the DBC says the ECU receives.
-        # id -> (receiver, handler, message, signal, attribute): a measurement's value goes
-        # to the attribute; a command has a handler that may refuse it.
+        # Only what the DBC says the ECU receives, by id: (receiver, handler, message,
+        # signal, attribute). A measurement's value goes to the attribute; a command has a
+        # handler that may refuse it.
         self._rx = {
             c[name].frame_id: (pump_dbc.E2EReceiver(c[name]), handler, name, signal, attribute)
             for name, handler, signal, attribute in (
@@ -144,7 +144,9 @@ class PumpEcu:
             receiver, handler, name, signal, attribute = entry
             status = receiver.check(msg.data)
             if status not in ACCEPTED:
-                self._reject(name, status)
+                self._fault_crc |= status is E2EStatus.WRONG_CRC
+                self._fault_counter |= status is E2EStatus.REPEATED
+                self._reject(name, status.value)
                 continue
             if status is E2EStatus.OK_SOME_LOST:
                 self._fault_counter = True
@@ -168,23 +170,18 @@ class PumpEcu:
     # Only what the DBC says the ECU receives is looked at; a frame is used only if its
     # length, CRC and counter pass (pump_dbc.E2EReceiver). Everything else is counted.
 
-    def _reject(self, name: str, status: E2EStatus) -> None:
-        key = f"{name}:{status.value}"
+    def _reject(self, name: str, reason: str) -> None:
+        key = f"{name}:{reason}"
         self.counters.rejected[key] = self.counters.rejected.get(key, 0) + 1
-        if status is E2EStatus.WRONG_CRC:
-            self._fault_crc = True
-        elif status is E2EStatus.REPEATED:
-            self._fault_counter = True
 
     def _on_setpoint(self, values: dict[str, float]) -> bool:
         try:
             mode = Mode(int(values["Mode"]))
         except ValueError:
-            key = "LevelSetpoint:bad_mode"
-            self.counters.rejected[key] = self.counters.rejected.get(key, 0) + 1
+            self._reject("LevelSetpoint", "bad_mode")
             return False
         if mode is not self.mode:
-            self.pid.reset()  # bumpless entry into AUTO: no integral carried from before
+            self.pid.reset()  # a fresh start in the new mode: no integral carried over
         self.mode = mode
         self.setpoint_m = values["Setpoint"]
         return True
