@@ -18,6 +18,7 @@ import can
 import numpy as np
 
 from firmware_sim import DerivativeOn, EcuConfig, PumpEcu
+from nodekit import BusSpec, open_bus
 from plant_sim import PlantNode, PumpTankParams
 
 from .dbc import load_dbc
@@ -125,17 +126,19 @@ class _Truth:
 
 
 def _open_bus_factory(scenario: Scenario) -> Any:
-    kwargs: dict[str, Any] = {"interface": scenario.interface, "channel": scenario.channel}
+    options: dict[str, Any] = {}
     if scenario.interface == "virtual":
-        kwargs.update(preserve_timestamps=True, receive_own_messages=False)
+        # python-can's virtual bus stamps frames with time.time() unless told not to.
+        options.update(preserve_timestamps=True, receive_own_messages=False)
+    spec = BusSpec(scenario.interface, scenario.channel, options)
 
-    def open_bus() -> can.BusABC:
+    def open_virtual_time_bus() -> can.BusABC:
         try:
-            return can.Bus(**kwargs)
-        except Exception as err:
-            raise BusOpenError(f"cannot open bus {scenario.interface}:{scenario.channel}: {err}") from err
+            return open_bus(spec)
+        except can.CanInitializationError as err:
+            raise BusOpenError(str(err)) from err
 
-    return open_bus
+    return open_virtual_time_bus
 
 
 def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:

@@ -1,0 +1,97 @@
+"""One grammar for naming a bus, everywhere: ``INTERFACE[:CHANNEL][,KEY=VALUE...]``.
+
+Examples::
+
+    virtual                      python-can's in-process virtual bus, channel "vcan0"
+    virtual:bench1               ... on channel "bench1"
+    socketcan:vcan0              Linux SocketCAN (vcan or a real controller)
+    remote:ws://127.0.0.1:54701  python-can-remote's shared bus over a websocket
+    pcan:PCAN_USBBUS1,bitrate=500000
+    kvaser:0,bitrate=500000,fd=true
+
+The interface is any python-can knows, its plugins included (``can.interfaces``); the
+channel is everything after the first ``:`` up to the first ``,``; options are keyword
+arguments of ``can.Bus``, their values read with python-can's own ``cast_from_string``
+(numbers, ``true``/``false``, else text). Bad text raises ``ValueError`` naming the spec; a
+bus that cannot be opened raises ``can.CanInitializationError`` naming the interface and why.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+from can.util import cast_from_string
+
+__all__ = ["BusSpec", "open_bus", "parse_bus_spec"]
+
+#: Interfaces that come from a separate package, with its name, for a helpful error.
+_PLUGINS = {"remote": "python-can-remote"}
+#: Interfaces that need a channel to mean anything.
+_NEED_CHANNEL = {"socketcan", "remote", "pcan", "kvaser", "vector", "slcan", "serial"}
+_DEFAULT_CHANNEL = {"virtual": "vcan0", "hilbench": "vcan0"}
+_OPTION = re.compile(r"^(?P<key>[A-Za-z_][A-Za-z0-9_-]*)=(?P<value>.*)$")
+
+
+@dataclass(frozen=True)
+class BusSpec:
+    """A parsed bus spec: what ``can.Bus`` is called with."""
+
+    interface: str
+    channel: str | None
+    options: dict[str, Any] = field(default_factory=dict)
+
+    def kwargs(self) -> dict[str, Any]:
+        """Keyword arguments for ``can.Bus``."""
+        kw: dict[str, Any] = {"interface": self.interface, **self.options}
+        if self.channel is not None:
+            kw["channel"] = self.channel
+        return kw
+
+    def __str__(self) -> str:
+        text = self.interface if self.channel is None else f"{self.interface}:{self.channel}"
+        return ",".join([text, *(f"{k}={v}" for k, v in self.options.items())])
+
+
+def parse_bus_spec(text: str) -> BusSpec:
+    """``"socketcan:vcan0"`` -> ``BusSpec("socketcan", "vcan0", {})``; ``ValueError`` if bad."""
+    if not isinstance(text, str) or not text.strip():
+        raise ValueError("bus spec is empty: give INTERFACE[:CHANNEL], e.g. socketcan:vcan0")
+    head, *opts = text.strip().split(",")
+    interface, sep, channel = head.partition(":")
+    interface = interface.strip()
+    if interface not in can.interfaces.VALID_INTERFACES:
+        hint = f" (install {_PLUGINS[interface]})" if interface in _PLUGINS else ""
+        known = ", ".join(sorted(can.interfaces.VALID_INTERFACES))
+        raise ValueError(
+            f"bus spec {text!r}: unknown interface {interface!r}{hint}; python-can knows {known}"
+        )
+    chan: str | None = channel.strip() if sep else None
+    if not chan:
+        chan = _DEFAULT_CHANNEL.get(interface)
+        if chan is None and interface in _NEED_CHANNEL:
+            raise ValueError(f"bus spec {text!r}: {interface} needs a channel, e.g. {interface}:NAME")
+    options: dict[str, Any] = {}
+    for opt in opts:
+        m = _OPTION.match(opt.strip())
+        if not m:
+            raise ValueError(f"bus spec {text!r}: option {opt!r} is not KEY=VALUE")
+        key = m["key"].replace("-", "_")
+        if key in ("interface", "channel"):
+            raise ValueError(f"bus spec {text!r}: give the {key} before the first ','")
+        options[key] = cast_from_string(m["value"])
+    return BusSpec(interface, chan, options)
+
+
+def open_bus(spec: BusSpec | str, **overrides: Any) -> can.BusABC:
+    """Open the bus a spec names; ``overrides`` win over the spec's options."""
+    if isinstance(spec, str):
+        spec = parse_bus_spec(spec)
+    kwargs = spec.kwargs() | overrides
+    try:
+        return can.Bus(**kwargs)
+    except Exception as err:  # each backend fails in its own way; say which and why
+        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise can.CanInitializationError(f"cannot open bus {spec}: {reason}") from err
