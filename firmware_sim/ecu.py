@@ -66,6 +66,7 @@ class EcuCounters:
     rejected: dict[str, int] = field(default_factory=dict)  # "Msg:reason" -> frames
     ignored_frames: int = 0  # ids the ECU does not receive
     output_limited_cycles: int = 0
+    overruns: int = 0  # control cycles skipped because the task ran a period or more late
     diagnostics_clipped: int = 0  # status values saturated at their DBC range
 
 
@@ -160,6 +161,12 @@ class PumpEcu:
         if now_ns < self._control_due_ns:
             return []
         self._control_due_ns += self.period_ns
+        if self._control_due_ns <= now_ns:
+            # Run late (real time, a busy machine): skip the cycles that were missed rather
+            # than catch up in a burst on one measurement, and count them.
+            missed = (now_ns - self._control_due_ns) // self.period_ns + 1
+            self._control_due_ns += missed * self.period_ns
+            self.counters.overruns += missed
         out = [self._control(now)]
         if now_ns >= self._status_due_ns:
             out.extend(self._status_frames(now))

@@ -133,3 +133,15 @@ def test_a_setpoint_with_an_unknown_mode_is_refused_and_counted():
     assert ecu.counters.rejected == {"LevelSetpoint:bad_mode": 1}
     assert ecu.mode is Mode.AUTO and ecu.setpoint_m == pytest.approx(0.2)
     assert ecu.counters.accepted["LevelSetpoint"] == 1
+
+
+def test_a_late_control_task_skips_missed_cycles_and_counts_them():
+    """Real time on a busy machine: the 0.01 s cycle runs at 0.045 s, once; the 0.02, 0.03
+    and 0.04 s cycles are skipped and counted (no burst), and the grid stays the same."""
+    ecu = _ecu(period_s=0.01)
+    ecu.step(0.0, [_frame("TankLevel", 0.0, Counter=0, Level=0.0)])
+    out = ecu.step(0.045, [])
+    assert len(_decode(out, "MotorVoltage")) == 1
+    assert ecu.counters.overruns == 3
+    assert ecu.next_deadline() == pytest.approx(0.05)
+    assert ecu.counters.control_cycles == 2
