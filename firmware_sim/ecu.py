@@ -46,6 +46,10 @@ class EcuConfig:
     ki: float = 0.0
     kd: float = 0.0
     period_s: float | None = None  #: control period; default: MotorVoltage's cycle time
+    #: When the control task runs within its period, s: at ``phase_s + k * period``. A
+    #: phase after the sensors' sampling instant models a task that runs once the sample
+    #: has arrived (in real time the sample cannot be used at the very instant it is taken).
+    phase_s: float = 0.0
     derivative_on: DerivativeOn = DerivativeOn.ERROR
     derivative_filter_s: float = 0.0
     voltage_min_v: float | None = None
@@ -127,8 +131,11 @@ class PumpEcu:
         self.counters = EcuCounters(accepted=self._accepted)
         self._fault_crc = False
         self._fault_counter = False
-        self._control_due_ns = 0
-        self._status_due_ns = 0
+        if not (math.isfinite(config.phase_s) and 0 <= config.phase_s < self.period_s):
+            raise ValueError(
+                f"ECU phase must be in [0, period) = [0, {self.period_s}) s, got {config.phase_s!r}"
+            )
+        self._control_due_ns = self._status_due_ns = round(config.phase_s * 1e9)
 
     # -- the node interface ---------------------------------------------------------------
 

@@ -54,6 +54,7 @@ class Scenario:
     kd: float = 0.0
     open_loop: bool = False
     ecu_period_s: float | None = 0.001
+    ecu_phase_s: float = 0.0  #: when in its period the control task runs (sensors at 0)
     level_period_s: float | None = None
     speed_period_s: float | None = None
     probe_period_s: float = 0.001  #: how often the plant's true level is recorded
@@ -167,6 +168,7 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
                 ki=scenario.ki,
                 kd=scenario.kd,
                 period_s=scenario.ecu_period_s,
+                phase_s=scenario.ecu_phase_s,
                 derivative_on=DerivativeOn(scenario.derivative_on),
                 derivative_filter_s=scenario.derivative_filter_s,
             ),

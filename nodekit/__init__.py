@@ -6,5 +6,6 @@ it lives here, beside them, depending on python-can alone.
 """
 
 from .busspec import BusSpec, open_bus, parse_bus_spec
+from .realtime import RealTimeRunner, TimingStats
 
-__all__ = ["BusSpec", "open_bus", "parse_bus_spec"]
+__all__ = ["BusSpec", "RealTimeRunner", "TimingStats", "open_bus", "parse_bus_spec"]

@@ -145,3 +145,18 @@ def test_a_late_control_task_skips_missed_cycles_and_counts_them():
     assert ecu.counters.overruns == 3
     assert ecu.next_deadline() == pytest.approx(0.05)
     assert ecu.counters.control_cycles == 2
+
+
+def test_phase_moves_the_control_task_within_its_period():
+    ecu = _ecu(period_s=0.01, phase_s=0.001)
+    assert ecu.next_deadline() == pytest.approx(0.001)
+    assert ecu.step(0.0, [_frame("TankLevel", 0.0, Counter=0, Level=0.1)]) == []  # not due
+    out = ecu.step(0.001, [])
+    assert [round(m.timestamp, 6) for m in out if m.arbitration_id == 0x100] == [0.001]
+    assert ecu.next_deadline() == pytest.approx(0.011)
+
+
+@pytest.mark.parametrize("phase", [-0.001, 0.01, float("nan")])
+def test_phase_outside_the_period_is_a_value_error(phase):
+    with pytest.raises(ValueError, match="phase"):
+        _ecu(period_s=0.01, phase_s=phase)

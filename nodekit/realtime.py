@@ -1,0 +1,171 @@
+"""Running a step-function node against a real clock, on any python-can bus.
+
+The same nodes that the virtual-time runtime steps (``next_deadline()``,
+``step(now, inbox)``) run here by absolute deadlines on a monotonic clock: the runner
+sleeps in ``bus.recv(timeout)`` until the node's next deadline, collecting frames as they
+come, then steps the node with the time it actually woke. It never accumulates drift
+(deadlines are the node's own, measured from the start; nothing is ``sleep(period)``).
+
+Times given to the node are seconds since its time 0 (the next whole wall-clock second, by
+default, so that separately started nodes share one grid), counted on ``time.monotonic_ns``.
+Received frames carry python-can's timestamps, which are wall-clock (epoch) seconds on
+socketcan, virtual and remote buses alike; the runner maps them onto the node's time base
+with the offset between the two clocks taken at the start, and keeps them within the
+window since the last step, so a plant still applies each voltage frame at (close to)
+when it arrived.
+
+``TimingStats`` keeps the lateness of every step (how long after its deadline the node ran)
+in a fixed histogram of 1 us bins, so a long run uses no more memory than a short one.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from copy import copy
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import can
+
+__all__ = ["Node", "RealTimeRunner", "TimingStats"]
+
+
+class Node(Protocol):
+    name: str
+
+    def next_deadline(self) -> float: ...
+
+    def step(self, now: float, inbox: list[can.Message]) -> list[can.Message]: ...
+
+
+_BINS = 100_000  # 1 us each: lateness up to 100 ms is resolved, beyond it is "max"
+
+
+@dataclass
+class TimingStats:
+    """Lateness of the node's steps behind their deadlines, and the frames it moved."""
+
+    steps: int = 0
+    late_steps: int = 0  #: steps that started a whole deadline-gap or more late
+    max_late_ns: int = 0
+    frames_in: int = 0
+    frames_out: int = 0
+    send_errors: int = 0
+    _histogram: list[int] = field(default_factory=lambda: [0] * (_BINS + 1), repr=False)
+
+    def record(self, late_ns: int) -> None:
+        self.steps += 1
+        late_ns = max(late_ns, 0)
+        self.max_late_ns = max(self.max_late_ns, late_ns)
+        self._histogram[min(late_ns // 1000, _BINS)] += 1
+
+    def percentile_us(self, q: float) -> float:
+        """The ``q``-th percentile (0-100) of lateness, in us (1 us resolution)."""
+        if not self.steps:
+            return float("nan")
+        rank = q / 100.0 * (self.steps - 1)
+        seen = 0
+        for us, count in enumerate(self._histogram):
+            seen += count
+            if seen > rank:
+                return float(us) if us < _BINS else self.max_late_ns / 1000.0
+        return self.max_late_ns / 1000.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "steps": self.steps,
+            "late_steps": self.late_steps,
+            "lateness_us": {
+                "p50": self.percentile_us(50),
+                "p99": self.percentile_us(99),
+                "max": self.max_late_ns / 1000.0,
+            },
+            "frames_in": self.frames_in,
+            "frames_out": self.frames_out,
+            "send_errors": self.send_errors,
+        }
+
+
+class RealTimeRunner:
+    """Runs one node on one bus until ``stop`` is set (or ``until_s`` of node time)."""
+
+    def __init__(
+        self,
+        node: Node,
+        bus: can.BusABC,
+        *,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+        wall_s: Callable[[], float] = time.time,
+        align_s: float | None = 1.0,
+    ) -> None:
+        """``align_s``: node time 0 is the next wall-clock multiple of it (a whole second by
+        default), so nodes started apart, in threads or processes, share one grid: a
+        plant sampling every 10 ms and an ECU running 1 ms later every 10 ms stay 1 ms
+        apart. ``None`` starts the clock at once."""
+        if align_s is not None and not align_s > 0:
+            raise ValueError(f"align_s must be positive or None, got {align_s!r}")
+        self.align_s = align_s
+        self.node = node
+        self.bus = bus
+        self._clock_ns = clock_ns
+        self._wall_s = wall_s
+        self.stats = TimingStats()
+        self.stop = threading.Event()
+        #: Wall-clock time (s) of the node's time 0, once ``run`` has started: how to put
+        #: several nodes' times (each starts its own clock) on one axis.
+        self.wall0_s: float | None = None
+
+    def run(self, until_s: float | None = None) -> TimingStats:
+        clock, node, bus, stats = self._clock_ns, self.node, self.bus, self.stats
+        t0 = clock()
+        wall0 = self._wall_s()
+        if self.align_s is not None:  # start at the next multiple of align_s, wall clock
+            start = math.ceil(wall0 / self.align_s) * self.align_s
+            t0 += round((start - wall0) * 1e9)
+            wall0 = start
+        self.wall0_s = wall0  # wall-clock time at node time 0
+        last_now = 0.0
+        while not self.stop.is_set():
+            due_s = node.next_deadline()
+            if until_s is not None and due_s > until_s:
+                break
+            due_ns = t0 + round(due_s * 1e9)
+            inbox: list[can.Message] = []
+            # Wait for the deadline, taking frames as they come (recv's timeout is the sleep).
+            while not self.stop.is_set():
+                remaining_ns = due_ns - clock()
+                msg = bus.recv(timeout=max(remaining_ns, 0) * 1e-9)
+                if msg is None:
+                    if remaining_ns <= 0:
+                        break
+                    continue
+                inbox.append(msg)
+                if remaining_ns <= 0:
+                    break
+            if self.stop.is_set():
+                break
+            while (msg := bus.recv(timeout=0.0)) is not None:  # whatever else has arrived
+                inbox.append(msg)
+            now_ns = clock()
+            now = (now_ns - t0) * 1e-9
+            # Wall-clock stamps onto the node's time base, on copies: a bus may hand the
+            # same message object to every receiver.
+            for i, msg in enumerate(inbox):
+                inbox[i] = mapped = copy(msg)
+                mapped.timestamp = min(max(msg.timestamp - wall0, last_now), now)
+            stats.record(now_ns - due_ns)
+            stats.frames_in += len(inbox)
+            out = node.step(now, inbox)
+            for msg in out:
+                try:
+                    bus.send(msg)
+                    stats.frames_out += 1
+                except can.CanError:
+                    stats.send_errors += 1  # a full queue or a bus-off: counted, not fatal
+            last_now = now
+            if node.next_deadline() <= now:
+                stats.late_steps += 1
+        return stats
