@@ -1,8 +1,9 @@
 """What any node process needs to reach a real bus, shared by the ECU, the plant and the harness.
 
 ``firmware_sim`` and ``plant_sim`` may not import each other or ``hilbench``, yet as
-processes on vcan (or any python-can interface) both need the same bus-spec grammar, so
-it lives here, beside them, depending on python-can alone.
+processes on vcan (or any python-can interface) both need the same bus-spec grammar, the
+same real-time loop and the same command line, so these live here, beside them, on
+python-can and the frames' contract (``pump_dbc``) alone.
 """
 
 from .busspec import BusSpec, open_bus, parse_bus_spec

@@ -23,8 +23,8 @@ from __future__ import annotations
 import math
 import threading
 import time
-from copy import copy
 from collections.abc import Callable
+from copy import copy
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 

@@ -8,6 +8,8 @@ import os
 from collections.abc import Callable
 from typing import Any
 
+from nodekit.cli import positive_seconds
+
 from ..scenario import INTERFACES, MIN_PERIOD_S
 
 
@@ -20,11 +22,6 @@ def _number(text: str, convert: type, what: str, ok: Callable[[float], bool], ne
     if not (math.isfinite(value) and ok(value)):
         raise argparse.ArgumentTypeError(f"must be {need}, got {text!r}")
     return value
-
-
-def positive_seconds(text: str) -> float:
-    return _number(text, float, "a number of seconds", lambda v: v > 0,
-                   "a positive number of seconds")
 
 
 def period_seconds(text: str) -> float:

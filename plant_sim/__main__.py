@@ -1,0 +1,33 @@
+"""``python -m plant_sim --bus socketcan:vcan0``: the pump and tank as a process, in real time,
+until SIGINT/SIGTERM."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from nodekit.cli import node_main, positive_seconds
+
+from .node import PlantNode
+
+
+def _arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("plant")
+    g.add_argument("--level-period", type=positive_seconds, default=None, metavar="SECONDS",
+                   help="level sensor period (default: TankLevel's DBC cycle time)")
+    g.add_argument("--speed-period", type=positive_seconds, default=None, metavar="SECONDS",
+                   help="tachometer period (default: PumpSpeed's DBC cycle time)")
+
+
+def _build(args: argparse.Namespace, db: Any) -> PlantNode:
+    return PlantNode(db, level_period_s=args.level_period, speed_period_s=args.speed_period)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return node_main("plant_sim", "The pump and the tank on a CAN bus, in real time.",
+                     _arguments, _build, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

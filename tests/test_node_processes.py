@@ -1,0 +1,66 @@
+"""``python -m firmware_sim`` and ``python -m plant_sim`` as a user runs them.
+
+Here on python-can's virtual bus, alone (the bus is per process: they cannot see each
+other); the loop across processes on vcan runs inside tools/vm-run (next issue). What is
+checked here: a signal is a clean stop with a summary, and bad input is one line.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+
+def _start(module, *args):
+    return subprocess.Popen([sys.executable, "-m", module, "--bus", "virtual:proc", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+@pytest.mark.parametrize("module,args,sig", [
+    ("plant_sim", ["--level-period", "0.01"], signal.SIGTERM),
+    ("firmware_sim", ["--period", "0.01", "--kp", "12"], signal.SIGINT),
+])
+def test_a_signal_stops_the_node_cleanly_with_a_summary(module, args, sig):
+    proc = _start(module, *args)
+    try:
+        time.sleep(2.0)  # interpreter start-up, then up to 1 s to the aligned start
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert err == ""
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["node"] == {"plant_sim": "plant", "firmware_sim": "ecu"}[module]
+    assert summary["timing"]["steps"] > 0 and summary["timing"]["send_errors"] == 0
+    assert summary["timing"]["frames_out"] >= summary["timing"]["steps"]
+    assert summary["counters"] is not None
+
+
+BAD = [
+    ("firmware_sim", ["--period", "-1"], "--period"),
+    ("firmware_sim", ["--phase", "0.5", "--period", "0.01"], "phase"),
+    ("firmware_sim", ["--kp", "fast"], "--kp"),
+    ("plant_sim", ["--bus", "kvasr:0"], "unknown interface 'kvasr'"),
+    ("plant_sim", ["--bus", "socketcan:hb-nonexistent"], "cannot open bus socketcan:hb-nonexistent"),
+    ("plant_sim", ["--dbc", "/nonexistent/pump.dbc"], "/nonexistent/pump.dbc"),
+    ("plant_sim", ["--frobnicate"], "--frobnicate"),
+]
+
+
+@pytest.mark.parametrize("module,args,says", BAD, ids=[f"{m} {' '.join(a)}" for m, a, _ in BAD])
+def test_bad_input_is_one_line_and_status_2(module, args, says):
+    cmd = [sys.executable, "-m", module, *args]
+    if "--bus" not in args:
+        cmd += ["--bus", "virtual:bad"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=30, check=False)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert says in lines[0] and lines[0].startswith(f"{module}: error: ")
