@@ -28,7 +28,17 @@ from .recorder import Recorder
 from .runtime import Node, RuntimeStats, VirtualRuntime
 from .tester import Tester
 
-__all__ = ["INTERFACES", "MIN_PERIOD_S", "RunResult", "Scenario", "run_scenario", "slug"]
+__all__ = [
+    "INTERFACES",
+    "MIN_PERIOD_S",
+    "BenchNodes",
+    "RunResult",
+    "Scenario",
+    "build_nodes",
+    "collect_result",
+    "run_scenario",
+    "slug",
+]
 
 #: The shortest period a node may run at: one 8-byte CAN frame alone takes about 111 us at
 #: 1 Mbit/s, so anything faster is a typo, and it would make a run of seconds last hours.
@@ -102,12 +112,13 @@ class RunResult:
     frames: dict[str, int]  #: frames on the bus per message name
     ecu: dict[str, Any]
     plant: dict[str, Any]
-    runtime: RuntimeStats
+    runtime: RuntimeStats | None  #: virtual time: what the runtime did
     log: Path
     t: np.ndarray = field(repr=False)
     level_m: np.ndarray = field(repr=False)
     bus_t: np.ndarray = field(repr=False)
     bus_level_m: np.ndarray = field(repr=False)
+    timing: dict[str, Any] = field(default_factory=dict)  #: real time: jitter, latency, ...
 
 
 class _Truth:
@@ -142,8 +153,23 @@ def _open_bus_factory(scenario: Scenario) -> Any:
     return open_virtual_time_bus
 
 
-def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
-    """Run ``scenario`` in virtual time, writing its candump log to ``log_path``."""
+@dataclass
+class BenchNodes:
+    """The three nodes of a scenario, built from it, and the probe on the plant's truth."""
+
+    db: Any
+    truth: _Truth
+    tester: Tester
+    plant: PlantNode
+    ecu: PumpEcu
+
+    def in_order(self) -> list[Node]:
+        """Sensors before the controller that reads them: see hilbench.runtime."""
+        return [self.tester, self.plant, self.ecu]
+
+
+def build_nodes(scenario: Scenario) -> BenchNodes:
+    """Load the DBC and build tester, plant and ECU as ``scenario`` says."""
     db = load_dbc(scenario.dbc)
     truth = _Truth(scenario.probe_period_s)
     tester = Tester(
@@ -175,12 +201,17 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
         )
     except ValueError as err:
         raise ConfigError(str(err)) from err
-    # Sensors before the controller that reads them: see hilbench.runtime.
-    nodes: list[Node] = [tester, plant, ecu]
+    return BenchNodes(db, truth, tester, plant, ecu)
+
+
+def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
+    """Run ``scenario`` in virtual time, writing its candump log to ``log_path``."""
+    nodes = build_nodes(scenario)
+    tester = nodes.tester
     end_s = scenario.step_at_s + scenario.duration_s
-    recorder = Recorder(log_path, db.get_message_by_name("TankLevel"))
+    recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"))
     try:
-        with VirtualRuntime(nodes, _open_bus_factory(scenario), [recorder]) as runtime:
+        with VirtualRuntime(nodes.in_order(), _open_bus_factory(scenario), [recorder]) as runtime:
             stats = runtime.run(end_s)
             # The step may have waited for the ECU; keep the promised time after it.
             if tester.step_time_s is not None and tester.step_time_s > scenario.step_at_s:
@@ -189,12 +220,27 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
         recorder.stop()
     if tester.step_time_s is None:
         raise ConfigError(f"{scenario.name}: the ECU never reached RUN, so no step was applied")
-    t_step = tester.step_time_s
-    t, h = truth.series()
+    return collect_result(scenario, nodes, recorder, t_step=tester.step_time_s, runtime=stats)
+
+
+def collect_result(
+    scenario: Scenario,
+    nodes: BenchNodes,
+    recorder: Recorder,
+    *,
+    t_step: float,
+    runtime: RuntimeStats | None = None,
+    bus_offset_s: float = 0.0,
+    timing: dict[str, Any] | None = None,
+) -> RunResult:
+    """Metrics and counters of a finished run. Times are on the plant's time base; the
+    recorder's timestamps are moved onto it by subtracting ``bus_offset_s``."""
+    t, h = nodes.truth.series()
     bus_t, bus_h = recorder.level_series()
+    bus_t = bus_t - bus_offset_s
     bench = step_metrics(t, h, t_step=t_step)
     bus = step_metrics(bus_t, bus_h, t_step=t_step)
-    names = {m.frame_id: m.name for m in db.messages}
+    names = {m.frame_id: m.name for m in nodes.db.messages}
     keep = t >= t_step
     bus_keep = bus_t >= t_step
     return RunResult(
@@ -204,14 +250,15 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
         bus=bus,
         meets_criteria=PAPER_CRITERIA.met(bench, scenario.setpoint_m),
         frames={names.get(i, f"0x{i:X}"): n for i, n in sorted(recorder.counts().items())},
-        ecu=_counters(ecu.counters),
-        plant=_counters(plant.counters),
-        runtime=stats,
+        ecu=_counters(nodes.ecu.counters),
+        plant=_counters(nodes.plant.counters),
+        runtime=runtime,
         log=recorder.path,
         t=t[keep] - t_step,
         level_m=h[keep],
         bus_t=bus_t[bus_keep] - t_step,
         bus_level_m=bus_h[bus_keep],
+        timing=timing or {},
     )
 
 

@@ -13,9 +13,9 @@ from __future__ import annotations
 import threading
 
 import numpy as np
+import pump_dbc
 import pytest
 
-import pump_dbc
 from firmware_sim import EcuConfig, PumpEcu
 from hilbench.metrics import step_metrics
 from hilbench.scenario import Scenario, run_scenario

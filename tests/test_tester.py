@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import can
 import cantools
-import pytest
-
 import pump_dbc
+import pytest
 from conftest import DBC
+
 from hilbench.errors import ConfigError
 from hilbench.tester import Tester as BenchTester  # not "Test*": pytest would collect it
 

@@ -3,8 +3,8 @@
 The list is explicit (no discovery by directory listing): add a module here to add a command.
 """
 
-from . import paper
+from . import paper, run
 
-COMMANDS = (paper,)
+COMMANDS = (paper, run)
 
 __all__ = ["COMMANDS"]

@@ -174,14 +174,8 @@ def _table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def _figures(m: StepMetrics) -> dict[str, float | None]:
-    """The four figures of Table I, JSON-ready."""
-    d = m.to_dict()
-    return {k: d[k] for k in ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state")}
-
-
 def _row(case: PaperCase, ref: StepMetrics, result: RunResult, json_dir: Path) -> dict[str, Any]:
-    pick = _figures
+    pick = StepMetrics.figures
     target = result.scenario.setpoint_m
     return {
         "name": case.name,

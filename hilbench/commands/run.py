@@ -1,0 +1,133 @@
+"""``hilbench run``: one step test of the pump ECU, in virtual time or (``--realtime``) in real
+time, with the same nodes and the same metrics, so the two can be compared on one setting."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+from ..errors import ConfigError
+from ..metrics import PAPER_CRITERIA
+from ..realtime import run_realtime
+from ..scenario import RunResult, Scenario, run_scenario
+from .options import add_run_options
+
+__all__ = ["add_subparser"]
+
+DEFAULT_OUT = Path("hilbench-out")
+
+
+def add_subparser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "run",
+        help="one step test, in virtual time or --realtime",
+        description="Run one step test of the pump ECU: the tester steps the setpoint once the "
+        "ECU runs; the plant's level is measured from the step. Virtual time by default; "
+        "--realtime runs the same nodes against the clock, each in a thread on --bus.",
+    )
+    add_run_options(p, ecu_period_default=0.01)
+    g = p.add_argument_group("controller")
+    g.add_argument("--kp", type=float, default=12.0, help="proportional gain (default 12)")
+    g.add_argument("--ki", type=float, default=15.0, help="integral gain (default 15)")
+    g.add_argument("--kd", type=float, default=3.0, help="derivative gain (default 3)")
+    g.add_argument("--ecu-phase", type=float, default=0.001, metavar="SECONDS",
+                   help="when in its period the ECU's task runs, after the sensors sample "
+                   "(default 0.001: in real time a sample cannot be used the instant it is "
+                   "taken, so both time bases get the same 1 ms)")
+    g.add_argument("--step", type=float, default=1.0, metavar="METRES",
+                   help="the setpoint after the step (default 1.0)")
+    r = p.add_argument_group("real time")
+    r.add_argument("--realtime", action="store_true", help="run against the clock")
+    r.add_argument("--bus", default="virtual:hilbench-rt", metavar="SPEC",
+                   help="with --realtime: INTERFACE[:CHANNEL][,KEY=VALUE...] "
+                   "(default virtual:hilbench-rt)")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR",
+                   help=f"where the log and JSON go (default ./{DEFAULT_OUT})")
+    p.add_argument("--json", type=Path, default=None, metavar="FILE",
+                   help="JSON result file (default DIR/run.json)")
+    p.set_defaults(func=_main)
+
+
+def _scenario(args: argparse.Namespace) -> Scenario:
+    sensor = args.sensor_period or args.ecu_period
+    return Scenario(
+        name=f"PID {args.kp:g}/{args.ki:g}/{args.kd:g}",
+        kp=args.kp, ki=args.ki, kd=args.kd,
+        ecu_period_s=args.ecu_period, ecu_phase_s=args.ecu_phase,
+        level_period_s=sensor, speed_period_s=sensor,
+        step_at_s=args.step_at, setpoint_m=args.step, duration_s=args.duration,
+        interface=args.interface, dbc=args.dbc,
+    )
+
+
+def _fmt(v: float | None, unit: str, digits: int = 3) -> str:
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}{unit}"
+
+
+def _report(result: RunResult, realtime: bool) -> str:
+    lines = [f"hilbench run: {result.scenario.name}, ECU period "
+             f"{(result.scenario.ecu_period_s or 0) * 1e3:g} ms, "
+             f"{'real time on ' + result.timing['bus'] if realtime else 'virtual time'}"]
+    for label, m in (("plant level", result.bench), ("bus level", result.bus)):
+        f = m.figures()
+        lines.append(f"  {label:12} rise {_fmt(f['rise_time_s'], ' s')}  settling "
+                     f"{_fmt(f['settling_time_s'], ' s')}  overshoot "
+                     f"{_fmt(f['overshoot_pct'], ' %', 2)}  steady state {_fmt(f['steady_state'], '')}")
+    checks = PAPER_CRITERIA.check(result.bench, result.scenario.setpoint_m)
+    failed = [k for k, ok in checks.items() if not ok]
+    lines.append(f"  paper's criteria: {'met' if not failed else 'not met (' + ', '.join(failed) + ')'}")
+    if realtime:
+        t = result.timing
+        ecu = t["runners"]["ecu"]["lateness_us"]
+        lat = t["sensor_to_actuator_latency_us"]
+        jit = t["ecu_period_jitter_us"]
+        lines.append(f"  ECU lateness p50/p99/max {_fmt(ecu['p50'], '', 0)}/{_fmt(ecu['p99'], '', 0)}/"
+                     f"{_fmt(ecu['max'], ' us', 0)}; period jitter p99 {_fmt(jit['p99'], ' us', 0)}; "
+                     f"overruns {t['ecu_overruns']}")
+        lines.append(f"  sensor-to-actuator latency p50/p99/max {_fmt(lat['p50'], '', 0)}/"
+                     f"{_fmt(lat['p99'], '', 0)}/{_fmt(lat['max'], ' us', 0)}; frames lost "
+                     f"{sum(t['frames_lost'].values())}")
+    return "\n".join(lines)
+
+
+def _main(args: argparse.Namespace) -> int:
+    scenario = _scenario(args)
+    out: Path = args.out
+    json_path: Path = args.json or out / "run.json"
+    log = out / ("realtime.log" if args.realtime else "virtual.log")
+    try:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f"--out/--json: cannot create {err.filename}: {err.strerror}") from err
+    if args.realtime:
+        result = run_realtime(scenario, log, bus=args.bus)
+    else:
+        result = run_scenario(scenario, log)
+    row = {
+        "name": scenario.name, "open_loop": False,
+        "kp": scenario.kp, "ki": scenario.ki, "kd": scenario.kd,
+        "bench": result.bench.figures(), "bus": result.bus.figures(),
+        "meets_criteria": {"bench": result.meets_criteria},
+        "step_time_s": result.step_time_s, "frames": result.frames,
+        "ecu": result.ecu, "plant": result.plant,
+        "log": os.path.relpath(result.log.resolve(), json_path.parent.resolve()),
+    }
+    if args.realtime:
+        row["timing"] = result.timing
+    settings = {
+        "realtime": args.realtime, "bus": args.bus if args.realtime else args.interface,
+        "ecu_period_s": scenario.ecu_period_s, "ecu_phase_s": scenario.ecu_phase_s,
+        "level_period_s": scenario.level_period_s, "duration_s": scenario.duration_s,
+        "step_at_s": scenario.step_at_s, "setpoint_m": scenario.setpoint_m,
+    }
+    try:
+        json_path.write_text(json.dumps({"settings": settings, "runs": [row]}, indent=2) + "\n")
+    except OSError as err:
+        raise ConfigError(f"--json {json_path}: cannot write: {err.strerror}") from err
+    print(_report(result, args.realtime))
+    print(f"  log: {result.log}   json: {json_path}")
+    return 0

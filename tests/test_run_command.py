@@ -1,0 +1,66 @@
+"""``hilbench run``: the same step test in virtual time and in real time."""
+
+from __future__ import annotations
+
+import json
+
+import can
+import cantools
+import pytest
+from conftest import DBC
+
+from hilbench.cli import main
+from hilbench.scenario import Scenario, run_scenario
+
+
+def _json(path):
+    return json.loads(path.read_text())["runs"][0]
+
+
+def test_virtual_run_equals_run_scenario(tmp_path):
+    assert main(["run", "--out", str(tmp_path), "--duration", "2"]) == 0
+    row = _json(tmp_path / "run.json")
+    expected = run_scenario(
+        Scenario("x", kp=12, ki=15, kd=3, ecu_period_s=0.01, ecu_phase_s=0.001,
+                 level_period_s=0.01, speed_period_s=0.01, duration_s=2.0),
+        tmp_path / "again.log",
+    )
+    assert row["bench"] == expected.bench.figures()
+    assert (tmp_path / row["log"]).read_bytes() == (tmp_path / "again.log").read_bytes()
+
+
+def test_realtime_run_agrees_with_virtual_and_reports_timing(tmp_path, capsys):
+    """Real seconds: about 3 s. Bounds from the issue: 1.5 points, 10 %."""
+    args = ["run", "--duration", "2.2", "--step-at", "0.3"]
+    assert main([*args, "--out", str(tmp_path / "v")]) == 0
+    assert main([*args, "--realtime", "--out", str(tmp_path / "r")]) == 0
+    virtual = _json(tmp_path / "v" / "run.json")
+    real = _json(tmp_path / "r" / "run.json")
+    detail = (real["bench"], virtual["bench"], real["timing"]["runners"])
+    assert abs(real["bench"]["overshoot_pct"] - virtual["bench"]["overshoot_pct"]) <= 1.5, detail
+    assert real["bench"]["settling_time_s"] == pytest.approx(virtual["bench"]["settling_time_s"],
+                                                             rel=0.10)
+    t = real["timing"]
+    assert t["frames_lost"] == {} and t["ecu_overruns"] == 0
+    assert t["sensor_to_actuator_latency_us"]["n"] > 200
+    # The ECU runs 1 ms after the sample: latency about 1 ms less the plant's own lateness.
+    assert 200 < t["sensor_to_actuator_latency_us"]["p50"] < 1500
+    assert set(t["runners"]) == {"tester", "plant", "ecu"}
+    # The log is a candump log with wall-clock stamps; every frame decodes with the DBC.
+    db = cantools.database.load_file(str(DBC))
+    with can.LogReader(str(tmp_path / "r" / real["log"])) as reader:
+        n = sum(1 for msg in reader if db.decode_message(msg.arbitration_id, msg.data) is not None)
+    assert n == sum(real["frames"].values())
+    out = capsys.readouterr().out
+    assert "real time on virtual:hilbench-rt" in out and "sensor-to-actuator latency" in out
+
+
+@pytest.mark.parametrize("bus,says", [
+    ("kvasr:0", "unknown interface 'kvasr'"),
+    ("hilbench", "virtual-time bus"),
+    ("socketcan:hb-nonexistent", "cannot open bus socketcan:hb-nonexistent"),
+])
+def test_bad_realtime_bus_is_one_line(bus, says, tmp_path, capsys):
+    assert main(["run", "--realtime", "--bus", bus, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0]
