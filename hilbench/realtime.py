@@ -10,6 +10,10 @@ from the recorded frames (ECU period jitter, sensor-to-actuator latency, lost fr
 
 from __future__ import annotations
 
+import json
+import signal
+import subprocess
+import sys
 import threading
 from pathlib import Path
 from typing import Any
@@ -23,7 +27,7 @@ from .recorder import Recorder
 from .scenario import RunResult, Scenario, build_nodes, collect_result
 from .traffic import traffic_stats
 
-__all__ = ["run_realtime"]
+__all__ = ["run_realtime", "node_commands"]
 
 
 def _open(spec: BusSpec) -> can.BusABC:
@@ -35,13 +39,20 @@ def _open(spec: BusSpec) -> can.BusABC:
 
 def run_realtime(scenario: Scenario, log_path: str | Path, bus: str = "virtual:hilbench-rt") -> RunResult:
     """Run ``scenario`` in real time (about ``step_at_s + duration_s`` seconds plus up to one
-    second to the aligned start), writing its candump log to ``log_path``."""
+    second to the aligned start), writing its candump log to ``log_path``.
+
+    On python-can's ``virtual`` bus (one process) the nodes run as threads here; on any
+    other bus (``socketcan:vcan0``, ``remote:ws://...``) the plant and the ECU run as their
+    own processes (``python -m plant_sim``, ``python -m firmware_sim``), as on a bench.
+    """
     try:
         spec = parse_bus_spec(bus)
     except ValueError as err:
         raise ConfigError(str(err)) from err
     if spec.interface == "hilbench":
         raise ConfigError("bus hilbench is the virtual-time bus: use virtual[:CHANNEL] in real time")
+    if spec.interface != "virtual":
+        return _run_with_processes(scenario, Path(log_path), spec)
     nodes = build_nodes(scenario)
     end_s = scenario.step_at_s + scenario.duration_s
     recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"))
@@ -98,3 +109,112 @@ def run_realtime(scenario: Scenario, log_path: str | Path, bus: str = "virtual:h
     return collect_result(
         scenario, nodes, recorder, t_step=t_step, bus_offset_s=plant_runner.wall0_s, timing=timing
     )
+
+
+def node_commands(scenario: Scenario, bus: str) -> dict[str, list[str]]:
+    """The command lines that run the plant and the ECU of ``scenario`` as processes."""
+    py = [sys.executable, "-m"]
+    dbc = ["--dbc", scenario.dbc] if scenario.dbc else []
+    plant = [*py, "plant_sim", "--bus", bus, *dbc]
+    if scenario.level_period_s:
+        plant += ["--level-period", repr(scenario.level_period_s)]
+    if scenario.speed_period_s:
+        plant += ["--speed-period", repr(scenario.speed_period_s)]
+    ecu = [*py, "firmware_sim", "--bus", bus, *dbc, "--kp", repr(scenario.kp),
+           "--ki", repr(scenario.ki), "--kd", repr(scenario.kd),
+           "--phase", repr(scenario.ecu_phase_s), "--derivative-on", scenario.derivative_on,
+           "--derivative-filter", repr(scenario.derivative_filter_s)]
+    if scenario.ecu_period_s:
+        ecu += ["--period", repr(scenario.ecu_period_s)]
+    return {"plant": plant, "ecu": ecu}
+
+
+def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec) -> RunResult:
+    """Plant and ECU as processes; tester and recorder here. The plant's true level is in
+    another process, so the metrics are those of the level on the bus."""
+    nodes = build_nodes(scenario)  # checks the settings; the tester runs here
+    tester = nodes.tester
+    recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"))
+    frames: list[tuple[float, int, bytes]] = []
+
+    class _Keep(can.Listener):
+        def on_message_received(self, msg: can.Message) -> None:
+            frames.append((msg.timestamp, msg.arbitration_id, bytes(msg.data)))
+
+    procs: dict[str, subprocess.Popen[str]] = {}
+    buses: list[can.BusABC] = []
+    notifier = None
+    runner = None
+    try:
+        listen = _open(spec)
+        buses.append(listen)
+        notifier = can.Notifier(listen, [recorder, _Keep()])
+        tester_bus = _open(spec)
+        buses.append(tester_bus)
+        for name, cmd in node_commands(scenario, str(spec)).items():
+            procs[name] = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                           text=True)
+        runner = RealTimeRunner(tester, tester_bus)
+
+        def end() -> float:  # the step may wait for the ECU to come up and run
+            start = tester.step_time_s if tester.step_time_s is not None else 1e9
+            return start + scenario.duration_s
+
+        thread = threading.Thread(target=runner.run, kwargs={"until_s": end}, daemon=True)
+        thread.start()
+        while thread.is_alive():
+            thread.join(timeout=0.2)
+            for name, proc in procs.items():
+                if proc.poll() is not None:  # a node that died: say so, not hang
+                    runner.stop.set()
+                    thread.join(timeout=5)
+                    err = (proc.stderr.read() if proc.stderr else "").strip().splitlines()
+                    raise BusOpenError(f"{name} process stopped (exit {proc.returncode}): "
+                                       f"{err[-1] if err else 'no message'}")
+            if tester.step_time_s is None and runner.stats.steps > 600:
+                runner.stop.set()  # a minute without the ECU running
+    finally:
+        if runner is not None:
+            runner.stop.set()
+        summaries = _stop_processes(procs)
+        if notifier is not None:
+            notifier.stop()
+        for b in buses:
+            b.shutdown()
+        recorder.stop()
+    if tester.step_time_s is None:
+        raise ConfigError(f"{scenario.name}: the ECU never reached RUN, so no step was applied")
+    assert runner is not None and runner.wall0_s is not None
+    t_step_wall = runner.wall0_s + tester.step_time_s
+    ecu_period = scenario.ecu_period_s or 0.01
+    timing: dict[str, Any] = {
+        "bus": str(spec),
+        "runners": {"tester": runner.stats.to_dict(),
+                    **{k: v.get("timing", {}) for k, v in summaries.items()}},
+        "ecu_overruns": summaries.get("ecu", {}).get("counters", {}).get("overruns"),
+        **traffic_stats(frames, nodes.db, ecu_period_s=ecu_period),
+    }
+    result = collect_result(scenario, nodes, recorder, t_step=t_step_wall, timing=timing)
+    result.ecu = summaries.get("ecu", {}).get("counters") or {}
+    result.plant = summaries.get("plant", {}).get("counters") or {}
+    return result
+
+
+def _stop_processes(procs: dict[str, subprocess.Popen[str]]) -> dict[str, dict[str, Any]]:
+    """SIGTERM each node (a clean stop) and read the summary line it prints."""
+    summaries: dict[str, dict[str, Any]] = {}
+    for proc in procs.values():
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+    for name, proc in procs.items():
+        try:
+            out, _ = proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, _ = proc.communicate()
+        lines = (out or "").strip().splitlines()
+        try:
+            summaries[name] = json.loads(lines[-1]) if lines else {}
+        except json.JSONDecodeError:
+            summaries[name] = {}
+    return summaries

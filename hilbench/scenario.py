@@ -234,10 +234,16 @@ def collect_result(
     timing: dict[str, Any] | None = None,
 ) -> RunResult:
     """Metrics and counters of a finished run. Times are on the plant's time base; the
-    recorder's timestamps are moved onto it by subtracting ``bus_offset_s``."""
-    t, h = nodes.truth.series()
+    recorder's timestamps are moved onto it by subtracting ``bus_offset_s``.
+
+    Where the plant ran in another process its true level could not be probed: the level
+    as the bus carried it stands in (``timing["bench_from"] == "bus"``)."""
     bus_t, bus_h = recorder.level_series()
     bus_t = bus_t - bus_offset_s
+    t, h = nodes.truth.series()
+    if t.size == 0:
+        t, h = bus_t, bus_h
+        timing = {**(timing or {}), "bench_from": "bus"}
     bench = step_metrics(t, h, t_step=t_step)
     bus = step_metrics(bus_t, bus_h, t_step=t_step)
     names = {m.frame_id: m.name for m in nodes.db.messages}

@@ -118,8 +118,11 @@ class RealTimeRunner:
         #: several nodes' times (each starts its own clock) on one axis.
         self.wall0_s: float | None = None
 
-    def run(self, until_s: float | None = None) -> TimingStats:
+    def run(self, until_s: float | Callable[[], float] | None = None) -> TimingStats:
+        """Step the node until ``stop`` is set or its next deadline is past ``until_s`` (node
+        time; a callable is asked again before every step, so the end can move)."""
         clock, node, bus, stats = self._clock_ns, self.node, self.bus, self.stats
+        end = until_s if callable(until_s) else (lambda: until_s)
         t0 = clock()
         wall0 = self._wall_s()
         if self.align_s is not None:  # start at the next multiple of align_s, wall clock
@@ -130,7 +133,8 @@ class RealTimeRunner:
         last_now = 0.0
         while not self.stop.is_set():
             due_s = node.next_deadline()
-            if until_s is not None and due_s > until_s:
+            end_s = end()
+            if end_s is not None and due_s > end_s:
                 break
             due_ns = t0 + round(due_s * 1e9)
             inbox: list[can.Message] = []

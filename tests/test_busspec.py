@@ -30,7 +30,7 @@ def test_parses(text, spec):
 BAD = [
     ("", "empty"),
     ("kvasr:0", "unknown interface 'kvasr'"),
-    ("remote", "install python-can-remote"),
+    ("remote", "remote needs a channel"),
     ("socketcan", "socketcan needs a channel"),
     ("socketcan:", "socketcan needs a channel"),
     ("socketcan:vcan0,bitrate", "'bitrate' is not KEY=VALUE"),
@@ -64,3 +64,16 @@ def test_a_bus_that_cannot_open_says_which_and_why():
     message = str(err.value)
     assert message.startswith("cannot open bus socketcan:hb-nonexistent: ")
     assert "\n" not in message and len(message) > len("cannot open bus socketcan:hb-nonexistent: ")
+
+
+def test_missing_plugin_names_the_package_to_install(monkeypatch):
+    """Where python-can-remote is not installed, python-can does not know "remote"."""
+    monkeypatch.setattr(can.interfaces, "VALID_INTERFACES",
+                        frozenset(can.interfaces.VALID_INTERFACES) - {"remote"})
+    with pytest.raises(ValueError, match="install python-can-remote"):
+        parse_bus_spec("remote:ws://127.0.0.1:54701")
+
+
+def test_remote_spec_keeps_the_url_whole():
+    spec = parse_bus_spec("remote:ws://127.0.0.1:54701/")
+    assert (spec.interface, spec.channel) == ("remote", "ws://127.0.0.1:54701/")

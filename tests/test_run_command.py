@@ -64,3 +64,48 @@ def test_bad_realtime_bus_is_one_line(bus, says, tmp_path, capsys):
     assert main(["run", "--realtime", "--bus", bus, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and says in err[0]
+
+
+@pytest.fixture
+def remote_server():
+    """python-can-remote's server on a free loopback port (nothing listens beyond 127.0.0.1)."""
+    import socket
+    import subprocess
+    import sys
+    import time
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual", "-c", "remote-test",
+                             "-H", "127.0.0.1", "-p", str(port)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        for _ in range(100):
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                break
+            except OSError:
+                time.sleep(0.1)
+        yield f"remote:ws://127.0.0.1:{port}/"
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
+def test_ecu_and_plant_as_processes_over_a_remote_bus(tmp_path, remote_server):
+    """python -m plant_sim and python -m firmware_sim, each its own process, through
+    python-can-remote on loopback: one step, the same bounds against virtual time."""
+    args = ["run", "--duration", "2.2", "--step-at", "0.3"]
+    assert main([*args, "--out", str(tmp_path / "v")]) == 0
+    assert main([*args, "--realtime", "--bus", remote_server, "--out", str(tmp_path / "r")]) == 0
+    virtual = _json(tmp_path / "v" / "run.json")
+    real = _json(tmp_path / "r" / "run.json")
+    assert real["timing"]["bench_from"] == "bus"  # the plant's truth is in its own process
+    detail = (real["bus"], virtual["bus"], real["timing"]["runners"])
+    assert abs(real["bus"]["overshoot_pct"] - virtual["bus"]["overshoot_pct"]) <= 1.5, detail
+    assert real["bus"]["settling_time_s"] == pytest.approx(virtual["bus"]["settling_time_s"],
+                                                           rel=0.10)
+    assert real["ecu"]["control_cycles"] > 150 and real["plant"]["voltage_frames"] > 150
+    assert real["ecu"]["rejected"] == {} and real["plant"]["rejected"] == {}
+    assert real["timing"]["frames_lost"] == {}

@@ -72,7 +72,12 @@ def _report(result: RunResult, realtime: bool) -> str:
     lines = [f"hilbench run: {result.scenario.name}, ECU period "
              f"{(result.scenario.ecu_period_s or 0) * 1e3:g} ms, "
              f"{'real time on ' + result.timing['bus'] if realtime else 'virtual time'}"]
-    for label, m in (("plant level", result.bench), ("bus level", result.bus)):
+    measured = [("bus level", result.bus)]
+    if result.timing.get("bench_from") == "bus":
+        lines.append("  (the plant runs in its own process: its true level is seen only on the bus)")
+    else:
+        measured.insert(0, ("plant level", result.bench))
+    for label, m in measured:
         f = m.figures()
         lines.append(f"  {label:12} rise {_fmt(f['rise_time_s'], ' s')}  settling "
                      f"{_fmt(f['settling_time_s'], ' s')}  overshoot "
