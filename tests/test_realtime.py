@@ -29,7 +29,8 @@ STEP_AT = 0.3
 END = 2.6
 
 
-def test_pid_step_in_real_time_agrees_with_virtual_time(tmp_path):
+def _attempt():
+    """One real-time run of tester, plant and ECU in threads; (metrics, runners, ecu, plant)."""
     db = pump_dbc.load()
     rows = []
     plant = PlantNode(db, level_period_s=PERIOD, speed_period_s=PERIOD, probe_period_s=0.001,
@@ -55,7 +56,17 @@ def test_pid_step_in_real_time_agrees_with_virtual_time(tmp_path):
     t_step = runners[0].wall0_s + tester.step_time_s - runners[1].wall0_s
     t = np.concatenate([first + 0.001 * np.arange(len(r)) for first, r in rows])
     h = np.concatenate([r[:, 2] for _, r in rows])
-    real = step_metrics(t, h, t_step=t_step)
+    return step_metrics(t, h, t_step=t_step), runners, ecu, plant
+
+
+def test_pid_step_in_real_time_agrees_with_virtual_time(tmp_path):
+    for _ in range(3):  # the comparison assumes the host woke every node within the phase
+        real, runners, ecu, plant = _attempt()
+        worst_p99 = max(r.stats.percentile_us(99) for r in runners)
+        if worst_p99 < PHASE * 1e6:
+            break
+    else:
+        pytest.skip(f"host too busy for a real-time comparison: lateness p99 {worst_p99:.0f} us")
     virtual = run_scenario(
         Scenario("rt", kp=12, ki=15, kd=3, ecu_period_s=PERIOD, ecu_phase_s=PHASE,
                  level_period_s=PERIOD, speed_period_s=PERIOD, step_at_s=STEP_AT,

@@ -17,6 +17,27 @@ def _json(path):
     return json.loads(path.read_text())["runs"][0]
 
 
+#: The ECU runs 1 ms after the sensors sample; a comparison with virtual time assumes the
+#: host woke every node within that. On a shared 2-core machine it sometimes does not.
+PHASE_US = 1000.0
+
+
+def _realtime(args, out, tries=3):
+    """Run the real-time leg until the host kept every node within the phase (up to
+    ``tries`` times); skip, saying why, if it never did. The bounds are then checked."""
+    worst = None
+    for i in range(tries):
+        assert main([*args, "--realtime", "--out", str(out / f"try{i}")]) == 0
+        row = _json(out / f"try{i}" / "run.json")
+        p99 = max(r["lateness_us"]["p99"] for r in row["timing"]["runners"].values() if r)
+        if p99 < PHASE_US:
+            row["_dir"] = str(out / f"try{i}")
+            return row
+        worst = p99 if worst is None else min(worst, p99)
+    pytest.skip(f"host too busy for a real-time comparison: node lateness p99 {worst:.0f} us "
+                f"(>= the ECU's {PHASE_US:.0f} us phase) in {tries} tries")
+
+
 def test_virtual_run_equals_run_scenario(tmp_path):
     assert main(["run", "--out", str(tmp_path), "--duration", "2"]) == 0
     row = _json(tmp_path / "run.json")
@@ -33,9 +54,8 @@ def test_realtime_run_agrees_with_virtual_and_reports_timing(tmp_path, capsys):
     """Real seconds: about 3 s. Bounds from the issue: 1.5 points, 10 %."""
     args = ["run", "--duration", "2.2", "--step-at", "0.3"]
     assert main([*args, "--out", str(tmp_path / "v")]) == 0
-    assert main([*args, "--realtime", "--out", str(tmp_path / "r")]) == 0
     virtual = _json(tmp_path / "v" / "run.json")
-    real = _json(tmp_path / "r" / "run.json")
+    real = _realtime(args, tmp_path / "r")
     detail = (real["bench"], virtual["bench"], real["timing"]["runners"])
     assert abs(real["bench"]["overshoot_pct"] - virtual["bench"]["overshoot_pct"]) <= 1.5, detail
     assert real["bench"]["settling_time_s"] == pytest.approx(virtual["bench"]["settling_time_s"],
@@ -48,7 +68,9 @@ def test_realtime_run_agrees_with_virtual_and_reports_timing(tmp_path, capsys):
     assert set(t["runners"]) == {"tester", "plant", "ecu"}
     # The log is a candump log with wall-clock stamps; every frame decodes with the DBC.
     db = cantools.database.load_file(str(DBC))
-    with can.LogReader(str(tmp_path / "r" / real["log"])) as reader:
+    from pathlib import Path
+
+    with can.LogReader(str(Path(real["_dir"]) / real["log"])) as reader:
         n = sum(1 for msg in reader if db.decode_message(msg.arbitration_id, msg.data) is not None)
     assert n == sum(real["frames"].values())
     out = capsys.readouterr().out
@@ -98,9 +120,8 @@ def test_ecu_and_plant_as_processes_over_a_remote_bus(tmp_path, remote_server):
     python-can-remote on loopback: one step, the same bounds against virtual time."""
     args = ["run", "--duration", "2.2", "--step-at", "0.3"]
     assert main([*args, "--out", str(tmp_path / "v")]) == 0
-    assert main([*args, "--realtime", "--bus", remote_server, "--out", str(tmp_path / "r")]) == 0
     virtual = _json(tmp_path / "v" / "run.json")
-    real = _json(tmp_path / "r" / "run.json")
+    real = _realtime([*args, "--bus", remote_server], tmp_path / "r")
     assert real["timing"]["bench_from"] == "bus"  # the plant's truth is in its own process
     detail = (real["bus"], virtual["bus"], real["timing"]["runners"])
     assert abs(real["bus"]["overshoot_pct"] - virtual["bus"]["overshoot_pct"]) <= 1.5, detail
