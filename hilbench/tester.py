@@ -54,6 +54,13 @@ class Tester:
         self.step_at_ns = round(step_at_s * 1e9)
         if self.step_at_ns < 0:
             raise ConfigError(f"step time must be >= 0 s, got {step_at_s!r}")
+        low, high = self._setpoint.limits["Setpoint"]
+        for value in (setpoint_before_m, setpoint_after_m):
+            if not low <= value <= high:  # NaN too
+                raise ConfigError(
+                    f"setpoint {value!r} m is outside LevelSetpoint.Setpoint's DBC range "
+                    f"[{low:g}, {high:g}] m"
+                )
         self.before = setpoint_before_m
         self.after = setpoint_after_m
         self.setpoint_m = setpoint_before_m

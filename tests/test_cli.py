@@ -171,3 +171,16 @@ def test_ctrl_c_stops_the_suite_and_leaves_complete_logs(tmp_path):
         assert text.endswith("\n")
         with can.LogReader(str(log)) as reader:
             assert sum(1 for _ in reader) == text.count("\n") > 0
+
+
+@pytest.mark.parametrize("args,culprit", [
+    (["run", "--step", "nan"], "LevelSetpoint.Setpoint"),
+    (["run", "--step", "5000"], "LevelSetpoint.Setpoint"),
+    (["run", "--kp", "inf"], "kp"),
+    (["run", "--ecu-phase", "0.02"], "phase"),
+    (["run", "--ecu-period", "0"], "--ecu-period"),
+])
+def test_run_bad_settings_are_one_line(args, culprit, tmp_path, capsys):
+    status, err = _run([*args, "--out", str(tmp_path)], capsys)
+    assert status == 2
+    assert culprit in _one_line(err)

@@ -61,3 +61,9 @@ def test_the_step_waits_for_run():
 def test_unknown_mode_is_a_config_error():
     with pytest.raises(ConfigError, match="FAST"):
         BenchTester(pump_dbc.load(DBC), step_at_s=0.1, mode="FAST")
+
+
+@pytest.mark.parametrize("value", [float("nan"), 5000.0, -1e9])
+def test_a_setpoint_the_frame_cannot_carry_is_a_config_error(value):
+    with pytest.raises(ConfigError, match="LevelSetpoint.Setpoint"):
+        BenchTester(pump_dbc.load(DBC), step_at_s=0.1, setpoint_after_m=value)
