@@ -6,6 +6,7 @@ import argparse
 import math
 import os
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from nodekit.cli import positive_seconds
@@ -43,6 +44,17 @@ def default_jobs() -> int:
     if hasattr(os, "sched_getaffinity"):
         return max(1, len(os.sched_getaffinity(0)))
     return os.cpu_count() or 1
+
+
+DEFAULT_OUT = Path("hilbench-out")
+
+
+def add_output_options(parser: argparse.ArgumentParser, *, what: str, json_name: str) -> None:
+    """``--out DIR`` and ``--json FILE`` (default ``DIR/json_name``)."""
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR",
+                        help=f"where {what} go (default ./{DEFAULT_OUT})")
+    parser.add_argument("--json", type=Path, default=None, metavar="FILE",
+                        help=f"JSON result file (default DIR/{json_name})")
 
 
 def add_run_options(parser: argparse.ArgumentParser, *, ecu_period_default: float) -> None:

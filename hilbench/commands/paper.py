@@ -23,12 +23,9 @@ from ..metrics import PAPER_CRITERIA, StepMetrics
 from ..paper import PAPER_CASES, SETPOINT_M, PaperCase
 from ..reference import reference_metrics, reference_response
 from ..scenario import RunResult, Scenario, run_scenario, slug
-from .options import add_run_options, default_jobs, positive_int
+from .options import add_output_options, add_run_options, default_jobs, positive_int
 
 __all__ = ["add_subparser", "paper_scenarios", "run_paper"]
-
-DEFAULT_OUT = Path("hilbench-out")
-
 
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
@@ -38,10 +35,7 @@ def add_subparser(subparsers: Any) -> None:
         "compare each with Table I and with the continuous reference.",
     )
     add_run_options(p, ecu_period_default=0.001)
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR",
-                   help=f"where logs, JSON and plot go (default ./{DEFAULT_OUT})")
-    p.add_argument("--json", type=Path, default=None, metavar="FILE",
-                   help="JSON result file (default DIR/paper.json)")
+    add_output_options(p, what="logs, JSON and plot", json_name="paper.json")
     p.add_argument("--jobs", type=positive_int, default=default_jobs(), metavar="N",
                    help="runs in parallel, one process each (default: the cores available)")
     p.add_argument("--no-plot", action="store_true", help="skip the PNG")

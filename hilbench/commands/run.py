@@ -14,12 +14,9 @@ from ..errors import ConfigError
 from ..metrics import PAPER_CRITERIA
 from ..realtime import run_realtime
 from ..scenario import RunResult, Scenario, run_scenario
-from .options import add_run_options
+from .options import add_output_options, add_run_options
 
 __all__ = ["add_subparser"]
-
-DEFAULT_OUT = Path("hilbench-out")
-
 
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
@@ -45,10 +42,7 @@ def add_subparser(subparsers: Any) -> None:
     r.add_argument("--bus", default="virtual:hilbench-rt", metavar="SPEC",
                    help="with --realtime: INTERFACE[:CHANNEL][,KEY=VALUE...] "
                    "(default virtual:hilbench-rt)")
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR",
-                   help=f"where the log and JSON go (default ./{DEFAULT_OUT})")
-    p.add_argument("--json", type=Path, default=None, metavar="FILE",
-                   help="JSON result file (default DIR/run.json)")
+    add_output_options(p, what="the log and JSON", json_name="run.json")
     p.set_defaults(func=_main)
 
 
