@@ -35,7 +35,8 @@ def traffic_stats(
     *,
     ecu_period_s: float | None = None,
 ) -> dict[str, Any]:
-    """Counts per message, alive-counter gaps, ECU period jitter, sensor-to-actuator latency.
+    """Counts per message, alive-counter gaps, ECU period jitter, sensor-to-actuator latency,
+    and how many commands were computed from a sample of an earlier cycle (``stale_commands``).
 
     ``frames``: (timestamp s, arbitration id, payload) in the order seen. Jitter is the
     deviation of each MotorVoltage interval from ``ecu_period_s``; latency is, for each
@@ -71,12 +72,18 @@ def traffic_stats(
             if last_level_t is not None:
                 latency.append(t - last_level_t)
     jitter: dict[str, float | None] = {"p50": None, "p99": None, "max": None, "n": 0}
-    if ecu_period_s and len(voltage_t) > 1:
-        jitter = summary_us(np.abs(np.diff(voltage_t) - ecu_period_s))
+    stale = None
+    if ecu_period_s:
+        if len(voltage_t) > 1:
+            jitter = summary_us(np.abs(np.diff(voltage_t) - ecu_period_s))
+        # A command sent more than half a period after the last level frame was computed
+        # from a sample of an earlier cycle: the control task ran before its sample came.
+        stale = int(np.sum(np.asarray(latency) > ecu_period_s / 2))
     return {
         "frames": counts,
         "frames_lost": lost,
         "frames_repeated": repeated,
         "ecu_period_jitter_us": jitter,
         "sensor_to_actuator_latency_us": summary_us(latency),
+        "stale_commands": stale,
     }

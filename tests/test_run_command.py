@@ -17,25 +17,28 @@ def _json(path):
     return json.loads(path.read_text())["runs"][0]
 
 
-#: The ECU runs 1 ms after the sensors sample; a comparison with virtual time assumes the
-#: host woke every node within that. On a shared 2-core machine it sometimes does not.
-PHASE_US = 1000.0
+#: A comparison with virtual time assumes every control cycle used the sample of its own
+#: cycle, as in virtual time. When the host wakes the plant late, the ECU acts on the
+#: previous sample (a stale command, counted from the traffic); a few do not move the
+#: metrics, many do. On a shared 2-core machine the host sometimes falls behind.
+MAX_STALE = 0.01
 
 
 def _realtime(args, out, tries=3):
-    """Run the real-time leg until the host kept every node within the phase (up to
-    ``tries`` times); skip, saying why, if it never did. The bounds are then checked."""
-    worst = None
+    """Run the real-time leg until at most 1 % of the commands were stale (up to ``tries``
+    times); skip, saying why, if the host never kept up. The bounds are then checked."""
+    fewest = None
     for i in range(tries):
         assert main([*args, "--realtime", "--out", str(out / f"try{i}")]) == 0
         row = _json(out / f"try{i}" / "run.json")
-        p99 = max(r["lateness_us"]["p99"] for r in row["timing"]["runners"].values() if r)
-        if p99 < PHASE_US:
+        t = row["timing"]
+        stale = t["stale_commands"] / max(t["sensor_to_actuator_latency_us"]["n"], 1)
+        if stale <= MAX_STALE:
             row["_dir"] = str(out / f"try{i}")
             return row
-        worst = p99 if worst is None else min(worst, p99)
-    pytest.skip(f"host too busy for a real-time comparison: node lateness p99 {worst:.0f} us "
-                f"(>= the ECU's {PHASE_US:.0f} us phase) in {tries} tries")
+        fewest = stale if fewest is None else min(fewest, stale)
+    pytest.skip(f"host too busy for a real-time comparison: {100 * fewest:.1f} % of the ECU's "
+                f"commands came from a stale sample in the best of {tries} tries")
 
 
 def test_virtual_run_equals_run_scenario(tmp_path):

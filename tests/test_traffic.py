@@ -38,6 +38,15 @@ def test_counts_gaps_jitter_and_latency_by_hand():
     # Latencies 200, 200, 500, 200 us.
     lat = s["sensor_to_actuator_latency_us"]
     assert lat["n"] == 4 and lat["p50"] == pytest.approx(200) and lat["max"] == pytest.approx(500)
+    assert s["stale_commands"] == 0
+
+
+def test_a_command_from_an_old_sample_is_stale():
+    """Level at 0 and 10 ms; the second command goes out at 9.9 ms, before the 10 ms sample:
+    9.7 ms after the last level frame, more than half the 10 ms period."""
+    frames = [(0.0, LEVEL, _payload(0)), (0.0002, VOLT, _payload(0)),
+              (0.0099, VOLT, _payload(1)), (0.0100, LEVEL, _payload(1))]
+    assert traffic_stats(frames, DB, ecu_period_s=0.01)["stale_commands"] == 1
 
 
 def test_empty_series():
