@@ -88,8 +88,8 @@ def _report(result: RunResult, realtime: bool) -> str:
                      f"{_fmt(ecu['max'], ' us', 0)}; period jitter p99 {_fmt(jit['p99'], ' us', 0)}; "
                      f"overruns {t['ecu_overruns']}")
         lines.append(f"  sensor-to-actuator latency p50/p99/max {_fmt(lat['p50'], '', 0)}/"
-                     f"{_fmt(lat['p99'], '', 0)}/{_fmt(lat['max'], ' us', 0)}; frames lost "
-                     f"{sum(t['frames_lost'].values())}")
+                     f"{_fmt(lat['p99'], '', 0)}/{_fmt(lat['max'], ' us', 0)}; stale commands "
+                     f"{t['stale_commands']}; frames lost {sum(t['frames_lost'].values())}")
     return "\n".join(lines)
 
 
