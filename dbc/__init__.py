@@ -26,6 +26,8 @@ from cantools.database.errors import EncodeError
 
 __all__ = [
     "ACCEPTED",
+    "REQUIRED",
+    "ContractError",
     "DBC_PATH",
     "E2EReceiver",
     "E2EStatus",
@@ -40,12 +42,64 @@ __all__ = [
 DBC_PATH: Path = Path(str(resources.files(__name__).joinpath("pump.dbc")))
 
 
+#: What the nodes need from a DBC: message -> signals. Variants may add, not remove.
+REQUIRED: dict[str, tuple[str, ...]] = {
+    "MotorVoltage": ("Crc", "Counter", "Voltage"),
+    "TankLevel": ("Crc", "Counter", "Level"),
+    "PumpSpeed": ("Crc", "Counter", "Speed"),
+    "LevelSetpoint": ("Setpoint", "Mode"),
+    "EcuStatus": ("State", "Counter", "Mode"),
+    "EcuPidTerms1": ("PTerm", "ITerm"),
+    "EcuPidTerms2": ("DTerm", "Demand"),
+}
+
+
+class ContractError(ValueError):
+    """A DBC file that is missing, malformed or not the bench's contract: one line, naming
+    the file (and the message or signal)."""
+
+
 def load(path: str | Path = DBC_PATH) -> Database:
-    """Load a DBC strictly (overlapping signals and similar mistakes raise)."""
-    db = cantools.database.load_file(str(path), strict=True)
+    """Load a DBC strictly and check it carries the contract (``REQUIRED``, E2E layout).
+
+    Every failure is a ``ContractError`` whose text is one line naming the file; the harness
+    and the node processes show it as it is.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ContractError(f"{path}: no such DBC file")
+    try:
+        db = cantools.database.load_file(str(path), strict=True)
+    except Exception as err:  # cantools raises many kinds for a malformed file
+        text = str(err).strip()
+        detail = text.splitlines()[0] if text else type(err).__name__
+        raise ContractError(f"{path}: not a valid DBC: {detail}") from err
     if not isinstance(db, Database):
-        raise ValueError(f"{path}: not a CAN database")
+        raise ContractError(f"{path}: not a CAN database")
+    names = {m.name for m in db.messages}
+    for message, signals in REQUIRED.items():
+        if message not in names:
+            raise ContractError(f"{path}: message {message} is missing")
+        msg = db.get_message_by_name(message)
+        have = {s.name for s in msg.signals}
+        for signal in signals:
+            if signal not in have:
+                raise ContractError(f"{path}: signal {message}.{signal} is missing")
+        _check_e2e_layout(path, msg)
     return db
+
+
+def _check_e2e_layout(path: Path, message: Message) -> None:
+    """Profile 2 fixes where the CRC and the counter are: byte 0, and bits 0-3 of byte 1."""
+    if "Crc" not in {s.name for s in message.signals}:
+        return
+    for signal, start, length in (("Crc", 0, 8), ("Counter", 8, 4)):
+        s = message.get_signal_by_name(signal)
+        if (s.start, s.length, s.byte_order, s.is_signed) != (start, length, "little_endian", False):
+            raise ContractError(
+                f"{path}: signal {message.name}.{signal} must be unsigned bits {start}.."
+                f"{start + length - 1} (little endian) for E2E profile 2"
+            )
 
 
 def cycle_time_s(message: Message) -> float | None:

@@ -91,9 +91,8 @@ def _run(
 ) -> int:
     try:
         db = pump_dbc.load(args.dbc)
-    except Exception as err:  # cantools and the OS fail in many ways: one line naming the file
-        detail = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        parser.exit(2, f"{prog}: error: {args.dbc}: {detail}\n")
+    except pump_dbc.ContractError as err:
+        parser.exit(2, f"{prog}: error: {err}\n")
     try:
         node = build(args, db)
     except (ValueError, KeyError) as err:

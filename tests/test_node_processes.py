@@ -64,3 +64,17 @@ def test_bad_input_is_one_line_and_status_2(module, args, says):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
     assert says in lines[0] and lines[0].startswith(f"{module}: error: ")
+
+
+def test_a_dbc_without_a_needed_signal_is_refused_as_the_harness_does(tmp_path):
+    """The contract check lives with the contract (pump_dbc): same words in a node process."""
+    from conftest import DBC
+
+    broken = tmp_path / "no_level.dbc"
+    broken.write_text("".join(line for line in DBC.read_text().splitlines(keepends=True)
+                              if " Level " not in line))
+    proc = subprocess.run([sys.executable, "-m", "firmware_sim", "--dbc", str(broken),
+                           "--bus", "virtual:bad"], capture_output=True, text=True, timeout=30,
+                          check=False)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == f"firmware_sim: error: {broken}: signal TankLevel.Level is missing"
