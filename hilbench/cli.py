@@ -7,6 +7,8 @@ import os
 import sys
 from collections.abc import Sequence
 
+from nodekit.cli import OneLineParser
+
 from . import __version__
 from .commands import COMMANDS
 from .errors import BenchError
@@ -14,21 +16,14 @@ from .errors import BenchError
 __all__ = ["build_parser", "main"]
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse, but a usage error is one line (naming the option) and exit status 2."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message}\n")
-
-
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(
+    parser = OneLineParser(
         prog="hilbench",
         description="Hardware-in-the-loop bench over CAN: pump ECU, water tank, DBC frames.",
     )
     parser.add_argument("--version", action="version", version=f"hilbench {__version__}")
     sub = parser.add_subparsers(title="commands", dest="command", required=True,
-                                parser_class=_Parser)
+                                parser_class=OneLineParser)
     for command in COMMANDS:
         command.add_subparser(sub)
     return parser

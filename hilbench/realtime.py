@@ -20,21 +20,14 @@ from typing import Any
 
 import can
 
-from nodekit import BusSpec, RealTimeRunner, open_bus, parse_bus_spec
+from nodekit import BusSpec, RealTimeRunner, parse_bus_spec
 
 from .errors import BusOpenError, ConfigError
 from .recorder import Recorder
-from .scenario import RunResult, Scenario, build_nodes, collect_result
+from .scenario import RunResult, Scenario, build_nodes, collect_result, open_bench_bus
 from .traffic import traffic_stats
 
 __all__ = ["run_realtime", "node_commands"]
-
-
-def _open(spec: BusSpec) -> can.BusABC:
-    try:
-        return open_bus(spec)
-    except can.CanInitializationError as err:
-        raise BusOpenError(str(err)) from err
 
 
 def run_realtime(scenario: Scenario, log_path: str | Path, bus: str = "virtual:hilbench-rt") -> RunResult:
@@ -55,22 +48,17 @@ def run_realtime(scenario: Scenario, log_path: str | Path, bus: str = "virtual:h
         return _run_with_processes(scenario, Path(log_path), spec)
     nodes = build_nodes(scenario)
     end_s = scenario.step_at_s + scenario.duration_s
-    recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"))
-    frames: list[tuple[float, int, bytes]] = []
-
-    class _Keep(can.Listener):  # the traffic, for the timing figures
-        def on_message_received(self, msg: can.Message) -> None:
-            frames.append((msg.timestamp, msg.arbitration_id, bytes(msg.data)))
+    recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"), keep_traffic=True)
 
     buses: list[can.BusABC] = []
     notifier = None
     runners: list[RealTimeRunner] = []
     try:
-        listen = _open(spec)
+        listen = open_bench_bus(spec)
         buses.append(listen)
-        notifier = can.Notifier(listen, [recorder, _Keep()])
+        notifier = can.Notifier(listen, [recorder])
         for node in nodes.in_order():
-            node_bus = _open(spec)
+            node_bus = open_bench_bus(spec)
             buses.append(node_bus)
             runners.append(RealTimeRunner(node, node_bus))
         threads = [
@@ -104,7 +92,7 @@ def run_realtime(scenario: Scenario, log_path: str | Path, bus: str = "virtual:h
         "bus": str(spec),
         "runners": {r.node.name: r.stats.to_dict() for r in runners},
         "ecu_overruns": nodes.ecu.counters.overruns,
-        **traffic_stats(frames, nodes.db, ecu_period_s=nodes.ecu.period_s),
+        **traffic_stats(recorder.traffic or [], nodes.db, ecu_period_s=nodes.ecu.period_s),
     }
     return collect_result(
         scenario, nodes, recorder, t_step=t_step, bus_offset_s=plant_runner.wall0_s, timing=timing
@@ -134,22 +122,17 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec) -> Ru
     another process, so the metrics are those of the level on the bus."""
     nodes = build_nodes(scenario)  # checks the settings; the tester runs here
     tester = nodes.tester
-    recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"))
-    frames: list[tuple[float, int, bytes]] = []
-
-    class _Keep(can.Listener):
-        def on_message_received(self, msg: can.Message) -> None:
-            frames.append((msg.timestamp, msg.arbitration_id, bytes(msg.data)))
+    recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"), keep_traffic=True)
 
     procs: dict[str, subprocess.Popen[str]] = {}
     buses: list[can.BusABC] = []
     notifier = None
     runner = None
     try:
-        listen = _open(spec)
+        listen = open_bench_bus(spec)
         buses.append(listen)
-        notifier = can.Notifier(listen, [recorder, _Keep()])
-        tester_bus = _open(spec)
+        notifier = can.Notifier(listen, [recorder])
+        tester_bus = open_bench_bus(spec)
         buses.append(tester_bus)
         for name, cmd in node_commands(scenario, str(spec)).items():
             procs[name] = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -192,7 +175,7 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec) -> Ru
         "runners": {"tester": runner.stats.to_dict(),
                     **{k: v.get("timing", {}) for k, v in summaries.items()}},
         "ecu_overruns": summaries.get("ecu", {}).get("counters", {}).get("overruns"),
-        **traffic_stats(frames, nodes.db, ecu_period_s=ecu_period),
+        **traffic_stats(recorder.traffic or [], nodes.db, ecu_period_s=ecu_period),
     }
     result = collect_result(scenario, nodes, recorder, t_step=t_step_wall, timing=timing)
     result.ecu = summaries.get("ecu", {}).get("counters") or {}

@@ -25,7 +25,16 @@ __all__ = ["Recorder"]
 class Recorder(can.Listener):
     """Writes every frame to ``path`` and keeps the series the metrics are computed from."""
 
-    def __init__(self, path: str | Path, level_message: Message, level_signal: str = "Level"):
+    def __init__(
+        self,
+        path: str | Path,
+        level_message: Message,
+        level_signal: str = "Level",
+        *,
+        keep_traffic: bool = False,
+    ):
+        """``keep_traffic``: also keep (timestamp, id, payload) of every frame, for
+        ``hilbench.traffic`` (real-time runs; virtual time needs only the level)."""
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -42,6 +51,8 @@ class Recorder(can.Listener):
         self._append_id = self._ids.append
         self._t = array("d")
         self._payloads: list[bytes] = []
+        #: (timestamp, id, payload) of every frame, if ``keep_traffic``.
+        self.traffic: list[tuple[float, int, bytes]] | None = [] if keep_traffic else None
 
     def on_message_received(self, msg: can.Message) -> None:
         self._write(msg)
@@ -50,6 +61,8 @@ class Recorder(can.Listener):
         if frame_id == self._level_id:
             self._t.append(msg.timestamp)
             self._payloads.append(bytes(msg.data))
+        if self.traffic is not None:
+            self.traffic.append((msg.timestamp, frame_id, bytes(msg.data)))
 
     def stop(self) -> None:
         """Flush and close the log (idempotent)."""

@@ -137,20 +137,21 @@ class _Truth:
         return np.arange(h.size) * self.period_ns * 1e-9, h
 
 
+def open_bench_bus(spec: BusSpec) -> can.BusABC:
+    """``nodekit.open_bus`` with the harness's error: a ``BusOpenError`` naming the bus."""
+    try:
+        return open_bus(spec)
+    except can.CanInitializationError as err:
+        raise BusOpenError(str(err)) from err
+
+
 def _open_bus_factory(scenario: Scenario) -> Any:
     options: dict[str, Any] = {}
     if scenario.interface == "virtual":
         # python-can's virtual bus stamps frames with time.time() unless told not to.
         options.update(preserve_timestamps=True, receive_own_messages=False)
     spec = BusSpec(scenario.interface, scenario.channel, options)
-
-    def open_virtual_time_bus() -> can.BusABC:
-        try:
-            return open_bus(spec)
-        except can.CanInitializationError as err:
-            raise BusOpenError(str(err)) from err
-
-    return open_virtual_time_bus
+    return lambda: open_bench_bus(spec)
 
 
 @dataclass

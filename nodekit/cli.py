@@ -25,10 +25,12 @@ import pump_dbc
 from .busspec import open_bus, parse_bus_spec
 from .realtime import Node, RealTimeRunner
 
-__all__ = ["node_main", "positive_seconds"]
+__all__ = ["OneLineParser", "node_main", "positive_seconds"]
 
 
-class _Parser(argparse.ArgumentParser):
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line (naming the option) and exit status 2."""
+
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message}\n")
 
@@ -60,7 +62,7 @@ def node_main(
     argv: Sequence[str] | None = None,
 ) -> int:
     """Parse ``argv``, build the node, run it on the bus in real time; the exit status."""
-    parser = _Parser(prog=prog, description=description)
+    parser = OneLineParser(prog=prog, description=description)
     parser.add_argument("--bus", type=_bus_spec, default="socketcan:vcan0", metavar="SPEC",
                         help="INTERFACE[:CHANNEL][,KEY=VALUE...] (default socketcan:vcan0)")
     parser.add_argument("--dbc", type=Path, default=pump_dbc.DBC_PATH, metavar="FILE",
