@@ -10,7 +10,7 @@ control cycle if that is slower).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from enum import IntEnum
 
 import can
@@ -54,11 +54,6 @@ class EcuConfig:
     derivative_filter_s: float = 0.0
     voltage_min_v: float | None = None
     voltage_max_v: float | None = None
-
-    def to_dict(self) -> dict[str, object]:
-        d = asdict(self)
-        d["derivative_on"] = self.derivative_on.value
-        return d
 
 
 @dataclass

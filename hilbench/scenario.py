@@ -96,9 +96,6 @@ class Scenario:
                 f"derivative_on must be 'error' or 'measurement', got {self.derivative_on!r}"
             ) from None
 
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
 
 @dataclass
 class RunResult:

@@ -76,10 +76,6 @@ class VirtualTimeBus(can.BusABC):
         nothing, _ = self._recv_internal(timeout)  # None, or raises for a blocking call
         return nothing
 
-    def pending(self) -> int:
-        """Frames waiting to be received."""
-        return len(self._queue)
-
     def shutdown(self) -> None:
         if self._open:
             self._open = False

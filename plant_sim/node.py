@@ -109,11 +109,6 @@ class PlantNode:
         return min(self._due) * 1e-9
 
     @property
-    def t(self) -> float:
-        """The time the state refers to, s."""
-        return self.t_ns * 1e-9
-
-    @property
     def x(self) -> NDArray[np.float64]:
         """The state ``[i, omega, h]`` (A, rad/s, m) at ``t``."""
         return self.z[:3]
