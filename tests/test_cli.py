@@ -179,6 +179,7 @@ def test_ctrl_c_stops_the_suite_and_leaves_complete_logs(tmp_path):
     (["run", "--kp", "inf"], "kp"),
     (["run", "--ecu-phase", "0.02"], "phase"),
     (["run", "--ecu-period", "0"], "--ecu-period"),
+    (["run", "--bus", "socketcan:vcan0"], "--realtime"),
 ])
 def test_run_bad_settings_are_one_line(args, culprit, tmp_path, capsys):
     status, err = _run([*args, "--out", str(tmp_path)], capsys)

@@ -39,7 +39,7 @@ def add_subparser(subparsers: Any) -> None:
                    help="the setpoint after the step (default 1.0)")
     r = p.add_argument_group("real time")
     r.add_argument("--realtime", action="store_true", help="run against the clock")
-    r.add_argument("--bus", default="virtual:hilbench-rt", metavar="SPEC",
+    r.add_argument("--bus", default=None, metavar="SPEC",
                    help="with --realtime: INTERFACE[:CHANNEL][,KEY=VALUE...] "
                    "(default virtual:hilbench-rt)")
     add_output_options(p, what="the log and JSON", json_name="run.json")
@@ -94,6 +94,9 @@ def _report(result: RunResult, realtime: bool) -> str:
 
 
 def _main(args: argparse.Namespace) -> int:
+    if args.bus is not None and not args.realtime:
+        raise ConfigError("--bus names a real-time bus: add --realtime (virtual time uses --interface)")
+    args.bus = args.bus or "virtual:hilbench-rt"
     scenario = _scenario(args)
     out: Path = args.out
     json_path: Path = args.json or out / "run.json"
