@@ -19,14 +19,15 @@ def _json(path):
 
 #: A comparison with virtual time assumes every control cycle used the sample of its own
 #: cycle, as in virtual time. When the host wakes the plant late, the ECU acts on the
-#: previous sample (a stale command, counted from the traffic); a few do not move the
-#: metrics, many do. On a shared 2-core machine the host sometimes falls behind.
-MAX_STALE = 0.01
+#: previous sample (a stale command, counted from the traffic). One stale command near the
+#: peak moved the overshoot by about a point here, so the comparison needs none; on a
+#: shared 2-core machine the host sometimes falls behind, and the run is tried again.
+MAX_STALE = 0
 
 
-def _realtime(args, out, tries=3):
-    """Run the real-time leg until at most 1 % of the commands were stale (up to ``tries``
-    times); skip, saying why, if the host never kept up. The bounds are then checked."""
+def _realtime(args, out, tries=4):
+    """Run the real-time leg until no command was stale (up to ``tries`` times); skip,
+    saying why, if the host never kept up. The bounds are then checked."""
     fewest = None
     for i in range(tries):
         assert main([*args, "--realtime", "--out", str(out / f"try{i}")]) == 0
