@@ -26,3 +26,50 @@ def test_benchmark_runs_and_reports_every_row(tmp_path, capsys):
             assert any(line.split()[:2] == [row, interface] for line in text.splitlines()), (row, interface)
     assert "overhead hilbench, ECU 1 ms" in text
     assert out_json.stat().st_size > 0
+
+
+def _timing(args, cwd):
+    """``tools/timing.py ARGS`` as a user runs it: (exit status, stdout, stderr)."""
+    import subprocess
+
+    proc = subprocess.run([sys.executable, str(ROOT / "tools" / "timing.py"), *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=120, check=False)
+    return proc.returncode, proc.stdout, proc.stderr
+
+
+def test_timing_runs_and_writes_every_figure(tmp_path):
+    """One tiny real-time run (about 2 s: 0.3 s + 0.5 s and up to 1 s to the aligned start);
+    only that the figures are there and are numbers, nothing about their size."""
+    import json
+
+    status, out, err = _timing(["--duration", "0.5", "--rates", "100", "--buses", "virtual",
+                                "--out", "logs", "--json", "out.json"], tmp_path)
+    assert status == 0, err
+    assert any(line.startswith("| virtual | 100 Hz |") for line in out.splitlines()), out
+    assert "machine: " in out and "met" in out
+    data = json.loads((tmp_path / "out.json").read_text())
+    (row,) = data["rows"]
+    assert (row["bus"], row["rate_hz"], row["error"]) == ("virtual", 100.0, None)
+    assert sum(row["frames"].values()) > 0
+    assert row["ecu_period_jitter_us"]["n"] > 0 and row["sensor_to_actuator_latency_us"]["n"] > 0
+    for key in ("ecu_period_jitter_us", "sensor_to_actuator_latency_us"):
+        assert all(isinstance(row[key][q], float) for q in ("p50", "p99", "max")), row[key]
+    for key in ("ecu_overruns", "stale_commands", "frames_lost"):
+        assert isinstance(row[key], int), (key, row[key])
+    assert set(row["runner_lateness_p99_us"]) == {"tester", "plant", "ecu"}
+    assert {t["met"] for t in data["targets"]} <= {True, False, None}
+    assert (tmp_path / "logs" / "virtual-100hz.log").stat().st_size > 0
+
+
+def test_timing_bad_option_is_one_line_and_exit_2(tmp_path):
+    for args, option in [
+        (["--rates", "abc"], "--rates"),
+        (["--buses", "nosuch"], "--buses"),
+        (["--memory", "--buses", "virtual,remote"], "--buses"),
+    ]:
+        status, out, err = _timing(args, tmp_path)
+        assert status == 2 and out == "", (args, out, err)
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and "Traceback" not in err, err
+        assert lines[0].startswith("timing: error: ") and option in lines[0], lines[0]
+    assert not any(tmp_path.iterdir())  # nothing ran, nothing written
