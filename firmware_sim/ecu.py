@@ -115,6 +115,9 @@ class PumpEcu:
                 ("LevelSetpoint", self._on_setpoint, "", ""),
             )
         }
+        #: The standard ids the ECU receives: a runner on a real bus can filter the rest
+        #: (on socketcan, in the kernel).
+        self.rx_ids = frozenset(self._rx)
         self.state = EcuState.INIT
         self.mode = Mode.STOP
         self.setpoint_m = 0.0

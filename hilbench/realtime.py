@@ -24,19 +24,30 @@ from nodekit import BusSpec, RealTimeRunner, parse_bus_spec
 
 from .errors import BusOpenError, ConfigError
 from .recorder import Recorder
-from .scenario import RunResult, Scenario, build_nodes, collect_result, open_bench_bus
-from .traffic import traffic_stats
+from .scenario import BenchNodes, RunResult, Scenario, build_nodes, collect_result, open_bench_bus
+from .traffic import TrafficStats
 
-__all__ = ["run_realtime", "node_commands"]
+__all__ = ["ATTACH_WAIT_S", "run_realtime", "node_commands"]
+
+#: With ``attach``, how long to wait for the running ECU's first status frame.
+ATTACH_WAIT_S = 5.0
 
 
-def run_realtime(scenario: Scenario, log_path: str | Path, bus: str = "virtual:hilbench-rt") -> RunResult:
+def run_realtime(
+    scenario: Scenario, log_path: str | Path, bus: str = "virtual:hilbench-rt", *, attach: bool = False
+) -> RunResult:
     """Run ``scenario`` in real time (about ``step_at_s + duration_s`` seconds plus up to one
     second to the aligned start), writing its candump log to ``log_path``.
 
     On python-can's ``virtual`` bus (one process) the nodes run as threads here; on any
     other bus (``socketcan:vcan0``, ``remote:ws://...``) the plant and the ECU run as their
     own processes (``python -m plant_sim``, ``python -m firmware_sim``), as on a bench.
+    ``attach``: the plant and the ECU are already running on ``bus`` (someone started
+    them); only the tester and the recorder run here, and the nodes' own settings apply.
+
+    Nothing is kept in memory per frame: the log streams to disk, timing goes into
+    fixed-size histograms, and the plant's true level (threads only) into a spill file
+    beside the log that is read back and removed at the end.
     """
     try:
         spec = parse_bus_spec(bus)
@@ -44,11 +55,23 @@ def run_realtime(scenario: Scenario, log_path: str | Path, bus: str = "virtual:h
         raise ConfigError(str(err)) from err
     if spec.interface == "hilbench":
         raise ConfigError("bus hilbench is the virtual-time bus: use virtual[:CHANNEL] in real time")
+    if attach and spec.interface == "virtual":
+        raise ConfigError(f"--attach: bus {spec} is python-can's virtual bus, which only this process "
+                          "sees; nodes started elsewhere need a shared bus (socketcan:IFACE, remote:ws://...)")
     if spec.interface != "virtual":
-        return _run_with_processes(scenario, Path(log_path), spec)
-    nodes = build_nodes(scenario)
+        return _run_with_processes(scenario, Path(log_path), spec, attach=attach)
+    log_path = Path(log_path)
+    nodes = build_nodes(scenario, truth_spill=log_path.with_name(log_path.name + ".truth"))
+    try:
+        return _run_threads(scenario, log_path, spec, nodes)
+    finally:
+        nodes.truth.close()
+
+
+def _run_threads(scenario: Scenario, log_path: Path, spec: BusSpec, nodes: BenchNodes) -> RunResult:
     end_s = scenario.step_at_s + scenario.duration_s
-    recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"), keep_traffic=True)
+    traffic = TrafficStats(nodes.db, ecu_period_s=nodes.ecu.period_s, ecu_phase_s=scenario.ecu_phase_s)
+    recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"), traffic=traffic)
 
     buses: list[can.BusABC] = []
     notifier = None
@@ -92,7 +115,7 @@ def run_realtime(scenario: Scenario, log_path: str | Path, bus: str = "virtual:h
         "bus": str(spec),
         "runners": {r.node.name: r.stats.to_dict() for r in runners},
         "ecu_overruns": nodes.ecu.counters.overruns,
-        **traffic_stats(recorder.traffic or [], nodes.db, ecu_period_s=nodes.ecu.period_s),
+        **traffic.result(),
     }
     return collect_result(
         scenario, nodes, recorder, t_step=t_step, bus_offset_s=plant_runner.wall0_s, timing=timing
@@ -117,12 +140,16 @@ def node_commands(scenario: Scenario, bus: str) -> dict[str, list[str]]:
     return {"plant": plant, "ecu": ecu}
 
 
-def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec) -> RunResult:
-    """Plant and ECU as processes; tester and recorder here. The plant's true level is in
-    another process, so the metrics are those of the level on the bus."""
+def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, attach: bool) -> RunResult:
+    """Plant and ECU as processes (started here, or already running with ``attach``); tester
+    and recorder here. The plant's true level is in another process, so the metrics are
+    those of the level on the bus."""
     nodes = build_nodes(scenario)  # checks the settings; the tester runs here
     tester = nodes.tester
-    recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"), keep_traffic=True)
+    # Attached, the ECU's period is its own: the traffic's median interval stands for it.
+    traffic = (TrafficStats(nodes.db) if attach else
+               TrafficStats(nodes.db, ecu_period_s=nodes.ecu.period_s, ecu_phase_s=scenario.ecu_phase_s))
+    recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"), traffic=traffic)
 
     procs: dict[str, subprocess.Popen[str]] = {}
     buses: list[can.BusABC] = []
@@ -134,7 +161,7 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec) -> Ru
         notifier = can.Notifier(listen, [recorder])
         tester_bus = open_bench_bus(spec)
         buses.append(tester_bus)
-        for name, cmd in node_commands(scenario, str(spec)).items():
+        for name, cmd in ({} if attach else node_commands(scenario, str(spec))).items():
             procs[name] = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                            text=True)
         runner = RealTimeRunner(tester, tester_bus)
@@ -154,6 +181,12 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec) -> Ru
                     err = (proc.stderr.read() if proc.stderr else "").strip().splitlines()
                     raise BusOpenError(f"{name} process stopped (exit {proc.returncode}): "
                                        f"{err[-1] if err else 'no message'}")
+            if attach and tester.status_frames == 0 and runner.stats.steps * tester.period_ns > ATTACH_WAIT_S * 1e9:
+                runner.stop.set()
+                thread.join(timeout=5)
+                raise BusOpenError(
+                    f"--attach: no ECU on {spec}: no EcuStatus frame in {ATTACH_WAIT_S:g} s (start "
+                    f"python -m firmware_sim --bus {spec} first, or leave out --attach)")
             if tester.step_time_s is None and runner.stats.steps > 600:
                 runner.stop.set()  # a minute without the ECU running
     finally:
@@ -169,13 +202,14 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec) -> Ru
         raise ConfigError(f"{scenario.name}: the ECU never reached RUN, so no step was applied")
     assert runner is not None and runner.wall0_s is not None
     t_step_wall = runner.wall0_s + tester.step_time_s
-    ecu_period = scenario.ecu_period_s or 0.01
     timing: dict[str, Any] = {
         "bus": str(spec),
+        "attached": attach,
         "runners": {"tester": runner.stats.to_dict(),
                     **{k: v.get("timing", {}) for k, v in summaries.items()}},
+        # Attached, the ECU's counters stay in its process (its summary goes to its own stdout).
         "ecu_overruns": summaries.get("ecu", {}).get("counters", {}).get("overruns"),
-        **traffic_stats(recorder.traffic or [], nodes.db, ecu_period_s=ecu_period),
+        **traffic.result(),
     }
     result = collect_result(scenario, nodes, recorder, t_step=t_step_wall, timing=timing)
     result.ecu = summaries.get("ecu", {}).get("counters") or {}

@@ -2,9 +2,15 @@
 
 It is one python-can ``Listener``: ``can.Logger`` picks the writer from the file's suffix
 (``.log``: the candump ``-L`` format that ``cantools decode``, ``canplayer`` and python-can's
-``LogReader`` read), and the recorder keeps, beside the log, each frame's id and the level
-frames' payloads. Counting and decoding wait for the end of the run, where numpy does them
-for all frames at once: per frame there are only two appends besides the log line.
+``LogReader`` read). It has two ways of keeping what the metrics need:
+
+- in memory (virtual time, the default): each frame's id and the level frames' payloads.
+  Counting and decoding wait for the end of the run, where numpy does them for all frames
+  at once: per frame there are only two appends besides the log line;
+- streaming (real time, with ``traffic``): nothing per frame stays in memory. Counts,
+  lost frames and timing go into a fixed-size ``TrafficStats``; the level series is read
+  back from the log once the run is over. A run of hours uses the memory of a run of
+  seconds, and the log on disk is the only record, as with ``candump -L``.
 """
 
 from __future__ import annotations
@@ -18,12 +24,13 @@ from cantools.database.can import Message
 
 from .columns import signal_column
 from .errors import ConfigError
+from .traffic import TrafficStats
 
 __all__ = ["Recorder"]
 
 
 class Recorder(can.Listener):
-    """Writes every frame to ``path`` and keeps the series the metrics are computed from."""
+    """Writes every frame to ``path`` and keeps (or can recover) what the metrics need."""
 
     def __init__(
         self,
@@ -31,10 +38,9 @@ class Recorder(can.Listener):
         level_message: Message,
         level_signal: str = "Level",
         *,
-        keep_traffic: bool = False,
+        traffic: TrafficStats | None = None,
     ):
-        """``keep_traffic``: also keep (timestamp, id, payload) of every frame, for
-        ``hilbench.traffic`` (real-time runs; virtual time needs only the level)."""
+        """``traffic``: stream every frame into it and keep nothing per frame here."""
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -51,8 +57,9 @@ class Recorder(can.Listener):
         self._append_id = self._ids.append
         self._t = array("d")
         self._payloads: list[bytes] = []
-        #: (timestamp, id, payload) of every frame, if ``keep_traffic``.
-        self.traffic: list[tuple[float, int, bytes]] | None = [] if keep_traffic else None
+        self.traffic = traffic
+        if traffic is not None:
+            self.on_message_received = self._stream  # type: ignore[method-assign]
 
     def on_message_received(self, msg: can.Message) -> None:
         self._write(msg)
@@ -61,8 +68,11 @@ class Recorder(can.Listener):
         if frame_id == self._level_id:
             self._t.append(msg.timestamp)
             self._payloads.append(bytes(msg.data))
-        if self.traffic is not None:
-            self.traffic.append((msg.timestamp, frame_id, bytes(msg.data)))
+
+    def _stream(self, msg: can.Message) -> None:
+        self._write(msg)
+        assert self.traffic is not None
+        self.traffic.add(msg.timestamp, msg.arbitration_id, bytes(msg.data))
 
     def stop(self) -> None:
         """Flush and close the log (idempotent)."""
@@ -70,10 +80,22 @@ class Recorder(can.Listener):
 
     def counts(self) -> dict[int, int]:
         """Frames per id."""
+        if self.traffic is not None:
+            return dict(self.traffic.counts_by_id)
         ids, n = np.unique(np.array(self._ids, dtype=np.uint32), return_counts=True)
         return {int(i): int(k) for i, k in zip(ids, n)}
 
     def level_series(self) -> tuple[np.ndarray, np.ndarray]:
-        """(timestamps in s, level in m) of the level frames, decoded with the DBC."""
+        """(timestamps in s, level in m) of the level frames, decoded with the DBC. When
+        streaming, they are read back from the log: call after ``stop``."""
+        if self.traffic is not None:
+            t_read: list[float] = []
+            payloads: list[bytes] = []
+            with can.LogReader(str(self.path)) as reader:
+                for msg in reader:
+                    if msg.arbitration_id == self._level_id:
+                        t_read.append(msg.timestamp)
+                        payloads.append(bytes(msg.data))
+            return np.asarray(t_read, dtype=float), signal_column(self._level, self._level_signal, payloads)
         t = np.frombuffer(self._t) if len(self._t) else np.empty(0)
         return t, signal_column(self._level, self._level_signal, self._payloads)

@@ -69,7 +69,8 @@ class Scenario:
     speed_period_s: float | None = None
     probe_period_s: float = 0.001  #: how often the plant's true level is recorded
     step_at_s: float = 0.5
-    setpoint_m: float = 1.0
+    setpoint_m: float = 1.0  #: the setpoint after the step
+    setpoint_before_m: float = 0.0  #: the setpoint until the step
     duration_s: float = 10.0  #: simulated time after the step
     derivative_on: str = "error"
     derivative_filter_s: float = 0.0
@@ -119,19 +120,41 @@ class RunResult:
 
 
 class _Truth:
-    """The plant probe: keeps the true level's batches, joined once at the end."""
+    """The plant probe: keeps the true level's batches, joined once at the end.
 
-    def __init__(self, period_s: float) -> None:
+    With ``spill`` (a file path), each batch goes to that file instead, as float64, and is
+    read back (and the file removed) at the end: a real-time run of any length then holds
+    no samples in memory."""
+
+    def __init__(self, period_s: float, spill: Path | None = None) -> None:
         self.period_ns = round(period_s * 1e9)
         self._h: list[np.ndarray] = []
+        self._spill = spill
+        self._file = open(spill, "wb") if spill is not None else None  # noqa: SIM115
 
     def __call__(self, first_s: float, rows: np.ndarray) -> None:
-        self._h.append(rows)
+        h = np.ascontiguousarray(rows[:, 2])
+        if self._file is not None:
+            self._file.write(h.tobytes())
+        else:
+            self._h.append(h)
 
     def series(self) -> tuple[np.ndarray, np.ndarray]:
         """(t, h): the probe's batches have no gaps, so the n-th sample is at n periods."""
-        h = np.concatenate(self._h)[:, 2] if self._h else np.empty(0)
+        if self._file is not None and self._spill is not None:
+            self._file.close()
+            h = np.fromfile(self._spill, dtype=np.float64)
+            self._spill.unlink()
+            self._file, self._h = None, [h]
+        h = np.concatenate(self._h) if self._h else np.empty(0)
         return np.arange(h.size) * self.period_ns * 1e-9, h
+
+    def close(self) -> None:
+        """Remove a spill file not yet read (a run that was interrupted); idempotent."""
+        if self._file is not None and self._spill is not None:
+            self._file.close()
+            self._spill.unlink(missing_ok=True)
+            self._file = None
 
 
 def open_bench_bus(spec: BusSpec) -> can.BusABC:
@@ -166,16 +189,18 @@ class BenchNodes:
         return [self.tester, self.plant, self.ecu]
 
 
-def build_nodes(scenario: Scenario) -> BenchNodes:
-    """Load the DBC and build tester, plant and ECU as ``scenario`` says."""
+def build_nodes(scenario: Scenario, *, truth_spill: Path | None = None) -> BenchNodes:
+    """Load the DBC and build tester, plant and ECU as ``scenario`` says. ``truth_spill``:
+    a file for the plant's true level while the run lasts (see ``_Truth``)."""
     db = load_dbc(scenario.dbc)
-    truth = _Truth(scenario.probe_period_s)
     tester = Tester(
         db,
         step_at_s=scenario.step_at_s,
+        setpoint_before_m=scenario.setpoint_before_m,
         setpoint_after_m=scenario.setpoint_m,
         mode="OPEN_LOOP" if scenario.open_loop else "AUTO",
     )
+    truth = _Truth(scenario.probe_period_s, truth_spill)
     try:
         plant = PlantNode(
             db,
@@ -198,6 +223,7 @@ def build_nodes(scenario: Scenario) -> BenchNodes:
             ),
         )
     except ValueError as err:
+        truth.series()  # closes and removes a spill file
         raise ConfigError(str(err)) from err
     return BenchNodes(db, truth, tester, plant, ecu)
 

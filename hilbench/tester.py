@@ -38,6 +38,7 @@ class Tester:
         self._setpoint = pump_dbc.FrameCodec(db, "LevelSetpoint")
         status = pump_dbc.FrameCodec(db, "EcuStatus")
         self._status_id = status.frame_id
+        self.rx_ids = frozenset({status.frame_id})  #: what the tester receives (a bus filter)
         self._status = status
         modes = {str(v): int(k) for k, v in (self._setpoint.message.get_signal_by_name("Mode").choices or {}).items()}
         if mode not in modes:
@@ -65,6 +66,7 @@ class Tester:
         self.after = setpoint_after_m
         self.setpoint_m = setpoint_before_m
         self.ecu_running = False
+        self.status_frames = 0  #: EcuStatus frames seen: is there an ECU on the bus at all?
         self.step_time_s: float | None = None
         self._due_ns = 0
         self._now_ns = -1  # the last instant stepped
@@ -80,6 +82,7 @@ class Tester:
     def step(self, now: float, inbox: list[can.Message]) -> list[can.Message]:
         for msg in inbox:
             if msg.arbitration_id == self._status_id and len(msg.data) == self._status.length:
+                self.status_frames += 1
                 state = self._status.decode(msg.data)["State"]
                 self.ecu_running = int(state) == self._run_state
         now_ns = self._now_ns = round(now * 1e9)

@@ -1,8 +1,9 @@
-"""What the traffic itself says, from a recorded log: counts, lost frames, timing.
+"""What the traffic itself says: counts, lost frames, ECU period jitter, latency.
 
 Everything here is computed from frame timestamps and payloads as a recorder (or
 ``candump -L``) saw them, so it applies to any run, virtual or real time, and to logs from
-other tools.
+other tools. ``TrafficStats`` takes one frame at a time in fixed memory (durations go into
+``nodekit.Histogram``), so a recorder can feed it through a run of any length.
 """
 
 from __future__ import annotations
@@ -10,23 +11,97 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Any
 
-import numpy as np
 from cantools.database.can import Database
 
-__all__ = ["traffic_stats", "summary_us"]
+from nodekit import Histogram
+
+__all__ = ["TrafficStats", "traffic_stats"]
+
+#: Intervals and latencies are resolved to 1 us up to 200 ms; longer ones count as the max.
+_RANGE_US = 200_000
 
 
-def summary_us(values_s: Iterable[float]) -> dict[str, float | None]:
-    """p50, p99 and max of a series of durations in seconds, in microseconds."""
-    v = np.asarray(list(values_s), dtype=float)
-    if v.size == 0:
-        return {"p50": None, "p99": None, "max": None, "n": 0}
-    return {
-        "p50": float(np.percentile(v, 50) * 1e6),
-        "p99": float(np.percentile(v, 99) * 1e6),
-        "max": float(v.max() * 1e6),
-        "n": int(v.size),
-    }
+class TrafficStats:
+    """Counts per message, alive-counter gaps, ECU period jitter, sensor-to-actuator latency,
+    and how many commands were computed from a sample of an earlier cycle.
+
+    Jitter is the deviation of each MotorVoltage interval from the ECU period; latency is,
+    for each MotorVoltage frame, the time since the TankLevel frame before it: the ECU's
+    phase (when in its period its task runs, after the sample) plus how late things ran.
+    A command from the sample of its own cycle comes about a phase after it, one from the
+    sample before about a phase and a period after; one more than half a period beyond the
+    phase is counted in ``stale_commands``. Period and phase are the ECU's, if known;
+    otherwise (nodes someone else started) the median voltage interval stands for the
+    period and the median latency for the phase.
+    """
+
+    def __init__(
+        self, db: Database, *, ecu_period_s: float | None = None, ecu_phase_s: float | None = None
+    ) -> None:
+        self._by_id = {m.frame_id: m for m in db.messages}
+        self._e2e = {m.frame_id for m in db.messages if {"Crc", "Counter"} <= {s.name for s in m.signals}}
+        self._voltage_id = db.get_message_by_name("MotorVoltage").frame_id
+        self._level_id = db.get_message_by_name("TankLevel").frame_id
+        self.ecu_period_s = ecu_period_s
+        self.ecu_phase_s = ecu_phase_s
+        self.counts_by_id: dict[int, int] = {}
+        self.lost: dict[str, int] = {}
+        self.repeated: dict[str, int] = {}
+        self._last_counter: dict[str, int] = {}
+        self._last_voltage_t: float | None = None
+        self._last_level_t: float | None = None
+        self.intervals = Histogram(_RANGE_US)  #: between MotorVoltage frames
+        self.latency = Histogram(_RANGE_US)  #: TankLevel to the next MotorVoltage
+
+    def add(self, t: float, frame_id: int, data: bytes) -> None:
+        """One frame: its timestamp (s), arbitration id and payload, in the order seen."""
+        self.counts_by_id[frame_id] = self.counts_by_id.get(frame_id, 0) + 1
+        if frame_id in self._e2e and len(data) >= 2:
+            name = self._by_id[frame_id].name
+            c = data[1] & 0x0F
+            last = self._last_counter.get(name)
+            if last is not None:
+                delta = (c - last) & 0x0F
+                if delta == 0:
+                    self.repeated[name] = self.repeated.get(name, 0) + 1
+                elif delta > 1:
+                    self.lost[name] = self.lost.get(name, 0) + delta - 1
+            self._last_counter[name] = c
+        if frame_id == self._level_id:
+            self._last_level_t = t
+        elif frame_id == self._voltage_id:
+            if self._last_voltage_t is not None:
+                self.intervals.add_s(t - self._last_voltage_t)
+            self._last_voltage_t = t
+            if self._last_level_t is not None:
+                self.latency.add_s(t - self._last_level_t)
+
+    def _name(self, frame_id: int) -> str:
+        m = self._by_id.get(frame_id)
+        return m.name if m is not None else f"0x{frame_id:X}"
+
+    def result(self) -> dict[str, Any]:
+        """The figures, JSON-ready (times in us; ``None`` where nothing was measured)."""
+        period = self.ecu_period_s
+        if period is None and self.intervals.n:
+            period = self.intervals.percentile_us(50) * 1e-6
+        jitter: dict[str, Any] = {"p50": None, "p99": None, "max": None, "n": 0}
+        stale = None
+        phase = self.ecu_phase_s
+        if phase is None and self.latency.n:
+            phase = self.latency.percentile_us(50) * 1e-6
+        if period:
+            jitter = self.intervals.folded(round(period * 1e6)).summary()
+            stale = self.latency.count_above_us(((phase or 0.0) + period / 2) * 1e6)
+        return {
+            "frames": {self._name(i): n for i, n in self.counts_by_id.items()},
+            "frames_lost": dict(self.lost),
+            "frames_repeated": dict(self.repeated),
+            "ecu_period_s": period,
+            "ecu_period_jitter_us": jitter,
+            "sensor_to_actuator_latency_us": self.latency.summary(),
+            "stale_commands": stale,
+        }
 
 
 def traffic_stats(
@@ -34,56 +109,10 @@ def traffic_stats(
     db: Database,
     *,
     ecu_period_s: float | None = None,
+    ecu_phase_s: float | None = None,
 ) -> dict[str, Any]:
-    """Counts per message, alive-counter gaps, ECU period jitter, sensor-to-actuator latency,
-    and how many commands were computed from a sample of an earlier cycle (``stale_commands``).
-
-    ``frames``: (timestamp s, arbitration id, payload) in the order seen. Jitter is the
-    deviation of each MotorVoltage interval from ``ecu_period_s``; latency is, for each
-    MotorVoltage frame, the time since the TankLevel frame before it.
-    """
-    by_id = {m.frame_id: m for m in db.messages}
-    counts: dict[str, int] = {}
-    last_counter: dict[str, int] = {}
-    lost: dict[str, int] = {}
-    repeated: dict[str, int] = {}
-    voltage_t: list[float] = []
-    latency: list[float] = []
-    last_level_t: float | None = None
-    voltage_id = db.get_message_by_name("MotorVoltage").frame_id
-    level_id = db.get_message_by_name("TankLevel").frame_id
+    """``TrafficStats`` over ``frames`` (timestamp s, arbitration id, payload), in order."""
+    stats = TrafficStats(db, ecu_period_s=ecu_period_s, ecu_phase_s=ecu_phase_s)
     for t, frame_id, data in frames:
-        m = by_id.get(frame_id)
-        name = m.name if m is not None else f"0x{frame_id:X}"
-        counts[name] = counts.get(name, 0) + 1
-        if m is not None and len(data) >= 2 and {"Crc", "Counter"} <= {s.name for s in m.signals}:
-            c = data[1] & 0x0F
-            if name in last_counter:
-                delta = (c - last_counter[name]) & 0x0F
-                if delta == 0:
-                    repeated[name] = repeated.get(name, 0) + 1
-                elif delta > 1:
-                    lost[name] = lost.get(name, 0) + delta - 1
-            last_counter[name] = c
-        if frame_id == level_id:
-            last_level_t = t
-        elif frame_id == voltage_id:
-            voltage_t.append(t)
-            if last_level_t is not None:
-                latency.append(t - last_level_t)
-    jitter: dict[str, float | None] = {"p50": None, "p99": None, "max": None, "n": 0}
-    stale = None
-    if ecu_period_s:
-        if len(voltage_t) > 1:
-            jitter = summary_us(np.abs(np.diff(voltage_t) - ecu_period_s))
-        # A command sent more than half a period after the last level frame was computed
-        # from a sample of an earlier cycle: the control task ran before its sample came.
-        stale = int(np.sum(np.asarray(latency) > ecu_period_s / 2))
-    return {
-        "frames": counts,
-        "frames_lost": lost,
-        "frames_repeated": repeated,
-        "ecu_period_jitter_us": jitter,
-        "sensor_to_actuator_latency_us": summary_us(latency),
-        "stale_commands": stale,
-    }
+        stats.add(t, frame_id, data)
+    return stats.result()

@@ -7,6 +7,7 @@ python-can and the frames' contract (``pump_dbc``) alone.
 """
 
 from .busspec import BusSpec, open_bus, parse_bus_spec
+from .histogram import Histogram
 from .realtime import RealTimeRunner, TimingStats
 
-__all__ = ["BusSpec", "RealTimeRunner", "TimingStats", "open_bus", "parse_bus_spec"]
+__all__ = ["BusSpec", "Histogram", "RealTimeRunner", "TimingStats", "open_bus", "parse_bus_spec"]

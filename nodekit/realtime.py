@@ -15,7 +15,7 @@ window since the last step, so a plant still applies each voltage frame at (clos
 when it arrived.
 
 ``TimingStats`` keeps the lateness of every step (how long after its deadline the node ran)
-in a fixed histogram of 1 us bins, so a long run uses no more memory than a short one.
+in a fixed histogram of 1 us bins (``nodekit.histogram``), so a long run uses no more memory than a short one.
 """
 
 from __future__ import annotations
@@ -30,10 +30,15 @@ from typing import Any, Protocol
 
 import can
 
+from .histogram import Histogram
+
 __all__ = ["Node", "RealTimeRunner", "TimingStats"]
 
 
 class Node(Protocol):
+    """What a runner steps. A node may also have ``rx_ids`` (the standard ids it
+    receives), which the runner turns into the bus's receive filter."""
+
     name: str
 
     def next_deadline(self) -> float: ...
@@ -41,48 +46,41 @@ class Node(Protocol):
     def step(self, now: float, inbox: list[can.Message]) -> list[can.Message]: ...
 
 
-_BINS = 100_000  # 1 us each: lateness up to 100 ms is resolved, beyond it is "max"
+_LATENESS_RANGE_US = 100_000  # lateness up to 100 ms is resolved to 1 us, beyond it is "max"
 
 
 @dataclass
 class TimingStats:
     """Lateness of the node's steps behind their deadlines, and the frames it moved."""
 
-    steps: int = 0
     late_steps: int = 0  #: steps that started a whole deadline-gap or more late
-    max_late_ns: int = 0
     frames_in: int = 0
     frames_out: int = 0
     send_errors: int = 0
-    _histogram: list[int] = field(default_factory=lambda: [0] * (_BINS + 1), repr=False)
+    lateness: Histogram = field(default_factory=lambda: Histogram(_LATENESS_RANGE_US), repr=False)
+
+    @property
+    def steps(self) -> int:
+        return self.lateness.n
+
+    @property
+    def max_late_ns(self) -> int:
+        return self.lateness.max_ns
 
     def record(self, late_ns: int) -> None:
-        self.steps += 1
-        late_ns = max(late_ns, 0)
-        self.max_late_ns = max(self.max_late_ns, late_ns)
-        self._histogram[min(late_ns // 1000, _BINS)] += 1
+        self.lateness.add_ns(late_ns)
 
     def percentile_us(self, q: float) -> float:
         """The ``q``-th percentile (0-100) of lateness, in us (1 us resolution)."""
-        if not self.steps:
-            return float("nan")
-        rank = q / 100.0 * (self.steps - 1)
-        seen = 0
-        for us, count in enumerate(self._histogram):
-            seen += count
-            if seen > rank:
-                return float(us) if us < _BINS else self.max_late_ns / 1000.0
-        return self.max_late_ns / 1000.0
+        return self.lateness.percentile_us(q)
 
     def to_dict(self) -> dict[str, Any]:
+        lateness = self.lateness.summary()
+        lateness.pop("n")
         return {
             "steps": self.steps,
             "late_steps": self.late_steps,
-            "lateness_us": {
-                "p50": self.percentile_us(50),
-                "p99": self.percentile_us(99),
-                "max": self.max_late_ns / 1000.0,
-            },
+            "lateness_us": lateness,
             "frames_in": self.frames_in,
             "frames_out": self.frames_out,
             "send_errors": self.send_errors,
@@ -122,6 +120,9 @@ class RealTimeRunner:
         """Step the node until ``stop`` is set or its next deadline is past ``until_s`` (node
         time; a callable is asked again before every step, so the end can move)."""
         clock, node, bus, stats = self._clock_ns, self.node, self.bus, self.stats
+        rx_ids = getattr(node, "rx_ids", None)
+        if rx_ids:  # only what the node receives: socketcan drops the rest in the kernel
+            bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(rx_ids)])
         end = until_s if callable(until_s) else (lambda: until_s)
         t0 = clock()
         wall0 = self._wall_s()

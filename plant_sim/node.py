@@ -39,6 +39,7 @@ class PlantCounters:
     rejected: dict[str, int] = field(default_factory=dict)  # E2E status -> count
     ignored_frames: int = 0  # frames of ids the plant does not receive
     sensor_clipped: int = 0  # samples outside the DBC range of their signal
+    overruns: int = 0  # sensor samples skipped because the plant ran a period or more late
 
     def reject(self, reason: str) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
@@ -79,6 +80,8 @@ class PlantNode:
         self._speed = pump_dbc.FrameCodec(db, "PumpSpeed")
         voltage = pump_dbc.FrameCodec(db, "MotorVoltage")
         self._voltage_id = voltage.frame_id
+        #: The standard ids the plant receives (for a runner's bus filter).
+        self.rx_ids = frozenset({voltage.frame_id})
         self._voltage_rx = pump_dbc.E2EReceiver(voltage)
         level_s = level_period_s or pump_dbc.cycle_time_s(self._level.message)
         speed_s = speed_period_s or pump_dbc.cycle_time_s(self._speed.message)
@@ -204,5 +207,7 @@ class PlantNode:
             # The next instant of the schedule after now (skipping any a late call missed).
             due[k] += period
             if due[k] <= now_ns:
-                due[k] += ((now_ns - due[k]) // period + 1) * period
+                missed = (now_ns - due[k]) // period + 1
+                due[k] += missed * period
+                self.counters.overruns += missed
         return out

@@ -307,3 +307,15 @@ def test_probe_rows_stay_true_after_later_frames(db):
     assert node.counters.voltage_frames == 2
     for old, now in zip(before, kept):
         np.testing.assert_array_equal(old, now)
+
+
+def test_a_late_step_skips_the_missed_samples_and_counts_them(db):
+    """Sensors every 10 ms; stepped at 0, then only at 35 ms: one sample of each sensor goes
+    out at 35 ms (for the one due at 10 ms), those due at 20 and 30 ms are skipped and
+    counted (2 per sensor), and the schedule resumes at 40 ms."""
+    node = PlantNode(db, level_period_s=0.01, speed_period_s=0.01)
+    assert len(node.step(0.0, [])) == 2
+    assert node.counters.overruns == 0
+    out = node.step(0.035, [])
+    assert len(out) == 2 and node.counters.overruns == 4
+    assert node.step(0.039, []) == [] and len(node.step(0.040, [])) == 2

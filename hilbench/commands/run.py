@@ -37,11 +37,18 @@ def add_subparser(subparsers: Any) -> None:
                    "taken, so both time bases get the same 1 ms)")
     g.add_argument("--step", type=float, default=1.0, metavar="METRES",
                    help="the setpoint after the step (default 1.0)")
+    g.add_argument("--step-from", type=float, default=0.0, metavar="METRES",
+                   help="the setpoint until the step (default 0.0); with --attach to nodes "
+                   "left at a level, that level, and a --step-at long enough to settle there")
     r = p.add_argument_group("real time")
     r.add_argument("--realtime", action="store_true", help="run against the clock")
     r.add_argument("--bus", default=None, metavar="SPEC",
                    help="with --realtime: INTERFACE[:CHANNEL][,KEY=VALUE...] "
                    "(default virtual:hilbench-rt)")
+    r.add_argument("--attach", action="store_true",
+                   help="with --realtime: the plant and the ECU are already running on --bus "
+                   "(python -m plant_sim, python -m firmware_sim); run only the tester and the "
+                   "recorder here. The nodes' own settings apply, not the controller options")
     add_output_options(p, what="the log and JSON", json_name="run.json")
     p.set_defaults(func=_main)
 
@@ -49,11 +56,12 @@ def add_subparser(subparsers: Any) -> None:
 def _scenario(args: argparse.Namespace) -> Scenario:
     sensor = args.sensor_period or args.ecu_period
     return Scenario(
-        name=f"PID {args.kp:g}/{args.ki:g}/{args.kd:g}",
+        name="attached ECU" if args.attach else f"PID {args.kp:g}/{args.ki:g}/{args.kd:g}",
         kp=args.kp, ki=args.ki, kd=args.kd,
         ecu_period_s=args.ecu_period, ecu_phase_s=args.ecu_phase,
         level_period_s=sensor, speed_period_s=sensor,
-        step_at_s=args.step_at, setpoint_m=args.step, duration_s=args.duration,
+        step_at_s=args.step_at, setpoint_m=args.step, setpoint_before_m=args.step_from,
+        duration_s=args.duration,
         interface=args.interface, dbc=args.dbc,
     )
 
@@ -63,8 +71,9 @@ def _fmt(v: float | None, unit: str, digits: int = 3) -> str:
 
 
 def _report(result: RunResult, realtime: bool) -> str:
+    period = result.timing.get("ecu_period_s") or result.scenario.ecu_period_s or 0
     lines = [f"hilbench run: {result.scenario.name}, ECU period "
-             f"{(result.scenario.ecu_period_s or 0) * 1e3:g} ms, "
+             f"{period * 1e3:g} ms{' (from its frames)' if result.timing.get('attached') else ''}, "
              f"{'real time on ' + result.timing['bus'] if realtime else 'virtual time'}"]
     measured = [("bus level", result.bus)]
     if result.timing.get("bench_from") == "bus":
@@ -81,12 +90,17 @@ def _report(result: RunResult, realtime: bool) -> str:
     lines.append(f"  paper's criteria: {'met' if not failed else 'not met (' + ', '.join(failed) + ')'}")
     if realtime:
         t = result.timing
-        ecu = t["runners"]["ecu"]["lateness_us"]
         lat = t["sensor_to_actuator_latency_us"]
         jit = t["ecu_period_jitter_us"]
-        lines.append(f"  ECU lateness p50/p99/max {_fmt(ecu['p50'], '', 0)}/{_fmt(ecu['p99'], '', 0)}/"
-                     f"{_fmt(ecu['max'], ' us', 0)}; period jitter p99 {_fmt(jit['p99'], ' us', 0)}; "
-                     f"overruns {t['ecu_overruns']}")
+        ecu = t["runners"].get("ecu", {}).get("lateness_us")
+        if ecu:
+            lines.append(f"  ECU lateness p50/p99/max {_fmt(ecu['p50'], '', 0)}/{_fmt(ecu['p99'], '', 0)}/"
+                         f"{_fmt(ecu['max'], ' us', 0)}; period jitter p99 {_fmt(jit['p99'], ' us', 0)}; "
+                         f"overruns {t['ecu_overruns']}")
+        else:  # attached: the ECU's own counters stay in its process
+            lines.append(f"  ECU period jitter p50/p99/max {_fmt(jit['p50'], '', 0)}/"
+                         f"{_fmt(jit['p99'], '', 0)}/{_fmt(jit['max'], ' us', 0)} (from its frames; "
+                         "its lateness and overruns are in its own summary when it stops)")
         lines.append(f"  sensor-to-actuator latency p50/p99/max {_fmt(lat['p50'], '', 0)}/"
                      f"{_fmt(lat['p99'], '', 0)}/{_fmt(lat['max'], ' us', 0)}; stale commands "
                      f"{t['stale_commands']}; frames lost {sum(t['frames_lost'].values())}")
@@ -96,6 +110,9 @@ def _report(result: RunResult, realtime: bool) -> str:
 def _main(args: argparse.Namespace) -> int:
     if args.bus is not None and not args.realtime:
         raise ConfigError("--bus names a real-time bus: add --realtime (virtual time uses --interface)")
+    if args.attach and (not args.realtime or args.bus is None):
+        raise ConfigError("--attach joins nodes already running on a real bus: add --realtime "
+                          "and --bus SPEC (the bus they run on)")
     args.bus = args.bus or "virtual:hilbench-rt"
     scenario = _scenario(args)
     out: Path = args.out
@@ -106,12 +123,13 @@ def _main(args: argparse.Namespace) -> int:
     except OSError as err:
         raise ConfigError(f"--out/--json: cannot create {err.filename}: {err.strerror}") from err
     if args.realtime:
-        result = run_realtime(scenario, log, bus=args.bus)
+        result = run_realtime(scenario, log, bus=args.bus, attach=args.attach)
     else:
         result = run_scenario(scenario, log)
+    gains = (None, None, None) if args.attach else (scenario.kp, scenario.ki, scenario.kd)
     row = {
         "name": scenario.name, "open_loop": False,
-        "kp": scenario.kp, "ki": scenario.ki, "kd": scenario.kd,
+        "kp": gains[0], "ki": gains[1], "kd": gains[2],
         "bench": result.bench.figures(), "bus": result.bus.figures(),
         "meets_criteria": {"bench": result.meets_criteria},
         "step_time_s": result.step_time_s, "frames": result.frames,
@@ -122,9 +140,11 @@ def _main(args: argparse.Namespace) -> int:
         row["timing"] = result.timing
     settings = {
         "realtime": args.realtime, "bus": args.bus if args.realtime else args.interface,
-        "ecu_period_s": scenario.ecu_period_s, "ecu_phase_s": scenario.ecu_phase_s,
+        "attach": args.attach,
+        "ecu_period_s": result.timing.get("ecu_period_s") if args.attach else scenario.ecu_period_s, "ecu_phase_s": scenario.ecu_phase_s,
         "level_period_s": scenario.level_period_s, "duration_s": scenario.duration_s,
         "step_at_s": scenario.step_at_s, "setpoint_m": scenario.setpoint_m,
+        "setpoint_before_m": scenario.setpoint_before_m,
     }
     try:
         json_path.write_text(json.dumps({"settings": settings, "runs": [row]}, indent=2) + "\n")

@@ -1,0 +1,220 @@
+"""The bench's nodes as separate processes on a shared bus: python-can's back2back pattern.
+
+The same tests run on every bus processes can share:
+
+- ``remote``: python-can-remote's server on loopback, always (any machine);
+- ``vcan``: Linux SocketCAN ``socketcan:vcan0``, where the interface exists. The machines
+  here have no CAN in their kernel, so ``test_vcan_part_inside_the_vm`` runs this module's
+  vcan tests inside ``tools/vm-run`` (a QEMU VM with Debian's kernel) and reports them.
+
+On the host, real time must agree with virtual time within the issue's bounds (overshoot
+within 1.5 points, settling within 10 %). Inside the VM the CPU is emulated, many times
+slower: there the point is that it works, so the bounds are that the loop settles to the
+setpoint with nothing lost or rejected.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import pytest
+from conftest import DBC, IN_VM, ROOT, realtime_run, run_json, start_remote_server
+
+from hilbench.cli import main
+from hilbench.realtime import node_commands
+from hilbench.scenario import Scenario
+from nodekit import open_bus
+
+HAVE_VCAN = Path("/sys/class/net/vcan0").exists()
+#: Seconds after the step: the emulated VM settles more slowly than the paper's loop.
+DURATION = "5" if IN_VM else "2.2"
+#: How long node processes may take to come up (interpreter, numpy, scipy; in the VM over 9p).
+START_S = 180 if IN_VM else 30
+
+
+@pytest.fixture(params=[
+    "remote",
+    pytest.param("vcan", marks=pytest.mark.vcan),
+])
+def shared_bus(request):
+    """A bus that separate processes share, as a bus spec."""
+    if request.param == "vcan":
+        if not HAVE_VCAN:
+            pytest.skip("no vcan0 on this kernel: test_vcan_part_inside_the_vm runs it in tools/vm-run")
+        yield "socketcan:vcan0"
+        return
+    proc, spec = start_remote_server("back2back")
+    try:
+        yield spec
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
+def _check_against_virtual(real, virtual):
+    """The issue's bounds on the host; in the VM, that the loop works and settles."""
+    detail = (real["bus"], virtual["bus"], real["timing"].get("runners"))
+    assert real["bus"]["steady_state"] == pytest.approx(1.0, abs=0.05), detail
+    if IN_VM:
+        assert real["bus"]["overshoot_pct"] < 100, detail  # stable, if slow
+        return
+    assert abs(real["bus"]["overshoot_pct"] - virtual["bus"]["overshoot_pct"]) <= 1.5, detail
+    assert real["bus"]["settling_time_s"] == pytest.approx(virtual["bus"]["settling_time_s"],
+                                                           rel=0.10), detail
+
+
+def _virtual(args, out):
+    assert main([*args, "--out", str(out)]) == 0
+    return run_json(out / "run.json")
+
+
+def _one_real_run(args, out):
+    """Host: retried until the host kept up (see conftest.realtime_run). VM: once."""
+    if not IN_VM:
+        return realtime_run(args, out)
+    assert main([*args, "--realtime", "--out", str(out)]) == 0
+    row = run_json(out / "run.json")
+    row["_dir"] = str(out)
+    return row
+
+
+def test_pid_step_with_the_nodes_as_processes(tmp_path, shared_bus):
+    """hilbench run --realtime --bus BUS starts python -m plant_sim and python -m
+    firmware_sim, steps the setpoint and measures: the paper's PID 12/15/3 at 10 ms."""
+    args = ["run", "--duration", DURATION, "--step-at", "0.3"]
+    virtual = _virtual(args, tmp_path / "v")
+    real = _one_real_run([*args, "--bus", shared_bus], tmp_path / "r")
+    assert real["timing"]["bench_from"] == "bus"  # the plant's truth is in its own process
+    _check_against_virtual(real, virtual)
+    assert real["ecu"]["control_cycles"] > 150 and real["plant"]["voltage_frames"] > 150
+    assert real["ecu"]["rejected"] == {} and real["plant"]["rejected"] == {}
+    assert real["timing"]["frames_lost"] == {}
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not HAVE_VCAN, reason="no vcan0 on this kernel: runs inside tools/vm-run")
+@pytest.mark.skipif(shutil.which("candump") is None, reason="candump (can-utils) not installed")
+def test_candump_beside_the_bench_captures_what_cantools_decodes(tmp_path):
+    """candump -L vcan0 (can-utils), started beside the bench, sees the same frames as the
+    bench's own log, in the same order; cantools decode reads every captured frame."""
+    capture = tmp_path / "candump.log"
+    with capture.open("wb") as f:
+        candump = subprocess.Popen(["candump", "-L", "vcan0"], stdout=f, stderr=subprocess.PIPE)
+    try:
+        time.sleep(0.2)  # candump's socket is bound before the first frame
+        assert candump.poll() is None, candump.stderr.read() if candump.stderr else ""
+        status = main(["run", "--realtime", "--bus", "socketcan:vcan0", "--duration", "1",
+                       "--step-at", "0.3", "--out", str(tmp_path / "r")])
+        assert status == 0
+    finally:
+        candump.send_signal(signal.SIGINT)
+        candump.wait(timeout=10)
+    row = run_json(tmp_path / "r" / "run.json")
+    ours = _frames(tmp_path / "r" / row["log"])
+    theirs = _frames(capture)
+    assert len(ours) == sum(row["frames"].values()) > 100
+    # The bench's log is a stretch of candump's capture (candump ran before and after).
+    start = next(i for i in range(len(theirs)) if theirs[i:i + len(ours)] == ours)
+    assert theirs[start:start + len(ours)] == ours
+    # cantools' own command line decodes the capture with the bench's DBC.
+    decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line", str(DBC)],
+                             input=capture.read_text(), capture_output=True, text=True,
+                             timeout=120, check=True).stdout.splitlines()
+    assert len(decoded) == len(theirs)
+    names = {"MotorVoltage", "TankLevel", "PumpSpeed", "LevelSetpoint", "EcuStatus"}
+    assert all(any(f" {n}(" in line for n in names | {"EcuPidTerms1", "EcuPidTerms2"})
+               for line in decoded), [x for x in decoded if "(" not in x][:3]
+    assert names <= {n for line in decoded for n in names if f" {n}(" in line}
+
+
+def _frames(path):
+    """(id, payload) of every frame in a candump -L file, in order."""
+    with can.LogReader(str(path)) as reader:
+        return [(m.arbitration_id, bytes(m.data)) for m in reader]
+
+
+def _wait_for_running_ecu(bus_spec):
+    """Until a running ECU's voltage frames are on the bus (its processes are up)."""
+    voltage = 0x100
+    deadline = time.monotonic() + START_S
+    with open_bus(bus_spec) as bus:
+        while time.monotonic() < deadline:
+            msg = bus.recv(timeout=1.0)
+            if msg is not None and msg.arbitration_id == voltage:
+                return
+    raise AssertionError(f"no MotorVoltage frame on {bus_spec} within {START_S} s")
+
+
+def test_attach_to_running_nodes_then_stop_them_with_sigterm(tmp_path, shared_bus):
+    """The vcan bench session of the README: the plant and the ECU are started by hand;
+    hilbench run --attach steps them twice (0 -> 1 m, then 1 -> 0.5 m: the nodes keep
+    running between sessions); SIGTERM then stops each node cleanly with its summary."""
+    scenario = Scenario("attach", kp=12, ki=15, kd=3, ecu_period_s=0.01, ecu_phase_s=0.001,
+                        level_period_s=0.01, speed_period_s=0.01)
+    procs = {name: subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for name, cmd in node_commands(scenario, shared_bus).items()}
+    try:
+        _wait_for_running_ecu(shared_bus)
+        common = ["run", "--realtime", "--attach", "--bus", shared_bus, "--duration", DURATION]
+        assert main([*common, "--step-at", "0.3", "--out", str(tmp_path / "up")]) == 0
+        up = run_json(tmp_path / "up" / "run.json")
+        assert up["timing"]["attached"] is True and up["kp"] is None
+        assert up["timing"]["ecu_period_s"] == pytest.approx(0.01, rel=0.02)  # from the frames
+        assert up["bus"]["steady_state"] == pytest.approx(1.0, abs=0.05)
+        assert up["timing"]["frames_lost"] == {}
+        # A second session on the same nodes, from where the first one left the tank.
+        assert main([*common, "--step-at", "0.5", "--step-from", "1.0", "--step", "0.5",
+                     "--out", str(tmp_path / "down")]) == 0
+        down = run_json(tmp_path / "down" / "run.json")
+        assert down["bus"]["steady_state"] == pytest.approx(0.5, abs=0.05)
+        assert down["bus"]["rise_time_s"] > 0  # a step down is measured like a step up
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        results = {name: (*proc.communicate(timeout=60), proc.returncode)
+                   for name, proc in procs.items()}
+    for name, (out, err, code) in results.items():
+        assert code == 0 and err == "", (name, code, err)
+        summary = json.loads(out.strip().splitlines()[-1])
+        assert summary["node"] == name and summary["timing"]["send_errors"] == 0
+        assert summary["counters"]["rejected"] == {}
+    ecu = json.loads(results["ecu"][0].strip().splitlines()[-1])["counters"]
+    assert ecu["control_cycles"] > 2 * float(DURATION) / 0.01
+
+
+def test_attach_with_nobody_there_is_one_line(tmp_path, shared_bus, capsys):
+    """No ECU on the bus: one line naming the bus, exit 2, after ATTACH_WAIT_S."""
+    status = main(["run", "--realtime", "--attach", "--bus", shared_bus, "--out", str(tmp_path)])
+    assert status == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no ECU on" in err[0] and shared_bus in err[0]
+
+
+@pytest.mark.skipif(HAVE_VCAN or IN_VM, reason="vcan0 is here: the vcan tests ran above")
+def test_vcan_part_inside_the_vm():
+    """The vcan tests of this module inside tools/vm-run, on machines whose kernel has no
+    CAN. Skipped where QEMU is not installed, except in CI (CI=true), where it must run."""
+    vm_run = ROOT / "tools" / "vm-run"
+    if shutil.which("qemu-system-x86_64") is None:
+        if os.environ.get("CI") == "true":
+            pytest.fail("CI: qemu-system-x86_64 is missing, so the vcan tests cannot run "
+                        "(.ci/run installs it)")
+        pytest.skip("no vcan0 and no qemu-system-x86_64: install it to run the vcan tests "
+                    "inside tools/vm-run (see the README)")
+    cmd = [str(vm_run), "--timeout", "1500", "--cwd", str(ROOT), "--",
+           sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-m", "vcan", "-v",
+           str(Path(__file__).relative_to(ROOT))]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1800, check=False)
+    report = proc.stdout[-6000:] + proc.stderr[-3000:]
+    print(report)  # shown with -s, and in the failure report below
+    assert proc.returncode == 0, report
+    assert " passed" in proc.stdout and " skipped" not in proc.stdout.splitlines()[-1], report
