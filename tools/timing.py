@@ -21,8 +21,8 @@ For each (bus, rate) the table gives, all from ``RunResult.timing``:
 - sensor-to-actuator latency p50/p99/max: for each MotorVoltage frame, the time since the
   TankLevel frame before it. It includes the ECU's phase by design (the task waits for it),
   so it is printed a second time with the phase taken off;
-- stale commands (MotorVoltage sent more than half a period after the last TankLevel
-  frame) and frames lost (alive-counter gaps);
+- stale commands (MotorVoltage sent more than the ECU's phase and half a period after the
+  last TankLevel frame: computed from the sample before) and frames lost (alive-counter gaps);
 - each runner's lateness p99 (how late its steps started after their deadlines).
 
 Buses: ``virtual`` (python-can's in-process bus, every node a thread here), ``remote``
@@ -636,12 +636,6 @@ def measure(args: argparse.Namespace, rows: list[Row], notes: list[str],
             if row.error is not None:
                 notes.append(f"note: {bus} {_rate(hz)} failed: {row.error}")
             rows.append(row)
-            if row.error is None and row.phase_s >= row.period_s / 2:
-                notes.append(
-                    f"note: {bus} {_rate(hz)}: the ECU's phase ({row.phase_s * 1e6:.0f} us) is "
-                    f"at or past traffic_stats' stale threshold (half the period, "
-                    f"{row.period_s / 2 * 1e6:.0f} us), so 'stale' there also counts commands "
-                    "from the current sample that were only a little late")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
