@@ -5,11 +5,14 @@ does the same)."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import can.interfaces.virtual
@@ -29,32 +32,71 @@ def run_json(path):
     return json.loads(path.read_text())["runs"][0]
 
 
-#: A comparison with virtual time assumes every control cycle used the sample of its own
-#: cycle, as in virtual time. When the host wakes the plant late, the ECU acts on the
-#: previous sample (a stale command, counted from the traffic). Measured here (PID
-#: 12/15/3, 10 ms, about 220 commands): with up to 2 stale commands the overshoot stayed
-#: within 1 point of virtual time; with 70 or more (a loaded host) it was off by 1 to 26
-#: points. On a shared 2-core machine the host sometimes falls behind, and the run is
-#: tried again.
+#: A comparison with virtual time assumes the host ran the loop as virtual time does:
+#:
+#: - every control cycle used the sample of its own cycle. When the host wakes the plant
+#:   late, the ECU acts on the previous sample (a stale command, counted from the traffic).
+#:   Measured here (PID 12/15/3, 10 ms, about 220 commands): with up to 2 stale commands
+#:   the overshoot stayed within 1 point of virtual time; with 70 or more (a loaded host)
+#:   it was off by 1 to 26 points;
+#: - the derivative kick lasted one period. The paper's D on the error makes the first
+#:   command after the step 312 V, against about 12 V for the next; it is held until the
+#:   next voltage frame, so the overshoot follows that one interval: measured on the
+#:   remote bus, a kick 9.29 ms long (0.71 ms short) gave 3.7 points less overshoot than
+#:   virtual time, one 9.98 ms long 0.1 point more, with no stale command in either. Held
+#:   within 0.2 ms, the kick's impulse is within 2 % of virtual time's.
+#:
+#: The kick was also short for a reason of the bench's own: with the step at a sampling
+#: instant (0.3 s), the step, level and speed frames went out at once, and the kick frame,
+#: queued behind them, came 0.05-0.5 ms late (kicks 9.47-9.95 ms, overshoot 0.2 to 2.4
+#: points low, in 8 runs on the remote bus). With the step 5 ms off the grid (STEP_AT),
+#: 8 runs gave kicks of 9.94-10.02 ms and overshoot within 0.31 points of virtual time.
+#:
+#: On a shared 2-core machine the host sometimes falls behind, and the run is tried again.
+STEP_AT = "0.305"
 MAX_STALE = 0.01
+MAX_KICK_ERROR_S = 0.0002
+
+
+def kick_width_s(log, period_s=0.01):
+    """How long the first voltage command after the setpoint step was held: the interval
+    to the next MotorVoltage frame, from the candump log (decoded with cantools)."""
+    import can
+    import cantools
+
+    db = cantools.database.load_file(str(DBC))
+    setpoint = db.get_message_by_name("LevelSetpoint")
+    voltage = db.get_message_by_name("MotorVoltage").frame_id
+    before, stepped, times = None, False, []
+    with can.LogReader(str(log)) as reader:
+        for msg in reader:
+            if msg.arbitration_id == setpoint.frame_id:
+                value = setpoint.decode(msg.data)["Setpoint"]
+                stepped |= before is not None and value != before
+                before = value
+            elif stepped and msg.arbitration_id == voltage:
+                times.append(msg.timestamp)
+                if len(times) == 2:
+                    return times[1] - times[0]
+    return math.nan
 
 
 def realtime_run(args, out, tries=4):
-    """Run the real-time leg until at most 1 % of the commands were stale (up to ``tries``
-    times); skip, saying why, if the host never kept up. The bounds are then checked."""
-    fewest = None
+    """Run the real-time leg until the host kept up (at most 1 % stale commands, the kick
+    within 0.2 ms of a period), up to ``tries`` times; skip, saying why, if it never did.
+    The caller then checks the bounds."""
+    why = []
     for i in range(tries):
         assert main([*args, "--realtime", "--out", str(out / f"try{i}")]) == 0
         row = run_json(out / f"try{i}" / "run.json")
         t = row["timing"]
         stale = t["stale_commands"] / max(t["sensor_to_actuator_latency_us"]["n"], 1)
-        if stale <= MAX_STALE:
+        kick = kick_width_s(out / f"try{i}" / row["log"])
+        if stale <= MAX_STALE and abs(kick - 0.01) <= MAX_KICK_ERROR_S:
             row["_dir"] = str(out / f"try{i}")
             return row
-        fewest = stale if fewest is None else min(fewest, stale)
-    pytest.skip(f"host too busy for a real-time comparison: {100 * fewest:.1f} % of the ECU's "
-                f"commands came from a stale sample in the best of {tries} tries")
-
+        why.append(f"{100 * stale:.1f} % stale, kick {kick * 1e3:.2f} ms")
+    pytest.skip(f"host too busy for a real-time comparison in {tries} tries: {'; '.join(why)}")
 
 
 @pytest.fixture(autouse=True)
@@ -77,33 +119,34 @@ def paper_run(tmp_path_factory):
     return out, data
 
 
-def start_remote_server(channel: str) -> tuple[subprocess.Popen[bytes], str]:
+@contextmanager
+def remote_bus(channel: str) -> Iterator[str]:
     """python-can-remote's server on a free loopback port (nothing listens beyond
-    127.0.0.1: its default is 0.0.0.0); returns the process and the ``remote:`` bus spec."""
+    127.0.0.1: its default is 0.0.0.0), for as long as the block lasts; yields the
+    ``remote:`` bus spec."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     proc = subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual", "-c", channel,
                              "-H", "127.0.0.1", "-p", str(port)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 60
-    while True:
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
-            break
-        except OSError:
-            if time.monotonic() > deadline or proc.poll() is not None:
-                proc.kill()
-                raise RuntimeError("python-can-remote's server did not come up") from None
-            time.sleep(0.1)
-    return proc, f"remote:ws://127.0.0.1:{port}/"
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                break
+            except OSError:
+                if time.monotonic() > deadline or proc.poll() is not None:
+                    raise RuntimeError("python-can-remote's server did not come up") from None
+                time.sleep(0.1)
+        yield f"remote:ws://127.0.0.1:{port}/"
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
 
 
 @pytest.fixture
 def remote_server():
-    proc, spec = start_remote_server("remote-test")
-    try:
+    with remote_bus("remote-test") as spec:
         yield spec
-    finally:
-        proc.terminate()
-        proc.wait(timeout=10)

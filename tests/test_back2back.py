@@ -26,7 +26,7 @@ from pathlib import Path
 
 import can
 import pytest
-from conftest import DBC, IN_VM, ROOT, realtime_run, run_json, start_remote_server
+from conftest import DBC, IN_VM, ROOT, STEP_AT, realtime_run, remote_bus, run_json
 
 from hilbench.cli import main
 from hilbench.realtime import node_commands
@@ -51,12 +51,8 @@ def shared_bus(request):
             pytest.skip("no vcan0 on this kernel: test_vcan_part_inside_the_vm runs it in tools/vm-run")
         yield "socketcan:vcan0"
         return
-    proc, spec = start_remote_server("back2back")
-    try:
+    with remote_bus("back2back") as spec:
         yield spec
-    finally:
-        proc.terminate()
-        proc.wait(timeout=10)
 
 
 def _check_against_virtual(real, virtual):
@@ -89,7 +85,7 @@ def _one_real_run(args, out):
 def test_pid_step_with_the_nodes_as_processes(tmp_path, shared_bus):
     """hilbench run --realtime --bus BUS starts python -m plant_sim and python -m
     firmware_sim, steps the setpoint and measures: the paper's PID 12/15/3 at 10 ms."""
-    args = ["run", "--duration", DURATION, "--step-at", "0.3"]
+    args = ["run", "--duration", DURATION, "--step-at", STEP_AT]
     virtual = _virtual(args, tmp_path / "v")
     real = _one_real_run([*args, "--bus", shared_bus], tmp_path / "r")
     assert real["timing"]["bench_from"] == "bus"  # the plant's truth is in its own process

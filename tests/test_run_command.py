@@ -5,7 +5,7 @@ from __future__ import annotations
 import can
 import cantools
 import pytest
-from conftest import DBC, realtime_run, run_json
+from conftest import DBC, STEP_AT, realtime_run, run_json
 
 from hilbench.cli import main
 from hilbench.scenario import Scenario, run_scenario
@@ -25,7 +25,7 @@ def test_virtual_run_equals_run_scenario(tmp_path):
 
 def test_realtime_run_agrees_with_virtual_and_reports_timing(tmp_path, capsys):
     """Real seconds: about 3 s. Bounds from the issue: 1.5 points, 10 %."""
-    args = ["run", "--duration", "2.2", "--step-at", "0.3"]
+    args = ["run", "--duration", "2.2", "--step-at", STEP_AT]
     assert main([*args, "--out", str(tmp_path / "v")]) == 0
     virtual = run_json(tmp_path / "v" / "run.json")
     real = realtime_run(args, tmp_path / "r")

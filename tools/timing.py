@@ -59,6 +59,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from benchmark import cpu_model  # tools/benchmark.py, beside this script
+
 from hilbench.errors import BenchError
 from hilbench.realtime import run_realtime
 from hilbench.scenario import MIN_PERIOD_S, Scenario
@@ -420,17 +422,6 @@ def growth(samples: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
 
 
 # -- the machine -----------------------------------------------------------------------------
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.lower().startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine() or "unknown"
 
 
 def machine_info() -> dict[str, Any]:
