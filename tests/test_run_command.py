@@ -59,3 +59,14 @@ def test_bad_realtime_bus_is_one_line(bus, says, tmp_path, capsys):
     assert main(["run", "--realtime", "--bus", bus, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and says in err[0]
+
+
+@pytest.mark.parametrize("args,says", [
+    (["--attach"], "--attach joins nodes running against the clock: add --realtime"),
+    (["--attach", "--realtime"], "--attach: name the bus the nodes run on with --bus SPEC"),
+    (["--attach", "--realtime", "--bus", "virtual:x"], "python-can's virtual bus, which only this process sees"),
+])
+def test_attach_without_what_it_needs_is_one_line(args, says, tmp_path, capsys):
+    assert main(["run", *args, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0]

@@ -110,9 +110,10 @@ def _report(result: RunResult, realtime: bool) -> str:
 def _main(args: argparse.Namespace) -> int:
     if args.bus is not None and not args.realtime:
         raise ConfigError("--bus names a real-time bus: add --realtime (virtual time uses --interface)")
-    if args.attach and (not args.realtime or args.bus is None):
-        raise ConfigError("--attach joins nodes already running on a real bus: add --realtime "
-                          "and --bus SPEC (the bus they run on)")
+    if args.attach and not args.realtime:
+        raise ConfigError("--attach joins nodes running against the clock: add --realtime")
+    if args.attach and args.bus is None:
+        raise ConfigError("--attach: name the bus the nodes run on with --bus SPEC")
     args.bus = args.bus or "virtual:hilbench-rt"
     scenario = _scenario(args)
     out: Path = args.out
