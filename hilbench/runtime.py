@@ -3,7 +3,10 @@
 Each node has ``name``, ``next_deadline() -> float`` and
 ``step(now, inbox) -> list[can.Message]`` (see ``plant_sim.node``). Each node gets its own
 python-can ``Bus`` on one shared channel; every frame a node returns is sent on its bus and
-is in the other nodes' receive queues at once (vcan and the virtual buses add no wire time).
+is in the other nodes' receive queues at once (vcan and the virtual buses add no wire time),
+unless a ``hilbench.wire.Wire`` is given: then frames go to the wire when sent, and reach
+everyone (listeners included) when the wire delivers them, stamped with that time. Each
+node's bus then filters on the node's ``rx_ids``, so no node reads its own frames back.
 
 The loop advances a simulated clock to the earliest deadline and steps every node due then,
 in the order given, draining its bus into its inbox first. Order matters only for instants
@@ -22,6 +25,7 @@ from typing import Protocol
 import can
 
 from .errors import RuntimeFault
+from .wire import Wire
 
 __all__ = ["Node", "RuntimeStats", "VirtualRuntime"]
 
@@ -62,6 +66,7 @@ class VirtualRuntime:
         nodes: Sequence[Node],
         open_bus: Callable[[], can.BusABC],
         listeners: Sequence[can.Listener] = (),
+        wire: Wire | None = None,
     ) -> None:
         if not nodes:
             raise ValueError("the runtime needs at least one node")
@@ -72,11 +77,20 @@ class VirtualRuntime:
         try:
             self._listen_bus = open_bus()
             self._buses.append(self._listen_bus)
-            for _ in self.nodes:
-                self._buses.append(open_bus())
+            for node in self.nodes:
+                bus = open_bus()
+                self._buses.append(bus)
+                rx_ids = getattr(node, "rx_ids", None)
+                if wire is not None and rx_ids:
+                    bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False}
+                                     for i in sorted(rx_ids)])
+            self._wire_bus = open_bus() if wire is not None else None
+            if self._wire_bus is not None:
+                self._buses.append(self._wire_bus)
         except BaseException:
             self.close()
             raise
+        self.wire = wire
         self.now = 0.0
         self.stats = RuntimeStats()
 
@@ -85,7 +99,19 @@ class VirtualRuntime:
         nodes = self.nodes
         # Bound methods looked up once: this loop runs once per simulated instant.
         deadline_of = [node.next_deadline for node in nodes]
-        per_node = [(node.step, bus.recv, bus.send) for node, bus in zip(nodes, self._buses[1:])]
+        wire = self.wire
+        now_ns = 0  # the instant in ns, for the wire (frames are submitted at it)
+        sends: list[Callable[[can.Message], None]] = [bus.send for bus in self._buses[1:]]
+        if wire is not None:
+            assert self._wire_bus is not None
+            wire_send = self._wire_bus.send
+
+            def submit(msg: can.Message) -> None:
+                wire.submit(msg, now_ns)
+
+            sends = [submit for _ in nodes]
+        per_node = [(node.step, bus.recv, send)
+                    for node, bus, send in zip(nodes, self._buses[1:], sends)]
         stats = self.stats
         deliver = self._deliver
         steps = frames = 0
@@ -95,6 +121,10 @@ class VirtualRuntime:
         try:
             while True:
                 now = min(deadlines)
+                if wire is not None:
+                    event = wire.next_event_ns()
+                    if event is not None and event * 1e-9 < now:
+                        now = event * 1e-9
                 if now > until_s:
                     break
                 if now <= self.now and stats.events:
@@ -105,6 +135,10 @@ class VirtualRuntime:
                     )
                 self.now = now
                 stats.events += 1
+                if wire is not None:  # what the bus delivered by now, before anyone steps
+                    now_ns = round(now * 1e9)
+                    for delivered in wire.advance(now_ns):
+                        wire_send(delivered)
                 for i in indices:
                     if deadlines[i] != now:
                         continue
@@ -118,6 +152,9 @@ class VirtualRuntime:
                     deadlines[i] = deadline_of[i]()
                     steps += 1
                     frames += len(out)
+                if wire is not None:  # frames ready now compete for the bus now
+                    for delivered in wire.advance(now_ns):
+                        wire_send(delivered)
                 if stats.events & 63 == 0:  # listeners are fed every 64 instants, and at the end
                     deliver()
         finally:

@@ -27,6 +27,7 @@ from .metrics import PAPER_CRITERIA, StepMetrics, step_metrics
 from .recorder import Recorder
 from .runtime import Node, RuntimeStats, VirtualRuntime
 from .tester import Tester
+from .wire import Wire, WireConfig
 
 __all__ = [
     "INTERFACES",
@@ -78,6 +79,7 @@ class Scenario:
     channel: str = "vcan0"
     dbc: str | None = None  #: DBC path; None: the bench's pump.dbc
     plant: PumpTankParams = field(default_factory=PumpTankParams)
+    wire: WireConfig | None = None  #: None: frames arrive the instant they are sent
 
     def __post_init__(self) -> None:
         for key in ("ecu_period_s", "level_period_s", "speed_period_s", "probe_period_s"):
@@ -117,6 +119,7 @@ class RunResult:
     bus_t: np.ndarray = field(repr=False)
     bus_level_m: np.ndarray = field(repr=False)
     timing: dict[str, Any] = field(default_factory=dict)  #: real time: jitter, latency, ...
+    wire: dict[str, Any] | None = None  #: with a wire model: load, lost frames, waits
 
 
 class _Truth:
@@ -234,8 +237,10 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
     tester = nodes.tester
     end_s = scenario.step_at_s + scenario.duration_s
     recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"))
+    wire = Wire(scenario.wire) if scenario.wire is not None else None
     try:
-        with VirtualRuntime(nodes.in_order(), _open_bus_factory(scenario), [recorder]) as runtime:
+        with VirtualRuntime(nodes.in_order(), _open_bus_factory(scenario), [recorder],
+                            wire=wire) as runtime:
             stats = runtime.run(end_s)
             # The step may have waited for the ECU; keep the promised time after it.
             if tester.step_time_s is not None and tester.step_time_s > scenario.step_at_s:
@@ -244,7 +249,10 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
         recorder.stop()
     if tester.step_time_s is None:
         raise ConfigError(f"{scenario.name}: the ECU never reached RUN, so no step was applied")
-    return collect_result(scenario, nodes, recorder, t_step=tester.step_time_s, runtime=stats)
+    result = collect_result(scenario, nodes, recorder, t_step=tester.step_time_s, runtime=stats)
+    if wire is not None:
+        result.wire = wire.stats.to_dict(stats.end_s)
+    return result
 
 
 def collect_result(

@@ -12,6 +12,7 @@ from typing import Any
 from nodekit.cli import positive_seconds
 
 from ..scenario import INTERFACES, MIN_PERIOD_S
+from ..wire import BITRATES, WireConfig
 
 
 def _number(text: str, convert: type, what: str, ok: Callable[[float], bool], need: str) -> Any:
@@ -37,6 +38,52 @@ def nonnegative_seconds(text: str) -> float:
 
 def positive_int(text: str) -> int:
     return _number(text, int, "a whole number", lambda v: v >= 1, "at least 1")
+
+
+def bitrate(text: str) -> int:
+    """``500000``, ``500k`` or ``1M``: one of the classic CAN bitrates."""
+    t = text.strip().lower()
+    scale = {"k": 1_000, "m": 1_000_000}.get(t[-1:], 1)
+    try:
+        value = round(float(t[:-1] if scale > 1 else t) * scale)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a bitrate such as 500k, got {text!r}") from None
+    if value not in BITRATES:
+        raise argparse.ArgumentTypeError(
+            f"must be one of 125k, 250k, 500k, 1M, got {text!r}")
+    return value
+
+
+def probability(text: str) -> float:
+    return _number(text, float, "a probability", lambda v: 0 <= v < 1, "in [0, 1)")
+
+
+def nonnegative_int(text: str) -> int:
+    return _number(text, int, "a whole number", lambda v: v >= 0, "0 or more")
+
+
+def add_wire_options(parser: argparse.ArgumentParser) -> None:
+    """The wire model (off unless one of these is given): see hilbench.wire."""
+    g = parser.add_argument_group("wire (default: frames arrive the instant they are sent)")
+    g.add_argument("--bitrate", type=bitrate, default=None, metavar="RATE",
+                   help="CAN bitrate, 125k/250k/500k/1M: frames take their time on the bus "
+                   "and arbitrate by id")
+    g.add_argument("--latency", type=nonnegative_seconds, default=0.0, metavar="SECONDS",
+                   help="fixed delay before a frame competes for the bus (default 0)")
+    g.add_argument("--jitter", type=nonnegative_seconds, default=0.0, metavar="SECONDS",
+                   help="added delay, uniform in [0, SECONDS], seeded (default 0)")
+    g.add_argument("--loss", type=probability, default=0.0, metavar="P",
+                   help="probability that a frame is lost (default 0)")
+    g.add_argument("--seed", type=nonnegative_int, default=0, metavar="N",
+                   help="seed of the jitter and loss draws (default 0)")
+
+
+def wire_from_args(args: argparse.Namespace) -> WireConfig | None:
+    """The ``WireConfig`` the options ask for, or ``None`` for no wire model."""
+    if args.bitrate is None and not (args.latency or args.jitter or args.loss):
+        return None
+    return WireConfig(bitrate=args.bitrate, latency_s=args.latency, jitter_s=args.jitter,
+                      loss=args.loss, seed=args.seed)
 
 
 def default_jobs() -> int:

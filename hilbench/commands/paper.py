@@ -14,6 +14,7 @@ import math
 import os
 import signal
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +24,15 @@ from ..metrics import PAPER_CRITERIA, StepMetrics
 from ..paper import PAPER_CASES, SETPOINT_M, PaperCase
 from ..reference import reference_metrics, reference_response
 from ..scenario import RunResult, Scenario, run_scenario, slug
-from .options import add_output_options, add_run_options, default_jobs, positive_int
+from ..wire import WireConfig
+from .options import (
+    add_output_options,
+    add_run_options,
+    add_wire_options,
+    default_jobs,
+    positive_int,
+    wire_from_args,
+)
 
 __all__ = ["add_subparser", "paper_scenarios", "run_paper"]
 
@@ -35,6 +44,7 @@ def add_subparser(subparsers: Any) -> None:
         "compare each with Table I and with the continuous reference.",
     )
     add_run_options(p, ecu_period_default=0.001)
+    add_wire_options(p)
     add_output_options(p, what="logs, JSON and plot", json_name="paper.json")
     p.add_argument("--jobs", type=positive_int, default=default_jobs(), metavar="N",
                    help="runs in parallel, one process each (default: the cores available)")
@@ -50,6 +60,7 @@ def paper_scenarios(
     step_at_s: float = 0.5,
     interface: str = "hilbench",
     dbc: str | None = None,
+    wire: WireConfig | None = None,
 ) -> list[Scenario]:
     """The paper preset: sensors sample at the ECU period unless told otherwise."""
     sensor = sensor_period_s or ecu_period_s
@@ -68,6 +79,7 @@ def paper_scenarios(
             duration_s=duration_s,
             interface=interface,
             dbc=dbc,
+            wire=wire,
         )
         for case in PAPER_CASES
     ]
@@ -194,6 +206,7 @@ def _row(case: PaperCase, ref: StepMetrics, result: RunResult, json_dir: Path) -
         "ecu": result.ecu,
         "plant": result.plant,
         "log": os.path.relpath(result.log, json_dir),
+        **({"wire": result.wire} if result.wire is not None else {}),
     }
 
 
@@ -206,6 +219,7 @@ def _main(args: argparse.Namespace) -> int:
         step_at_s=args.step_at,
         interface=args.interface,
         dbc=args.dbc,
+        wire=wire_from_args(args),
     )
     out: Path = args.out
     json_path: Path = args.json or out / "paper.json"
@@ -236,6 +250,7 @@ def _main(args: argparse.Namespace) -> int:
         "step_at_s": s0.step_at_s,
         "setpoint_m": s0.setpoint_m,
         "interface": s0.interface,
+        "wire": asdict(s0.wire) if s0.wire is not None else None,
         "dbc": str(s0.dbc) if s0.dbc else "dbc/pump.dbc",
         "criteria": {
             "settling_time_s": PAPER_CRITERIA.settling_time_s,

@@ -7,6 +7,7 @@ import argparse
 import json
 import math
 import os
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +15,7 @@ from ..errors import ConfigError
 from ..metrics import PAPER_CRITERIA
 from ..realtime import run_realtime
 from ..scenario import RunResult, Scenario, run_scenario
-from .options import add_output_options, add_run_options
+from .options import add_output_options, add_run_options, add_wire_options, wire_from_args
 
 __all__ = ["add_subparser"]
 
@@ -27,6 +28,7 @@ def add_subparser(subparsers: Any) -> None:
         "--realtime runs the same nodes against the clock, each in a thread on --bus.",
     )
     add_run_options(p, ecu_period_default=0.01)
+    add_wire_options(p)
     g = p.add_argument_group("controller")
     g.add_argument("--kp", type=float, default=12.0, help="proportional gain (default 12)")
     g.add_argument("--ki", type=float, default=15.0, help="integral gain (default 15)")
@@ -62,7 +64,7 @@ def _scenario(args: argparse.Namespace) -> Scenario:
         level_period_s=sensor, speed_period_s=sensor,
         step_at_s=args.step_at, setpoint_m=args.step, setpoint_before_m=args.step_from,
         duration_s=args.duration,
-        interface=args.interface, dbc=args.dbc,
+        interface=args.interface, dbc=args.dbc, wire=wire_from_args(args),
     )
 
 
@@ -85,6 +87,12 @@ def _report(result: RunResult, realtime: bool) -> str:
         lines.append(f"  {label:12} rise {_fmt(f['rise_time_s'], ' s')}  settling "
                      f"{_fmt(f['settling_time_s'], ' s')}  overshoot "
                      f"{_fmt(f['overshoot_pct'], ' %', 2)}  steady state {_fmt(f['steady_state'], '')}")
+    if result.wire is not None and result.scenario.wire is not None:
+        w, c = result.wire, result.scenario.wire
+        rate = f"{c.bitrate / 1000:g} kbit/s" if c.bitrate else "no frame time"
+        lines.append(f"  wire: {rate}, latency {c.latency_s * 1e3:g} ms, jitter {c.jitter_s * 1e3:g} ms, "
+                     f"loss {c.loss:g}; bus load {100 * w['load']:.1f} %, frames lost {w['lost']}, "
+                     f"longest wait for the bus {w['max_wait_us']:.0f} us")
     checks = PAPER_CRITERIA.check(result.bench, result.scenario.setpoint_m)
     failed = [k for k, ok in checks.items() if not ok]
     lines.append(f"  paper's criteria: {'met' if not failed else 'not met (' + ', '.join(failed) + ')'}")
@@ -110,6 +118,9 @@ def _report(result: RunResult, realtime: bool) -> str:
 def _main(args: argparse.Namespace) -> int:
     if args.bus is not None and not args.realtime:
         raise ConfigError("--bus names a real-time bus: add --realtime (virtual time uses --interface)")
+    if args.realtime and wire_from_args(args) is not None:
+        raise ConfigError("--bitrate/--latency/--jitter/--loss model the wire in virtual time; "
+                          "in real time the bus is the real one")
     if args.attach and not args.realtime:
         raise ConfigError("--attach joins nodes running against the clock: add --realtime")
     if args.attach and args.bus is None:
@@ -139,6 +150,8 @@ def _main(args: argparse.Namespace) -> int:
     }
     if args.realtime:
         row["timing"] = result.timing
+    if result.wire is not None:
+        row["wire"] = result.wire
     settings = {
         "realtime": args.realtime, "bus": args.bus if args.realtime else args.interface,
         "attach": args.attach,
@@ -146,6 +159,7 @@ def _main(args: argparse.Namespace) -> int:
         "level_period_s": scenario.level_period_s, "duration_s": scenario.duration_s,
         "step_at_s": scenario.step_at_s, "setpoint_m": scenario.setpoint_m,
         "setpoint_before_m": scenario.setpoint_before_m,
+        "wire": asdict(scenario.wire) if scenario.wire is not None else None,
     }
     try:
         json_path.write_text(json.dumps({"settings": settings, "runs": [row]}, indent=2) + "\n")
