@@ -188,3 +188,30 @@ def test_bad_wire_options_are_one_line(args, says, tmp_path, capsys):
     assert status == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and says in err[0]
+
+
+def test_a_12_bit_level_variant_dbc_quantises_what_the_bus_carries(tmp_path):
+    """dbc/variants/level_12bit.dbc: the level signal is 12 bits of 0.5 mm. Decoded from the
+    log with cantools, every level on the bus is a whole number of 0.5 mm steps; with
+    pump.dbc (1 um steps) most are not."""
+    import cantools
+
+    from conftest import ROOT
+
+    def levels(dbc, name):
+        scenario = Scenario(name, kp=12, ki=15, kd=3, ecu_period_s=0.01, ecu_phase_s=0.001,
+                            level_period_s=0.01, speed_period_s=0.01, step_at_s=0.1,
+                            duration_s=1.0, dbc=str(dbc))
+        run_scenario(scenario, tmp_path / f"{name}.log")
+        db = cantools.database.load_file(str(dbc))
+        with can.LogReader(str(tmp_path / f"{name}.log")) as reader:
+            return [db.decode_message(m.arbitration_id, m.data)["Level"]
+                    for m in reader if m.arbitration_id == 0x110]
+
+    coarse = levels(ROOT / "dbc" / "variants" / "level_12bit.dbc", "coarse")
+    fine = levels(DBC, "fine")
+    steps = [v / 0.0005 for v in coarse]
+    assert len(coarse) > 100 and max(coarse) > 1.0
+    assert all(abs(s - round(s)) < 1e-6 for s in steps)
+    off_grid = [v for v in fine if abs(v / 0.0005 - round(v / 0.0005)) > 1e-3]
+    assert len(off_grid) > 0.9 * len(fine[20:])  # after the step, nearly every sample
