@@ -105,7 +105,7 @@ def _run_threads(scenario: Scenario, log_path: Path, spec: BusSpec, nodes: Bench
         for b in buses:
             b.shutdown()
         recorder.stop()
-    tester_runner, plant_runner, ecu_runner = runners
+    tester_runner, plant_runner, _ = runners
     if nodes.tester.step_time_s is None:
         raise ConfigError(f"{scenario.name}: the ECU never reached RUN, so no step was applied")
     assert tester_runner.wall0_s is not None and plant_runner.wall0_s is not None

@@ -59,6 +59,7 @@ class Recorder(can.Listener):
         self._payloads: list[bytes] = []
         self.traffic = traffic
         if traffic is not None:
+            self._add = traffic.add
             self.on_message_received = self._stream  # type: ignore[method-assign]
 
     def on_message_received(self, msg: can.Message) -> None:
@@ -71,8 +72,7 @@ class Recorder(can.Listener):
 
     def _stream(self, msg: can.Message) -> None:
         self._write(msg)
-        assert self.traffic is not None
-        self.traffic.add(msg.timestamp, msg.arbitration_id, bytes(msg.data))
+        self._add(msg.timestamp, msg.arbitration_id, msg.data)  # read, not kept: no copy
 
     def stop(self) -> None:
         """Flush and close the log (idempotent)."""

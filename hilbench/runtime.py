@@ -24,6 +24,8 @@ from typing import Protocol
 
 import can
 
+from nodekit import filter_to_rx_ids
+
 from .errors import RuntimeFault
 from .wire import Wire
 
@@ -80,10 +82,8 @@ class VirtualRuntime:
             for node in self.nodes:
                 bus = open_bus()
                 self._buses.append(bus)
-                rx_ids = getattr(node, "rx_ids", None)
-                if wire is not None and rx_ids:
-                    bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False}
-                                     for i in sorted(rx_ids)])
+                if wire is not None:  # the wire's bus sends every frame to every node
+                    filter_to_rx_ids(node, bus)
             self._wire_bus = open_bus() if wire is not None else None
             if self._wire_bus is not None:
                 self._buses.append(self._wire_bus)

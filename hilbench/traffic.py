@@ -53,7 +53,7 @@ class TrafficStats:
         self.intervals = Histogram(_RANGE_US)  #: between MotorVoltage frames
         self.latency = Histogram(_RANGE_US)  #: TankLevel to the next MotorVoltage
 
-    def add(self, t: float, frame_id: int, data: bytes) -> None:
+    def add(self, t: float, frame_id: int, data: bytes | bytearray) -> None:
         """One frame: its timestamp (s), arbitration id and payload, in the order seen."""
         self.counts_by_id[frame_id] = self.counts_by_id.get(frame_id, 0) + 1
         if frame_id in self._e2e and len(data) >= 2:

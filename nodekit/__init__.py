@@ -8,6 +8,6 @@ python-can and the frames' contract (``pump_dbc``) alone.
 
 from .busspec import BusSpec, open_bus, parse_bus_spec
 from .histogram import Histogram
-from .realtime import RealTimeRunner, TimingStats
+from .realtime import RealTimeRunner, TimingStats, filter_to_rx_ids
 
-__all__ = ["BusSpec", "Histogram", "RealTimeRunner", "TimingStats", "open_bus", "parse_bus_spec"]
+__all__ = ["BusSpec", "Histogram", "RealTimeRunner", "TimingStats", "filter_to_rx_ids", "open_bus", "parse_bus_spec"]

@@ -32,7 +32,7 @@ import can
 
 from .histogram import Histogram
 
-__all__ = ["Node", "RealTimeRunner", "TimingStats"]
+__all__ = ["Node", "RealTimeRunner", "TimingStats", "filter_to_rx_ids"]
 
 
 class Node(Protocol):
@@ -87,6 +87,15 @@ class TimingStats:
         }
 
 
+def filter_to_rx_ids(node: Any, bus: can.BusABC) -> None:
+    """Make the ids ``node`` receives (its ``rx_ids``, if it has any) ``bus``'s receive
+    filter: on socketcan the kernel then drops the rest, as a CAN controller's acceptance
+    filters would."""
+    rx_ids = getattr(node, "rx_ids", None)
+    if rx_ids:
+        bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(rx_ids)])
+
+
 class RealTimeRunner:
     """Runs one node on one bus until ``stop`` is set (or ``until_s`` of node time)."""
 
@@ -120,9 +129,7 @@ class RealTimeRunner:
         """Step the node until ``stop`` is set or its next deadline is past ``until_s`` (node
         time; a callable is asked again before every step, so the end can move)."""
         clock, node, bus, stats = self._clock_ns, self.node, self.bus, self.stats
-        rx_ids = getattr(node, "rx_ids", None)
-        if rx_ids:  # only what the node receives: socketcan drops the rest in the kernel
-            bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(rx_ids)])
+        filter_to_rx_ids(node, bus)
         end = until_s if callable(until_s) else (lambda: until_s)
         t0 = clock()
         wall0 = self._wall_s()
