@@ -176,6 +176,8 @@ def test_ctrl_c_stops_the_suite_and_leaves_complete_logs(tmp_path):
 @pytest.mark.parametrize("args,culprit", [
     (["run", "--step", "nan"], "LevelSetpoint.Setpoint"),
     (["run", "--step", "5000"], "LevelSetpoint.Setpoint"),
+    (["run", "--step-from", "nan"], "LevelSetpoint.Setpoint"),
+    (["run", "--seed", "-1"], "--seed"),
     (["run", "--kp", "inf"], "kp"),
     (["run", "--ecu-phase", "0.02"], "phase"),
     (["run", "--ecu-period", "0"], "--ecu-period"),
