@@ -73,12 +73,19 @@ def _virtual(args, out):
 
 
 def _one_real_run(args, out):
-    """Host: retried until the host kept up (see conftest.realtime_run). VM: once."""
+    """Host: retried until the host kept up (see conftest.realtime_run). VM: up to three
+    tries until every node ran, at the median, less than a period late; the emulated CPU
+    sometimes cannot (one CI run: the plant 15.7 ms late at p50, 109 % overshoot). The
+    bounds are checked on the last try either way."""
     if not IN_VM:
         return realtime_run(args, out)
-    assert main([*args, "--realtime", "--out", str(out)]) == 0
-    row = run_json(out / "run.json")
-    row["_dir"] = str(out)
+    for i in range(3):
+        assert main([*args, "--realtime", "--out", str(out / f"try{i}")]) == 0
+        row = run_json(out / f"try{i}" / "run.json")
+        row["_dir"] = str(out / f"try{i}")
+        late = [r["lateness_us"]["p50"] for r in row["timing"]["runners"].values() if r]
+        if late and max(late) < 10_000:
+            break
     return row
 
 
