@@ -43,8 +43,11 @@ def run_json(path):
 #:   command after the step 312 V, against about 12 V for the next; it is held until the
 #:   next voltage frame, so the overshoot follows that one interval: measured on the
 #:   remote bus, a kick 9.29 ms long (0.71 ms short) gave 3.7 points less overshoot than
-#:   virtual time, one 9.98 ms long 0.1 point more, with no stale command in either. Held
-#:   within 0.2 ms, the kick's impulse is within 2 % of virtual time's.
+#:   virtual time, one 9.98 ms long 0.1 point more, with no stale command in either. In
+#:   12 runs (2026-12-13) the overshoot moved 5.7 points per ms of kick error (kicks
+#:   9.93-10.16 ms, overshoot -0.27 to +0.92 points); a CI run whose kick passed a 0.2 ms
+#:   gate, with 2 stale commands, was 1.50 points off. Held within 0.1 ms, the kick
+#:   accounts for at most 0.6 points; 8 of those 12 runs were within it.
 #:
 #: The kick was also short for a reason of the bench's own: with the step at a sampling
 #: instant (0.3 s), the step, level and speed frames went out at once, and the kick frame,
@@ -55,7 +58,7 @@ def run_json(path):
 #: On a shared 2-core machine the host sometimes falls behind, and the run is tried again.
 STEP_AT = "0.305"
 MAX_STALE = 0.01
-MAX_KICK_ERROR_S = 0.0002
+MAX_KICK_ERROR_S = 0.0001
 
 
 def kick_width_s(log, period_s=0.01):
@@ -81,9 +84,9 @@ def kick_width_s(log, period_s=0.01):
     return math.nan
 
 
-def realtime_run(args, out, tries=4):
+def realtime_run(args, out, tries=5):
     """Run the real-time leg until the host kept up (at most 1 % stale commands, the kick
-    within 0.2 ms of a period), up to ``tries`` times; skip, saying why, if it never did.
+    within 0.1 ms of a period), up to ``tries`` times; skip, saying why, if it never did.
     The caller then checks the bounds."""
     why = []
     for i in range(tries):
