@@ -3,7 +3,8 @@
 ``firmware_sim`` never imports ``plant_sim`` or ``hilbench``: it meets the plant on the bus.
 """
 
-from .ecu import EcuConfig, EcuCounters, EcuState, Mode, PumpEcu
+from .ecu import EcuConfig, EcuCounters, EcuState, Mode, PumpEcu, voltage_limits
+from .fixed_pid import FixedPid, QFormat
 from .pid import DerivativeOn, Pid, PidTerms
 
 __all__ = [
@@ -11,8 +12,11 @@ __all__ = [
     "EcuConfig",
     "EcuCounters",
     "EcuState",
+    "FixedPid",
     "Mode",
     "Pid",
     "PidTerms",
     "PumpEcu",
+    "QFormat",
+    "voltage_limits",
 ]

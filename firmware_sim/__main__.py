@@ -10,7 +10,15 @@ from typing import Any
 from nodekit.cli import node_main, positive_seconds
 
 from .ecu import EcuConfig, PumpEcu
+from .fixed_pid import QFormat
 from .pid import DerivativeOn
+
+
+def _q_format(text: str) -> str:
+    try:
+        return str(QFormat.parse(text))
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def _arguments(p: argparse.ArgumentParser) -> None:
@@ -28,6 +36,8 @@ def _arguments(p: argparse.ArgumentParser) -> None:
                    help="D-term low-pass time constant (default 0: none)")
     g.add_argument("--voltage-min", type=float, default=None, metavar="V")
     g.add_argument("--voltage-max", type=float, default=None, metavar="V")
+    g.add_argument("--fixed-point", type=_q_format, default=None, metavar="QM.N",
+                   help="run the PID in integer arithmetic in this Q format, e.g. Q16.16")
 
 
 def _build(args: argparse.Namespace, db: Any) -> PumpEcu:
@@ -36,6 +46,7 @@ def _build(args: argparse.Namespace, db: Any) -> PumpEcu:
         derivative_on=DerivativeOn(args.derivative_on),
         derivative_filter_s=args.derivative_filter,
         voltage_min_v=args.voltage_min, voltage_max_v=args.voltage_max,
+        fixed_point=args.fixed_point,
     ))
 
 

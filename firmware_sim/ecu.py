@@ -18,9 +18,23 @@ import pump_dbc
 from cantools.database.can import Database
 from pump_dbc import ACCEPTED, E2EStatus
 
+from .fixed_pid import FixedPid, QFormat
 from .pid import DerivativeOn, Pid, PidTerms
 
-__all__ = ["EcuConfig", "EcuCounters", "EcuState", "Mode", "PumpEcu"]
+__all__ = ["EcuConfig", "EcuCounters", "EcuState", "Mode", "PumpEcu", "voltage_limits"]
+
+
+def voltage_limits(value: tuple[float, float]) -> tuple[float, float]:
+    """Output limits ``(min, max)`` in V as floats, or a ``ValueError`` saying what is wrong
+    (the caller names the setting): finite and ``min < max``. Whether they lie within the
+    DBC's range is the ECU's check, once it has the DBC."""
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"must be two numbers (min, max) in V, got {value!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ValueError(f"must be finite with min < max, got [{lo:g}, {hi:g}] V")
+    return lo, hi
 
 
 class EcuState(IntEnum):
@@ -52,8 +66,13 @@ class EcuConfig:
     phase_s: float = 0.0
     derivative_on: DerivativeOn = DerivativeOn.ERROR
     derivative_filter_s: float = 0.0
+    #: The PID's output limits (its anti-windup acts at them), V; each defaults to the end of
+    #: MotorVoltage.Voltage's DBC range and must lie within it.
     voltage_min_v: float | None = None
     voltage_max_v: float | None = None
+    #: ``"Qm.n"`` (e.g. ``"Q16.16"``): run the PID in that fixed-point format
+    #: (``firmware_sim.fixed_pid``); None: in double-precision floating point.
+    fixed_point: str | None = None
 
 
 @dataclass
@@ -67,6 +86,8 @@ class EcuCounters:
     output_limited_cycles: int = 0
     overruns: int = 0  # control cycles skipped because the task ran a period or more late
     diagnostics_clipped: int = 0  # status values saturated at their DBC range
+    #: fixed point only: values clamped to the format's range, by where (see FixedPid)
+    fixed_point_saturated: dict[str, int] = field(default_factory=dict)
 
 
 class PumpEcu:
@@ -95,15 +116,34 @@ class PumpEcu:
         vmin, vmax = self._voltage.limits["Voltage"]
         self.voltage_min_v = vmin if config.voltage_min_v is None else config.voltage_min_v
         self.voltage_max_v = vmax if config.voltage_max_v is None else config.voltage_max_v
-        self.pid = Pid(
-            config.kp,
-            config.ki,
-            config.kd,
-            derivative_on=config.derivative_on,
-            derivative_filter_s=config.derivative_filter_s,
-            output_min=self.voltage_min_v,
-            output_max=self.voltage_max_v,
-        )
+        if not (vmin <= self.voltage_min_v < self.voltage_max_v <= vmax):
+            raise ValueError(
+                f"ECU voltage limits [{self.voltage_min_v:g}, {self.voltage_max_v:g}] V must "
+                f"satisfy min < max within MotorVoltage.Voltage's DBC range [{vmin:g}, {vmax:g}]"
+            )
+        self.pid: Pid | FixedPid
+        if config.fixed_point is None:
+            self.pid = Pid(
+                config.kp,
+                config.ki,
+                config.kd,
+                derivative_on=config.derivative_on,
+                derivative_filter_s=config.derivative_filter_s,
+                output_min=self.voltage_min_v,
+                output_max=self.voltage_max_v,
+            )
+        else:
+            self.pid = FixedPid(
+                config.kp,
+                config.ki,
+                config.kd,
+                fmt=QFormat.parse(config.fixed_point),
+                dt_s=self.period_s,
+                derivative_on=config.derivative_on,
+                derivative_filter_s=config.derivative_filter_s,
+                output_min=self.voltage_min_v,
+                output_max=self.voltage_max_v,
+            )
         # Only what the DBC says the ECU receives, by id: (receiver, handler, message,
         # signal, attribute). A measurement's value goes to the attribute; a command has a
         # handler that may refuse it.
@@ -127,6 +167,8 @@ class PumpEcu:
         self.terms: PidTerms | None = None
         self._accepted = {entry[2]: 0 for entry in self._rx.values()}
         self.counters = EcuCounters(accepted=self._accepted)
+        if isinstance(self.pid, FixedPid):
+            self.counters.fixed_point_saturated = self.pid.saturations  # the same dict, live
         self._fault_crc = False
         self._fault_counter = False
         if not (math.isfinite(config.phase_s) and 0 <= config.phase_s < self.period_s):

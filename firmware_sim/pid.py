@@ -22,7 +22,7 @@ import math
 from enum import Enum
 from typing import NamedTuple
 
-__all__ = ["DerivativeOn", "Pid", "PidTerms"]
+__all__ = ["DerivativeOn", "Pid", "PidTerms", "check_pid_settings"]
 
 
 class DerivativeOn(str, Enum):
@@ -44,6 +44,22 @@ class PidTerms(NamedTuple):
     limited: bool
 
 
+def check_pid_settings(
+    kp: float, ki: float, kd: float, derivative_filter_s: float, output_min: float,
+    output_max: float,
+) -> None:
+    """The checks every PID of the ECU makes on its settings (float or fixed point)."""
+    for name, value in (("kp", kp), ("ki", ki), ("kd", kd)):
+        if not math.isfinite(value):
+            raise ValueError(f"PID gain {name} must be finite, got {value!r}")
+    if not (math.isfinite(derivative_filter_s) and derivative_filter_s >= 0):
+        raise ValueError(
+            f"derivative filter time constant must be >= 0 s, got {derivative_filter_s!r}"
+        )
+    if not output_min < output_max:
+        raise ValueError(f"output limits must satisfy min < max, got [{output_min}, {output_max}]")
+
+
 class Pid:
     """Positional PID: ``output = P + I + D`` limited to ``[output_min, output_max]``."""
 
@@ -58,15 +74,7 @@ class Pid:
         output_min: float = -math.inf,
         output_max: float = math.inf,
     ) -> None:
-        for name, value in (("kp", kp), ("ki", ki), ("kd", kd)):
-            if not math.isfinite(value):
-                raise ValueError(f"PID gain {name} must be finite, got {value!r}")
-        if not (math.isfinite(derivative_filter_s) and derivative_filter_s >= 0):
-            raise ValueError(
-                f"derivative filter time constant must be >= 0 s, got {derivative_filter_s!r}"
-            )
-        if not output_min < output_max:
-            raise ValueError(f"output limits must satisfy min < max, got [{output_min}, {output_max}]")
+        check_pid_settings(kp, ki, kd, derivative_filter_s, output_min, output_max)
         self.kp = float(kp)
         self.ki = float(ki)
         self.kd = float(kd)

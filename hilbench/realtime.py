@@ -131,12 +131,19 @@ def node_commands(scenario: Scenario, bus: str) -> dict[str, list[str]]:
         plant += ["--level-period", repr(scenario.level_period_s)]
     if scenario.speed_period_s:
         plant += ["--speed-period", repr(scenario.speed_period_s)]
+    if scenario.supply_v is not None:
+        plant += ["--supply", ",".join(map(repr, scenario.supply_v))]
     ecu = [*py, "firmware_sim", "--bus", bus, *dbc, "--kp", repr(scenario.kp),
            "--ki", repr(scenario.ki), "--kd", repr(scenario.kd),
            "--phase", repr(scenario.ecu_phase_s), "--derivative-on", scenario.derivative_on,
            "--derivative-filter", repr(scenario.derivative_filter_s)]
     if scenario.ecu_period_s:
         ecu += ["--period", repr(scenario.ecu_period_s)]
+    if scenario.ecu_limits_v is not None:
+        ecu += ["--voltage-min", repr(scenario.ecu_limits_v[0]),
+                "--voltage-max", repr(scenario.ecu_limits_v[1])]
+    if scenario.fixed_point is not None:
+        ecu += ["--fixed-point", scenario.fixed_point]
     return {"plant": plant, "ecu": ecu}
 
 

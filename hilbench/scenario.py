@@ -17,9 +17,9 @@ from typing import Any
 import can
 import numpy as np
 
-from firmware_sim import DerivativeOn, EcuConfig, PumpEcu
+from firmware_sim import DerivativeOn, EcuConfig, PumpEcu, QFormat, voltage_limits
 from nodekit import BusSpec, open_bus
-from plant_sim import PlantNode, PumpTankParams
+from plant_sim import PlantNode, PumpTankParams, supply_range
 
 from .dbc import load_dbc
 from .errors import BusOpenError, ConfigError
@@ -80,6 +80,14 @@ class Scenario:
     dbc: str | None = None  #: DBC path; None: the bench's pump.dbc
     plant: PumpTankParams = field(default_factory=PumpTankParams)
     wire: WireConfig | None = None  #: None: frames arrive the instant they are sent
+    #: The motor's supply (min, max) V: the plant clips the applied armature voltage to it
+    #: (min 0: the pump cannot run backwards). None: any commanded voltage is applied.
+    supply_v: tuple[float, float] | None = None
+    #: The ECU PID's output limits (min, max) V, where its anti-windup acts. None: the DBC
+    #: range of MotorVoltage.Voltage.
+    ecu_limits_v: tuple[float, float] | None = None
+    #: ``"Qm.n"`` (e.g. ``"Q16.16"``): the ECU's PID in that fixed-point format. None: float.
+    fixed_point: str | None = None
 
     def __post_init__(self) -> None:
         for key in ("ecu_period_s", "level_period_s", "speed_period_s", "probe_period_s"):
@@ -92,6 +100,18 @@ class Scenario:
             raise ConfigError(f"step_at_s must be >= 0 s, got {self.step_at_s!r}")
         if self.interface not in INTERFACES:
             raise ConfigError(f"interface {self.interface!r} is not one of {', '.join(INTERFACES)}")
+        for key, check in (("supply_v", supply_range), ("ecu_limits_v", voltage_limits)):
+            value = getattr(self, key)
+            if value is not None:
+                try:
+                    object.__setattr__(self, key, check(value))  # a tuple of floats
+                except ValueError as err:
+                    raise ConfigError(f"{key} {err}") from None
+        if self.fixed_point is not None:
+            try:
+                object.__setattr__(self, "fixed_point", str(QFormat.parse(self.fixed_point)))
+            except ValueError as err:
+                raise ConfigError(f"fixed_point: {err}") from None
         try:
             DerivativeOn(self.derivative_on)
         except ValueError:
@@ -212,6 +232,7 @@ def build_nodes(scenario: Scenario, *, truth_spill: Path | None = None) -> Bench
             speed_period_s=scenario.speed_period_s,
             probe_period_s=scenario.probe_period_s,
             probe=truth,
+            supply_v=scenario.supply_v,
         )
         ecu = PumpEcu(
             db,
@@ -223,6 +244,9 @@ def build_nodes(scenario: Scenario, *, truth_spill: Path | None = None) -> Bench
                 phase_s=scenario.ecu_phase_s,
                 derivative_on=DerivativeOn(scenario.derivative_on),
                 derivative_filter_s=scenario.derivative_filter_s,
+                voltage_min_v=None if scenario.ecu_limits_v is None else scenario.ecu_limits_v[0],
+                voltage_max_v=None if scenario.ecu_limits_v is None else scenario.ecu_limits_v[1],
+                fixed_point=scenario.fixed_point,
             ),
         )
     except ValueError as err:

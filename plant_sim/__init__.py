@@ -4,6 +4,6 @@
 """
 
 from .model import PumpTankModel, PumpTankParams
-from .node import PlantCounters, PlantNode, Probe
+from .node import PlantCounters, PlantNode, Probe, supply_range
 
-__all__ = ["PlantCounters", "PlantNode", "Probe", "PumpTankModel", "PumpTankParams"]
+__all__ = ["PlantCounters", "PlantNode", "Probe", "PumpTankModel", "PumpTankParams", "supply_range"]

@@ -9,7 +9,15 @@ from typing import Any
 
 from nodekit.cli import node_main, positive_seconds
 
-from .node import PlantNode
+from .node import PlantNode, supply_range
+
+
+def _supply(text: str) -> tuple[float, float]:
+    """``MIN,MAX`` in V (argparse names the option in front of the message)."""
+    try:
+        return supply_range(tuple(float(v) for v in text.split(",")))  # type: ignore[arg-type]
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected MIN,MAX in V: {err}") from None
 
 
 def _arguments(p: argparse.ArgumentParser) -> None:
@@ -18,10 +26,14 @@ def _arguments(p: argparse.ArgumentParser) -> None:
                    help="level sensor period (default: TankLevel's DBC cycle time)")
     g.add_argument("--speed-period", type=positive_seconds, default=None, metavar="SECONDS",
                    help="tachometer period (default: PumpSpeed's DBC cycle time)")
+    g.add_argument("--supply", type=_supply, default=None, metavar="MIN,MAX",
+                   help="the motor's supply, V: the applied voltage is clipped to it "
+                   "(default: none)")
 
 
 def _build(args: argparse.Namespace, db: Any) -> PlantNode:
-    return PlantNode(db, level_period_s=args.level_period, speed_period_s=args.speed_period)
+    return PlantNode(db, level_period_s=args.level_period, speed_period_s=args.speed_period,
+                     supply_v=args.supply)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -9,6 +9,7 @@ sample schedules are kept in integer nanoseconds so that instants that coincide 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -21,7 +22,7 @@ from pump_dbc import ACCEPTED
 
 from .model import PumpTankModel, PumpTankParams
 
-__all__ = ["PlantCounters", "PlantNode", "Probe"]
+__all__ = ["PlantCounters", "PlantNode", "Probe", "supply_range"]
 
 #: Called with the first of ``k`` consecutive probe instants (s) and the true state at
 #: each, shape ``(k, 3)``: a row ``[i, omega, h]`` (A, rad/s, m) per instant, one probe
@@ -40,9 +41,30 @@ class PlantCounters:
     ignored_frames: int = 0  # frames of ids the plant does not receive
     sensor_clipped: int = 0  # samples outside the DBC range of their signal
     overruns: int = 0  # sensor samples skipped because the plant ran a period or more late
+    #: With a supply (``supply_v``): voltage frames whose command lay outside it, the time
+    #: a clipped command was held, and the volt-seconds the supply cut away above its
+    #: maximum and below its minimum (the integral of |commanded - applied|).
+    supply_clipped_frames: int = 0
+    supply_clipped_s: float = 0.0
+    supply_cut_high_v_s: float = 0.0
+    supply_cut_low_v_s: float = 0.0
 
     def reject(self, reason: str) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+
+def supply_range(value: tuple[float, float]) -> tuple[float, float]:
+    """A supply's ``(min, max)`` in V as floats, or a ``ValueError`` saying what is wrong
+    (the caller names the setting): finite, ``min < max``, and 0 V within it."""
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"must be two numbers (min, max) in V, got {value!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ValueError(f"must be finite with min < max, got [{lo:g}, {hi:g}] V")
+    if not lo <= 0 <= hi:
+        raise ValueError(f"must include 0 V (a supply can be switched off), got [{lo:g}, {hi:g}] V")
+    return lo, hi
 
 
 _NEVER = 2**62  # ns: a schedule that is off
@@ -69,12 +91,29 @@ class PlantNode:
         speed_period_s: float | None = None,
         probe_period_s: float | None = None,
         probe: Probe | None = None,
+        supply_v: tuple[float, float] | None = None,
     ) -> None:
         """Sensor periods default to the DBC cycle times of ``TankLevel`` and ``PumpSpeed``.
 
         ``probe`` is called every ``probe_period_s`` (default: the level period) with the
         true state; it only observes, so it does not change what goes on the bus.
+
+        ``supply_v = (min, max)``: the motor's supply. The armature gets the commanded
+        voltage clipped to ``[min, max]`` (the model between frames stays linear: the
+        clipped voltage is held). ``min = 0`` is a pump that cannot run backwards: a negative
+        command applies 0 V. The range must hold 0 V (the supply can be switched off, and
+        the motor is at rest with 0 V before the first frame). None: any command applies.
         """
+        if supply_v is not None:
+            try:
+                supply_v = supply_range(supply_v)
+            except ValueError as err:
+                raise ValueError(f"supply_v {err}") from None
+        self.supply_v = supply_v
+        self.commanded_v = 0.0  #: the voltage the last accepted frame asked for, V
+        self._cut_v = 0.0  # commanded - applied, of the command being held
+        self._cut_since_ns = 0  # from when the supply counters are not yet accounted for
+        self._clipped_ns = 0
         self.model = PumpTankModel(params)
         self._level = pump_dbc.FrameCodec(db, "TankLevel")
         self._speed = pump_dbc.FrameCodec(db, "PumpSpeed")
@@ -164,6 +203,31 @@ class PlantNode:
             self._stack = stack
         return self._stack[:n]
 
+    def _apply_supply(self, commanded: float) -> None:
+        """Hold ``commanded`` clipped to the supply from the plant's time on; count it."""
+        assert self.supply_v is not None
+        self._account_supply()  # the previous command's hold ends here
+        lo, hi = self.supply_v
+        applied = min(max(commanded, lo), hi)
+        self.commanded_v = commanded
+        self._cut_v = commanded - applied
+        self.counters.supply_clipped_frames += applied != commanded
+        self.z[3] = applied
+
+    def _account_supply(self) -> None:
+        """Add the hold since the last account to the supply counters (up to ``t``)."""
+        held_ns = self.t_ns - self._cut_since_ns
+        self._cut_since_ns = self.t_ns
+        if held_ns <= 0 or self._cut_v == 0.0:
+            return
+        c = self.counters
+        self._clipped_ns += held_ns
+        c.supply_clipped_s = self._clipped_ns * 1e-9
+        if self._cut_v > 0:
+            c.supply_cut_high_v_s += self._cut_v * held_ns * 1e-9
+        else:
+            c.supply_cut_low_v_s -= self._cut_v * held_ns * 1e-9
+
     def step(self, now: float, inbox: list[can.Message]) -> list[can.Message]:
         """Apply each voltage frame at its own timestamp, then sample what is due at ``now``."""
         voltage_id = self._voltage_id
@@ -178,10 +242,16 @@ class PlantNode:
             t_ns = round(msg.timestamp * 1e9)
             if t_ns > self.t_ns:  # (at the paper preset it arrives at the plant's own time)
                 self._advance_to(t_ns)
-            self.z[3] = self._voltage_rx.codec.decode(msg.data)["Voltage"]
+            commanded = self._voltage_rx.codec.decode(msg.data)["Voltage"]
+            if self.supply_v is None:
+                self.z[3] = self.commanded_v = commanded
+            else:
+                self._apply_supply(commanded)
             self.counters.voltage_frames += 1
         now_ns = round(now * 1e9)
         self._advance_to(now_ns)
+        if self.supply_v is not None:
+            self._account_supply()
         due = self._due
         out = []
         z = None

@@ -9,7 +9,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from firmware_sim import QFormat, voltage_limits
 from nodekit.cli import positive_seconds
+from plant_sim import supply_range
 
 from ..scenario import INTERFACES, MIN_PERIOD_S
 from ..wire import BITRATES, WireConfig
@@ -84,6 +86,78 @@ def wire_from_args(args: argparse.Namespace) -> WireConfig | None:
         return None
     return WireConfig(bitrate=args.bitrate, latency_s=args.latency, jitter_s=args.jitter,
                       loss=args.loss, seed=args.seed)
+
+
+def _volt_pair(text: str, check: Callable[[tuple[float, float]], tuple[float, float]]) -> Any:
+    """``MIN,MAX`` in volts, checked by ``check`` (argparse names the option in front)."""
+    parts = text.split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        pair = (float(parts[0]), float(parts[1]))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected MIN,MAX in volts, e.g. 0,24, got {text!r}") from None
+    try:
+        return check(pair)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def supply_volts(text: str) -> tuple[float, float]:
+    return _volt_pair(text, supply_range)
+
+
+def limit_volts(text: str) -> tuple[float, float]:
+    return _volt_pair(text, voltage_limits)
+
+
+def q_format(text: str) -> str:
+    """``Q16.16`` and the like (see firmware_sim.fixed_pid), normalised."""
+    try:
+        return str(QFormat.parse(text))
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def add_actuator_options(parser: argparse.ArgumentParser) -> None:
+    """What the actuator and the ECU's arithmetic add (each off unless given)."""
+    g = parser.add_argument_group(
+        "actuator (default: the plant applies any voltage the DBC carries; float PID)")
+    g.add_argument("--supply", type=supply_volts, default=None, metavar="MIN,MAX",
+                   help="the pump's supply in V, e.g. 0,24: the plant clips the applied "
+                   "voltage to it (MIN 0: no reverse, a negative command applies 0 V); "
+                   "the ECU is not told (see --ecu-limits)")
+    g.add_argument("--ecu-limits", type=limit_volts, default=None, metavar="MIN,MAX",
+                   help="the ECU PID's output limits in V, where its anti-windup acts "
+                   "(default: MotorVoltage's DBC range)")
+    g.add_argument("--fixed-point", type=q_format, default=None, metavar="QM.N",
+                   help="run the ECU's PID in integer arithmetic in this Q format: Q16.16 "
+                   "(int32, 16 fraction bits), Q24.8, Q8.8 (int16), ...; m + n = 16 or 32")
+
+
+def actuator_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """The Scenario fields the actuator options ask for."""
+    return {"supply_v": args.supply, "ecu_limits_v": args.ecu_limits,
+            "fixed_point": args.fixed_point}
+
+
+def actuator_report(scenario: Any, plant: dict[str, Any], ecu: dict[str, Any]) -> str | None:
+    """One line on what the supply and the fixed point did in a run (None if both are off):
+    ``scenario`` a Scenario, ``plant``/``ecu`` the run's counters."""
+    parts = []
+    if scenario.supply_v is not None:
+        lo, hi = scenario.supply_v
+        parts.append(f"supply {lo:g}..{hi:g} V: {plant['supply_clipped_frames']} frames clipped "
+                     f"({plant['supply_clipped_s']:.3f} s), cut {plant['supply_cut_high_v_s']:.3f} V s "
+                     f"above, {plant['supply_cut_low_v_s']:.3f} V s below")
+    if scenario.ecu_limits_v is not None:
+        lo, hi = scenario.ecu_limits_v
+        parts.append(f"ECU limits {lo:g}..{hi:g} V: limited {ecu['output_limited_cycles']} cycles")
+    if scenario.fixed_point is not None:
+        sat = {k: v for k, v in ecu["fixed_point_saturated"].items() if v}
+        parts.append(f"{scenario.fixed_point}: "
+                     + (", ".join(f"{k} saturated {v}x" for k, v in sat.items()) or "no saturation"))
+    return "; ".join(parts) or None
 
 
 def default_jobs() -> int:

@@ -26,6 +26,9 @@ from ..reference import reference_metrics, reference_response
 from ..scenario import RunResult, Scenario, run_scenario, slug
 from ..wire import WireConfig
 from .options import (
+    actuator_from_args,
+    actuator_report,
+    add_actuator_options,
     add_output_options,
     add_run_options,
     add_wire_options,
@@ -45,6 +48,7 @@ def add_subparser(subparsers: Any) -> None:
     )
     add_run_options(p, ecu_period_default=0.001)
     add_wire_options(p)
+    add_actuator_options(p)
     add_output_options(p, what="logs, JSON and plot", json_name="paper.json")
     p.add_argument("--jobs", type=positive_int, default=default_jobs(), metavar="N",
                    help="runs in parallel, one process each (default: the cores available)")
@@ -61,6 +65,9 @@ def paper_scenarios(
     interface: str = "hilbench",
     dbc: str | None = None,
     wire: WireConfig | None = None,
+    supply_v: tuple[float, float] | None = None,
+    ecu_limits_v: tuple[float, float] | None = None,
+    fixed_point: str | None = None,
 ) -> list[Scenario]:
     """The paper preset: sensors sample at the ECU period unless told otherwise."""
     sensor = sensor_period_s or ecu_period_s
@@ -80,6 +87,9 @@ def paper_scenarios(
             interface=interface,
             dbc=dbc,
             wire=wire,
+            supply_v=supply_v,
+            ecu_limits_v=ecu_limits_v,
+            fixed_point=fixed_point,
         )
         for case in PAPER_CASES
     ]
@@ -220,6 +230,7 @@ def _main(args: argparse.Namespace) -> int:
         interface=args.interface,
         dbc=args.dbc,
         wire=wire_from_args(args),
+        **actuator_from_args(args),
     )
     out: Path = args.out
     json_path: Path = args.json or out / "paper.json"
@@ -251,6 +262,9 @@ def _main(args: argparse.Namespace) -> int:
         "setpoint_m": s0.setpoint_m,
         "interface": s0.interface,
         "wire": asdict(s0.wire) if s0.wire is not None else None,
+        "supply_v": s0.supply_v,
+        "ecu_limits_v": s0.ecu_limits_v,
+        "fixed_point": s0.fixed_point,
         "dbc": str(s0.dbc) if s0.dbc else "dbc/pump.dbc",
         "criteria": {
             "settling_time_s": PAPER_CRITERIA.settling_time_s,
@@ -265,6 +279,10 @@ def _main(args: argparse.Namespace) -> int:
     print(f"hilbench paper: ECU period {_ms(s0.ecu_period_s)}, sensors {_ms(s0.level_period_s)}, "
           f"{s0.duration_s:g} s after the step, interface {s0.interface}")
     print(_table(rows))
+    for r in results:
+        actuator = actuator_report(r.scenario, r.plant, r.ecu)
+        if actuator is not None:
+            print(f"{r.scenario.name:14}{actuator}")
     print(f"logs: {out / 'runs'}   json: {json_path}", end="")
     if not args.no_plot:
         png = out / "paper.png"

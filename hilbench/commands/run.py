@@ -15,7 +15,15 @@ from ..errors import ConfigError
 from ..metrics import PAPER_CRITERIA
 from ..realtime import run_realtime
 from ..scenario import RunResult, Scenario, run_scenario
-from .options import add_output_options, add_run_options, add_wire_options, wire_from_args
+from .options import (
+    actuator_from_args,
+    actuator_report,
+    add_actuator_options,
+    add_output_options,
+    add_run_options,
+    add_wire_options,
+    wire_from_args,
+)
 
 __all__ = ["add_subparser"]
 
@@ -29,6 +37,7 @@ def add_subparser(subparsers: Any) -> None:
     )
     add_run_options(p, ecu_period_default=0.01)
     add_wire_options(p)
+    add_actuator_options(p)
     g = p.add_argument_group("controller")
     g.add_argument("--kp", type=float, default=12.0, help="proportional gain (default 12)")
     g.add_argument("--ki", type=float, default=15.0, help="integral gain (default 15)")
@@ -65,6 +74,7 @@ def _scenario(args: argparse.Namespace) -> Scenario:
         step_at_s=args.step_at, setpoint_m=args.step, setpoint_before_m=args.step_from,
         duration_s=args.duration,
         interface=args.interface, dbc=args.dbc, wire=wire_from_args(args),
+        **actuator_from_args(args),
     )
 
 
@@ -93,6 +103,9 @@ def _report(result: RunResult, realtime: bool) -> str:
         lines.append(f"  wire: {rate}, latency {c.latency_s * 1e3:g} ms, jitter {c.jitter_s * 1e3:g} ms, "
                      f"loss {c.loss:g}; bus load {100 * w['load']:.1f} %, frames lost {w['lost']}, "
                      f"longest wait for the bus {w['max_wait_us']:.0f} us")
+    actuator = actuator_report(result.scenario, result.plant, result.ecu)
+    if actuator is not None:
+        lines.append(f"  {actuator}")
     checks = PAPER_CRITERIA.check(result.bench, result.scenario.setpoint_m)
     failed = [k for k, ok in checks.items() if not ok]
     lines.append(f"  paper's criteria: {'met' if not failed else 'not met (' + ', '.join(failed) + ')'}")
@@ -160,6 +173,8 @@ def _main(args: argparse.Namespace) -> int:
         "step_at_s": scenario.step_at_s, "setpoint_m": scenario.setpoint_m,
         "setpoint_before_m": scenario.setpoint_before_m,
         "wire": asdict(scenario.wire) if scenario.wire is not None else None,
+        "supply_v": scenario.supply_v, "ecu_limits_v": scenario.ecu_limits_v,
+        "fixed_point": scenario.fixed_point,
     }
     try:
         json_path.write_text(json.dumps({"settings": settings, "runs": [row]}, indent=2) + "\n")
