@@ -157,6 +157,7 @@ class FixedPid:
         #: keeps them).
         self.saturations = dict.fromkeys(SATURATION_SITES, 0)
         self._dt_s = math.nan
+        self._coeffs: tuple[int, int, int, int] = (0, 0, 0, 0)
         self._coefficients(dt_s)
         self.reset()
 

@@ -129,7 +129,7 @@ def add_actuator_options(parser: argparse.ArgumentParser) -> None:
                    "the ECU is not told (see --ecu-limits)")
     g.add_argument("--ecu-limits", type=limit_volts, default=None, metavar="MIN,MAX",
                    help="the ECU PID's output limits in V, where its anti-windup acts "
-                   "(default: MotorVoltage's DBC range)")
+                   "(default: MotorVoltage's DBC range; a negative MIN as --ecu-limits=-24,24)")
     g.add_argument("--fixed-point", type=q_format, default=None, metavar="QM.N",
                    help="run the ECU's PID in integer arithmetic in this Q format: Q16.16 "
                    "(int32, 16 fraction bits), Q24.8, Q8.8 (int16), ...; m + n = 16 or 32")
