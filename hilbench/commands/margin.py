@@ -1,0 +1,186 @@
+"""``hilbench margin``: per controller, how far the period, the latency and the level
+resolution can go before the paper's design criteria fail (see ``hilbench.margin``)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from concurrent.futures import Executor, ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+from ..dbc import load_dbc
+from ..errors import ConfigError
+from ..margin import PARAMETERS, MarginResult, find_margin
+from ..metrics import PAPER_CRITERIA
+from ..paper import PAPER_CASES
+from ..scenario import Scenario
+from .options import add_output_options, add_run_options, add_wire_options, default_jobs, positive_int, wire_from_args
+from .paper import _worker_init, paper_scenarios
+
+__all__ = ["add_subparser", "run_margins"]
+
+_CASES = [c.name for c in PAPER_CASES if not c.open_loop]
+
+
+def _parameters(text: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    bad = [n for n in names if n not in PARAMETERS]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(
+            f"expected a comma-separated list of {', '.join(PARAMETERS)}, got {text!r}")
+    return names
+
+
+def _tolerance(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    if not sep or name not in PARAMETERS:
+        raise argparse.ArgumentTypeError(
+            f"expected PARAMETER=VALUE with PARAMETER one of {', '.join(PARAMETERS)}, got {text!r}")
+    try:
+        number = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number after '=', got {text!r}") from None
+    return name, number
+
+
+def add_subparser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "margin",
+        help="per controller: the largest period, latency and level resolution that still "
+        "meet the paper's criteria",
+        description="For each controller, search (scan, then bisect) the largest ECU period, "
+        "the largest added latency and the coarsest level resolution for which a bench run "
+        "still meets the paper's design criteria (settling < 2 s, overshoot < 5 %, steady-state "
+        "error < 1 %), one setting at a time from the base scenario (the paper preset by "
+        "default). Each bracket's ends are bench runs: one passed, one failed.",
+    )
+    add_run_options(p, ecu_period_default=0.001)
+    add_wire_options(p)
+    p.set_defaults(duration=5.0)
+    g = p.add_argument_group("search")
+    g.add_argument("--controller", action="append", choices=_CASES, default=None,
+                   metavar="NAME", help=f"a controller of Table I (repeatable; default all: "
+                   f"{', '.join(_CASES)})")
+    g.add_argument("--parameters", type=_parameters, default=list(PARAMETERS), metavar="LIST",
+                   help=f"which margins, comma-separated (default {','.join(PARAMETERS)})")
+    g.add_argument("--tolerance", type=_tolerance, action="append", default=[],
+                   metavar="PARAMETER=VALUE",
+                   help="bracket width: relative for period and resolution (default "
+                   f"{PARAMETERS['period'].default_tol:g} and "
+                   f"{PARAMETERS['resolution'].default_tol:g}), seconds for latency (default "
+                   f"{PARAMETERS['latency'].default_tol:g})")
+    g.add_argument("--verify", type=int, default=3, metavar="N",
+                   help="extra runs between the base and the margin that must pass (default 3)")
+    p.add_argument("--jobs", type=positive_int, default=default_jobs(), metavar="N",
+                   help="searches in parallel, one process each (default: the cores available)")
+    add_output_options(p, what="the JSON", json_name="margin.json")
+    p.set_defaults(func=_main)
+
+
+def _search(job: tuple[Scenario, str, float | None, int]) -> MarginResult:
+    base, name, tol, verify = job
+    return find_margin(base, PARAMETERS[name], tolerance=tol, verify=verify)
+
+
+def run_margins(
+    bases: list[Scenario],
+    parameters: list[str],
+    *,
+    tolerances: dict[str, float] | None = None,
+    verify: int = 3,
+    executor: Executor | None = None,
+) -> list[MarginResult]:
+    """Every (controller, parameter) search, in ``executor`` if given; results in order."""
+    jobs = [(b, name, (tolerances or {}).get(name), verify) for b in bases for name in parameters]
+    if executor is None:
+        return [_search(job) for job in jobs]
+    return list(executor.map(_search, jobs))
+
+
+def _fmt(result: MarginResult) -> str:
+    p = PARAMETERS[result.parameter]
+
+    def show(v: float) -> str:
+        return f"{v * p.scale:.4g}"
+
+    if result.passes is None:
+        return "fails at base"
+    if result.fails is None:
+        return f">= {show(result.passes)} (limit)"
+    mark = "" if result.monotonic else " (!)"
+    return f"{show(result.passes)} .. {show(result.fails)}{mark}"
+
+
+def _table(results: list[MarginResult], parameters: list[str]) -> str:
+    by_controller: dict[str, dict[str, MarginResult]] = {}
+    for r in results:
+        by_controller.setdefault(r.controller, {})[r.parameter] = r
+    width = 26
+    head = f"{'controller':14}" + "".join(
+        f"{PARAMETERS[n].label + ' (' + PARAMETERS[n].unit + ')':>{width}}" for n in parameters)
+    lines = [head + "  fails first on"]
+    for name, row in by_controller.items():
+        failed = sorted({c for r in row.values() for c in r.failed})
+        lines.append(f"{name:14}" + "".join(f"{_fmt(row[n]):>{width}}" for n in parameters)
+                     + "  " + (", ".join(failed) or "-"))
+    return "\n".join(lines)
+
+
+def _main(args: argparse.Namespace) -> int:
+    load_dbc(args.dbc)
+    tolerances = dict(args.tolerance)
+    for name, tol in tolerances.items():
+        p = PARAMETERS[name]
+        if not (math.isfinite(tol) and tol > 0 and (tol < 1 or not p.relative)):
+            need = "in (0, 1)" if p.relative else "a positive number of seconds"
+            raise ConfigError(f"--tolerance {name}: must be {need}, got {tol!r}")
+    if args.verify < 0:
+        raise ConfigError(f"--verify: must be 0 or more, got {args.verify}")
+    wanted = args.controller or _CASES
+    bases = [s for s in paper_scenarios(
+        ecu_period_s=args.ecu_period, sensor_period_s=args.sensor_period,
+        duration_s=args.duration, step_at_s=args.step_at, interface=args.interface,
+        dbc=args.dbc, wire=wire_from_args(args),
+    ) if s.name in wanted]
+    out: Path = args.out
+    json_path: Path = args.json or out / "margin.json"
+    try:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f"--out/--json: cannot create {err.filename}: {err.strerror}") from err
+    jobs = min(args.jobs, len(bases) * len(args.parameters))
+    if jobs > 1:
+        with ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init) as pool:
+            results = run_margins(bases, args.parameters, tolerances=tolerances,
+                                  verify=args.verify, executor=pool)
+    else:
+        results = run_margins(bases, args.parameters, tolerances=tolerances, verify=args.verify)
+    b = bases[0]
+    settings = {
+        "ecu_period_s": b.ecu_period_s, "level_period_s": b.level_period_s,
+        "duration_s": b.duration_s, "step_at_s": b.step_at_s, "dbc": b.dbc or "dbc/pump.dbc",
+        "wire": None if b.wire is None else vars(b.wire),
+        "criteria": {"settling_time_s": PAPER_CRITERIA.settling_time_s,
+                     "overshoot_pct": PAPER_CRITERIA.overshoot_pct,
+                     "steady_state_error": PAPER_CRITERIA.steady_state_error},
+        "tolerance": {n: tolerances.get(n, PARAMETERS[n].default_tol) for n in args.parameters},
+    }
+    try:
+        json_path.write_text(json.dumps(
+            {"settings": settings, "margins": [r.to_dict() for r in results]}, indent=2) + "\n")
+    except OSError as err:
+        raise ConfigError(f"--json {json_path}: cannot write: {err.strerror}") from err
+    runs = sum(r.runs for r in results)
+    print(f"hilbench margin: from ECU period {b.ecu_period_s * 1e3:g} ms, sensors "
+          f"{(b.level_period_s or 0) * 1e3:g} ms, {b.duration_s:g} s after the step; "
+          f"{runs} bench runs")
+    print("each cell: a run at the first value met the paper's criteria, a run at the second "
+          "did not")
+    print(_table(results, args.parameters))
+    if any(not r.monotonic for r in results):
+        print("(!) a run between the base and the margin failed: the verdict changes more "
+              "than once; see the trials in the JSON")
+    print(f"json: {json_path}")
+    return 0

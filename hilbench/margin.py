@@ -1,0 +1,204 @@
+"""How far each controller is from failing the paper's criteria: ``hilbench margin``.
+
+For one setting at a time (the ECU period, an added latency on the wire, the level
+sensor's resolution) the search finds the largest value for which the bench run still
+meets the paper's design criteria, starting from a base scenario that meets them:
+
+1. **scan**: from the base value, multiply by ``growth`` (2) until a run fails or the
+   search limit is reached. (The latency starts from ``tolerance``, since its base is 0.)
+2. **bisect** between the last passing and the first failing value until the bracket is
+   within the tolerance: relative for the period and the resolution (the bracket's ends
+   differ by at most ``rel_tol``), absolute for the latency.
+3. **check**: ``verify`` more runs, evenly spaced between the base and the passing end,
+   must pass too. Bisection assumes the verdict changes once; a failure among these says
+   it does not (the result is then marked ``monotonic: False``, and its bracket is only
+   where the first change was found).
+
+The result is a bracket ``[passes, fails]``: a run at ``passes`` met the criteria, a run at
+``fails`` did not (and which criterion it missed). Both are bench runs, not interpolations;
+every run is a full virtual-time bench run, with the log thrown away.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigError
+from .metrics import PAPER_CRITERIA, Criteria
+from .scenario import Scenario, run_scenario
+from .wire import WireConfig
+
+__all__ = ["PARAMETERS", "MarginParameter", "MarginResult", "find_margin"]
+
+
+@dataclass(frozen=True)
+class MarginParameter:
+    """One setting a margin is searched over."""
+
+    name: str  #: as the command line names it
+    label: str  #: a column title
+    unit: str  #: display unit
+    scale: float  #: SI value x scale = display value
+    limit: float  #: search no further than this (SI)
+    relative: bool  #: tolerance relative (True) or absolute in SI units (False)
+    default_tol: float
+    #: the base value of a scenario, and a copy of a scenario with another value
+    get: Callable[[Scenario], float]
+    set: Callable[[Scenario, float], Scenario]
+
+
+def _get_period(s: Scenario) -> float:
+    if s.ecu_period_s is None:
+        raise ConfigError("margin on the ECU period needs an explicit --ecu-period")
+    return s.ecu_period_s
+
+
+def _set_period(s: Scenario, value: float) -> Scenario:
+    """The ECU period; sensors that sampled at the ECU period (the paper preset) follow it."""
+    base = s.ecu_period_s
+    value = round(value * 1e9) * 1e-9  # the nodes' schedules are integer nanoseconds
+    return replace(
+        s,
+        ecu_period_s=value,
+        level_period_s=value if s.level_period_s == base else s.level_period_s,
+        speed_period_s=value if s.speed_period_s == base else s.speed_period_s,
+    )
+
+
+def _get_latency(s: Scenario) -> float:
+    return 0.0 if s.wire is None else s.wire.latency_s
+
+
+def _set_latency(s: Scenario, value: float) -> Scenario:
+    """An added latency on every frame; a scenario without a wire gets a pure latency
+    (no bitrate: frames take no time), so nothing else changes."""
+    wire = s.wire if s.wire is not None else WireConfig(bitrate=None)
+    return replace(s, wire=replace(wire, latency_s=round(value * 1e9) * 1e-9))
+
+
+def _get_resolution(s: Scenario) -> float:
+    from .dbc import load_dbc
+
+    db = load_dbc(s.dbc)
+    return float(db.get_message_by_name("TankLevel").get_signal_by_name("Level").scale)
+
+
+def _set_resolution(s: Scenario, value: float) -> Scenario:
+    raise ConfigError("level resolution margins need the resolutions override (not merged yet)")
+
+
+PARAMETERS: dict[str, MarginParameter] = {
+    p.name: p
+    for p in (
+        MarginParameter("period", "ECU period", "ms", 1e3, 1.0, True, 0.02,
+                        _get_period, _set_period),
+        MarginParameter("latency", "added latency", "ms", 1e3, 1.0, False, 1e-5,
+                        _get_latency, _set_latency),
+        MarginParameter("resolution", "level resolution", "mm", 1e3, 0.5, True, 0.05,
+                        _get_resolution, _set_resolution),
+    )
+}
+
+
+@dataclass
+class Trial:
+    """One bench run of the search."""
+
+    value: float
+    meets: bool
+    failed: list[str]  #: the criteria it missed
+
+
+@dataclass
+class MarginResult:
+    """The bracket for one controller and one parameter (SI units)."""
+
+    controller: str
+    parameter: str
+    base: float
+    tolerance: float
+    passes: float | None  #: largest value that met the criteria (None: not even the base)
+    fails: float | None  #: smallest value found that did not (None: none up to the limit)
+    failed: list[str]  #: what the run at ``fails`` (or at the base) missed
+    monotonic: bool
+    trials: list[Trial] = field(default_factory=list)
+
+    @property
+    def runs(self) -> int:
+        return len(self.trials)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "controller": self.controller, "parameter": self.parameter, "base": self.base,
+            "tolerance": self.tolerance, "passes": self.passes, "fails": self.fails,
+            "failed": self.failed, "monotonic": self.monotonic, "runs": self.runs,
+            "trials": [{"value": t.value, "meets": t.meets, "failed": t.failed}
+                       for t in self.trials],
+        }
+
+
+def _close(lo: float, hi: float, tol: float, relative: bool) -> bool:
+    return (hi - lo) <= (tol * hi if relative else tol)
+
+
+def find_margin(
+    base: Scenario,
+    parameter: MarginParameter,
+    *,
+    tolerance: float | None = None,
+    criteria: Criteria = PAPER_CRITERIA,
+    growth: float = 2.0,
+    verify: int = 3,
+    run: Callable[[Scenario, Path], Any] = run_scenario,
+) -> MarginResult:
+    """Search the largest value of ``parameter`` for which ``base`` still meets ``criteria``."""
+    tol = parameter.default_tol if tolerance is None else tolerance
+    if not (math.isfinite(tol) and tol > 0) or (parameter.relative and tol >= 1):
+        need = "in (0, 1)" if parameter.relative else "a positive number"
+        raise ConfigError(f"tolerance for {parameter.name} must be {need}, got {tol!r}")
+    start = parameter.get(base)
+    trials: list[Trial] = []
+    with tempfile.TemporaryDirectory(prefix="hilbench-margin-") as tmp:
+        log = Path(tmp) / "run.log"
+
+        def trial(value: float) -> Trial:
+            result = run(parameter.set(base, value) if value != start else base, log)
+            check = criteria.check(result.bench, base.setpoint_m)
+            t = Trial(value, all(check.values()), [k for k, ok in check.items() if not ok])
+            trials.append(t)
+            return t
+
+        first = trial(start)
+        result = MarginResult(base.name, parameter.name, start, tol, None, None,
+                              first.failed, True, trials)
+        if not first.meets:
+            return result
+        lo: float = start
+        hi: float | None = None
+        value = start * growth if start > 0 else tol
+        while hi is None and lo < parameter.limit:
+            value = min(value, parameter.limit)
+            t = trial(value)
+            if t.meets:
+                lo, value = value, value * growth
+            else:
+                hi, result.failed = value, t.failed
+        if hi is not None:
+            while not _close(lo, hi, tol, parameter.relative):
+                mid = math.sqrt(lo * hi) if parameter.relative and lo > 0 else (lo + hi) / 2
+                t = trial(mid)
+                if t.meets:
+                    lo = mid
+                else:
+                    hi, result.failed = mid, t.failed
+        for k in range(1, verify + 1):
+            v = start + (lo - start) * k / (verify + 1)
+            if v != start and not trial(v).meets:
+                result.monotonic = False
+        result.passes, result.fails = lo, hi
+        return result

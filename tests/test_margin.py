@@ -1,0 +1,161 @@
+"""``hilbench margin``: the search brackets the change of verdict, and the bench agrees.
+
+Two kinds of test:
+
+- the search itself, against a stand-in for the bench whose verdict changes at a known
+  value (said so in each test: these are about the bisection, not the bench);
+- the real bench: run it just inside and just outside a reported margin and check the
+  verdicts flip (the issue's "margin results bracket a known case").
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, replace
+
+import pytest
+
+from hilbench.cli import main
+from hilbench.margin import PARAMETERS, find_margin
+from hilbench.metrics import PAPER_CRITERIA, StepMetrics
+from hilbench.scenario import Scenario, run_scenario
+
+PID = Scenario("PID 9/15/2", kp=9, ki=15, kd=2, ecu_period_s=0.001, level_period_s=0.001,
+               speed_period_s=0.001, duration_s=4.0)
+
+
+@dataclass
+class _Result:
+    bench: StepMetrics
+
+
+def _stand_in(fails_when):
+    """A stand-in for ``run_scenario`` (the search is under test, not the bench): overshoot
+    10 % where ``fails_when(scenario)``, else 1 %; everything else meets the criteria."""
+    calls = []
+
+    def run(scenario, log):
+        calls.append(scenario)
+        over = 10.0 if fails_when(scenario) else 1.0
+        return _Result(StepMetrics(0.2, 1.0, over, 1.0, 1.0 + over / 100, 0.3, 0.0))
+
+    return run, calls
+
+
+@pytest.mark.parametrize("threshold", [0.0033, 0.0123, 0.0021])
+def test_period_bracket_contains_the_known_threshold(threshold):
+    run, calls = _stand_in(lambda s: s.ecu_period_s > threshold)
+    r = find_margin(PID, PARAMETERS["period"], tolerance=0.01, run=run)
+    assert r.passes <= threshold < r.fails
+    assert (r.fails - r.passes) <= 0.01 * r.fails
+    assert r.failed == ["overshoot_pct"] and r.monotonic
+    # the sensors followed the ECU period (the paper preset samples at it)
+    assert all(s.level_period_s == s.ecu_period_s == s.speed_period_s for s in calls)
+    # scan 1, 2, 4, ... ms then bisect: a handful of runs, not a grid
+    assert len(calls) < 20
+
+
+def test_latency_bracket_is_absolute_and_starts_from_zero():
+    threshold = 0.0047
+    run, calls = _stand_in(lambda s: s.wire is not None and s.wire.latency_s > threshold)
+    r = find_margin(PID, PARAMETERS["latency"], tolerance=1e-5, run=run)
+    assert r.base == 0.0
+    assert r.passes <= threshold < r.fails and r.fails - r.passes <= 1e-5
+    # a scenario without a wire gets a pure latency: no bitrate, nothing else changes
+    wired = [s.wire for s in calls if s.wire is not None]
+    assert wired and all(w.bitrate is None and w.jitter_s == 0 and w.loss == 0 for w in wired)
+
+
+def test_a_base_that_fails_is_reported_not_searched():
+    run, calls = _stand_in(lambda s: True)
+    r = find_margin(PID, PARAMETERS["period"], run=run)
+    assert r.passes is None and r.fails is None and r.failed == ["overshoot_pct"]
+    assert len(calls) == 1
+
+
+def test_no_failure_up_to_the_limit():
+    run, _ = _stand_in(lambda s: False)
+    r = find_margin(PID, PARAMETERS["period"], run=run)
+    assert r.fails is None and r.passes == PARAMETERS["period"].limit
+
+
+def test_a_verdict_that_changes_twice_is_flagged():
+    # fails in a window (3-3.9 ms) that the scan (1, 2, 4, 8, 16 ms) steps over, and above
+    # 9 ms: the bisection finds 9 ms; of the verification runs at 1 + 8k/6 ms, 3.67 ms fails
+    run, _ = _stand_in(lambda s: 0.003 < s.ecu_period_s < 0.0039 or s.ecu_period_s > 0.009)
+    r = find_margin(PID, PARAMETERS["period"], tolerance=0.01, verify=5, run=run)
+    assert r.passes <= 0.009 < r.fails
+    assert not r.monotonic
+
+
+@pytest.mark.parametrize("tol", [0.0, -1.0, 1.5, math.nan])
+def test_bad_tolerance_is_one_clear_error(tol):
+    from hilbench.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="tolerance for period"):
+        find_margin(PID, PARAMETERS["period"], tolerance=tol, run=_stand_in(lambda s: False)[0])
+
+
+def _meets(scenario, tmp_path):
+    r = run_scenario(scenario, tmp_path / "check.log")
+    return PAPER_CRITERIA.met(r.bench, scenario.setpoint_m), r.bench
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["period", "latency"])
+def test_bench_verdict_flips_across_the_reported_margin(name, tmp_path):
+    """The real bench, PID 9/15/2 from the paper preset: a run at the margin's passing end
+    meets the criteria and a run at its failing end does not; both ends are tolerance-close."""
+    p = PARAMETERS[name]
+    tol = 0.02 if p.relative else 2e-5
+    r = find_margin(PID, p, tolerance=tol, verify=1)
+    assert r.passes is not None and r.fails is not None, r.to_dict()
+    inside, bench_in = _meets(p.set(PID, r.passes), tmp_path)
+    outside, bench_out = _meets(p.set(PID, r.fails), tmp_path)
+    assert inside and not outside, (bench_in, bench_out)
+    assert r.fails - r.passes <= (tol * r.fails if p.relative else tol)
+    # the failing criterion is the overshoot, and it crossed 5 % between the two runs
+    assert bench_in.overshoot_pct < 5.0 <= bench_out.overshoot_pct
+
+
+def test_margin_command_prints_the_table_and_writes_json(tmp_path, capsys):
+    status = main(["margin", "--controller", "PID 9/15/2", "--controller", "P 10",
+                   "--parameters", "period", "--tolerance", "period=0.05", "--verify", "0",
+                   "--duration", "3", "--jobs", "1", "--out", str(tmp_path)])
+    assert status == 0
+    out = capsys.readouterr().out
+    assert "PID 9/15/2" in out and "P 10" in out and "fails at base" in out
+    data = json.loads((tmp_path / "margin.json").read_text())
+    rows = {m["controller"]: m for m in data["margins"]}
+    assert rows["P 10"]["passes"] is None  # P alone leaves a steady-state error of 1/11
+    assert "steady_state_error" in rows["P 10"]["failed"]
+    pid = rows["PID 9/15/2"]
+    assert pid["passes"] < pid["fails"] and data["settings"]["tolerance"] == {"period": 0.05}
+    # every trial is in the JSON, and the bracket's ends are among them with their verdicts
+    verdict = {t["value"]: t["meets"] for t in pid["trials"]}
+    assert verdict[pid["passes"]] and not verdict[pid["fails"]]
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--parameters", "speed"], "--parameters: expected a comma-separated list"),
+    (["--tolerance", "period"], "--tolerance: expected PARAMETER=VALUE"),
+    (["--tolerance", "period=abc"], "--tolerance: expected a number"),
+    (["--tolerance", "period=2"], "--tolerance period: must be in (0, 1)"),
+    (["--tolerance", "latency=-1"], "--tolerance latency: must be a positive number"),
+    (["--controller", "PID 1/2/3"], "--controller: invalid choice"),
+    (["--verify", "-1"], "--verify: must be 0 or more"),
+])
+def test_bad_options_are_one_line(argv, needle, capsys, tmp_path):
+    with pytest.raises(SystemExit) as exc:
+        status = main(["margin", *argv, "--out", str(tmp_path)])
+        raise SystemExit(status)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and "\n" not in err, err
+
+
+def test_set_period_keeps_independent_sensor_periods():
+    s = replace(PID, level_period_s=0.0005, speed_period_s=0.002)
+    t = PARAMETERS["period"].set(s, 0.004)
+    assert (t.ecu_period_s, t.level_period_s, t.speed_period_s) == (0.004, 0.0005, 0.002)
