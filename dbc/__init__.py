@@ -32,6 +32,7 @@ __all__ = [
     "E2EReceiver",
     "E2EStatus",
     "FrameCodec",
+    "check",
     "crc8h2f",
     "cycle_time_s",
     "load",
@@ -76,6 +77,18 @@ def load(path: str | Path = DBC_PATH) -> Database:
         raise ContractError(f"{path}: not a valid DBC: {detail}") from err
     if not isinstance(db, Database):
         raise ContractError(f"{path}: not a CAN database")
+    check(db, path)
+    return db
+
+
+def check(db: Database, origin: str | Path) -> None:
+    """Check a loaded database carries the contract (``REQUIRED``, E2E layout): a
+    ``ContractError`` naming ``origin`` (a file, or what the database was derived from) if not.
+
+    ``load`` runs it on every file; the harness runs it on a DBC it derives in memory, so a
+    derived variant is held to the same contract as a file.
+    """
+    path = origin
     names = {m.name for m in db.messages}
     for message, signals in REQUIRED.items():
         if message not in names:
@@ -86,10 +99,9 @@ def load(path: str | Path = DBC_PATH) -> Database:
             if signal not in have:
                 raise ContractError(f"{path}: signal {message}.{signal} is missing")
         _check_e2e_layout(path, msg)
-    return db
 
 
-def _check_e2e_layout(path: Path, message: Message) -> None:
+def _check_e2e_layout(path: str | Path, message: Message) -> None:
     """Profile 2 fixes where the CRC and the counter are: byte 0, and bits 0-3 of byte 1."""
     if "Crc" not in {s.name for s in message.signals}:
         return

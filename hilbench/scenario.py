@@ -16,12 +16,13 @@ from typing import Any
 
 import can
 import numpy as np
+from cantools.database.can import Database
 
 from firmware_sim import DerivativeOn, EcuConfig, PumpEcu
 from nodekit import BusSpec, open_bus
-from plant_sim import PlantNode, PumpTankParams
+from plant_sim import LevelSensorConfig, PlantNode, PumpTankParams
 
-from .dbc import load_dbc
+from .dbc import derive_dbc, load_dbc, normalise_resolutions
 from .errors import BusOpenError, ConfigError
 from .metrics import PAPER_CRITERIA, StepMetrics, step_metrics
 from .recorder import Recorder
@@ -38,6 +39,7 @@ __all__ = [
     "build_nodes",
     "collect_result",
     "run_scenario",
+    "scenario_database",
     "slug",
 ]
 
@@ -80,8 +82,29 @@ class Scenario:
     dbc: str | None = None  #: DBC path; None: the bench's pump.dbc
     plant: PumpTankParams = field(default_factory=PumpTankParams)
     wire: WireConfig | None = None  #: None: frames arrive the instant they are sent
+    #: Signal -> new scale: the run uses a DBC derived from ``dbc`` (``hilbench.dbc.derive_dbc``).
+    #: A dict is accepted and kept as pairs (the dataclass stays hashable).
+    resolutions: tuple[tuple[str, float], ...] = ()
+    level_adc_bits: int | None = None  #: the level sensor's ADC (None: none)
+    level_full_scale_m: float = 2.0  #: the ADC's full scale, m
+    level_noise_m: float = 0.0  #: Gaussian noise before the ADC (standard deviation), m
+    noise_seed: int = 0  #: seed of the level sensor's noise
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "resolutions", normalise_resolutions(self.resolutions))
+        bits = self.level_adc_bits
+        if bits is not None and not (isinstance(bits, int) and not isinstance(bits, bool)
+                                     and 1 <= bits <= 32):
+            raise ConfigError(f"level_adc_bits must be a whole number from 1 to 32, got {bits!r}")
+        if not (_real(self.level_full_scale_m) and self.level_full_scale_m > 0):
+            raise ConfigError(f"level_full_scale_m must be a finite number of metres > 0, got "
+                              f"{self.level_full_scale_m!r}")
+        if not (_real(self.level_noise_m) and self.level_noise_m >= 0):
+            raise ConfigError(f"level_noise_m must be a finite number of metres >= 0, got "
+                              f"{self.level_noise_m!r}")
+        seed = self.noise_seed
+        if not (isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0):
+            raise ConfigError(f"noise_seed must be a whole number >= 0, got {seed!r}")
         for key in ("ecu_period_s", "level_period_s", "speed_period_s", "probe_period_s"):
             value = getattr(self, key)
             if value is not None and not (math.isfinite(value) and value >= MIN_PERIOD_S):
@@ -98,6 +121,24 @@ class Scenario:
             raise ConfigError(
                 f"derivative_on must be 'error' or 'measurement', got {self.derivative_on!r}"
             ) from None
+
+    @property
+    def level_sensor(self) -> LevelSensorConfig:
+        """The plant's level sensor as the scenario sets it (ideal unless told otherwise)."""
+        return LevelSensorConfig(adc_bits=self.level_adc_bits, full_scale_m=self.level_full_scale_m,
+                                 noise_m=self.level_noise_m, seed=self.noise_seed)
+
+
+def _real(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def scenario_database(scenario: Scenario) -> Database:
+    """The DBC the run uses: ``scenario.dbc`` (default ``pump.dbc``), or the variant derived
+    from it with ``scenario.resolutions``. Every node and the recorder get this one."""
+    if scenario.resolutions:
+        return derive_dbc(scenario.resolutions, scenario.dbc)
+    return load_dbc(scenario.dbc)
 
 
 @dataclass
@@ -195,7 +236,7 @@ class BenchNodes:
 def build_nodes(scenario: Scenario, *, truth_spill: Path | None = None) -> BenchNodes:
     """Load the DBC and build tester, plant and ECU as ``scenario`` says. ``truth_spill``:
     a file for the plant's true level while the run lasts (see ``_Truth``)."""
-    db = load_dbc(scenario.dbc)
+    db = scenario_database(scenario)
     tester = Tester(
         db,
         step_at_s=scenario.step_at_s,
@@ -212,6 +253,7 @@ def build_nodes(scenario: Scenario, *, truth_spill: Path | None = None) -> Bench
             speed_period_s=scenario.speed_period_s,
             probe_period_s=scenario.probe_period_s,
             probe=truth,
+            level_sensor=scenario.level_sensor,
         )
         ecu = PumpEcu(
             db,

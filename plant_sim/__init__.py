@@ -5,5 +5,14 @@
 
 from .model import PumpTankModel, PumpTankParams
 from .node import PlantCounters, PlantNode, Probe
+from .sensors import LevelSensor, LevelSensorConfig
 
-__all__ = ["PlantCounters", "PlantNode", "Probe", "PumpTankModel", "PumpTankParams"]
+__all__ = [
+    "LevelSensor",
+    "LevelSensorConfig",
+    "PlantCounters",
+    "PlantNode",
+    "Probe",
+    "PumpTankModel",
+    "PumpTankParams",
+]

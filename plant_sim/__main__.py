@@ -10,6 +10,7 @@ from typing import Any
 from nodekit.cli import node_main, positive_seconds
 
 from .node import PlantNode
+from .sensors import LevelSensorConfig
 
 
 def _arguments(p: argparse.ArgumentParser) -> None:
@@ -18,10 +19,23 @@ def _arguments(p: argparse.ArgumentParser) -> None:
                    help="level sensor period (default: TankLevel's DBC cycle time)")
     g.add_argument("--speed-period", type=positive_seconds, default=None, metavar="SECONDS",
                    help="tachometer period (default: PumpSpeed's DBC cycle time)")
+    s = p.add_argument_group("level sensor (default: the true level, at the DBC's resolution)")
+    s.add_argument("--level-adc-bits", type=int, default=None, metavar="N",
+                   help="an N-bit ADC over [0, --level-full-scale) (1-32)")
+    s.add_argument("--level-full-scale", type=float, default=2.0, metavar="METRES",
+                   help="the ADC's full scale (default 2)")
+    s.add_argument("--level-noise", type=float, default=0.0, metavar="METRES",
+                   help="standard deviation of Gaussian noise before the ADC (default 0)")
+    s.add_argument("--noise-seed", type=int, default=0, metavar="N",
+                   help="seed of the noise (default 0)")
 
 
 def _build(args: argparse.Namespace, db: Any) -> PlantNode:
-    return PlantNode(db, level_period_s=args.level_period, speed_period_s=args.speed_period)
+    # LevelSensorConfig checks the values; its ValueError is node_main's one-line error.
+    sensor = LevelSensorConfig(adc_bits=args.level_adc_bits, full_scale_m=args.level_full_scale,
+                               noise_m=args.level_noise, seed=args.noise_seed)
+    return PlantNode(db, level_period_s=args.level_period, speed_period_s=args.speed_period,
+                     level_sensor=sensor)
 
 
 def main(argv: list[str] | None = None) -> int:

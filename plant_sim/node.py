@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from pump_dbc import ACCEPTED
 
 from .model import PumpTankModel, PumpTankParams
+from .sensors import LevelSensor, LevelSensorConfig
 
 __all__ = ["PlantCounters", "PlantNode", "Probe"]
 
@@ -38,7 +39,7 @@ class PlantCounters:
     voltage_frames: int = 0
     rejected: dict[str, int] = field(default_factory=dict)  # E2E status -> count
     ignored_frames: int = 0  # frames of ids the plant does not receive
-    sensor_clipped: int = 0  # samples outside the DBC range of their signal
+    sensor_clipped: int = 0  # samples outside the DBC range of their signal, or the ADC's
     overruns: int = 0  # sensor samples skipped because the plant ran a period or more late
 
     def reject(self, reason: str) -> None:
@@ -69,11 +70,14 @@ class PlantNode:
         speed_period_s: float | None = None,
         probe_period_s: float | None = None,
         probe: Probe | None = None,
+        level_sensor: LevelSensorConfig | None = None,
     ) -> None:
         """Sensor periods default to the DBC cycle times of ``TankLevel`` and ``PumpSpeed``.
 
         ``probe`` is called every ``probe_period_s`` (default: the level period) with the
         true state; it only observes, so it does not change what goes on the bus.
+        ``level_sensor``: noise and an ADC between the true level and the frame (default:
+        none, the frame carries the true level at the DBC's resolution).
         """
         self.model = PumpTankModel(params)
         self._level = pump_dbc.FrameCodec(db, "TankLevel")
@@ -91,6 +95,9 @@ class PlantNode:
         self.speed_period_ns = _ns(speed_s, "speed sensor period")
         self.probe_period_ns = _ns(probe_period_s or level_s, "probe period")
         self._probe = probe
+        sensor = level_sensor or LevelSensorConfig()
+        self.level_sensor = sensor
+        self._read_level = None if sensor.ideal else LevelSensor(sensor).read
         # The sensors: (codec, signal, state row, period in ns), and their next due instants
         # (ns); both start at t = 0.
         self._sensors = (
@@ -192,9 +199,14 @@ class PlantNode:
                 z = self.z.tolist()
             # A sensor saturates at the end of its range, as a real one does; it is counted.
             value = z[row]
+            clipped = False
+            if k == 0 and self._read_level is not None:
+                value, clipped = self._read_level(value)
             low, high = codec.limits[signal]
             if not low <= value <= high:
                 value = min(max(value, low), high)
+                clipped = True
+            if clipped:
                 self.counters.sensor_clipped += 1
             out.append(
                 can.Message(
