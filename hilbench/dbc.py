@@ -259,16 +259,16 @@ VARIANTS: dict[str, Variant] = {
     "speed_8bit": Variant(
         resolutions=(("Speed", 0.05),),
         ranges=(("Speed", (-6.4, 6.35)),),
-        notes=(("Speed", "An 8-bit tachometer: the bench's runs peak at 4.7 rad/s (PD 10/5 at "
+        notes=(("Speed", ("An 8-bit tachometer: the bench's runs peak at 4.7 rad/s (PD 10/5 at "
                 "1 ms), 2 rad/s holds 1 m; a step of more than about 1.5 m clips at 6.35 "
-                "rad/s (counted in the plant's sensor_clipped)."),),
+                "rad/s (counted in the plant's sensor_clipped).")),),
     ),
     "voltage_100mV": Variant(
         resolutions=(("Voltage", 0.1),),
         ranges=(("Voltage", (-3276.8, 3276.7)),),
-        notes=(("Voltage", "An int16 of 0.1 V, as a pump MCU would send it. The ECU limits "
+        notes=(("Voltage", ("An int16 of 0.1 V, as a pump MCU would send it. The ECU limits "
                 "its output to this range: at 10 ms nothing clips (the kick of PID 12/15/3 "
                 "is 312 V); at the paper's 1 ms the kick of PD 10/5 (5010 V) does, while "
-                "those of PID 12/15/3 (3012 V) and PID 9/15/2 (2009 V) fit."),),
+                "those of PID 12/15/3 (3012 V) and PID 9/15/2 (2009 V) fit.")),),
     ),
 }

@@ -22,6 +22,7 @@ import can
 
 from nodekit import BusSpec, RealTimeRunner, parse_bus_spec
 
+from .dbc import write_dbc
 from .errors import BusOpenError, ConfigError
 from .recorder import Recorder
 from .scenario import BenchNodes, RunResult, Scenario, build_nodes, collect_result, open_bench_bus
@@ -34,7 +35,12 @@ ATTACH_WAIT_S = 5.0
 
 
 def run_realtime(
-    scenario: Scenario, log_path: str | Path, bus: str = "virtual:hilbench-rt", *, attach: bool = False
+    scenario: Scenario,
+    log_path: str | Path,
+    bus: str = "virtual:hilbench-rt",
+    *,
+    attach: bool = False,
+    dbc_file: str | Path | None = None,
 ) -> RunResult:
     """Run ``scenario`` in real time (about ``step_at_s + duration_s`` seconds plus up to one
     second to the aligned start), writing its candump log to ``log_path``.
@@ -44,6 +50,11 @@ def run_realtime(
     own processes (``python -m plant_sim``, ``python -m firmware_sim``), as on a bench.
     ``attach``: the plant and the ECU are already running on ``bus`` (someone started
     them); only the tester and the recorder run here, and the nodes' own settings apply.
+
+    With ``scenario.resolutions`` the node processes need the derived DBC as a file (they
+    take ``--dbc PATH``): ``dbc_file`` if it already holds it (``hilbench run`` writes
+    ``OUT/variant.dbc``), else it is written beside the log (``LOG.dbc``). Attached nodes
+    must have been started with that file; only the harness's decoding follows it here.
 
     Nothing is kept in memory per frame: the log streams to disk, timing goes into
     fixed-size histograms, and the plant's true level (threads only) into a spill file
@@ -59,7 +70,8 @@ def run_realtime(
         raise ConfigError(f"--attach: bus {spec} is python-can's virtual bus, which only this process "
                           "sees; nodes started elsewhere need a shared bus (socketcan:IFACE, remote:ws://...)")
     if spec.interface != "virtual":
-        return _run_with_processes(scenario, Path(log_path), spec, attach=attach)
+        return _run_with_processes(scenario, Path(log_path), spec, attach=attach,
+                                   dbc_file=None if dbc_file is None else Path(dbc_file))
     log_path = Path(log_path)
     nodes = build_nodes(scenario, truth_spill=log_path.with_name(log_path.name + ".truth"))
     try:
@@ -122,16 +134,31 @@ def _run_threads(scenario: Scenario, log_path: Path, spec: BusSpec, nodes: Bench
     )
 
 
-def node_commands(scenario: Scenario, bus: str) -> dict[str, list[str]]:
-    """The command lines that run the plant and the ECU of ``scenario`` as processes."""
+def node_commands(
+    scenario: Scenario, bus: str, dbc: str | Path | None = None
+) -> dict[str, list[str]]:
+    """The command lines that run the plant and the ECU of ``scenario`` as processes.
+
+    ``dbc``: the DBC file both use (default ``scenario.dbc``); with ``scenario.resolutions``
+    it must be given, the derived variant written to a file (a process cannot share the
+    harness's database in memory)."""
+    if scenario.resolutions and dbc is None:
+        raise ValueError("node_commands: a scenario with resolutions needs the derived DBC's file")
     py = [sys.executable, "-m"]
-    dbc = ["--dbc", scenario.dbc] if scenario.dbc else []
-    plant = [*py, "plant_sim", "--bus", bus, *dbc]
+    path = dbc if dbc is not None else scenario.dbc
+    dbc_args = ["--dbc", str(path)] if path else []
+    plant = [*py, "plant_sim", "--bus", bus, *dbc_args]
     if scenario.level_period_s:
         plant += ["--level-period", repr(scenario.level_period_s)]
     if scenario.speed_period_s:
         plant += ["--speed-period", repr(scenario.speed_period_s)]
-    ecu = [*py, "firmware_sim", "--bus", bus, *dbc, "--kp", repr(scenario.kp),
+    if scenario.level_adc_bits is not None:
+        plant += ["--level-adc-bits", str(scenario.level_adc_bits),
+                  "--level-full-scale", repr(scenario.level_full_scale_m)]
+    if scenario.level_noise_m:
+        plant += ["--level-noise", repr(scenario.level_noise_m),
+                  "--noise-seed", str(scenario.noise_seed)]
+    ecu = [*py, "firmware_sim", "--bus", bus, *dbc_args, "--kp", repr(scenario.kp),
            "--ki", repr(scenario.ki), "--kd", repr(scenario.kd),
            "--phase", repr(scenario.ecu_phase_s), "--derivative-on", scenario.derivative_on,
            "--derivative-filter", repr(scenario.derivative_filter_s)]
@@ -140,11 +167,14 @@ def node_commands(scenario: Scenario, bus: str) -> dict[str, list[str]]:
     return {"plant": plant, "ecu": ecu}
 
 
-def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, attach: bool) -> RunResult:
+def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, attach: bool,
+                        dbc_file: Path | None = None) -> RunResult:
     """Plant and ECU as processes (started here, or already running with ``attach``); tester
     and recorder here. The plant's true level is in another process, so the metrics are
     those of the level on the bus."""
     nodes = build_nodes(scenario)  # checks the settings; the tester runs here
+    if scenario.resolutions and dbc_file is None and not attach:
+        dbc_file = write_dbc(nodes.db, log_path.with_suffix(".dbc"))
     tester = nodes.tester
     # Attached, the ECU's period is its own: the traffic's median interval stands for it.
     traffic = (TrafficStats(nodes.db) if attach else
@@ -161,7 +191,8 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
         notifier = can.Notifier(listen, [recorder])
         tester_bus = open_bench_bus(spec)
         buses.append(tester_bus)
-        for name, cmd in ({} if attach else node_commands(scenario, str(spec))).items():
+        commands = {} if attach else node_commands(scenario, str(spec), dbc_file)
+        for name, cmd in commands.items():
             procs[name] = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                            text=True)
         runner = RealTimeRunner(tester, tester_bus)

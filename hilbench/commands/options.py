@@ -11,7 +11,8 @@ from typing import Any
 
 from nodekit.cli import positive_seconds
 
-from ..scenario import INTERFACES, MIN_PERIOD_S
+from ..errors import ConfigError
+from ..scenario import INTERFACES, MIN_PERIOD_S, Scenario
 from ..wire import BITRATES, WireConfig
 
 
@@ -119,3 +120,80 @@ def add_run_options(parser: argparse.ArgumentParser, *, ecu_period_default: floa
                    help="python-can interface for virtual time (default hilbench, the lean bus)")
     g.add_argument("--dbc", default=None, metavar="FILE",
                    help="DBC file (default: the bench's dbc/pump.dbc)")
+
+
+def resolution(text: str) -> tuple[str, float]:
+    """``SIGNAL=SCALE`` (``Level=0.0005``, ``TankLevel.Level=0.0005``): a new scale > 0."""
+    name, sep, value = text.partition("=")
+    name = name.strip()
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(
+            f"expected SIGNAL=SCALE such as Level=0.0005, got {text!r}")
+    return name, _number(value, float, "SIGNAL=SCALE with a number for SCALE",
+                         lambda v: v > 0, "a scale > 0")
+
+
+def adc_bits(text: str) -> int:
+    return _number(text, int, "a whole number of bits", lambda v: 1 <= v <= 32, "from 1 to 32")
+
+
+def positive_metres(text: str) -> float:
+    return _number(text, float, "a number of metres", lambda v: v > 0, "a length > 0 m")
+
+
+def nonnegative_metres(text: str) -> float:
+    return _number(text, float, "a number of metres", lambda v: v >= 0, "0 or more metres")
+
+
+def add_quantisation_options(parser: argparse.ArgumentParser) -> None:
+    """Resolution on the bus (a variant DBC) and the level sensor's ADC and noise; all off
+    unless given: see hilbench.dbc.derive_dbc and plant_sim.sensors."""
+    g = parser.add_argument_group("quantisation (default: the DBC's resolution, an ideal sensor)")
+    g.add_argument("--resolution", type=resolution, action="append", default=None,
+                   metavar="SIGNAL=SCALE",
+                   help="run on a DBC derived from --dbc with SIGNAL at SCALE, its range kept "
+                   "and its length the fewest bits for it (repeatable; e.g. Level=0.001); "
+                   "the derived DBC is written to OUT/variant.dbc")
+    g.add_argument("--level-adc-bits", type=adc_bits, default=None, metavar="N",
+                   help="the level sensor's N-bit ADC over [0, --level-full-scale) "
+                   "(default: no ADC)")
+    g.add_argument("--level-full-scale", type=positive_metres, default=2.0, metavar="METRES",
+                   help="the ADC's full scale (default 2)")
+    g.add_argument("--level-noise", type=nonnegative_metres, default=0.0, metavar="METRES",
+                   help="standard deviation of Gaussian noise on the level, before the ADC "
+                   "(default 0)")
+    g.add_argument("--noise-seed", type=nonnegative_int, default=0, metavar="N",
+                   help="seed of the level noise (default 0)")
+
+
+def quantisation_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """The ``Scenario`` fields the quantisation options ask for."""
+    pairs = tuple(args.resolution or ())
+    names = [n for n, _ in pairs]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ConfigError(f"--resolution: {', '.join(twice)} given more than once")
+    return {
+        "resolutions": pairs,
+        "level_adc_bits": args.level_adc_bits,
+        "level_full_scale_m": args.level_full_scale,
+        "level_noise_m": args.level_noise,
+        "noise_seed": args.noise_seed,
+    }
+
+
+def quantisation_settings(
+    scenario: Scenario, variant: Path | None, json_dir: Path
+) -> dict[str, Any]:
+    """The JSON ``settings`` entries for the DBC and the quantisation fields: ``dbc`` is the
+    file the run used (the derived variant relative to the JSON, if one was written)."""
+    base = str(scenario.dbc) if scenario.dbc else "dbc/pump.dbc"
+    out: dict[str, Any] = {
+        "dbc": os.path.relpath(variant.resolve(), json_dir.resolve()) if variant else base,
+    }
+    if variant is not None:
+        out["dbc_base"] = base
+    out.update(resolutions=dict(scenario.resolutions), level_adc_bits=scenario.level_adc_bits,
+               level_full_scale_m=scenario.level_full_scale_m,
+               level_noise_m=scenario.level_noise_m, noise_seed=scenario.noise_seed)
+    return out

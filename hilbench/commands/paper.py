@@ -18,19 +18,22 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from ..dbc import load_dbc
+from ..dbc import load_dbc, write_dbc
 from ..errors import ConfigError
 from ..metrics import PAPER_CRITERIA, StepMetrics
 from ..paper import PAPER_CASES, SETPOINT_M, PaperCase
 from ..reference import reference_metrics, reference_response
-from ..scenario import RunResult, Scenario, run_scenario, slug
+from ..scenario import RunResult, Scenario, run_scenario, scenario_database, slug
 from ..wire import WireConfig
 from .options import (
     add_output_options,
+    add_quantisation_options,
     add_run_options,
     add_wire_options,
     default_jobs,
     positive_int,
+    quantisation_from_args,
+    quantisation_settings,
     wire_from_args,
 )
 
@@ -45,6 +48,7 @@ def add_subparser(subparsers: Any) -> None:
     )
     add_run_options(p, ecu_period_default=0.001)
     add_wire_options(p)
+    add_quantisation_options(p)
     add_output_options(p, what="logs, JSON and plot", json_name="paper.json")
     p.add_argument("--jobs", type=positive_int, default=default_jobs(), metavar="N",
                    help="runs in parallel, one process each (default: the cores available)")
@@ -61,8 +65,10 @@ def paper_scenarios(
     interface: str = "hilbench",
     dbc: str | None = None,
     wire: WireConfig | None = None,
+    **fields: Any,
 ) -> list[Scenario]:
-    """The paper preset: sensors sample at the ECU period unless told otherwise."""
+    """The paper preset: sensors sample at the ECU period unless told otherwise. ``fields``:
+    further ``Scenario`` fields, the same for every case (e.g. the quantisation's)."""
     sensor = sensor_period_s or ecu_period_s
     return [
         Scenario(
@@ -80,6 +86,7 @@ def paper_scenarios(
             interface=interface,
             dbc=dbc,
             wire=wire,
+            **fields,
         )
         for case in PAPER_CASES
     ]
@@ -212,6 +219,7 @@ def _row(case: PaperCase, ref: StepMetrics, result: RunResult, json_dir: Path) -
 
 def _main(args: argparse.Namespace) -> int:
     load_dbc(args.dbc)  # a bad DBC is a one-line error before any process starts
+    quant = quantisation_from_args(args)
     scenarios = paper_scenarios(
         ecu_period_s=args.ecu_period,
         sensor_period_s=args.sensor_period,
@@ -220,6 +228,7 @@ def _main(args: argparse.Namespace) -> int:
         interface=args.interface,
         dbc=args.dbc,
         wire=wire_from_args(args),
+        **quant,
     )
     out: Path = args.out
     json_path: Path = args.json or out / "paper.json"
@@ -228,6 +237,10 @@ def _main(args: argparse.Namespace) -> int:
         json_path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise ConfigError(f"--out/--json: cannot create {err.filename}: {err.strerror}") from err
+    # Once per out dir, beside runs/: `cantools decode OUT/variant.dbc < OUT/runs/X.log`.
+    # Deriving it here also makes a bad --resolution one line before any process starts.
+    variant = (write_dbc(scenario_database(scenarios[0]), out / "variant.dbc")
+               if scenarios[0].resolutions else None)
     jobs = min(args.jobs, len(scenarios))
     if jobs > 1:
         pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init)
@@ -251,7 +264,7 @@ def _main(args: argparse.Namespace) -> int:
         "setpoint_m": s0.setpoint_m,
         "interface": s0.interface,
         "wire": asdict(s0.wire) if s0.wire is not None else None,
-        "dbc": str(s0.dbc) if s0.dbc else "dbc/pump.dbc",
+        **quantisation_settings(s0, variant, json_path.parent),
         "criteria": {
             "settling_time_s": PAPER_CRITERIA.settling_time_s,
             "overshoot_pct": PAPER_CRITERIA.overshoot_pct,

@@ -11,11 +11,20 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from ..dbc import write_dbc
 from ..errors import ConfigError
 from ..metrics import PAPER_CRITERIA
 from ..realtime import run_realtime
-from ..scenario import RunResult, Scenario, run_scenario
-from .options import add_output_options, add_run_options, add_wire_options, wire_from_args
+from ..scenario import RunResult, Scenario, run_scenario, scenario_database
+from .options import (
+    add_output_options,
+    add_quantisation_options,
+    add_run_options,
+    add_wire_options,
+    quantisation_from_args,
+    quantisation_settings,
+    wire_from_args,
+)
 
 __all__ = ["add_subparser"]
 
@@ -29,6 +38,7 @@ def add_subparser(subparsers: Any) -> None:
     )
     add_run_options(p, ecu_period_default=0.01)
     add_wire_options(p)
+    add_quantisation_options(p)
     g = p.add_argument_group("controller")
     g.add_argument("--kp", type=float, default=12.0, help="proportional gain (default 12)")
     g.add_argument("--ki", type=float, default=15.0, help="integral gain (default 15)")
@@ -65,7 +75,24 @@ def _scenario(args: argparse.Namespace) -> Scenario:
         step_at_s=args.step_at, setpoint_m=args.step, setpoint_before_m=args.step_from,
         duration_s=args.duration,
         interface=args.interface, dbc=args.dbc, wire=wire_from_args(args),
+        **quantisation_from_args(args),
     )
+
+
+def quantisation_line(result: RunResult) -> str | None:
+    """One report line for the quantisation effects in use (None if there are none)."""
+    s = result.scenario
+    parts = [f"{name} steps {scale:g}" for name, scale in s.resolutions]
+    if s.level_adc_bits is not None:
+        parts.append(f"level ADC {s.level_adc_bits} bits over {s.level_full_scale_m:g} m "
+                     f"({s.level_full_scale_m / 2 ** s.level_adc_bits * 1e3:.4g} mm steps)")
+    if s.level_noise_m:
+        parts.append(f"level noise {s.level_noise_m * 1e3:g} mm (seed {s.noise_seed})")
+    if not parts:
+        return None
+    clipped = result.plant.get("sensor_clipped") if result.plant else None
+    tail = f"; sensor samples clipped {clipped}" if clipped is not None else ""
+    return f"  quantisation: {', '.join(parts)}{tail}"
 
 
 def _fmt(v: float | None, unit: str, digits: int = 3) -> str:
@@ -93,6 +120,9 @@ def _report(result: RunResult, realtime: bool) -> str:
         lines.append(f"  wire: {rate}, latency {c.latency_s * 1e3:g} ms, jitter {c.jitter_s * 1e3:g} ms, "
                      f"loss {c.loss:g}; bus load {100 * w['load']:.1f} %, frames lost {w['lost']}, "
                      f"longest wait for the bus {w['max_wait_us']:.0f} us")
+    quant = quantisation_line(result)
+    if quant:
+        lines.append(quant)
     checks = PAPER_CRITERIA.check(result.bench, result.scenario.setpoint_m)
     failed = [k for k, ok in checks.items() if not ok]
     lines.append(f"  paper's criteria: {'met' if not failed else 'not met (' + ', '.join(failed) + ')'}")
@@ -134,8 +164,12 @@ def _main(args: argparse.Namespace) -> int:
         json_path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise ConfigError(f"--out/--json: cannot create {err.filename}: {err.strerror}") from err
+    # A derived DBC goes beside the log, so `cantools decode OUT/variant.dbc < LOG` reads it
+    # (and node processes get it as --dbc); a bad --resolution fails here, before any run.
+    variant = (write_dbc(scenario_database(scenario), out / "variant.dbc")
+               if scenario.resolutions else None)
     if args.realtime:
-        result = run_realtime(scenario, log, bus=args.bus, attach=args.attach)
+        result = run_realtime(scenario, log, bus=args.bus, attach=args.attach, dbc_file=variant)
     else:
         result = run_scenario(scenario, log)
     gains = (None, None, None) if args.attach else (scenario.kp, scenario.ki, scenario.kd)
@@ -160,6 +194,7 @@ def _main(args: argparse.Namespace) -> int:
         "step_at_s": scenario.step_at_s, "setpoint_m": scenario.setpoint_m,
         "setpoint_before_m": scenario.setpoint_before_m,
         "wire": asdict(scenario.wire) if scenario.wire is not None else None,
+        **quantisation_settings(scenario, variant, json_path.parent),
     }
     try:
         json_path.write_text(json.dumps({"settings": settings, "runs": [row]}, indent=2) + "\n")
