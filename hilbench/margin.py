@@ -11,8 +11,10 @@ meets the paper's design criteria, starting from a base scenario that meets them
    differ by at most ``rel_tol``), absolute for the latency.
 3. **check**: ``verify`` more runs, evenly spaced between the base and the passing end,
    must pass too. Bisection assumes the verdict changes once; a failure among these says
-   it does not (the result is then marked ``monotonic: False``, and its bracket is only
-   where the first change was found).
+   it does not: the result is marked ``monotonic: False``, the failing end moves down to
+   the smallest failing value seen, and steps 2-3 repeat below it (at most ``MAX_ROUNDS``
+   times). So the reported margin is conservative: every run tried at or below it passed.
+   Runs between those tried are not checked: a narrow failing window can hide there.
 
 The result is a bracket ``[passes, fails]``: a run at ``passes`` met the criteria, a run at
 ``fails`` did not (and which criterion it missed). Both are bench runs, not interpolations;
@@ -30,7 +32,7 @@ from typing import Any
 
 from .errors import ConfigError
 from .metrics import PAPER_CRITERIA, Criteria
-from .scenario import Scenario, run_scenario
+from .scenario import Scenario, run_scenario, scenario_database
 from .wire import WireConfig
 
 __all__ = ["PARAMETERS", "MarginParameter", "MarginResult", "find_margin"]
@@ -82,14 +84,14 @@ def _set_latency(s: Scenario, value: float) -> Scenario:
 
 
 def _get_resolution(s: Scenario) -> float:
-    from .dbc import load_dbc
-
-    db = load_dbc(s.dbc)
+    db = scenario_database(s)
     return float(db.get_message_by_name("TankLevel").get_signal_by_name("Level").scale)
 
 
 def _set_resolution(s: Scenario, value: float) -> Scenario:
-    raise ConfigError("level resolution margins need the resolutions override (not merged yet)")
+    """The level signal's scale on the bus: a DBC derived with ``resolutions`` (its range
+    kept, its length the fewest bits that hold it; see ``hilbench.dbc.derive_dbc``)."""
+    return replace(s, resolutions=tuple({**dict(s.resolutions), "Level": value}.items()))
 
 
 PARAMETERS: dict[str, MarginParameter] = {
@@ -142,6 +144,10 @@ class MarginResult:
         }
 
 
+#: How often a bracket is searched again after a verification run failed below it.
+MAX_ROUNDS = 4
+
+
 def _close(lo: float, hi: float, tol: float, relative: bool) -> bool:
     return (hi - lo) <= (tol * hi if relative else tol)
 
@@ -188,17 +194,29 @@ def find_margin(
                 lo, value = value, value * growth
             else:
                 hi, result.failed = value, t.failed
-        if hi is not None:
-            while not _close(lo, hi, tol, parameter.relative):
-                mid = math.sqrt(lo * hi) if parameter.relative and lo > 0 else (lo + hi) / 2
-                t = trial(mid)
-                if t.meets:
-                    lo = mid
-                else:
-                    hi, result.failed = mid, t.failed
-        for k in range(1, verify + 1):
-            v = start + (lo - start) * k / (verify + 1)
-            if v != start and not trial(v).meets:
-                result.monotonic = False
+        for _ in range(MAX_ROUNDS):
+            if hi is not None:
+                while not _close(lo, hi, tol, parameter.relative):
+                    mid = math.sqrt(lo * hi) if parameter.relative and lo > 0 else (lo + hi) / 2
+                    t = trial(mid)
+                    if t.meets:
+                        lo = mid
+                    else:
+                        hi, result.failed = mid, t.failed
+            below = [trial(v) for v in _between(start, lo, verify)]
+            failing = [t for t in below if not t.meets]
+            if not failing:
+                break
+            # The verdict changed more than once: the margin ends at the first failure seen,
+            # and the bracket is searched again below it.
+            result.monotonic = False
+            first = min(failing, key=lambda t: t.value)
+            hi, result.failed = first.value, first.failed
+            lo = max(t.value for t in trials if t.meets and t.value < hi)
         result.passes, result.fails = lo, hi
         return result
+
+
+def _between(start: float, end: float, n: int) -> list[float]:
+    """``n`` values evenly spaced strictly between ``start`` and ``end``."""
+    return [start + (end - start) * k / (n + 1) for k in range(1, n + 1) if end > start]

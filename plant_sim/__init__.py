@@ -5,5 +5,15 @@
 
 from .model import PumpTankModel, PumpTankParams
 from .node import PlantCounters, PlantNode, Probe, supply_range
+from .sensors import LevelSensor, LevelSensorConfig
 
-__all__ = ["PlantCounters", "PlantNode", "Probe", "PumpTankModel", "PumpTankParams", "supply_range"]
+__all__ = [
+    "LevelSensor",
+    "LevelSensorConfig",
+    "PlantCounters",
+    "PlantNode",
+    "Probe",
+    "PumpTankModel",
+    "PumpTankParams",
+    "supply_range",
+]

@@ -82,11 +82,14 @@ def test_no_failure_up_to_the_limit():
 
 def test_a_verdict_that_changes_twice_is_flagged():
     # fails in a window (3-3.9 ms) that the scan (1, 2, 4, 8, 16 ms) steps over, and above
-    # 9 ms: the bisection finds 9 ms; of the verification runs at 1 + 8k/6 ms, 3.67 ms fails
+    # 9 ms: the bisection finds 9 ms; a verification run at 1 + 8k/6 ms = 3.67 ms fails, so
+    # the margin moves below the window and is searched again there: 3 ms
     run, _ = _stand_in(lambda s: 0.003 < s.ecu_period_s < 0.0039 or s.ecu_period_s > 0.009)
     r = find_margin(PID, PARAMETERS["period"], tolerance=0.01, verify=5, run=run)
-    assert r.passes <= 0.009 < r.fails
     assert not r.monotonic
+    assert r.passes <= 0.003 < r.fails and r.fails - r.passes <= 0.01 * r.fails
+    # conservative: every run tried at or below the margin passed
+    assert all(t.meets for t in r.trials if t.value <= r.passes)
 
 
 @pytest.mark.parametrize("tol", [0.0, -1.0, 1.5, math.nan])
@@ -103,20 +106,23 @@ def _meets(scenario, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["period", "latency"])
+@pytest.mark.parametrize("name", ["period", "latency", "resolution"])
 def test_bench_verdict_flips_across_the_reported_margin(name, tmp_path):
     """The real bench, PID 9/15/2 from the paper preset: a run at the margin's passing end
     meets the criteria and a run at its failing end does not; both ends are tolerance-close."""
     p = PARAMETERS[name]
-    tol = 0.02 if p.relative else 2e-5
-    r = find_margin(PID, p, tolerance=tol, verify=1)
+    tol = 0.05 if p.relative else 2e-5
+    r = find_margin(PID, p, tolerance=tol, verify=2)
     assert r.passes is not None and r.fails is not None, r.to_dict()
     inside, bench_in = _meets(p.set(PID, r.passes), tmp_path)
     outside, bench_out = _meets(p.set(PID, r.fails), tmp_path)
     assert inside and not outside, (bench_in, bench_out)
     assert r.fails - r.passes <= (tol * r.fails if p.relative else tol)
-    # the failing criterion is the overshoot, and it crossed 5 % between the two runs
-    assert bench_in.overshoot_pct < 5.0 <= bench_out.overshoot_pct
+    # what the search says failed is what failed in the run at the failing end
+    missed = [k for k, ok in PAPER_CRITERIA.check(bench_out, PID.setpoint_m).items() if not ok]
+    assert missed == r.failed
+    # conservative: every run the search tried at or below the margin passed
+    assert all(t.meets for t in r.trials if t.value <= r.passes)
 
 
 def test_margin_command_prints_the_table_and_writes_json(tmp_path, capsys):

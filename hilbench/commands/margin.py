@@ -16,7 +16,18 @@ from ..margin import PARAMETERS, MarginResult, find_margin
 from ..metrics import PAPER_CRITERIA
 from ..paper import PAPER_CASES
 from ..scenario import Scenario
-from .options import add_output_options, add_run_options, add_wire_options, default_jobs, positive_int, wire_from_args
+from .options import (
+    actuator_from_args,
+    add_actuator_options,
+    add_output_options,
+    add_quantisation_options,
+    add_run_options,
+    add_wire_options,
+    default_jobs,
+    positive_int,
+    quantisation_from_args,
+    wire_from_args,
+)
 from .paper import _worker_init, paper_scenarios
 
 __all__ = ["add_subparser", "run_margins"]
@@ -58,6 +69,8 @@ def add_subparser(subparsers: Any) -> None:
     )
     add_run_options(p, ecu_period_default=0.001)
     add_wire_options(p)
+    add_actuator_options(p)
+    add_quantisation_options(p)
     p.set_defaults(duration=5.0)
     g = p.add_argument_group("search")
     g.add_argument("--controller", action="append", choices=_CASES, default=None,
@@ -143,6 +156,7 @@ def _main(args: argparse.Namespace) -> int:
         ecu_period_s=args.ecu_period, sensor_period_s=args.sensor_period,
         duration_s=args.duration, step_at_s=args.step_at, interface=args.interface,
         dbc=args.dbc, wire=wire_from_args(args),
+        **actuator_from_args(args), **quantisation_from_args(args),
     ) if s.name in wanted]
     out: Path = args.out
     json_path: Path = args.json or out / "margin.json"
@@ -173,7 +187,7 @@ def _main(args: argparse.Namespace) -> int:
     except OSError as err:
         raise ConfigError(f"--json {json_path}: cannot write: {err.strerror}") from err
     runs = sum(r.runs for r in results)
-    print(f"hilbench margin: from ECU period {b.ecu_period_s * 1e3:g} ms, sensors "
+    print(f"hilbench margin: from ECU period {(b.ecu_period_s or 0) * 1e3:g} ms, sensors "
           f"{(b.level_period_s or 0) * 1e3:g} ms, {b.duration_s:g} s after the step; "
           f"{runs} bench runs")
     print("each cell: a run at the first value met the paper's criteria, a run at the second "

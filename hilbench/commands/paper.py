@@ -18,22 +18,25 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from ..dbc import load_dbc
+from ..dbc import load_dbc, write_dbc
 from ..errors import ConfigError
 from ..metrics import PAPER_CRITERIA, StepMetrics
 from ..paper import PAPER_CASES, SETPOINT_M, PaperCase
 from ..reference import reference_metrics, reference_response
-from ..scenario import RunResult, Scenario, run_scenario, slug
+from ..scenario import RunResult, Scenario, run_scenario, scenario_database, slug
 from ..wire import WireConfig
 from .options import (
     actuator_from_args,
     actuator_report,
     add_actuator_options,
     add_output_options,
+    add_quantisation_options,
     add_run_options,
     add_wire_options,
     default_jobs,
     positive_int,
+    quantisation_from_args,
+    quantisation_settings,
     wire_from_args,
 )
 
@@ -49,6 +52,7 @@ def add_subparser(subparsers: Any) -> None:
     add_run_options(p, ecu_period_default=0.001)
     add_wire_options(p)
     add_actuator_options(p)
+    add_quantisation_options(p)
     add_output_options(p, what="logs, JSON and plot", json_name="paper.json")
     p.add_argument("--jobs", type=positive_int, default=default_jobs(), metavar="N",
                    help="runs in parallel, one process each (default: the cores available)")
@@ -65,11 +69,10 @@ def paper_scenarios(
     interface: str = "hilbench",
     dbc: str | None = None,
     wire: WireConfig | None = None,
-    supply_v: tuple[float, float] | None = None,
-    ecu_limits_v: tuple[float, float] | None = None,
-    fixed_point: str | None = None,
+    **fields: Any,
 ) -> list[Scenario]:
-    """The paper preset: sensors sample at the ECU period unless told otherwise."""
+    """The paper preset: sensors sample at the ECU period unless told otherwise. ``fields``:
+    further ``Scenario`` fields, the same for every case (the quantisation's, the actuator's)."""
     sensor = sensor_period_s or ecu_period_s
     return [
         Scenario(
@@ -87,9 +90,7 @@ def paper_scenarios(
             interface=interface,
             dbc=dbc,
             wire=wire,
-            supply_v=supply_v,
-            ecu_limits_v=ecu_limits_v,
-            fixed_point=fixed_point,
+            **fields,
         )
         for case in PAPER_CASES
     ]
@@ -222,6 +223,7 @@ def _row(case: PaperCase, ref: StepMetrics, result: RunResult, json_dir: Path) -
 
 def _main(args: argparse.Namespace) -> int:
     load_dbc(args.dbc)  # a bad DBC is a one-line error before any process starts
+    quant = quantisation_from_args(args)
     scenarios = paper_scenarios(
         ecu_period_s=args.ecu_period,
         sensor_period_s=args.sensor_period,
@@ -231,6 +233,7 @@ def _main(args: argparse.Namespace) -> int:
         dbc=args.dbc,
         wire=wire_from_args(args),
         **actuator_from_args(args),
+        **quant,
     )
     out: Path = args.out
     json_path: Path = args.json or out / "paper.json"
@@ -239,6 +242,10 @@ def _main(args: argparse.Namespace) -> int:
         json_path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise ConfigError(f"--out/--json: cannot create {err.filename}: {err.strerror}") from err
+    # Once per out dir, beside runs/: `cantools decode OUT/variant.dbc < OUT/runs/X.log`.
+    # Deriving it here also makes a bad --resolution one line before any process starts.
+    variant = (write_dbc(scenario_database(scenarios[0]), out / "variant.dbc")
+               if scenarios[0].resolutions else None)
     jobs = min(args.jobs, len(scenarios))
     if jobs > 1:
         pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init)
@@ -265,7 +272,7 @@ def _main(args: argparse.Namespace) -> int:
         "supply_v": s0.supply_v,
         "ecu_limits_v": s0.ecu_limits_v,
         "fixed_point": s0.fixed_point,
-        "dbc": str(s0.dbc) if s0.dbc else "dbc/pump.dbc",
+        **quantisation_settings(s0, variant, json_path.parent),
         "criteria": {
             "settling_time_s": PAPER_CRITERIA.settling_time_s,
             "overshoot_pct": PAPER_CRITERIA.overshoot_pct,
