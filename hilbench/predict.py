@@ -38,7 +38,6 @@ supply that clip, another DBC, quantisation or fixed-point settings, ...).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -46,6 +45,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pump_dbc
+from cantools.database.can import Message
 from numpy.typing import NDArray
 
 from firmware_sim import DerivativeOn
@@ -218,17 +218,16 @@ def _timing(scenario: Scenario, nodes: BenchNodes) -> LoopTiming | str:
         elif kind == _STATUS:
             status_run = flag
 
-    def send(kind: int, now: int, flag: bool = False, msg_def: object = None) -> None:
+    def send(kind: int, now: int, flag: bool = False, msg_def: Message | None = None) -> None:
         seq = len(sent)
         sent.append((kind, now, flag))
         if wire is None:
             deliver(seq, now)  # in the others' queues at once; order of stepping does the rest
             return
         m = msg_def if msg_def is not None else ids[kind]
-        wire.submit(can.Message(arbitration_id=m.frame_id,  # type: ignore[attr-defined]
-                                is_extended_id=m.is_extended_frame,  # type: ignore[attr-defined]
-                                data=seq.to_bytes(8, "little")[:m.length]),  # type: ignore[attr-defined]
-                    now)
+        # The frame's id and length are what the wire times; its data carry our index.
+        wire.submit(can.Message(arbitration_id=m.frame_id, is_extended_id=m.is_extended_frame,
+                                data=seq.to_bytes(8, "little")[:m.length]), now)
 
     def drain(now: int) -> None:
         assert wire is not None
@@ -452,6 +451,10 @@ def _level_between(model: PumpTankModel, loop: DiscreteLoop, s0_ns: int, xs: NDA
     return out
 
 
+def _seconds(ns: NDArray[np.int64]) -> NDArray[np.float64]:
+    return np.asarray(ns * 1e-9, dtype=np.float64)
+
+
 @lru_cache(maxsize=16)
 def _attempt(scenario: Scenario) -> Prediction | str:
     reason = _static_reason(scenario)
@@ -495,17 +498,18 @@ def _attempt(scenario: Scenario) -> Prediction | str:
         if not vmin <= r <= vmax:
             return f"the open-loop voltage {r:g} V is outside the ECU's limits"
     level = _level_between(model, loop, s0, xs, us, probes)
-    t = (probes - timing.step_ns) * 1e-9
+    t = _seconds(probes - timing.step_ns)
     sample_ns = s0 + np.arange(n, dtype=np.int64) * period
-    arrays = dict(
-        t=t, level_m=level,
-        sample_t=(sample_ns - timing.step_ns) * 1e-9, sample_level_m=xs[:, 2].copy(),
-        voltage_t=(sample_ns + timing.delay_ns - timing.step_ns) * 1e-9, voltage_v=us,
+    prediction = Prediction(
+        scenario=scenario, metrics=step_metrics(t, level, t_step=0.0), t=t, level_m=level,
+        timing=timing, loop=loop,
+        sample_t=_seconds(sample_ns - timing.step_ns), sample_level_m=xs[:, 2].copy(),
+        voltage_t=_seconds(sample_ns + timing.delay_ns - timing.step_ns), voltage_v=us,
     )
-    for value in arrays.values():
+    for value in (prediction.t, prediction.level_m, prediction.sample_t,
+                  prediction.sample_level_m, prediction.voltage_t, prediction.voltage_v):
         value.flags.writeable = False  # shared through the cache
-    return Prediction(scenario=scenario, metrics=step_metrics(t, level, t_step=0.0),
-                      timing=timing, loop=loop, **arrays)
+    return prediction
 
 
 def prediction_applies(scenario: Scenario) -> str | None:
