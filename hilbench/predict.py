@@ -291,7 +291,8 @@ def _timing(scenario: Scenario, nodes: BenchNodes) -> LoopTiming | str:
     if first_control is None:
         return "the new setpoint never reached the ECU within the run"
     if first_active is None or first_active >= first_control:
-        return "the step reaches the ECU before its first closed-loop cycle (the loop is not at rest)"
+        return ("the step reaches the ECU before its first closed-loop cycle "
+                "(the loop is not at rest)")
     if period % plant.level_period_ns:
         return (f"the level period ({plant.level_period_ns * 1e-6:g} ms) does not divide the "
                 f"ECU period ({period * 1e-6:g} ms), so the sample's age varies")
@@ -381,7 +382,8 @@ def _static_reason(scenario: Scenario) -> str | None:
     """What makes a scenario non-linear before anything is computed."""
     if scenario.setpoint_before_m != 0.0:
         return "the setpoint before the step is not 0 (the loop starts from rest at 0)"
-    if scenario.dbc is not None and Path(scenario.dbc).resolve() != Path(pump_dbc.DBC_PATH).resolve():
+    default_dbc = Path(pump_dbc.DBC_PATH).resolve()
+    if scenario.dbc is not None and Path(scenario.dbc).resolve() != default_dbc:
         return "a DBC other than dbc/pump.dbc (its resolutions and ranges are not analysed)"
     w = scenario.wire
     if w is not None and w.jitter_s > 0:
@@ -477,11 +479,12 @@ def _attempt(scenario: Scenario) -> Prediction | str:
                          derivative_on=scenario.derivative_on,
                          derivative_filter_s=scenario.derivative_filter_s,
                          open_loop=scenario.open_loop)
-    # The setpoint as the ECU decodes it from the frame (1 um steps in pump.dbc).
+    # The setpoint as the ECU decodes it from the frame (1 um steps in pump.dbc); the mode
+    # is only there because the frame needs one.
     codec = pump_dbc.FrameCodec(nodes.db, "LevelSetpoint")
-    mode = "OPEN_LOOP" if scenario.open_loop else "AUTO"
-    modes = {str(v): int(k) for k, v in (codec.message.get_signal_by_name("Mode").choices or {}).items()}
-    r = float(codec.decode(codec.encode({"Setpoint": scenario.setpoint_m, "Mode": modes[mode]}))["Setpoint"])
+    mode = min(int(k) for k in codec.message.get_signal_by_name("Mode").choices or {0: ""})
+    frame = codec.encode({"Setpoint": scenario.setpoint_m, "Mode": mode})
+    r = float(codec.decode(frame)["Setpoint"])
     s0 = timing.first_control_ns - timing.age_ns  # the first sample the new setpoint meets
     probe = timing.probe_period_ns
     first_probe = -(-timing.step_ns // probe)

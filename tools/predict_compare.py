@@ -13,17 +13,13 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from hilbench.predict import predict, prediction_applies  # noqa: E402
-from hilbench.scenario import Scenario, run_scenario  # noqa: E402
-from hilbench.wire import WireConfig  # noqa: E402
+from hilbench.predict import predict, prediction_applies
+from hilbench.scenario import Scenario, run_scenario
+from hilbench.wire import WireConfig
 
 FIGURES = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state", "peak",
            "peak_time_s")
@@ -45,10 +41,10 @@ def compare(s: Scenario, log_dir: Path) -> tuple[dict[str, float], dict[str, flo
     reason = prediction_applies(s)
     if reason is not None:
         return reason
-    pred = predict(s).metrics.to_dict()
-    bench = run_scenario(s, log_dir / "run.log").bench.to_dict()
-    return ({k: math.nan if pred[k] is None else float(pred[k]) for k in FIGURES},  # type: ignore[arg-type]
-            {k: math.nan if bench[k] is None else float(bench[k]) for k in FIGURES})  # type: ignore[arg-type]
+    pred = predict(s).metrics
+    bench = run_scenario(s, log_dir / "run.log").bench
+    return ({k: float(getattr(pred, k)) for k in FIGURES},
+            {k: float(getattr(bench, k)) for k in FIGURES})
 
 
 def disagreement(key: str, p: float, b: float) -> float:
@@ -88,7 +84,7 @@ def main() -> None:
                       f"{d * scale:>10.2g}{unit}")
         if not args.grid:
             return
-        worst: dict[str, tuple[float, str]] = {k: (0.0, "") for k in FIGURES}
+        worst: dict[str, tuple[float, str]] = dict.fromkeys(FIGURES, (0.0, ""))
         skipped: list[str] = []
         points = 0
         start = time.perf_counter()
@@ -98,7 +94,8 @@ def main() -> None:
                     for phase in (0.0, 0.001):
                         phase = min(phase, period / 2)
                         s = scenario(gains, period, latency, phase, duration_s=6.0)
-                        label = f"{cname} T={period * 1e3:g}ms L={latency * 1e3:g}ms ph={phase * 1e3:g}ms"
+                        label = (f"{cname} T={period * 1e3:g}ms L={latency * 1e3:g}ms "
+                                 f"ph={phase * 1e3:g}ms")
                         got = compare(s, log_dir)
                         if isinstance(got, str):
                             skipped.append(f"{label}: {got}")
@@ -108,7 +105,8 @@ def main() -> None:
                         for key in FIGURES:
                             d = disagreement(key, pred[key], bench[key])
                             if d > worst[key][0]:
-                                worst[key] = (d, f"{label} (prediction {pred[key]:.6g}, bench {bench[key]:.6g})")
+                                worst[key] = (d, f"{label} (prediction {pred[key]:.6g}, "
+                                                 f"bench {bench[key]:.6g})")
         print(f"\ngrid: {points} points compared, {len(skipped)} not predicted, "
               f"{time.perf_counter() - start:.1f} s wall")
         for key, (d, where) in worst.items():
