@@ -397,8 +397,9 @@ def _static_reason(scenario: Scenario) -> str | None:
         return "the level sensor has an ADC (quantisation)"
     if getattr(scenario, "level_noise_m", 0.0):
         return "the level sensor has noise"
-    if getattr(scenario, "fixed_point", None) is not None:
-        return f"the PID runs in fixed point ({scenario.fixed_point})"  # type: ignore[attr-defined]
+    fixed_point = getattr(scenario, "fixed_point", None)
+    if fixed_point is not None:
+        return f"the PID runs in fixed point ({fixed_point})"
     return None
 
 

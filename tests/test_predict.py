@@ -16,11 +16,13 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from pathlib import Path
 
 import can
 import control
 import numpy as np
+import pump_dbc
 import pytest
 
 from hilbench.errors import ConfigError
@@ -320,3 +322,38 @@ def test_contention_that_varies_is_refused_and_the_bench_shows_why(tmp_path):
         stamps = [round(m.timestamp * 1e9) for m in log if m.arbitration_id == 0x100]
     delays = {(t - 1_000_000) % 10_000_000 for t in stamps}  # after each 1 ms + k 10 ms
     assert delays == {444_000, 776_000}
+
+
+# -- what the remaining difference is ---------------------------------------------------------
+
+def _fine_dbc(tmp_path):
+    """pump.dbc with the level in 1 pm and the voltage in 1 nV steps (48-bit signals, the
+    same frames otherwise): a bench whose quantisation is a million times finer."""
+    text = Path(pump_dbc.DBC_PATH).read_text()
+    for old, new in (("SG_ Voltage : 16|32@1- (0.0001,0) [-200000|200000]",
+                      "SG_ Voltage : 16|48@1- (1E-009,0) [-100000|100000]"),
+                     ("SG_ Level : 16|32@1- (1E-006,0) [-2000|2000]",
+                      "SG_ Level : 16|48@1- (1E-012,0) [-100|100]")):
+        assert old in text
+        text = text.replace(old, new)
+    path = tmp_path / "fine.dbc"
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("gains", "period", "latency"), [((12, 15, 3), 0.01, 0.0),
+                                                          ((10, 10, 0), 0.02, 0.025)])
+def test_the_difference_left_is_the_dbcs_quantisation(gains, period, latency, tmp_path):
+    """Against pump.dbc (1 um, 0.1 mV) the level differs by about a micrometre; against the
+    same bench with a million times finer signals, by about a picometre: nothing else in
+    the bench differs from the prediction."""
+    s = _scenario(gains, period, latency, duration_s=4.0)
+    pred = predict(s)
+    coarse = run_scenario(s, tmp_path / "coarse.log")
+    fine = run_scenario(replace(s, dbc=_fine_dbc(tmp_path)), tmp_path / "fine.log")
+    coarse_err = float(np.max(np.abs(pred.level_m - coarse.level_m)))
+    fine_err = float(np.max(np.abs(pred.level_m - fine.level_m)))
+    assert 1e-7 < coarse_err < 1e-4
+    assert fine_err < 1e-9
+    assert fine.bench.overshoot_pct == pytest.approx(pred.metrics.overshoot_pct, abs=1e-6)

@@ -1,12 +1,16 @@
 """Prediction against the bench: the analytic prediction (``hilbench.predict``) beside a
 virtual-time run (``hilbench.scenario.run_scenario``) of the same scenario.
 
-    .venv/bin/python tools/predict_compare.py            # the README's three cases
-    .venv/bin/python tools/predict_compare.py --grid     # and the test grid's worst points
+    .venv/bin/python tools/predict_compare.py            # the README's worked cases
+    .venv/bin/python tools/predict_compare.py --grid     # and the grid's worst points
 
-Prints one row per case and figure, and with ``--grid`` the largest disagreement of each
-figure over the grid of ``tests/test_predict.py`` (ECU periods 1/5/10/20 ms x wire latency
-0/3/12/25 ms x phase 0/1 ms x the paper's controllers). Not a test: a measurement.
+The cases are command lines, parsed by ``hilbench``'s own parser into the scenario that
+command runs (PID 12/15/3): ``hilbench paper`` at 1 ms and 10 ms, with and without a 20 ms
+latency, and ``hilbench run --duration 5`` (ECU task 1 ms after the sample) with and
+without it. Prints one row per case and figure, and with ``--grid`` the largest
+disagreement of each figure over a grid like ``tests/test_predict.py``'s (ECU periods
+1/5/10/20 ms x wire latency 0/3/12/25 ms x phase 0/1 ms x all five paper controllers,
+6 s after the step). Not a test: a measurement.
 """
 
 from __future__ import annotations
@@ -17,9 +21,22 @@ import tempfile
 import time
 from pathlib import Path
 
+from hilbench.cli import build_parser
+from hilbench.commands.options import wire_from_args
+from hilbench.commands.paper import paper_scenarios
+from hilbench.commands.run import _scenario as run_command_scenario
 from hilbench.predict import predict, prediction_applies
 from hilbench.scenario import Scenario, run_scenario
 from hilbench.wire import WireConfig
+
+#: The README's worked cases, as the commands that run them.
+CASES = (
+    "hilbench paper",
+    "hilbench paper --ecu-period 0.01",
+    "hilbench paper --ecu-period 0.01 --latency 0.02",
+    "hilbench run --duration 5",
+    "hilbench run --duration 5 --latency 0.02",
+)
 
 FIGURES = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state", "peak",
            "peak_time_s")
@@ -35,6 +52,18 @@ def scenario(gains: tuple[float, float, float], period_s: float, latency_s: floa
     return Scenario("predict", kp=kp, ki=ki, kd=kd, ecu_period_s=period_s,
                     level_period_s=period_s, speed_period_s=period_s, ecu_phase_s=phase_s,
                     duration_s=duration_s, wire=wire)
+
+
+def command_scenario(line: str) -> Scenario:
+    """The PID 12/15/3 scenario that ``line`` (a ``hilbench`` command line) runs."""
+    args = build_parser().parse_args(line.split()[1:])
+    if args.command == "run":
+        return run_command_scenario(args)
+    (pid,) = [s for s in paper_scenarios(
+        ecu_period_s=args.ecu_period, sensor_period_s=args.sensor_period,
+        duration_s=args.duration, step_at_s=args.step_at, wire=wire_from_args(args))
+        if s.name == "PID 12/15/3"]
+    return pid
 
 
 def compare(s: Scenario, log_dir: Path) -> tuple[dict[str, float], dict[str, float]] | str:
@@ -59,29 +88,23 @@ def disagreement(key: str, p: float, b: float) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--grid", action="store_true", help="also the test grid's worst points")
-    parser.add_argument("--duration", type=float, default=10.0, help="s after the step (table)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         log_dir = Path(tmp)
-        cases = [("1 ms", scenario((12, 15, 3), 0.001, duration_s=args.duration)),
-                 ("10 ms", scenario((12, 15, 3), 0.01, duration_s=args.duration)),
-                 ("10 ms + 20 ms latency", scenario((12, 15, 3), 0.01, 0.02,
-                                                    duration_s=args.duration))]
-        print("PID 12/15/3, sensors at the ECU period, ECU phase 0, "
-              f"{args.duration:g} s after the step")
-        print(f"{'case':<24}{'figure':<17}{'prediction':>12}{'bench':>12}{'difference':>12}")
-        for name, s in cases:
+        for line in CASES:
+            s = command_scenario(line)
             got = compare(s, log_dir)
+            print(f"\n{line}  (PID 12/15/3; delay {predict(s).delay_s * 1e3:g} ms)"
+                  if not isinstance(got, str) else f"\n{line}")
             if isinstance(got, str):
-                print(f"{name:<24}not predicted: {got}")
+                print(f"  not predicted: {got}")
                 continue
+            print(f"  {'figure':<17}{'prediction':>12}{'bench':>12}{'difference':>14}")
             pred, bench = got
             for key in FIGURES:
                 d = disagreement(key, pred[key], bench[key])
-                unit = " pp" if key == "overshoot_pct" else " %"
-                scale = 1.0 if key == "overshoot_pct" else 100.0
-                print(f"{name:<24}{key:<17}{pred[key]:>12.6g}{bench[key]:>12.6g}"
-                      f"{d * scale:>10.2g}{unit}")
+                shown = f"{d:.2g} pp" if key == "overshoot_pct" else f"{d * 100:.2g} %"
+                print(f"  {key:<17}{pred[key]:>12.6g}{bench[key]:>12.6g}{shown:>14}")
         if not args.grid:
             return
         worst: dict[str, tuple[float, str]] = dict.fromkeys(FIGURES, (0.0, ""))
