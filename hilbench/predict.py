@@ -390,16 +390,14 @@ def _static_reason(scenario: Scenario) -> str | None:
         return "the wire has jitter"
     if w is not None and w.loss > 0:
         return "the wire loses frames"
-    # Fields of other branches (quantisation, actuator), read so this module merges as is.
-    if getattr(scenario, "resolutions", ()):
+    if scenario.resolutions:
         return "signal resolutions are overridden (quantisation)"
-    if getattr(scenario, "level_adc_bits", None) is not None:
+    if scenario.level_adc_bits is not None:
         return "the level sensor has an ADC (quantisation)"
-    if getattr(scenario, "level_noise_m", 0.0):
+    if scenario.level_noise_m:
         return "the level sensor has noise"
-    fixed_point = getattr(scenario, "fixed_point", None)
-    if fixed_point is not None:
-        return f"the PID runs in fixed point ({fixed_point})"
+    if scenario.fixed_point is not None:
+        return f"the PID runs in fixed point ({scenario.fixed_point})"
     return None
 
 
@@ -413,7 +411,7 @@ def _limit_reason(scenario: Scenario, nodes: BenchNodes, u: NDArray[np.float64],
     if lo < vmin or hi > vmax:
         return (f"the ECU's output limits [{vmin:g}, {vmax:g}] V clip (the linear loop asks "
                 f"for {lo:.4g} to {hi:.4g} V{unstable})")
-    supply = getattr(scenario, "supply_v", None)
+    supply = scenario.supply_v
     if supply is not None and (lo < supply[0] or hi > supply[1]):
         return (f"a {supply[0]:g}-{supply[1]:g} V supply clips (the linear loop asks for "
                 f"{lo:.4g} to {hi:.4g} V{unstable})")

@@ -165,3 +165,23 @@ def test_set_period_keeps_independent_sensor_periods():
     s = replace(PID, level_period_s=0.0005, speed_period_s=0.002)
     t = PARAMETERS["period"].set(s, 0.004)
     assert (t.ecu_period_s, t.level_period_s, t.speed_period_s) == (0.004, 0.0005, 0.002)
+
+
+def test_period_margin_brackets_where_the_analytic_prediction_crosses_the_criterion():
+    """A known case from an independent oracle: hilbench.predict (the exact discrete loop,
+    no bench run) gives PID 12/15/3's overshoot as a function of the period; the bench's
+    margin must bracket the period where that crosses the paper's 5 %."""
+    from scipy.optimize import brentq
+
+    from hilbench.predict import predict
+
+    base = replace(PID, name="PID 12/15/3", kp=12, ki=15, kd=3)
+    p = PARAMETERS["period"]
+
+    def overshoot_minus_5(period_s):
+        return predict(p.set(base, period_s)).metrics.overshoot_pct - 5.0
+
+    crossing = brentq(overshoot_minus_5, 0.001, 0.003, xtol=1e-7)
+    r = find_margin(base, p, tolerance=0.01, verify=1)
+    assert r.failed == ["overshoot_pct"]
+    assert r.passes <= crossing + 1e-6 and crossing - 1e-6 <= r.fails, (r.passes, crossing, r.fails)

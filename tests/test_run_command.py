@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import can
 import cantools
 import pytest
@@ -70,3 +72,17 @@ def test_attach_without_what_it_needs_is_one_line(args, says, tmp_path, capsys):
     assert main(["run", *args, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and says in err[0]
+
+
+def test_run_shows_the_analytic_prediction_beside_the_bench(tmp_path, capsys):
+    """hilbench run prints and stores hilbench.predict's metrics where the loop is linear,
+    and says why not where it is not (here a 0-24 V supply clips the derivative kick)."""
+    assert main(["run", "--duration", "3", "--out", str(tmp_path / "a")]) == 0
+    assert "  prediction   rise" in capsys.readouterr().out
+    row = json.loads((tmp_path / "a" / "run.json").read_text())["runs"][0]
+    assert row["prediction_reason"] is None
+    assert abs(row["prediction"]["overshoot_pct"] - row["bench"]["overshoot_pct"]) < 0.2
+    assert main(["run", "--duration", "3", "--supply", "0,24", "--out", str(tmp_path / "b")]) == 0
+    assert "prediction: none (a 0-24 V supply clips" in capsys.readouterr().out
+    row = json.loads((tmp_path / "b" / "run.json").read_text())["runs"][0]
+    assert row["prediction"] is None and "supply clips" in row["prediction_reason"]

@@ -13,7 +13,8 @@ from typing import Any
 
 from ..dbc import write_dbc
 from ..errors import ConfigError
-from ..metrics import PAPER_CRITERIA
+from ..metrics import PAPER_CRITERIA, StepMetrics
+from ..predict import predict_metrics, prediction_applies
 from ..realtime import run_realtime
 from ..scenario import RunResult, Scenario, run_scenario, scenario_database
 from .options import (
@@ -104,7 +105,17 @@ def _fmt(v: float | None, unit: str, digits: int = 3) -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}{unit}"
 
 
-def _report(result: RunResult, realtime: bool) -> str:
+def _prediction(scenario: Scenario, attach: bool) -> tuple[StepMetrics | None, str | None]:
+    """The exact discrete-time prediction of the run (``hilbench.predict``) and, where it
+    does not apply, why. Attached runs have no scenario of their own to predict."""
+    if attach:
+        return None, "attached to nodes whose settings are their own"
+    reason = prediction_applies(scenario)
+    return (None, reason) if reason else (predict_metrics(scenario), None)
+
+
+def _report(result: RunResult, realtime: bool,
+            prediction: tuple[StepMetrics | None, str | None] = (None, None)) -> str:
     period = result.timing.get("ecu_period_s") or result.scenario.ecu_period_s or 0
     lines = [f"hilbench run: {result.scenario.name}, ECU period "
              f"{period * 1e3:g} ms{' (from its frames)' if result.timing.get('attached') else ''}, "
@@ -114,11 +125,16 @@ def _report(result: RunResult, realtime: bool) -> str:
         lines.append("  (the plant runs in its own process: its true level is seen only on the bus)")
     else:
         measured.insert(0, ("plant level", result.bench))
+    predicted, why_not = prediction
+    if predicted is not None:
+        measured.append(("prediction", predicted))
     for label, m in measured:
         f = m.figures()
         lines.append(f"  {label:12} rise {_fmt(f['rise_time_s'], ' s')}  settling "
                      f"{_fmt(f['settling_time_s'], ' s')}  overshoot "
                      f"{_fmt(f['overshoot_pct'], ' %', 2)}  steady state {_fmt(f['steady_state'], '')}")
+    if why_not is not None:
+        lines.append(f"  prediction: none ({why_not})")
     if result.wire is not None and result.scenario.wire is not None:
         w, c = result.wire, result.scenario.wire
         rate = f"{c.bitrate / 1000:g} kbit/s" if c.bitrate else "no frame time"
@@ -181,10 +197,13 @@ def _main(args: argparse.Namespace) -> int:
     else:
         result = run_scenario(scenario, log)
     gains = (None, None, None) if args.attach else (scenario.kp, scenario.ki, scenario.kd)
+    predicted, why_not = prediction = _prediction(scenario, args.attach)
     row = {
         "name": scenario.name, "open_loop": False,
         "kp": gains[0], "ki": gains[1], "kd": gains[2],
         "bench": result.bench.figures(), "bus": result.bus.figures(),
+        "prediction": None if predicted is None else predicted.figures(),
+        "prediction_reason": why_not,
         "meets_criteria": {"bench": result.meets_criteria},
         "step_time_s": result.step_time_s, "frames": result.frames,
         "ecu": result.ecu, "plant": result.plant,
@@ -210,6 +229,6 @@ def _main(args: argparse.Namespace) -> int:
         json_path.write_text(json.dumps({"settings": settings, "runs": [row]}, indent=2) + "\n")
     except OSError as err:
         raise ConfigError(f"--json {json_path}: cannot write: {err.strerror}") from err
-    print(_report(result, args.realtime))
+    print(_report(result, args.realtime, prediction))
     print(f"  log: {result.log}   json: {json_path}")
     return 0
