@@ -16,6 +16,8 @@ def plot_step_responses(
     *,
     title: str,
     setpoint_m: float = 1.0,
+    legend_title: str = "solid: bench, dashed: continuous reference",
+    t_max_s: float | None = None,
 ) -> Path:
     """``curves``: (label, t after the step in s, bench level in m, reference level or None)."""
     import matplotlib
@@ -32,8 +34,10 @@ def plot_step_responses(
     ax.set_xlabel("time after the step (s)")
     ax.set_ylabel("water level h (m)")
     ax.set_title(title, fontsize=10)
+    if t_max_s is not None:
+        ax.set_xlim(0, t_max_s)
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="lower right", fontsize=9, title="solid: bench, dashed: continuous reference",
+    ax.legend(loc="lower right", fontsize=9, title=legend_title,
               title_fontsize=8)
     fig.tight_layout()
     path = Path(path)

@@ -22,9 +22,8 @@ import time
 from pathlib import Path
 
 from hilbench.cli import build_parser
-from hilbench.commands.options import wire_from_args
-from hilbench.commands.paper import paper_scenarios
-from hilbench.commands.run import _scenario as run_command_scenario
+from hilbench.commands.paper import scenarios_from_args
+from hilbench.commands.run import scenario_from_args as run_command_scenario
 from hilbench.predict import predict, prediction_applies
 from hilbench.scenario import Scenario, run_scenario
 from hilbench.wire import WireConfig
@@ -59,10 +58,7 @@ def command_scenario(line: str) -> Scenario:
     args = build_parser().parse_args(line.split()[1:])
     if args.command == "run":
         return run_command_scenario(args)
-    (pid,) = [s for s in paper_scenarios(
-        ecu_period_s=args.ecu_period, sensor_period_s=args.sensor_period,
-        duration_s=args.duration, step_at_s=args.step_at, wire=wire_from_args(args))
-        if s.name == "PID 12/15/3"]
+    (pid,) = [s for s in scenarios_from_args(args) if s.name == "PID 12/15/3"]
     return pid
 
 

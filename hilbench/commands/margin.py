@@ -17,7 +17,6 @@ from ..metrics import PAPER_CRITERIA
 from ..paper import PAPER_CASES
 from ..scenario import Scenario
 from .options import (
-    actuator_from_args,
     add_actuator_options,
     add_output_options,
     add_quantisation_options,
@@ -25,10 +24,8 @@ from .options import (
     add_wire_options,
     default_jobs,
     positive_int,
-    quantisation_from_args,
-    wire_from_args,
 )
-from .paper import _worker_init, paper_scenarios
+from .paper import _worker_init, scenarios_from_args
 
 __all__ = ["add_subparser", "run_margins"]
 
@@ -152,12 +149,7 @@ def _main(args: argparse.Namespace) -> int:
     if args.verify < 0:
         raise ConfigError(f"--verify: must be 0 or more, got {args.verify}")
     wanted = args.controller or _CASES
-    bases = [s for s in paper_scenarios(
-        ecu_period_s=args.ecu_period, sensor_period_s=args.sensor_period,
-        duration_s=args.duration, step_at_s=args.step_at, interface=args.interface,
-        dbc=args.dbc, wire=wire_from_args(args),
-        **actuator_from_args(args), **quantisation_from_args(args),
-    ) if s.name in wanted]
+    bases = [s for s in scenarios_from_args(args) if s.name in wanted]
     out: Path = args.out
     json_path: Path = args.json or out / "margin.json"
     try:

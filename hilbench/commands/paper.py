@@ -40,7 +40,7 @@ from .options import (
     wire_from_args,
 )
 
-__all__ = ["add_subparser", "paper_scenarios", "run_paper"]
+__all__ = ["add_subparser", "paper_scenarios", "run_paper", "scenarios_from_args"]
 
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
@@ -94,6 +94,22 @@ def paper_scenarios(
         )
         for case in PAPER_CASES
     ]
+
+
+def scenarios_from_args(args: argparse.Namespace) -> list[Scenario]:
+    """The paper's cases as the run, wire, actuator and quantisation options ask (the
+    options ``paper`` and ``margin`` share)."""
+    return paper_scenarios(
+        ecu_period_s=args.ecu_period,
+        sensor_period_s=args.sensor_period,
+        duration_s=args.duration,
+        step_at_s=args.step_at,
+        interface=args.interface,
+        dbc=args.dbc,
+        wire=wire_from_args(args),
+        **actuator_from_args(args),
+        **quantisation_from_args(args),
+    )
 
 
 # In a worker process: whether a run is under way. Ctrl-C (SIGINT to the whole process
@@ -223,18 +239,7 @@ def _row(case: PaperCase, ref: StepMetrics, result: RunResult, json_dir: Path) -
 
 def _main(args: argparse.Namespace) -> int:
     load_dbc(args.dbc)  # a bad DBC is a one-line error before any process starts
-    quant = quantisation_from_args(args)
-    scenarios = paper_scenarios(
-        ecu_period_s=args.ecu_period,
-        sensor_period_s=args.sensor_period,
-        duration_s=args.duration,
-        step_at_s=args.step_at,
-        interface=args.interface,
-        dbc=args.dbc,
-        wire=wire_from_args(args),
-        **actuator_from_args(args),
-        **quant,
-    )
+    scenarios = scenarios_from_args(args)
     out: Path = args.out
     json_path: Path = args.json or out / "paper.json"
     try:

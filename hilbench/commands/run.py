@@ -30,7 +30,7 @@ from .options import (
     wire_from_args,
 )
 
-__all__ = ["add_subparser"]
+__all__ = ["add_subparser", "scenario_from_args"]
 
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
@@ -70,7 +70,7 @@ def add_subparser(subparsers: Any) -> None:
     p.set_defaults(func=_main)
 
 
-def _scenario(args: argparse.Namespace) -> Scenario:
+def scenario_from_args(args: argparse.Namespace) -> Scenario:
     sensor = args.sensor_period or args.ecu_period
     return Scenario(
         name="attached ECU" if args.attach else f"PID {args.kp:g}/{args.ki:g}/{args.kd:g}",
@@ -180,7 +180,7 @@ def _main(args: argparse.Namespace) -> int:
     if args.attach and args.bus is None:
         raise ConfigError("--attach: name the bus the nodes run on with --bus SPEC")
     args.bus = args.bus or "virtual:hilbench-rt"
-    scenario = _scenario(args)
+    scenario = scenario_from_args(args)
     out: Path = args.out
     json_path: Path = args.json or out / "run.json"
     log = out / ("realtime.log" if args.realtime else "virtual.log")
