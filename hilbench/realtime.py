@@ -23,18 +23,37 @@ import can
 from nodekit import BusSpec, RealTimeRunner, parse_bus_spec
 
 from .errors import BusOpenError, ConfigError
+from .gateway import Gateway, gateway_specs, open_gateway_bus
 from .recorder import Recorder
 from .scenario import BenchNodes, RunResult, Scenario, build_nodes, collect_result, open_bench_bus
 from .traffic import TrafficStats
 
-__all__ = ["ATTACH_WAIT_S", "run_realtime", "node_commands"]
+__all__ = ["ATTACH_WAIT_S", "ecu_bus_spec", "node_commands", "run_realtime"]
 
 #: With ``attach``, how long to wait for the running ECU's first status frame.
 ATTACH_WAIT_S = 5.0
 
 
+def ecu_bus_spec(spec: BusSpec, ecu_bus: str | None) -> BusSpec:
+    """The ECU's bus when a gateway stands between it and ``spec`` (the plant's): on
+    python-can's ``virtual`` bus a derived channel, ``CHANNEL-ecu``, unless ``ecu_bus``
+    names one; on a shared bus ``ecu_bus`` must name it. ``ConfigError`` otherwise."""
+    if ecu_bus is None:
+        if spec.interface != "virtual":
+            raise ConfigError(f"--bitrate/--latency/--jitter/--loss in real time put a gateway "
+                              f"between the ECU's bus and the plant's ({spec}): name the ECU's "
+                              "with --ecu-bus SPEC")
+        return BusSpec("virtual", f"{spec.channel}-ecu", dict(spec.options))
+    _, ecu = gateway_specs(str(spec), ecu_bus, options=("--bus", "--ecu-bus"))
+    if (spec.interface == "virtual") != (ecu.interface == "virtual"):
+        raise ConfigError(f"--ecu-bus {ecu} and --bus {spec}: both or neither must be python-can's "
+                          "virtual bus (threads in this process, or node processes on shared buses)")
+    return ecu
+
+
 def run_realtime(
-    scenario: Scenario, log_path: str | Path, bus: str = "virtual:hilbench-rt", *, attach: bool = False
+    scenario: Scenario, log_path: str | Path, bus: str = "virtual:hilbench-rt", *, attach: bool = False,
+    ecu_bus: str | None = None,
 ) -> RunResult:
     """Run ``scenario`` in real time (about ``step_at_s + duration_s`` seconds plus up to one
     second to the aligned start), writing its candump log to ``log_path``.
@@ -44,6 +63,9 @@ def run_realtime(
     own processes (``python -m plant_sim``, ``python -m firmware_sim``), as on a bench.
     ``attach``: the plant and the ECU are already running on ``bus`` (someone started
     them); only the tester and the recorder run here, and the nodes' own settings apply.
+    With ``scenario.wire`` the ECU runs on ``ecu_bus`` (see ``ecu_bus_spec``) and a gateway
+    in this process joins it to ``bus`` through the wire model; ``result.wire`` has its
+    stats (the virtual-time ``wire`` dict's keys, and the gateway's delays).
 
     Nothing is kept in memory per frame: the log streams to disk, timing goes into
     fixed-size histograms, and the plant's true level (threads only) into a spill file
@@ -58,17 +80,52 @@ def run_realtime(
     if attach and spec.interface == "virtual":
         raise ConfigError(f"--attach: bus {spec} is python-can's virtual bus, which only this process "
                           "sees; nodes started elsewhere need a shared bus (socketcan:IFACE, remote:ws://...)")
+    if ecu_bus is not None and scenario.wire is None:
+        raise ConfigError("--ecu-bus: the ECU gets a bus of its own only behind the gateway: "
+                          "give the wire options (--bitrate, --latency, --jitter, --loss)")
+    ecu_spec = None
+    if scenario.wire is not None:
+        if attach:
+            raise ConfigError("--attach with wire options: the nodes run elsewhere; start "
+                              "`hilbench gateway --from ECU_BUS --to PLANT_BUS ...` between "
+                              "them and attach to the plant's bus")
+        ecu_spec = ecu_bus_spec(spec, ecu_bus)
     if spec.interface != "virtual":
-        return _run_with_processes(scenario, Path(log_path), spec, attach=attach)
+        return _run_with_processes(scenario, Path(log_path), spec, attach=attach, ecu_spec=ecu_spec)
     log_path = Path(log_path)
     nodes = build_nodes(scenario, truth_spill=log_path.with_name(log_path.name + ".truth"))
     try:
-        return _run_threads(scenario, log_path, spec, nodes)
+        return _run_threads(scenario, log_path, spec, nodes, ecu_spec)
     finally:
         nodes.truth.close()
 
 
-def _run_threads(scenario: Scenario, log_path: Path, spec: BusSpec, nodes: BenchNodes) -> RunResult:
+class _GatewayThread:
+    """A gateway between the ECU's bus and the plant's, in a thread of this run."""
+
+    def __init__(self, ecu_spec: BusSpec, plant_spec: BusSpec, scenario: Scenario) -> None:
+        self.buses: list[can.BusABC] = [open_gateway_bus(ecu_spec)]
+        try:
+            self.buses.append(open_gateway_bus(plant_spec))
+        except BaseException:
+            self.buses[0].shutdown()
+            raise
+        self.gateway = Gateway(self.buses[0], self.buses[1], scenario.wire, names=("ecu", "plant"))
+        self.thread = threading.Thread(target=self.gateway.run, name="gateway", daemon=True)
+        self.thread.start()
+        self.gateway.started.wait(timeout=5)
+
+    def stop(self) -> dict[str, Any]:
+        """Stop it and shut its buses down; its stats as the run JSON's ``wire``."""
+        self.gateway.stop.set()
+        self.thread.join(timeout=5)
+        for b in self.buses:
+            b.shutdown()
+        return {**self.gateway.stats.to_dict(self.gateway.wire), "recorded_side": "plant"}
+
+
+def _run_threads(scenario: Scenario, log_path: Path, spec: BusSpec, nodes: BenchNodes,
+                 ecu_spec: BusSpec | None = None) -> RunResult:
     end_s = scenario.step_at_s + scenario.duration_s
     traffic = TrafficStats(nodes.db, ecu_period_s=nodes.ecu.period_s, ecu_phase_s=scenario.ecu_phase_s)
     recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"), traffic=traffic)
@@ -76,12 +133,16 @@ def _run_threads(scenario: Scenario, log_path: Path, spec: BusSpec, nodes: Bench
     buses: list[can.BusABC] = []
     notifier = None
     runners: list[RealTimeRunner] = []
+    gateway: _GatewayThread | None = None
+    wire: dict[str, Any] | None = None
     try:
         listen = open_bench_bus(spec)
         buses.append(listen)
         notifier = can.Notifier(listen, [recorder])
+        if ecu_spec is not None:
+            gateway = _GatewayThread(ecu_spec, spec, scenario)
         for node in nodes.in_order():
-            node_bus = open_bench_bus(spec)
+            node_bus = open_bench_bus(ecu_spec if ecu_spec is not None and node is nodes.ecu else spec)
             buses.append(node_bus)
             runners.append(RealTimeRunner(node, node_bus))
         threads = [
@@ -100,6 +161,8 @@ def _run_threads(scenario: Scenario, log_path: Path, spec: BusSpec, nodes: Bench
             for thread in threads:
                 thread.join(timeout=5)
     finally:
+        if gateway is not None:
+            wire = gateway.stop()
         if notifier is not None:
             notifier.stop()
         for b in buses:
@@ -113,13 +176,16 @@ def _run_threads(scenario: Scenario, log_path: Path, spec: BusSpec, nodes: Bench
     t_step = tester_runner.wall0_s + nodes.tester.step_time_s - plant_runner.wall0_s
     timing: dict[str, Any] = {
         "bus": str(spec),
+        **({"ecu_bus": str(ecu_spec), "recorded_side": "plant"} if ecu_spec is not None else {}),
         "runners": {r.node.name: r.stats.to_dict() for r in runners},
         "ecu_overruns": nodes.ecu.counters.overruns,
         **traffic.result(),
     }
-    return collect_result(
+    result = collect_result(
         scenario, nodes, recorder, t_step=t_step, bus_offset_s=plant_runner.wall0_s, timing=timing
     )
+    result.wire = wire
+    return result
 
 
 def node_commands(scenario: Scenario, bus: str) -> dict[str, list[str]]:
@@ -140,10 +206,12 @@ def node_commands(scenario: Scenario, bus: str) -> dict[str, list[str]]:
     return {"plant": plant, "ecu": ecu}
 
 
-def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, attach: bool) -> RunResult:
+def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, attach: bool,
+                        ecu_spec: BusSpec | None = None) -> RunResult:
     """Plant and ECU as processes (started here, or already running with ``attach``); tester
     and recorder here. The plant's true level is in another process, so the metrics are
-    those of the level on the bus."""
+    those of the level on the bus. ``ecu_spec``: the ECU's process on that bus, joined to
+    ``spec`` by a gateway thread here."""
     nodes = build_nodes(scenario)  # checks the settings; the tester runs here
     tester = nodes.tester
     # Attached, the ECU's period is its own: the traffic's median interval stands for it.
@@ -155,13 +223,20 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
     buses: list[can.BusABC] = []
     notifier = None
     runner = None
+    gateway: _GatewayThread | None = None
+    wire: dict[str, Any] | None = None
+    commands = {} if attach else node_commands(scenario, str(spec))
+    if ecu_spec is not None:
+        commands["ecu"] = node_commands(scenario, str(ecu_spec))["ecu"]
     try:
         listen = open_bench_bus(spec)
         buses.append(listen)
         notifier = can.Notifier(listen, [recorder])
         tester_bus = open_bench_bus(spec)
         buses.append(tester_bus)
-        for name, cmd in ({} if attach else node_commands(scenario, str(spec))).items():
+        if ecu_spec is not None:
+            gateway = _GatewayThread(ecu_spec, spec, scenario)
+        for name, cmd in commands.items():
             procs[name] = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                            text=True)
         runner = RealTimeRunner(tester, tester_bus)
@@ -193,6 +268,8 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
         if runner is not None:
             runner.stop.set()
         summaries = _stop_processes(procs)
+        if gateway is not None:
+            wire = gateway.stop()
         if notifier is not None:
             notifier.stop()
         for b in buses:
@@ -204,6 +281,7 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
     t_step_wall = runner.wall0_s + tester.step_time_s
     timing: dict[str, Any] = {
         "bus": str(spec),
+        **({"ecu_bus": str(ecu_spec), "recorded_side": "plant"} if ecu_spec is not None else {}),
         "attached": attach,
         "runners": {"tester": runner.stats.to_dict(),
                     **{k: v.get("timing", {}) for k, v in summaries.items()}},
@@ -214,6 +292,7 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
     result = collect_result(scenario, nodes, recorder, t_step=t_step_wall, timing=timing)
     result.ecu = summaries.get("ecu", {}).get("counters") or {}
     result.plant = summaries.get("plant", {}).get("counters") or {}
+    result.wire = wire
     return result
 
 

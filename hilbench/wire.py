@@ -143,7 +143,8 @@ class Wire:
     def advance(self, now_ns: int) -> list[can.Message]:
         """Run the bus up to ``now_ns``: finish transmissions, arbitrate among the frames
         ready when the bus falls idle. Returns the frames delivered, in bus order, each a
-        copy stamped with the end of its transmission (seconds)."""
+        copy stamped with the end of its transmission (seconds), with the submitted frame's
+        ``channel``."""
         out: list[can.Message] = []
         while True:
             if self._sending is not None:
@@ -153,9 +154,11 @@ class Wire:
                 self._sending = None
                 self._free_ns = end
                 self.stats.busy_ns += duration  # counted when done: the load of what was sent
+                # ``channel`` goes through unchanged: a caller that drives several buses
+                # through one wire (hilbench.gateway) tags each frame with it.
                 out.append(can.Message(timestamp=end * 1e-9, arbitration_id=msg.arbitration_id,
                                        is_extended_id=msg.is_extended_id, dlc=msg.dlc,
-                                       data=msg.data))
+                                       data=msg.data, channel=msg.channel))
                 self.stats.delivered += 1
             # Arbitration happens when the bus is idle; it can only be decided at an instant
             # already reached (a frame submitted later but ready as early could win).

@@ -25,7 +25,9 @@ def add_subparser(subparsers: Any) -> None:
         help="one step test, in virtual time or --realtime",
         description="Run one step test of the pump ECU: the tester steps the setpoint once the "
         "ECU runs; the plant's level is measured from the step. Virtual time by default; "
-        "--realtime runs the same nodes against the clock, each in a thread on --bus.",
+        "--realtime runs the same nodes against the clock, each in a thread on --bus; with "
+        "wire options the ECU is on a bus of its own (--ecu-bus) behind a gateway that runs "
+        "the wire model.",
     )
     add_run_options(p, ecu_period_default=0.01)
     add_wire_options(p)
@@ -47,6 +49,10 @@ def add_subparser(subparsers: Any) -> None:
     r.add_argument("--bus", default=None, metavar="SPEC",
                    help="with --realtime: INTERFACE[:CHANNEL][,KEY=VALUE...] "
                    "(default virtual:hilbench-rt)")
+    r.add_argument("--ecu-bus", default=None, metavar="SPEC",
+                   help="with --realtime and wire options: the ECU's own bus; a gateway here joins "
+                   "it to --bus through the wire model (default on virtual buses: CHANNEL-ecu; "
+                   "required on shared buses, e.g. --bus socketcan:vcan0 --ecu-bus socketcan:vcan1)")
     r.add_argument("--attach", action="store_true",
                    help="with --realtime: the plant and the ECU are already running on --bus "
                    "(python -m plant_sim, python -m firmware_sim); run only the tester and the "
@@ -72,6 +78,15 @@ def _fmt(v: float | None, unit: str, digits: int = 3) -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}{unit}"
 
 
+def _delays(w: dict[str, Any]) -> str:
+    """The gateway's measured delay against the model's, p50/p99/max in us."""
+    def fmt(s: dict[str, Any]) -> str:
+        return "-" if not s["n"] else f"{s['p50']:.0f}/{s['p99']:.0f}/{s['max']:.0f}"
+
+    return (f"p50/p99/max {fmt(w['added_delay_us'])} us, the model's {fmt(w['model_delay_us'])} us, "
+            f"lateness {fmt(w['lateness_us'])} us")
+
+
 def _report(result: RunResult, realtime: bool) -> str:
     period = result.timing.get("ecu_period_s") or result.scenario.ecu_period_s or 0
     lines = [f"hilbench run: {result.scenario.name}, ECU period "
@@ -93,6 +108,9 @@ def _report(result: RunResult, realtime: bool) -> str:
         lines.append(f"  wire: {rate}, latency {c.latency_s * 1e3:g} ms, jitter {c.jitter_s * 1e3:g} ms, "
                      f"loss {c.loss:g}; bus load {100 * w['load']:.1f} %, frames lost {w['lost']}, "
                      f"longest wait for the bus {w['max_wait_us']:.0f} us")
+        if w.get("gateway"):
+            lines.append(f"  gateway {result.timing['ecu_bus']} <-> {result.timing['bus']} (recorded "
+                         f"on the plant's side): added delay {_delays(w)}")
     checks = PAPER_CRITERIA.check(result.bench, result.scenario.setpoint_m)
     failed = [k for k, ok in checks.items() if not ok]
     lines.append(f"  paper's criteria: {'met' if not failed else 'not met (' + ', '.join(failed) + ')'}")
@@ -118,9 +136,9 @@ def _report(result: RunResult, realtime: bool) -> str:
 def _main(args: argparse.Namespace) -> int:
     if args.bus is not None and not args.realtime:
         raise ConfigError("--bus names a real-time bus: add --realtime (virtual time uses --interface)")
-    if args.realtime and wire_from_args(args) is not None:
-        raise ConfigError("--bitrate/--latency/--jitter/--loss model the wire in virtual time; "
-                          "in real time the bus is the real one")
+    if args.ecu_bus is not None and not args.realtime:
+        raise ConfigError("--ecu-bus names a real-time bus: add --realtime (in virtual time the "
+                          "wire options alone put the wire between the nodes)")
     if args.attach and not args.realtime:
         raise ConfigError("--attach joins nodes running against the clock: add --realtime")
     if args.attach and args.bus is None:
@@ -135,7 +153,7 @@ def _main(args: argparse.Namespace) -> int:
     except OSError as err:
         raise ConfigError(f"--out/--json: cannot create {err.filename}: {err.strerror}") from err
     if args.realtime:
-        result = run_realtime(scenario, log, bus=args.bus, attach=args.attach)
+        result = run_realtime(scenario, log, bus=args.bus, attach=args.attach, ecu_bus=args.ecu_bus)
     else:
         result = run_scenario(scenario, log)
     gains = (None, None, None) if args.attach else (scenario.kp, scenario.ki, scenario.kd)
@@ -154,6 +172,7 @@ def _main(args: argparse.Namespace) -> int:
         row["wire"] = result.wire
     settings = {
         "realtime": args.realtime, "bus": args.bus if args.realtime else args.interface,
+        **({"ecu_bus": result.timing["ecu_bus"]} if "ecu_bus" in result.timing else {}),
         "attach": args.attach,
         "ecu_period_s": result.timing.get("ecu_period_s") if args.attach else scenario.ecu_period_s, "ecu_phase_s": scenario.ecu_phase_s,
         "level_period_s": scenario.level_period_s, "duration_s": scenario.duration_s,

@@ -1,0 +1,87 @@
+"""``hilbench gateway`` (also ``python -m hilbench.gateway``): the wire model between two real
+buses, e.g. ``--from socketcan:vcan0 --to socketcan:vcan1``, until SIGINT/SIGTERM."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import threading
+from pathlib import Path
+from typing import Any
+
+from nodekit.cli import positive_seconds
+
+from ..errors import ConfigError
+from ..gateway import Gateway, gateway_specs, open_gateway_bus, summary_lines
+from .options import add_wire_options, wire_from_args
+
+__all__ = ["add_subparser"]
+
+
+def add_subparser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "gateway",
+        help="the wire model in real time, between two buses",
+        description="Forward every frame between two python-can buses through the wire model "
+        "(hilbench.wire): frame time at --bitrate, arbitration by id, --latency, --jitter, "
+        "--loss, seeded. Runs until SIGINT/SIGTERM (or --duration), then prints what it did: "
+        "frames per direction, lost, bus load, and the delay it added against the model's.",
+    )
+    p.add_argument("--from", dest="side_a", required=True, metavar="SPEC",
+                   help="one bus, INTERFACE[:CHANNEL][,KEY=VALUE...], e.g. socketcan:vcan0")
+    p.add_argument("--to", dest="side_b", required=True, metavar="SPEC",
+                   help="the other bus, e.g. socketcan:vcan1 (frames go both ways)")
+    p.add_argument("--duration", type=positive_seconds, default=None, metavar="SECONDS",
+                   help="stop after this long (default: until SIGINT/SIGTERM)")
+    p.add_argument("--json", type=Path, default=None, metavar="FILE",
+                   help="also write the summary as JSON to FILE")
+    add_wire_options(p)
+    p.set_defaults(func=_main)
+
+
+def _main(args: argparse.Namespace) -> int:
+    a, b = gateway_specs(args.side_a, args.side_b, options=("--from", "--to"))
+    for spec, option in ((a, "--from"), (b, "--to")):
+        if spec.interface == "virtual":
+            raise ConfigError(f"{option} {spec}: python-can's virtual bus is seen only inside one "
+                              "process; a gateway process needs shared buses (socketcan:vcan0, "
+                              "remote:ws://...)")
+    config = wire_from_args(args)
+    if args.json is not None and not args.json.parent.is_dir():
+        raise ConfigError(f"--json {args.json}: no such directory {args.json.parent}")
+    bus_a = open_gateway_bus(a)
+    try:
+        bus_b = open_gateway_bus(b)
+    except BaseException:
+        bus_a.shutdown()
+        raise
+    gateway = Gateway(bus_a, bus_b, config, names=(str(a), str(b)))
+
+    def stop(signum: int, frame: Any) -> None:
+        gateway.stop.set()
+
+    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        thread = threading.Thread(target=gateway.run, kwargs={"until_s": args.duration},
+                                  name="gateway", daemon=True)
+        thread.start()
+        while thread.is_alive():  # the main thread stays free for the signals
+            thread.join(timeout=0.2)
+    finally:
+        gateway.stop.set()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        bus_a.shutdown()
+        bus_b.shutdown()
+    print("\n".join(summary_lines(gateway.stats, gateway.wire)), flush=True)
+    if args.json is not None:
+        settings = {"from": str(a), "to": str(b),
+                    "wire": None if config is None else config.__dict__}
+        try:
+            args.json.write_text(json.dumps(
+                {"settings": settings, "gateway": gateway.stats.to_dict(gateway.wire)},
+                indent=2) + "\n")
+        except OSError as err:
+            raise ConfigError(f"--json {args.json}: cannot write: {err.strerror}") from err
+    return 0
