@@ -176,7 +176,8 @@ def test_the_cli_puts_the_wire_in_the_json(tmp_path):
     (["--bitrate", "300k"], "argument --bitrate: must be one of 125k, 250k, 500k, 1M"),
     (["--loss", "1.5"], "argument --loss"),
     (["--latency", "-1"], "argument --latency"),
-    (["--realtime", "--bitrate", "500k"], "model the wire in virtual time"),
+    # In real time the wire is a gateway between two buses: on a shared bus, name the ECU's.
+    (["--realtime", "--bus", "socketcan:vcan0", "--bitrate", "500k"], "name the ECU's with --ecu-bus"),
 ])
 def test_bad_wire_options_are_one_line(args, says, tmp_path, capsys):
     from hilbench.cli import main
