@@ -22,7 +22,7 @@ from contextlib import contextmanager
 
 import can
 import pytest
-from conftest import STEP_AT, remote_bus, run_json
+from conftest import STEP_AT, kick_width_s, remote_bus, run_json
 
 from hilbench.cli import main
 from hilbench.gateway import Gateway, open_gateway_bus
@@ -183,24 +183,41 @@ def test_realtime_run_with_latency_overshoots_as_virtual_time_says(tmp_path, cap
     """``hilbench run --realtime --latency 0.02`` on threads: the ECU on its own bus behind
     the gateway. Virtual time says about 32 % overshoot with 20 ms each way against about
     9 % with none (README, *The wire*); real time must be far above the no-latency run
-    (generously: above 20 %, and above the no-latency virtual run by 10 points)."""
+    (generously: above 20 %, and above the no-latency virtual run by 10 points).
+
+    The overshoot follows the width of the derivative kick, about 5 points per ms
+    (conftest): a run whose kick the host moved by more than 1 ms, or whose ECU skipped more
+    than 10 of its 230 cycles (on a host loaded with 4-5 runnable processes on 2 cores, 3
+    runs gave 2.5 % to 50.7 %), is tried again, and a host that never keeps up is a skip
+    that says so."""
     args = ["run", "--duration", "2", "--step-at", STEP_AT]
     assert main([*args, "--out", str(tmp_path / "v")]) == 0
     plain = run_json(tmp_path / "v" / "run.json")["bench"]["overshoot_pct"]
-    assert main([*args, "--realtime", "--latency", "0.02", "--out", str(tmp_path / "r")]) == 0
-    data = json.loads((tmp_path / "r" / "run.json").read_text())
-    row = data["runs"][0]
-    assert row["bench"]["overshoot_pct"] > max(20.0, plain + 10.0), (row["bench"], plain)
-    w = row["wire"]
-    assert w["gateway"] and w["recorded_side"] == "plant" and w["lost"] == 0
-    assert w["model_delay_us"]["p50"] == 20000 and w["model_delay_us"]["max"] == 20000
-    assert w["added_delay_us"]["p50"] >= 20000
-    dirs = w["directions"]
-    assert dirs["ecu->plant"]["forwarded"] > 100 and dirs["plant->ecu"]["forwarded"] > 100
-    assert data["settings"]["ecu_bus"] == "virtual:hilbench-rt-ecu"
-    assert row["timing"]["recorded_side"] == "plant"
-    out = capsys.readouterr().out
-    assert "recorded on the plant's side" in out and "the model's 20000/20000/20000 us" in out
+    why = []
+    for attempt in range(3):
+        out = tmp_path / f"r{attempt}"
+        assert main([*args, "--realtime", "--latency", "0.02", "--out", str(out)]) == 0
+        data = json.loads((out / "run.json").read_text())
+        row = data["runs"][0]
+        w = row["wire"]
+        assert w["gateway"] and w["recorded_side"] == "plant" and w["lost"] == 0
+        assert w["model_delay_us"]["p50"] == 20000 and w["model_delay_us"]["max"] == 20000
+        assert w["added_delay_us"]["p50"] >= 20000
+        dirs = w["directions"]
+        assert dirs["ecu->plant"]["forwarded"] > 100 and dirs["plant->ecu"]["forwarded"] > 100
+        assert data["settings"]["ecu_bus"] == "virtual:hilbench-rt-ecu"
+        assert row["timing"]["recorded_side"] == "plant"
+        printed = capsys.readouterr().out
+        assert "recorded on the plant's side" in printed
+        assert "the model's 20000/20000/20000 us" in printed
+        kick = kick_width_s(out / row["log"])
+        overruns = row["timing"]["ecu_overruns"]
+        if abs(kick - 0.01) <= 0.001 and overruns <= 10:
+            assert row["bench"]["overshoot_pct"] > max(20.0, plain + 10.0), (row["bench"], plain)
+            return
+        why.append(f"kick {kick * 1e3:.2f} ms, {overruns} ECU overruns, overshoot "
+                   f"{row['bench']['overshoot_pct']:.1f} %")
+    pytest.skip(f"host too busy for the real-time latency run in 3 tries: {'; '.join(why)}")
 
 
 @pytest.mark.parametrize("args,says", [
