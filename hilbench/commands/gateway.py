@@ -7,6 +7,7 @@ import argparse
 import json
 import signal
 import threading
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -77,7 +78,7 @@ def _main(args: argparse.Namespace) -> int:
     print("\n".join(summary_lines(gateway.stats, gateway.wire)), flush=True)
     if args.json is not None:
         settings = {"from": str(a), "to": str(b),
-                    "wire": None if config is None else config.__dict__}
+                    "wire": None if config is None else asdict(config)}
         try:
             args.json.write_text(json.dumps(
                 {"settings": settings, "gateway": gateway.stats.to_dict(gateway.wire)},
