@@ -24,14 +24,32 @@ from nodekit import BusSpec, RealTimeRunner, parse_bus_spec
 
 from .dbc import write_dbc
 from .errors import BusOpenError, ConfigError
+from .gateway import Gateway, gateway_specs, open_gateway_bus
 from .recorder import Recorder
 from .scenario import BenchNodes, RunResult, Scenario, build_nodes, collect_result, open_bench_bus
 from .traffic import TrafficStats
 
-__all__ = ["ATTACH_WAIT_S", "run_realtime", "node_commands"]
+__all__ = ["ATTACH_WAIT_S", "ecu_bus_spec", "node_commands", "run_realtime"]
 
 #: With ``attach``, how long to wait for the running ECU's first status frame.
 ATTACH_WAIT_S = 5.0
+
+
+def ecu_bus_spec(spec: BusSpec, ecu_bus: str | None) -> BusSpec:
+    """The ECU's bus when a gateway stands between it and ``spec`` (the plant's): on
+    python-can's ``virtual`` bus a derived channel, ``CHANNEL-ecu``, unless ``ecu_bus``
+    names one; on a shared bus ``ecu_bus`` must name it. ``ConfigError`` otherwise."""
+    if ecu_bus is None:
+        if spec.interface != "virtual":
+            raise ConfigError(f"--bitrate/--latency/--jitter/--loss in real time put a gateway "
+                              f"between the ECU's bus and the plant's ({spec}): name the ECU's "
+                              "with --ecu-bus SPEC")
+        return BusSpec("virtual", f"{spec.channel}-ecu", dict(spec.options))
+    _, ecu = gateway_specs(str(spec), ecu_bus, options=("--bus", "--ecu-bus"))
+    if (spec.interface == "virtual") != (ecu.interface == "virtual"):
+        raise ConfigError(f"--ecu-bus {ecu} and --bus {spec}: both or neither must be python-can's "
+                          "virtual bus (threads in this process, or node processes on shared buses)")
+    return ecu
 
 
 def run_realtime(
@@ -41,6 +59,7 @@ def run_realtime(
     *,
     attach: bool = False,
     dbc_file: str | Path | None = None,
+    ecu_bus: str | None = None,
 ) -> RunResult:
     """Run ``scenario`` in real time (about ``step_at_s + duration_s`` seconds plus up to one
     second to the aligned start), writing its candump log to ``log_path``.
@@ -50,6 +69,9 @@ def run_realtime(
     own processes (``python -m plant_sim``, ``python -m firmware_sim``), as on a bench.
     ``attach``: the plant and the ECU are already running on ``bus`` (someone started
     them); only the tester and the recorder run here, and the nodes' own settings apply.
+    With ``scenario.wire`` the ECU runs on ``ecu_bus`` (see ``ecu_bus_spec``) and a gateway
+    in this process joins it to ``bus`` through the wire model; ``result.wire`` has its
+    stats (the virtual-time ``wire`` dict's keys, and the gateway's delays).
 
     With ``scenario.resolutions`` the node processes need the derived DBC as a file (they
     take ``--dbc PATH``): ``dbc_file`` if it already holds it (``hilbench run`` writes
@@ -69,18 +91,54 @@ def run_realtime(
     if attach and spec.interface == "virtual":
         raise ConfigError(f"--attach: bus {spec} is python-can's virtual bus, which only this process "
                           "sees; nodes started elsewhere need a shared bus (socketcan:IFACE, remote:ws://...)")
+    if ecu_bus is not None and scenario.wire is None:
+        raise ConfigError("--ecu-bus: the ECU gets a bus of its own only behind the gateway: "
+                          "give the wire options (--bitrate, --latency, --jitter, --loss)")
+    ecu_spec = None
+    if scenario.wire is not None:
+        if attach:
+            raise ConfigError("--attach with wire options: the nodes run elsewhere; start "
+                              "`hilbench gateway --from ECU_BUS --to PLANT_BUS ...` between "
+                              "them and attach to the plant's bus")
+        ecu_spec = ecu_bus_spec(spec, ecu_bus)
     if spec.interface != "virtual":
         return _run_with_processes(scenario, Path(log_path), spec, attach=attach,
-                                   dbc_file=None if dbc_file is None else Path(dbc_file))
+                                   dbc_file=None if dbc_file is None else Path(dbc_file),
+                                   ecu_spec=ecu_spec)
     log_path = Path(log_path)
     nodes = build_nodes(scenario, truth_spill=log_path.with_name(log_path.name + ".truth"))
     try:
-        return _run_threads(scenario, log_path, spec, nodes)
+        return _run_threads(scenario, log_path, spec, nodes, ecu_spec)
     finally:
         nodes.truth.close()
 
 
-def _run_threads(scenario: Scenario, log_path: Path, spec: BusSpec, nodes: BenchNodes) -> RunResult:
+class _GatewayThread:
+    """A gateway between the ECU's bus and the plant's, in a thread of this run."""
+
+    def __init__(self, ecu_spec: BusSpec, plant_spec: BusSpec, scenario: Scenario) -> None:
+        self.buses: list[can.BusABC] = [open_gateway_bus(ecu_spec)]
+        try:
+            self.buses.append(open_gateway_bus(plant_spec))
+        except BaseException:
+            self.buses[0].shutdown()
+            raise
+        self.gateway = Gateway(self.buses[0], self.buses[1], scenario.wire, names=("ecu", "plant"))
+        self.thread = threading.Thread(target=self.gateway.run, name="gateway", daemon=True)
+        self.thread.start()
+        self.gateway.started.wait(timeout=5)
+
+    def stop(self) -> dict[str, Any]:
+        """Stop it and shut its buses down; its stats as the run JSON's ``wire``."""
+        self.gateway.stop.set()
+        self.thread.join(timeout=5)
+        for b in self.buses:
+            b.shutdown()
+        return {**self.gateway.stats.to_dict(self.gateway.wire), "recorded_side": "plant"}
+
+
+def _run_threads(scenario: Scenario, log_path: Path, spec: BusSpec, nodes: BenchNodes,
+                 ecu_spec: BusSpec | None = None) -> RunResult:
     end_s = scenario.step_at_s + scenario.duration_s
     traffic = TrafficStats(nodes.db, ecu_period_s=nodes.ecu.period_s, ecu_phase_s=scenario.ecu_phase_s)
     recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"), traffic=traffic)
@@ -88,12 +146,16 @@ def _run_threads(scenario: Scenario, log_path: Path, spec: BusSpec, nodes: Bench
     buses: list[can.BusABC] = []
     notifier = None
     runners: list[RealTimeRunner] = []
+    gateway: _GatewayThread | None = None
+    wire: dict[str, Any] | None = None
     try:
         listen = open_bench_bus(spec)
         buses.append(listen)
         notifier = can.Notifier(listen, [recorder])
+        if ecu_spec is not None:
+            gateway = _GatewayThread(ecu_spec, spec, scenario)
         for node in nodes.in_order():
-            node_bus = open_bench_bus(spec)
+            node_bus = open_bench_bus(ecu_spec if ecu_spec is not None and node is nodes.ecu else spec)
             buses.append(node_bus)
             runners.append(RealTimeRunner(node, node_bus))
         threads = [
@@ -112,6 +174,8 @@ def _run_threads(scenario: Scenario, log_path: Path, spec: BusSpec, nodes: Bench
             for thread in threads:
                 thread.join(timeout=5)
     finally:
+        if gateway is not None:
+            wire = gateway.stop()
         if notifier is not None:
             notifier.stop()
         for b in buses:
@@ -125,13 +189,16 @@ def _run_threads(scenario: Scenario, log_path: Path, spec: BusSpec, nodes: Bench
     t_step = tester_runner.wall0_s + nodes.tester.step_time_s - plant_runner.wall0_s
     timing: dict[str, Any] = {
         "bus": str(spec),
+        **({"ecu_bus": str(ecu_spec), "recorded_side": "plant"} if ecu_spec is not None else {}),
         "runners": {r.node.name: r.stats.to_dict() for r in runners},
         "ecu_overruns": nodes.ecu.counters.overruns,
         **traffic.result(),
     }
-    return collect_result(
+    result = collect_result(
         scenario, nodes, recorder, t_step=t_step, bus_offset_s=plant_runner.wall0_s, timing=timing
     )
+    result.wire = wire
+    return result
 
 
 def node_commands(
@@ -175,10 +242,12 @@ def node_commands(
 
 
 def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, attach: bool,
-                        dbc_file: Path | None = None) -> RunResult:
+                        dbc_file: Path | None = None,
+                        ecu_spec: BusSpec | None = None) -> RunResult:
     """Plant and ECU as processes (started here, or already running with ``attach``); tester
     and recorder here. The plant's true level is in another process, so the metrics are
-    those of the level on the bus."""
+    those of the level on the bus. ``ecu_spec``: the ECU's process on that bus, joined to
+    ``spec`` by a gateway thread here."""
     nodes = build_nodes(scenario)  # checks the settings; the tester runs here
     if scenario.resolutions and dbc_file is None and not attach:
         dbc_file = write_dbc(nodes.db, log_path.with_suffix(".dbc"))
@@ -192,13 +261,19 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
     buses: list[can.BusABC] = []
     notifier = None
     runner = None
+    gateway: _GatewayThread | None = None
+    wire: dict[str, Any] | None = None
+    commands = {} if attach else node_commands(scenario, str(spec), dbc_file)
+    if ecu_spec is not None:
+        commands["ecu"] = node_commands(scenario, str(ecu_spec), dbc_file)["ecu"]
     try:
         listen = open_bench_bus(spec)
         buses.append(listen)
         notifier = can.Notifier(listen, [recorder])
         tester_bus = open_bench_bus(spec)
         buses.append(tester_bus)
-        commands = {} if attach else node_commands(scenario, str(spec), dbc_file)
+        if ecu_spec is not None:
+            gateway = _GatewayThread(ecu_spec, spec, scenario)
         for name, cmd in commands.items():
             procs[name] = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                            text=True)
@@ -231,6 +306,8 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
         if runner is not None:
             runner.stop.set()
         summaries = _stop_processes(procs)
+        if gateway is not None:
+            wire = gateway.stop()
         if notifier is not None:
             notifier.stop()
         for b in buses:
@@ -242,6 +319,7 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
     t_step_wall = runner.wall0_s + tester.step_time_s
     timing: dict[str, Any] = {
         "bus": str(spec),
+        **({"ecu_bus": str(ecu_spec), "recorded_side": "plant"} if ecu_spec is not None else {}),
         "attached": attach,
         "runners": {"tester": runner.stats.to_dict(),
                     **{k: v.get("timing", {}) for k, v in summaries.items()}},
@@ -252,6 +330,7 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
     result = collect_result(scenario, nodes, recorder, t_step=t_step_wall, timing=timing)
     result.ecu = summaries.get("ecu", {}).get("counters") or {}
     result.plant = summaries.get("plant", {}).get("counters") or {}
+    result.wire = wire
     return result
 
 

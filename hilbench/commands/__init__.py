@@ -3,8 +3,8 @@
 The list is explicit (no discovery by directory listing): add a module here to add a command.
 """
 
-from . import dbc, margin, paper, run
+from . import dbc, gateway, margin, paper, run
 
-COMMANDS = (paper, run, margin, dbc)
+COMMANDS = (paper, run, margin, gateway, dbc)
 
 __all__ = ["COMMANDS"]

@@ -38,7 +38,9 @@ def add_subparser(subparsers: Any) -> None:
         help="one step test, in virtual time or --realtime",
         description="Run one step test of the pump ECU: the tester steps the setpoint once the "
         "ECU runs; the plant's level is measured from the step. Virtual time by default; "
-        "--realtime runs the same nodes against the clock, each in a thread on --bus.",
+        "--realtime runs the same nodes against the clock, each in a thread on --bus; with "
+        "wire options the ECU is on a bus of its own (--ecu-bus) behind a gateway that runs "
+        "the wire model.",
     )
     add_run_options(p, ecu_period_default=0.01)
     add_wire_options(p)
@@ -62,6 +64,10 @@ def add_subparser(subparsers: Any) -> None:
     r.add_argument("--bus", default=None, metavar="SPEC",
                    help="with --realtime: INTERFACE[:CHANNEL][,KEY=VALUE...] "
                    "(default virtual:hilbench-rt)")
+    r.add_argument("--ecu-bus", default=None, metavar="SPEC",
+                   help="with --realtime and wire options: the ECU's own bus; a gateway here joins "
+                   "it to --bus through the wire model (default on virtual buses: CHANNEL-ecu; "
+                   "required on shared buses, e.g. --bus socketcan:vcan0 --ecu-bus socketcan:vcan1)")
     r.add_argument("--attach", action="store_true",
                    help="with --realtime: the plant and the ECU are already running on --bus "
                    "(python -m plant_sim, python -m firmware_sim); run only the tester and the "
@@ -114,6 +120,15 @@ def _prediction(scenario: Scenario, attach: bool) -> tuple[StepMetrics | None, s
     return (None, reason) if reason else (predict_metrics(scenario), None)
 
 
+def _delays(w: dict[str, Any]) -> str:
+    """The gateway's measured delay against the model's, p50/p99/max in us."""
+    def fmt(s: dict[str, Any]) -> str:
+        return "-" if not s["n"] else f"{s['p50']:.0f}/{s['p99']:.0f}/{s['max']:.0f}"
+
+    return (f"p50/p99/max {fmt(w['added_delay_us'])} us, the model's {fmt(w['model_delay_us'])} us, "
+            f"lateness {fmt(w['lateness_us'])} us")
+
+
 def _report(result: RunResult, realtime: bool,
             prediction: tuple[StepMetrics | None, str | None] = (None, None)) -> str:
     period = result.timing.get("ecu_period_s") or result.scenario.ecu_period_s or 0
@@ -141,6 +156,9 @@ def _report(result: RunResult, realtime: bool,
         lines.append(f"  wire: {rate}, latency {c.latency_s * 1e3:g} ms, jitter {c.jitter_s * 1e3:g} ms, "
                      f"loss {c.loss:g}; bus load {100 * w['load']:.1f} %, frames lost {w['lost']}, "
                      f"longest wait for the bus {w['max_wait_us']:.0f} us")
+        if w.get("gateway"):
+            lines.append(f"  gateway {result.timing['ecu_bus']} <-> {result.timing['bus']} (recorded "
+                         f"on the plant's side): added delay {_delays(w)}")
     actuator = actuator_report(result.scenario, result.plant, result.ecu)
     if actuator is not None:
         lines.append(f"  {actuator}")
@@ -172,9 +190,9 @@ def _report(result: RunResult, realtime: bool,
 def _main(args: argparse.Namespace) -> int:
     if args.bus is not None and not args.realtime:
         raise ConfigError("--bus names a real-time bus: add --realtime (virtual time uses --interface)")
-    if args.realtime and wire_from_args(args) is not None:
-        raise ConfigError("--bitrate/--latency/--jitter/--loss model the wire in virtual time; "
-                          "in real time the bus is the real one")
+    if args.ecu_bus is not None and not args.realtime:
+        raise ConfigError("--ecu-bus names a real-time bus: add --realtime (in virtual time the "
+                          "wire options alone put the wire between the nodes)")
     if args.attach and not args.realtime:
         raise ConfigError("--attach joins nodes running against the clock: add --realtime")
     if args.attach and args.bus is None:
@@ -193,7 +211,8 @@ def _main(args: argparse.Namespace) -> int:
     variant = (write_dbc(scenario_database(scenario), out / "variant.dbc")
                if scenario.resolutions else None)
     if args.realtime:
-        result = run_realtime(scenario, log, bus=args.bus, attach=args.attach, dbc_file=variant)
+        result = run_realtime(scenario, log, bus=args.bus, attach=args.attach, dbc_file=variant,
+                              ecu_bus=args.ecu_bus)
     else:
         result = run_scenario(scenario, log)
     gains = (None, None, None) if args.attach else (scenario.kp, scenario.ki, scenario.kd)
@@ -215,6 +234,7 @@ def _main(args: argparse.Namespace) -> int:
         row["wire"] = result.wire
     settings = {
         "realtime": args.realtime, "bus": args.bus if args.realtime else args.interface,
+        **({"ecu_bus": result.timing["ecu_bus"]} if "ecu_bus" in result.timing else {}),
         "attach": args.attach,
         "ecu_period_s": result.timing.get("ecu_period_s") if args.attach else scenario.ecu_period_s, "ecu_phase_s": scenario.ecu_phase_s,
         "level_period_s": scenario.level_period_s, "duration_s": scenario.duration_s,
