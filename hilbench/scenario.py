@@ -314,7 +314,12 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
     finally:
         recorder.stop()
     if tester.step_time_s is None:
-        raise ConfigError(f"{scenario.name}: the ECU never reached RUN, so no step was applied")
+        why = ""
+        if wire is not None and wire.stats.offered_load(stats.end_s) > 1:
+            why = (f": the bus is overloaded (the frames offered need "
+                   f"{100 * wire.stats.offered_load(stats.end_s):.0f} % of it), so the ECU's "
+                   "status frames, the lowest priority, never got through")
+        raise ConfigError(f"{scenario.name}: the ECU never reached RUN, so no step was applied{why}")
     result = collect_result(scenario, nodes, recorder, t_step=tester.step_time_s, runtime=stats)
     if wire is not None:
         result.wire = wire.stats.to_dict(stats.end_s)

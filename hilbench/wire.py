@@ -78,6 +78,10 @@ class WireStats:
     delivered: int = 0
     lost: int = 0
     busy_ns: int = 0  #: total transmission time of the frames delivered
+    #: total transmission time of every frame submitted and not lost: above the elapsed
+    #: time, the bus is overloaded and its queue grows without bound
+    offered_ns: int = 0
+    pending: int = 0  #: frames submitted and not yet delivered (waiting or on the bus)
     max_wait_ns: int = 0  #: longest time a ready frame waited for the bus
     lost_by_id: dict[int, int] = field(default_factory=dict)
 
@@ -85,11 +89,17 @@ class WireStats:
         """Bus load: the fraction of ``elapsed_s`` the bus was transmitting."""
         return self.busy_ns * 1e-9 / elapsed_s if elapsed_s > 0 else math.nan
 
+    def offered_load(self, elapsed_s: float) -> float:
+        """What the nodes asked of the bus over ``elapsed_s``: above 1, more than it can carry
+        (``load`` then stays near 1 while frames queue and wait ever longer)."""
+        return self.offered_ns * 1e-9 / elapsed_s if elapsed_s > 0 else math.nan
+
     def to_dict(self, elapsed_s: float) -> dict[str, object]:
         """JSON-ready, with the bus load over ``elapsed_s``."""
         return {"delivered": self.delivered, "lost": self.lost,
                 "lost_by_id": {f"0x{k:X}": v for k, v in sorted(self.lost_by_id.items())},
-                "load": self.load(elapsed_s), "max_wait_us": self.max_wait_ns / 1000.0}
+                "load": self.load(elapsed_s), "offered_load": self.offered_load(elapsed_s),
+                "pending": self.pending, "max_wait_us": self.max_wait_ns / 1000.0}
 
 
 class Wire:
@@ -123,6 +133,8 @@ class Wire:
             self.stats.lost += 1
             self.stats.lost_by_id[msg.arbitration_id] = self.stats.lost_by_id.get(msg.arbitration_id, 0) + 1
             return
+        self.stats.offered_ns += self.frame_ns(msg)
+        self.stats.pending += 1
         ready = now_ns + self._latency_ns
         if self._jitter_ns:
             ready += round(self._rng.random() * self._jitter_ns)
@@ -160,6 +172,7 @@ class Wire:
                                        is_extended_id=msg.is_extended_id, dlc=msg.dlc,
                                        data=msg.data, channel=msg.channel))
                 self.stats.delivered += 1
+                self.stats.pending -= 1
             # Arbitration happens when the bus is idle; it can only be decided at an instant
             # already reached (a frame submitted later but ready as early could win).
             start = self._free_ns

@@ -78,6 +78,34 @@ def test_bus_load_by_hand():
     assert wire.stats.load(0.010) == pytest.approx(0.27)
 
 
+def test_an_overloaded_bus_says_so_by_its_offered_load():
+    """An 8-byte frame every 200 us at 500 kbit/s (270 us each): the nodes offer 135 % of
+    the bus. The load saturates at 100 % and the queue grows by a frame every 770 us."""
+    wire = Wire(WireConfig(bitrate=500_000))
+    for k in range(50):  # 10 ms
+        t = k * 200_000
+        wire.advance(t)
+        wire.submit(_msg(0x100), t)
+        wire.advance(t)
+    wire.advance(10_000_000)
+    assert wire.stats.offered_load(0.010) == pytest.approx(50 * 270e-6 / 0.010)  # 1.35
+    assert wire.stats.load(0.010) <= 1.0
+    # 37 frames have finished by 10 ms (37 x 270 us = 9.99 ms), 13 wait or are on the bus
+    assert wire.stats.delivered == 37 and wire.stats.pending == 13
+
+
+def test_an_overloaded_bench_bus_is_named_in_the_error(tmp_path):
+    """250 kbit/s at a 1 ms ECU period: level, speed and voltage frames alone need 162 %
+    of the bus; the status frames (lowest priority) never get through, so the tester never
+    sees RUN. The error says why, in one line."""
+    from hilbench.errors import ConfigError
+
+    s = Scenario("o", kp=12, ki=15, kd=3, ecu_period_s=0.001, level_period_s=0.001,
+                 speed_period_s=0.001, duration_s=0.5, wire=WireConfig(bitrate=250_000))
+    with pytest.raises(ConfigError, match=r"the bus is overloaded \(the frames offered need 1\d\d %"):
+        run_scenario(s, tmp_path / "run.log")
+
+
 def test_a_pure_latency_without_frame_time():
     wire = Wire(WireConfig(bitrate=None, latency_s=0.005))
     wire.submit(_msg(0x100), 1_000_000)

@@ -156,6 +156,10 @@ def _report(result: RunResult, realtime: bool,
         lines.append(f"  wire: {rate}, latency {c.latency_s * 1e3:g} ms, jitter {c.jitter_s * 1e3:g} ms, "
                      f"loss {c.loss:g}; bus load {100 * w['load']:.1f} %, frames lost {w['lost']}, "
                      f"longest wait for the bus {w['max_wait_us']:.0f} us")
+        if w.get("offered_load", 0) > 1:
+            lines.append(f"  warning: the bus is overloaded: the frames offered need "
+                         f"{100 * w['offered_load']:.0f} % of it, so they queue without bound "
+                         f"({w['pending']} still waiting at the end)")
         if w.get("gateway"):
             lines.append(f"  gateway {result.timing['ecu_bus']} <-> {result.timing['bus']} (recorded "
                          f"on the plant's side): added delay {_delays(w)}")
