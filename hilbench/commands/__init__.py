@@ -3,8 +3,8 @@
 The list is explicit (no discovery by directory listing): add a module here to add a command.
 """
 
-from . import paper, run
+from . import paper, run, sweep
 
-COMMANDS = (paper, run)
+COMMANDS = (paper, run, sweep)
 
 __all__ = ["COMMANDS"]

@@ -12,8 +12,7 @@ import argparse
 import json
 import math
 import os
-import signal
-from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
+from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -22,6 +21,7 @@ from ..dbc import load_dbc
 from ..errors import ConfigError
 from ..metrics import PAPER_CRITERIA, StepMetrics
 from ..paper import PAPER_CASES, SETPOINT_M, PaperCase
+from ..pool import bounded, running, worker_init
 from ..reference import reference_metrics, reference_response
 from ..scenario import RunResult, Scenario, run_scenario, slug
 from ..wire import WireConfig
@@ -85,28 +85,10 @@ def paper_scenarios(
     ]
 
 
-# In a worker process: whether a run is under way. Ctrl-C (SIGINT to the whole process
-# group) stops a run, which closes its log; a worker waiting for work ignores it.
-_RUNNING = False
-
-
-def _worker_init() -> None:
-    signal.signal(signal.SIGINT, _worker_sigint)
-
-
-def _worker_sigint(signum: int, frame: Any) -> None:
-    if _RUNNING:
-        raise KeyboardInterrupt
-
-
 def _run_one(job: tuple[Scenario, Path]) -> RunResult:
-    global _RUNNING
     scenario, log = job
-    _RUNNING = True
-    try:
+    with running():
         return run_scenario(scenario, log)
-    finally:
-        _RUNNING = False
 
 
 def run_paper(
@@ -118,29 +100,14 @@ def run_paper(
 ) -> list[RunResult]:
     """Run the cases (in ``executor`` if given), logs under ``out/runs/``, results in order.
 
-    At most ``window`` runs are handed to the executor at a time, so that when one fails or
-    is interrupted nothing queued behind it starts (an executor's own queue could not be
-    taken back).
+    At most ``window`` runs are handed to the executor at a time (``hilbench.pool.bounded``).
     """
     jobs = [(s, out / "runs" / f"{slug(s.name)}.log") for s in scenarios]
     if executor is None:
         return [_run_one(job) for job in jobs]
     results: list[RunResult | None] = [None] * len(jobs)
-    todo = iter(enumerate(jobs))
-    pending: dict[Future[RunResult], int] = {}
-
-    def submit_next() -> None:
-        item = next(todo, None)
-        if item is not None:
-            pending[executor.submit(_run_one, item[1])] = item[0]
-
-    for _ in range(max(1, window)):
-        submit_next()
-    while pending:
-        done, _ = wait(pending, return_when=FIRST_COMPLETED)
-        for future in done:
-            results[pending.pop(future)] = future.result()
-            submit_next()
+    for index, result in bounded(executor, _run_one, jobs, window):
+        results[index] = result
     return [r for r in results if r is not None]
 
 
@@ -230,7 +197,7 @@ def _main(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out/--json: cannot create {err.filename}: {err.strerror}") from err
     jobs = min(args.jobs, len(scenarios))
     if jobs > 1:
-        pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init)
+        pool = ProcessPoolExecutor(max_workers=jobs, initializer=worker_init)
         try:
             results = run_paper(scenarios, out, executor=pool, window=jobs)
         finally:

@@ -17,7 +17,7 @@ from ..realtime import run_realtime
 from ..scenario import RunResult, Scenario, run_scenario
 from .options import add_output_options, add_run_options, add_wire_options, wire_from_args
 
-__all__ = ["add_subparser"]
+__all__ = ["add_subparser", "default_scenario"]
 
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
@@ -66,6 +66,15 @@ def _scenario(args: argparse.Namespace) -> Scenario:
         duration_s=args.duration,
         interface=args.interface, dbc=args.dbc, wire=wire_from_args(args),
     )
+
+
+def default_scenario() -> Scenario:
+    """The scenario a bare ``hilbench run`` runs, from the parser's own defaults (no copy
+    of them): ``hilbench sweep`` starts every run from it, so that a sweep row and a
+    ``hilbench run`` with the same settings are the same run."""
+    parser = argparse.ArgumentParser()
+    add_subparser(parser.add_subparsers())
+    return _scenario(parser.parse_args(["run"]))
 
 
 def _fmt(v: float | None, unit: str, digits: int = 3) -> str:

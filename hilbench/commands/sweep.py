@@ -1,0 +1,107 @@
+"""``hilbench sweep SCENARIO.toml``: a grid of settings for a set of controllers, in parallel.
+
+The file format is in ``hilbench.sweep``; rows stream to ``OUT/sweep.csv`` and
+``OUT/sweep.jsonl``, a summary goes to ``OUT/sweep.json``, plots to ``OUT/sweep-*.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any, TextIO
+
+from ..pool import worker_init
+from ..sweep import SweepSpec, SweepSummary, load_sweep, run_sweep
+from .options import DEFAULT_OUT, default_jobs, positive_int
+
+__all__ = ["ProgressBar", "add_subparser"]
+
+
+def add_subparser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "sweep",
+        help="a grid of settings for a set of controllers, in parallel",
+        description="Run a grid of bench settings ([grid] in SCENARIO.toml) for each controller "
+        "([[controller]], default the paper's five), in virtual time, in parallel; one row per "
+        "run in OUT/sweep.csv and OUT/sweep.jsonl, plots of each metric against each swept "
+        "setting with the paper's criteria, and pass/fail maps for pairs of settings.",
+    )
+    p.add_argument("file", type=Path, metavar="SCENARIO.toml", help="the sweep file")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR",
+                   help=f"where the rows, summary and plots go (default ./{DEFAULT_OUT})")
+    p.add_argument("--jobs", type=positive_int, default=default_jobs(), metavar="N",
+                   help="runs in parallel, one process each (default: the cores available)")
+    p.add_argument("--logs", action="store_true",
+                   help="keep every run's candump log under DIR/runs/ (default: not kept)")
+    p.add_argument("--no-plot", action="store_true", help="skip the PNGs")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_main)
+
+
+class ProgressBar:
+    """A one-line progress bar with the rate and the time left, redrawn at most ten times a
+    second (a sweep of thousands of 50 ms runs would otherwise spend its time drawing).
+    Twenty lines instead of a dependency (tqdm) for what a sweep needs."""
+
+    def __init__(self, stream: TextIO, width: int = 30) -> None:
+        self.stream, self.width = stream, width
+        self._t0 = time.perf_counter()
+        self._last = 0.0
+
+    def __call__(self, done: int, total: int) -> None:
+        now = time.perf_counter()
+        if done < total and now - self._last < 0.1:
+            return
+        self._last = now
+        elapsed = now - self._t0
+        rate = done / elapsed if elapsed > 0 else 0.0
+        left = (total - done) / rate if rate > 0 else 0.0
+        fill = round(self.width * done / total) if total else self.width
+        self.stream.write(f"\r[{'#' * fill}{'.' * (self.width - fill)}] {done}/{total} "
+                          f"{rate:.1f} runs/s, {left:.0f} s left ")
+        if done >= total:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
+def summary_text(spec: SweepSpec, summary: SweepSummary, jobs: int) -> str:
+    """The end-of-sweep screen: counts per controller, wall time, rate, where things are."""
+    head = (f"hilbench sweep: {spec.source}: {summary.runs} runs ({len(spec.controllers)} "
+            f"controllers x {spec.points} settings), {jobs} worker{'s' if jobs > 1 else ''}")
+    lines = [head]
+    width = max(12, *(len(c.name) for c in spec.controllers))
+    lines.append(f"  {'controller':{width}}  {'runs':>6}  {'pass':>6}  {'fail':>6}")
+    for c in spec.controllers:
+        ran, ok = summary.ran[c.name], summary.passed[c.name]
+        lines.append(f"  {c.name:{width}}  {ran:6d}  {ok:6d}  {ran - ok:6d}")
+    lines.append(f"  errors (runs that raised): {summary.errors}; paper's criteria: settling "
+                 "< 2 s, overshoot < 5 %, steady-state error < 1 %")
+    lines.append(f"  wall {summary.wall_s:.1f} s, {summary.runs_per_s:.1f} runs/s")
+    where = f"  rows: {summary.csv}, {summary.jsonl}   summary: {summary.json}"
+    if summary.plots:
+        where += f"   plots: {len(summary.plots)} PNGs in {summary.json.parent}"
+    lines.append(where)
+    return "\n".join(lines)
+
+
+def _main(args: argparse.Namespace) -> int:
+    spec = load_sweep(args.file)  # a bad file is one line (ConfigError) before any process
+    show = not args.quiet and sys.stderr.isatty()
+    progress = ProgressBar(sys.stderr) if show else None
+    jobs = min(args.jobs, max(1, spec.total))
+    if jobs > 1:
+        pool = ProcessPoolExecutor(max_workers=jobs, initializer=worker_init)
+        try:
+            summary = run_sweep(spec, args.out, executor=pool, progress=progress,
+                                logs=args.logs, plot=not args.no_plot)
+        finally:
+            # After Ctrl-C, the runs under way stop by themselves (hilbench.pool).
+            pool.shutdown(wait=True, cancel_futures=True)
+    else:
+        summary = run_sweep(spec, args.out, progress=progress, logs=args.logs,
+                            plot=not args.no_plot)
+    print(summary_text(spec, summary, jobs))
+    return 0

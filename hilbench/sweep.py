@@ -1,0 +1,794 @@
+"""Sweeps: one bench run per controller and point of a grid of settings, streamed to disk.
+
+A sweep file is TOML (read with the standard library's ``tomllib``)::
+
+    [base]                       # settings of every run (default: those of `hilbench run`)
+    duration_s = 5.0
+    wire.bitrate = 500000        # or a [base.wire] table
+
+    [[controller]]               # zero or more; default: the paper's five closed loops
+    name = "PID 12/15/3"         # default "PID kp/ki/kd"
+    kp = 12                      # gains default to 0 in a controller table
+    ki = 15
+    kd = 3
+    derivative_on = "measurement"   # any other setting, for this controller only
+
+    [grid]                       # key = [values...]: the cartesian product, in file order
+    ecu_period_s = [0.005, 0.01, 0.02]
+    "wire.latency_s" = [0.0, 0.002]
+
+A setting's key is a ``Scenario`` field, ``wire.<WireConfig field>`` or
+``plant.<PumpTankParams field>``, applied by the one function ``apply_setting``. Values are
+TOML numbers, booleans and strings; TOML lists become tuples for tuple fields; the string
+``"none"`` is ``None`` for an optional field (``level_period_s = "none"``: the DBC cycle
+time). As with ``hilbench run``, the sensor periods follow the ECU period unless they are
+set, and ``wire.<field>`` on a run without a wire starts from no frame time at all
+(``wire.latency_s`` alone is a pure latency, like ``hilbench run --latency``).
+
+``run_sweep`` hands the runs to any ``concurrent.futures.Executor`` (a process pool, a
+thread pool, a Dask client's ``get_executor()``), a bounded number at a time, and writes one
+row per finished run to ``sweep.csv`` and ``sweep.jsonl`` as it arrives: the parent keeps
+counters only, so memory does not grow with the number of runs. Plots are drawn afterwards
+from the CSV (``plot_sweep``).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import difflib
+import itertools
+import json
+import math
+import os
+import tempfile
+import threading
+import time
+import tomllib
+import types
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import Executor
+from dataclasses import dataclass, field
+from functools import cache
+from pathlib import Path
+from typing import Any, Union, get_args, get_origin, get_type_hints
+
+from plant_sim import PumpTankParams
+
+from .errors import ConfigError
+from .metrics import PAPER_CRITERIA, StepMetrics
+from .paper import PAPER_CASES
+from .pool import bounded, running
+from .scenario import Scenario, run_scenario, slug
+from .wire import WireConfig
+
+__all__ = [
+    "CRITERIA_COLUMNS",
+    "METRIC_COLUMNS",
+    "PREDICTION_COLUMNS",
+    "Controller",
+    "Predictor",
+    "SweepSpec",
+    "SweepSummary",
+    "apply_setting",
+    "build_scenario",
+    "load_sweep",
+    "parse_sweep",
+    "plot_sweep",
+    "read_csv_rows",
+    "run_sweep",
+]
+
+#: ``predictor(scenario)``: the predicted step metrics, or None where no prediction applies.
+Predictor = Callable[[Scenario], StepMetrics | None]
+
+#: The figures of each run, from the plant's true level (``RunResult.bench``).
+METRIC_COLUMNS = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state",
+                  "steady_state_error")
+#: The paper's verdict: ``failed`` names the criteria not met, space-separated.
+CRITERIA_COLUMNS = ("meets_criteria", "failed")
+PREDICTION_COLUMNS = tuple(f"pred_{k}" for k in METRIC_COLUMNS) + ("pred_meets_criteria",)
+_FIXED = ("run", "controller", "kp", "ki", "kd")
+_TAIL = ("status", *METRIC_COLUMNS, *CRITERIA_COLUMNS, "bus_load", "frames_lost", "wall_s",
+         *PREDICTION_COLUMNS, "error")
+
+#: The sensor periods follow the ECU period unless set (as ``hilbench run --sensor-period``).
+_SENSORS = ("level_period_s", "speed_period_s")
+#: Fields a sweep file does not set directly: ``name`` comes from the controller; ``wire``
+#: and ``plant`` are set field by field.
+_NOT_SETTINGS = ("name", "wire", "plant")
+_NESTED = {"wire": WireConfig, "plant": PumpTankParams}
+
+
+# -- settings --------------------------------------------------------------------------------
+
+
+@cache
+def _hints(cls: type) -> dict[str, Any]:
+    return get_type_hints(cls)
+
+
+def _describe(hint: Any) -> str:
+    origin, args = get_origin(hint), get_args(hint)
+    if origin in (Union, types.UnionType):
+        inner = " or ".join(_describe(a) for a in args if a is not type(None))
+        return f'{inner} or "none"' if type(None) in args else inner
+    if origin is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            return f"a list of ({_describe(args[0])})"
+        return f"a list of {len(args)} ({', '.join(_describe(a) for a in args)})"
+    return {float: "a number", int: "a whole number", bool: "true or false",
+            str: "a string"}.get(hint, getattr(hint, "__name__", str(hint)))
+
+
+class _Mismatch(Exception):
+    pass
+
+
+def _coerce(value: Any, hint: Any) -> Any:
+    """``value`` (from TOML) as the type ``hint`` says, or ``_Mismatch``."""
+    origin, args = get_origin(hint), get_args(hint)
+    if origin in (Union, types.UnionType):
+        if type(None) in args and value == "none":
+            return None
+        for option in args:
+            if option is type(None):
+                continue
+            try:
+                return _coerce(value, option)
+            except _Mismatch:
+                pass
+        raise _Mismatch
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise _Mismatch
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0]) for v in value)
+        if len(value) != len(args):
+            raise _Mismatch
+        return tuple(_coerce(v, a) for v, a in zip(value, args))
+    if hint is float:
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return float(value)
+        raise _Mismatch
+    if hint is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        raise _Mismatch
+    if hint in (bool, str):
+        if isinstance(value, hint):
+            return value
+        raise _Mismatch
+    raise _Mismatch
+
+
+def _keys() -> list[str]:
+    """Every key ``apply_setting`` takes (for "did you mean")."""
+    keys = [f.name for f in dataclasses.fields(Scenario) if f.name not in _NOT_SETTINGS]
+    for prefix, cls in _NESTED.items():
+        keys += [f"{prefix}.{f.name}" for f in dataclasses.fields(cls)]
+    return keys
+
+
+def _unknown(key: str) -> ConfigError:
+    close = difflib.get_close_matches(key, _keys(), n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    return ConfigError(f"unknown setting {key!r}{hint}: a Scenario field, wire.<field> or "
+                       "plant.<field>")
+
+
+def _converted(cls: type, key: str, name: str, value: Any) -> Any:
+    hints = _hints(cls)
+    if name not in hints or name in (_NOT_SETTINGS if cls is Scenario else ()):
+        raise _unknown(key)
+    try:
+        return _coerce(value, hints[name])
+    except _Mismatch:
+        raise ConfigError(f"{key}: expected {_describe(hints[name])}, got {value!r}") from None
+
+
+def apply_setting(scenario: Scenario, key: str, value: Any) -> Scenario:
+    """``scenario`` with one setting changed: ``key`` is a ``Scenario`` field name,
+    ``wire.<field>`` (a ``WireConfig`` with no frame time is created if ``scenario`` has
+    none, as ``hilbench run --latency`` does) or ``plant.<field>``; ``value`` is as TOML
+    gives it (lists become tuples; ``"none"`` is None for an optional field). Raises a
+    one-line ``ConfigError`` naming the key for an unknown key or a value of the wrong type
+    or range."""
+    prefix, dot, name = key.partition(".")
+    try:
+        if not dot:
+            return dataclasses.replace(scenario, **{key: _converted(Scenario, key, key, value)})
+        if prefix == "wire":
+            wire = scenario.wire if scenario.wire is not None else WireConfig(bitrate=None)
+            new = dataclasses.replace(wire, **{name: _converted(WireConfig, key, name, value)})
+            return dataclasses.replace(scenario, wire=new)
+        if prefix == "plant":
+            new_p = dataclasses.replace(scenario.plant,
+                                        **{name: _converted(PumpTankParams, key, name, value)})
+            return dataclasses.replace(scenario, plant=new_p)
+    except ValueError as err:  # WireConfig and PumpTankParams check their own ranges
+        raise ConfigError(f"{key}: {err}") from None
+    raise _unknown(key)
+
+
+def build_scenario(base: Scenario, name: str, settings: Mapping[str, Any]) -> Scenario:
+    """``base`` with ``settings`` applied in order, named ``name``; the sensor periods
+    follow the ECU period unless ``settings`` set them (``hilbench run``'s rule)."""
+    s = dataclasses.replace(base, name=name)
+    for key, value in settings.items():
+        s = apply_setting(s, key, value)
+    follow: dict[str, Any] = {k: s.ecu_period_s for k in _SENSORS if k not in settings}
+    return dataclasses.replace(s, **follow) if follow else s
+
+
+# -- the sweep file --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Controller:
+    """One controller of a sweep: its name and its own settings (gains included)."""
+
+    name: str
+    settings: tuple[tuple[str, Any], ...]
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A parsed sweep file. ``grid``: (key, values) in file order; the runs are the
+    cartesian product of the values (first key outermost), each with every controller."""
+
+    source: str
+    base: tuple[tuple[str, Any], ...] = ()
+    controllers: tuple[Controller, ...] = ()
+    grid: tuple[tuple[str, tuple[Any, ...]], ...] = ()
+    base_scenario: Scenario = field(default_factory=lambda: _run_default(), repr=False)
+
+    @property
+    def swept(self) -> tuple[str, ...]:
+        return tuple(k for k, _ in self.grid)
+
+    @property
+    def points(self) -> int:
+        return math.prod(len(v) for _, v in self.grid)
+
+    @property
+    def total(self) -> int:
+        return self.points * len(self.controllers)
+
+    def columns(self) -> tuple[str, ...]:
+        """The header of ``sweep.csv``: run index, controller, gains, every swept setting,
+        then status, metrics, verdict, wire, wall time, prediction and error."""
+        return (*_FIXED, *(k for k in self.swept if k not in _FIXED), *_TAIL)
+
+    def reference(self, key: str) -> Any:
+        """The value a plot holds ``key`` at while another setting varies: the base's (or
+        ``hilbench run``'s default) when it is one of the grid's values, else the first."""
+        values = dict(self.grid)[key]
+        base = dict(self.base)
+        if key in base:
+            candidate = base[key]
+        else:
+            try:
+                candidate = _lookup(build_scenario(self.base_scenario, "", dict(self.base)), key)
+            except ConfigError:
+                candidate = None
+        return values[values.index(candidate)] if candidate in values else values[0]
+
+    def runs(self) -> Iterator[tuple[Controller, dict[str, Any]]]:
+        """(controller, swept settings) per run, in run-index order, lazily."""
+        keys = self.swept
+        for combo in itertools.product(*(v for _, v in self.grid)):
+            point = dict(zip(keys, combo))
+            for c in self.controllers:
+                yield c, point
+
+    def settings(self) -> dict[str, Any]:
+        """JSON-ready: what the file asked for."""
+        return {"source": self.source, "base": dict(self.base),
+                "controllers": [{"name": c.name, **dict(c.settings)} for c in self.controllers],
+                "grid": {k: list(v) for k, v in self.grid}}
+
+
+def _run_default() -> Scenario:
+    from .commands.run import default_scenario
+
+    return default_scenario()
+
+
+def _lookup(scenario: Scenario, key: str) -> Any:
+    prefix, dot, name = key.partition(".")
+    if not dot:
+        return getattr(scenario, key)
+    obj = getattr(scenario, prefix)
+    return None if obj is None else getattr(obj, name)
+
+
+def _flatten(table: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested TOML tables (``wire.bitrate = ...``, ``[base.wire]``) as dotted keys."""
+    flat: dict[str, Any] = {}
+    for k, v in table.items():
+        if isinstance(v, dict):
+            flat.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            flat[f"{prefix}{k}"] = v
+    return flat
+
+
+def _paper_controllers() -> tuple[Controller, ...]:
+    return tuple(Controller(c.name, (("kp", c.kp), ("ki", c.ki), ("kd", c.kd)))
+                 for c in PAPER_CASES if not c.open_loop)
+
+
+def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>") -> SweepSpec:
+    """A sweep spec from parsed TOML; every error is one ``ConfigError`` line naming
+    ``source``, the table and the key."""
+
+    def fail(table: str, key: str | None, what: str) -> ConfigError:
+        return ConfigError(f"{source}: [{table}]{' ' + key if key else ''}: {what}")
+
+    base_s = _run_default()
+    for name in data:
+        if name not in ("base", "grid", "controller"):
+            raise fail(name, None, "unknown table (a sweep file has [base], [grid] and "
+                       "[[controller]])")
+    if not isinstance(data.get("base", {}), dict):
+        raise fail("base", None, "must be a table")
+    if not isinstance(data.get("grid", {}), dict):
+        raise fail("grid", None, "must be a table")
+    raw_controllers = data.get("controller", [])
+    if not (isinstance(raw_controllers, list) and all(isinstance(c, dict) for c in raw_controllers)):
+        raise fail("controller", None, "must be [[controller]] tables")
+
+    def check(table: str, key: str, value: Any, scenario: Scenario) -> Scenario:
+        if key in _NOT_SETTINGS:
+            raise fail(table, key, "name is a controller's ([[controller]] name = ...)"
+                       if key == "name" else f"set it field by field: {key}.<field>")
+        try:
+            return apply_setting(scenario, key, value)
+        except ConfigError as err:
+            text = str(err)
+            raise fail(table, key, text.removeprefix(f"{key}: ")) from None
+
+    base = _flatten(data.get("base", {}))
+    checked = base_s
+    for key, value in base.items():
+        checked = check("base", key, value, checked)
+
+    grid: list[tuple[str, tuple[Any, ...]]] = []
+    for key, values in _flatten(data.get("grid", {})).items():
+        if not isinstance(values, list) or not values:
+            raise fail("grid", key, f"expected a non-empty list of values, got {values!r}")
+        coerced = []
+        for v in values:
+            one = check("grid", key, v, checked)
+            coerced.append(_lookup(one, key))
+        texts = [_cell(v) for v in coerced]
+        if len(set(texts)) != len(texts):
+            dup = next(t for t in texts if texts.count(t) > 1)
+            raise fail("grid", key, f"the value {dup} is listed twice")
+        grid.append((key, tuple(coerced)))
+    swept = {k for k, _ in grid}
+
+    controllers: list[Controller] = []
+    for n, raw in enumerate(raw_controllers, 1):
+        table = f"controller {n}"
+        settings = _flatten(raw)
+        name = settings.pop("name", None)
+        if name is not None and not isinstance(name, str):
+            raise fail(table, "name", f"expected a string, got {name!r}")
+        for gain in ("kp", "ki", "kd"):
+            if gain not in settings and gain not in swept:
+                settings[gain] = 0.0
+        scenario = checked
+        for key, value in settings.items():
+            if key in swept:
+                raise fail(table, key, "is also swept in [grid]: set it in one place")
+            scenario = check(table, key, value, scenario)
+        if name is None:
+            name = (f"PID {scenario.kp:g}/{scenario.ki:g}/{scenario.kd:g}"
+                    if not swept & {"kp", "ki", "kd"} else f"controller {n}")
+        if any(c.name == name for c in controllers):
+            raise fail(table, "name", f"{name!r} names two controllers")
+        controllers.append(Controller(name, tuple(settings.items())))
+    if not controllers:
+        for key in ("kp", "ki", "kd"):
+            if key in swept:
+                raise fail("grid", key, "the default controllers (the paper's) set their gains: "
+                           "sweep a gain with [[controller]] tables that leave it out")
+        controllers = list(_paper_controllers())
+    return SweepSpec(source, tuple(base.items()), tuple(controllers), tuple(grid), base_s)
+
+
+def load_sweep(path: str | Path) -> SweepSpec:
+    """Read and parse a sweep file (``ConfigError`` naming it if it cannot be read)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read: {err.strerror}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{path}: not a TOML file: {err}") from None
+    return parse_sweep(data, str(path))
+
+
+# -- one run (in a worker) -------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Job:
+    """What a worker needs for one run: small, picklable, nothing of the parent's."""
+
+    index: int
+    controller: str
+    point: tuple[tuple[str, Any], ...]
+    scenario: Scenario | None
+    error: str | None
+    log: str | None  #: keep the candump log here; None: a scratch file, removed
+    predictor: Predictor | None
+
+
+def _figures(m: StepMetrics, target: float, prefix: str = "") -> dict[str, Any]:
+    row: dict[str, Any] = {f"{prefix}{k}": v for k, v in m.figures().items()}
+    sse = m.steady_state_error(target)
+    row[f"{prefix}steady_state_error"] = None if math.isnan(sse) else sse
+    return row
+
+
+def _scratch_log() -> Path:
+    name = f"hilbench-sweep-{os.getpid()}-{threading.get_ident()}.log"
+    return Path(tempfile.gettempdir()) / name
+
+
+def _run_job(job: _Job) -> dict[str, Any]:
+    """One sweep row. A run that raises is a row with the error, never an exception."""
+    s = job.scenario
+    row: dict[str, Any] = {"run": job.index, "controller": job.controller,
+                           "kp": s.kp if s else None, "ki": s.ki if s else None,
+                           "kd": s.kd if s else None, **dict(job.point)}
+    if s is None:
+        return {**row, "status": "error", "error": job.error}
+    log = Path(job.log) if job.log is not None else _scratch_log()
+    t0 = time.perf_counter()
+    try:
+        with running():
+            result = run_scenario(s, log)
+    except Exception as err:  # noqa: BLE001 - a bad combination is a row, not a crash
+        return {**row, "status": "error", "wall_s": time.perf_counter() - t0,
+                "error": f"{type(err).__name__}: {err}".splitlines()[0]}
+    finally:
+        if job.log is None:
+            log.unlink(missing_ok=True)
+    wall = time.perf_counter() - t0
+    checks = PAPER_CRITERIA.check(result.bench, s.setpoint_m)
+    row.update(status="ok", **_figures(result.bench, s.setpoint_m),
+               meets_criteria=all(checks.values()),
+               failed=" ".join(k for k, ok in checks.items() if not ok), wall_s=wall)
+    if result.wire is not None:
+        row.update(bus_load=result.wire["load"], frames_lost=result.wire["lost"])
+    if job.predictor is not None:
+        try:
+            pred = job.predictor(s)
+        except Exception as err:  # noqa: BLE001 - the run stands; say why there is no prediction
+            row["error"] = f"predictor: {type(err).__name__}: {err}".splitlines()[0]
+        else:
+            if pred is not None:
+                row.update(_figures(pred, s.setpoint_m, "pred_"),
+                           pred_meets_criteria=PAPER_CRITERIA.met(pred, s.setpoint_m))
+    return row
+
+
+# -- rows on disk ----------------------------------------------------------------------------
+
+
+def _cell(value: Any) -> str:
+    """A CSV cell: floats round-trip (repr), None and NaN are empty, lists are JSON."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return ""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, list | tuple):
+        return json.dumps(value)
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+def _json_value(value: Any) -> Any:
+    if isinstance(value, float) and math.isnan(value):
+        return None
+    if isinstance(value, tuple):
+        return [_json_value(v) for v in value]
+    return value
+
+
+_INT_COLUMNS = {"run", "frames_lost"}
+_BOOL_COLUMNS = {"meets_criteria", "pred_meets_criteria"}
+_STR_COLUMNS = {"controller", "status", "failed", "error"}
+
+
+def read_csv_rows(path: str | Path, spec: SweepSpec) -> Iterator[dict[str, Any]]:
+    """The rows of ``sweep.csv``, typed back (as in ``sweep.jsonl``): numbers, booleans,
+    None for empty cells, and each swept setting as the grid's own value."""
+    swept = {k: {_cell(v): _json_value(v) for v in values} for k, values in spec.grid}
+    with open(path, newline="", encoding="utf-8") as f:
+        for raw in csv.DictReader(f):
+            row: dict[str, Any] = {}
+            for k, text in raw.items():
+                if k in swept and k not in _FIXED:
+                    row[k] = swept[k][text]
+                elif text == "":
+                    row[k] = None
+                elif k in _STR_COLUMNS:
+                    row[k] = text
+                elif k in _BOOL_COLUMNS:
+                    row[k] = text == "true"
+                elif k in _INT_COLUMNS:
+                    row[k] = int(text)
+                else:
+                    row[k] = float(text)
+            yield row
+
+
+class _Writer:
+    """``sweep.csv`` and ``sweep.jsonl``, one row each per finished run, flushed."""
+
+    def __init__(self, out: Path, columns: Sequence[str]) -> None:
+        self.csv_path, self.jsonl_path = out / "sweep.csv", out / "sweep.jsonl"
+        self.columns = tuple(columns)
+        self._csv = open(self.csv_path, "w", newline="", encoding="utf-8")  # noqa: SIM115
+        self._jsonl = open(self.jsonl_path, "w", encoding="utf-8")  # noqa: SIM115
+        self._rows = csv.writer(self._csv)
+        self._rows.writerow(self.columns)
+
+    def write(self, row: Mapping[str, Any]) -> None:
+        self._rows.writerow([_cell(row.get(k)) for k in self.columns])
+        self._jsonl.write(json.dumps({k: _json_value(row.get(k)) for k in self.columns}) + "\n")
+        self._csv.flush()
+        self._jsonl.flush()
+
+    def close(self) -> None:
+        self._csv.close()
+        self._jsonl.close()
+
+
+# -- the sweep -------------------------------------------------------------------------------
+
+
+@dataclass
+class SweepSummary:
+    """What a sweep did: counts only (the rows are on disk)."""
+
+    runs: int
+    errors: int
+    passed: dict[str, int]  #: per controller: runs that met the paper's criteria
+    ran: dict[str, int]  #: per controller: runs done (errors included)
+    wall_s: float
+    csv: Path
+    jsonl: Path
+    json: Path
+    plots: list[Path] = field(default_factory=list)
+
+    @property
+    def runs_per_s(self) -> float:
+        return self.runs / self.wall_s if self.wall_s > 0 else math.nan
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"runs": self.runs, "errors": self.errors, "passed": self.passed,
+                "ran": self.ran, "wall_s": self.wall_s, "runs_per_s": self.runs_per_s}
+
+
+def _jobs(spec: SweepSpec, out: Path, logs: bool, predictor: Predictor | None) -> Iterator[_Job]:
+    for index, (controller, point) in enumerate(spec.runs()):
+        settings = {**dict(spec.base), **dict(controller.settings), **point}
+        scenario: Scenario | None = None
+        error = None
+        try:
+            scenario = build_scenario(spec.base_scenario, controller.name, settings)
+        except ConfigError as err:
+            error = f"ConfigError: {err}"
+        log = str(out / "runs" / f"{index:06d}-{slug(controller.name)}.log") if logs else None
+        yield _Job(index, controller.name, tuple(point.items()), scenario, error, log, predictor)
+
+
+def run_sweep(
+    spec: SweepSpec,
+    out_dir: str | Path,
+    *,
+    executor: Executor | None = None,
+    predictor: Predictor | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    logs: bool = False,
+    plot: bool = True,
+    window: int | None = None,
+) -> SweepSummary:
+    """Run every (grid point, controller) of ``spec``; rows to ``out_dir/sweep.csv`` and
+    ``sweep.jsonl`` as runs finish (with their run index: the order is the executor's),
+    a summary to ``sweep.json``, then the plots (``plot``) from the CSV.
+
+    ``executor``: any ``concurrent.futures.Executor`` (None: one after the other, here); at
+    most ``window`` runs (default: twice the executor's workers, or 4) are with it at a
+    time. ``predictor(scenario)`` runs in the worker after the run (so for a process pool
+    it must be picklable: a module-level function); None from it leaves the prediction
+    columns empty. ``progress(done, total)`` is called after each row. ``logs``: keep each
+    run's candump log under ``out_dir/runs/`` (default: a scratch file, removed)."""
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        if logs:
+            (out / "runs").mkdir(exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f"--out: cannot create {err.filename}: {err.strerror}") from None
+    writer = _Writer(out, spec.columns())
+    passed = {c.name: 0 for c in spec.controllers}
+    ran = dict(passed)
+    errors = done = 0
+    total = spec.total
+    jobs = _jobs(spec, out, logs, predictor)
+    t0 = time.perf_counter()
+    try:
+        if executor is None:
+            results: Iterator[tuple[int, dict[str, Any]]] = ((j.index, _run_job(j)) for j in jobs)
+        else:
+            workers = getattr(executor, "_max_workers", None) or 2
+            results = bounded(executor, _run_job, jobs, window or 2 * workers)
+        for _, row in results:
+            writer.write(row)
+            done += 1
+            ran[row["controller"]] += 1
+            errors += row["status"] == "error"
+            passed[row["controller"]] += bool(row.get("meets_criteria"))
+            if progress is not None:
+                progress(done, total)
+    finally:
+        writer.close()
+    wall = time.perf_counter() - t0
+    summary = SweepSummary(done, errors, passed, ran, wall, writer.csv_path, writer.jsonl_path,
+                           out / "sweep.json")
+    if plot:
+        summary.plots = plot_sweep(spec, writer.csv_path, out)
+    criteria = {"settling_time_s": PAPER_CRITERIA.settling_time_s,
+                "overshoot_pct": PAPER_CRITERIA.overshoot_pct,
+                "steady_state_error": PAPER_CRITERIA.steady_state_error}
+    summary.json.write_text(json.dumps(
+        {"settings": _json_value_deep(spec.settings()), "criteria": criteria,
+         "columns": list(spec.columns()), "summary": summary.to_dict(),
+         "rows": {"csv": writer.csv_path.name, "jsonl": writer.jsonl_path.name},
+         "plots": [p.name for p in summary.plots]}, indent=2) + "\n")
+    return summary
+
+
+def _json_value_deep(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _json_value_deep(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_value_deep(v) for v in value]
+    return _json_value(value)
+
+
+# -- plots -----------------------------------------------------------------------------------
+
+#: (column, axis label, criterion line, scale to the plotted unit)
+_PANELS = (
+    ("rise_time_s", "rise time (s)", None, 1.0),
+    ("settling_time_s", "settling time (s)", PAPER_CRITERIA.settling_time_s, 1.0),
+    ("overshoot_pct", "overshoot (%)", PAPER_CRITERIA.overshoot_pct, 1.0),
+    ("steady_state_error", "steady-state error (%)", PAPER_CRITERIA.steady_state_error * 100,
+     100.0),
+)
+
+
+#: The letter of each failed criterion on a pass/fail map.
+_LETTERS = {"settling_time_s": "T", "overshoot_pct": "O", "steady_state_error": "E"}
+
+
+def _axis(values: Sequence[Any]) -> tuple[list[float], list[str] | None]:
+    """x positions of a setting's values: the numbers themselves, or 0, 1, ... with labels."""
+    if all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
+        return [float(v) for v in values], None
+    return list(range(len(values))), [_cell(v) for v in values]
+
+
+def plot_sweep(spec: SweepSpec, csv_path: str | Path, out_dir: str | Path) -> list[Path]:
+    """PNGs from ``sweep.csv`` (read once, streaming; only the rows a plot shows are kept):
+
+    - per swept setting ``sweep-<key>.png``: each metric against it, one line per
+      controller, the paper's criteria as dashed lines; the other swept settings are held at
+      their reference value (``SweepSpec.reference``);
+    - per pair of swept settings ``sweep-passfail-<a>-<b>.png``: one map per controller,
+      green where the run met the paper's criteria, red (letters: which failed) where not,
+      grey where the run was an error; other settings at their reference value.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+
+    out = Path(out_dir)
+    keys = spec.swept
+    if not keys:
+        return []
+    grid = dict(spec.grid)
+    ref = {k: _cell(spec.reference(k)) for k in keys}
+    names = [c.name for c in spec.controllers]
+    lines: dict[tuple[str, str, str], dict[str, Any]] = {}  # (key, controller, value) -> row
+    pairs = list(itertools.combinations(keys, 2))
+    cells: dict[tuple[int, str, str, str], tuple[str, str]] = {}
+    with open(csv_path, newline="", encoding="utf-8") as f:
+        for row in csv.DictReader(f):
+            off = [k for k in keys if row[k] != ref[k]]
+            if len(off) <= 1:
+                for k in keys:
+                    if not off or off == [k]:
+                        lines[(k, row["controller"], row[k])] = {
+                            c: row[c] for c, *_ in _PANELS}
+            if len(off) <= 2:
+                for n, (a, b) in enumerate(pairs):
+                    if set(off) <= {a, b}:
+                        cells[(n, row["controller"], row[a], row[b])] = (
+                            row["status"] if row["status"] == "error" else row["meets_criteria"],
+                            row["failed"])
+    paths: list[Path] = []
+    for key in keys:
+        xs, labels = _axis(grid[key])
+        fig, axes = plt.subplots(2, 2, figsize=(10, 7), dpi=100, sharex=True)
+        for ax, (col, label, line, scale) in zip(axes.flat, _PANELS):
+            for name in names:
+                ys = []
+                for v in grid[key]:
+                    text = lines.get((key, name, _cell(v)), {}).get(col, "")
+                    ys.append(float(text) * scale if text else math.nan)
+                ax.plot(xs, ys, marker="o", ms=3, lw=1.2, label=name)
+            if line is not None:
+                ax.axhline(line, color="k", ls="--", lw=0.8, label="paper's criterion")
+            ax.set_ylabel(label)
+            ax.grid(True, alpha=0.3)
+            if labels is not None:
+                ax.set_xticks(xs, labels)
+        for ax in axes[1]:
+            ax.set_xlabel(key)
+        others = ", ".join(f"{k} = {ref[k]}" for k in keys if k != key)
+        fig.suptitle(f"{spec.source}: metrics against {key}" + (f" ({others})" if others else ""),
+                     fontsize=9)
+        axes[0][0].legend(fontsize=7)
+        fig.tight_layout()
+        path = out / f"sweep-{slug(key)}.png"
+        fig.savefig(path)
+        plt.close(fig)
+        paths.append(path)
+    cmap = ListedColormap(["0.75", "tab:red", "tab:green"])
+    for n, (a, b) in enumerate(pairs):
+        xa, ya = grid[a], grid[b]
+        cols = min(len(names), 3)
+        rows_n = math.ceil(len(names) / cols)
+        fig, axes = plt.subplots(rows_n, cols, figsize=(4 * cols, 3.3 * rows_n), dpi=100,
+                                 squeeze=False)
+        for ax, name in itertools.zip_longest(axes.flat, names):
+            if name is None:
+                ax.axis("off")
+                continue
+            z = [[math.nan] * len(xa) for _ in ya]
+            for i, vb in enumerate(ya):
+                for j, va in enumerate(xa):
+                    got = cells.get((n, name, _cell(va), _cell(vb)))
+                    if got is None:
+                        continue
+                    verdict, failed = got
+                    z[i][j] = {"error": 0, "true": 2}.get(verdict, 1)
+                    if verdict == "false":
+                        letters = "".join(_LETTERS.get(w, "?") for w in failed.split())
+                        ax.text(j, i, letters, ha="center", va="center", fontsize=7)
+            ax.imshow(z, cmap=cmap, vmin=0, vmax=2, origin="lower", aspect="auto")
+            ax.set_xticks(range(len(xa)), [_cell(v) for v in xa], fontsize=7, rotation=45)
+            ax.set_yticks(range(len(ya)), [_cell(v) for v in ya], fontsize=7)
+            ax.set_xlabel(a, fontsize=8)
+            ax.set_ylabel(b, fontsize=8)
+            ax.set_title(name, fontsize=9)
+        others = ", ".join(f"{k} = {ref[k]}" for k in keys if k not in (a, b))
+        fig.suptitle("paper's criteria: green met, red not (T settling time, O overshoot, "
+                     "E steady-state error), grey error" + (f"; {others}" if others else ""),
+                     fontsize=8)
+        fig.tight_layout()
+        path = out / f"sweep-passfail-{slug(a)}-{slug(b)}.png"
+        fig.savefig(path)
+        plt.close(fig)
+        paths.append(path)
+    return paths
