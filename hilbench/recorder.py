@@ -29,6 +29,17 @@ from .traffic import TrafficStats
 __all__ = ["Recorder"]
 
 
+def _open_writer(path: Path) -> can.io.generic.MessageWriter:
+    """``can.Logger(path)``, without its cost for a candump log: ``can.Logger`` reads every
+    installed package's entry points on each call (about 3 ms, some 6 % of a 5 s run at
+    10 ms, which a sweep of thousands of runs pays each time), and for ``.log`` it always
+    returns ``CanutilsLogWriter`` (a plugin cannot take a built-in suffix), so that is
+    built directly: the same class with the same arguments, the same bytes."""
+    if path.suffix == ".log":
+        return can.CanutilsLogWriter(path)
+    return can.Logger(str(path))
+
+
 class Recorder(can.Listener):
     """Writes every frame to ``path`` and keeps (or can recover) what the metrics need."""
 
@@ -44,7 +55,7 @@ class Recorder(can.Listener):
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._writer = can.Logger(str(self.path))
+            self._writer = _open_writer(self.path)
         except ValueError as err:  # python-can names the suffixes it writes
             raise ConfigError(f"{self.path}: {err}") from err
         except OSError as err:

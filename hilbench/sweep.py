@@ -95,8 +95,8 @@ _TAIL = ("status", *METRIC_COLUMNS, *CRITERIA_COLUMNS, "bus_load", "frames_lost"
 #: The sensor periods follow the ECU period unless set (as ``hilbench run --sensor-period``).
 _SENSORS = ("level_period_s", "speed_period_s")
 #: Fields a sweep file does not set directly: ``name`` comes from the controller; ``wire``
-#: and ``plant`` are set field by field.
-_NOT_SETTINGS = ("name", "wire", "plant")
+#: and ``plant`` are set field by field; each run has a ``channel`` of its own (``_run_job``).
+_NOT_SETTINGS = ("name", "wire", "plant", "channel")
 _NESTED = {"wire": WireConfig, "plant": PumpTankParams}
 
 
@@ -336,13 +336,16 @@ def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>") -> SweepSpec:
     if not isinstance(data.get("grid", {}), dict):
         raise fail("grid", None, "must be a table")
     raw_controllers = data.get("controller", [])
-    if not (isinstance(raw_controllers, list) and all(isinstance(c, dict) for c in raw_controllers)):
+    if not (isinstance(raw_controllers, list)
+            and all(isinstance(c, dict) for c in raw_controllers)):
         raise fail("controller", None, "must be [[controller]] tables")
 
     def check(table: str, key: str, value: Any, scenario: Scenario) -> Scenario:
         if key in _NOT_SETTINGS:
-            raise fail(table, key, "name is a controller's ([[controller]] name = ...)"
-                       if key == "name" else f"set it field by field: {key}.<field>")
+            raise fail(table, key, {
+                "name": "name is a controller's ([[controller]] name = ...)",
+                "channel": "each run of a sweep has a virtual-time channel of its own"}.get(
+                    key, f"set it field by field: {key}.<field>"))
         try:
             return apply_setting(scenario, key, value)
         except ConfigError as err:
@@ -434,9 +437,15 @@ def _figures(m: StepMetrics, target: float, prefix: str = "") -> dict[str, Any]:
     return row
 
 
+def _worker_tag() -> str:
+    """This process and thread: runs at once in one process (a thread pool, a Dask worker's
+    threads) must not share a virtual-time channel, where they would see each other's frames.
+    The channel is not in the log (candump lines name python-can's default, vcan0)."""
+    return f"hilbench-sweep-{os.getpid()}-{threading.get_ident()}"
+
+
 def _scratch_log() -> Path:
-    name = f"hilbench-sweep-{os.getpid()}-{threading.get_ident()}.log"
-    return Path(tempfile.gettempdir()) / name
+    return Path(tempfile.gettempdir()) / f"{_worker_tag()}.log"
 
 
 def _run_job(job: _Job) -> dict[str, Any]:
@@ -451,7 +460,7 @@ def _run_job(job: _Job) -> dict[str, Any]:
     t0 = time.perf_counter()
     try:
         with running():
-            result = run_scenario(s, log)
+            result = run_scenario(dataclasses.replace(s, channel=_worker_tag()), log)
     except Exception as err:  # noqa: BLE001 - a bad combination is a row, not a crash
         return {**row, "status": "error", "wall_s": time.perf_counter() - t0,
                 "error": f"{type(err).__name__}: {err}".splitlines()[0]}

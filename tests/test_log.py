@@ -30,6 +30,18 @@ def test_same_inputs_give_a_byte_identical_log(tmp_path):
     assert a.bench == b.bench
 
 
+def test_the_log_is_what_can_logger_writes(tmp_path, monkeypatch):
+    """The recorder builds the candump writer itself (can.Logger costs ~3 ms a call):
+    the bytes must be python-can's own."""
+    import hilbench.recorder
+
+    fast = run_scenario(_short(), tmp_path / "fast.log")
+    monkeypatch.setattr(hilbench.recorder, "_open_writer", lambda path: can.Logger(str(path)))
+    slow = run_scenario(_short(), tmp_path / "logger.log")
+    assert fast.log.read_bytes() == slow.log.read_bytes()
+    assert type(can.Logger(str(tmp_path / "x.log"))) is can.CanutilsLogWriter
+
+
 def test_both_interfaces_carry_the_same_traffic(tmp_path):
     """python-can's own virtual bus and ours: same frames, same order, same bytes."""
     run_scenario(_short(interface="hilbench"), tmp_path / "lean.log")
