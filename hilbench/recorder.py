@@ -15,6 +15,7 @@ It is one python-can ``Listener``: ``can.Logger`` picks the writer from the file
 
 from __future__ import annotations
 
+import os
 from array import array
 from pathlib import Path
 
@@ -29,12 +30,27 @@ from .traffic import TrafficStats
 __all__ = ["Recorder"]
 
 
-def _open_writer(path: Path) -> can.io.generic.MessageWriter:
+class _NoLog(can.Listener):
+    """The writer for ``os.devnull``: a log nobody keeps is not formatted at all (writing
+    the candump lines is about a tenth of a run; ``hilbench sweep`` keeps no logs unless
+    asked)."""
+
+    def on_message_received(self, msg: can.Message) -> None:
+        pass
+
+    def stop(self) -> None:
+        pass
+
+
+def _open_writer(path: Path) -> can.Listener:
     """``can.Logger(path)``, without its cost for a candump log: ``can.Logger`` reads every
     installed package's entry points on each call (about 3 ms, some 6 % of a 5 s run at
     10 ms, which a sweep of thousands of runs pays each time), and for ``.log`` it always
     returns ``CanutilsLogWriter`` (a plugin cannot take a built-in suffix), so that is
-    built directly: the same class with the same arguments, the same bytes."""
+    built directly: the same class with the same arguments, the same bytes. ``os.devnull``:
+    no log at all."""
+    if path == Path(os.devnull):
+        return _NoLog()
     if path.suffix == ".log":
         return can.CanutilsLogWriter(path)
     return can.Logger(str(path))
@@ -51,8 +67,12 @@ class Recorder(can.Listener):
         *,
         traffic: TrafficStats | None = None,
     ):
-        """``traffic``: stream every frame into it and keep nothing per frame here."""
+        """``traffic``: stream every frame into it and keep nothing per frame here.
+        ``path`` ``os.devnull``: no log (then there is none to read back: not with ``traffic``)."""
         self.path = Path(path)
+        if traffic is not None and self.path == Path(os.devnull):
+            raise ConfigError("a streaming recorder reads the level back from its log: "
+                              f"give a file, not {os.devnull}")
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._writer = _open_writer(self.path)

@@ -41,7 +41,6 @@ import itertools
 import json
 import math
 import os
-import tempfile
 import threading
 import time
 import tomllib
@@ -426,7 +425,7 @@ class _Job:
     point: tuple[tuple[str, Any], ...]
     scenario: Scenario | None
     error: str | None
-    log: str | None  #: keep the candump log here; None: a scratch file, removed
+    log: str | None  #: keep the candump log here; None: no log (``os.devnull``)
     predictor: Predictor | None
 
 
@@ -444,10 +443,6 @@ def _worker_tag() -> str:
     return f"hilbench-sweep-{os.getpid()}-{threading.get_ident()}"
 
 
-def _scratch_log() -> Path:
-    return Path(tempfile.gettempdir()) / f"{_worker_tag()}.log"
-
-
 def _run_job(job: _Job) -> dict[str, Any]:
     """One sweep row. A run that raises is a row with the error, never an exception."""
     s = job.scenario
@@ -456,7 +451,7 @@ def _run_job(job: _Job) -> dict[str, Any]:
                            "kd": s.kd if s else None, **dict(job.point)}
     if s is None:
         return {**row, "status": "error", "error": job.error}
-    log = Path(job.log) if job.log is not None else _scratch_log()
+    log = job.log if job.log is not None else os.devnull  # no log: none is written at all
     t0 = time.perf_counter()
     try:
         with running():
@@ -464,9 +459,6 @@ def _run_job(job: _Job) -> dict[str, Any]:
     except Exception as err:  # noqa: BLE001 - a bad combination is a row, not a crash
         return {**row, "status": "error", "wall_s": time.perf_counter() - t0,
                 "error": f"{type(err).__name__}: {err}".splitlines()[0]}
-    finally:
-        if job.log is None:
-            log.unlink(missing_ok=True)
     wall = time.perf_counter() - t0
     checks = PAPER_CRITERIA.check(result.bench, s.setpoint_m)
     row.update(status="ok", **_figures(result.bench, s.setpoint_m),
@@ -617,7 +609,7 @@ def run_sweep(
     time. ``predictor(scenario)`` runs in the worker after the run (so for a process pool
     it must be picklable: a module-level function); None from it leaves the prediction
     columns empty. ``progress(done, total)`` is called after each row. ``logs``: keep each
-    run's candump log under ``out_dir/runs/`` (default: a scratch file, removed)."""
+    run's candump log under ``out_dir/runs/`` (default: none is written)."""
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import can
+import cantools
 import control
 import numpy as np
 import pytest
@@ -40,6 +41,22 @@ def test_the_log_is_what_can_logger_writes(tmp_path, monkeypatch):
     slow = run_scenario(_short(), tmp_path / "logger.log")
     assert fast.log.read_bytes() == slow.log.read_bytes()
     assert type(can.Logger(str(tmp_path / "x.log"))) is can.CanutilsLogWriter
+
+
+def test_a_run_to_devnull_writes_no_log_and_measures_the_same(tmp_path):
+    import os
+
+    from hilbench.errors import ConfigError
+    from hilbench.recorder import Recorder
+    from hilbench.traffic import TrafficStats
+
+    kept = run_scenario(_short(), tmp_path / "kept.log")
+    none = run_scenario(_short(), os.devnull)
+    assert none.bench == kept.bench and none.frames == kept.frames
+    assert list(tmp_path.iterdir()) == [tmp_path / "kept.log"]
+    db = cantools.database.load_file(str(DBC))
+    with pytest.raises(ConfigError, match="reads the level back from its log"):
+        Recorder(os.devnull, db.get_message_by_name("TankLevel"), traffic=TrafficStats(db))
 
 
 def test_both_interfaces_carry_the_same_traffic(tmp_path):

@@ -363,6 +363,11 @@ def test_two_swept_settings_give_a_pass_fail_map_and_kept_logs_are_the_runs_logs
     row = next(r for r in jsonl(tmp_path / "out" / "sweep.jsonl") if r["run"] == 3)
     assert row["bus_load"] == 0.0  # a pure latency: no frame time, no load
     assert {k: row[k] for k in again.bench.figures()} == again.bench.figures()
+    # Keeping the logs changes no row.
+    run_sweep(spec, tmp_path / "nologs", plot=False)
+    assert not (tmp_path / "nologs" / "runs").exists()
+    assert comparable(jsonl(tmp_path / "nologs" / "sweep.jsonl")) == \
+        comparable(jsonl(tmp_path / "out" / "sweep.jsonl"))
 
 
 def test_a_run_that_raises_is_a_row(tmp_path):
