@@ -10,7 +10,11 @@ one, or a Dask client's ``get_executor()`` work the same). Two things are shared
   million;
 - ``worker_init`` / ``running``: Ctrl-C sends SIGINT to the whole process group; a worker
   in the middle of a run stops it (its log is closed by the run's ``finally``), a worker
-  waiting for work ignores it, so the pool shuts down without tracebacks from idle workers.
+  waiting for work ignores it, so the pool shuts down without tracebacks from idle workers;
+- ``single_threaded_blas``: a bench run is one thread of small (4x4) matrix products, which
+  OpenBLAS's worker threads cannot speed up; but after each call they spin, waiting for
+  more, and take a second core. Measured: a 5 s run at 10 ms took 1.3-1.8x the CPU time
+  of its wall time, and two runs side by side on two cores went barely faster than one.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
 from contextlib import contextmanager
 from typing import Any, TypeVar
 
-__all__ = ["bounded", "running", "worker_init"]
+__all__ = ["bounded", "running", "single_threaded_blas", "worker_init"]
 
 J = TypeVar("J")
 R = TypeVar("R")
@@ -31,8 +35,28 @@ _RUNNING = False
 
 
 def worker_init() -> None:
-    """A process pool's ``initializer``: Ctrl-C interrupts only a run under way."""
+    """A process pool's ``initializer``: Ctrl-C interrupts only a run under way, and BLAS
+    runs in this thread only."""
     signal.signal(signal.SIGINT, _worker_sigint)
+    single_threaded_blas()
+
+
+_BLAS_LIMITED = False
+
+
+def single_threaded_blas() -> None:
+    """Limit numpy's and scipy's BLAS to one thread in this process, once (threadpoolctl;
+    without it, nothing is done). Results do not change: a 4x4 product is not split
+    between threads; only the spinning stops."""
+    global _BLAS_LIMITED
+    if _BLAS_LIMITED:
+        return
+    _BLAS_LIMITED = True
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - an optional speed-up
+        return
+    threadpool_limits(limits=1, user_api="blas")
 
 
 def _worker_sigint(signum: int, frame: Any) -> None:

@@ -57,7 +57,7 @@ from plant_sim import PumpTankParams
 from .errors import ConfigError
 from .metrics import PAPER_CRITERIA, StepMetrics
 from .paper import PAPER_CASES
-from .pool import bounded, running
+from .pool import bounded, running, single_threaded_blas
 from .scenario import Scenario, run_scenario, slug
 from .wire import WireConfig
 
@@ -451,6 +451,7 @@ def _run_job(job: _Job) -> dict[str, Any]:
                            "kd": s.kd if s else None, **dict(job.point)}
     if s is None:
         return {**row, "status": "error", "error": job.error}
+    single_threaded_blas()  # whatever the executor: see hilbench.pool
     log = job.log if job.log is not None else os.devnull  # no log: none is written at all
     t0 = time.perf_counter()
     try:

@@ -451,3 +451,19 @@ def test_nan_figures_are_empty_cells(tmp_path):
     assert "settling_time_s" in row["failed"]
     with open(tmp_path / "out" / "sweep.csv", newline="") as f:
         assert next(csv.DictReader(f))["settling_time_s"] == ""
+
+
+def _blas_threads() -> list[int]:
+    from threadpoolctl import threadpool_info
+
+    return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+
+def test_pool_workers_run_blas_in_one_thread():
+    """OpenBLAS's idle threads spin and take the other core from the other worker."""
+    pytest.importorskip("threadpoolctl")
+    from hilbench.pool import worker_init
+
+    with ProcessPoolExecutor(1, initializer=worker_init) as pool:
+        threads = pool.submit(_blas_threads).result()
+    assert threads and set(threads) == {1}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import sys
 
 from conftest import ROOT
@@ -73,3 +74,15 @@ def test_timing_bad_option_is_one_line_and_exit_2(tmp_path):
         assert len(lines) == 1 and "Traceback" not in err, err
         assert lines[0].startswith("timing: error: ") and option in lines[0], lines[0]
     assert not any(tmp_path.iterdir())  # nothing ran, nothing written
+
+
+def test_sweep_benchmark_runs_and_reports(tmp_path, capsys):
+    bench = _load("hilbench_sweep_benchmark", ROOT / "tools" / "sweep_benchmark.py")
+    out_json = tmp_path / "s.json"
+    assert bench.main(["--runs", "50", "--workers", "1", "--duration", "0.2",
+                       "--json", str(out_json)]) == 0
+    text = capsys.readouterr().out
+    assert "target >= 30 runs/s on 2 workers" not in text  # no 2-worker row was asked for
+    (result,) = json.loads(out_json.read_text())["results"]
+    assert (result["workers"], result["runs"], result["errors"]) == (1, 50, 0)
+    assert [m["done"] for m in result["memory"]] == [12, 50]

@@ -39,22 +39,23 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from benchmark import machine_info  # tools/benchmark.py, beside this script
-
 from hilbench.commands.options import positive_int
 from hilbench.pool import worker_init
 from hilbench.sweep import SweepSpec, parse_sweep, run_sweep
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # also when loaded, not run
+from benchmark import machine_info  # tools/benchmark.py, beside this script
 
 TARGET_RUNS_PER_S = 30.0  #: on 2 workers (the issue)
 PHASES = 10
 
 
-def spec_for(runs: int) -> SweepSpec:
-    """``runs`` (rounded up to a multiple of 50) runs of 5 s at 10 ms: 5 x 10 x runs/50."""
+def spec_for(runs: int, duration_s: float = 5.0) -> SweepSpec:
+    """``runs`` (rounded up to a multiple of 50) runs at 10 ms: 5 x 10 x runs/50."""
     kf_n = max(1, -(-runs // (5 * PHASES)))
     kf = [round(0.8 + 0.4 * i / max(1, kf_n - 1), 6) for i in range(kf_n)] if kf_n > 1 else [1.0]
     data = {
-        "base": {"duration_s": 5.0, "ecu_period_s": 0.01},
+        "base": {"duration_s": duration_s, "ecu_period_s": 0.01},
         "grid": {"ecu_phase_s": [round(0.001 * i, 3) for i in range(PHASES)],
                  "plant": {"Kf": kf}},
     }
@@ -144,9 +145,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--logs", action="store_true",
                         help="also measure the sweep keeping every run's log (on the largest "
                         "worker count)")
+    parser.add_argument("--duration", type=float, default=5.0,
+                        help="seconds after the step per run (default 5; shorter for a smoke run)")
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
     args = parser.parse_args(argv)
-    spec = spec_for(args.runs)
+    spec = spec_for(args.runs, args.duration)
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
     results = [measure(spec, w, logs=False) for w in args.workers]
     if args.logs:
