@@ -25,7 +25,8 @@ from .options import (
     default_jobs,
     positive_int,
 )
-from .paper import _worker_init, scenarios_from_args
+from ..pool import running, worker_init
+from .paper import scenarios_from_args
 
 __all__ = ["add_subparser", "run_margins"]
 
@@ -91,7 +92,8 @@ def add_subparser(subparsers: Any) -> None:
 
 def _search(job: tuple[Scenario, str, float | None, int]) -> MarginResult:
     base, name, tol, verify = job
-    return find_margin(base, PARAMETERS[name], tolerance=tol, verify=verify)
+    with running():
+        return find_margin(base, PARAMETERS[name], tolerance=tol, verify=verify)
 
 
 def run_margins(
@@ -158,7 +160,7 @@ def _main(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out/--json: cannot create {err.filename}: {err.strerror}") from err
     jobs = min(args.jobs, len(bases) * len(args.parameters))
     if jobs > 1:
-        with ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init) as pool:
+        with ProcessPoolExecutor(max_workers=jobs, initializer=worker_init) as pool:
             results = run_margins(bases, args.parameters, tolerances=tolerances,
                                   verify=args.verify, executor=pool)
     else:

@@ -30,7 +30,7 @@ from .options import (
     wire_from_args,
 )
 
-__all__ = ["add_subparser", "scenario_from_args"]
+__all__ = ["add_subparser", "default_scenario", "scenario_from_args"]
 
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
@@ -105,6 +105,15 @@ def quantisation_line(result: RunResult) -> str | None:
     clipped = result.plant.get("sensor_clipped") if result.plant else None
     tail = f"; sensor samples clipped {clipped}" if clipped is not None else ""
     return f"  quantisation: {', '.join(parts)}{tail}"
+
+
+def default_scenario() -> Scenario:
+    """The scenario a bare ``hilbench run`` runs, from the parser's own defaults (no copy
+    of them): ``hilbench sweep`` starts every run from it, so that a sweep row and a
+    ``hilbench run`` with the same settings are the same run."""
+    parser = argparse.ArgumentParser()
+    add_subparser(parser.add_subparsers())
+    return scenario_from_args(parser.parse_args(["run"]))
 
 
 def _fmt(v: float | None, unit: str, digits: int = 3) -> str:
