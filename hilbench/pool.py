@@ -25,6 +25,8 @@ from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
 from contextlib import contextmanager
 from typing import Any, TypeVar
 
+from nodekit.blas import single_threaded_blas
+
 __all__ = ["bounded", "running", "single_threaded_blas", "worker_init"]
 
 J = TypeVar("J")
@@ -39,24 +41,6 @@ def worker_init() -> None:
     runs in this thread only."""
     signal.signal(signal.SIGINT, _worker_sigint)
     single_threaded_blas()
-
-
-_BLAS_LIMITED = False
-
-
-def single_threaded_blas() -> None:
-    """Limit numpy's and scipy's BLAS to one thread in this process, once (threadpoolctl;
-    without it, nothing is done). Results do not change: a 4x4 product is not split
-    between threads; only the spinning stops."""
-    global _BLAS_LIMITED
-    if _BLAS_LIMITED:
-        return
-    _BLAS_LIMITED = True
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover - an optional speed-up
-        return
-    threadpool_limits(limits=1, user_api="blas")
 
 
 def _worker_sigint(signum: int, frame: Any) -> None:

@@ -20,7 +20,7 @@ from typing import Any
 
 import can
 
-from nodekit import BusSpec, RealTimeRunner, parse_bus_spec
+from nodekit import BusSpec, RealTimeRunner, parse_bus_spec, single_threaded_blas
 
 from .dbc import write_dbc
 from .errors import BusOpenError, ConfigError
@@ -88,6 +88,7 @@ def run_realtime(
         raise ConfigError(str(err)) from err
     if spec.interface == "hilbench":
         raise ConfigError("bus hilbench is the virtual-time bus: use virtual[:CHANNEL] in real time")
+    single_threaded_blas()  # the node threads here: no spinning BLAS threads beside them
     if attach and spec.interface == "virtual":
         raise ConfigError(f"--attach: bus {spec} is python-can's virtual bus, which only this process "
                           "sees; nodes started elsewhere need a shared bus (socketcan:IFACE, remote:ws://...)")

@@ -6,8 +6,18 @@ same real-time loop and the same command line, so these live here, beside them, 
 python-can and the frames' contract (``pump_dbc``) alone.
 """
 
+from .blas import single_threaded_blas
 from .busspec import BusSpec, open_bus, parse_bus_spec
 from .histogram import Histogram
 from .realtime import RealTimeRunner, TimingStats, filter_to_rx_ids
 
-__all__ = ["BusSpec", "Histogram", "RealTimeRunner", "TimingStats", "filter_to_rx_ids", "open_bus", "parse_bus_spec"]
+__all__ = [
+    "BusSpec",
+    "Histogram",
+    "RealTimeRunner",
+    "TimingStats",
+    "filter_to_rx_ids",
+    "open_bus",
+    "parse_bus_spec",
+    "single_threaded_blas",
+]

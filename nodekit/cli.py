@@ -22,6 +22,7 @@ from typing import Any
 import can
 import pump_dbc
 
+from .blas import single_threaded_blas
 from .busspec import open_bus, parse_bus_spec
 from .realtime import Node, RealTimeRunner
 
@@ -71,6 +72,7 @@ def node_main(
                         help="stop after this much node time (default: until SIGINT/SIGTERM)")
     add_arguments(parser)
     args = parser.parse_args(argv)
+    single_threaded_blas()  # OpenBLAS's spinning threads would compete with the deadlines
     stopping = threading.Event()  # set by SIGINT/SIGTERM, from now on: a clean stop
 
     def stop(signum: int, frame: Any) -> None:

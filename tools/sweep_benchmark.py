@@ -41,6 +41,7 @@ from typing import Any
 
 from hilbench.commands.options import positive_int
 from hilbench.pool import worker_init
+from hilbench.predict import predict_metrics
 from hilbench.sweep import SweepSpec, parse_sweep, run_sweep
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # also when loaded, not run
@@ -76,7 +77,7 @@ def _status(pid: int | str) -> dict[str, int]:
     return out
 
 
-def measure(spec: SweepSpec, workers: int, logs: bool) -> dict[str, Any]:
+def measure(spec: SweepSpec, workers: int, logs: bool, predict: bool = False) -> dict[str, Any]:
     out = Path(tempfile.mkdtemp(prefix="hilbench-sweep-bench-"))
     samples: list[dict[str, Any]] = []
     checkpoints = {max(1, spec.total // 4), spec.total}
@@ -91,7 +92,8 @@ def measure(spec: SweepSpec, workers: int, logs: bool) -> dict[str, Any]:
     t0 = time.perf_counter()
     children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     try:
-        summary = run_sweep(spec, out, executor=pool, progress=progress, logs=logs, plot=False)
+        summary = run_sweep(spec, out, executor=pool, progress=progress, logs=logs, plot=False,
+                            predictor=predict_metrics if predict else None)
     finally:
         pool.shutdown(wait=True)
     wall = time.perf_counter() - t0
@@ -100,7 +102,7 @@ def measure(spec: SweepSpec, workers: int, logs: bool) -> dict[str, Any]:
     disk = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
     csv_bytes = summary.csv.stat().st_size
     shutil.rmtree(out)
-    return {"workers": workers, "logs": logs, "runs": summary.runs, "errors": summary.errors,
+    return {"workers": workers, "logs": logs, "predict": predict, "runs": summary.runs, "errors": summary.errors,
             "wall_s": wall, "runs_per_s": summary.runs / wall, "disk_bytes": disk,
             "cpu_ms_per_run": cpu / max(1, summary.runs) * 1e3,
             "csv_bytes": csv_bytes, "memory": samples}
@@ -111,7 +113,7 @@ def _mib(kib: int | None) -> str:
 
 
 def report(results: list[dict[str, Any]], machine: dict[str, Any]) -> str:
-    head = (f"{'workers':>7} {'logs':>5} {'runs':>6} {'wall s':>8} {'runs/s':>8} "
+    head = (f"{'workers':>7} {'logs':>5} {'predict':>7} {'runs':>6} {'wall s':>8} {'runs/s':>8} "
             f"{'CPU ms/run':>10} {'disk MB':>8}   parent RSS MiB (at runs)   "
             "worker RSS/peak MiB (at a quarter -> at the end)")
     lines = [(f"machine: {machine['cpu']}, {machine['cores_usable']} usable cores, "
@@ -124,11 +126,12 @@ def report(results: list[dict[str, Any]], machine: dict[str, Any]) -> str:
         work = "; ".join(f"{_mib(a.get('VmRSS'))}/{_mib(a.get('VmHWM'))} -> "
                          f"{_mib(b.get('VmRSS'))}/{_mib(b.get('VmHWM'))}"
                          for a, b in zip(first, last))
-        lines.append(f"{r['workers']:>7} {'kept' if r['logs'] else 'no':>5} {r['runs']:>6} "
+        lines.append(f"{r['workers']:>7} {'kept' if r['logs'] else 'no':>5} "
+                     f"{'yes' if r.get('predict') else 'no':>7} {r['runs']:>6} "
                      f"{r['wall_s']:>8.1f} {r['runs_per_s']:>8.1f} {r['cpu_ms_per_run']:>10.1f} "
                      f"{r['disk_bytes'] / 1e6:>8.1f}"
                      f"   {parent}   {work}")
-    two = [r for r in results if r["workers"] == 2 and not r["logs"]]
+    two = [r for r in results if r["workers"] == 2 and not r["logs"] and not r.get("predict")]
     if two:
         rate = two[0]["runs_per_s"]
         verdict = "PASS" if rate >= TARGET_RUNS_PER_S else "MISS"
@@ -145,6 +148,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--logs", action="store_true",
                         help="also measure the sweep keeping every run's log (on the largest "
                         "worker count)")
+    parser.add_argument("--predict", action="store_true",
+                        help="also measure the sweep with the analytic prediction per run, as "
+                        "`hilbench sweep` runs it (on the largest worker count)")
     parser.add_argument("--duration", type=float, default=5.0,
                         help="seconds after the step per run (default 5; shorter for a smoke run)")
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
@@ -154,6 +160,8 @@ def main(argv: list[str] | None = None) -> int:
     results = [measure(spec, w, logs=False) for w in args.workers]
     if args.logs:
         results.append(measure(spec, max(args.workers), logs=True))
+    if args.predict:
+        results.append(measure(spec, max(args.workers), logs=False, predict=True))
     machine = {**machine_info(), "loadavg": load}
     print(report(results, machine))
     if args.json is not None:

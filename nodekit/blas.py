@@ -1,0 +1,29 @@
+"""BLAS in one thread: what every process that runs the bench's nodes wants.
+
+A node's numerical work is 4x4 matrix products (the plant's hold map, the probe's stack),
+which OpenBLAS's worker threads cannot speed up; but after each product they spin, waiting
+for more, and take another core. In a sweep that made two workers on two cores no faster
+than one (README, *Sweeps*); in real time the spinning threads compete with the nodes'
+own threads for the cores their deadlines need.
+"""
+
+from __future__ import annotations
+
+__all__ = ["single_threaded_blas"]
+
+_BLAS_LIMITED = False
+
+
+def single_threaded_blas() -> None:
+    """Limit numpy's and scipy's BLAS to one thread in this process, once (threadpoolctl;
+    without it, nothing is done). Results do not change: a 4x4 product is not split
+    between threads; only the spinning stops."""
+    global _BLAS_LIMITED
+    if _BLAS_LIMITED:
+        return
+    _BLAS_LIMITED = True
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - an optional speed-up
+        return
+    threadpool_limits(limits=1, user_api="blas")
