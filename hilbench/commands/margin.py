@@ -15,6 +15,7 @@ from ..errors import ConfigError
 from ..margin import PARAMETERS, MarginResult, find_margin
 from ..metrics import PAPER_CRITERIA
 from ..paper import PAPER_CASES
+from ..pool import running, worker_init
 from ..scenario import Scenario
 from .options import (
     add_actuator_options,
@@ -25,7 +26,6 @@ from .options import (
     default_jobs,
     positive_int,
 )
-from ..pool import running, worker_init
 from .paper import scenarios_from_args
 
 __all__ = ["add_subparser", "run_margins"]
@@ -160,9 +160,14 @@ def _main(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out/--json: cannot create {err.filename}: {err.strerror}") from err
     jobs = min(args.jobs, len(bases) * len(args.parameters))
     if jobs > 1:
-        with ProcessPoolExecutor(max_workers=jobs, initializer=worker_init) as pool:
+        pool = ProcessPoolExecutor(max_workers=jobs, initializer=worker_init)
+        try:
             results = run_margins(bases, args.parameters, tolerances=tolerances,
                                   verify=args.verify, executor=pool)
+        finally:
+            # After Ctrl-C the runs under way stop by themselves (hilbench.pool); the
+            # searches not yet started are cancelled.
+            pool.shutdown(wait=True, cancel_futures=True)
     else:
         results = run_margins(bases, args.parameters, tolerances=tolerances, verify=args.verify)
     b = bases[0]
