@@ -18,6 +18,8 @@ import pump_dbc
 from cantools.database.can import Database
 from pump_dbc import ACCEPTED, E2EStatus
 
+from nodekit.cli import volt_range
+
 from .fixed_pid import FixedPid, QFormat
 from .pid import DerivativeOn, Pid, PidTerms
 
@@ -28,13 +30,7 @@ def voltage_limits(value: tuple[float, float]) -> tuple[float, float]:
     """Output limits ``(min, max)`` in V as floats, or a ``ValueError`` saying what is wrong
     (the caller names the setting): finite and ``min < max``. Whether they lie within the
     DBC's range is the ECU's check, once it has the DBC."""
-    try:
-        lo, hi = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(f"must be two numbers (min, max) in V, got {value!r}") from None
-    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-        raise ValueError(f"must be finite with min < max, got [{lo:g}, {hi:g}] V")
-    return lo, hi
+    return volt_range(value)
 
 
 class EcuState(IntEnum):

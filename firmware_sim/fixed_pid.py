@@ -45,7 +45,7 @@ import math
 import re
 from dataclasses import dataclass
 
-from .pid import DerivativeOn, PidTerms, check_pid_settings
+from .pid import DerivativeOn, PidSettings, PidTerms
 
 __all__ = ["Q_FORMAT_WORD_BITS", "FixedPid", "QFormat"]
 
@@ -113,7 +113,7 @@ class QFormat:
         return math.ldexp(q, -self.fraction_bits)
 
 
-class FixedPid:
+class FixedPid(PidSettings):
     """Positional PID in integer arithmetic in one Q format (see the module docstring).
 
     ``dt_s`` is the period the coefficients are computed for at construction (a coefficient
@@ -132,16 +132,8 @@ class FixedPid:
         output_min: float = -math.inf,
         output_max: float = math.inf,
     ) -> None:
-        check_pid_settings(kp, ki, kd, derivative_filter_s, output_min, output_max)
+        self._configure(kp, ki, kd, derivative_on, derivative_filter_s, output_min, output_max)
         self.fmt = QFormat.parse(fmt) if isinstance(fmt, str) else fmt
-        self.kp = float(kp)
-        self.ki = float(ki)
-        self.kd = float(kd)
-        self.derivative_on = DerivativeOn(derivative_on)
-        self._on_error = self.derivative_on is DerivativeOn.ERROR
-        self.derivative_filter_s = float(derivative_filter_s)
-        self.output_min = float(output_min)
-        self.output_max = float(output_max)
         f = self.fmt
         # Limits on the grid, rounded inwards, and never beyond the format's range.
         lo = f.min_int if math.isinf(output_min) else math.ceil(math.ldexp(output_min, f.fraction_bits))

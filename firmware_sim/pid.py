@@ -22,7 +22,7 @@ import math
 from enum import Enum
 from typing import NamedTuple
 
-__all__ = ["DerivativeOn", "Pid", "PidTerms", "check_pid_settings"]
+__all__ = ["DerivativeOn", "Pid", "PidSettings", "PidTerms", "check_pid_settings"]
 
 
 class DerivativeOn(str, Enum):
@@ -44,6 +44,32 @@ class PidTerms(NamedTuple):
     limited: bool
 
 
+class PidSettings:
+    """The settings every PID of the ECU has (float or fixed point), checked once."""
+
+    kp: float
+    ki: float
+    kd: float
+    derivative_on: DerivativeOn
+    derivative_filter_s: float
+    output_min: float
+    output_max: float
+
+    def _configure(
+        self, kp: float, ki: float, kd: float, derivative_on: DerivativeOn | str,
+        derivative_filter_s: float, output_min: float, output_max: float,
+    ) -> None:
+        check_pid_settings(kp, ki, kd, derivative_filter_s, output_min, output_max)
+        self.kp = float(kp)
+        self.ki = float(ki)
+        self.kd = float(kd)
+        self.derivative_on = DerivativeOn(derivative_on)
+        self._on_error = self.derivative_on is DerivativeOn.ERROR
+        self.derivative_filter_s = float(derivative_filter_s)
+        self.output_min = float(output_min)
+        self.output_max = float(output_max)
+
+
 def check_pid_settings(
     kp: float, ki: float, kd: float, derivative_filter_s: float, output_min: float,
     output_max: float,
@@ -60,7 +86,7 @@ def check_pid_settings(
         raise ValueError(f"output limits must satisfy min < max, got [{output_min}, {output_max}]")
 
 
-class Pid:
+class Pid(PidSettings):
     """Positional PID: ``output = P + I + D`` limited to ``[output_min, output_max]``."""
 
     def __init__(
@@ -74,15 +100,7 @@ class Pid:
         output_min: float = -math.inf,
         output_max: float = math.inf,
     ) -> None:
-        check_pid_settings(kp, ki, kd, derivative_filter_s, output_min, output_max)
-        self.kp = float(kp)
-        self.ki = float(ki)
-        self.kd = float(kd)
-        self.derivative_on = DerivativeOn(derivative_on)
-        self._on_error = self.derivative_on is DerivativeOn.ERROR
-        self.derivative_filter_s = float(derivative_filter_s)
-        self.output_min = float(output_min)
-        self.output_max = float(output_max)
+        self._configure(kp, ki, kd, derivative_on, derivative_filter_s, output_min, output_max)
         self.reset()
 
     def reset(self) -> None:

@@ -26,7 +26,7 @@ from .blas import single_threaded_blas
 from .busspec import open_bus, parse_bus_spec
 from .realtime import Node, RealTimeRunner
 
-__all__ = ["OneLineParser", "node_main", "positive_seconds"]
+__all__ = ["OneLineParser", "node_main", "positive_seconds", "volt_range"]
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -122,3 +122,16 @@ def _run(
     print(json.dumps(summary), flush=True)
     return 0
 
+
+
+def volt_range(value: Any) -> tuple[float, float]:
+    """``(min, max)`` in V as floats from any pair, or a ``ValueError`` saying what is wrong
+    (the caller names the setting): two finite numbers with ``min < max``. The ECU's output
+    limits and the plant's supply are both such a range."""
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"must be two numbers (min, max) in V, got {value!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ValueError(f"must be finite with min < max, got [{lo:g}, {hi:g}] V")
+    return lo, hi

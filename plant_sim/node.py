@@ -9,7 +9,6 @@ sample schedules are kept in integer nanoseconds so that instants that coincide 
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -19,6 +18,8 @@ import pump_dbc
 from cantools.database.can import Database
 from numpy.typing import NDArray
 from pump_dbc import ACCEPTED
+
+from nodekit.cli import volt_range
 
 from .model import PumpTankModel, PumpTankParams
 from .sensors import LevelSensor, LevelSensorConfig
@@ -57,12 +58,7 @@ class PlantCounters:
 def supply_range(value: tuple[float, float]) -> tuple[float, float]:
     """A supply's ``(min, max)`` in V as floats, or a ``ValueError`` saying what is wrong
     (the caller names the setting): finite, ``min < max``, and 0 V within it."""
-    try:
-        lo, hi = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(f"must be two numbers (min, max) in V, got {value!r}") from None
-    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-        raise ValueError(f"must be finite with min < max, got [{lo:g}, {hi:g}] V")
+    lo, hi = volt_range(value)
     if not lo <= 0 <= hi:
         raise ValueError(f"must include 0 V (a supply can be switched off), got [{lo:g}, {hi:g}] V")
     return lo, hi
