@@ -14,13 +14,18 @@ where several nodes are due: pass sensors before the controller that reads them 
 tester, then the plant, then the ECU) and the ECU sees the level sampled at the same
 instant, which is the paper's ideal sampled-data loop. No clock is read: same nodes, same
 result, to the byte.
+
+A ``hilbench.faults.FaultPlan`` (optional) sits between the nodes and the bus: the nodes it
+touches are stepped through it, and a ``can.CanError`` from a node's ``send`` (a bus error,
+injected or not) is counted in ``RuntimeStats.send_errors``: the frame is lost, the run
+goes on.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import can
 
@@ -28,6 +33,9 @@ from nodekit import filter_to_rx_ids
 
 from .errors import RuntimeFault
 from .wire import Wire
+
+if TYPE_CHECKING:
+    from .faults import FaultPlan
 
 __all__ = ["Node", "RuntimeStats", "VirtualRuntime"]
 
@@ -49,6 +57,7 @@ class RuntimeStats:
     events: int = 0  #: distinct instants stepped
     steps: int = 0  #: node steps
     frames_sent: int = 0
+    send_errors: int = 0  #: sends that raised ``can.CanError`` (the frame is lost)
     end_s: float = 0.0  #: simulated time reached
 
 
@@ -69,10 +78,12 @@ class VirtualRuntime:
         open_bus: Callable[[], can.BusABC],
         listeners: Sequence[can.Listener] = (),
         wire: Wire | None = None,
+        faults: FaultPlan | None = None,
     ) -> None:
         if not nodes:
             raise ValueError("the runtime needs at least one node")
-        self.nodes = list(nodes)
+        self.faults = faults
+        self.nodes = list(nodes) if faults is None else faults.wrap(nodes)
         self.listeners = list(listeners)
         self._handlers = [listener.on_message_received for listener in self.listeners]
         self._buses: list[can.BusABC] = []
@@ -110,11 +121,15 @@ class VirtualRuntime:
                 wire.submit(msg, now_ns)
 
             sends = [submit for _ in nodes]
+        if self.faults is not None:
+            plan = self.faults
+            sends = [plan.guard(node.name, send, lambda: self.now)
+                     for node, send in zip(nodes, sends)]
         per_node = [(node.step, bus.recv, send)
                     for node, bus, send in zip(nodes, self._buses[1:], sends)]
         stats = self.stats
         deliver = self._deliver
-        steps = frames = 0
+        steps = frames = errors = 0
         # A node's deadline changes only when it is stepped: ask again only then.
         deadlines = [deadline() for deadline in deadline_of]
         indices = range(len(nodes))
@@ -148,7 +163,10 @@ class VirtualRuntime:
                         inbox.append(msg)
                     out = step(now, inbox)
                     for msg in out:
-                        send(msg)
+                        try:
+                            send(msg)
+                        except can.CanError:  # a bus error: the frame is lost, counted
+                            errors += 1
                     deadlines[i] = deadline_of[i]()
                     steps += 1
                     frames += len(out)
@@ -163,6 +181,7 @@ class VirtualRuntime:
             deliver()
             stats.steps += steps
             stats.frames_sent += frames
+            stats.send_errors += errors
         stats.end_s = self.now
         return stats
 

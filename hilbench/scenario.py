@@ -24,6 +24,7 @@ from plant_sim import LevelSensorConfig, PlantNode, PumpTankParams, supply_range
 
 from .dbc import derive_dbc, load_dbc, normalise_resolutions
 from .errors import BusOpenError, ConfigError
+from .faults import Fault, FaultPlan, parse_fault
 from .metrics import PAPER_CRITERIA, StepMetrics, step_metrics
 from .recorder import Recorder
 from .runtime import Node, RuntimeStats, VirtualRuntime
@@ -97,8 +98,12 @@ class Scenario:
     level_full_scale_m: float = 2.0  #: the ADC's full scale, m
     level_noise_m: float = 0.0  #: Gaussian noise before the ADC (standard deviation), m
     noise_seed: int = 0  #: seed of the level sensor's noise
+    #: Faults on the time line (``hilbench.faults``); spec strings (``"drop:TankLevel@1-1.5"``)
+    #: are accepted and parsed. Virtual time only.
+    faults: tuple[Fault, ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "faults", _faults(self.faults))
         object.__setattr__(self, "resolutions", normalise_resolutions(self.resolutions))
         bits = self.level_adc_bits
         if bits is not None and not (isinstance(bits, int) and not isinstance(bits, bool)
@@ -149,6 +154,22 @@ class Scenario:
                                  noise_m=self.level_noise_m, seed=self.noise_seed)
 
 
+def _faults(value: Any) -> tuple[Fault, ...]:
+    """``faults`` as a tuple of ``Fault`` (spec strings parsed), or a ConfigError naming it."""
+    if isinstance(value, (str, Fault)) or not isinstance(value, (tuple, list)):
+        raise ConfigError(f"faults must be a list of faults, got {value!r}")
+    out = []
+    for i, item in enumerate(value):
+        try:
+            out.append(item if isinstance(item, Fault) else parse_fault(item)
+                       if isinstance(item, str) else None)
+        except ValueError as err:
+            raise ConfigError(f"faults[{i}]: {err}") from None
+        if out[-1] is None:
+            raise ConfigError(f"faults[{i}]: expected a fault spec string, got {item!r}")
+    return tuple(out)  # type: ignore[arg-type]
+
+
 def _real(value: object) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
@@ -181,6 +202,9 @@ class RunResult:
     bus_level_m: np.ndarray = field(repr=False)
     timing: dict[str, Any] = field(default_factory=dict)  #: real time: jitter, latency, ...
     wire: dict[str, Any] | None = None  #: with a wire model: load, lost frames, waits
+    #: with faults: per fault what it did (``hilbench.faults.FaultPlan.report``), and the
+    #: runtime's send errors
+    faults: dict[str, Any] | None = None
 
 
 class _Truth:
@@ -247,6 +271,8 @@ class BenchNodes:
     tester: Tester
     plant: PlantNode
     ecu: PumpEcu
+    #: builds the ECU afresh, as ``ecu`` was built: how a crashed ECU restarts
+    make_ecu: Any = None
 
     def in_order(self) -> list[Node]:
         """Sensors before the controller that reads them: see hilbench.runtime."""
@@ -276,9 +302,7 @@ def build_nodes(scenario: Scenario, *, truth_spill: Path | None = None) -> Bench
             supply_v=scenario.supply_v,
             level_sensor=scenario.level_sensor,
         )
-        ecu = PumpEcu(
-            db,
-            EcuConfig(
+        ecu_config = EcuConfig(
                 kp=scenario.kp,
                 ki=scenario.ki,
                 kd=scenario.kd,
@@ -289,12 +313,12 @@ def build_nodes(scenario: Scenario, *, truth_spill: Path | None = None) -> Bench
                 voltage_min_v=None if scenario.ecu_limits_v is None else scenario.ecu_limits_v[0],
                 voltage_max_v=None if scenario.ecu_limits_v is None else scenario.ecu_limits_v[1],
                 fixed_point=scenario.fixed_point,
-            ),
         )
+        ecu = PumpEcu(db, ecu_config)
     except ValueError as err:
         truth.series()  # closes and removes a spill file
         raise ConfigError(str(err)) from err
-    return BenchNodes(db, truth, tester, plant, ecu)
+    return BenchNodes(db, truth, tester, plant, ecu, make_ecu=lambda: PumpEcu(db, ecu_config))
 
 
 def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
@@ -304,13 +328,23 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
     end_s = scenario.step_at_s + scenario.duration_s
     recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"))
     wire = Wire(scenario.wire) if scenario.wire is not None else None
+    plan = None
     try:
+        if scenario.faults:
+            try:
+                plan = FaultPlan(scenario.faults, nodes.db, step_time=lambda: tester.step_time_s,
+                                 factories={"ecu": nodes.make_ecu})
+                plan.check(nodes.in_order())
+            except ValueError as err:
+                raise ConfigError(f"faults: {err}") from None
         with VirtualRuntime(nodes.in_order(), _open_bus_factory(scenario), [recorder],
-                            wire=wire) as runtime:
+                            wire=wire, faults=plan) as runtime:
             stats = runtime.run(end_s)
             # The step may have waited for the ECU; keep the promised time after it.
             if tester.step_time_s is not None and tester.step_time_s > scenario.step_at_s:
                 stats = runtime.run(tester.step_time_s + scenario.duration_s)
+            if plan is not None:  # a restarted ECU is a new node: report the one running now
+                nodes.ecu = plan.node_of(runtime.nodes[2])
     finally:
         recorder.stop()
     if tester.step_time_s is None:
@@ -323,6 +357,9 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
     result = collect_result(scenario, nodes, recorder, t_step=tester.step_time_s, runtime=stats)
     if wire is not None:
         result.wire = wire.stats.to_dict(stats.end_s)
+    if plan is not None:
+        plan.freeze_counts(nodes.plant.frozen_samples)
+        result.faults = {"send_errors": stats.send_errors, "faults": plan.report()}
     return result
 
 
@@ -343,6 +380,11 @@ def collect_result(
     as the bus carried it stands in (``timing["bench_from"] == "bus"``)."""
     bus_t, bus_h = recorder.level_series()
     bus_t = bus_t - bus_offset_s
+    if bus_t.size > 1 and not np.all(np.diff(bus_t) > 0):
+        # Two level frames at one instant (a delayed frame and a fresh one, with faults):
+        # the receiver ends up with the later one in bus order, so the series keeps that.
+        last = np.append(np.diff(bus_t) > 0, True)
+        bus_t, bus_h = bus_t[last], bus_h[last]
     t, h = nodes.truth.series()
     if t.size == 0:
         t, h = bus_t, bus_h

@@ -65,6 +65,7 @@ def supply_range(value: tuple[float, float]) -> tuple[float, float]:
 
 
 _NEVER = 2**62  # ns: a schedule that is off
+_CAPTURE = float("nan")  # a frozen sensor's value before its first frozen sample (by identity)
 
 
 def _ns(seconds: float, what: str) -> int:
@@ -115,6 +116,7 @@ class PlantNode:
         self._cut_since_ns = 0  # from when the supply counters are not yet accounted for
         self._clipped_ns = 0
         self.model = PumpTankModel(params)
+        self._db = db
         self._level = pump_dbc.FrameCodec(db, "TankLevel")
         self._speed = pump_dbc.FrameCodec(db, "PumpSpeed")
         voltage = pump_dbc.FrameCodec(db, "MotorVoltage")
@@ -140,6 +142,10 @@ class PlantNode:
             (self._speed, "Speed", 1, self.speed_period_ns),
         )
         self._due = [0, 0]
+        #: A stuck sensor (``freeze_sensor``): per sensor, None (live), ``_CAPTURE`` (frozen
+        #: from its next sample on) or the value it keeps sending; and the frozen samples sent.
+        self._frozen: list[float | None] = [None, None]
+        self.frozen_samples = {"TankLevel": 0, "PumpSpeed": 0}
         # The probe needs no steps of its own: _advance_to stops at each probe instant.
         self._probe_due_ns = 0 if probe is not None else _NEVER
         self._stack: NDArray[np.float64] | None = None
@@ -152,6 +158,40 @@ class PlantNode:
 
     def next_deadline(self) -> float:
         return min(self._due) * 1e-9
+
+    # -- faults a test bench injects (off unless called) ----------------------------------
+
+    def sends(self, message: str) -> bool:
+        """Whether ``message`` is one of the sensor frames this node sends."""
+        return message in self.frozen_samples
+
+    def freeze_sensor(self, message: str, frozen: bool) -> None:
+        """A stuck sensor: while ``frozen``, the sensor behind ``message`` (``TankLevel`` or
+        ``PumpSpeed``) keeps sending the value of its first sample after the freeze (frames
+        stay well formed: counter and CRC are right). ``frozen=False`` makes it live again."""
+        k = 0 if message == "TankLevel" else 1 if message == "PumpSpeed" else None
+        if k is None:
+            raise ValueError(f"the plant has no sensor behind {message!r}")
+        if not frozen:
+            self._frozen[k] = None
+        elif self._frozen[k] is None:
+            self._frozen[k] = _CAPTURE
+
+    def reboot(self, now: float) -> None:
+        """The plant's CAN node restarts at ``now`` (the physics do not: the tank keeps its
+        water and the motor the voltage last applied): its alive counters start again at 0,
+        the voltage frames' counter is forgotten, frozen sensors are live again, and both
+        sensors sample from ``now`` on."""
+        self._level = pump_dbc.FrameCodec(self._db, "TankLevel")
+        self._speed = pump_dbc.FrameCodec(self._db, "PumpSpeed")
+        self._voltage_rx = pump_dbc.E2EReceiver(self._voltage_rx.codec)
+        self._sensors = (
+            (self._level, "Level", 2, self.level_period_ns),
+            (self._speed, "Speed", 1, self.speed_period_ns),
+        )
+        now_ns = round(now * 1e9)
+        self._due = [now_ns, now_ns]
+        self._frozen = [None, None]
 
     @property
     def x(self) -> NDArray[np.float64]:
@@ -268,6 +308,13 @@ class PlantNode:
             clipped = False
             if k == 0 and self._read_level is not None:
                 value, clipped = self._read_level(value)
+            frozen = self._frozen[k]
+            if frozen is not None:  # a stuck sensor (off unless a bench froze it)
+                if frozen is _CAPTURE:
+                    self._frozen[k] = value
+                else:
+                    value = frozen
+                    self.frozen_samples[codec.message.name] += 1
             low, high = codec.limits[signal]
             if not low <= value <= high:
                 value = min(max(value, low), high)
