@@ -14,6 +14,7 @@ from nodekit.cli import positive_seconds
 from plant_sim import supply_range
 
 from ..errors import ConfigError
+from ..faults import Fault, parse_fault
 from ..scenario import INTERFACES, MIN_PERIOD_S, Scenario
 from ..wire import BITRATES, WireConfig
 
@@ -55,6 +56,14 @@ def bitrate(text: str) -> int:
         raise argparse.ArgumentTypeError(
             f"must be one of 125k, 250k, 500k, 1M, got {text!r}")
     return value
+
+
+def fault_spec(text: str) -> Fault:
+    """``--fault SPEC``: see ``hilbench.faults.parse_fault`` for the grammar."""
+    try:
+        return parse_fault(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def probability(text: str) -> float:

@@ -25,6 +25,7 @@ from .options import (
     add_quantisation_options,
     add_run_options,
     add_wire_options,
+    fault_spec,
     quantisation_from_args,
     quantisation_settings,
     wire_from_args,
@@ -46,6 +47,13 @@ def add_subparser(subparsers: Any) -> None:
     add_wire_options(p)
     add_actuator_options(p)
     add_quantisation_options(p)
+    p.add_argument("--fault", type=fault_spec, action="append", default=None, metavar="SPEC",
+                   help="inject a fault (repeatable, virtual time only): KIND:TARGET[:DELAY]"
+                   "[:p=P,seed=N][@[step+]START-[END]] with KIND drop, delay, crc, counter, "
+                   "freeze (TARGET a message) or silence, send-error (TARGET a node); e.g. "
+                   "drop:TankLevel@1-1.5, drop:TankLevel:p=0.2, delay:TankLevel:0.02@1-2, "
+                   "crc:MotorVoltage@2-2.1, freeze:TankLevel@1-3, silence:plant@1-2, "
+                   "send-error:ecu@1-1.1 (see hilbench.faults)")
     g = p.add_argument_group("controller")
     g.add_argument("--kp", type=float, default=12.0, help="proportional gain (default 12)")
     g.add_argument("--ki", type=float, default=15.0, help="integral gain (default 15)")
@@ -88,6 +96,7 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         interface=args.interface, dbc=args.dbc, wire=wire_from_args(args),
         **actuator_from_args(args),
         **quantisation_from_args(args),
+        faults=tuple(getattr(args, "fault", None) or ()),
     )
 
 
@@ -125,6 +134,8 @@ def _prediction(scenario: Scenario, attach: bool) -> tuple[StepMetrics | None, s
     does not apply, why. Attached runs have no scenario of their own to predict."""
     if attach:
         return None, "attached to nodes whose settings are their own"
+    if scenario.faults:
+        return None, "faults are injected"
     reason = prediction_applies(scenario)
     return (None, reason) if reason else (predict_metrics(scenario), None)
 
@@ -175,6 +186,12 @@ def _report(result: RunResult, realtime: bool,
     actuator = actuator_report(result.scenario, result.plant, result.ecu)
     if actuator is not None:
         lines.append(f"  {actuator}")
+    if result.faults is not None:
+        for f in result.faults["faults"]:
+            did = [f"{k} {f[k]}" for k in ("dropped", "delayed", "corrupted", "send_errors",
+                                           "frozen_samples") if f[k]]
+            did += [f"down at {t:g} s" for t in f["down_at_s"]] + [f"up at {t:g} s" for t in f["up_at_s"]]
+            lines.append(f"  fault {f['fault']}: {', '.join(did) or 'no effect'}")
     quant = quantisation_line(result)
     if quant:
         lines.append(quant)
@@ -210,6 +227,8 @@ def _main(args: argparse.Namespace) -> int:
         raise ConfigError("--attach joins nodes running against the clock: add --realtime")
     if args.attach and args.bus is None:
         raise ConfigError("--attach: name the bus the nodes run on with --bus SPEC")
+    if args.fault and args.realtime:
+        raise ConfigError("--fault: fault injection runs in virtual time only (drop --realtime)")
     args.bus = args.bus or "virtual:hilbench-rt"
     scenario = scenario_from_args(args)
     out: Path = args.out
@@ -245,6 +264,8 @@ def _main(args: argparse.Namespace) -> int:
         row["timing"] = result.timing
     if result.wire is not None:
         row["wire"] = result.wire
+    if result.faults is not None:
+        row["faults"] = result.faults
     settings = {
         "realtime": args.realtime, "bus": args.bus if args.realtime else args.interface,
         **({"ecu_bus": result.timing["ecu_bus"]} if "ecu_bus" in result.timing else {}),
