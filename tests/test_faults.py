@@ -152,17 +152,17 @@ def test_grammar(text, fault):
     ("freeze:MotorVoltage@1-2", "freeze applies"),
 ])
 def test_cli_errors_are_one_line_exit_2(tmp_path, capsys, spec, words):
-    assert main(["run", "--duration", "1", "--out", str(tmp_path), "--fault", spec]) == 2 \
-        if "no " in words or "freeze" in words else _exits_2(tmp_path, spec)
+    """Grammar errors come from argparse (SystemExit 2), the DBC/node checks from the run
+    (status 2): either way one line naming --fault or faults, no traceback."""
+    try:
+        status = main(["run", "--duration", "1", "--out", str(tmp_path), "--fault", spec])
+    except SystemExit as exc:
+        status = exc.code
+    assert status == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) >= 1 and words in err.splitlines()[-1]
+    last = err.splitlines()[-1]
+    assert words in last and ("--fault" in last or "faults:" in last)
     assert "Traceback" not in err
-
-
-def _exits_2(tmp_path, spec):
-    with pytest.raises(SystemExit) as exc:
-        main(["run", "--duration", "1", "--out", str(tmp_path), "--fault", spec])
-    return exc.value.code == 2
 
 
 def test_scenario_names_the_bad_fault():
