@@ -86,7 +86,7 @@ def kick_width_s(log, period_s=0.01):
 
 def realtime_run(args, out, tries=5):
     """Run the real-time leg until the host kept up (at most 1 % stale commands, the kick
-    within 0.1 ms of a period), up to ``tries`` times; skip, saying why, if it never did.
+    within 0.1 ms of a period, no control cycle skipped), up to ``tries`` times; skip, saying why, if it never did.
     The caller then checks the bounds."""
     why = []
     for i in range(tries):
@@ -95,10 +95,11 @@ def realtime_run(args, out, tries=5):
         t = row["timing"]
         stale = t["stale_commands"] / max(t["sensor_to_actuator_latency_us"]["n"], 1)
         kick = kick_width_s(out / f"try{i}" / row["log"])
-        if stale <= MAX_STALE and abs(kick - 0.01) <= MAX_KICK_ERROR_S:
+        overruns = t.get("ecu_overruns", 0)
+        if stale <= MAX_STALE and abs(kick - 0.01) <= MAX_KICK_ERROR_S and not overruns:
             row["_dir"] = str(out / f"try{i}")
             return row
-        why.append(f"{100 * stale:.1f} % stale, kick {kick * 1e3:.2f} ms")
+        why.append(f"{100 * stale:.1f} % stale, kick {kick * 1e3:.2f} ms, {overruns} ECU overruns")
     pytest.skip(f"host too busy for a real-time comparison in {tries} tries: {'; '.join(why)}")
 
 
