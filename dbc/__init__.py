@@ -49,7 +49,9 @@ REQUIRED: dict[str, tuple[str, ...]] = {
     "TankLevel": ("Crc", "Counter", "Level"),
     "PumpSpeed": ("Crc", "Counter", "Speed"),
     "LevelSetpoint": ("Setpoint", "Mode"),
-    "EcuStatus": ("State", "Counter", "Mode"),
+    "EcuStatus": ("State", "Counter", "Mode", "RxErrorCount", "FaultLevelTimeout",
+                  "FaultLevelRange", "FaultLevelStuck", "FaultHighHigh", "FaultSetpointTimeout",
+                  "FaultSetpointRange", "FaultRxLength", "ResetNeeded"),
     "EcuPidTerms1": ("PTerm", "ITerm"),
     "EcuPidTerms2": ("DTerm", "Demand"),
 }

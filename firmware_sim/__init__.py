@@ -3,15 +3,17 @@
 ``firmware_sim`` never imports ``plant_sim`` or ``hilbench``: it meets the plant on the bus.
 """
 
-from .ecu import EcuConfig, EcuCounters, EcuState, Mode, PumpEcu, voltage_limits
+from .ecu import LATCHED, EcuConfig, EcuCounters, EcuState, Fault, Mode, PumpEcu, voltage_limits
 from .fixed_pid import FixedPid, QFormat
 from .pid import DerivativeOn, Pid, PidTerms
 
 __all__ = [
+    "LATCHED",
     "DerivativeOn",
     "EcuConfig",
     "EcuCounters",
     "EcuState",
+    "Fault",
     "FixedPid",
     "Mode",
     "Pid",

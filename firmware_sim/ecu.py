@@ -5,13 +5,67 @@ task runs at ``period_s`` on an integer-nanosecond schedule starting at t = 0; t
 accepted level frame is the measurement. Before any level frame has been accepted the ECU
 stays in INIT and commands 0 V. Status frames go out at their DBC cycle time (or every
 control cycle if that is slower).
+
+Fail-safe (modelled on comma.ai's panda safety: a frame is invalid on a counter error, a
+checksum error or a timeout). Only the ids the DBC says the ECU receives are looked at (the
+rest are ignored and counted); a frame is used only if its length, E2E CRC and alive counter
+pass. With ``EcuConfig.monitors`` on (the default) the ECU also watches:
+
+========================  =====================================================  ============
+monitor (EcuStatus bit)   condition                                              reaction
+========================  =====================================================  ============
+FaultLevelTimeout         no good TankLevel frame for ``level_timeout_s``         FAILSAFE
+                          (default 5 x its DBC cycle time = 50 ms)
+FaultLevelRange           a TankLevel value NaN or infinite; with a tank           FAILSAFE
+                          (``tank_height_m``) also < -``level_margin_m``
+                          (0.05 m) or > the tank height. The value is not used
+FaultLevelStuck           the level within one Level step (``stuck_tolerance_m``)  FAILSAFE,
+                          for ``stuck_time_s`` (2 s) while the command is at or    latched
+                          above ``stuck_fraction`` (0.5) x ``voltage_max_v``
+FaultHighHigh             a good level >= ``high_high_m`` (off by default)        FAILSAFE,
+                                                                                 latched
+FaultSetpointTimeout      no good LevelSetpoint frame for ``setpoint_timeout_s``  DEGRADED
+                          (default 5 x its DBC cycle time = 500 ms), once one came
+FaultSetpointRange        an AUTO setpoint NaN/inf, with a tank outside [0,        refused,
+                          height], or at/above high-high: the last one is kept   counted
+FaultRxCrc/Counter/Length a frame failed its E2E CRC, repeated (or skipped) its   refused,
+                          counter, or had the wrong length                       counted
+========================  =====================================================  ============
+
+The tank-dependent limits are off by default because the bench's plant (the paper's model)
+has no walls: PD 10/5 at 20 ms behind a 25 ms wire drives its level below -0.05 m and the
+actuator tests step to 10 m. Give ``tank_height_m`` and ``high_high_m`` for a real tank.
+
+The state, evaluated at every control cycle in this order of priority:
+
+==========  =====================================================  =========================
+state       when                                                   output
+==========  =====================================================  =========================
+FAILSAFE    a latched fault (high-high, stuck), or a level fault   0 V; the PID is reset on
+            (timeout, range) not yet cleared                       entry
+INIT        no good level frame yet                                0 V
+DEGRADED    the setpoint timed out and has not recovered           the last setpoint and
+                                                                   mode, held
+RUN         otherwise                                              the mode's output
+==========  =====================================================  =========================
+
+Transitions: INIT -> RUN on the first good level frame. RUN/DEGRADED -> FAILSAFE at the
+first control cycle at which a level fault is found: after a timeout the pump is at 0 V
+within ``level_timeout_s + period_s`` of the last good level frame. A level fault (timeout,
+range) clears after ``recovery_frames`` (5) consecutive good TankLevel frames (a rejected
+or implausible one restarts the count); the setpoint timeout after ``recovery_frames``
+consecutive good LevelSetpoint frames. A latched fault clears only on a LevelSetpoint frame
+with Mode RESET (3), which also puts the ECU in STOP; if its condition still holds it latches
+again at the next control cycle. A "good" frame passed length, CRC, counter (a skip counts:
+the data is fresh) and, for the level, the range check. With ``monitors`` off the ECU is the
+bare one: INIT until a level frame, then RUN, E2E checks only.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from enum import IntEnum
+from enum import IntEnum, IntFlag
 
 import can
 import pump_dbc
@@ -23,7 +77,16 @@ from nodekit.cli import volt_range
 from .fixed_pid import FixedPid, QFormat
 from .pid import DerivativeOn, Pid, PidTerms
 
-__all__ = ["EcuConfig", "EcuCounters", "EcuState", "Mode", "PumpEcu", "voltage_limits"]
+__all__ = [
+    "LATCHED",
+    "EcuConfig",
+    "EcuCounters",
+    "EcuState",
+    "Fault",
+    "Mode",
+    "PumpEcu",
+    "voltage_limits",
+]
 
 
 def voltage_limits(value: tuple[float, float]) -> tuple[float, float]:
@@ -38,6 +101,8 @@ class EcuState(IntEnum):
 
     INIT = 0  #: no valid level yet: 0 V
     RUN = 1
+    DEGRADED = 2  #: the setpoint timed out: the last one is held
+    FAILSAFE = 3  #: the level cannot be trusted or is high-high: 0 V
 
 
 class Mode(IntEnum):
@@ -46,6 +111,40 @@ class Mode(IntEnum):
     STOP = 0  #: 0 V, PID reset
     AUTO = 1  #: closed loop: the PID on the level error
     OPEN_LOOP = 2  #: the paper's uncontrolled system: voltage = setpoint x 1 V/m
+    RESET = 3  #: clear the latched faults, then STOP (never the ECU's mode itself)
+
+
+class Fault(IntFlag):
+    """The monitors' fault bits; ``.signal`` is the EcuStatus signal that carries each."""
+
+    LEVEL_TIMEOUT = 1
+    LEVEL_RANGE = 2
+    LEVEL_STUCK = 4
+    HIGH_HIGH = 8
+    SETPOINT_TIMEOUT = 16
+    SETPOINT_RANGE = 32
+    RX_LENGTH = 64
+
+    @property
+    def signal(self) -> str:
+        return _FAULT_SIGNALS[self]
+
+
+_FAULT_SIGNALS = {
+    Fault.LEVEL_TIMEOUT: "FaultLevelTimeout",
+    Fault.LEVEL_RANGE: "FaultLevelRange",
+    Fault.LEVEL_STUCK: "FaultLevelStuck",
+    Fault.HIGH_HIGH: "FaultHighHigh",
+    Fault.SETPOINT_TIMEOUT: "FaultSetpointTimeout",
+    Fault.SETPOINT_RANGE: "FaultSetpointRange",
+    Fault.RX_LENGTH: "FaultRxLength",
+}
+#: Faults only a RESET frame clears.
+LATCHED = Fault.LEVEL_STUCK | Fault.HIGH_HIGH
+#: Faults that put the ECU in FAILSAFE.
+_FAILSAFE = Fault.LEVEL_TIMEOUT | Fault.LEVEL_RANGE | LATCHED
+#: Events reported once, in the next status frame (the rest are conditions that persist).
+_EVENTS = Fault.SETPOINT_RANGE | Fault.RX_LENGTH
 
 
 @dataclass(frozen=True)
@@ -69,6 +168,26 @@ class EcuConfig:
     #: ``"Qm.n"`` (e.g. ``"Q16.16"``): run the PID in that fixed-point format
     #: (``firmware_sim.fixed_pid``); None: in double-precision floating point.
     fixed_point: str | None = None
+    # -- fail-safe (see the module docstring for the table). The defaults never trip in the
+    # bench's normal runs: the paper preset peaks at 1.49 m (PI 10/10), frames come every
+    # 10 ms or faster, and the default voltage limit (the DBC's 200 kV) is never approached.
+    #: The monitors below (off: E2E checks only, INIT/RUN, as before they existed).
+    monitors: bool = True
+    #: A deadline is this many of the frame's DBC cycle times (``GenMsgCycleTime``).
+    timeout_cycles: int = 5
+    level_timeout_s: float | None = None  #: default: timeout_cycles x TankLevel's cycle time
+    setpoint_timeout_s: float | None = None  #: default: timeout_cycles x LevelSetpoint's
+    recovery_frames: int = 5  #: consecutive good frames that clear a non-latched fault
+    #: The tank, m: a level above it or below -``level_margin_m`` is implausible, a setpoint
+    #: outside [0, it] is refused. None (the default: the paper's model has no walls, its
+    #: level goes below 0 in an oscillation and the bench steps to 10 m): NaN/inf only.
+    tank_height_m: float | None = None
+    level_margin_m: float = 0.05  #: a level below -margin is implausible (with a tank)
+    #: At or above it: 0 V, latched (FaultHighHigh); setpoints must lie below it. None: off.
+    high_high_m: float | None = None
+    stuck_time_s: float = 2.0  #: how long the level may stay put while the pump runs hard
+    stuck_fraction: float = 0.5  #: "runs hard": command >= this x voltage_max_v (> 0 V)
+    stuck_tolerance_m: float | None = None  #: "put": within this; default one Level step
 
 
 @dataclass
@@ -82,6 +201,10 @@ class EcuCounters:
     output_limited_cycles: int = 0
     overruns: int = 0  # control cycles skipped because the task ran a period or more late
     diagnostics_clipped: int = 0  # status values saturated at their DBC range
+    #: Times each monitor tripped (Fault name -> count), and FAILSAFE entries.
+    faults: dict[str, int] = field(default_factory=dict)
+    failsafe_entries: int = 0
+    resets: int = 0  # RESET frames accepted
     #: fixed point only: values clamped to the format's range, by where (see FixedPid)
     fixed_point_saturated: dict[str, int] = field(default_factory=dict)
 
@@ -108,6 +231,7 @@ class PumpEcu:
             raise ValueError(f"ECU period must be at least 1 ns, got {period_s!r} s")
         self.period_s = self.period_ns * 1e-9
         status_s = pump_dbc.cycle_time_s(self._status.message) or period_s
+        self._rx_count_max = int(self._status.limits["RxErrorCount"][1])  # saturates there
         self.status_period_ns = max(round(status_s * 1e9), self.period_ns)
         vmin, vmax = self._voltage.limits["Voltage"]
         self.voltage_min_v = vmin if config.voltage_min_v is None else config.voltage_min_v
@@ -146,11 +270,16 @@ class PumpEcu:
         self._rx = {
             c[name].frame_id: (pump_dbc.E2EReceiver(c[name]), handler, name, signal, attribute)
             for name, handler, signal, attribute in (
-                ("TankLevel", None, "Level", "level_m"),
+                ("TankLevel", self._on_level, "Level", "level_m"),
                 ("PumpSpeed", None, "Speed", "speed_rad_s"),
                 ("LevelSetpoint", self._on_setpoint, "", ""),
             )
         }
+        for _, _, name, _, _ in self._rx.values():
+            if not any("ECU" in s.receivers for s in c[name].message.signals):
+                raise ValueError(f"the DBC does not say the ECU receives {name}: no signal of "
+                                 "it lists ECU as a receiver")
+        self._setup_monitors(c["TankLevel"], c["LevelSetpoint"])
         #: The standard ids the ECU receives: a runner on a real bus can filter the rest
         #: (on socketcan, in the kernel).
         self.rx_ids = frozenset(self._rx)
@@ -173,6 +302,68 @@ class PumpEcu:
             )
         self._control_due_ns = self._status_due_ns = round(config.phase_s * 1e9)
 
+    def _setup_monitors(self, level: pump_dbc.FrameCodec, setpoint: pump_dbc.FrameCodec) -> None:
+        """Check the fail-safe settings (a ``ValueError`` naming the field) and arm them."""
+        cfg = self.config
+
+        def positive(name: str, value: float) -> float:
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"ECU {name} must be a finite number > 0, got {value!r}")
+            return float(value)
+
+        def whole(name: str, value: int) -> int:
+            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+                raise ValueError(f"ECU {name} must be a whole number >= 1, got {value!r}")
+            return value
+
+        cycles = whole("timeout_cycles", cfg.timeout_cycles)
+        self.recovery_frames = whole("recovery_frames", cfg.recovery_frames)
+
+        def deadline(name: str, value: float | None, codec: pump_dbc.FrameCodec) -> int:
+            if value is None:
+                cycle = pump_dbc.cycle_time_s(codec.message)
+                if cycle is None:
+                    raise ValueError(f"ECU {name}: {codec.message.name} has no cycle time in "
+                                     "the DBC; give the timeout")
+                value = cycles * cycle
+            return round(positive(name, value) * 1e9)
+
+        self.level_timeout_ns = deadline("level_timeout_s", cfg.level_timeout_s, level)
+        self.setpoint_timeout_ns = deadline("setpoint_timeout_s", cfg.setpoint_timeout_s, setpoint)
+        margin = cfg.level_margin_m
+        if not (isinstance(margin, (int, float)) and math.isfinite(margin) and margin >= 0):
+            raise ValueError(f"ECU level_margin_m must be a finite number >= 0, got {margin!r}")
+        inf = math.inf
+        tank = None if cfg.tank_height_m is None else positive("tank_height_m", cfg.tank_height_m)
+        self.high_high_m = (None if cfg.high_high_m is None
+                            else positive("high_high_m", cfg.high_high_m))
+        if tank is not None and self.high_high_m is not None and self.high_high_m > tank:
+            raise ValueError(f"ECU high_high_m {self.high_high_m:g} m must not be above "
+                             f"tank_height_m {tank:g} m")
+        #: The plausible levels and the setpoints AUTO accepts (closed; high-high excluded).
+        self.level_range_m = (-inf, inf) if tank is None else (-float(margin), tank)
+        self.setpoint_range_m = (-inf if tank is None else 0.0, inf if tank is None else tank)
+        self.stuck_ns = round(positive("stuck_time_s", cfg.stuck_time_s) * 1e9)
+        fraction = positive("stuck_fraction", cfg.stuck_fraction)
+        if fraction > 1:
+            raise ValueError(f"ECU stuck_fraction must be in (0, 1], got {fraction!r}")
+        #: At or above this command the pump "runs hard"; None: never (no positive maximum).
+        self.stuck_voltage_v = fraction * self.voltage_max_v if self.voltage_max_v > 0 else None
+        tol = cfg.stuck_tolerance_m
+        step = float(level.message.get_signal_by_name("Level").scale)
+        # One step, and a hair more: two readings one step apart differ by a rounded float.
+        self.stuck_tolerance_m = (step * (1 + 1e-9) if tol is None
+                                  else positive("stuck_tolerance_m", tol))
+        self.monitors = bool(cfg.monitors)
+        self.faults = Fault(0)  #: the active faults (conditions and latches)
+        self._events = Fault(0)  # events since the last status frame
+        self._level_ok_ns: int | None = None  # when the last good level frame arrived
+        self._setpoint_ok_ns: int | None = None
+        self._level_good_run = 0  # consecutive good level frames
+        self._setpoint_good_run = 0
+        self._stuck_ref: tuple[float, int] | None = None  # (level, since) while running hard
+        self._now_ns = 0  # the instant being stepped (frames are stamped with it)
+
     # -- the node interface ---------------------------------------------------------------
 
     def next_deadline(self) -> float:
@@ -180,8 +371,10 @@ class PumpEcu:
 
     def step(self, now: float, inbox: list[can.Message]) -> list[can.Message]:
         rx = self._rx
+        self._now_ns = now_ns = round(now * 1e9)
         for msg in inbox:
-            entry = None if msg.is_extended_id else rx.get(msg.arbitration_id)
+            entry = (None if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame
+                     else rx.get(msg.arbitration_id))
             if entry is None:
                 self.counters.ignored_frames += 1
                 continue
@@ -190,6 +383,12 @@ class PumpEcu:
             if status not in ACCEPTED:
                 self._fault_crc |= status is E2EStatus.WRONG_CRC
                 self._fault_counter |= status is E2EStatus.REPEATED
+                if status is E2EStatus.WRONG_LENGTH:
+                    self._event(Fault.RX_LENGTH)
+                if name == "TankLevel":
+                    self._level_good_run = 0
+                elif name == "LevelSetpoint":
+                    self._setpoint_good_run = 0
                 self._reject(name, status.value)
                 continue
             if status is E2EStatus.OK_SOME_LOST:
@@ -200,7 +399,6 @@ class PumpEcu:
             elif not handler(values):
                 continue
             self._accepted[name] += 1
-        now_ns = round(now * 1e9)
         if now_ns < self._control_due_ns:
             return []
         self._control_due_ns += self.period_ns
@@ -224,28 +422,113 @@ class PumpEcu:
         key = f"{name}:{reason}"
         self.counters.rejected[key] = self.counters.rejected.get(key, 0) + 1
 
+    def _event(self, fault: Fault) -> None:
+        """Report a fault once (the next status frame) and count it."""
+        self._events |= fault
+        key = fault.name or ""
+        self.counters.faults[key] = self.counters.faults.get(key, 0) + 1
+
+    def _raise(self, fault: Fault) -> None:
+        """Set a persisting fault (counted once per time it trips)."""
+        if not self.faults & fault:
+            self.faults |= fault
+            key = fault.name or ""
+            self.counters.faults[key] = self.counters.faults.get(key, 0) + 1
+
+    def _on_level(self, values: dict[str, float]) -> bool:
+        level = values["Level"]
+        if self.monitors:
+            low, high = self.level_range_m
+            if not (math.isfinite(level) and low <= level <= high):
+                self._raise(Fault.LEVEL_RANGE)
+                self._level_good_run = 0
+                self._reject("TankLevel", "out_of_range")
+                return False
+            self._level_ok_ns = self._now_ns
+            self._level_good_run += 1
+            if self._level_good_run >= self.recovery_frames:
+                self.faults &= ~(Fault.LEVEL_TIMEOUT | Fault.LEVEL_RANGE)
+        self.level_m = level
+        return True
+
     def _on_setpoint(self, values: dict[str, float]) -> bool:
         try:
             mode = Mode(int(values["Mode"]))
         except ValueError:
+            self._setpoint_good_run = 0
             self._reject("LevelSetpoint", "bad_mode")
             return False
+        setpoint = values["Setpoint"]
+        low, high = self.setpoint_range_m
+        if self.monitors and mode is Mode.AUTO and not (
+                math.isfinite(setpoint) and low <= setpoint <= high
+                and (self.high_high_m is None or setpoint < self.high_high_m)):
+            self._setpoint_good_run = 0
+            self._event(Fault.SETPOINT_RANGE)
+            self._reject("LevelSetpoint", "setpoint_range")
+            return False
+        if self.monitors:
+            self._setpoint_ok_ns = self._now_ns
+            self._setpoint_good_run += 1
+            if self._setpoint_good_run >= self.recovery_frames:
+                self.faults &= ~Fault.SETPOINT_TIMEOUT
+        if mode is Mode.RESET:
+            self.faults &= ~LATCHED
+            self._stuck_ref = None
+            self.counters.resets += 1
+            mode = Mode.STOP
         if mode is not self.mode:
             self.pid.reset()  # a fresh start in the new mode: no integral carried over
         self.mode = mode
-        self.setpoint_m = values["Setpoint"]
+        self.setpoint_m = setpoint
         return True
+
+    # -- the monitors, once per control cycle ---------------------------------------------
+
+    def _supervise(self, now_ns: int) -> EcuState:
+        """Check deadlines, high-high and stuck level; the state this control cycle runs in."""
+        level = self.level_m
+        if not self.monitors:
+            return EcuState.INIT if level is None else EcuState.RUN
+        if self._level_ok_ns is not None and now_ns - self._level_ok_ns > self.level_timeout_ns:
+            if not self.faults & Fault.LEVEL_TIMEOUT:
+                self._level_good_run = 0
+            self._raise(Fault.LEVEL_TIMEOUT)
+        if (self._setpoint_ok_ns is not None
+                and now_ns - self._setpoint_ok_ns > self.setpoint_timeout_ns):
+            if not self.faults & Fault.SETPOINT_TIMEOUT:
+                self._setpoint_good_run = 0
+            self._raise(Fault.SETPOINT_TIMEOUT)
+        if level is not None and self.high_high_m is not None and level >= self.high_high_m:
+            self._raise(Fault.HIGH_HIGH)
+        hard = self.stuck_voltage_v
+        if level is None or hard is None or self.voltage_v < hard or self.faults & _FAILSAFE:
+            self._stuck_ref = None
+        elif self._stuck_ref is None or abs(level - self._stuck_ref[0]) > self.stuck_tolerance_m:
+            self._stuck_ref = (level, now_ns)
+        elif now_ns - self._stuck_ref[1] >= self.stuck_ns:
+            self._raise(Fault.LEVEL_STUCK)
+        if self.faults & _FAILSAFE:
+            return EcuState.FAILSAFE
+        if level is None:
+            return EcuState.INIT
+        if self.faults & Fault.SETPOINT_TIMEOUT:
+            return EcuState.DEGRADED
+        return EcuState.RUN
 
     # -- the control task -----------------------------------------------------------------
 
     def _control(self, now: float) -> can.Message:
         self.counters.control_cycles += 1
         self.terms = None
-        if self.level_m is None:
-            self.state = EcuState.INIT
+        state = self._supervise(round(now * 1e9))
+        if state is EcuState.FAILSAFE and self.state is not EcuState.FAILSAFE:
+            self.pid.reset()  # no integral or derivative history carried through the fault
+            self.counters.failsafe_entries += 1
+        self.state = state
+        if self.level_m is None or state is EcuState.FAILSAFE:
             voltage = 0.0
         else:
-            self.state = EcuState.RUN
             if self.mode is Mode.AUTO:
                 self.terms = self.pid.update(self.setpoint_m, self.level_m, self.period_s)
                 voltage = self.terms.output
@@ -273,11 +556,16 @@ class PumpEcu:
             "FaultRxCounter": int(self._fault_counter),
             "OutputLimited": int(t is not None and t.limited),
             "Mode": int(self.mode),
-            "RxErrorCount": min(sum(self.counters.rejected.values()), 0xFFFF),
+            "RxErrorCount": min(sum(self.counters.rejected.values()), self._rx_count_max),
             "ControlError": clip(self._status, "ControlError",
                                  0.0 if level is None else self.setpoint_m - level),
         }
+        faults = self.faults | self._events
+        for fault in Fault:
+            status[fault.signal] = int(bool(faults & fault))
+        status["ResetNeeded"] = int(bool(self.faults & LATCHED))
         self._fault_crc = self._fault_counter = False
+        self._events = Fault(0)
         if t is None:
             terms1 = {"PTerm": 0.0, "ITerm": 0.0}
             terms2 = {"DTerm": 0.0, "Demand": 0.0}

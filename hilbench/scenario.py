@@ -16,6 +16,7 @@ from typing import Any
 
 import can
 import numpy as np
+import pump_dbc
 from cantools.database.can import Database
 
 from firmware_sim import DerivativeOn, EcuConfig, PumpEcu, QFormat, voltage_limits
@@ -97,6 +98,16 @@ class Scenario:
     level_full_scale_m: float = 2.0  #: the ADC's full scale, m
     level_noise_m: float = 0.0  #: Gaussian noise before the ADC (standard deviation), m
     noise_seed: int = 0  #: seed of the level sensor's noise
+    #: The ECU's fail-safe monitors (``firmware_sim.ecu``): on by default; their thresholds
+    #: never trip in a normal run (the paper preset peaks at 1.49 m).
+    ecu_monitors: bool = True
+    #: At or above it the ECU stops the pump, latched. None: off (the paper's tank has no top).
+    ecu_high_high_m: float | None = None
+    #: The ECU's plausible levels are [-0.05, this] m, its setpoints [0, this]. None: any.
+    ecu_tank_height_m: float | None = None
+    #: No good level frame for this long: FAILSAFE. None: 5 of the level's periods (the DBC
+    #: cycle time, or ``level_period_s`` if slower).
+    ecu_level_timeout_s: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "resolutions", normalise_resolutions(self.resolutions))
@@ -289,12 +300,28 @@ def build_nodes(scenario: Scenario, *, truth_spill: Path | None = None) -> Bench
                 voltage_min_v=None if scenario.ecu_limits_v is None else scenario.ecu_limits_v[0],
                 voltage_max_v=None if scenario.ecu_limits_v is None else scenario.ecu_limits_v[1],
                 fixed_point=scenario.fixed_point,
+                monitors=scenario.ecu_monitors,
+                high_high_m=scenario.ecu_high_high_m,
+                tank_height_m=scenario.ecu_tank_height_m,
+                level_timeout_s=_level_timeout_s(scenario, db),
             ),
         )
     except ValueError as err:
         truth.series()  # closes and removes a spill file
         raise ConfigError(str(err)) from err
     return BenchNodes(db, truth, tester, plant, ecu)
+
+
+def _level_timeout_s(scenario: Scenario, db: Any) -> float | None:
+    """The ECU's level deadline: as given, or None (its default, from the DBC cycle time)
+    unless the plant sends the level more slowly than the DBC says: then as many of the
+    plant's periods (the ECU must not time out on a sensor the scenario made slow)."""
+    if scenario.ecu_level_timeout_s is not None or scenario.level_period_s is None:
+        return scenario.ecu_level_timeout_s
+    cycle = pump_dbc.cycle_time_s(db.get_message_by_name("TankLevel"))
+    if cycle is not None and scenario.level_period_s <= cycle:
+        return None
+    return EcuConfig.timeout_cycles * scenario.level_period_s
 
 
 def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:

@@ -124,10 +124,10 @@ def test_bad_period_is_a_value_error(period):
 
 
 def test_a_setpoint_with_an_unknown_mode_is_refused_and_counted():
-    """Mode 3 fits the 4-bit signal but is no mode the DBC names: refused, counted, ignored."""
+    """Mode 7 fits the 4-bit signal but is no mode the DBC names: refused, counted, ignored."""
     m = DB.get_message_by_name("LevelSetpoint")
     bad = can.Message(timestamp=0.0, arbitration_id=m.frame_id, is_extended_id=False,
-                      data=m.encode({"Setpoint": 0.7, "Mode": 3}, strict=False))
+                      data=m.encode({"Setpoint": 0.7, "Mode": 7}, strict=False))
     ecu = _ecu()
     ecu.step(0.0, [_frame("LevelSetpoint", 0.0, Setpoint=0.2, Mode=1), bad])
     assert ecu.counters.rejected == {"LevelSetpoint:bad_mode": 1}
