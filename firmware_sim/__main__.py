@@ -4,6 +4,7 @@ process, in real time, until SIGINT/SIGTERM."""
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from typing import Any
 
@@ -19,6 +20,26 @@ def _q_format(text: str) -> str:
         return str(QFormat.parse(text))
     except ValueError as err:
         raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def _whole(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {text!r}")
+    return value
+
+
+def _positive_metres(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of metres, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number of metres, got {text!r}")
+    return value
 
 
 def _arguments(p: argparse.ArgumentParser) -> None:
@@ -38,6 +59,20 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--voltage-max", type=float, default=None, metavar="V")
     g.add_argument("--fixed-point", type=_q_format, default=None, metavar="QM.N",
                    help="run the PID in integer arithmetic in this Q format, e.g. Q16.16")
+    f = p.add_argument_group("fail-safe (see firmware_sim.ecu)")
+    f.add_argument("--no-monitors", dest="monitors", action="store_false",
+                   help="E2E checks only: no deadlines, range, stuck or high-high monitors")
+    f.add_argument("--timeout-cycles", type=_whole, default=5, metavar="N",
+                   help="a frame times out after N of its DBC cycle times (default 5)")
+    f.add_argument("--recovery-frames", type=_whole, default=5, metavar="N",
+                   help="consecutive good frames that clear a timeout or range fault (default 5)")
+    f.add_argument("--tank-height", type=_positive_metres, default=None, metavar="M",
+                   help="plausible levels [-0.05, M] m, setpoints [0, M] m (default: no tank)")
+    f.add_argument("--high-high", type=_positive_metres, default=None, metavar="M",
+                   help="at or above this level: 0 V, latched until a RESET (default: off)")
+    f.add_argument("--stuck-time", type=positive_seconds, default=2.0, metavar="SECONDS",
+                   help="a still level while the pump runs hard this long is a stuck sensor "
+                        "(default 2)")
 
 
 def _build(args: argparse.Namespace, db: Any) -> PumpEcu:
@@ -47,6 +82,9 @@ def _build(args: argparse.Namespace, db: Any) -> PumpEcu:
         derivative_filter_s=args.derivative_filter,
         voltage_min_v=args.voltage_min, voltage_max_v=args.voltage_max,
         fixed_point=args.fixed_point,
+        monitors=args.monitors, timeout_cycles=args.timeout_cycles,
+        recovery_frames=args.recovery_frames, tank_height_m=args.tank_height,
+        high_high_m=args.high_high, stuck_time_s=args.stuck_time,
     ))
 
 
