@@ -303,6 +303,9 @@ def bare_run(
             if k % status_every == 0:
                 status = {"State": 1, "FaultNoLevel": 0, "FaultRxCrc": 0, "FaultRxCounter": 0,
                           "OutputLimited": 0, "Mode": 1, "RxErrorCount": 0,
+                          "FaultLevelTimeout": 0, "FaultLevelRange": 0, "FaultLevelStuck": 0,
+                          "FaultHighHigh": 0, "FaultSetpointTimeout": 0,
+                          "FaultSetpointRange": 0, "FaultRxLength": 0, "ResetNeeded": 0,
                           "ControlError": error}
                 ecu.send(Message(timestamp=now, arbitration_id=status_id, is_extended_id=False,
                                  data=status_c.encode(status)))
