@@ -446,3 +446,22 @@ def test_a_scenario_with_a_high_high_level_stops_the_pump_there(tmp_path):
     states = [v for _, name, v in decoded if name == "EcuStatus"]
     assert str(states[-1]["State"]) == "FAILSAFE" and states[-1]["FaultHighHigh"] == 1
     assert {str(x["State"]) for x in states} == {"RUN", "FAILSAFE"}  # a level came at 0 s
+
+
+def test_a_scenario_with_a_slow_level_sensor_gets_a_matching_timeout(tmp_path):
+    """Level every 60 ms (slower than the DBC's 10 ms, so 5 DBC cycles = 50 ms would time
+    out between any two frames): the scenario gives the ECU 5 x 60 ms, and nothing trips;
+    an explicit 40 ms timeout trips (checked on the 10 ms grid: a 60 ms gap is 50 ms old at
+    the cycle before the next frame)."""
+    from hilbench.errors import ConfigError
+    from hilbench.scenario import Scenario, build_nodes, run_scenario
+
+    s = Scenario("slow", kp=12, ki=15, kd=3, ecu_period_s=0.01, level_period_s=0.06,
+                 speed_period_s=0.01, step_at_s=0.1, duration_s=1.0)
+    assert build_nodes(s).ecu.level_timeout_ns == 300_000_000
+    assert run_scenario(s, tmp_path / "a.log").ecu["faults"] == {}
+    tight = Scenario(**{**s.__dict__, "ecu_level_timeout_s": 0.04})
+    assert build_nodes(tight).ecu.level_timeout_ns == 40_000_000
+    # FAILSAFE from 50 ms, never 5 good frames in a row: the tester's step never comes.
+    with pytest.raises(ConfigError, match="never reached RUN"):
+        run_scenario(tight, tmp_path / "b.log")
