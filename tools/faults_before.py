@@ -1,13 +1,17 @@
-"""The README-faults table: today's ECU (PID 12/15/3, 10 ms) under each fault, one run each.
+"""The README's fault table: the ECU (PID 12/15/3, 10 ms) under each fault, one run each.
 
-    .venv/bin/python tools/faults_before.py
+    .venv/bin/python tools/faults_before.py                # the ECU as it is: monitors on
+    .venv/bin/python tools/faults_before.py --no-monitors  # the ECU before them ("before")
 """
 
 from __future__ import annotations
 
+import argparse
 import tempfile
 from pathlib import Path
 
+import can
+import cantools
 import numpy as np
 
 from hilbench.scenario import Scenario, run_scenario
@@ -27,19 +31,21 @@ FAULTS = [
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--no-monitors", action="store_true",
+                        help="the ECU without its fail-safe monitors (Scenario.ecu_monitors)")
+    monitors = not parser.parse_args().no_monitors
+    db = cantools.database.load_file("dbc/pump.dbc")
+    vid = db.get_message_by_name("MotorVoltage").frame_id
     print("| fault | overshoot % | settling s | peak level m | ECU voltage at step+0.6 s | "
           "rejected (ECU / plant) | send errors |")
     print("| --- | ---: | ---: | ---: | ---: | --- | ---: |")
     with tempfile.TemporaryDirectory() as tmp:
         for faults in FAULTS:
             s = Scenario("PID 12/15/3", kp=12, ki=15, kd=3, ecu_period_s=0.01,
-                         ecu_phase_s=0.001, duration_s=5, faults=faults)
+                         ecu_phase_s=0.001, duration_s=5, faults=faults, ecu_monitors=monitors)
             log = Path(tmp) / "f.log"
             r = run_scenario(s, log)
-            import can
-            import cantools
-            db = cantools.database.load_file("dbc/pump.dbc")
-            vid = db.get_message_by_name("MotorVoltage").frame_id
             t_v = [(m.timestamp, db.decode_message(vid, m.data)["Voltage"])
                    for m in can.LogReader(str(log)) if m.arbitration_id == vid
                    and m.timestamp <= r.step_time_s + 0.6 + 1e-9]
