@@ -215,6 +215,19 @@ class FixedPid(PidSettings):
             return f.min_int
         return value
 
+    def _to_q(self, value: float, site: str) -> int:
+        """A float input on the grid, saturated. A value beyond the format's range is
+        clamped before it is scaled: scaling 1e308 by 2**n would overflow to inf, which no
+        integer holds (an ``OverflowError`` out of the ECU, found by tests/test_fuzz.py)."""
+        f = self.fmt
+        if value > f.to_float(f.max_int):
+            self.saturations[site] += 1
+            return f.max_int
+        if value < f.to_float(f.min_int):
+            self.saturations[site] += 1
+            return f.min_int
+        return self._sat(f.to_int(value), site)
+
     # -- one cycle ----------------------------------------------------------------------
 
     def update(self, setpoint: float, measurement: float, dt_s: float) -> PidTerms:
@@ -224,9 +237,9 @@ class FixedPid(PidSettings):
         n = f.fraction_bits
         half = 1 << (n - 1)
         sat = self._sat
-        e_q = sat(f.to_int(setpoint - measurement), "error")
+        e_q = self._to_q(setpoint - measurement, "error")
         p_q = sat((kp_q * e_q + half) >> n, "p")
-        x_q = e_q if self._on_error else sat(f.to_int(-measurement), "measurement")
+        x_q = e_q if self._on_error else self._to_q(-measurement, "measurement")
         if self._last_x_q is None or c_q == 0:
             d_q = 0
         else:

@@ -19,6 +19,7 @@ On the first call there is no previous sample, so the derivative term is zero.
 from __future__ import annotations
 
 import math
+import sys
 from enum import Enum
 from typing import NamedTuple
 
@@ -111,27 +112,71 @@ class Pid(PidSettings):
 
     def update(self, setpoint: float, measurement: float, dt_s: float) -> PidTerms:
         """One control cycle of ``dt_s`` seconds; returns the terms and the limited output."""
-        if not dt_s > 0:
-            raise ValueError(f"dt_s must be positive, got {dt_s!r}")
+        if not (math.isfinite(dt_s) and dt_s > 0):
+            raise ValueError(f"dt_s must be positive and finite, got {dt_s!r}")
         error = setpoint - measurement
         p = self.kp * error
         x = error if self._on_error else -measurement
-        if self._last_x is None or self.kd == 0.0:
+        last_x = self._last_x
+        if last_x is None or self.kd == 0.0:
             d = 0.0
         else:
             tf = self.derivative_filter_s
-            d = (tf * self.d_term + self.kd * (x - self._last_x)) / (tf + dt_s)
-        self._last_x = x
-        self.d_term = d
+            d = (tf * self.d_term + self.kd * (x - last_x)) / (tf + dt_s)
         integral = self.integral + self.ki * error * dt_s
         demand = p + integral + d
+        if not -_FLOAT_MAX <= demand <= _FLOAT_MAX:  # also NaN: a term overflowed
+            error, p, x, d, integral, demand = self._saturated_terms(
+                setpoint, measurement, dt_s, last_x)
+        self._last_x = x
+        self.d_term = d
         output = min(max(demand, self.output_min), self.output_max)
         limited = output != demand
         # Conditional integration: hold the integral while it would deepen the saturation.
         if limited and (demand - output) * error > 0:
             demand = p + self.integral + d
+            if not -_FLOAT_MAX <= demand <= _FLOAT_MAX:
+                demand = _saturate(_saturate(p + self.integral) + d)
             output = min(max(demand, self.output_min), self.output_max)
             limited = output != demand
         else:
             self.integral = integral
         return PidTerms(p, self.integral, d, demand, output, error, limited)
+
+    def _saturated_terms(
+        self, setpoint: float, measurement: float, dt_s: float, last_x: float | None
+    ) -> tuple[float, float, float, float, float, float]:
+        """The cycle's (error, p, x, d, integral, demand) with every intermediate saturated
+        at the float range: the slow path, taken only when the plain one overflowed.
+
+        Inputs near the float range (an error of 1e308, Kd/dt of 1e12) overflow to inf,
+        and inf - inf is NaN: a NaN demand passes ``min``/``max`` unclamped, so the output
+        was NaN (found by tests/test_fuzz.py). Saturating each product and sum instead
+        keeps every term finite and the output at its limit, as a saturating MCU
+        arithmetic would; the plain path is unchanged, so finite runs are bit-identical.
+        """
+        sat = _saturate
+        error = sat(setpoint - measurement)
+        p = sat(self.kp * error)
+        x = error if self._on_error else -measurement
+        if last_x is None or self.kd == 0.0:
+            d = 0.0
+        else:
+            tf = self.derivative_filter_s
+            memory = sat(tf / (tf + dt_s) * self.d_term)  # tf / (tf + dt) <= 1
+            step = sat(sat(self.kd / (tf + dt_s)) * sat(x - last_x))
+            d = sat(memory + step)
+        integral = sat(self.integral + sat(self.ki * error * dt_s))
+        return error, p, x, d, integral, sat(sat(p + integral) + d)
+
+
+#: The largest finite float: what a saturated term is clamped to.
+_FLOAT_MAX = sys.float_info.max
+
+
+def _saturate(value: float) -> float:
+    """``value`` clamped to the finite floats (inf to the largest float of its sign; a NaN,
+    which the callers never form from finite operands, to the largest positive one)."""
+    if -_FLOAT_MAX <= value <= _FLOAT_MAX:
+        return value
+    return math.copysign(_FLOAT_MAX, value)
