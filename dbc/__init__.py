@@ -21,7 +21,7 @@ from itertools import islice
 from pathlib import Path
 
 import cantools
-from cantools.database.can import Database, Message
+from cantools.database.can import Database, Message, Signal
 from cantools.database.errors import EncodeError
 
 __all__ = [
@@ -99,6 +99,8 @@ def check(db: Database, origin: str | Path) -> None:
             if signal not in have:
                 raise ContractError(f"{path}: signal {message}.{signal} is missing")
         _check_e2e_layout(path, msg)
+        for sig in msg.signals:
+            _check_range_fits(path, msg, sig)
 
 
 def _check_e2e_layout(path: str | Path, message: Message) -> None:
@@ -111,6 +113,33 @@ def _check_e2e_layout(path: str | Path, message: Message) -> None:
             raise ContractError(
                 f"{path}: signal {message.name}.{signal} must be unsigned bits {start}.."
                 f"{start + length - 1} (little endian) for E2E profile 2"
+            )
+
+
+def _check_range_fits(path: str | Path, message: Message, signal: Signal) -> None:
+    """A signal's stated range must fit its bits: the nodes check values against the range
+    and then encode without cantools' strict check, so a range the bits cannot hold (a
+    32-bit level cut to 8 bits, range kept) would crash a run at its first large value with
+    an ``OverflowError`` instead of being refused here."""
+    if signal.is_float:
+        return
+    if signal.is_signed:
+        raw_lo, raw_hi = -(1 << (signal.length - 1)), (1 << (signal.length - 1)) - 1
+    else:
+        raw_lo, raw_hi = 0, (1 << signal.length) - 1
+    scale, offset = float(signal.scale), float(signal.offset)
+    for end in (signal.minimum, signal.maximum):
+        if end is None or scale == 0:
+            continue
+        raw = round((float(end) - offset) / scale)  # as cantools encodes it
+        if not raw_lo <= raw <= raw_hi:
+            lo, hi = sorted((offset + scale * raw_lo, offset + scale * raw_hi))
+            sign = "signed" if signal.is_signed else "unsigned"
+            stated = ", ".join("-" if v is None else f"{v:g}"
+                               for v in (signal.minimum, signal.maximum))
+            raise ContractError(
+                f"{path}: signal {message.name}.{signal.name}: its range [{stated}] does not fit {signal.length} {sign} bits at scale "
+                f"{scale:g} (they hold [{lo:g}, {hi:g}])"
             )
 
 

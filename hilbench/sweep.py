@@ -355,8 +355,10 @@ def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>") -> SweepSpec:
                     key, f"set it field by field: {key}.<field>"))
         try:
             changed = apply_setting(scenario, key, value)
-            if key.startswith("resolution."):
-                scenario_database(changed)  # the signal exists and the new length fits
+            if key.startswith("resolution.") or key == "dbc":
+                # The file exists and carries the contract; the signal exists and the new
+                # length fits: refused here, not as a failed row per run.
+                scenario_database(changed)
             return changed
         except BenchError as err:
             text = str(err)

@@ -210,7 +210,8 @@ def _main(args: argparse.Namespace) -> int:
         raise ConfigError("--attach joins nodes running against the clock: add --realtime")
     if args.attach and args.bus is None:
         raise ConfigError("--attach: name the bus the nodes run on with --bus SPEC")
-    args.bus = args.bus or "virtual:hilbench-rt"
+    if args.bus is None:  # (an empty --bus "" is the realtime runner's one-line error)
+        args.bus = "virtual:hilbench-rt"
     scenario = scenario_from_args(args)
     out: Path = args.out
     json_path: Path = args.json or out / "run.json"

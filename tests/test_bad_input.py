@@ -1,0 +1,207 @@
+"""Bad input everywhere a user gives it: ONE table, every case exit status 2, exactly one
+line on stderr that names the file, field or option, and no traceback.
+
+What a user gives the bench: DBC files, sweep files, bus specs, and the options of every
+``hilbench`` subcommand and of the node processes (``python -m firmware_sim``, ``python -m
+plant_sim``). Logs: no command reads a log a user gives (``hilbench.recorder`` reads back
+only the log it has just written itself), so there is no log row.
+
+``hilbench`` runs in-process (``hilbench.cli.main``); the node processes run as
+subprocesses, as a user starts them. Sweep files have their own, longer table in
+``tests/test_sweep.py`` (``BAD_FILES``: unknown keys and tables, wrong types, impossible
+values, duplicate grid values, ...); the rows here are what that table does not cover:
+the file itself (a folder, binary) and keys that name other files.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import DBC, ROOT
+
+from hilbench.cli import main
+
+#: A placeholder for the row's temporary directory.
+TMP = "{tmp}"
+
+
+def _dbc_without(tmp: Path, name: str, drop: str) -> Path:
+    path = tmp / name
+    path.write_text("".join(line for line in DBC.read_text().splitlines(keepends=True)
+                            if not line.startswith(drop)))
+    return path
+
+
+def _dbc_replacing(tmp: Path, name: str, old: str, new: str) -> Path:
+    text = DBC.read_text()
+    assert old in text, old
+    path = tmp / name
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+#: Files a row can name as ``{tmp}/NAME``: made fresh for each row.
+FILES = {
+    "garbage.dbc": lambda t: (t / "garbage.dbc").write_text("this is not a DBC\nBO_ what\n"),
+    "empty.dbc": lambda t: (t / "empty.dbc").write_text(""),
+    "binary.dbc": lambda t: (t / "binary.dbc").write_bytes(bytes(range(256)) * 4),
+    "folder.dbc": lambda t: (t / "folder.dbc").mkdir(),
+    "no_level.dbc": lambda t: _dbc_without(t, "no_level.dbc", " SG_ Level "),
+    "no_setpoint_msg.dbc": lambda t: _dbc_replacing(t, "no_setpoint_msg.dbc",
+                                                    "BO_ 512 LevelSetpoint:", "BO_ 512 Setpoint:"),
+    # A signal too small for its range: 8 bits cannot carry [-2000, 2000] m at 1 um.
+    "level_8bit.dbc": lambda t: _dbc_replacing(t, "level_8bit.dbc", " SG_ Level : 16|32@1-",
+                                               " SG_ Level : 16|8@1-"),
+    # A signal that does not fit its frame.
+    "level_64bit.dbc": lambda t: _dbc_replacing(t, "level_64bit.dbc", " SG_ Level : 16|32@1-",
+                                                " SG_ Level : 16|64@1-"),
+    # A frame shorter than the E2E layout needs.
+    "short_frame.dbc": lambda t: _dbc_replacing(t, "short_frame.dbc", "BO_ 272 TankLevel: 8",
+                                                "BO_ 272 TankLevel: 1"),
+    "sweep_folder.toml": lambda t: (t / "sweep_folder.toml").mkdir(),
+    "sweep_binary.toml": lambda t: (t / "sweep_binary.toml").write_bytes(b"\xff\xfe\x00[base]"),
+    "sweep_bad_dbc.toml": lambda t: (t / "sweep_bad_dbc.toml").write_text(
+        '[base]\ndbc = "/nonexistent/pump.dbc"\n'),
+    "sweep_bad_interface.toml": lambda t: (t / "sweep_bad_interface.toml").write_text(
+        '[base]\ninterface = "kvaser"\n'),
+    "sweep_impossible.toml": lambda t: (t / "sweep_impossible.toml").write_text(
+        '[base]\necu_period_s = 0.01\nlevel_period_s = 1e-12\n'),
+}
+
+HB = "hilbench"  # the row runs ``hilbench.cli.main`` in-process
+ECU = "firmware_sim"  # ... ``python -m firmware_sim`` as a subprocess
+PLANT = "plant_sim"
+
+#: (who, arguments, what the one line must name). ``{tmp}`` is the row's directory.
+CASES: list[tuple[str, list[str], str]] = [
+    # -- DBC files, through every command that takes one ------------------------------
+    (HB, ["run", "--dbc", "{tmp}/missing.dbc"], "{tmp}/missing.dbc"),
+    (HB, ["paper", "--dbc", "{tmp}/missing.dbc"], "{tmp}/missing.dbc"),
+    (HB, ["margin", "--dbc", "{tmp}/missing.dbc"], "{tmp}/missing.dbc"),
+    (HB, ["dbc", "--dbc", "{tmp}/missing.dbc", "--resolution", "Level=0.001",
+          "--out", "{tmp}/o.dbc"], "{tmp}/missing.dbc"),
+    (HB, ["run", "--dbc", "{tmp}/garbage.dbc"], "{tmp}/garbage.dbc"),
+    (HB, ["run", "--dbc", "{tmp}/empty.dbc"], "{tmp}/empty.dbc"),
+    (HB, ["run", "--dbc", "{tmp}/binary.dbc"], "{tmp}/binary.dbc"),
+    (HB, ["run", "--dbc", "{tmp}/folder.dbc"], "{tmp}/folder.dbc"),
+    (HB, ["run", "--dbc", "{tmp}/no_level.dbc"], "TankLevel.Level"),
+    (HB, ["run", "--dbc", "{tmp}/no_setpoint_msg.dbc"], "LevelSetpoint"),
+    (HB, ["run", "--dbc", "{tmp}/level_8bit.dbc"], "TankLevel.Level"),
+    (HB, ["run", "--dbc", "{tmp}/level_64bit.dbc"], "{tmp}/level_64bit.dbc"),
+    (HB, ["run", "--dbc", "{tmp}/short_frame.dbc"], "TankLevel"),
+    (HB, ["dbc", "--dbc", "{tmp}/garbage.dbc", "--resolution", "Level=0.001",
+          "--out", "{tmp}/o.dbc"], "{tmp}/garbage.dbc"),
+    (ECU, ["--bus", "virtual", "--dbc", "{tmp}/missing.dbc"], "{tmp}/missing.dbc"),
+    (ECU, ["--bus", "virtual", "--dbc", "{tmp}/binary.dbc"], "{tmp}/binary.dbc"),
+    (ECU, ["--bus", "virtual", "--dbc", "{tmp}/folder.dbc"], "{tmp}/folder.dbc"),
+    (PLANT, ["--bus", "virtual", "--dbc", "{tmp}/no_level.dbc"], "TankLevel.Level"),
+    (PLANT, ["--bus", "virtual", "--dbc", "{tmp}/level_8bit.dbc"], "TankLevel.Level"),
+    # -- sweep files (the rest: tests/test_sweep.py BAD_FILES) ------------------------
+    (HB, ["sweep", "{tmp}/missing.toml"], "{tmp}/missing.toml"),
+    (HB, ["sweep", "{tmp}/sweep_folder.toml"], "{tmp}/sweep_folder.toml"),
+    (HB, ["sweep", "{tmp}/sweep_binary.toml"], "{tmp}/sweep_binary.toml"),
+    (HB, ["sweep", "{tmp}/sweep_bad_dbc.toml"], "/nonexistent/pump.dbc"),
+    (HB, ["sweep", "{tmp}/sweep_bad_interface.toml"], "interface"),
+    (HB, ["sweep", "{tmp}/sweep_impossible.toml"], "level_period_s"),
+    # -- bus specs ------------------------------------------------------------------------
+    (HB, ["run", "--realtime", "--bus", "frobcan:0"], "frobcan"),
+    (HB, ["run", "--realtime", "--bus", "virtual,bitrate"], "bitrate"),
+    (HB, ["run", "--realtime", "--bus", ""], "bus"),
+    (HB, ["run", "--realtime", "--bus", "remote"], "remote"),
+    (HB, ["run", "--realtime", "--duration", "0.2", "--bus", "socketcan:nosuchcan0"],
+     "nosuchcan0"),
+    (HB, ["gateway", "--from", "frobcan:0", "--to", "socketcan:vcan1"], "frobcan"),
+    (HB, ["gateway", "--from", "socketcan:vcan0", "--to", "socketcan:vcan0,x"], "--to"),
+    (HB, ["gateway", "--from", "socketcan:nosuchcan0", "--to", "socketcan:nosuchcan1",
+          "--duration", "0.1"], "nosuchcan0"),
+    (ECU, ["--bus", "frobcan:0"], "frobcan"),
+    (ECU, ["--bus", "virtual,=1"], "--bus"),
+    (PLANT, ["--bus", "socketcan:nosuchcan0"], "nosuchcan0"),
+    # -- options of every subcommand --------------------------------------------------
+    (HB, ["paper", "--loss", "1.5"], "--loss"),
+    (HB, ["paper", "--bitrate", "123"], "--bitrate"),
+    (HB, ["paper", "--resolution", "Level=abc"], "--resolution"),
+    (HB, ["run", "--jitter", "-1"], "--jitter"),
+    (HB, ["run", "--supply", "5"], "--supply"),
+    (HB, ["run", "--ecu-limits", "3,1"], "--ecu-limits"),
+    (HB, ["run", "--fixed-point", "Q0.0"], "--fixed-point"),
+    (HB, ["run", "--level-adc-bits", "0"], "--level-adc-bits"),
+    (HB, ["run", "--level-noise", "-0.1"], "--level-noise"),
+    (HB, ["run", "--resolution", "Levl=0.001"], "Levl"),
+    (HB, ["run", "--kd", "nan"], "kd"),
+    (HB, ["run", "--attach"], "--attach"),
+    (HB, ["run", "--ecu-bus", "virtual:x"], "--ecu-bus"),
+    (HB, ["sweep"], "SCENARIO.toml"),
+    (HB, ["sweep", "{tmp}/x.toml", "--jobs", "0"], "--jobs"),
+    (HB, ["margin", "--controller", "PID 1/2/3"], "--controller"),
+    (HB, ["margin", "--parameters", "frob"], "--parameters"),
+    (HB, ["margin", "--tolerance", "overshoot"], "--tolerance"),
+    (HB, ["margin", "--jobs", "-1"], "--jobs"),
+    (HB, ["gateway", "--from", "socketcan:vcan0"], "--to"),
+    (HB, ["gateway", "--from", "a", "--to", "b", "--duration", "0"], "--duration"),
+    (HB, ["dbc", "--resolution", "Level=0.001"], "--out"),
+    (HB, ["dbc", "--variant", "nope", "--out", "{tmp}/o.dbc"], "--variant"),
+    (HB, ["dbc", "--range", "Level=5:1", "--out", "{tmp}/o.dbc"], "--range"),
+    (HB, ["dbc", "--resolution", "Nope=0.001", "--out", "{tmp}/o.dbc"], "Nope"),
+    (HB, ["dbc", "--resolution", "Level=0.001", "--out", "{tmp}/folder.dbc"], "{tmp}/folder.dbc"),
+    # -- the node processes' options --------------------------------------------------
+    (ECU, ["--bus", "virtual", "--kp", "fast"], "--kp"),
+    (ECU, ["--bus", "virtual", "--kp", "inf"], "kp"),
+    (ECU, ["--bus", "virtual", "--period", "0"], "--period"),
+    (ECU, ["--bus", "virtual", "--period", "0.01", "--phase", "0.02"], "phase"),
+    (ECU, ["--bus", "virtual", "--voltage-min", "5", "--voltage-max", "1"], "voltage"),
+    (ECU, ["--bus", "virtual", "--fixed-point", "Q99"], "--fixed-point"),
+    (ECU, ["--bus", "virtual", "--fixed-point", "Q4.4"], "--fixed-point"),
+    (ECU, ["--bus", "virtual", "--derivative-filter", "-1"], "derivative filter"),
+    (ECU, ["--bus", "virtual", "--duration", "-1"], "--duration"),
+    (ECU, ["--frobnicate"], "--frobnicate"),
+    (PLANT, ["--bus", "virtual", "--supply", "1"], "--supply"),
+    (PLANT, ["--bus", "virtual", "--level-adc-bits", "0"], "ADC bits"),
+    (PLANT, ["--bus", "virtual", "--level-noise", "-1"], "noise"),
+    (PLANT, ["--bus", "virtual", "--level-period", "nan"], "--level-period"),
+]
+
+
+def _row_id(case: tuple[str, list[str], str]) -> str:
+    who, args, _ = case
+    return " ".join([who, *args]).replace("{tmp}/", "")
+
+
+def _materialise(tmp: Path, args: list[str]) -> list[str]:
+    out = []
+    for arg in args:
+        for name, make in FILES.items():
+            if f"{TMP}/{name}" in arg and not (tmp / name).exists():
+                make(tmp)
+        out.append(arg.replace(TMP, str(tmp)))
+    return out
+
+
+@pytest.mark.parametrize("case", CASES, ids=[_row_id(c) for c in CASES])
+def test_bad_input_is_one_line_exit_2_no_traceback(case, tmp_path, capsys):
+    who, args, culprit = case
+    args = _materialise(tmp_path, args)
+    culprit = culprit.replace(TMP, str(tmp_path))
+    if who == HB:
+        if args[0] in ("run", "paper", "margin", "sweep"):
+            args = [*args, "--out", str(tmp_path / "out")]
+        try:
+            status = main(args)
+        except SystemExit as exit_:  # argparse's own errors
+            status = exit_.code
+        captured = capsys.readouterr()
+        err = captured.err
+    else:
+        proc = subprocess.run([sys.executable, "-m", who, *args], capture_output=True,
+                              text=True, timeout=60, cwd=ROOT, check=False)
+        status, err = proc.returncode, proc.stderr
+    lines = err.strip().splitlines()
+    assert status == 2, (status, err)
+    assert "Traceback" not in err, err
+    assert len(lines) == 1, err
+    assert culprit in lines[0], lines[0]
+    # Nothing was run: no output folder left behind by a refused command.
+    assert not (tmp_path / "out" / "runs").exists()
