@@ -12,6 +12,7 @@ from nodekit.cli import OneLineParser
 from . import __version__
 from .commands import COMMANDS
 from .errors import BenchError
+from .interrupt import Terminated, handling_signals
 
 __all__ = ["build_parser", "main"]
 
@@ -30,10 +31,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the CLI; returns the exit status (0 ok, 2 bad input, 130 Ctrl-C, 141 broken pipe)."""
+    """Run the CLI; returns the exit status (0 ok, 2 bad input, 130 Ctrl-C, 141 broken pipe,
+    143 SIGTERM)."""
     args = build_parser().parse_args(argv)
     try:
-        return int(args.func(args))
+        with handling_signals():
+            return int(args.func(args))
     except BenchError as err:
         print(f"hilbench {args.command}: error: {err}", file=sys.stderr)
         return 2
@@ -42,10 +45,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 141
-    except KeyboardInterrupt:
-        print(f"hilbench {args.command}: interrupted; logs written so far are complete",
+    except KeyboardInterrupt as err:
+        # SIGTERM is handled as Ctrl-C (hilbench.interrupt); the status says which it was.
+        how, status = ("terminated", 143) if isinstance(err, Terminated) else ("interrupted", 130)
+        detail = f" ({err})" if str(err) else ""
+        print(f"hilbench {args.command}: {how}; logs written so far are complete{detail}",
               file=sys.stderr)
-        return 130
+        return status
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -27,6 +27,8 @@ from typing import Any, TypeVar
 
 from nodekit.blas import single_threaded_blas
 
+from .interrupt import request
+
 __all__ = ["bounded", "running", "single_threaded_blas", "worker_init"]
 
 J = TypeVar("J")
@@ -44,8 +46,8 @@ def worker_init() -> None:
 
 
 def _worker_sigint(signum: int, frame: Any) -> None:
-    if _RUNNING:
-        raise KeyboardInterrupt
+    if _RUNNING:  # the run stops at its next clean point (hilbench.interrupt)
+        request(KeyboardInterrupt)
 
 
 @contextmanager

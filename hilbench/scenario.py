@@ -24,6 +24,7 @@ from plant_sim import LevelSensorConfig, PlantNode, PumpTankParams, supply_range
 
 from .dbc import derive_dbc, load_dbc, normalise_resolutions
 from .errors import BusOpenError, ConfigError
+from .interrupt import deferred
 from .metrics import PAPER_CRITERIA, StepMetrics, step_metrics
 from .recorder import Recorder
 from .runtime import Node, RuntimeStats, VirtualRuntime
@@ -304,13 +305,21 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
     end_s = scenario.step_at_s + scenario.duration_s
     recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"))
     wire = Wire(scenario.wire) if scenario.wire is not None else None
+    runtime: VirtualRuntime | None = None
     try:
         with VirtualRuntime(nodes.in_order(), _open_bus_factory(scenario), [recorder],
-                            wire=wire) as runtime:
+                            wire=wire) as runtime, deferred():
             stats = runtime.run(end_s)
             # The step may have waited for the ECU; keep the promised time after it.
             if tester.step_time_s is not None and tester.step_time_s > scenario.step_at_s:
                 stats = runtime.run(tester.step_time_s + scenario.duration_s)
+    except KeyboardInterrupt as err:
+        # Ctrl-C or SIGTERM: say what the log holds (it is complete: see hilbench.interrupt).
+        recorder.stop()
+        frames = sum(recorder.counts().values())
+        now = runtime.now if runtime is not None else 0.0
+        err.args = (f"{recorder.path} holds the {frames} frames sent before t = {now:.6f} s",)
+        raise
     finally:
         recorder.stop()
     if tester.step_time_s is None:
