@@ -286,8 +286,7 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
 
         thread = threading.Thread(target=runner.run, kwargs={"until_s": end}, daemon=True)
         thread.start()
-        while thread.is_alive():
-            thread.join(timeout=0.2)
+        def check_processes() -> None:
             for name, proc in procs.items():
                 if proc.poll() is not None:  # a node that died: say so, not hang
                     runner.stop.set()
@@ -295,6 +294,10 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
                     err = (proc.stderr.read() if proc.stderr else "").strip().splitlines()
                     raise BusOpenError(f"{name} process stopped (exit {proc.returncode}): "
                                        f"{err[-1] if err else 'no message'}")
+
+        while thread.is_alive():
+            thread.join(timeout=0.2)
+            check_processes()
             if attach and tester.status_frames == 0 and runner.stats.steps * tester.period_ns > ATTACH_WAIT_S * 1e9:
                 runner.stop.set()
                 thread.join(timeout=5)
@@ -303,6 +306,9 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
                     f"python -m firmware_sim --bus {spec} first, or leave out --attach)")
             if tester.step_time_s is None and runner.stats.steps > 600:
                 runner.stop.set()  # a minute without the ECU running
+        # A node that died after the last look (in the run's last 0.2 s) is a crash too,
+        # not a run whose node summary is merely empty.
+        check_processes()
     finally:
         if runner is not None:
             runner.stop.set()

@@ -100,3 +100,61 @@ def test_an_interrupted_paper_run_leaves_a_complete_log(tmp_path):
     assert len(lines) == 1 and "Traceback" not in err, err
     _check_complete(log, lines[0])
     assert len(list((tmp_path / "o" / "runs").glob("*.log"))) == 1  # nothing more started
+
+
+def _children(name: str) -> list[int]:
+    """Pids of this process's children whose command line has ``name`` (Linux /proc)."""
+    pids = []
+    for task in Path(f"/proc/{os.getpid()}/task").iterdir():
+        try:
+            children = (task / "children").read_text().split()
+        except OSError:
+            continue
+        for pid in children:
+            try:
+                cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if name.encode() in cmdline:
+                pids.append(int(pid))
+    return pids
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
+def test_a_node_process_killed_mid_run_is_reported(remote_server, tmp_path, capsys):
+    """A real-time run with node processes on the remote bus; the ECU process is killed
+    with SIGKILL (no summary, no message) once the run is under way: one line naming the
+    ECU and how it ended, exit status 2, and the log written so far complete."""
+    import threading
+
+    from hilbench.cli import main
+
+    killed: list[int] = []
+
+    def kill_the_ecu() -> None:
+        for _ in range(300):
+            log = tmp_path / "o" / "realtime.log"
+            pids = _children("firmware_sim")
+            if pids and log.exists() and log.stat().st_size > 2000:
+                time.sleep(0.3)
+                os.kill(pids[0], signal.SIGKILL)
+                killed.append(pids[0])
+                return
+            time.sleep(0.05)
+
+    killer = threading.Thread(target=kill_the_ecu, daemon=True)
+    killer.start()
+    status = main(["run", "--realtime", "--bus", remote_server, "--duration", "3",
+                   "--ecu-period", "0.01", "--step-at", "0.305", "--out", str(tmp_path / "o")])
+    killer.join(timeout=10)
+    err = capsys.readouterr().err
+    assert killed, "the ECU process was never seen"
+    lines = err.strip().splitlines()
+    assert status == 2, err
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert "ecu process stopped (exit -9)" in lines[0], lines[0]
+    log = tmp_path / "o" / "realtime.log"
+    text = log.read_text()
+    assert text.endswith("\n")
+    with can.LogReader(str(log)) as reader:
+        assert sum(1 for _ in reader) == text.count("\n") > 0
