@@ -1,0 +1,402 @@
+"""The fault matrix: the paper's closed-loop controllers under every fault, measured from the log.
+
+One definition, shared by ``tools/fault_matrix.py`` (prints the Markdown table) and
+``tests/test_fault_matrix.py`` (asserts every cell). Each ``Case`` names the faults (the
+grammar of ``hilbench.faults``), the state the ECU must reach and the kind of measurement;
+``run_cell`` runs one controller under one case and measures, from the candump log decoded
+with cantools (``EcuStatus.State``, ``MotorVoltage.Voltage``), the first instant after the
+fault's start at which the expected state is reported (with 0 V where it must be 0 V). The
+deadlines come from the ECU the run builds (``hilbench.scenario.build_nodes``: its level
+and setpoint timeouts, recovery frames, stuck time, period), never from copied numbers.
+
+Setting (``BASE``): a 10 ms ECU period with the task 1 ms after the sample, a 0..24 V supply
+and ECU limits (the stuck monitor is armed at 12 V), a 3 m tank with high-high at 2.5 m.
+"Overflow" is the plant's true level (``RunResult.level_m``) above the tank height.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+import pump_dbc
+
+from firmware_sim import EcuState
+
+from .paper import PAPER_CASES, PaperCase
+from .scenario import RunResult, Scenario, build_nodes, run_scenario
+
+__all__ = ["BASE", "CASES", "CONTROLLERS", "Case", "Cell", "Thresholds", "markdown_table",
+           "run_cell", "run_matrix", "thresholds"]
+
+#: The paper's five closed-loop controllers (Table I).
+CONTROLLERS: tuple[PaperCase, ...] = tuple(c for c in PAPER_CASES if not c.open_loop)
+
+TANK_HEIGHT_M = 3.0
+#: What every cell shares; a case changes the setpoint, the duration and the faults.
+BASE = dict(ecu_period_s=0.01, ecu_phase_s=0.001, supply_v=(0.0, 24.0),
+            ecu_limits_v=(0.0, 24.0), ecu_tank_height_m=TANK_HEIGHT_M, ecu_high_high_m=2.5)
+
+_EPS = 1e-9
+
+
+@dataclass(frozen=True)
+class Case:
+    """One fault of the matrix. Times in seconds after the step."""
+
+    key: str  #: short name (the test's id)
+    kind: str  #: what is measured: see ``run_cell``
+    expected: str  #: the reaction, for the table
+    faults: tuple[str, ...] = ()
+    start_s: float = 0.1  #: when the fault starts, after the step
+    end_s: float | None = 0.6  #: when it ends (None: never)
+    duration_s: float = 0.8
+    setpoint_m: float = 1.0
+
+
+def _window(spec: str, case_start: float, case_end: float | None) -> str:
+    end = "" if case_end is None else f"{case_end:g}"
+    return f"{spec}@step+{case_start:g}-{end}"
+
+
+def _case(key: str, kind: str, expected: str, spec: str = "", **kw: Any) -> Case:
+    start, end = kw.get("start_s", 0.1), kw.get("end_s", 0.6)
+    faults = (_window(spec, start, end),) if spec else ()
+    return Case(key, kind, expected, faults, **kw)
+
+
+CASES: tuple[Case, ...] = (
+    _case("drop-level", "level_loss", "FAILSAFE, 0 V; RUN after 5 good frames",
+          "drop:TankLevel"),
+    _case("counter-level", "level_loss", "FAILSAFE, 0 V; RUN after 5 good frames",
+          "counter:TankLevel"),
+    _case("crc-level", "level_loss", "FAILSAFE, 0 V; RUN after 5 good frames",
+          "crc:TankLevel"),
+    _case("silence-plant", "level_loss", "FAILSAFE, 0 V; RUN after 5 good frames once back",
+          "silence:plant"),
+    _case("freeze-level", "stuck", "FAILSAFE latched, 0 V, once the command is >= 12 V "
+          "for stuck_time_s", "freeze:TankLevel", end_s=None, duration_s=4.0),
+    _case("drop-setpoint", "setpoint_loss", "DEGRADED (last setpoint held); RUN after 5 good "
+          "frames", "drop:LevelSetpoint", end_s=0.95, duration_s=1.6),
+    # The tester's step itself is the bad setpoint: each of its frames (the step, then every
+    # 100 ms) is refused; the run ends before the refused frames reach the setpoint timeout.
+    _case("setpoint-above-high-high", "setpoint_range", "refused, counted, RUN (old setpoint)",
+          start_s=0.0, end_s=None, duration_s=0.45, setpoint_m=2.7),
+    _case("setpoint-outside-tank", "setpoint_range", "refused, counted, RUN (old setpoint)",
+          start_s=0.0, end_s=None, duration_s=0.45, setpoint_m=3.5),
+    _case("high-high", "high_high", "FAILSAFE latched, 0 V, at the first level >= high-high "
+          "(step to 2.4 m)", start_s=0.0, end_s=None, duration_s=3.0, setpoint_m=2.4),
+    _case("send-error-ecu", "ecu_output", "none by the ECU (RUN); the plant holds the last "
+          "voltage; send errors counted", "send-error:ecu"),
+    _case("silence-ecu", "ecu_crash", "plant holds the last voltage; the ECU restarts in INIT, "
+          "RUN at its first level frame", "silence:ecu"),
+    _case("crc-voltage", "voltage_crc", "the plant rejects the frames (holds the last voltage); "
+          "ECU RUN", "crc:MotorVoltage"),
+)
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """The ECU's resolved thresholds and cycle times, s (from the ECU a run builds)."""
+
+    period_s: float
+    status_period_s: float
+    level_timeout_s: float
+    setpoint_timeout_s: float
+    recovery_frames: int
+    stuck_time_s: float
+    stuck_voltage_v: float | None
+    high_high_m: float | None
+    level_cycle_s: float
+    setpoint_cycle_s: float
+
+
+def thresholds(scenario: Scenario) -> Thresholds:
+    """Read the thresholds from the ECU ``scenario`` builds (not from copied numbers)."""
+    nodes = build_nodes(scenario)
+    nodes.truth.close()
+    ecu = nodes.ecu
+    level = pump_dbc.cycle_time_s(nodes.db.get_message_by_name("TankLevel"))
+    setpoint = pump_dbc.cycle_time_s(nodes.db.get_message_by_name("LevelSetpoint"))
+    assert level is not None and setpoint is not None
+    return Thresholds(
+        period_s=ecu.period_s, status_period_s=ecu.status_period_ns * 1e-9,
+        level_timeout_s=ecu.level_timeout_ns * 1e-9,
+        setpoint_timeout_s=ecu.setpoint_timeout_ns * 1e-9,
+        recovery_frames=ecu.recovery_frames, stuck_time_s=ecu.stuck_ns * 1e-9,
+        stuck_voltage_v=ecu.stuck_voltage_v, high_high_m=ecu.high_high_m,
+        level_cycle_s=level, setpoint_cycle_s=setpoint,
+        # ``scenario.level_period_s`` is the DBC cycle here (None): the plant sends at it.
+    )
+
+
+@dataclass
+class Cell:
+    """One controller under one case: what was expected and what the log shows."""
+
+    controller: str
+    case: Case
+    deadline_s: float | None  #: the reaction must come within this of the fault's start
+    reaction_s: float | None  #: measured (None: the expected state was never reported)
+    #: ``reaction_s`` is defined: the fault could reach the monitor (False: the stuck
+    #: monitor's command never reached its voltage, or the level never reached high-high)
+    reachable: bool = True
+    recovery_deadline_s: float | None = None  #: after the fault's end
+    recovery_s: float | None = None
+    peak_m: float = math.nan  #: the plant's true level, max after the step
+    #: What the bench reports, and the oracles the test compares it with.
+    report: dict[str, Any] = field(default_factory=dict)
+    #: The states reported from the fault's start to its end (or the run's end).
+    states_in_window: set[int] = field(default_factory=set)
+    result: RunResult | None = field(default=None, repr=False)
+
+    @property
+    def ok(self) -> bool:
+        """Reached within the deadline (if reachable), recovered within its deadline."""
+        if self.deadline_s is not None and self.reachable:
+            if self.reaction_s is None or self.reaction_s > self.deadline_s + _EPS:
+                return False
+        if self.recovery_deadline_s is not None:
+            if self.recovery_s is None or self.recovery_s > self.recovery_deadline_s + _EPS:
+                return False
+        return True
+
+    @property
+    def overflow(self) -> bool:
+        return self.peak_m > TANK_HEIGHT_M
+
+
+def scenario_for(controller: PaperCase, case: Case) -> Scenario:
+    """The run of one cell."""
+    return Scenario(controller.name, kp=controller.kp, ki=controller.ki, kd=controller.kd,
+                    setpoint_m=case.setpoint_m, duration_s=case.duration_s, faults=case.faults,
+                    **BASE)  # type: ignore[arg-type]
+
+
+class _Log:
+    """The run's log decoded with cantools: status states, voltages, level, per-id times."""
+
+    def __init__(self, result: RunResult) -> None:
+        db = build_nodes(result.scenario).db  # the DBC the run used
+        ids = {m.name: m.frame_id for m in db.messages}
+        self.status: list[tuple[float, dict[str, Any]]] = []
+        self.voltage: list[tuple[float, float]] = []
+        self.level: list[tuple[float, float]] = []
+        self.times: dict[str, list[float]] = {name: [] for name in ids}
+        names = {v: k for k, v in ids.items()}
+        t0 = result.step_time_s
+        for msg in can.LogReader(str(result.log)):
+            t = msg.timestamp - t0
+            name = names.get(msg.arbitration_id)
+            if name is None:
+                continue
+            self.times[name].append(t)
+            if name == "EcuStatus":
+                self.status.append((t, db.decode_message(msg.arbitration_id, msg.data,
+                                                         decode_choices=False)))
+            elif name == "MotorVoltage":
+                self.voltage.append((t, db.decode_message(msg.arbitration_id, msg.data)["Voltage"]))
+            elif name == "TankLevel":
+                self.level.append((t, db.decode_message(msg.arbitration_id, msg.data)["Level"]))
+        self._v = dict(self.voltage)
+
+    def first_state(self, state: EcuState, after: float, zero_volts: bool = False,
+                    ) -> float | None:
+        """The first status at or after ``after`` reporting ``state`` (and, with
+        ``zero_volts``, a 0 V MotorVoltage frame at that instant)."""
+        for t, s in self.status:
+            if t >= after - _EPS and int(s["State"]) == state:
+                if zero_volts and self._v.get(t) != 0.0:
+                    continue
+                return t
+        return None
+
+    def states(self, t0: float, t1: float) -> set[int]:
+        return {int(s["State"]) for t, s in self.status if t0 - _EPS <= t < t1 - _EPS}
+
+    def count(self, name: str, t0: float, t1: float) -> int:
+        return sum(1 for t in self.times[name] if t0 - _EPS <= t < t1 - _EPS)
+
+
+def run_cell(controller: PaperCase, case: Case, directory: Path) -> Cell:
+    """Run one cell and measure it. ``case.kind``:
+
+    - ``level_loss``: FAILSAFE with 0 V within level_timeout + period of the fault's start
+      (the last good frame is at most that), RUN within recovery_frames level cycles + one
+      period of its end.
+    - ``stuck``: FAILSAFE with 0 V within stuck_time + period of the first command >=
+      stuck_voltage after the start; unreachable if the command never gets there.
+    - ``setpoint_loss``: DEGRADED within setpoint_timeout + period; RUN within
+      recovery_frames setpoint cycles + a period of the end.
+    - ``setpoint_range``: the next status frame has FaultSetpointRange (within one status
+      period), every refused frame counted, RUN throughout.
+    - ``high_high``: FAILSAFE with 0 V within one period of the first level frame >=
+      high-high; unreachable if no frame gets there.
+    - ``ecu_output``, ``ecu_crash``, ``voltage_crc``: faults on the ECU's own output; the ECU
+      cannot see them, the report says what happened (no reaction time).
+    """
+    scenario = scenario_for(controller, case)
+    th = thresholds(scenario)
+    result = run_scenario(scenario, directory / f"{case.key}.log")
+    log = _Log(result)
+    start = case.start_s
+    end = case.duration_s if case.end_s is None else case.end_s
+    cell = Cell(controller.name, case, None, None, peak_m=float(result.level_m.max()),
+                result=result, states_in_window=log.states(start, end))
+    faults = result.faults or {}
+    cell.report = {"ecu_rejected": dict(result.ecu["rejected"]),
+                   "ecu_faults": dict(result.ecu["faults"]),
+                   "plant_rejected": dict(result.plant["rejected"]),
+                   "send_errors": faults.get("send_errors", 0),
+                   "faults": faults.get("faults", [])}
+    kind = case.kind
+    if kind == "level_loss":
+        cell.deadline_s = th.level_timeout_s + th.period_s
+        hit = log.first_state(EcuState.FAILSAFE, start, zero_volts=True)
+        cell.reaction_s = None if hit is None else hit - start
+        cell.recovery_deadline_s = th.recovery_frames * th.level_cycle_s + th.period_s
+        back = log.first_state(EcuState.RUN, end)
+        cell.recovery_s = None if back is None else back - end
+    elif kind == "stuck":
+        cell.deadline_s = th.stuck_time_s + th.period_s
+        hard = th.stuck_voltage_v
+        t_hard = next((t for t, v in log.voltage
+                       if t >= start - _EPS and hard is not None and v >= hard), None)
+        cell.report["hard_at_s"] = t_hard
+        if t_hard is None:
+            cell.reachable = False
+        else:
+            hit = log.first_state(EcuState.FAILSAFE, t_hard, zero_volts=True)
+            cell.reaction_s = None if hit is None else hit - t_hard
+            cell.report["latched_to_end"] = hit is not None and log.states(
+                hit, math.inf) == {EcuState.FAILSAFE}
+    elif kind == "setpoint_loss":
+        cell.deadline_s = th.setpoint_timeout_s + th.period_s
+        hit = log.first_state(EcuState.DEGRADED, start)
+        cell.reaction_s = None if hit is None else hit - start
+        cell.recovery_deadline_s = th.recovery_frames * th.setpoint_cycle_s + th.period_s
+        back = log.first_state(EcuState.RUN, end)
+        cell.recovery_s = None if back is None else back - end
+    elif kind == "setpoint_range":
+        cell.deadline_s = th.status_period_s
+        hit = next((t for t, s in log.status
+                    if t >= start - _EPS and s["FaultSetpointRange"]), None)
+        cell.reaction_s = None if hit is None else hit - start
+        cell.report["setpoint_frames"] = log.count("LevelSetpoint", start, math.inf)
+    elif kind == "high_high":
+        cell.deadline_s = th.period_s
+        hh = th.high_high_m
+        t_hh = next((t for t, h in log.level if t >= 0 and hh is not None and h >= hh), None)
+        cell.report["high_high_at_s"] = t_hh
+        if t_hh is None:
+            cell.reachable = False
+        else:
+            hit = log.first_state(EcuState.FAILSAFE, t_hh, zero_volts=True)
+            cell.reaction_s = None if hit is None else hit - t_hh
+            cell.report["latched_to_end"] = hit is not None and log.states(
+                hit, math.inf) == {EcuState.FAILSAFE}
+    else:  # the ECU's own output: what the bench saw
+        for name in ("MotorVoltage", "EcuStatus"):
+            cell.report[f"{name}_in_window"] = log.count(name, start, end)
+        cell.report["ecu_cycles_in_window"] = _cycles(result.step_time_s, th, start, end)
+        before = [v for t, v in log.voltage if t < start - _EPS]
+        cell.report["held_voltage_v"] = before[-1] if before else None
+        if kind == "ecu_crash":
+            back = log.first_state(EcuState.RUN, end)
+            cell.recovery_deadline_s = th.level_cycle_s + th.period_s
+            cell.recovery_s = None if back is None else back - end
+    return cell
+
+
+def _cycles(step_s: float, th: Thresholds, start: float, end: float) -> int:
+    """The ECU's control cycles in ``[step + start, step + end)``: its schedule is
+    phase + k x period from t = 0 (absolute times, to the ns)."""
+    period = round(th.period_s * 1e9)
+    phase = round(BASE["ecu_phase_s"] * 1e9)  # type: ignore[operator]
+    t0, t1 = round((step_s + start) * 1e9), round((step_s + end) * 1e9)
+    first = -(-(t0 - phase) // period)
+    last = -(-(t1 - phase) // period)
+    return int(last - first)
+
+
+def run_matrix(controllers: Iterable[PaperCase] = CONTROLLERS,
+               cases: Iterable[Case] = CASES) -> list[Cell]:
+    """Every controller under every case (logs in a temporary directory)."""
+    cells = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for case in cases:
+            for controller in controllers:
+                cells.append(run_cell(controller, case, Path(tmp)))
+    return cells
+
+
+def _ms(values: list[float]) -> str:
+    if not values:
+        return "—"
+    lo, hi = min(values) * 1e3, max(values) * 1e3
+    return f"{lo:.0f} ms" if round(lo) == round(hi) else f"{lo:.0f}–{hi:.0f} ms"
+
+
+def markdown_table(cells: list[Cell]) -> str:
+    """The README's table: per case, the expected reaction, its deadline, the measured
+    reaction and recovery (min–max over the controllers), the peak level and the report."""
+    rows = ["| fault (after the step) | expected reaction | deadline | measured reaction | "
+            "recovery (deadline) | peak level, max | bench reports |",
+            "| --- | --- | ---: | ---: | --- | ---: | --- |"]
+    for case in CASES:
+        group = [c for c in cells if c.case == case]
+        if not group:
+            continue
+        reached = [c.reaction_s for c in group if c.reaction_s is not None]
+        unreachable = [c.controller for c in group if not c.reachable]
+        deadline = group[0].deadline_s
+        measured = _ms(reached)  # type: ignore[arg-type]
+        if unreachable:
+            measured += f" (not reachable: {', '.join(unreachable)})"
+        rec = [c.recovery_s for c in group if c.recovery_s is not None]
+        rdl = group[0].recovery_deadline_s
+        recovery = "—" if rdl is None else f"{_ms(rec)} ({rdl * 1e3:.0f} ms)"  # type: ignore[arg-type]
+        peak = max(c.peak_m for c in group)
+        over = [c.controller for c in group if c.overflow]
+        peak_s = f"{peak:.3f} m" + (f" **overflow: {', '.join(over)}**" if over else "")
+        spec = ", ".join(f"`{f}`" for f in case.faults) or f"step to {case.setpoint_m:g} m"
+        rows.append(f"| {spec} | {case.expected} | "
+                    f"{'—' if deadline is None else f'{deadline * 1e3:.0f} ms'} | {measured} | "
+                    f"{recovery} | {peak_s} | {_reports(group)} |")
+    return "\n".join(rows)
+
+
+def _reports(group: list[Cell]) -> str:
+    """The counters that say what happened, min–max over the controllers."""
+    keys: dict[str, list[int]] = {}
+    for c in group:
+        r = c.report
+        flat = {f"ECU {k}": v for k, v in r["ecu_rejected"].items()}
+        flat.update({f"plant {k}": v for k, v in r["plant_rejected"].items()})
+        if r["send_errors"]:
+            flat["send_errors"] = r["send_errors"]
+        for f in r["faults"]:
+            for k in ("dropped", "corrupted", "frozen_samples"):
+                if f[k]:
+                    flat[k] = f[k]
+            if f["down_at_s"]:
+                flat["down/up (step+ms)"] = -1
+        for k, v in flat.items():
+            keys.setdefault(k, []).append(v)
+    parts = []
+    for k, vs in keys.items():
+        if k.startswith("down/up"):
+            cell = group[0]
+            f = cell.report["faults"][0]
+            assert cell.result is not None
+            t0 = cell.result.step_time_s
+            parts.append("down/up at step+" + "/".join(
+                f"{(x - t0) * 1e3:.0f}" for x in f["down_at_s"] + f["up_at_s"]) + " ms")
+        else:
+            parts.append(f"{k}: {min(vs)}" + (f"–{max(vs)}" if min(vs) != max(vs) else ""))
+    return "; ".join(parts) or "—"
