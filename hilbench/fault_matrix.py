@@ -28,6 +28,7 @@ import pump_dbc
 
 from firmware_sim import EcuState
 
+from .faults import parse_fault
 from .paper import PAPER_CASES, PaperCase
 from .scenario import RunResult, Scenario, build_nodes, run_scenario
 
@@ -39,8 +40,9 @@ CONTROLLERS: tuple[PaperCase, ...] = tuple(c for c in PAPER_CASES if not c.open_
 
 TANK_HEIGHT_M = 3.0
 #: What every cell shares; a case changes the setpoint, the duration and the faults.
-BASE = dict(ecu_period_s=0.01, ecu_phase_s=0.001, supply_v=(0.0, 24.0),
-            ecu_limits_v=(0.0, 24.0), ecu_tank_height_m=TANK_HEIGHT_M, ecu_high_high_m=2.5)
+BASE: dict[str, Any] = {
+    "ecu_period_s": 0.01, "ecu_phase_s": 0.001, "supply_v": (0.0, 24.0),
+    "ecu_limits_v": (0.0, 24.0), "ecu_tank_height_m": TANK_HEIGHT_M, "ecu_high_high_m": 2.5}
 
 _EPS = 1e-9
 
@@ -84,11 +86,13 @@ CASES: tuple[Case, ...] = (
     _case("drop-setpoint", "setpoint_loss", "DEGRADED (last setpoint held); RUN after 5 good "
           "frames", "drop:LevelSetpoint", end_s=0.95, duration_s=1.6),
     # The tester's step itself is the bad setpoint: each of its frames (the step, then every
-    # 100 ms) is refused; the run ends before the refused frames reach the setpoint timeout.
+    # 100 ms) is refused. Refused frames do not refresh the setpoint deadline, so 500 ms
+    # after the last good one (0.1 s before the step) the ECU would go DEGRADED: the run
+    # ends before that.
     _case("setpoint-above-high-high", "setpoint_range", "refused, counted, RUN (old setpoint)",
-          start_s=0.0, end_s=None, duration_s=0.45, setpoint_m=2.7),
+          start_s=0.0, end_s=None, duration_s=0.35, setpoint_m=2.7),
     _case("setpoint-outside-tank", "setpoint_range", "refused, counted, RUN (old setpoint)",
-          start_s=0.0, end_s=None, duration_s=0.45, setpoint_m=3.5),
+          start_s=0.0, end_s=None, duration_s=0.35, setpoint_m=3.5),
     _case("high-high", "high_high", "FAILSAFE latched, 0 V, at the first level >= high-high "
           "(step to 2.4 m)", start_s=0.0, end_s=None, duration_s=3.0, setpoint_m=2.4),
     _case("send-error-ecu", "ecu_output", "none by the ECU (RUN); the plant holds the last "
@@ -158,13 +162,11 @@ class Cell:
     @property
     def ok(self) -> bool:
         """Reached within the deadline (if reachable), recovered within its deadline."""
-        if self.deadline_s is not None and self.reachable:
-            if self.reaction_s is None or self.reaction_s > self.deadline_s + _EPS:
-                return False
-        if self.recovery_deadline_s is not None:
-            if self.recovery_s is None or self.recovery_s > self.recovery_deadline_s + _EPS:
-                return False
-        return True
+        if self.deadline_s is not None and self.reachable and (
+                self.reaction_s is None or self.reaction_s > self.deadline_s + _EPS):
+            return False
+        return self.recovery_deadline_s is None or (
+            self.recovery_s is not None and self.recovery_s <= self.recovery_deadline_s + _EPS)
 
     @property
     def overflow(self) -> bool:
@@ -174,8 +176,8 @@ class Cell:
 def scenario_for(controller: PaperCase, case: Case) -> Scenario:
     """The run of one cell."""
     return Scenario(controller.name, kp=controller.kp, ki=controller.ki, kd=controller.kd,
-                    setpoint_m=case.setpoint_m, duration_s=case.duration_s, faults=case.faults,
-                    **BASE)  # type: ignore[arg-type]
+                    setpoint_m=case.setpoint_m, duration_s=case.duration_s,
+                    faults=tuple(parse_fault(f) for f in case.faults), **BASE)
 
 
 class _Log:
@@ -317,7 +319,7 @@ def _cycles(step_s: float, th: Thresholds, start: float, end: float) -> int:
     """The ECU's control cycles in ``[step + start, step + end)``: its schedule is
     phase + k x period from t = 0 (absolute times, to the ns)."""
     period = round(th.period_s * 1e9)
-    phase = round(BASE["ecu_phase_s"] * 1e9)  # type: ignore[operator]
+    phase = round(BASE["ecu_phase_s"] * 1e9)
     t0, t1 = round((step_s + start) * 1e9), round((step_s + end) * 1e9)
     first = -(-(t0 - phase) // period)
     last = -(-(t1 - phase) // period)
@@ -345,8 +347,8 @@ def _ms(values: list[float]) -> str:
 def markdown_table(cells: list[Cell]) -> str:
     """The README's table: per case, the expected reaction, its deadline, the measured
     reaction and recovery (min–max over the controllers), the peak level and the report."""
-    rows = ["| fault (after the step) | expected reaction | deadline | measured reaction | "
-            "recovery (deadline) | peak level, max | bench reports |",
+    rows = [("| fault (after the step) | expected reaction | deadline | measured reaction | "
+             "recovery (deadline) | peak level, max | bench reports |"),
             "| --- | --- | ---: | ---: | --- | ---: | --- |"]
     for case in CASES:
         group = [c for c in cells if c.case == case]
@@ -355,12 +357,12 @@ def markdown_table(cells: list[Cell]) -> str:
         reached = [c.reaction_s for c in group if c.reaction_s is not None]
         unreachable = [c.controller for c in group if not c.reachable]
         deadline = group[0].deadline_s
-        measured = _ms(reached)  # type: ignore[arg-type]
+        measured = _ms(reached)
         if unreachable:
             measured += f" (not reachable: {', '.join(unreachable)})"
         rec = [c.recovery_s for c in group if c.recovery_s is not None]
         rdl = group[0].recovery_deadline_s
-        recovery = "—" if rdl is None else f"{_ms(rec)} ({rdl * 1e3:.0f} ms)"  # type: ignore[arg-type]
+        recovery = "—" if rdl is None else f"{_ms(rec)} ({rdl * 1e3:.0f} ms)"
         peak = max(c.peak_m for c in group)
         over = [c.controller for c in group if c.overflow]
         peak_s = f"{peak:.3f} m" + (f" **overflow: {', '.join(over)}**" if over else "")

@@ -1,0 +1,140 @@
+"""The fault matrix (``hilbench.fault_matrix``): every paper controller under every fault.
+
+Oracles: the deadlines the issue states (5 DBC cycle times for a timeout, 5 good frames to
+recover, 2 s stuck at half of 24 V, one period for high-high), checked against the DBC's
+cycle times by hand; the frame counts a window must hit, by hand (a 0.5 s window of a 10 ms
+message is 50 frames); the true level from the plant's probe, against the 3 m tank.
+About 8 s for the file (60 runs, 0.35 to 4 s of virtual time each).
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from firmware_sim import EcuState
+from hilbench.fault_matrix import (
+    BASE,
+    CASES,
+    CONTROLLERS,
+    TANK_HEIGHT_M,
+    Cell,
+    markdown_table,
+    run_matrix,
+    scenario_for,
+    thresholds,
+)
+
+#: Where the monitors do not keep the level in the tank (measured, reported in the README):
+#: a frozen sensor trips the stuck monitor only 2 s after the command reaches 12 V (P and PD
+#: never get there), and high-high at 2.5 m in a 3 m tank leaves too little room for the
+#: level's rise after the pump stops with P 10 and PI 10/10. Strict: a fix makes them fail.
+KNOWN_OVERFLOW = {("freeze-level", c.name) for c in CONTROLLERS} | {
+    ("high-high", "P 10"), ("high-high", "PI 10/10")}
+
+ALL = [(case, c) for case in CASES for c in CONTROLLERS]
+
+
+@pytest.fixture(scope="module")
+def cells() -> dict[tuple[str, str], Cell]:
+    return {(c.case.key, c.controller): c for c in run_matrix()}
+
+
+def _id(pair):
+    return f"{pair[0].key}/{pair[1].name}"
+
+
+def test_thresholds_are_the_issues_deadlines():
+    """5 x TankLevel's 10 ms, 5 x LevelSetpoint's 100 ms, 2 s stuck at 0.5 x 24 V."""
+    th = thresholds(scenario_for(CONTROLLERS[0], CASES[0]))
+    assert th.period_s == pytest.approx(0.01)
+    assert th.level_timeout_s == pytest.approx(0.05)
+    assert th.setpoint_timeout_s == pytest.approx(0.5)
+    assert th.recovery_frames == 5
+    assert th.stuck_time_s == pytest.approx(2.0) and th.stuck_voltage_v == pytest.approx(12.0)
+    assert th.high_high_m == BASE["ecu_high_high_m"] == 2.5
+
+
+@pytest.mark.parametrize("pair", ALL, ids=_id)
+def test_expected_state_within_the_deadline(cells, pair):
+    case, controller = pair
+    cell = cells[(case.key, controller.name)]
+    assert cell.ok, (cell.reaction_s, cell.deadline_s, cell.recovery_s, cell.recovery_deadline_s)
+    if case.kind == "stuck":
+        # Reachable iff the command can reach 12 V on a frozen level below the 1 m
+        # setpoint: P and PD give at most kp x 1 m = 10 V; an integral grows without bound.
+        assert cell.reachable == (controller.ki > 0)
+        if cell.reachable:
+            assert cell.report["latched_to_end"]
+    if case.kind == "high_high":
+        r = cell.result
+        assert r is not None
+        assert cell.reachable == bool(r.bus_level_m.max() >= 2.5)
+        if cell.reachable:
+            assert cell.report["latched_to_end"]
+    if cell.deadline_s is not None and cell.reachable:
+        assert cell.reaction_s is not None and cell.reaction_s >= 0
+
+
+@pytest.mark.parametrize("pair", ALL, ids=_id)
+def test_the_tank_never_overflows(cells, pair, request):
+    case, controller = pair
+    if (case.key, controller.name) in KNOWN_OVERFLOW:
+        request.applymarker(pytest.mark.xfail(strict=True, reason="measured: see KNOWN_OVERFLOW"))
+    cell = cells[(case.key, controller.name)]
+    assert cell.result is not None and cell.result.level_m.size > 0
+    assert cell.peak_m <= TANK_HEIGHT_M
+
+
+@pytest.mark.parametrize("pair", ALL, ids=_id)
+def test_the_bench_reports_what_happened(cells, pair):
+    case, controller = pair
+    cell = cells[(case.key, controller.name)]
+    r = cell.report
+    assert cell.result is not None
+    step = cell.result.step_time_s
+    window = 50  # a 0.5 s window of a 10 ms message or ECU cycle
+    faults = r["faults"]
+    if case.faults:
+        assert len(faults) == 1 and faults[0]["fault"] == case.faults[0]
+    if case.key == "drop-level":
+        assert faults[0]["dropped"] == window
+    elif case.key == "counter-level":
+        assert faults[0]["corrupted"] == window == r["ecu_rejected"]["TankLevel:repeated"]
+    elif case.key == "crc-level":
+        assert faults[0]["corrupted"] == window == r["ecu_rejected"]["TankLevel:wrong_crc"]
+    elif case.key == "silence-plant":
+        assert faults[0]["down_at_s"] == [pytest.approx(step + 0.1)]
+        assert faults[0]["up_at_s"] == [pytest.approx(step + 0.6)]
+    elif case.key == "freeze-level":
+        assert faults[0]["frozen_samples"] > 0
+    elif case.key == "drop-setpoint":
+        assert faults[0]["dropped"] == 9  # 100 ms frames at 0.1 .. 0.9 s
+        assert cell.states_in_window <= {EcuState.RUN, EcuState.DEGRADED}
+    elif case.kind == "setpoint_range":
+        # The step frame and one every 100 ms within 0.35 s: 4, each refused and counted.
+        assert r["setpoint_frames"] == 4 == r["ecu_rejected"]["LevelSetpoint:setpoint_range"]
+        assert r["ecu_faults"]["SETPOINT_RANGE"] == 4
+        assert cell.states_in_window == {EcuState.RUN}
+    elif case.key == "send-error-ecu":
+        # Four frames per 10 ms cycle (MotorVoltage and the three status frames), all lost.
+        assert r["ecu_cycles_in_window"] == window
+        assert r["send_errors"] == faults[0]["send_errors"] == 4 * window
+        assert r["MotorVoltage_in_window"] == r["EcuStatus_in_window"] == 0
+    elif case.key == "silence-ecu":
+        # The ECU's first deadline at or after the start: its schedule is 1 ms + k x 10 ms.
+        assert faults[0]["down_at_s"] == [pytest.approx(step + 0.101)]
+        assert faults[0]["up_at_s"] == [pytest.approx(step + 0.6)]
+        assert r["MotorVoltage_in_window"] == 0
+    elif case.key == "crc-voltage":
+        assert faults[0]["corrupted"] == window == r["plant_rejected"]["wrong_crc"]
+        assert r["MotorVoltage_in_window"] == window
+        assert cell.states_in_window == {EcuState.RUN}
+    if case.kind == "level_loss":
+        assert cell.states_in_window <= {EcuState.RUN, EcuState.FAILSAFE}
+
+
+def test_the_table_has_a_row_per_fault(cells):
+    table = markdown_table(list(cells.values())).splitlines()
+    assert len(table) == 2 + len(CASES)
+    assert all(row.count("|") == 8 for row in table)
+    assert not any("nan" in row for row in table)
