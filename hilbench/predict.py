@@ -415,6 +415,12 @@ def _limit_reason(scenario: Scenario, nodes: BenchNodes, u: NDArray[np.float64],
     if supply is not None and (lo < supply[0] or hi > supply[1]):
         return (f"a {supply[0]:g}-{supply[1]:g} V supply clips (the linear loop asks for "
                 f"{lo:.4g} to {hi:.4g} V{unstable})")
+    top = scenario.tank_height_m
+    if top is not None and np.max(h, initial=0.0) > top:
+        return (f"the tank overflows at {top:g} m (the linear level peaks at "
+                f"{np.max(h):.4g} m{unstable})")
+    if scenario.level_floor and np.min(h, initial=0.0) < 0:
+        return f"the tank runs empty (the linear level falls to {np.min(h):.4g} m{unstable})"
     low, high = pump_dbc.FrameCodec(nodes.db, "TankLevel").limits["Level"]
     if np.min(h, initial=0.0) < low or np.max(h, initial=0.0) > high:
         return f"the level leaves the sensor's range [{low:g}, {high:g}] m{unstable}"

@@ -222,6 +222,10 @@ def node_commands(
         plant += ["--speed-period", repr(scenario.speed_period_s)]
     if scenario.supply_v is not None:
         plant += ["--supply", ",".join(map(repr, scenario.supply_v))]
+    if scenario.tank_height_m is not None:
+        plant += ["--tank-height", repr(scenario.tank_height_m)]
+    if scenario.level_floor:
+        plant += ["--empty-floor"]
     if scenario.level_adc_bits is not None:
         plant += ["--level-adc-bits", str(scenario.level_adc_bits),
                   "--level-full-scale", repr(scenario.level_full_scale_m)]

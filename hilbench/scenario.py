@@ -21,7 +21,7 @@ from cantools.database.can import Database
 
 from firmware_sim import DerivativeOn, EcuConfig, PumpEcu, QFormat, voltage_limits
 from nodekit import BusSpec, open_bus
-from plant_sim import LevelSensorConfig, PlantNode, PumpTankParams, supply_range
+from plant_sim import LevelSensorConfig, PlantNode, PumpTankParams, supply_range, tank_height
 
 from .dbc import derive_dbc, load_dbc, normalise_resolutions
 from .errors import BusOpenError, ConfigError
@@ -88,6 +88,12 @@ class Scenario:
     #: The motor's supply (min, max) V: the plant clips the applied armature voltage to it
     #: (min 0: the pump cannot run backwards). None: any commanded voltage is applied.
     supply_v: tuple[float, float] | None = None
+    #: The tank's top, m: the plant's level never exceeds it, the excess spills and is
+    #: counted (``spilled_m3``, ``overflow_s``). None: no top (the paper's tank).
+    tank_height_m: float | None = None
+    #: The level never below 0 (an empty tank; only a pump running backwards drives it
+    #: there). False: the paper's linear model (the level may go negative).
+    level_floor: bool = False
     #: The ECU PID's output limits (min, max) V, where its anti-windup acts. None: the DBC
     #: range of MotorVoltage.Voltage.
     ecu_limits_v: tuple[float, float] | None = None
@@ -147,6 +153,13 @@ class Scenario:
                     object.__setattr__(self, key, check(value))  # a tuple of floats
                 except ValueError as err:
                     raise ConfigError(f"{key} {err}") from None
+        if self.tank_height_m is not None:
+            try:
+                object.__setattr__(self, "tank_height_m", tank_height(self.tank_height_m))
+            except ValueError as err:
+                raise ConfigError(f"tank_height_m {err}") from None
+        if not isinstance(self.level_floor, bool):
+            raise ConfigError(f"level_floor must be true or false, got {self.level_floor!r}")
         if self.fixed_point is not None:
             try:
                 object.__setattr__(self, "fixed_point", str(QFormat.parse(self.fixed_point)))
@@ -313,6 +326,8 @@ def build_nodes(scenario: Scenario, *, truth_spill: Path | None = None) -> Bench
             probe=truth,
             supply_v=scenario.supply_v,
             level_sensor=scenario.level_sensor,
+            tank_height_m=scenario.tank_height_m,
+            level_floor=scenario.level_floor,
         )
         ecu_config = EcuConfig(
             kp=scenario.kp,

@@ -4,7 +4,7 @@
 """
 
 from .model import PumpTankModel, PumpTankParams
-from .node import PlantCounters, PlantNode, Probe, supply_range
+from .node import PlantCounters, PlantNode, Probe, supply_range, tank_height
 from .sensors import LevelSensor, LevelSensorConfig
 
 __all__ = [
@@ -16,4 +16,5 @@ __all__ = [
     "PumpTankModel",
     "PumpTankParams",
     "supply_range",
+    "tank_height",
 ]

@@ -9,7 +9,7 @@ from typing import Any
 
 from nodekit.cli import node_main, positive_seconds
 
-from .node import PlantNode, supply_range
+from .node import PlantNode, supply_range, tank_height
 from .sensors import LevelSensorConfig
 
 
@@ -21,6 +21,14 @@ def _supply(text: str) -> tuple[float, float]:
         raise argparse.ArgumentTypeError(f"expected MIN,MAX in V: {err}") from None
 
 
+def _height(text: str) -> float:
+    try:
+        return tank_height(float(text))
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected METRES > 0, got {text!r}"
+                                         if "float" in str(err) else str(err)) from None
+
+
 def _arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("plant")
     g.add_argument("--level-period", type=positive_seconds, default=None, metavar="SECONDS",
@@ -30,6 +38,11 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--supply", type=_supply, default=None, metavar="MIN,MAX",
                    help="the motor's supply, V: the applied voltage is clipped to it "
                    "(default: none)")
+    g.add_argument("--tank-height", type=_height, default=None, metavar="METRES",
+                   help="the tank's top: the level never exceeds it, the excess spills "
+                   "(default: no top)")
+    g.add_argument("--empty-floor", action="store_true",
+                   help="the level never goes below 0 (default: the linear model)")
     s = p.add_argument_group("level sensor (default: the true level, at the DBC's resolution)")
     s.add_argument("--level-adc-bits", type=int, default=None, metavar="N",
                    help="an N-bit ADC over [0, --level-full-scale) (1-32)")
@@ -46,7 +59,8 @@ def _build(args: argparse.Namespace, db: Any) -> PlantNode:
     sensor = LevelSensorConfig(adc_bits=args.level_adc_bits, full_scale_m=args.level_full_scale,
                                noise_m=args.level_noise, seed=args.noise_seed)
     return PlantNode(db, level_period_s=args.level_period, speed_period_s=args.speed_period,
-                     supply_v=args.supply, level_sensor=sensor)
+                     supply_v=args.supply, level_sensor=sensor,
+                     tank_height_m=args.tank_height, level_floor=args.empty_floor)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -68,6 +68,10 @@ class PumpTankModel:
         #: ``hold_matrix_ns(d_ns)``: the 4x4 map of ``[i, omega, h, V]`` over a hold of
         #: ``d_ns`` nanoseconds (cached per length; treat the result as read-only).
         self.hold_matrix_ns = lru_cache(maxsize=1024)(self._discretise_ns)
+        #: ``omega_integral_ns(d_ns)``: the row ``r`` with ``r @ [i, omega, h, V]`` the exact
+        #: integral of omega (rad) over a hold of ``d_ns`` ns (cached; read-only): what a tank
+        #: at its top spills is ``integral(omega) / Kf - H d / Rf``.
+        self.omega_integral_ns = lru_cache(maxsize=256)(self._omega_integral_ns)
 
     @property
     def dc_gain(self) -> NDArray[np.float64]:
@@ -81,6 +85,20 @@ class PumpTankModel:
         m[:3, :3] = self.a_matrix
         m[:3, 3] = self.b_vector
         return np.asarray(expm(m * (d_ns * 1e-9)), dtype=np.float64)
+
+    def hold_matrix_uncached_ns(self, d_ns: int) -> NDArray[np.float64]:
+        """``hold_matrix_ns`` without the cache: for the one-off lengths of a bisection (a
+        tank reaching its top), which would only push the frame periods out of the cache."""
+        return self._discretise_ns(d_ns)
+
+    def _omega_integral_ns(self, d_ns: int) -> NDArray[np.float64]:
+        # A fifth state W with dW/dt = omega: the last row of expm of the 5x5 matrix, over
+        # the first four columns, maps [x; u] (with W(0) = 0) to W(d).
+        m = np.zeros((5, 5))
+        m[:3, :3] = self.a_matrix
+        m[:3, 3] = self.b_vector
+        m[4, 1] = 1.0
+        return np.asarray(expm(m * (d_ns * 1e-9))[4, :4], dtype=np.float64)
 
     def step_matrices(self, d_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(Phi, Gamma)`` for a hold of ``d_s`` seconds, resolved to the nanosecond."""

@@ -9,6 +9,7 @@ sample schedules are kept in integer nanoseconds so that instants that coincide 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -24,7 +25,7 @@ from nodekit.cli import volt_range
 from .model import PumpTankModel, PumpTankParams
 from .sensors import LevelSensor, LevelSensorConfig
 
-__all__ = ["PlantCounters", "PlantNode", "Probe", "supply_range"]
+__all__ = ["PlantCounters", "PlantNode", "Probe", "supply_range", "tank_height"]
 
 #: Called with the first of ``k`` consecutive probe instants (s) and the true state at
 #: each, shape ``(k, 3)``: a row ``[i, omega, h]`` (A, rad/s, m) per instant, one probe
@@ -50,6 +51,12 @@ class PlantCounters:
     supply_clipped_s: float = 0.0
     supply_cut_high_v_s: float = 0.0
     supply_cut_low_v_s: float = 0.0
+    #: With a tank height (``tank_height_m``): the water that spilled over the top (m^3),
+    #: and the time the tank was full and spilling. With ``level_floor``: the time the tank
+    #: was empty while the pump ran backwards or stood (the level held at 0).
+    spilled_m3: float = 0.0
+    overflow_s: float = 0.0
+    empty_s: float = 0.0
 
     def reject(self, reason: str) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
@@ -62,6 +69,15 @@ def supply_range(value: tuple[float, float]) -> tuple[float, float]:
     if not lo <= 0 <= hi:
         raise ValueError(f"must include 0 V (a supply can be switched off), got [{lo:g}, {hi:g}] V")
     return lo, hi
+
+
+def tank_height(value: object) -> float:
+    """A tank height in m as a float, or a ``ValueError`` saying what is wrong (the caller
+    names the setting): a finite number > 0."""
+    if not (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and math.isfinite(value) and value > 0):
+        raise ValueError(f"must be a finite number of metres > 0, got {value!r}")
+    return float(value)
 
 
 _NEVER = 2**62  # ns: a schedule that is off
@@ -91,6 +107,8 @@ class PlantNode:
         probe: Probe | None = None,
         supply_v: tuple[float, float] | None = None,
         level_sensor: LevelSensorConfig | None = None,
+        tank_height_m: float | None = None,
+        level_floor: bool = False,
     ) -> None:
         """Sensor periods default to the DBC cycle times of ``TankLevel`` and ``PumpSpeed``.
 
@@ -104,6 +122,19 @@ class PlantNode:
         the motor is at rest with 0 V before the first frame). None: any command applies.
         ``level_sensor``: noise and an ADC between the true level and the frame (default:
         none, the frame carries the true level at the DBC's resolution).
+
+        ``tank_height_m``: the tank's top H. The level never exceeds it: while the inflow
+        exceeds the outflow at H (``omega / Kf > H / Rf``) the excess spills, counted in
+        ``counters.spilled_m3`` and ``overflow_s``. ``level_floor``: the level never goes
+        below 0 (an empty tank; the outflow ``h / Rf`` is 0 there, so only a pump running
+        backwards, ``omega < 0``, would drive it negative: it is held at 0, ``empty_s``).
+        Both off (the paper's tank): the linear model, unchanged. The motor does not depend
+        on h, so the limits are exact between events: the instant h reaches a limit (and
+        the instant omega lets it go) is found by bisection on the hold map to the
+        nanosecond, and the spill is the exact integral of ``omega / Kf - H / Rf`` (see
+        ``PumpTankModel.omega_integral_ns``). What is not seen: a level that crosses a limit
+        and comes back within one hold (at most a probe period, or the time between two
+        frames, whichever is shorter).
         """
         if supply_v is not None:
             try:
@@ -116,6 +147,21 @@ class PlantNode:
         self._cut_since_ns = 0  # from when the supply counters are not yet accounted for
         self._clipped_ns = 0
         self.model = PumpTankModel(params)
+        if tank_height_m is not None:
+            try:
+                tank_height_m = tank_height(tank_height_m)
+            except ValueError as err:
+                raise ValueError(f"tank_height_m {err}") from None
+        if not isinstance(level_floor, bool):
+            raise ValueError(  # noqa: TRY004 - the callers turn ValueErrors into one line
+                f"level_floor must be true or false, got {level_floor!r}")
+        self.tank_height_m = tank_height_m
+        self.level_floor = level_floor
+        self._limited = tank_height_m is not None or level_floor
+        #: 0: the level is free; 1: at the top, spilling; -1: at the floor, empty.
+        self._mode = 0
+        self._overflow_ns = 0
+        self._empty_ns = 0
         self._db = db
         self._level = pump_dbc.FrameCodec(db, "TankLevel")
         self._speed = pump_dbc.FrameCodec(db, "PumpSpeed")
@@ -205,6 +251,9 @@ class PlantNode:
 
     def _advance_to(self, t_ns: int) -> None:
         """Hold the voltage from ``t_ns`` to ``t``, reporting each probe instant on the way."""
+        if self._limited:
+            self._advance_limited(t_ns)
+            return
         if self._probe_due_ns <= t_ns:
             self._probe_until(t_ns)
         if t_ns > self.t_ns:
@@ -233,6 +282,83 @@ class PlantNode:
         self.t_ns = due + (n - 1) * period
         self._probe_due_ns = due + n * period
         self._probe(due * 1e-9, rows)  # type: ignore[misc]
+
+    # -- the tank's limits (off unless tank_height_m or level_floor) ------------------------
+
+    def _advance_limited(self, t_ns: int) -> None:
+        """``_advance_to`` with the limits: probe instant by probe instant (a clamp breaks the
+        stacked product's linearity), the probe still called once per call, in one batch."""
+        rows = []
+        first = self._probe_due_ns
+        period = self.probe_period_ns
+        while self._probe_due_ns <= t_ns:
+            self._hold_limited(self._probe_due_ns)
+            rows.append(self.z[:3].copy())
+            self._probe_due_ns += period
+        if rows:
+            self._probe(first * 1e-9, np.array(rows))  # type: ignore[misc]
+        self._hold_limited(t_ns)
+
+    def _first_ns(self, z0: NDArray[np.float64], d_ns: int, row: int, above: float | None,
+                  below: float | None) -> int:
+        """The first ns in ``(0, d_ns]`` at which state ``row`` is above ``above`` (or below
+        ``below``), by bisection on the exact hold map; it is at ``d_ns`` (the caller saw it)
+        and not at 0. One crossing in the hold is assumed (see ``__init__``)."""
+        lo, hi = 0, d_ns
+        exact = self.model.hold_matrix_uncached_ns
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            v = float(exact(mid)[row] @ z0)
+            if (above is not None and v > above) or (below is not None and v < below):
+                hi = mid
+            else:
+                lo = mid
+        return hi
+
+    def _hold_limited(self, t_ns: int) -> None:
+        """Hold the voltage to ``t_ns`` with the limits, one event (a limit reached or left)
+        at a time. The motor ``[i, omega]`` never depends on h, so each piece is the exact
+        hold map, with h set to the limit while the tank is full or empty."""
+        p = self.model.params
+        top = self.tank_height_m
+        while self.t_ns < t_ns:
+            d = t_ns - self.t_ns
+            z0 = self.z
+            z1 = self._hold_matrix(d) @ z0
+            if self._mode == 0:
+                if top is not None and z1[2] > top:
+                    s, limit, mode = self._first_ns(z0, d, 2, top, None), top, 1
+                elif self.level_floor and z1[2] < 0:
+                    s, limit, mode = self._first_ns(z0, d, 2, None, 0.0), 0.0, -1
+                else:
+                    self.z, self.t_ns = z1, t_ns
+                    continue
+                z = self.model.hold_matrix_uncached_ns(s) @ z0
+                z[2] = limit
+                self.z, self.t_ns, self._mode = z, self.t_ns + s, mode
+                continue
+            if self._mode == 1:  # full: stays while q_in >= H / Rf
+                assert top is not None
+                keep = p.Kf * top / p.Rf
+                s = d if z1[1] >= keep else self._first_ns(z0, d, 1, None, keep)
+            else:  # empty: stays while q_in <= 0
+                s = d if z1[1] <= 0 else self._first_ns(z0, d, 1, 0.0, None)
+            z = z1 if s == d else self.model.hold_matrix_uncached_ns(s) @ z0
+            z[2] = top if self._mode == 1 else 0.0  # (z is a new array: probe rows stay true)
+            c = self.counters
+            if self._mode == 1:
+                assert top is not None
+                integral = self.model.omega_integral_ns(s) if s == d else \
+                    self.model._omega_integral_ns(s)
+                c.spilled_m3 += float(integral @ z0) / p.Kf - top * s * 1e-9 / p.Rf
+                self._overflow_ns += s
+                c.overflow_s = self._overflow_ns * 1e-9
+            else:
+                self._empty_ns += s
+                c.empty_s = self._empty_ns * 1e-9
+            if s < d:
+                self._mode = 0
+            self.z, self.t_ns = z, self.t_ns + s
 
     def _probe_stack(self, n: int) -> NDArray[np.float64]:
         """The hold maps over ``j`` probe periods, ``j = 0..n-1``, stacked ``(n, 4, 4)``."""

@@ -11,7 +11,7 @@ from typing import Any
 
 from firmware_sim import QFormat, voltage_limits
 from nodekit.cli import positive_seconds
-from plant_sim import supply_range
+from plant_sim import supply_range, tank_height
 
 from ..errors import ConfigError
 from ..faults import Fault, parse_fault
@@ -117,6 +117,15 @@ def supply_volts(text: str) -> tuple[float, float]:
     return _volt_pair(text, supply_range)
 
 
+def tank_metres(text: str) -> float:
+    """A tank height in m (argparse names the option in front)."""
+    try:
+        return tank_height(float(text))
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected a tank height in metres > 0, got {text!r}"
+                                         if "float" in str(err) else str(err)) from None
+
+
 def limit_volts(text: str) -> tuple[float, float]:
     return _volt_pair(text, voltage_limits)
 
@@ -143,12 +152,24 @@ def add_actuator_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--fixed-point", type=q_format, default=None, metavar="QM.N",
                    help="run the ECU's PID in integer arithmetic in this Q format: Q16.16 "
                    "(int32, 16 fraction bits), Q24.8, Q8.8 (int16), ...; m + n = 16 or 32")
+    t = parser.add_argument_group("tank (default: the paper's tank, no top and no bottom)")
+    t.add_argument("--tank-height", type=tank_metres, default=None, metavar="METRES",
+                   help="the tank's top: the level never exceeds it, the excess spills "
+                   "(counted: spilled_m3, overflow_s)")
+    t.add_argument("--empty-floor", action="store_true",
+                   help="the level never goes below 0 (a pump running backwards empties "
+                   "the tank and then draws nothing; counted: empty_s)")
 
 
 def actuator_from_args(args: argparse.Namespace) -> dict[str, Any]:
     """The Scenario fields the actuator options ask for."""
     return {"supply_v": args.supply, "ecu_limits_v": args.ecu_limits,
             "fixed_point": args.fixed_point}
+
+
+def tank_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """The Scenario fields the tank options ask for (added with the actuator options)."""
+    return {"tank_height_m": args.tank_height, "level_floor": args.empty_floor}
 
 
 def actuator_report(scenario: Any, plant: dict[str, Any], ecu: dict[str, Any]) -> str | None:
@@ -167,6 +188,11 @@ def actuator_report(scenario: Any, plant: dict[str, Any], ecu: dict[str, Any]) -
         sat = {k: v for k, v in ecu["fixed_point_saturated"].items() if v}
         parts.append(f"{scenario.fixed_point}: "
                      + (", ".join(f"{k} saturated {v}x" for k, v in sat.items()) or "no saturation"))
+    if scenario.tank_height_m is not None:
+        parts.append(f"tank {scenario.tank_height_m:g} m: spilled {plant['spilled_m3']:.6f} m^3 "
+                     f"in {plant['overflow_s']:.3f} s")
+    if scenario.level_floor:
+        parts.append(f"empty floor: empty {plant['empty_s']:.3f} s")
     return "; ".join(parts) or None
 
 

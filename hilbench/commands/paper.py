@@ -37,6 +37,7 @@ from .options import (
     positive_int,
     quantisation_from_args,
     quantisation_settings,
+    tank_from_args,
     wire_from_args,
 )
 
@@ -108,6 +109,7 @@ def scenarios_from_args(args: argparse.Namespace) -> list[Scenario]:
         dbc=args.dbc,
         wire=wire_from_args(args),
         **actuator_from_args(args),
+        **tank_from_args(args),
         **quantisation_from_args(args),
     )
 
@@ -244,6 +246,8 @@ def _main(args: argparse.Namespace) -> int:
         "supply_v": s0.supply_v,
         "ecu_limits_v": s0.ecu_limits_v,
         "fixed_point": s0.fixed_point,
+        "tank_height_m": s0.tank_height_m,
+        "level_floor": s0.level_floor,
         **quantisation_settings(s0, variant, json_path.parent),
         "criteria": {
             "settling_time_s": PAPER_CRITERIA.settling_time_s,

@@ -28,6 +28,7 @@ from .options import (
     fault_spec,
     quantisation_from_args,
     quantisation_settings,
+    tank_from_args,
     wire_from_args,
 )
 
@@ -95,6 +96,7 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         duration_s=args.duration,
         interface=args.interface, dbc=args.dbc, wire=wire_from_args(args),
         **actuator_from_args(args),
+        **tank_from_args(args),
         **quantisation_from_args(args),
         faults=tuple(getattr(args, "fault", None) or ()),
     )
@@ -278,6 +280,7 @@ def _main(args: argparse.Namespace) -> int:
         "wire": asdict(scenario.wire) if scenario.wire is not None else None,
         "supply_v": scenario.supply_v, "ecu_limits_v": scenario.ecu_limits_v,
         "fixed_point": scenario.fixed_point,
+        "tank_height_m": scenario.tank_height_m, "level_floor": scenario.level_floor,
         **quantisation_settings(scenario, variant, json_path.parent),
     }
     try:

@@ -1,0 +1,199 @@
+"""The tank's physical limits (off by default): a top with overflow, and a floor at 0.
+
+Oracles: the paper's equations integrated independently (scipy's solve_ivp on
+``L di/dt = V - R i - Ke omega``, ``J domega/dt = Kt i - b omega``,
+``A dh/dt = omega / Kf - h / Rf``, to 1e-11), and the motor's closed-form step response for
+the spilled volume."""
+
+from __future__ import annotations
+
+import hashlib
+
+import can
+import cantools
+import numpy as np
+import pump_dbc
+import pytest
+from conftest import DBC
+from scipy.integrate import quad, solve_ivp
+from scipy.optimize import brentq
+
+from hilbench.cli import main
+from hilbench.errors import ConfigError
+from hilbench.scenario import Scenario, run_scenario
+from plant_sim import PlantNode, PumpTankParams
+
+DB = cantools.database.load_file(str(DBC), strict=True)
+P = PumpTankParams()
+PROBE_S = 0.001
+
+
+@pytest.fixture(scope="module")
+def db():
+    return pump_dbc.load(DBC)
+
+
+def voltage_frame(volts, t, counter=[0]):  # noqa: B006 - one alive counter per module
+    from cantools.autosar import compute_profile2_crc
+
+    m = DB.get_message_by_name("MotorVoltage")
+    counter[0] = (counter[0] + 1) % 15
+    data = bytearray(m.encode({"Crc": 0, "Counter": counter[0], "Voltage": volts}))
+    data[0] = compute_profile2_crc(bytes(data), m.dbc.attributes["E2EDataID"].value)
+    return can.Message(timestamp=t, arbitration_id=m.frame_id, is_extended_id=False, data=data)
+
+
+def run_plant(db, commands, end_s, **limits):
+    """Hold ``commands`` [(t, V), ...] until ``end_s``; the probe's level series and the plant."""
+    batches = []
+    plant = PlantNode(db, level_period_s=0.01, speed_period_s=0.01, probe_period_s=PROBE_S,
+                      probe=lambda t0, rows: batches.append(rows[:, 2].copy()), **limits)
+    for t, v in commands:
+        plant.step(t, [voltage_frame(v, t)])
+    plant.step(end_s, [])
+    h = np.concatenate(batches)
+    return np.arange(h.size) * PROBE_S, h, plant
+
+
+def paper_ode(v):
+    """The paper's eqs. (4), (5), (11) as an ODE in [i, omega, h] for a held voltage v."""
+    def f(_t, x):
+        i, w, h = x
+        return [(v - P.R * i - P.Ke * w) / P.L, (P.Kt * i - P.b * w) / P.J,
+                (w / P.Kf - h / P.Rf) / P.A]
+    return f
+
+
+def omega_step(v, t):
+    """Closed form of omega(t) for v applied at t = 0 from rest: the poles of
+    (J s + b)(L s + R) + Kt Ke, and the DC gain Kt / (b R + Kt Ke)."""
+    p1, p2 = np.roots([P.J * P.L, P.J * P.R + P.b * P.L, P.b * P.R + P.Kt * P.Ke])
+    k = P.Kt / (P.b * P.R + P.Kt * P.Ke)
+    return k * v * (1 + (p2 * np.exp(p1 * t) - p1 * np.exp(p2 * t)) / (p1 - p2))
+
+
+def test_a_full_tank_stays_at_its_top_and_spills_the_excess_exactly(db):
+    """3 V: the steady level 0.495 x 3 = 1.485 m is above H = 1 m. The level rises as the
+    unclamped level does, reaches H when it does, then stays at H; the spill from then to
+    3 s is the integral of omega / Kf - H / Rf (omega monotone here: it only rises)."""
+    H, V, T = 1.0, 3.0, 3.0
+    t, h, plant = run_plant(db, [(0.0, V)], T, tank_height_m=H)
+    _, h_free, _ = run_plant(db, [(0.0, V)], T)
+    sol = solve_ivp(paper_ode(V), (0, T), [0, 0, 0], dense_output=True, rtol=1e-11, atol=1e-13)
+    t_cross = brentq(lambda s: sol.sol(s)[2] - H, 0.01, T, xtol=1e-13)
+    # The unclamped run crosses at the same instant, to a probe step.
+    k_free = int(np.argmax(h_free > H))
+    assert t[k_free - 1] <= t_cross <= t[k_free]
+    below = t < t_cross
+    np.testing.assert_allclose(h[below], h_free[below], rtol=0, atol=1e-12)
+    assert np.all(h[~below] == H) and h.max() == H
+    # The plant left the free model within a ns of the oracle's crossing.
+    assert plant.counters.overflow_s == pytest.approx(T - t_cross, abs=2e-9)
+    spill, _ = quad(lambda s: omega_step(V, s) / P.Kf - H / P.Rf, t_cross, T,
+                    epsabs=1e-13, epsrel=1e-13)
+    # below the steady excess, 0.990 x 3 - 2 = 0.97 m^3/s, over the whole time at the top
+    assert 0.5 < spill < (0.990099 * V - H / P.Rf) * (T - t_cross)
+    assert plant.counters.spilled_m3 == pytest.approx(spill, rel=1e-8)
+    assert plant.x[2] == H
+
+
+def test_the_tank_stops_spilling_when_the_pump_slows_and_the_level_falls(db):
+    """3 V, then 0 V at 2 s: the spill stops when omega falls to Kf H / Rf = 2 rad/s, and
+    from then on the level follows the paper's ODE started at (that instant, H)."""
+    H, T = 1.0, 4.0
+    t, h, plant = run_plant(db, [(0.0, 3.0), (2.0, 0.0)], T, tank_height_m=H)
+    up = solve_ivp(paper_ode(3.0), (0, 2), [0, 0, 0], rtol=1e-11, atol=1e-13)
+    down = solve_ivp(paper_ode(0.0), (2, T), up.y[:, -1], dense_output=True, rtol=1e-11,
+                     atol=1e-13)
+    t_leave = brentq(lambda s: down.sol(s)[1] - P.Kf * H / P.Rf, 2.0, T, xtol=1e-13)
+    i_w = down.sol(t_leave)[:2]
+    after = solve_ivp(paper_ode(0.0), (t_leave, T), [*i_w, H], dense_output=True,
+                      rtol=1e-11, atol=1e-13)
+    spill_up, _ = quad(lambda s: omega_step(3.0, s) / P.Kf - H / P.Rf,
+                       brentq(lambda s: solve_ivp(paper_ode(3.0), (0, s), [0, 0, 0], rtol=1e-11,
+                                                  atol=1e-13).y[2, -1] - H, 0.5, 2.0,
+                              xtol=1e-12), 2.0)
+    spill_down, _ = quad(lambda s: down.sol(s)[1] / P.Kf - H / P.Rf, 2.0, t_leave)
+    assert plant.counters.spilled_m3 == pytest.approx(spill_up + spill_down, rel=1e-7)
+    late = t > t_leave + PROBE_S
+    np.testing.assert_allclose(h[late], after.sol(t[late])[2], rtol=0, atol=1e-8)
+    assert h[late][-1] < 0.2 and np.all(h <= H)
+
+
+def test_a_pump_running_backwards_empties_the_tank_to_zero_and_no_further(db):
+    """3 V for 1 s fills to about 1.15 m; then -5 V: the unclamped level goes negative, the
+    floored level reaches 0 at the same instant (to a probe step) and stays there."""
+    cmds, T = [(0.0, 3.0), (1.0, -5.0)], 4.0
+    t, h, plant = run_plant(db, cmds, T, level_floor=True)
+    _, h_free, _ = run_plant(db, cmds, T)
+    assert h_free.min() < -0.5  # the paper's model would go below an empty tank
+    k = int(np.argmax(h_free < 0))
+    np.testing.assert_allclose(h[:k], h_free[:k], rtol=0, atol=1e-12)
+    assert np.all(h[k:] == 0.0) and h.min() == 0.0
+    assert plant.counters.empty_s == pytest.approx(T - t[k], abs=PROBE_S)
+    assert plant.counters.spilled_m3 == 0.0
+
+
+def test_a_negative_voltage_from_rest_keeps_the_tank_empty(db):
+    _, h, plant = run_plant(db, [(0.0, -2.0)], 1.0, level_floor=True, tank_height_m=2.0)
+    assert np.all(h == 0.0) and plant.counters.empty_s == pytest.approx(1.0, abs=1e-9)
+
+
+def _digest(path):
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_limits_that_are_never_reached_leave_the_log_byte_identical(tmp_path):
+    """Off by default; and a 5 m top with a floor, never reached by the PID preset (peak
+    about 1.5 m, never below 0 from the start), gives the very same frames."""
+    base = {"name": "PID", "kp": 12, "ki": 15, "kd": 3, "duration_s": 3.0}
+    a = run_scenario(Scenario(**base), tmp_path / "a.log")
+    b = run_scenario(Scenario(**base, tank_height_m=5.0, level_floor=True), tmp_path / "b.log")
+    assert _digest(a.log) == _digest(b.log)
+    np.testing.assert_array_equal(a.level_m, b.level_m)
+    assert b.plant["spilled_m3"] == 0.0 and b.plant["overflow_s"] == 0.0
+
+
+def test_a_run_with_a_low_tank_overflows_and_reports_it(tmp_path, capsys):
+    assert main(["run", "--duration", "2", "--tank-height", "1.05", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "tank 1.05 m: spilled" in out
+    import json
+    row = json.loads((tmp_path / "run.json").read_text()) if (tmp_path / "run.json").exists() \
+        else json.loads(next(tmp_path.glob("*.json")).read_text())
+    assert row["settings"]["tank_height_m"] == 1.05
+    assert row["runs"][0]["plant"]["spilled_m3"] > 0
+
+
+@pytest.mark.parametrize("value", [0.0, -1.0, float("nan"), float("inf"), "1", True])
+def test_bad_tank_heights_are_one_config_error(value):
+    with pytest.raises(ConfigError, match="tank_height_m"):
+        Scenario(name="x", tank_height_m=value)
+
+
+def test_a_bad_floor_is_one_config_error():
+    with pytest.raises(ConfigError, match="level_floor"):
+        Scenario(name="x", level_floor="yes")
+
+
+@pytest.mark.parametrize("argv", [["run", "--tank-height", "0"], ["run", "--tank-height", "x"],
+                                  ["paper", "--tank-height", "-2"]])
+def test_bad_tank_height_options_are_one_line(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--tank-height" in err[0]
+
+
+def test_the_plant_process_rejects_a_bad_tank_height(capsys):
+    from plant_sim.__main__ import main as plant_main
+    with pytest.raises(SystemExit) as exc:
+        plant_main(["--bus", "virtual", "--tank-height", "0"])
+    assert exc.value.code == 2
+    assert "--tank-height" in capsys.readouterr().err
+
+
+def test_no_linear_prediction_is_claimed_for_a_run_that_overflows(tmp_path, capsys):
+    assert main(["run", "--duration", "2", "--tank-height", "1.05", "--out", str(tmp_path)]) == 0
+    assert "prediction: none (the tank overflows at 1.05 m" in capsys.readouterr().out
