@@ -197,3 +197,24 @@ def test_the_plant_process_rejects_a_bad_tank_height(capsys):
 def test_no_linear_prediction_is_claimed_for_a_run_that_overflows(tmp_path, capsys):
     assert main(["run", "--duration", "2", "--tank-height", "1.05", "--out", str(tmp_path)]) == 0
     assert "prediction: none (the tank overflows at 1.05 m" in capsys.readouterr().out
+
+
+def test_a_real_time_run_gives_the_plant_process_the_same_limits():
+    """``node_commands`` passes the limits on, and the plant process builds a node with them
+    (parsed as ``python -m plant_sim`` parses them)."""
+    import argparse
+
+    from hilbench.realtime import node_commands
+    from plant_sim import __main__ as plant_main
+
+    cmd = node_commands(Scenario(name="x", tank_height_m=1.25, level_floor=True), "virtual")
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--bus")
+    parser.add_argument("--dbc", default=str(DBC))
+    plant_main._arguments(parser)
+    args = parser.parse_args(cmd["plant"][3:])
+    node = plant_main._build(args, pump_dbc.load(args.dbc))
+    assert node.tank_height_m == 1.25 and node.level_floor is True
+    args = parser.parse_args(node_commands(Scenario(name="x"), "virtual")["plant"][3:])
+    node = plant_main._build(args, pump_dbc.load(args.dbc))
+    assert node.tank_height_m is None and node.level_floor is False
