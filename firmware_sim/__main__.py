@@ -64,6 +64,9 @@ def _arguments(p: argparse.ArgumentParser) -> None:
                    help="E2E checks only: no deadlines, range, stuck or high-high monitors")
     f.add_argument("--timeout-cycles", type=_whole, default=5, metavar="N",
                    help="a frame times out after N of its DBC cycle times (default 5)")
+    f.add_argument("--level-timeout", type=positive_seconds, default=None, metavar="SECONDS",
+                   help="no good level frame for this long: FAILSAFE (default: "
+                   "--timeout-cycles of TankLevel's DBC cycle time)")
     f.add_argument("--recovery-frames", type=_whole, default=5, metavar="N",
                    help="consecutive good frames that clear a timeout or range fault (default 5)")
     f.add_argument("--tank-height", type=_positive_metres, default=None, metavar="M",
@@ -83,6 +86,7 @@ def _build(args: argparse.Namespace, db: Any) -> PumpEcu:
         voltage_min_v=args.voltage_min, voltage_max_v=args.voltage_max,
         fixed_point=args.fixed_point,
         monitors=args.monitors, timeout_cycles=args.timeout_cycles,
+        level_timeout_s=args.level_timeout,
         recovery_frames=args.recovery_frames, tank_height_m=args.tank_height,
         high_high_m=args.high_high, stuck_time_s=args.stuck_time,
     ))

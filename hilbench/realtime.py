@@ -26,7 +26,16 @@ from .dbc import write_dbc
 from .errors import BusOpenError, ConfigError
 from .gateway import Gateway, gateway_specs, open_gateway_bus
 from .recorder import Recorder
-from .scenario import BenchNodes, RunResult, Scenario, build_nodes, collect_result, open_bench_bus
+from .scenario import (
+    BenchNodes,
+    RunResult,
+    Scenario,
+    build_nodes,
+    collect_result,
+    level_timeout_s,
+    open_bench_bus,
+    scenario_database,
+)
 from .traffic import TrafficStats
 
 __all__ = ["ATTACH_WAIT_S", "ecu_bus_spec", "node_commands", "run_realtime"]
@@ -243,6 +252,16 @@ def node_commands(
                 "--voltage-max", repr(scenario.ecu_limits_v[1])]
     if scenario.fixed_point is not None:
         ecu += ["--fixed-point", scenario.fixed_point]
+    # The fail-safe settings: the process's ECU is the one build_nodes would make.
+    if not scenario.ecu_monitors:
+        ecu += ["--no-monitors"]
+    timeout = level_timeout_s(scenario, scenario_database(scenario))
+    if timeout is not None:
+        ecu += ["--level-timeout", repr(timeout)]
+    if scenario.ecu_tank_height_m is not None:
+        ecu += ["--tank-height", repr(scenario.ecu_tank_height_m)]
+    if scenario.ecu_high_high_m is not None:
+        ecu += ["--high-high", repr(scenario.ecu_high_high_m)]
     return {"plant": plant, "ecu": ecu}
 
 

@@ -41,6 +41,7 @@ __all__ = [
     "Scenario",
     "build_nodes",
     "collect_result",
+    "level_timeout_s",
     "run_scenario",
     "scenario_database",
     "slug",
@@ -343,7 +344,7 @@ def build_nodes(scenario: Scenario, *, truth_spill: Path | None = None) -> Bench
             monitors=scenario.ecu_monitors,
             high_high_m=scenario.ecu_high_high_m,
             tank_height_m=scenario.ecu_tank_height_m,
-            level_timeout_s=_level_timeout_s(scenario, db),
+            level_timeout_s=level_timeout_s(scenario, db),
         )
         ecu = PumpEcu(db, ecu_config)
     except ValueError as err:
@@ -352,7 +353,7 @@ def build_nodes(scenario: Scenario, *, truth_spill: Path | None = None) -> Bench
     return BenchNodes(db, truth, tester, plant, ecu, make_ecu=lambda: PumpEcu(db, ecu_config))
 
 
-def _level_timeout_s(scenario: Scenario, db: Any) -> float | None:
+def level_timeout_s(scenario: Scenario, db: Any) -> float | None:
     """The ECU's level deadline: as given, or None (its default, from the DBC cycle time)
     unless the plant sends the level more slowly than the DBC says: then as many of the
     plant's periods (the ECU must not time out on a sensor the scenario made slow)."""

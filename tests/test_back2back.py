@@ -38,6 +38,13 @@ HAVE_VCAN = Path("/sys/class/net/vcan0").exists()
 DURATION = "5" if IN_VM else "2.2"
 #: How long node processes may take to come up (interpreter, numpy, scipy; in the VM over 9p).
 START_S = 180 if IN_VM else 30
+#: The fail-safe ECU's level deadline: 5 cycle times (50 ms) on the host. The VM's emulated
+#: CPU runs the plant late by more than that (one CI run: plant lateness p50/p99/max
+#: 13/46/116 ms), which the ECU rightly takes for a lost sensor (FAILSAFE, 0 V: steady
+#: state 0.88). These tests are about processes on a shared bus, not the monitors
+#: (tests/test_failsafe.py), so in the VM the deadline is 0.5 s, said on the command line.
+ECU_LEVEL_TIMEOUT_S = 0.5 if IN_VM else None
+ECU_ARGS = ["--ecu-level-timeout", str(ECU_LEVEL_TIMEOUT_S)] if IN_VM else []
 
 
 @pytest.fixture(params=[
@@ -92,7 +99,7 @@ def _one_real_run(args, out):
 def test_pid_step_with_the_nodes_as_processes(tmp_path, shared_bus):
     """hilbench run --realtime --bus BUS starts python -m plant_sim and python -m
     firmware_sim, steps the setpoint and measures: the paper's PID 12/15/3 at 10 ms."""
-    args = ["run", "--duration", DURATION, "--step-at", STEP_AT]
+    args = ["run", "--duration", DURATION, "--step-at", STEP_AT, *ECU_ARGS]
     virtual = _virtual(args, tmp_path / "v")
     real = _one_real_run([*args, "--bus", shared_bus], tmp_path / "r")
     assert real["timing"]["bench_from"] == "bus"  # the plant's truth is in its own process
@@ -114,7 +121,7 @@ def test_candump_beside_the_bench_captures_what_cantools_decodes(tmp_path):
     try:
         time.sleep(0.2)  # candump's socket is bound before the first frame
         assert candump.poll() is None, candump.stderr.read() if candump.stderr else ""
-        status = main(["run", "--realtime", "--bus", "socketcan:vcan0", "--duration", "1",
+        status = main(["run", "--realtime", *ECU_ARGS, "--bus", "socketcan:vcan0", "--duration", "1",
                        "--step-at", "0.3", "--out", str(tmp_path / "r")])
         assert status == 0
     finally:
@@ -161,6 +168,7 @@ def test_attach_to_running_nodes_then_stop_them_with_sigterm(tmp_path, shared_bu
     hilbench run --attach steps them twice (0 -> 1 m, then 1 -> 0.5 m: the nodes keep
     running between sessions); SIGTERM then stops each node cleanly with its summary."""
     scenario = Scenario("attach", kp=12, ki=15, kd=3, ecu_period_s=0.01, ecu_phase_s=0.001,
+                        ecu_level_timeout_s=ECU_LEVEL_TIMEOUT_S,
                         level_period_s=0.01, speed_period_s=0.01)
     procs = {name: subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for name, cmd in node_commands(scenario, shared_bus).items()}

@@ -465,3 +465,31 @@ def test_a_scenario_with_a_slow_level_sensor_gets_a_matching_timeout(tmp_path):
     # FAILSAFE from 50 ms, never 5 good frames in a row: the tester's step never comes.
     with pytest.raises(ConfigError, match="never reached RUN"):
         run_scenario(tight, tmp_path / "b.log")
+
+
+@pytest.mark.parametrize("fields", [
+    {},
+    {"ecu_monitors": False},
+    {"ecu_level_timeout_s": 0.5, "ecu_tank_height_m": 3.0, "ecu_high_high_m": 2.0},
+    {"level_period_s": 0.06},  # a slow sensor: 5 of its periods, as build_nodes gives
+])
+def test_the_ecu_process_gets_the_scenarios_fail_safe_settings(fields):
+    """``node_commands``' ECU command line, parsed as ``python -m firmware_sim`` parses it,
+    builds the ECU ``build_nodes`` builds for the same scenario (a real-time run with node
+    processes must not run another ECU than virtual time does)."""
+    import argparse
+
+    from firmware_sim import __main__ as ecu_main
+    from hilbench.realtime import node_commands
+    from hilbench.scenario import Scenario, build_nodes
+
+    scenario = Scenario(name="x", kp=12, ki=15, kd=3, **fields)
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--bus")
+    parser.add_argument("--dbc", default=str(pump_dbc.DBC_PATH))
+    ecu_main._arguments(parser)
+    args = parser.parse_args(node_commands(scenario, "virtual")["ecu"][3:])
+    process = ecu_main._build(args, pump_dbc.load(args.dbc)).config
+    harness = build_nodes(scenario).ecu.config
+    for key in ("monitors", "level_timeout_s", "tank_height_m", "high_high_m"):
+        assert getattr(process, key) == getattr(harness, key), key

@@ -159,6 +159,18 @@ def add_actuator_options(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--empty-floor", action="store_true",
                    help="the level never goes below 0 (a pump running backwards empties "
                    "the tank and then draws nothing; counted: empty_s)")
+    f = parser.add_argument_group("fail-safe ECU (default: monitors on, no tank limits; "
+                                  "see firmware_sim.ecu)")
+    f.add_argument("--no-monitors", dest="ecu_monitors", action="store_false",
+                   help="the ECU with its E2E checks only: no deadlines, range, stuck or "
+                   "high-high monitors")
+    f.add_argument("--ecu-level-timeout", type=period_seconds, default=None, metavar="SECONDS",
+                   help="no good level frame for this long: FAILSAFE (default: 5 of the "
+                   "level's cycle times)")
+    f.add_argument("--ecu-tank-height", type=tank_metres, default=None, metavar="METRES",
+                   help="the ECU's plausible levels [-0.05, METRES], its setpoints [0, METRES]")
+    f.add_argument("--ecu-high-high", type=tank_metres, default=None, metavar="METRES",
+                   help="at or above this level the ECU stops the pump, latched until a RESET")
 
 
 def actuator_from_args(args: argparse.Namespace) -> dict[str, Any]:
@@ -168,8 +180,11 @@ def actuator_from_args(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def tank_from_args(args: argparse.Namespace) -> dict[str, Any]:
-    """The Scenario fields the tank options ask for (added with the actuator options)."""
-    return {"tank_height_m": args.tank_height, "level_floor": args.empty_floor}
+    """The Scenario fields the tank and fail-safe options ask for (added with the actuator
+    options)."""
+    return {"tank_height_m": args.tank_height, "level_floor": args.empty_floor,
+            "ecu_monitors": args.ecu_monitors, "ecu_level_timeout_s": args.ecu_level_timeout,
+            "ecu_tank_height_m": args.ecu_tank_height, "ecu_high_high_m": args.ecu_high_high}
 
 
 def actuator_report(scenario: Any, plant: dict[str, Any], ecu: dict[str, Any]) -> str | None:
