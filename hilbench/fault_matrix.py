@@ -270,13 +270,7 @@ def run_cell(controller: PaperCase, case: Case, directory: Path) -> Cell:
         t_hard = next((t for t, v in log.voltage
                        if t >= start - _EPS and hard is not None and v >= hard), None)
         cell.report["hard_at_s"] = t_hard
-        if t_hard is None:
-            cell.reachable = False
-        else:
-            hit = log.first_state(EcuState.FAILSAFE, t_hard, zero_volts=True)
-            cell.reaction_s = None if hit is None else hit - t_hard
-            cell.report["latched_to_end"] = hit is not None and log.states(
-                hit, math.inf) == {EcuState.FAILSAFE}
+        _latched_failsafe(cell, log, t_hard)
     elif kind == "setpoint_loss":
         cell.deadline_s = th.setpoint_timeout_s + th.period_s
         hit = log.first_state(EcuState.DEGRADED, start)
@@ -295,13 +289,7 @@ def run_cell(controller: PaperCase, case: Case, directory: Path) -> Cell:
         hh = th.high_high_m
         t_hh = next((t for t, h in log.level if t >= 0 and hh is not None and h >= hh), None)
         cell.report["high_high_at_s"] = t_hh
-        if t_hh is None:
-            cell.reachable = False
-        else:
-            hit = log.first_state(EcuState.FAILSAFE, t_hh, zero_volts=True)
-            cell.reaction_s = None if hit is None else hit - t_hh
-            cell.report["latched_to_end"] = hit is not None and log.states(
-                hit, math.inf) == {EcuState.FAILSAFE}
+        _latched_failsafe(cell, log, t_hh)
     else:  # the ECU's own output: what the bench saw
         for name in ("MotorVoltage", "EcuStatus"):
             cell.report[f"{name}_in_window"] = log.count(name, start, end)
@@ -313,6 +301,18 @@ def run_cell(controller: PaperCase, case: Case, directory: Path) -> Cell:
             cell.recovery_deadline_s = th.level_cycle_s + th.period_s
             cell.recovery_s = None if back is None else back - end
     return cell
+
+
+def _latched_failsafe(cell: Cell, log: _Log, trigger_s: float | None) -> None:
+    """A latched monitor's cell: unreachable if its trigger never came, else the time from
+    the trigger to FAILSAFE at 0 V, and whether FAILSAFE then held to the end."""
+    if trigger_s is None:
+        cell.reachable = False
+        return
+    hit = log.first_state(EcuState.FAILSAFE, trigger_s, zero_volts=True)
+    cell.reaction_s = None if hit is None else hit - trigger_s
+    cell.report["latched_to_end"] = hit is not None and log.states(
+        hit, math.inf) == {EcuState.FAILSAFE}
 
 
 def _cycles(step_s: float, th: Thresholds, start: float, end: float) -> int:
