@@ -28,6 +28,34 @@ DBC = ROOT / "dbc" / "pump.dbc"
 IN_VM = os.environ.get("HILBENCH_IN_VM") == "1"
 
 
+def sender_frame(name, t, db=None, **values):
+    """A frame of message ``name`` as another node would send it, at ``t``: encoded by
+    cantools from ``db`` (default pump.dbc), unset signals 0, and where the message has an
+    E2E CRC, that CRC computed by cantools' own ``compute_profile2_crc`` (an oracle
+    independent of ``pump_dbc``'s)."""
+    from cantools.autosar import compute_profile2_crc
+
+    db = db or _db()
+    m = db.get_message_by_name(name)
+    signals = {s.name: 0 for s in m.signals} | values
+    data = bytearray(m.encode(signals))
+    if "Crc" in signals:
+        data[0] = compute_profile2_crc(bytes(data), m.dbc.attributes["E2EDataID"].value)
+    return can.Message(timestamp=t, arbitration_id=m.frame_id, is_extended_id=False, data=data)
+
+
+_DB = None
+
+
+def _db():
+    global _DB
+    if _DB is None:
+        import cantools
+
+        _DB = cantools.database.load_file(str(DBC), strict=True)
+    return _DB
+
+
 def run_json(path):
     return json.loads(path.read_text())["runs"][0]
 

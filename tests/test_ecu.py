@@ -10,7 +10,7 @@ import can
 import cantools
 import pump_dbc
 import pytest
-from conftest import DBC
+from conftest import DBC, sender_frame
 
 from firmware_sim import EcuConfig, EcuState, Mode, PumpEcu
 
@@ -18,15 +18,8 @@ DB = cantools.database.load_file(str(DBC), strict=True)
 
 
 def _frame(name, t, **values):
-    """A frame as another node would send it; E2E counter/CRC done by cantools' own helper."""
-    from cantools.autosar import compute_profile2_crc
-
-    m = DB.get_message_by_name(name)
-    signals = {s.name: 0 for s in m.signals} | values
-    data = bytearray(m.encode(signals))
-    if "Crc" in signals:
-        data[0] = compute_profile2_crc(bytes(data), m.dbc.attributes["E2EDataID"].value)
-    return can.Message(timestamp=t, arbitration_id=m.frame_id, is_extended_id=False, data=data)
+    """A frame as another node would send it (conftest.sender_frame)."""
+    return sender_frame(name, t, DB, **values)
 
 
 def _decode(msgs, name):

@@ -18,7 +18,7 @@ import cantools
 import pump_dbc
 import pytest
 from cantools.autosar import compute_profile2_crc
-from conftest import DBC
+from conftest import DBC, sender_frame
 
 from firmware_sim import EcuConfig, EcuState, Mode, PumpEcu
 
@@ -33,12 +33,7 @@ FAULT_BITS = ("FaultNoLevel", "FaultRxCrc", "FaultRxCounter", "FaultLevelTimeout
 
 
 def _frame(name: str, t: float, db=DB, **values) -> can.Message:
-    m = db.get_message_by_name(name)
-    signals = {s.name: 0 for s in m.signals} | values
-    data = bytearray(m.encode(signals))
-    if "Crc" in signals:
-        data[0] = compute_profile2_crc(bytes(data), m.dbc.attributes["E2EDataID"].value)
-    return can.Message(timestamp=t, arbitration_id=m.frame_id, is_extended_id=False, data=data)
+    return sender_frame(name, t, db, **values)
 
 
 class Rig:

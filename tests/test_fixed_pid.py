@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import math
 
-import can
 import cantools
 import numpy as np
 import pump_dbc
 import pytest
-from conftest import DBC
+from conftest import DBC, sender_frame
 
 from firmware_sim import EcuConfig, FixedPid, Pid, PumpEcu, QFormat
 
@@ -166,14 +165,7 @@ DB = cantools.database.load_file(str(DBC), strict=True)
 
 
 def _frame(name, t, **values):
-    from cantools.autosar import compute_profile2_crc
-
-    m = DB.get_message_by_name(name)
-    signals = {s.name: 0 for s in m.signals} | values
-    data = bytearray(m.encode(signals))
-    if "Crc" in signals:
-        data[0] = compute_profile2_crc(bytes(data), m.dbc.attributes["E2EDataID"].value)
-    return can.Message(timestamp=t, arbitration_id=m.frame_id, is_extended_id=False, data=data)
+    return sender_frame(name, t, DB, **values)
 
 
 def test_the_ecu_runs_the_fixed_point_pid_and_sends_its_output():
