@@ -4,11 +4,10 @@ process, in real time, until SIGINT/SIGTERM."""
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from typing import Any
 
-from nodekit.cli import node_main, positive_seconds
+from nodekit.cli import checked, node_main, positive_int, positive_metres, positive_seconds
 
 from .ecu import EcuConfig, PumpEcu
 from .fixed_pid import QFormat
@@ -16,30 +15,7 @@ from .pid import DerivativeOn
 
 
 def _q_format(text: str) -> str:
-    try:
-        return str(QFormat.parse(text))
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(str(err)) from None
-
-
-def _whole(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {text!r}")
-    return value
-
-
-def _positive_metres(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of metres, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number of metres, got {text!r}")
-    return value
+    return str(checked(QFormat.parse, text))
 
 
 def _arguments(p: argparse.ArgumentParser) -> None:
@@ -62,16 +38,16 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     f = p.add_argument_group("fail-safe (see firmware_sim.ecu)")
     f.add_argument("--no-monitors", dest="monitors", action="store_false",
                    help="E2E checks only: no deadlines, range, stuck or high-high monitors")
-    f.add_argument("--timeout-cycles", type=_whole, default=5, metavar="N",
+    f.add_argument("--timeout-cycles", type=positive_int, default=5, metavar="N",
                    help="a frame times out after N of its DBC cycle times (default 5)")
     f.add_argument("--level-timeout", type=positive_seconds, default=None, metavar="SECONDS",
                    help="no good level frame for this long: FAILSAFE (default: "
                    "--timeout-cycles of TankLevel's DBC cycle time)")
-    f.add_argument("--recovery-frames", type=_whole, default=5, metavar="N",
+    f.add_argument("--recovery-frames", type=positive_int, default=5, metavar="N",
                    help="consecutive good frames that clear a timeout or range fault (default 5)")
-    f.add_argument("--tank-height", type=_positive_metres, default=None, metavar="M",
+    f.add_argument("--tank-height", type=positive_metres, default=None, metavar="M",
                    help="plausible levels [-0.05, M] m, setpoints [0, M] m (default: no tank)")
-    f.add_argument("--high-high", type=_positive_metres, default=None, metavar="M",
+    f.add_argument("--high-high", type=positive_metres, default=None, metavar="M",
                    help="at or above this level: 0 V, latched until a RESET (default: off)")
     f.add_argument("--stuck-time", type=positive_seconds, default=2.0, metavar="SECONDS",
                    help="a still level while the pump runs hard this long is a stuck sensor "

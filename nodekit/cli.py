@@ -26,7 +26,17 @@ from .blas import single_threaded_blas
 from .busspec import open_bus, parse_bus_spec
 from .realtime import Node, RealTimeRunner
 
-__all__ = ["OneLineParser", "node_main", "positive_seconds", "volt_range"]
+__all__ = [
+    "OneLineParser",
+    "checked",
+    "node_main",
+    "parse_number",
+    "positive_int",
+    "positive_metres",
+    "positive_seconds",
+    "volt_pair",
+    "volt_range",
+]
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -36,15 +46,59 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+# argparse types, one set for the node processes and the harness's command line alike:
+# argparse puts the option's name in front of the message, so each says only what is wrong.
+
+def parse_number(text: str, convert: Callable[[str], Any], what: str,
+                 ok: Callable[[Any], bool], need: str) -> Any:
+    """``convert(text)`` if it is finite and ``ok``; else ``ArgumentTypeError``: "expected
+    WHAT" (not a number) or "must be NEED" (out of range)."""
+    try:
+        value = convert(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if not (math.isfinite(value) and ok(value)):
+        raise argparse.ArgumentTypeError(f"must be {need}, got {text!r}")
+    return value
+
+
+def checked(check: Callable[[Any], Any], value: Any) -> Any:
+    """``check(value)``, its ``ValueError`` (which says what is wrong) as argparse's error."""
+    try:
+        return check(value)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def volt_pair(text: str, check: Callable[[tuple[float, float]], tuple[float, float]]
+              ) -> tuple[float, float]:
+    """``MIN,MAX`` in volts, then ``check`` (a supply's or an ECU's rule) on the pair."""
+    parts = text.split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        pair = (float(parts[0]), float(parts[1]))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected MIN,MAX in volts, e.g. 0,24, got {text!r}") from None
+    return checked(check, pair)
+
+
 def positive_seconds(text: str) -> float:
     """argparse type: a finite number of seconds > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text!r}")
-    return value
+    return parse_number(text, float, "a number of seconds", lambda v: v > 0,
+                        "a positive number of seconds")
+
+
+def positive_metres(text: str) -> float:
+    """argparse type: a finite number of metres > 0."""
+    return parse_number(text, float, "a number of metres", lambda v: v > 0,
+                        "a positive number of metres")
+
+
+def positive_int(text: str) -> int:
+    """argparse type: a whole number >= 1."""
+    return parse_number(text, int, "a whole number", lambda v: v >= 1, "at least 1")
 
 
 def _bus_spec(text: str) -> str:

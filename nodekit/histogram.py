@@ -32,8 +32,7 @@ class Histogram:
     def add_ns(self, ns: int) -> None:
         """Count one duration; a negative one (clock skew) counts as 0."""
         ns = max(ns, 0)
-        if ns > self.max_ns:
-            self.max_ns = ns
+        self.max_ns = max(self.max_ns, ns)
         if ns < self.min_ns or not self.n:
             self.min_ns = ns
         self.n += 1

@@ -7,26 +7,25 @@ import argparse
 import sys
 from typing import Any
 
-from nodekit.cli import node_main, positive_seconds
+from nodekit.cli import (
+    checked,
+    node_main,
+    parse_number,
+    positive_seconds,
+    volt_pair,
+)
 
 from .node import PlantNode, supply_range, tank_height
 from .sensors import LevelSensorConfig
 
 
 def _supply(text: str) -> tuple[float, float]:
-    """``MIN,MAX`` in V (argparse names the option in front of the message)."""
-    try:
-        return supply_range(tuple(float(v) for v in text.split(",")))  # type: ignore[arg-type]
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f"expected MIN,MAX in V: {err}") from None
+    return volt_pair(text, supply_range)
 
 
 def _height(text: str) -> float:
-    try:
-        return tank_height(float(text))
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f"expected METRES > 0, got {text!r}"
-                                         if "float" in str(err) else str(err)) from None
+    return checked(tank_height, parse_number(text, float, "a tank height in metres",
+                                             lambda v: True, ""))
 
 
 def _arguments(p: argparse.ArgumentParser) -> None:

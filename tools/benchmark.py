@@ -78,10 +78,10 @@ import numpy as np
 import pump_dbc
 from cantools.database.can import Database
 
-from hilbench.commands.options import positive_int, positive_seconds
 from hilbench.commands.paper import paper_scenarios
 from hilbench.dbc import load_dbc
 from hilbench.scenario import INTERFACES, run_scenario, slug
+from nodekit.cli import positive_int, positive_seconds
 from plant_sim.model import PumpTankModel
 
 PERIODS_S = (0.001, 0.01)  #: ECU periods measured

@@ -39,10 +39,10 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from hilbench.commands.options import positive_int
 from hilbench.pool import worker_init
 from hilbench.predict import predict_metrics
 from hilbench.sweep import SweepSpec, parse_sweep, run_sweep
+from nodekit.cli import positive_int
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # also when loaded, not run
 from benchmark import machine_info  # tools/benchmark.py, beside this script

@@ -10,6 +10,8 @@ from concurrent.futures import Executor, ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from nodekit.cli import positive_int
+
 from ..dbc import load_dbc
 from ..errors import ConfigError
 from ..margin import PARAMETERS, MarginResult, find_margin
@@ -24,7 +26,6 @@ from .options import (
     add_run_options,
     add_wire_options,
     default_jobs,
-    positive_int,
 )
 from .paper import scenarios_from_args
 

@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import argparse
-import math
 import os
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from firmware_sim import QFormat, voltage_limits
-from nodekit.cli import positive_seconds
+from nodekit.cli import (
+    checked,
+    parse_number,
+    positive_metres,
+    positive_seconds,
+    volt_pair,
+)
 from plant_sim import supply_range, tank_height
 
 from ..errors import ConfigError
@@ -19,29 +23,14 @@ from ..scenario import INTERFACES, MIN_PERIOD_S, Scenario
 from ..wire import BITRATES, WireConfig
 
 
-def _number(text: str, convert: type, what: str, ok: Callable[[float], bool], need: str) -> Any:
-    """Parse ``text`` with ``convert``; argparse names the option in front of the message."""
-    try:
-        value = convert(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
-    if not (math.isfinite(value) and ok(value)):
-        raise argparse.ArgumentTypeError(f"must be {need}, got {text!r}")
-    return value
-
-
 def period_seconds(text: str) -> float:
-    return _number(text, float, "a number of seconds", lambda v: v >= MIN_PERIOD_S,
+    return parse_number(text, float, "a number of seconds", lambda v: v >= MIN_PERIOD_S,
                    f"a period of at least {MIN_PERIOD_S:g} s")
 
 
 def nonnegative_seconds(text: str) -> float:
-    return _number(text, float, "a number of seconds", lambda v: v >= 0,
+    return parse_number(text, float, "a number of seconds", lambda v: v >= 0,
                    "zero or a positive number of seconds")
-
-
-def positive_int(text: str) -> int:
-    return _number(text, int, "a whole number", lambda v: v >= 1, "at least 1")
 
 
 def bitrate(text: str) -> int:
@@ -60,18 +49,15 @@ def bitrate(text: str) -> int:
 
 def fault_spec(text: str) -> Fault:
     """``--fault SPEC``: see ``hilbench.faults.parse_fault`` for the grammar."""
-    try:
-        return parse_fault(text)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(str(err)) from None
+    return checked(parse_fault, text)
 
 
 def probability(text: str) -> float:
-    return _number(text, float, "a probability", lambda v: 0 <= v < 1, "in [0, 1)")
+    return parse_number(text, float, "a probability", lambda v: 0 <= v < 1, "in [0, 1)")
 
 
 def nonnegative_int(text: str) -> int:
-    return _number(text, int, "a whole number", lambda v: v >= 0, "0 or more")
+    return parse_number(text, int, "a whole number", lambda v: v >= 0, "0 or more")
 
 
 def add_wire_options(parser: argparse.ArgumentParser) -> None:
@@ -98,44 +84,23 @@ def wire_from_args(args: argparse.Namespace) -> WireConfig | None:
                       loss=args.loss, seed=args.seed)
 
 
-def _volt_pair(text: str, check: Callable[[tuple[float, float]], tuple[float, float]]) -> Any:
-    """``MIN,MAX`` in volts, checked by ``check`` (argparse names the option in front)."""
-    parts = text.split(",")
-    try:
-        if len(parts) != 2:
-            raise ValueError
-        pair = (float(parts[0]), float(parts[1]))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected MIN,MAX in volts, e.g. 0,24, got {text!r}") from None
-    try:
-        return check(pair)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(str(err)) from None
-
-
 def supply_volts(text: str) -> tuple[float, float]:
-    return _volt_pair(text, supply_range)
+    return volt_pair(text, supply_range)
 
 
 def tank_metres(text: str) -> float:
     """A tank height in m (argparse names the option in front)."""
-    try:
-        return tank_height(float(text))
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f"expected a tank height in metres > 0, got {text!r}"
-                                         if "float" in str(err) else str(err)) from None
+    return checked(tank_height, parse_number(text, float, "a tank height in metres",
+                                             lambda v: True, ""))
 
 
 def limit_volts(text: str) -> tuple[float, float]:
-    return _volt_pair(text, voltage_limits)
+    return volt_pair(text, voltage_limits)
 
 
 def q_format(text: str) -> str:
     """``Q16.16`` and the like (see firmware_sim.fixed_pid), normalised."""
-    try:
-        return str(QFormat.parse(text))
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(str(err)) from None
+    return str(checked(QFormat.parse, text))
 
 
 def add_actuator_options(parser: argparse.ArgumentParser) -> None:
@@ -253,20 +218,16 @@ def resolution(text: str) -> tuple[str, float]:
     if not sep or not name:
         raise argparse.ArgumentTypeError(
             f"expected SIGNAL=SCALE such as Level=0.0005, got {text!r}")
-    return name, _number(value, float, "SIGNAL=SCALE with a number for SCALE",
+    return name, parse_number(value, float, "SIGNAL=SCALE with a number for SCALE",
                          lambda v: v > 0, "a scale > 0")
 
 
 def adc_bits(text: str) -> int:
-    return _number(text, int, "a whole number of bits", lambda v: 1 <= v <= 32, "from 1 to 32")
-
-
-def positive_metres(text: str) -> float:
-    return _number(text, float, "a number of metres", lambda v: v > 0, "a length > 0 m")
+    return parse_number(text, int, "a whole number of bits", lambda v: 1 <= v <= 32, "from 1 to 32")
 
 
 def nonnegative_metres(text: str) -> float:
-    return _number(text, float, "a number of metres", lambda v: v >= 0, "0 or more metres")
+    return parse_number(text, float, "a number of metres", lambda v: v >= 0, "0 or more metres")
 
 
 def add_quantisation_options(parser: argparse.ArgumentParser) -> None:

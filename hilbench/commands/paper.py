@@ -17,6 +17,8 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from nodekit.cli import positive_int
+
 from ..dbc import load_dbc, write_dbc
 from ..errors import ConfigError
 from ..metrics import PAPER_CRITERIA, StepMetrics
@@ -34,7 +36,6 @@ from .options import (
     add_run_options,
     add_wire_options,
     default_jobs,
-    positive_int,
     quantisation_from_args,
     quantisation_settings,
     tank_from_args,

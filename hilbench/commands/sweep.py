@@ -13,10 +13,12 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, TextIO
 
+from nodekit.cli import positive_int
+
 from ..pool import worker_init
 from ..predict import predict_metrics
 from ..sweep import SweepSpec, SweepSummary, load_sweep, run_sweep
-from .options import DEFAULT_OUT, default_jobs, positive_int
+from .options import DEFAULT_OUT, default_jobs
 
 __all__ = ["ProgressBar", "add_subparser"]
 
