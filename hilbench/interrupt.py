@@ -8,8 +8,8 @@ tail, the last line may be cut). Here both stop a run the same way:
   SIGTERM raises ``Terminated`` (a ``KeyboardInterrupt``, so every ``except`` and
   ``finally`` written for Ctrl-C serves it too; the CLI exits 130 or 143);
 - ``deferred()`` (``hilbench.scenario.run_scenario``, around the runtime): while it is
-  active a signal only records the request; ``checkpoint()``, which the tester calls at
-  the start of each of its steps (the first node of an instant), raises it there. An
+  active a signal only records the request; ``checkpoint()``, which the virtual-time
+  runtime calls at the start of every instant, before any node steps, raises it there. An
   interrupted run then stops between two instants: never in the middle of handing a frame
   to the log (a frame taken off the bus but not yet written would be lost), and the log
   ends with the last instant complete.

@@ -32,6 +32,7 @@ import can
 from nodekit import filter_to_rx_ids
 
 from .errors import RuntimeFault
+from .interrupt import checkpoint
 from .wire import Wire
 
 if TYPE_CHECKING:
@@ -148,6 +149,7 @@ class VirtualRuntime:
                     raise RuntimeFault(
                         f"node {', '.join(stuck)} did not advance past t = {self.now} s"
                     )
+                checkpoint()  # an interrupted run stops here, between two whole instants
                 self.now = now
                 stats.events += 1
                 if wire is not None:  # what the bus delivered by now, before anyone steps

@@ -12,7 +12,6 @@ import pump_dbc
 from cantools.database.can import Database
 
 from .errors import ConfigError
-from .interrupt import checkpoint
 
 __all__ = ["Tester"]
 
@@ -81,8 +80,6 @@ class Tester:
         return due * 1e-9
 
     def step(self, now: float, inbox: list[can.Message]) -> list[can.Message]:
-        # The first node of an instant: where an interrupted run stops (hilbench.interrupt).
-        checkpoint()
         for msg in inbox:
             if msg.arbitration_id == self._status_id and len(msg.data) == self._status.length:
                 self.status_frames += 1
