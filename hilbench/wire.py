@@ -114,8 +114,10 @@ class Wire:
         self._jitter_ns = round(c.jitter_s * 1e9)
         self._rng = random.Random(c.seed)
         self._seq = 0
-        self._waiting: list[tuple[int, int, can.Message]] = []  # (ready_ns, seq, msg)
-        self._ready: list[tuple[int, int, int, can.Message]] = []  # (id, seq, ready_ns, msg)
+        # (ready_ns, seq, duration_ns, msg) and (id, seq, ready_ns, duration_ns, msg): a
+        # frame's time on the bus is computed once, when it is submitted.
+        self._waiting: list[tuple[int, int, int, can.Message]] = []
+        self._ready: list[tuple[int, int, int, int, can.Message]] = []
         self._sending: tuple[int, int, can.Message] | None = None  # (end_ns, duration, msg)
         self._free_ns = 0  # when the bus last fell idle
         self.stats = WireStats()
@@ -133,13 +135,14 @@ class Wire:
             self.stats.lost += 1
             self.stats.lost_by_id[msg.arbitration_id] = self.stats.lost_by_id.get(msg.arbitration_id, 0) + 1
             return
-        self.stats.offered_ns += self.frame_ns(msg)
+        duration = self.frame_ns(msg)
+        self.stats.offered_ns += duration
         self.stats.pending += 1
         ready = now_ns + self._latency_ns
         if self._jitter_ns:
             ready += round(self._rng.random() * self._jitter_ns)
         self._seq += 1
-        heapq.heappush(self._waiting, (ready, self._seq, msg))
+        heapq.heappush(self._waiting, (ready, self._seq, duration, msg))
 
     def next_event_ns(self) -> int | None:
         """When the wire next needs ``advance``: a transmission ends, or the bus is idle and
@@ -181,12 +184,11 @@ class Wire:
             if start > now_ns:
                 break
             while self._waiting and self._waiting[0][0] <= start:
-                ready, seq, msg = heapq.heappop(self._waiting)
-                heapq.heappush(self._ready, (msg.arbitration_id, seq, ready, msg))
+                ready, seq, duration, msg = heapq.heappop(self._waiting)
+                heapq.heappush(self._ready, (msg.arbitration_id, seq, ready, duration, msg))
             if not self._ready:
                 break
-            _, _, ready, msg = heapq.heappop(self._ready)
-            duration = self.frame_ns(msg)
+            _, _, ready, duration, msg = heapq.heappop(self._ready)
             self._sending = (start + duration, duration, msg)
             self.stats.max_wait_ns = max(self.stats.max_wait_ns, start - ready)
         return out
