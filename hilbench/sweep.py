@@ -55,10 +55,11 @@ from typing import Any, Union, get_args, get_origin, get_type_hints
 from plant_sim import PumpTankParams
 
 from .errors import BenchError, ConfigError
+from .faults import Fault, FaultPlan, parse_fault
 from .metrics import PAPER_CRITERIA, StepMetrics
 from .paper import PAPER_CASES
 from .pool import bounded, running, single_threaded_blas
-from .scenario import Scenario, run_scenario, scenario_database, slug
+from .scenario import Scenario, build_nodes, run_scenario, scenario_database, slug
 from .wire import WireConfig
 
 __all__ = [
@@ -158,6 +159,8 @@ def _coerce(value: Any, hint: Any) -> Any:
         if isinstance(value, hint):
             return value
         raise _Mismatch
+    if hint is Fault and isinstance(value, str):
+        return parse_fault(value)  # a spec string, as --fault takes (ValueError: one line)
     raise _Mismatch
 
 
@@ -359,6 +362,12 @@ def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>") -> SweepSpec:
                 # The file exists and carries the contract; the signal exists and the new
                 # length fits: refused here, not as a failed row per run.
                 scenario_database(changed)
+            elif key == "faults":  # the messages and the nodes the faults name exist
+                try:
+                    FaultPlan(changed.faults, scenario_database(changed)).check(
+                        build_nodes(changed).in_order())
+                except ValueError as err:
+                    raise ConfigError(str(err)) from None
             return changed
         except BenchError as err:
             text = str(err)

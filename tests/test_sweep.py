@@ -86,6 +86,9 @@ BAD_FILES = [
     ("[base.wire]\nloss = 1.5", "[base] wire.loss: loss must be a probability in [0, 1)"),
     ("[base]\nplant.A = 0", "[base] plant.A: plant parameter A must be a finite positive"),
     ("[base]\nplant.Q = 1", "[base] plant.Q: unknown setting 'plant.Q'"),
+    ("[base]\nfaults = [\"drop:Nope@1-2\"]", "[base] faults: drop:Nope@1.0-2.0: no message 'Nope'"),
+    ("[base]\nfaults = [\"silence:pump@1-2\"]", "[base] faults: silence:pump@1.0-2.0: no node 'pump'"),
+    ("[base]\nfaults = [\"dropp:TankLevel\"]", "[base] faults: unknown fault kind 'dropp'"),
     ("[base]\nresolutions = 1", "[base] resolutions: set it signal by signal: resolution.<signal>"),
     ("[base]\nresolution.Level = \"fine\"", "[base] resolution.Level: expected a number"),
     ("[base]\nresolution.Level = -1", "[base] resolution.Level: "),
@@ -175,6 +178,8 @@ S = Scenario("s")
     ("plant.Kf", 2, Scenario("s", plant=PumpTankParams(Kf=2.0))),
     # A signal's scale on the bus: the run derives a DBC (hilbench.dbc.derive_dbc).
     ("resolution.Level", 0.005, Scenario("s", resolutions=(("Level", 0.005),))),
+    # Faults as --fault writes them (hilbench.faults' grammar).
+    ("faults", ["drop:TankLevel@1-1.5"], Scenario("s", faults=("drop:TankLevel@1-1.5",))),
 ])
 def test_apply_setting_each_kind_of_key(key, value, expected):
     got = apply_setting(S, key, value)
