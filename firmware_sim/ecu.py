@@ -145,6 +145,8 @@ LATCHED = Fault.LEVEL_STUCK | Fault.HIGH_HIGH
 _FAILSAFE = Fault.LEVEL_TIMEOUT | Fault.LEVEL_RANGE | LATCHED
 #: Events reported once, in the next status frame (the rest are conditions that persist).
 _EVENTS = Fault.SETPOINT_RANGE | Fault.RX_LENGTH
+#: Faults that clear after ``recovery_frames`` good level frames.
+_RECOVERABLE = Fault.LEVEL_TIMEOUT | Fault.LEVEL_RANGE
 
 
 @dataclass(frozen=True)
@@ -446,8 +448,9 @@ class PumpEcu:
                 return False
             self._level_ok_ns = self._now_ns
             self._level_good_run += 1
-            if self._level_good_run >= self.recovery_frames:
-                self.faults &= ~(Fault.LEVEL_TIMEOUT | Fault.LEVEL_RANGE)
+            # (IntFlag arithmetic is slow Python: only when a fault is set at all)
+            if self.faults and self._level_good_run >= self.recovery_frames:
+                self.faults &= ~_RECOVERABLE
         self.level_m = level
         return True
 
@@ -502,17 +505,19 @@ class PumpEcu:
         if level is not None and self.high_high_m is not None and level >= self.high_high_m:
             self._raise(Fault.HIGH_HIGH)
         hard = self.stuck_voltage_v
-        if level is None or hard is None or self.voltage_v < hard or self.faults & _FAILSAFE:
+        faults = self.faults  # (IntFlag arithmetic is slow: tested only when one is set)
+        if level is None or hard is None or self.voltage_v < hard or (faults and faults & _FAILSAFE):
             self._stuck_ref = None
         elif self._stuck_ref is None or abs(level - self._stuck_ref[0]) > self.stuck_tolerance_m:
             self._stuck_ref = (level, now_ns)
         elif now_ns - self._stuck_ref[1] >= self.stuck_ns:
             self._raise(Fault.LEVEL_STUCK)
-        if self.faults & _FAILSAFE:
+        faults = self.faults
+        if faults and faults & _FAILSAFE:
             return EcuState.FAILSAFE
         if level is None:
             return EcuState.INIT
-        if self.faults & Fault.SETPOINT_TIMEOUT:
+        if faults and faults & Fault.SETPOINT_TIMEOUT:
             return EcuState.DEGRADED
         return EcuState.RUN
 
