@@ -139,8 +139,12 @@ _FAULT_SIGNALS = {
     Fault.SETPOINT_RANGE: "FaultSetpointRange",
     Fault.RX_LENGTH: "FaultRxLength",
 }
+#: (bit, EcuStatus signal) per fault, as plain ints for the status frame.
+_FAULT_BITS = tuple((int(f), s) for f, s in _FAULT_SIGNALS.items())
+_NO_FAULT = Fault(0)
 #: Faults only a RESET frame clears.
 LATCHED = Fault.LEVEL_STUCK | Fault.HIGH_HIGH
+_LATCHED_BITS = int(LATCHED)
 #: Faults that put the ECU in FAILSAFE.
 _FAILSAFE = Fault.LEVEL_TIMEOUT | Fault.LEVEL_RANGE | LATCHED
 #: Events reported once, in the next status frame (the rest are conditions that persist).
@@ -565,12 +569,16 @@ class PumpEcu:
             "ControlError": clip(self._status, "ControlError",
                                  0.0 if level is None else self.setpoint_m - level),
         }
-        faults = self.faults | self._events
-        for fault in Fault:
-            status[fault.signal] = int(bool(faults & fault))
-        status["ResetNeeded"] = int(bool(self.faults & LATCHED))
+        # Plain ints: IntFlag arithmetic and iteration are slow Python, and this runs for
+        # every status frame (each control cycle at 10 ms).
+        latched = int(self.faults)
+        bits = latched | int(self._events)
+        for bit, signal in _FAULT_BITS:
+            status[signal] = 1 if bits & bit else 0
+        status["ResetNeeded"] = 1 if latched & _LATCHED_BITS else 0
         self._fault_crc = self._fault_counter = False
-        self._events = Fault(0)
+        if self._events:
+            self._events = _NO_FAULT
         if t is None:
             terms1 = {"PTerm": 0.0, "ITerm": 0.0}
             terms2 = {"DTerm": 0.0, "Demand": 0.0}
