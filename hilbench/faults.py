@@ -273,6 +273,9 @@ class _FaultyNode:
             w = self._down.window_ns()
             if w is not None and now_ns >= w[1]:
                 self._restart(now, now_ns)
+                # The runtime does not step a node while it is down, so what arrived in the
+                # meantime comes now: a rebooted controller's receive buffer starts empty.
+                inbox = [m for m in inbox if round(m.timestamp * 1e9) >= w[1]]
         if self._down is None:
             for active in self._silences:
                 if active.active(now_ns):

@@ -110,6 +110,18 @@ def test_silence_sends_nothing_in_the_window_and_again_after(tmp_path, node, nam
         assert _frames(msgs, "TankLevel", 1.5, 1.6)[0].data[1] & 0x0F == 0
 
 
+def test_a_restarted_ecu_never_sees_what_arrived_while_it_was_down(tmp_path):
+    """A rebooted controller's receive buffer starts empty: the fresh ECU accepts exactly the
+    level and speed frames sent from its restart on (the log's count; the run ends before
+    the ECU steps on those of its last instant), none of the 50 of each the plant sent in
+    the 0.5 s it was down."""
+    r, msgs = _run(tmp_path, "silence:ecu@1-1.5")
+    end = r.step_time_s + 2.5
+    for name in ("TankLevel", "PumpSpeed"):
+        assert len(_frames(msgs, name, 1.0, 1.5)) == 50
+        assert r.ecu["accepted"][name] == len(_frames(msgs, name, 1.5, end)) == 150
+
+
 def test_send_errors_are_counted_and_the_run_completes(tmp_path):
     r, msgs = _run(tmp_path, "send-error:ecu@1-1.1")
     assert _frames(msgs, "MotorVoltage", 1.0, 1.1) == []
