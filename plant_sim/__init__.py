@@ -4,7 +4,14 @@
 """
 
 from .model import PumpTankModel, PumpTankParams
-from .node import PlantCounters, PlantNode, Probe, supply_range, tank_height
+from .node import (
+    PlantCounters,
+    PlantNode,
+    Probe,
+    supply_range,
+    tank_height,
+    voltage_timeout,
+)
 from .sensors import LevelSensor, LevelSensorConfig
 
 __all__ = [
@@ -17,4 +24,5 @@ __all__ = [
     "PumpTankParams",
     "supply_range",
     "tank_height",
+    "voltage_timeout",
 ]

@@ -25,7 +25,8 @@ from nodekit.cli import volt_range
 from .model import PumpTankModel, PumpTankParams
 from .sensors import LevelSensor, LevelSensorConfig
 
-__all__ = ["PlantCounters", "PlantNode", "Probe", "supply_range", "tank_height"]
+__all__ = ["PlantCounters", "PlantNode", "Probe", "supply_range", "tank_height",
+           "voltage_timeout"]
 
 #: Called with the first of ``k`` consecutive probe instants (s) and the true state at
 #: each, shape ``(k, 3)``: a row ``[i, omega, h]`` (A, rad/s, m) per instant, one probe
@@ -57,6 +58,10 @@ class PlantCounters:
     spilled_m3: float = 0.0
     overflow_s: float = 0.0
     empty_s: float = 0.0
+    #: With a driver watchdog (``voltage_timeout_s``): the times it switched the motor off
+    #: (no accepted voltage frame for the timeout), and the instants it did, s.
+    voltage_timeouts: int = 0
+    voltage_timeout_at_s: list[float] = field(default_factory=list)
 
     def reject(self, reason: str) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
@@ -77,6 +82,18 @@ def tank_height(value: object) -> float:
     if not (isinstance(value, (int, float)) and not isinstance(value, bool)
             and math.isfinite(value) and value > 0):
         raise ValueError(f"must be a finite number of metres > 0, got {value!r}")
+    return float(value)
+
+
+def voltage_timeout(value: object) -> float:
+    """A pump driver's watchdog timeout in s as a float, or a ``ValueError`` saying what is
+    wrong (the caller names the setting): a finite number > 0, at least 1 ns (the plant's
+    time resolution)."""
+    if not (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and math.isfinite(value) and value > 0):
+        raise ValueError(f"must be a finite number of seconds > 0, got {value!r}")
+    if round(value * 1e9) <= 0:
+        raise ValueError(f"must be at least 1 ns, got {value!r} s")
     return float(value)
 
 
@@ -109,6 +126,7 @@ class PlantNode:
         level_sensor: LevelSensorConfig | None = None,
         tank_height_m: float | None = None,
         level_floor: bool = False,
+        voltage_timeout_s: float | None = None,
     ) -> None:
         """Sensor periods default to the DBC cycle times of ``TankLevel`` and ``PumpSpeed``.
 
@@ -135,6 +153,15 @@ class PlantNode:
         ``PumpTankModel.omega_integral_ns``). What is not seen: a level that crosses a limit
         and comes back within one hold (at most a probe period, or the time between two
         frames, whichever is shorter).
+
+        ``voltage_timeout_s``: the pump driver's watchdog, as a real power stage has one. When
+        no accepted voltage frame (one that passed the E2E check) has been applied for longer
+        than the timeout after the last one, the driver applies 0 V from exactly ``t_last +
+        timeout`` (to the ns; a frame at that very instant is in time), through the supply
+        if there is one, at the tank's limits too; counted in ``counters.voltage_timeouts``
+        and ``voltage_timeout_at_s``. It arms at the first accepted frame (the motor is at 0 V
+        before), and the next accepted frame applies at once. It is the driver's, not the CAN
+        node's: it survives ``reboot``. None (the default): the last voltage is held forever.
         """
         if supply_v is not None:
             try:
@@ -147,6 +174,17 @@ class PlantNode:
         self._cut_since_ns = 0  # from when the supply counters are not yet accounted for
         self._clipped_ns = 0
         self.model = PumpTankModel(params)
+        if voltage_timeout_s is not None:
+            try:
+                voltage_timeout_s = voltage_timeout(voltage_timeout_s)
+            except ValueError as err:
+                raise ValueError(f"voltage_timeout_s {err}") from None
+        self.voltage_timeout_s = voltage_timeout_s
+        # The watchdog in ns: _off_ns is the instant it switches off (_NEVER: not armed), each
+        # accepted frame sets it to its own instant + _timeout_ns. Off (None), _timeout_ns is
+        # _NEVER, so _off_ns never falls within a run and the frame path has no extra branch.
+        self._timeout_ns = _NEVER if voltage_timeout_s is None else round(voltage_timeout_s * 1e9)
+        self._off_ns = _NEVER
         if tank_height_m is not None:
             try:
                 tank_height_m = tank_height(tank_height_m)
@@ -227,7 +265,9 @@ class PlantNode:
         """The plant's CAN node restarts at ``now`` (the physics do not: the tank keeps its
         water and the motor the voltage last applied): its alive counters start again at 0,
         the voltage frames' counter is forgotten, frozen sensors are live again, and both
-        sensors sample from ``now`` on."""
+        sensors sample from ``now`` on. The driver's watchdog (``voltage_timeout_s``) is
+        hardware of the power stage, not of the CAN node: it runs on, from the last frame
+        accepted before the restart."""
         self._level = pump_dbc.FrameCodec(self._db, "TankLevel")
         self._speed = pump_dbc.FrameCodec(self._db, "PumpSpeed")
         self._voltage_rx = pump_dbc.E2EReceiver(self._voltage_rx.codec)
@@ -251,6 +291,8 @@ class PlantNode:
 
     def _advance_to(self, t_ns: int) -> None:
         """Hold the voltage from ``t_ns`` to ``t``, reporting each probe instant on the way."""
+        if t_ns > self._off_ns:  # the driver's watchdog switches off on the way
+            self._switch_off()
         if self._limited:
             self._advance_limited(t_ns)
             return
@@ -259,6 +301,20 @@ class PlantNode:
         if t_ns > self.t_ns:
             self.z = self._hold_matrix(t_ns - self.t_ns) @ self.z
             self.t_ns = t_ns
+
+    def _switch_off(self) -> None:
+        """The watchdog's event: advance to its instant (probes and tank limits included),
+        then hold 0 V (through the supply's counters, if there is a supply)."""
+        off_ns = self._off_ns
+        self._off_ns = _NEVER  # disarmed until the next accepted frame
+        self._advance_to(off_ns)
+        if self.supply_v is not None:
+            self._account_supply()  # the command's hold ends here; 0 V is never cut
+            self._cut_v = 0.0
+        self.z[3] = 0.0
+        c = self.counters
+        c.voltage_timeouts += 1
+        c.voltage_timeout_at_s.append(off_ns / 1e9)  # (the float nearest the ns instant)
 
     def _probe_until(self, t_ns: int) -> None:
         """Report every probe instant up to ``t_ns`` in one batch, advancing the state to the last.
@@ -416,6 +472,7 @@ class PlantNode:
                 self.z[3] = self.commanded_v = commanded
             else:
                 self._apply_supply(commanded)
+            self._off_ns = self.t_ns + self._timeout_ns
             self.counters.voltage_frames += 1
         now_ns = round(now * 1e9)
         self._advance_to(now_ns)
