@@ -15,7 +15,7 @@ from nodekit.cli import (
     volt_pair,
 )
 
-from .node import PlantNode, supply_range, tank_height
+from .node import PlantNode, supply_range, tank_height, voltage_timeout
 from .sensors import LevelSensorConfig
 
 
@@ -26,6 +26,10 @@ def _supply(text: str) -> tuple[float, float]:
 def _height(text: str) -> float:
     return checked(tank_height, parse_number(text, float, "a tank height in metres",
                                              lambda v: True, ""))
+
+
+def _timeout(text: str) -> float:
+    return checked(voltage_timeout, positive_seconds(text))
 
 
 def _arguments(p: argparse.ArgumentParser) -> None:
@@ -42,6 +46,9 @@ def _arguments(p: argparse.ArgumentParser) -> None:
                    "(default: no top)")
     g.add_argument("--empty-floor", action="store_true",
                    help="the level never goes below 0 (default: the linear model)")
+    g.add_argument("--voltage-timeout", type=_timeout, default=None, metavar="SECONDS",
+                   help="the pump driver's watchdog: 0 V once no valid MotorVoltage frame "
+                   "has come for this long (default: hold the last voltage)")
     s = p.add_argument_group("level sensor (default: the true level, at the DBC's resolution)")
     s.add_argument("--level-adc-bits", type=int, default=None, metavar="N",
                    help="an N-bit ADC over [0, --level-full-scale) (1-32)")
@@ -59,7 +66,8 @@ def _build(args: argparse.Namespace, db: Any) -> PlantNode:
                                noise_m=args.level_noise, seed=args.noise_seed)
     return PlantNode(db, level_period_s=args.level_period, speed_period_s=args.speed_period,
                      supply_v=args.supply, level_sensor=sensor,
-                     tank_height_m=args.tank_height, level_floor=args.empty_floor)
+                     tank_height_m=args.tank_height, level_floor=args.empty_floor,
+                     voltage_timeout_s=args.voltage_timeout)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -162,6 +162,9 @@ CASES: list[tuple[str, list[str], str]] = [
     (PLANT, ["--bus", "virtual", "--level-adc-bits", "0"], "ADC bits"),
     (PLANT, ["--bus", "virtual", "--level-noise", "-1"], "noise"),
     (PLANT, ["--bus", "virtual", "--level-period", "nan"], "--level-period"),
+    (PLANT, ["--bus", "virtual", "--voltage-timeout", "0"], "--voltage-timeout"),
+    (PLANT, ["--bus", "virtual", "--voltage-timeout", "soon"], "--voltage-timeout"),
+    (PLANT, ["--bus", "virtual", "--voltage-timeout", "1e-12"], "--voltage-timeout"),
 ]
 
 
