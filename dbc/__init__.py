@@ -51,7 +51,8 @@ REQUIRED: dict[str, tuple[str, ...]] = {
     "LevelSetpoint": ("Setpoint", "Mode"),
     "EcuStatus": ("State", "Counter", "Mode", "RxErrorCount", "FaultLevelTimeout",
                   "FaultLevelRange", "FaultLevelStuck", "FaultHighHigh", "FaultSetpointTimeout",
-                  "FaultSetpointRange", "FaultRxLength", "ResetNeeded"),
+                  "FaultSetpointRange", "FaultRxLength", "FaultLevelModel",
+                  "FaultSpeedTimeout", "ResetNeeded"),
     "EcuPidTerms1": ("PTerm", "ITerm"),
     "EcuPidTerms2": ("DTerm", "Demand"),
 }

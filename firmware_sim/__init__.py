@@ -3,7 +3,17 @@
 ``firmware_sim`` never imports ``plant_sim`` or ``hilbench``: it meets the plant on the bus.
 """
 
-from .ecu import LATCHED, EcuConfig, EcuCounters, EcuState, Fault, Mode, PumpEcu, voltage_limits
+from .ecu import (
+    LATCHED,
+    EcuConfig,
+    EcuCounters,
+    EcuState,
+    Fault,
+    Mode,
+    PumpEcu,
+    TankModel,
+    voltage_limits,
+)
 from .fixed_pid import FixedPid, QFormat
 from .pid import DerivativeOn, Pid, PidTerms
 
@@ -20,5 +30,6 @@ __all__ = [
     "PidTerms",
     "PumpEcu",
     "QFormat",
+    "TankModel",
     "voltage_limits",
 ]

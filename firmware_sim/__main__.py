@@ -4,18 +4,33 @@ process, in real time, until SIGINT/SIGTERM."""
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from typing import Any
 
 from nodekit.cli import checked, node_main, positive_int, positive_metres, positive_seconds
 
-from .ecu import EcuConfig, PumpEcu
+from .ecu import EcuConfig, PumpEcu, TankModel
 from .fixed_pid import QFormat
 from .pid import DerivativeOn
 
 
 def _q_format(text: str) -> str:
     return str(checked(QFormat.parse, text))
+
+
+def _tank_model(text: str) -> TankModel:
+    parts = text.split(",")
+    try:
+        if len(parts) != 3:
+            raise ValueError
+        area, rf, kf = (float(x) for x in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected A,RF,KF (m^2, s/m^2, rad/m^3), e.g. 0.5,0.5,1, got {text!r}") from None
+    if not all(math.isfinite(v) and v > 0 for v in (area, rf, kf)):
+        raise argparse.ArgumentTypeError(f"A, RF and KF must be finite and > 0, got {text!r}")
+    return TankModel(area_m2=area, outlet_s_per_m2=rf, kf_rad_per_m3=kf)
 
 
 def _arguments(p: argparse.ArgumentParser) -> None:
@@ -49,6 +64,16 @@ def _arguments(p: argparse.ArgumentParser) -> None:
                    help="plausible levels [-0.05, M] m, setpoints [0, M] m (default: no tank)")
     f.add_argument("--high-high", type=positive_metres, default=None, metavar="M",
                    help="at or above this level: 0 V, latched until a RESET (default: off)")
+    f.add_argument("--speed-timeout", type=positive_seconds, default=None, metavar="SECONDS",
+                   help="with --tank-model: no good speed frame for this long: DEGRADED "
+                   "(default: --timeout-cycles of PumpSpeed's DBC cycle time)")
+    f.add_argument("--tank-model", type=_tank_model, default=None, metavar="A,RF,KF",
+                   help="arm the model check: the tank's area (m^2), outlet resistance "
+                   "(s/m^2) and Kf (rad/m^3) of the paper's eq. (11) (default: off)")
+    f.add_argument("--model-tolerance", type=positive_metres,
+                   default=EcuConfig.model_tolerance_m, metavar="M",
+                   help="|level - model| above this for 0.1 s: FAILSAFE, latched "
+                   f"(default {EcuConfig.model_tolerance_m:g})")
     f.add_argument("--stuck-time", type=positive_seconds, default=2.0, metavar="SECONDS",
                    help="a still level while the pump runs hard this long is a stuck sensor "
                         "(default 2)")
@@ -65,6 +90,8 @@ def _build(args: argparse.Namespace, db: Any) -> PumpEcu:
         level_timeout_s=args.level_timeout,
         recovery_frames=args.recovery_frames, tank_height_m=args.tank_height,
         high_high_m=args.high_high, stuck_time_s=args.stuck_time,
+        speed_timeout_s=args.speed_timeout, tank_model=args.tank_model,
+        model_tolerance_m=args.model_tolerance,
     ))
 
 

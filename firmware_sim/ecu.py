@@ -26,6 +26,13 @@ FaultHighHigh             a good level >= ``high_high_m`` (off by default)      
                                                                                  latched
 FaultSetpointTimeout      no good LevelSetpoint frame for ``setpoint_timeout_s``  DEGRADED
                           (default 5 x its DBC cycle time = 500 ms), once one came
+FaultLevelModel           with a tank model (``tank_model``): the level differs      FAILSAFE,
+                          from the model's, driven by the measured pump speed,     latched
+                          by more than ``model_tolerance_m`` (0.2 m) for
+                          ``model_time_s`` (0.1 s): a frozen or drifting sensor
+FaultSpeedTimeout         with a tank model: no good PumpSpeed frame for           DEGRADED
+                          ``speed_timeout_s`` (default 5 x its DBC cycle time);
+                          the model check is suspended until it recovers
 FaultSetpointRange        an AUTO setpoint NaN/inf, with a tank outside [0,        refused,
                           height], or at/above high-high: the last one is kept   counted
 FaultRxCrc/Counter/Length a frame failed its E2E CRC, repeated (or skipped) its   refused,
@@ -41,11 +48,13 @@ The state, evaluated at every control cycle in this order of priority:
 ==========  =====================================================  =========================
 state       when                                                   output
 ==========  =====================================================  =========================
-FAILSAFE    a latched fault (high-high, stuck), or a level fault   0 V; the PID is reset on
-            (timeout, range) not yet cleared                       entry
+FAILSAFE    a latched fault (high-high, stuck, model), or a level  0 V; the PID is reset on
+            fault (timeout, range) not yet cleared                 entry
 INIT        no good level frame yet                                0 V
-DEGRADED    the setpoint timed out and has not recovered           the last setpoint and
-                                                                   mode, held
+DEGRADED    the setpoint timed out and has not recovered: the      the last setpoint and
+            last setpoint and mode are held; or the speed timed    mode, held; the mode's
+            out (with a tank model): control goes on without the   output
+            model check
 RUN         otherwise                                              the mode's output
 ==========  =====================================================  =========================
 
@@ -54,11 +63,22 @@ first control cycle at which a level fault is found: after a timeout the pump is
 within ``level_timeout_s + period_s`` of the last good level frame. A level fault (timeout,
 range) clears after ``recovery_frames`` (5) consecutive good TankLevel frames (a rejected
 or implausible one restarts the count); the setpoint timeout after ``recovery_frames``
-consecutive good LevelSetpoint frames. A latched fault clears only on a LevelSetpoint frame
+consecutive good LevelSetpoint frames, the speed timeout after as many good PumpSpeed frames
+(the model then starts again from the measured level). A latched fault clears only on a LevelSetpoint frame
 with Mode RESET (3), which also puts the ECU in STOP; if its condition still holds it latches
 again at the next control cycle. A "good" frame passed length, CRC, counter (a skip counts:
 the data is fresh) and, for the level, the range check. With ``monitors`` off the ECU is the
 bare one: INIT until a level frame, then RUN, E2E checks only.
+
+The model check (analytical redundancy: the tachometer against the level sensor). The ECU
+integrates the tank's equation (11), ``A dh/dt = omega / Kf - h / Rf``, exactly (zero-order
+hold) over the PumpSpeed values it receives, starting from the first good level. The model
+needs no level, so it keeps going while the level is lost; it is driven by the speed as it
+arrives, so it lags the tank exactly as the level frames do (both come from the plant's
+sampling instants through the same wire). The residual ``level - model`` stays within a few
+millimetres in a normal run (measured: see the README) and grows at once when the level
+sensor freezes, drifts or the tank overflows its model. Off unless ``tank_model`` is given:
+it is a calibration of the plant the ECU drives.
 """
 
 from __future__ import annotations
@@ -85,6 +105,7 @@ __all__ = [
     "Fault",
     "Mode",
     "PumpEcu",
+    "TankModel",
     "voltage_limits",
 ]
 
@@ -124,6 +145,8 @@ class Fault(IntFlag):
     SETPOINT_TIMEOUT = 16
     SETPOINT_RANGE = 32
     RX_LENGTH = 64
+    LEVEL_MODEL = 128
+    SPEED_TIMEOUT = 256
 
     @property
     def signal(self) -> str:
@@ -138,12 +161,14 @@ _FAULT_SIGNALS = {
     Fault.SETPOINT_TIMEOUT: "FaultSetpointTimeout",
     Fault.SETPOINT_RANGE: "FaultSetpointRange",
     Fault.RX_LENGTH: "FaultRxLength",
+    Fault.LEVEL_MODEL: "FaultLevelModel",
+    Fault.SPEED_TIMEOUT: "FaultSpeedTimeout",
 }
 #: (bit, EcuStatus signal) per fault, as plain ints for the status frame.
 _FAULT_BITS = tuple((int(f), s) for f, s in _FAULT_SIGNALS.items())
 _NO_FAULT = Fault(0)
 #: Faults only a RESET frame clears.
-LATCHED = Fault.LEVEL_STUCK | Fault.HIGH_HIGH
+LATCHED = Fault.LEVEL_STUCK | Fault.HIGH_HIGH | Fault.LEVEL_MODEL
 _LATCHED_BITS = int(LATCHED)
 #: Faults that put the ECU in FAILSAFE.
 _FAILSAFE = Fault.LEVEL_TIMEOUT | Fault.LEVEL_RANGE | LATCHED
@@ -151,6 +176,23 @@ _FAILSAFE = Fault.LEVEL_TIMEOUT | Fault.LEVEL_RANGE | LATCHED
 _EVENTS = Fault.SETPOINT_RANGE | Fault.RX_LENGTH
 #: Faults that clear after ``recovery_frames`` good level frames.
 _RECOVERABLE = Fault.LEVEL_TIMEOUT | Fault.LEVEL_RANGE
+#: Faults that put the ECU in DEGRADED (when none of _FAILSAFE is set).
+_DEGRADED = Fault.SETPOINT_TIMEOUT | Fault.SPEED_TIMEOUT
+
+
+@dataclass(frozen=True)
+class TankModel:
+    """The ECU's calibration of the tank, the paper's eq. (11): ``A dh/dt = omega / Kf - h /
+    Rf``. All three finite and > 0 (checked by the ECU)."""
+
+    area_m2: float  #: A, the tank's cross-section
+    outlet_s_per_m2: float  #: Rf, the outlet's flow resistance
+    kf_rad_per_m3: float  #: Kf, shaft angle per volume pumped (q_in = omega / Kf)
+
+    @property
+    def time_constant_s(self) -> float:
+        """``A Rf``: the tank's own time constant."""
+        return self.area_m2 * self.outlet_s_per_m2
 
 
 @dataclass(frozen=True)
@@ -194,6 +236,12 @@ class EcuConfig:
     stuck_time_s: float = 2.0  #: how long the level may stay put while the pump runs hard
     stuck_fraction: float = 0.5  #: "runs hard": command >= this x voltage_max_v (> 0 V)
     stuck_tolerance_m: float | None = None  #: "put": within this; default one Level step
+    #: The tank as the ECU knows it: arms the model check (FaultLevelModel) and the speed
+    #: deadline (FaultSpeedTimeout). None (the default): off.
+    tank_model: TankModel | None = None
+    model_tolerance_m: float = 0.2  #: |level - model| above this is a residual
+    model_time_s: float = 0.1  #: for this long: FaultLevelModel
+    speed_timeout_s: float | None = None  #: default: timeout_cycles x PumpSpeed's cycle time
 
 
 @dataclass
@@ -211,6 +259,8 @@ class EcuCounters:
     faults: dict[str, int] = field(default_factory=dict)
     failsafe_entries: int = 0
     resets: int = 0  # RESET frames accepted
+    #: With a tank model: the largest |level - model| compared while no fault was set, m
+    model_residual_max_m: float = 0.0
     #: fixed point only: values clamped to the format's range, by where (see FixedPid)
     fixed_point_saturated: dict[str, int] = field(default_factory=dict)
 
@@ -277,7 +327,8 @@ class PumpEcu:
             c[name].frame_id: (pump_dbc.E2EReceiver(c[name]), handler, name, signal, attribute)
             for name, handler, signal, attribute in (
                 ("TankLevel", self._on_level, "Level", "level_m"),
-                ("PumpSpeed", None, "Speed", "speed_rad_s"),
+                ("PumpSpeed", self._on_speed if config.monitors and config.tank_model
+                 else None, "Speed", "speed_rad_s"),
                 ("LevelSetpoint", self._on_setpoint, "", ""),
             )
         }
@@ -285,7 +336,7 @@ class PumpEcu:
             if not any("ECU" in s.receivers for s in c[name].message.signals):
                 raise ValueError(f"the DBC does not say the ECU receives {name}: no signal of "
                                  "it lists ECU as a receiver")
-        self._setup_monitors(c["TankLevel"], c["LevelSetpoint"])
+        self._setup_monitors(c["TankLevel"], c["LevelSetpoint"], c["PumpSpeed"])
         #: The standard ids the ECU receives: a runner on a real bus can filter the rest
         #: (on socketcan, in the kernel).
         self.rx_ids = frozenset(self._rx)
@@ -308,7 +359,8 @@ class PumpEcu:
             )
         self._control_due_ns = self._status_due_ns = round(config.phase_s * 1e9)
 
-    def _setup_monitors(self, level: pump_dbc.FrameCodec, setpoint: pump_dbc.FrameCodec) -> None:
+    def _setup_monitors(self, level: pump_dbc.FrameCodec, setpoint: pump_dbc.FrameCodec,
+                        speed: pump_dbc.FrameCodec) -> None:
         """Check the fail-safe settings (a ``ValueError`` naming the field) and arm them."""
         cfg = self.config
 
@@ -361,6 +413,32 @@ class PumpEcu:
         self.stuck_tolerance_m = (step * (1 + 1e-9) if tol is None
                                   else positive("stuck_tolerance_m", tol))
         self.monitors = bool(cfg.monitors)
+        model = cfg.tank_model
+        #: The model check is armed (monitors on and a tank model given).
+        self.model_on = self.monitors and model is not None
+        if model is not None:
+            tau = positive("tank_model.area_m2", model.area_m2) * positive(
+                "tank_model.outlet_s_per_m2", model.outlet_s_per_m2)
+            #: the model's steady level per rad/s of pump speed, Rf / Kf, m s / rad
+            self.model_gain_m_s = model.outlet_s_per_m2 / positive(
+                "tank_model.kf_rad_per_m3", model.kf_rad_per_m3)
+            self.model_tau_s = tau
+        self.model_tolerance_m = positive("model_tolerance_m", cfg.model_tolerance_m)
+        self.model_ns = round(positive("model_time_s", cfg.model_time_s) * 1e9)
+        self.speed_timeout_ns = deadline("speed_timeout_s", cfg.speed_timeout_s, speed)
+        self._model_h: float | None = None  # the model's level at _model_t_ns (a stamp), m
+        self._model_t_ns = 0
+        self._model_decay = (0, 1.0)  # (hold in ns, exp(-hold / tau)) of the last hold
+        #: With the model check, a step's frames are handled in time-stamp order, PumpSpeed
+        #: first among equals: a level is compared with the model at the speed sampled
+        #: with it. The model's time is the frames' time stamps (``_stamp_ns``), not the
+        #: step's: an ECU slower than its sensors still integrates every speed sample.
+        self._speed_id = speed.frame_id
+        self._stamp_ns = 0
+        self._residual: float | None = None  # level - model at the last good level frame
+        self._residual_since_ns: int | None = None  # above the tolerance since
+        self._speed_ok_ns: int | None = None
+        self._speed_good_run = 0
         self.faults = Fault(0)  #: the active faults (conditions and latches)
         self._events = Fault(0)  # events since the last status frame
         self._level_ok_ns: int | None = None  # when the last good level frame arrived
@@ -378,6 +456,10 @@ class PumpEcu:
     def step(self, now: float, inbox: list[can.Message]) -> list[can.Message]:
         rx = self._rx
         self._now_ns = now_ns = round(now * 1e9)
+        model = self.model_on
+        if model and len(inbox) > 1:
+            speed_id = self._speed_id
+            inbox = sorted(inbox, key=lambda m: (m.timestamp, m.arbitration_id != speed_id))
         for msg in inbox:
             entry = (None if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame
                      else rx.get(msg.arbitration_id))
@@ -400,6 +482,8 @@ class PumpEcu:
             if status is E2EStatus.OK_SOME_LOST:
                 self._fault_counter = True
             values = receiver.codec.decode(msg.data)
+            if model:  # the model runs on the frames' time stamps: the sensors' time base
+                self._stamp_ns = round(msg.timestamp * 1e9)
             if handler is None:  # a measurement: keep its value (the common case, inline)
                 setattr(self, attribute, values[signal])
             elif not handler(values):
@@ -451,12 +535,69 @@ class PumpEcu:
                 self._reject("TankLevel", "out_of_range")
                 return False
             self._level_ok_ns = self._now_ns
-            self._level_good_run += 1
+            # With the model check, a level the model disagrees with is not a good frame:
+            # it does not count towards clearing a level fault.
+            if self.model_on and not self._compare_model(level):
+                self._level_good_run = 0
+            else:
+                self._level_good_run += 1
             # (IntFlag arithmetic is slow Python: only when a fault is set at all)
             if self.faults and self._level_good_run >= self.recovery_frames:
                 self.faults &= ~_RECOVERABLE
         self.level_m = level
         return True
+
+    def _on_speed(self, values: dict[str, float]) -> bool:
+        """A speed frame, with the model check armed: the model moves on to now with the
+        speed going linearly from the last frame's value to this one's (a first-order hold:
+        a zero-order hold would lag the tank by half a sensor period, 40 mm in PD 10/5's
+        kick)."""
+        speed = values["Speed"]
+        if not math.isfinite(speed):
+            self._speed_good_run = 0
+            self._reject("PumpSpeed", "out_of_range")
+            return False
+        h, last = self._model_h, self.speed_rad_s
+        hold = self._stamp_ns - self._model_t_ns
+        if h is not None and last is not None and hold > 0:
+            # The exact solution of tau dh/dt = g omega - h for omega = w0 + k t over the
+            # hold: h(t) = g (omega(t) - k tau) + (h0 - g (w0 - k tau)) exp(-t / tau).
+            g, tau = self.model_gain_m_s, self.model_tau_s
+            k_tau = (speed - last) * tau / (hold * 1e-9)
+            self._model_h = g * (speed - k_tau) + (h - g * (last - k_tau)) * self._decay(hold)
+            self._model_t_ns = self._stamp_ns
+        self.speed_rad_s = speed
+        self._speed_ok_ns = self._now_ns
+        self._speed_good_run += 1
+        if self.faults and self._speed_good_run >= self.recovery_frames:
+            self.faults &= ~Fault.SPEED_TIMEOUT
+        return True
+
+    def _decay(self, hold_ns: int) -> float:
+        """``exp(-hold / tau)``, cached for the last hold (the sensor period, in a run)."""
+        cached, decay = self._model_decay
+        if hold_ns != cached:
+            decay = math.exp(-hold_ns * 1e-9 / self.model_tau_s)
+            self._model_decay = (hold_ns, decay)
+        return decay
+
+    def _compare_model(self, level: float) -> bool:
+        """A good level frame: the residual against the model at its stamp (the model starts here
+        if it is not running: the first level, after a RESET or once the speed is back).
+        Past the last speed frame the model holds its speed. False if the residual is
+        above the tolerance."""
+        speed = self.speed_rad_s
+        if speed is None or (self.faults and self.faults & Fault.SPEED_TIMEOUT):
+            return True
+        h, stamp = self._model_h, self._stamp_ns
+        if h is None:
+            self._model_h, self._model_t_ns = level, stamp
+            h = level
+        elif stamp > self._model_t_ns:
+            steady = self.model_gain_m_s * speed
+            h = steady + (h - steady) * self._decay(stamp - self._model_t_ns)
+        self._residual = r = level - h
+        return -self.model_tolerance_m <= r <= self.model_tolerance_m
 
     def _on_setpoint(self, values: dict[str, float]) -> bool:
         try:
@@ -482,6 +623,7 @@ class PumpEcu:
         if mode is Mode.RESET:
             self.faults &= ~LATCHED
             self._stuck_ref = None
+            self._model_h = self._residual = None  # the model starts again from the level
             self.counters.resets += 1
             mode = Mode.STOP
         if mode is not self.mode:
@@ -501,11 +643,14 @@ class PumpEcu:
             if not self.faults & Fault.LEVEL_TIMEOUT:
                 self._level_good_run = 0
             self._raise(Fault.LEVEL_TIMEOUT)
+            self._residual = None  # stale with the level: the next good frame computes it
         if (self._setpoint_ok_ns is not None
                 and now_ns - self._setpoint_ok_ns > self.setpoint_timeout_ns):
             if not self.faults & Fault.SETPOINT_TIMEOUT:
                 self._setpoint_good_run = 0
             self._raise(Fault.SETPOINT_TIMEOUT)
+        if self.model_on:
+            self._supervise_model(now_ns)
         if level is not None and self.high_high_m is not None and level >= self.high_high_m:
             self._raise(Fault.HIGH_HIGH)
         hard = self.stuck_voltage_v
@@ -521,9 +666,36 @@ class PumpEcu:
             return EcuState.FAILSAFE
         if level is None:
             return EcuState.INIT
-        if faults and faults & Fault.SETPOINT_TIMEOUT:
+        if faults and faults & _DEGRADED:
             return EcuState.DEGRADED
         return EcuState.RUN
+
+    def _supervise_model(self, now_ns: int) -> None:
+        """The speed deadline (from the first good level on) and the residual's persistence."""
+        if self._speed_ok_ns is None and self._level_ok_ns is not None:
+            self._speed_ok_ns = self._level_ok_ns  # no speed yet: its deadline starts here
+        if (self._speed_ok_ns is not None
+                and now_ns - self._speed_ok_ns > self.speed_timeout_ns):
+            if not self.faults & Fault.SPEED_TIMEOUT:
+                self._speed_good_run = 0
+            self._raise(Fault.SPEED_TIMEOUT)
+            self._model_h = self._residual = None  # restarts once the speed is back
+        r = self._residual
+        faults = self.faults
+        if r is None or (faults and faults & Fault.LEVEL_MODEL):
+            # Nothing to compare (no model, or no level frame since the level was lost), or
+            # already latched.
+            self._residual_since_ns = None
+            return
+        r = abs(r)
+        c = self.counters
+        c.model_residual_max_m = max(c.model_residual_max_m, r)
+        if r <= self.model_tolerance_m:
+            self._residual_since_ns = None
+        elif self._residual_since_ns is None:
+            self._residual_since_ns = now_ns
+        elif now_ns - self._residual_since_ns >= self.model_ns:
+            self._raise(Fault.LEVEL_MODEL)
 
     # -- the control task -----------------------------------------------------------------
 

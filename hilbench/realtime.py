@@ -32,7 +32,7 @@ from .scenario import (
     Scenario,
     build_nodes,
     collect_result,
-    level_timeout_s,
+    ecu_fail_safe,
     open_bench_bus,
     scenario_database,
 )
@@ -235,6 +235,8 @@ def node_commands(
         plant += ["--tank-height", repr(scenario.tank_height_m)]
     if scenario.level_floor:
         plant += ["--empty-floor"]
+    if scenario.pump_timeout_s is not None:
+        plant += ["--voltage-timeout", repr(scenario.pump_timeout_s)]
     if scenario.level_adc_bits is not None:
         plant += ["--level-adc-bits", str(scenario.level_adc_bits),
                   "--level-full-scale", repr(scenario.level_full_scale_m)]
@@ -255,13 +257,17 @@ def node_commands(
     # The fail-safe settings: the process's ECU is the one build_nodes would make.
     if not scenario.ecu_monitors:
         ecu += ["--no-monitors"]
-    timeout = level_timeout_s(scenario, scenario_database(scenario))
-    if timeout is not None:
-        ecu += ["--level-timeout", repr(timeout)]
-    if scenario.ecu_tank_height_m is not None:
-        ecu += ["--tank-height", repr(scenario.ecu_tank_height_m)]
-    if scenario.ecu_high_high_m is not None:
-        ecu += ["--high-high", repr(scenario.ecu_high_high_m)]
+    safe = ecu_fail_safe(scenario, scenario_database(scenario))
+    for key, option in (("level_timeout_s", "--level-timeout"),
+                        ("speed_timeout_s", "--speed-timeout"),
+                        ("tank_height_m", "--tank-height"), ("high_high_m", "--high-high")):
+        if safe[key] is not None:
+            ecu += [option, repr(safe[key])]
+    model = safe["tank_model"]
+    if model is not None:
+        numbers = (model.area_m2, model.outlet_s_per_m2, model.kf_rad_per_m3)
+        ecu += ["--tank-model", ",".join(map(repr, numbers)),
+                "--model-tolerance", repr(safe["model_tolerance_m"])]
     return {"plant": plant, "ecu": ecu}
 
 

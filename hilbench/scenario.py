@@ -19,9 +19,16 @@ import numpy as np
 import pump_dbc
 from cantools.database.can import Database
 
-from firmware_sim import DerivativeOn, EcuConfig, PumpEcu, QFormat, voltage_limits
+from firmware_sim import DerivativeOn, EcuConfig, PumpEcu, QFormat, TankModel, voltage_limits
 from nodekit import BusSpec, open_bus
-from plant_sim import LevelSensorConfig, PlantNode, PumpTankParams, supply_range, tank_height
+from plant_sim import (
+    LevelSensorConfig,
+    PlantNode,
+    PumpTankParams,
+    supply_range,
+    tank_height,
+    voltage_timeout,
+)
 
 from .dbc import derive_dbc, load_dbc, normalise_resolutions
 from .errors import BusOpenError, ConfigError
@@ -41,9 +48,10 @@ __all__ = [
     "Scenario",
     "build_nodes",
     "collect_result",
-    "level_timeout_s",
+    "ecu_fail_safe",
     "run_scenario",
     "scenario_database",
+    "sensor_timeout_s",
     "slug",
 ]
 
@@ -95,6 +103,10 @@ class Scenario:
     #: The level never below 0 (an empty tank; only a pump running backwards drives it
     #: there). False: the paper's linear model (the level may go negative).
     level_floor: bool = False
+    #: The pump driver's watchdog, s: no accepted voltage frame for this long and the
+    #: driver applies 0 V (``PlantNode(voltage_timeout_s=...)``). None: the last voltage is
+    #: held for as long as no frame comes (the paper's plant).
+    pump_timeout_s: float | None = None
     #: The ECU PID's output limits (min, max) V, where its anti-windup acts. None: the DBC
     #: range of MotorVoltage.Voltage.
     ecu_limits_v: tuple[float, float] | None = None
@@ -120,6 +132,10 @@ class Scenario:
     #: No good level frame for this long: FAILSAFE. None: 5 of the level's periods (the DBC
     #: cycle time, or ``level_period_s`` if slower).
     ecu_level_timeout_s: float | None = None
+    #: The ECU's model check: the level against the tank model (eq. 11) driven by the
+    #: measured pump speed, calibrated with this scenario's ``plant`` (A, Rf, Kf); a residual
+    #: above this many metres for 0.1 s latches FAILSAFE. None: off.
+    ecu_model_tolerance_m: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "faults", _faults(self.faults))
@@ -159,6 +175,15 @@ class Scenario:
                 object.__setattr__(self, "tank_height_m", tank_height(self.tank_height_m))
             except ValueError as err:
                 raise ConfigError(f"tank_height_m {err}") from None
+        if self.pump_timeout_s is not None:
+            try:
+                object.__setattr__(self, "pump_timeout_s", voltage_timeout(self.pump_timeout_s))
+            except ValueError as err:
+                raise ConfigError(f"pump_timeout_s {err}") from None
+        tol = self.ecu_model_tolerance_m
+        if tol is not None and not (_real(tol) and tol > 0):
+            raise ConfigError(f"ecu_model_tolerance_m must be a finite number of metres > 0, "
+                              f"got {tol!r}")
         if not isinstance(self.level_floor, bool):
             raise ConfigError(f"level_floor must be true or false, got {self.level_floor!r}")
         if self.fixed_point is not None:
@@ -329,6 +354,7 @@ def build_nodes(scenario: Scenario, *, truth_spill: Path | None = None) -> Bench
             level_sensor=scenario.level_sensor,
             tank_height_m=scenario.tank_height_m,
             level_floor=scenario.level_floor,
+            voltage_timeout_s=scenario.pump_timeout_s,
         )
         ecu_config = EcuConfig(
             kp=scenario.kp,
@@ -341,10 +367,7 @@ def build_nodes(scenario: Scenario, *, truth_spill: Path | None = None) -> Bench
             voltage_min_v=None if scenario.ecu_limits_v is None else scenario.ecu_limits_v[0],
             voltage_max_v=None if scenario.ecu_limits_v is None else scenario.ecu_limits_v[1],
             fixed_point=scenario.fixed_point,
-            monitors=scenario.ecu_monitors,
-            high_high_m=scenario.ecu_high_high_m,
-            tank_height_m=scenario.ecu_tank_height_m,
-            level_timeout_s=level_timeout_s(scenario, db),
+            **ecu_fail_safe(scenario, db),
         )
         ecu = PumpEcu(db, ecu_config)
     except ValueError as err:
@@ -353,16 +376,39 @@ def build_nodes(scenario: Scenario, *, truth_spill: Path | None = None) -> Bench
     return BenchNodes(db, truth, tester, plant, ecu, make_ecu=lambda: PumpEcu(db, ecu_config))
 
 
-def level_timeout_s(scenario: Scenario, db: Any) -> float | None:
-    """The ECU's level deadline: as given, or None (its default, from the DBC cycle time)
-    unless the plant sends the level more slowly than the DBC says: then as many of the
-    plant's periods (the ECU must not time out on a sensor the scenario made slow)."""
-    if scenario.ecu_level_timeout_s is not None or scenario.level_period_s is None:
-        return scenario.ecu_level_timeout_s
-    cycle = pump_dbc.cycle_time_s(db.get_message_by_name("TankLevel"))
-    if cycle is not None and scenario.level_period_s <= cycle:
+def ecu_fail_safe(scenario: Scenario, db: Any) -> dict[str, Any]:
+    """The ``EcuConfig`` fail-safe fields ``scenario`` asks for: the one place both the
+    harness's ECU (``build_nodes``) and an ECU process's command line (``node_commands``)
+    take them from."""
+    model = None
+    if scenario.ecu_model_tolerance_m is not None:
+        p = scenario.plant
+        model = TankModel(area_m2=p.A, outlet_s_per_m2=p.Rf, kf_rad_per_m3=p.Kf)
+    return {
+        "monitors": scenario.ecu_monitors,
+        "high_high_m": scenario.ecu_high_high_m,
+        "tank_height_m": scenario.ecu_tank_height_m,
+        "level_timeout_s": sensor_timeout_s(scenario.ecu_level_timeout_s,
+                                            scenario.level_period_s, db, "TankLevel"),
+        "speed_timeout_s": sensor_timeout_s(None, scenario.speed_period_s, db, "PumpSpeed"),
+        "tank_model": model,
+        "model_tolerance_m": (EcuConfig.model_tolerance_m if scenario.ecu_model_tolerance_m
+                              is None else scenario.ecu_model_tolerance_m),
+    }
+
+
+def sensor_timeout_s(given: float | None, period_s: float | None, db: Any,
+                     message: str) -> float | None:
+    """An ECU deadline on a sensor frame: as ``given``, or None (the ECU's default, from the
+    DBC cycle time) unless the plant sends ``message`` every ``period_s``, more slowly than
+    the DBC says: then as many of the plant's periods (the ECU must not time out on a
+    sensor the scenario made slow)."""
+    if given is not None or period_s is None:
+        return given
+    cycle = pump_dbc.cycle_time_s(db.get_message_by_name(message))
+    if cycle is not None and period_s <= cycle:
         return None
-    return EcuConfig.timeout_cycles * scenario.level_period_s
+    return EcuConfig.timeout_cycles * period_s
 
 
 def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:

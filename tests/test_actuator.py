@@ -156,12 +156,12 @@ def test_an_ecu_with_the_supply_limits_holds_its_integral_and_overshoots_less(bi
 
 def test_options_give_the_scenario_fields():
     args = build_parser().parse_args(["run", "--supply", "0,24", "--ecu-limits=-5,24",
-                                      "--fixed-point", "q16.16"])
+                                      "--fixed-point", "q16.16", "--pump-timeout", "0.05"])
     assert actuator_from_args(args) == {"supply_v": (0.0, 24.0), "ecu_limits_v": (-5.0, 24.0),
-                                        "fixed_point": "Q16.16"}
+                                        "fixed_point": "Q16.16", "pump_timeout_s": 0.05}
     args = build_parser().parse_args(["paper"])
     assert actuator_from_args(args) == {"supply_v": None, "ecu_limits_v": None,
-                                        "fixed_point": None}
+                                        "fixed_point": None, "pump_timeout_s": None}
 
 
 BAD = [

@@ -20,7 +20,8 @@ import pytest
 from cantools.autosar import compute_profile2_crc
 from conftest import DBC, sender_frame
 
-from firmware_sim import EcuConfig, EcuState, Mode, PumpEcu
+from firmware_sim import EcuConfig, EcuState, Mode, PumpEcu, TankModel
+from plant_sim import PumpTankParams
 
 DB = cantools.database.load_file(str(DBC), strict=True)
 LEVEL_CYCLE_MS = DB.get_message_by_name("TankLevel").cycle_time  # 10
@@ -29,7 +30,8 @@ SETPOINT_CYCLE_MS = DB.get_message_by_name("LevelSetpoint").cycle_time  # 100
 TANK = {"kp": 12, "ki": 15, "kd": 3, "period_s": 0.001, "tank_height_m": 3.0, "high_high_m": 2.5}
 FAULT_BITS = ("FaultNoLevel", "FaultRxCrc", "FaultRxCounter", "FaultLevelTimeout",
               "FaultLevelRange", "FaultLevelStuck", "FaultHighHigh", "FaultSetpointTimeout",
-              "FaultSetpointRange", "FaultRxLength", "ResetNeeded")
+              "FaultSetpointRange", "FaultRxLength", "FaultLevelModel", "FaultSpeedTimeout",
+              "ResetNeeded")
 
 
 def _frame(name: str, t: float, db=DB, **values) -> can.Message:
@@ -39,7 +41,9 @@ def _frame(name: str, t: float, db=DB, **values) -> can.Message:
 class Rig:
     """The ECU with a plant sending the level every LEVEL_CYCLE_MS and a tester sending the
     setpoint every SETPOINT_CYCLE_MS (each with its own alive counter); ``level`` or
-    ``setpoint`` None: that sender is silent. ``inject`` adds frames to the next step."""
+    ``setpoint`` None: that sender is silent. ``speed`` (rad/s, None by default: silent):
+    the tachometer, sent right after each level frame. ``inject`` adds frames to the next
+    step."""
 
     def __init__(self, **config) -> None:
         self.ecu = PumpEcu(pump_dbc.load(DBC),
@@ -47,7 +51,8 @@ class Rig:
         self.ms = 0
         self.level: float | None = 0.5
         self.setpoint: tuple[float, int] | None = (1.0, Mode.AUTO)
-        self.counters = {"TankLevel": 0}
+        self.speed: float | None = None
+        self.counters = {"TankLevel": 0, "PumpSpeed": 0}
         self.pending: list[can.Message] = []
         self.voltage: dict[int, float] = {}  # ms -> commanded V
         self.state: dict[int, EcuState] = {}  # ms -> ecu.state after the step
@@ -73,6 +78,10 @@ class Rig:
             inbox, self.pending = self.pending, []
             if self.level is not None and ms % LEVEL_CYCLE_MS == 0:
                 inbox.append(self.level_frame(t, self.level))
+            if self.speed is not None and ms % LEVEL_CYCLE_MS == 0:
+                c = self.counters["PumpSpeed"]
+                self.counters["PumpSpeed"] = (c + 1) % 16
+                inbox.append(_frame("PumpSpeed", t, Counter=c, Speed=self.speed))
             if self.setpoint is not None and ms % SETPOINT_CYCLE_MS == 0:
                 inbox.append(_frame("LevelSetpoint", t, Setpoint=self.setpoint[0],
                                     Mode=int(self.setpoint[1])))
@@ -467,6 +476,8 @@ def test_a_scenario_with_a_slow_level_sensor_gets_a_matching_timeout(tmp_path):
     {"ecu_monitors": False},
     {"ecu_level_timeout_s": 0.5, "ecu_tank_height_m": 3.0, "ecu_high_high_m": 2.0},
     {"level_period_s": 0.06},  # a slow sensor: 5 of its periods, as build_nodes gives
+    {"ecu_model_tolerance_m": 0.15, "speed_period_s": 0.03,
+     "plant": PumpTankParams(A=0.7, Rf=0.4, Kf=1.3)},
 ])
 def test_the_ecu_process_gets_the_scenarios_fail_safe_settings(fields):
     """``node_commands``' ECU command line, parsed as ``python -m firmware_sim`` parses it,
@@ -486,5 +497,181 @@ def test_the_ecu_process_gets_the_scenarios_fail_safe_settings(fields):
     args = parser.parse_args(node_commands(scenario, "virtual")["ecu"][3:])
     process = ecu_main._build(args, pump_dbc.load(args.dbc)).config
     harness = build_nodes(scenario).ecu.config
-    for key in ("monitors", "level_timeout_s", "tank_height_m", "high_high_m"):
+    for key in ("monitors", "level_timeout_s", "tank_height_m", "high_high_m",
+                "speed_timeout_s", "tank_model", "model_tolerance_m"):
         assert getattr(process, key) == getattr(harness, key), key
+
+
+# -- the model check: the level against the tank model driven by the tachometer -----------
+#: The paper's tank (A = 0.5 m^2, Rf = 0.5 s/m^2, Kf = 1 rad/m^3): tau = A Rf = 0.25 s, and a
+#: speed omega holds the level at Rf / Kf x omega = omega / 2 m.
+PAPER_TANK = TankModel(area_m2=0.5, outlet_s_per_m2=0.5, kf_rad_per_m3=1.0)
+TAU_S = 0.25
+
+
+def _model_rig(**config) -> Rig:
+    rig = Rig(tank_model=PAPER_TANK, **config)
+    rig.speed = 2.0  # steady level 1 m
+    return rig
+
+
+def _tank(h0: float, omega: float, t: float) -> float:
+    """eq. (11) solved by hand for a constant omega from h0 at t = 0."""
+    steady = 0.5 * omega
+    return steady + (h0 - steady) * math.exp(-t / TAU_S)
+
+
+def test_a_level_that_follows_the_tank_never_trips_the_model_check():
+    """The tachometer sends a smoothly varying speed (2 + 1.5 sin(pi t) rad/s, as a motor with
+    inertia does) and the level frames carry eq. (11)'s solution for it, integrated by
+    scipy's solve_ivp to 1e-10 (the oracle): 3 s in RUN, no fault, and the largest residual
+    is under 0.1 mm (the first-order hold between 10 ms samples; the Level signal rounds to
+    1e-6 m)."""
+    from scipy.integrate import solve_ivp
+
+    def omega(t: float) -> float:
+        return 2.0 + 1.5 * math.sin(math.pi * t)
+
+    sol = solve_ivp(lambda t, h: [(0.5 * omega(t) - h[0]) / TAU_S], (0.0, 3.0), [0.2],
+                    dense_output=True, rtol=1e-10, atol=1e-12)
+    rig = _model_rig()
+
+    def each(ms: int) -> None:
+        rig.speed = omega(ms / 1000)
+        rig.level = float(sol.sol(ms / 1000)[0])
+
+    rig.run(3000, each)
+    assert set(rig.state.values()) == {EcuState.RUN}
+    assert rig.ecu.counters.faults == {}
+    assert 0 < rig.ecu.counters.model_residual_max_m <= 1e-4
+
+
+def test_a_frozen_level_latches_failsafe_when_the_model_has_moved_away():
+    """The level frozen at 0.2 m while the tachometer says 2 rad/s (a steady 1 m). The
+    model starts at the first level frame (0 ms: the speed of the same instant is taken
+    first) and rises as 1 - 0.8 exp(-t / 0.25): the residual exceeds 0.2 m once
+    1 - exp(...) > 0.25, i.e. after 0.25 ln(4/3) = 71.9 ms, so at the level frame of 80 ms;
+    100 ms later (the model time) FAILSAFE at 0 V, latched: at 180 ms, not a cycle before."""
+    t_over = TAU_S * math.log(4 / 3)
+    first = math.ceil(t_over * 100) * 10  # the first level frame after it, ms
+    assert first == 80
+    rig = _model_rig()
+    rig.level = 0.2
+    rig.run(1000)
+    trip = first + 100
+    assert all(rig.state[ms] is EcuState.RUN for ms in range(10, trip))
+    assert all(rig.state[ms] is EcuState.FAILSAFE and rig.voltage[ms] == 0.0
+               for ms in range(trip, 1001))
+    assert _faults(rig.status[trip]) == {"FaultLevelModel", "ResetNeeded"}
+    assert rig.ecu.counters.faults == {"LEVEL_MODEL": 1}
+
+
+def test_reset_clears_the_model_fault_and_restarts_the_model_from_the_level():
+    """After the trip, a speed that holds the level where it is (0.4 rad/s: 0.2 m) and a
+    RESET (the tester's frame of 500 ms): the fault clears there (RUN, mode STOP, then AUTO)
+    and the model, started again from the level, never trips again."""
+    rig = _model_rig()
+    rig.level = 0.2
+    rig.run(400)
+    assert rig.state[400] is EcuState.FAILSAFE
+    rig.speed = 0.4
+    rig.setpoint = (0.0, Mode.RESET)
+    rig.run(500)
+    rig.setpoint = (1.0, Mode.AUTO)
+    rig.run(2000)
+    assert all(rig.state[ms] is EcuState.FAILSAFE for ms in range(190, 500))
+    assert all(rig.state[ms] is EcuState.RUN for ms in range(500, 2001))
+    assert _faults(rig.last_status()) == set()
+    assert rig.ecu.counters.faults == {"LEVEL_MODEL": 1} and rig.ecu.counters.resets >= 1
+
+
+def test_losing_the_tachometer_degrades_and_suspends_the_model_check():
+    """Speed frames stop after 500 ms (timeout 5 x 10 ms): DEGRADED with FaultSpeedTimeout
+    at 551 ms; the level is frozen meanwhile and nothing latches (no model to compare
+    with). The speed is back at 1000 ms: RUN with the 5th good frame (1040 ms), the model
+    starts again from the level (at the speed that holds it), and stays quiet."""
+    rig = _model_rig()
+    rig.speed = 0.4  # 0.2 m: the level below is consistent
+    rig.level = 0.2
+    rig.run(500)
+    rig.speed = None
+    rig.run(999)
+    rig.speed = 0.4
+    rig.run(2000)
+    assert rig.state[550] is EcuState.RUN and rig.state[551] is EcuState.DEGRADED
+    assert all(rig.state[ms] is EcuState.DEGRADED for ms in range(551, 1040))
+    assert _faults(rig.status[600]) == {"FaultSpeedTimeout"}
+    assert all(rig.state[ms] is EcuState.RUN for ms in range(1040, 2001))
+    assert rig.ecu.counters.faults == {"SPEED_TIMEOUT": 1}
+
+
+def test_a_level_that_comes_back_wrong_after_a_dropout_is_caught():
+    """The model keeps running on the tachometer while the level is lost: a level that
+    returns where the tank is passes (RUN after 5 frames), one that returns 0.5 m off
+    latches FaultLevelModel 100 ms after it returns."""
+    for offset, tripped in ((0.0, False), (0.5, True)):
+        rig = _model_rig()
+        rig.speed = 0.4
+        rig.level = 0.2
+        rig.run(300)
+        rig.level = None
+        rig.run(499)
+        rig.level = 0.2 + offset
+        rig.run(1000)
+        assert rig.state[450] is EcuState.FAILSAFE
+        assert (rig.state[1000] is EcuState.FAILSAFE) is tripped
+        assert ("LEVEL_MODEL" in rig.ecu.counters.faults) is tripped
+        if tripped:
+            assert rig.state[599] is EcuState.FAILSAFE and _faults(rig.status[600]) >= {
+                "FaultLevelModel"}
+
+
+def test_without_a_tank_model_neither_check_exists():
+    """The default ECU (no ``tank_model``): a frozen level under a running tachometer, then
+    no tachometer at all, trip nothing (the stuck monitor needs a hard-driven pump)."""
+    rig = Rig()
+    rig.speed = 2.0
+    rig.level = 0.2
+    rig.run(500)
+    rig.speed = None
+    rig.run(1500)
+    assert "LEVEL_MODEL" not in rig.ecu.counters.faults
+    assert "SPEED_TIMEOUT" not in rig.ecu.counters.faults
+    assert rig.ecu.counters.model_residual_max_m == 0.0
+
+
+@pytest.mark.parametrize("config,field", [
+    ({"tank_model": TankModel(0.0, 0.5, 1.0)}, "tank_model.area_m2"),
+    ({"tank_model": TankModel(0.5, math.nan, 1.0)}, "tank_model.outlet_s_per_m2"),
+    ({"tank_model": TankModel(0.5, 0.5, -1.0)}, "tank_model.kf_rad_per_m3"),
+    ({"tank_model": PAPER_TANK, "model_tolerance_m": 0.0}, "model_tolerance_m"),
+    ({"tank_model": PAPER_TANK, "model_time_s": math.inf}, "model_time_s"),
+    ({"speed_timeout_s": -0.1}, "speed_timeout_s"),
+])
+def test_bad_model_settings_name_the_field(config, field):
+    with pytest.raises(ValueError, match=f"ECU {field} must be"):
+        PumpEcu(pump_dbc.load(DBC), EcuConfig(kp=1.0, **config))
+
+
+@pytest.mark.parametrize("fields", [
+    {},  # the paper preset: 1 ms
+    {"ecu_period_s": 0.02, "wire": {"latency_s": 0.025}},  # an ECU slower than its sensors
+    {"plant": PumpTankParams(A=0.7, Rf=0.4, Kf=1.3)},  # the ECU is calibrated with the plant
+], ids=["paper", "20ms-behind-25ms", "other-plant"])
+def test_the_model_check_stays_quiet_in_normal_runs(tmp_path, fields):
+    """Every paper case through the real plant and wire with the model check at 0.2 m: no
+    fault, and the largest residual within the 20 mm the fault matrix allows for the model's
+    error (``tools/failsafe_normal_runs.py`` prints the rest: at most 8 mm without noise)."""
+    from hilbench.fault_matrix import MODEL_ERROR_M
+    from hilbench.paper import PAPER_CASES
+    from hilbench.scenario import Scenario, run_scenario
+    from hilbench.wire import WireConfig
+
+    if "wire" in fields:
+        fields = {**fields, "wire": WireConfig(**fields["wire"])}
+    for case in PAPER_CASES:
+        s = Scenario(case.name, open_loop=case.open_loop, **case.gains_dict(), duration_s=3.0,
+                     ecu_model_tolerance_m=0.2, **fields)
+        r = run_scenario(s, tmp_path / "run.log")
+        assert r.ecu["faults"] == {}, case.name
+        assert 0 < r.ecu["model_residual_max_m"] <= MODEL_ERROR_M, case.name

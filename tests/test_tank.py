@@ -207,7 +207,8 @@ def test_a_real_time_run_gives_the_plant_process_the_same_limits():
     from hilbench.realtime import node_commands
     from plant_sim import __main__ as plant_main
 
-    cmd = node_commands(Scenario(name="x", tank_height_m=1.25, level_floor=True), "virtual")
+    cmd = node_commands(Scenario(name="x", tank_height_m=1.25, level_floor=True,
+                                 pump_timeout_s=0.05), "virtual")
     parser = argparse.ArgumentParser()
     parser.add_argument("--bus")
     parser.add_argument("--dbc", default=str(DBC))
@@ -215,6 +216,8 @@ def test_a_real_time_run_gives_the_plant_process_the_same_limits():
     args = parser.parse_args(cmd["plant"][3:])
     node = plant_main._build(args, pump_dbc.load(args.dbc))
     assert node.tank_height_m == 1.25 and node.level_floor is True
+    assert node.voltage_timeout_s == 0.05  # the driver's watchdog
     args = parser.parse_args(node_commands(Scenario(name="x"), "virtual")["plant"][3:])
     node = plant_main._build(args, pump_dbc.load(args.dbc))
     assert node.tank_height_m is None and node.level_floor is False
+    assert node.voltage_timeout_s is None

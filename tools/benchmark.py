@@ -305,8 +305,8 @@ def bare_run(
                           "OutputLimited": 0, "Mode": 1, "RxErrorCount": 0,
                           "FaultLevelTimeout": 0, "FaultLevelRange": 0, "FaultLevelStuck": 0,
                           "FaultHighHigh": 0, "FaultSetpointTimeout": 0,
-                          "FaultSetpointRange": 0, "FaultRxLength": 0, "ResetNeeded": 0,
-                          "ControlError": error}
+                          "FaultSetpointRange": 0, "FaultRxLength": 0, "FaultLevelModel": 0,
+                          "FaultSpeedTimeout": 0, "ResetNeeded": 0, "ControlError": error}
                 ecu.send(Message(timestamp=now, arbitration_id=status_id, is_extended_id=False,
                                  data=status_c.encode(status)))
                 ecu.send(Message(timestamp=now, arbitration_id=terms1_id, is_extended_id=False,

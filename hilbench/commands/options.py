@@ -117,6 +117,9 @@ def add_actuator_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--fixed-point", type=q_format, default=None, metavar="QM.N",
                    help="run the ECU's PID in integer arithmetic in this Q format: Q16.16 "
                    "(int32, 16 fraction bits), Q24.8, Q8.8 (int16), ...; m + n = 16 or 32")
+    g.add_argument("--pump-timeout", type=period_seconds, default=None, metavar="SECONDS",
+                   help="the pump driver's watchdog: no accepted voltage frame for this long "
+                   "and the plant applies 0 V (default: the last voltage is held)")
     t = parser.add_argument_group("tank (default: the paper's tank, no top and no bottom)")
     t.add_argument("--tank-height", type=tank_metres, default=None, metavar="METRES",
                    help="the tank's top: the level never exceeds it, the excess spills "
@@ -136,12 +139,16 @@ def add_actuator_options(parser: argparse.ArgumentParser) -> None:
                    help="the ECU's plausible levels [-0.05, METRES], its setpoints [0, METRES]")
     f.add_argument("--ecu-high-high", type=tank_metres, default=None, metavar="METRES",
                    help="at or above this level the ECU stops the pump, latched until a RESET")
+    f.add_argument("--ecu-model-check", type=tank_metres, default=None, metavar="METRES",
+                   help="arm the ECU's model check: the level against the tank model driven "
+                   "by the measured pump speed; a residual above METRES for 0.1 s latches "
+                   "FAILSAFE (the model is the run's plant; default: off)")
 
 
 def actuator_from_args(args: argparse.Namespace) -> dict[str, Any]:
     """The Scenario fields the actuator options ask for."""
     return {"supply_v": args.supply, "ecu_limits_v": args.ecu_limits,
-            "fixed_point": args.fixed_point}
+            "fixed_point": args.fixed_point, "pump_timeout_s": args.pump_timeout}
 
 
 def tank_from_args(args: argparse.Namespace) -> dict[str, Any]:
@@ -149,7 +156,8 @@ def tank_from_args(args: argparse.Namespace) -> dict[str, Any]:
     options)."""
     return {"tank_height_m": args.tank_height, "level_floor": args.empty_floor,
             "ecu_monitors": args.ecu_monitors, "ecu_level_timeout_s": args.ecu_level_timeout,
-            "ecu_tank_height_m": args.ecu_tank_height, "ecu_high_high_m": args.ecu_high_high}
+            "ecu_tank_height_m": args.ecu_tank_height, "ecu_high_high_m": args.ecu_high_high,
+            "ecu_model_tolerance_m": args.ecu_model_check}
 
 
 def actuator_report(scenario: Any, plant: dict[str, Any], ecu: dict[str, Any]) -> str | None:
