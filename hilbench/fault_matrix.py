@@ -10,8 +10,14 @@ deadlines come from the ECU the run builds (``hilbench.scenario.build_nodes``: i
 and setpoint timeouts, recovery frames, stuck time, period), never from copied numbers.
 
 Setting (``BASE``): a 10 ms ECU period with the task 1 ms after the sample, a 0..24 V supply
-and ECU limits (the stuck monitor is armed at 12 V), a 3 m tank with high-high at 2.5 m.
-"Overflow" is the plant's true level (``RunResult.level_m``) above the tank height.
+and ECU limits (the stuck monitor is armed at 12 V), a 3 m tank with high-high at 1.9 m, the
+ECU's model check at 0.2 m, and a pump driver that switches off 50 ms after its last good
+command. High-high at 1.9 m is measured, not guessed: after a trip the motor runs down and
+the level still rises, by up to 0.86 m (PI 10/10 stepped to 1.8 m; ``python
+tools/tank_high_high.py``), and the highest level of a normal run is 1.83 m (PI 10/10 behind
+a 25 ms wire; ``python tools/failsafe_normal_runs.py``). "Overflow" is the plant's true
+level (``RunResult.level_m``) above the tank height (the plant itself has no top here, so
+an overflow shows as a level above it rather than being cut off).
 """
 
 from __future__ import annotations
@@ -42,9 +48,14 @@ TANK_HEIGHT_M = 3.0
 #: What every cell shares; a case changes the setpoint, the duration and the faults.
 BASE: dict[str, Any] = {
     "ecu_period_s": 0.01, "ecu_phase_s": 0.001, "supply_v": (0.0, 24.0),
-    "ecu_limits_v": (0.0, 24.0), "ecu_tank_height_m": TANK_HEIGHT_M, "ecu_high_high_m": 2.5}
+    "ecu_limits_v": (0.0, 24.0), "ecu_tank_height_m": TANK_HEIGHT_M, "ecu_high_high_m": 1.9,
+    "ecu_model_tolerance_m": 0.2, "pump_timeout_s": 0.05}
 
 _EPS = 1e-9
+#: How far the ECU's tank model may be from the true level in a run without faults, m: the
+#: bound the model case's deadline allows for (``tools/failsafe_normal_runs.py`` measures at
+#: most 8 mm without sensor noise).
+MODEL_ERROR_M = 0.02
 
 
 @dataclass(frozen=True)
@@ -81,8 +92,9 @@ CASES: tuple[Case, ...] = (
           "crc:TankLevel"),
     _case("silence-plant", "level_loss", "FAILSAFE, 0 V; RUN after 5 good frames once back",
           "silence:plant"),
-    _case("freeze-level", "stuck", "FAILSAFE latched, 0 V, once the command is >= 12 V "
-          "for stuck_time_s", "freeze:TankLevel", end_s=None, duration_s=4.0),
+    _case("freeze-level", "model", "FAILSAFE latched, 0 V, model_time_s after the level "
+          "and the tank model (driven by the tachometer) differ by model_tolerance_m",
+          "freeze:TankLevel", end_s=None, duration_s=4.0),
     _case("drop-setpoint", "setpoint_loss", "DEGRADED (last setpoint held); RUN after 5 good "
           "frames", "drop:LevelSetpoint", end_s=0.95, duration_s=1.6),
     # The tester's step itself is the bad setpoint: each of its frames (the step, then every
@@ -90,17 +102,17 @@ CASES: tuple[Case, ...] = (
     # after the last good one (0.1 s before the step) the ECU would go DEGRADED: the run
     # ends before that.
     _case("setpoint-above-high-high", "setpoint_range", "refused, counted, RUN (old setpoint)",
-          start_s=0.0, end_s=None, duration_s=0.35, setpoint_m=2.7),
+          start_s=0.0, end_s=None, duration_s=0.35, setpoint_m=2.0),
     _case("setpoint-outside-tank", "setpoint_range", "refused, counted, RUN (old setpoint)",
           start_s=0.0, end_s=None, duration_s=0.35, setpoint_m=3.5),
     _case("high-high", "high_high", "FAILSAFE latched, 0 V, at the first level >= high-high "
-          "(step to 2.4 m)", start_s=0.0, end_s=None, duration_s=3.0, setpoint_m=2.4),
-    _case("send-error-ecu", "ecu_output", "none by the ECU (RUN); the plant holds the last "
-          "voltage; send errors counted", "send-error:ecu"),
-    _case("silence-ecu", "ecu_crash", "plant holds the last voltage; the ECU restarts in INIT, "
-          "RUN at its first level frame", "silence:ecu"),
-    _case("crc-voltage", "voltage_crc", "the plant rejects the frames (holds the last voltage); "
-          "ECU RUN", "crc:MotorVoltage"),
+          "(step to 1.8 m)", start_s=0.0, end_s=None, duration_s=3.0, setpoint_m=1.8),
+    _case("send-error-ecu", "ecu_output", "none by the ECU (RUN); send errors counted; the "
+          "pump driver applies 0 V pump_timeout_s after the last frame", "send-error:ecu"),
+    _case("silence-ecu", "ecu_crash", "the pump driver applies 0 V pump_timeout_s after the "
+          "last frame; the ECU restarts in INIT, RUN at its first level frame", "silence:ecu"),
+    _case("crc-voltage", "voltage_crc", "the plant rejects the frames; the pump driver applies "
+          "0 V pump_timeout_s after the last good one; ECU RUN", "crc:MotorVoltage"),
 )
 
 
@@ -116,6 +128,8 @@ class Thresholds:
     stuck_time_s: float
     stuck_voltage_v: float | None
     high_high_m: float | None
+    model_tolerance_m: float | None  #: None: the model check is off
+    model_time_s: float
     level_cycle_s: float
     setpoint_cycle_s: float
 
@@ -134,6 +148,8 @@ def thresholds(scenario: Scenario) -> Thresholds:
         setpoint_timeout_s=ecu.setpoint_timeout_ns * 1e-9,
         recovery_frames=ecu.recovery_frames, stuck_time_s=ecu.stuck_ns * 1e-9,
         stuck_voltage_v=ecu.stuck_voltage_v, high_high_m=ecu.high_high_m,
+        model_tolerance_m=ecu.model_tolerance_m if ecu.model_on else None,
+        model_time_s=ecu.model_ns * 1e-9,
         level_cycle_s=level, setpoint_cycle_s=setpoint,
         # ``scenario.level_period_s`` is the DBC cycle here (None): the plant sends at it.
     )
@@ -239,8 +255,13 @@ def run_cell(controller: PaperCase, case: Case, directory: Path) -> Cell:
       period), every refused frame counted, RUN throughout.
     - ``high_high``: FAILSAFE with 0 V within one period of the first level frame >=
       high-high; unreachable if no frame gets there.
+    - ``model``: FAILSAFE with 0 V within model_time + a level cycle + a period of the
+      instant the true level is model_tolerance + ``MODEL_ERROR_M`` away from the frozen
+      value; unreachable if it never gets there.
     - ``ecu_output``, ``ecu_crash``, ``voltage_crc``: faults on the ECU's own output; the ECU
-      cannot see them, the report says what happened (no reaction time).
+      cannot see them. With a pump driver watchdog: the driver's switch-off (the plant's
+      ``voltage_timeout_at_s``) within pump_timeout + a period of the start (the last
+      good frame is at most a period before it). The report says what else happened.
     """
     scenario = scenario_for(controller, case)
     th = thresholds(scenario)
@@ -251,7 +272,9 @@ def run_cell(controller: PaperCase, case: Case, directory: Path) -> Cell:
     cell = Cell(controller.name, case, None, None, peak_m=float(result.level_m.max()),
                 result=result, states_in_window=log.states(start, end))
     faults = result.faults or {}
-    cell.report = {"ecu_rejected": dict(result.ecu["rejected"]),
+    cell.report = {"pump_off_at_s": [t - result.step_time_s
+                                     for t in result.plant["voltage_timeout_at_s"]],
+                   "ecu_rejected": dict(result.ecu["rejected"]),
                    "ecu_faults": dict(result.ecu["faults"]),
                    "plant_rejected": dict(result.plant["rejected"]),
                    "send_errors": faults.get("send_errors", 0),
@@ -271,6 +294,21 @@ def run_cell(controller: PaperCase, case: Case, directory: Path) -> Cell:
                        if t >= start - _EPS and hard is not None and v >= hard), None)
         cell.report["hard_at_s"] = t_hard
         _latched_failsafe(cell, log, t_hard)
+    elif kind == "model":
+        # The ECU compares with its model, which follows the true level to within
+        # MODEL_ERROR_M: once the true level is tolerance + that away from the frozen value
+        # the residual is above the tolerance at the next level frame, and FAILSAFE follows
+        # model_time_s later, at a control cycle.
+        assert th.model_tolerance_m is not None, "the model case needs the model check on"
+        cell.deadline_s = th.model_time_s + th.level_cycle_s + th.period_s
+        frozen = next((h for t, h in log.level if t >= start - _EPS), None)
+        t_true = result.t
+        moved = None if frozen is None else next(
+            (float(t) for t, h in zip(t_true, result.level_m, strict=True)
+             if t >= start - _EPS and abs(h - frozen) > th.model_tolerance_m + MODEL_ERROR_M),
+            None)
+        cell.report["moved_at_s"] = moved
+        _latched_failsafe(cell, log, moved)
     elif kind == "setpoint_loss":
         cell.deadline_s = th.setpoint_timeout_s + th.period_s
         hit = log.first_state(EcuState.DEGRADED, start)
@@ -290,7 +328,13 @@ def run_cell(controller: PaperCase, case: Case, directory: Path) -> Cell:
         t_hh = next((t for t, h in log.level if t >= 0 and hh is not None and h >= hh), None)
         cell.report["high_high_at_s"] = t_hh
         _latched_failsafe(cell, log, t_hh)
-    else:  # the ECU's own output: what the bench saw
+    else:  # the ECU's own output: the ECU cannot see it; the pump driver's watchdog can
+        pump = scenario.pump_timeout_s
+        offs = cell.report["pump_off_at_s"]
+        if pump is not None:  # the last good frame is at most a period before the start
+            cell.deadline_s = pump + th.period_s
+            hit = next((t for t in offs if t >= start - _EPS), None)
+            cell.reaction_s = None if hit is None else hit - start
         for name in ("MotorVoltage", "EcuStatus"):
             cell.report[f"{name}_in_window"] = log.count(name, start, end)
         cell.report["ecu_cycles_in_window"] = _cycles(result.step_time_s, th, start, end)

@@ -1,7 +1,7 @@
 """The fault matrix (``hilbench.fault_matrix``): every paper controller under every fault.
 
 Oracles: the deadlines the issue states (5 DBC cycle times for a timeout, 5 good frames to
-recover, 2 s stuck at half of 24 V, one period for high-high), checked against the DBC's
+recover, 2 s stuck at half of 24 V, one period for high-high, the model check's time), checked against the DBC's
 cycle times by hand; the frame counts a window must hit, by hand (a 0.5 s window of a 10 ms
 message is 50 frames); the true level from the plant's probe, against the 3 m tank.
 About 8 s for the file (60 runs, 0.35 to 4 s of virtual time each).
@@ -24,13 +24,6 @@ from hilbench.fault_matrix import (
     thresholds,
 )
 
-#: Where the monitors do not keep the level in the tank (measured, reported in the README):
-#: a frozen sensor trips the stuck monitor only 2 s after the command reaches 12 V (P and PD
-#: never get there), and high-high at 2.5 m in a 3 m tank leaves too little room for the
-#: level's rise after the pump stops with P 10 and PI 10/10. Strict: a fix makes them fail.
-KNOWN_OVERFLOW = {("freeze-level", c.name) for c in CONTROLLERS} | {
-    ("high-high", "P 10"), ("high-high", "PI 10/10")}
-
 ALL = [(case, c) for case in CASES for c in CONTROLLERS]
 
 
@@ -44,14 +37,16 @@ def _id(pair):
 
 
 def test_thresholds_are_the_issues_deadlines():
-    """5 x TankLevel's 10 ms, 5 x LevelSetpoint's 100 ms, 2 s stuck at 0.5 x 24 V."""
+    """5 x TankLevel's 10 ms, 5 x LevelSetpoint's 100 ms, 2 s stuck at 0.5 x 24 V, the model
+    check at 0.2 m for 0.1 s, high-high at 1.9 m."""
     th = thresholds(scenario_for(CONTROLLERS[0], CASES[0]))
     assert th.period_s == pytest.approx(0.01)
     assert th.level_timeout_s == pytest.approx(0.05)
     assert th.setpoint_timeout_s == pytest.approx(0.5)
     assert th.recovery_frames == 5
     assert th.stuck_time_s == pytest.approx(2.0) and th.stuck_voltage_v == pytest.approx(12.0)
-    assert th.high_high_m == BASE["ecu_high_high_m"] == 2.5
+    assert th.high_high_m == BASE["ecu_high_high_m"] == 1.9
+    assert th.model_tolerance_m == pytest.approx(0.2) and th.model_time_s == pytest.approx(0.1)
 
 
 @pytest.mark.parametrize("pair", ALL, ids=_id)
@@ -59,16 +54,15 @@ def test_expected_state_within_the_deadline(cells, pair):
     case, controller = pair
     cell = cells[(case.key, controller.name)]
     assert cell.ok, (cell.reaction_s, cell.deadline_s, cell.recovery_s, cell.recovery_deadline_s)
-    if case.kind == "stuck":
-        # Reachable iff the command can reach 12 V on a frozen level below the 1 m
-        # setpoint: P and PD give at most kp x 1 m = 10 V; an integral grows without bound.
-        assert cell.reachable == (controller.ki > 0)
-        if cell.reachable:
-            assert cell.report["latched_to_end"]
+    if case.kind == "model":
+        # Frozen in the rise: the true level always moves on, and the model check latches
+        # (the stuck monitor, 2 s at 12 V, would come far too late for this tank).
+        assert cell.reachable and cell.report["latched_to_end"]
+        assert cell.result is not None and set(cell.result.ecu["faults"]) == {"LEVEL_MODEL"}
     if case.kind == "high_high":
         r = cell.result
         assert r is not None
-        assert cell.reachable == bool(r.bus_level_m.max() >= 2.5)
+        assert cell.reachable == bool(r.bus_level_m.max() >= 1.9)
         if cell.reachable:
             assert cell.report["latched_to_end"]
     if cell.deadline_s is not None and cell.reachable:
@@ -76,10 +70,8 @@ def test_expected_state_within_the_deadline(cells, pair):
 
 
 @pytest.mark.parametrize("pair", ALL, ids=_id)
-def test_the_tank_never_overflows(cells, pair, request):
+def test_the_tank_never_overflows(cells, pair):
     case, controller = pair
-    if (case.key, controller.name) in KNOWN_OVERFLOW:
-        request.applymarker(pytest.mark.xfail(strict=True, reason="measured: see KNOWN_OVERFLOW"))
     cell = cells[(case.key, controller.name)]
     assert cell.result is not None and cell.result.level_m.size > 0
     assert cell.peak_m <= TANK_HEIGHT_M
@@ -131,6 +123,19 @@ def test_the_bench_reports_what_happened(cells, pair):
         assert cell.states_in_window == {EcuState.RUN}
     if case.kind == "level_loss":
         assert cell.states_in_window <= {EcuState.RUN, EcuState.FAILSAFE}
+    # The pump driver's watchdog: the ECU's last frame before the fault is that of its cycle
+    # at 1 ms + k x 10 ms just before step + 0.1 s, i.e. step + 0.091 s; 50 ms later the
+    # driver applies 0 V, once. A crashed plant node accepts no frame either: a node gets
+    # its frames when it is stepped, the plant at its 10 ms samples, so the ECU's frame of
+    # step + 0.091 s comes at step + 0.1 s, when the plant is already down; its last is that
+    # of step + 0.081 s. Elsewhere the frames keep coming and the driver never fires.
+    off = r["pump_off_at_s"]
+    if case.key in ("send-error-ecu", "silence-ecu", "crc-voltage"):
+        assert off == [pytest.approx(0.091 + BASE["pump_timeout_s"])]
+    elif case.key == "silence-plant":
+        assert off == [pytest.approx(0.081 + BASE["pump_timeout_s"])]
+    else:
+        assert off == []
 
 
 def test_the_table_has_a_row_per_fault(cells):
