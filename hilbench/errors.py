@@ -8,7 +8,7 @@ status 2. Wrong arguments from code that calls the library get plain ``ValueErro
 
 from __future__ import annotations
 
-__all__ = ["BenchError", "BusOpenError", "ConfigError", "DbcError", "RuntimeFault"]
+__all__ = ["BenchError", "BusOpenError", "ConfigError", "DbcError", "LogError", "RuntimeFault"]
 
 
 class BenchError(Exception):
@@ -21,6 +21,10 @@ class ConfigError(BenchError):
 
 class DbcError(BenchError):
     """A DBC file that is missing, malformed, or lacks what the bench needs (names the file)."""
+
+
+class LogError(BenchError):
+    """A CAN log that cannot be read, or holds nothing the command needs (names the file)."""
 
 
 class BusOpenError(BenchError):
