@@ -145,6 +145,25 @@ def add_actuator_options(parser: argparse.ArgumentParser) -> None:
                    "FAILSAFE (the model is the run's plant; default: off)")
 
 
+
+def add_controller_options(parser: argparse.ArgumentParser) -> None:
+    """The ECU's controller and the step (``hilbench run`` and ``hilbench replay``, which
+    builds its ECU from the same options: see ``commands.run.scenario_from_args``)."""
+    g = parser.add_argument_group("controller")
+    g.add_argument("--kp", type=float, default=12.0, help="proportional gain (default 12)")
+    g.add_argument("--ki", type=float, default=15.0, help="integral gain (default 15)")
+    g.add_argument("--kd", type=float, default=3.0, help="derivative gain (default 3)")
+    g.add_argument("--ecu-phase", type=float, default=0.001, metavar="SECONDS",
+                   help="when in its period the ECU's task runs, after the sensors sample "
+                   "(default 0.001: in real time a sample cannot be used the instant it is "
+                   "taken, so both time bases get the same 1 ms)")
+    g.add_argument("--step", type=float, default=1.0, metavar="METRES",
+                   help="the setpoint after the step (default 1.0)")
+    g.add_argument("--step-from", type=float, default=0.0, metavar="METRES",
+                   help="the setpoint until the step (default 0.0); with --attach to nodes "
+                   "left at a level, that level, and a --step-at long enough to settle there")
+
+
 def actuator_from_args(args: argparse.Namespace) -> dict[str, Any]:
     """The Scenario fields the actuator options ask for."""
     return {"supply_v": args.supply, "ecu_limits_v": args.ecu_limits,

@@ -21,6 +21,7 @@ from .options import (
     actuator_from_args,
     actuator_report,
     add_actuator_options,
+    add_controller_options,
     add_output_options,
     add_quantisation_options,
     add_run_options,
@@ -55,19 +56,7 @@ def add_subparser(subparsers: Any) -> None:
                    "drop:TankLevel@1-1.5, drop:TankLevel:p=0.2, delay:TankLevel:0.02@1-2, "
                    "crc:MotorVoltage@2-2.1, freeze:TankLevel@1-3, silence:plant@1-2, "
                    "send-error:ecu@1-1.1 (see hilbench.faults)")
-    g = p.add_argument_group("controller")
-    g.add_argument("--kp", type=float, default=12.0, help="proportional gain (default 12)")
-    g.add_argument("--ki", type=float, default=15.0, help="integral gain (default 15)")
-    g.add_argument("--kd", type=float, default=3.0, help="derivative gain (default 3)")
-    g.add_argument("--ecu-phase", type=float, default=0.001, metavar="SECONDS",
-                   help="when in its period the ECU's task runs, after the sensors sample "
-                   "(default 0.001: in real time a sample cannot be used the instant it is "
-                   "taken, so both time bases get the same 1 ms)")
-    g.add_argument("--step", type=float, default=1.0, metavar="METRES",
-                   help="the setpoint after the step (default 1.0)")
-    g.add_argument("--step-from", type=float, default=0.0, metavar="METRES",
-                   help="the setpoint until the step (default 0.0); with --attach to nodes "
-                   "left at a level, that level, and a --step-at long enough to settle there")
+    add_controller_options(p)
     r = p.add_argument_group("real time")
     r.add_argument("--realtime", action="store_true", help="run against the clock")
     r.add_argument("--bus", default=None, metavar="SPEC",

@@ -1,0 +1,64 @@
+"""``hilbench replay LOG``: the recorded inputs of a run into the ECU, in virtual time, and
+the diff of what the ECU sends now against what it sent then (see ``hilbench.replay``)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from ..diff import diff_decoded
+from ..logs import read_log
+from ..replay import ecu_messages, replay
+from ..scenario import scenario_database
+from .options import (
+    DEFAULT_OUT,
+    add_actuator_options,
+    add_controller_options,
+    add_quantisation_options,
+    add_run_options,
+    add_wire_options,
+)
+from .run import scenario_from_args
+
+__all__ = ["add_subparser"]
+
+
+def add_subparser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "replay",
+        help="replay a log's ECU inputs into the ECU and diff its output",
+        description="Software-in-the-loop: send the frames of LOG the ECU receives (TankLevel, "
+        "PumpSpeed, LevelSetpoint) at their recorded times into the ECU, built from the same "
+        "options as `hilbench run` builds it, in virtual time; record the inputs and what the "
+        "ECU sends to OUT/replay.log; print the diff of the ECU's messages against LOG. Exit "
+        "status 0: the ECU sent the same frames at the same times, 1: it did not, 2: bad "
+        "input. Give the options the run was made with (the plant and tester options are "
+        "accepted and unused: the log is the plant and the tester).",
+    )
+    p.add_argument("log", type=Path, metavar="LOG", help="the recorded run (candump -L text, "
+                   "or any format python-can reads)")
+    add_run_options(p, ecu_period_default=0.01)
+    add_wire_options(p)
+    add_actuator_options(p)
+    add_quantisation_options(p)
+    add_controller_options(p)
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR",
+                   help=f"where replay.log goes (default ./{DEFAULT_OUT})")
+    p.set_defaults(func=_main, attach=False)
+
+
+def _main(args: argparse.Namespace) -> int:
+    scenario = scenario_from_args(args)
+    db = scenario_database(scenario)
+    original = read_log(args.log, db)
+    result = replay(original, scenario, args.out / "replay.log")
+    replayed = read_log(result.log, db)
+    report = diff_decoded(original, replayed, db, names=ecu_messages(db))
+    print(f"hilbench replay: {result.inputs} recorded frames into the ECU "
+          f"({scenario.name}, period {result.ecu.period_s * 1e3:g} ms) up to t = "
+          f"{result.end_s:.6f} s; log: {result.log}")
+    if result.note:
+        print(f"  note: {result.note}")
+    print(report.text())
+    return 0 if report.same else 1

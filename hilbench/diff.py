@@ -1,0 +1,246 @@
+"""Comparing two runs' logs signal by signal: what a change to the ECU did, readably.
+
+``diff_logs(a, b, db)`` pairs the decoded frames of each message in order (the n-th
+MotorVoltage of A with the n-th of B) and reports, per signal, the first pair whose values
+differ by more than the tolerance (default 0: exact), and the largest deviation and when;
+per message, the frame counts of A and B and the largest difference in time between
+paired frames; the frames of each log that did not decode; and a one-line verdict.
+``DiffReport.text()`` is the report ``hilbench diff`` prints and a golden test's assertion
+message.
+
+Times in the report are A's (the first log's, "the reference"). Values are the DBC's
+physical values, choices as numbers; two NaNs are equal (a float32 signal that carried a
+NaN in both runs did not change).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from cantools.database.can import Database
+
+from .errors import ConfigError
+from .logs import DecodedLog, LogFrame, read_log
+
+__all__ = ["DiffReport", "MessageDiff", "SignalDiff", "diff_decoded", "diff_logs"]
+
+
+@dataclass
+class SignalDiff:
+    """One signal of one message over the paired frames."""
+
+    message: str
+    signal: str
+    pairs: int = 0  #: frame pairs that both carried the signal
+    first_s: float | None = None  #: A's time of the first pair beyond the tolerance
+    first_a: float | None = None  #: the values there
+    first_b: float | None = None
+    diverging: int = 0  #: pairs beyond the tolerance
+    max_deviation: float = 0.0  #: the largest |A - B| (inf: one NaN, one number)
+    max_at_s: float | None = None  #: A's time of it
+
+    @property
+    def same(self) -> bool:
+        return self.first_s is None
+
+    @property
+    def qualified(self) -> str:
+        return f"{self.message}.{self.signal}"
+
+
+@dataclass
+class MessageDiff:
+    """One message: frame counts, timing, and its signals."""
+
+    name: str
+    frames_a: int
+    frames_b: int
+    max_timing_s: float = 0.0  #: the largest |tA - tB| over the paired frames
+    max_timing_at_s: float | None = None  #: A's time of it
+    timing_diverging: int = 0  #: pairs further apart in time than the time tolerance
+    first_timing_s: float | None = None  #: A's time of the first of those
+    signals: list[SignalDiff] = field(default_factory=list)
+
+    @property
+    def same(self) -> bool:
+        return (self.frames_a == self.frames_b and not self.timing_diverging
+                and all(s.same for s in self.signals))
+
+
+@dataclass
+class DiffReport:
+    """What ``diff_logs`` found."""
+
+    a: Path
+    b: Path
+    tolerance: float
+    time_tolerance_s: float
+    messages: list[MessageDiff]
+    #: per log, (id text, message name or None, problem) -> frames not decoded
+    undecodable_a: Counter[tuple[str, str | None, str]]
+    undecodable_b: Counter[tuple[str, str | None, str]]
+    problems_a: list[str] = field(default_factory=list)  #: lines not read, and the like
+    problems_b: list[str] = field(default_factory=list)
+
+    @property
+    def same(self) -> bool:
+        """No message differs and the same frames failed to decode in both."""
+        return all(m.same for m in self.messages) and self.undecodable_a == self.undecodable_b
+
+    def diverging_signals(self) -> list[SignalDiff]:
+        """The signals that differ, earliest first divergence first."""
+        out = [s for m in self.messages for s in m.signals if not s.same]
+        return sorted(out, key=lambda s: (s.first_s if s.first_s is not None else math.inf))
+
+    def verdict(self) -> str:
+        """One line: same, or what differs and where it starts."""
+        pairs = sum(min(m.frames_a, m.frames_b) for m in self.messages)
+        if self.same:
+            return (f"same: {len(self.messages)} message(s), {pairs} frame pair(s), "
+                    f"tolerance {self.tolerance:g}")
+        parts = []
+        signals = self.diverging_signals()
+        if signals:
+            t0 = signals[0].first_s
+            at = [s.qualified for s in signals if s.first_s == t0]
+            more = f" and {len(at) - 6} more" if len(at) > 6 else ""
+            parts.append(f"{len(signals)} signal(s) diverge, first at t = {t0:.6f} s: "
+                         f"{', '.join(at[:6])}{more}")
+        counts = [m.name for m in self.messages if m.frames_a != m.frames_b]
+        if counts:
+            parts.append(f"frame counts differ: {', '.join(counts)}")
+        timing = [m.name for m in self.messages if m.timing_diverging]
+        if timing:
+            parts.append(f"frame timing differs: {', '.join(timing)}")
+        if self.undecodable_a != self.undecodable_b:
+            parts.append("the frames that do not decode differ")
+        return "different: " + "; ".join(parts)
+
+    def text(self) -> str:
+        """The readable report: one block per message, then what did not decode, then the
+        verdict."""
+        lines = [f"hilbench diff: A {self.a}  B {self.b}  (times are A's; tolerance "
+                 f"{self.tolerance:g}, timing {self.time_tolerance_s:g} s)"]
+        for m in self.messages:
+            timing = ("same times" if not m.max_timing_s else
+                      f"largest timing difference {m.max_timing_s * 1e6:.0f} us at t = "
+                      f"{m.max_timing_at_s:.6f} s")
+            if m.timing_diverging:
+                timing += (f" ({m.timing_diverging} pair(s) beyond {self.time_tolerance_s:g} s"
+                           f", first at t = {m.first_timing_s:.6f} s)")
+            counts = (f"frames {m.frames_a}/{m.frames_b}"
+                      + ("" if m.frames_a == m.frames_b else
+                         f" (DIFFERENT: {abs(m.frames_a - m.frames_b)} more in "
+                         f"{'A' if m.frames_a > m.frames_b else 'B'})"))
+            same = [s.signal for s in m.signals if s.same]
+            lines.append(f"  {m.name}: {counts}, {timing}"
+                         + (f"; signals the same: {', '.join(same)}" if same else ""))
+            for s in m.signals:
+                if s.same:
+                    continue
+                lines.append(f"    {s.signal}: first divergence at t = {s.first_s:.6f} s "
+                             f"(A {_num(s.first_a)}, B {_num(s.first_b)}); {s.diverging} of "
+                             f"{s.pairs} frames differ; max deviation {_num(s.max_deviation)} "
+                             f"at t = {s.max_at_s:.6f} s")
+        for label, undecodable, problems in (("A", self.undecodable_a, self.problems_a),
+                                             ("B", self.undecodable_b, self.problems_b)):
+            for (frame_id, name, problem), n in sorted(undecodable.items()):
+                what = f"id {frame_id}" + (f" ({name})" if name else "")
+                lines.append(f"  not decoded in {label}: {what}: {n} frame(s): {problem}")
+            for p in problems:
+                if "not decoded" not in p:  # (those are the lines above)
+                    lines.append(f"  {label}: {p}")
+        lines.append(f"  verdict: {self.verdict()}")
+        return "\n".join(lines)
+
+
+def _num(v: float | None) -> str:
+    return "-" if v is None else f"{v:.9g}"
+
+
+def _deviation(a: Any, b: Any) -> float:
+    a, b = float(a), float(b)
+    if math.isnan(a) or math.isnan(b):
+        return 0.0 if math.isnan(a) and math.isnan(b) else math.inf
+    if a == b:  # (infinities of one sign too)
+        return 0.0
+    return abs(a - b)
+
+
+def _message_diff(name: str, fa: list[LogFrame], fb: list[LogFrame], tolerance: float,
+                  time_tolerance_s: float, signals: Sequence[str]) -> MessageDiff:
+    m = MessageDiff(name, len(fa), len(fb))
+    by_signal = {s: SignalDiff(name, s) for s in signals}
+    for x, y in zip(fa, fb):
+        dt = abs(round(x.t * 1e9) - round(y.t * 1e9)) * 1e-9  # to the ns: no float noise
+        if dt > m.max_timing_s:
+            m.max_timing_s, m.max_timing_at_s = dt, x.t
+        if dt > time_tolerance_s + 1e-12:
+            m.timing_diverging += 1
+            if m.first_timing_s is None:
+                m.first_timing_s = x.t
+        va, vb = x.values or {}, y.values or {}
+        for sig, d in by_signal.items():
+            if sig not in va or sig not in vb:
+                continue
+            d.pairs += 1
+            dev = _deviation(va[sig], vb[sig])
+            if dev > d.max_deviation:
+                d.max_deviation, d.max_at_s = dev, x.t
+            if dev > tolerance:
+                d.diverging += 1
+                if d.first_s is None:
+                    d.first_s, d.first_a, d.first_b = x.t, float(va[sig]), float(vb[sig])
+    m.signals = list(by_signal.values())
+    return m
+
+
+def diff_decoded(
+    a: DecodedLog,
+    b: DecodedLog,
+    db: Database,
+    *,
+    tolerance: float = 0.0,
+    time_tolerance_s: float = 0.0,
+    names: Sequence[str] | None = None,
+) -> DiffReport:
+    """Compare two logs read with ``db``. ``names``: only these messages (default: every
+    message of the DBC that either log holds, in DBC order)."""
+    if not (math.isfinite(tolerance) and tolerance >= 0):
+        raise ConfigError(f"--tolerance must be a number >= 0, got {tolerance!r}")
+    if not (math.isfinite(time_tolerance_s) and time_tolerance_s >= 0):
+        raise ConfigError(f"--time-tolerance must be a number of seconds >= 0, got "
+                          f"{time_tolerance_s!r}")
+    known = [m.name for m in db.messages]
+    if names:
+        unknown = [n for n in names if n not in known]
+        if unknown:
+            raise ConfigError(f"--name: {', '.join(unknown)} not in the DBC (its messages: "
+                              f"{', '.join(known)})")
+        wanted = list(dict.fromkeys(names))
+    else:
+        present = {f.name for f in a.frames} | {f.name for f in b.frames}
+        wanted = [n for n in known if n in present]
+    messages = [
+        _message_diff(n, a.of(n), b.of(n), tolerance, time_tolerance_s,
+                      [s.name for s in db.get_message_by_name(n).signals])
+        for n in wanted
+    ]
+    keep = set(wanted) if names else None
+
+    def undecodable(log: DecodedLog) -> Counter[tuple[str, str | None, str]]:
+        return Counter({k: v for k, v in log.undecodable.items()
+                        if keep is None or k[1] in keep})
+
+    return DiffReport(a.path, b.path, tolerance, time_tolerance_s, messages,
+                      undecodable(a), undecodable(b), a.problems(), b.problems())
+
+
+def diff_logs(a: str | Path, b: str | Path, db: Database, **options: Any) -> DiffReport:
+    """``diff_decoded`` of two log files (any format ``hilbench.logs.read_log`` reads)."""
+    return diff_decoded(read_log(a, db), read_log(b, db), db, **options)
