@@ -124,8 +124,8 @@ class DiffReport:
     def text(self) -> str:
         """The readable report: one block per message, then what did not decode, then the
         verdict."""
-        lines = [f"hilbench diff: A {self.a}  B {self.b}  (times are A's; tolerance "
-                 f"{self.tolerance:g}, timing {self.time_tolerance_s:g} s)"]
+        lines = [(f"hilbench diff: A {self.a}  B {self.b}  (times are A's; tolerance "
+                  f"{self.tolerance:g}, timing {self.time_tolerance_s:g} s)")]
         for m in self.messages:
             timing = ("same times" if not m.max_timing_s else
                       f"largest timing difference {m.max_timing_s * 1e6:.0f} us at t = "

@@ -1,0 +1,156 @@
+"""``hilbench replay``: a run's recorded ECU inputs into the ECU reproduce its output.
+
+Oracles: the two logs read back with python-can's own reader (not ``hilbench.logs``) and
+compared frame by frame; frame counts and instants computed by hand from the periods;
+the ECU's state decoded by cantools."""
+
+from __future__ import annotations
+
+import can
+import cantools
+import pytest
+from conftest import DBC
+
+from hilbench.cli import main
+from hilbench.logs import read_log
+from hilbench.replay import Player, replay, us_grid_ns
+from hilbench.scenario import Scenario, run_scenario, scenario_database
+from hilbench.wire import WireConfig
+
+ECU_IDS = {0x100, 0x300, 0x301, 0x302}  # MotorVoltage, EcuStatus, EcuPidTerms1, EcuPidTerms2
+MOTOR_VOLTAGE = 0x100
+
+
+def ecu_frames(path):
+    """(time stamp to the us, id, data) of every ECU frame, by python-can's reader."""
+    with can.LogReader(str(path)) as reader:
+        return [(round(m.timestamp * 1e6), m.arbitration_id, bytes(m.data))
+                for m in reader if m.arbitration_id in ECU_IDS]
+
+
+def by_id(frames):
+    """The frames of each id in order (bus order across ids may differ at one instant)."""
+    out = {}
+    for f in frames:
+        out.setdefault(f[1], []).append(f)
+    return out
+
+
+def paper(period, phase, **kw):
+    return Scenario("PID 12/15/3", kp=12, ki=15, kd=3, ecu_period_s=period, ecu_phase_s=phase,
+                    level_period_s=period, speed_period_s=period, step_at_s=0.5,
+                    duration_s=1.0, **kw)
+
+
+def record_and_replay(tmp_path, scenario, replay_scenario=None):
+    run = run_scenario(scenario, tmp_path / "run.log")
+    db = scenario_database(scenario)
+    result = replay(read_log(run.log, db), replay_scenario or scenario, tmp_path / "replay.log")
+    return run, result
+
+
+def test_player_instants_are_on_the_nodes_ns_grid():
+    # A log's 1.001000 is the ECU's deadline round(1.001e9) ns, as the same float.
+    assert us_grid_ns(1.001) == 1_001_000_000
+    assert us_grid_ns(0.0010004) == 1_000_000  # the log's microsecond resolution
+    msg = can.Message(timestamp=1.001, arbitration_id=0x110, data=bytes(8), is_extended_id=False)
+    player = Player([(us_grid_ns(1.001), msg), (us_grid_ns(0.5), msg)])
+    assert player.next_deadline() == 500_000_000 * 1e-9
+    assert player.step(0.5, []) and player.next_deadline() == 1_001_000_000 * 1e-9
+    out = player.step(1_001_000_000 * 1e-9, [])
+    assert [m.timestamp for m in out] == [1_001_000_000 * 1e-9]
+    assert player.next_deadline() == float("inf")
+
+
+@pytest.mark.parametrize(("period", "phase", "motor_frames"), [
+    (0.001, 0.0, 1501),  # the paper preset: t = 0, 1 ms, ..., 1.5 s
+    (0.01, 0.001, 150),  # a 10 ms ECU 1 ms after the sensors: 0.001, 0.011, ..., 1.491 s
+])
+def test_replay_reproduces_the_runs_ecu_frames_exactly(tmp_path, period, phase, motor_frames):
+    run, result = record_and_replay(tmp_path, paper(period, phase))
+    original, replayed = ecu_frames(run.log), ecu_frames(result.log)
+    assert len(by_id(original)[MOTOR_VOLTAGE]) == motor_frames
+    assert by_id(replayed) == by_id(original)  # every byte, every time stamp
+    assert result.note is None
+    # The ECU's inputs are in the replay's log as recorded, and nothing else is in it.
+    with can.LogReader(str(result.log)) as reader:
+        ids = {m.arbitration_id for m in reader}
+    assert ids == ECU_IDS | {0x110, 0x120, 0x200}
+
+
+def test_replay_with_a_latency_wire_is_exact(tmp_path):
+    """The ECU's frames reach the log 2 ms after it sends them, in the run and in the replay
+    (the wire of the run's settings behind the ECU): sent at 0.001 + k 0.01 s, logged by
+    1.5 s only if sent by 1.498 s: k = 0..149."""
+    run, result = record_and_replay(tmp_path, paper(0.01, 0.001, wire=WireConfig(
+        bitrate=None, latency_s=0.002)))
+    original = by_id(ecu_frames(run.log))
+    assert [t for t, _, _ in original[MOTOR_VOLTAGE]] == [3000 + 10_000 * k for k in range(150)]
+    assert by_id(ecu_frames(result.log)) == original
+    assert result.note is None
+
+
+def test_replay_of_a_drop_fault_fails_safe_at_the_same_instant(tmp_path):
+    """drop:TankLevel@1-1.5 drops the level frames of [1, 1.5): the last one the ECU gets is
+    0.99 s, accepted at its 0.991 s step; the level timeout is 5 cycles of 10 ms, exceeded
+    first at the step with now - 0.991 > 0.05: 1.051 s. The log carries the gap; the replayed
+    ECU (no fault injected) sees the same gap."""
+    scenario = paper(0.01, 0.001, faults=("drop:TankLevel@1-1.5",))
+    run, result = record_and_replay(tmp_path, scenario)
+    db = cantools.database.load_file(str(DBC))
+    status = db.get_message_by_name("EcuStatus")
+
+    def first_failsafe(path):
+        with can.LogReader(str(path)) as reader:
+            for m in reader:
+                if m.arbitration_id == status.frame_id:
+                    if str(status.decode(m.data)["State"]) == "FAILSAFE":
+                        return round(m.timestamp * 1e6)
+        return None
+
+    assert first_failsafe(run.log) == 1_051_000
+    assert first_failsafe(result.log) == 1_051_000
+    assert by_id(ecu_frames(result.log)) == by_id(ecu_frames(run.log))
+    assert result.ecu.counters.faults.get("LEVEL_TIMEOUT", 0) >= 1
+
+
+def test_replay_with_a_changed_ecu_diverges_at_the_first_cycle_after_the_step(tmp_path, capsys):
+    """Kd 3 -> 2: the same until the step (error 0, every term 0); at the first control
+    cycle after the step (0.5 s, the paper preset's ECU steps with the tester) the ideal
+    derivative's kick is Kd * 1 m / 1 ms: 3000 V against 2000 V, plus Kp e = 12 V and the
+    first rectangle of the integral, Ki e T = 0.015 V."""
+    run_scenario(paper(0.001, 0.0), tmp_path / "run.log")
+    args = ["replay", str(tmp_path / "run.log"), "--out", str(tmp_path / "r"),
+            "--ecu-period", "0.001", "--ecu-phase", "0", "--kd", "2"]
+    assert main(args) == 1
+    out = capsys.readouterr().out
+    assert "Voltage: first divergence at t = 0.500000 s (A 3012.015, B 2012.015)" in out
+    assert "different: " in out and "MotorVoltage.Voltage" in out
+    assert main(args[:-2]) == 0  # with the run's own gains: the same
+    assert "verdict: same" in capsys.readouterr().out
+
+
+def test_replay_with_jitter_keeps_the_values_not_the_times(tmp_path):
+    """Jitter on the wire: the log rounds delivery times to the us, and the replay's ECU
+    frames skip the wire (no wire options). What holds here: every ECU frame's bytes, and
+    each replayed time is at most the wire's largest delay (latency + jitter + waiting +
+    one frame) before the recorded one. Exact times cannot be (see hilbench.replay)."""
+    wire = WireConfig(bitrate=500_000, latency_s=0.0005, jitter_s=0.002, seed=3)
+    run, result = record_and_replay(tmp_path, paper(0.01, 0.001, wire=wire),
+                                    paper(0.01, 0.001))
+    original, replayed = by_id(ecu_frames(run.log)), by_id(ecu_frames(result.log))
+    bound_us = 500 + 2000 + run.wire["max_wait_us"] + 270  # 135 bits at 500 kbit/s
+    for frame_id, frames in original.items():
+        mine = replayed[frame_id][:len(frames)]  # the replay also logs what the wire still held
+        assert [d for _, _, d in mine] == [d for _, _, d in frames]
+        assert all(0 < t0 - t1 <= bound_us for (t0, _, _), (t1, _, _) in zip(frames, mine))
+
+
+def test_replay_bad_input_is_one_line(tmp_path, capsys):
+    log = tmp_path / "x.log"
+    log.write_text("(0.000000) vcan0 7FF#00\n")
+    assert main(["replay", str(log), "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no frame the ECU receives" in err
+    assert main(["replay", str(tmp_path / "none.log")]) == 2
+    assert "no such log file" in capsys.readouterr().err
