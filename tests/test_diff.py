@@ -1,0 +1,126 @@
+"""``hilbench diff``: hand-made logs with known differences, and what the report says.
+
+The logs are written frame by frame from frames cantools encodes (``conftest.sender_frame``),
+so every expected instant, value and count below is set by hand, not taken from a run."""
+
+from __future__ import annotations
+
+import can
+import pytest
+from conftest import sender_frame
+
+from hilbench.cli import main
+from hilbench.dbc import load_dbc
+from hilbench.diff import diff_logs
+
+
+def write_log(path, frames):
+    writer = can.CanutilsLogWriter(str(path))
+    for f in frames:
+        writer.on_message_received(f)
+    writer.stop()
+    return path
+
+
+def voltages(values, times=None, counter0=0):
+    times = times or [0.01 * i for i in range(len(values))]
+    return [sender_frame("MotorVoltage", t, Voltage=v, Counter=(counter0 + i) % 15)
+            for i, (t, v) in enumerate(zip(times, values))]
+
+
+def levels(n):
+    return [sender_frame("TankLevel", 0.01 * i + 0.005, Level=0.1 * i, Counter=i % 15)
+            for i in range(n)]
+
+
+@pytest.fixture
+def db():
+    return load_dbc()
+
+
+def test_same_logs_are_the_same(tmp_path, db, capsys):
+    a = write_log(tmp_path / "a.log", voltages([1, 2, 3, 4]) + levels(4))
+    b = write_log(tmp_path / "b.log", voltages([1, 2, 3, 4]) + levels(4))
+    report = diff_logs(a, b, db)
+    assert report.same
+    assert [(m.name, m.frames_a, m.frames_b) for m in report.messages] == [
+        ("MotorVoltage", 4, 4), ("TankLevel", 4, 4)]
+    assert main(["diff", str(a), str(b)]) == 0
+    assert "verdict: same: 2 message(s), 8 frame pair(s), tolerance 0" in capsys.readouterr().out
+
+
+def test_first_divergence_max_deviation_and_timing(tmp_path, db, capsys):
+    a = write_log(tmp_path / "a.log", voltages([1.0, 2.0, 3.0, 4.0, 5.0]))
+    # B: 3rd frame 0.5 V off, 5th 2 V off; the 4th 1 ms late.
+    b = write_log(tmp_path / "b.log", voltages([1.0, 2.0, 3.5, 4.0, 7.0],
+                                               times=[0.0, 0.01, 0.02, 0.031, 0.04]))
+    report = diff_logs(a, b, db)
+    assert not report.same
+    (m,) = report.messages
+    v = next(s for s in m.signals if s.signal == "Voltage")
+    assert (v.first_s, v.first_a, v.first_b) == (0.02, 3.0, 3.5)
+    assert v.max_deviation == pytest.approx(2.0) and v.max_at_s == 0.04
+    assert v.diverging == 2 and v.pairs == 5
+    assert m.max_timing_s == pytest.approx(0.001) and m.max_timing_at_s == 0.03
+    assert m.timing_diverging == 1
+    text = report.text()
+    assert "Voltage: first divergence at t = 0.020000 s (A 3, B 3.5); 2 of 5 frames differ" in text
+    assert "max deviation 2 at t = 0.040000 s" in text
+    assert "largest timing difference 1000 us at t = 0.030000 s" in text
+    assert "first at t = 0.020000 s: MotorVoltage.Crc, MotorVoltage.Voltage" in text
+    # The tolerance: 0.5 V is within 0.5, 2 V is not; with 2 and a 1 ms time tolerance, same.
+    assert diff_logs(a, b, db, tolerance=0.5, time_tolerance_s=0.001).messages[0].signals[2] \
+        .first_s == 0.04
+    assert diff_logs(a, b, db, tolerance=2.0, time_tolerance_s=0.001).same
+    assert main(["diff", str(a), str(b)]) == 1
+    assert main(["diff", str(a), str(b), "--tolerance", "2", "--time-tolerance", "0.001"]) == 0
+
+
+def test_frame_counts_and_frames_that_do_not_decode(tmp_path, db):
+    a = write_log(tmp_path / "a.log", voltages([1, 2, 3]) + levels(3))
+    junk = can.Message(timestamp=0.5, arbitration_id=0x7FF, data=b"\x01", is_extended_id=False)
+    bad_crc = sender_frame("TankLevel", 0.6, Level=1.0, Counter=3)
+    bad_crc.data[0] ^= 0xFF
+    b = write_log(tmp_path / "b.log", voltages([1, 2]) + levels(3) + [junk, junk, bad_crc])
+    report = diff_logs(a, b, db)
+    assert not report.same
+    counts = {m.name: (m.frames_a, m.frames_b) for m in report.messages}
+    assert counts == {"MotorVoltage": (3, 2), "TankLevel": (3, 3)}
+    text = report.text()
+    assert "frames 3/2 (DIFFERENT: 1 more in A)" in text
+    assert "not decoded in B: id 7FF: 2 frame(s): unknown id" in text
+    assert "not decoded in B: id 110 (TankLevel): 1 frame(s): wrong E2E CRC" in text
+    assert "frame counts differ: MotorVoltage" in text
+    assert "the frames that do not decode differ" in text
+
+
+def test_name_restricts_the_messages(tmp_path, db):
+    a = write_log(tmp_path / "a.log", voltages([1, 2]) + levels(2))
+    b = write_log(tmp_path / "b.log", voltages([1, 9]) + levels(2))
+    assert not diff_logs(a, b, db).same
+    only = diff_logs(a, b, db, names=["TankLevel"])
+    assert only.same and [m.name for m in only.messages] == ["TankLevel"]
+
+
+@pytest.mark.parametrize(("args", "says"), [
+    (["--name", "Nope"], "--name: Nope not in the DBC"),
+    (["--tolerance", "-1"], "--tolerance: must be 0 or more"),
+    (["--dbc", "missing.dbc"], "missing.dbc"),
+])
+def test_bad_input_is_status_2_and_one_line(tmp_path, capsys, args, says):
+    a = write_log(tmp_path / "a.log", voltages([1]))
+    try:
+        status = main(["diff", str(a), str(a), *args])
+    except SystemExit as exit_:  # an option argparse refuses
+        status = exit_.code
+    assert status == 2
+    err = capsys.readouterr().err
+    assert says in err and err.count("\n") == 1
+
+
+def test_a_garbage_log_is_status_2(tmp_path, capsys):
+    a = write_log(tmp_path / "a.log", voltages([1]))
+    g = tmp_path / "g.log"
+    g.write_text("this is not a log\n")
+    assert main(["diff", str(a), str(g)]) == 2
+    assert "no CAN frame could be read" in capsys.readouterr().err
