@@ -10,7 +10,10 @@ message.
 
 Times in the report are A's (the first log's, "the reference"). Values are the DBC's
 physical values, choices as numbers; two NaNs are equal (a float32 signal that carried a
-NaN in both runs did not change).
+NaN in both runs did not change). The E2E ``Crc`` of a protected message is not compared:
+it is a function of the other bytes, so it differs exactly when they do (and would make
+any ``tolerance`` useless); a frame whose CRC is wrong does not decode and is reported as
+such. The alive ``Counter`` is compared like any signal.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import pump_dbc
 from cantools.database.can import Database
 
 from .errors import ConfigError
@@ -200,6 +204,14 @@ def _message_diff(name: str, fa: list[LogFrame], fb: list[LogFrame], tolerance: 
     return m
 
 
+def _compared(db: Database, name: str) -> list[str]:
+    """The signals of ``name`` compared: all but the E2E CRC of a protected message."""
+    signals = [s.name for s in db.get_message_by_name(name).signals]
+    if pump_dbc.FrameCodec(db, name).protected:
+        signals.remove("Crc")
+    return signals
+
+
 def diff_decoded(
     a: DecodedLog,
     b: DecodedLog,
@@ -227,8 +239,7 @@ def diff_decoded(
         present = {f.name for f in a.frames} | {f.name for f in b.frames}
         wanted = [n for n in known if n in present]
     messages = [
-        _message_diff(n, a.of(n), b.of(n), tolerance, time_tolerance_s,
-                      [s.name for s in db.get_message_by_name(n).signals])
+        _message_diff(n, a.of(n), b.of(n), tolerance, time_tolerance_s, _compared(db, n))
         for n in wanted
     ]
     keep = set(wanted) if names else None

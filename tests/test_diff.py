@@ -67,9 +67,10 @@ def test_first_divergence_max_deviation_and_timing(tmp_path, db, capsys):
     assert "Voltage: first divergence at t = 0.020000 s (A 3, B 3.5); 2 of 5 frames differ" in text
     assert "max deviation 2 at t = 0.040000 s" in text
     assert "largest timing difference 1000 us at t = 0.030000 s" in text
-    assert "first at t = 0.020000 s: MotorVoltage.Crc, MotorVoltage.Voltage" in text
+    assert "first at t = 0.020000 s: MotorVoltage.Voltage;" in text
+    assert [s.signal for s in m.signals] == ["Counter", "Voltage"]  # (the E2E CRC follows)
     # The tolerance: 0.5 V is within 0.5, 2 V is not; with 2 and a 1 ms time tolerance, same.
-    assert diff_logs(a, b, db, tolerance=0.5, time_tolerance_s=0.001).messages[0].signals[2] \
+    assert diff_logs(a, b, db, tolerance=0.5, time_tolerance_s=0.001).messages[0].signals[1] \
         .first_s == 0.04
     assert diff_logs(a, b, db, tolerance=2.0, time_tolerance_s=0.001).same
     assert main(["diff", str(a), str(b)]) == 1
