@@ -103,9 +103,9 @@ def test_replay_of_a_drop_fault_fails_safe_at_the_same_instant(tmp_path):
     def first_failsafe(path):
         with can.LogReader(str(path)) as reader:
             for m in reader:
-                if m.arbitration_id == status.frame_id:
-                    if str(status.decode(m.data)["State"]) == "FAILSAFE":
-                        return round(m.timestamp * 1e6)
+                if (m.arbitration_id == status.frame_id
+                        and str(status.decode(m.data)["State"]) == "FAILSAFE"):
+                    return round(m.timestamp * 1e6)
         return None
 
     assert first_failsafe(run.log) == 1_051_000
