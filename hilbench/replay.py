@@ -45,7 +45,7 @@ from .interrupt import deferred
 from .logs import DecodedLog
 from .recorder import Recorder
 from .runtime import Node, RuntimeStats, VirtualRuntime
-from .scenario import Scenario, _open_bus_factory, build_nodes
+from .scenario import Scenario, open_bus_factory, build_nodes
 from .wire import Wire, WireConfig
 
 __all__ = ["Player", "ReplayResult", "WiredEcu", "ecu_messages", "replay", "replay_note",
@@ -180,7 +180,7 @@ def replay(source: DecodedLog, scenario: Scenario, log_path: str | Path) -> Repl
     node: Node = ecu if wire is None else WiredEcu(ecu, wire)
     recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"))
     try:
-        with VirtualRuntime([player, node], _open_bus_factory(scenario), [recorder]) as runtime, \
+        with VirtualRuntime([player, node], open_bus_factory(scenario), [recorder]) as runtime, \
                 deferred():
             stats = runtime.run(end_ns * 1e-9)
     finally:

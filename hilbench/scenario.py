@@ -49,6 +49,7 @@ __all__ = [
     "build_nodes",
     "collect_result",
     "ecu_fail_safe",
+    "open_bus_factory",
     "run_scenario",
     "scenario_database",
     "sensor_timeout_s",
@@ -304,7 +305,7 @@ def open_bench_bus(spec: BusSpec) -> can.BusABC:
         raise BusOpenError(str(err)) from err
 
 
-def _open_bus_factory(scenario: Scenario) -> Any:
+def open_bus_factory(scenario: Scenario) -> Any:
     options: dict[str, Any] = {}
     if scenario.interface == "virtual":
         # python-can's virtual bus stamps frames with time.time() unless told not to.
@@ -428,7 +429,7 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
                 plan.check(nodes.in_order())
             except ValueError as err:
                 raise ConfigError(f"faults: {err}") from None
-        with VirtualRuntime(nodes.in_order(), _open_bus_factory(scenario), [recorder],
+        with VirtualRuntime(nodes.in_order(), open_bus_factory(scenario), [recorder],
                             wire=wire, faults=plan) as runtime, deferred():
             stats = runtime.run(end_s)
             # The step may have waited for the ECU; keep the promised time after it.
