@@ -15,12 +15,19 @@ from .errors import ConfigError
 
 __all__ = ["Tester"]
 
+#: A step time no run reaches (``step_at_s=None``): 2**62 ns is 146 years.
+_NEVER_NS = 2**62
+
 
 class Tester:
     """Sends ``setpoint_before_m`` until ``step_at_s``, then ``setpoint_after_m``.
 
     The step waits for the ECU's status to say RUN (a step into an ECU still in INIT would
     measure its start-up, not the loop); ``step_time_s`` is when the step frame went out.
+
+    ``step_at_s=None``: no scheduled step; whoever drives the tester (``hilbench.testing``'s
+    ``Bench``) changes the setpoint and mode with ``command``, and the frame with the new
+    values goes out at the instant it names, then cyclically from there.
     """
 
     name = "tester"
@@ -29,7 +36,7 @@ class Tester:
         self,
         db: Database,
         *,
-        step_at_s: float,
+        step_at_s: float | None,
         setpoint_before_m: float = 0.0,
         setpoint_after_m: float = 1.0,
         mode: str = "AUTO",
@@ -52,16 +59,13 @@ class Tester:
         if not period or period <= 0:
             raise ConfigError("LevelSetpoint has no cycle time in the DBC: give the tester a period")
         self.period_ns = round(period * 1e9)
-        self.step_at_ns = round(step_at_s * 1e9)
+        self._modes = modes
+        # No scheduled step: a step time past any run, which the deadline never reaches.
+        self.step_at_ns = _NEVER_NS if step_at_s is None else round(step_at_s * 1e9)
         if self.step_at_ns < 0:
             raise ConfigError(f"step time must be >= 0 s, got {step_at_s!r}")
-        low, high = self._setpoint.limits["Setpoint"]
         for value in (setpoint_before_m, setpoint_after_m):
-            if not low <= value <= high:  # NaN too
-                raise ConfigError(
-                    f"setpoint {value!r} m is outside LevelSetpoint.Setpoint's DBC range "
-                    f"[{low:g}, {high:g}] m"
-                )
+            self._check_setpoint(value)
         self.before = setpoint_before_m
         self.after = setpoint_after_m
         self.setpoint_m = setpoint_before_m
@@ -70,6 +74,41 @@ class Tester:
         self.step_time_s: float | None = None
         self._due_ns = 0
         self._now_ns = -1  # the last instant stepped
+        self._command: tuple[int, float, int] | None = None  # (at ns, setpoint, mode)
+        self._outbox: list[tuple[int, can.Message]] = []  # (at ns, frame), in time order
+        self.command_time_s: float | None = None  #: when the last ``command`` frame went out
+
+    def _check_setpoint(self, value: float) -> None:
+        low, high = self._setpoint.limits["Setpoint"]
+        if not low <= value <= high:  # NaN too
+            raise ConfigError(
+                f"setpoint {value!r} m is outside LevelSetpoint.Setpoint's DBC range "
+                f"[{low:g}, {high:g}] m"
+            )
+
+    def command(self, setpoint_m: float, mode: str, at_s: float) -> None:
+        """Send ``setpoint_m`` and ``mode`` (a DBC name of LevelSetpoint.Mode) at ``at_s``,
+        at once (on change), then cyclically; ``at_s`` must be after the last instant
+        stepped, since that instant is over. A ``ConfigError`` naming the bad value."""
+        if mode not in self._modes:
+            raise ConfigError(f"mode {mode!r} is not in the DBC's LevelSetpoint.Mode values "
+                              f"{sorted(self._modes)}")
+        self._check_setpoint(setpoint_m)
+        at_ns = round(at_s * 1e9)
+        if at_ns <= self._now_ns:
+            raise ValueError(f"the tester already stepped t = {self._now_ns * 1e-9} s: a "
+                             f"command at {at_s} s is in the past")
+        self._command = (at_ns, float(setpoint_m), self._modes[mode])
+
+    def post(self, frame: can.Message, at_s: float) -> None:
+        """Send ``frame`` (any frame, as this node) at ``at_s``, after the last instant
+        stepped; the cyclic setpoint is not affected."""
+        at_ns = round(at_s * 1e9)
+        if at_ns <= self._now_ns:
+            raise ValueError(f"the tester already stepped t = {self._now_ns * 1e-9} s: a "
+                             f"frame at {at_s} s is in the past")
+        self._outbox.append((at_ns, frame))
+        self._outbox.sort(key=lambda item: item[0])  # stable: same instant, order posted
 
     def next_deadline(self) -> float:
         due = self._due_ns
@@ -77,6 +116,10 @@ class Tester:
         # to wait for the ECU goes out at a later cyclic tick.
         if self.step_time_s is None and self._now_ns < self.step_at_ns < due:
             due = self.step_at_ns
+        if self._command is not None and self._command[0] < due:
+            due = self._command[0]
+        if self._outbox and self._outbox[0][0] < due:
+            due = self._outbox[0][0]
         return due * 1e-9
 
     def step(self, now: float, inbox: list[can.Message]) -> list[can.Message]:
@@ -91,8 +134,18 @@ class Tester:
             self.step_time_s = now
             self.setpoint_m = self.after
             send = True  # on change, at once
+        if self._command is not None and now_ns >= self._command[0]:
+            _, self.setpoint_m, self._mode = self._command
+            self._command = None
+            self.command_time_s = now
+            send = True  # on change, at once
+        posted: list[can.Message] = []
+        while self._outbox and self._outbox[0][0] <= now_ns:
+            frame = self._outbox.pop(0)[1]
+            frame.timestamp = now
+            posted.append(frame)
         if not send:
-            return []
+            return posted
         self._due_ns = now_ns + self.period_ns
         return [
             can.Message(
@@ -100,5 +153,6 @@ class Tester:
                 arbitration_id=self._setpoint.frame_id,
                 is_extended_id=False,
                 data=self._setpoint.encode({"Setpoint": self.setpoint_m, "Mode": self._mode}),
-            )
+            ),
+            *posted,
         ]
