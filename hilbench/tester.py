@@ -100,6 +100,12 @@ class Tester:
                              f"command at {at_s} s is in the past")
         self._command = (at_ns, float(setpoint_m), self._modes[mode])
 
+    @property
+    def mode(self) -> str:
+        """The name of the mode the tester sends (the one a pending ``command`` sets)."""
+        number = self._mode if self._command is None else self._command[2]
+        return next(name for name, value in self._modes.items() if value == number)
+
     def post(self, frame: can.Message, at_s: float) -> None:
         """Send ``frame`` (any frame, as this node) at ``at_s``, after the last instant
         stepped; the cyclic setpoint is not affected."""

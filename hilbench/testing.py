@@ -26,7 +26,10 @@ Real time (``start(realtime=True, bus="virtual:NAME")``): the plant and the ECU 
 against the clock in threads (``nodekit.RealTimeRunner``), as ``hilbench run --realtime``
 runs them; the bench is the tester. ``advance`` then sleeps, ``expect`` polls, and a new
 setpoint goes out at the tester's next wake-up (at most one LevelSetpoint cycle, 100 ms,
-later: the runner sleeps until its node's next deadline). Faults are virtual time only.
+later: the runner sleeps until its node's next deadline); ``send`` goes out at once, from
+the test's thread. The ECU's task runs 1 ms after the sensors' sample unless
+``ecu_phase_s`` is given (as in ``hilbench run --realtime``: in virtual time it runs at the
+sample, the paper's ideal loop). Faults are virtual time only.
 """
 
 from __future__ import annotations
@@ -48,7 +51,7 @@ from cantools.database.can import Database, Message, Signal
 from nodekit import RealTimeRunner, parse_bus_spec, single_threaded_blas
 
 from .columns import signal_column
-from .errors import ConfigError
+from .errors import BusOpenError, ConfigError
 from .faults import Fault, FaultPlan, parse_fault
 from .metrics import StepMetrics, step_metrics
 from .recorder import Recorder
@@ -94,6 +97,9 @@ class _Frames(can.Listener):
 
     def __init__(self) -> None:
         self.by_id: dict[int, tuple[list[float], list[bytes]]] = {}
+        #: subtracted from the stamps on reading: in real time the bus stamps frames with
+        #: the wall clock, and the bench's times are the tester's (0 at its runner's start)
+        self.offset_s = 0.0
 
     def on_message_received(self, msg: can.Message) -> None:
         entry = self.by_id.get(msg.arbitration_id)
@@ -105,7 +111,8 @@ class _Frames(can.Listener):
     def get(self, frame_id: int) -> tuple[list[float], list[bytes]]:
         t, data = self.by_id.get(frame_id, ([], []))
         n = min(len(t), len(data))
-        return t[:n], data[:n]
+        offset = self.offset_s
+        return ([x - offset for x in t[:n]] if offset else t[:n]), data[:n]
 
     def count(self, frame_id: int) -> int:
         t, data = self.by_id.get(frame_id, ([], []))
@@ -124,6 +131,7 @@ class _RealTime:
             raise ConfigError("bench.start: bus hilbench is the virtual-time bus: give "
                               "virtual:NAME (or socketcan:vcan0) with realtime=True")
         single_threaded_blas()
+        self.wall0_s = 0.0  #: wall-clock time of the tester's time 0
         self.buses: list[can.BusABC] = []
         self.notifier: can.Notifier | None = None
         self.runners: list[RealTimeRunner] = []
@@ -140,16 +148,22 @@ class _RealTime:
                                              daemon=True) for r in self.runners]
             for thread in self.threads:
                 thread.start()
+            tester = self.runners[0]
+            give_up = time.monotonic() + 5
+            while tester.wall0_s is None and time.monotonic() < give_up:
+                time.sleep(0.001)
+            if tester.wall0_s is None:
+                raise BusOpenError(f"bench.start: the tester's runner on {spec} did not start")
+            # The bench starts at t = 0: wait for the shared grid's zero (at most 10 ms).
+            time.sleep(max(0.0, tester.wall0_s - time.time()))
+            self.wall0_s = tester.wall0_s
         except BaseException:
             self.close()
             raise
 
     def tester_now(self) -> float:
         """The tester's node time now (s): its clock's zero is its runner's ``wall0_s``."""
-        runner = self.runners[0]
-        while runner.wall0_s is None:  # the thread has not started its clock yet
-            time.sleep(0.001)
-        return time.time() - runner.wall0_s
+        return time.time() - self.wall0_s
 
     def close(self) -> None:
         """Stop the runners, join their threads, stop the notifier, shut the buses (idempotent)."""
@@ -205,6 +219,8 @@ class Bench:
             base: dict[str, Any] = {"name": "bench", "ecu_period_s": None}
             if not any(g in fields for g in _GAINS):
                 base.update(DEFAULT_GAINS)
+            if realtime:  # as `hilbench run --realtime`: the task 1 ms after the sample
+                base["ecu_phase_s"] = 0.001
             try:
                 scenario = Scenario(**{**base, **fields})
             except TypeError as err:  # pragma: no cover - unknown fields are caught above
@@ -239,6 +255,7 @@ class Bench:
         try:
             if realtime:
                 self._realtime = _RealTime(nodes, bus, [self._recorder, self._frames])
+                self._frames.offset_s = self._realtime.wall0_s
             else:
                 self._build_runtime()
         except BaseException:
@@ -408,10 +425,12 @@ class Bench:
                 due = min(due, event)
         return due
 
-    def set_setpoint(self, metres: float, mode: str = "AUTO") -> None:
+    def set_setpoint(self, metres: float, mode: str | None = None) -> None:
         """The tester's setpoint and mode (a LevelSetpoint.Mode name: STOP, AUTO, OPEN_LOOP,
-        RESET) from ``now`` on: sent at once, then every cycle."""
+        RESET; None: the mode it sends now) from ``now`` on: sent at once, then every cycle."""
         tester = self._require().tester
+        if mode is None:
+            mode = tester.mode
         if self._realtime is not None:
             # The runner steps the tester at its next deadline, in its own thread.
             tester.command(metres, mode, self._realtime.tester_now() + 1e-6)
