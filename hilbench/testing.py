@@ -41,12 +41,13 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields, replace
 from itertools import count
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import can
 import numpy as np
 import pump_dbc
 from cantools.database.can import Database, Message, Signal
+from cantools.database.errors import EncodeError
 
 from nodekit import RealTimeRunner, parse_bus_spec, single_threaded_blas
 
@@ -317,7 +318,7 @@ class Bench:
         for close in (self._close_realtime, self._close_runtime, self._close_recorder):
             try:
                 close()
-            except BaseException as err:  # go on: every resource gets its chance to close
+            except BaseException as err:  # noqa: BLE001 - every resource gets its chance to close
                 errors.append(err)
         if self._nodes is not None:
             self._nodes.truth.close()
@@ -338,7 +339,7 @@ class Bench:
         if self._recorder is not None:
             self._recorder.stop()
 
-    def __enter__(self) -> Bench:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -459,7 +460,7 @@ class Bench:
                 value, str) else value
         try:
             data = codec.encode(values)
-        except Exception as err:  # cantools' EncodeError: a value outside the DBC range
+        except EncodeError as err:  # a value outside the DBC range
             raise ConfigError(f"bench.send: {err}") from None
         frame = can.Message(arbitration_id=msg.frame_id, is_extended_id=False, data=data)
         tester = self._require().tester

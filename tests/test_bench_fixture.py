@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import importlib.metadata
 import re
+import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -18,6 +20,7 @@ from cantools.autosar import compute_profile2_crc
 
 from hilbench.errors import ConfigError
 from hilbench.testing import Bench
+from hilbench.wire import WireConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 DB = cantools.database.load_file(str(ROOT / "dbc" / "pump.dbc"))
@@ -54,13 +57,11 @@ def test_a_project_without_conftest_gets_it_and_it_cleans_up_after_a_failure(pyt
     result = pytester_dir
     assert result.returncode == 1, result.stdout
     assert re.search(r"1 failed, 1 passed", result.stdout), result.stdout
+    assert "AssertionError: on purpose" in result.stdout
 
 
 @pytest.fixture
 def pytester_dir(tmp_path):
-    import subprocess
-    import sys
-
     (tmp_path / "test_user.py").write_text(
         "import threading\n"
         "import can.interfaces.virtual\n"
@@ -80,7 +81,7 @@ def pytester_dir(tmp_path):
     )
     return subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
                            "test_user.py"], cwd=tmp_path, capture_output=True, text=True,
-                          timeout=60)
+                          timeout=60, check=False)
 
 
 def example_block() -> str:
@@ -120,18 +121,24 @@ def test_one_second_has_the_dbc_cycle_counts(bench):
         np.testing.assert_allclose(t, np.arange(t.size) * period, atol=1e-12)
 
 
-def test_advancing_in_pieces_is_one_run(tmp_path):
-    """The runtime resumes where it stopped: the same frames, to the byte, in the log."""
+@pytest.mark.parametrize("wire", [None, WireConfig(latency_s=0.0013, jitter_s=0.0004, seed=3)])
+def test_advancing_in_pieces_is_one_run(tmp_path, wire):
+    """The runtime resumes where it stopped (with a wire too, whose deliveries fall between
+    the nodes' instants): the same frames, to the byte, in the log."""
     logs = []
-    for pieces in ([2.0], [0.3, 0.0, 0.7, 1.0], [0.005] * 400):
+    for pieces in ([1.7], [0.0, 0.7, 1.0], [0.005] * 340):
         with Bench(tmp_path / str(len(pieces))) as bench:
-            bench.start()
+            bench.start(wire=wire, faults=["delay:TankLevel:0.003@0.5-1"])
+            bench.advance(0.35)
+            bench.set_setpoint(1.0)
             for dt in pieces:
                 bench.advance(dt)
             bench.stop()
             logs.append(bench.log.read_bytes())
     assert logs[0] == logs[1] == logs[2]
-    assert logs[0].count(b"\n") == 2.0 / 0.01 * 6 + 2.0 / 0.1  # six 10 ms messages, one 100 ms
+    if wire is None:  # [0, 2.05 s): six 10 ms messages 205 times; LevelSetpoint at 0, 0.1,
+        # 0.2, 0.3, then at once at 0.35 s and every 0.1 s from there to 1.95 s (17)
+        assert logs[0].count(b"\n") == 205 * 6 + 4 + 17
 
 
 def test_a_setpoint_goes_out_at_once_then_every_cycle(bench):
