@@ -86,14 +86,18 @@ class Tester:
                 f"[{low:g}, {high:g}] m"
             )
 
-    def command(self, setpoint_m: float, mode: str, at_s: float) -> None:
+    def command(self, setpoint_m: float, mode: str, at_s: float | None) -> None:
         """Send ``setpoint_m`` and ``mode`` (a DBC name of LevelSetpoint.Mode) at ``at_s``,
         at once (on change), then cyclically; ``at_s`` must be after the last instant
-        stepped, since that instant is over. A ``ConfigError`` naming the bad value."""
+        stepped, since that instant is over (None: at the next step, whenever it comes: a
+        runner in another thread). A ``ConfigError`` naming the bad value."""
         if mode not in self._modes:
             raise ConfigError(f"mode {mode!r} is not in the DBC's LevelSetpoint.Mode values "
                               f"{sorted(self._modes)}")
         self._check_setpoint(setpoint_m)
+        if at_s is None:
+            self._command = (0, float(setpoint_m), self._modes[mode])  # any step is after 0
+            return
         at_ns = round(at_s * 1e9)
         if at_ns <= self._now_ns:
             raise ValueError(f"the tester already stepped t = {self._now_ns * 1e-9} s: a "

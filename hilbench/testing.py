@@ -38,7 +38,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
 from itertools import count
 from pathlib import Path
 from typing import Any, Self
@@ -84,7 +84,7 @@ class Frame:
 
     t: float
     name: str
-    signals: dict[str, float | str] = field(repr=True)
+    signals: dict[str, float | str]
 
     def __getitem__(self, signal: str) -> float | str:
         return self.signals[signal]
@@ -109,11 +109,12 @@ class _Frames(can.Listener):
         entry[0].append(msg.timestamp)
         entry[1].append(bytes(msg.data))
 
-    def get(self, frame_id: int) -> tuple[list[float], list[bytes]]:
+    def get(self, frame_id: int, start: int = 0) -> tuple[list[float], list[bytes]]:
+        """Times and payloads of the frames of ``frame_id`` from the ``start``-th on."""
         t, data = self.by_id.get(frame_id, ([], []))
         n = min(len(t), len(data))
         offset = self.offset_s
-        return ([x - offset for x in t[:n]] if offset else t[:n]), data[:n]
+        return ([x - offset for x in t[start:n]] if offset else t[start:n]), data[start:n]
 
     def count(self, frame_id: int) -> int:
         t, data = self.by_id.get(frame_id, ([], []))
@@ -202,12 +203,13 @@ class Bench:
     # -- starting and stopping -------------------------------------------------------------
 
     def start(self, scenario: Scenario | None = None, /, *, realtime: bool = False,
-              bus: str = "virtual:hilbench-bench", **fields: Any) -> Bench:
+              bus: str = "virtual:hilbench-bench", **fields: Any) -> Self:
         """Build the nodes and start at t = 0, the setpoint at ``setpoint_before_m`` (0 m)
         in AUTO (OPEN_LOOP with ``open_loop``). ``fields``: ``Scenario`` fields (on top of
         ``scenario`` if given). No gain given: the paper's PID 12/15/3 (``DEFAULT_GAINS``);
-        no periods given: the DBC's cycle times (a 10 ms ECU). Starting again stops the
-        run before (its log stays) and begins a new one at t = 0."""
+        no periods given: the DBC's cycle times (a 10 ms ECU); a ``scenario`` is taken as it
+        is (its ``step_at_s``, ``setpoint_m`` and ``duration_s`` unused). Starting again stops
+        the run before (its log stays) and begins a new one at t = 0."""
         unknown = sorted(set(fields) - set(_FIELDS))
         if unknown:
             raise ConfigError(f"bench.start: no scenario field {unknown[0]!r} (fields: "
@@ -251,6 +253,7 @@ class Bench:
         self._frames = _Frames()
         self._codecs = {}
         self._now_ns = 0
+        self._plan = None
         self._faults = list(scenario.faults)
         self._recorder = Recorder(log, nodes.db.get_message_by_name("TankLevel"))
         try:
@@ -274,9 +277,16 @@ class Bench:
         self._plan = None
         if self._faults:
             tester = nodes.tester
+            first: list[float] = []
+
+            def step_time() -> float | None:
+                """The first setpoint change: ``@step+`` windows stay where they began."""
+                if not first and tester.command_time_s is not None:
+                    first.append(tester.command_time_s)
+                return first[0] if first else None
+
             try:
-                self._plan = FaultPlan(self._faults, nodes.db,
-                                       step_time=lambda: tester.command_time_s,
+                self._plan = FaultPlan(self._faults, nodes.db, step_time=step_time,
                                        factories={"ecu": nodes.make_ecu})
                 self._plan.check(nodes.in_order())
             except ValueError as err:
@@ -294,7 +304,9 @@ class Bench:
         self._require()
         if self._realtime is not None:
             raise ConfigError("bench.inject: faults are virtual time only")
-        if self._runtime is not None and self._runtime.stats.events:
+        if self._runtime is None:
+            raise ConfigError("the bench is stopped: call bench.start(...) again")
+        if self._runtime.stats.events:
             raise ConfigError(
                 f"bench.inject: the bench has run to t = {self.now:g} s; a fault cannot be added "
                 "to a running bench: give it to bench.start(faults=[...]) with a window, "
@@ -328,6 +340,7 @@ class Bench:
     def _close_realtime(self) -> None:
         if self._realtime is not None:
             realtime, self._realtime = self._realtime, None
+            self._now_ns = round(realtime.tester_now() * 1e9)  # where it stopped
             realtime.close()
 
     def _close_runtime(self) -> None:
@@ -434,7 +447,7 @@ class Bench:
             mode = tester.mode
         if self._realtime is not None:
             # The runner steps the tester at its next deadline, in its own thread.
-            tester.command(metres, mode, self._realtime.tester_now() + 1e-6)
+            tester.command(metres, mode, None)
         else:
             tester.command(metres, mode, self._now_ns * 1e-9)
 
@@ -521,10 +534,11 @@ class Bench:
         """The latest value of ``"Message.Signal"`` on the bus (a choice name where the DBC
         has a value table), or None before the first frame."""
         msg, sig = self._resolve(name, "bench.signal")
-        t, data = self._frames.get(msg.frame_id)
-        if not t:
+        n = self._frames.count(msg.frame_id)
+        if not n:
             return None
-        return self._decode(msg, t[-1], data[-1])[sig.name]
+        t, data = self._frames.get(msg.frame_id, n - 1)
+        return self._decode(msg, t[0], data[0])[sig.name]
 
     def series(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """``(t, values)`` of ``"Message.Signal"``, every frame so far, as numpy arrays
@@ -605,12 +619,12 @@ class Bench:
                last: Frame | None) -> tuple[Frame | None, Frame | None, int]:
         """The first new frame of ``msg`` that passes ``checks``; the last one looked at;
         how many frames of it have been looked at."""
-        t, data = self._frames.get(msg.frame_id)
-        for i in range(seen, len(t)):
+        t, data = self._frames.get(msg.frame_id, seen)  # only the new ones: no copy of all
+        for i in range(len(t)):
             last = frame = self._decode(msg, t[i], data[i])
             if all(self._passes(sig, frame[sig.name], want) for sig, want in checks):
-                return frame, last, i + 1
-        return None, last, len(t)
+                return frame, last, seen + i + 1
+        return None, last, seen + len(t)
 
     @staticmethod
     def _passes(sig: Signal, value: float | str, want: Any) -> bool:

@@ -220,10 +220,12 @@ def test_expect_failure_says_what_came_last(bench):
 
 
 def test_faults_in_virtual_time(bench):
-    bench.start(faults=["drop:TankLevel@step+0.5-"])  # 0.5 s after the setpoint change
+    bench.start(faults=["drop:TankLevel@step+0.5-"])  # 0.5 s after the first change
     bench.advance(1.0)
     bench.set_setpoint(1.0)
-    bench.advance(1.0)
+    bench.advance(0.2)
+    bench.set_setpoint(0.8)  # a later change does not move the window
+    bench.advance(0.8)
     # The last level frame at 1.49 s: FAILSAFE within 50 ms (5 cycles) + 10 ms of it.
     t, state = bench.series("EcuStatus.State")
     first = t[state == 3][0]
