@@ -57,7 +57,7 @@ from .faults import Fault, FaultPlan, parse_fault
 from .metrics import StepMetrics, step_metrics
 from .recorder import Recorder
 from .runtime import VirtualRuntime
-from .scenario import BenchNodes, Scenario, _open_bus_factory, build_nodes, open_bench_bus, slug
+from .scenario import BenchNodes, Scenario, open_bus_factory, build_nodes, open_bench_bus, slug
 from .tester import Tester
 from .wire import Wire
 
@@ -292,7 +292,7 @@ class Bench:
             except ValueError as err:
                 raise ConfigError(f"faults: {err}") from None
         self._wire = Wire(scenario.wire) if scenario.wire is not None else None
-        self._runtime = VirtualRuntime(nodes.in_order(), _open_bus_factory(scenario),
+        self._runtime = VirtualRuntime(nodes.in_order(), open_bus_factory(scenario),
                                        [self._recorder, self._frames], wire=self._wire,
                                        faults=self._plan)
 
