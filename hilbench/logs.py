@@ -223,8 +223,26 @@ def _messages(path: Path, log: DecodedLog) -> Iterable[can.Message]:
     except Exception as err:  # noqa: BLE001 - a damaged file: keep what came before
         log.stopped = (f"reading stopped after {n} frame(s): {type(err).__name__}: {err}"
                        .rstrip(": "))
+    else:
+        log.stopped = _blf_cut(path, reader, n, log.frames[-1].t if log.frames else None)
     finally:
         reader.stop()
+
+
+def _blf_cut(path: Path, reader: object, n: int, last_t: float | None) -> str | None:
+    """Where a ``.blf`` file was cut short, or None. python-can's reader ends quietly at a
+    cut (a partial zlib container decompresses as far as it goes), so the header the
+    writer left is the witness: the file's size it promised (the object count is not: a
+    tool's file may hold objects python-can skips)."""
+    if not isinstance(reader, can.BLFReader):
+        return None
+    size = path.stat().st_size
+    promised, objects = int(reader.file_size), int(reader.object_count)
+    if size >= promised:
+        return None
+    return (f"the file is cut short: its header promises {promised} bytes and {objects} "
+            f"objects, it has {size} bytes; reading stopped after {n} frame(s)"
+            + ("" if last_t is None else f", the last at t = {last_t:.6f} s"))
 
 
 def _candump_lines(path: Path, log: DecodedLog) -> Iterable[can.Message]:

@@ -25,7 +25,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = ["PAPER_CRITERIA", "Criteria", "StepMetrics", "step_metrics"]
+__all__ = ["PAPER_CRITERIA", "Criteria", "StepMetrics", "last_per_instant", "step_metrics"]
 
 
 @dataclass(frozen=True)
@@ -76,6 +76,19 @@ class Criteria:
 
 
 PAPER_CRITERIA = Criteria()
+
+
+def last_per_instant(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, y)`` keeping the last sample of each run of equal times (``t`` in order).
+
+    Two level frames at one instant (a delayed frame and a fresh one, with faults): the
+    receiver ends up with the later one in bus order, so the series keeps that one, and
+    ``step_metrics`` gets the increasing times it needs. The bench's run and ``hilbench
+    metrics`` on its log both use this, so they measure the same series."""
+    if t.size > 1 and not np.all(np.diff(t) > 0):
+        last = np.append(np.diff(t) > 0, True)
+        return t[last], y[last]
+    return t, y
 
 
 def _crossing(t: np.ndarray, s: np.ndarray, level: float) -> float:

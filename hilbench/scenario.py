@@ -34,7 +34,7 @@ from .dbc import derive_dbc, load_dbc, normalise_resolutions
 from .errors import BusOpenError, ConfigError
 from .faults import Fault, FaultPlan, parse_fault
 from .interrupt import deferred
-from .metrics import PAPER_CRITERIA, StepMetrics, step_metrics
+from .metrics import PAPER_CRITERIA, StepMetrics, last_per_instant, step_metrics
 from .recorder import Recorder
 from .runtime import Node, RuntimeStats, VirtualRuntime
 from .tester import Tester
@@ -478,11 +478,7 @@ def collect_result(
     as the bus carried it stands in (``timing["bench_from"] == "bus"``)."""
     bus_t, bus_h = recorder.level_series()
     bus_t = bus_t - bus_offset_s
-    if bus_t.size > 1 and not np.all(np.diff(bus_t) > 0):
-        # Two level frames at one instant (a delayed frame and a fresh one, with faults):
-        # the receiver ends up with the later one in bus order, so the series keeps that.
-        last = np.append(np.diff(bus_t) > 0, True)
-        bus_t, bus_h = bus_t[last], bus_h[last]
+    bus_t, bus_h = last_per_instant(bus_t, bus_h)
     t, h = nodes.truth.series()
     if t.size == 0:
         t, h = bus_t, bus_h

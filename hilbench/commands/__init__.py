@@ -3,8 +3,8 @@
 The list is explicit (no discovery by directory listing): add a module here to add a command.
 """
 
-from . import dbc, gateway, margin, paper, run, sweep
+from . import dbc, dump, gateway, margin, metrics, paper, run, sweep
 
-COMMANDS = (paper, run, sweep, margin, gateway, dbc)
+COMMANDS = (paper, run, sweep, margin, gateway, dbc, metrics, dump)
 
 __all__ = ["COMMANDS"]

@@ -32,7 +32,7 @@ from .options import (
     wire_from_args,
 )
 
-__all__ = ["add_subparser", "default_scenario", "scenario_from_args"]
+__all__ = ["add_subparser", "criteria_line", "default_scenario", "metrics_line", "scenario_from_args"]
 
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
@@ -131,6 +131,21 @@ def _fmt(v: float | None, unit: str, digits: int = 3) -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}{unit}"
 
 
+def metrics_line(label: str, m: StepMetrics) -> str:
+    """One report line of step figures (``hilbench metrics`` prints its own with it)."""
+    f = m.figures()
+    return (f"  {label:12} rise {_fmt(f['rise_time_s'], ' s')}  settling "
+            f"{_fmt(f['settling_time_s'], ' s')}  overshoot "
+            f"{_fmt(f['overshoot_pct'], ' %', 2)}  steady state {_fmt(f['steady_state'], '')}")
+
+
+def criteria_line(m: StepMetrics, target: float) -> str:
+    """The paper's verdict on ``m`` for a step to ``target``, and which criteria failed."""
+    checks = PAPER_CRITERIA.check(m, target)
+    failed = [k for k, ok in checks.items() if not ok]
+    return f"  paper's criteria: {'met' if not failed else 'not met (' + ', '.join(failed) + ')'}"
+
+
 def _prediction(scenario: Scenario, attach: bool) -> tuple[StepMetrics | None, str | None]:
     """The exact discrete-time prediction of the run (``hilbench.predict``) and, where it
     does not apply, why. Attached runs have no scenario of their own to predict."""
@@ -166,10 +181,7 @@ def _report(result: RunResult, realtime: bool,
     if predicted is not None:
         measured.append(("prediction", predicted))
     for label, m in measured:
-        f = m.figures()
-        lines.append(f"  {label:12} rise {_fmt(f['rise_time_s'], ' s')}  settling "
-                     f"{_fmt(f['settling_time_s'], ' s')}  overshoot "
-                     f"{_fmt(f['overshoot_pct'], ' %', 2)}  steady state {_fmt(f['steady_state'], '')}")
+        lines.append(metrics_line(label, m))
     if why_not is not None:
         lines.append(f"  prediction: none ({why_not})")
     if result.wire is not None and result.scenario.wire is not None:
@@ -197,9 +209,7 @@ def _report(result: RunResult, realtime: bool,
     quant = quantisation_line(result)
     if quant:
         lines.append(quant)
-    checks = PAPER_CRITERIA.check(result.bench, result.scenario.setpoint_m)
-    failed = [k for k, ok in checks.items() if not ok]
-    lines.append(f"  paper's criteria: {'met' if not failed else 'not met (' + ', '.join(failed) + ')'}")
+    lines.append(criteria_line(result.bench, result.scenario.setpoint_m))
     if realtime:
         t = result.timing
         lat = t["sensor_to_actuator_latency_us"]
