@@ -215,6 +215,9 @@ def _messages(path: Path, log: DecodedLog) -> Iterable[can.Message]:
         raise LogError(f"{path}: cannot read this log format: {err}") from None
     except OSError as err:
         raise LogError(f"{path}: cannot open: {err.strerror or err}") from None
+    except Exception as err:  # noqa: BLE001 - a header the reader cannot parse (an empty .blf)
+        detail = f"{type(err).__name__}: {err}".rstrip(": ")
+        raise LogError(f"{path}: not a readable {path.suffix} log: {detail}") from None
     n = 0
     try:
         for msg in reader:
