@@ -3,8 +3,11 @@ line on stderr that names the file, field or option, and no traceback.
 
 What a user gives the bench: DBC files, sweep files, bus specs, and the options of every
 ``hilbench`` subcommand and of the node processes (``python -m firmware_sim``, ``python -m
-plant_sim``). Logs: no command reads a log a user gives (``hilbench.recorder`` reads back
-only the log it has just written itself), so there is no log row.
+plant_sim``), and CAN logs: ``hilbench metrics`` and ``hilbench dump`` read a user's log
+(through ``hilbench.logs.read_log``; its damaged-but-readable cases, which are not errors,
+are in ``tests/test_logs.py``), so each has a row per unusable log here: missing, empty,
+garbage only, a folder, an unknown suffix, and for ``metrics`` a log of another DBC and
+one without a setpoint step.
 
 ``hilbench`` runs in-process (``hilbench.cli.main``); the node processes run as
 subprocesses, as a user starts them. Sweep files have their own, longer table in
@@ -61,6 +64,17 @@ FILES = {
     # A frame shorter than the E2E layout needs.
     "short_frame.dbc": lambda t: _dbc_replacing(t, "short_frame.dbc", "BO_ 272 TankLevel: 8",
                                                 "BO_ 272 TankLevel: 1"),
+    "empty.log": lambda t: (t / "empty.log").write_text(""),
+    "garbage.log": lambda t: (t / "garbage.log").write_text("not a log\n\x00\xff\n"),
+    "folder.log": lambda t: (t / "folder.log").mkdir(),
+    "capture.frob": lambda t: (t / "capture.frob").write_text("(0.0) vcan0 110#00\n"),
+    # Another DBC's traffic (OBD-II requests): no id of pump.dbc.
+    "other_dbc.log": lambda t: (t / "other_dbc.log").write_text(
+        "(0.000000) can0 7DF#02010C0000000000\n(0.100000) can0 7E8#04410C1AF8000000\n"),
+    # The bench's frames, the setpoint never changing.
+    "no_step.log": lambda t: (t / "no_step.log").write_text(
+        "(0.000000) vcan0 200#40420F0001000000 R\n(0.000000) vcan0 110#A000000000000000 R\n"
+        "(0.100000) vcan0 200#40420F0001000000 R\n"),
     "sweep_folder.toml": lambda t: (t / "sweep_folder.toml").mkdir(),
     "sweep_binary.toml": lambda t: (t / "sweep_binary.toml").write_bytes(b"\xff\xfe\x00[base]"),
     "sweep_bad_dbc.toml": lambda t: (t / "sweep_bad_dbc.toml").write_text(
@@ -106,6 +120,23 @@ CASES: list[tuple[str, list[str], str]] = [
     (HB, ["sweep", "{tmp}/sweep_bad_dbc.toml"], "/nonexistent/pump.dbc"),
     (HB, ["sweep", "{tmp}/sweep_bad_interface.toml"], "interface"),
     (HB, ["sweep", "{tmp}/sweep_impossible.toml"], "level_period_s"),
+    # -- CAN logs -------------------------------------------------------------------------
+    (HB, ["metrics", "{tmp}/missing.log"], "{tmp}/missing.log"),
+    (HB, ["metrics", "{tmp}/empty.log"], "{tmp}/empty.log"),
+    (HB, ["metrics", "{tmp}/garbage.log"], "{tmp}/garbage.log"),
+    (HB, ["metrics", "{tmp}/folder.log"], "{tmp}/folder.log"),
+    (HB, ["metrics", "{tmp}/capture.frob"], "{tmp}/capture.frob"),
+    (HB, ["metrics", "{tmp}/other_dbc.log"], "is it a log of this bench's DBC"),
+    (HB, ["metrics", "{tmp}/no_step.log"], "{tmp}/no_step.log: no step on the setpoint"),
+    (HB, ["metrics", "{tmp}/other_dbc.log", "--dbc", "{tmp}/missing.dbc"], "{tmp}/missing.dbc"),
+    (HB, ["metrics", "{tmp}/no_step.log", "--signal", "Level"], "--signal"),
+    (HB, ["metrics", "{tmp}/no_step.log", "--step-at", "soon"], "--step-at"),
+    (HB, ["dump", "{tmp}/missing.log"], "{tmp}/missing.log"),
+    (HB, ["dump", "{tmp}/empty.log"], "{tmp}/empty.log"),
+    (HB, ["dump", "{tmp}/garbage.log"], "{tmp}/garbage.log"),
+    (HB, ["dump", "{tmp}/folder.log"], "{tmp}/folder.log"),
+    (HB, ["dump", "{tmp}/capture.frob"], "{tmp}/capture.frob"),
+    (HB, ["dump", "{tmp}/no_step.log", "--name", "Nope"], "--name"),
     # -- bus specs ------------------------------------------------------------------------
     (HB, ["run", "--realtime", "--bus", "frobcan:0"], "frobcan"),
     (HB, ["run", "--realtime", "--bus", "virtual,bitrate"], "bitrate"),

@@ -78,7 +78,7 @@ def test_every_format_round_trips(tmp_path, suffix):
             assert got.name == ORACLE.get_message_by_frame_id(sent.arbitration_id).name
     unknown = {(k[0], n) for k, n in log.undecodable.items()}
     assert unknown == {("7FF", 1), ("01234567", 1)}
-    t, level = log.series("TankLevel", "Level")
+    _, level = log.series("TankLevel", "Level")
     assert level == pytest.approx([0.001 * k for k in range(40)], abs=1e-9)
     assert log.e2e["TankLevel"] == {"initial": 1, "ok": 39}
 
