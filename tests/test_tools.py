@@ -86,3 +86,11 @@ def test_sweep_benchmark_runs_and_reports(tmp_path, capsys):
     (result,) = json.loads(out_json.read_text())["results"]
     assert (result["workers"], result["runs"], result["errors"]) == (1, 50, 0)
     assert [m["done"] for m in result["memory"]] == [12, 50]
+
+
+def test_log_benchmark_runs(capsys):
+    bench = _load("hilbench_log_benchmark", ROOT / "tools" / "log_benchmark.py")
+    assert bench.main_(["--duration", "0.2", "--repeat", "1"]) == 0
+    text = capsys.readouterr().out
+    for row in ("read_log", "hilbench dump", "hilbench metrics"):
+        assert f"  {row} " in text, text
