@@ -45,7 +45,7 @@ from .interrupt import deferred
 from .logs import DecodedLog
 from .recorder import Recorder
 from .runtime import Node, RuntimeStats, VirtualRuntime
-from .scenario import Scenario, open_bus_factory, build_nodes
+from .scenario import Scenario, build_nodes, open_bus_factory
 from .wire import Wire, WireConfig
 
 __all__ = ["Player", "ReplayResult", "WiredEcu", "ecu_messages", "replay", "replay_note",

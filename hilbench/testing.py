@@ -57,7 +57,7 @@ from .faults import Fault, FaultPlan, parse_fault
 from .metrics import StepMetrics, step_metrics
 from .recorder import Recorder
 from .runtime import VirtualRuntime
-from .scenario import BenchNodes, Scenario, open_bus_factory, build_nodes, open_bench_bus, slug
+from .scenario import BenchNodes, Scenario, build_nodes, open_bench_bus, open_bus_factory, slug
 from .tester import Tester
 from .wire import Wire
 

@@ -14,7 +14,6 @@ import argparse
 import math
 import sys
 from collections.abc import Callable, Iterable, Iterator
-from pathlib import Path
 from typing import Any
 
 from cantools.database.can import Database, Signal
@@ -22,6 +21,7 @@ from cantools.database.can import Database, Signal
 from ..dbc import load_dbc
 from ..errors import ConfigError
 from ..logs import DecodedLog, LogFrame, read_log
+from .options import add_log_arguments
 
 __all__ = ["add_subparser", "dump_lines"]
 
@@ -38,9 +38,7 @@ def add_subparser(subparsers: Any) -> None:
         "signals with units (choices by name). Frames that do not decode are shown with "
         "their data and the reason (NOT DECODED); the problems summary goes to stderr.",
     )
-    p.add_argument("log", type=Path, metavar="LOG", help="the log file (format from its suffix)")
-    p.add_argument("--dbc", default=None, metavar="FILE",
-                   help="DBC file (default: the bench's dbc/pump.dbc)")
+    add_log_arguments(p)
     p.add_argument("--name", nargs="+", action="extend", default=None, metavar="MESSAGE",
                    help="only these messages (repeatable; put LOG first: dump LOG --name A B)")
     p.add_argument("--undecoded", action="store_true",

@@ -30,6 +30,7 @@ from ..dbc import load_dbc
 from ..errors import ConfigError, LogError
 from ..logs import DecodedLog, read_log
 from ..metrics import PAPER_CRITERIA, StepMetrics, last_per_instant, step_metrics
+from .options import add_log_arguments
 from .run import criteria_line, metrics_line
 
 __all__ = ["IdStats", "LogMetrics", "SetpointStep", "add_subparser", "id_stats", "log_metrics",
@@ -103,9 +104,7 @@ def add_subparser(subparsers: Any) -> None:
         "frames and rates per id, E2E counter gaps, repeats and CRC errors, and every frame "
         "or line that could not be read.",
     )
-    p.add_argument("log", type=Path, metavar="LOG", help="the log file (format from its suffix)")
-    p.add_argument("--dbc", default=None, metavar="FILE",
-                   help="DBC file (default: the bench's dbc/pump.dbc)")
+    add_log_arguments(p)
     p.add_argument("--signal", default=LEVEL, metavar="MESSAGE.SIGNAL",
                    help=f"the signal to measure (default {LEVEL})")
     p.add_argument("--step-at", type=_log_time, default=None, metavar="T",

@@ -309,3 +309,11 @@ def quantisation_settings(
                level_full_scale_m=scenario.level_full_scale_m,
                level_noise_m=scenario.level_noise_m, noise_seed=scenario.noise_seed)
     return out
+
+
+def add_log_arguments(parser: argparse.ArgumentParser) -> None:
+    """``LOG`` and ``--dbc``, for the commands that read a log (metrics, dump)."""
+    parser.add_argument("log", type=Path, metavar="LOG",
+                        help="the log file (format from its suffix)")
+    parser.add_argument("--dbc", default=None, metavar="FILE",
+                        help="DBC file (default: the bench's dbc/pump.dbc)")
