@@ -143,6 +143,54 @@ def test_candump_beside_the_bench_captures_what_cantools_decodes(tmp_path):
     assert all(any(f" {n}(" in line for n in names | {"EcuPidTerms1", "EcuPidTerms2"})
                for line in decoded), [x for x in decoded if "(" not in x][:3]
     assert names <= {n for line in decoded for n in names if f" {n}(" in line}
+    # hilbench metrics on candump's capture agrees with the bench's own JSON: the same level
+    # frames; only the step instant differs in definition (the capture's step frame as the
+    # kernel stamped it, the bench's when its tester sent it), so times agree to a level
+    # period, the values to what a different first sample after the step can change.
+    _check_capture_metrics(capture, row["bus"], time_tol_s=0.01)
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not HAVE_VCAN, reason="no vcan0 on this kernel: runs inside tools/vm-run")
+@pytest.mark.skipif(shutil.which("canplayer") is None or shutil.which("candump") is None,
+                    reason="can-utils not installed")
+def test_canplayer_plays_a_bench_log_onto_vcan(tmp_path):
+    """can-utils' canplayer sends a log the bench wrote in virtual time onto vcan0 (with its
+    timing) while candump -L records: the same frames in the same order, and hilbench
+    metrics on the capture gives the run's bus figures (canplayer's timing on an emulated
+    CPU: times to 20 ms)."""
+    assert main(["run", "--duration", "1", "--step-at", "0.2", "--ecu-period", "0.01",
+                 "--sensor-period", "0.01", "--out", str(tmp_path / "v")]) == 0
+    row = run_json(tmp_path / "v" / "run.json")
+    log = tmp_path / "v" / row["log"]
+    capture = tmp_path / "played.log"
+    with capture.open("wb") as f:
+        candump = subprocess.Popen(["candump", "-L", "vcan0"], stdout=f, stderr=subprocess.PIPE)
+    try:
+        time.sleep(0.2)
+        assert candump.poll() is None, candump.stderr.read() if candump.stderr else ""
+        subprocess.run(["canplayer", "-I", str(log)], check=True, timeout=120,
+                       capture_output=True)
+        time.sleep(0.2)
+    finally:
+        candump.send_signal(signal.SIGINT)
+        candump.wait(timeout=10)
+    assert _frames(capture) == _frames(log)
+    _check_capture_metrics(capture, row["bus"], time_tol_s=0.02)
+
+
+def _check_capture_metrics(capture, expected, *, time_tol_s):
+    import contextlib
+    import io
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["metrics", str(capture), "--json"]) == 0
+    got = json.loads(out.getvalue())["metrics"]
+    for key in ("rise_time_s", "settling_time_s"):
+        assert got[key] == pytest.approx(expected[key], abs=time_tol_s), (key, got, expected)
+    assert got["overshoot_pct"] == pytest.approx(expected["overshoot_pct"], abs=0.05)
+    assert got["steady_state"] == pytest.approx(expected["steady_state"], abs=1e-6)
 
 
 def _frames(path):

@@ -92,17 +92,9 @@ def example_block() -> str:
 
 
 def test_readme_holds_the_example_tests_as_written():
-    """README.md's block between the markers is the example file's text between its markers
-    (fails until the lead folds README-plugin.md into README.md)."""
+    """README.md's block between the markers is the example file's text between its markers:
+    the examples a user copies are the ones the suite runs."""
     assert example_block() in (ROOT / "README.md").read_text()
-
-
-def test_readme_plugin_holds_the_example_tests_as_written():
-    """The proposed README text (README-plugin.md, while it exists) holds them too."""
-    proposed = ROOT / "README-plugin.md"
-    if not proposed.exists():
-        pytest.skip("README-plugin.md has been folded into README.md")
-    assert example_block() in proposed.read_text()
 
 
 # -- time and frames ----------------------------------------------------------------------
