@@ -29,8 +29,11 @@ __all__ = [
     "dbc_text",
     "derive_dbc",
     "load_dbc",
+    "message_named",
     "normalise_resolutions",
+    "qualified_signal",
     "required_bits",
+    "signal_named",
     "write_dbc",
 ]
 
@@ -272,3 +275,35 @@ VARIANTS: dict[str, Variant] = {
                 "those of PID 12/15/3 (3012 V) and PID 9/15/2 (2009 V) fit.")),),
     ),
 }
+
+
+# Names a user gives (``--signal``, ``bench.signal(...)``): one ``ConfigError`` line naming
+# the place (``where``: an option or a call) and what the DBC has.
+
+def message_named(db: Database, name: str, where: str) -> Message:
+    """The message ``name`` of ``db``."""
+    try:
+        return db.get_message_by_name(name)
+    except KeyError:
+        names = ", ".join(sorted(m.name for m in db.messages))
+        raise ConfigError(f"{where}: no message {name!r} in the DBC (one of {names})") from None
+
+
+def signal_named(message: Message, name: str, where: str) -> Signal:
+    """The signal ``name`` of ``message``."""
+    try:
+        return message.get_signal_by_name(name)
+    except KeyError:
+        names = ", ".join(s.name for s in message.signals)
+        raise ConfigError(f"{where}: {message.name} has no signal {name!r} (one of {names})"
+                          ) from None
+
+
+def qualified_signal(db: Database, spec: str, where: str) -> tuple[Message, Signal]:
+    """The message and signal ``"Message.Signal"`` names."""
+    message, dot, signal = spec.partition(".")
+    if not dot or not message or not signal:
+        raise ConfigError(f"{where}: expected 'Message.Signal', got {spec!r} (write it as "
+                          "MESSAGE.SIGNAL, e.g. TankLevel.Level)")
+    msg = message_named(db, message, where)
+    return msg, signal_named(msg, signal, where)

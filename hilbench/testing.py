@@ -52,6 +52,7 @@ from cantools.database.errors import EncodeError
 from nodekit import RealTimeRunner, parse_bus_spec, single_threaded_blas
 
 from .columns import signal_column
+from .dbc import message_named, qualified_signal, signal_named
 from .errors import BusOpenError, ConfigError
 from .faults import Fault, FaultPlan, parse_fault
 from .metrics import StepMetrics, step_metrics
@@ -486,27 +487,14 @@ class Bench:
     # -- reading the bus -------------------------------------------------------------------
 
     def _message(self, name: str, where: str) -> Message:
-        db = self.db
-        try:
-            return db.get_message_by_name(name)
-        except KeyError:
-            names = ", ".join(sorted(m.name for m in db.messages))
-            raise ConfigError(f"{where}: no message {name!r} in the DBC (one of {names})") from None
+        return message_named(self.db, name, where)
 
-    def _signal_of(self, msg: Message, name: str, where: str) -> Signal:
-        try:
-            return msg.get_signal_by_name(name)
-        except KeyError:
-            names = ", ".join(s.name for s in msg.signals)
-            raise ConfigError(f"{where}: {msg.name} has no signal {name!r} (one of {names})"
-                              ) from None
+    @staticmethod
+    def _signal_of(msg: Message, name: str, where: str) -> Signal:
+        return signal_named(msg, name, where)
 
     def _resolve(self, qualified: str, where: str) -> tuple[Message, Signal]:
-        message, dot, signal = qualified.partition(".")
-        if not dot or not message or not signal:
-            raise ConfigError(f"{where}: expected 'Message.Signal', got {qualified!r}")
-        msg = self._message(message, where)
-        return msg, self._signal_of(msg, signal, where)
+        return qualified_signal(self.db, qualified, where)
 
     @staticmethod
     def _raw_choice(msg: Message, sig: Signal, name: str, where: str) -> int:

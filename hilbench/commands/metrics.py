@@ -26,8 +26,8 @@ from cantools.database.can import Database, Message
 
 from nodekit.cli import parse_number
 
-from ..dbc import load_dbc
-from ..errors import ConfigError, LogError
+from ..dbc import load_dbc, qualified_signal
+from ..errors import LogError
 from ..logs import DecodedLog, read_log
 from ..metrics import PAPER_CRITERIA, StepMetrics, last_per_instant, step_metrics
 from .options import add_log_arguments
@@ -119,20 +119,10 @@ def _log_time(text: str) -> float:
 
 
 def signal_of(db: Database, spec: str, option: str = "--signal") -> tuple[Message, str]:
-    """The DBC message and signal ``MESSAGE.SIGNAL`` names; ``ConfigError`` naming
+    """The DBC message and signal name ``MESSAGE.SIGNAL`` names; ``ConfigError`` naming
     ``option`` if it names none."""
-    name, dot, signal = spec.partition(".")
-    if not dot or not name or not signal:
-        raise ConfigError(f"{option}: expected MESSAGE.SIGNAL such as {LEVEL}, got {spec!r}")
-    try:
-        message = db.get_message_by_name(name)
-    except KeyError:
-        known = ", ".join(sorted(m.name for m in db.messages))
-        raise ConfigError(f"{option}: no message {name!r} in the DBC (it has {known})") from None
-    if signal not in {s.name for s in message.signals}:
-        known = ", ".join(s.name for s in message.signals)
-        raise ConfigError(f"{option}: {name} has no signal {signal!r} (it has {known})")
-    return message, signal
+    message, signal = qualified_signal(db, spec, option)
+    return message, signal.name
 
 
 def find_step(log: DecodedLog, step_at: float | None = None) -> SetpointStep:
