@@ -28,6 +28,7 @@ from typing import Any
 import pump_dbc
 from cantools.database.can import Database
 
+from .dbc import message_named
 from .errors import ConfigError
 from .logs import DecodedLog, LogFrame, read_log
 
@@ -230,10 +231,8 @@ def diff_decoded(
                           f"{time_tolerance_s!r}")
     known = [m.name for m in db.messages]
     if names:
-        unknown = [n for n in names if n not in known]
-        if unknown:
-            raise ConfigError(f"--name: {', '.join(unknown)} not in the DBC (its messages: "
-                              f"{', '.join(known)})")
+        for name in names:
+            message_named(db, name, "--name")
         wanted = list(dict.fromkeys(names))
     else:
         present = {f.name for f in a.frames} | {f.name for f in b.frames}

@@ -104,7 +104,7 @@ def test_name_restricts_the_messages(tmp_path, db):
 
 
 @pytest.mark.parametrize(("args", "says"), [
-    (["--name", "Nope"], "--name: Nope not in the DBC"),
+    (["--name", "Nope"], "--name: no message 'Nope' in the DBC"),
     (["--tolerance", "-1"], "--tolerance: must be 0 or more"),
     (["--dbc", "missing.dbc"], "missing.dbc"),
 ])

@@ -18,8 +18,7 @@ from typing import Any
 
 from cantools.database.can import Database, Signal
 
-from ..dbc import load_dbc
-from ..errors import ConfigError
+from ..dbc import load_dbc, message_named
 from ..logs import DecodedLog, LogFrame, read_log
 from .options import add_log_arguments
 
@@ -95,12 +94,8 @@ def _line(f: LogFrame, fmt: dict[str, list[tuple[str, Callable[[Any], str]]]]) -
 
 def _main(args: argparse.Namespace) -> int:
     db = load_dbc(args.dbc)
-    if args.name:
-        known = {m.name for m in db.messages}
-        unknown = [n for n in args.name if n not in known]
-        if unknown:
-            raise ConfigError(f"--name: no message {', '.join(map(repr, unknown))} in the DBC "
-                              f"(it has {', '.join(sorted(known))})")
+    for name in args.name or ():
+        message_named(db, name, "--name")
     log = read_log(args.log, db)
     out = sys.stdout
     chunk: list[str] = []
