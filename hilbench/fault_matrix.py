@@ -29,12 +29,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import can
 import pump_dbc
 
 from firmware_sim import EcuState
 
 from .faults import parse_fault
+from .logs import read_log
 from .paper import PAPER_CASES, PaperCase
 from .scenario import RunResult, Scenario, build_nodes, run_scenario
 
@@ -197,30 +197,31 @@ def scenario_for(controller: PaperCase, case: Case) -> Scenario:
 
 
 class _Log:
-    """The run's log decoded with cantools: status states, voltages, level, per-id times."""
+    """The run's log read back by ``hilbench.logs`` (decoded with the run's DBC, as a
+    receiver checks it): status states, voltages, level, per-id times. A frame that fails
+    its E2E check keeps its time but has no values."""
 
     def __init__(self, result: RunResult) -> None:
         db = build_nodes(result.scenario).db  # the DBC the run used
-        ids = {m.name: m.frame_id for m in db.messages}
         self.status: list[tuple[float, dict[str, Any]]] = []
         self.voltage: list[tuple[float, float]] = []
         self.level: list[tuple[float, float]] = []
-        self.times: dict[str, list[float]] = {name: [] for name in ids}
-        names = {v: k for k, v in ids.items()}
+        self.times: dict[str, list[float]] = {m.name: [] for m in db.messages}
         t0 = result.step_time_s
-        for msg in can.LogReader(str(result.log)):
-            t = msg.timestamp - t0
-            name = names.get(msg.arbitration_id)
+        for frame in read_log(result.log, db).frames:
+            name, values = frame.name, frame.values
             if name is None:
                 continue
+            t = frame.t - t0
             self.times[name].append(t)
+            if values is None:
+                continue
             if name == "EcuStatus":
-                self.status.append((t, db.decode_message(msg.arbitration_id, msg.data,
-                                                         decode_choices=False)))
+                self.status.append((t, values))
             elif name == "MotorVoltage":
-                self.voltage.append((t, db.decode_message(msg.arbitration_id, msg.data)["Voltage"]))
+                self.voltage.append((t, values["Voltage"]))
             elif name == "TankLevel":
-                self.level.append((t, db.decode_message(msg.arbitration_id, msg.data)["Level"]))
+                self.level.append((t, values["Level"]))
         self._v = dict(self.voltage)
 
     def first_state(self, state: EcuState, after: float, zero_volts: bool = False,
