@@ -92,7 +92,7 @@ import pump_dbc
 from cantools.database.can import Database
 from pump_dbc import ACCEPTED, E2EStatus
 
-from nodekit.cli import volt_range
+from nodekit.ranges import volt_range
 
 from .fixed_pid import FixedPid, QFormat
 from .pid import DerivativeOn, Pid, PidTerms

@@ -35,7 +35,6 @@ __all__ = [
     "positive_metres",
     "positive_seconds",
     "volt_pair",
-    "volt_range",
 ]
 
 
@@ -175,17 +174,3 @@ def _run(
     }
     print(json.dumps(summary), flush=True)
     return 0
-
-
-
-def volt_range(value: Any) -> tuple[float, float]:
-    """``(min, max)`` in V as floats from any pair, or a ``ValueError`` saying what is wrong
-    (the caller names the setting): two finite numbers with ``min < max``. The ECU's output
-    limits and the plant's supply are both such a range."""
-    try:
-        lo, hi = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(f"must be two numbers (min, max) in V, got {value!r}") from None
-    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-        raise ValueError(f"must be finite with min < max, got [{lo:g}, {hi:g}] V")
-    return lo, hi

@@ -20,7 +20,7 @@ from cantools.database.can import Database
 from numpy.typing import NDArray
 from pump_dbc import ACCEPTED
 
-from nodekit.cli import volt_range
+from nodekit.ranges import volt_range
 
 from .model import PumpTankModel, PumpTankParams
 from .sensors import LevelSensor, LevelSensorConfig
