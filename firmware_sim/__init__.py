@@ -3,18 +3,9 @@
 ``firmware_sim`` never imports ``plant_sim`` or ``hilbench``: it meets the plant on the bus.
 """
 
-from .ecu import (
-    LATCHED,
-    EcuConfig,
-    EcuCounters,
-    EcuState,
-    Fault,
-    Mode,
-    PumpEcu,
-    TankModel,
-    voltage_limits,
-)
+from .ecu import EcuConfig, EcuCounters, Mode, PumpEcu, voltage_limits
 from .fixed_pid import FixedPid, QFormat
+from .monitors import LATCHED, EcuState, Fault, MonitorConfig, Monitors, TankModel
 from .pid import DerivativeOn, Pid, PidTerms
 
 __all__ = [
@@ -26,6 +17,8 @@ __all__ = [
     "Fault",
     "FixedPid",
     "Mode",
+    "MonitorConfig",
+    "Monitors",
     "Pid",
     "PidTerms",
     "PumpEcu",

@@ -10,8 +10,9 @@ from typing import Any
 
 from nodekit.cli import checked, node_main, positive_int, positive_metres, positive_seconds
 
-from .ecu import EcuConfig, PumpEcu, TankModel
+from .ecu import EcuConfig, PumpEcu
 from .fixed_pid import QFormat
+from .monitors import MonitorConfig, TankModel
 from .pid import DerivativeOn
 
 
@@ -50,7 +51,7 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--voltage-max", type=float, default=None, metavar="V")
     g.add_argument("--fixed-point", type=_q_format, default=None, metavar="QM.N",
                    help="run the PID in integer arithmetic in this Q format, e.g. Q16.16")
-    f = p.add_argument_group("fail-safe (see firmware_sim.ecu)")
+    f = p.add_argument_group("fail-safe (see firmware_sim.monitors)")
     f.add_argument("--no-monitors", dest="monitors", action="store_false",
                    help="E2E checks only: no deadlines, range, stuck or high-high monitors")
     f.add_argument("--timeout-cycles", type=positive_int, default=5, metavar="N",
@@ -71,9 +72,9 @@ def _arguments(p: argparse.ArgumentParser) -> None:
                    help="arm the model check: the tank's area (m^2), outlet resistance "
                    "(s/m^2) and Kf (rad/m^3) of the paper's eq. (11) (default: off)")
     f.add_argument("--model-tolerance", type=positive_metres,
-                   default=EcuConfig.model_tolerance_m, metavar="M",
+                   default=MonitorConfig.model_tolerance_m, metavar="M",
                    help="|level - model| above this for 0.1 s: FAILSAFE, latched "
-                   f"(default {EcuConfig.model_tolerance_m:g})")
+                   f"(default {MonitorConfig.model_tolerance_m:g})")
     f.add_argument("--stuck-time", type=positive_seconds, default=2.0, metavar="SECONDS",
                    help="a still level while the pump runs hard this long is a stuck sensor "
                         "(default 2)")
@@ -86,12 +87,14 @@ def _build(args: argparse.Namespace, db: Any) -> PumpEcu:
         derivative_filter_s=args.derivative_filter,
         voltage_min_v=args.voltage_min, voltage_max_v=args.voltage_max,
         fixed_point=args.fixed_point,
-        monitors=args.monitors, timeout_cycles=args.timeout_cycles,
-        level_timeout_s=args.level_timeout,
-        recovery_frames=args.recovery_frames, tank_height_m=args.tank_height,
-        high_high_m=args.high_high, stuck_time_s=args.stuck_time,
-        speed_timeout_s=args.speed_timeout, tank_model=args.tank_model,
-        model_tolerance_m=args.model_tolerance,
+        monitors=MonitorConfig(
+            enabled=args.monitors, timeout_cycles=args.timeout_cycles,
+            level_timeout_s=args.level_timeout,
+            recovery_frames=args.recovery_frames, tank_height_m=args.tank_height,
+            high_high_m=args.high_high, stuck_time_s=args.stuck_time,
+            speed_timeout_s=args.speed_timeout, tank_model=args.tank_model,
+            model_tolerance_m=args.model_tolerance,
+        ),
     ))
 
 

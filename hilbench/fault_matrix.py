@@ -139,17 +139,18 @@ def thresholds(scenario: Scenario) -> Thresholds:
     nodes = build_nodes(scenario)
     nodes.truth.close()
     ecu = nodes.ecu
+    mon = ecu.monitors
     level = pump_dbc.cycle_time_s(nodes.db.get_message_by_name("TankLevel"))
     setpoint = pump_dbc.cycle_time_s(nodes.db.get_message_by_name("LevelSetpoint"))
     assert level is not None and setpoint is not None
     return Thresholds(
         period_s=ecu.period_s, status_period_s=ecu.status_period_ns * 1e-9,
-        level_timeout_s=ecu.level_timeout_ns * 1e-9,
-        setpoint_timeout_s=ecu.setpoint_timeout_ns * 1e-9,
-        recovery_frames=ecu.recovery_frames, stuck_time_s=ecu.stuck_ns * 1e-9,
-        stuck_voltage_v=ecu.stuck_voltage_v, high_high_m=ecu.high_high_m,
-        model_tolerance_m=ecu.model_tolerance_m if ecu.model_on else None,
-        model_time_s=ecu.model_ns * 1e-9,
+        level_timeout_s=mon.level_timeout_ns * 1e-9,
+        setpoint_timeout_s=mon.setpoint_timeout_ns * 1e-9,
+        recovery_frames=mon.recovery_frames, stuck_time_s=mon.stuck_ns * 1e-9,
+        stuck_voltage_v=mon.stuck_voltage_v, high_high_m=mon.high_high_m,
+        model_tolerance_m=mon.model_tolerance_m if mon.model_on else None,
+        model_time_s=mon.model_ns * 1e-9,
         level_cycle_s=level, setpoint_cycle_s=setpoint,
         # ``scenario.level_period_s`` is the DBC cycle here (None): the plant sends at it.
     )

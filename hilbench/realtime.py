@@ -258,16 +258,16 @@ def node_commands(
     if not scenario.ecu_monitors:
         ecu += ["--no-monitors"]
     safe = ecu_fail_safe(scenario, scenario_database(scenario))
-    for key, option in (("level_timeout_s", "--level-timeout"),
-                        ("speed_timeout_s", "--speed-timeout"),
-                        ("tank_height_m", "--tank-height"), ("high_high_m", "--high-high")):
-        if safe[key] is not None:
-            ecu += [option, repr(safe[key])]
-    model = safe["tank_model"]
+    for value, option in ((safe.level_timeout_s, "--level-timeout"),
+                          (safe.speed_timeout_s, "--speed-timeout"),
+                          (safe.tank_height_m, "--tank-height"), (safe.high_high_m, "--high-high")):
+        if value is not None:
+            ecu += [option, repr(value)]
+    model = safe.tank_model
     if model is not None:
         numbers = (model.area_m2, model.outlet_s_per_m2, model.kf_rad_per_m3)
         ecu += ["--tank-model", ",".join(map(repr, numbers)),
-                "--model-tolerance", repr(safe["model_tolerance_m"])]
+                "--model-tolerance", repr(safe.model_tolerance_m)]
     return {"plant": plant, "ecu": ecu}
 
 

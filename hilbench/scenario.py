@@ -19,7 +19,15 @@ import numpy as np
 import pump_dbc
 from cantools.database.can import Database
 
-from firmware_sim import DerivativeOn, EcuConfig, PumpEcu, QFormat, TankModel, voltage_limits
+from firmware_sim import (
+    DerivativeOn,
+    EcuConfig,
+    MonitorConfig,
+    PumpEcu,
+    QFormat,
+    TankModel,
+    voltage_limits,
+)
 from nodekit import BusSpec, open_bus
 from plant_sim import (
     LevelSensorConfig,
@@ -123,7 +131,7 @@ class Scenario:
     #: Faults on the time line (``hilbench.faults``); spec strings (``"drop:TankLevel@1-1.5"``)
     #: are accepted and parsed. Virtual time only.
     faults: tuple[Fault, ...] = ()
-    #: The ECU's fail-safe monitors (``firmware_sim.ecu``): on by default; their thresholds
+    #: The ECU's fail-safe monitors (``firmware_sim.monitors``): on by default; their thresholds
     #: never trip in a normal run (the paper preset peaks at 1.49 m).
     ecu_monitors: bool = True
     #: At or above it the ECU stops the pump, latched. None: off (the paper's tank has no top).
@@ -368,7 +376,7 @@ def build_nodes(scenario: Scenario, *, truth_spill: Path | None = None) -> Bench
             voltage_min_v=None if scenario.ecu_limits_v is None else scenario.ecu_limits_v[0],
             voltage_max_v=None if scenario.ecu_limits_v is None else scenario.ecu_limits_v[1],
             fixed_point=scenario.fixed_point,
-            **ecu_fail_safe(scenario, db),
+            monitors=ecu_fail_safe(scenario, db),
         )
         ecu = PumpEcu(db, ecu_config)
     except ValueError as err:
@@ -377,25 +385,25 @@ def build_nodes(scenario: Scenario, *, truth_spill: Path | None = None) -> Bench
     return BenchNodes(db, truth, tester, plant, ecu, make_ecu=lambda: PumpEcu(db, ecu_config))
 
 
-def ecu_fail_safe(scenario: Scenario, db: Any) -> dict[str, Any]:
-    """The ``EcuConfig`` fail-safe fields ``scenario`` asks for: the one place both the
-    harness's ECU (``build_nodes``) and an ECU process's command line (``node_commands``)
-    take them from."""
+def ecu_fail_safe(scenario: Scenario, db: Any) -> MonitorConfig:
+    """The ECU's fail-safe settings ``scenario`` asks for: the one place both the harness's
+    ECU (``build_nodes``) and an ECU process's command line (``node_commands``) take them
+    from."""
     model = None
     if scenario.ecu_model_tolerance_m is not None:
         p = scenario.plant
         model = TankModel(area_m2=p.A, outlet_s_per_m2=p.Rf, kf_rad_per_m3=p.Kf)
-    return {
-        "monitors": scenario.ecu_monitors,
-        "high_high_m": scenario.ecu_high_high_m,
-        "tank_height_m": scenario.ecu_tank_height_m,
-        "level_timeout_s": sensor_timeout_s(scenario.ecu_level_timeout_s,
-                                            scenario.level_period_s, db, "TankLevel"),
-        "speed_timeout_s": sensor_timeout_s(None, scenario.speed_period_s, db, "PumpSpeed"),
-        "tank_model": model,
-        "model_tolerance_m": (EcuConfig.model_tolerance_m if scenario.ecu_model_tolerance_m
-                              is None else scenario.ecu_model_tolerance_m),
-    }
+    return MonitorConfig(
+        enabled=scenario.ecu_monitors,
+        high_high_m=scenario.ecu_high_high_m,
+        tank_height_m=scenario.ecu_tank_height_m,
+        level_timeout_s=sensor_timeout_s(scenario.ecu_level_timeout_s,
+                                         scenario.level_period_s, db, "TankLevel"),
+        speed_timeout_s=sensor_timeout_s(None, scenario.speed_period_s, db, "PumpSpeed"),
+        tank_model=model,
+        model_tolerance_m=(MonitorConfig.model_tolerance_m if scenario.ecu_model_tolerance_m
+                           is None else scenario.ecu_model_tolerance_m),
+    )
 
 
 def sensor_timeout_s(given: float | None, period_s: float | None, db: Any,
@@ -409,7 +417,7 @@ def sensor_timeout_s(given: float | None, period_s: float | None, db: Any,
     cycle = pump_dbc.cycle_time_s(db.get_message_by_name(message))
     if cycle is not None and period_s <= cycle:
         return None
-    return EcuConfig.timeout_cycles * period_s
+    return MonitorConfig.timeout_cycles * period_s
 
 
 def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:

@@ -20,14 +20,15 @@ import pytest
 from cantools.autosar import compute_profile2_crc
 from conftest import DBC, sender_frame
 
-from firmware_sim import EcuConfig, EcuState, Mode, PumpEcu, TankModel
+from firmware_sim import EcuConfig, EcuState, MonitorConfig, Mode, PumpEcu, TankModel
 from plant_sim import PumpTankParams
 
 DB = cantools.database.load_file(str(DBC), strict=True)
 LEVEL_CYCLE_MS = DB.get_message_by_name("TankLevel").cycle_time  # 10
 SETPOINT_CYCLE_MS = DB.get_message_by_name("LevelSetpoint").cycle_time  # 100
 #: The rig's ECU: PID 12/15/3 at 1 ms in a 3 m tank with high-high at 2.5 m.
-TANK = {"kp": 12, "ki": 15, "kd": 3, "period_s": 0.001, "tank_height_m": 3.0, "high_high_m": 2.5}
+PID = {"kp": 12, "ki": 15, "kd": 3, "period_s": 0.001}
+TANK = {"tank_height_m": 3.0, "high_high_m": 2.5}
 FAULT_BITS = ("FaultNoLevel", "FaultRxCrc", "FaultRxCounter", "FaultLevelTimeout",
               "FaultLevelRange", "FaultLevelStuck", "FaultHighHigh", "FaultSetpointTimeout",
               "FaultSetpointRange", "FaultRxLength", "FaultLevelModel", "FaultSpeedTimeout",
@@ -43,11 +44,14 @@ class Rig:
     setpoint every SETPOINT_CYCLE_MS (each with its own alive counter); ``level`` or
     ``setpoint`` None: that sender is silent. ``speed`` (rad/s, None by default: silent):
     the tachometer, sent right after each level frame. ``inject`` adds frames to the next
-    step."""
+    step. ``voltage_*_v``: the ECU's output limits; ``monitors``: ``MonitorConfig`` fields
+    on top of ``TANK``."""
 
-    def __init__(self, **config) -> None:
-        self.ecu = PumpEcu(pump_dbc.load(DBC),
-                           EcuConfig(**(TANK | config)))
+    def __init__(self, voltage_min_v: float | None = None, voltage_max_v: float | None = None,
+                 **monitors) -> None:
+        self.ecu = PumpEcu(pump_dbc.load(DBC), EcuConfig(
+            **PID, voltage_min_v=voltage_min_v, voltage_max_v=voltage_max_v,
+            monitors=MonitorConfig(**(TANK | monitors))))
         self.ms = 0
         self.level: float | None = 0.5
         self.setpoint: tuple[float, int] | None = (1.0, Mode.AUTO)
@@ -407,7 +411,7 @@ def test_a_dbc_that_does_not_route_the_setpoint_to_the_ecu_is_refused():
 
 
 def test_monitors_off_is_the_bare_ecu():
-    rig = Rig(monitors=False)
+    rig = Rig(enabled=False)
     rig.run(100)
     rig.level = None
     rig.run(500)
@@ -422,7 +426,7 @@ def test_monitors_off_is_the_bare_ecu():
 ])
 def test_bad_settings_name_the_field(field, value):
     with pytest.raises(ValueError, match=field):
-        PumpEcu(pump_dbc.load(DBC), EcuConfig(**(TANK | {field: value})))
+        PumpEcu(pump_dbc.load(DBC), EcuConfig(**PID, monitors=MonitorConfig(**(TANK | {field: value}))))
 
 
 def test_a_scenario_with_a_high_high_level_stops_the_pump_there(tmp_path):
@@ -462,10 +466,10 @@ def test_a_scenario_with_a_slow_level_sensor_gets_a_matching_timeout(tmp_path):
 
     s = Scenario("slow", kp=12, ki=15, kd=3, ecu_period_s=0.01, level_period_s=0.06,
                  speed_period_s=0.01, step_at_s=0.1, duration_s=1.0)
-    assert build_nodes(s).ecu.level_timeout_ns == 300_000_000
+    assert build_nodes(s).ecu.monitors.level_timeout_ns == 300_000_000
     assert run_scenario(s, tmp_path / "a.log").ecu["faults"] == {}
     tight = Scenario(**{**s.__dict__, "ecu_level_timeout_s": 0.04})
-    assert build_nodes(tight).ecu.level_timeout_ns == 40_000_000
+    assert build_nodes(tight).ecu.monitors.level_timeout_ns == 40_000_000
     # FAILSAFE from 50 ms, never 5 good frames in a row: the tester's step never comes.
     with pytest.raises(ConfigError, match="never reached RUN"):
         run_scenario(tight, tmp_path / "b.log")
@@ -495,9 +499,9 @@ def test_the_ecu_process_gets_the_scenarios_fail_safe_settings(fields):
     parser.add_argument("--dbc", default=str(pump_dbc.DBC_PATH))
     ecu_main._arguments(parser)
     args = parser.parse_args(node_commands(scenario, "virtual")["ecu"][3:])
-    process = ecu_main._build(args, pump_dbc.load(args.dbc)).config
-    harness = build_nodes(scenario).ecu.config
-    for key in ("monitors", "level_timeout_s", "tank_height_m", "high_high_m",
+    process = ecu_main._build(args, pump_dbc.load(args.dbc)).config.monitors
+    harness = build_nodes(scenario).ecu.config.monitors
+    for key in ("enabled", "level_timeout_s", "tank_height_m", "high_high_m",
                 "speed_timeout_s", "tank_model", "model_tolerance_m"):
         assert getattr(process, key) == getattr(harness, key), key
 
@@ -650,7 +654,7 @@ def test_without_a_tank_model_neither_check_exists():
 ])
 def test_bad_model_settings_name_the_field(config, field):
     with pytest.raises(ValueError, match=f"ECU {field} must be"):
-        PumpEcu(pump_dbc.load(DBC), EcuConfig(kp=1.0, **config))
+        PumpEcu(pump_dbc.load(DBC), EcuConfig(kp=1.0, monitors=MonitorConfig(**config)))
 
 
 @pytest.mark.parametrize("fields", [

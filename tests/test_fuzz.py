@@ -26,7 +26,7 @@ from conftest import DBC
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from firmware_sim import EcuConfig, PumpEcu, TankModel
+from firmware_sim import EcuConfig, MonitorConfig, PumpEcu, TankModel
 from firmware_sim.fixed_pid import FixedPid
 from firmware_sim.pid import DerivativeOn, Pid
 from plant_sim.node import PlantNode
@@ -91,8 +91,9 @@ ECU_CONFIGS = st.sampled_from([
      "derivative_filter_s": 0.01},
     {"voltage_min_v": -24.0, "voltage_max_v": 24.0, "fixed_point": "Q16.16"},
     # every monitor armed, the model check included (any speed drives the tank model)
-    {"voltage_min_v": 0.0, "voltage_max_v": 24.0, "tank_height_m": 3.0, "high_high_m": 2.5,
-     "tank_model": TankModel(area_m2=0.5, outlet_s_per_m2=0.5, kf_rad_per_m3=1.0)},
+    {"voltage_min_v": 0.0, "voltage_max_v": 24.0, "monitors": MonitorConfig(
+        tank_height_m=3.0, high_high_m=2.5,
+        tank_model=TankModel(area_m2=0.5, outlet_s_per_m2=0.5, kf_rad_per_m3=1.0))},
 ])
 
 

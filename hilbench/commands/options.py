@@ -128,7 +128,7 @@ def add_actuator_options(parser: argparse.ArgumentParser) -> None:
                    help="the level never goes below 0 (a pump running backwards empties "
                    "the tank and then draws nothing; counted: empty_s)")
     f = parser.add_argument_group("fail-safe ECU (default: monitors on, no tank limits; "
-                                  "see firmware_sim.ecu)")
+                                  "see firmware_sim.monitors)")
     f.add_argument("--no-monitors", dest="ecu_monitors", action="store_false",
                    help="the ECU with its E2E checks only: no deadlines, range, stuck or "
                    "high-high monitors")
