@@ -3,12 +3,21 @@
 ``firmware_sim`` never imports ``plant_sim`` or ``hilbench``: it meets the plant on the bus.
 """
 
-from .ecu import EcuConfig, EcuCounters, Mode, PumpEcu, voltage_limits
+from .ecu import (
+    DEFAULT_PHASE_S,
+    EcuConfig,
+    EcuCounters,
+    Mode,
+    PumpEcu,
+    resolve_timing,
+    voltage_limits,
+)
 from .fixed_pid import FixedPid, QFormat
 from .monitors import LATCHED, EcuState, Fault, MonitorConfig, Monitors, TankModel
 from .pid import DerivativeOn, Pid, PidTerms
 
 __all__ = [
+    "DEFAULT_PHASE_S",
     "LATCHED",
     "DerivativeOn",
     "EcuConfig",
@@ -24,5 +33,6 @@ __all__ = [
     "PumpEcu",
     "QFormat",
     "TankModel",
+    "resolve_timing",
     "voltage_limits",
 ]

@@ -23,16 +23,26 @@ from cantools.database.can import Database
 from pump_dbc import ACCEPTED, E2EStatus
 
 from nodekit.ranges import volt_range
+from nodekit.settings import finite, nonnegative, period, setting, validate
 
 from .fixed_pid import FixedPid, QFormat
 from .monitors import EcuState, MonitorConfig, Monitors
 from .pid import DerivativeOn, Pid, PidTerms
 
+#: The ECU's task runs this long after the sensors' sampling instant unless told otherwise.
+DEFAULT_PHASE_S = 0.001
+
+
+def _q_format(value: str) -> str:
+    return str(QFormat.parse(value))
+
 __all__ = [
+    "DEFAULT_PHASE_S",
     "EcuConfig",
     "EcuCounters",
     "Mode",
     "PumpEcu",
+    "resolve_timing",
     "voltage_limits",
 ]
 
@@ -55,27 +65,53 @@ class Mode(IntEnum):
 
 @dataclass(frozen=True)
 class EcuConfig:
-    """The ECU's calibration. Voltage limits default to the DBC range of ``Voltage``."""
+    """``[ecu]``: the ECU's calibration: the controller, when its task runs, its output
+    limits and its monitors. ``resolve_timing`` gives the period and phase a run uses."""
 
-    kp: float
-    ki: float = 0.0
-    kd: float = 0.0
-    period_s: float | None = None  #: control period; default: MotorVoltage's cycle time
-    #: When the control task runs within its period, s: at ``phase_s + k * period``. A
-    #: phase after the sensors' sampling instant models a task that runs once the sample
+    kp: float = setting(12.0, "proportional gain, V/m (the paper's PID 12/15/3)", check=finite)
+    ki: float = setting(15.0, "integral gain, V/(m s)", check=finite)
+    kd: float = setting(3.0, "derivative gain, V s/m", check=finite)
+    period_s: float | None = setting(
+        None, "control period, s; none: MotorVoltage's DBC cycle time (10 ms in pump.dbc)",
+        check=period)
+    #: A phase after the sensors' sampling instant models a task that runs once the sample
     #: has arrived (in real time the sample cannot be used at the very instant it is taken).
-    phase_s: float = 0.0
-    derivative_on: DerivativeOn = DerivativeOn.ERROR
-    derivative_filter_s: float = 0.0
-    #: The PID's output limits (its anti-windup acts at them), V; each defaults to the end of
-    #: MotorVoltage.Voltage's DBC range and must lie within it.
-    voltage_min_v: float | None = None
-    voltage_max_v: float | None = None
-    #: ``"Qm.n"`` (e.g. ``"Q16.16"``): run the PID in that fixed-point format
-    #: (``firmware_sim.fixed_pid``); None: in double-precision floating point.
-    fixed_point: str | None = None
-    #: The fail-safe monitors' settings (``firmware_sim.monitors``).
-    monitors: MonitorConfig = field(default_factory=MonitorConfig)
+    phase_s: float | None = setting(
+        None, "when in its period the control task runs, after the sensors sample, s; none: "
+        f"{DEFAULT_PHASE_S * 1e3:g} ms, or 0 where the period is {DEFAULT_PHASE_S * 1e3:g} ms "
+        "or less", check=nonnegative)
+    derivative_on: DerivativeOn = setting(
+        DerivativeOn.ERROR, "what the D term differentiates: error or measurement")
+    derivative_filter_s: float = setting(
+        0.0, "the D term's low-pass time constant, s; 0: none", check=nonnegative)
+    limits_v: tuple[float, float] | None = setting(
+        None, "the PID's output limits (min, max), V, where its anti-windup acts; none: "
+        "MotorVoltage.Voltage's DBC range", check=volt_range)
+    fixed_point: str | None = setting(
+        None, "run the PID in integer arithmetic in this Q format: Q16.16 (int32, 16 "
+        "fraction bits), Q24.8, Q8.8 (int16), ...; m + n = 16 or 32; none: floating point",
+        check=_q_format)
+    monitors: MonitorConfig = setting(doc="the fail-safe monitors (firmware_sim.monitors)",
+                                      factory=MonitorConfig)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+def resolve_timing(config: EcuConfig, db: Database) -> tuple[float, float]:
+    """(period, phase) in s that ``config`` gives on ``db``: the period as set or
+    MotorVoltage's DBC cycle time; the phase as set or ``DEFAULT_PHASE_S`` (0 where the
+    period is no longer). A ``ValueError`` if the DBC gives no period."""
+    period_s = config.period_s
+    if period_s is None:
+        period_s = pump_dbc.cycle_time_s(db.get_message_by_name("MotorVoltage"))
+        if period_s is None:
+            raise ValueError("ecu.period_s: MotorVoltage has no cycle time in the DBC; give "
+                             "the period")
+    phase_s = config.phase_s
+    if phase_s is None:
+        phase_s = DEFAULT_PHASE_S if period_s > DEFAULT_PHASE_S else 0.0
+    return period_s, phase_s
 
 
 @dataclass
@@ -109,23 +145,16 @@ class _Outputs:
     voltage_max_v: float
 
 
-def _resolve_outputs(config: EcuConfig, voltage: pump_dbc.FrameCodec,
+def _resolve_outputs(config: EcuConfig, period_s_given: float, voltage: pump_dbc.FrameCodec,
                      status: pump_dbc.FrameCodec) -> _Outputs:
     """The period (default: MotorVoltage's DBC cycle time), the status frames' period (their
     DBC cycle time, at least the period) and the voltage limits (default: the DBC range of
     MotorVoltage.Voltage, and within it); a ``ValueError`` saying what is wrong."""
-    period_s = config.period_s
-    if period_s is None:
-        period_s = pump_dbc.cycle_time_s(voltage.message)
-    if period_s is None or not (math.isfinite(period_s) and period_s > 0):
-        raise ValueError(f"ECU period must be a positive number of seconds, got {period_s!r}")
+    period_s = period_s_given
     period_ns = round(period_s * 1e9)
-    if period_ns <= 0:
-        raise ValueError(f"ECU period must be at least 1 ns, got {period_s!r} s")
     status_s = pump_dbc.cycle_time_s(status.message) or period_s
     vmin, vmax = voltage.limits["Voltage"]
-    low = vmin if config.voltage_min_v is None else config.voltage_min_v
-    high = vmax if config.voltage_max_v is None else config.voltage_max_v
+    low, high = (vmin, vmax) if config.limits_v is None else config.limits_v
     if not (vmin <= low < high <= vmax):
         raise ValueError(
             f"ECU voltage limits [{low:g}, {high:g}] V must "
@@ -171,7 +200,8 @@ class PumpEcu:
         self._status = c["EcuStatus"]
         self._terms1 = c["EcuPidTerms1"]
         self._terms2 = c["EcuPidTerms2"]
-        out = _resolve_outputs(config, self._voltage, self._status)
+        period_s, phase_s = resolve_timing(config, db)
+        out = _resolve_outputs(config, period_s, self._voltage, self._status)
         self.period_ns = out.period_ns
         self.period_s = self.period_ns * 1e-9
         self._rx_count_max = int(self._status.limits["RxErrorCount"][1])  # saturates there
@@ -217,11 +247,11 @@ class PumpEcu:
         self.voltage_v = 0.0
         self.terms: PidTerms | None = None
         self._now_ns = 0  # the instant being stepped (frames are stamped with it)
-        if not (math.isfinite(config.phase_s) and 0 <= config.phase_s < self.period_s):
-            raise ValueError(
-                f"ECU phase must be in [0, period) = [0, {self.period_s}) s, got {config.phase_s!r}"
-            )
-        self._control_due_ns = self._status_due_ns = round(config.phase_s * 1e9)
+        if not phase_s < self.period_s:
+            raise ValueError(f"ecu.phase_s: must be less than the period ({self.period_s:g} s), "
+                             f"got {phase_s!r}")
+        self.phase_s = phase_s
+        self._control_due_ns = self._status_due_ns = round(phase_s * 1e9)
 
     # -- the node interface ---------------------------------------------------------------
 

@@ -86,6 +86,8 @@ from typing import TYPE_CHECKING
 import pump_dbc
 from pump_dbc import E2EStatus
 
+from nodekit.settings import SettingError, nonnegative, positive, setting, validate, whole
+
 if TYPE_CHECKING:
     from .ecu import EcuCounters
 
@@ -146,14 +148,25 @@ _RECOVERABLE = Fault.LEVEL_TIMEOUT | Fault.LEVEL_RANGE
 _DEGRADED = Fault.SETPOINT_TIMEOUT | Fault.SPEED_TIMEOUT
 
 
+def _fraction(value: float) -> float:
+    if not (math.isfinite(value) and 0 < value <= 1):
+        raise ValueError(f"must be in (0, 1], got {value!r}")
+    return value
+
+
 @dataclass(frozen=True)
 class TankModel:
     """The ECU's calibration of the tank, the paper's eq. (11): ``A dh/dt = omega / Kf - h /
     Rf``. All three finite and > 0 (checked by the ECU)."""
 
-    area_m2: float  #: A, the tank's cross-section
-    outlet_s_per_m2: float  #: Rf, the outlet's flow resistance
-    kf_rad_per_m3: float  #: Kf, shaft angle per volume pumped (q_in = omega / Kf)
+    area_m2: float = setting(doc="A, the tank's cross-section, m^2", check=positive)
+    outlet_s_per_m2: float = setting(doc="Rf, the outlet's flow resistance, s/m^2",
+                                     check=positive)
+    kf_rad_per_m3: float = setting(
+        doc="Kf, shaft angle per volume pumped (q_in = omega / Kf), rad/m^3", check=positive)
+
+    def __post_init__(self) -> None:
+        validate(self)
 
     @property
     def time_constant_s(self) -> float:
@@ -168,29 +181,54 @@ class MonitorConfig:
     frames come every 10 ms or faster, and the default voltage limit (the DBC's 200 kV) is
     never approached."""
 
-    #: The monitors below (off: E2E checks only, INIT/RUN, as before they existed).
-    enabled: bool = True
-    #: A deadline is this many of the frame's DBC cycle times (``GenMsgCycleTime``).
-    timeout_cycles: int = 5
-    level_timeout_s: float | None = None  #: default: timeout_cycles x TankLevel's cycle time
-    setpoint_timeout_s: float | None = None  #: default: timeout_cycles x LevelSetpoint's
-    recovery_frames: int = 5  #: consecutive good frames that clear a non-latched fault
-    #: The tank, m: a level above it or below -``level_margin_m`` is implausible, a setpoint
-    #: outside [0, it] is refused. None (the default: the paper's model has no walls, its
-    #: level goes below 0 in an oscillation and the bench steps to 10 m): NaN/inf only.
-    tank_height_m: float | None = None
-    level_margin_m: float = 0.05  #: a level below -margin is implausible (with a tank)
-    #: At or above it: 0 V, latched (FaultHighHigh); setpoints must lie below it. None: off.
-    high_high_m: float | None = None
-    stuck_time_s: float = 2.0  #: how long the level may stay put while the pump runs hard
-    stuck_fraction: float = 0.5  #: "runs hard": command >= this x voltage_max_v (> 0 V)
-    stuck_tolerance_m: float | None = None  #: "put": within this; default one Level step
-    #: The tank as the ECU knows it: arms the model check (FaultLevelModel) and the speed
-    #: deadline (FaultSpeedTimeout). None (the default): off.
-    tank_model: TankModel | None = None
-    model_tolerance_m: float = 0.2  #: |level - model| above this is a residual
-    model_time_s: float = 0.1  #: for this long: FaultLevelModel
-    speed_timeout_s: float | None = None  #: default: timeout_cycles x PumpSpeed's cycle time
+    enabled: bool = setting(
+        True, "the monitors below; false: E2E checks only (INIT until a level frame, then RUN)")
+    timeout_cycles: int = setting(
+        5, "a deadline is this many of the frame's DBC cycle times (GenMsgCycleTime)",
+        check=whole(1))
+    level_timeout_s: float | None = setting(
+        None, "no good level frame for this long: FAILSAFE, s; none: timeout_cycles of "
+        "TankLevel's cycle time", check=positive)
+    setpoint_timeout_s: float | None = setting(
+        None, "no good setpoint frame for this long: DEGRADED, s; none: timeout_cycles of "
+        "LevelSetpoint's cycle time", check=positive)
+    recovery_frames: int = setting(
+        5, "consecutive good frames that clear a timeout or range fault", check=whole(1))
+    #: None by default: the paper's model has no walls, its level goes below 0 in an
+    #: oscillation and the bench steps to 10 m.
+    tank_height_m: float | None = setting(
+        None, "the tank as the ECU knows it, m: plausible levels [-level_margin_m, it], "
+        "setpoints [0, it]; none: NaN/inf only", check=positive)
+    level_margin_m: float = setting(
+        0.05, "with a tank: a level below -margin is implausible, m", check=nonnegative)
+    high_high_m: float | None = setting(
+        None, "at or above this level: 0 V, latched until a RESET (FaultHighHigh), m; "
+        "setpoints must lie below it; none: off", check=positive)
+    stuck_time_s: float = setting(
+        2.0, "a still level while the pump runs hard this long is a stuck sensor, s",
+        check=positive)
+    stuck_fraction: float = setting(
+        0.5, "'runs hard': the command at or above this fraction of the ECU's maximum",
+        check=_fraction)
+    stuck_tolerance_m: float | None = setting(
+        None, "'still': within this, m; none: one Level step of the DBC", check=positive)
+    tank_model: TankModel | None = setting(
+        None, "the tank as the ECU knows it (eq. 11): arms the model check (FaultLevelModel) "
+        "and the speed deadline (FaultSpeedTimeout); none: off")
+    model_tolerance_m: float = setting(
+        0.2, "|level - model| above this is a residual, m", check=positive)
+    model_time_s: float = setting(0.1, "a residual for this long: FaultLevelModel, s",
+                                  check=positive)
+    speed_timeout_s: float | None = setting(
+        None, "with a tank model: no good speed frame for this long: DEGRADED, s; none: "
+        "timeout_cycles of PumpSpeed's cycle time", check=positive)
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if (self.tank_height_m is not None and self.high_high_m is not None
+                and self.high_high_m > self.tank_height_m):
+            raise SettingError("high_high_m", f"{self.high_high_m:g} m must not be above "
+                               f"tank_height_m {self.tank_height_m:g} m")
 
 
 # -- the settings' checks: a ``ValueError`` naming the field ---------------------------------

@@ -26,14 +26,13 @@ from __future__ import annotations
 import math
 import tempfile
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from .errors import ConfigError
 from .metrics import PAPER_CRITERIA, Criteria
 from .scenario import Scenario, run_scenario, scenario_database
-from .wire import WireConfig
 
 __all__ = ["PARAMETERS", "MarginParameter", "MarginResult", "find_margin"]
 
@@ -55,21 +54,15 @@ class MarginParameter:
 
 
 def _get_period(s: Scenario) -> float:
-    if s.ecu_period_s is None:
+    if s.ecu.period_s is None:
         raise ConfigError("margin on the ECU period needs an explicit --ecu-period")
-    return s.ecu_period_s
+    return s.ecu.period_s
 
 
 def _set_period(s: Scenario, value: float) -> Scenario:
-    """The ECU period; sensors that sampled at the ECU period (the paper preset) follow it."""
-    base = s.ecu_period_s
+    """The ECU period; sensors that follow it (``Scenario.sensor_periods_s``) follow."""
     value = round(value * 1e9) * 1e-9  # the nodes' schedules are integer nanoseconds
-    return replace(
-        s,
-        ecu_period_s=value,
-        level_period_s=value if s.level_period_s == base else s.level_period_s,
-        speed_period_s=value if s.speed_period_s == base else s.speed_period_s,
-    )
+    return s.with_settings([("ecu.period_s", value)])
 
 
 def _get_latency(s: Scenario) -> float:
@@ -78,9 +71,8 @@ def _get_latency(s: Scenario) -> float:
 
 def _set_latency(s: Scenario, value: float) -> Scenario:
     """An added latency on every frame; a scenario without a wire gets a pure latency
-    (no bitrate: frames take no time), so nothing else changes."""
-    wire = s.wire if s.wire is not None else WireConfig(bitrate=None)
-    return replace(s, wire=replace(wire, latency_s=round(value * 1e9) * 1e-9))
+    (the wire's defaults: no bitrate, frames take no time), so nothing else changes."""
+    return s.with_settings([("wire.latency_s", round(value * 1e9) * 1e-9)])
 
 
 def _get_resolution(s: Scenario) -> float:
@@ -91,7 +83,7 @@ def _get_resolution(s: Scenario) -> float:
 def _set_resolution(s: Scenario, value: float) -> Scenario:
     """The level signal's scale on the bus: a DBC derived with ``resolutions`` (its range
     kept, its length the fewest bits that hold it; see ``hilbench.dbc.derive_dbc``)."""
-    return replace(s, resolutions=tuple({**dict(s.resolutions), "Level": value}.items()))
+    return s.with_settings([("dbc.resolutions", {**dict(s.dbc.resolutions), "Level": value})])
 
 
 PARAMETERS: dict[str, MarginParameter] = {
@@ -180,7 +172,7 @@ def find_margin(
             return t
 
         first = trial(start)
-        result = MarginResult(base.name, parameter.name, start, tol, None, None,
+        result = MarginResult(base.label, parameter.name, start, tol, None, None,
                               first.failed, True, trials)
         if not first.meets:
             return result

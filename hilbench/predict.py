@@ -185,7 +185,7 @@ def _timing(scenario: Scenario, nodes: BenchNodes) -> LoopTiming | str:
     wire = Wire(scenario.wire) if scenario.wire is not None else None
 
     period = ecu.period_ns
-    phase = round(scenario.ecu_phase_s * 1e9)
+    phase = round(nodes.scenario.ecu.phase_s * 1e9)
     sensor_periods = (plant.level_period_ns, plant.speed_period_ns)
     sensor_due = [0, 0]
     ecu_due = phase
@@ -234,7 +234,7 @@ def _timing(scenario: Scenario, nodes: BenchNodes) -> LoopTiming | str:
         for msg in wire.advance(now):
             deliver(int.from_bytes(msg.data, "little"), round(msg.timestamp * 1e9))
 
-    until_s = scenario.step_at_s + scenario.duration_s
+    until_s = scenario.run.step_at_s + scenario.run.duration_s
     extended = False
     while True:
         tester_deadline = tester_due
@@ -247,8 +247,8 @@ def _timing(scenario: Scenario, nodes: BenchNodes) -> LoopTiming | str:
             if event is not None and event < now:
                 now = event
         if now * 1e-9 > until_s:
-            if not extended and step_ns is not None and step_ns * 1e-9 > scenario.step_at_s:
-                until_s = step_ns * 1e-9 + scenario.duration_s  # the run waits, so we do
+            if not extended and step_ns is not None and step_ns * 1e-9 > scenario.run.step_at_s:
+                until_s = step_ns * 1e-9 + scenario.run.duration_s  # the run waits, so we do
                 extended = True
                 continue
             break
@@ -380,24 +380,24 @@ def discrete_loop(
 
 def _static_reason(scenario: Scenario) -> str | None:
     """What makes a scenario non-linear before anything is computed."""
-    if scenario.setpoint_before_m != 0.0:
+    if scenario.run.setpoint_before_m != 0.0:
         return "the setpoint before the step is not 0 (the loop starts from rest at 0)"
     default_dbc = Path(pump_dbc.DBC_PATH).resolve()
-    if scenario.dbc is not None and Path(scenario.dbc).resolve() != default_dbc:
+    if scenario.dbc.file is not None and Path(scenario.dbc.file).resolve() != default_dbc:
         return "a DBC other than dbc/pump.dbc (its resolutions and ranges are not analysed)"
     w = scenario.wire
     if w is not None and w.jitter_s > 0:
         return "the wire has jitter"
     if w is not None and w.loss > 0:
         return "the wire loses frames"
-    if scenario.resolutions:
+    if scenario.dbc.resolutions:
         return "signal resolutions are overridden (quantisation)"
-    if scenario.level_adc_bits is not None:
+    if scenario.sensors.level.adc_bits is not None:
         return "the level sensor has an ADC (quantisation)"
-    if scenario.level_noise_m:
+    if scenario.sensors.level.noise_m:
         return "the level sensor has noise"
-    if scenario.fixed_point is not None:
-        return f"the PID runs in fixed point ({scenario.fixed_point})"
+    if scenario.ecu.fixed_point is not None:
+        return f"the PID runs in fixed point ({scenario.ecu.fixed_point})"
     return None
 
 
@@ -411,15 +411,15 @@ def _limit_reason(scenario: Scenario, nodes: BenchNodes, u: NDArray[np.float64],
     if lo < vmin or hi > vmax:
         return (f"the ECU's output limits [{vmin:g}, {vmax:g}] V clip (the linear loop asks "
                 f"for {lo:.4g} to {hi:.4g} V{unstable})")
-    supply = scenario.supply_v
+    supply = scenario.actuator.supply_v
     if supply is not None and (lo < supply[0] or hi > supply[1]):
         return (f"a {supply[0]:g}-{supply[1]:g} V supply clips (the linear loop asks for "
                 f"{lo:.4g} to {hi:.4g} V{unstable})")
-    top = scenario.tank_height_m
+    top = scenario.tank.height_m
     if top is not None and np.max(h, initial=0.0) > top:
         return (f"the tank overflows at {top:g} m (the linear level peaks at "
                 f"{np.max(h):.4g} m{unstable})")
-    if scenario.level_floor and np.min(h, initial=0.0) < 0:
+    if scenario.tank.floor and np.min(h, initial=0.0) < 0:
         return f"the tank runs empty (the linear level falls to {np.min(h):.4g} m{unstable})"
     low, high = pump_dbc.FrameCodec(nodes.db, "TankLevel").limits["Level"]
     if np.min(h, initial=0.0) < low or np.max(h, initial=0.0) > high:
@@ -479,16 +479,17 @@ def _attempt(scenario: Scenario) -> Prediction | str:
         return (f"the delay is more than {MAX_DELAY_PERIODS} ECU periods "
                 "(the augmented state would be too large)")
     model = nodes.plant.model
-    loop = discrete_loop(model, kp=scenario.kp, ki=scenario.ki, kd=scenario.kd,
+    e = scenario.ecu
+    loop = discrete_loop(model, kp=e.kp, ki=e.ki, kd=e.kd,
                          period_ns=period, delay_ns=timing.delay_ns,
-                         derivative_on=scenario.derivative_on,
-                         derivative_filter_s=scenario.derivative_filter_s,
-                         open_loop=scenario.open_loop)
+                         derivative_on=e.derivative_on,
+                         derivative_filter_s=e.derivative_filter_s,
+                         open_loop=scenario.run.open_loop)
     # The setpoint as the ECU decodes it from the frame (1 um steps in pump.dbc); the mode
     # is only there because the frame needs one.
     codec = pump_dbc.FrameCodec(nodes.db, "LevelSetpoint")
     mode = min(int(k) for k in codec.message.get_signal_by_name("Mode").choices or {0: ""})
-    frame = codec.encode({"Setpoint": scenario.setpoint_m, "Mode": mode})
+    frame = codec.encode({"Setpoint": scenario.run.setpoint_m, "Mode": mode})
     r = float(codec.decode(frame)["Setpoint"])
     s0 = timing.first_control_ns - timing.age_ns  # the first sample the new setpoint meets
     probe = timing.probe_period_ns
@@ -501,7 +502,7 @@ def _attempt(scenario: Scenario) -> Prediction | str:
     reason = _limit_reason(scenario, nodes, us, xs[:, 2], loop)
     if reason is not None:
         return reason
-    if scenario.open_loop:
+    if scenario.run.open_loop:
         vmin, vmax = nodes.ecu.voltage_min_v, nodes.ecu.voltage_max_v
         if not vmin <= r <= vmax:
             return f"the open-loop voltage {r:g} V is outside the ECU's limits"
@@ -530,7 +531,7 @@ def predict(scenario: Scenario) -> Prediction:
     """The predicted run; ``ConfigError`` (one line, with the reason) where it does not apply."""
     result = _attempt(scenario)
     if isinstance(result, str):
-        raise ConfigError(f"{scenario.name}: no linear prediction: {result}")
+        raise ConfigError(f"{scenario.label}: no linear prediction: {result}")
     return result
 
 

@@ -32,7 +32,6 @@ from .scenario import (
     Scenario,
     build_nodes,
     collect_result,
-    ecu_fail_safe,
     open_bench_bus,
     scenario_database,
 )
@@ -149,8 +148,8 @@ class _GatewayThread:
 
 def _run_threads(scenario: Scenario, log_path: Path, spec: BusSpec, nodes: BenchNodes,
                  ecu_spec: BusSpec | None = None) -> RunResult:
-    end_s = scenario.step_at_s + scenario.duration_s
-    traffic = TrafficStats(nodes.db, ecu_period_s=nodes.ecu.period_s, ecu_phase_s=scenario.ecu_phase_s)
+    end_s = scenario.run.step_at_s + scenario.run.duration_s
+    traffic = TrafficStats(nodes.db, ecu_period_s=nodes.ecu.period_s, ecu_phase_s=nodes.scenario.ecu.phase_s)
     recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"), traffic=traffic)
 
     buses: list[can.BusABC] = []
@@ -193,7 +192,7 @@ def _run_threads(scenario: Scenario, log_path: Path, spec: BusSpec, nodes: Bench
         recorder.stop()
     tester_runner, plant_runner, _ = runners
     if nodes.tester.step_time_s is None:
-        raise ConfigError(f"{scenario.name}: the ECU never reached RUN, so no step was applied")
+        raise ConfigError(f"{scenario.label}: the ECU never reached RUN, so no step was applied")
     assert tester_runner.wall0_s is not None and plant_runner.wall0_s is not None
     # All times on the plant's axis: each runner has its own time 0 on the wall clock.
     t_step = tester_runner.wall0_s + nodes.tester.step_time_s - plant_runner.wall0_s
@@ -205,70 +204,34 @@ def _run_threads(scenario: Scenario, log_path: Path, spec: BusSpec, nodes: Bench
         **traffic.result(),
     }
     result = collect_result(
-        scenario, nodes, recorder, t_step=t_step, bus_offset_s=plant_runner.wall0_s, timing=timing
+        nodes.scenario, nodes, recorder, t_step=t_step, bus_offset_s=plant_runner.wall0_s,
+        timing=timing,
     )
     result.wire = wire
     return result
 
 
 def node_commands(
-    scenario: Scenario, bus: str, dbc: str | Path | None = None
+    scenario: Scenario, bus: str, dbc: str | Path | None = None, *,
+    scenario_file: str | Path,
 ) -> dict[str, list[str]]:
     """The command lines that run the plant and the ECU of ``scenario`` as processes.
 
-    ``dbc``: the DBC file both use (default ``scenario.dbc``); with ``scenario.resolutions``
-    it must be given, the derived variant written to a file (a process cannot share the
-    harness's database in memory)."""
-    if scenario.resolutions and dbc is None:
+    Both read ``scenario_file``, which this writes: the resolved scenario (every derived
+    rule written out, ``Scenario.resolved``), so the processes' nodes are the ones
+    ``build_nodes`` makes. ``dbc``: the DBC file both use (default ``scenario.dbc.file``);
+    with resolutions it must be given, the derived variant written to a file (a process
+    cannot share the harness's database in memory)."""
+    if scenario.dbc.resolutions and dbc is None:
         raise ValueError("node_commands: a scenario with resolutions needs the derived DBC's file")
+    resolved = scenario.resolved()
+    Path(scenario_file).write_text(resolved.to_toml(
+        header="the scenario of a real-time run's node processes (written by hilbench)"))
     py = [sys.executable, "-m"]
-    path = dbc if dbc is not None else scenario.dbc
-    dbc_args = ["--dbc", str(path)] if path else []
-    plant = [*py, "plant_sim", "--bus", bus, *dbc_args]
-    if scenario.level_period_s:
-        plant += ["--level-period", repr(scenario.level_period_s)]
-    if scenario.speed_period_s:
-        plant += ["--speed-period", repr(scenario.speed_period_s)]
-    if scenario.supply_v is not None:
-        plant += ["--supply", ",".join(map(repr, scenario.supply_v))]
-    if scenario.tank_height_m is not None:
-        plant += ["--tank-height", repr(scenario.tank_height_m)]
-    if scenario.level_floor:
-        plant += ["--empty-floor"]
-    if scenario.pump_timeout_s is not None:
-        plant += ["--voltage-timeout", repr(scenario.pump_timeout_s)]
-    if scenario.level_adc_bits is not None:
-        plant += ["--level-adc-bits", str(scenario.level_adc_bits),
-                  "--level-full-scale", repr(scenario.level_full_scale_m)]
-    if scenario.level_noise_m:
-        plant += ["--level-noise", repr(scenario.level_noise_m),
-                  "--noise-seed", str(scenario.noise_seed)]
-    ecu = [*py, "firmware_sim", "--bus", bus, *dbc_args, "--kp", repr(scenario.kp),
-           "--ki", repr(scenario.ki), "--kd", repr(scenario.kd),
-           "--phase", repr(scenario.ecu_phase_s), "--derivative-on", scenario.derivative_on,
-           "--derivative-filter", repr(scenario.derivative_filter_s)]
-    if scenario.ecu_period_s:
-        ecu += ["--period", repr(scenario.ecu_period_s)]
-    if scenario.ecu_limits_v is not None:
-        ecu += ["--voltage-min", repr(scenario.ecu_limits_v[0]),
-                "--voltage-max", repr(scenario.ecu_limits_v[1])]
-    if scenario.fixed_point is not None:
-        ecu += ["--fixed-point", scenario.fixed_point]
-    # The fail-safe settings: the process's ECU is the one build_nodes would make.
-    if not scenario.ecu_monitors:
-        ecu += ["--no-monitors"]
-    safe = ecu_fail_safe(scenario, scenario_database(scenario))
-    for value, option in ((safe.level_timeout_s, "--level-timeout"),
-                          (safe.speed_timeout_s, "--speed-timeout"),
-                          (safe.tank_height_m, "--tank-height"), (safe.high_high_m, "--high-high")):
-        if value is not None:
-            ecu += [option, repr(value)]
-    model = safe.tank_model
-    if model is not None:
-        numbers = (model.area_m2, model.outlet_s_per_m2, model.kf_rad_per_m3)
-        ecu += ["--tank-model", ",".join(map(repr, numbers)),
-                "--model-tolerance", repr(safe.model_tolerance_m)]
-    return {"plant": plant, "ecu": ecu}
+    path = dbc if dbc is not None else scenario.dbc.file
+    common = ["--bus", bus, *(["--dbc", str(path)] if path else []),
+              "--scenario", str(scenario_file)]
+    return {"plant": [*py, "plant_sim", *common], "ecu": [*py, "firmware_sim", *common]}
 
 
 def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, attach: bool,
@@ -279,12 +242,12 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
     those of the level on the bus. ``ecu_spec``: the ECU's process on that bus, joined to
     ``spec`` by a gateway thread here."""
     nodes = build_nodes(scenario)  # checks the settings; the tester runs here
-    if scenario.resolutions and dbc_file is None and not attach:
+    if scenario.dbc.resolutions and dbc_file is None and not attach:
         dbc_file = write_dbc(nodes.db, log_path.with_suffix(".dbc"))
     tester = nodes.tester
     # Attached, the ECU's period is its own: the traffic's median interval stands for it.
     traffic = (TrafficStats(nodes.db) if attach else
-               TrafficStats(nodes.db, ecu_period_s=nodes.ecu.period_s, ecu_phase_s=scenario.ecu_phase_s))
+               TrafficStats(nodes.db, ecu_period_s=nodes.ecu.period_s, ecu_phase_s=nodes.scenario.ecu.phase_s))
     recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"), traffic=traffic)
 
     procs: dict[str, subprocess.Popen[str]] = {}
@@ -293,9 +256,12 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
     runner = None
     gateway: _GatewayThread | None = None
     wire: dict[str, Any] | None = None
-    commands = {} if attach else node_commands(scenario, str(spec), dbc_file)
+    nodes_toml = log_path.with_suffix(".scenario.toml")
+    commands = {} if attach else node_commands(scenario, str(spec), dbc_file,
+                                               scenario_file=nodes_toml)
     if ecu_spec is not None:
-        commands["ecu"] = node_commands(scenario, str(ecu_spec), dbc_file)["ecu"]
+        commands["ecu"] = node_commands(scenario, str(ecu_spec), dbc_file,
+                                        scenario_file=nodes_toml)["ecu"]
     try:
         listen = open_bench_bus(spec)
         buses.append(listen)
@@ -311,7 +277,7 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
 
         def end() -> float:  # the step may wait for the ECU to come up and run
             start = tester.step_time_s if tester.step_time_s is not None else 1e9
-            return start + scenario.duration_s
+            return start + scenario.run.duration_s
 
         thread = threading.Thread(target=runner.run, kwargs={"until_s": end}, daemon=True)
         thread.start()
@@ -350,7 +316,7 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
             b.shutdown()
         recorder.stop()
     if tester.step_time_s is None:
-        raise ConfigError(f"{scenario.name}: the ECU never reached RUN, so no step was applied")
+        raise ConfigError(f"{scenario.label}: the ECU never reached RUN, so no step was applied")
     assert runner is not None and runner.wall0_s is not None
     t_step_wall = runner.wall0_s + tester.step_time_s
     timing: dict[str, Any] = {
@@ -363,7 +329,7 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
         "ecu_overruns": summaries.get("ecu", {}).get("counters", {}).get("overruns"),
         **traffic.result(),
     }
-    result = collect_result(scenario, nodes, recorder, t_step=t_step_wall, timing=timing)
+    result = collect_result(nodes.scenario, nodes, recorder, t_step=t_step_wall, timing=timing)
     result.ecu = summaries.get("ecu", {}).get("counters") or {}
     result.plant = summaries.get("plant", {}).get("counters") or {}
     result.wire = wire

@@ -8,7 +8,6 @@ the level as it was seen on the bus.
 
 from __future__ import annotations
 
-import math
 import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -16,37 +15,23 @@ from typing import Any
 
 import can
 import numpy as np
-import pump_dbc
 from cantools.database.can import Database
 
-from firmware_sim import (
-    DerivativeOn,
-    EcuConfig,
-    MonitorConfig,
-    PumpEcu,
-    QFormat,
-    TankModel,
-    voltage_limits,
-)
+from firmware_sim import PumpEcu
 from nodekit import BusSpec, open_bus
-from plant_sim import (
-    LevelSensorConfig,
-    PlantNode,
-    PumpTankParams,
-    supply_range,
-    tank_height,
-    voltage_timeout,
-)
+from plant_sim import PlantNode
+from plant_sim.config import plant_kwargs
 
-from .dbc import derive_dbc, load_dbc, normalise_resolutions
+from .dbc import derive_dbc, load_dbc
 from .errors import BusOpenError, ConfigError
-from .faults import Fault, FaultPlan, parse_fault
+from .faults import FaultPlan
 from .interrupt import deferred
 from .metrics import PAPER_CRITERIA, StepMetrics, last_per_instant, step_metrics
 from .recorder import Recorder
 from .runtime import Node, RuntimeStats, VirtualRuntime
+from .settings import INTERFACES, MIN_PERIOD_S, Scenario
 from .tester import Tester
-from .wire import Wire, WireConfig
+from .wire import Wire
 
 __all__ = [
     "INTERFACES",
@@ -56,21 +41,11 @@ __all__ = [
     "Scenario",
     "build_nodes",
     "collect_result",
-    "ecu_fail_safe",
     "open_bus_factory",
     "run_scenario",
     "scenario_database",
-    "sensor_timeout_s",
     "slug",
 ]
-
-#: The shortest period a node may run at: one 8-byte CAN frame alone takes about 111 us at
-#: 1 Mbit/s, so anything faster is a typo, and it would make a run of seconds last hours.
-MIN_PERIOD_S = 1e-5
-
-#: python-can interfaces the virtual-time runtime can use. ``hilbench`` is our lean bus
-#: (``hilbench.vbus``); ``virtual`` is python-can's own, kept selectable to compare.
-INTERFACES = ("hilbench", "virtual")
 
 
 def slug(name: str) -> str:
@@ -78,168 +53,12 @@ def slug(name: str) -> str:
     return re.sub(r"[^a-z0-9.]+", "-", name.lower()).strip("-")
 
 
-@dataclass(frozen=True)
-class Scenario:
-    """A step test of the loop. Times in seconds; ``None`` periods mean the DBC cycle time."""
-
-    name: str
-    kp: float = 0.0
-    ki: float = 0.0
-    kd: float = 0.0
-    open_loop: bool = False
-    ecu_period_s: float | None = 0.001
-    ecu_phase_s: float = 0.0  #: when in its period the control task runs (sensors at 0)
-    level_period_s: float | None = None
-    speed_period_s: float | None = None
-    probe_period_s: float = 0.001  #: how often the plant's true level is recorded
-    step_at_s: float = 0.5
-    setpoint_m: float = 1.0  #: the setpoint after the step
-    setpoint_before_m: float = 0.0  #: the setpoint until the step
-    duration_s: float = 10.0  #: simulated time after the step
-    derivative_on: str = "error"
-    derivative_filter_s: float = 0.0
-    interface: str = "hilbench"
-    channel: str = "vcan0"
-    dbc: str | None = None  #: DBC path; None: the bench's pump.dbc
-    plant: PumpTankParams = field(default_factory=PumpTankParams)
-    wire: WireConfig | None = None  #: None: frames arrive the instant they are sent
-    #: The motor's supply (min, max) V: the plant clips the applied armature voltage to it
-    #: (min 0: the pump cannot run backwards). None: any commanded voltage is applied.
-    supply_v: tuple[float, float] | None = None
-    #: The tank's top, m: the plant's level never exceeds it, the excess spills and is
-    #: counted (``spilled_m3``, ``overflow_s``). None: no top (the paper's tank).
-    tank_height_m: float | None = None
-    #: The level never below 0 (an empty tank; only a pump running backwards drives it
-    #: there). False: the paper's linear model (the level may go negative).
-    level_floor: bool = False
-    #: The pump driver's watchdog, s: no accepted voltage frame for this long and the
-    #: driver applies 0 V (``PlantNode(voltage_timeout_s=...)``). None: the last voltage is
-    #: held for as long as no frame comes (the paper's plant).
-    pump_timeout_s: float | None = None
-    #: The ECU PID's output limits (min, max) V, where its anti-windup acts. None: the DBC
-    #: range of MotorVoltage.Voltage.
-    ecu_limits_v: tuple[float, float] | None = None
-    #: ``"Qm.n"`` (e.g. ``"Q16.16"``): the ECU's PID in that fixed-point format. None: float.
-    fixed_point: str | None = None
-    #: Signal -> new scale: the run uses a DBC derived from ``dbc`` (``hilbench.dbc.derive_dbc``).
-    #: A dict is accepted and kept as pairs (the dataclass stays hashable).
-    resolutions: tuple[tuple[str, float], ...] = ()
-    level_adc_bits: int | None = None  #: the level sensor's ADC (None: none)
-    level_full_scale_m: float = 2.0  #: the ADC's full scale, m
-    level_noise_m: float = 0.0  #: Gaussian noise before the ADC (standard deviation), m
-    noise_seed: int = 0  #: seed of the level sensor's noise
-    #: Faults on the time line (``hilbench.faults``); spec strings (``"drop:TankLevel@1-1.5"``)
-    #: are accepted and parsed. Virtual time only.
-    faults: tuple[Fault, ...] = ()
-    #: The ECU's fail-safe monitors (``firmware_sim.monitors``): on by default; their thresholds
-    #: never trip in a normal run (the paper preset peaks at 1.49 m).
-    ecu_monitors: bool = True
-    #: At or above it the ECU stops the pump, latched. None: off (the paper's tank has no top).
-    ecu_high_high_m: float | None = None
-    #: The ECU's plausible levels are [-0.05, this] m, its setpoints [0, this]. None: any.
-    ecu_tank_height_m: float | None = None
-    #: No good level frame for this long: FAILSAFE. None: 5 of the level's periods (the DBC
-    #: cycle time, or ``level_period_s`` if slower).
-    ecu_level_timeout_s: float | None = None
-    #: The ECU's model check: the level against the tank model (eq. 11) driven by the
-    #: measured pump speed, calibrated with this scenario's ``plant`` (A, Rf, Kf); a residual
-    #: above this many metres for 0.1 s latches FAILSAFE. None: off.
-    ecu_model_tolerance_m: float | None = None
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "faults", _faults(self.faults))
-        object.__setattr__(self, "resolutions", normalise_resolutions(self.resolutions))
-        bits = self.level_adc_bits
-        if bits is not None and not (isinstance(bits, int) and not isinstance(bits, bool)
-                                     and 1 <= bits <= 32):
-            raise ConfigError(f"level_adc_bits must be a whole number from 1 to 32, got {bits!r}")
-        if not (_real(self.level_full_scale_m) and self.level_full_scale_m > 0):
-            raise ConfigError(f"level_full_scale_m must be a finite number of metres > 0, got "
-                              f"{self.level_full_scale_m!r}")
-        if not (_real(self.level_noise_m) and self.level_noise_m >= 0):
-            raise ConfigError(f"level_noise_m must be a finite number of metres >= 0, got "
-                              f"{self.level_noise_m!r}")
-        seed = self.noise_seed
-        if not (isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0):
-            raise ConfigError(f"noise_seed must be a whole number >= 0, got {seed!r}")
-        for key in ("ecu_period_s", "level_period_s", "speed_period_s", "probe_period_s"):
-            value = getattr(self, key)
-            if value is not None and not (math.isfinite(value) and value >= MIN_PERIOD_S):
-                raise ConfigError(f"{key} must be at least {MIN_PERIOD_S:g} s, got {value!r}")
-        if not (math.isfinite(self.duration_s) and self.duration_s > 0):
-            raise ConfigError(f"duration_s must be a positive number of seconds, got {self.duration_s!r}")
-        if not (math.isfinite(self.step_at_s) and self.step_at_s >= 0):
-            raise ConfigError(f"step_at_s must be >= 0 s, got {self.step_at_s!r}")
-        if self.interface not in INTERFACES:
-            raise ConfigError(f"interface {self.interface!r} is not one of {', '.join(INTERFACES)}")
-        for key, check in (("supply_v", supply_range), ("ecu_limits_v", voltage_limits)):
-            value = getattr(self, key)
-            if value is not None:
-                try:
-                    object.__setattr__(self, key, check(value))  # a tuple of floats
-                except ValueError as err:
-                    raise ConfigError(f"{key} {err}") from None
-        if self.tank_height_m is not None:
-            try:
-                object.__setattr__(self, "tank_height_m", tank_height(self.tank_height_m))
-            except ValueError as err:
-                raise ConfigError(f"tank_height_m {err}") from None
-        if self.pump_timeout_s is not None:
-            try:
-                object.__setattr__(self, "pump_timeout_s", voltage_timeout(self.pump_timeout_s))
-            except ValueError as err:
-                raise ConfigError(f"pump_timeout_s {err}") from None
-        tol = self.ecu_model_tolerance_m
-        if tol is not None and not (_real(tol) and tol > 0):
-            raise ConfigError(f"ecu_model_tolerance_m must be a finite number of metres > 0, "
-                              f"got {tol!r}")
-        if not isinstance(self.level_floor, bool):
-            raise ConfigError(f"level_floor must be true or false, got {self.level_floor!r}")
-        if self.fixed_point is not None:
-            try:
-                object.__setattr__(self, "fixed_point", str(QFormat.parse(self.fixed_point)))
-            except ValueError as err:
-                raise ConfigError(f"fixed_point: {err}") from None
-        try:
-            DerivativeOn(self.derivative_on)
-        except ValueError:
-            raise ConfigError(
-                f"derivative_on must be 'error' or 'measurement', got {self.derivative_on!r}"
-            ) from None
-
-    @property
-    def level_sensor(self) -> LevelSensorConfig:
-        """The plant's level sensor as the scenario sets it (ideal unless told otherwise)."""
-        return LevelSensorConfig(adc_bits=self.level_adc_bits, full_scale_m=self.level_full_scale_m,
-                                 noise_m=self.level_noise_m, seed=self.noise_seed)
-
-
-def _faults(value: Any) -> tuple[Fault, ...]:
-    """``faults`` as a tuple of ``Fault`` (spec strings parsed), or a ConfigError naming it."""
-    if isinstance(value, (str, Fault)) or not isinstance(value, (tuple, list)):
-        raise ConfigError(f"faults must be a list of faults, got {value!r}")
-    out = []
-    for i, item in enumerate(value):
-        try:
-            out.append(item if isinstance(item, Fault) else parse_fault(item)
-                       if isinstance(item, str) else None)
-        except ValueError as err:
-            raise ConfigError(f"faults[{i}]: {err}") from None
-        if out[-1] is None:
-            raise ConfigError(f"faults[{i}]: expected a fault spec string, got {item!r}")
-    return tuple(out)  # type: ignore[arg-type]
-
-
-def _real(value: object) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-
-
 def scenario_database(scenario: Scenario) -> Database:
     """The DBC the run uses: ``scenario.dbc`` (default ``pump.dbc``), or the variant derived
     from it with ``scenario.resolutions``. Every node and the recorder get this one."""
-    if scenario.resolutions:
-        return derive_dbc(scenario.resolutions, scenario.dbc)
-    return load_dbc(scenario.dbc)
+    if scenario.dbc.resolutions:
+        return derive_dbc(scenario.dbc.resolutions, scenario.dbc.file)
+    return load_dbc(scenario.dbc.file)
 
 
 @dataclass
@@ -315,10 +134,10 @@ def open_bench_bus(spec: BusSpec) -> can.BusABC:
 
 def open_bus_factory(scenario: Scenario) -> Any:
     options: dict[str, Any] = {}
-    if scenario.interface == "virtual":
+    if scenario.run.interface == "virtual":
         # python-can's virtual bus stamps frames with time.time() unless told not to.
         options.update(preserve_timestamps=True, receive_own_messages=False)
-    spec = BusSpec(scenario.interface, scenario.channel, options)
+    spec = BusSpec(scenario.run.interface, scenario.run.channel, options)
     return lambda: open_bench_bus(spec)
 
 
@@ -327,6 +146,7 @@ class BenchNodes:
     """The three nodes of a scenario, built from it, and the probe on the plant's truth."""
 
     db: Any
+    scenario: Scenario  #: resolved: every derived rule applied (``Scenario.resolved``)
     truth: _Truth
     tester: Tester
     plant: PlantNode
@@ -340,91 +160,39 @@ class BenchNodes:
 
 
 def build_nodes(scenario: Scenario, *, truth_spill: Path | None = None) -> BenchNodes:
-    """Load the DBC and build tester, plant and ECU as ``scenario`` says. ``truth_spill``:
-    a file for the plant's true level while the run lasts (see ``_Truth``)."""
+    """Load the DBC and build tester, plant and ECU as ``scenario`` says (its derived rules
+    applied: ``Scenario.resolved``). ``truth_spill``: a file for the plant's true level
+    while the run lasts (see ``_Truth``)."""
     db = scenario_database(scenario)
+    s = scenario.resolved(db)
     tester = Tester(
         db,
-        step_at_s=scenario.step_at_s,
-        setpoint_before_m=scenario.setpoint_before_m,
-        setpoint_after_m=scenario.setpoint_m,
-        mode="OPEN_LOOP" if scenario.open_loop else "AUTO",
+        step_at_s=s.run.step_at_s,
+        setpoint_before_m=s.run.setpoint_before_m,
+        setpoint_after_m=s.run.setpoint_m,
+        mode="OPEN_LOOP" if s.run.open_loop else "AUTO",
     )
-    truth = _Truth(scenario.probe_period_s, truth_spill)
+    truth = _Truth(s.run.probe_period_s, truth_spill)
     try:
         plant = PlantNode(
             db,
-            params=scenario.plant,
-            level_period_s=scenario.level_period_s,
-            speed_period_s=scenario.speed_period_s,
-            probe_period_s=scenario.probe_period_s,
+            params=s.plant,
+            probe_period_s=s.run.probe_period_s,
             probe=truth,
-            supply_v=scenario.supply_v,
-            level_sensor=scenario.level_sensor,
-            tank_height_m=scenario.tank_height_m,
-            level_floor=scenario.level_floor,
-            voltage_timeout_s=scenario.pump_timeout_s,
+            **plant_kwargs(s.sensors, s.tank, s.actuator, s.ecu.period_s),
         )
-        ecu_config = EcuConfig(
-            kp=scenario.kp,
-            ki=scenario.ki,
-            kd=scenario.kd,
-            period_s=scenario.ecu_period_s,
-            phase_s=scenario.ecu_phase_s,
-            derivative_on=DerivativeOn(scenario.derivative_on),
-            derivative_filter_s=scenario.derivative_filter_s,
-            voltage_min_v=None if scenario.ecu_limits_v is None else scenario.ecu_limits_v[0],
-            voltage_max_v=None if scenario.ecu_limits_v is None else scenario.ecu_limits_v[1],
-            fixed_point=scenario.fixed_point,
-            monitors=ecu_fail_safe(scenario, db),
-        )
-        ecu = PumpEcu(db, ecu_config)
+        ecu = PumpEcu(db, s.ecu)
     except ValueError as err:
         truth.series()  # closes and removes a spill file
         raise ConfigError(str(err)) from err
-    return BenchNodes(db, truth, tester, plant, ecu, make_ecu=lambda: PumpEcu(db, ecu_config))
-
-
-def ecu_fail_safe(scenario: Scenario, db: Any) -> MonitorConfig:
-    """The ECU's fail-safe settings ``scenario`` asks for: the one place both the harness's
-    ECU (``build_nodes``) and an ECU process's command line (``node_commands``) take them
-    from."""
-    model = None
-    if scenario.ecu_model_tolerance_m is not None:
-        p = scenario.plant
-        model = TankModel(area_m2=p.A, outlet_s_per_m2=p.Rf, kf_rad_per_m3=p.Kf)
-    return MonitorConfig(
-        enabled=scenario.ecu_monitors,
-        high_high_m=scenario.ecu_high_high_m,
-        tank_height_m=scenario.ecu_tank_height_m,
-        level_timeout_s=sensor_timeout_s(scenario.ecu_level_timeout_s,
-                                         scenario.level_period_s, db, "TankLevel"),
-        speed_timeout_s=sensor_timeout_s(None, scenario.speed_period_s, db, "PumpSpeed"),
-        tank_model=model,
-        model_tolerance_m=(MonitorConfig.model_tolerance_m if scenario.ecu_model_tolerance_m
-                           is None else scenario.ecu_model_tolerance_m),
-    )
-
-
-def sensor_timeout_s(given: float | None, period_s: float | None, db: Any,
-                     message: str) -> float | None:
-    """An ECU deadline on a sensor frame: as ``given``, or None (the ECU's default, from the
-    DBC cycle time) unless the plant sends ``message`` every ``period_s``, more slowly than
-    the DBC says: then as many of the plant's periods (the ECU must not time out on a
-    sensor the scenario made slow)."""
-    if given is not None or period_s is None:
-        return given
-    cycle = pump_dbc.cycle_time_s(db.get_message_by_name(message))
-    if cycle is not None and period_s <= cycle:
-        return None
-    return MonitorConfig.timeout_cycles * period_s
+    return BenchNodes(db, s, truth, tester, plant, ecu, make_ecu=lambda: PumpEcu(db, s.ecu))
 
 
 def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
     """Run ``scenario`` in virtual time, writing its candump log to ``log_path``."""
     nodes = build_nodes(scenario)
     tester = nodes.tester
-    end_s = scenario.step_at_s + scenario.duration_s
+    end_s = scenario.run.step_at_s + scenario.run.duration_s
     recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"))
     wire = Wire(scenario.wire) if scenario.wire is not None else None
     plan = None
@@ -441,8 +209,8 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
                             wire=wire, faults=plan) as runtime, deferred():
             stats = runtime.run(end_s)
             # The step may have waited for the ECU; keep the promised time after it.
-            if tester.step_time_s is not None and tester.step_time_s > scenario.step_at_s:
-                stats = runtime.run(tester.step_time_s + scenario.duration_s)
+            if tester.step_time_s is not None and tester.step_time_s > scenario.run.step_at_s:
+                stats = runtime.run(tester.step_time_s + scenario.run.duration_s)
             if plan is not None:  # a restarted ECU is a new node: report the one running now
                 nodes.ecu = plan.node_of(runtime.nodes[2])
     except KeyboardInterrupt as err:
@@ -460,8 +228,8 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
             why = (f": the bus is overloaded (the frames offered need "
                    f"{100 * wire.stats.offered_load(stats.end_s):.0f} % of it), so the ECU's "
                    "status frames, the lowest priority, never got through")
-        raise ConfigError(f"{scenario.name}: the ECU never reached RUN, so no step was applied{why}")
-    result = collect_result(scenario, nodes, recorder, t_step=tester.step_time_s, runtime=stats)
+        raise ConfigError(f"{scenario.label}: the ECU never reached RUN, so no step was applied{why}")
+    result = collect_result(nodes.scenario, nodes, recorder, t_step=tester.step_time_s, runtime=stats)
     if wire is not None:
         result.wire = wire.stats.to_dict(stats.end_s)
     if plan is not None:
@@ -502,7 +270,7 @@ def collect_result(
         step_time_s=t_step,
         bench=bench,
         bus=bus,
-        meets_criteria=PAPER_CRITERIA.met(bench, scenario.setpoint_m),
+        meets_criteria=PAPER_CRITERIA.met(bench, scenario.run.setpoint_m),
         frames={names.get(i, f"0x{i:X}"): n for i, n in sorted(recorder.counts().items())},
         ecu=_counters(nodes.ecu.counters),
         plant=_counters(nodes.plant.counters),

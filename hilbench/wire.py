@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 
 import can
 
+from nodekit.settings import nonnegative, probability, setting, validate, whole
+
 __all__ = ["BITRATES", "Wire", "WireConfig", "WireStats", "frame_bits"]
 
 #: The classic CAN bitrates the bench offers by name.
@@ -47,28 +49,32 @@ def frame_bits(data_bytes: int, *, extended: bool = False, stuffing: bool = True
     return bits
 
 
+def _bitrate(value: int) -> int:
+    if value not in BITRATES:
+        raise ValueError(f"must be one of {', '.join(map(str, BITRATES))} bit/s, got {value!r}")
+    return value
+
+
 @dataclass(frozen=True)
 class WireConfig:
     """What the bus adds. ``latency_s`` and ``jitter_s`` delay a frame before it competes
     for the bus (the sender's stack and queue); jitter is uniform in ``[0, jitter_s]``."""
 
-    bitrate: int | None = 500_000  #: None: frames take no time (a pure latency)
-    latency_s: float = 0.0
-    jitter_s: float = 0.0
-    loss: float = 0.0  #: probability that a frame is lost (never delivered)
-    seed: int = 0
-    stuffing: bool = True  #: worst-case bit stuffing (False: no stuff bits)
+    bitrate: int | None = setting(
+        None, "CAN bitrate, bit/s (125000, 250000, 500000, 1000000): frames take their "
+        "time on the bus and arbitrate by id; none: frames take no time (a pure latency)",
+        check=_bitrate)
+    latency_s: float = setting(0.0, "fixed delay before a frame competes for the bus, s",
+                               check=nonnegative)
+    jitter_s: float = setting(0.0, "added delay, uniform in [0, jitter_s], seeded, s",
+                              check=nonnegative)
+    loss: float = setting(0.0, "probability that a frame is lost (never delivered)",
+                          check=probability)
+    seed: int = setting(0, "seed of the jitter and loss draws", check=whole(0))
+    stuffing: bool = setting(True, "worst-case bit stuffing (false: no stuff bits)")
 
     def __post_init__(self) -> None:
-        if self.bitrate is not None and self.bitrate not in BITRATES:
-            raise ValueError(f"bitrate must be one of {', '.join(map(str, BITRATES))} bit/s, "
-                             f"got {self.bitrate!r}")
-        for name in ("latency_s", "jitter_s"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be zero or a positive number of seconds, got {value!r}")
-        if not (math.isfinite(self.loss) and 0 <= self.loss < 1):
-            raise ValueError(f"loss must be a probability in [0, 1), got {self.loss!r}")
+        validate(self)
 
 
 @dataclass
@@ -108,7 +114,7 @@ class Wire:
     happens next, ``advance(now_ns)`` makes it happen."""
 
     def __init__(self, config: WireConfig | None = None) -> None:
-        self.config = c = config or WireConfig()
+        self.config = c = config or WireConfig(bitrate=500_000)
         self._bit_ns = 1e9 / c.bitrate if c.bitrate else 0.0
         self._latency_ns = round(c.latency_s * 1e9)
         self._jitter_ns = round(c.jitter_s * 1e9)

@@ -10,18 +10,21 @@ stderr and exit status 2; a signal is a clean stop, exit 0.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import signal
 import threading
+import typing
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, is_dataclass
+from dataclasses import asdict, dataclass, is_dataclass
 from pathlib import Path
 from typing import Any
 
 import can
 import pump_dbc
 
+from . import settings
 from .blas import single_threaded_blas
 from .busspec import open_bus, parse_bus_spec
 from .realtime import Node, RealTimeRunner
@@ -35,6 +38,7 @@ __all__ = [
     "positive_metres",
     "positive_seconds",
     "volt_pair",
+    "volt_range",
 ]
 
 
@@ -174,3 +178,147 @@ def _run(
     }
     print(json.dumps(summary), flush=True)
     return 0
+
+
+
+# -- settings as options ------------------------------------------------------------------------
+
+
+_SWITCHLESS = object()  # Flag.const when the option takes a value
+
+
+@dataclass(frozen=True)
+class Flag:
+    """A command-line option that sets one or more settings (``nodekit.settings``) by their
+    dotted paths. Its type, its help and its default come from the first path's field, so an
+    option can never disagree with the model. ``const``: a switch that sets the paths to
+    that value (``--no-monitors`` sets ``ecu.monitors.enabled`` to false)."""
+
+    flag: str
+    paths: tuple[str, ...]
+    metavar: str | None = None
+    const: Any = _SWITCHLESS
+    help: str | None = None  #: replaces the field's documentation
+
+
+def _dest(flag: str) -> str:
+    return "setting:" + flag.lstrip("-")
+
+
+def add_setting_flags(parser: Any, root: Any, flags: Sequence[Flag]) -> None:
+    """Add ``flags`` to ``parser`` (a parser or an argument group). ``root``: the settings
+    object whose values are the defaults the help states. Nothing is defaulted in argparse:
+    an option not given leaves the setting alone."""
+    for f in flags:
+        cls, field = settings.field_at(type(root), f.paths[0])
+        doc = f.help or field.metadata.get("doc", "")
+        if f.const is not _SWITCHLESS:
+            parser.add_argument(f.flag, dest=_dest(f.flag), action="store_const",
+                                const=f.const, default=argparse.SUPPRESS, help=doc)
+            continue
+        hint = typing.get_type_hints(cls)[field.name]
+        current = _value_at(root, f.paths[0])
+        shown = settings.NONE if current is None else (
+            ",".join(f"{v:g}" for v in current) if isinstance(current, tuple)
+            and all(isinstance(v, float) for v in current) else
+            getattr(current, "value", current))
+        parser.add_argument(f.flag, dest=_dest(f.flag), type=_text_type(hint),
+                            default=argparse.SUPPRESS, metavar=f.metavar,
+                            help=f"{doc} (default: {shown})")
+
+
+def _value_at(obj: Any, path: str) -> Any:
+    for part in path.split("."):
+        if obj is None:
+            return None
+        obj = getattr(obj, part)
+    return obj
+
+
+def _text_type(hint: Any) -> Callable[[str], Any]:
+    def convert(text: str) -> Any:
+        try:
+            return settings.parse_text(hint, text)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
+    convert.__name__ = settings.describe(hint)  # argparse's "invalid X value" never shows
+    return convert
+
+
+def setting_overrides(args: argparse.Namespace, flags: Sequence[Flag]
+                      ) -> list[tuple[str, Any, str]]:
+    """(path, value, flag) for every flag given, in the order of ``flags``."""
+    out = []
+    for f in flags:
+        dest = _dest(f.flag)
+        if hasattr(args, dest):
+            value = getattr(args, dest)
+            out += [(path, value, f.flag) for path in f.paths]
+    return out
+
+
+def apply_overrides(root: Any, overrides: Sequence[tuple[str, Any, str]]) -> Any:
+    """``root`` with each override applied; a wrong value is a ``ValueError`` naming the
+    option (``--ecu-period: must be at least 1e-05 s, got 0.0``)."""
+    for path, value, flag in overrides:
+        try:
+            root = settings.with_value(root, path, value)
+        except settings.SettingError as err:
+            raise ValueError(f"{flag}: {err.reason}") from None
+    return root
+
+
+def setting_assignment(text: str) -> tuple[str, str]:
+    """``--set PATH=VALUE``: the pair, the value still text."""
+    path, sep, value = text.partition("=")
+    if not sep or not path.strip():
+        raise argparse.ArgumentTypeError(f"expected PATH=VALUE such as ecu.period_s=0.01, "
+                                         f"got {text!r}")
+    return path.strip(), value
+
+
+def apply_assignments(root: Any, pairs: Sequence[tuple[str, str]]) -> Any:
+    """``root`` with each ``--set PATH=VALUE`` applied (the value parsed as the field's
+    type); a ``ValueError`` naming ``--set`` and the path."""
+    for path, text in pairs:
+        try:
+            cls, field = settings.field_at(type(root), path)
+            value = settings.parse_text(typing.get_type_hints(cls)[field.name], text)
+            root = settings.with_value(root, path, value)
+        except (settings.SettingError, ValueError) as err:
+            raise ValueError(f"--set {err}") from None
+    return root
+
+
+def add_node_settings(parser: argparse.ArgumentParser, root: Any, flags: Sequence[Flag],
+                      title: str) -> None:
+    """A node process's settings options: ``--scenario FILE`` (the node's sections of a
+    scenario file), ``--set PATH=VALUE`` and ``flags`` (views of ``root``'s fields)."""
+    g = parser.add_argument_group(title)
+    g.add_argument("--scenario", type=Path, default=None, metavar="FILE",
+                   help="a scenario file (TOML): this node takes its own sections of it "
+                   f"({', '.join(f.name for f in dataclasses.fields(root))}), the others are "
+                   "the harness's; the options below override it")
+    g.add_argument("--set", dest="assignments", type=setting_assignment, action="append",
+                   default=[], metavar="PATH=VALUE",
+                   help="set any of this node's settings by its path (repeatable)")
+    add_setting_flags(g, root, flags)
+
+
+def node_settings(args: argparse.Namespace, root: Any, flags: Sequence[Flag]) -> Any:
+    """``root`` with the node's sections of ``--scenario``, then ``--set``, then ``flags``
+    applied; a ``ValueError`` naming the file, the line and the path, or the option."""
+    if args.scenario is not None:
+        data = settings.load_toml(args.scenario) if args.scenario.exists() else None
+        if data is None:
+            raise ValueError(f"--scenario {args.scenario}: no such file")
+        text = args.scenario.read_text(encoding="utf-8")
+        mine = {f.name for f in dataclasses.fields(root)}
+        try:
+            root = settings.from_mapping(type(root), {k: v for k, v in data.items()
+                                                      if k in mine}, base=root)
+        except settings.SettingError as err:
+            line = settings.locate(text, err.path)
+            raise ValueError(f"{args.scenario}{':' + str(line) if line else ''}: {err}") from None
+    root = apply_assignments(root, args.assignments)
+    return apply_overrides(root, setting_overrides(args, flags))

@@ -3,6 +3,7 @@
 ``plant_sim`` never imports ``firmware_sim`` or ``hilbench``: it meets the ECU on the bus.
 """
 
+from .config import ActuatorConfig, SensorConfig, TankConfig, plant_kwargs, sensor_periods
 from .model import PumpTankModel, PumpTankParams
 from .node import (
     PlantCounters,
@@ -15,13 +16,18 @@ from .node import (
 from .sensors import LevelSensor, LevelSensorConfig
 
 __all__ = [
+    "ActuatorConfig",
     "LevelSensor",
     "LevelSensorConfig",
     "PlantCounters",
     "PlantNode",
     "Probe",
+    "SensorConfig",
+    "TankConfig",
     "PumpTankModel",
     "PumpTankParams",
+    "plant_kwargs",
+    "sensor_periods",
     "supply_range",
     "tank_height",
     "voltage_timeout",

@@ -1,73 +1,70 @@
-"""``python -m plant_sim --bus socketcan:vcan0``: the pump and tank as a process, in real time,
-until SIGINT/SIGTERM."""
+"""``python -m plant_sim --bus socketcan:vcan0 --scenario FILE``: the pump and tank as a
+process, in real time, until SIGINT/SIGTERM.
+
+The plant takes the ``[plant]``, ``[tank]``, ``[actuator]`` and ``[sensors]`` sections of a
+scenario file, the one the harness runs, and ``ecu.period_s`` (its sensors follow the ECU's
+period unless ``[sensors]`` sets theirs); the options below override single settings. The bus
+and the DBC are the process's own options.
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import dataclass
 from typing import Any
 
-from nodekit.cli import (
-    checked,
-    node_main,
-    parse_number,
-    positive_seconds,
-    volt_pair,
+from nodekit.cli import Flag, add_node_settings, node_main, node_settings
+from nodekit.settings import setting, validate
+
+from .config import ActuatorConfig, SensorConfig, TankConfig, plant_kwargs
+from .model import PumpTankParams
+from .node import PlantNode
+
+
+@dataclass(frozen=True)
+class _EcuPeriod:
+    """What the plant reads of ``[ecu]``: the period its sensors follow."""
+
+    period_s: float | None = setting(None, "the ECU's control period, s: the sensors' "
+                                     "period unless [sensors] sets it; none: the DBC's")
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+@dataclass(frozen=True)
+class PlantSettings:
+    """The plant's sections of a scenario file."""
+
+    plant: PumpTankParams = setting(doc="the paper's motor and tank", factory=PumpTankParams)
+    tank: TankConfig = setting(doc="the tank's walls", factory=TankConfig)
+    actuator: ActuatorConfig = setting(doc="the pump's power stage", factory=ActuatorConfig)
+    sensors: SensorConfig = setting(doc="the sensors", factory=SensorConfig)
+    ecu: _EcuPeriod = setting(doc="the ECU's period", factory=_EcuPeriod)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+FLAGS = (
+    Flag("--level-period", ("sensors.level_period_s",), "SECONDS"),
+    Flag("--speed-period", ("sensors.speed_period_s",), "SECONDS"),
+    Flag("--supply", ("actuator.supply_v",), "MIN,MAX"),
+    Flag("--voltage-timeout", ("actuator.timeout_s",), "SECONDS"),
+    Flag("--tank-height", ("tank.height_m",), "METRES"),
+    Flag("--empty-floor", ("tank.floor",), const=True),
 )
-
-from .node import PlantNode, supply_range, tank_height, voltage_timeout
-from .sensors import LevelSensorConfig
-
-
-def _supply(text: str) -> tuple[float, float]:
-    return volt_pair(text, supply_range)
-
-
-def _height(text: str) -> float:
-    return checked(tank_height, parse_number(text, float, "a tank height in metres",
-                                             lambda v: True, ""))
-
-
-def _timeout(text: str) -> float:
-    return checked(voltage_timeout, positive_seconds(text))
 
 
 def _arguments(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("plant")
-    g.add_argument("--level-period", type=positive_seconds, default=None, metavar="SECONDS",
-                   help="level sensor period (default: TankLevel's DBC cycle time)")
-    g.add_argument("--speed-period", type=positive_seconds, default=None, metavar="SECONDS",
-                   help="tachometer period (default: PumpSpeed's DBC cycle time)")
-    g.add_argument("--supply", type=_supply, default=None, metavar="MIN,MAX",
-                   help="the motor's supply, V: the applied voltage is clipped to it "
-                   "(default: none)")
-    g.add_argument("--tank-height", type=_height, default=None, metavar="METRES",
-                   help="the tank's top: the level never exceeds it, the excess spills "
-                   "(default: no top)")
-    g.add_argument("--empty-floor", action="store_true",
-                   help="the level never goes below 0 (default: the linear model)")
-    g.add_argument("--voltage-timeout", type=_timeout, default=None, metavar="SECONDS",
-                   help="the pump driver's watchdog: 0 V once no valid MotorVoltage frame "
-                   "has come for this long (default: hold the last voltage)")
-    s = p.add_argument_group("level sensor (default: the true level, at the DBC's resolution)")
-    s.add_argument("--level-adc-bits", type=int, default=None, metavar="N",
-                   help="an N-bit ADC over [0, --level-full-scale) (1-32)")
-    s.add_argument("--level-full-scale", type=float, default=2.0, metavar="METRES",
-                   help="the ADC's full scale (default 2)")
-    s.add_argument("--level-noise", type=float, default=0.0, metavar="METRES",
-                   help="standard deviation of Gaussian noise before the ADC (default 0)")
-    s.add_argument("--noise-seed", type=int, default=0, metavar="N",
-                   help="seed of the noise (default 0)")
+    add_node_settings(p, PlantSettings(), FLAGS, "plant (see plant_sim.config)")
 
 
 def _build(args: argparse.Namespace, db: Any) -> PlantNode:
-    # LevelSensorConfig checks the values; its ValueError is node_main's one-line error.
-    sensor = LevelSensorConfig(adc_bits=args.level_adc_bits, full_scale_m=args.level_full_scale,
-                               noise_m=args.level_noise, seed=args.noise_seed)
-    return PlantNode(db, level_period_s=args.level_period, speed_period_s=args.speed_period,
-                     supply_v=args.supply, level_sensor=sensor,
-                     tank_height_m=args.tank_height, level_floor=args.empty_floor,
-                     voltage_timeout_s=args.voltage_timeout)
+    s = node_settings(args, PlantSettings(), FLAGS)
+    return PlantNode(db, params=s.plant,
+                     **plant_kwargs(s.sensors, s.tank, s.actuator, s.ecu.period_s))
 
 
 def main(argv: list[str] | None = None) -> int:

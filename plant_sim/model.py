@@ -24,6 +24,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import expm
 
+from nodekit.settings import positive, setting, validate
+
 __all__ = ["PumpTankModel", "PumpTankParams"]
 
 
@@ -31,22 +33,18 @@ __all__ = ["PumpTankModel", "PumpTankParams"]
 class PumpTankParams:
     """Physical parameters, named after the paper's symbols; defaults are the paper's."""
 
-    J: float = 0.01  #: rotor moment of inertia, kg m^2
-    b: float = 0.1  #: viscous friction, N m s
-    Kt: float = 0.1  #: torque constant, N m / A
-    Ke: float = 0.01  #: back-emf constant, V s / rad
-    R: float = 1.0  #: armature resistance, ohm
-    L: float = 0.5  #: armature inductance, H
-    A: float = 0.5  #: tank cross-section, m^2
-    Rf: float = 0.5  #: outlet flow resistance, s / m^2
-    Kf: float = 1.0  #: speed to inflow constant of eq. (3), rad / m^3
+    J: float = setting(0.01, "rotor moment of inertia, kg m^2", check=positive)
+    b: float = setting(0.1, "viscous friction, N m s", check=positive)
+    Kt: float = setting(0.1, "torque constant, N m / A", check=positive)
+    Ke: float = setting(0.01, "back-emf constant, V s / rad", check=positive)
+    R: float = setting(1.0, "armature resistance, ohm", check=positive)
+    L: float = setting(0.5, "armature inductance, H", check=positive)
+    A: float = setting(0.5, "tank cross-section, m^2", check=positive)
+    Rf: float = setting(0.5, "outlet flow resistance, s / m^2", check=positive)
+    Kf: float = setting(1.0, "speed to inflow constant of eq. (3), rad / m^3", check=positive)
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-            if not (ok and math.isfinite(value) and value > 0):
-                raise ValueError(f"plant parameter {f.name} must be a finite positive number, got {value!r}")
+        validate(self)
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)

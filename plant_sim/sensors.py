@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nodekit.settings import nonnegative, positive, setting, validate, whole
+
 __all__ = ["LevelSensor", "LevelSensorConfig"]
 
 #: Normal draws taken from the generator at a time (the same stream as one at a time).
@@ -33,28 +35,18 @@ class LevelSensorConfig:
     deviation of zero-mean Gaussian noise added before the ADC.
     """
 
-    adc_bits: int | None = None
-    full_scale_m: float = 2.0  #: the paper's tank runs at 0-1.1 m; 2 m leaves headroom
-    noise_m: float = 0.0
-    seed: int = 0
+    adc_bits: int | None = setting(
+        None, "the level sensor's ADC resolution, bits, over [0, full_scale_m); none: no ADC",
+        check=whole(1, 32))
+    #: the paper's tank runs at 0-1.1 m; 2 m leaves headroom
+    full_scale_m: float = setting(2.0, "the ADC's full scale, m", check=positive)
+    noise_m: float = setting(
+        0.0, "standard deviation of Gaussian noise on the level before the ADC, m",
+        check=nonnegative)
+    seed: int = setting(0, "seed of the level noise", check=whole(0))
 
     def __post_init__(self) -> None:
-        if self.adc_bits is not None and not (
-            isinstance(self.adc_bits, int) and not isinstance(self.adc_bits, bool)
-            and 1 <= self.adc_bits <= 32
-        ):
-            raise ValueError(f"level ADC bits must be a whole number from 1 to 32, got "
-                             f"{self.adc_bits!r}")
-        for name in ("full_scale_m", "noise_m"):
-            value = getattr(self, name)
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-            if not (ok and math.isfinite(value) and (value > 0 if name == "full_scale_m"
-                                                     else value >= 0)):
-                need = "> 0" if name == "full_scale_m" else ">= 0"
-                raise ValueError(f"level sensor {name} must be a finite number {need}, got "
-                                 f"{value!r}")
-        if not (isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0):
-            raise ValueError(f"noise seed must be a whole number >= 0, got {self.seed!r}")
+        validate(self)
 
     @property
     def ideal(self) -> bool:

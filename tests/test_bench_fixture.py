@@ -113,7 +113,7 @@ def test_one_second_has_the_dbc_cycle_counts(bench):
         np.testing.assert_allclose(t, np.arange(t.size) * period, atol=1e-12)
 
 
-@pytest.mark.parametrize("wire", [None, WireConfig(latency_s=0.0013, jitter_s=0.0004, seed=3)])
+@pytest.mark.parametrize("wire", [None, WireConfig(bitrate=500_000, latency_s=0.0013, jitter_s=0.0004, seed=3)])
 def test_advancing_in_pieces_is_one_run(tmp_path, wire):
     """The runtime resumes where it stopped (with a wire too, whose deliveries fall between
     the nodes' instants): the same frames, to the byte, in the log."""

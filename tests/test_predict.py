@@ -273,8 +273,8 @@ class _Merged(Scenario):
 
 
 @pytest.mark.parametrize(("scenario", "words"), [
-    (_scenario((12, 15, 3), 0.01, wire=WireConfig(jitter_s=0.001)), "jitter"),
-    (_scenario((12, 15, 3), 0.01, wire=WireConfig(loss=0.01)), "loses frames"),
+    (_scenario((12, 15, 3), 0.01, wire=WireConfig(bitrate=500_000, jitter_s=0.001)), "jitter"),
+    (_scenario((12, 15, 3), 0.01, wire=WireConfig(bitrate=500_000, loss=0.01)), "loses frames"),
     (_scenario((12, 15, 3), 0.01, setpoint_before_m=0.2), "setpoint before the step"),
     (_scenario((12, 15, 3), 0.01, dbc="dbc/variants/level_12bit.dbc"), "DBC other than"),
     (_scenario((12, 15, 3), 0.01, level_period_s=0.003), "does not divide the ECU period"),

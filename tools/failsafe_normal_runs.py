@@ -31,7 +31,7 @@ VARIANTS = {
     "10 ms": {"ecu_period_s": 0.01, "level_period_s": 0.01, "speed_period_s": 0.01},
     "12-bit, 10 ms": {**TEN_MS, "dbc": str(ROOT / "dbc" / "variants" / "level_12bit.dbc")},
     "speed 8-bit": {**TEN_MS, "dbc": str(ROOT / "dbc" / "variants" / "speed_8bit.dbc")},
-    "wire 25 ms": {"ecu_period_s": 0.02, "wire": WireConfig(latency_s=0.025)},
+    "wire 25 ms": {"ecu_period_s": 0.02, "wire": WireConfig(bitrate=500_000, latency_s=0.025)},
     "noise 5 mm": {"level_noise_m": 0.005, "noise_seed": 1},
     "A .7 Rf .4 Kf 1.3": {"plant": PumpTankParams(A=0.7, Rf=0.4, Kf=1.3)},
     "wire 500k": {"wire": WireConfig(bitrate=500_000, latency_s=0.0002, jitter_s=0.0001)},

@@ -7,7 +7,6 @@ import argparse
 import json
 import signal
 import threading
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +14,8 @@ from nodekit.cli import positive_seconds
 
 from ..errors import ConfigError
 from ..gateway import Gateway, gateway_specs, open_gateway_bus, summary_lines
-from .options import add_wire_options, wire_from_args
+from ..settings import Scenario
+from .options import WIRE_FLAGS, add_scenario_options, scenario_from_args
 
 __all__ = ["add_subparser"]
 
@@ -37,7 +37,7 @@ def add_subparser(subparsers: Any) -> None:
                    help="stop after this long (default: until SIGINT/SIGTERM)")
     p.add_argument("--json", type=Path, default=None, metavar="FILE",
                    help="also write the summary as JSON to FILE")
-    add_wire_options(p)
+    add_scenario_options(p, base=Scenario(), groups=(WIRE_FLAGS,), faults=False)
     p.set_defaults(func=_main)
 
 
@@ -48,7 +48,12 @@ def _main(args: argparse.Namespace) -> int:
             raise ConfigError(f"{option} {spec}: python-can's virtual bus is seen only inside one "
                               "process; a gateway process needs shared buses (socketcan:vcan0, "
                               "remote:ws://...)")
-    config = wire_from_args(args)
+    scenario = scenario_from_args(args, groups=(WIRE_FLAGS,))
+    if args.show_scenario:
+        from .options import show_scenario
+
+        return show_scenario(scenario, "gateway")
+    config = scenario.wire
     if args.json is not None and not args.json.parent.is_dir():
         raise ConfigError(f"--json {args.json}: no such directory {args.json.parent}")
     bus_a = open_gateway_bus(a)
@@ -78,7 +83,7 @@ def _main(args: argparse.Namespace) -> int:
     print("\n".join(summary_lines(gateway.stats, gateway.wire)), flush=True)
     if args.json is not None:
         settings = {"from": str(a), "to": str(b),
-                    "wire": None if config is None else asdict(config)}
+                    "wire": None if config is None else scenario.to_dict()["wire"]}
         try:
             args.json.write_text(json.dumps(
                 {"settings": settings, "gateway": gateway.stats.to_dict(gateway.wire)},

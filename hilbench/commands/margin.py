@@ -4,7 +4,6 @@ resolution can go before the paper's design criteria fail (see ``hilbench.margin
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from concurrent.futures import Executor, ProcessPoolExecutor
 from pathlib import Path
@@ -18,18 +17,20 @@ from ..margin import PARAMETERS, MarginResult, find_margin
 from ..metrics import PAPER_CRITERIA
 from ..paper import PAPER_CASES
 from ..pool import running, worker_init
+from ..results import write_json
 from ..scenario import Scenario
 from .options import (
-    add_actuator_options,
     add_output_options,
-    add_quantisation_options,
-    add_run_options,
-    add_wire_options,
+    add_scenario_options,
     default_jobs,
+    preset_scenario,
+    scenario_from_args,
+    show_scenario,
 )
-from .paper import scenarios_from_args
+from .paper import paper_scenarios
 
-__all__ = ["add_subparser", "run_margins"]
+#: The preset a margin search starts from: the paper's loop, 5 s after the step.
+PRESET = "margin"
 
 _CASES = [c.name for c in PAPER_CASES if not c.open_loop]
 
@@ -66,11 +67,7 @@ def add_subparser(subparsers: Any) -> None:
         "error < 1 %), one setting at a time from the base scenario (the paper preset by "
         "default). Each bracket's ends are bench runs: one passed, one failed.",
     )
-    add_run_options(p, ecu_period_default=0.001)
-    add_wire_options(p)
-    add_actuator_options(p)
-    add_quantisation_options(p)
-    p.set_defaults(duration=5.0)
+    add_scenario_options(p, base=preset_scenario(PRESET), preset=PRESET, faults=False)
     g = p.add_argument_group("search")
     g.add_argument("--controller", action="append", choices=_CASES, default=None,
                    metavar="NAME", help=f"a controller of Table I (repeatable; default all: "
@@ -142,7 +139,10 @@ def _table(results: list[MarginResult], parameters: list[str]) -> str:
 
 
 def _main(args: argparse.Namespace) -> int:
-    load_dbc(args.dbc)
+    base = scenario_from_args(args, preset=PRESET)
+    if args.show_scenario:
+        return show_scenario(base, "margin")
+    load_dbc(base.dbc.file)
     tolerances = dict(args.tolerance)
     for name, tol in tolerances.items():
         p = PARAMETERS[name]
@@ -152,7 +152,7 @@ def _main(args: argparse.Namespace) -> int:
     if args.verify < 0:
         raise ConfigError(f"--verify: must be 0 or more, got {args.verify}")
     wanted = args.controller or _CASES
-    bases = [s for s in scenarios_from_args(args) if s.name in wanted]
+    bases = [s for s in paper_scenarios(base) if s.label in wanted]
     out: Path = args.out
     json_path: Path = args.json or out / "margin.json"
     try:
@@ -172,23 +172,16 @@ def _main(args: argparse.Namespace) -> int:
     else:
         results = run_margins(bases, args.parameters, tolerances=tolerances, verify=args.verify)
     b = bases[0]
-    settings = {
-        "ecu_period_s": b.ecu_period_s, "level_period_s": b.level_period_s,
-        "duration_s": b.duration_s, "step_at_s": b.step_at_s, "dbc": b.dbc or "dbc/pump.dbc",
-        "wire": None if b.wire is None else vars(b.wire),
-        "criteria": {"settling_time_s": PAPER_CRITERIA.settling_time_s,
-                     "overshoot_pct": PAPER_CRITERIA.overshoot_pct,
-                     "steady_state_error": PAPER_CRITERIA.steady_state_error},
-        "tolerance": {n: tolerances.get(n, PARAMETERS[n].default_tol) for n in args.parameters},
-    }
-    try:
-        json_path.write_text(json.dumps(
-            {"settings": settings, "margins": [r.to_dict() for r in results]}, indent=2) + "\n")
-    except OSError as err:
-        raise ConfigError(f"--json {json_path}: cannot write: {err.strerror}") from err
+    write_json(json_path, base, [], criteria={
+        "settling_time_s": PAPER_CRITERIA.settling_time_s,
+        "overshoot_pct": PAPER_CRITERIA.overshoot_pct,
+        "steady_state_error": PAPER_CRITERIA.steady_state_error},
+        tolerance={n: tolerances.get(n, PARAMETERS[n].default_tol) for n in args.parameters},
+        margins=[r.to_dict() for r in results])
     runs = sum(r.runs for r in results)
-    print(f"hilbench margin: from ECU period {(b.ecu_period_s or 0) * 1e3:g} ms, sensors "
-          f"{(b.level_period_s or 0) * 1e3:g} ms, {b.duration_s:g} s after the step; "
+    level, _ = b.sensor_periods_s()
+    print(f"hilbench margin: from ECU period {(b.ecu.period_s or 0) * 1e3:g} ms, sensors "
+          f"{(level or 0) * 1e3:g} ms, {b.run.duration_s:g} s after the step; "
           f"{runs} bench runs")
     print("each cell: a run at the first value met the paper's criteria, a run at the second "
           "did not")

@@ -31,7 +31,7 @@ from ..errors import LogError
 from ..logs import DecodedLog, read_log
 from ..metrics import PAPER_CRITERIA, StepMetrics, last_per_instant, step_metrics
 from .options import add_log_arguments
-from .run import criteria_line, metrics_line
+from ..reporting import criteria_line, metrics_line
 
 __all__ = ["IdStats", "LogMetrics", "SetpointStep", "add_subparser", "id_stats", "log_metrics",
            "signal_of"]

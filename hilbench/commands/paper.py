@@ -9,11 +9,8 @@ the paper's Fig. 9.
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
 from concurrent.futures import Executor, ProcessPoolExecutor
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -21,40 +18,38 @@ from nodekit.cli import positive_int
 
 from ..dbc import load_dbc, write_dbc
 from ..errors import ConfigError
-from ..metrics import PAPER_CRITERIA, StepMetrics
-from ..paper import PAPER_CASES, SETPOINT_M, PaperCase
+from ..metrics import PAPER_CRITERIA
+from ..paper import PAPER_CASES, SETPOINT_M
 from ..pool import bounded, running, worker_init
 from ..reference import reference_metrics, reference_response
+from ..reporting import actuator_report
+from ..results import RunRecord, write_json
 from ..scenario import RunResult, Scenario, run_scenario, scenario_database, slug
-from ..wire import WireConfig
 from .options import (
-    actuator_from_args,
-    actuator_report,
-    add_actuator_options,
     add_output_options,
-    add_quantisation_options,
-    add_run_options,
-    add_wire_options,
+    add_scenario_options,
     default_jobs,
-    quantisation_from_args,
-    quantisation_settings,
-    tank_from_args,
-    wire_from_args,
+    preset_scenario,
+    scenario_from_args,
+    show_scenario,
 )
 
-__all__ = ["add_subparser", "paper_scenarios", "run_paper", "scenarios_from_args"]
+__all__ = ["add_subparser", "paper_scenarios", "run_paper"]
+
+#: The preset ``hilbench paper`` (and ``hilbench margin``) start from.
+PRESET = "paper"
+
 
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "paper",
         help="reproduce the paper's Table I through the bench",
         description="Run the paper's open loop and its five controllers through the bench and "
-        "compare each with Table I and with the continuous reference.",
+        "compare each with Table I and with the continuous reference. The scenario starts "
+        "from the 'paper' preset (ECU and sensors every 1 ms, the task at the sample); the "
+        "gains and the step are each case's.",
     )
-    add_run_options(p, ecu_period_default=0.001)
-    add_wire_options(p)
-    add_actuator_options(p)
-    add_quantisation_options(p)
+    add_scenario_options(p, base=preset_scenario(PRESET), preset=PRESET, faults=False)
     add_output_options(p, what="logs, JSON and plot", json_name="paper.json")
     p.add_argument("--jobs", type=positive_int, default=default_jobs(), metavar="N",
                    help="runs in parallel, one process each (default: the cores available)")
@@ -62,57 +57,17 @@ def add_subparser(subparsers: Any) -> None:
     p.set_defaults(func=_main)
 
 
-def paper_scenarios(
-    *,
-    ecu_period_s: float = 0.001,
-    sensor_period_s: float | None = None,
-    duration_s: float = 10.0,
-    step_at_s: float = 0.5,
-    interface: str = "hilbench",
-    dbc: str | None = None,
-    wire: WireConfig | None = None,
-    **fields: Any,
-) -> list[Scenario]:
-    """The paper preset: sensors sample at the ECU period unless told otherwise. ``fields``:
-    further ``Scenario`` fields, the same for every case (the quantisation's, the actuator's)."""
-    sensor = sensor_period_s or ecu_period_s
+def paper_scenarios(base: Scenario | None = None) -> list[Scenario]:
+    """The paper's cases on ``base`` (default: the ``paper`` preset): each case's name,
+    gains and mode, a unit step."""
+    base = preset_scenario(PRESET) if base is None else base
     return [
-        Scenario(
-            name=case.name,
-            kp=case.kp,
-            ki=case.ki,
-            kd=case.kd,
-            open_loop=case.open_loop,
-            ecu_period_s=ecu_period_s,
-            level_period_s=sensor,
-            speed_period_s=sensor,
-            step_at_s=step_at_s,
-            setpoint_m=SETPOINT_M,
-            duration_s=duration_s,
-            interface=interface,
-            dbc=dbc,
-            wire=wire,
-            **fields,
-        )
+        base.with_settings([
+            ("name", case.name), ("ecu.kp", case.kp), ("ecu.ki", case.ki), ("ecu.kd", case.kd),
+            ("run.open_loop", case.open_loop), ("run.setpoint_m", SETPOINT_M),
+        ])
         for case in PAPER_CASES
     ]
-
-
-def scenarios_from_args(args: argparse.Namespace) -> list[Scenario]:
-    """The paper's cases as the run, wire, actuator and quantisation options ask (the
-    options ``paper`` and ``margin`` share)."""
-    return paper_scenarios(
-        ecu_period_s=args.ecu_period,
-        sensor_period_s=args.sensor_period,
-        duration_s=args.duration,
-        step_at_s=args.step_at,
-        interface=args.interface,
-        dbc=args.dbc,
-        wire=wire_from_args(args),
-        **actuator_from_args(args),
-        **tank_from_args(args),
-        **quantisation_from_args(args),
-    )
 
 
 def _run_one(job: tuple[Scenario, Path]) -> RunResult:
@@ -132,7 +87,7 @@ def run_paper(
 
     At most ``window`` runs are handed to the executor at a time (``hilbench.pool.bounded``).
     """
-    jobs = [(s, out / "runs" / f"{slug(s.name)}.log") for s in scenarios]
+    jobs = [(s, out / "runs" / f"{slug(s.label)}.log") for s in scenarios]
     if executor is None:
         return [_run_one(job) for job in jobs]
     results: list[RunResult | None] = [None] * len(jobs)
@@ -177,39 +132,12 @@ def _table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def _row(case: PaperCase, ref: StepMetrics, result: RunResult, json_dir: Path) -> dict[str, Any]:
-    pick = StepMetrics.figures
-    target = result.scenario.setpoint_m
-    return {
-        "name": case.name,
-        "open_loop": case.open_loop,
-        **case.gains_dict(),
-        "paper": case.paper_dict(),
-        "reference": pick(ref),
-        "bench": pick(result.bench),
-        "bus": pick(result.bus),
-        "meets_criteria": {
-            "reference": PAPER_CRITERIA.met(ref, target),
-            "bench": result.meets_criteria,
-        },
-        "criteria_detail": {"bench": PAPER_CRITERIA.check(result.bench, target)},
-        "steady_state_error": {
-            "reference": ref.steady_state_error(target),
-            "bench": result.bench.steady_state_error(target),
-        },
-        "peak": {"bench": result.bench.peak, "reference": ref.peak},
-        "step_time_s": result.step_time_s,
-        "frames": result.frames,
-        "ecu": result.ecu,
-        "plant": result.plant,
-        "log": os.path.relpath(result.log, json_dir),
-        **({"wire": result.wire} if result.wire is not None else {}),
-    }
-
-
 def _main(args: argparse.Namespace) -> int:
-    load_dbc(args.dbc)  # a bad DBC is a one-line error before any process starts
-    scenarios = scenarios_from_args(args)
+    base = scenario_from_args(args, preset=PRESET)
+    if args.show_scenario:
+        return show_scenario(base, "paper")
+    load_dbc(base.dbc.file)  # a bad DBC is a one-line error before any process starts
+    scenarios = paper_scenarios(base)
     out: Path = args.out
     json_path: Path = args.json or out / "paper.json"
     try:
@@ -219,8 +147,8 @@ def _main(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out/--json: cannot create {err.filename}: {err.strerror}") from err
     # Once per out dir, beside runs/: `cantools decode OUT/variant.dbc < OUT/runs/X.log`.
     # Deriving it here also makes a bad --resolution one line before any process starts.
-    variant = (write_dbc(scenario_database(scenarios[0]), out / "variant.dbc")
-               if scenarios[0].resolutions else None)
+    if base.dbc.resolutions:
+        write_dbc(scenario_database(base), out / "variant.dbc")
     jobs = min(args.jobs, len(scenarios))
     if jobs > 1:
         pool = ProcessPoolExecutor(max_workers=jobs, initializer=worker_init)
@@ -232,54 +160,35 @@ def _main(args: argparse.Namespace) -> int:
     else:
         results = run_paper(scenarios, out)
     refs = [reference_metrics(c.kp, c.ki, c.kd, open_loop=c.open_loop) for c in PAPER_CASES]
-    rows = [_row(c, ref, res, json_path.parent) for c, ref, res in zip(PAPER_CASES, refs, results)]
-    s0 = scenarios[0]
-    settings = {
-        "ecu_period_s": s0.ecu_period_s,
-        "level_period_s": s0.level_period_s,
-        "speed_period_s": s0.speed_period_s,
-        "truth_period_s": s0.probe_period_s,
-        "duration_s": s0.duration_s,
-        "step_at_s": s0.step_at_s,
-        "setpoint_m": s0.setpoint_m,
-        "interface": s0.interface,
-        "wire": asdict(s0.wire) if s0.wire is not None else None,
-        "supply_v": s0.supply_v,
-        "ecu_limits_v": s0.ecu_limits_v,
-        "fixed_point": s0.fixed_point,
-        "tank_height_m": s0.tank_height_m,
-        "level_floor": s0.level_floor,
-        **quantisation_settings(s0, variant, json_path.parent),
-        "criteria": {
-            "settling_time_s": PAPER_CRITERIA.settling_time_s,
-            "overshoot_pct": PAPER_CRITERIA.overshoot_pct,
-            "steady_state_error": PAPER_CRITERIA.steady_state_error,
-        },
-    }
-    try:
-        json_path.write_text(json.dumps({"settings": settings, "runs": rows}, indent=2) + "\n")
-    except OSError as err:
-        raise ConfigError(f"--json {json_path}: cannot write: {err.strerror}") from err
-    print(f"hilbench paper: ECU period {_ms(s0.ecu_period_s)}, sensors {_ms(s0.level_period_s)}, "
-          f"{s0.duration_s:g} s after the step, interface {s0.interface}")
-    print(_table(rows))
+    records = [RunRecord.from_result(res, json_path.parent, paper=c.paper_dict(), reference=ref)
+               for c, ref, res in zip(PAPER_CASES, refs, results, strict=True)]
+    write_json(json_path, base, records, criteria={
+        "settling_time_s": PAPER_CRITERIA.settling_time_s,
+        "overshoot_pct": PAPER_CRITERIA.overshoot_pct,
+        "steady_state_error": PAPER_CRITERIA.steady_state_error,
+    })
+    s0 = results[0].scenario
+    level, _ = s0.sensor_periods_s()
+    print(f"hilbench paper: ECU period {_ms(s0.ecu.period_s)}, sensors {_ms(level)}, "
+          f"{s0.run.duration_s:g} s after the step, interface {s0.run.interface}")
+    print(_table([r.to_dict() for r in records]))
     for r in results:
         actuator = actuator_report(r.scenario, r.plant, r.ecu)
         if actuator is not None:
-            print(f"{r.scenario.name:14}{actuator}")
+            print(f"{r.scenario.label:14}{actuator}")
     print(f"logs: {out / 'runs'}   json: {json_path}", end="")
     if not args.no_plot:
         png = out / "paper.png"
         curves = [
-            (r.scenario.name, r.t, r.level_m,
+            (r.scenario.label, r.t, r.level_m,
              reference_response(c.kp, c.ki, c.kd, r.t, open_loop=c.open_loop))
-            for c, r in zip(PAPER_CASES, results)
+            for c, r in zip(PAPER_CASES, results, strict=True)
         ]
         from ..plot import plot_step_responses
 
         plot_step_responses(
             curves, png,
-            title=f"Step responses through the bench (ECU period {_ms(s0.ecu_period_s)})",
+            title=f"Step responses through the bench (ECU period {_ms(s0.ecu.period_s)})",
         )
         print(f"   plot: {png}", end="")
     print()

@@ -11,15 +11,8 @@ from ..diff import diff_decoded
 from ..logs import read_log
 from ..replay import ecu_messages, replay
 from ..scenario import scenario_database
-from .options import (
-    DEFAULT_OUT,
-    add_actuator_options,
-    add_controller_options,
-    add_quantisation_options,
-    add_run_options,
-    add_wire_options,
-)
-from .run import scenario_from_args
+from ..settings import Scenario
+from .options import DEFAULT_OUT, add_scenario_options, scenario_from_args, show_scenario
 
 __all__ = ["add_subparser"]
 
@@ -38,11 +31,7 @@ def add_subparser(subparsers: Any) -> None:
     )
     p.add_argument("log", type=Path, metavar="LOG", help="the recorded run (candump -L text, "
                    "or any format python-can reads)")
-    add_run_options(p, ecu_period_default=0.01)
-    add_wire_options(p)
-    add_actuator_options(p)
-    add_quantisation_options(p)
-    add_controller_options(p)
+    add_scenario_options(p, base=Scenario(), faults=False)
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR",
                    help=f"where replay.log goes (default ./{DEFAULT_OUT})")
     p.set_defaults(func=_main, attach=False)
@@ -50,13 +39,15 @@ def add_subparser(subparsers: Any) -> None:
 
 def _main(args: argparse.Namespace) -> int:
     scenario = scenario_from_args(args)
+    if args.show_scenario:
+        return show_scenario(scenario, "replay")
     db = scenario_database(scenario)
     original = read_log(args.log, db)
     result = replay(original, scenario, args.out / "replay.log")
     replayed = read_log(result.log, db)
     report = diff_decoded(original, replayed, db, names=ecu_messages(db))
     print(f"hilbench replay: {result.inputs} recorded frames into the ECU "
-          f"({scenario.name}, period {result.ecu.period_s * 1e3:g} ms) up to t = "
+          f"({scenario.label}, period {result.ecu.period_s * 1e3:g} ms) up to t = "
           f"{result.end_s:.6f} s; log: {result.log}")
     if result.note:
         print(f"  note: {result.note}")

@@ -1,0 +1,138 @@
+"""The results model: what a command writes as JSON, and reads back.
+
+Every JSON file a command writes has one shape::
+
+    {"settings": {...the whole effective scenario (Scenario.to_dict)...},
+     "mode": {...how it ran: real time, the bus...},
+     "runs": [{...one RunRecord.to_dict() per run...}],
+     ...the command's own tables (a paper's criteria, a margin's searches)...}
+
+``settings`` is the resolved scenario, so ``hilbench run --scenario run.json`` (or
+``load_scenario`` on it) reruns the run: the same log, byte for byte, in virtual time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigError
+from .metrics import PAPER_CRITERIA, StepMetrics
+from .scenario import RunResult
+from .settings import Scenario
+
+__all__ = ["RunRecord", "write_json"]
+
+
+@dataclass
+class RunRecord:
+    """One run as its JSON row: figures, verdicts, counters, where the log is. Optional parts
+    (a prediction, the wire, faults, real-time timing, the paper's and the reference's
+    figures) are left out of the JSON when absent."""
+
+    name: str
+    open_loop: bool
+    kp: float | None
+    ki: float | None
+    kd: float | None
+    bench: dict[str, Any]
+    bus: dict[str, Any]
+    meets_criteria: dict[str, bool]
+    criteria_detail: dict[str, dict[str, bool]]
+    steady_state_error: dict[str, float | None]
+    peak: dict[str, float | None]
+    step_time_s: float
+    frames: dict[str, int]
+    ecu: dict[str, Any]
+    plant: dict[str, Any]
+    log: str
+    prediction: dict[str, Any] | None = None
+    prediction_reason: str | None = None
+    paper: dict[str, Any] | None = None
+    reference: dict[str, Any] | None = None
+    timing: dict[str, Any] | None = None
+    wire: dict[str, Any] | None = None
+    faults: dict[str, Any] | None = None
+    _optional: tuple[str, ...] = field(default=("prediction", "prediction_reason", "paper",
+                                                "reference", "timing", "wire", "faults"),
+                                       repr=False)
+
+    @classmethod
+    def from_result(cls, result: RunResult, json_dir: Path, *, attached: bool = False,
+                    realtime: bool = False, prediction: StepMetrics | None = None,
+                    prediction_reason: str | None = None, paper: dict[str, Any] | None = None,
+                    reference: StepMetrics | None = None) -> RunRecord:
+        """The record of ``result``; its log path relative to ``json_dir``."""
+        s = result.scenario
+        target = s.run.setpoint_m
+        verdicts = {"bench": result.meets_criteria}
+        detail = {"bench": PAPER_CRITERIA.check(result.bench, target)}
+        sse: dict[str, float | None] = {"bench": result.bench.steady_state_error(target)}
+        peak: dict[str, float | None] = {"bench": result.bench.peak}
+        if reference is not None:
+            verdicts["reference"] = PAPER_CRITERIA.met(reference, target)
+            sse["reference"] = reference.steady_state_error(target)
+            peak["reference"] = reference.peak
+        gains = (None, None, None) if attached or s.run.open_loop else (s.ecu.kp, s.ecu.ki,
+                                                                         s.ecu.kd)
+        return cls(
+            name=s.label, open_loop=s.run.open_loop, kp=gains[0], ki=gains[1], kd=gains[2],
+            bench=result.bench.figures(), bus=result.bus.figures(), meets_criteria=verdicts,
+            criteria_detail=detail, steady_state_error=sse, peak=peak,
+            step_time_s=result.step_time_s, frames=result.frames, ecu=result.ecu,
+            plant=result.plant,
+            log=os.path.relpath(result.log.resolve(), json_dir.resolve()),
+            prediction=None if prediction is None else prediction.figures(),
+            prediction_reason=prediction_reason, paper=paper,
+            reference=None if reference is None else reference.figures(),
+            timing=result.timing if realtime else None, wire=result.wire, faults=result.faults,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+               if not f.name.startswith("_")}
+        for key in self._optional:
+            if out[key] is None and key != "prediction_reason":
+                del out[key]
+        if self.prediction is None and self.prediction_reason is None:
+            out.pop("prediction_reason", None)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RunRecord:
+        names = {f.name for f in dataclasses.fields(cls) if not f.name.startswith("_")}
+        unknown = set(data) - names
+        if unknown:
+            raise ConfigError(f"a run record has unknown keys: {', '.join(sorted(unknown))}")
+        return cls(**data)
+
+
+def write_json(path: Path, scenario: Scenario, runs: list[RunRecord], *,
+               mode: dict[str, Any] | None = None, option: str = "--json",
+               **tables: Any) -> None:
+    """The command's JSON file, written whole or not at all (a temporary file beside it,
+    then renamed): ``settings`` (the resolved scenario), ``mode``, ``runs`` and ``tables``.
+    ``ConfigError`` naming ``option`` if it cannot be written."""
+    data: dict[str, Any] = {"settings": scenario.resolved().to_dict()}
+    if mode is not None:
+        data["mode"] = mode
+    data["runs"] = [r.to_dict() for r in runs]
+    data.update(tables)
+    text = json.dumps(data, indent=2) + "\n"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                f.write(text)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    except OSError as err:
+        raise ConfigError(f"{option} {path}: cannot write: {err.strerror}") from err

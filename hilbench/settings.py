@@ -1,0 +1,339 @@
+"""The settings model: one bench run described once, as nested sections.
+
+A ``Scenario`` is the whole description of a run. Its sections are declared where they
+belong (``nodekit.settings`` is how), each field once, with its unit in its name, its
+default, its documentation and its check:
+
+=================  =========================================  ===========================
+section            what                                       declared in
+=================  =========================================  ===========================
+``[run]``          run length, the step, virtual-time bus     ``hilbench.settings``
+``[ecu]``          the controller, its period and phase       ``firmware_sim.EcuConfig``
+``[ecu.monitors]`` the fail-safe monitors                     ``firmware_sim.MonitorConfig``
+``[plant]``        the paper's motor and tank parameters      ``plant_sim.PumpTankParams``
+``[tank]``         the tank's top and floor                   ``plant_sim.TankConfig``
+``[actuator]``     the pump's supply and driver watchdog      ``plant_sim.ActuatorConfig``
+``[sensors]``      the sensors' periods, ADC and noise        ``plant_sim.SensorConfig``
+``[wire]``         bitrate, latency, jitter, loss (optional)  ``hilbench.wire.WireConfig``
+``[dbc]``          the DBC file and signal resolutions        ``hilbench.settings``
+``faults``         faults on the time line                    ``hilbench.faults``
+=================  =========================================  ===========================
+
+A scenario file (TOML) is this model written down; the command-line options, the sweep's
+``[base]``, the node processes' ``--scenario`` and a run's JSON ``settings`` are views of it.
+Derived rules live here, in ``Scenario.resolved``: the sensors follow the ECU's period unless
+set, the ECU's period is the DBC's cycle time unless set, its task runs 1 ms after the
+sensors' sample (0 where the period is 1 ms or less), its level deadline follows a sensor
+made slower than the DBC says, and the model check is calibrated with the run's plant.
+
+The one story for the ECU's period: the DBC's cycle time of ``MotorVoltage`` (10 ms)
+everywhere, the Python API included; the paper's 1 ms loop is the named preset ``paper``
+(``PRESETS``), which ``hilbench paper`` and ``hilbench margin`` start from.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from firmware_sim import EcuConfig, TankModel, resolve_timing
+from nodekit.settings import (
+    MIN_PERIOD_S,
+    SettingError,
+    dump_toml,
+    field_at,
+    from_mapping,
+    locate,
+    nonnegative,
+    parse_text,
+    period,
+    positive,
+    setting,
+    to_mapping,
+    validate,
+    with_value,
+)
+from plant_sim import ActuatorConfig, PumpTankParams, SensorConfig, TankConfig
+from plant_sim.config import sensor_periods
+
+from .errors import BenchError, ConfigError
+from .faults import Fault, parse_fault
+from .wire import WireConfig
+
+__all__ = [
+    "INTERFACES",
+    "MIN_PERIOD_S",
+    "PRESETS",
+    "DbcConfig",
+    "RunConfig",
+    "Scenario",
+    "load_scenario",
+    "scenario_from_mapping",
+]
+
+#: python-can interfaces the virtual-time runtime can use. ``hilbench`` is our lean bus
+#: (``hilbench.vbus``); ``virtual`` is python-can's own, kept selectable to compare.
+INTERFACES = ("hilbench", "virtual")
+
+
+def _interface(value: str) -> str:
+    if value not in INTERFACES:
+        raise ValueError(f"must be one of {', '.join(INTERFACES)}, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """``[run]``: how long, the step the tester applies, and the virtual-time bus."""
+
+    duration_s: float = setting(10.0, "simulated time after the step, s", check=positive)
+    step_at_s: float = setting(
+        0.5, "when the tester applies the step, once the ECU runs, s", check=nonnegative)
+    setpoint_m: float = setting(1.0, "the setpoint after the step, m")
+    setpoint_before_m: float = setting(0.0, "the setpoint until the step, m")
+    open_loop: bool = setting(
+        False, "the tester asks for OPEN_LOOP (voltage = setpoint x 1 V/m: the paper's "
+        "uncontrolled system) instead of AUTO")
+    probe_period_s: float = setting(
+        0.001, "how often the plant's true level is recorded, s", check=period)
+    interface: str = setting(
+        "hilbench", "python-can interface for virtual time: hilbench (the lean bus) or "
+        "virtual (python-can's own)", check=_interface)
+    channel: str = setting("vcan0", "the virtual-time bus's channel name")
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+def _resolutions(value: Any) -> tuple[tuple[str, float], ...]:
+    from .dbc import normalise_resolutions
+
+    try:
+        return normalise_resolutions(value)
+    except BenchError as err:
+        raise ValueError(str(err).removeprefix("resolutions: ")) from None
+
+
+@dataclass(frozen=True)
+class DbcConfig:
+    """``[dbc]``: the frames' contract, and signals at another resolution."""
+
+    file: str | None = setting(None, "the DBC file; none: the bench's dbc/pump.dbc")
+    resolutions: tuple[tuple[str, float], ...] = setting(
+        (), "signal -> new scale: the run uses a DBC derived from the file with each signal "
+        "at its scale, its range kept and its length the fewest bits for it "
+        "(e.g. {Level = 0.001})", parse=_resolutions, show=dict)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+def _faults(value: Any) -> tuple[Fault, ...]:
+    if isinstance(value, str | Fault) or not isinstance(value, tuple | list):
+        raise ValueError(f"must be a list of fault specs, got {value!r}")
+    out = []
+    for i, item in enumerate(value):
+        if isinstance(item, Fault):
+            out.append(item)
+        elif isinstance(item, str):
+            try:
+                out.append(parse_fault(item))
+            except ValueError as err:
+                raise ValueError(f"[{i}]: {err}") from None
+        else:
+            raise ValueError(f"[{i}]: expected a fault spec string, got {item!r}")
+    return tuple(out)
+
+
+def _fault_specs(value: tuple[Fault, ...]) -> list[str]:
+    return [f.spec() for f in value]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A bench run: a step test of the loop. See the module docstring for the sections."""
+
+    name: str | None = setting(
+        None, "the run's name in reports and file names; none: from the gains "
+        "(\"PID 12/15/3\")")
+    run: RunConfig = setting(doc="run length, the step, the virtual-time bus",
+                             factory=RunConfig)
+    ecu: EcuConfig = setting(doc="the pump ECU: controller, period, monitors",
+                             factory=EcuConfig)
+    plant: PumpTankParams = setting(doc="the paper's motor and tank", factory=PumpTankParams)
+    tank: TankConfig = setting(doc="the tank's walls", factory=TankConfig)
+    actuator: ActuatorConfig = setting(doc="the pump's power stage", factory=ActuatorConfig)
+    sensors: SensorConfig = setting(doc="the plant's sensors", factory=SensorConfig)
+    wire: WireConfig | None = setting(
+        None, "the wire model; none: frames arrive the instant they are sent")
+    dbc: DbcConfig = setting(doc="the DBC and its resolutions", factory=DbcConfig)
+    faults: tuple[Fault, ...] = setting(
+        (), "faults on the time line, as spec strings (\"drop:TankLevel@1-1.5\"; see "
+        "hilbench.faults); virtual time only", parse=_faults, show=_fault_specs)
+
+    def __post_init__(self) -> None:
+        try:
+            validate(self)
+        except SettingError as err:
+            raise ConfigError(str(err)) from None
+
+    # -- derived rules ---------------------------------------------------------------------
+
+    @property
+    def label(self) -> str:
+        """The name, or one made from the controller."""
+        if self.name is not None:
+            return self.name
+        if self.run.open_loop:
+            return "Open loop"
+        e = self.ecu
+        return f"PID {e.kp:g}/{e.ki:g}/{e.kd:g}"
+
+    def sensor_periods_s(self) -> tuple[float | None, float | None]:
+        """(level, speed) periods: as set, else the ECU's (None: the DBC's cycle times)."""
+        return sensor_periods(self.sensors, self.ecu.period_s)
+
+    def resolved(self, db: Any = None) -> Scenario:
+        """This scenario with every derived rule applied and written out: the name, the
+        ECU's period and phase, the sensors' periods, the ECU's sensor deadlines and its
+        tank model. Resolving again changes nothing; a resolved scenario runs the same run.
+        ``db``: the run's DBC (default: loaded as ``dbc`` says)."""
+        if db is None:
+            from .scenario import scenario_database
+
+            db = scenario_database(self)
+        period_s, phase_s = resolve_timing(self.ecu, db)
+        level, speed = sensor_periods(self.sensors, self.ecu.period_s)
+        level = period_s if level is None else level
+        speed = period_s if speed is None else speed
+        m = self.ecu.monitors
+        monitors = dataclasses.replace(
+            m,
+            level_timeout_s=_deadline(m.level_timeout_s, level, db, "TankLevel", m),
+            speed_timeout_s=_deadline(m.speed_timeout_s, speed, db, "PumpSpeed", m),
+        )
+        ecu = dataclasses.replace(self.ecu, period_s=period_s, phase_s=phase_s,
+                                  monitors=monitors)
+        sensors = dataclasses.replace(self.sensors, level_period_s=level, speed_period_s=speed)
+        return dataclasses.replace(self, name=self.label, ecu=ecu, sensors=sensors)
+
+    def with_model_check(self, tolerance_m: float) -> Scenario:
+        """The ECU's model check armed, calibrated with this scenario's plant (A, Rf, Kf of
+        eq. (11)), a residual above ``tolerance_m`` latching FAILSAFE."""
+        p = self.plant
+        model = TankModel(area_m2=p.A, outlet_s_per_m2=p.Rf, kf_rad_per_m3=p.Kf)
+        monitors = dataclasses.replace(self.ecu.monitors, tank_model=model,
+                                       model_tolerance_m=tolerance_m)
+        return dataclasses.replace(self, ecu=dataclasses.replace(self.ecu, monitors=monitors))
+
+    # -- views -----------------------------------------------------------------------------
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready: ``scenario_from_mapping`` reads it back to an equal scenario."""
+        return to_mapping(self, json=True)
+
+    def to_toml(self, *, header: str | None = None) -> str:
+        """A scenario file that ``load_scenario`` reads back to an equal scenario."""
+        text = dump_toml(to_mapping(self))
+        return (f"# {header}\n" if header else "") + text
+
+    def with_settings(self, settings: Iterable[tuple[str, Any]]) -> Scenario:
+        """This scenario with each (dotted path, value) applied in order; values as a file
+        or JSON holds them. ``ConfigError`` naming the path."""
+        s = self
+        for path, value in settings:
+            try:
+                s = with_value(s, path, value)
+            except SettingError as err:
+                raise ConfigError(str(err)) from None
+        return s
+
+
+def _deadline(given: float | None, period_s: float, db: Any, message: str,
+              monitors: Any) -> float | None:
+    """An ECU deadline on a sensor frame: as ``given``; else None (the ECU's default, its
+    ``timeout_cycles`` of the DBC cycle time) unless the plant sends ``message`` more slowly
+    than the DBC says: then as many of the plant's periods (the ECU must not time out on a
+    sensor the scenario made slow)."""
+    from pump_dbc import cycle_time_s
+
+    if given is not None:
+        return given
+    cycle = cycle_time_s(db.get_message_by_name(message))
+    if cycle is not None and period_s <= cycle:
+        return None
+    return monitors.timeout_cycles * period_s
+
+
+#: Named starting points. ``paper``: the paper's continuous-time loop as near as a bus
+#: comes: ECU and sensors every 1 ms, the task at the sample (phase 0).
+#: ``margin``: the paper's loop, 5 s after the step (a search makes dozens of runs, and the
+#: criteria judge settling within 2 s).
+PRESETS: dict[str, tuple[tuple[str, Any], ...]] = {
+    "paper": (("ecu.period_s", 0.001), ("ecu.phase_s", 0.0)),
+    "margin": (("ecu.period_s", 0.001), ("ecu.phase_s", 0.0), ("run.duration_s", 5.0)),
+}
+
+
+def scenario_from_mapping(data: Mapping[str, Any], source: str = "<scenario>",
+                          text: str | None = None, base: Scenario | None = None) -> Scenario:
+    """A scenario from a parsed TOML or JSON table; errors are one ``ConfigError`` line
+    ``SOURCE[:LINE]: PATH: what is wrong`` (``text``: the file's text, to find the line)."""
+    try:
+        return from_mapping(Scenario, data, base=base)
+    except (SettingError, ConfigError) as err:
+        raise _located(err, source, text) from None
+
+
+def _located(err: Exception, source: str, text: str | None) -> ConfigError:
+    path = getattr(err, "path", None)
+    if path is None:  # a ConfigError from a section's own check: "PATH: reason"
+        path = str(err).partition(":")[0]
+    line = locate(text, path) if text and path else None
+    where = f"{source}:{line}" if line else source
+    return ConfigError(f"{where}: {err}")
+
+
+def load_scenario(path: str | Path, base: Scenario | None = None) -> Scenario:
+    """Read a scenario file; ``base``: the scenario its settings apply to (default: the
+    model's defaults). ``ConfigError`` naming the file, the line and the field."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as err:
+        raise ConfigError(f"{p}: cannot read the scenario: {err.strerror}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{p}: not a TOML file (not UTF-8 text)") from None
+    if p.suffix.lower() == ".json":  # a command's JSON: its settings are the scenario
+        import json
+
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise ConfigError(f"{p}: not a JSON file: {err}") from None
+        if isinstance(data, dict) and isinstance(data.get("settings"), dict):
+            data = data["settings"]
+        return scenario_from_mapping(data, str(p), None, base)
+    import tomllib
+
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{p}: not a TOML file: {err}") from None
+    return scenario_from_mapping(data, str(p), text, base)
+
+
+def setting_from_text(path: str, text: str) -> Any:
+    """A command-line string for the setting at dotted ``path``, as the field's type
+    (``SettingError`` naming the path)."""
+    cls, f = field_at(Scenario, path)
+    from typing import get_type_hints
+
+    hint = get_type_hints(cls)[f.name]
+    try:
+        return parse_text(hint, text)
+    except ValueError as err:
+        raise SettingError(path, str(err)) from None
