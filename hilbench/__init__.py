@@ -2,7 +2,8 @@
 
 The harness: virtual-time runtime, the tester node, recording, metrics, the continuous
 reference and the CLI. The nodes it drives live in ``firmware_sim`` (the pump ECU) and
-``plant_sim`` (the tank); the frames between them in ``dbc/`` (imported as ``pump_dbc``).
+``plant_sim`` (the tank); the frames between them in ``dbc/pump.dbc`` and its codec
+``pump_dbc``.
 """
 
 from .errors import BenchError, BusOpenError, ConfigError, DbcError, RuntimeFault

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 from conftest import ROOT, remote_bus
 
-PACKAGES = ("hilbench", "firmware_sim", "plant_sim", "nodekit", "dbc")
+PACKAGES = ("hilbench", "firmware_sim", "plant_sim", "nodekit", "pump_dbc")
 #: The functions that run a command; the shell forms run a string through ``/bin/sh``.
 SUBPROCESS = {"run", "Popen", "call", "check_call", "check_output"}
 ALWAYS_SHELL = {("os", "system"), ("os", "popen"), ("subprocess", "getoutput"),

@@ -1,8 +1,10 @@
 """The frames between the nodes: ``pump.dbc`` and the codec both nodes use for it.
 
-This folder is the only contract between ``firmware_sim`` (the pump ECU) and ``plant_sim``
-(the tank). It is imported as ``pump_dbc`` and depends on cantools alone, so each node can
-use it without knowing the other or the harness.
+This package is the only contract between ``firmware_sim`` (the pump ECU) and ``plant_sim``
+(the tank). It depends on cantools alone, so each node can use it without knowing the other
+or the harness. The DBC files themselves live in the top-level ``dbc/`` folder, where
+candump and cantools are pointed at them; a wheel ships ``dbc/pump.dbc`` inside this package
+as ``pump_dbc/data/pump.dbc``.
 
 Frames that carry ``Crc`` and ``Counter`` signals are protected by AUTOSAR E2E profile 2:
 byte 0 is a CRC8H2F (polynomial 0x2F, init 0xFF, final xor 0xFF) over bytes 1..n-1 followed
@@ -16,7 +18,6 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Iterable
-from importlib import resources
 from itertools import islice
 from pathlib import Path
 
@@ -39,8 +40,12 @@ __all__ = [
     "profile2_crc",
 ]
 
-#: The bench's DBC, as installed with the package.
-DBC_PATH: Path = Path(str(resources.files(__name__).joinpath("pump.dbc")))
+_HERE = Path(__file__).parent
+_SHIPPED = _HERE / "data" / "pump.dbc"  # in a wheel (pyproject.toml maps pump_dbc.data to dbc/)
+
+#: The bench's DBC: the copy a wheel ships inside the package, else (a source checkout,
+#: editable or not) ``dbc/pump.dbc`` of the tree the package is in.
+DBC_PATH: Path = _SHIPPED if _SHIPPED.is_file() else _HERE.parent / "dbc" / "pump.dbc"
 
 
 #: What the nodes need from a DBC: message -> signals. Variants may add, not remove.
