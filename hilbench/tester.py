@@ -7,6 +7,8 @@ DBC's value table, so a variant DBC with other numbers still works.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import can
 import pump_dbc
 from cantools.database.can import Database
@@ -51,7 +53,7 @@ class Tester:
         if mode not in modes:
             raise ConfigError(f"mode {mode!r} is not in the DBC's LevelSetpoint.Mode values {sorted(modes)}")
         self._mode = modes[mode]
-        states = status.message.get_signal_by_name("State").choices or {}
+        states: Mapping[int, object] = status.message.get_signal_by_name("State").choices or {}
         self._run_state = next((int(k) for k, v in states.items() if str(v) == "RUN"), None)
         if self._run_state is None:
             raise ConfigError("the DBC's EcuStatus.State has no RUN value")
