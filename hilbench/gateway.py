@@ -58,7 +58,6 @@ __all__ = [
     "GatewayStats",
     "delay_text",
     "gateway_specs",
-    "main",
     "merged",
     "open_gateway_bus",
     "summary_lines",
@@ -396,17 +395,3 @@ def delay_text(stats: GatewayStats) -> str:
     return (f"p50/p99/max {fmt(stats.overall('added_delay'))} us, the model's "
             f"{fmt(stats.overall('model_delay'))} us; lateness behind the model "
             f"{fmt(stats.overall('lateness'))} us")
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m hilbench.gateway ...``: the same as ``hilbench gateway ...``."""
-    import sys
-
-    from .cli import main as cli_main
-
-    return cli_main(["gateway", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())
-

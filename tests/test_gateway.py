@@ -254,12 +254,13 @@ def test_bad_combinations_are_one_line(args, says, tmp_path, capsys):
 
 
 def test_gateway_process_between_two_shared_buses_stops_cleanly_on_sigterm(tmp_path):
-    """``python -m hilbench.gateway`` between two python-can-remote buses (separate
+    """``python -m hilbench gateway`` between two python-can-remote buses (separate
     servers, so separate buses): frames cross, SIGTERM stops it with its summary, exit 0."""
     with remote_bus("gw-a") as a, remote_bus("gw-b") as b:
         summary = tmp_path / "gateway.json"
-        proc = subprocess.Popen([sys.executable, "-m", "hilbench.gateway", "--from", a, "--to", b,
-                                 "--bitrate", "500k", "--latency", "0.001", "--json", str(summary)],
+        proc = subprocess.Popen([sys.executable, "-m", "hilbench", "gateway", "--from", a,
+                                 "--to", b, "--bitrate", "500k", "--latency", "0.001",
+                                 "--json", str(summary)],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         bus_a, bus_b = (parse_and_open(s) for s in (a, b))
         try:

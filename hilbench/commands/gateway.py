@@ -1,4 +1,4 @@
-"""``hilbench gateway`` (also ``python -m hilbench.gateway``): the wire model between two real
+"""``hilbench gateway`` (also ``python -m hilbench gateway``): the wire model between two real
 buses, e.g. ``--from socketcan:vcan0 --to socketcan:vcan1``, until SIGINT/SIGTERM."""
 
 from __future__ import annotations
