@@ -13,7 +13,6 @@ monitors and states. ``EcuConfig.monitors`` holds their settings (``MonitorConfi
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from enum import IntEnum
 

@@ -231,18 +231,7 @@ class MonitorConfig:
                                f"tank_height_m {self.tank_height_m:g} m")
 
 
-# -- the settings' checks: a ``ValueError`` naming the field ---------------------------------
-
-def _positive(name: str, value: float) -> float:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise ValueError(f"ECU {name} must be a finite number > 0, got {value!r}")
-    return float(value)
-
-
-def _whole(name: str, value: int) -> int:
-    if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
-        raise ValueError(f"ECU {name} must be a whole number >= 1, got {value!r}")
-    return value
+# -- the thresholds resolved against the DBC (the settings were checked by MonitorConfig) ---
 
 
 def _deadline_ns(name: str, value: float | None, codec: pump_dbc.FrameCodec, cycles: int) -> int:
@@ -250,28 +239,21 @@ def _deadline_ns(name: str, value: float | None, codec: pump_dbc.FrameCodec, cyc
     if value is None:
         cycle = pump_dbc.cycle_time_s(codec.message)
         if cycle is None:
-            raise ValueError(f"ECU {name}: {codec.message.name} has no cycle time in "
+            raise ValueError(f"ecu.monitors.{name}: {codec.message.name} has no cycle time in "
                              "the DBC; give the timeout")
         value = cycles * cycle
-    return round(_positive(name, value) * 1e9)
+    return round(value * 1e9)
 
 
 def _tank_limits(cfg: MonitorConfig) -> tuple[float | None, tuple[float, float],
                                                tuple[float, float]]:
     """High-high (None: off), the plausible levels and the setpoints AUTO accepts (both
     closed; high-high excluded from the setpoints)."""
-    margin = cfg.level_margin_m
-    if not (isinstance(margin, (int, float)) and math.isfinite(margin) and margin >= 0):
-        raise ValueError(f"ECU level_margin_m must be a finite number >= 0, got {margin!r}")
     inf = math.inf
-    tank = None if cfg.tank_height_m is None else _positive("tank_height_m", cfg.tank_height_m)
-    high_high = None if cfg.high_high_m is None else _positive("high_high_m", cfg.high_high_m)
-    if tank is not None and high_high is not None and high_high > tank:
-        raise ValueError(f"ECU high_high_m {high_high:g} m must not be above "
-                         f"tank_height_m {tank:g} m")
-    level_range = (-inf, inf) if tank is None else (-float(margin), tank)
+    tank = cfg.tank_height_m
+    level_range = (-inf, inf) if tank is None else (-cfg.level_margin_m, tank)
     setpoint_range = (-inf if tank is None else 0.0, inf if tank is None else tank)
-    return high_high, level_range, setpoint_range
+    return cfg.high_high_m, level_range, setpoint_range
 
 
 class Monitors:
@@ -285,37 +267,31 @@ class Monitors:
                  setpoint: pump_dbc.FrameCodec, speed: pump_dbc.FrameCodec,
                  voltage_max_v: float, counters: EcuCounters) -> None:
         self._counters = counters
-        cycles = _whole("timeout_cycles", config.timeout_cycles)
-        self.recovery_frames = _whole("recovery_frames", config.recovery_frames)
+        cycles = config.timeout_cycles
+        self.recovery_frames = config.recovery_frames
         self.level_timeout_ns = _deadline_ns("level_timeout_s", config.level_timeout_s, level, cycles)
         self.setpoint_timeout_ns = _deadline_ns("setpoint_timeout_s", config.setpoint_timeout_s,
                                                 setpoint, cycles)
         #: High-high (None: off), the plausible levels and the setpoints AUTO accepts.
         self.high_high_m, self.level_range_m, self.setpoint_range_m = _tank_limits(config)
-        self.stuck_ns = round(_positive("stuck_time_s", config.stuck_time_s) * 1e9)
-        fraction = _positive("stuck_fraction", config.stuck_fraction)
-        if fraction > 1:
-            raise ValueError(f"ECU stuck_fraction must be in (0, 1], got {fraction!r}")
+        self.stuck_ns = round(config.stuck_time_s * 1e9)
+        fraction = config.stuck_fraction
         #: At or above this command the pump "runs hard"; None: never (no positive maximum).
         self.stuck_voltage_v = fraction * voltage_max_v if voltage_max_v > 0 else None
         tol = config.stuck_tolerance_m
         step = float(level.message.get_signal_by_name("Level").scale)
         # One step, and a hair more: two readings one step apart differ by a rounded float.
-        self.stuck_tolerance_m = (step * (1 + 1e-9) if tol is None
-                                  else _positive("stuck_tolerance_m", tol))
+        self.stuck_tolerance_m = step * (1 + 1e-9) if tol is None else tol
         self.enabled = bool(config.enabled)
         model = config.tank_model
         #: The model check is armed (monitors on and a tank model given).
         self.model_on = self.enabled and model is not None
         if model is not None:
-            tau = _positive("tank_model.area_m2", model.area_m2) * _positive(
-                "tank_model.outlet_s_per_m2", model.outlet_s_per_m2)
             #: the model's steady level per rad/s of pump speed, Rf / Kf, m s / rad
-            self.model_gain_m_s = model.outlet_s_per_m2 / _positive(
-                "tank_model.kf_rad_per_m3", model.kf_rad_per_m3)
-            self.model_tau_s = tau
-        self.model_tolerance_m = _positive("model_tolerance_m", config.model_tolerance_m)
-        self.model_ns = round(_positive("model_time_s", config.model_time_s) * 1e9)
+            self.model_gain_m_s = model.outlet_s_per_m2 / model.kf_rad_per_m3
+            self.model_tau_s = model.time_constant_s
+        self.model_tolerance_m = config.model_tolerance_m
+        self.model_ns = round(config.model_time_s * 1e9)
         self.speed_timeout_ns = _deadline_ns("speed_timeout_s", config.speed_timeout_s, speed, cycles)
         self._model_h: float | None = None  # the model's level at _model_t_ns (a stamp), m
         self._model_t_ns = 0

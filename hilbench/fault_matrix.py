@@ -46,10 +46,12 @@ CONTROLLERS: tuple[PaperCase, ...] = tuple(c for c in PAPER_CASES if not c.open_
 
 TANK_HEIGHT_M = 3.0
 #: What every cell shares; a case changes the setpoint, the duration and the faults.
+#: (The ECU's model check, calibrated with the plant, is armed at ``MODEL_TOLERANCE_M``.)
 BASE: dict[str, Any] = {
-    "ecu_period_s": 0.01, "ecu_phase_s": 0.001, "supply_v": (0.0, 24.0),
-    "ecu_limits_v": (0.0, 24.0), "ecu_tank_height_m": TANK_HEIGHT_M, "ecu_high_high_m": 1.9,
-    "ecu_model_tolerance_m": 0.2, "pump_timeout_s": 0.05}
+    "ecu.period_s": 0.01, "ecu.phase_s": 0.001, "actuator.supply_v": (0.0, 24.0),
+    "ecu.limits_v": (0.0, 24.0), "ecu.monitors.tank_height_m": TANK_HEIGHT_M,
+    "ecu.monitors.high_high_m": 1.9, "actuator.timeout_s": 0.05}
+MODEL_TOLERANCE_M = 0.2
 
 _EPS = 1e-9
 #: How far the ECU's tank model may be from the true level in a run without faults, m: the
@@ -152,7 +154,7 @@ def thresholds(scenario: Scenario) -> Thresholds:
         model_tolerance_m=mon.model_tolerance_m if mon.model_on else None,
         model_time_s=mon.model_ns * 1e-9,
         level_cycle_s=level, setpoint_cycle_s=setpoint,
-        # ``scenario.level_period_s`` is the DBC cycle here (None): the plant sends at it.
+        # The sensors follow the ECU's 10 ms here, the DBC cycle: the plant sends at it.
     )
 
 
@@ -192,9 +194,12 @@ class Cell:
 
 def scenario_for(controller: PaperCase, case: Case) -> Scenario:
     """The run of one cell."""
-    return Scenario(controller.name, kp=controller.kp, ki=controller.ki, kd=controller.kd,
-                    setpoint_m=case.setpoint_m, duration_s=case.duration_s,
-                    faults=tuple(parse_fault(f) for f in case.faults), **BASE)
+    return Scenario(name=controller.name).with_settings([
+        *BASE.items(), ("ecu.kp", controller.kp), ("ecu.ki", controller.ki),
+        ("ecu.kd", controller.kd), ("run.setpoint_m", case.setpoint_m),
+        ("run.duration_s", case.duration_s),
+        ("faults", tuple(parse_fault(f) for f in case.faults)),
+    ]).with_model_check(MODEL_TOLERANCE_M)
 
 
 class _Log:
@@ -331,7 +336,7 @@ def run_cell(controller: PaperCase, case: Case, directory: Path) -> Cell:
         cell.report["high_high_at_s"] = t_hh
         _latched_failsafe(cell, log, t_hh)
     else:  # the ECU's own output: the ECU cannot see it; the pump driver's watchdog can
-        pump = scenario.pump_timeout_s
+        pump = scenario.actuator.timeout_s
         offs = cell.report["pump_off_at_s"]
         if pump is not None:  # the last good frame is at most a period before the start
             cell.deadline_s = pump + th.period_s
@@ -365,7 +370,7 @@ def _cycles(step_s: float, th: Thresholds, start: float, end: float) -> int:
     """The ECU's control cycles in ``[step + start, step + end)``: its schedule is
     phase + k x period from t = 0 (absolute times, to the ns)."""
     period = round(th.period_s * 1e9)
-    phase = round(BASE["ecu_phase_s"] * 1e9)
+    phase = round(BASE["ecu.phase_s"] * 1e9)
     t0, t1 = round((step_s + start) * 1e9), round((step_s + end) * 1e9)
     first = -(-(t0 - phase) // period)
     last = -(-(t1 - phase) // period)

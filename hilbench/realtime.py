@@ -33,7 +33,6 @@ from .scenario import (
     build_nodes,
     collect_result,
     open_bench_bus,
-    scenario_database,
 )
 from .traffic import TrafficStats
 

@@ -67,6 +67,7 @@ __all__ = [
     "INTERFACES",
     "MIN_PERIOD_S",
     "PRESETS",
+    "RENAMED",
     "DbcConfig",
     "RunConfig",
     "Scenario",
@@ -268,6 +269,25 @@ def _deadline(given: float | None, period_s: float, db: Any, message: str,
     return monitors.timeout_cycles * period_s
 
 
+#: The flat settings of earlier versions (sweep keys, ``Bench.start`` keywords) and the
+#: path each is now: what an error names when an old spelling is used.
+RENAMED = {
+    "kp": "ecu.kp", "ki": "ecu.ki", "kd": "ecu.kd", "open_loop": "run.open_loop",
+    "ecu_period_s": "ecu.period_s", "ecu_phase_s": "ecu.phase_s",
+    "level_period_s": "sensors.level_period_s", "speed_period_s": "sensors.speed_period_s",
+    "probe_period_s": "run.probe_period_s", "step_at_s": "run.step_at_s",
+    "setpoint_m": "run.setpoint_m", "setpoint_before_m": "run.setpoint_before_m",
+    "duration_s": "run.duration_s", "derivative_on": "ecu.derivative_on",
+    "derivative_filter_s": "ecu.derivative_filter_s", "interface": "run.interface",
+    "dbc": "dbc.file", "supply_v": "actuator.supply_v", "tank_height_m": "tank.height_m",
+    "level_floor": "tank.floor", "pump_timeout_s": "actuator.timeout_s",
+    "ecu_limits_v": "ecu.limits_v", "fixed_point": "ecu.fixed_point",
+    "level_adc_bits": "sensors.level.adc_bits", "level_full_scale_m": "sensors.level.full_scale_m",
+    "level_noise_m": "sensors.level.noise_m", "noise_seed": "sensors.level.seed",
+    "ecu_monitors": "ecu.monitors.enabled", "ecu_high_high_m": "ecu.monitors.high_high_m",
+    "ecu_tank_height_m": "ecu.monitors.tank_height_m",
+    "ecu_level_timeout_s": "ecu.monitors.level_timeout_s",
+}
 #: Named starting points. ``paper``: the paper's continuous-time loop as near as a bus
 #: comes: ECU and sensors every 1 ms, the task at the sample (phase 0).
 #: ``margin``: the paper's loop, 5 s after the step (a search makes dozens of runs, and the

@@ -2,28 +2,29 @@
 
 A sweep file is TOML (read with the standard library's ``tomllib``)::
 
-    [base]                       # settings of every run (default: those of `hilbench run`)
-    duration_s = 5.0
+    [base]                       # a scenario: the settings of every run (default: the
+    run.duration_s = 5.0         # model's, as `hilbench run`'s); tables or dotted keys
     wire.bitrate = 500000        # or a [base.wire] table
 
     [[controller]]               # zero or more; default: the paper's five closed loops
     name = "PID 12/15/3"         # default "PID kp/ki/kd"
-    kp = 12                      # gains default to 0 in a controller table
-    ki = 15
-    kd = 3
-    derivative_on = "measurement"   # any other setting, for this controller only
+    ecu.kp = 12                  # gains default to 0 in a controller table
+    ecu.ki = 15
+    ecu.kd = 3
+    ecu.derivative_on = "measurement"   # any other setting, for this controller only
 
-    [grid]                       # key = [values...]: the cartesian product, in file order
-    ecu_period_s = [0.005, 0.01, 0.02]
+    [grid]                       # path = [values...]: the cartesian product, in file order
+    "ecu.period_s" = [0.005, 0.01, 0.02]
     "wire.latency_s" = [0.0, 0.002]
 
-A setting's key is a ``Scenario`` field, ``wire.<WireConfig field>`` or
-``plant.<PumpTankParams field>``, applied by the one function ``apply_setting``. Values are
-TOML numbers, booleans and strings; TOML lists become tuples for tuple fields; the string
-``"none"`` is ``None`` for an optional field (``level_period_s = "none"``: the DBC cycle
-time). As with ``hilbench run``, the sensor periods follow the ECU period unless they are
-set, and ``wire.<field>`` on a run without a wire starts from no frame time at all
-(``wire.latency_s`` alone is a pure latency, like ``hilbench run --latency``).
+A setting's key is its path in the settings model (``hilbench.settings``: ``ecu.period_s``,
+``wire.latency_s``, ``plant.A``, ``dbc.resolutions.Level``), applied by the one function
+``apply_setting``. Values are TOML numbers, booleans and strings; TOML lists become tuples
+for tuple fields; the string ``"none"`` is ``None`` for an optional field
+(``sensors.level_period_s = "none"``: the ECU's period). The model's rules apply as in
+every command: the sensors follow the ECU's period unless set, and ``wire.<field>`` on a run
+without a wire starts from the wire's defaults (no frame time: ``wire.latency_s`` alone is a
+pure latency, like ``hilbench run --latency``).
 
 ``run_sweep`` hands the runs to any ``concurrent.futures.Executor`` (a process pool, a
 thread pool, a Dask client's ``get_executor()``), a bounded number at a time, and writes one
@@ -35,7 +36,6 @@ from the CSV (``plot_sweep``).
 from __future__ import annotations
 
 import csv
-import dataclasses
 import difflib
 import itertools
 import json
@@ -44,23 +44,21 @@ import os
 import threading
 import time
 import tomllib
-import types
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
-from functools import cache
 from pathlib import Path
-from typing import Any, Union, get_args, get_origin, get_type_hints
+from typing import Any
 
-from plant_sim import PumpTankParams
+from nodekit.settings import SettingError, field_at, leaves
 
 from .errors import BenchError, ConfigError
-from .faults import Fault, FaultPlan, parse_fault
+from .faults import FaultPlan
 from .metrics import PAPER_CRITERIA, StepMetrics
 from .paper import PAPER_CASES
 from .pool import bounded, running, single_threaded_blas
 from .scenario import Scenario, build_nodes, run_scenario, scenario_database, slug
-from .wire import WireConfig
+from .settings import RENAMED as _RENAMED
 
 __all__ = [
     "CRITERIA_COLUMNS",
@@ -92,142 +90,57 @@ _FIXED = ("run", "controller", "kp", "ki", "kd")
 _TAIL = ("status", *METRIC_COLUMNS, *CRITERIA_COLUMNS, "bus_load", "frames_lost", "wall_s",
          *PREDICTION_COLUMNS, "error")
 
-#: The sensor periods follow the ECU period unless set (as ``hilbench run --sensor-period``).
-_SENSORS = ("level_period_s", "speed_period_s")
-#: Fields a sweep file does not set directly: ``name`` comes from the controller; ``wire``
-#: and ``plant`` are set field by field; each run has a ``channel`` of its own (``_run_job``).
-_NOT_SETTINGS = ("name", "wire", "plant", "channel", "resolutions")
-_NESTED = {"wire": WireConfig, "plant": PumpTankParams}
-
-
-# -- settings --------------------------------------------------------------------------------
-
-
-@cache
-def _hints(cls: type) -> dict[str, Any]:
-    return get_type_hints(cls)
-
-
-def _describe(hint: Any) -> str:
-    origin, args = get_origin(hint), get_args(hint)
-    if origin in (Union, types.UnionType):
-        inner = " or ".join(_describe(a) for a in args if a is not type(None))
-        return f'{inner} or "none"' if type(None) in args else inner
-    if origin is tuple:
-        if len(args) == 2 and args[1] is Ellipsis:
-            return f"a list of ({_describe(args[0])})"
-        return f"a list of {len(args)} ({', '.join(_describe(a) for a in args)})"
-    return {float: "a number", int: "a whole number", bool: "true or false",
-            str: "a string"}.get(hint, getattr(hint, "__name__", str(hint)))
-
-
-class _Mismatch(Exception):
-    pass
-
-
-def _coerce(value: Any, hint: Any) -> Any:
-    """``value`` (from TOML) as the type ``hint`` says, or ``_Mismatch``."""
-    origin, args = get_origin(hint), get_args(hint)
-    if origin in (Union, types.UnionType):
-        if type(None) in args and value == "none":
-            return None
-        for option in args:
-            if option is type(None):
-                continue
-            try:
-                return _coerce(value, option)
-            except _Mismatch:
-                pass
-        raise _Mismatch
-    if origin is tuple:
-        if not isinstance(value, list | tuple):
-            raise _Mismatch
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(v, args[0]) for v in value)
-        if len(value) != len(args):
-            raise _Mismatch
-        return tuple(_coerce(v, a) for v, a in zip(value, args))
-    if hint is float:
-        if isinstance(value, int | float) and not isinstance(value, bool):
-            return float(value)
-        raise _Mismatch
-    if hint is int:
-        if isinstance(value, int) and not isinstance(value, bool):
-            return value
-        raise _Mismatch
-    if hint in (bool, str):
-        if isinstance(value, hint):
-            return value
-        raise _Mismatch
-    if hint is Fault and isinstance(value, str):
-        return parse_fault(value)  # a spec string, as --fault takes (ValueError: one line)
-    raise _Mismatch
+#: Paths a sweep file does not set: ``name`` comes from the controller; each run has a
+#: ``run.channel`` of its own (``_run_job``).
+_NOT_SETTINGS = ("name", "run.channel")
+_RESOLUTION = "dbc.resolutions."
+_GAINS = ("ecu.kp", "ecu.ki", "ecu.kd")
 
 
 def _keys() -> list[str]:
     """Every key ``apply_setting`` takes (for "did you mean")."""
-    keys = [f.name for f in dataclasses.fields(Scenario) if f.name not in _NOT_SETTINGS]
-    for prefix, cls in _NESTED.items():
-        keys += [f"{prefix}.{f.name}" for f in dataclasses.fields(cls)]
-    keys += [f"resolution.{name}" for name in ("Level", "Speed", "Voltage")]
-    return keys
+    keys = [path for path, _, _ in leaves(Scenario) if path not in _NOT_SETTINGS]
+    return keys + [f"{_RESOLUTION}{name}" for name in ("Level", "Speed", "Voltage")]
 
 
-def _unknown(key: str) -> ConfigError:
+def _unknown(key: str, why: str = "") -> ConfigError:
+    if key in _RENAMED:
+        return ConfigError(f"{key!r} is now {_RENAMED[key]!r} (a path in the settings model)")
+    if key.startswith("resolution."):
+        return ConfigError(f"{key!r} is now {_RESOLUTION + key.partition('.')[2]!r}")
     close = difflib.get_close_matches(key, _keys(), n=1)
     hint = f" (did you mean {close[0]!r}?)" if close else ""
-    return ConfigError(f"unknown setting {key!r}{hint}: a Scenario field, wire.<field>, "
-                       "plant.<field> or resolution.<signal>")
-
-
-def _converted(cls: type, key: str, name: str, value: Any) -> Any:
-    hints = _hints(cls)
-    if name not in hints or name in (_NOT_SETTINGS if cls is Scenario else ()):
-        raise _unknown(key)
-    try:
-        return _coerce(value, hints[name])
-    except _Mismatch:
-        raise ConfigError(f"{key}: expected {_describe(hints[name])}, got {value!r}") from None
+    return ConfigError(f"unknown setting {key!r}{hint}: a path in the settings model "
+                       "(hilbench scenario --help lists them)")
 
 
 def apply_setting(scenario: Scenario, key: str, value: Any) -> Scenario:
-    """``scenario`` with one setting changed: ``key`` is a ``Scenario`` field name,
-    ``wire.<field>`` (a ``WireConfig`` with no frame time is created if ``scenario`` has
-    none, as ``hilbench run --latency`` does) or ``plant.<field>``; ``value`` is as TOML
-    gives it (lists become tuples; ``"none"`` is None for an optional field). Raises a
-    one-line ``ConfigError`` naming the key for an unknown key or a value of the wrong type
-    or range."""
-    prefix, dot, name = key.partition(".")
+    """``scenario`` with one setting changed: ``key`` is its dotted path in the settings
+    model (``ecu.period_s``), or ``dbc.resolutions.<signal>`` for one signal's scale;
+    ``value`` is as TOML gives it (lists become tuples; ``"none"`` is None for an optional
+    field). A one-line ``ConfigError`` naming the key for an unknown key or a value of the
+    wrong type or range."""
+    if key in _NOT_SETTINGS or key in _RENAMED or key.startswith("resolution."):
+        raise _unknown(key)
+    if key.startswith(_RESOLUTION):  # the signal's scale in a DBC derived for the run
+        name = key[len(_RESOLUTION):]
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key}: expected a number (the signal's new scale), got {value!r}")
+        return scenario.with_settings([("dbc.resolutions",
+                                        {**dict(scenario.dbc.resolutions), name: float(value)})])
     try:
-        if not dot:
-            return dataclasses.replace(scenario, **{key: _converted(Scenario, key, key, value)})
-        if prefix == "wire":
-            wire = scenario.wire if scenario.wire is not None else WireConfig(bitrate=None)
-            new = dataclasses.replace(wire, **{name: _converted(WireConfig, key, name, value)})
-            return dataclasses.replace(scenario, wire=new)
-        if prefix == "plant":
-            new_p = dataclasses.replace(scenario.plant,
-                                        **{name: _converted(PumpTankParams, key, name, value)})
-            return dataclasses.replace(scenario, plant=new_p)
-        if prefix == "resolution":  # the signal's scale in a DBC derived for the run
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ConfigError(f"{key}: expected a number (the signal's new scale), "
-                                  f"got {value!r}")
-            pairs = {**dict(scenario.resolutions), name: float(value)}
-            return dataclasses.replace(scenario, resolutions=tuple(pairs.items()))
-    except ValueError as err:  # WireConfig and PumpTankParams check their own ranges
-        raise ConfigError(f"{key}: {err}") from None
-    raise _unknown(key)
+        field_at(Scenario, key)
+    except SettingError:
+        raise _unknown(key) from None
+    return scenario.with_settings([(key, value)])
 
 
 def build_scenario(base: Scenario, name: str, settings: Mapping[str, Any]) -> Scenario:
-    """``base`` with ``settings`` applied in order, named ``name``; the sensor periods
-    follow the ECU period unless ``settings`` set them (``hilbench run``'s rule)."""
-    s = dataclasses.replace(base, name=name)
+    """``base`` with ``settings`` applied in order, named ``name``."""
+    s = base.with_settings([("name", name)])
     for key, value in settings.items():
         s = apply_setting(s, key, value)
-    follow: dict[str, Any] = {k: s.ecu_period_s for k in _SENSORS if k not in settings}
-    return dataclasses.replace(s, **follow) if follow else s
+    return s
 
 
 # -- the sweep file --------------------------------------------------------------------------
@@ -250,7 +163,7 @@ class SweepSpec:
     base: tuple[tuple[str, Any], ...] = ()
     controllers: tuple[Controller, ...] = ()
     grid: tuple[tuple[str, tuple[Any, ...]], ...] = ()
-    base_scenario: Scenario = field(default_factory=lambda: _run_default(), repr=False)
+    base_scenario: Scenario = field(default_factory=Scenario, repr=False)
 
     @property
     def swept(self) -> tuple[str, ...]:
@@ -298,18 +211,15 @@ class SweepSpec:
                 "grid": {k: list(v) for k, v in self.grid}}
 
 
-def _run_default() -> Scenario:
-    from .commands.run import default_scenario
-
-    return default_scenario()
-
-
 def _lookup(scenario: Scenario, key: str) -> Any:
-    prefix, dot, name = key.partition(".")
-    if not dot:
-        return getattr(scenario, key)
-    obj = getattr(scenario, prefix)
-    return None if obj is None else getattr(obj, name)
+    if key.startswith(_RESOLUTION):
+        return dict(scenario.dbc.resolutions).get(key[len(_RESOLUTION):])
+    obj: Any = scenario
+    for part in key.split("."):
+        if obj is None:
+            return None
+        obj = getattr(obj, part)
+    return getattr(obj, "value", obj)  # an enum as the value a file gives
 
 
 def _flatten(table: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -324,7 +234,7 @@ def _flatten(table: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 
 
 def _paper_controllers() -> tuple[Controller, ...]:
-    return tuple(Controller(c.name, (("kp", c.kp), ("ki", c.ki), ("kd", c.kd)))
+    return tuple(Controller(c.name, (("ecu.kp", c.kp), ("ecu.ki", c.ki), ("ecu.kd", c.kd)))
                  for c in PAPER_CASES if not c.open_loop)
 
 
@@ -335,7 +245,7 @@ def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>") -> SweepSpec:
     def fail(table: str, key: str | None, what: str) -> ConfigError:
         return ConfigError(f"{source}: [{table}]{' ' + key if key else ''}: {what}")
 
-    base_s = _run_default()
+    base_s = Scenario()
     for name in data:
         if name not in ("base", "grid", "controller"):
             raise fail(name, None, "unknown table (a sweep file has [base], [grid] and "
@@ -350,15 +260,15 @@ def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>") -> SweepSpec:
         raise fail("controller", None, "must be [[controller]] tables")
 
     def check(table: str, key: str, value: Any, scenario: Scenario) -> Scenario:
-        if key in _NOT_SETTINGS:
+        if key in _NOT_SETTINGS or key == "dbc.resolutions":
             raise fail(table, key, {
                 "name": "name is a controller's ([[controller]] name = ...)",
-                "channel": "each run of a sweep has a virtual-time channel of its own",
-                "resolutions": "set it signal by signal: resolution.<signal> = [...]"}.get(
-                    key, f"set it field by field: {key}.<field>"))
+                "run.channel": "each run of a sweep has a virtual-time channel of its own",
+                "dbc.resolutions": "set it signal by signal: dbc.resolutions.<signal> = [...]",
+            }[key])
         try:
             changed = apply_setting(scenario, key, value)
-            if key.startswith("resolution.") or key == "dbc":
+            if key.startswith(_RESOLUTION) or key == "dbc.file":
                 # The file exists and carries the contract; the signal exists and the new
                 # length fits: refused here, not as a failed row per run.
                 scenario_database(changed)
@@ -400,7 +310,7 @@ def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>") -> SweepSpec:
         name = settings.pop("name", None)
         if name is not None and not isinstance(name, str):
             raise fail(table, "name", f"expected a string, got {name!r}")
-        for gain in ("kp", "ki", "kd"):
+        for gain in _GAINS:
             if gain not in settings and gain not in swept:
                 settings[gain] = 0.0
         scenario = checked
@@ -409,13 +319,14 @@ def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>") -> SweepSpec:
                 raise fail(table, key, "is also swept in [grid]: set it in one place")
             scenario = check(table, key, value, scenario)
         if name is None:
-            name = (f"PID {scenario.kp:g}/{scenario.ki:g}/{scenario.kd:g}"
-                    if not swept & {"kp", "ki", "kd"} else f"controller {n}")
+            e = scenario.ecu
+            name = (f"PID {e.kp:g}/{e.ki:g}/{e.kd:g}"
+                    if not swept & set(_GAINS) else f"controller {n}")
         if any(c.name == name for c in controllers):
             raise fail(table, "name", f"{name!r} names two controllers")
         controllers.append(Controller(name, tuple(settings.items())))
     if not controllers:
-        for key in ("kp", "ki", "kd"):
+        for key in _GAINS:
             if key in swept:
                 raise fail("grid", key, "the default controllers (the paper's) set their gains: "
                            "sweep a gain with [[controller]] tables that leave it out")
@@ -469,8 +380,8 @@ def _run_job(job: _Job) -> dict[str, Any]:
     """One sweep row. A run that raises is a row with the error, never an exception."""
     s = job.scenario
     row: dict[str, Any] = {"run": job.index, "controller": job.controller,
-                           "kp": s.kp if s else None, "ki": s.ki if s else None,
-                           "kd": s.kd if s else None, **dict(job.point)}
+                           "kp": s.ecu.kp if s else None, "ki": s.ecu.ki if s else None,
+                           "kd": s.ecu.kd if s else None, **dict(job.point)}
     if s is None:
         return {**row, "status": "error", "error": job.error}
     single_threaded_blas()  # whatever the executor: see hilbench.pool
@@ -478,13 +389,13 @@ def _run_job(job: _Job) -> dict[str, Any]:
     t0 = time.perf_counter()
     try:
         with running():
-            result = run_scenario(dataclasses.replace(s, channel=_worker_tag()), log)
+            result = run_scenario(s.with_settings([("run.channel", _worker_tag())]), log)
     except Exception as err:  # noqa: BLE001 - a bad combination is a row, not a crash
         return {**row, "status": "error", "wall_s": time.perf_counter() - t0,
                 "error": f"{type(err).__name__}: {err}".splitlines()[0]}
     wall = time.perf_counter() - t0
-    checks = PAPER_CRITERIA.check(result.bench, s.setpoint_m)
-    row.update(status="ok", **_figures(result.bench, s.setpoint_m),
+    checks = PAPER_CRITERIA.check(result.bench, s.run.setpoint_m)
+    row.update(status="ok", **_figures(result.bench, s.run.setpoint_m),
                meets_criteria=all(checks.values()),
                failed=" ".join(k for k, ok in checks.items() if not ok), wall_s=wall)
     if result.wire is not None:
@@ -496,8 +407,8 @@ def _run_job(job: _Job) -> dict[str, Any]:
             row["error"] = f"predictor: {type(err).__name__}: {err}".splitlines()[0]
         else:
             if pred is not None:
-                row.update(_figures(pred, s.setpoint_m, "pred_"),
-                           pred_meets_criteria=PAPER_CRITERIA.met(pred, s.setpoint_m))
+                row.update(_figures(pred, s.run.setpoint_m, "pred_"),
+                           pred_meets_criteria=PAPER_CRITERIA.met(pred, s.run.setpoint_m))
     return row
 
 

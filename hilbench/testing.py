@@ -27,9 +27,8 @@ against the clock in threads (``nodekit.RealTimeRunner``), as ``hilbench run --r
 runs them; the bench is the tester. ``advance`` then sleeps, ``expect`` polls, and a new
 setpoint goes out at the tester's next wake-up (at most one LevelSetpoint cycle, 100 ms,
 later: the runner sleeps until its node's next deadline); ``send`` goes out at once, from
-the test's thread. The ECU's task runs 1 ms after the sensors' sample unless
-``ecu_phase_s`` is given (as in ``hilbench run --realtime``: in virtual time it runs at the
-sample, the paper's ideal loop). Faults are virtual time only.
+the test's thread. The ECU's task runs 1 ms after the sensors' sample (the model's default,
+in both time bases) unless ``ecu.phase_s`` is given. Faults are virtual time only.
 """
 
 from __future__ import annotations
@@ -37,7 +36,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, fields, replace
 from itertools import count
 from pathlib import Path
@@ -59,21 +58,18 @@ from .metrics import StepMetrics, step_metrics
 from .recorder import Recorder
 from .runtime import VirtualRuntime
 from .scenario import BenchNodes, Scenario, build_nodes, open_bench_bus, open_bus_factory, slug
+from .settings import PRESETS, RENAMED
 from .tester import Tester
 from .wire import Wire
 
-__all__ = ["DEFAULT_GAINS", "PAPER_TIMING", "Bench", "Frame"]
+__all__ = ["PAPER_TIMING", "Bench", "Frame"]
 
-#: The controller a bench runs when the test gives no gains: the paper's PID 12/15/3.
-DEFAULT_GAINS: dict[str, float] = {"kp": 12.0, "ki": 15.0, "kd": 3.0}
-#: The paper's timing (``bench.start(**PAPER_TIMING)``): ECU and sensors every 1 ms, where
-#: Table I's PID controllers meet the criteria (at the DBC's 10 ms they overshoot 5-9 %).
-PAPER_TIMING: dict[str, float] = {"ecu_period_s": 0.001, "level_period_s": 0.001,
-                                  "speed_period_s": 0.001}
-#: Scenario fields the test drives itself, through ``set_setpoint`` and ``advance``.
-_DRIVEN = ("step_at_s", "setpoint_m", "duration_s")
-_GAINS = ("kp", "ki", "kd", "open_loop")
-_FIELDS = tuple(f.name for f in fields(Scenario))
+#: The paper's timing (``bench.start(settings=PAPER_TIMING)``, the ``paper`` preset): ECU
+#: and sensors every 1 ms, the task at the sample, where Table I's PID controllers meet the
+#: criteria (at the DBC's 10 ms they overshoot 5-9 %).
+PAPER_TIMING: dict[str, Any] = dict(PRESETS["paper"])
+#: Settings the test drives itself, through ``set_setpoint`` and ``advance``.
+_DRIVEN = ("run.step_at_s", "run.setpoint_m", "run.duration_s")
 _ECU = 2  # the ECU's place in BenchNodes.in_order()
 _channels = count(1)  # each bench its own virtual-time channel: benches never hear each other
 
@@ -204,35 +200,38 @@ class Bench:
     # -- starting and stopping -------------------------------------------------------------
 
     def start(self, scenario: Scenario | None = None, /, *, realtime: bool = False,
-              bus: str = "virtual:hilbench-bench", **fields: Any) -> Self:
-        """Build the nodes and start at t = 0, the setpoint at ``setpoint_before_m`` (0 m)
-        in AUTO (OPEN_LOOP with ``open_loop``). ``fields``: ``Scenario`` fields (on top of
-        ``scenario`` if given). No gain given: the paper's PID 12/15/3 (``DEFAULT_GAINS``);
-        no periods given: the DBC's cycle times (a 10 ms ECU); a ``scenario`` is taken as it
-        is (its ``step_at_s``, ``setpoint_m`` and ``duration_s`` unused). Starting again stops
-        the run before (its log stays) and begins a new one at t = 0."""
-        unknown = sorted(set(fields) - set(_FIELDS))
-        if unknown:
-            raise ConfigError(f"bench.start: no scenario field {unknown[0]!r} (fields: "
-                              f"{', '.join(f for f in _FIELDS if f not in _DRIVEN)})")
-        driven = [f for f in _DRIVEN if f in fields]
+              bus: str = "virtual:hilbench-bench",
+              settings: Mapping[str, Any] | Iterable[tuple[str, Any]] = (),
+              **sections: Any) -> Self:
+        """Build the nodes and start at t = 0, the setpoint at ``run.setpoint_before_m``
+        (0 m) in AUTO (OPEN_LOOP with ``run.open_loop``). ``scenario`` (default: the
+        model's, the paper's PID 12/15/3 at the DBC's 10 ms) is taken as it is, its
+        ``run.step_at_s``, ``run.setpoint_m`` and ``run.duration_s`` unused: the test drives
+        them. ``sections``: whole sections to replace (``ecu=EcuConfig(kp=9)``); ``settings``:
+        dotted paths (``{"ecu.kp": 9, "ecu.period_s": 0.001}``; ``PAPER_TIMING``), applied
+        last. Starting again stops the run before (its log stays) and begins a new one at
+        t = 0."""
+        if scenario is None:
+            scenario = Scenario(name="bench")
+        elif not isinstance(scenario, Scenario):
+            raise ConfigError(f"bench.start: expected a hilbench Scenario, got {scenario!r}")
+        names = [f.name for f in fields(Scenario)]
+        for key in sections:
+            if key in RENAMED:
+                raise ConfigError(f"bench.start: {key}= is now the setting {RENAMED[key]!r}: "
+                                  f"bench.start(settings={{{RENAMED[key]!r}: ...}})")
+            if key not in names:
+                raise ConfigError(f"bench.start: no scenario section {key!r} (sections: "
+                                  f"{', '.join(names)})")
+        pairs = list(settings.items() if isinstance(settings, Mapping) else settings)
+        driven = [p for p, _ in pairs if p in _DRIVEN]
         if driven:
             raise ConfigError(f"bench.start: {driven[0]} is the test's to drive: call "
                               "bench.set_setpoint(...) and bench.advance(...)")
-        if scenario is None:
-            base: dict[str, Any] = {"name": "bench", "ecu_period_s": None}
-            if not any(g in fields for g in _GAINS):
-                base.update(DEFAULT_GAINS)
-            if realtime:  # as `hilbench run --realtime`: the task 1 ms after the sample
-                base["ecu_phase_s"] = 0.001
-            try:
-                scenario = Scenario(**{**base, **fields})
-            except TypeError as err:  # pragma: no cover - unknown fields are caught above
-                raise ConfigError(f"bench.start: {err}") from None
-        elif not isinstance(scenario, Scenario):
-            raise ConfigError(f"bench.start: expected a hilbench Scenario, got {scenario!r}")
-        elif fields:
-            scenario = replace(scenario, **fields)
+        try:
+            scenario = replace(scenario, **sections).with_settings(pairs)
+        except (TypeError, ValueError, ConfigError) as err:
+            raise ConfigError(f"bench.start: {err}") from None
         if realtime and scenario.faults:
             raise ConfigError("bench.start: faults are virtual time only (hilbench.faults)")
         if realtime and scenario.wire is not None:
@@ -240,14 +239,15 @@ class Bench:
                               "`hilbench run --realtime` with the wire options")
         self.stop()
         if not realtime:  # a channel of its own (hilbench's bus is per process, by name)
-            scenario = replace(scenario, channel=f"hilbench-bench-{next(_channels)}")
+            scenario = scenario.with_settings([("run.channel",
+                                                f"hilbench-bench-{next(_channels)}")])
         nodes = build_nodes(scenario)
         # The test drives the setpoint: the same tester, without the scheduled step.
         nodes.tester = Tester(nodes.db, step_at_s=None,
-                              setpoint_before_m=scenario.setpoint_before_m,
-                              mode="OPEN_LOOP" if scenario.open_loop else "AUTO")
+                              setpoint_before_m=scenario.run.setpoint_before_m,
+                              mode="OPEN_LOOP" if scenario.run.open_loop else "AUTO")
         self._runs += 1
-        name = slug(scenario.name) or "bench"
+        name = slug(scenario.label) or "bench"
         log = self.directory / (f"{name}.log" if self._runs == 1 else f"{name}-{self._runs}.log")
         self.scenario = scenario
         self._nodes = nodes

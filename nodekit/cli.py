@@ -38,7 +38,6 @@ __all__ = [
     "positive_metres",
     "positive_seconds",
     "volt_pair",
-    "volt_range",
 ]
 
 
@@ -218,13 +217,20 @@ def add_setting_flags(parser: Any, root: Any, flags: Sequence[Flag]) -> None:
             continue
         hint = typing.get_type_hints(cls)[field.name]
         current = _value_at(root, f.paths[0])
-        shown = settings.NONE if current is None else (
-            ",".join(f"{v:g}" for v in current) if isinstance(current, tuple)
-            and all(isinstance(v, float) for v in current) else
-            getattr(current, "value", current))
         parser.add_argument(f.flag, dest=_dest(f.flag), type=_text_type(hint),
                             default=argparse.SUPPRESS, metavar=f.metavar,
-                            help=f"{doc} (default: {shown})")
+                            help=f"{doc} (default: {shown_value(current)})")
+
+
+def shown_value(value: Any) -> str:
+    """A setting's value as its help states it: ``none``, ``0.01``, ``0,24``, ``error``."""
+    if value is None:
+        return settings.NONE
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, tuple):
+        return ",".join(shown_value(v) for v in value)
+    return str(getattr(value, "value", value))
 
 
 def _value_at(obj: Any, path: str) -> Any:

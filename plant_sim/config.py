@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from nodekit.settings import MIN_PERIOD_S, period, setting, validate
+from nodekit.settings import period, setting, validate
 
 from .node import supply_range, tank_height, voltage_timeout
 from .sensors import LevelSensorConfig

@@ -13,7 +13,7 @@ from hilbench.testing import PAPER_TIMING
 
 
 def test_step_meets_the_paper_criteria(bench):
-    bench.start(**PAPER_TIMING)  # the paper's PID 12/15/3, ECU and sensors at 1 ms
+    bench.start(settings=PAPER_TIMING)  # the paper's PID 12/15/3, ECU and sensors at 1 ms
     bench.advance(0.5)
     bench.set_setpoint(1.0)
     bench.advance(10.0)  # 10 simulated seconds: about half a second of wall time
@@ -24,7 +24,8 @@ def test_step_meets_the_paper_criteria(bench):
 
 
 def test_ecu_fails_safe_when_the_level_frame_stops(bench):
-    bench.start(faults=["drop:TankLevel@2-"])  # no TankLevel frame from t = 2 s on
+    bench.start(faults=["drop:TankLevel@2-"],  # no TankLevel frame from t = 2 s on
+                settings={"ecu.phase_s": 0.0})  # the ECU's task at the sample
     bench.set_setpoint(1.0)
     bench.advance(2.0)
     assert bench.state == "RUN"
@@ -44,7 +45,7 @@ def test_setpoint_step_does_not_kick_the_derivative_on_measurement(bench):
     # the level, which has not moved (D = 0 V).
     kick = {}
     for derivative_on in ("error", "measurement"):
-        bench.start(derivative_on=derivative_on)
+        bench.start(settings={"ecu.derivative_on": derivative_on, "ecu.phase_s": 0.0})
         bench.advance(1.0)
         bench.set_setpoint(1.0)
         voltage = bench.expect("MotorVoltage", within=0.0)  # the ECU's cycle at the step

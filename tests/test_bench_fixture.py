@@ -77,7 +77,7 @@ def pytester_dir(tmp_path):
         "    names = [t.name for t in threading.enumerate() if t.name.startswith('bench-')]\n"
         "    assert names == []\n"
         "    assert not any(can.interfaces.virtual.channels.values())\n"
-        "    assert list(hilbench.vbus._channels) == [bench.scenario.channel]\n"
+        "    assert list(hilbench.vbus._channels) == [bench.scenario.run.channel]\n"
     )
     return subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
                            "test_user.py"], cwd=tmp_path, capture_output=True, text=True,
@@ -108,9 +108,12 @@ def test_one_second_has_the_dbc_cycle_counts(bench):
                  "EcuPidTerms2", "LevelSetpoint"):
         t, _ = bench.series(f"{name}.{DB.get_message_by_name(name).signals[-1].name}")
         period = cycle_s(name)
-        # Sent at 0, T, 2T, ... and never at 1.0 s itself: [0, 1) holds 1/T of them.
+        # The plant and the tester send at 0, T, 2T, ...; the ECU's task runs 1 ms after the
+        # sensors' sample (the model's default phase): at 1 ms + k T. Never at 1.0 s itself:
+        # [0, 1) holds 1/T of each.
+        first = 0.001 if DB.get_message_by_name(name).senders == ["ECU"] else 0.0
         assert t.size == round(1.0 / period), name
-        np.testing.assert_allclose(t, np.arange(t.size) * period, atol=1e-12)
+        np.testing.assert_allclose(t, first + np.arange(t.size) * period, atol=1e-12)
 
 
 @pytest.mark.parametrize("wire", [None, WireConfig(bitrate=500_000, latency_s=0.0013, jitter_s=0.0004, seed=3)])
@@ -151,7 +154,7 @@ def test_p_controller_settles_at_the_papers_steady_state(bench):
     """P 10: h = Kp K / (1 + Kp K) of the setpoint (K the open loop's 0.495, so 4.95/5.95 of
     it, Table I's 0.832)."""
     k = open_loop_gain()
-    bench.start(kp=10)
+    bench.start(settings={"ecu.kp": 10, "ecu.ki": 0, "ecu.kd": 0, "ecu.phase_s": 0.0})
     bench.set_setpoint(1.0)
     bench.advance(60.0)  # 60 simulated seconds
     assert bench.nodes.ecu.counters.control_cycles == 6000
@@ -167,7 +170,7 @@ def test_p_controller_settles_at_the_papers_steady_state(bench):
 
 
 def test_open_loop_settles_at_the_plant_gain(bench):
-    bench.start(open_loop=True)
+    bench.start(settings={"run.open_loop": True})
     assert bench.nodes.tester.mode == "OPEN_LOOP"
     bench.set_setpoint(1.0)  # OPEN_LOOP: 1 V per metre of setpoint
     bench.advance(30.0)
@@ -176,7 +179,7 @@ def test_open_loop_settles_at_the_plant_gain(bench):
 
 
 def test_expect_waits_for_the_value_and_returns_the_frame(bench):
-    bench.start()
+    bench.start(settings={"ecu.phase_s": 0.0})  # the task at the sample
     bench.set_setpoint(1.0)
     frame = bench.expect("TankLevel", within=5.0, Level=lambda h: h >= 0.5)
     assert frame.name == "TankLevel" and frame["Level"] >= 0.5
@@ -198,7 +201,7 @@ def test_expect_tolerance_is_half_a_dbc_step(bench):
 
 
 def test_expect_failure_says_what_came_last(bench):
-    bench.start()
+    bench.start(settings={"ecu.phase_s": 0.0})  # the task at the sample
     bench.advance(0.5)
     with pytest.raises(AssertionError) as err:
         bench.expect("EcuStatus", within=0.05, State="FAILSAFE")
@@ -212,7 +215,7 @@ def test_expect_failure_says_what_came_last(bench):
 
 
 def test_faults_in_virtual_time(bench):
-    bench.start(faults=["drop:TankLevel@step+0.5-"])  # 0.5 s after the first change
+    bench.start(faults=["drop:TankLevel@step+0.5-"], settings={"ecu.phase_s": 0.0})  # 0.5 s after the first change
     bench.advance(1.0)
     bench.set_setpoint(1.0)
     bench.advance(0.2)
@@ -272,7 +275,7 @@ def test_send_is_e2e_protected_and_reaches_the_ecu(bench):
 
 
 def test_metrics_of_the_last_change_from_the_plant_truth(bench):
-    bench.start(kp=10)
+    bench.start(settings={"ecu.kp": 10, "ecu.ki": 0, "ecu.kd": 0, "ecu.phase_s": 0.0})
     bench.set_setpoint(1.0)
     bench.advance(30.0)
     bench.set_setpoint(0.5)
@@ -322,10 +325,13 @@ def test_using_it_before_start_says_start_first(bench, call):
 
 
 @pytest.mark.parametrize("fields, match", [
-    ({"kpp": 1}, r"bench.start: no scenario field 'kpp'"),
-    ({"duration_s": 5}, r"bench.start: duration_s is the test's to drive"),
-    ({"step_at_s": 1}, r"bench.start: step_at_s is the test's to drive"),
-    ({"derivative_on": "level"}, r"derivative_on must be 'error' or 'measurement'"),
+    ({"kpp": 1}, r"bench.start: no scenario section 'kpp'"),
+    ({"kp": 1}, r"bench.start: kp= is now the setting 'ecu.kp'"),
+    ({"settings": {"ecu.kpp": 1}}, r"bench.start: ecu.kpp: unknown setting \(did you mean 'kp'"),
+    ({"settings": {"run.duration_s": 5}}, r"bench.start: run.duration_s is the test's to drive"),
+    ({"settings": {"run.step_at_s": 1}}, r"bench.start: run.step_at_s is the test's to drive"),
+    ({"settings": {"ecu.derivative_on": "level"}},
+     r"ecu.derivative_on: expected 'error' or 'measurement', got 'level'"),
     ({"faults": ["drop:NoSuch@1-"]}, r"faults: drop:NoSuch@1.0-: no message 'NoSuch'"),
     ({"faults": ["drop:TankLevel@1-"], "realtime": True}, r"faults are virtual time only"),
     ({"realtime": True, "bus": "hilbench"}, r"bus hilbench is the virtual-time bus"),

@@ -19,8 +19,9 @@ def _runs(paper_run):
 
 def test_json_has_the_promised_shape(paper_run):
     out, data = paper_run
-    assert data["settings"]["ecu_period_s"] == 0.001
-    assert data["settings"]["duration_s"] == 10.0
+    assert data["settings"]["ecu"]["period_s"] == 0.001  # the paper preset
+    assert data["settings"]["sensors"]["level_period_s"] == 0.001  # following the ECU
+    assert data["settings"]["run"]["duration_s"] == 10.0
     names = [r["name"] for r in data["runs"]]
     assert names == ["Open loop", *CLOSED_LOOP]
     for run in data["runs"]:
@@ -30,9 +31,9 @@ def test_json_has_the_promised_shape(paper_run):
         log = out / run["log"]
         assert not Path(run["log"]).is_absolute() and log.is_file()
         if run["open_loop"]:
-            assert "kp" not in run
+            assert run["kp"] is run["ki"] is run["kd"] is None
         else:
-            assert {"kp", "ki", "kd"} <= set(run)
+            assert all(isinstance(run[k], float) for k in ("kp", "ki", "kd"))
     assert (out / "paper.png").stat().st_size > 10_000
 
 

@@ -45,7 +45,7 @@ def test_thresholds_are_the_issues_deadlines():
     assert th.setpoint_timeout_s == pytest.approx(0.5)
     assert th.recovery_frames == 5
     assert th.stuck_time_s == pytest.approx(2.0) and th.stuck_voltage_v == pytest.approx(12.0)
-    assert th.high_high_m == BASE["ecu_high_high_m"] == 1.9
+    assert th.high_high_m == BASE["ecu.monitors.high_high_m"] == 1.9
     assert th.model_tolerance_m == pytest.approx(0.2) and th.model_time_s == pytest.approx(0.1)
 
 
@@ -131,9 +131,9 @@ def test_the_bench_reports_what_happened(cells, pair):
     # of step + 0.081 s. Elsewhere the frames keep coming and the driver never fires.
     off = r["pump_off_at_s"]
     if case.key in ("send-error-ecu", "silence-ecu", "crc-voltage"):
-        assert off == [pytest.approx(0.091 + BASE["pump_timeout_s"])]
+        assert off == [pytest.approx(0.091 + BASE["actuator.timeout_s"])]
     elif case.key == "silence-plant":
-        assert off == [pytest.approx(0.081 + BASE["pump_timeout_s"])]
+        assert off == [pytest.approx(0.081 + BASE["actuator.timeout_s"])]
     else:
         assert off == []
 

@@ -1,0 +1,76 @@
+"""``hilbench scenario``: the effective scenario as a file, and every setting's reference.
+
+``hilbench scenario [FILE] [options]`` prints the scenario that ``hilbench run`` with the
+same arguments runs, every derived rule written out: the file reruns it. ``--fields``
+lists every setting of the model: its path, type, default and what it means (made from the
+declarations, so it cannot drift from them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+from typing import Any, get_type_hints
+
+from nodekit.settings import NONE, describe, leaves
+
+from ..errors import ConfigError
+from ..settings import PRESETS, Scenario
+from .options import add_scenario_options, preset_scenario, scenario_from_args, show_scenario
+
+__all__ = ["add_subparser", "fields_reference"]
+
+
+def add_subparser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "scenario",
+        help="print the effective scenario (a file that reproduces the run), or every setting",
+        description="Print the scenario the options (and SCENARIO, a TOML file or a run's "
+        "JSON) give, with every derived rule written out, as TOML: `hilbench run FILE` "
+        "reruns it. --fields lists every setting: path, type, default, meaning.",
+    )
+    p.add_argument("scenario_file", nargs="?", type=Path, default=None, metavar="SCENARIO",
+                   help="a scenario file (TOML) or a run's JSON, as --scenario")
+    p.add_argument("--preset", choices=sorted(PRESETS), default=None,
+                   help="start from a named preset (paper: ECU and sensors every 1 ms, the "
+                   "task at the sample; margin: the same, 5 s after the step)")
+    p.add_argument("--fields", action="store_true",
+                   help="list every setting of the model (path, type, default, meaning)")
+    add_scenario_options(p, base=Scenario())
+    p.set_defaults(func=_main)
+
+
+_REQUIRED = object()
+
+
+def fields_reference(base: Scenario | None = None) -> str:
+    """One line per setting: ``path  type  (default X)  meaning``."""
+    base = Scenario() if base is None else base
+    lines = []
+    for path, cls, f in leaves(Scenario):
+        value: Any = base
+        for part in path.split("."):
+            if value is None:  # inside an optional section that is off: its own default
+                value = (f.default if f.default is not dataclasses.MISSING else
+                         f.default_factory() if f.default_factory is not dataclasses.MISSING
+                         else _REQUIRED)
+                break
+            value = getattr(value, part)
+        shown = ("required in the table" if value is _REQUIRED else
+                 f"default {NONE if value is None else getattr(value, 'value', value)!r}")
+        lines.append(f"{path}: {describe(get_type_hints(cls)[f.name])} ({shown})\n"
+                     f"    {f.metadata.get('doc', '')}")
+    return "\n".join(lines) + "\n"
+
+
+def _main(args: argparse.Namespace) -> int:
+    if args.scenario_file is not None:
+        if args.scenario is not None:
+            raise ConfigError("give the scenario file once: as SCENARIO or as --scenario")
+        args.scenario = args.scenario_file
+    if args.fields:
+        sys.stdout.write(fields_reference(preset_scenario(args.preset)))
+        return 0
+    return show_scenario(scenario_from_args(args, preset=args.preset), "run")
