@@ -166,7 +166,7 @@ def find_margin(
 
         def trial(value: float) -> Trial:
             result = run(parameter.set(base, value) if value != start else base, log)
-            check = criteria.check(result.bench, base.setpoint_m)
+            check = criteria.check(result.bench, base.run.setpoint_m)
             t = Trial(value, all(check.values()), [k for k, ok in check.items() if not ok])
             trials.append(t)
             return t

@@ -185,7 +185,7 @@ def _timing(scenario: Scenario, nodes: BenchNodes) -> LoopTiming | str:
     wire = Wire(scenario.wire) if scenario.wire is not None else None
 
     period = ecu.period_ns
-    phase = round(nodes.scenario.ecu.phase_s * 1e9)
+    phase = round(nodes.ecu.phase_s * 1e9)
     sensor_periods = (plant.level_period_ns, plant.speed_period_ns)
     sensor_due = [0, 0]
     ecu_due = phase

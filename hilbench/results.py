@@ -58,9 +58,8 @@ class RunRecord:
     timing: dict[str, Any] | None = None
     wire: dict[str, Any] | None = None
     faults: dict[str, Any] | None = None
-    _optional: tuple[str, ...] = field(default=("prediction", "prediction_reason", "paper",
-                                                "reference", "timing", "wire", "faults"),
-                                       repr=False)
+    _optional: tuple[str, ...] = field(default=("paper", "reference", "timing", "wire",
+                                                "faults"), repr=False)
 
     @classmethod
     def from_result(cls, result: RunResult, json_dir: Path, *, attached: bool = False,
@@ -97,10 +96,8 @@ class RunRecord:
         out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
                if not f.name.startswith("_")}
         for key in self._optional:
-            if out[key] is None and key != "prediction_reason":
+            if out[key] is None:
                 del out[key]
-        if self.prediction is None and self.prediction_reason is None:
-            out.pop("prediction_reason", None)
         return out
 
     @classmethod

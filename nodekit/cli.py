@@ -16,7 +16,7 @@ import math
 import signal
 import threading
 import typing
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, is_dataclass
 from pathlib import Path
 from typing import Any
@@ -311,18 +311,24 @@ def add_node_settings(parser: argparse.ArgumentParser, root: Any, flags: Sequenc
     add_setting_flags(g, root, flags)
 
 
-def node_settings(args: argparse.Namespace, root: Any, flags: Sequence[Flag]) -> Any:
+def node_settings(args: argparse.Namespace, root: Any, flags: Sequence[Flag], *,
+                  borrowed: Mapping[str, Sequence[str]] | None = None) -> Any:
     """``root`` with the node's sections of ``--scenario``, then ``--set``, then ``flags``
-    applied; a ``ValueError`` naming the file, the line and the path, or the option."""
+    applied; a ``ValueError`` naming the file, the line and the path, or the option.
+    ``borrowed``: sections of another node of which this one reads only these keys (the
+    plant reads the ECU's ``period_s``)."""
     if args.scenario is not None:
         data = settings.load_toml(args.scenario) if args.scenario.exists() else None
         if data is None:
             raise ValueError(f"--scenario {args.scenario}: no such file")
         text = args.scenario.read_text(encoding="utf-8")
         mine = {f.name for f in dataclasses.fields(root)}
+        taken = {k: v for k, v in data.items() if k in mine}
+        for section, keys in (borrowed or {}).items():
+            if isinstance(taken.get(section), Mapping):
+                taken[section] = {k: v for k, v in taken[section].items() if k in keys}
         try:
-            root = settings.from_mapping(type(root), {k: v for k, v in data.items()
-                                                      if k in mine}, base=root)
+            root = settings.from_mapping(type(root), taken, base=root)
         except settings.SettingError as err:
             line = settings.locate(text, err.path)
             raise ValueError(f"{args.scenario}{':' + str(line) if line else ''}: {err}") from None

@@ -32,7 +32,6 @@ import re
 import tomllib
 import types
 from collections.abc import Callable, Iterator, Mapping
-from functools import cache
 from pathlib import Path
 from typing import Any, Union, get_args, get_origin, get_type_hints
 
@@ -158,14 +157,21 @@ def whole(low: int, high: int | None = None) -> Check:
 # -- types ----------------------------------------------------------------------------------
 
 
-@cache
-def _hints(cls: type) -> dict[str, Any]:
-    return get_type_hints(cls)
+_HINTS: dict[Any, dict[str, Any]] = {}
+_FIELDS: dict[Any, tuple[dataclasses.Field[Any], ...]] = {}
 
 
-@cache
-def _fields(cls: type) -> tuple[dataclasses.Field[Any], ...]:
-    return dataclasses.fields(cls)
+def _hints(cls: Any) -> dict[str, Any]:
+    """The resolved annotations of a section (cached: sections are classes)."""
+    if cls not in _HINTS:
+        _HINTS[cls] = get_type_hints(cls)
+    return _HINTS[cls]
+
+
+def _fields(cls: Any) -> tuple[dataclasses.Field[Any], ...]:
+    if cls not in _FIELDS:
+        _FIELDS[cls] = dataclasses.fields(cls)
+    return _FIELDS[cls]
 
 
 def is_section(hint: Any) -> bool:
@@ -430,7 +436,10 @@ def with_value(obj: Any, path: str, value: Any) -> Any:
         raise SettingError(path, f"{head} is not a table")
     current = getattr(obj, head)
     if current is None:
-        current = inner()
+        try:
+            current = inner()
+        except TypeError:  # a table with required fields: it is set whole, not field by field
+            raise SettingError(path, f"{head} is none here: set the whole table") from None
     try:
         new = with_value(current, rest, value)
     except SettingError as err:

@@ -62,7 +62,7 @@ def _arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _build(args: argparse.Namespace, db: Any) -> PlantNode:
-    s = node_settings(args, PlantSettings(), FLAGS)
+    s = node_settings(args, PlantSettings(), FLAGS, borrowed={"ecu": ("period_s",)})
     return PlantNode(db, params=s.plant,
                      **plant_kwargs(s.sensors, s.tank, s.actuator, s.ecu.period_s))
 

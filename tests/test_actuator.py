@@ -12,13 +12,22 @@ import pytest
 from conftest import DBC
 
 from hilbench.cli import build_parser, main
-from hilbench.commands.options import actuator_from_args
+from hilbench.commands.options import scenario_from_args
 from hilbench.errors import ConfigError
 from hilbench.metrics import step_metrics
 from hilbench.scenario import Scenario, build_nodes, run_scenario
 from plant_sim import PlantNode, PumpTankModel
 
 DB = cantools.database.load_file(str(DBC), strict=True)
+
+
+def _scenario(name, settings=()):
+    """A bench run named ``name``: no gains, the ECU at 1 ms with its task at the sensors'
+    sample, the sensors at the DBC's 10 ms; then ``settings`` (dotted path, value)."""
+    return Scenario(name=name).with_settings([
+        ("ecu.kp", 0.0), ("ecu.ki", 0.0), ("ecu.kd", 0.0), ("ecu.period_s", 0.001),
+        ("ecu.phase_s", 0.0), ("sensors.level_period_s", 0.01),
+        ("sensors.speed_period_s", 0.01), *settings])
 
 
 @pytest.fixture(scope="module")
@@ -78,31 +87,33 @@ def test_a_bad_supply_is_a_one_line_error(db, supply):
     with pytest.raises(ValueError, match="supply_v") as err:
         PlantNode(db, supply_v=supply)
     assert "\n" not in str(err.value)
-    with pytest.raises(ConfigError, match="supply_v"):
-        Scenario(name="x", supply_v=supply)
+    with pytest.raises(ConfigError, match="actuator.supply_v"):
+        _scenario("x", [("actuator.supply_v", supply)])
 
 
 @pytest.mark.parametrize("limits", [(1.0, 1.0), (2.0, -2.0), (0.0, float("nan"))])
 def test_bad_ecu_limits_are_a_config_error(limits):
-    with pytest.raises(ConfigError, match="ecu_limits_v"):
-        Scenario(name="x", ecu_limits_v=limits)
+    with pytest.raises(ConfigError, match="ecu.limits_v"):
+        _scenario("x", [("ecu.limits_v", limits)])
 
 
 def test_ecu_limits_outside_the_dbc_range_are_a_config_error():
     with pytest.raises(ConfigError, match="DBC range"):
-        build_nodes(Scenario(name="x", kp=1, ecu_limits_v=(0.0, 1e6)))
+        build_nodes(_scenario("x", [("ecu.kp", 1), ("ecu.limits_v", (0.0, 1e6))]))
 
 
-def _pid_10ms(**fields):
-    """The paper's PID 12/15/3 with the ECU and the sensors at 10 ms."""
-    return Scenario(name="PID", kp=12, ki=15, kd=3, ecu_period_s=0.01, level_period_s=0.01,
-                    speed_period_s=0.01, **fields)
+def _pid_10ms(*settings):
+    """The paper's PID 12/15/3 with the ECU and the sensors at 10 ms (the task at the
+    sensors' sample)."""
+    return _scenario("PID", [("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3),
+                             ("ecu.period_s", 0.01), *settings])
 
 
 def test_a_supply_that_clips_nothing_leaves_the_log_byte_identical(tmp_path):
     """Off by default; a supply wider than every command changes no frame."""
-    a = run_scenario(_pid_10ms(duration_s=1.0), tmp_path / "a.log")
-    b = run_scenario(_pid_10ms(duration_s=1.0, supply_v=(-1000.0, 1000.0)), tmp_path / "b.log")
+    a = run_scenario(_pid_10ms(("run.duration_s", 1.0)), tmp_path / "a.log")
+    b = run_scenario(_pid_10ms(("run.duration_s", 1.0), ("actuator.supply_v", (-1000.0, 1000.0))),
+                     tmp_path / "b.log")
     assert a.log.read_bytes() == b.log.read_bytes()
     assert b.plant["supply_clipped_frames"] == 0 and b.plant["supply_cut_high_v_s"] == 0.0
 
@@ -122,10 +133,11 @@ def big_step(tmp_path_factory):
     """PID 12/15/3 at 10 ms, a 10 m step (20.2 V in steady state: 10 m / 0.495 m/V), so
     a 0-24 V supply clips for most of the rise; the ECU told of the supply or not."""
     out = tmp_path_factory.mktemp("windup")
-    big = {"setpoint_m": 10.0, "duration_s": 6.0, "supply_v": (0.0, 24.0)}
+    big = [("run.setpoint_m", 10.0), ("run.duration_s", 6.0), ("actuator.supply_v", (0.0, 24.0))]
     return {
-        "unaware": run_scenario(_pid_10ms(**big), out / "unaware.log"),
-        "limited": run_scenario(_pid_10ms(**big, ecu_limits_v=(0.0, 24.0)), out / "limited.log"),
+        "unaware": run_scenario(_pid_10ms(*big), out / "unaware.log"),
+        "limited": run_scenario(_pid_10ms(*big, ("ecu.limits_v", (0.0, 24.0))),
+                                out / "limited.log"),
     }
 
 
@@ -154,14 +166,20 @@ def test_an_ecu_with_the_supply_limits_holds_its_integral_and_overshoots_less(bi
 # ---------------------------------------------------------------------- the options
 
 
+def _actuator_settings(s):
+    return {"supply_v": s.actuator.supply_v, "ecu_limits_v": s.ecu.limits_v,
+            "fixed_point": s.ecu.fixed_point, "pump_timeout_s": s.actuator.timeout_s}
+
+
 def test_options_give_the_scenario_fields():
     args = build_parser().parse_args(["run", "--supply", "0,24", "--ecu-limits=-5,24",
                                       "--fixed-point", "q16.16", "--pump-timeout", "0.05"])
-    assert actuator_from_args(args) == {"supply_v": (0.0, 24.0), "ecu_limits_v": (-5.0, 24.0),
-                                        "fixed_point": "Q16.16", "pump_timeout_s": 0.05}
+    assert _actuator_settings(scenario_from_args(args)) == {
+        "supply_v": (0.0, 24.0), "ecu_limits_v": (-5.0, 24.0), "fixed_point": "Q16.16",
+        "pump_timeout_s": 0.05}
     args = build_parser().parse_args(["paper"])
-    assert actuator_from_args(args) == {"supply_v": None, "ecu_limits_v": None,
-                                        "fixed_point": None, "pump_timeout_s": None}
+    assert _actuator_settings(scenario_from_args(args)) == {
+        "supply_v": None, "ecu_limits_v": None, "fixed_point": None, "pump_timeout_s": None}
 
 
 BAD = [

@@ -215,11 +215,14 @@ def test_attach_to_running_nodes_then_stop_them_with_sigterm(tmp_path, shared_bu
     """The vcan bench session of the README: the plant and the ECU are started by hand;
     hilbench run --attach steps them twice (0 -> 1 m, then 1 -> 0.5 m: the nodes keep
     running between sessions); SIGTERM then stops each node cleanly with its summary."""
-    scenario = Scenario("attach", kp=12, ki=15, kd=3, ecu_period_s=0.01, ecu_phase_s=0.001,
-                        ecu_level_timeout_s=ECU_LEVEL_TIMEOUT_S,
-                        level_period_s=0.01, speed_period_s=0.01)
+    scenario = Scenario(name="attach").with_settings([
+        ("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3),
+        ("ecu.period_s", 0.01), ("ecu.phase_s", 0.001),
+        ("ecu.monitors.level_timeout_s", ECU_LEVEL_TIMEOUT_S),
+        ("sensors.level_period_s", 0.01), ("sensors.speed_period_s", 0.01)])
     procs = {name: subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for name, cmd in node_commands(scenario, shared_bus).items()}
+             for name, cmd in node_commands(scenario, shared_bus,
+                                                 scenario_file=tmp_path / "nodes.toml").items()}
     try:
         _wait_for_running_ecu(shared_bus)
         common = ["run", "--realtime", "--attach", "--bus", shared_bus, "--duration", DURATION]

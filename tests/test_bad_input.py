@@ -78,11 +78,16 @@ FILES = {
     "sweep_folder.toml": lambda t: (t / "sweep_folder.toml").mkdir(),
     "sweep_binary.toml": lambda t: (t / "sweep_binary.toml").write_bytes(b"\xff\xfe\x00[base]"),
     "sweep_bad_dbc.toml": lambda t: (t / "sweep_bad_dbc.toml").write_text(
-        '[base]\ndbc = "/nonexistent/pump.dbc"\n'),
+        '[base]\ndbc.file = "/nonexistent/pump.dbc"\n'),
     "sweep_bad_interface.toml": lambda t: (t / "sweep_bad_interface.toml").write_text(
-        '[base]\ninterface = "kvaser"\n'),
+        '[base]\nrun.interface = "kvaser"\n'),
     "sweep_impossible.toml": lambda t: (t / "sweep_impossible.toml").write_text(
-        '[base]\necu_period_s = 0.01\nlevel_period_s = 1e-12\n'),
+        '[base]\necu.period_s = 0.01\nsensors.level_period_s = 1e-12\n'),
+    # ECU scenario files with a tank model short of a field, and one with a bad field.
+    "tank_model_short.toml": lambda t: (t / "tank_model_short.toml").write_text(
+        "[ecu.monitors.tank_model]\narea_m2 = 0.5\noutlet_s_per_m2 = 0.5\n"),
+    "tank_model_bad.toml": lambda t: (t / "tank_model_bad.toml").write_text(
+        "[ecu.monitors.tank_model]\narea_m2 = 0.5\noutlet_s_per_m2 = -1\nkf_rad_per_m3 = 1\n"),
 }
 
 HB = "hilbench"  # the row runs ``hilbench.cli.main`` in-process
@@ -167,7 +172,7 @@ CASES: list[tuple[str, list[str], str]] = [
     (HB, ["run", "--ecu-bus", "virtual:x"], "--ecu-bus"),
     (HB, ["run", "--ecu-model-check", "0"], "--ecu-model-check"),
     (HB, ["run", "--pump-timeout", "never"], "--pump-timeout"),
-    (HB, ["paper", "--ecu-high-high", "2", "--ecu-tank-height", "1"], "high_high_m"),
+    (HB, ["paper", "--ecu-high-high", "2", "--ecu-tank-height", "1"], "--ecu-high-high"),
     (HB, ["sweep"], "SCENARIO.toml"),
     (HB, ["sweep", "{tmp}/x.toml", "--jobs", "0"], "--jobs"),
     (HB, ["margin", "--controller", "PID 1/2/3"], "--controller"),
@@ -186,19 +191,19 @@ CASES: list[tuple[str, list[str], str]] = [
     (ECU, ["--bus", "virtual", "--kp", "inf"], "kp"),
     (ECU, ["--bus", "virtual", "--period", "0"], "--period"),
     (ECU, ["--bus", "virtual", "--period", "0.01", "--phase", "0.02"], "phase"),
-    (ECU, ["--bus", "virtual", "--voltage-min", "5", "--voltage-max", "1"], "voltage"),
+    (ECU, ["--bus", "virtual", "--set", "ecu.limits_v=5,1"], "ecu.limits_v"),
     (ECU, ["--bus", "virtual", "--fixed-point", "Q99"], "--fixed-point"),
     (ECU, ["--bus", "virtual", "--fixed-point", "Q4.4"], "--fixed-point"),
-    (ECU, ["--bus", "virtual", "--derivative-filter", "-1"], "derivative filter"),
+    (ECU, ["--bus", "virtual", "--set", "ecu.derivative_filter_s=-1"], "ecu.derivative_filter_s"),
     (ECU, ["--bus", "virtual", "--duration", "-1"], "--duration"),
     (ECU, ["--frobnicate"], "--frobnicate"),
-    (ECU, ["--bus", "virtual", "--tank-model", "0.5,0.5"], "--tank-model"),
-    (ECU, ["--bus", "virtual", "--tank-model", "0.5,-1,1"], "--tank-model"),
-    (ECU, ["--bus", "virtual", "--model-tolerance", "nan"], "--model-tolerance"),
-    (ECU, ["--bus", "virtual", "--speed-timeout", "0"], "--speed-timeout"),
+    (ECU, ["--bus", "virtual", "--scenario", "{tmp}/tank_model_short.toml"], "tank_model"),
+    (ECU, ["--bus", "virtual", "--scenario", "{tmp}/tank_model_bad.toml"], "outlet_s_per_m2"),
+    (ECU, ["--bus", "virtual", "--set", "ecu.monitors.model_tolerance_m=nan"], "model_tolerance_m"),
+    (ECU, ["--bus", "virtual", "--set", "ecu.monitors.speed_timeout_s=0"], "speed_timeout_s"),
     (PLANT, ["--bus", "virtual", "--supply", "1"], "--supply"),
-    (PLANT, ["--bus", "virtual", "--level-adc-bits", "0"], "ADC bits"),
-    (PLANT, ["--bus", "virtual", "--level-noise", "-1"], "noise"),
+    (PLANT, ["--bus", "virtual", "--set", "sensors.level.adc_bits=0"], "sensors.level.adc_bits"),
+    (PLANT, ["--bus", "virtual", "--set", "sensors.level.noise_m=-1"], "sensors.level.noise_m"),
     (PLANT, ["--bus", "virtual", "--level-period", "nan"], "--level-period"),
     (PLANT, ["--bus", "virtual", "--voltage-timeout", "0"], "--voltage-timeout"),
     (PLANT, ["--bus", "virtual", "--voltage-timeout", "soon"], "--voltage-timeout"),

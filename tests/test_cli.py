@@ -110,7 +110,7 @@ def test_as_a_new_user_sees_it(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "hilbench", "paper", "--ecu-period", "-1"], check=False,
                           capture_output=True, text=True, cwd=tmp_path)
     assert proc.returncode == 2
-    assert _one_line(proc.stderr).startswith("hilbench paper: error: argument --ecu-period")
+    assert _one_line(proc.stderr).startswith("hilbench paper: error: --ecu-period: ")
     assert proc.stdout == ""
 
 

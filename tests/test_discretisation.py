@@ -14,9 +14,11 @@ import numpy as np
 import pytest
 from scipy.signal import cont2discrete
 
+from firmware_sim import EcuConfig
 from hilbench.metrics import step_metrics
 from hilbench.reference import reference_metrics
 from hilbench.scenario import Scenario, run_scenario
+from hilbench.settings import RunConfig
 
 J, b, Kt, Ke, R, L, A, Rf, Kf = 0.01, 0.1, 0.1, 0.01, 1.0, 0.5, 0.5, 0.5, 1.0
 AC = np.array([[-R / L, -Ke / L, 0], [Kt / J, -b / J, 0], [0, 1 / (A * Kf), -1 / (A * Rf)]])
@@ -45,11 +47,17 @@ def _oracle(kp, ki, kd, period_s, duration_s, fine_s=0.001):
     return np.arange(len(levels)) * fine_s, np.array(levels)
 
 
+def _sampled(name, kp, ki, kd, period_s, duration_s):
+    """The loop at ``period_s``, the sensors sampled at it and the task at the sampling
+    instant (no phase: the oracle applies the voltage at the sample)."""
+    return Scenario(name=name, ecu=EcuConfig(kp=kp, ki=ki, kd=kd, period_s=period_s, phase_s=0.0),
+                    run=RunConfig(duration_s=duration_s))
+
+
 @pytest.mark.parametrize("gains", [(12, 15, 3), (9, 15, 2), (10, 10, 0)])
 def test_bench_matches_independent_sampled_data_simulation(gains, tmp_path):
     kp, ki, kd = gains
-    scenario = Scenario("d", kp=kp, ki=ki, kd=kd, ecu_period_s=0.01, level_period_s=0.01,
-                        speed_period_s=0.01, duration_s=4.0)
+    scenario = _sampled("d", kp, ki, kd, 0.01, 4.0)
     result = run_scenario(scenario, tmp_path / "run.log")
     t, h = _oracle(kp, ki, kd, 0.01, 4.0)
     n = min(len(t), len(result.t))
@@ -67,8 +75,7 @@ def test_sampling_adds_the_lag_theory_predicts(tmp_path):
     cont = reference_metrics(kp, ki, kd)
     overshoot = {}
     for period in (0.001, 0.005, 0.01):
-        s = Scenario("d", kp=kp, ki=ki, kd=kd, ecu_period_s=period, level_period_s=period,
-                     speed_period_s=period, duration_s=6.0)
+        s = _sampled("d", kp, ki, kd, period, 6.0)
         overshoot[period] = run_scenario(s, tmp_path / f"{period}.log").bench.overshoot_pct
     assert cont.overshoot_pct < overshoot[0.001] < overshoot[0.005] < overshoot[0.01]
     t, h = _oracle(kp, ki, kd, 0.01, 6.0)

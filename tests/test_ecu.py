@@ -29,7 +29,8 @@ def _decode(msgs, name):
 
 
 def _ecu(**kw):
-    return PumpEcu(pump_dbc.load(DBC), EcuConfig(**({"kp": 12, "ki": 15, "kd": 3, "period_s": 0.001} | kw)))
+    return PumpEcu(pump_dbc.load(DBC), EcuConfig(**({"kp": 12, "ki": 15, "kd": 3, "period_s": 0.001,
+                                                   "phase_s": 0.0} | kw)))
 
 
 def test_commands_zero_volts_until_a_level_frame_arrives():
@@ -102,7 +103,7 @@ def test_bad_frames_are_counted_not_used():
 
 
 def test_voltage_limits_clip_and_flag():
-    ecu = _ecu(voltage_min_v=0.0, voltage_max_v=24.0)
+    ecu = _ecu(limits_v=(0.0, 24.0))
     out = ecu.step(0.0, [_frame("LevelSetpoint", 0.0, Setpoint=1.0, Mode=1),
                          _frame("TankLevel", 0.0, Counter=0, Level=0.0)])
     out = ecu.step(0.001, [_frame("TankLevel", 0.001, Counter=1, Level=-0.01)])

@@ -21,13 +21,12 @@ from cantools.autosar import compute_profile2_crc
 from conftest import DBC, sender_frame
 
 from firmware_sim import EcuConfig, EcuState, MonitorConfig, Mode, PumpEcu, TankModel
-from plant_sim import PumpTankParams
 
 DB = cantools.database.load_file(str(DBC), strict=True)
 LEVEL_CYCLE_MS = DB.get_message_by_name("TankLevel").cycle_time  # 10
 SETPOINT_CYCLE_MS = DB.get_message_by_name("LevelSetpoint").cycle_time  # 100
 #: The rig's ECU: PID 12/15/3 at 1 ms in a 3 m tank with high-high at 2.5 m.
-PID = {"kp": 12, "ki": 15, "kd": 3, "period_s": 0.001}
+PID = {"kp": 12, "ki": 15, "kd": 3, "period_s": 0.001, "phase_s": 0.0}
 TANK = {"tank_height_m": 3.0, "high_high_m": 2.5}
 FAULT_BITS = ("FaultNoLevel", "FaultRxCrc", "FaultRxCounter", "FaultLevelTimeout",
               "FaultLevelRange", "FaultLevelStuck", "FaultHighHigh", "FaultSetpointTimeout",
@@ -44,14 +43,12 @@ class Rig:
     setpoint every SETPOINT_CYCLE_MS (each with its own alive counter); ``level`` or
     ``setpoint`` None: that sender is silent. ``speed`` (rad/s, None by default: silent):
     the tachometer, sent right after each level frame. ``inject`` adds frames to the next
-    step. ``voltage_*_v``: the ECU's output limits; ``monitors``: ``MonitorConfig`` fields
-    on top of ``TANK``."""
+    step. ``limits_v``: the ECU's output limits (min, max); ``monitors``: ``MonitorConfig``
+    fields on top of ``TANK``."""
 
-    def __init__(self, voltage_min_v: float | None = None, voltage_max_v: float | None = None,
-                 **monitors) -> None:
+    def __init__(self, limits_v: tuple[float, float] | None = None, **monitors) -> None:
         self.ecu = PumpEcu(pump_dbc.load(DBC), EcuConfig(
-            **PID, voltage_min_v=voltage_min_v, voltage_max_v=voltage_max_v,
-            monitors=MonitorConfig(**(TANK | monitors))))
+            **PID, limits_v=limits_v, monitors=MonitorConfig(**(TANK | monitors))))
         self.ms = 0
         self.level: float | None = 0.5
         self.setpoint: tuple[float, int] | None = (1.0, Mode.AUTO)
@@ -102,6 +99,17 @@ class Rig:
         return self.status[max(self.status)]
 
 
+def _scenario(name: str, settings=()):
+    """A bench run named ``name``: no gains, the ECU at 1 ms with its task at the sensors'
+    sample, the sensors at the DBC's 10 ms; then ``settings`` (dotted path, value)."""
+    from hilbench.scenario import Scenario
+
+    return Scenario(name=name).with_settings([
+        ("ecu.kp", 0.0), ("ecu.ki", 0.0), ("ecu.kd", 0.0), ("ecu.period_s", 0.001),
+        ("ecu.phase_s", 0.0), ("sensors.level_period_s", 0.01),
+        ("sensors.speed_period_s", 0.01), *settings])
+
+
 def _faults(status: dict) -> set[str]:
     return {name for name in FAULT_BITS if status[name]}
 
@@ -109,7 +117,7 @@ def _faults(status: dict) -> set[str]:
 def test_normal_traffic_trips_nothing():
     """3 s of good frames, the level moving and still, commands large and small: RUN, every
     fault bit 0 in every status frame, nothing counted."""
-    rig = Rig(voltage_min_v=-24.0, voltage_max_v=24.0)
+    rig = Rig(limits_v=(-24.0, 24.0))
 
     def each(ms: int) -> None:
         rig.level = 0.5 + 0.4 * math.sin(ms / 300) if ms < 2000 else 1.0
@@ -236,7 +244,7 @@ def test_a_nan_level_is_implausible():
     ) + "SIG_VALTYPE_ 272 Level : 1;\n"
     db = cantools.database.load_string(text, strict=True)
     assert db.get_message_by_name("TankLevel").get_signal_by_name("Level").is_float
-    ecu = PumpEcu(db, EcuConfig(kp=12, period_s=0.001))
+    ecu = PumpEcu(db, EcuConfig(kp=12, ki=0, kd=0, period_s=0.001, phase_s=0.0))
     data_id = db.get_message_by_name("TankLevel").dbc.attributes["E2EDataID"].value
 
     def level(counter: int, value: float) -> can.Message:
@@ -256,7 +264,7 @@ def test_stuck_sensor_trips_after_2_s_of_a_hard_command_and_latches_until_reset(
     the PID asks 12 V or more from the first cycle (0 ms); the monitor sees it from the
     next cycle (1 ms) and trips 2 s after that. Latched: good, moving frames do not clear
     it; a RESET frame does (and puts the ECU in STOP)."""
-    rig = Rig(voltage_min_v=0.0, voltage_max_v=24.0)
+    rig = Rig(limits_v=(0.0, 24.0))
     rig.setpoint = (2.0, Mode.AUTO)
     rig.run(2000)
     assert rig.voltage[0] >= 12.0  # 12 x 1.5 + I (D: no kick on the first sample)
@@ -281,14 +289,14 @@ def test_stuck_sensor_trips_after_2_s_of_a_hard_command_and_latches_until_reset(
 
 
 def test_stuck_monitor_ignores_a_still_level_under_a_light_command_or_a_moving_one():
-    rig = Rig(voltage_min_v=0.0, voltage_max_v=24.0)
+    rig = Rig(limits_v=(0.0, 24.0))
     rig.setpoint = (0.9, Mode.AUTO)  # P = 12 * 0.4 = 4.8 V (+ I): under 12 V for 0.1 s
     rig.level = 0.9 - 0.4
     rig.run(50)
     rig.setpoint = (0.5, Mode.AUTO)  # now the error is 0: a still level at a light command
     rig.run(3000)
     assert set(rig.state.values()) == {EcuState.RUN}
-    rig = Rig(voltage_min_v=0.0, voltage_max_v=24.0)
+    rig = Rig(limits_v=(0.0, 24.0))
     rig.setpoint = (2.0, Mode.AUTO)
 
     def rising(ms: int) -> None:  # 2.1 um per frame: more than the 1 um step
@@ -407,7 +415,7 @@ def test_a_dbc_that_does_not_route_the_setpoint_to_the_ecu_is_refused():
     text = text.replace('SG_ Mode : 32|4@1+ (1,0) [0|3] "" ECU', 'SG_ Mode : 32|4@1+ (1,0) [0|3] "" TESTER')
     db = cantools.database.load_string(text, strict=True)
     with pytest.raises(ValueError, match="receives LevelSetpoint"):
-        PumpEcu(db, EcuConfig(kp=1))
+        PumpEcu(db, EcuConfig(kp=1, ki=0, kd=0, phase_s=0.0))
 
 
 def test_monitors_off_is_the_bare_ecu():
@@ -435,11 +443,12 @@ def test_a_scenario_with_a_high_high_level_stops_the_pump_there(tmp_path):
     good (latched); the level then never reaches what 1 V would have filled it to, and
     falls. The log's EcuStatus frames say FAILSAFE and FaultHighHigh; the run counts the
     trip once."""
-    from hilbench.scenario import Scenario, run_scenario
+    from hilbench.scenario import run_scenario
 
-    s = Scenario("hh", open_loop=True, ecu_period_s=0.01, level_period_s=0.01,
-                 speed_period_s=0.01, step_at_s=0.0, duration_s=8.0,
-                 ecu_tank_height_m=1.0, ecu_high_high_m=0.3)
+    s = _scenario("hh", [("run.open_loop", True), ("ecu.period_s", 0.01),
+                         ("run.step_at_s", 0.0), ("run.duration_s", 8.0),
+                         ("ecu.monitors.tank_height_m", 1.0),
+                         ("ecu.monitors.high_high_m", 0.3)])
     r = run_scenario(s, tmp_path / "hh.log")
     frames = list(can.LogReader(str(r.log)))
     decoded = [(x.timestamp, DB.get_message_by_frame_id(x.arbitration_id).name,
@@ -462,28 +471,32 @@ def test_a_scenario_with_a_slow_level_sensor_gets_a_matching_timeout(tmp_path):
     an explicit 40 ms timeout trips (checked on the 10 ms grid: a 60 ms gap is 50 ms old at
     the cycle before the next frame)."""
     from hilbench.errors import ConfigError
-    from hilbench.scenario import Scenario, build_nodes, run_scenario
+    from hilbench.scenario import build_nodes, run_scenario
 
-    s = Scenario("slow", kp=12, ki=15, kd=3, ecu_period_s=0.01, level_period_s=0.06,
-                 speed_period_s=0.01, step_at_s=0.1, duration_s=1.0)
+    s = _scenario("slow", [("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3),
+                           ("ecu.period_s", 0.01), ("sensors.level_period_s", 0.06),
+                           ("run.step_at_s", 0.1), ("run.duration_s", 1.0)])
     assert build_nodes(s).ecu.monitors.level_timeout_ns == 300_000_000
     assert run_scenario(s, tmp_path / "a.log").ecu["faults"] == {}
-    tight = Scenario(**{**s.__dict__, "ecu_level_timeout_s": 0.04})
+    tight = s.with_settings([("ecu.monitors.level_timeout_s", 0.04)])
     assert build_nodes(tight).ecu.monitors.level_timeout_ns == 40_000_000
     # FAILSAFE from 50 ms, never 5 good frames in a row: the tester's step never comes.
     with pytest.raises(ConfigError, match="never reached RUN"):
         run_scenario(tight, tmp_path / "b.log")
 
 
-@pytest.mark.parametrize("fields", [
-    {},
-    {"ecu_monitors": False},
-    {"ecu_level_timeout_s": 0.5, "ecu_tank_height_m": 3.0, "ecu_high_high_m": 2.0},
-    {"level_period_s": 0.06},  # a slow sensor: 5 of its periods, as build_nodes gives
-    {"ecu_model_tolerance_m": 0.15, "speed_period_s": 0.03,
-     "plant": PumpTankParams(A=0.7, Rf=0.4, Kf=1.3)},
+@pytest.mark.parametrize("settings,model_tolerance_m", [
+    ([], None),
+    ([("ecu.monitors.enabled", False)], None),
+    ([("ecu.monitors.level_timeout_s", 0.5), ("ecu.monitors.tank_height_m", 3.0),
+      ("ecu.monitors.high_high_m", 2.0)], None),
+    # a slow sensor: 5 of its periods, as build_nodes gives
+    ([("sensors.level_period_s", 0.06)], None),
+    ([("sensors.speed_period_s", 0.03), ("plant.A", 0.7), ("plant.Rf", 0.4),
+      ("plant.Kf", 1.3)], 0.15),
 ])
-def test_the_ecu_process_gets_the_scenarios_fail_safe_settings(fields):
+def test_the_ecu_process_gets_the_scenarios_fail_safe_settings(settings, model_tolerance_m,
+                                                                tmp_path):
     """``node_commands``' ECU command line, parsed as ``python -m firmware_sim`` parses it,
     builds the ECU ``build_nodes`` builds for the same scenario (a real-time run with node
     processes must not run another ECU than virtual time does)."""
@@ -491,14 +504,17 @@ def test_the_ecu_process_gets_the_scenarios_fail_safe_settings(fields):
 
     from firmware_sim import __main__ as ecu_main
     from hilbench.realtime import node_commands
-    from hilbench.scenario import Scenario, build_nodes
+    from hilbench.scenario import build_nodes
 
-    scenario = Scenario(name="x", kp=12, ki=15, kd=3, **fields)
+    scenario = _scenario("x", [("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3), *settings])
+    if model_tolerance_m is not None:
+        scenario = scenario.with_model_check(model_tolerance_m)
     parser = argparse.ArgumentParser()
     parser.add_argument("--bus")
     parser.add_argument("--dbc", default=str(pump_dbc.DBC_PATH))
     ecu_main._arguments(parser)
-    args = parser.parse_args(node_commands(scenario, "virtual")["ecu"][3:])
+    command = node_commands(scenario, "virtual", scenario_file=tmp_path / "nodes.toml")
+    args = parser.parse_args(command["ecu"][3:])
     process = ecu_main._build(args, pump_dbc.load(args.dbc)).config.monitors
     harness = build_nodes(scenario).ecu.config.monitors
     for key in ("enabled", "level_timeout_s", "tank_height_m", "high_high_m",
@@ -644,38 +660,41 @@ def test_without_a_tank_model_neither_check_exists():
     assert rig.ecu.counters.model_residual_max_m == 0.0
 
 
-@pytest.mark.parametrize("config,field", [
-    ({"tank_model": TankModel(0.0, 0.5, 1.0)}, "tank_model.area_m2"),
-    ({"tank_model": TankModel(0.5, math.nan, 1.0)}, "tank_model.outlet_s_per_m2"),
-    ({"tank_model": TankModel(0.5, 0.5, -1.0)}, "tank_model.kf_rad_per_m3"),
-    ({"tank_model": PAPER_TANK, "model_tolerance_m": 0.0}, "model_tolerance_m"),
-    ({"tank_model": PAPER_TANK, "model_time_s": math.inf}, "model_time_s"),
-    ({"speed_timeout_s": -0.1}, "speed_timeout_s"),
+@pytest.mark.parametrize("model,config,field", [
+    ((0.0, 0.5, 1.0), {}, "area_m2"),
+    ((0.5, math.nan, 1.0), {}, "outlet_s_per_m2"),
+    ((0.5, 0.5, -1.0), {}, "kf_rad_per_m3"),
+    ((0.5, 0.5, 1.0), {"model_tolerance_m": 0.0}, "model_tolerance_m"),
+    ((0.5, 0.5, 1.0), {"model_time_s": math.inf}, "model_time_s"),
+    (None, {"speed_timeout_s": -0.1}, "speed_timeout_s"),
 ])
-def test_bad_model_settings_name_the_field(config, field):
-    with pytest.raises(ValueError, match=f"ECU {field} must be"):
-        PumpEcu(pump_dbc.load(DBC), EcuConfig(kp=1.0, monitors=MonitorConfig(**config)))
+def test_bad_model_settings_name_the_field(model, config, field):
+    with pytest.raises(ValueError, match=f"^{field}: must be"):
+        tank_model = None if model is None else TankModel(*model)
+        monitors = MonitorConfig(tank_model=tank_model, **config)
+        PumpEcu(pump_dbc.load(DBC), EcuConfig(kp=1.0, ki=0, kd=0, phase_s=0.0,
+                                              monitors=monitors))
 
 
-@pytest.mark.parametrize("fields", [
-    {},  # the paper preset: 1 ms
-    {"ecu_period_s": 0.02, "wire": {"latency_s": 0.025}},  # an ECU slower than its sensors
-    {"plant": PumpTankParams(A=0.7, Rf=0.4, Kf=1.3)},  # the ECU is calibrated with the plant
+@pytest.mark.parametrize("settings", [
+    [],  # the paper preset: 1 ms
+    # an ECU slower than its sensors
+    [("ecu.period_s", 0.02), ("wire.latency_s", 0.025), ("wire.bitrate", 500_000)],
+    # the ECU is calibrated with the plant
+    [("plant.A", 0.7), ("plant.Rf", 0.4), ("plant.Kf", 1.3)],
 ], ids=["paper", "20ms-behind-25ms", "other-plant"])
-def test_the_model_check_stays_quiet_in_normal_runs(tmp_path, fields):
+def test_the_model_check_stays_quiet_in_normal_runs(tmp_path, settings):
     """Every paper case through the real plant and wire with the model check at 0.2 m: no
     fault, and the largest residual within the 20 mm the fault matrix allows for the model's
     error (``tools/failsafe_normal_runs.py`` prints the rest: at most 8 mm without noise)."""
     from hilbench.fault_matrix import MODEL_ERROR_M
     from hilbench.paper import PAPER_CASES
-    from hilbench.scenario import Scenario, run_scenario
-    from hilbench.wire import WireConfig
+    from hilbench.scenario import run_scenario
 
-    if "wire" in fields:
-        fields = {**fields, "wire": WireConfig(**fields["wire"])}
     for case in PAPER_CASES:
-        s = Scenario(case.name, open_loop=case.open_loop, **case.gains_dict(), duration_s=3.0,
-                     ecu_model_tolerance_m=0.2, **fields)
+        gains = [(f"ecu.{k}", v) for k, v in case.gains_dict().items()]
+        s = _scenario(case.name, [("run.open_loop", case.open_loop), *gains,
+                                  ("run.duration_s", 3.0), *settings]).with_model_check(0.2)
         r = run_scenario(s, tmp_path / "run.log")
         assert r.ecu["faults"] == {}, case.name
         assert 0 < r.ecu["model_residual_max_m"] <= MODEL_ERROR_M, case.name

@@ -11,18 +11,22 @@ import pump_dbc
 import pytest
 from conftest import DBC
 
+from firmware_sim import EcuConfig
 from hilbench.cli import main
 from hilbench.errors import ConfigError
 from hilbench.faults import Fault, parse_fault
 from hilbench.scenario import Scenario, run_scenario
+from hilbench.settings import RunConfig
+from plant_sim import SensorConfig
 
 DB = cantools.database.load_file(str(DBC))
 ID = {m.name: m.frame_id for m in DB.messages}
 
 
-def _run(tmp_path, *faults, **kw):
-    s = Scenario("PID 12/15/3", kp=12, ki=15, kd=3, ecu_period_s=0.01, ecu_phase_s=0.001,
-                 duration_s=kw.pop("duration_s", 2.5), faults=faults, **kw)
+def _run(tmp_path, *faults, duration_s=2.5):
+    s = Scenario(name="PID 12/15/3", run=RunConfig(duration_s=duration_s),
+                 ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=0.01, phase_s=0.001),
+                 sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01), faults=faults)
     log = tmp_path / "f.log"
     return run_scenario(s, log), list(can.LogReader(str(log)))
 
@@ -178,8 +182,8 @@ def test_cli_errors_are_one_line_exit_2(tmp_path, capsys, spec, words):
 
 
 def test_scenario_names_the_bad_fault():
-    with pytest.raises(ConfigError, match=r"faults\[1\]: unknown fault kind"):
-        Scenario("x", faults=("drop:TankLevel", "zap:x"))
+    with pytest.raises(ConfigError, match=r"faults: \[1\]: unknown fault kind"):
+        Scenario(name="x", faults=("drop:TankLevel", "zap:x"))
 
 
 def test_json_has_a_faults_section(tmp_path):

@@ -171,7 +171,7 @@ def _frame(name, t, **values):
 def test_the_ecu_runs_the_fixed_point_pid_and_sends_its_output():
     """Q8.8, Kp 2.5, Ki 1, dt 0.25 (as by hand above): level 0.7 m, setpoint 1 m ->
     (193 + 19) / 256 V on the bus (to the DBC's 0.1 mV)."""
-    ecu = PumpEcu(pump_dbc.load(DBC), EcuConfig(kp=2.5, ki=1.0, period_s=0.25,
+    ecu = PumpEcu(pump_dbc.load(DBC), EcuConfig(kp=2.5, ki=1.0, kd=0.0, period_s=0.25, phase_s=0.0,
                                                 fixed_point="Q8.8"))
     assert isinstance(ecu.pid, FixedPid)
     out = ecu.step(0.0, [_frame("LevelSetpoint", 0.0, Setpoint=1.0, Mode=1),

@@ -86,12 +86,12 @@ def _msg(t: float, frame: tuple[int, bool, bytes]) -> can.Message:
 
 ECU_CONFIGS = st.sampled_from([
     {},  # the DBC's voltage range
-    {"voltage_min_v": -12.0, "voltage_max_v": 24.0},
-    {"voltage_min_v": 0.0, "voltage_max_v": 24.0, "derivative_on": DerivativeOn.MEASUREMENT,
+    {"limits_v": (-12.0, 24.0)},
+    {"limits_v": (0.0, 24.0), "derivative_on": DerivativeOn.MEASUREMENT,
      "derivative_filter_s": 0.01},
-    {"voltage_min_v": -24.0, "voltage_max_v": 24.0, "fixed_point": "Q16.16"},
+    {"limits_v": (-24.0, 24.0), "fixed_point": "Q16.16"},
     # every monitor armed, the model check included (any speed drives the tank model)
-    {"voltage_min_v": 0.0, "voltage_max_v": 24.0, "monitors": MonitorConfig(
+    {"limits_v": (0.0, 24.0), "monitors": MonitorConfig(
         tank_height_m=3.0, high_high_m=2.5,
         tank_model=TankModel(area_m2=0.5, outlet_s_per_m2=0.5, kf_rad_per_m3=1.0))},
 ])

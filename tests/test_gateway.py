@@ -205,7 +205,7 @@ def test_realtime_run_with_latency_overshoots_as_virtual_time_says(tmp_path, cap
         assert w["added_delay_us"]["p50"] >= 20000
         dirs = w["directions"]
         assert dirs["ecu->plant"]["forwarded"] > 100 and dirs["plant->ecu"]["forwarded"] > 100
-        assert data["settings"]["ecu_bus"] == "virtual:hilbench-rt-ecu"
+        assert data["mode"]["ecu_bus"] == "virtual:hilbench-rt-ecu"
         assert row["timing"]["recorded_side"] == "plant"
         printed = capsys.readouterr().out
         assert "recorded on the plant's side" in printed
@@ -240,7 +240,7 @@ def test_realtime_run_with_latency_overshoots_as_virtual_time_says(tmp_path, cap
     (["gateway", "--from", "socketcan:hb-none0", "--to", "socketcan:hb-none1"],
      "cannot open bus socketcan:hb-none0"),
     (["gateway", "--from", "socketcan:vcan0", "--to", "socketcan:vcan1", "--loss", "1"],
-     "argument --loss"),
+     "--loss"),
     (["gateway", "--to", "socketcan:vcan1"], "--from"),
 ])
 def test_bad_combinations_are_one_line(args, says, tmp_path, capsys):

@@ -6,7 +6,6 @@ how much. If the change is intended, regenerate and commit the files with the re
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import sys
 
@@ -43,8 +42,8 @@ def test_a_changed_derivative_filter_fails_with_the_signal_and_the_instant(tmp_p
     1 ms): e = 1 m. Unfiltered D = Kd e / T = 300 V; filtered (backward Euler of
     Kd s / (Tf s + 1)) D = Kd e / (Tf + T) = 150 V; both add Kp e = 12 V and Ki e T = 0.15 V."""
     entry = next(e for e in ENTRIES if e["file"] == "pid-12-15-3.log")
-    scenario = dataclasses.replace(golden_scenario(entry["hilbench_run"]),
-                                   derivative_filter_s=0.01)
+    scenario = golden_scenario(entry["hilbench_run"]).with_settings(
+        [("ecu.derivative_filter_s", 0.01)])
     log = run_scenario(scenario, tmp_path / "changed.log").log
     report = diff_logs(GOLDEN_DIR / entry["file"], log, load_dbc())
     assert not report.same
@@ -65,7 +64,7 @@ def test_a_changed_gain_fails_too(tmp_path):
     """Kp 12 -> 13 on PID 12/15/3: the same first instant (error 0 before the step), the
     voltage 1 V higher there (Kp e, e = 1 m)."""
     entry = next(e for e in ENTRIES if e["file"] == "pid-12-15-3.log")
-    scenario = dataclasses.replace(golden_scenario(entry["hilbench_run"]), kp=13.0)
+    scenario = golden_scenario(entry["hilbench_run"]).with_settings([("ecu.kp", 13.0)])
     report = diff_logs(GOLDEN_DIR / entry["file"], run_scenario(scenario, tmp_path / "k.log").log,
                        load_dbc())
     first = report.diverging_signals()[0]

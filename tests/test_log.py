@@ -13,15 +13,19 @@ import numpy as np
 import pytest
 from conftest import DBC
 
+from firmware_sim import EcuConfig
 from hilbench.metrics import step_metrics
 from hilbench.scenario import Scenario, run_scenario
+from hilbench.settings import RunConfig
+from plant_sim import SensorConfig
 
 LINE = re.compile(r"^\((\d+\.\d{6})\) vcan0 ([0-9A-F]{3})#([0-9A-F]{16}) R$")
 
 
-def _short(**kw):
-    return Scenario("PID 12/15/3", kp=12, ki=15, kd=3, ecu_period_s=0.001, level_period_s=0.001,
-                    speed_period_s=0.001, duration_s=1.5, **kw)
+def _short(interface="hilbench"):
+    return Scenario(name="PID 12/15/3", run=RunConfig(duration_s=1.5, interface=interface),
+                    ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=0.001, phase_s=0.0),
+                    sensors=SensorConfig(level_period_s=0.001, speed_period_s=0.001))
 
 
 def test_same_inputs_give_a_byte_identical_log(tmp_path):

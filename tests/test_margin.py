@@ -12,17 +12,26 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import pytest
 
+from firmware_sim import EcuConfig
 from hilbench.cli import main
 from hilbench.margin import PARAMETERS, find_margin
 from hilbench.metrics import PAPER_CRITERIA, StepMetrics
 from hilbench.scenario import Scenario, run_scenario
+from hilbench.settings import RunConfig
 
-PID = Scenario("PID 9/15/2", kp=9, ki=15, kd=2, ecu_period_s=0.001, level_period_s=0.001,
-               speed_period_s=0.001, duration_s=4.0)
+# The paper preset: sensors follow the ECU period (unset), the task at the sampling instant.
+PID = Scenario(name="PID 9/15/2", ecu=EcuConfig(kp=9, ki=15, kd=2, period_s=0.001, phase_s=0.0),
+               run=RunConfig(duration_s=4.0))
+
+
+def _periods(s):
+    """(ECU, level, speed) periods of the run ``s`` describes."""
+    r = s.resolved()
+    return r.ecu.period_s, r.sensors.level_period_s, r.sensors.speed_period_s
 
 
 @dataclass
@@ -45,13 +54,13 @@ def _stand_in(fails_when):
 
 @pytest.mark.parametrize("threshold", [0.0033, 0.0123, 0.0021])
 def test_period_bracket_contains_the_known_threshold(threshold):
-    run, calls = _stand_in(lambda s: s.ecu_period_s > threshold)
+    run, calls = _stand_in(lambda s: s.ecu.period_s > threshold)
     r = find_margin(PID, PARAMETERS["period"], tolerance=0.01, run=run)
     assert r.passes <= threshold < r.fails
     assert (r.fails - r.passes) <= 0.01 * r.fails
     assert r.failed == ["overshoot_pct"] and r.monotonic
     # the sensors followed the ECU period (the paper preset samples at it)
-    assert all(s.level_period_s == s.ecu_period_s == s.speed_period_s for s in calls)
+    assert all(len(set(_periods(s))) == 1 for s in calls)
     # scan 1, 2, 4, ... ms then bisect: a handful of runs, not a grid
     assert len(calls) < 20
 
@@ -84,7 +93,7 @@ def test_a_verdict_that_changes_twice_is_flagged():
     # fails in a window (3-3.9 ms) that the scan (1, 2, 4, 8, 16 ms) steps over, and above
     # 9 ms: the bisection finds 9 ms; a verification run at 1 + 8k/6 ms = 3.67 ms fails, so
     # the margin moves below the window and is searched again there: 3 ms
-    run, _ = _stand_in(lambda s: 0.003 < s.ecu_period_s < 0.0039 or s.ecu_period_s > 0.009)
+    run, _ = _stand_in(lambda s: 0.003 < s.ecu.period_s < 0.0039 or s.ecu.period_s > 0.009)
     r = find_margin(PID, PARAMETERS["period"], tolerance=0.01, verify=5, run=run)
     assert not r.monotonic
     assert r.passes <= 0.003 < r.fails and r.fails - r.passes <= 0.01 * r.fails
@@ -102,7 +111,7 @@ def test_bad_tolerance_is_one_clear_error(tol):
 
 def _meets(scenario, tmp_path):
     r = run_scenario(scenario, tmp_path / "check.log")
-    return PAPER_CRITERIA.met(r.bench, scenario.setpoint_m), r.bench
+    return PAPER_CRITERIA.met(r.bench, scenario.run.setpoint_m), r.bench
 
 
 @pytest.mark.slow
@@ -119,7 +128,7 @@ def test_bench_verdict_flips_across_the_reported_margin(name, tmp_path):
     assert inside and not outside, (bench_in, bench_out)
     assert r.fails - r.passes <= (tol * r.fails if p.relative else tol)
     # what the search says failed is what failed in the run at the failing end
-    missed = [k for k, ok in PAPER_CRITERIA.check(bench_out, PID.setpoint_m).items() if not ok]
+    missed = [k for k, ok in PAPER_CRITERIA.check(bench_out, PID.run.setpoint_m).items() if not ok]
     assert missed == r.failed
     # conservative: every run the search tried at or below the margin passed
     assert all(t.meets for t in r.trials if t.value <= r.passes)
@@ -137,7 +146,7 @@ def test_margin_command_prints_the_table_and_writes_json(tmp_path, capsys):
     assert rows["P 10"]["passes"] is None  # P alone leaves a steady-state error of 1/11
     assert "steady_state_error" in rows["P 10"]["failed"]
     pid = rows["PID 9/15/2"]
-    assert pid["passes"] < pid["fails"] and data["settings"]["tolerance"] == {"period": 0.05}
+    assert pid["passes"] < pid["fails"] and data["tolerance"] == {"period": 0.05}
     # every trial is in the JSON, and the bracket's ends are among them with their verdicts
     verdict = {t["value"]: t["meets"] for t in pid["trials"]}
     assert verdict[pid["passes"]] and not verdict[pid["fails"]]
@@ -162,9 +171,9 @@ def test_bad_options_are_one_line(argv, needle, capsys, tmp_path):
 
 
 def test_set_period_keeps_independent_sensor_periods():
-    s = replace(PID, level_period_s=0.0005, speed_period_s=0.002)
+    s = PID.with_settings([("sensors.level_period_s", 0.0005), ("sensors.speed_period_s", 0.002)])
     t = PARAMETERS["period"].set(s, 0.004)
-    assert (t.ecu_period_s, t.level_period_s, t.speed_period_s) == (0.004, 0.0005, 0.002)
+    assert _periods(t) == (0.004, 0.0005, 0.002)
 
 
 def test_period_margin_brackets_where_the_analytic_prediction_crosses_the_criterion():
@@ -175,7 +184,7 @@ def test_period_margin_brackets_where_the_analytic_prediction_crosses_the_criter
 
     from hilbench.predict import predict
 
-    base = replace(PID, name="PID 12/15/3", kp=12, ki=15, kd=3)
+    base = PID.with_settings([("name", "PID 12/15/3"), ("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3)])
     p = PARAMETERS["period"]
 
     def overshoot_minus_5(period_s):

@@ -16,15 +16,15 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
 from pathlib import Path
 
 import can
 import control
 import numpy as np
-import pump_dbc
 import pytest
 
+import pump_dbc
+from firmware_sim import EcuConfig
 from hilbench.errors import ConfigError
 from hilbench.predict import (
     LoopTiming,
@@ -36,20 +36,31 @@ from hilbench.predict import (
 )
 from hilbench.reference import reference_metrics, reference_response, transfer_function
 from hilbench.scenario import Scenario, run_scenario
+from hilbench.settings import RunConfig
 from hilbench.wire import WireConfig
-from plant_sim import PumpTankModel
+from plant_sim import PumpTankModel, SensorConfig
 
 FIGURES = ("rise_time_s", "settling_time_s", "steady_state", "peak", "peak_time_s")
 
 
-def _scenario(gains, period_s, latency_s=0.0, phase_s=0.0, duration_s=4.0, **kw):
-    """The paper preset (sensors at the ECU period) plus a pure-latency wire, if any."""
+def _scenario(gains, period_s, latency_s=0.0, phase_s=0.0, duration_s=4.0, wire=None,
+              settings=()):
+    """The paper preset (sensors at the ECU period) plus a pure-latency wire, if any;
+    ``settings``: (path, value) pairs of the settings model on top."""
     kp, ki, kd = gains
-    wire = kw.pop("wire", WireConfig(bitrate=None, latency_s=latency_s) if latency_s else None)
-    kw.setdefault("level_period_s", period_s)
-    kw.setdefault("speed_period_s", period_s)
-    return Scenario("predict", kp=kp, ki=ki, kd=kd, ecu_period_s=period_s, ecu_phase_s=phase_s,
-                    duration_s=duration_s, wire=wire, **kw)
+    if wire is None and latency_s:
+        wire = WireConfig(bitrate=None, latency_s=latency_s)
+    s = Scenario(name="predict",
+                 ecu=EcuConfig(kp=kp, ki=ki, kd=kd, period_s=period_s, phase_s=phase_s),
+                 run=RunConfig(duration_s=duration_s), wire=wire)
+    return s.with_settings(dict(settings).items())
+
+
+def _split(case):
+    """A case's latency, phase and wire, and its other settings (paths)."""
+    case = dict(case)
+    return (case.pop("latency_s", 0.0), case.pop("phase_s", 0.0),
+            {"wire": case.pop("wire", None), "settings": case})
 
 
 def _assert_agrees(scenario, tmp_path):
@@ -108,28 +119,27 @@ def test_prediction_is_the_bench_for_the_other_controllers(gains, period, latenc
 
 @pytest.mark.slow
 @pytest.mark.parametrize("case", [
-    {"level_period_s": 0.001, "phase_s": 0.001, "latency_s": 0.0025},  # sensors 10x the ECU rate
-    {"level_period_s": 0.002, "phase_s": 0.0035},  # a phase between two samples
-    {"derivative_on": "measurement", "latency_s": 0.004},
-    {"derivative_filter_s": 0.02, "latency_s": 0.013},
-    {"derivative_on": "measurement", "derivative_filter_s": 0.005, "phase_s": 0.002},
-    {"step_at_s": 0.3055, "setpoint_m": 0.5},  # a step off every grid, half a metre
-    {"step_at_s": 0.0},  # the step waits for the ECU's RUN (the tester's next tick)
+    # sensors 10x the ECU rate
+    {"sensors.level_period_s": 0.001, "phase_s": 0.001, "latency_s": 0.0025},
+    {"sensors.level_period_s": 0.002, "phase_s": 0.0035},  # a phase between two samples
+    {"ecu.derivative_on": "measurement", "latency_s": 0.004},
+    {"ecu.derivative_filter_s": 0.02, "latency_s": 0.013},
+    {"ecu.derivative_on": "measurement", "ecu.derivative_filter_s": 0.005, "phase_s": 0.002},
+    {"run.step_at_s": 0.3055, "run.setpoint_m": 0.5},  # a step off every grid, half a metre
+    {"run.step_at_s": 0.0},  # the step waits for the ECU's RUN (the tester's next tick)
     {"wire": WireConfig(bitrate=500_000)},
     {"wire": WireConfig(bitrate=1_000_000, latency_s=0.0123), "phase_s": 0.002},
     {"wire": WireConfig(bitrate=250_000, stuffing=False), "phase_s": 0.002},
 ], ids=lambda c: ",".join(f"{k}={v}" for k, v in c.items()))
 def test_prediction_is_the_bench_in_the_other_settings(case, tmp_path):
-    case = dict(case)
-    _assert_agrees(_scenario((12, 15, 3), 0.01, case.pop("latency_s", 0.0),
-                             case.pop("phase_s", 0.0), **case), tmp_path)
+    latency, phase, kw = _split(case)
+    _assert_agrees(_scenario((12, 15, 3), 0.01, latency, phase, **kw), tmp_path)
 
 
 @pytest.mark.slow
 def test_open_loop_is_predicted(tmp_path):
-    s = Scenario("open", open_loop=True, ecu_period_s=0.01, level_period_s=0.01,
-                 speed_period_s=0.01, duration_s=6.0,
-                 wire=WireConfig(bitrate=None, latency_s=0.007))
+    s = _scenario((0, 0, 0), 0.01, 0.007, duration_s=6.0,
+                  settings={"name": "open", "run.open_loop": True})
     pred, _ = _assert_agrees(s, tmp_path)
     # the paper's open loop: DC gain 0.5 m/V (eqs. (8), (13)) reached from 1 V
     num, den = transfer_function(0, 0, 0, open_loop=True)
@@ -147,7 +157,7 @@ FRAME_500K_NS = 135 * 2000  # an 8-byte frame, worst-case stuffing, at 500 kbit/
     # the task 1 ms after the 10 ms sample: that sample, 1 ms old
     ({"phase_s": 0.001}, {"first_control_ns": 501_000_000, "age_ns": 1_000_000, "actuation_ns": 0}),
     # ... but with a 1 ms sensor there is a sample at the control instant itself
-    ({"phase_s": 0.001, "level_period_s": 0.001}, {"first_control_ns": 501_000_000, "age_ns": 0}),
+    ({"phase_s": 0.001, "sensors.level_period_s": 0.001}, {"first_control_ns": 501_000_000, "age_ns": 0}),
     # a zero-time wire delivers after the nodes stepped: the ECU sees frames one cycle late
     ({"wire": WireConfig(bitrate=None)},
      {"first_control_ns": 510_000_000, "age_ns": 10_000_000, "actuation_ns": 0}),
@@ -166,9 +176,8 @@ FRAME_500K_NS = 135 * 2000  # an 8-byte frame, worst-case stuffing, at 500 kbit/
      {"first_control_ns": 501_000_000, "age_ns": 1_000_000, "actuation_ns": FRAME_500K_NS}),
 ])
 def test_tie_rules_at_equal_instants(settings, expected, tmp_path):
-    settings = dict(settings)
-    s = _scenario((12, 15, 3), 0.01, settings.pop("latency_s", 0.0), settings.pop("phase_s", 0.0),
-                  duration_s=1.5, **settings)
+    latency, phase, kw = _split(settings)
+    s = _scenario((12, 15, 3), 0.01, latency, phase, duration_s=1.5, **kw)
     timing = loop_timing(s)
     assert isinstance(timing, LoopTiming)
     assert timing.step_ns == 500_000_000
@@ -261,35 +270,33 @@ def test_prediction_tends_to_the_continuous_reference_as_the_period_shrinks():
 
 # -- what is not linear -----------------------------------------------------------------------
 
-@dataclass(frozen=True)
-class _Merged(Scenario):
-    """Scenario with the fields other branches add (contract.md), to check the reasons."""
-
-    resolutions: tuple[tuple[str, float], ...] = ()
-    level_adc_bits: int | None = None
-    level_noise_m: float = 0.0
-    supply_v: tuple[float, float] | None = None
-    fixed_point: str | None = None
+#: PID 12/15/3 with the ECU at 1 ms (its task at the sampling instant) and the sensors at
+#: the DBC's 10 ms.
+FAST_ECU = Scenario(name="x", ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=0.001, phase_s=0.0),
+                    sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01))
 
 
 @pytest.mark.parametrize(("scenario", "words"), [
     (_scenario((12, 15, 3), 0.01, wire=WireConfig(bitrate=500_000, jitter_s=0.001)), "jitter"),
     (_scenario((12, 15, 3), 0.01, wire=WireConfig(bitrate=500_000, loss=0.01)), "loses frames"),
-    (_scenario((12, 15, 3), 0.01, setpoint_before_m=0.2), "setpoint before the step"),
-    (_scenario((12, 15, 3), 0.01, dbc="dbc/variants/level_12bit.dbc"), "DBC other than"),
-    (_scenario((12, 15, 3), 0.01, level_period_s=0.003), "does not divide the ECU period"),
-    (Scenario("x", kp=12, ki=15, kd=3, ecu_period_s=0.001), "does not divide the ECU period"),
+    (_scenario((12, 15, 3), 0.01, settings={"run.setpoint_before_m": 0.2}),
+     "setpoint before the step"),
+    (_scenario((12, 15, 3), 0.01, settings={"dbc.file": "dbc/variants/level_12bit.dbc"}),
+     "DBC other than"),
+    (_scenario((12, 15, 3), 0.01, settings={"sensors.level_period_s": 0.003}),
+     "does not divide the ECU period"),
+    (FAST_ECU, "does not divide the ECU period"),
     # 125 kbit/s at 1 ms: three 1.08 ms frames a millisecond, the queue only grows and the
     # ECU's status (the highest ids) never gets through
     (_scenario((12, 15, 3), 0.001, wire=WireConfig(bitrate=125_000)), "never reached RUN"),
     # the derivative kick Kd / T = 300 kV at 10 us: beyond the DBC's 200 kV
     (_scenario((12, 15, 3), 1e-5, duration_s=0.05), "output limits"),
-    (_Merged("x", kp=12, ki=15, kd=3, ecu_period_s=0.01, level_period_s=0.01,
-             supply_v=(0.0, 24.0)), "0-24 V supply clips"),
-    (_Merged("x", kp=12, ki=15, kd=3, resolutions=(("Level", 0.001),)), "resolutions"),
-    (_Merged("x", kp=12, ki=15, kd=3, level_adc_bits=12), "ADC"),
-    (_Merged("x", kp=12, ki=15, kd=3, level_noise_m=1e-3), "noise"),
-    (_Merged("x", kp=12, ki=15, kd=3, fixed_point="Q16.16"), "fixed point"),
+    (FAST_ECU.with_settings([("ecu.period_s", 0.01), ("actuator.supply_v", (0.0, 24.0))]),
+     "0-24 V supply clips"),
+    (FAST_ECU.with_settings([("dbc.resolutions", (("Level", 0.001),))]), "resolutions"),
+    (FAST_ECU.with_settings([("sensors.level.adc_bits", 12)]), "ADC"),
+    (FAST_ECU.with_settings([("sensors.level.noise_m", 1e-3)]), "noise"),
+    (FAST_ECU.with_settings([("ecu.fixed_point", "Q16.16")]), "fixed point"),
 ], ids=lambda v: v if isinstance(v, str) else "")
 def test_reasons_for_what_is_not_linear(scenario, words):
     reason = prediction_applies(scenario)
@@ -301,8 +308,8 @@ def test_reasons_for_what_is_not_linear(scenario, words):
 
 
 def test_a_supply_wide_enough_does_not_clip():
-    s = _Merged("x", kp=12, ki=15, kd=3, ecu_period_s=0.01, level_period_s=0.01,
-                speed_period_s=0.01, duration_s=2.0, supply_v=(-400.0, 400.0))
+    s = _scenario((12, 15, 3), 0.01, duration_s=2.0,
+                  settings={"name": "x", "actuator.supply_v": (-400.0, 400.0)})
     assert prediction_applies(s) is None  # the 312 V kick fits
     assert float(np.max(predict(s).voltage_v)) == pytest.approx(312, abs=1)
 
@@ -351,7 +358,8 @@ def test_the_difference_left_is_the_dbcs_quantisation(gains, period, latency, tm
     s = _scenario(gains, period, latency, duration_s=4.0)
     pred = predict(s)
     coarse = run_scenario(s, tmp_path / "coarse.log")
-    fine = run_scenario(replace(s, dbc=_fine_dbc(tmp_path)), tmp_path / "fine.log")
+    fine = run_scenario(s.with_settings([("dbc.file", _fine_dbc(tmp_path))]),
+                        tmp_path / "fine.log")
     coarse_err = float(np.max(np.abs(pred.level_m - coarse.level_m)))
     fine_err = float(np.max(np.abs(pred.level_m - fine.level_m)))
     assert 1e-7 < coarse_err < 1e-4

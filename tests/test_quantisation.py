@@ -31,11 +31,13 @@ VARIANT_DIR = ROOT / "dbc" / "variants"
 IDS = {"Voltage": 0x100, "Level": 0x110, "Speed": 0x120}
 
 
-def _scenario(name="q", **fields):
-    """PID 12/15/3 at a 10 ms ECU period, short: enough frames, a fraction of a second."""
-    base = {"kp": 12, "ki": 15, "kd": 3, "ecu_period_s": 0.01, "ecu_phase_s": 0.001,
-            "level_period_s": 0.01, "speed_period_s": 0.01, "step_at_s": 0.105, "duration_s": 1.5}
-    return Scenario(name, **{**base, **fields})
+def _scenario(*settings, name="q"):
+    """PID 12/15/3 at a 10 ms ECU period, short: enough frames, a fraction of a second;
+    then ``settings`` (dotted path, value)."""
+    base = [("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3), ("ecu.period_s", 0.01),
+            ("ecu.phase_s", 0.001), ("sensors.level_period_s", 0.01),
+            ("sensors.speed_period_s", 0.01), ("run.step_at_s", 0.105), ("run.duration_s", 1.5)]
+    return Scenario(name=name).with_settings([*base, *settings])
 
 
 def _decoded(log, dbc_path, signal):
@@ -108,22 +110,22 @@ def test_the_base_scale_derives_the_base_frames_and_the_same_log(tmp_path):
     """At pump.dbc's own scales the derivation gives pump.dbc's layout, so the run's log is
     byte for byte the one pump.dbc gives."""
     same = {"Level": 1e-6, "Speed": 1e-5, "Voltage": 1e-4}
-    run_scenario(_scenario(duration_s=0.3), tmp_path / "base.log")
-    run_scenario(_scenario(duration_s=0.3, resolutions=same), tmp_path / "derived.log")
+    run_scenario(_scenario(("run.duration_s", 0.3)), tmp_path / "base.log")
+    run_scenario(_scenario(("run.duration_s", 0.3), ("dbc.resolutions", same)), tmp_path / "derived.log")
     assert (tmp_path / "base.log").read_bytes() == (tmp_path / "derived.log").read_bytes()
 
 
 def test_a_derived_resolution_is_what_the_bus_carries(tmp_path):
-    """``hilbench run --resolution Level=0.005`` writes OUT/variant.dbc and names it in the JSON;
+    """``hilbench run --resolution Level=0.005`` writes OUT/variant.dbc beside the log and
+    records the resolution in the JSON's settings (derived from pump.dbc: no file given);
     decoding the log with it, every level is a whole number of 5 mm (with pump.dbc, 1 um
     steps, nearly none is)."""
     out = tmp_path / "coarse"
     assert main(["run", "--duration", "1.5", "--step-at", "0.105", "--resolution",
                  "Level=0.005", "--out", str(out)]) == 0
     data = json.loads((out / "run.json").read_text())
-    assert data["settings"]["dbc"] == "variant.dbc"
-    assert data["settings"]["resolutions"] == {"Level": 0.005}
-    _, coarse = _decoded(out / data["runs"][0]["log"], out / data["settings"]["dbc"], "Level")
+    assert data["settings"]["dbc"] == {"file": None, "resolutions": {"Level": 0.005}}
+    _, coarse = _decoded(out / data["runs"][0]["log"], out / "variant.dbc", "Level")
     assert len(coarse) > 150 and coarse.max() > 1.0
     assert _whole_steps(coarse, 0.005, 1e-9)
     assert len(np.unique(coarse)) > 30  # and it is not stuck on a few values
@@ -146,7 +148,7 @@ def test_a_committed_variant_is_what_the_bus_carries(variant, signal, step, low,
     sig = (cantools.database.load_file(str(path), strict=True)
            .get_message_by_frame_id(IDS[signal]).get_signal_by_name(signal))
     assert (sig.scale, sig.minimum, sig.maximum) == (step, low, high)
-    run_scenario(_scenario(dbc=str(path)), tmp_path / "variant.log")
+    run_scenario(_scenario(("dbc.file", str(path))), tmp_path / "variant.log")
     _, coarse = _decoded(tmp_path / "variant.log", path, signal)
     moving = coarse[coarse != 0]
     assert len(moving) > 100 and len(np.unique(moving)) > 10
@@ -180,8 +182,8 @@ def test_the_hand_written_12_bit_level_variant_has_the_derived_layout():
 
 
 def test_scenario_accepts_a_dict_and_builds_every_node_on_the_derived_dbc():
-    s = _scenario(resolutions={"Level": 0.001})
-    assert s.resolutions == (("Level", 0.001),)
+    s = _scenario(("dbc.resolutions", {"Level": 0.001}))
+    assert s.dbc.resolutions == (("Level", 0.001),)
     hash(s)  # still a frozen, hashable dataclass
     db = scenario_database(s)
     assert db.get_message_by_name("TankLevel").get_signal_by_name("Level").length == 22
@@ -190,12 +192,14 @@ def test_scenario_accepts_a_dict_and_builds_every_node_on_the_derived_dbc():
 def test_node_processes_get_the_derived_dbc_and_the_sensor(tmp_path):
     """A real-time run's node processes take ``--dbc PATH``: node_commands passes the derived
     file and the sensor's options, which the plant's command line turns into the same sensor."""
-    s = _scenario(resolutions={"Level": 0.001}, level_adc_bits=10, level_full_scale_m=1.5,
-                  level_noise_m=0.002, noise_seed=7)
+    s = _scenario(("dbc.resolutions", {"Level": 0.001}), ("sensors.level.adc_bits", 10),
+                  ("sensors.level.full_scale_m", 1.5), ("sensors.level.noise_m", 0.002),
+                  ("sensors.level.seed", 7))
+    nodes_toml = tmp_path / "nodes.toml"
     with pytest.raises(ValueError, match="derived DBC"):
-        node_commands(s, "virtual:x")
+        node_commands(s, "virtual:x", scenario_file=nodes_toml)
     path = write_dbc(scenario_database(s), tmp_path / "variant.dbc")
-    cmds = node_commands(s, "virtual:x", path)
+    cmds = node_commands(s, "virtual:x", path, scenario_file=nodes_toml)
     for cmd in cmds.values():
         assert cmd[cmd.index("--dbc") + 1] == str(path)
     parser = argparse.ArgumentParser()
@@ -204,7 +208,7 @@ def test_node_processes_get_the_derived_dbc_and_the_sensor(tmp_path):
     plant_main._arguments(parser)
     args = parser.parse_args(cmds["plant"][3:])
     node = plant_main._build(args, pump_dbc.load(args.dbc))
-    assert node.level_sensor == s.level_sensor
+    assert node.level_sensor == s.sensors.level
     assert node._level.message.get_signal_by_name("Level").scale == 0.001
 
 
@@ -230,7 +234,7 @@ def test_adc_levels_on_the_bus_are_whole_codes_of_the_true_level(bits, tmp_path)
     """Decoded from the log, each level is the true level at that instant rounded to a whole
     number of 2 m / 2**N (to the DBC's 1 um), and so a multiple of it."""
     lsb = 2.0 / 2**bits
-    result = run_scenario(_scenario(level_adc_bits=bits), tmp_path / "adc.log")
+    result = run_scenario(_scenario(("sensors.level.adc_bits", bits)), tmp_path / "adc.log")
     t, bus = _decoded(tmp_path / "adc.log", DBC, "Level")
     assert _whole_steps(bus, lsb, 0.5e-6 + 1e-12)
     truth = dict(zip(np.round((result.t + result.step_time_s) * 1e6).astype(int), result.level_m))
@@ -248,7 +252,8 @@ def test_adc_levels_on_the_bus_are_whole_codes_of_the_true_level(bits, tmp_path)
 def test_noise_has_the_sigma_asked_for(sigma, tmp_path):
     """bus level - true level at the same instants is the noise: its sample variance lies
     within the chi-square bounds (p = 1e-4 each side) of sigma**2, its mean within 4 sigma/sqrt(n)."""
-    result = run_scenario(_scenario(level_noise_m=sigma, noise_seed=3, duration_s=3.0),
+    result = run_scenario(_scenario(("sensors.level.noise_m", sigma), ("sensors.level.seed", 3),
+                                    ("run.duration_s", 3.0)),
                           tmp_path / "noise.log")
     t, bus = _decoded(tmp_path / "noise.log", DBC, "Level")
     truth = dict(zip(np.round((result.t + result.step_time_s) * 1e6).astype(int), result.level_m))
@@ -265,8 +270,8 @@ def test_noise_is_seeded(tmp_path):
     """Same seed: identical log bytes; another seed: a different log."""
     logs = {}
     for name, seed in (("a", 1), ("b", 1), ("c", 2)):
-        run_scenario(_scenario(level_noise_m=0.001, noise_seed=seed, duration_s=0.5),
-                     tmp_path / f"{name}.log")
+        run_scenario(_scenario(("sensors.level.noise_m", 0.001), ("sensors.level.seed", seed),
+                               ("run.duration_s", 0.5)), tmp_path / f"{name}.log")
         logs[name] = (tmp_path / f"{name}.log").read_bytes()
     assert logs["a"] == logs["b"]
     assert logs["a"] != logs["c"]
@@ -274,7 +279,8 @@ def test_noise_is_seeded(tmp_path):
 
 def test_adc_clipping_is_counted(tmp_path):
     """A 1 m full scale cannot read the 1 m setpoint's overshoot: those samples are counted."""
-    result = run_scenario(_scenario(level_adc_bits=8, level_full_scale_m=1.0), tmp_path / "c.log")
+    result = run_scenario(_scenario(("sensors.level.adc_bits", 8),
+                                     ("sensors.level.full_scale_m", 1.0)), tmp_path / "c.log")
     _, bus = _decoded(tmp_path / "c.log", DBC, "Level")
     top = 255 / 256
     assert abs(bus.max() - top) <= 0.5e-6
@@ -324,26 +330,26 @@ def test_bad_quantisation_input_is_one_line(command, args, says, tmp_path, capsy
     assert not list(tmp_path.glob("**/*.log"))  # refused before anything ran
 
 
-@pytest.mark.parametrize("fields,says", [
-    ({"level_adc_bits": 0}, "level_adc_bits"),
-    ({"level_adc_bits": 2.5}, "level_adc_bits"),
-    ({"level_noise_m": -1.0}, "level_noise_m"),
-    ({"level_full_scale_m": math.inf}, "level_full_scale_m"),
-    ({"noise_seed": -3}, "noise_seed"),
-    ({"resolutions": {"Level": -0.001}}, "resolution Level"),
-    ({"resolutions": (("Level",),)}, "resolutions"),
+@pytest.mark.parametrize("setting,says", [
+    (("sensors.level.adc_bits", 0), "sensors.level.adc_bits"),
+    (("sensors.level.adc_bits", 2.5), "sensors.level.adc_bits"),
+    (("sensors.level.noise_m", -1.0), "sensors.level.noise_m"),
+    (("sensors.level.full_scale_m", math.inf), "sensors.level.full_scale_m"),
+    (("sensors.level.seed", -3), "sensors.level.seed"),
+    (("dbc.resolutions", {"Level": -0.001}), "dbc.resolutions: .*Level"),
+    (("dbc.resolutions", (("Level",),)), "dbc.resolutions"),
 ])
-def test_bad_scenario_fields_name_the_field(fields, says):
+def test_bad_scenario_fields_name_the_field(setting, says):
     with pytest.raises(ConfigError, match=says):
-        _scenario(**fields)
+        _scenario(setting)
 
 
 def test_bad_plant_process_option_is_one_line(capsys):
     with pytest.raises(SystemExit) as stop:
-        plant_main.main(["--bus", "virtual:bad", "--level-adc-bits", "0"])
+        plant_main.main(["--bus", "virtual:bad", "--set", "sensors.level.adc_bits=0"])
     assert stop.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "ADC bits" in err[0]
+    assert len(err) == 1 and "sensors.level.adc_bits" in err[0]
 
 
 def test_hilbench_dbc_writes_a_file_cantools_loads(tmp_path, capsys):

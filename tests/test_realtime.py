@@ -35,7 +35,7 @@ def test_stop_ends_a_run_promptly():
     import time
 
     db = pump_dbc.load()
-    ecu = PumpEcu(db, EcuConfig(kp=1, period_s=0.01))
+    ecu = PumpEcu(db, EcuConfig(kp=1, ki=0, kd=0, period_s=0.01, phase_s=0.0))
     with open_bus("virtual:rt-stop") as bus:
         runner = RealTimeRunner(ecu, bus, align_s=None)
         thread = threading.Thread(target=runner.run)

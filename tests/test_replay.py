@@ -14,8 +14,11 @@ from conftest import DBC
 from hilbench.cli import main
 from hilbench.logs import read_log
 from hilbench.replay import Player, replay, us_grid_ns
+from firmware_sim import EcuConfig
 from hilbench.scenario import Scenario, run_scenario, scenario_database
+from hilbench.settings import RunConfig
 from hilbench.wire import WireConfig
+from plant_sim import SensorConfig
 
 ECU_IDS = {0x100, 0x300, 0x301, 0x302}  # MotorVoltage, EcuStatus, EcuPidTerms1, EcuPidTerms2
 MOTOR_VOLTAGE = 0x100
@@ -37,9 +40,10 @@ def by_id(frames):
 
 
 def paper(period, phase, **kw):
-    return Scenario("PID 12/15/3", kp=12, ki=15, kd=3, ecu_period_s=period, ecu_phase_s=phase,
-                    level_period_s=period, speed_period_s=period, step_at_s=0.5,
-                    duration_s=1.0, **kw)
+    return Scenario(name="PID 12/15/3",
+                    run=RunConfig(step_at_s=0.5, duration_s=1.0),
+                    ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=period, phase_s=phase),
+                    sensors=SensorConfig(level_period_s=period, speed_period_s=period), **kw)
 
 
 def record_and_replay(tmp_path, scenario, replay_scenario=None):

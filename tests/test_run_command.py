@@ -9,16 +9,20 @@ import cantools
 import pytest
 from conftest import DBC, STEP_AT, realtime_run, run_json
 
+from firmware_sim import EcuConfig
 from hilbench.cli import main
 from hilbench.scenario import Scenario, run_scenario
+from hilbench.settings import RunConfig
+from plant_sim import SensorConfig
 
 
 def test_virtual_run_equals_run_scenario(tmp_path):
     assert main(["run", "--out", str(tmp_path), "--duration", "2"]) == 0
     row = run_json(tmp_path / "run.json")
     expected = run_scenario(
-        Scenario("x", kp=12, ki=15, kd=3, ecu_period_s=0.01, ecu_phase_s=0.001,
-                 level_period_s=0.01, speed_period_s=0.01, duration_s=2.0),
+        Scenario(name="x", run=RunConfig(duration_s=2.0),
+                 ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=0.01, phase_s=0.001),
+                 sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01)),
         tmp_path / "again.log",
     )
     assert row["bench"] == expected.bench.figures()

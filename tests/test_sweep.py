@@ -13,12 +13,13 @@ from pathlib import Path
 import pytest
 from conftest import run_json
 
+from firmware_sim import EcuConfig
 from hilbench.cli import main
 from hilbench.errors import ConfigError
 from hilbench.metrics import StepMetrics
 from hilbench.scenario import Scenario, run_scenario
+from hilbench.settings import DbcConfig, RunConfig
 from hilbench.sweep import (
-    _coerce,
     apply_setting,
     build_scenario,
     load_sweep,
@@ -26,27 +27,27 @@ from hilbench.sweep import (
     run_sweep,
 )
 from hilbench.wire import WireConfig
-from plant_sim import PumpTankParams
+from plant_sim import ActuatorConfig, PumpTankParams, SensorConfig
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
 SMALL = """
 [base]
-duration_s = 1.5
+run.duration_s = 1.5
 
 [[controller]]
 name = "PID 12/15/3"
-kp = 12
-ki = 15
-kd = 3
+ecu.kp = 12
+ecu.ki = 15
+ecu.kd = 3
 
 [[controller]]
 name = "PD 10/5"
-kp = 10
-kd = 5
+ecu.kp = 10
+ecu.kd = 5
 
 [grid]
-ecu_period_s = [0.002, 0.005, 0.01]
+"ecu.period_s" = [0.002, 0.005, 0.01]
 """
 
 
@@ -70,39 +71,49 @@ def comparable(rows: list[dict]) -> list[dict]:
 
 BAD_FILES = [
     ("[foo]\nx = 1", "[foo]: unknown table"),
-    ("[base]\necu_perod_s = 0.01",
-     "[base] ecu_perod_s: unknown setting 'ecu_perod_s' (did you mean 'ecu_period_s'?)"),
-    ("[base]\nduration_s = \"long\"", "[base] duration_s: expected a number, got 'long'"),
-    ("[base]\nkp = true", "[base] kp: expected a number, got True"),
-    ("[base]\nopen_loop = 1", "[base] open_loop: expected true or false, got 1"),
-    ("[base]\nduration_s = -1", "[base] duration_s: duration_s must be a positive number"),
-    ("[base]\nlevel_period_s = \"dbc\"",
-     "[base] level_period_s: expected a number or \"none\", got 'dbc'"),
-    ("[base]\nderivative_on = \"output\"", "[base] derivative_on: derivative_on must be 'error'"),
+    ("[base]\necu.perod_s = 0.01",
+     "[base] ecu.perod_s: unknown setting 'ecu.perod_s' (did you mean 'ecu.period_s'?)"),
+    # The flat keys of earlier sweep files: one line naming the new path.
+    ("[base]\necu_period_s = 0.01",
+     "[base] ecu_period_s: 'ecu_period_s' is now 'ecu.period_s' (a path in the settings model)"),
+    ("[base]\nresolution.Level = 0.01",
+     "[base] resolution.Level: 'resolution.Level' is now 'dbc.resolutions.Level'"),
+    ("[base]\nrun.duration_s = \"long\"", "[base] run.duration_s: expected a number, got 'long'"),
+    ("[base]\necu.kp = true", "[base] ecu.kp: expected a number, got True"),
+    ("[base]\nrun.open_loop = 1", "[base] run.open_loop: expected true or false, got 1"),
+    ("[base]\nrun.duration_s = -1", "[base] run.duration_s: must be a finite number > 0"),
+    ("[base]\nsensors.level_period_s = \"dbc\"",
+     "[base] sensors.level_period_s: expected a number or \"none\", got 'dbc'"),
+    ("[base]\necu.derivative_on = \"output\"",
+     "[base] ecu.derivative_on: expected 'error' or 'measurement'"),
     ("[base]\nname = \"x\"", "[base] name: name is a controller's"),
-    ("[base]\nchannel = \"can1\"", "[base] channel: each run of a sweep has a virtual-time"),
-    ("[base]\nwire = 1", "[base] wire: set it field by field: wire.<field>"),
+    ("[base]\nrun.channel = \"can1\"",
+     "[base] run.channel: each run of a sweep has a virtual-time"),
+    ("[base]\nwire = 1", "[base] wire: expected a table or \"none\", got 1"),
     ("[base]\nwire.bitrat = 500000", "[base] wire.bitrat: unknown setting 'wire.bitrat'"),
-    ("[base.wire]\nloss = 1.5", "[base] wire.loss: loss must be a probability in [0, 1)"),
-    ("[base]\nplant.A = 0", "[base] plant.A: plant parameter A must be a finite positive"),
+    ("[base.wire]\nloss = 1.5", "[base] wire.loss: must be a probability in [0, 1)"),
+    ("[base]\nplant.A = 0", "[base] plant.A: must be a finite number > 0"),
     ("[base]\nplant.Q = 1", "[base] plant.Q: unknown setting 'plant.Q'"),
     ("[base]\nfaults = [\"drop:Nope@1-2\"]", "[base] faults: drop:Nope@1.0-2.0: no message 'Nope'"),
     ("[base]\nfaults = [\"silence:pump@1-2\"]", "[base] faults: silence:pump@1.0-2.0: no node 'pump'"),
-    ("[base]\nfaults = [\"dropp:TankLevel\"]", "[base] faults: unknown fault kind 'dropp'"),
-    ("[base]\nresolutions = 1", "[base] resolutions: set it signal by signal: resolution.<signal>"),
-    ("[base]\nresolution.Level = \"fine\"", "[base] resolution.Level: expected a number"),
-    ("[base]\nresolution.Level = -1", "[base] resolution.Level: "),
-    ("[grid]\nresolution.Levl = [0.001]", "[grid] resolution.Levl: "),
+    ("[base]\nfaults = [\"dropp:TankLevel\"]", "[base] faults: [0]: unknown fault kind 'dropp'"),
+    ("[base]\ndbc.resolutions = 1",
+     "[base] dbc.resolutions: set it signal by signal: dbc.resolutions.<signal>"),
+    ("[base]\ndbc.resolutions.Level = \"fine\"", "[base] dbc.resolutions.Level: expected a number"),
+    ("[base]\ndbc.resolutions.Level = -1", "[base] dbc.resolutions.Level: "),
+    ("[grid]\ndbc.resolutions.Levl = [0.001]", "[grid] dbc.resolutions.Levl: "),
     ("[base]\necu.period = 1", "[base] ecu.period: unknown setting 'ecu.period'"),
-    ("[grid]\necu_period_s = 0.01", "[grid] ecu_period_s: expected a non-empty list of values"),
-    ("[grid]\necu_period_s = []", "[grid] ecu_period_s: expected a non-empty list of values"),
-    ("[grid]\necu_period_s = [0.01, 0.01]", "[grid] ecu_period_s: the value 0.01 is listed twice"),
-    ("[grid]\necu_period_s = [0.01, \"fast\"]", "[grid] ecu_period_s: expected a number or"),
-    ("[grid]\n\"wire.bitrate\" = [500000, 123]", "[grid] wire.bitrate: bitrate must be one of"),
-    ("[grid]\nkp = [1, 2]", "[grid] kp: the default controllers (the paper's) set their gains"),
-    ("[[controller]]\nkp = \"x\"", "[controller 1] kp: expected a number, got 'x'"),
+    ("[grid]\n\"ecu.period_s\" = 0.01", "[grid] ecu.period_s: expected a non-empty list of values"),
+    ("[grid]\n\"ecu.period_s\" = []", "[grid] ecu.period_s: expected a non-empty list of values"),
+    ("[grid]\n\"ecu.period_s\" = [0.01, 0.01]", "[grid] ecu.period_s: the value 0.01 is listed twice"),
+    ("[grid]\n\"ecu.period_s\" = [0.01, \"fast\"]", "[grid] ecu.period_s: expected a number or"),
+    ("[grid]\n\"wire.bitrate\" = [500000, 123]", "[grid] wire.bitrate: must be one of"),
+    ("[grid]\n\"ecu.kp\" = [1, 2]",
+     "[grid] ecu.kp: the default controllers (the paper's) set their gains"),
+    ("[[controller]]\necu.kp = \"x\"", "[controller 1] ecu.kp: expected a number, got 'x'"),
     ("[[controller]]\nname = 3", "[controller 1] name: expected a string, got 3"),
-    ("[[controller]]\nkp = 1\n[grid]\nkp = [1, 2]", "[controller 1] kp: is also swept in [grid]"),
+    ("[[controller]]\necu.kp = 1\n[grid]\n\"ecu.kp\" = [1, 2]",
+     "[controller 1] ecu.kp: is also swept in [grid]"),
     ("[[controller]]\nname = \"a\"\n[[controller]]\nname = \"a\"",
      "[controller 2] name: 'a' names two controllers"),
     ("controller = 3", "[controller]: must be [[controller]] tables"),
@@ -145,50 +156,60 @@ plant.Rf = [0.5, 1]
 """))
     assert spec.base == (("wire.bitrate", 250000), ("plant.A", 0.25))
     assert spec.grid == (("wire.latency_s", (0.0, 0.001)), ("plant.Rf", (0.5, 1.0)))
+
+    def gains(kp, ki, kd):
+        return {"ecu.kp": kp, "ecu.ki": ki, "ecu.kd": kd}
+
     # No [[controller]]: the paper's five closed loops, in Table I's order.
     assert [(c.name, dict(c.settings)) for c in spec.controllers] == [
-        ("P 10", {"kp": 10, "ki": 0, "kd": 0}), ("PI 10/10", {"kp": 10, "ki": 10, "kd": 0}),
-        ("PD 10/5", {"kp": 10, "ki": 0, "kd": 5}), ("PID 12/15/3", {"kp": 12, "ki": 15, "kd": 3}),
-        ("PID 9/15/2", {"kp": 9, "ki": 15, "kd": 2})]
+        ("P 10", gains(10, 0, 0)), ("PI 10/10", gains(10, 10, 0)), ("PD 10/5", gains(10, 0, 5)),
+        ("PID 12/15/3", gains(12, 15, 3)), ("PID 9/15/2", gains(9, 15, 2))]
     assert spec.total == 5 * 2 * 2
     # A controller table's gains default to 0 and its name to hilbench run's "PID kp/ki/kd".
-    spec = load_sweep(write(tmp_path, "[[controller]]\nkp = 7\nderivative_on = \"measurement\""))
+    spec = load_sweep(write(tmp_path,
+                            "[[controller]]\necu.kp = 7\necu.derivative_on = \"measurement\""))
     assert [(c.name, dict(c.settings)) for c in spec.controllers] == [
-        ("PID 7/0/0", {"kp": 7, "derivative_on": "measurement", "ki": 0.0, "kd": 0.0})]
+        ("PID 7/0/0", {"ecu.kp": 7, "ecu.derivative_on": "measurement", "ecu.ki": 0.0,
+                       "ecu.kd": 0.0})]
     assert spec.total == 1
 
 
 # -- apply_setting ------------------------------------------------------------------------
 
-S = Scenario("s")
+S = Scenario(name="s")
 
 
 @pytest.mark.parametrize("key,value,expected", [
-    ("kp", 3, Scenario("s", kp=3.0)),  # a TOML integer for a float field
-    ("duration_s", 2.5, Scenario("s", duration_s=2.5)),
-    ("open_loop", True, Scenario("s", open_loop=True)),
-    ("derivative_on", "measurement", Scenario("s", derivative_on="measurement")),
-    ("level_period_s", "none", Scenario("s", level_period_s=None)),
-    ("ecu_period_s", 0.02, Scenario("s", ecu_period_s=0.02)),
-    ("dbc", "dbc/variants/level_12bit.dbc", Scenario("s", dbc="dbc/variants/level_12bit.dbc")),
+    # a TOML integer for a float field
+    ("ecu.kp", 3, Scenario(name="s", ecu=EcuConfig(kp=3.0))),
+    ("run.duration_s", 2.5, Scenario(name="s", run=RunConfig(duration_s=2.5))),
+    ("run.open_loop", True, Scenario(name="s", run=RunConfig(open_loop=True))),
+    ("ecu.derivative_on", "measurement",
+     Scenario(name="s", ecu=EcuConfig(derivative_on="measurement"))),
+    ("sensors.level_period_s", "none",
+     Scenario(name="s", sensors=SensorConfig(level_period_s=None))),
+    ("ecu.period_s", 0.02, Scenario(name="s", ecu=EcuConfig(period_s=0.02))),
+    ("dbc.file", "dbc/variants/level_12bit.dbc",
+     Scenario(name="s", dbc=DbcConfig(file="dbc/variants/level_12bit.dbc"))),
     # A wire created where there was none has no frame time, as `hilbench run --latency`.
-    ("wire.latency_s", 0.002, Scenario("s", wire=WireConfig(bitrate=None, latency_s=0.002))),
-    ("wire.bitrate", 125000, Scenario("s", wire=WireConfig(bitrate=125000))),
-    ("wire.stuffing", False, Scenario("s", wire=WireConfig(bitrate=None, stuffing=False))),
-    ("plant.Kf", 2, Scenario("s", plant=PumpTankParams(Kf=2.0))),
+    ("wire.latency_s", 0.002, Scenario(name="s", wire=WireConfig(bitrate=None, latency_s=0.002))),
+    ("wire.bitrate", 125000, Scenario(name="s", wire=WireConfig(bitrate=125000))),
+    ("wire.stuffing", False, Scenario(name="s", wire=WireConfig(bitrate=None, stuffing=False))),
+    ("plant.Kf", 2, Scenario(name="s", plant=PumpTankParams(Kf=2.0))),
     # A signal's scale on the bus: the run derives a DBC (hilbench.dbc.derive_dbc).
-    ("resolution.Level", 0.005, Scenario("s", resolutions=(("Level", 0.005),))),
+    ("dbc.resolutions.Level", 0.005,
+     Scenario(name="s", dbc=DbcConfig(resolutions=(("Level", 0.005),)))),
     # Faults as --fault writes them (hilbench.faults' grammar).
-    ("faults", ["drop:TankLevel@1-1.5"], Scenario("s", faults=("drop:TankLevel@1-1.5",))),
+    ("faults", ["drop:TankLevel@1-1.5"], Scenario(name="s", faults=("drop:TankLevel@1-1.5",))),
 ])
 def test_apply_setting_each_kind_of_key(key, value, expected):
     got = apply_setting(S, key, value)
     assert got == expected
-    assert type(got.kp) is float
+    assert type(got.ecu.kp) is float
 
 
 def test_apply_setting_changes_only_its_field_of_an_existing_wire_and_plant():
-    s = Scenario("s", wire=WireConfig(bitrate=250000, jitter_s=0.001, seed=4),
+    s = Scenario(name="s", wire=WireConfig(bitrate=250000, jitter_s=0.001, seed=4),
                  plant=PumpTankParams(A=0.25))
     assert apply_setting(s, "wire.loss", 0.1).wire == WireConfig(bitrate=250000, jitter_s=0.001,
                                                                    seed=4, loss=0.1)
@@ -196,10 +217,11 @@ def test_apply_setting_changes_only_its_field_of_an_existing_wire_and_plant():
 
 
 @pytest.mark.parametrize("key,value,says", [
-    ("kpp", 1, "unknown setting 'kpp' (did you mean 'kp'?)"),
+    ("ecu.kpp", 1, "unknown setting 'ecu.kpp' (did you mean 'ecu.kp'?)"),
+    ("kp", 1, "'kp' is now 'ecu.kp'"),
     ("wire.foo", 1, "unknown setting 'wire.foo'"),
     ("other.x", 1, "unknown setting 'other.x'"),
-    ("kp", "1", "kp: expected a number, got '1'"),
+    ("ecu.kp", "1", "ecu.kp: expected a number, got '1'"),
     ("wire.seed", 1.5, "wire.seed: expected a whole number, got 1.5"),
     ("wire.bitrate", True, "wire.bitrate: expected a whole number or \"none\", got True"),
 ])
@@ -210,25 +232,30 @@ def test_apply_setting_errors_name_the_key(key, value, says):
 
 
 def test_tuple_fields_take_toml_lists():
-    """For the fields other branches add (supply_v, ecu_limits_v, resolutions)."""
-    pair = tuple[float, float] | None
-    assert _coerce([0, 24], pair) == (0.0, 24.0)
-    assert _coerce("none", pair) is None
-    table = tuple[tuple[str, float], ...]
-    assert _coerce([["Level", 0.01], ["Speed", 1]], table) == (("Level", 0.01), ("Speed", 1.0))
-    from hilbench.sweep import _Mismatch
-
+    """The tuple fields (actuator.supply_v, ecu.limits_v, dbc.resolutions) from TOML lists."""
+    pair = apply_setting(S, "actuator.supply_v", [0, 24])
+    assert pair.actuator == ActuatorConfig(supply_v=(0.0, 24.0))
+    assert apply_setting(pair, "actuator.supply_v", "none").actuator.supply_v is None
+    assert apply_setting(S, "ecu.limits_v", [-10, 10]).ecu == EcuConfig(limits_v=(-10.0, 10.0))
+    table = apply_setting(S, "dbc.resolutions", [["Level", 0.01], ["Speed", 1]])
+    assert table.dbc == DbcConfig(resolutions=(("Level", 0.01), ("Speed", 1.0)))
     for bad in ([0, 24, 1], [0, "x"], 24):
-        with pytest.raises(_Mismatch):
-            _coerce(bad, pair)
+        with pytest.raises(ConfigError, match="actuator.supply_v: "):
+            apply_setting(S, "actuator.supply_v", bad)
 
 
 def test_sensors_follow_the_ecu_period_unless_set():
-    base = Scenario("b", ecu_period_s=0.01, level_period_s=0.01, speed_period_s=0.01)
-    assert build_scenario(base, "x", {"ecu_period_s": 0.005}) == Scenario(
-        "x", ecu_period_s=0.005, level_period_s=0.005, speed_period_s=0.005)
-    assert build_scenario(base, "x", {"ecu_period_s": 0.005, "level_period_s": 0.02}) == Scenario(
-        "x", ecu_period_s=0.005, level_period_s=0.02, speed_period_s=0.005)
+    base = Scenario(name="b", ecu=EcuConfig(period_s=0.01))
+
+    def periods(s):
+        r = s.resolved()
+        return r.ecu.period_s, r.sensors.level_period_s, r.sensors.speed_period_s
+
+    assert periods(base) == (0.01, 0.01, 0.01)
+    assert periods(build_scenario(base, "x", {"ecu.period_s": 0.005})) == (0.005, 0.005, 0.005)
+    assert periods(build_scenario(base, "x", {"ecu.period_s": 0.005,
+                                              "sensors.level_period_s": 0.02})) == (0.005, 0.02,
+                                                                                   0.005)
 
 
 # -- sweeps -------------------------------------------------------------------------------
@@ -245,12 +272,12 @@ def test_small_sweep_through_the_cli(tmp_path, capsys):
     rows = jsonl(out / "sweep.jsonl")
     assert sorted(r["run"] for r in rows) == list(range(6))
     assert list(rows[0]) == [
-        "run", "controller", "kp", "ki", "kd", "ecu_period_s", "status", "rise_time_s",
+        "run", "controller", "kp", "ki", "kd", "ecu.period_s", "status", "rise_time_s",
         "settling_time_s", "overshoot_pct", "steady_state", "steady_state_error",
         "meets_criteria", "failed", "bus_load", "frames_lost", "wall_s", "pred_rise_time_s",
         "pred_settling_time_s", "pred_overshoot_pct", "pred_steady_state",
         "pred_steady_state_error", "pred_meets_criteria", "error"]
-    assert [(r["controller"], r["ecu_period_s"]) for r in rows] == [
+    assert [(r["controller"], r["ecu.period_s"]) for r in rows] == [
         (c, p) for p in (0.002, 0.005, 0.01) for c in ("PID 12/15/3", "PD 10/5")]
     for r in rows:
         assert r["status"] == "ok" and r["error"] is None and r["wall_s"] > 0
@@ -294,7 +321,7 @@ def test_small_sweep_through_the_cli(tmp_path, capsys):
     assert summary["summary"]["runs"] == 6 and summary["summary"]["errors"] == 0
     assert summary["criteria"] == CRITERIA
     pngs = sorted(p.name for p in out.glob("*.png"))
-    assert pngs == ["sweep-ecu-period-s.png"]  # one swept setting: no pass/fail map
+    assert pngs == ["sweep-ecu.period-s.png"]  # one swept setting: no pass/fail map
     assert (out / pngs[0]).read_bytes().startswith(PNG)
     assert not (out / "runs").exists()  # logs are not kept by default
 
@@ -302,29 +329,31 @@ def test_small_sweep_through_the_cli(tmp_path, capsys):
     assert main(["run", "--ecu-period", "0.005", "--duration", "1.5",
                  "--out", str(tmp_path / "run")]) == 0
     one = run_json(tmp_path / "run" / "run.json")
-    row = next(r for r in rows if r["controller"] == "PID 12/15/3" and r["ecu_period_s"] == 0.005)
+    row = next(r for r in rows if r["controller"] == "PID 12/15/3" and r["ecu.period_s"] == 0.005)
     assert {k: row[k] for k in one["bench"]} == one["bench"]
     # ... and the one run_scenario does with that Scenario written out by hand.
-    pd = run_scenario(Scenario("PD", kp=10, kd=5, ecu_period_s=0.002, ecu_phase_s=0.001,
-                               level_period_s=0.002, speed_period_s=0.002, duration_s=1.5),
+    pd = run_scenario(Scenario(name="PD",
+                               ecu=EcuConfig(kp=10, ki=0, kd=5, period_s=0.002, phase_s=0.001),
+                               sensors=SensorConfig(level_period_s=0.002, speed_period_s=0.002),
+                               run=RunConfig(duration_s=1.5)),
                       tmp_path / "pd.log")
-    row = next(r for r in rows if r["controller"] == "PD 10/5" and r["ecu_period_s"] == 0.002)
+    row = next(r for r in rows if r["controller"] == "PD 10/5" and r["ecu.period_s"] == 0.002)
     assert {k: row[k] for k in pd.bench.figures()} == pd.bench.figures()
 
 
 TWO_BY_TWO = """
 [base]
-duration_s = 0.6
+run.duration_s = 0.6
 [[controller]]
 name = "PID"
-kp = 12
-ki = 15
-kd = 3
+ecu.kp = 12
+ecu.ki = 15
+ecu.kd = 3
 [[controller]]
 name = "P"
-kp = 10
+ecu.kp = 10
 [grid]
-ecu_period_s = [0.005, 0.01]
+"ecu.period_s" = [0.005, 0.01]
 "wire.latency_s" = [0.0, 0.002]
 """
 
@@ -361,15 +390,17 @@ def test_two_swept_settings_give_a_pass_fail_map_and_kept_logs_are_the_runs_logs
     spec = load_sweep(write(tmp_path, TWO_BY_TWO))
     summary = run_sweep(spec, tmp_path / "out", logs=True)
     assert sorted(p.name for p in summary.plots) == [
-        "sweep-ecu-period-s.png", "sweep-passfail-ecu-period-s-wire.latency-s.png",
+        "sweep-ecu.period-s.png", "sweep-passfail-ecu.period-s-wire.latency-s.png",
         "sweep-wire.latency-s.png"]
     for p in summary.plots:
         assert p.stat().st_size > 1000 and p.read_bytes().startswith(PNG)
     logs = sorted((tmp_path / "out" / "runs").iterdir())
     assert [p.name for p in logs][:2] == ["000000-pid.log", "000001-p.log"]
     # Run 3: the P controller at 5 ms with a 2 ms latency (the last key varies fastest).
-    again = run_scenario(Scenario("P", kp=10, ecu_period_s=0.005, ecu_phase_s=0.001,
-                                  level_period_s=0.005, speed_period_s=0.005, duration_s=0.6,
+    again = run_scenario(Scenario(name="P",
+                                  ecu=EcuConfig(kp=10, ki=0, kd=0, period_s=0.005, phase_s=0.001),
+                                  sensors=SensorConfig(level_period_s=0.005, speed_period_s=0.005),
+                                  run=RunConfig(duration_s=0.6),
                                   wire=WireConfig(bitrate=None, latency_s=0.002)),
                          tmp_path / "again.log")
     assert logs[3].name == "000003-p.log"
@@ -388,18 +419,18 @@ def test_a_run_that_raises_is_a_row(tmp_path):
     # The ECU's task 3 ms into its period: fine at 5 ms, impossible at 2 ms.
     spec = load_sweep(write(tmp_path, """
 [base]
-duration_s = 0.5
-ecu_phase_s = 0.003
+run.duration_s = 0.5
+ecu.phase_s = 0.003
 [[controller]]
-kp = 10
+ecu.kp = 10
 [grid]
-ecu_period_s = [0.002, 0.005]
+"ecu.period_s" = [0.002, 0.005]
 """))
     summary = run_sweep(spec, tmp_path / "out")
     assert (summary.runs, summary.errors, summary.passed) == (2, 1, {"PID 10/0/0": 0})
     bad, good = sorted(jsonl(tmp_path / "out" / "sweep.jsonl"), key=lambda r: r["run"])
-    assert bad["status"] == "error" and bad["ecu_period_s"] == 0.002
-    assert bad["error"].startswith("ConfigError: ECU phase must be in [0, period)")
+    assert bad["status"] == "error" and bad["ecu.period_s"] == 0.002
+    assert bad["error"].startswith("ConfigError: ecu.phase_s: must be less than the period")
     assert bad["rise_time_s"] is None and bad["meets_criteria"] is None
     assert good["status"] == "ok" and good["error"] is None and good["rise_time_s"] > 0
     with open(tmp_path / "out" / "sweep.csv", newline="") as f:
@@ -412,7 +443,7 @@ GUESS = StepMetrics(rise_time_s=0.2, settling_time_s=1.5, overshoot_pct=4.0, ste
 
 def fixed_predictor(scenario: Scenario) -> StepMetrics | None:
     """A stand-in for hilbench.predict: a prediction at 5 ms only."""
-    return GUESS if scenario.ecu_period_s == 0.005 else None
+    return GUESS if scenario.ecu.period_s == 0.005 else None
 
 
 def test_a_predictors_values_land_in_the_prediction_columns(tmp_path):
@@ -421,7 +452,7 @@ def test_a_predictors_values_land_in_the_prediction_columns(tmp_path):
         run_sweep(spec, tmp_path / "out", executor=procs, predictor=fixed_predictor, plot=False)
     rows = jsonl(tmp_path / "out" / "sweep.jsonl")
     for r in rows:
-        if r["ecu_period_s"] == 0.005:
+        if r["ecu.period_s"] == 0.005:
             assert (r["pred_rise_time_s"], r["pred_settling_time_s"], r["pred_overshoot_pct"],
                     r["pred_steady_state"]) == (0.2, 1.5, 4.0, 0.995)
             assert r["pred_steady_state_error"] == pytest.approx(0.005)
@@ -457,7 +488,7 @@ def test_dask_client_executor(tmp_path):
 
 def test_nan_figures_are_empty_cells(tmp_path):
     """A step of 0 m has no rise, settling or overshoot (NaN): null in JSONL, empty in CSV."""
-    text = "[base]\nduration_s = 0.2\nsetpoint_m = 0.0\n[[controller]]\nkp = 10\n"
+    text = "[base]\nrun.duration_s = 0.2\nrun.setpoint_m = 0.0\n[[controller]]\necu.kp = 10\n"
     spec = load_sweep(write(tmp_path, text))
     run_sweep(spec, tmp_path / "out", plot=False)
     (row,) = jsonl(tmp_path / "out" / "sweep.jsonl")

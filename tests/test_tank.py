@@ -28,6 +28,15 @@ P = PumpTankParams()
 PROBE_S = 0.001
 
 
+def _scenario(name, settings=()):
+    """A bench run named ``name``: no gains, the ECU at 1 ms with its task at the sensors'
+    sample, the sensors at the DBC's 10 ms; then ``settings`` (dotted path, value)."""
+    return Scenario(name=name).with_settings([
+        ("ecu.kp", 0.0), ("ecu.ki", 0.0), ("ecu.kd", 0.0), ("ecu.period_s", 0.001),
+        ("ecu.phase_s", 0.0), ("sensors.level_period_s", 0.01),
+        ("sensors.speed_period_s", 0.01), *settings])
+
+
 @pytest.fixture(scope="module")
 def db():
     return pump_dbc.load(DBC)
@@ -146,9 +155,10 @@ def _digest(path):
 def test_limits_that_are_never_reached_leave_the_log_byte_identical(tmp_path):
     """Off by default; and a 5 m top with a floor, never reached by the PID preset (peak
     about 1.5 m, never below 0 from the start), gives the very same frames."""
-    base = {"name": "PID", "kp": 12, "ki": 15, "kd": 3, "duration_s": 3.0}
-    a = run_scenario(Scenario(**base), tmp_path / "a.log")
-    b = run_scenario(Scenario(**base, tank_height_m=5.0, level_floor=True), tmp_path / "b.log")
+    base = [("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3), ("run.duration_s", 3.0)]
+    a = run_scenario(_scenario("PID", base), tmp_path / "a.log")
+    b = run_scenario(_scenario("PID", [*base, ("tank.height_m", 5.0), ("tank.floor", True)]),
+                     tmp_path / "b.log")
     assert _digest(a.log) == _digest(b.log)
     np.testing.assert_array_equal(a.level_m, b.level_m)
     assert b.plant["spilled_m3"] == 0.0 and b.plant["overflow_s"] == 0.0
@@ -161,27 +171,29 @@ def test_a_run_with_a_low_tank_overflows_and_reports_it(tmp_path, capsys):
     import json
     row = json.loads((tmp_path / "run.json").read_text()) if (tmp_path / "run.json").exists() \
         else json.loads(next(tmp_path.glob("*.json")).read_text())
-    assert row["settings"]["tank_height_m"] == 1.05
+    assert row["settings"]["tank"]["height_m"] == 1.05
     assert row["runs"][0]["plant"]["spilled_m3"] > 0
 
 
 @pytest.mark.parametrize("value", [0.0, -1.0, float("nan"), float("inf"), "1", True])
 def test_bad_tank_heights_are_one_config_error(value):
-    with pytest.raises(ConfigError, match="tank_height_m"):
-        Scenario(name="x", tank_height_m=value)
+    with pytest.raises(ConfigError, match="tank.height_m"):
+        _scenario("x", [("tank.height_m", value)])
 
 
 def test_a_bad_floor_is_one_config_error():
-    with pytest.raises(ConfigError, match="level_floor"):
-        Scenario(name="x", level_floor="yes")
+    with pytest.raises(ConfigError, match="tank.floor"):
+        _scenario("x", [("tank.floor", "yes")])
 
 
 @pytest.mark.parametrize("argv", [["run", "--tank-height", "0"], ["run", "--tank-height", "x"],
                                   ["paper", "--tank-height", "-2"]])
 def test_bad_tank_height_options_are_one_line(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    assert exc.value.code == 2
+    try:
+        status = main(argv)
+    except SystemExit as stop:  # argparse's own errors exit from inside main
+        status = stop.code
+    assert status == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--tank-height" in err[0]
 
@@ -199,7 +211,7 @@ def test_no_linear_prediction_is_claimed_for_a_run_that_overflows(tmp_path, caps
     assert "prediction: none (the tank overflows at 1.05 m" in capsys.readouterr().out
 
 
-def test_a_real_time_run_gives_the_plant_process_the_same_limits():
+def test_a_real_time_run_gives_the_plant_process_the_same_limits(tmp_path):
     """``node_commands`` passes the limits on, and the plant process builds a node with them
     (parsed as ``python -m plant_sim`` parses them)."""
     import argparse
@@ -207,8 +219,8 @@ def test_a_real_time_run_gives_the_plant_process_the_same_limits():
     from hilbench.realtime import node_commands
     from plant_sim import __main__ as plant_main
 
-    cmd = node_commands(Scenario(name="x", tank_height_m=1.25, level_floor=True,
-                                 pump_timeout_s=0.05), "virtual")
+    limits = [("tank.height_m", 1.25), ("tank.floor", True), ("actuator.timeout_s", 0.05)]
+    cmd = node_commands(_scenario("x", limits), "virtual", scenario_file=tmp_path / "a.toml")
     parser = argparse.ArgumentParser()
     parser.add_argument("--bus")
     parser.add_argument("--dbc", default=str(DBC))
@@ -217,7 +229,8 @@ def test_a_real_time_run_gives_the_plant_process_the_same_limits():
     node = plant_main._build(args, pump_dbc.load(args.dbc))
     assert node.tank_height_m == 1.25 and node.level_floor is True
     assert node.voltage_timeout_s == 0.05  # the driver's watchdog
-    args = parser.parse_args(node_commands(Scenario(name="x"), "virtual")["plant"][3:])
+    cmd = node_commands(_scenario("x"), "virtual", scenario_file=tmp_path / "b.toml")
+    args = parser.parse_args(cmd["plant"][3:])
     node = plant_main._build(args, pump_dbc.load(args.dbc))
     assert node.tank_height_m is None and node.level_floor is False
     assert node.voltage_timeout_s is None

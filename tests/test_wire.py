@@ -6,7 +6,9 @@ import can
 import pytest
 from conftest import DBC
 
+from firmware_sim import EcuConfig
 from hilbench.scenario import Scenario, run_scenario
+from hilbench.settings import DbcConfig, RunConfig
 from hilbench.wire import Wire, WireConfig, frame_bits
 
 
@@ -100,8 +102,8 @@ def test_an_overloaded_bench_bus_is_named_in_the_error(tmp_path):
     sees RUN. The error says why, in one line."""
     from hilbench.errors import ConfigError
 
-    s = Scenario("o", kp=12, ki=15, kd=3, ecu_period_s=0.001, level_period_s=0.001,
-                 speed_period_s=0.001, duration_s=0.5, wire=WireConfig(bitrate=250_000))
+    s = Scenario(name="o", ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=0.001, phase_s=0.0),
+                 run=RunConfig(duration_s=0.5), wire=WireConfig(bitrate=250_000))
     with pytest.raises(ConfigError, match=r"the bus is overloaded \(the frames offered need 1\d\d %"):
         run_scenario(s, tmp_path / "run.log")
 
@@ -147,7 +149,7 @@ def test_loss_is_seeded_and_counted():
 
 
 @pytest.mark.parametrize("bad,says", [
-    ({"bitrate": 300_000}, "bitrate must be one of"),
+    ({"bitrate": 300_000}, "bitrate: must be one of"),
     ({"latency_s": -1}, "latency_s"),
     ({"loss": 1.0}, "loss"),
 ])
@@ -163,9 +165,8 @@ def test_the_bench_on_a_500k_wire(tmp_path):
     import cantools
 
     result = run_scenario(
-        Scenario("wire", kp=12, ki=15, kd=3, ecu_period_s=0.01, ecu_phase_s=0.002,
-                 level_period_s=0.01, speed_period_s=0.01, step_at_s=0.1, duration_s=1.0,
-                 wire=WireConfig(bitrate=500_000)),
+        Scenario(name="wire", ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=0.01, phase_s=0.002),
+                 run=RunConfig(step_at_s=0.1, duration_s=1.0), wire=WireConfig(bitrate=500_000)),
         tmp_path / "wire.log",
     )
     db = cantools.database.load_file(str(DBC))
@@ -202,8 +203,8 @@ def test_the_cli_puts_the_wire_in_the_json(tmp_path):
 
 @pytest.mark.parametrize("args,says", [
     (["--bitrate", "300k"], "argument --bitrate: must be one of 125k, 250k, 500k, 1M"),
-    (["--loss", "1.5"], "argument --loss"),
-    (["--latency", "-1"], "argument --latency"),
+    (["--loss", "1.5"], "--loss: must be a probability in [0, 1)"),
+    (["--latency", "-1"], "--latency: must be a finite number >= 0"),
     # In real time the wire is a gateway between two buses: on a shared bus, name the ECU's.
     (["--realtime", "--bus", "socketcan:vcan0", "--bitrate", "500k"], "name the ECU's with --ecu-bus"),
 ])
@@ -224,13 +225,13 @@ def test_a_12_bit_level_variant_dbc_quantises_what_the_bus_carries(tmp_path):
     log with cantools, every level on the bus is a whole number of 0.5 mm steps; with
     pump.dbc (1 um steps) most are not."""
     import cantools
-
     from conftest import ROOT
 
     def levels(dbc, name):
-        scenario = Scenario(name, kp=12, ki=15, kd=3, ecu_period_s=0.01, ecu_phase_s=0.001,
-                            level_period_s=0.01, speed_period_s=0.01, step_at_s=0.1,
-                            duration_s=1.0, dbc=str(dbc))
+        scenario = Scenario(name=name,
+                            ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=0.01, phase_s=0.001),
+                            run=RunConfig(step_at_s=0.1, duration_s=1.0),
+                            dbc=DbcConfig(file=str(dbc)))
         run_scenario(scenario, tmp_path / f"{name}.log")
         db = cantools.database.load_file(str(dbc))
         with can.LogReader(str(tmp_path / f"{name}.log")) as reader:

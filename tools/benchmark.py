@@ -68,7 +68,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -80,7 +80,8 @@ from cantools.database.can import Database
 
 from hilbench.commands.paper import paper_scenarios
 from hilbench.dbc import load_dbc
-from hilbench.scenario import INTERFACES, run_scenario, slug
+from hilbench.scenario import INTERFACES, Scenario, run_scenario, slug
+from hilbench.settings import PRESETS
 from nodekit.cli import positive_int, positive_seconds
 from plant_sim.model import PumpTankModel
 
@@ -184,13 +185,19 @@ class _Stopwatch:
         self.cpu_s += time.thread_time() - self._cpu0
 
 
+def _paper_base(period_s: float, duration_s: float, interface: str) -> Scenario:
+    """The paper preset at ``period_s`` (phase 0), ``duration_s`` after the step."""
+    return Scenario().with_settings([*PRESETS["paper"], ("ecu.period_s", period_s),
+                                     ("run.duration_s", duration_s),
+                                     ("run.interface", interface)])
+
+
 def harness_suite(interface: str, period_s: float, duration_s: float, log_dir: Path) -> Sample:
     """The six paper runs through ``run_scenario``; only those calls are timed."""
     watch = _Stopwatch()
     sim = 0.0
     frames = 0
-    for scenario in paper_scenarios(ecu_period_s=period_s, duration_s=duration_s,
-                                    interface=interface):
+    for scenario in paper_scenarios(_paper_base(period_s, duration_s, interface)):
         log = log_dir / f"harness-{interface}-{slug(scenario.name)}.log"
         with watch:
             result = run_scenario(scenario, log)
@@ -391,7 +398,7 @@ def measure(
 ) -> Sample:
     if kind == "harness":
         return harness_suite(interface, period_s, duration_s, log_dir)
-    sim_s = paper_scenarios()[0].step_at_s + duration_s
+    sim_s = paper_scenarios()[0].run.step_at_s + duration_s
     if kind == "bare":
         return loop_suite(bare_run, interface, period_s, sim_s, log_dir, time_dbc_load=True)
     return loop_suite(minimal_run, interface, period_s, sim_s, log_dir, time_dbc_load=False)
@@ -400,8 +407,8 @@ def measure(
 def warm_up(log_dir: Path) -> None:
     """Short untimed runs of everything, so imports and first-call costs are not timed."""
     for interface in INTERFACES:
-        scenario = paper_scenarios(ecu_period_s=0.001, duration_s=0.2, interface=interface)[4]
-        run_scenario(replace(scenario, step_at_s=0.05), log_dir / "warmup.log")
+        scenario = paper_scenarios(_paper_base(0.001, 0.2, interface))[4]
+        run_scenario(scenario.with_settings([("run.step_at_s", 0.05)]), log_dir / "warmup.log")
         bare_run(interface, 0.001, 0.2, log_dir / "warmup-bare.log")
         minimal_run(interface, 0.001, 0.2, log_dir / "warmup-min.log")
 
@@ -579,7 +586,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     repeat = 1 if args.quick else args.repeat
     machine = machine_info()
-    step_at_s = paper_scenarios()[0].step_at_s
+    step_at_s = paper_scenarios()[0].run.step_at_s
 
     def progress(text: str) -> None:
         print(f"[benchmark] {text}", file=sys.stderr, flush=True)

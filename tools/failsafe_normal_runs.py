@@ -15,27 +15,31 @@ from __future__ import annotations
 
 import sys
 import tempfile
-from dataclasses import replace
 from pathlib import Path
 
 from hilbench.paper import PAPER_CASES
 from hilbench.scenario import Scenario, run_scenario
-from hilbench.wire import WireConfig
-from plant_sim import PumpTankParams
 
 ROOT = Path(__file__).resolve().parent.parent
-TANK = {"ecu_tank_height_m": 3.0, "ecu_high_high_m": 1.9, "ecu_model_tolerance_m": 0.2}
-TEN_MS = {"ecu_period_s": 0.01, "level_period_s": 0.01, "speed_period_s": 0.01}
+#: The ECU at 1 ms with its task at the sensors' sample, the sensors at the DBC's 10 ms.
+BENCH = (("ecu.period_s", 0.001), ("ecu.phase_s", 0.0), ("sensors.level_period_s", 0.01),
+         ("sensors.speed_period_s", 0.01))
+HIGH_HIGH_M = 1.9
+TANK = (("ecu.monitors.tank_height_m", 3.0), ("ecu.monitors.high_high_m", HIGH_HIGH_M))
+MODEL_TOLERANCE_M = 0.2
+TEN_MS = (("ecu.period_s", 0.01), ("sensors.level_period_s", 0.01),
+          ("sensors.speed_period_s", 0.01))
 VARIANTS = {
-    "1 ms": {},
-    "10 ms": {"ecu_period_s": 0.01, "level_period_s": 0.01, "speed_period_s": 0.01},
-    "12-bit, 10 ms": {**TEN_MS, "dbc": str(ROOT / "dbc" / "variants" / "level_12bit.dbc")},
-    "speed 8-bit": {**TEN_MS, "dbc": str(ROOT / "dbc" / "variants" / "speed_8bit.dbc")},
-    "wire 25 ms": {"ecu_period_s": 0.02, "wire": WireConfig(bitrate=500_000, latency_s=0.025)},
-    "noise 5 mm": {"level_noise_m": 0.005, "noise_seed": 1},
-    "A .7 Rf .4 Kf 1.3": {"plant": PumpTankParams(A=0.7, Rf=0.4, Kf=1.3)},
-    "wire 500k": {"wire": WireConfig(bitrate=500_000, latency_s=0.0002, jitter_s=0.0001)},
-    "0..24 V, 10 ms": {**TEN_MS, "ecu_limits_v": (0.0, 24.0), "supply_v": (0.0, 24.0)},
+    "1 ms": (),
+    "10 ms": TEN_MS,
+    "12-bit, 10 ms": (*TEN_MS, ("dbc.file", str(ROOT / "dbc" / "variants" / "level_12bit.dbc"))),
+    "speed 8-bit": (*TEN_MS, ("dbc.file", str(ROOT / "dbc" / "variants" / "speed_8bit.dbc"))),
+    "wire 25 ms": (("ecu.period_s", 0.02), ("wire.bitrate", 500_000), ("wire.latency_s", 0.025)),
+    "noise 5 mm": (("sensors.level.noise_m", 0.005), ("sensors.level.seed", 1)),
+    "A .7 Rf .4 Kf 1.3": (("plant.A", 0.7), ("plant.Rf", 0.4), ("plant.Kf", 1.3)),
+    "wire 500k": (("wire.bitrate", 500_000), ("wire.latency_s", 0.0002),
+                  ("wire.jitter_s", 0.0001)),
+    "0..24 V, 10 ms": (*TEN_MS, ("ecu.limits_v", (0.0, 24.0)), ("actuator.supply_v", (0.0, 24.0))),
 }
 
 
@@ -43,13 +47,16 @@ def main() -> int:
     bad = 0
     worst = 0.0
     with tempfile.TemporaryDirectory() as tmp:
-        for label, fields in VARIANTS.items():
+        for label, settings in VARIANTS.items():
             for case in PAPER_CASES:
-                s = Scenario(case.name, open_loop=case.open_loop, **case.gains_dict(), **TANK)
-                s = replace(s, **fields)
+                gains = {"kp": 0.0, "ki": 0.0, "kd": 0.0, **case.gains_dict()}
+                s = Scenario(name=case.name).with_settings([
+                    ("run.open_loop", case.open_loop), *BENCH,
+                    *((f"ecu.{k}", v) for k, v in gains.items()), *TANK, *settings])
+                s = s.with_model_check(MODEL_TOLERANCE_M)
                 r = run_scenario(s, Path(tmp) / "run.log")
                 faults = dict(r.ecu["faults"])
-                if "HIGH_HIGH" in faults and max(r.level_m) >= TANK["ecu_high_high_m"]:
+                if "HIGH_HIGH" in faults and max(r.level_m) >= HIGH_HIGH_M:
                     faults["HIGH_HIGH"] = "(true: the level reached high-high)"
                     bad += len(faults) > 1
                 else:

@@ -33,7 +33,7 @@ FAULTS = [
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--no-monitors", action="store_true",
-                        help="the ECU without its fail-safe monitors (Scenario.ecu_monitors)")
+                        help="the ECU without its fail-safe monitors (ecu.monitors.enabled)")
     monitors = not parser.parse_args().no_monitors
     db = cantools.database.load_file("dbc/pump.dbc")
     vid = db.get_message_by_name("MotorVoltage").frame_id
@@ -42,8 +42,11 @@ def main() -> None:
     print("| --- | ---: | ---: | ---: | ---: | --- | ---: |")
     with tempfile.TemporaryDirectory() as tmp:
         for faults in FAULTS:
-            s = Scenario("PID 12/15/3", kp=12, ki=15, kd=3, ecu_period_s=0.01,
-                         ecu_phase_s=0.001, duration_s=5, faults=faults, ecu_monitors=monitors)
+            s = Scenario(name="PID 12/15/3", faults=faults).with_settings([
+                ("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3), ("ecu.period_s", 0.01),
+                ("ecu.phase_s", 0.001), ("sensors.level_period_s", 0.01),
+                ("sensors.speed_period_s", 0.01), ("run.duration_s", 5.0),
+                ("ecu.monitors.enabled", monitors)])
             log = Path(tmp) / "f.log"
             r = run_scenario(s, log)
             t_v = [(m.timestamp, db.decode_message(vid, m.data)["Voltage"])

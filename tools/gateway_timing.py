@@ -42,8 +42,9 @@ from hilbench.wire import WireConfig
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from conftest import kick_width_s  # the tests' reading of the kick, from the log
 
-PID = Scenario("PID 12/15/3", kp=12, ki=15, kd=3, ecu_period_s=0.01, ecu_phase_s=0.001,
-               level_period_s=0.01, speed_period_s=0.01, step_at_s=0.305)
+PID = Scenario(name="PID 12/15/3").with_settings([
+    ("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3), ("ecu.period_s", 0.01), ("ecu.phase_s", 0.001),
+    ("sensors.level_period_s", 0.01), ("sensors.speed_period_s", 0.01), ("run.step_at_s", 0.305)])
 
 
 def _fmt(s: dict[str, Any]) -> str:
@@ -65,7 +66,7 @@ def main() -> int:
               f"{'lateness p50/p99/max us':>26} {'load':>6}")
         for label, wire in (("--bitrate 500k", WireConfig(bitrate=500_000)),
                             ("--latency 0.005", WireConfig(bitrate=None, latency_s=0.005))):
-            sc = replace(PID, duration_s=args.duration, wire=wire)
+            sc = replace(PID.with_settings([("run.duration_s", args.duration)]), wire=wire)
             r = run_realtime(sc, Path(tmp) / "delay.log")
             w = r.wire or {}
             out["delay"][label] = {**w, "overshoot_pct": r.bench.figures()["overshoot_pct"]}
@@ -73,12 +74,12 @@ def main() -> int:
                   f"{_fmt(w['model_delay_us']):>24} {_fmt(w['lateness_us']):>26} "
                   f"{100 * w['load']:>5.1f}%", flush=True)
         lat = WireConfig(bitrate=None, latency_s=0.02)
-        virtual = run_scenario(replace(PID, duration_s=3.0, wire=lat), Path(tmp) / "v.log")
-        plain = run_scenario(replace(PID, duration_s=3.0), Path(tmp) / "p.log")
+        virtual = run_scenario(replace(PID.with_settings([("run.duration_s", 3.0)]), wire=lat), Path(tmp) / "v.log")
+        plain = run_scenario(PID.with_settings([("run.duration_s", 3.0)]), Path(tmp) / "p.log")
         real = []
         for i in range(args.repeats):
             log = Path(tmp) / f"r{i}.log"
-            rr = run_realtime(replace(PID, duration_s=3.0, wire=lat), log)
+            rr = run_realtime(replace(PID.with_settings([("run.duration_s", 3.0)]), wire=lat), log)
             real.append({"overshoot_pct": rr.bench.figures()["overshoot_pct"],
                          "kick_ms": kick_width_s(log) * 1e3,
                          "lateness_us": (rr.wire or {}).get("lateness_us")})

@@ -22,8 +22,8 @@ import time
 from pathlib import Path
 
 from hilbench.cli import build_parser
-from hilbench.commands.paper import scenarios_from_args
-from hilbench.commands.run import scenario_from_args as run_command_scenario
+from hilbench.commands.options import scenario_from_args
+from hilbench.commands.paper import paper_scenarios
 from hilbench.predict import predict, prediction_applies
 from hilbench.scenario import Scenario, run_scenario
 from hilbench.wire import WireConfig
@@ -48,17 +48,20 @@ def scenario(gains: tuple[float, float, float], period_s: float, latency_s: floa
     """The paper preset (sensors at the ECU period) with a pure-latency wire if any."""
     kp, ki, kd = gains
     wire = WireConfig(bitrate=None, latency_s=latency_s) if latency_s else None
-    return Scenario("predict", kp=kp, ki=ki, kd=kd, ecu_period_s=period_s,
-                    level_period_s=period_s, speed_period_s=period_s, ecu_phase_s=phase_s,
-                    duration_s=duration_s, wire=wire)
+    return Scenario(name="predict", wire=wire).with_settings([
+        ("ecu.kp", kp), ("ecu.ki", ki), ("ecu.kd", kd),
+        ("ecu.period_s", period_s), ("ecu.phase_s", phase_s),
+        ("sensors.level_period_s", period_s), ("sensors.speed_period_s", period_s),
+        ("run.duration_s", duration_s)])
 
 
 def command_scenario(line: str) -> Scenario:
     """The PID 12/15/3 scenario that ``line`` (a ``hilbench`` command line) runs."""
     args = build_parser().parse_args(line.split()[1:])
     if args.command == "run":
-        return run_command_scenario(args)
-    (pid,) = [s for s in scenarios_from_args(args) if s.name == "PID 12/15/3"]
+        return scenario_from_args(args)
+    base = scenario_from_args(args, preset="paper")
+    (pid,) = [s for s in paper_scenarios(base) if s.name == "PID 12/15/3"]
     return pid
 
 

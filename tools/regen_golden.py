@@ -19,7 +19,7 @@ import json
 from pathlib import Path
 
 from hilbench.cli import build_parser
-from hilbench.commands.run import scenario_from_args
+from hilbench.commands.options import scenario_from_args
 from hilbench.scenario import Scenario, run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -7,7 +7,7 @@ Run from the project root::
     .venv/bin/python tools/sweep_benchmark.py --logs          # also: keeping every log
     .venv/bin/python tools/sweep_benchmark.py --json sweep-bench.json
 
-The sweep: the paper's five closed-loop controllers x ``ecu_phase_s`` (10 values, 0-9 ms)
+The sweep: the paper's five closed-loop controllers x ``ecu.phase_s`` (10 values, 0-9 ms)
 x ``plant.Kf`` (``--runs`` / 50 values around the paper's 1.0), each run 5 s after the
 step at the 10 ms ECU period of ``hilbench run`` (0.5 s before the step: 5.5 s simulated),
 through ``run_sweep`` with a ``ProcessPoolExecutor`` of N workers, rows to a temporary
@@ -56,9 +56,9 @@ def spec_for(runs: int, duration_s: float = 5.0) -> SweepSpec:
     kf_n = max(1, -(-runs // (5 * PHASES)))
     kf = [round(0.8 + 0.4 * i / max(1, kf_n - 1), 6) for i in range(kf_n)] if kf_n > 1 else [1.0]
     data = {
-        "base": {"duration_s": duration_s, "ecu_period_s": 0.01},
-        "grid": {"ecu_phase_s": [round(0.001 * i, 3) for i in range(PHASES)],
-                 "plant": {"Kf": kf}},
+        "base": {"run.duration_s": duration_s, "ecu.period_s": 0.01},
+        "grid": {"ecu.phase_s": [round(0.001 * i, 3) for i in range(PHASES)],
+                 "plant.Kf": kf},
     }
     return parse_sweep(data, "<sweep benchmark>")
 

@@ -12,14 +12,19 @@ from pathlib import Path
 
 from hilbench.scenario import Scenario, run_scenario
 
-CASES = {"no limits": {}, "top 1.05 m (spills)": {"tank_height_m": 1.05},
-         "top 5 m + floor (never reached)": {"tank_height_m": 5.0, "level_floor": True}}
+CASES = {"no limits": (), "top 1.05 m (spills)": (("tank.height_m", 1.05),),
+         "top 5 m + floor (never reached)": (("tank.height_m", 5.0), ("tank.floor", True))}
+#: PID 12/15/3 with the ECU at 1 ms (its task at the sensors' sample), the sensors at the
+#: DBC's 10 ms, 10 s after the step.
+PRESET = (("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3), ("ecu.period_s", 0.001),
+          ("ecu.phase_s", 0.0), ("sensors.level_period_s", 0.01),
+          ("sensors.speed_period_s", 0.01), ("run.duration_s", 10.0))
 
 
 def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
-        for label, kw in CASES.items():
-            s = Scenario(name="PID 12/15/3", kp=12, ki=15, kd=3, duration_s=10.0, **kw)
+        for label, settings in CASES.items():
+            s = Scenario(name="PID 12/15/3").with_settings([*PRESET, *settings])
             best = float("inf")
             for _ in range(3):
                 t0 = time.perf_counter()

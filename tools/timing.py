@@ -11,7 +11,7 @@ What it measures
 Every run is one step test of the ECU (PID 12/15/3, step at 0.3 s, then ``--duration``
 seconds) through the project's own ``hilbench.realtime.run_realtime``, with the sensors
 and the ECU at the same period (10 ms at 100 Hz, 1 ms at 1 kHz). The ECU's task runs
-``min(1 ms, period / 2)`` after the sensors sample (``Scenario.ecu_phase_s``): 1 ms at
+``min(1 ms, period / 2)`` after the sensors sample (``ecu.phase_s``): 1 ms at
 100 Hz, 0.5 ms at 1 kHz, so in every period the ECU runs after the sample it should use.
 For each (bus, rate) the table gives, all from ``RunResult.timing``:
 
@@ -283,10 +283,11 @@ class Row:
 
 def scenario(rate_hz: float, duration_s: float) -> Scenario:
     period = 1.0 / rate_hz
-    return Scenario(f"timing {rate_hz:g} Hz", kp=GAINS["kp"], ki=GAINS["ki"], kd=GAINS["kd"],
-                    ecu_period_s=period,
-                    ecu_phase_s=phase_s(period), level_period_s=period, speed_period_s=period,
-                    step_at_s=STEP_AT_S, duration_s=duration_s)
+    return Scenario(name=f"timing {rate_hz:g} Hz").with_settings([
+        ("ecu.kp", GAINS["kp"]), ("ecu.ki", GAINS["ki"]), ("ecu.kd", GAINS["kd"]),
+        ("ecu.period_s", period), ("ecu.phase_s", phase_s(period)),
+        ("sensors.level_period_s", period), ("sensors.speed_period_s", period),
+        ("run.step_at_s", STEP_AT_S), ("run.duration_s", duration_s)])
 
 
 def run_one(row: Row, spec: str, duration_s: float, out: Path) -> None:

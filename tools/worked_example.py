@@ -25,7 +25,8 @@ import tempfile
 from pathlib import Path
 
 from hilbench.cli import build_parser
-from hilbench.commands.paper import scenarios_from_args
+from hilbench.commands.options import scenario_from_args
+from hilbench.commands.paper import paper_scenarios
 from hilbench.metrics import PAPER_CRITERIA
 from hilbench.plot import plot_step_responses
 from hilbench.predict import predict, prediction_applies
@@ -43,7 +44,8 @@ CASES = (
 def case_scenario(line: str) -> Scenario:
     """PID 12/15/3 as the ``hilbench paper`` command ``line`` runs it."""
     args = build_parser().parse_args(line.split()[1:])
-    (pid,) = [s for s in scenarios_from_args(args) if s.name == "PID 12/15/3"]
+    (pid,) = [s for s in paper_scenarios(scenario_from_args(args, preset="paper"))
+              if s.name == "PID 12/15/3"]
     return pid
 
 

@@ -24,6 +24,8 @@ from nodekit.cli import (
     setting_overrides,
 )
 
+from nodekit.settings import SettingError
+
 from ..errors import ConfigError
 from ..faults import Fault, parse_fault
 from ..settings import PRESETS, Scenario, load_scenario
@@ -183,7 +185,10 @@ def scenario_from_args(args: argparse.Namespace, *, preset: str | None = None,
         if getattr(args, "bitrate", None) is not None:
             scenario = apply_overrides(scenario, [("wire.bitrate", args.bitrate, "--bitrate")])
         if getattr(args, "ecu_model_check", None) is not None:
-            scenario = scenario.with_model_check(args.ecu_model_check)
+            try:
+                scenario = scenario.with_model_check(args.ecu_model_check)
+            except SettingError as err:
+                raise ConfigError(f"--ecu-model-check: {err.reason}") from None
     except (ValueError, ConfigError) as err:
         raise ConfigError(str(err)) from None
     pairs = tuple(getattr(args, "resolution", None) or ())

@@ -4,6 +4,7 @@ time, with the same nodes and the same metrics, so the two can be compared on on
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 from typing import Any
 
@@ -106,6 +107,8 @@ def _main(args: argparse.Namespace) -> int:
                                    realtime=args.realtime)
     mode = {"realtime": args.realtime, "bus": args.bus if args.realtime else None,
             "attach": args.attach,
+            **({"variant_dbc": os.path.relpath(variant.resolve(), json_path.parent.resolve())}
+               if variant is not None else {}),
             **({"ecu_bus": result.timing["ecu_bus"]} if "ecu_bus" in result.timing else {})}
     write_json(json_path, result.scenario, [record], mode=mode, option="--json")
     print(run_report(result, args.realtime, prediction))
