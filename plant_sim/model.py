@@ -12,11 +12,18 @@ whose transfer functions are eq. (8) (``V -> omega``) and eq. (13) (``omega -> h
 The input is piecewise constant between CAN frames, so the model is advanced exactly with
 the matrix exponential (zero-order hold), ``x(t + d) = Phi(d) x(t) + Gamma(d) u``; there is
 no integration step to tune.
+
+The tank's limits (a top H that overflows, a floor at 0 for an empty tank) are pure
+functions of the model and the state (``hold_with_limits``): the motor ``[i, omega]`` never
+depends on h, so each piece of a hold is the exact hold map, with h held at the limit while
+the tank is full or empty, and the instants a limit is reached or left are found by
+bisection on the hold map to the nanosecond (``first_crossing_ns``).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields
 from functools import lru_cache
 
@@ -24,7 +31,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import expm
 
-__all__ = ["PumpTankModel", "PumpTankParams"]
+__all__ = ["EMPTY", "FREE", "FULL", "LimitedHold", "PumpTankModel", "PumpTankParams",
+           "first_crossing_ns", "full_tank_speed", "hold_with_limits", "spilled_m3"]
 
 
 @dataclass(frozen=True)
@@ -109,3 +117,104 @@ class PumpTankModel:
         """State after holding voltage ``u_v`` for ``d_s`` seconds from state ``x``."""
         phi, gamma = self.step_matrices(d_s)
         return phi @ x + gamma * u_v
+
+
+# -- the tank's limits: a top that overflows, a floor for an empty tank ------------------------
+
+#: The tank during a piece of a hold: its level free, held at the top (spilling) or held at
+#: the floor (empty).
+FREE, FULL, EMPTY = 0, 1, -1
+
+
+def full_tank_speed(params: PumpTankParams, top_m: float) -> float:
+    """The pump speed (rad/s) at and above which a tank at its top ``H`` stays full:
+    ``omega = Kf H / Rf``, where the inflow ``omega / Kf`` (eq. (3)) meets the outflow at the
+    top, ``H / Rf`` (eq. (2)), so that eq. (11) gives ``dh/dt >= 0`` at ``h = H``."""
+    return params.Kf * top_m / params.Rf
+
+
+def spilled_m3(params: PumpTankParams, omega_integral_rad: float, top_m: float,
+               d_ns: int) -> float:
+    """What a tank held at its top ``H`` for ``d_ns`` spills, m^3: the mass balance of eq. (1)
+    with ``h = H``, ``integral(q_in - q_o) dt = integral(omega) / Kf - H d / Rf`` (eqs. (2),
+    (3)); ``omega_integral_rad`` is ``integral(omega) dt`` over the hold."""
+    return omega_integral_rad / params.Kf - top_m * d_ns * 1e-9 / params.Rf
+
+
+def first_crossing_ns(hold: Callable[[int], NDArray[np.float64]], z0: NDArray[np.float64],
+                      d_ns: int, row: int, above: float | None, below: float | None) -> int:
+    """The first ns in ``(0, d_ns]`` at which state ``row`` of ``hold(s) @ z0`` is above
+    ``above`` (or below ``below``), by bisection; the caller saw it at ``d_ns`` and not at
+    0. One crossing in the hold is assumed."""
+    lo, hi = 0, d_ns
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        v = float(hold(mid)[row] @ z0)
+        if (above is not None and v > above) or (below is not None and v < below):
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+@dataclass(frozen=True)
+class LimitedHold:
+    """One piece of a hold with the tank's limits: it lasted ``d_ns`` with the tank ``during``
+    (FREE, FULL or EMPTY), ended in state ``z`` (``[i, omega, h, V]``, a new array) with the
+    tank ``after``, and spilled ``spilled_m3`` over the top (FULL only)."""
+
+    z: NDArray[np.float64]
+    d_ns: int
+    during: int
+    after: int
+    spilled_m3: float = 0.0
+
+
+def hold_with_limits(model: PumpTankModel, z0: NDArray[np.float64], d_ns: int, tank: int,
+                     top_m: float | None, floor: bool) -> LimitedHold:
+    """The first piece of holding ``z0`` for ``d_ns`` with the tank ``tank`` (FREE, FULL,
+    EMPTY), a top at ``top_m`` (None: none) and, with ``floor``, a floor at 0: up to the
+    instant a limit is reached or left, or the whole hold. A free level follows eq. (11); a
+    full tank stays at ``H`` while the speed is at least ``full_tank_speed`` and spills the
+    excess (``spilled_m3``); an empty one stays at 0 while the pump stands or runs
+    backwards (``omega <= 0``: the outflow ``h / Rf`` of eq. (2) is 0 there)."""
+    z1 = model.hold_matrix_ns(d_ns) @ z0
+    if tank == FREE:
+        return _free_hold(model, z0, z1, d_ns, top_m, floor)
+    if tank == FULL:
+        assert top_m is not None
+        return _full_hold(model, z0, z1, d_ns, top_m)
+    exact = model.hold_matrix_uncached_ns  # (one-off lengths stay out of the cache)
+    s = d_ns if z1[1] <= 0 else first_crossing_ns(exact, z0, d_ns, 1, 0.0, None)
+    z = z1 if s == d_ns else exact(s) @ z0
+    z[2] = 0.0
+    return LimitedHold(z, s, EMPTY, EMPTY if s == d_ns else FREE)
+
+
+def _free_hold(model: PumpTankModel, z0: NDArray[np.float64], z1: NDArray[np.float64],
+               d_ns: int, top_m: float | None, floor: bool) -> LimitedHold:
+    """``hold_with_limits`` of a free level, ``z1`` the state after the whole hold."""
+    exact = model.hold_matrix_uncached_ns
+    if top_m is not None and z1[2] > top_m:
+        s, limit, after = first_crossing_ns(exact, z0, d_ns, 2, top_m, None), top_m, FULL
+    elif floor and z1[2] < 0:
+        s, limit, after = first_crossing_ns(exact, z0, d_ns, 2, None, 0.0), 0.0, EMPTY
+    else:
+        return LimitedHold(z1, d_ns, FREE, FREE)
+    z = exact(s) @ z0
+    z[2] = limit
+    return LimitedHold(z, s, FREE, after)
+
+
+def _full_hold(model: PumpTankModel, z0: NDArray[np.float64], z1: NDArray[np.float64],
+               d_ns: int, top_m: float) -> LimitedHold:
+    """``hold_with_limits`` of a full tank, ``z1`` the state after the whole hold."""
+    exact = model.hold_matrix_uncached_ns
+    keep = full_tank_speed(model.params, top_m)
+    s = d_ns if z1[1] >= keep else first_crossing_ns(exact, z0, d_ns, 1, None, keep)
+    whole = s == d_ns
+    z = z1 if whole else exact(s) @ z0
+    z[2] = top_m  # (z is a new array: probe rows stay true)
+    integral = model.omega_integral_ns(s) if whole else model._omega_integral_ns(s)
+    spill = spilled_m3(model.params, float(integral @ z0), top_m, s)
+    return LimitedHold(z, s, FULL, FULL if whole else FREE, spill)

@@ -22,7 +22,7 @@ from pump_dbc import ACCEPTED
 
 from nodekit.ranges import volt_range
 
-from .model import PumpTankModel, PumpTankParams
+from .model import EMPTY, FREE, FULL, PumpTankModel, PumpTankParams, hold_with_limits
 from .sensors import LevelSensor, LevelSensorConfig
 
 __all__ = ["PlantCounters", "PlantNode", "Probe", "supply_range", "tank_height",
@@ -150,7 +150,7 @@ class PlantNode:
         on h, so the limits are exact between events: the instant h reaches a limit (and
         the instant omega lets it go) is found by bisection on the hold map to the
         nanosecond, and the spill is the exact integral of ``omega / Kf - H / Rf`` (see
-        ``PumpTankModel.omega_integral_ns``). What is not seen: a level that crosses a limit
+        ``plant_sim.model.hold_with_limits``). What is not seen: a level that crosses a limit
         and comes back within one hold (at most a probe period, or the time between two
         frames, whichever is shorter).
 
@@ -196,8 +196,8 @@ class PlantNode:
         self.tank_height_m = tank_height_m
         self.level_floor = level_floor
         self._limited = tank_height_m is not None or level_floor
-        #: 0: the level is free; 1: at the top, spilling; -1: at the floor, empty.
-        self._mode = 0
+        #: The tank: FREE, FULL (at the top, spilling) or EMPTY (at the floor).
+        self._mode = FREE
         self._overflow_ns = 0
         self._empty_ns = 0
         self._db = db
@@ -355,66 +355,23 @@ class PlantNode:
             self._probe(first * 1e-9, np.array(rows))  # type: ignore[misc]
         self._hold_limited(t_ns)
 
-    def _first_ns(self, z0: NDArray[np.float64], d_ns: int, row: int, above: float | None,
-                  below: float | None) -> int:
-        """The first ns in ``(0, d_ns]`` at which state ``row`` is above ``above`` (or below
-        ``below``), by bisection on the exact hold map; it is at ``d_ns`` (the caller saw it)
-        and not at 0. One crossing in the hold is assumed (see ``__init__``)."""
-        lo, hi = 0, d_ns
-        exact = self.model.hold_matrix_uncached_ns
-        while hi - lo > 1:
-            mid = (lo + hi) // 2
-            v = float(exact(mid)[row] @ z0)
-            if (above is not None and v > above) or (below is not None and v < below):
-                hi = mid
-            else:
-                lo = mid
-        return hi
-
     def _hold_limited(self, t_ns: int) -> None:
         """Hold the voltage to ``t_ns`` with the limits, one event (a limit reached or left)
-        at a time. The motor ``[i, omega]`` never depends on h, so each piece is the exact
-        hold map, with h set to the limit while the tank is full or empty."""
-        p = self.model.params
+        at a time (``plant_sim.model.hold_with_limits``), counting the spill and the time
+        full or empty."""
         top = self.tank_height_m
         while self.t_ns < t_ns:
-            d = t_ns - self.t_ns
-            z0 = self.z
-            z1 = self._hold_matrix(d) @ z0
-            if self._mode == 0:
-                if top is not None and z1[2] > top:
-                    s, limit, mode = self._first_ns(z0, d, 2, top, None), top, 1
-                elif self.level_floor and z1[2] < 0:
-                    s, limit, mode = self._first_ns(z0, d, 2, None, 0.0), 0.0, -1
-                else:
-                    self.z, self.t_ns = z1, t_ns
-                    continue
-                z = self.model.hold_matrix_uncached_ns(s) @ z0
-                z[2] = limit
-                self.z, self.t_ns, self._mode = z, self.t_ns + s, mode
-                continue
-            if self._mode == 1:  # full: stays while q_in >= H / Rf
-                assert top is not None
-                keep = p.Kf * top / p.Rf
-                s = d if z1[1] >= keep else self._first_ns(z0, d, 1, None, keep)
-            else:  # empty: stays while q_in <= 0
-                s = d if z1[1] <= 0 else self._first_ns(z0, d, 1, 0.0, None)
-            z = z1 if s == d else self.model.hold_matrix_uncached_ns(s) @ z0
-            z[2] = top if self._mode == 1 else 0.0  # (z is a new array: probe rows stay true)
+            piece = hold_with_limits(self.model, self.z, t_ns - self.t_ns, self._mode, top,
+                                     self.level_floor)
             c = self.counters
-            if self._mode == 1:
-                assert top is not None
-                integral = self.model.omega_integral_ns(s) if s == d else \
-                    self.model._omega_integral_ns(s)
-                c.spilled_m3 += float(integral @ z0) / p.Kf - top * s * 1e-9 / p.Rf
-                self._overflow_ns += s
+            if piece.during == FULL:
+                c.spilled_m3 += piece.spilled_m3
+                self._overflow_ns += piece.d_ns
                 c.overflow_s = self._overflow_ns * 1e-9
-            else:
-                self._empty_ns += s
+            elif piece.during == EMPTY:
+                self._empty_ns += piece.d_ns
                 c.empty_s = self._empty_ns * 1e-9
-            if s < d:
-                self._mode = 0
-            self.z, self.t_ns = z, self.t_ns + s
+            self.z, self.t_ns, self._mode = piece.z, self.t_ns + piece.d_ns, piece.after
 
     def _probe_stack(self, n: int) -> NDArray[np.float64]:
         """The hold maps over ``j`` probe periods, ``j = 0..n-1``, stacked ``(n, 4, 4)``."""

@@ -8,6 +8,7 @@ the spilled volume."""
 from __future__ import annotations
 
 import hashlib
+import math
 
 import can
 import cantools
@@ -21,7 +22,16 @@ from scipy.optimize import brentq
 from hilbench.cli import main
 from hilbench.errors import ConfigError
 from hilbench.scenario import Scenario, run_scenario
-from plant_sim import PlantNode, PumpTankParams
+from plant_sim import PlantNode, PumpTankModel, PumpTankParams
+from plant_sim.model import (
+    EMPTY,
+    FREE,
+    FULL,
+    first_crossing_ns,
+    full_tank_speed,
+    hold_with_limits,
+    spilled_m3,
+)
 
 DB = cantools.database.load_file(str(DBC), strict=True)
 P = PumpTankParams()
@@ -221,3 +231,76 @@ def test_a_real_time_run_gives_the_plant_process_the_same_limits():
     node = plant_main._build(args, pump_dbc.load(args.dbc))
     assert node.tank_height_m is None and node.level_floor is False
     assert node.voltage_timeout_s is None
+
+
+# -- the limits as functions of the model (plant_sim.model), against hand-computed values ----
+# A motor at its steady state for omega: Kt i = b omega (eq. 4) gives i = omega (A), and
+# V = R i + Ke omega (eq. 5) = 1.01 omega (V). Its tank then follows eq. (11),
+# 0.5 dh/dt = omega - 2 h: h(t) = omega / 2 + (h0 - omega / 2) exp(-4 t).
+
+def _steady(omega, h):
+    return np.array([omega, omega, h, 1.01 * omega])
+
+
+def test_a_full_tank_stays_full_from_kf_h_over_rf():
+    """Kf H / Rf: 1 x 1 / 0.5 = 2 rad/s for the paper's tank; 1.3 x 0.8 / 0.4 = 2.6."""
+    assert full_tank_speed(P, 1.0) == pytest.approx(2.0, rel=1e-15)
+    assert full_tank_speed(PumpTankParams(Kf=1.3, Rf=0.4), 0.8) == pytest.approx(2.6, rel=1e-15)
+
+
+def test_the_spill_is_the_inflow_integral_less_the_outflow_at_the_top():
+    """eq. (1) at h = H: 3 rad pumped in 0.5 s is 3 m^3 in, 1 m / 0.5 x 0.5 s = 1 m^3 out."""
+    assert spilled_m3(P, 3.0, 1.0, 500_000_000) == pytest.approx(2.0, rel=1e-15)
+
+
+def test_the_crossing_is_found_to_the_nanosecond():
+    """omega = 4 from h = 0: h = 2 (1 - exp(-4 t)) reaches 1 m at t = ln 2 / 4."""
+    model = PumpTankModel()
+    s = first_crossing_ns(model.hold_matrix_uncached_ns, _steady(4.0, 0.0), 10**9, 2, 1.0, None)
+    assert abs(s - math.log(2) / 4 * 1e9) <= 1
+
+
+def test_a_free_level_stops_at_the_top_when_it_reaches_it():
+    model = PumpTankModel()
+    piece = hold_with_limits(model, _steady(4.0, 0.0), 10**9, FREE, 1.0, False)
+    assert abs(piece.d_ns - math.log(2) / 4 * 1e9) <= 1
+    assert (piece.during, piece.after, piece.spilled_m3) == (FREE, FULL, 0.0)
+    assert piece.z[2] == 1.0 and piece.z[1] == pytest.approx(4.0, rel=1e-9)
+
+
+def test_a_free_level_stops_at_the_floor_when_it_reaches_it():
+    """omega = -4 from 0.5 m: h = -2 + 2.5 exp(-4 t) is 0 at t = ln 1.25 / 4."""
+    model = PumpTankModel()
+    piece = hold_with_limits(model, _steady(-4.0, 0.5), 10**9, FREE, None, True)
+    assert abs(piece.d_ns - math.log(1.25) / 4 * 1e9) <= 1
+    assert (piece.during, piece.after) == (FREE, EMPTY) and piece.z[2] == 0.0
+
+
+def test_a_free_level_below_its_limits_is_the_plain_hold():
+    """omega = 1 from 0: h = 0.5 (1 - exp(-4 t)), 0.5 (1 - e^-2) = 0.43233 m after 0.5 s."""
+    model = PumpTankModel()
+    piece = hold_with_limits(model, _steady(1.0, 0.0), 500_000_000, FREE, 1.0, True)
+    assert (piece.d_ns, piece.during, piece.after) == (500_000_000, FREE, FREE)
+    assert piece.z[2] == pytest.approx(0.5 * (1 - math.exp(-2)), rel=1e-9)
+
+
+def test_a_full_tank_above_its_holding_speed_spills_the_excess():
+    """omega = 4 >= 2 for 0.5 s at H = 1 m: (4 / 1 - 1 / 0.5) x 0.5 = 1 m^3 spilled."""
+    model = PumpTankModel()
+    piece = hold_with_limits(model, _steady(4.0, 1.0), 500_000_000, FULL, 1.0, False)
+    assert (piece.d_ns, piece.during, piece.after) == (500_000_000, FULL, FULL)
+    assert piece.z[2] == 1.0 and piece.spilled_m3 == pytest.approx(1.0, rel=1e-9)
+
+
+def test_a_full_tank_below_its_holding_speed_is_free_at_once():
+    model = PumpTankModel()
+    piece = hold_with_limits(model, _steady(1.0, 1.0), 500_000_000, FULL, 1.0, False)
+    assert (piece.d_ns, piece.during, piece.after) == (1, FULL, FREE)
+
+
+def test_an_empty_tank_stays_empty_while_the_pump_runs_backwards_and_not_after():
+    model = PumpTankModel()
+    piece = hold_with_limits(model, _steady(-4.0, 0.0), 500_000_000, EMPTY, None, True)
+    assert (piece.d_ns, piece.during, piece.after, piece.z[2]) == (500_000_000, EMPTY, EMPTY, 0.0)
+    piece = hold_with_limits(model, _steady(4.0, 0.0), 500_000_000, EMPTY, None, True)
+    assert (piece.d_ns, piece.during, piece.after) == (1, EMPTY, FREE)
