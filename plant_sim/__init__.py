@@ -4,14 +4,8 @@
 """
 
 from .model import PumpTankModel, PumpTankParams
-from .node import (
-    PlantCounters,
-    PlantNode,
-    Probe,
-    supply_range,
-    tank_height,
-    voltage_timeout,
-)
+from .node import PlantCounters, PlantNode, Probe, tank_height
+from .power import PowerStage, supply_range, voltage_timeout
 from .sensors import LevelSensor, LevelSensorConfig
 
 __all__ = [
@@ -19,6 +13,7 @@ __all__ = [
     "LevelSensorConfig",
     "PlantCounters",
     "PlantNode",
+    "PowerStage",
     "Probe",
     "PumpTankModel",
     "PumpTankParams",

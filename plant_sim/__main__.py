@@ -15,7 +15,8 @@ from nodekit.cli import (
     volt_pair,
 )
 
-from .node import PlantNode, supply_range, tank_height, voltage_timeout
+from .node import PlantNode, tank_height
+from .power import supply_range, voltage_timeout
 from .sensors import LevelSensorConfig
 
 

@@ -20,13 +20,11 @@ from cantools.database.can import Database
 from numpy.typing import NDArray
 from pump_dbc import ACCEPTED
 
-from nodekit.ranges import volt_range
-
 from .model import EMPTY, FREE, FULL, PumpTankModel, PumpTankParams, hold_with_limits
+from .power import NEVER_NS, PowerStage
 from .sensors import LevelSensor, LevelSensorConfig
 
-__all__ = ["PlantCounters", "PlantNode", "Probe", "supply_range", "tank_height",
-           "voltage_timeout"]
+__all__ = ["PlantCounters", "PlantNode", "Probe", "tank_height"]
 
 #: Called with the first of ``k`` consecutive probe instants (s) and the true state at
 #: each, shape ``(k, 3)``: a row ``[i, omega, h]`` (A, rad/s, m) per instant, one probe
@@ -67,15 +65,6 @@ class PlantCounters:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
 
 
-def supply_range(value: tuple[float, float]) -> tuple[float, float]:
-    """A supply's ``(min, max)`` in V as floats, or a ``ValueError`` saying what is wrong
-    (the caller names the setting): finite, ``min < max``, and 0 V within it."""
-    lo, hi = volt_range(value)
-    if not lo <= 0 <= hi:
-        raise ValueError(f"must include 0 V (a supply can be switched off), got [{lo:g}, {hi:g}] V")
-    return lo, hi
-
-
 def tank_height(value: object) -> float:
     """A tank height in m as a float, or a ``ValueError`` saying what is wrong (the caller
     names the setting): a finite number > 0."""
@@ -85,19 +74,6 @@ def tank_height(value: object) -> float:
     return float(value)
 
 
-def voltage_timeout(value: object) -> float:
-    """A pump driver's watchdog timeout in s as a float, or a ``ValueError`` saying what is
-    wrong (the caller names the setting): a finite number > 0, at least 1 ns (the plant's
-    time resolution)."""
-    if not (isinstance(value, (int, float)) and not isinstance(value, bool)
-            and math.isfinite(value) and value > 0):
-        raise ValueError(f"must be a finite number of seconds > 0, got {value!r}")
-    if round(value * 1e9) <= 0:
-        raise ValueError(f"must be at least 1 ns, got {value!r} s")
-    return float(value)
-
-
-_NEVER = 2**62  # ns: a schedule that is off
 _CAPTURE = float("nan")  # a frozen sensor's value before its first frozen sample (by identity)
 
 
@@ -133,11 +109,9 @@ class PlantNode:
         ``probe`` is called every ``probe_period_s`` (default: the level period) with the
         true state; it only observes, so it does not change what goes on the bus.
 
-        ``supply_v = (min, max)``: the motor's supply. The armature gets the commanded
-        voltage clipped to ``[min, max]`` (the model between frames stays linear: the
-        clipped voltage is held). ``min = 0`` is a pump that cannot run backwards: a negative
-        command applies 0 V. The range must hold 0 V (the supply can be switched off, and
-        the motor is at rest with 0 V before the first frame). None: any command applies.
+        ``supply_v = (min, max)``, the motor's supply, and ``voltage_timeout_s``, the pump
+        driver's watchdog: the power stage (``plant_sim.power.PowerStage`` says what each
+        does). None: any command applies, and the last voltage is held forever.
         ``level_sensor``: noise and an ADC between the true level and the frame (default:
         none, the frame carries the true level at the DBC's resolution).
 
@@ -153,38 +127,11 @@ class PlantNode:
         ``plant_sim.model.hold_with_limits``). What is not seen: a level that crosses a limit
         and comes back within one hold (at most a probe period, or the time between two
         frames, whichever is shorter).
-
-        ``voltage_timeout_s``: the pump driver's watchdog, as a real power stage has one. When
-        no accepted voltage frame (one that passed the E2E check) has been applied for longer
-        than the timeout after the last one, the driver applies 0 V from exactly ``t_last +
-        timeout`` (to the ns; a frame at that very instant is in time), through the supply
-        if there is one, at the tank's limits too; counted in ``counters.voltage_timeouts``
-        and ``voltage_timeout_at_s``. It arms at the first accepted frame (the motor is at 0 V
-        before), and the next accepted frame applies at once. It is the driver's, not the CAN
-        node's: it survives ``reboot``. None (the default): the last voltage is held forever.
         """
-        if supply_v is not None:
-            try:
-                supply_v = supply_range(supply_v)
-            except ValueError as err:
-                raise ValueError(f"supply_v {err}") from None
-        self.supply_v = supply_v
-        self.commanded_v = 0.0  #: the voltage the last accepted frame asked for, V
-        self._cut_v = 0.0  # commanded - applied, of the command being held
-        self._cut_since_ns = 0  # from when the supply counters are not yet accounted for
-        self._clipped_ns = 0
+        self.counters = PlantCounters()
+        #: The supply and the driver's watchdog (``plant_sim.power``).
+        self.power = PowerStage(supply_v, voltage_timeout_s, self.counters)
         self.model = PumpTankModel(params)
-        if voltage_timeout_s is not None:
-            try:
-                voltage_timeout_s = voltage_timeout(voltage_timeout_s)
-            except ValueError as err:
-                raise ValueError(f"voltage_timeout_s {err}") from None
-        self.voltage_timeout_s = voltage_timeout_s
-        # The watchdog in ns: _off_ns is the instant it switches off (_NEVER: not armed), each
-        # accepted frame sets it to its own instant + _timeout_ns. Off (None), _timeout_ns is
-        # _NEVER, so _off_ns never falls within a run and the frame path has no extra branch.
-        self._timeout_ns = _NEVER if voltage_timeout_s is None else round(voltage_timeout_s * 1e9)
-        self._off_ns = _NEVER
         if tank_height_m is not None:
             try:
                 tank_height_m = tank_height(tank_height_m)
@@ -231,14 +178,13 @@ class PlantNode:
         self._frozen: list[float | None] = [None, None]
         self.frozen_samples = {"TankLevel": 0, "PumpSpeed": 0}
         # The probe needs no steps of its own: _advance_to stops at each probe instant.
-        self._probe_due_ns = 0 if probe is not None else _NEVER
+        self._probe_due_ns = 0 if probe is not None else NEVER_NS
         self._stack: NDArray[np.float64] | None = None
         self._hold_matrix = self.model.hold_matrix_ns
         # The state and the held voltage in one vector [i, omega, h, V]: a hold is then one
         # product with the model's augmented matrix exponential.
         self.z: NDArray[np.float64] = np.zeros(4)
         self.t_ns = 0  # the time the state refers to, ns
-        self.counters = PlantCounters()
 
     def next_deadline(self) -> float:
         return min(self._due) * 1e-9
@@ -289,9 +235,24 @@ class PlantNode:
         """The voltage being held, V."""
         return float(self.z[3])
 
+    @property
+    def commanded_v(self) -> float:
+        """The voltage the last accepted frame asked for, V."""
+        return self.power.commanded_v
+
+    @property
+    def supply_v(self) -> tuple[float, float] | None:
+        """The motor's supply ``(min, max)``, V; None: any command applies."""
+        return self.power.supply_v
+
+    @property
+    def voltage_timeout_s(self) -> float | None:
+        """The driver's watchdog timeout, s; None: the last voltage is held forever."""
+        return self.power.voltage_timeout_s
+
     def _advance_to(self, t_ns: int) -> None:
         """Hold the voltage from ``t_ns`` to ``t``, reporting each probe instant on the way."""
-        if t_ns > self._off_ns:  # the driver's watchdog switches off on the way
+        if t_ns > self.power.off_ns:  # the driver's watchdog switches off on the way
             self._switch_off()
         if self._limited:
             self._advance_limited(t_ns)
@@ -305,16 +266,10 @@ class PlantNode:
     def _switch_off(self) -> None:
         """The watchdog's event: advance to its instant (probes and tank limits included),
         then hold 0 V (through the supply's counters, if there is a supply)."""
-        off_ns = self._off_ns
-        self._off_ns = _NEVER  # disarmed until the next accepted frame
+        off_ns = self.power.disarm()  # disarmed until the next accepted frame
         self._advance_to(off_ns)
-        if self.supply_v is not None:
-            self._account_supply()  # the command's hold ends here; 0 V is never cut
-            self._cut_v = 0.0
+        self.power.switched_off(off_ns)
         self.z[3] = 0.0
-        c = self.counters
-        c.voltage_timeouts += 1
-        c.voltage_timeout_at_s.append(off_ns / 1e9)  # (the float nearest the ns instant)
 
     def _probe_until(self, t_ns: int) -> None:
         """Report every probe instant up to ``t_ns`` in one batch, advancing the state to the last.
@@ -385,33 +340,16 @@ class PlantNode:
             self._stack = stack
         return self._stack[:n]
 
-    def _apply_supply(self, commanded: float) -> None:
-        """Hold ``commanded`` clipped to the supply from the plant's time on; count it."""
-        assert self.supply_v is not None
-        self._account_supply()  # the previous command's hold ends here
-        lo, hi = self.supply_v
-        applied = min(max(commanded, lo), hi)
-        self.commanded_v = commanded
-        self._cut_v = commanded - applied
-        self.counters.supply_clipped_frames += applied != commanded
-        self.z[3] = applied
-
-    def _account_supply(self) -> None:
-        """Add the hold since the last account to the supply counters (up to ``t``)."""
-        held_ns = self.t_ns - self._cut_since_ns
-        self._cut_since_ns = self.t_ns
-        if held_ns <= 0 or self._cut_v == 0.0:
-            return
-        c = self.counters
-        self._clipped_ns += held_ns
-        c.supply_clipped_s = self._clipped_ns * 1e-9
-        if self._cut_v > 0:
-            c.supply_cut_high_v_s += self._cut_v * held_ns * 1e-9
-        else:
-            c.supply_cut_low_v_s -= self._cut_v * held_ns * 1e-9
-
     def step(self, now: float, inbox: list[can.Message]) -> list[can.Message]:
         """Apply each voltage frame at its own timestamp, then sample what is due at ``now``."""
+        self._receive(inbox)
+        now_ns = round(now * 1e9)
+        self._advance_to(now_ns)
+        self.power.account(self.t_ns)
+        return self._sample(now, now_ns)
+
+    def _receive(self, inbox: list[can.Message]) -> None:
+        """Each accepted voltage frame, applied through the power stage at its timestamp."""
         voltage_id = self._voltage_id
         for msg in inbox:
             if msg.arbitration_id != voltage_id or msg.is_extended_id:
@@ -425,16 +363,11 @@ class PlantNode:
             if t_ns > self.t_ns:  # (at the paper preset it arrives at the plant's own time)
                 self._advance_to(t_ns)
             commanded = self._voltage_rx.codec.decode(msg.data)["Voltage"]
-            if self.supply_v is None:
-                self.z[3] = self.commanded_v = commanded
-            else:
-                self._apply_supply(commanded)
-            self._off_ns = self.t_ns + self._timeout_ns
+            self.z[3] = self.power.command(commanded, self.t_ns)
             self.counters.voltage_frames += 1
-        now_ns = round(now * 1e9)
-        self._advance_to(now_ns)
-        if self.supply_v is not None:
-            self._account_supply()
+
+    def _sample(self, now: float, now_ns: int) -> list[can.Message]:
+        """The frames of the sensors due at ``now`` (the state is there)."""
         due = self._due
         out = []
         z = None
