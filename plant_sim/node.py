@@ -20,6 +20,8 @@ from cantools.database.can import Database
 from numpy.typing import NDArray
 from pump_dbc import ACCEPTED
 
+from nodekit.ranges import optional_setting
+
 from .model import EMPTY, FREE, FULL, PumpTankModel, PumpTankParams, hold_with_limits
 from .power import NEVER_NS, PowerStage
 from .sensors import LevelSensor, LevelSensorConfig
@@ -120,23 +122,16 @@ class PlantNode:
         ``counters.spilled_m3`` and ``overflow_s``. ``level_floor``: the level never goes
         below 0 (an empty tank; the outflow ``h / Rf`` is 0 there, so only a pump running
         backwards, ``omega < 0``, would drive it negative: it is held at 0, ``empty_s``).
-        Both off (the paper's tank): the linear model, unchanged. The motor does not depend
-        on h, so the limits are exact between events: the instant h reaches a limit (and
-        the instant omega lets it go) is found by bisection on the hold map to the
-        nanosecond, and the spill is the exact integral of ``omega / Kf - H / Rf`` (see
-        ``plant_sim.model.hold_with_limits``). What is not seen: a level that crosses a limit
-        and comes back within one hold (at most a probe period, or the time between two
-        frames, whichever is shorter).
+        Both off (the paper's tank): the linear model, unchanged. The limits are exact to
+        the nanosecond, the spill too (``plant_sim.model.hold_with_limits``). What is not
+        seen: a level that crosses a limit and comes back within one hold (at most a probe
+        period, or the time between two frames, whichever is shorter).
         """
         self.counters = PlantCounters()
         #: The supply and the driver's watchdog (``plant_sim.power``).
         self.power = PowerStage(supply_v, voltage_timeout_s, self.counters)
         self.model = PumpTankModel(params)
-        if tank_height_m is not None:
-            try:
-                tank_height_m = tank_height(tank_height_m)
-            except ValueError as err:
-                raise ValueError(f"tank_height_m {err}") from None
+        tank_height_m = optional_setting("tank_height_m", tank_height, tank_height_m)
         if not isinstance(level_floor, bool):
             raise ValueError(  # noqa: TRY004 - the callers turn ValueErrors into one line
                 f"level_floor must be true or false, got {level_floor!r}")

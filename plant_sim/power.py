@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
-from nodekit.ranges import volt_range
+from nodekit.ranges import optional_setting, volt_range
 
 if TYPE_CHECKING:
     from .node import PlantCounters
@@ -61,22 +61,13 @@ class PowerStage:
 
     def __init__(self, supply_v: tuple[float, float] | None, voltage_timeout_s: float | None,
                  counters: PlantCounters) -> None:
-        if supply_v is not None:
-            try:
-                supply_v = supply_range(supply_v)
-            except ValueError as err:
-                raise ValueError(f"supply_v {err}") from None
-        self.supply_v = supply_v
+        self.supply_v = optional_setting("supply_v", supply_range, supply_v)
         self.commanded_v = 0.0  #: the voltage the last accepted frame asked for, V
         self._cut_v = 0.0  # commanded - applied, of the command being held
         self._cut_since_ns = 0  # from when the supply counters are not yet accounted for
         self._clipped_ns = 0
-        if voltage_timeout_s is not None:
-            try:
-                voltage_timeout_s = voltage_timeout(voltage_timeout_s)
-            except ValueError as err:
-                raise ValueError(f"voltage_timeout_s {err}") from None
-        self.voltage_timeout_s = voltage_timeout_s
+        self.voltage_timeout_s = voltage_timeout_s = optional_setting(
+            "voltage_timeout_s", voltage_timeout, voltage_timeout_s)
         # The watchdog in ns: off_ns is the instant it switches off (NEVER_NS: not armed),
         # each accepted frame sets it to its own instant + _timeout_ns. Off (None),
         # _timeout_ns is NEVER_NS, so off_ns never falls within a run and the frame path has
