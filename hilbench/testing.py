@@ -35,32 +35,26 @@ sample, the paper's ideal loop). Faults are virtual time only.
 from __future__ import annotations
 
 import math
-import threading
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, fields, replace
+from collections.abc import Callable
+from dataclasses import fields, replace
 from itertools import count
 from pathlib import Path
 from typing import Any, Self
 
-import can
 import numpy as np
 import pump_dbc
-from cantools.database.can import Database, Message, Signal
-from cantools.database.errors import EncodeError
+from cantools.database.can import Database, Message
 
-from nodekit import RealTimeRunner, parse_bus_spec, single_threaded_blas
-
-from .columns import signal_column
-from .dbc import message_named, qualified_signal, signal_named
-from .errors import BusOpenError, ConfigError
-from .faults import Fault, FaultPlan, parse_fault
+from .bench_drivers import STOPPED, RealTimeDriver, VirtualDriver
+from .bench_frames import Expectation, Frame, FrameLog, encode_frame
+from .dbc import message_named, qualified_signal
+from .errors import ConfigError
+from .faults import Fault, parse_fault
 from .metrics import StepMetrics, step_metrics
 from .recorder import Recorder
-from .runtime import VirtualRuntime
-from .scenario import BenchNodes, Scenario, build_nodes, open_bench_bus, open_bus_factory, slug
+from .scenario import BenchNodes, Scenario, build_nodes, slug
 from .tester import Tester
-from .wire import Wire
 
 __all__ = ["DEFAULT_GAINS", "PAPER_TIMING", "Bench", "Frame"]
 
@@ -74,112 +68,51 @@ PAPER_TIMING: dict[str, float] = {"ecu_period_s": 0.001, "level_period_s": 0.001
 _DRIVEN = ("step_at_s", "setpoint_m", "duration_s")
 _GAINS = ("kp", "ki", "kd", "open_loop")
 _FIELDS = tuple(f.name for f in fields(Scenario))
-_ECU = 2  # the ECU's place in BenchNodes.in_order()
 _channels = count(1)  # each bench its own virtual-time channel: benches never hear each other
 
 
-@dataclass(frozen=True)
-class Frame:
-    """One decoded frame: its time (s), message name and signals (choices by name).
-    ``frame["Signal"]`` is ``frame.signals["Signal"]``."""
-
-    t: float
-    name: str
-    signals: dict[str, float | str]
-
-    def __getitem__(self, signal: str) -> float | str:
-        return self.signals[signal]
-
-
-class _Frames(can.Listener):
-    """Every frame's time and payload, per id, as the bus delivered them (decoded on demand).
-
-    In real time a notifier thread appends while the test reads: a reader takes the
-    shorter of the two lists, so it never sees a time without its payload."""
-
-    def __init__(self) -> None:
-        self.by_id: dict[int, tuple[list[float], list[bytes]]] = {}
-        #: subtracted from the stamps on reading: in real time the bus stamps frames with
-        #: the wall clock, and the bench's times are the tester's (0 at its runner's start)
-        self.offset_s = 0.0
-
-    def on_message_received(self, msg: can.Message) -> None:
-        entry = self.by_id.get(msg.arbitration_id)
-        if entry is None:
-            entry = self.by_id[msg.arbitration_id] = ([], [])
-        entry[0].append(msg.timestamp)
-        entry[1].append(bytes(msg.data))
-
-    def get(self, frame_id: int, start: int = 0) -> tuple[list[float], list[bytes]]:
-        """Times and payloads of the frames of ``frame_id`` from the ``start``-th on."""
-        t, data = self.by_id.get(frame_id, ([], []))
-        n = min(len(t), len(data))
-        offset = self.offset_s
-        return ([x - offset for x in t[start:n]] if offset else t[start:n]), data[start:n]
-
-    def count(self, frame_id: int) -> int:
-        t, data = self.by_id.get(frame_id, ([], []))
-        return min(len(t), len(data))
+def _check_fields(fields: dict[str, Any]) -> None:
+    """``bench.start``'s fields are Scenario fields the test does not drive itself."""
+    unknown = sorted(set(fields) - set(_FIELDS))
+    if unknown:
+        raise ConfigError(f"bench.start: no scenario field {unknown[0]!r} (fields: "
+                          f"{', '.join(f for f in _FIELDS if f not in _DRIVEN)})")
+    driven = [f for f in _DRIVEN if f in fields]
+    if driven:
+        raise ConfigError(f"bench.start: {driven[0]} is the test's to drive: call "
+                          "bench.set_setpoint(...) and bench.advance(...)")
 
 
-class _RealTime:
-    """Plant, ECU and tester in threads against the clock, a recorder fed by a notifier."""
+def _check_seconds(value: object, rule: str) -> None:
+    """A ``ConfigError`` ("``rule`` >= 0, got ...") unless ``value`` is a finite number >= 0."""
+    if not (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and math.isfinite(value) and value >= 0):
+        raise ConfigError(f"{rule} >= 0, got {value!r}")
 
-    def __init__(self, nodes: BenchNodes, bus: str, listeners: Sequence[can.Listener]) -> None:
+
+def _bench_scenario(scenario: Scenario | None, realtime: bool, fields: dict[str, Any]) -> Scenario:
+    """The scenario ``bench.start`` runs (see there), or a ``ConfigError`` saying why not."""
+    _check_fields(fields)
+    if scenario is None:
+        base: dict[str, Any] = {"name": "bench", "ecu_period_s": None}
+        if not any(g in fields for g in _GAINS):
+            base.update(DEFAULT_GAINS)
+        if realtime:  # as `hilbench run --realtime`: the task 1 ms after the sample
+            base["ecu_phase_s"] = 0.001
         try:
-            spec = parse_bus_spec(bus)
-        except ValueError as err:
-            raise ConfigError(f"bench.start: bus: {err}") from None
-        if spec.interface == "hilbench":
-            raise ConfigError("bench.start: bus hilbench is the virtual-time bus: give "
-                              "virtual:NAME (or socketcan:vcan0) with realtime=True")
-        single_threaded_blas()
-        self.wall0_s = 0.0  #: wall-clock time of the tester's time 0
-        self.buses: list[can.BusABC] = []
-        self.notifier: can.Notifier | None = None
-        self.runners: list[RealTimeRunner] = []
-        self.threads: list[threading.Thread] = []
-        try:
-            self.buses.append(open_bench_bus(spec))
-            self.notifier = can.Notifier(self.buses[0], list(listeners))
-            for node in nodes.in_order():
-                self.buses.append(open_bench_bus(spec))
-                # One grid for all three: time 0 at the next 10 ms of the wall clock (not
-                # the harness's whole second: a test waits 5 ms on average, not 500).
-                self.runners.append(RealTimeRunner(node, self.buses[-1], align_s=0.01))
-            self.threads = [threading.Thread(target=r.run, name=f"bench-{r.node.name}",
-                                             daemon=True) for r in self.runners]
-            for thread in self.threads:
-                thread.start()
-            tester = self.runners[0]
-            give_up = time.monotonic() + 5
-            while tester.wall0_s is None and time.monotonic() < give_up:
-                time.sleep(0.001)
-            if tester.wall0_s is None:
-                raise BusOpenError(f"bench.start: the tester's runner on {spec} did not start")
-            # The bench starts at t = 0: wait for the shared grid's zero (at most 10 ms).
-            time.sleep(max(0.0, tester.wall0_s - time.time()))
-            self.wall0_s = tester.wall0_s
-        except BaseException:
-            self.close()
-            raise
-
-    def tester_now(self) -> float:
-        """The tester's node time now (s): its clock's zero is its runner's ``wall0_s``."""
-        return time.time() - self.wall0_s
-
-    def close(self) -> None:
-        """Stop the runners, join their threads, stop the notifier, shut the buses (idempotent)."""
-        for runner in self.runners:
-            runner.stop.set()
-        for thread in self.threads:
-            thread.join(timeout=5)
-        self.threads = []
-        if self.notifier is not None:
-            self.notifier.stop()
-            self.notifier = None
-        while self.buses:
-            self.buses.pop().shutdown()
+            scenario = Scenario(**{**base, **fields})
+        except TypeError as err:  # pragma: no cover - unknown fields are caught above
+            raise ConfigError(f"bench.start: {err}") from None
+    elif not isinstance(scenario, Scenario):
+        raise ConfigError(f"bench.start: expected a hilbench Scenario, got {scenario!r}")
+    elif fields:
+        scenario = replace(scenario, **fields)
+    if realtime and scenario.faults:
+        raise ConfigError("bench.start: faults are virtual time only (hilbench.faults)")
+    if realtime and scenario.wire is not None:
+        raise ConfigError("bench.start: a wire model in real time needs a gateway: use "
+                          "`hilbench run --realtime` with the wire options")
+    return scenario
 
 
 class Bench:
@@ -189,13 +122,10 @@ class Bench:
     def __init__(self, directory: str | Path) -> None:
         self.directory = Path(directory)
         self._nodes: BenchNodes | None = None
-        self._runtime: VirtualRuntime | None = None
-        self._realtime: _RealTime | None = None
+        self._virtual: VirtualDriver | None = None
+        self._realtime: RealTimeDriver | None = None
         self._recorder: Recorder | None = None
-        self._frames = _Frames()
-        self._faults: list[Fault] = []
-        self._plan: FaultPlan | None = None
-        self._wire: Wire | None = None
+        self._frames = FrameLog()
         self._codecs: dict[str, pump_dbc.FrameCodec] = {}
         self._now_ns = 0
         self._runs = 0
@@ -211,33 +141,7 @@ class Bench:
         no periods given: the DBC's cycle times (a 10 ms ECU); a ``scenario`` is taken as it
         is (its ``step_at_s``, ``setpoint_m`` and ``duration_s`` unused). Starting again stops
         the run before (its log stays) and begins a new one at t = 0."""
-        unknown = sorted(set(fields) - set(_FIELDS))
-        if unknown:
-            raise ConfigError(f"bench.start: no scenario field {unknown[0]!r} (fields: "
-                              f"{', '.join(f for f in _FIELDS if f not in _DRIVEN)})")
-        driven = [f for f in _DRIVEN if f in fields]
-        if driven:
-            raise ConfigError(f"bench.start: {driven[0]} is the test's to drive: call "
-                              "bench.set_setpoint(...) and bench.advance(...)")
-        if scenario is None:
-            base: dict[str, Any] = {"name": "bench", "ecu_period_s": None}
-            if not any(g in fields for g in _GAINS):
-                base.update(DEFAULT_GAINS)
-            if realtime:  # as `hilbench run --realtime`: the task 1 ms after the sample
-                base["ecu_phase_s"] = 0.001
-            try:
-                scenario = Scenario(**{**base, **fields})
-            except TypeError as err:  # pragma: no cover - unknown fields are caught above
-                raise ConfigError(f"bench.start: {err}") from None
-        elif not isinstance(scenario, Scenario):
-            raise ConfigError(f"bench.start: expected a hilbench Scenario, got {scenario!r}")
-        elif fields:
-            scenario = replace(scenario, **fields)
-        if realtime and scenario.faults:
-            raise ConfigError("bench.start: faults are virtual time only (hilbench.faults)")
-        if realtime and scenario.wire is not None:
-            raise ConfigError("bench.start: a wire model in real time needs a gateway: use "
-                              "`hilbench run --realtime` with the wire options")
+        scenario = _bench_scenario(scenario, realtime, fields)
         self.stop()
         if not realtime:  # a channel of its own (hilbench's bus is per process, by name)
             scenario = replace(scenario, channel=f"hilbench-bench-{next(_channels)}")
@@ -251,51 +155,21 @@ class Bench:
         log = self.directory / (f"{name}.log" if self._runs == 1 else f"{name}-{self._runs}.log")
         self.scenario = scenario
         self._nodes = nodes
-        self._frames = _Frames()
+        self._frames = FrameLog()
         self._codecs = {}
         self._now_ns = 0
-        self._plan = None
-        self._faults = list(scenario.faults)
         self._recorder = Recorder(log, nodes.db.get_message_by_name("TankLevel"))
+        listeners = [self._recorder, self._frames]
         try:
             if realtime:
-                self._realtime = _RealTime(nodes, bus, [self._recorder, self._frames])
+                self._realtime = RealTimeDriver(nodes, bus, listeners)
                 self._frames.offset_s = self._realtime.wall0_s
             else:
-                self._build_runtime()
+                self._virtual = VirtualDriver(nodes, scenario, listeners, scenario.faults)
         except BaseException:
             self.stop()
             raise
         return self
-
-    def _build_runtime(self) -> None:
-        """The virtual-time runtime over the nodes, with the faults so far."""
-        nodes, scenario = self._require(), self.scenario
-        assert scenario is not None and self._recorder is not None
-        if self._runtime is not None:
-            self._runtime.close()
-            self._runtime = None
-        self._plan = None
-        if self._faults:
-            tester = nodes.tester
-            first: list[float] = []
-
-            def step_time() -> float | None:
-                """The first setpoint change: ``@step+`` windows stay where they began."""
-                if not first and tester.command_time_s is not None:
-                    first.append(tester.command_time_s)
-                return first[0] if first else None
-
-            try:
-                self._plan = FaultPlan(self._faults, nodes.db, step_time=step_time,
-                                       factories={"ecu": nodes.make_ecu})
-                self._plan.check(nodes.in_order())
-            except ValueError as err:
-                raise ConfigError(f"faults: {err}") from None
-        self._wire = Wire(scenario.wire) if scenario.wire is not None else None
-        self._runtime = VirtualRuntime(nodes.in_order(), open_bus_factory(scenario),
-                                       [self._recorder, self._frames], wire=self._wire,
-                                       faults=self._plan)
 
     def inject(self, spec: str | Fault) -> None:
         """Add a fault (a ``hilbench.faults`` spec, e.g. ``"drop:TankLevel@2-"``) before time
@@ -305,9 +179,10 @@ class Bench:
         self._require()
         if self._realtime is not None:
             raise ConfigError("bench.inject: faults are virtual time only")
-        if self._runtime is None:
-            raise ConfigError("the bench is stopped: call bench.start(...) again")
-        if self._runtime.stats.events:
+        virtual = self._virtual
+        if virtual is None or virtual.runtime is None:
+            raise ConfigError(STOPPED)
+        if virtual.runtime.stats.events:
             raise ConfigError(
                 f"bench.inject: the bench has run to t = {self.now:g} s; a fault cannot be added "
                 "to a running bench: give it to bench.start(faults=[...]) with a window, "
@@ -316,19 +191,13 @@ class Bench:
             fault = spec if isinstance(spec, Fault) else parse_fault(spec)
         except ValueError as err:
             raise ConfigError(f"bench.inject: {err}") from None
-        self._faults.append(fault)
-        try:
-            self._build_runtime()
-        except ConfigError:
-            self._faults.pop()
-            self._build_runtime()
-            raise
+        virtual.add_fault(fault)
 
     def stop(self) -> None:
         """Stop everything (threads, buses) and close the log; idempotent. The fixture calls
         it at the end of every test, passed or failed."""
         errors: list[BaseException] = []
-        for close in (self._close_realtime, self._close_runtime, self._close_recorder):
+        for close in (self._close_realtime, self._close_virtual, self._close_recorder):
             try:
                 close()
             except BaseException as err:  # noqa: BLE001 - every resource gets its chance to close
@@ -344,10 +213,10 @@ class Bench:
             self._now_ns = round(realtime.tester_now() * 1e9)  # where it stopped
             realtime.close()
 
-    def _close_runtime(self) -> None:
-        if self._runtime is not None:
-            runtime, self._runtime = self._runtime, None
-            runtime.close()
+    def _close_virtual(self) -> None:
+        if self._virtual is not None:
+            virtual, self._virtual = self._virtual, None
+            virtual.close()
 
     def _close_recorder(self) -> None:
         if self._recorder is not None:
@@ -381,8 +250,8 @@ class Bench:
         """The ``PumpEcu`` running now (a restarted one after a ``silence`` fault): its
         ``counters``, ``state``, ``pid``."""
         nodes = self._require()
-        if self._plan is not None and self._runtime is not None:
-            return self._plan.node_of(self._runtime.nodes[_ECU])
+        if self._virtual is not None:
+            return self._virtual.ecu()
         return nodes.ecu
 
     @property
@@ -411,10 +280,7 @@ class Bench:
         """Run ``seconds`` of time: virtual (instants in ``[now, now + seconds)``), or in real
         time a sleep of that long."""
         self._require()
-        if not (isinstance(seconds, (int, float)) and not isinstance(seconds, bool)
-                and math.isfinite(seconds) and seconds >= 0):
-            raise ConfigError(f"bench.advance: seconds must be a finite number >= 0, "
-                              f"got {seconds!r}")
+        _check_seconds(seconds, "bench.advance: seconds must be a finite number")
         if self._realtime is not None:
             time.sleep(seconds)
             return
@@ -425,20 +291,29 @@ class Bench:
 
     def _run_through(self, t_ns: int) -> None:
         """Run every instant up to and including ``t_ns``."""
-        runtime = self._runtime
-        if runtime is None:
-            raise ConfigError("the bench is stopped: call bench.start(...) again")
-        runtime.run(t_ns * 1e-9)
+        if self._virtual is None:
+            raise ConfigError(STOPPED)
+        self._virtual.run_through(t_ns)
 
     def _next_event_ns(self) -> int:
         """The next instant at which anything happens (a node's deadline, a wire delivery)."""
-        assert self._runtime is not None
-        due = min(round(node.next_deadline() * 1e9) for node in self._runtime.nodes)
-        if self._wire is not None:
-            event = self._wire.next_event_ns()
-            if event is not None:
-                due = min(due, event)
-        return due
+        assert self._virtual is not None
+        return self._virtual.next_event_ns()
+
+    def _run_until(self, end_ns: int, found: Callable[[], Frame | None]) -> Frame | None:
+        """Run instant by instant up to ``end_ns`` (inclusive) and stop after the first that
+        ``found()`` gives a frame for; ``now`` is then the next instant due."""
+        while True:
+            t_ns = self._next_event_ns()
+            if t_ns > end_ns:
+                self._now_ns = t_ns  # nothing happens before it: the next instant due
+                return None
+            self._run_through(t_ns)
+            self._now_ns = t_ns + 1
+            frame = found()
+            if frame is not None:
+                self._now_ns = self._next_event_ns()  # the next instant due
+                return frame
 
     def set_setpoint(self, metres: float, mode: str | None = None) -> None:
         """The tester's setpoint and mode (a LevelSetpoint.Mode name: STOP, AUTO, OPEN_LOOP,
@@ -460,23 +335,7 @@ class Bench:
         codec = self._codecs.get(msg.name)
         if codec is None:
             codec = self._codecs[msg.name] = pump_dbc.FrameCodec(self.db, msg.name)
-        values: dict[str, float] = {}
-        for sig in msg.signals:
-            if codec.protected and sig.name in ("Crc", "Counter"):
-                continue
-            low, high = codec.limits[sig.name]
-            values[sig.name] = min(max(0.0, low), high)
-        for name, value in signals.items():
-            sig = self._signal_of(msg, name, "bench.send")
-            if codec.protected and name in ("Crc", "Counter"):
-                raise ConfigError(f"bench.send: {msg.name}.{name} is set by the E2E codec")
-            values[name] = self._raw_choice(msg, sig, value, "bench.send") if isinstance(
-                value, str) else value
-        try:
-            data = codec.encode(values)
-        except EncodeError as err:  # a value outside the DBC range
-            raise ConfigError(f"bench.send: {err}") from None
-        frame = can.Message(arbitration_id=msg.frame_id, is_extended_id=False, data=data)
+        frame = encode_frame(codec, signals, "bench.send")
         tester = self._require().tester
         if self._realtime is not None:
             frame.timestamp = time.time()
@@ -489,57 +348,22 @@ class Bench:
     def _message(self, name: str, where: str) -> Message:
         return message_named(self.db, name, where)
 
-    @staticmethod
-    def _signal_of(msg: Message, name: str, where: str) -> Signal:
-        return signal_named(msg, name, where)
-
-    def _resolve(self, qualified: str, where: str) -> tuple[Message, Signal]:
-        return qualified_signal(self.db, qualified, where)
-
-    @staticmethod
-    def _raw_choice(msg: Message, sig: Signal, name: str, where: str) -> int:
-        choices = {str(v): int(k) for k, v in (sig.choices or {}).items()}
-        if name not in choices:
-            if not choices:
-                raise ConfigError(f"{where}: {msg.name}.{sig.name} has no value table: give a "
-                                  f"number, not {name!r}")
-            raise ConfigError(f"{where}: {msg.name}.{sig.name} has no value {name!r} (one of "
-                              f"{', '.join(choices)})")
-        return choices[name]
-
-    @staticmethod
-    def _named(sig: Signal, value: float) -> float | str:
-        """A decoded value, as its choice name where the DBC names it."""
-        if sig.choices and float(value).is_integer() and int(value) in sig.choices:
-            return str(sig.choices[int(value)])
-        return value
-
-    def _decode(self, msg: Message, t: float, data: bytes) -> Frame:
-        raw: dict[str, float] = msg.decode(data, decode_choices=False)  # type: ignore[assignment]
-        return Frame(t, msg.name, {s.name: self._named(s, raw[s.name]) for s in msg.signals})
-
     def signal(self, name: str) -> float | str | None:
         """The latest value of ``"Message.Signal"`` on the bus (a choice name where the DBC
         has a value table), or None before the first frame."""
-        msg, sig = self._resolve(name, "bench.signal")
-        n = self._frames.count(msg.frame_id)
-        if not n:
-            return None
-        t, data = self._frames.get(msg.frame_id, n - 1)
-        return self._decode(msg, t[0], data[0])[sig.name]
+        msg, sig = qualified_signal(self.db, name, "bench.signal")
+        frame = self._frames.latest(msg)
+        return None if frame is None else frame[sig.name]
 
     def series(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """``(t, values)`` of ``"Message.Signal"``, every frame so far, as numpy arrays
         (choices as numbers): t in s of bus time."""
-        msg, sig = self._resolve(name, "bench.series")
-        t, data = self._frames.get(msg.frame_id)
-        return np.asarray(t, dtype=float), signal_column(msg, sig.name, data)
+        msg, sig = qualified_signal(self.db, name, "bench.series")
+        return self._frames.series(msg, sig.name)
 
     def frames(self, message: str) -> list[Frame]:
         """Every ``message`` frame so far, decoded."""
-        msg = self._message(message, "bench.frames")
-        t, data = self._frames.get(msg.frame_id)
-        return [self._decode(msg, ti, di) for ti, di in zip(t, data)]
+        return self._frames.decoded(self._message(message, "bench.frames"))
 
     @property
     def state(self) -> str | None:
@@ -556,81 +380,19 @@ class Bench:
         relative), choice names, or functions of the value that return true."""
         self._require()
         msg = self._message(message, "bench.expect")
-        if not (isinstance(within, (int, float)) and not isinstance(within, bool)
-                and math.isfinite(within) and within >= 0):
-            raise ConfigError(f"bench.expect: within must be a finite number of seconds >= 0, "
-                              f"got {within!r}")
-        checks = []
-        for name, want in signals.items():
-            sig = self._signal_of(msg, name, "bench.expect")
-            if isinstance(want, str):
-                self._raw_choice(msg, sig, want, "bench.expect")  # a name the DBC has
-            checks.append((sig, want))
-        seen = self._frames.count(msg.frame_id)
+        _check_seconds(within, "bench.expect: within must be a finite number of seconds")
+        wanted = Expectation(self._frames, msg, signals, "bench.expect")
         start = self.now
-        last: Frame | None = None
         if self._realtime is not None:
-            deadline = time.monotonic() + within
-            while True:
-                found, last, seen = self._match(msg, checks, seen, last)
-                if found is not None:
-                    return found
-                if time.monotonic() > deadline:
-                    break
-                time.sleep(0.002)
+            found = self._realtime.poll(within, wanted.poll)
             end = self.now
         else:
             end_ns = self._now_ns + round(within * 1e9)
-            while True:
-                t_ns = self._next_event_ns()
-                if t_ns > end_ns:
-                    self._now_ns = t_ns  # nothing happens before it: the next instant due
-                    break
-                self._run_through(t_ns)
-                self._now_ns = t_ns + 1
-                found, last, seen = self._match(msg, checks, seen, last)
-                if found is not None:
-                    self._now_ns = self._next_event_ns()  # the next instant due
-                    return found
+            found = self._run_until(end_ns, wanted.poll)
             end = end_ns * 1e-9
-        want_text = ", ".join(f"{s.name} {self._describe(w)}" for s, w in checks) or "any signals"
-        if last is None:
-            seen_text = f"no {msg.name} frame came at all"
-        else:
-            shown = {s.name: last[s.name] for s, _ in checks} or last.signals
-            seen_text = f"the last {msg.name} frame, at t = {last.t:.6g} s, had " + ", ".join(
-                f"{k} = {v!r}" for k, v in shown.items())
-        raise AssertionError(f"bench.expect: no {msg.name} frame with {want_text} from t = "
-                             f"{start:.6g} s to {end:.6g} s: {seen_text}")
-
-    def _match(self, msg: Message, checks: list[tuple[Signal, Any]], seen: int,
-               last: Frame | None) -> tuple[Frame | None, Frame | None, int]:
-        """The first new frame of ``msg`` that passes ``checks``; the last one looked at;
-        how many frames of it have been looked at."""
-        t, data = self._frames.get(msg.frame_id, seen)  # only the new ones: no copy of all
-        for i in range(len(t)):
-            last = frame = self._decode(msg, t[i], data[i])
-            if all(self._passes(sig, frame[sig.name], want) for sig, want in checks):
-                return frame, last, seen + i + 1
-        return None, last, seen + len(t)
-
-    @staticmethod
-    def _passes(sig: Signal, value: float | str, want: Any) -> bool:
-        if callable(want):
-            return bool(want(value))
-        if isinstance(want, str):
-            return value == want
-        if isinstance(value, str):  # a named value, compared by its number
-            value = next(int(k) for k, v in (sig.choices or {}).items() if str(v) == value)
-        if sig.is_float:
-            return math.isclose(value, want, rel_tol=1e-6, abs_tol=1e-12)
-        return abs(value - want) <= abs(float(sig.scale)) / 2
-
-    @staticmethod
-    def _describe(want: Any) -> str:
-        if callable(want):
-            return f"passing {getattr(want, '__name__', 'the check')}"
-        return f"= {want!r}"
+        if found is not None:
+            return found
+        raise wanted.failure("bench.expect", start, end)
 
     # -- measuring -------------------------------------------------------------------------
 
@@ -645,9 +407,7 @@ class Bench:
                               "bench.set_setpoint(...) and bench.advance(...) first")
         t, h = nodes.truth.series()
         if self._realtime is not None:  # plant time to tester time: each runner has its zero
-            plant, tester = self._realtime.runners[1], self._realtime.runners[0]
-            assert plant.wall0_s is not None and tester.wall0_s is not None
-            t = t + (plant.wall0_s - tester.wall0_s)
+            t = t + self._realtime.plant_to_tester_s()
         try:
             return step_metrics(t, h, t_step=t_step)
         except ValueError as err:
