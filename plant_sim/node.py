@@ -20,13 +20,13 @@ from cantools.database.can import Database
 from numpy.typing import NDArray
 from pump_dbc import ACCEPTED
 
-from nodekit.ranges import volt_range
+from nodekit.ranges import optional_setting
 
-from .model import PumpTankModel, PumpTankParams
+from .model import EMPTY, FREE, FULL, PumpTankModel, PumpTankParams, hold_with_limits
+from .power import NEVER_NS, PowerStage
 from .sensors import LevelSensor, LevelSensorConfig
 
-__all__ = ["PlantCounters", "PlantNode", "Probe", "supply_range", "tank_height",
-           "voltage_timeout"]
+__all__ = ["PlantCounters", "PlantNode", "Probe", "tank_height"]
 
 #: Called with the first of ``k`` consecutive probe instants (s) and the true state at
 #: each, shape ``(k, 3)``: a row ``[i, omega, h]`` (A, rad/s, m) per instant, one probe
@@ -67,15 +67,6 @@ class PlantCounters:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
 
 
-def supply_range(value: tuple[float, float]) -> tuple[float, float]:
-    """A supply's ``(min, max)`` in V as floats, or a ``ValueError`` saying what is wrong
-    (the caller names the setting): finite, ``min < max``, and 0 V within it."""
-    lo, hi = volt_range(value)
-    if not lo <= 0 <= hi:
-        raise ValueError(f"must include 0 V (a supply can be switched off), got [{lo:g}, {hi:g}] V")
-    return lo, hi
-
-
 def tank_height(value: object) -> float:
     """A tank height in m as a float, or a ``ValueError`` saying what is wrong (the caller
     names the setting): a finite number > 0."""
@@ -85,19 +76,6 @@ def tank_height(value: object) -> float:
     return float(value)
 
 
-def voltage_timeout(value: object) -> float:
-    """A pump driver's watchdog timeout in s as a float, or a ``ValueError`` saying what is
-    wrong (the caller names the setting): a finite number > 0, at least 1 ns (the plant's
-    time resolution)."""
-    if not (isinstance(value, (int, float)) and not isinstance(value, bool)
-            and math.isfinite(value) and value > 0):
-        raise ValueError(f"must be a finite number of seconds > 0, got {value!r}")
-    if round(value * 1e9) <= 0:
-        raise ValueError(f"must be at least 1 ns, got {value!r} s")
-    return float(value)
-
-
-_NEVER = 2**62  # ns: a schedule that is off
 _CAPTURE = float("nan")  # a frozen sensor's value before its first frozen sample (by identity)
 
 
@@ -133,11 +111,9 @@ class PlantNode:
         ``probe`` is called every ``probe_period_s`` (default: the level period) with the
         true state; it only observes, so it does not change what goes on the bus.
 
-        ``supply_v = (min, max)``: the motor's supply. The armature gets the commanded
-        voltage clipped to ``[min, max]`` (the model between frames stays linear: the
-        clipped voltage is held). ``min = 0`` is a pump that cannot run backwards: a negative
-        command applies 0 V. The range must hold 0 V (the supply can be switched off, and
-        the motor is at rest with 0 V before the first frame). None: any command applies.
+        ``supply_v = (min, max)``, the motor's supply, and ``voltage_timeout_s``, the pump
+        driver's watchdog: the power stage (``plant_sim.power.PowerStage`` says what each
+        does). None: any command applies, and the last voltage is held forever.
         ``level_sensor``: noise and an ADC between the true level and the frame (default:
         none, the frame carries the true level at the DBC's resolution).
 
@@ -146,58 +122,24 @@ class PlantNode:
         ``counters.spilled_m3`` and ``overflow_s``. ``level_floor``: the level never goes
         below 0 (an empty tank; the outflow ``h / Rf`` is 0 there, so only a pump running
         backwards, ``omega < 0``, would drive it negative: it is held at 0, ``empty_s``).
-        Both off (the paper's tank): the linear model, unchanged. The motor does not depend
-        on h, so the limits are exact between events: the instant h reaches a limit (and
-        the instant omega lets it go) is found by bisection on the hold map to the
-        nanosecond, and the spill is the exact integral of ``omega / Kf - H / Rf`` (see
-        ``PumpTankModel.omega_integral_ns``). What is not seen: a level that crosses a limit
-        and comes back within one hold (at most a probe period, or the time between two
-        frames, whichever is shorter).
-
-        ``voltage_timeout_s``: the pump driver's watchdog, as a real power stage has one. When
-        no accepted voltage frame (one that passed the E2E check) has been applied for longer
-        than the timeout after the last one, the driver applies 0 V from exactly ``t_last +
-        timeout`` (to the ns; a frame at that very instant is in time), through the supply
-        if there is one, at the tank's limits too; counted in ``counters.voltage_timeouts``
-        and ``voltage_timeout_at_s``. It arms at the first accepted frame (the motor is at 0 V
-        before), and the next accepted frame applies at once. It is the driver's, not the CAN
-        node's: it survives ``reboot``. None (the default): the last voltage is held forever.
+        Both off (the paper's tank): the linear model, unchanged. The limits are exact to
+        the nanosecond, the spill too (``plant_sim.model.hold_with_limits``). What is not
+        seen: a level that crosses a limit and comes back within one hold (at most a probe
+        period, or the time between two frames, whichever is shorter).
         """
-        if supply_v is not None:
-            try:
-                supply_v = supply_range(supply_v)
-            except ValueError as err:
-                raise ValueError(f"supply_v {err}") from None
-        self.supply_v = supply_v
-        self.commanded_v = 0.0  #: the voltage the last accepted frame asked for, V
-        self._cut_v = 0.0  # commanded - applied, of the command being held
-        self._cut_since_ns = 0  # from when the supply counters are not yet accounted for
-        self._clipped_ns = 0
+        self.counters = PlantCounters()
+        #: The supply and the driver's watchdog (``plant_sim.power``).
+        self.power = PowerStage(supply_v, voltage_timeout_s, self.counters)
         self.model = PumpTankModel(params)
-        if voltage_timeout_s is not None:
-            try:
-                voltage_timeout_s = voltage_timeout(voltage_timeout_s)
-            except ValueError as err:
-                raise ValueError(f"voltage_timeout_s {err}") from None
-        self.voltage_timeout_s = voltage_timeout_s
-        # The watchdog in ns: _off_ns is the instant it switches off (_NEVER: not armed), each
-        # accepted frame sets it to its own instant + _timeout_ns. Off (None), _timeout_ns is
-        # _NEVER, so _off_ns never falls within a run and the frame path has no extra branch.
-        self._timeout_ns = _NEVER if voltage_timeout_s is None else round(voltage_timeout_s * 1e9)
-        self._off_ns = _NEVER
-        if tank_height_m is not None:
-            try:
-                tank_height_m = tank_height(tank_height_m)
-            except ValueError as err:
-                raise ValueError(f"tank_height_m {err}") from None
+        tank_height_m = optional_setting("tank_height_m", tank_height, tank_height_m)
         if not isinstance(level_floor, bool):
             raise ValueError(  # noqa: TRY004 - the callers turn ValueErrors into one line
                 f"level_floor must be true or false, got {level_floor!r}")
         self.tank_height_m = tank_height_m
         self.level_floor = level_floor
         self._limited = tank_height_m is not None or level_floor
-        #: 0: the level is free; 1: at the top, spilling; -1: at the floor, empty.
-        self._mode = 0
+        #: The tank: FREE, FULL (at the top, spilling) or EMPTY (at the floor).
+        self._mode = FREE
         self._overflow_ns = 0
         self._empty_ns = 0
         self._db = db
@@ -231,14 +173,13 @@ class PlantNode:
         self._frozen: list[float | None] = [None, None]
         self.frozen_samples = {"TankLevel": 0, "PumpSpeed": 0}
         # The probe needs no steps of its own: _advance_to stops at each probe instant.
-        self._probe_due_ns = 0 if probe is not None else _NEVER
+        self._probe_due_ns = 0 if probe is not None else NEVER_NS
         self._stack: NDArray[np.float64] | None = None
         self._hold_matrix = self.model.hold_matrix_ns
         # The state and the held voltage in one vector [i, omega, h, V]: a hold is then one
         # product with the model's augmented matrix exponential.
         self.z: NDArray[np.float64] = np.zeros(4)
         self.t_ns = 0  # the time the state refers to, ns
-        self.counters = PlantCounters()
 
     def next_deadline(self) -> float:
         return min(self._due) * 1e-9
@@ -289,9 +230,24 @@ class PlantNode:
         """The voltage being held, V."""
         return float(self.z[3])
 
+    @property
+    def commanded_v(self) -> float:
+        """The voltage the last accepted frame asked for, V."""
+        return self.power.commanded_v
+
+    @property
+    def supply_v(self) -> tuple[float, float] | None:
+        """The motor's supply ``(min, max)``, V; None: any command applies."""
+        return self.power.supply_v
+
+    @property
+    def voltage_timeout_s(self) -> float | None:
+        """The driver's watchdog timeout, s; None: the last voltage is held forever."""
+        return self.power.voltage_timeout_s
+
     def _advance_to(self, t_ns: int) -> None:
         """Hold the voltage from ``t_ns`` to ``t``, reporting each probe instant on the way."""
-        if t_ns > self._off_ns:  # the driver's watchdog switches off on the way
+        if t_ns > self.power.off_ns:  # the driver's watchdog switches off on the way
             self._switch_off()
         if self._limited:
             self._advance_limited(t_ns)
@@ -305,16 +261,10 @@ class PlantNode:
     def _switch_off(self) -> None:
         """The watchdog's event: advance to its instant (probes and tank limits included),
         then hold 0 V (through the supply's counters, if there is a supply)."""
-        off_ns = self._off_ns
-        self._off_ns = _NEVER  # disarmed until the next accepted frame
+        off_ns = self.power.disarm()  # disarmed until the next accepted frame
         self._advance_to(off_ns)
-        if self.supply_v is not None:
-            self._account_supply()  # the command's hold ends here; 0 V is never cut
-            self._cut_v = 0.0
+        self.power.switched_off(off_ns)
         self.z[3] = 0.0
-        c = self.counters
-        c.voltage_timeouts += 1
-        c.voltage_timeout_at_s.append(off_ns / 1e9)  # (the float nearest the ns instant)
 
     def _probe_until(self, t_ns: int) -> None:
         """Report every probe instant up to ``t_ns`` in one batch, advancing the state to the last.
@@ -355,66 +305,23 @@ class PlantNode:
             self._probe(first * 1e-9, np.array(rows))  # type: ignore[misc]
         self._hold_limited(t_ns)
 
-    def _first_ns(self, z0: NDArray[np.float64], d_ns: int, row: int, above: float | None,
-                  below: float | None) -> int:
-        """The first ns in ``(0, d_ns]`` at which state ``row`` is above ``above`` (or below
-        ``below``), by bisection on the exact hold map; it is at ``d_ns`` (the caller saw it)
-        and not at 0. One crossing in the hold is assumed (see ``__init__``)."""
-        lo, hi = 0, d_ns
-        exact = self.model.hold_matrix_uncached_ns
-        while hi - lo > 1:
-            mid = (lo + hi) // 2
-            v = float(exact(mid)[row] @ z0)
-            if (above is not None and v > above) or (below is not None and v < below):
-                hi = mid
-            else:
-                lo = mid
-        return hi
-
     def _hold_limited(self, t_ns: int) -> None:
         """Hold the voltage to ``t_ns`` with the limits, one event (a limit reached or left)
-        at a time. The motor ``[i, omega]`` never depends on h, so each piece is the exact
-        hold map, with h set to the limit while the tank is full or empty."""
-        p = self.model.params
+        at a time (``plant_sim.model.hold_with_limits``), counting the spill and the time
+        full or empty."""
         top = self.tank_height_m
         while self.t_ns < t_ns:
-            d = t_ns - self.t_ns
-            z0 = self.z
-            z1 = self._hold_matrix(d) @ z0
-            if self._mode == 0:
-                if top is not None and z1[2] > top:
-                    s, limit, mode = self._first_ns(z0, d, 2, top, None), top, 1
-                elif self.level_floor and z1[2] < 0:
-                    s, limit, mode = self._first_ns(z0, d, 2, None, 0.0), 0.0, -1
-                else:
-                    self.z, self.t_ns = z1, t_ns
-                    continue
-                z = self.model.hold_matrix_uncached_ns(s) @ z0
-                z[2] = limit
-                self.z, self.t_ns, self._mode = z, self.t_ns + s, mode
-                continue
-            if self._mode == 1:  # full: stays while q_in >= H / Rf
-                assert top is not None
-                keep = p.Kf * top / p.Rf
-                s = d if z1[1] >= keep else self._first_ns(z0, d, 1, None, keep)
-            else:  # empty: stays while q_in <= 0
-                s = d if z1[1] <= 0 else self._first_ns(z0, d, 1, 0.0, None)
-            z = z1 if s == d else self.model.hold_matrix_uncached_ns(s) @ z0
-            z[2] = top if self._mode == 1 else 0.0  # (z is a new array: probe rows stay true)
+            piece = hold_with_limits(self.model, self.z, t_ns - self.t_ns, self._mode, top,
+                                     self.level_floor)
             c = self.counters
-            if self._mode == 1:
-                assert top is not None
-                integral = self.model.omega_integral_ns(s) if s == d else \
-                    self.model._omega_integral_ns(s)
-                c.spilled_m3 += float(integral @ z0) / p.Kf - top * s * 1e-9 / p.Rf
-                self._overflow_ns += s
+            if piece.during == FULL:
+                c.spilled_m3 += piece.spilled_m3
+                self._overflow_ns += piece.d_ns
                 c.overflow_s = self._overflow_ns * 1e-9
-            else:
-                self._empty_ns += s
+            elif piece.during == EMPTY:
+                self._empty_ns += piece.d_ns
                 c.empty_s = self._empty_ns * 1e-9
-            if s < d:
-                self._mode = 0
-            self.z, self.t_ns = z, self.t_ns + s
+            self.z, self.t_ns, self._mode = piece.z, self.t_ns + piece.d_ns, piece.after
 
     def _probe_stack(self, n: int) -> NDArray[np.float64]:
         """The hold maps over ``j`` probe periods, ``j = 0..n-1``, stacked ``(n, 4, 4)``."""
@@ -428,33 +335,16 @@ class PlantNode:
             self._stack = stack
         return self._stack[:n]
 
-    def _apply_supply(self, commanded: float) -> None:
-        """Hold ``commanded`` clipped to the supply from the plant's time on; count it."""
-        assert self.supply_v is not None
-        self._account_supply()  # the previous command's hold ends here
-        lo, hi = self.supply_v
-        applied = min(max(commanded, lo), hi)
-        self.commanded_v = commanded
-        self._cut_v = commanded - applied
-        self.counters.supply_clipped_frames += applied != commanded
-        self.z[3] = applied
-
-    def _account_supply(self) -> None:
-        """Add the hold since the last account to the supply counters (up to ``t``)."""
-        held_ns = self.t_ns - self._cut_since_ns
-        self._cut_since_ns = self.t_ns
-        if held_ns <= 0 or self._cut_v == 0.0:
-            return
-        c = self.counters
-        self._clipped_ns += held_ns
-        c.supply_clipped_s = self._clipped_ns * 1e-9
-        if self._cut_v > 0:
-            c.supply_cut_high_v_s += self._cut_v * held_ns * 1e-9
-        else:
-            c.supply_cut_low_v_s -= self._cut_v * held_ns * 1e-9
-
     def step(self, now: float, inbox: list[can.Message]) -> list[can.Message]:
         """Apply each voltage frame at its own timestamp, then sample what is due at ``now``."""
+        self._receive(inbox)
+        now_ns = round(now * 1e9)
+        self._advance_to(now_ns)
+        self.power.account(self.t_ns)
+        return self._sample(now, now_ns)
+
+    def _receive(self, inbox: list[can.Message]) -> None:
+        """Each accepted voltage frame, applied through the power stage at its timestamp."""
         voltage_id = self._voltage_id
         for msg in inbox:
             if msg.arbitration_id != voltage_id or msg.is_extended_id:
@@ -468,16 +358,11 @@ class PlantNode:
             if t_ns > self.t_ns:  # (at the paper preset it arrives at the plant's own time)
                 self._advance_to(t_ns)
             commanded = self._voltage_rx.codec.decode(msg.data)["Voltage"]
-            if self.supply_v is None:
-                self.z[3] = self.commanded_v = commanded
-            else:
-                self._apply_supply(commanded)
-            self._off_ns = self.t_ns + self._timeout_ns
+            self.z[3] = self.power.command(commanded, self.t_ns)
             self.counters.voltage_frames += 1
-        now_ns = round(now * 1e9)
-        self._advance_to(now_ns)
-        if self.supply_v is not None:
-            self._account_supply()
+
+    def _sample(self, now: float, now_ns: int) -> list[can.Message]:
+        """The frames of the sensors due at ``now`` (the state is there)."""
         due = self._due
         out = []
         z = None
