@@ -5,14 +5,8 @@
 
 from .config import ActuatorConfig, SensorConfig, TankConfig, plant_kwargs, sensor_periods
 from .model import PumpTankModel, PumpTankParams
-from .node import (
-    PlantCounters,
-    PlantNode,
-    Probe,
-    supply_range,
-    tank_height,
-    voltage_timeout,
-)
+from .node import PlantCounters, PlantNode, Probe, tank_height
+from .power import PowerStage, supply_range, voltage_timeout
 from .sensors import LevelSensor, LevelSensorConfig
 
 __all__ = [
@@ -21,6 +15,7 @@ __all__ = [
     "LevelSensorConfig",
     "PlantCounters",
     "PlantNode",
+    "PowerStage",
     "Probe",
     "SensorConfig",
     "TankConfig",

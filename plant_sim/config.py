@@ -12,7 +12,8 @@ from typing import Any
 
 from nodekit.settings import period, setting, validate
 
-from .node import supply_range, tank_height, voltage_timeout
+from .node import tank_height
+from .power import supply_range, voltage_timeout
 from .sensors import LevelSensorConfig
 
 __all__ = ["ActuatorConfig", "SensorConfig", "TankConfig", "plant_kwargs", "sensor_periods"]
