@@ -27,9 +27,8 @@ against the clock in threads (``nodekit.RealTimeRunner``), as ``hilbench run --r
 runs them; the bench is the tester. ``advance`` then sleeps, ``expect`` polls, and a new
 setpoint goes out at the tester's next wake-up (at most one LevelSetpoint cycle, 100 ms,
 later: the runner sleeps until its node's next deadline); ``send`` goes out at once, from
-the test's thread. The ECU's task runs 1 ms after the sensors' sample unless
-``ecu_phase_s`` is given (as in ``hilbench run --realtime``: in virtual time it runs at the
-sample, the paper's ideal loop). Faults are virtual time only.
+the test's thread. The ECU's task runs 1 ms after the sensors' sample (the model's default,
+in both time bases) unless ``ecu.phase_s`` is given. Faults are virtual time only.
 """
 
 from __future__ import annotations

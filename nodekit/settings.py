@@ -223,44 +223,49 @@ def _coerce(value: Any, hint: Any) -> Any:
         if optional:
             return None
         raise _Mismatch
-    origin, args = get_origin(inner), get_args(inner)
+    origin = get_origin(inner)
     if origin in (Union, types.UnionType):
-        for option in args:
+        for option in get_args(inner):
             try:
                 return _coerce(value, option)
             except _Mismatch:
                 pass
         raise _Mismatch
-    if origin is tuple:
-        if not isinstance(value, list | tuple):
-            raise _Mismatch
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(v, args[0]) for v in value)
-        if len(value) != len(args):
-            raise _Mismatch
-        return tuple(_coerce(v, a) for v, a in zip(value, args, strict=True))
+    if origin in (tuple, dict):
+        return _coerce_container(value, origin, get_args(inner))
+    return _coerce_scalar(value, inner)
+
+
+def _coerce_container(value: Any, origin: Any, args: tuple[Any, ...]) -> Any:
+    """A list as a tuple (``tuple[X, ...]`` or a fixed length), a table as a dict."""
     if origin is dict:
         if not isinstance(value, Mapping):
             raise _Mismatch
         return {_coerce(k, args[0]): _coerce(v, args[1]) for k, v in value.items()}
-    if inner is float:
-        if isinstance(value, int | float) and not isinstance(value, bool):
-            return float(value)
+    if not isinstance(value, list | tuple):
         raise _Mismatch
-    if inner is int:
-        if isinstance(value, int) and not isinstance(value, bool):
-            return value
+    if len(args) == 2 and args[1] is Ellipsis:
+        return tuple(_coerce(v, args[0]) for v in value)
+    if len(value) != len(args):
         raise _Mismatch
-    if inner in (bool, str):
-        if isinstance(value, inner):
-            return value
-        raise _Mismatch
+    return tuple(_coerce(v, a) for v, a in zip(value, args, strict=True))
+
+
+def _coerce_scalar(value: Any, inner: Any) -> Any:
+    """A number, a flag, a string or an enum member (from its value); a bool is no number."""
+    number = isinstance(value, int | float) and not isinstance(value, bool)
+    if inner is float and number:
+        return float(value)
+    if inner is int and number and isinstance(value, int):
+        return value
+    if inner in (bool, str) and isinstance(value, inner):
+        return value
     if isinstance(inner, type) and issubclass(inner, enum.Enum):
         try:
             return inner(value)
         except ValueError:
             raise _Mismatch from None
-    if isinstance(inner, type) and isinstance(value, inner):
+    if isinstance(inner, type) and inner not in (float, int, bool, str) and isinstance(value, inner):
         return value
     raise _Mismatch
 
