@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from nodekit.cli import Flag, add_node_settings, node_main, node_settings
+from nodekit.retired import add_retired_options
 from nodekit.settings import setting, validate
 
 from .ecu import EcuConfig, PumpEcu
@@ -45,8 +46,25 @@ FLAGS = (
 )
 
 
+#: Options the ECU process had before it took a scenario file, and what replaced each.
+RETIRED = {
+    "--derivative-on": "ecu.derivative_on=error|measurement",
+    "--derivative-filter": "ecu.derivative_filter_s=SECONDS",
+    "--voltage-min": "ecu.limits_v=MIN,MAX",
+    "--voltage-max": "ecu.limits_v=MIN,MAX",
+    "--timeout-cycles": "ecu.monitors.timeout_cycles=N",
+    "--recovery-frames": "ecu.monitors.recovery_frames=N",
+    "--speed-timeout": "ecu.monitors.speed_timeout_s=SECONDS",
+    "--stuck-time": "ecu.monitors.stuck_time_s=SECONDS",
+    "--model-tolerance": "ecu.monitors.model_tolerance_m=METRES",
+    "--tank-model": ("[ecu.monitors.tank_model] table (area_m2, outlet_s_per_m2, "
+                     "kf_rad_per_m3)"),
+}
+
+
 def _arguments(p: argparse.ArgumentParser) -> None:
     add_node_settings(p, EcuSettings(), FLAGS, "ECU (see firmware_sim.ecu and .monitors)")
+    add_retired_options(p, RETIRED)
 
 
 def _build(args: argparse.Namespace, db: Any) -> PumpEcu:

@@ -163,51 +163,83 @@ def derive_dbc(
             raise ConfigError(f"resolution {key}: a range or note for a signal with no new scale")
     for name, scale in pairs:
         message, signal = _find(db, name, origin)
-        what = f"resolution {name}={scale:g}"
-        if signal.is_float:
-            raise ConfigError(f"{what}: {message.name}.{signal.name} is a float signal; "
-                              "it has no scale to change")
-        if signal.choices:
-            raise ConfigError(f"{what}: {message.name}.{signal.name} is an enumeration")
-        if signal.name in ("Crc", "Counter") and {"Crc", "Counter"} <= {
-                s.name for s in message.signals}:
-            raise ConfigError(f"{what}: {message.name}.{signal.name} is part of the frame's "
-                              "E2E protection")
-        if name in ranges:
-            low, high = (float(v) for v in ranges[name])
-            if not (math.isfinite(low) and math.isfinite(high) and low < high):
-                raise ConfigError(f"{what}: the range must be finite with minimum < maximum, "
-                                  f"got [{low!r}, {high!r}]")
-            signed = low < float(signal.offset)
-        else:
-            if signal.minimum is None or signal.maximum is None:
-                raise ConfigError(f"{what}: {message.name}.{signal.name} has no range in "
-                                  f"{origin} to keep")
-            low, high = float(signal.minimum), float(signal.maximum)
-            signed = signal.is_signed
-        bits = required_bits(low, high, scale, float(signal.offset), signed=signed)
-        if bits > 64:
-            raise ConfigError(f"{what}: [{_fmt(low)}, {_fmt(high)}] at that scale needs {bits} "
-                              "bits, more than 64")
-        old = (signal.length, float(signal.scale), signal.is_signed)
-        signal.length, signal.is_signed, signal.scale = bits, signed, scale
-        signal.minimum, signal.maximum = low, high
-        occupied = _bits(signal)
-        if max(occupied) >= 8 * message.length or min(occupied) < 0:
-            raise ConfigError(f"{what}: needs {bits} bits from bit {signal.start}, past the end "
-                              f"of {message.name}'s {message.length} bytes")
-        for other in message.signals:
-            if other is not signal and occupied & _bits(other):
-                raise ConfigError(f"{what}: needs {bits} bits from bit {signal.start}, which "
-                                  f"overlaps {message.name}.{other.name}")
-        unit = f" {signal.unit}" if signal.unit else ""
-        said = (f"Variant: {_fmt(scale)}{unit} steps, {bits}-bit "
-                f"{'signed' if signed else 'unsigned'}, [{_fmt(low)}, {_fmt(high)}]{unit} "
-                f"({origin}: {old[0]}-bit {'signed' if old[2] else 'unsigned'}, "
-                f"{_fmt(old[1])}{unit} steps).")
-        if name in notes:
-            said += " " + notes[name]
-        signal.comment = f"{signal.comment} {said}" if signal.comment else said
+        _rescale(message, signal, name, scale, origin, ranges.get(name), notes.get(name))
+    return _reloaded(db, origin, pairs)
+
+
+def _rescale(message: Message, signal: Signal, name: str, scale: float, origin: str,
+             new_range: tuple[float, float] | None, note: str | None) -> None:
+    """Give ``signal`` (named ``name`` by the caller) the new ``scale`` in place: its range
+    (``new_range`` or the one it has), the fewest bits that carry it, and a comment saying
+    what changed (plus ``note``); a ``ConfigError`` if the signal cannot take it."""
+    what = f"resolution {name}={scale:g}"
+    _check_rescalable(message, signal, what)
+    low, high, signed = _target_range(message, signal, what, origin, new_range)
+    bits = required_bits(low, high, scale, float(signal.offset), signed=signed)
+    if bits > 64:
+        raise ConfigError(f"{what}: [{_fmt(low)}, {_fmt(high)}] at that scale needs {bits} "
+                          "bits, more than 64")
+    old = (signal.length, float(signal.scale), signal.is_signed)
+    signal.length, signal.is_signed, signal.scale = bits, signed, scale
+    signal.minimum, signal.maximum = low, high
+    _check_fits(message, signal, what, bits)
+    unit = f" {signal.unit}" if signal.unit else ""
+    said = (f"Variant: {_fmt(scale)}{unit} steps, {bits}-bit "
+            f"{'signed' if signed else 'unsigned'}, [{_fmt(low)}, {_fmt(high)}]{unit} "
+            f"({origin}: {old[0]}-bit {'signed' if old[2] else 'unsigned'}, "
+            f"{_fmt(old[1])}{unit} steps).")
+    if note is not None:
+        said += " " + note
+    signal.comment = f"{signal.comment} {said}" if signal.comment else said
+
+
+def _check_rescalable(message: Message, signal: Signal, what: str) -> None:
+    """A ``ConfigError`` (prefixed ``what``) unless the signal is a scaled integer: float,
+    enumerated and E2E signals (a frame's Crc and Counter) have no scale to change."""
+    if signal.is_float:
+        raise ConfigError(f"{what}: {message.name}.{signal.name} is a float signal; "
+                          "it has no scale to change")
+    if signal.choices:
+        raise ConfigError(f"{what}: {message.name}.{signal.name} is an enumeration")
+    if signal.name in ("Crc", "Counter") and {"Crc", "Counter"} <= {
+            s.name for s in message.signals}:
+        raise ConfigError(f"{what}: {message.name}.{signal.name} is part of the frame's "
+                          "E2E protection")
+
+
+def _target_range(message: Message, signal: Signal, what: str, origin: str,
+                  new_range: tuple[float, float] | None) -> tuple[float, float, bool]:
+    """``(minimum, maximum, signed)`` the rescaled signal carries, in its physical unit:
+    ``new_range`` (signed exactly if it goes below the offset) or, with none, the signal's
+    own range and signedness; a ``ConfigError`` for a bad range or none to keep."""
+    if new_range is not None:
+        low, high = (float(v) for v in new_range)
+        if not (math.isfinite(low) and math.isfinite(high) and low < high):
+            raise ConfigError(f"{what}: the range must be finite with minimum < maximum, "
+                              f"got [{low!r}, {high!r}]")
+        return low, high, low < float(signal.offset)
+    if signal.minimum is None or signal.maximum is None:
+        raise ConfigError(f"{what}: {message.name}.{signal.name} has no range in "
+                          f"{origin} to keep")
+    return float(signal.minimum), float(signal.maximum), signal.is_signed
+
+
+def _check_fits(message: Message, signal: Signal, what: str, bits: int) -> None:
+    """A ``ConfigError`` if the resized signal's bits leave the frame or overlap another
+    signal of it (the CRC and counter included)."""
+    occupied = _bits(signal)
+    if max(occupied) >= 8 * message.length or min(occupied) < 0:
+        raise ConfigError(f"{what}: needs {bits} bits from bit {signal.start}, past the end "
+                          f"of {message.name}'s {message.length} bytes")
+    for other in message.signals:
+        if other is not signal and occupied & _bits(other):
+            raise ConfigError(f"{what}: needs {bits} bits from bit {signal.start}, which "
+                              f"overlaps {message.name}.{other.name}")
+
+
+def _reloaded(db: Database, origin: str, pairs: tuple[tuple[str, float], ...]) -> Database:
+    """``db`` written as DBC text and loaded back strictly, then ``pump_dbc.check``-ed: what
+    ``write_dbc`` would put in a file; a ``DbcError`` if cantools or the contract rejects it."""
     text = dbc_text(db)
     try:
         derived = cantools.database.load_string(text, database_format="dbc", strict=True)

@@ -135,6 +135,12 @@ class MarginResult:
                        for t in self.trials],
         }
 
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> MarginResult:
+        """The result ``to_dict`` wrote (``runs`` is the number of trials, not stored)."""
+        fields = {k: v for k, v in data.items() if k not in ("runs", "trials")}
+        return cls(**fields, trials=[Trial(**t) for t in data.get("trials", [])])
+
 
 #: How often a bracket is searched again after a verification run failed below it.
 MAX_ROUNDS = 4

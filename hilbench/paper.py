@@ -1,10 +1,17 @@
-"""The paper's cases and its printed Table I (the figures we compare against)."""
+"""The paper's cases and its printed Table I (the figures we compare against), and the
+cases as bench runs (``paper_scenarios``, ``run_paper``: what ``hilbench paper`` runs)."""
 
 from __future__ import annotations
 
+from concurrent.futures import Executor
 from dataclasses import dataclass
+from pathlib import Path
 
-__all__ = ["PAPER_CASES", "SETPOINT_M", "PaperCase"]
+from .pool import bounded, running
+from .scenario import RunResult, run_scenario, slug
+from .settings import PRESETS, Scenario
+
+__all__ = ["PAPER_CASES", "SETPOINT_M", "PaperCase", "paper_scenarios", "run_paper"]
 
 #: The paper's reference: a unit step of the level, in metres.
 SETPOINT_M = 1.0
@@ -39,3 +46,42 @@ PAPER_CASES: tuple[PaperCase, ...] = (
     PaperCase("PID 12/15/3", kp=12, ki=15, kd=3, paper=(0.17, 0.81, 4.45, 1.0)),
     PaperCase("PID 9/15/2", kp=9, ki=15, kd=2, paper=(0.233, 1.39, 3.24, 1.0)),
 )
+
+
+def paper_scenarios(base: Scenario | None = None) -> list[Scenario]:
+    """The paper's cases on ``base`` (default: the ``paper`` preset): each case's name,
+    gains and mode, a unit step."""
+    base = Scenario().with_settings(PRESETS["paper"]) if base is None else base
+    return [
+        base.with_settings([
+            ("name", case.name), ("ecu.kp", case.kp), ("ecu.ki", case.ki), ("ecu.kd", case.kd),
+            ("run.open_loop", case.open_loop), ("run.setpoint_m", SETPOINT_M),
+        ])
+        for case in PAPER_CASES
+    ]
+
+
+def _run_one(job: tuple[Scenario, Path]) -> RunResult:
+    scenario, log = job
+    with running():
+        return run_scenario(scenario, log)
+
+
+def run_paper(
+    scenarios: list[Scenario],
+    out: Path,
+    *,
+    executor: Executor | None = None,
+    window: int = 2,
+) -> list[RunResult]:
+    """Run the cases (in ``executor`` if given), logs under ``out/runs/``, results in order.
+
+    At most ``window`` runs are handed to the executor at a time (``hilbench.pool.bounded``).
+    """
+    jobs = [(s, out / "runs" / f"{slug(s.label)}.log") for s in scenarios]
+    if executor is None:
+        return [_run_one(job) for job in jobs]
+    results: list[RunResult | None] = [None] * len(jobs)
+    for index, result in bounded(executor, _run_one, jobs, window):
+        results[index] = result
+    return [r for r in results if r is not None]

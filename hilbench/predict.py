@@ -174,7 +174,56 @@ def loop_timing(scenario: Scenario) -> LoopTiming | str:
     return _timing(scenario, nodes)
 
 
-def _timing(scenario: Scenario, nodes: BenchNodes) -> LoopTiming | str:
+@dataclass
+class _Deliveries:
+    """The frames of a replay in flight and what their receivers know, as of the frames
+    delivered so far (a node reads it when it steps, which is exactly what its inbox would
+    have given it). Without a wire a frame is delivered when sent; with one it goes to the
+    wire, its data the frame's index in ``sent``, and is delivered when the wire says."""
+
+    wire: Wire | None
+    ids: dict[int, Message]  #: frame kind -> the DBC message the wire times
+    latest_level: int | None = None  #: sample instant of the newest level frame delivered
+    setpoint_seen: bool | None = None  #: None: no setpoint frame yet; True: the step's value
+    status_run: bool = False
+    sent: list[tuple[int, int, bool]] = field(default_factory=list)  #: seq -> (kind, send ns, flag)
+    effect: dict[int, int] = field(default_factory=dict)  #: voltage send ns -> ns it took effect
+
+    def deliver(self, seq: int, t_ns: int) -> None:
+        """Frame ``seq`` reaches its receivers at ``t_ns``: record what it tells them."""
+        kind, at, flag = self.sent[seq]
+        if kind == _LEVEL:
+            self.latest_level = at
+        elif kind == _VOLTAGE:
+            self.effect[at] = t_ns
+        elif kind == _SETPOINT:
+            self.setpoint_seen = flag
+        elif kind == _STATUS:
+            self.status_run = flag
+
+    def send(self, kind: int, now: int, flag: bool = False, msg_def: Message | None = None) -> None:
+        """A frame of ``kind`` sent at ``now`` (ns); ``msg_def`` names the message where the
+        kind has several (the status frames)."""
+        seq = len(self.sent)
+        self.sent.append((kind, now, flag))
+        if self.wire is None:
+            self.deliver(seq, now)  # in the others' queues at once; order of stepping does the rest
+            return
+        m = msg_def if msg_def is not None else self.ids[kind]
+        # The frame's id and length are what the wire times; its data carry our index.
+        self.wire.submit(can.Message(arbitration_id=m.frame_id, is_extended_id=m.is_extended_frame,
+                                     data=seq.to_bytes(8, "little")[:m.length]), now)
+
+    def drain(self, now: int) -> None:
+        """Deliver what the wire has delivered by ``now`` (ns), at the instants it did."""
+        assert self.wire is not None
+        for msg in self.wire.advance(now):
+            self.deliver(int.from_bytes(msg.data, "little"), round(msg.timestamp * 1e9))
+
+
+# The event loop mirrors ``VirtualRuntime.run`` and the nodes' schedules statement for
+# statement (deliveries, then tester, plant and ECU, then deliveries): it reads best whole.
+def _timing(scenario: Scenario, nodes: BenchNodes) -> LoopTiming | str:  # noqa: C901
     """Replay the nodes' send schedules through the wire, as the runtime steps them."""
     ecu, plant, tester = nodes.ecu, nodes.plant, nodes.tester
     db = nodes.db
@@ -194,45 +243,12 @@ def _timing(scenario: Scenario, nodes: BenchNodes) -> LoopTiming | str:
     tester_last = -1
     step_ns: int | None = None
 
-    # What the receivers know, as of the frames delivered so far (a node reads it when it
-    # steps, which is exactly what its inbox would have given it).
-    latest_level: int | None = None  # sample instant of the newest level frame delivered
-    setpoint_seen: bool | None = None  # None: no setpoint frame yet; True: the step's value
-    status_run = False
-    sent: list[tuple[int, int, bool]] = []  # seq -> (kind, send instant, flag)
-    effect: dict[int, int] = {}  # voltage send instant -> when it took effect at the plant
+    rx = _Deliveries(wire, ids)  # what the receivers know, as of the frames delivered so far
+    send, drain = rx.send, rx.drain
     controls: list[tuple[int, int]] = []  # (control instant, sample instant) from the step on
     first_active: int | None = None  # first control cycle running the loop (PID or open loop)
     first_control: int | None = None
     plant_last = 0
-
-    def deliver(seq: int, t_ns: int) -> None:
-        nonlocal latest_level, setpoint_seen, status_run
-        kind, at, flag = sent[seq]
-        if kind == _LEVEL:
-            latest_level = at
-        elif kind == _VOLTAGE:
-            effect[at] = t_ns
-        elif kind == _SETPOINT:
-            setpoint_seen = flag
-        elif kind == _STATUS:
-            status_run = flag
-
-    def send(kind: int, now: int, flag: bool = False, msg_def: Message | None = None) -> None:
-        seq = len(sent)
-        sent.append((kind, now, flag))
-        if wire is None:
-            deliver(seq, now)  # in the others' queues at once; order of stepping does the rest
-            return
-        m = msg_def if msg_def is not None else ids[kind]
-        # The frame's id and length are what the wire times; its data carry our index.
-        wire.submit(can.Message(arbitration_id=m.frame_id, is_extended_id=m.is_extended_frame,
-                                data=seq.to_bytes(8, "little")[:m.length]), now)
-
-    def drain(now: int) -> None:
-        assert wire is not None
-        for msg in wire.advance(now):
-            deliver(int.from_bytes(msg.data, "little"), round(msg.timestamp * 1e9))
 
     until_s = scenario.run.step_at_s + scenario.run.duration_s
     extended = False
@@ -256,7 +272,7 @@ def _timing(scenario: Scenario, nodes: BenchNodes) -> LoopTiming | str:
             drain(now)
         if tester_deadline == now:
             due_now = now >= tester_due
-            if step_ns is None and now >= tester.step_at_ns and status_run:
+            if step_ns is None and now >= tester.step_at_ns and rx.status_run:
                 step_ns = now
                 due_now = True
             if due_now:
@@ -271,10 +287,11 @@ def _timing(scenario: Scenario, nodes: BenchNodes) -> LoopTiming | str:
                     sensor_due[k] += sensor_periods[k]
         if ecu_due == now:
             ecu_due += period
-            active = latest_level is not None and setpoint_seen is not None
+            latest_level = rx.latest_level
+            active = latest_level is not None and rx.setpoint_seen is not None
             if active and first_active is None:
                 first_active = now
-            if active and setpoint_seen and first_control is None:
+            if active and rx.setpoint_seen and first_control is None:
                 first_control = now
             if first_control is not None and latest_level is not None:
                 controls.append((now, latest_level))
@@ -288,14 +305,25 @@ def _timing(scenario: Scenario, nodes: BenchNodes) -> LoopTiming | str:
 
     if step_ns is None:
         return "the ECU never reached RUN, so no step was applied"
-    if first_control is None:
+    return _fixed_delay(step_ns, first_active, first_control, controls, rx.effect,
+                        period_ns=period, plant_last_ns=plant_last, nodes=nodes)
+
+
+def _fixed_delay(step_ns: int, first_active_ns: int | None, first_control_ns: int | None,
+                 controls: list[tuple[int, int]], effect: dict[int, int], *, period_ns: int,
+                 plant_last_ns: int, nodes: BenchNodes) -> LoopTiming | str:
+    """The replay's verdict: the loop's timing if, from the first control cycle that uses
+    the step's setpoint (the loop at rest before it), every cycle has the same sample age
+    and the same actuation delay; else a one-line reason."""
+    plant = nodes.plant
+    if first_control_ns is None:
         return "the new setpoint never reached the ECU within the run"
-    if first_active is None or first_active >= first_control:
+    if first_active_ns is None or first_active_ns >= first_control_ns:
         return ("the step reaches the ECU before its first closed-loop cycle "
                 "(the loop is not at rest)")
-    if period % plant.level_period_ns:
+    if period_ns % plant.level_period_ns:
         return (f"the level period ({plant.level_period_ns * 1e-6:g} ms) does not divide the "
-                f"ECU period ({period * 1e-6:g} ms), so the sample's age varies")
+                f"ECU period ({period_ns * 1e-6:g} ms), so the sample's age varies")
     ages = {c - s for c, s in controls}
     acts = {effect[c] - c for c, _ in controls if c in effect}
     if not acts:
@@ -303,9 +331,9 @@ def _timing(scenario: Scenario, nodes: BenchNodes) -> LoopTiming | str:
     if len(ages) > 1 or len(acts) > 1:
         return (f"wire contention makes the delay vary (sample age {min(ages) / 1e3:g}-"
                 f"{max(ages) / 1e3:g} us, actuation {min(acts) / 1e3:g}-{max(acts) / 1e3:g} us)")
-    return LoopTiming(step_ns=step_ns, first_control_ns=first_control, period_ns=period,
+    return LoopTiming(step_ns=step_ns, first_control_ns=first_control_ns, period_ns=period_ns,
                       age_ns=ages.pop(), actuation_ns=acts.pop(),
-                      probe_period_ns=plant.probe_period_ns, end_ns=plant_last)
+                      probe_period_ns=plant.probe_period_ns, end_ns=plant_last_ns)
 
 
 # -- 2. the discrete loop -------------------------------------------------------------------

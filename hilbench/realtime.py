@@ -34,6 +34,7 @@ from .scenario import (
     collect_result,
     open_bench_bus,
 )
+from .tester import Tester
 from .traffic import TrafficStats
 
 __all__ = ["ATTACH_WAIT_S", "ecu_bus_spec", "node_commands", "run_realtime"]
@@ -255,12 +256,8 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
     runner = None
     gateway: _GatewayThread | None = None
     wire: dict[str, Any] | None = None
-    nodes_toml = log_path.with_suffix(".scenario.toml")
-    commands = {} if attach else node_commands(scenario, str(spec), dbc_file,
-                                               scenario_file=nodes_toml)
-    if ecu_spec is not None:
-        commands["ecu"] = node_commands(scenario, str(ecu_spec), dbc_file,
-                                        scenario_file=nodes_toml)["ecu"]
+    commands = _process_commands(scenario, spec, ecu_spec, dbc_file, attach=attach,
+                                 scenario_file=log_path.with_suffix(".scenario.toml"))
     try:
         listen = open_bench_bus(spec)
         buses.append(listen)
@@ -273,36 +270,7 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
             procs[name] = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                            text=True)
         runner = RealTimeRunner(tester, tester_bus)
-
-        def end() -> float:  # the step may wait for the ECU to come up and run
-            start = tester.step_time_s if tester.step_time_s is not None else 1e9
-            return start + scenario.run.duration_s
-
-        thread = threading.Thread(target=runner.run, kwargs={"until_s": end}, daemon=True)
-        thread.start()
-        def check_processes() -> None:
-            for name, proc in procs.items():
-                if proc.poll() is not None:  # a node that died: say so, not hang
-                    runner.stop.set()
-                    thread.join(timeout=5)
-                    err = (proc.stderr.read() if proc.stderr else "").strip().splitlines()
-                    raise BusOpenError(f"{name} process stopped (exit {proc.returncode}): "
-                                       f"{err[-1] if err else 'no message'}")
-
-        while thread.is_alive():
-            thread.join(timeout=0.2)
-            check_processes()
-            if attach and tester.status_frames == 0 and runner.stats.steps * tester.period_ns > ATTACH_WAIT_S * 1e9:
-                runner.stop.set()
-                thread.join(timeout=5)
-                raise BusOpenError(
-                    f"--attach: no ECU on {spec}: no EcuStatus frame in {ATTACH_WAIT_S:g} s (start "
-                    f"python -m firmware_sim --bus {spec} first, or leave out --attach)")
-            if tester.step_time_s is None and runner.stats.steps > 600:
-                runner.stop.set()  # a minute without the ECU running
-        # A node that died after the last look (in the run's last 0.2 s) is a crash too,
-        # not a run whose node summary is merely empty.
-        check_processes()
+        _drive_tester(runner, tester, scenario, procs, spec, attach=attach)
     finally:
         if runner is not None:
             runner.stop.set()
@@ -314,9 +282,76 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
         for b in buses:
             b.shutdown()
         recorder.stop()
+    assert runner is not None
+    return _process_run_result(scenario, nodes, recorder, traffic, runner, summaries, wire,
+                               spec, ecu_spec, attach=attach)
+
+
+def _process_commands(scenario: Scenario, spec: BusSpec, ecu_spec: BusSpec | None,
+                      dbc_file: Path | None, *, attach: bool,
+                      scenario_file: Path) -> dict[str, list[str]]:
+    """The node processes to start, by name: the plant and the ECU on ``spec`` (none when
+    attached: they run already), the ECU on ``ecu_spec`` instead when a gateway joins it."""
+    commands = {} if attach else node_commands(scenario, str(spec), dbc_file,
+                                               scenario_file=scenario_file)
+    if ecu_spec is not None:
+        commands["ecu"] = node_commands(scenario, str(ecu_spec), dbc_file,
+                                        scenario_file=scenario_file)["ecu"]
+    return commands
+
+
+def _drive_tester(runner: RealTimeRunner, tester: Tester, scenario: Scenario,
+                  procs: dict[str, subprocess.Popen[str]], spec: BusSpec, *,
+                  attach: bool) -> None:
+    """Run the tester's runner in a thread until the step plus the run's duration, looking
+    every 0.2 s at the node processes: a ``BusOpenError`` if one stopped, or (attached) if
+    no ECU answered within ``ATTACH_WAIT_S``; the run gives up after a minute without the
+    ECU running."""
+
+    def end() -> float:  # the step may wait for the ECU to come up and run
+        start = tester.step_time_s if tester.step_time_s is not None else 1e9
+        return start + scenario.run.duration_s
+
+    thread = threading.Thread(target=runner.run, kwargs={"until_s": end}, daemon=True)
+    thread.start()
+
+    def check_processes() -> None:
+        for name, proc in procs.items():
+            if proc.poll() is not None:  # a node that died: say so, not hang
+                runner.stop.set()
+                thread.join(timeout=5)
+                err = (proc.stderr.read() if proc.stderr else "").strip().splitlines()
+                raise BusOpenError(f"{name} process stopped (exit {proc.returncode}): "
+                                   f"{err[-1] if err else 'no message'}")
+
+    while thread.is_alive():
+        thread.join(timeout=0.2)
+        check_processes()
+        if (attach and tester.status_frames == 0
+                and runner.stats.steps * tester.period_ns > ATTACH_WAIT_S * 1e9):
+            runner.stop.set()
+            thread.join(timeout=5)
+            raise BusOpenError(
+                f"--attach: no ECU on {spec}: no EcuStatus frame in {ATTACH_WAIT_S:g} s (start "
+                f"python -m firmware_sim --bus {spec} first, or leave out --attach)")
+        if tester.step_time_s is None and runner.stats.steps > 600:
+            runner.stop.set()  # a minute without the ECU running
+    # A node that died after the last look (in the run's last 0.2 s) is a crash too,
+    # not a run whose node summary is merely empty.
+    check_processes()
+
+
+def _process_run_result(scenario: Scenario, nodes: BenchNodes, recorder: Recorder,
+                        traffic: TrafficStats, runner: RealTimeRunner,
+                        summaries: dict[str, dict[str, Any]],
+                        wire: dict[str, Any] | None, spec: BusSpec, ecu_spec: BusSpec | None,
+                        *, attach: bool) -> RunResult:
+    """The result of a run with node processes: the step's time on the tester's wall clock,
+    the tester's timing and the processes' own (from their summaries), their counters."""
+    tester = nodes.tester
     if tester.step_time_s is None:
         raise ConfigError(f"{scenario.label}: the ECU never reached RUN, so no step was applied")
-    assert runner is not None and runner.wall0_s is not None
+    assert runner.wall0_s is not None
     t_step_wall = runner.wall0_s + tester.step_time_s
     timing: dict[str, Any] = {
         "bus": str(spec),

@@ -8,11 +8,13 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from .logmetrics import LEVEL, SETPOINT, LogMetrics
+from .margin import PARAMETERS, MarginResult
 from .metrics import PAPER_CRITERIA, StepMetrics
 from .scenario import RunResult
 
-__all__ = ["actuator_report", "criteria_line", "metrics_line", "quantisation_line",
-           "run_report"]
+__all__ = ["actuator_report", "criteria_line", "log_metrics_report", "margin_table", "metrics_line", "paper_table",
+           "quantisation_line", "run_report"]
 
 
 def quantisation_line(result: RunResult) -> str | None:
@@ -147,3 +149,105 @@ def run_report(result: RunResult, realtime: bool,
     return "\n".join(lines)
 
 
+def _fixed(value: float | None, digits: int) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    return f"{value:.{digits}f}"
+
+
+def _printed(value: float | None) -> str:
+    """The paper's figure as the paper prints it (2.95, not 2.950)."""
+    return "-" if value is None else str(value)
+
+
+_FIGURES = (
+    ("rise_time_s", "rise time (s)", 3),
+    ("settling_time_s", "settling (s)", 3),
+    ("overshoot_pct", "overshoot (%)", 2),
+    ("steady_state", "steady state", 3),
+)
+
+
+def paper_table(rows: list[dict[str, Any]]) -> str:
+    """``hilbench paper``'s table: per case the paper's, the reference's and the bench's
+    figures, and the verdicts (``rows``: paper.json's runs)."""
+    head1 = f"{'':14}" + "".join(f"{title:^22}" for _, title, _ in _FIGURES) + "  criteria"
+    head2 = f"{'run':14}" + "".join(f"{'paper':>7}{'ref':>7}{'bench':>8}" for _ in _FIGURES)
+    head2 += "  ref/bench"
+    lines = [head1, head2]
+    for row in rows:
+        cells = "".join(
+            f"{_printed(row['paper'][k]):>7}{_fixed(row['reference'][k], d):>7}"
+            f"{_fixed(row['bench'][k], d):>8}"
+            for k, _, d in _FIGURES
+        )
+        verdict = "/".join("meets" if row["meets_criteria"][w] else "fails"
+                           for w in ("reference", "bench"))
+        lines.append(f"{row['name']:14}{cells}  {verdict}")
+    return "\n".join(lines)
+
+
+def _margin_cell(result: MarginResult) -> str:
+    p = PARAMETERS[result.parameter]
+
+    def show(v: float) -> str:
+        return f"{v * p.scale:.4g}"
+
+    if result.passes is None:
+        return "fails at base"
+    if result.fails is None:
+        return f">= {show(result.passes)} (limit)"
+    mark = "" if result.monotonic else " (!)"
+    return f"{show(result.passes)} .. {show(result.fails)}{mark}"
+
+
+def margin_table(results: list[MarginResult], parameters: list[str]) -> str:
+    """``hilbench margin``'s table: per controller the bracket of each margin."""
+    by_controller: dict[str, dict[str, MarginResult]] = {}
+    for r in results:
+        by_controller.setdefault(r.controller, {})[r.parameter] = r
+    width = 26
+    head = f"{'controller':14}" + "".join(
+        f"{PARAMETERS[n].label + ' (' + PARAMETERS[n].unit + ')':>{width}}" for n in parameters)
+    lines = [head + "  fails first on"]
+    for name, row in by_controller.items():
+        failed = sorted({c for r in row.values() for c in r.failed})
+        lines.append(f"{name:14}" + "".join(f"{_margin_cell(row[n]):>{width}}" for n in parameters)
+                     + "  " + (", ".join(failed) or "-"))
+    return "\n".join(lines)
+
+
+def _interval_ms(v: float | None) -> str:
+    return "-" if v is None else f"{v * 1e3:.3f} ms"
+
+
+def _value(v: float | None, unit: str) -> str:
+    return "-" if v is None else f"{v:g}{' ' + unit if unit else ''}"
+
+
+def log_metrics_report(r: LogMetrics, setpoint_unit: str = "m") -> str:
+    """The text ``hilbench metrics`` prints."""
+    s = r.step
+    name = f"{SETPOINT[0]}.{SETPOINT[1]}"
+    how = ("the first frame that changed it" if s.source == "setpoint"
+           else "given by --step-at")
+    lines = [f"hilbench metrics: {r.path}, {r.frames} frames of {len(r.ids)} ids",
+             (f"  step at {s.time_s:.6f} s ({how}): {name} {_value(s.before, setpoint_unit)} -> "
+              f"{_value(s.after, setpoint_unit)}"),
+             metrics_line(r.signal if r.signal != LEVEL else "bus level", r.metrics)]
+    if s.after is None:
+        lines.append(f"  paper's criteria: not checked (no {SETPOINT[0]} frame: no target)")
+    else:
+        lines.append(criteria_line(r.metrics, s.after))
+    lines.append("  frames per id:")
+    for i in r.ids:
+        rate = "-" if i.rate_hz is None else f"{i.rate_hz:.2f}/s"
+        lines.append(f"    {i.id:>8} {i.name or '(not in the DBC)':16} {i.frames:8d} frames "
+                     f"{rate:>12}  median interval {_interval_ms(i.median_interval_s)}")
+    lines.append("  E2E:" + ("" if r.e2e else " no protected message in the log"))
+    for msg, e in r.e2e.items():
+        lines.append(f"    {msg:16} {e['frames']:8d} frames  counter gaps {e['counter_gaps']}  "
+                     f"repeats {e['repeats']}  CRC errors {e['crc_errors']}")
+    lines.append("  problems:" + ("" if r.problems else " none"))
+    lines.extend(f"    {p}" for p in r.problems)
+    return "\n".join(lines)

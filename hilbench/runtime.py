@@ -106,7 +106,9 @@ class VirtualRuntime:
         self.now = 0.0
         self.stats = RuntimeStats()
 
-    def run(self, until_s: float) -> RuntimeStats:
+    # The virtual-time event loop, kept whole: it runs once per simulated instant and once
+    # per node step, where a helper call each time costs measurable speed.
+    def run(self, until_s: float) -> RuntimeStats:  # noqa: C901
         """Advance simulated time through every deadline up to and including ``until_s``."""
         nodes = self.nodes
         # Bound methods looked up once: this loop runs once per simulated instant.

@@ -241,97 +241,132 @@ def _paper_controllers() -> tuple[Controller, ...]:
 def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>") -> SweepSpec:
     """A sweep spec from parsed TOML; every error is one ``ConfigError`` line naming
     ``source``, the table and the key."""
-
-    def fail(table: str, key: str | None, what: str) -> ConfigError:
-        return ConfigError(f"{source}: [{table}]{' ' + key if key else ''}: {what}")
-
     base_s = Scenario()
-    for name in data:
-        if name not in ("base", "grid", "controller"):
-            raise fail(name, None, "unknown table (a sweep file has [base], [grid] and "
-                       "[[controller]])")
-    if not isinstance(data.get("base", {}), dict):
-        raise fail("base", None, "must be a table")
-    if not isinstance(data.get("grid", {}), dict):
-        raise fail("grid", None, "must be a table")
-    raw_controllers = data.get("controller", [])
-    if not (isinstance(raw_controllers, list)
-            and all(isinstance(c, dict) for c in raw_controllers)):
-        raise fail("controller", None, "must be [[controller]] tables")
-
-    def check(table: str, key: str, value: Any, scenario: Scenario) -> Scenario:
-        if key in _NOT_SETTINGS or key == "dbc.resolutions":
-            raise fail(table, key, {
-                "name": "name is a controller's ([[controller]] name = ...)",
-                "run.channel": "each run of a sweep has a virtual-time channel of its own",
-                "dbc.resolutions": "set it signal by signal: dbc.resolutions.<signal> = [...]",
-            }[key])
-        try:
-            changed = apply_setting(scenario, key, value)
-            if key.startswith(_RESOLUTION) or key == "dbc.file":
-                # The file exists and carries the contract; the signal exists and the new
-                # length fits: refused here, not as a failed row per run.
-                scenario_database(changed)
-            elif key == "faults":  # the messages and the nodes the faults name exist
-                try:
-                    FaultPlan(changed.faults, scenario_database(changed)).check(
-                        build_nodes(changed).in_order())
-                except ValueError as err:
-                    raise ConfigError(str(err)) from None
-            return changed
-        except BenchError as err:
-            text = str(err)
-            raise fail(table, key, text.removeprefix(f"{key}: ")) from None
-
+    raw_controllers = _checked_tables(data, source)
     base = _flatten(data.get("base", {}))
     checked = base_s
     for key, value in base.items():
-        checked = check("base", key, value, checked)
-
-    grid: list[tuple[str, tuple[Any, ...]]] = []
-    for key, values in _flatten(data.get("grid", {})).items():
-        if not isinstance(values, list) or not values:
-            raise fail("grid", key, f"expected a non-empty list of values, got {values!r}")
-        coerced = []
-        for v in values:
-            one = check("grid", key, v, checked)
-            coerced.append(_lookup(one, key))
-        texts = [_cell(v) for v in coerced]
-        if len(set(texts)) != len(texts):
-            dup = next(t for t in texts if texts.count(t) > 1)
-            raise fail("grid", key, f"the value {dup} is listed twice")
-        grid.append((key, tuple(coerced)))
+        checked = _checked_setting(source, "base", key, value, checked)
+    grid = [(key, _grid_values(source, key, values, checked))
+            for key, values in _flatten(data.get("grid", {})).items()]
     swept = {k for k, _ in grid}
-
     controllers: list[Controller] = []
     for n, raw in enumerate(raw_controllers, 1):
-        table = f"controller {n}"
-        settings = _flatten(raw)
-        name = settings.pop("name", None)
-        if name is not None and not isinstance(name, str):
-            raise fail(table, "name", f"expected a string, got {name!r}")
-        for gain in _GAINS:
-            if gain not in settings and gain not in swept:
-                settings[gain] = 0.0
-        scenario = checked
-        for key, value in settings.items():
-            if key in swept:
-                raise fail(table, key, "is also swept in [grid]: set it in one place")
-            scenario = check(table, key, value, scenario)
-        if name is None:
-            e = scenario.ecu
-            name = (f"PID {e.kp:g}/{e.ki:g}/{e.kd:g}"
-                    if not swept & set(_GAINS) else f"controller {n}")
-        if any(c.name == name for c in controllers):
-            raise fail(table, "name", f"{name!r} names two controllers")
-        controllers.append(Controller(name, tuple(settings.items())))
+        controllers.append(_parse_controller(source, n, raw, checked, swept, controllers))
     if not controllers:
-        for key in _GAINS:
-            if key in swept:
-                raise fail("grid", key, "the default controllers (the paper's) set their gains: "
-                           "sweep a gain with [[controller]] tables that leave it out")
-        controllers = list(_paper_controllers())
+        controllers = _default_controllers(source, swept)
     return SweepSpec(source, tuple(base.items()), tuple(controllers), tuple(grid), base_s)
+
+
+def _sweep_error(source: str, table: str, key: str | None, what: str) -> ConfigError:
+    """The one-line error of a sweep file: ``source: [table] key: what``."""
+    return ConfigError(f"{source}: [{table}]{' ' + key if key else ''}: {what}")
+
+
+def _checked_tables(data: Mapping[str, Any], source: str) -> list[dict[str, Any]]:
+    """The file's raw ``[[controller]]`` tables, once its top level is known good: only
+    ``[base]``, ``[grid]`` (tables) and ``[[controller]]`` (an array of tables)."""
+    for name in data:
+        if name not in ("base", "grid", "controller"):
+            raise _sweep_error(source, name, None, "unknown table (a sweep file has [base], "
+                               "[grid] and [[controller]])")
+    if not isinstance(data.get("base", {}), dict):
+        raise _sweep_error(source, "base", None, "must be a table")
+    if not isinstance(data.get("grid", {}), dict):
+        raise _sweep_error(source, "grid", None, "must be a table")
+    raw_controllers = data.get("controller", [])
+    if not (isinstance(raw_controllers, list)
+            and all(isinstance(c, dict) for c in raw_controllers)):
+        raise _sweep_error(source, "controller", None, "must be [[controller]] tables")
+    return raw_controllers
+
+
+def _checked_setting(source: str, table: str, key: str, value: Any,
+                     scenario: Scenario) -> Scenario:
+    """``scenario`` with one setting of ``[table]`` applied and checked as far as a run
+    would check it, so that a bad value is refused once here, not as a failed row per run."""
+    if key in _NOT_SETTINGS or key == "dbc.resolutions":
+        raise _sweep_error(source, table, key, {
+            "name": "name is a controller's ([[controller]] name = ...)",
+            "run.channel": "each run of a sweep has a virtual-time channel of its own",
+            "dbc.resolutions": "set it signal by signal: dbc.resolutions.<signal> = [...]",
+        }[key])
+    try:
+        changed = apply_setting(scenario, key, value)
+        _check_resources(changed, key)
+        return changed
+    except BenchError as err:
+        text = str(err)
+        raise _sweep_error(source, table, key, text.removeprefix(f"{key}: ")) from None
+
+
+def _check_resources(changed: Scenario, key: str) -> None:
+    """After setting ``key``: what it names exists (a ``BenchError`` if not). For a DBC
+    key, the file exists and carries the contract, and the signal exists and its new length
+    fits; for ``faults``, the messages and the nodes the faults name exist."""
+    if key.startswith(_RESOLUTION) or key == "dbc.file":
+        scenario_database(changed)
+    elif key == "faults":
+        try:
+            FaultPlan(changed.faults, scenario_database(changed)).check(
+                build_nodes(changed).in_order())
+        except ValueError as err:
+            raise ConfigError(str(err)) from None
+
+
+def _grid_values(source: str, key: str, values: Any, base: Scenario) -> tuple[Any, ...]:
+    """The values ``[grid]`` lists for ``key``, each checked on ``base`` and coerced as the
+    model holds it; a non-empty list of distinct values (as their CSV cells)."""
+    if not isinstance(values, list) or not values:
+        raise _sweep_error(source, "grid", key,
+                           f"expected a non-empty list of values, got {values!r}")
+    coerced = []
+    for v in values:
+        one = _checked_setting(source, "grid", key, v, base)
+        coerced.append(_lookup(one, key))
+    texts = [_cell(v) for v in coerced]
+    if len(set(texts)) != len(texts):
+        dup = next(t for t in texts if texts.count(t) > 1)
+        raise _sweep_error(source, "grid", key, f"the value {dup} is listed twice")
+    return tuple(coerced)
+
+
+def _parse_controller(source: str, n: int, raw: Mapping[str, Any], base: Scenario,
+                      swept: set[str], earlier: Sequence[Controller]) -> Controller:
+    """The ``n``-th ``[[controller]]`` table (from 1): its settings checked on ``base``,
+    gains it leaves unset (and the grid does not sweep) at 0, a name of its own (given, or
+    ``PID kp/ki/kd``, or ``controller n`` when a gain is swept) not among ``earlier``."""
+    table = f"controller {n}"
+    settings = _flatten(raw)
+    name = settings.pop("name", None)
+    if name is not None and not isinstance(name, str):
+        raise _sweep_error(source, table, "name", f"expected a string, got {name!r}")
+    for gain in _GAINS:
+        if gain not in settings and gain not in swept:
+            settings[gain] = 0.0
+    scenario = base
+    for key, value in settings.items():
+        if key in swept:
+            raise _sweep_error(source, table, key, "is also swept in [grid]: set it in one place")
+        scenario = _checked_setting(source, table, key, value, scenario)
+    if name is None:
+        e = scenario.ecu
+        name = (f"PID {e.kp:g}/{e.ki:g}/{e.kd:g}"
+                if not swept & set(_GAINS) else f"controller {n}")
+    if any(c.name == name for c in earlier):
+        raise _sweep_error(source, table, "name", f"{name!r} names two controllers")
+    return Controller(name, tuple(settings.items()))
+
+
+def _default_controllers(source: str, swept: set[str]) -> list[Controller]:
+    """The paper's closed loops, for a file with no ``[[controller]]``; they set all three
+    gains, so a grid that sweeps one is refused."""
+    for key in _GAINS:
+        if key in swept:
+            raise _sweep_error(source, "grid", key, "the default controllers (the paper's) set "
+                               "their gains: sweep a gain with [[controller]] tables that "
+                               "leave it out")
+    return list(_paper_controllers())
 
 
 def load_sweep(path: str | Path) -> SweepSpec:
@@ -633,20 +668,36 @@ def plot_sweep(spec: SweepSpec, csv_path: str | Path, out_dir: str | Path) -> li
     """
     import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    matplotlib.use("Agg")  # before pyplot is imported (by the helpers that draw)
     from matplotlib.colors import ListedColormap
 
     out = Path(out_dir)
     keys = spec.swept
     if not keys:
         return []
-    grid = dict(spec.grid)
     ref = {k: _cell(spec.reference(k)) for k in keys}
-    names = [c.name for c in spec.controllers]
-    lines: dict[tuple[str, str, str], dict[str, Any]] = {}  # (key, controller, value) -> row
     pairs = list(itertools.combinations(keys, 2))
-    cells: dict[tuple[int, str, str, str], tuple[str, str]] = {}
+    lines, cells = _plotted_rows(csv_path, keys, ref, pairs)
+    paths = [_plot_metrics(spec, key, ref, lines, out) for key in keys]
+    cmap = ListedColormap(["0.75", "tab:red", "tab:green"])
+    paths += [_plot_passfail(spec, n, a, b, ref, cells, cmap, out)
+              for n, (a, b) in enumerate(pairs)]
+    return paths
+
+
+#: (swept key, controller, value cell) -> the row's metric cells, for ``_plot_metrics``.
+_Lines = dict[tuple[str, str, str], dict[str, Any]]
+#: (pair index, controller, cell of a, cell of b) -> (verdict, failed), for ``_plot_passfail``.
+_Cells = dict[tuple[int, str, str, str], tuple[str, str]]
+
+
+def _plotted_rows(csv_path: str | Path, keys: Sequence[str], ref: Mapping[str, str],
+                  pairs: Sequence[tuple[str, str]]) -> tuple[_Lines, _Cells]:
+    """One streaming pass over ``sweep.csv`` keeping only the rows a plot shows: those off
+    the reference (``ref``, as cells) in at most one swept key (the metric lines) and those
+    off it in at most the two keys of a pair (the pass/fail maps)."""
+    lines: _Lines = {}
+    cells: _Cells = {}
     with open(csv_path, newline="", encoding="utf-8") as f:
         for row in csv.DictReader(f):
             off = [k for k in keys if row[k] != ref[k]]
@@ -661,69 +712,93 @@ def plot_sweep(spec: SweepSpec, csv_path: str | Path, out_dir: str | Path) -> li
                         cells[(n, row["controller"], row[a], row[b])] = (
                             row["status"] if row["status"] == "error" else row["meets_criteria"],
                             row["failed"])
-    paths: list[Path] = []
-    for key in keys:
-        xs, labels = _axis(grid[key])
-        fig, axes = plt.subplots(2, 2, figsize=(10, 7), dpi=100, sharex=True)
-        for ax, (col, label, line, scale) in zip(axes.flat, _PANELS):
-            for name in names:
-                ys = []
-                for v in grid[key]:
-                    text = lines.get((key, name, _cell(v)), {}).get(col, "")
-                    ys.append(float(text) * scale if text else math.nan)
-                ax.plot(xs, ys, marker="o", ms=3, lw=1.2, label=name)
-            if line is not None:
-                ax.axhline(line, color="k", ls="--", lw=0.8, label="paper's criterion")
-            ax.set_ylabel(label)
-            ax.grid(True, alpha=0.3)
-            if labels is not None:
-                ax.set_xticks(xs, labels)
-        for ax in axes[1]:
-            ax.set_xlabel(key)
-        others = ", ".join(f"{k} = {ref[k]}" for k in keys if k != key)
-        fig.suptitle(f"{spec.source}: metrics against {key}" + (f" ({others})" if others else ""),
-                     fontsize=9)
-        axes[0][0].legend(fontsize=7)
-        fig.tight_layout()
-        path = out / f"sweep-{slug(key)}.png"
-        fig.savefig(path)
-        plt.close(fig)
-        paths.append(path)
-    cmap = ListedColormap(["0.75", "tab:red", "tab:green"])
-    for n, (a, b) in enumerate(pairs):
-        xa, ya = grid[a], grid[b]
-        cols = min(len(names), 3)
-        rows_n = math.ceil(len(names) / cols)
-        fig, axes = plt.subplots(rows_n, cols, figsize=(4 * cols, 3.3 * rows_n), dpi=100,
-                                 squeeze=False)
-        for ax, name in itertools.zip_longest(axes.flat, names):
-            if name is None:
-                ax.axis("off")
+    return lines, cells
+
+
+def _plot_metrics(spec: SweepSpec, key: str, ref: Mapping[str, str], lines: _Lines,
+                  out: Path) -> Path:
+    """``sweep-<key>.png`` in ``out``: each metric panel against ``key``, one line per
+    controller, the paper's criterion dashed; returns its path."""
+    import matplotlib.pyplot as plt
+
+    keys = spec.swept
+    values = dict(spec.grid)[key]
+    names = [c.name for c in spec.controllers]
+    xs, labels = _axis(values)
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7), dpi=100, sharex=True)
+    for ax, (col, label, line, scale) in zip(axes.flat, _PANELS):
+        for name in names:
+            ys = []
+            for v in values:
+                text = lines.get((key, name, _cell(v)), {}).get(col, "")
+                ys.append(float(text) * scale if text else math.nan)
+            ax.plot(xs, ys, marker="o", ms=3, lw=1.2, label=name)
+        if line is not None:
+            ax.axhline(line, color="k", ls="--", lw=0.8, label="paper's criterion")
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+        if labels is not None:
+            ax.set_xticks(xs, labels)
+    for ax in axes[1]:
+        ax.set_xlabel(key)
+    others = ", ".join(f"{k} = {ref[k]}" for k in keys if k != key)
+    fig.suptitle(f"{spec.source}: metrics against {key}" + (f" ({others})" if others else ""),
+                 fontsize=9)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    path = out / f"sweep-{slug(key)}.png"
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _plot_passfail(spec: SweepSpec, n: int, a: str, b: str, ref: Mapping[str, str],
+                   cells: _Cells, cmap: Any, out: Path) -> Path:
+    """``sweep-passfail-<a>-<b>.png`` in ``out`` for the ``n``-th pair of swept keys: one
+    map per controller (up to three a row), unused panels blank; returns its path."""
+    import matplotlib.pyplot as plt
+
+    keys = spec.swept
+    grid = dict(spec.grid)
+    names = [c.name for c in spec.controllers]
+    cols = min(len(names), 3)
+    rows_n = math.ceil(len(names) / cols)
+    fig, axes = plt.subplots(rows_n, cols, figsize=(4 * cols, 3.3 * rows_n), dpi=100,
+                             squeeze=False)
+    for ax, name in itertools.zip_longest(axes.flat, names):
+        if name is None:
+            ax.axis("off")
+            continue
+        _passfail_map(ax, name, n, a, grid[a], b, grid[b], cells, cmap)
+    others = ", ".join(f"{k} = {ref[k]}" for k in keys if k not in (a, b))
+    fig.suptitle("paper's criteria: green met, red not (T settling time, O overshoot, "
+                 "E steady-state error), grey error" + (f"; {others}" if others else ""),
+                 fontsize=8)
+    fig.tight_layout()
+    path = out / f"sweep-passfail-{slug(a)}-{slug(b)}.png"
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _passfail_map(ax: Any, name: str, n: int, a: str, xa: Sequence[Any], b: str,
+                  ya: Sequence[Any], cells: _Cells, cmap: Any) -> None:
+    """One controller's map on ``ax``: ``a`` across, ``b`` up; grey an error, red (with the
+    letters of the criteria it failed) not met, green met, blank where no run was kept."""
+    z = [[math.nan] * len(xa) for _ in ya]
+    for i, vb in enumerate(ya):
+        for j, va in enumerate(xa):
+            got = cells.get((n, name, _cell(va), _cell(vb)))
+            if got is None:
                 continue
-            z = [[math.nan] * len(xa) for _ in ya]
-            for i, vb in enumerate(ya):
-                for j, va in enumerate(xa):
-                    got = cells.get((n, name, _cell(va), _cell(vb)))
-                    if got is None:
-                        continue
-                    verdict, failed = got
-                    z[i][j] = {"error": 0, "true": 2}.get(verdict, 1)
-                    if verdict == "false":
-                        letters = "".join(_LETTERS.get(w, "?") for w in failed.split())
-                        ax.text(j, i, letters, ha="center", va="center", fontsize=7)
-            ax.imshow(z, cmap=cmap, vmin=0, vmax=2, origin="lower", aspect="auto")
-            ax.set_xticks(range(len(xa)), [_cell(v) for v in xa], fontsize=7, rotation=45)
-            ax.set_yticks(range(len(ya)), [_cell(v) for v in ya], fontsize=7)
-            ax.set_xlabel(a, fontsize=8)
-            ax.set_ylabel(b, fontsize=8)
-            ax.set_title(name, fontsize=9)
-        others = ", ".join(f"{k} = {ref[k]}" for k in keys if k not in (a, b))
-        fig.suptitle("paper's criteria: green met, red not (T settling time, O overshoot, "
-                     "E steady-state error), grey error" + (f"; {others}" if others else ""),
-                     fontsize=8)
-        fig.tight_layout()
-        path = out / f"sweep-passfail-{slug(a)}-{slug(b)}.png"
-        fig.savefig(path)
-        plt.close(fig)
-        paths.append(path)
-    return paths
+            verdict, failed = got
+            z[i][j] = {"error": 0, "true": 2}.get(verdict, 1)
+            if verdict == "false":
+                letters = "".join(_LETTERS.get(w, "?") for w in failed.split())
+                ax.text(j, i, letters, ha="center", va="center", fontsize=7)
+    ax.imshow(z, cmap=cmap, vmin=0, vmax=2, origin="lower", aspect="auto")
+    ax.set_xticks(range(len(xa)), [_cell(v) for v in xa], fontsize=7, rotation=45)
+    ax.set_yticks(range(len(ya)), [_cell(v) for v in ya], fontsize=7)
+    ax.set_xlabel(a, fontsize=8)
+    ax.set_ylabel(b, fontsize=8)
+    ax.set_title(name, fontsize=9)

@@ -5,23 +5,9 @@ setting)."""
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import Any
 
-__all__ = ["optional_setting", "volt_range"]
-
-_T = TypeVar("_T")
-
-
-def optional_setting(name: str, check: Callable[[Any], _T], value: Any) -> _T | None:
-    """None if ``value`` is None, else ``check(value)`` with its ``ValueError`` led by the
-    setting's ``name`` (``"supply_v must include 0 V ..."``)."""
-    if value is None:
-        return None
-    try:
-        return check(value)
-    except ValueError as err:
-        raise ValueError(f"{name} {err}") from None
+__all__ = ["volt_range"]
 
 
 def volt_range(value: Any) -> tuple[float, float]:

@@ -3,10 +3,19 @@
 ``plant_sim`` never imports ``firmware_sim`` or ``hilbench``: it meets the ECU on the bus.
 """
 
-from .config import ActuatorConfig, SensorConfig, TankConfig, plant_kwargs, sensor_periods
+from .config import (
+    ActuatorConfig,
+    SensorConfig,
+    TankConfig,
+    plant_kwargs,
+    sensor_periods,
+    supply_range,
+    tank_height,
+    voltage_timeout,
+)
 from .model import PumpTankModel, PumpTankParams
-from .node import PlantCounters, PlantNode, Probe, tank_height
-from .power import PowerStage, supply_range, voltage_timeout
+from .node import PlantCounters, PlantNode, Probe
+from .power import PowerStage
 from .sensors import LevelSensor, LevelSensorConfig
 
 __all__ = [

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from nodekit.cli import Flag, add_node_settings, node_main, node_settings
-from nodekit.settings import setting, validate
+from nodekit.retired import add_retired_options
+from nodekit.settings import period, setting, validate
 
 from .config import ActuatorConfig, SensorConfig, TankConfig, plant_kwargs
 from .model import PumpTankParams
@@ -27,7 +28,8 @@ class _EcuPeriod:
     """What the plant reads of ``[ecu]``: the period its sensors follow."""
 
     period_s: float | None = setting(None, "the ECU's control period, s: the sensors' "
-                                     "period unless [sensors] sets it; none: the DBC's")
+                                     "period unless [sensors] sets it; none: the DBC's",
+                                     check=period)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -56,9 +58,18 @@ FLAGS = (
     Flag("--empty-floor", ("tank.floor",), const=True),
 )
 
+#: Options the plant process had, and the settings that replaced them.
+RETIRED = {
+    "--level-adc-bits": "sensors.level.adc_bits=N",
+    "--level-full-scale": "sensors.level.full_scale_m=METRES",
+    "--level-noise": "sensors.level.noise_m=METRES",
+    "--noise-seed": "sensors.level.seed=N",
+}
+
 
 def _arguments(p: argparse.ArgumentParser) -> None:
     add_node_settings(p, PlantSettings(), FLAGS, "plant (see plant_sim.config)")
+    add_retired_options(p, RETIRED)
 
 
 def _build(args: argparse.Namespace, db: Any) -> PlantNode:

@@ -7,16 +7,49 @@ reads these sections of the same file the harness runs.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any
 
+from nodekit.ranges import volt_range
 from nodekit.settings import period, setting, validate
 
-from .node import tank_height
-from .power import supply_range, voltage_timeout
 from .sensors import LevelSensorConfig
 
-__all__ = ["ActuatorConfig", "SensorConfig", "TankConfig", "plant_kwargs", "sensor_periods"]
+__all__ = ["ActuatorConfig", "SensorConfig", "TankConfig", "plant_kwargs", "sensor_periods",
+           "supply_range", "tank_height", "voltage_timeout"]
+
+
+def tank_height(value: object) -> float:
+    """A tank height in m as a float, or a ``ValueError`` saying what is wrong (the caller
+    names the setting): a finite number > 0."""
+    if not (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and math.isfinite(value) and value > 0):
+        raise ValueError(f"must be a finite number of metres > 0, got {value!r}")
+    return float(value)
+
+
+def supply_range(value: tuple[float, float]) -> tuple[float, float]:
+    """A supply's ``(min, max)`` in V as floats, or a ``ValueError`` saying what is wrong
+    (the caller names the setting): finite, ``min < max``, and 0 V within it."""
+    lo, hi = volt_range(value)
+    if not lo <= 0 <= hi:
+        raise ValueError(f"must include 0 V (a supply can be switched off), got [{lo:g}, {hi:g}] V")
+    return lo, hi
+
+
+def voltage_timeout(value: object) -> float:
+    """A pump driver's watchdog timeout in s as a float, or a ``ValueError`` saying what is
+    wrong (the caller names the setting): a finite number > 0, at least 1 ns (the plant's
+    time resolution)."""
+    if not (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and math.isfinite(value) and value > 0):
+        raise ValueError(f"must be a finite number of seconds > 0, got {value!r}")
+    if round(value * 1e9) <= 0:
+        raise ValueError(f"must be at least 1 ns, got {value!r} s")
+    return float(value)
+
 
 @dataclass(frozen=True)
 class TankConfig:
@@ -76,8 +109,8 @@ def sensor_periods(sensors: SensorConfig, ecu_period_s: float | None) -> tuple[f
 
 def plant_kwargs(sensors: SensorConfig, tank: TankConfig, actuator: ActuatorConfig,
                  ecu_period_s: float | None) -> dict[str, Any]:
-    """``PlantNode`` keyword arguments from the sections (``params`` and the probe aside)."""
+    """``PlantNode`` keyword arguments from the sections (``params`` and the probe aside):
+    the sections, the sensors' periods resolved (``sensor_periods``)."""
     level, speed = sensor_periods(sensors, ecu_period_s)
-    return {"level_period_s": level, "speed_period_s": speed, "supply_v": actuator.supply_v,
-            "level_sensor": sensors.level, "tank_height_m": tank.height_m,
-            "level_floor": tank.floor, "voltage_timeout_s": actuator.timeout_s}
+    sensors = dataclasses.replace(sensors, level_period_s=level, speed_period_s=speed)
+    return {"sensors": sensors, "tank": tank, "actuator": actuator}

@@ -9,7 +9,6 @@ sample schedules are kept in integer nanoseconds so that instants that coincide 
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -20,13 +19,12 @@ from cantools.database.can import Database
 from numpy.typing import NDArray
 from pump_dbc import ACCEPTED
 
-from nodekit.ranges import optional_setting
-
+from .config import ActuatorConfig, SensorConfig, TankConfig
 from .model import EMPTY, FREE, FULL, PumpTankModel, PumpTankParams, hold_with_limits
 from .power import NEVER_NS, PowerStage
-from .sensors import LevelSensor, LevelSensorConfig
+from .sensors import LevelSensor
 
-__all__ = ["PlantCounters", "PlantNode", "Probe", "tank_height"]
+__all__ = ["PlantCounters", "PlantNode", "Probe"]
 
 #: Called with the first of ``k`` consecutive probe instants (s) and the true state at
 #: each, shape ``(k, 3)``: a row ``[i, omega, h]`` (A, rad/s, m) per instant, one probe
@@ -45,35 +43,26 @@ class PlantCounters:
     ignored_frames: int = 0  # frames of ids the plant does not receive
     sensor_clipped: int = 0  # samples outside the DBC range of their signal, or the ADC's
     overruns: int = 0  # sensor samples skipped because the plant ran a period or more late
-    #: With a supply (``supply_v``): voltage frames whose command lay outside it, the time
-    #: a clipped command was held, and the volt-seconds the supply cut away above its
-    #: maximum and below its minimum (the integral of |commanded - applied|).
+    #: With a supply (``actuator.supply_v``): voltage frames whose command lay outside it,
+    #: the time a clipped command was held, and the volt-seconds the supply cut away above
+    #: its maximum and below its minimum (the integral of |commanded - applied|).
     supply_clipped_frames: int = 0
     supply_clipped_s: float = 0.0
     supply_cut_high_v_s: float = 0.0
     supply_cut_low_v_s: float = 0.0
-    #: With a tank height (``tank_height_m``): the water that spilled over the top (m^3),
-    #: and the time the tank was full and spilling. With ``level_floor``: the time the tank
+    #: With a tank height (``tank.height_m``): the water that spilled over the top (m^3),
+    #: and the time the tank was full and spilling. With ``tank.floor``: the time the tank
     #: was empty while the pump ran backwards or stood (the level held at 0).
     spilled_m3: float = 0.0
     overflow_s: float = 0.0
     empty_s: float = 0.0
-    #: With a driver watchdog (``voltage_timeout_s``): the times it switched the motor off
+    #: With a driver watchdog (``actuator.timeout_s``): the times it switched the motor off
     #: (no accepted voltage frame for the timeout), and the instants it did, s.
     voltage_timeouts: int = 0
     voltage_timeout_at_s: list[float] = field(default_factory=list)
 
     def reject(self, reason: str) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
-
-
-def tank_height(value: object) -> float:
-    """A tank height in m as a float, or a ``ValueError`` saying what is wrong (the caller
-    names the setting): a finite number > 0."""
-    if not (isinstance(value, (int, float)) and not isinstance(value, bool)
-            and math.isfinite(value) and value > 0):
-        raise ValueError(f"must be a finite number of metres > 0, got {value!r}")
-    return float(value)
 
 
 _CAPTURE = float("nan")  # a frozen sensor's value before its first frozen sample (by identity)
@@ -96,30 +85,27 @@ class PlantNode:
         db: Database,
         *,
         params: PumpTankParams | None = None,
-        level_period_s: float | None = None,
-        speed_period_s: float | None = None,
+        sensors: SensorConfig | None = None,
+        tank: TankConfig | None = None,
+        actuator: ActuatorConfig | None = None,
         probe_period_s: float | None = None,
         probe: Probe | None = None,
-        supply_v: tuple[float, float] | None = None,
-        level_sensor: LevelSensorConfig | None = None,
-        tank_height_m: float | None = None,
-        level_floor: bool = False,
-        voltage_timeout_s: float | None = None,
     ) -> None:
-        """Sensor periods default to the DBC cycle times of ``TankLevel`` and ``PumpSpeed``.
+        """The plant as its sections say (None: the section's defaults; ``plant_sim.config``
+        states and checks each setting). Sensor periods the sections leave None are the DBC
+        cycle times of ``TankLevel`` and ``PumpSpeed``.
 
         ``probe`` is called every ``probe_period_s`` (default: the level period) with the
         true state; it only observes, so it does not change what goes on the bus.
 
-        ``supply_v = (min, max)``, the motor's supply, and ``voltage_timeout_s``, the pump
-        driver's watchdog: the power stage (``plant_sim.power.PowerStage`` says what each
-        does). None: any command applies, and the last voltage is held forever.
-        ``level_sensor``: noise and an ADC between the true level and the frame (default:
-        none, the frame carries the true level at the DBC's resolution).
+        ``actuator``: the motor's supply and the pump driver's watchdog, the power stage
+        (``plant_sim.power.PowerStage`` says what each does). ``sensors.level``: noise and an
+        ADC between the true level and the frame (default: none, the frame carries the true
+        level at the DBC's resolution).
 
-        ``tank_height_m``: the tank's top H. The level never exceeds it: while the inflow
+        ``tank.height_m``: the tank's top H. The level never exceeds it: while the inflow
         exceeds the outflow at H (``omega / Kf > H / Rf``) the excess spills, counted in
-        ``counters.spilled_m3`` and ``overflow_s``. ``level_floor``: the level never goes
+        ``counters.spilled_m3`` and ``overflow_s``. ``tank.floor``: the level never goes
         below 0 (an empty tank; the outflow ``h / Rf`` is 0 there, so only a pump running
         backwards, ``omega < 0``, would drive it negative: it is held at 0, ``empty_s``).
         Both off (the paper's tank): the linear model, unchanged. The limits are exact to
@@ -127,17 +113,16 @@ class PlantNode:
         seen: a level that crosses a limit and comes back within one hold (at most a probe
         period, or the time between two frames, whichever is shorter).
         """
+        sensors = sensors or SensorConfig()
+        tank = tank or TankConfig()
         self.counters = PlantCounters()
         #: The supply and the driver's watchdog (``plant_sim.power``).
-        self.power = PowerStage(supply_v, voltage_timeout_s, self.counters)
+        self.power = PowerStage(actuator or ActuatorConfig(), self.counters)
         self.model = PumpTankModel(params)
-        tank_height_m = optional_setting("tank_height_m", tank_height, tank_height_m)
-        if not isinstance(level_floor, bool):
-            raise ValueError(  # noqa: TRY004 - the callers turn ValueErrors into one line
-                f"level_floor must be true or false, got {level_floor!r}")
-        self.tank_height_m = tank_height_m
-        self.level_floor = level_floor
-        self._limited = tank_height_m is not None or level_floor
+        #: The tank's top, m (None: no top), and whether it has a floor at 0.
+        self.tank_height_m = tank.height_m
+        self.level_floor = tank.floor
+        self._limited = tank.height_m is not None or tank.floor
         #: The tank: FREE, FULL (at the top, spilling) or EMPTY (at the floor).
         self._mode = FREE
         self._overflow_ns = 0
@@ -150,17 +135,16 @@ class PlantNode:
         #: The standard ids the plant receives (for a runner's bus filter).
         self.rx_ids = frozenset({voltage.frame_id})
         self._voltage_rx = pump_dbc.E2EReceiver(voltage)
-        level_s = level_period_s or pump_dbc.cycle_time_s(self._level.message)
-        speed_s = speed_period_s or pump_dbc.cycle_time_s(self._speed.message)
+        level_s = sensors.level_period_s or pump_dbc.cycle_time_s(self._level.message)
+        speed_s = sensors.speed_period_s or pump_dbc.cycle_time_s(self._speed.message)
         if level_s is None or speed_s is None:
             raise ValueError("the DBC gives no cycle time for TankLevel/PumpSpeed: set the periods")
         self.level_period_ns = _ns(level_s, "level sensor period")
         self.speed_period_ns = _ns(speed_s, "speed sensor period")
         self.probe_period_ns = _ns(probe_period_s or level_s, "probe period")
         self._probe = probe
-        sensor = level_sensor or LevelSensorConfig()
-        self.level_sensor = sensor
-        self._read_level = None if sensor.ideal else LevelSensor(sensor).read
+        self.level_sensor = sensors.level
+        self._read_level = None if sensors.level.ideal else LevelSensor(sensors.level).read
         # The sensors: (codec, signal, state row, period in ns), and their next due instants
         # (ns); both start at t = 0.
         self._sensors = (
@@ -206,7 +190,7 @@ class PlantNode:
         """The plant's CAN node restarts at ``now`` (the physics do not: the tank keeps its
         water and the motor the voltage last applied): its alive counters start again at 0,
         the voltage frames' counter is forgotten, frozen sensors are live again, and both
-        sensors sample from ``now`` on. The driver's watchdog (``voltage_timeout_s``) is
+        sensors sample from ``now`` on. The driver's watchdog (``actuator.timeout_s``) is
         hardware of the power stage, not of the CAN node: it runs on, from the last frame
         accepted before the restart."""
         self._level = pump_dbc.FrameCodec(self._db, "TankLevel")
@@ -289,7 +273,7 @@ class PlantNode:
         self._probe_due_ns = due + n * period
         self._probe(due * 1e-9, rows)  # type: ignore[misc]
 
-    # -- the tank's limits (off unless tank_height_m or level_floor) ------------------------
+    # -- the tank's limits (off unless tank.height_m or tank.floor) -------------------------
 
     def _advance_limited(self, t_ns: int) -> None:
         """``_advance_to`` with the limits: probe instant by probe instant (a clamp breaks the

@@ -5,43 +5,20 @@ command and the instants, and applies the voltage it returns."""
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING
 
-from nodekit.ranges import optional_setting, volt_range
-
 if TYPE_CHECKING:
+    from .config import ActuatorConfig
     from .node import PlantCounters
 
-__all__ = ["NEVER_NS", "PowerStage", "supply_range", "voltage_timeout"]
+__all__ = ["NEVER_NS", "PowerStage"]
 
 NEVER_NS = 2**62  #: an instant no run reaches, ns: a schedule that is off
 
 
-def supply_range(value: tuple[float, float]) -> tuple[float, float]:
-    """A supply's ``(min, max)`` in V as floats, or a ``ValueError`` saying what is wrong
-    (the caller names the setting): finite, ``min < max``, and 0 V within it."""
-    lo, hi = volt_range(value)
-    if not lo <= 0 <= hi:
-        raise ValueError(f"must include 0 V (a supply can be switched off), got [{lo:g}, {hi:g}] V")
-    return lo, hi
-
-
-def voltage_timeout(value: object) -> float:
-    """A pump driver's watchdog timeout in s as a float, or a ``ValueError`` saying what is
-    wrong (the caller names the setting): a finite number > 0, at least 1 ns (the plant's
-    time resolution)."""
-    if not (isinstance(value, (int, float)) and not isinstance(value, bool)
-            and math.isfinite(value) and value > 0):
-        raise ValueError(f"must be a finite number of seconds > 0, got {value!r}")
-    if round(value * 1e9) <= 0:
-        raise ValueError(f"must be at least 1 ns, got {value!r} s")
-    return float(value)
-
-
 class PowerStage:
-    """The supply and the driver's watchdog; ``counters`` is where the clipping and the
-    switch-offs are counted.
+    """The supply and the driver's watchdog, as ``actuator`` says (``plant_sim.config``
+    checks its values); ``counters`` is where the clipping and the switch-offs are counted.
 
     ``supply_v = (min, max)``: the motor's supply. The armature gets the commanded voltage
     clipped to ``[min, max]`` (the model between frames stays linear: the clipped voltage is
@@ -49,7 +26,7 @@ class PowerStage:
     The range must hold 0 V (the supply can be switched off, and the motor is at rest with
     0 V before the first frame). None: any command applies.
 
-    ``voltage_timeout_s``: the pump driver's watchdog, as a real power stage has one. When no
+    ``timeout_s``: the pump driver's watchdog, as a real power stage has one. When no
     accepted voltage frame (one that passed the E2E check) has been applied for longer than
     the timeout after the last one, the driver applies 0 V from exactly ``t_last + timeout``
     (to the ns; a frame at that very instant is in time), through the supply if there is
@@ -59,15 +36,13 @@ class PowerStage:
     node's: it survives the node's ``reboot``. None (the default): the last voltage is held
     forever."""
 
-    def __init__(self, supply_v: tuple[float, float] | None, voltage_timeout_s: float | None,
-                 counters: PlantCounters) -> None:
-        self.supply_v = optional_setting("supply_v", supply_range, supply_v)
+    def __init__(self, actuator: ActuatorConfig, counters: PlantCounters) -> None:
+        self.supply_v = actuator.supply_v
         self.commanded_v = 0.0  #: the voltage the last accepted frame asked for, V
         self._cut_v = 0.0  # commanded - applied, of the command being held
         self._cut_since_ns = 0  # from when the supply counters are not yet accounted for
         self._clipped_ns = 0
-        self.voltage_timeout_s = voltage_timeout_s = optional_setting(
-            "voltage_timeout_s", voltage_timeout, voltage_timeout_s)
+        self.voltage_timeout_s = voltage_timeout_s = actuator.timeout_s
         # The watchdog in ns: off_ns is the instant it switches off (NEVER_NS: not armed),
         # each accepted frame sets it to its own instant + _timeout_ns. Off (None),
         # _timeout_ns is NEVER_NS, so off_ns never falls within a run and the frame path has

@@ -16,7 +16,7 @@ from hilbench.commands.options import scenario_from_args
 from hilbench.errors import ConfigError
 from hilbench.metrics import step_metrics
 from hilbench.scenario import Scenario, build_nodes, run_scenario
-from plant_sim import PlantNode, PumpTankModel
+from plant_sim import ActuatorConfig, PlantNode, PumpTankModel, SensorConfig
 
 DB = cantools.database.load_file(str(DBC), strict=True)
 
@@ -55,7 +55,8 @@ def test_a_constant_command_settles_at_the_dc_gain_times_the_clipped_voltage(db,
     """Supply 0-24 V: 100 V applies 24 V, a negative command 0 V (the pump cannot run
     backwards). After 20 s (80 tank time constants A Rf = 0.25 s) the state is
     -A^-1 B times the applied voltage."""
-    plant = PlantNode(db, level_period_s=0.01, speed_period_s=0.01, supply_v=(0.0, 24.0))
+    plant = PlantNode(db, sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01),
+                      actuator=ActuatorConfig(supply_v=(0.0, 24.0)))
     plant.step(0.0, [voltage_frame(command, 0.0)])
     assert plant.u_v == pytest.approx(applied, abs=1e-9)
     plant.step(20.0, [])
@@ -69,7 +70,8 @@ def test_clipped_frames_and_volt_seconds_are_counted_exactly(db):
     """Supply 0-24 V, commands (t, V): (0, 10) (0.01, 30) (0.025, -5) (0.04, 24) (0.05, 50),
     counted up to t = 0.06. By hand: 30 V is cut by 6 V for 15 ms (0.09 V s), -5 V by 5 V
     below for 15 ms (0.075 V s), 50 V by 26 V for 10 ms (0.26 V s); 24 V is not clipped."""
-    plant = PlantNode(db, level_period_s=0.005, speed_period_s=0.005, supply_v=(0.0, 24.0))
+    plant = PlantNode(db, sensors=SensorConfig(level_period_s=0.005, speed_period_s=0.005),
+                      actuator=ActuatorConfig(supply_v=(0.0, 24.0)))
     for t, v in ((0.0, 10.0), (0.01, 30.0), (0.025, -5.0), (0.04, 24.0), (0.05, 50.0)):
         plant.step(t, [voltage_frame(v, t)])
         assert 0.0 <= plant.u_v <= 24.0
@@ -85,7 +87,7 @@ def test_clipped_frames_and_volt_seconds_are_counted_exactly(db):
                                     (0.0, float("inf")), (5.0, 24.0), ("a", 1), (1.0,)])
 def test_a_bad_supply_is_a_one_line_error(db, supply):
     with pytest.raises(ValueError, match="supply_v") as err:
-        PlantNode(db, supply_v=supply)
+        ActuatorConfig(supply_v=supply)
     assert "\n" not in str(err.value)
     with pytest.raises(ConfigError, match="actuator.supply_v"):
         _scenario("x", [("actuator.supply_v", supply)])

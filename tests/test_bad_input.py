@@ -83,6 +83,17 @@ FILES = {
         '[base]\nrun.interface = "kvaser"\n'),
     "sweep_impossible.toml": lambda t: (t / "sweep_impossible.toml").write_text(
         '[base]\necu.period_s = 0.01\nsensors.level_period_s = 1e-12\n'),
+    # Scenario files: unknown key (with the nearest), wrong type, out of range, not TOML.
+    "scenario_unknown.toml": lambda t: (t / "scenario_unknown.toml").write_text(
+        "[run]\nduration_s = 2\n\n[ecu]\nperod_s = 0.01\n"),
+    "scenario_type.toml": lambda t: (t / "scenario_type.toml").write_text(
+        '[ecu.monitors]\nenabled = "yes"\n'),
+    "scenario_range.toml": lambda t: (t / "scenario_range.toml").write_text(
+        "[wire]\nloss = 1.5\n"),
+    "scenario_plant.toml": lambda t: (t / "scenario_plant.toml").write_text(
+        "[plant]\nA = -0.5\n"),
+    "scenario_garbage.toml": lambda t: (t / "scenario_garbage.toml").write_text("[run\n"),
+    "scenario.json": lambda t: (t / "scenario.json").write_text('{"settings": {"run": 3}}'),
     # ECU scenario files with a tank model short of a field, and one with a bad field.
     "tank_model_short.toml": lambda t: (t / "tank_model_short.toml").write_text(
         "[ecu.monitors.tank_model]\narea_m2 = 0.5\noutlet_s_per_m2 = 0.5\n"),
@@ -125,6 +136,31 @@ CASES: list[tuple[str, list[str], str]] = [
     (HB, ["sweep", "{tmp}/sweep_bad_dbc.toml"], "/nonexistent/pump.dbc"),
     (HB, ["sweep", "{tmp}/sweep_bad_interface.toml"], "interface"),
     (HB, ["sweep", "{tmp}/sweep_impossible.toml"], "level_period_s"),
+    # -- scenario files, through every command that reads one ----------------------------
+    (HB, ["run", "{tmp}/scenario_unknown.toml"],
+     "{tmp}/scenario_unknown.toml:5: ecu.perod_s: unknown setting (did you mean 'period_s'?)"),
+    (HB, ["run", "--scenario", "{tmp}/missing.toml"], "{tmp}/missing.toml"),
+    (HB, ["run", "{tmp}/scenario_type.toml"],
+     "{tmp}/scenario_type.toml:2: ecu.monitors.enabled: expected true or false"),
+    (HB, ["run", "{tmp}/scenario_range.toml"],
+     "{tmp}/scenario_range.toml:2: wire.loss: must be a probability in [0, 1)"),
+    (HB, ["run", "{tmp}/scenario_garbage.toml"], "{tmp}/scenario_garbage.toml: not a TOML file"),
+    (HB, ["run", "{tmp}/scenario.json"], "{tmp}/scenario.json: run: expected a table"),
+    (HB, ["scenario", "{tmp}/scenario_unknown.toml"], "{tmp}/scenario_unknown.toml:5"),
+    (HB, ["paper", "--scenario", "{tmp}/scenario_plant.toml"],
+     "{tmp}/scenario_plant.toml:2: plant.A: must be a finite number > 0"),
+    (HB, ["margin", "--scenario", "{tmp}/scenario_range.toml"], "{tmp}/scenario_range.toml:2"),
+    (HB, ["replay", "{tmp}/no_step.log", "--scenario", "{tmp}/scenario_type.toml"],
+     "{tmp}/scenario_type.toml:2"),
+    (HB, ["gateway", "--from", "socketcan:vcan0", "--to", "socketcan:vcan1", "--scenario",
+          "{tmp}/scenario_range.toml"], "{tmp}/scenario_range.toml:2: wire.loss"),
+    (HB, ["run", "--set", "ecu.period=0.01"], "--set ecu.period: unknown setting"),
+    (HB, ["run", "--set", "ecu.kp"], "--set"),
+    (ECU, ["--bus", "virtual", "--scenario", "{tmp}/scenario_type.toml"],
+     "{tmp}/scenario_type.toml:2: ecu.monitors.enabled"),
+    (PLANT, ["--bus", "virtual", "--scenario", "{tmp}/scenario_plant.toml"],
+     "{tmp}/scenario_plant.toml:2: plant.A"),
+    (ECU, ["--bus", "virtual", "--scenario", "{tmp}/missing.toml"], "{tmp}/missing.toml"),
     # -- CAN logs -------------------------------------------------------------------------
     (HB, ["metrics", "{tmp}/missing.log"], "{tmp}/missing.log"),
     (HB, ["metrics", "{tmp}/empty.log"], "{tmp}/empty.log"),

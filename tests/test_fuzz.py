@@ -29,6 +29,7 @@ from hypothesis import strategies as st
 from firmware_sim import EcuConfig, MonitorConfig, PumpEcu, TankModel
 from firmware_sim.fixed_pid import FixedPid
 from firmware_sim.pid import DerivativeOn, Pid
+from plant_sim.config import ActuatorConfig, SensorConfig
 from plant_sim.node import PlantNode
 
 DB = cantools.database.load_file(str(DBC), strict=True)
@@ -124,8 +125,9 @@ def test_ecu_never_raises_and_never_commands_beyond_its_limits(config, cycles):
 @given(cycles=st.lists(st.lists(payloads([VOLTAGE]), max_size=3), min_size=1, max_size=30),
        supply=st.sampled_from([None, (0.0, 24.0), (-12.0, 12.0)]))
 def test_plant_never_raises_and_its_state_stays_finite(cycles, supply):
-    plant = PlantNode(pump_dbc.load(DBC), level_period_s=0.01, speed_period_s=0.01,
-                      supply_v=supply)
+    plant = PlantNode(pump_dbc.load(DBC), sensors=SensorConfig(level_period_s=0.01,
+                                                               speed_period_s=0.01),
+                      actuator=ActuatorConfig(supply_v=supply))
     previous = 0.0
     for frames in cycles:
         now = plant.next_deadline()

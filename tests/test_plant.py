@@ -13,6 +13,7 @@ import pump_dbc
 import pytest
 from scipy import linalg, signal
 
+from plant_sim.config import SensorConfig
 from plant_sim.model import PumpTankModel, PumpTankParams
 from plant_sim.node import PlantNode
 
@@ -215,7 +216,7 @@ def test_node_sends_level_and_speed_at_t0(db):
 
 def test_node_next_deadline_sequence(db):
     """Level every 10 ms, speed every 20 ms: deadlines 0, 0.01, 0.02, ...; speed on even ones."""
-    node = PlantNode(db, level_period_s=0.01, speed_period_s=0.02)
+    node = PlantNode(db, sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.02))
     deadlines, ids = [], []
     for _ in range(8):
         t = node.next_deadline()
@@ -228,7 +229,7 @@ def test_node_next_deadline_sequence(db):
 
 def test_node_applies_voltage_at_frame_timestamp(db):
     """2 V from t = 0.0035 (frame timestamp), 0 V before: state at 0.01 vs expm in this file."""
-    node = PlantNode(db, level_period_s=0.01, speed_period_s=0.01)
+    node = PlantNode(db, sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01))
     node.step(0.0, [])
     node.step(0.01, [voltage_frame(db, 2.0, 0.0035)])
     x = exact_step(np.zeros(3), 0.0, 0.0035)  # stays 0
@@ -243,7 +244,7 @@ def test_node_applies_voltage_at_frame_timestamp(db):
 
 def test_node_rejects_corrupted_crc(db):
     """A voltage frame with a corrupted CRC byte is counted as wrong_crc and not applied."""
-    node = PlantNode(db, level_period_s=0.01, speed_period_s=0.01)
+    node = PlantNode(db, sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01))
     node.step(0.0, [])
     msg = voltage_frame(db, 2.0, 0.0035)
     msg.data[0] ^= 0x5A
@@ -256,7 +257,7 @@ def test_node_rejects_corrupted_crc(db):
 
 def test_node_ignores_unknown_ids(db):
     """Frames of ids the plant does not receive (and extended ids) are counted, not applied."""
-    node = PlantNode(db, level_period_s=0.01, speed_period_s=0.01)
+    node = PlantNode(db, sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01))
     good = voltage_frame(db, 2.0, 0.001)
     other = can.Message(timestamp=0.001, arbitration_id=0x7FF, is_extended_id=False, data=good.data)
     ext = can.Message(timestamp=0.001, arbitration_id=good.arbitration_id, is_extended_id=True,
@@ -274,8 +275,7 @@ def test_node_probe_every_instant_with_true_state(db):
     calls = []
     node = PlantNode(
         db,
-        level_period_s=0.01,
-        speed_period_s=0.01,
+        sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01),
         probe_period_s=0.001,
         probe=lambda t, x: calls.append((t, np.array(x, copy=True))),
     )
@@ -297,8 +297,8 @@ def test_probe_rows_stay_true_after_later_frames(db):
     """The probe keeps the plant's rows without copying: a later voltage frame (applied at
     the very instant of the last probe) must not change what was reported."""
     kept = []
-    node = PlantNode(db, level_period_s=0.001, speed_period_s=0.001, probe_period_s=0.001,
-                     probe=lambda t, rows: kept.append(rows))
+    node = PlantNode(db, sensors=SensorConfig(level_period_s=0.001, speed_period_s=0.001),
+                     probe_period_s=0.001, probe=lambda t, rows: kept.append(rows))
     codec = pump_dbc.FrameCodec(db, "MotorVoltage")  # one sender: counters 0, 1, ...
     node.step(0.0, [voltage_frame(db, 2.0, 0.0, codec)])
     node.step(0.001, [])
@@ -313,7 +313,7 @@ def test_a_late_step_skips_the_missed_samples_and_counts_them(db):
     """Sensors every 10 ms; stepped at 0, then only at 35 ms: one sample of each sensor goes
     out at 35 ms (for the one due at 10 ms), those due at 20 and 30 ms are skipped and
     counted (2 per sensor), and the schedule resumes at 40 ms."""
-    node = PlantNode(db, level_period_s=0.01, speed_period_s=0.01)
+    node = PlantNode(db, sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01))
     assert len(node.step(0.0, [])) == 2
     assert node.counters.overruns == 0
     out = node.step(0.035, [])

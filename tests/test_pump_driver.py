@@ -1,5 +1,5 @@
-"""The pump driver's watchdog (``PlantNode(voltage_timeout_s=...)``, off by default): 0 V from
-exactly ``t_last + timeout`` when no accepted MotorVoltage frame comes.
+"""The pump driver's watchdog (``PlantNode(actuator=ActuatorConfig(timeout_s=...))``, off by
+default): 0 V from exactly ``t_last + timeout`` when no accepted MotorVoltage frame comes.
 
 Oracle: the paper's eqs. (4), (5), (11) written out here as ``dx/dt = A x + B V`` and held
 exactly with scipy's ``expm`` of the augmented matrix (not the plant's own model or output);
@@ -21,7 +21,14 @@ from scipy.linalg import expm
 from scipy.optimize import brentq
 
 import plant_sim.__main__ as plant_main
-from plant_sim import PlantNode, PumpTankParams, voltage_timeout
+from plant_sim import (
+    ActuatorConfig,
+    PlantNode,
+    PumpTankParams,
+    SensorConfig,
+    TankConfig,
+    voltage_timeout,
+)
 
 P = PumpTankParams()  # the paper's values
 #: The paper's model, [i, omega, h]: L di/dt = V - R i - Ke omega (5),
@@ -64,7 +71,7 @@ class Ecu:
 
 
 def plant(db, **kw):
-    return PlantNode(db, level_period_s=0.01, speed_period_s=0.01, **kw)
+    return PlantNode(db, sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01), **kw)
 
 
 def stream(node, ecu, volts, start_ns, end_ns, period_ns=1_000_000, bad_crc=False):
@@ -74,7 +81,8 @@ def stream(node, ecu, volts, start_ns, end_ns, period_ns=1_000_000, bad_crc=Fals
         node.step(t * NS, [ecu.frame(volts, t * NS, bad_crc)])
 
 
-@pytest.mark.parametrize("limits", [{}, {"level_floor": True}, {"tank_height_m": 100.0}],
+@pytest.mark.parametrize("limits", [{}, {"tank": TankConfig(floor=True)},
+                                    {"tank": TankConfig(height_m=100.0)}],
                          ids=["linear", "floor", "high-top"])
 def test_the_driver_switches_off_at_t_last_plus_timeout_to_the_ns(db, limits):
     """5 V every 1 ms up to 0.2 s, then nothing; timeout 12.345678 ms: 0 V from exactly
@@ -83,7 +91,7 @@ def test_the_driver_switches_off_at_t_last_plus_timeout_to_the_ns(db, limits):
     5 V to 0.212345678 s then of 0 V, from rest. (A floor or a top that is never reached
     puts the plant on its limited path: the switch is at the same instant there.)"""
     ecu = Ecu(db)
-    node = plant(db, voltage_timeout_s=0.012345678, **limits)
+    node = plant(db, actuator=ActuatorConfig(timeout_s=0.012345678), **limits)
     stream(node, ecu, 5.0, 0, 200_000_000)
     off_ns = 212_345_678
     node.step((off_ns - 1) * NS, [])
@@ -109,7 +117,7 @@ def test_the_switch_off_lands_between_probe_instants_exactly(db):
     """The probe (1 ms) sees the switch between two of its instants: the level samples
     before it are the 5 V hold's, the ones after the 0 V hold's from the switch instant."""
     rows = []
-    node = plant(db, voltage_timeout_s=0.0105, probe_period_s=0.001,
+    node = plant(db, actuator=ActuatorConfig(timeout_s=0.0105), probe_period_s=0.001,
                  probe=lambda t0, r: rows.extend(r.tolist()))
     ecu = Ecu(db)
     node.step(0.0, [ecu.frame(2.0, 0.0)])
@@ -126,7 +134,7 @@ def test_a_rejected_frame_does_not_refresh_the_watchdog_and_a_good_one_recovers(
     0.3 s: the watchdog (50 ms) switches off at 0.15 s regardless. A good 2 V frame at 0.3 s
     applies at once (until 0.35 s); the state at 0.4 s is the four holds chained."""
     ecu = Ecu(db)
-    node = plant(db, voltage_timeout_s=0.05)
+    node = plant(db, actuator=ActuatorConfig(timeout_s=0.05))
     stream(node, ecu, 4.0, 0, 100_000_000)
     stream(node, ecu, 9.0, 101_000_000, 299_000_000, bad_crc=True)
     c = node.counters
@@ -146,7 +154,7 @@ def test_counts_every_switch_off_and_arms_only_at_the_first_accepted_frame(db):
     bursts with gaps longer than the timeout (20 ms): two switch-offs, at each burst's last
     frame + 20 ms; a gap shorter than the timeout (15 ms) is not one."""
     ecu = Ecu(db)
-    node = plant(db, voltage_timeout_s=0.02)
+    node = plant(db, actuator=ActuatorConfig(timeout_s=0.02))
     node.step(1.0, [])
     assert node.counters.voltage_timeouts == 0
     stream(node, ecu, 3.0, 1_000_000_000, 1_050_000_000, period_ns=5_000_000)
@@ -166,7 +174,7 @@ def test_a_late_frame_re_arms_from_the_instant_it_applies(db):
     """A frame whose timestamp lies before the plant's time applies at the plant's time (the
     voltage holds from then), so the watchdog counts from then too."""
     ecu = Ecu(db)
-    node = plant(db, voltage_timeout_s=0.01)
+    node = plant(db, actuator=ActuatorConfig(timeout_s=0.01))
     node.step(0.1, [])
     node.step(0.1, [ecu.frame(1.0, 0.095)])
     node.step(0.2, [])
@@ -179,7 +187,7 @@ def test_with_a_supply_the_counters_stop_at_the_switch_off(db):
     2 V x 0.6 s cut, however long the plant runs on; the state is 3 V then 0 V. A 1 V frame
     at 2 s recovers (within the supply: not clipped), until the watchdog again."""
     ecu = Ecu(db)
-    node = plant(db, voltage_timeout_s=0.1, supply_v=(0.0, 3.0))
+    node = plant(db, actuator=ActuatorConfig(supply_v=(0.0, 3.0), timeout_s=0.1))
     stream(node, ecu, 5.0, 0, 500_000_000, period_ns=10_000_000)
     node.step(1.5, [])
     c = node.counters
@@ -207,7 +215,7 @@ def test_a_full_tank_drains_from_the_switch_off_instant(db):
     then; after that the level is the 0 V hold from [i, omega, H] at that instant."""
     H, t_off = 0.5, 1.1234567
     ecu = Ecu(db)
-    node = plant(db, voltage_timeout_s=0.1234567, tank_height_m=H)
+    node = plant(db, actuator=ActuatorConfig(timeout_s=0.1234567), tank=TankConfig(height_m=H))
     stream(node, ecu, 5.0, 0, 1_000_000_000, period_ns=10_000_000)
     node.step(3.0, [])
     x_off = hold(REST, 5.0, t_off)
@@ -244,7 +252,7 @@ def test_the_watchdog_survives_a_plant_node_reboot(db):
     switches off at 0.1 + 0.05 s. After the reboot the node accepts a frame again (its
     counter check starts afresh) and the driver applies it."""
     ecu = Ecu(db)
-    node = plant(db, voltage_timeout_s=0.05)
+    node = plant(db, actuator=ActuatorConfig(timeout_s=0.05))
     stream(node, ecu, 4.0, 0, 100_000_000)
     node.reboot(0.12)
     node.step(0.2, [])
@@ -261,9 +269,9 @@ def _run(db, timeout, supply=None):
     every frame it sent, every probe row, the plant."""
     ecu = Ecu(db)
     rows = []
-    node = PlantNode(db, level_period_s=0.001, speed_period_s=0.002, probe_period_s=0.001,
-                     probe=lambda t0, r: rows.append((t0, r.copy())), supply_v=supply,
-                     voltage_timeout_s=timeout)
+    node = PlantNode(db, sensors=SensorConfig(level_period_s=0.001, speed_period_s=0.002),
+                     probe_period_s=0.001, probe=lambda t0, r: rows.append((t0, r.copy())),
+                     actuator=ActuatorConfig(supply_v=supply, timeout_s=timeout))
     out = []
     for k in range(500):
         t = k * 1e-3
@@ -296,8 +304,8 @@ def test_off_or_never_firing_the_outputs_are_identical(db, supply):
 @pytest.mark.parametrize("bad", [0, 0.0, -0.1, math.nan, math.inf, -math.inf, True, "1",
                                  1e-12])
 def test_bad_timeouts_raise_naming_the_setting(db, bad):
-    with pytest.raises(ValueError, match="voltage_timeout_s"):
-        PlantNode(db, voltage_timeout_s=bad)
+    with pytest.raises(ValueError, match="timeout_s"):
+        ActuatorConfig(timeout_s=bad)
     with pytest.raises(ValueError, match="must be"):
         voltage_timeout(bad)
 
@@ -308,7 +316,7 @@ def test_the_cli_option_reaches_the_plant(monkeypatch):
     seen = []
 
     def fake(db, **kw):
-        seen.append(kw["voltage_timeout_s"])
+        seen.append(kw["actuator"].timeout_s)
         raise ValueError("caught")
 
     monkeypatch.setattr(plant_main, "PlantNode", fake)

@@ -24,7 +24,7 @@ from hilbench.dbc import VARIANTS, dbc_text, derive_dbc, required_bits, write_db
 from hilbench.errors import ConfigError
 from hilbench.realtime import node_commands
 from hilbench.scenario import Scenario, run_scenario, scenario_database
-from plant_sim import LevelSensor, LevelSensorConfig, PlantNode
+from plant_sim import LevelSensor, LevelSensorConfig, PlantNode, SensorConfig
 from plant_sim import __main__ as plant_main
 
 VARIANT_DIR = ROOT / "dbc" / "variants"
@@ -291,7 +291,7 @@ def test_adc_clipping_is_counted(tmp_path):
 
 def test_plant_node_default_is_the_true_level(tmp_path):
     db = pump_dbc.load()
-    node = PlantNode(db, level_period_s=0.01, speed_period_s=0.01)
+    node = PlantNode(db, sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01))
     assert node.level_sensor.ideal
 
 

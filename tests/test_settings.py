@@ -228,13 +228,15 @@ def test_a_scenario_built_in_python_is_the_one_the_command_line_builds(tmp_path)
         sensors=SensorConfig(level_period_s=0.002, speed_period_s=0.002,
                              level=LevelSensorConfig(noise_m=0.001)),
         wire=WireConfig(bitrate=500_000, latency_s=0.001),
+        faults=("drop:TankLevel@0.25-0.3",),
     ).with_settings([("dbc.resolutions", {"Level": 0.0005})])
     cli = scenario_from_args(_run_args(
         "--duration", "0.3", "--step-at", "0.2", "--step", "0.8", "--kp", "9", "--kd", "2",
         "--ecu-period", "0.005", "--ecu-limits=-30,30", "--set", "ecu.monitors.stuck_time_s=3",
         "--set", "plant.A=0.6", "--tank-height", "2.5", "--supply", "0,24",
         "--sensor-period", "0.002", "--level-noise",
-        "0.001", "--bitrate", "500k", "--latency", "0.001", "--resolution", "Level=0.0005"))
+        "0.001", "--bitrate", "500k", "--latency", "0.001", "--resolution", "Level=0.0005",
+        "--fault", "drop:TankLevel@0.25-0.3"))
     assert cli == python
     a = run_scenario(python, tmp_path / "a.log").log.read_bytes()
     b = run_scenario(cli, tmp_path / "b.log").log.read_bytes()
@@ -322,3 +324,21 @@ def test_the_example_sweep_reads(tmp_path):
         from hilbench.sweep import load_sweep
 
         assert load_sweep(path).total > 0
+
+
+# -- results read back ------------------------------------------------------------------------
+
+
+def test_result_records_read_back_what_they_wrote(tmp_path):
+    from hilbench.margin import PARAMETERS, find_margin
+    from hilbench.margin import MarginResult
+    from hilbench.results import RunRecord
+
+    out = _run(tmp_path, "r", "--duration", "0.5")
+    data = json.loads((out / "run.json").read_text())
+    row = data["runs"][0]
+    assert RunRecord.from_dict(row).to_dict() == row
+    margin = find_margin(Scenario().with_settings([("run.duration_s", 0.5)]),
+                         PARAMETERS["latency"], tolerance=0.05, verify=0)
+    again = MarginResult.from_dict(json.loads(json.dumps(margin.to_dict())))
+    assert again == margin and again.runs == margin.runs > 0

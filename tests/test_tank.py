@@ -22,7 +22,7 @@ from scipy.optimize import brentq
 from hilbench.cli import main
 from hilbench.errors import ConfigError
 from hilbench.scenario import Scenario, run_scenario
-from plant_sim import PlantNode, PumpTankModel, PumpTankParams
+from plant_sim import PlantNode, PumpTankModel, PumpTankParams, SensorConfig, TankConfig
 from plant_sim.model import (
     EMPTY,
     FREE,
@@ -62,11 +62,13 @@ def voltage_frame(volts, t, counter=[0]):  # noqa: B006 - one alive counter per 
     return can.Message(timestamp=t, arbitration_id=m.frame_id, is_extended_id=False, data=data)
 
 
-def run_plant(db, commands, end_s, **limits):
+def run_plant(db, commands, end_s, **tank):
     """Hold ``commands`` [(t, V), ...] until ``end_s``; the probe's level series and the plant."""
     batches = []
-    plant = PlantNode(db, level_period_s=0.01, speed_period_s=0.01, probe_period_s=PROBE_S,
-                      probe=lambda t0, rows: batches.append(rows[:, 2].copy()), **limits)
+    plant = PlantNode(db, sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01),
+                      probe_period_s=PROBE_S,
+                      probe=lambda t0, rows: batches.append(rows[:, 2].copy()),
+                      tank=TankConfig(**tank))
     for t, v in commands:
         plant.step(t, [voltage_frame(v, t)])
     plant.step(end_s, [])
@@ -96,7 +98,7 @@ def test_a_full_tank_stays_at_its_top_and_spills_the_excess_exactly(db):
     unclamped level does, reaches H when it does, then stays at H; the spill from then to
     3 s is the integral of omega / Kf - H / Rf (omega monotone here: it only rises)."""
     H, V, T = 1.0, 3.0, 3.0
-    t, h, plant = run_plant(db, [(0.0, V)], T, tank_height_m=H)
+    t, h, plant = run_plant(db, [(0.0, V)], T, height_m=H)
     _, h_free, _ = run_plant(db, [(0.0, V)], T)
     sol = solve_ivp(paper_ode(V), (0, T), [0, 0, 0], dense_output=True, rtol=1e-11, atol=1e-13)
     t_cross = brentq(lambda s: sol.sol(s)[2] - H, 0.01, T, xtol=1e-13)
@@ -120,7 +122,7 @@ def test_the_tank_stops_spilling_when_the_pump_slows_and_the_level_falls(db):
     """3 V, then 0 V at 2 s: the spill stops when omega falls to Kf H / Rf = 2 rad/s, and
     from then on the level follows the paper's ODE started at (that instant, H)."""
     H, T = 1.0, 4.0
-    t, h, plant = run_plant(db, [(0.0, 3.0), (2.0, 0.0)], T, tank_height_m=H)
+    t, h, plant = run_plant(db, [(0.0, 3.0), (2.0, 0.0)], T, height_m=H)
     up = solve_ivp(paper_ode(3.0), (0, 2), [0, 0, 0], rtol=1e-11, atol=1e-13)
     down = solve_ivp(paper_ode(0.0), (2, T), up.y[:, -1], dense_output=True, rtol=1e-11,
                      atol=1e-13)
@@ -143,7 +145,7 @@ def test_a_pump_running_backwards_empties_the_tank_to_zero_and_no_further(db):
     """3 V for 1 s fills to about 1.15 m; then -5 V: the unclamped level goes negative, the
     floored level reaches 0 at the same instant (to a probe step) and stays there."""
     cmds, T = [(0.0, 3.0), (1.0, -5.0)], 4.0
-    t, h, plant = run_plant(db, cmds, T, level_floor=True)
+    t, h, plant = run_plant(db, cmds, T, floor=True)
     _, h_free, _ = run_plant(db, cmds, T)
     assert h_free.min() < -0.5  # the paper's model would go below an empty tank
     k = int(np.argmax(h_free < 0))
@@ -154,7 +156,7 @@ def test_a_pump_running_backwards_empties_the_tank_to_zero_and_no_further(db):
 
 
 def test_a_negative_voltage_from_rest_keeps_the_tank_empty(db):
-    _, h, plant = run_plant(db, [(0.0, -2.0)], 1.0, level_floor=True, tank_height_m=2.0)
+    _, h, plant = run_plant(db, [(0.0, -2.0)], 1.0, floor=True, height_m=2.0)
     assert np.all(h == 0.0) and plant.counters.empty_s == pytest.approx(1.0, abs=1e-9)
 
 

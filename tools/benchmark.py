@@ -78,7 +78,7 @@ import numpy as np
 import pump_dbc
 from cantools.database.can import Database
 
-from hilbench.commands.paper import paper_scenarios
+from hilbench.paper import paper_scenarios
 from hilbench.dbc import load_dbc
 from hilbench.scenario import INTERFACES, Scenario, run_scenario, slug
 from hilbench.settings import PRESETS
@@ -216,6 +216,35 @@ def _every(period_s: float, ecu_period_s: float) -> int:
     return max(1, round(period_s / ecu_period_s))
 
 
+def _bare_receive(
+    db: Database, codec: dict[str, pump_dbc.FrameCodec]
+) -> Callable[[can.BusABC, frozenset[int]], list[tuple[int, dict]]]:
+    """The receiving side of a bare run: ``receive(bus, wanted)`` drains ``bus`` and
+    returns ``(frame id, values)`` of the ``wanted`` frames, each decoded once by its
+    ``codec``, the protected ones (TankLevel, PumpSpeed, MotorVoltage) E2E-checked first by
+    a receiver of their own, as their DBC receiver does; frames that fail it are dropped."""
+    level_rx = pump_dbc.E2EReceiver(pump_dbc.FrameCodec(db, "TankLevel"))
+    speed_rx = pump_dbc.E2EReceiver(pump_dbc.FrameCodec(db, "PumpSpeed"))
+    volt_rx = pump_dbc.E2EReceiver(pump_dbc.FrameCodec(db, "MotorVoltage"))
+    decoders = {c.frame_id: c.decode for c in codec.values()}
+    checked = {r.codec.frame_id: r for r in (level_rx, speed_rx, volt_rx)}
+
+    def receive(bus: can.BusABC, wanted: frozenset[int]) -> list[tuple[int, dict]]:
+        """Drain ``bus``; E2E-check and decode the frames its node receives."""
+        values = []
+        while (msg := bus.recv(0.0)) is not None:
+            frame_id = msg.arbitration_id
+            if frame_id not in wanted:
+                continue
+            rx = checked.get(frame_id)
+            if rx is not None and not rx.check(msg.data).accepted:
+                continue
+            values.append((frame_id, decoders[frame_id](msg.data)))
+        return values
+
+    return receive
+
+
 def bare_run(
     interface: str, period_s: float, sim_s: float, log_path: Path, db: Database | None = None
 ) -> int:
@@ -229,11 +258,7 @@ def bare_run(
     status_c, terms1_c, terms2_c = codec["EcuStatus"], codec["EcuPidTerms1"], codec["EcuPidTerms2"]
     setp_c = codec["LevelSetpoint"]
     # The receiving side: each frame decoded once by its DBC receiver, E2E-checked if protected.
-    level_rx = pump_dbc.E2EReceiver(pump_dbc.FrameCodec(db, "TankLevel"))
-    speed_rx = pump_dbc.E2EReceiver(pump_dbc.FrameCodec(db, "PumpSpeed"))
-    volt_rx = pump_dbc.E2EReceiver(pump_dbc.FrameCodec(db, "MotorVoltage"))
-    decoders = {c.frame_id: c.decode for c in codec.values()}
-    checked = {r.codec.frame_id: r for r in (level_rx, speed_rx, volt_rx)}
+    receive = _bare_receive(db, codec)
     level_id, speed_id, volt_id = level_c.frame_id, speed_c.frame_id, volt_c.frame_id
     setp_id, status_id = setp_c.frame_id, status_c.frame_id
     terms1_id, terms2_id = terms1_c.frame_id, terms2_c.frame_id
@@ -258,19 +283,6 @@ def bare_run(
         buses += [tester, plant, ecu, listen]
         Message = can.Message
         on_log = logger.on_message_received
-
-        def receive(bus: can.BusABC, wanted: frozenset[int]) -> list[tuple[int, dict]]:
-            """Drain ``bus``; E2E-check and decode the frames its node receives."""
-            values = []
-            while (msg := bus.recv(0.0)) is not None:
-                frame_id = msg.arbitration_id
-                if frame_id not in wanted:
-                    continue
-                rx = checked.get(frame_id)
-                if rx is not None and not rx.check(msg.data).accepted:
-                    continue
-                values.append((frame_id, decoders[frame_id](msg.data)))
-            return values
 
         tester_rx = frozenset((status_id, terms1_id, terms2_id))
         plant_rx = frozenset((volt_id,))

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from hilbench.cli import build_parser
 from hilbench.commands.options import scenario_from_args
-from hilbench.commands.paper import paper_scenarios
+from hilbench.paper import paper_scenarios
 from hilbench.predict import predict, prediction_applies
 from hilbench.scenario import Scenario, run_scenario
 from hilbench.wire import WireConfig

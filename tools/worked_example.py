@@ -26,7 +26,7 @@ from pathlib import Path
 
 from hilbench.cli import build_parser
 from hilbench.commands.options import scenario_from_args
-from hilbench.commands.paper import paper_scenarios
+from hilbench.paper import paper_scenarios
 from hilbench.metrics import PAPER_CRITERIA
 from hilbench.plot import plot_step_responses
 from hilbench.predict import predict, prediction_applies

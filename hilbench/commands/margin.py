@@ -15,8 +15,9 @@ from ..dbc import load_dbc
 from ..errors import ConfigError
 from ..margin import PARAMETERS, MarginResult, find_margin
 from ..metrics import PAPER_CRITERIA
-from ..paper import PAPER_CASES
+from ..paper import PAPER_CASES, paper_scenarios
 from ..pool import running, worker_init
+from ..reporting import margin_table
 from ..results import write_json
 from ..scenario import Scenario
 from .options import (
@@ -27,7 +28,6 @@ from .options import (
     scenario_from_args,
     show_scenario,
 )
-from .paper import paper_scenarios
 
 #: The preset a margin search starts from: the paper's loop, 5 s after the step.
 PRESET = "margin"
@@ -109,35 +109,6 @@ def run_margins(
     return list(executor.map(_search, jobs))
 
 
-def _fmt(result: MarginResult) -> str:
-    p = PARAMETERS[result.parameter]
-
-    def show(v: float) -> str:
-        return f"{v * p.scale:.4g}"
-
-    if result.passes is None:
-        return "fails at base"
-    if result.fails is None:
-        return f">= {show(result.passes)} (limit)"
-    mark = "" if result.monotonic else " (!)"
-    return f"{show(result.passes)} .. {show(result.fails)}{mark}"
-
-
-def _table(results: list[MarginResult], parameters: list[str]) -> str:
-    by_controller: dict[str, dict[str, MarginResult]] = {}
-    for r in results:
-        by_controller.setdefault(r.controller, {})[r.parameter] = r
-    width = 26
-    head = f"{'controller':14}" + "".join(
-        f"{PARAMETERS[n].label + ' (' + PARAMETERS[n].unit + ')':>{width}}" for n in parameters)
-    lines = [head + "  fails first on"]
-    for name, row in by_controller.items():
-        failed = sorted({c for r in row.values() for c in r.failed})
-        lines.append(f"{name:14}" + "".join(f"{_fmt(row[n]):>{width}}" for n in parameters)
-                     + "  " + (", ".join(failed) or "-"))
-    return "\n".join(lines)
-
-
 def _main(args: argparse.Namespace) -> int:
     base = scenario_from_args(args, preset=PRESET)
     if args.show_scenario:
@@ -185,7 +156,7 @@ def _main(args: argparse.Namespace) -> int:
           f"{runs} bench runs")
     print("each cell: a run at the first value met the paper's criteria, a run at the second "
           "did not")
-    print(_table(results, args.parameters))
+    print(margin_table(results, args.parameters))
     if any(not r.monotonic for r in results):
         print("(!) a run between the base and the margin failed: the verdict changes more "
               "than once; see the trials in the JSON")

@@ -126,12 +126,18 @@ def add_scenario_options(parser: argparse.ArgumentParser, *, base: Scenario,
     s = parser.add_argument_group(
         "scenario" + (f" (starts from the {preset!r} preset)" if preset else ""))
     s.add_argument("--scenario", type=Path, default=None, metavar="FILE",
-                   help="a scenario file (TOML: [run], [ecu], [plant], ...; see hilbench "
-                   "scenario --help): the options below override its settings")
+                   help="a scenario file (TOML: [run], [ecu], [plant], ...; hilbench scenario "
+                   "--fields lists every setting) or a run's JSON: the options below "
+                   "override its settings")
     s.add_argument("--set", dest="assignments", type=setting_assignment, action="append",
                    default=[], metavar="PATH=VALUE",
                    help="set any setting by its path, e.g. --set ecu.monitors.stuck_time_s=3 "
                    "(repeatable)")
+    s.add_argument("--preset", choices=sorted(PRESETS), default=preset,
+                   help="start from a named preset: paper (ECU and sensors every 1 ms, the task "
+                   "at the sample), margin (the same, 5 s after the step)"
+                   + (f" (default: {preset})" if preset else " (default: none, the model's "
+                      "defaults)"))
     s.add_argument("--show-scenario", action="store_true",
                    help="print the effective scenario as a file that reproduces the run, "
                    "and exit")
@@ -175,7 +181,7 @@ def scenario_from_args(args: argparse.Namespace, *, preset: str | None = None,
     """The scenario the options ask for: the defaults (or ``preset``), then the file, then
     ``--set``, then the flags. A wrong value is a ``ConfigError`` naming the option, or the
     file, its line and the field."""
-    scenario = preset_scenario(preset)
+    scenario = preset_scenario(getattr(args, "preset", preset))
     if getattr(args, "scenario", None) is not None:
         scenario = load_scenario(args.scenario, base=scenario)
     try:

@@ -9,8 +9,7 @@ the paper's Fig. 9.
 from __future__ import annotations
 
 import argparse
-import math
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -19,12 +18,12 @@ from nodekit.cli import positive_int
 from ..dbc import load_dbc, write_dbc
 from ..errors import ConfigError
 from ..metrics import PAPER_CRITERIA
-from ..paper import PAPER_CASES, SETPOINT_M
-from ..pool import bounded, running, worker_init
+from ..paper import PAPER_CASES, paper_scenarios, run_paper
+from ..pool import worker_init
 from ..reference import reference_metrics, reference_response
-from ..reporting import actuator_report
+from ..reporting import actuator_report, paper_table
 from ..results import RunRecord, write_json
-from ..scenario import RunResult, Scenario, run_scenario, scenario_database, slug
+from ..scenario import scenario_database
 from .options import (
     add_output_options,
     add_scenario_options,
@@ -34,7 +33,7 @@ from .options import (
     show_scenario,
 )
 
-__all__ = ["add_subparser", "paper_scenarios", "run_paper"]
+__all__ = ["add_subparser"]
 
 #: The preset ``hilbench paper`` (and ``hilbench margin``) start from.
 PRESET = "paper"
@@ -55,81 +54,6 @@ def add_subparser(subparsers: Any) -> None:
                    help="runs in parallel, one process each (default: the cores available)")
     p.add_argument("--no-plot", action="store_true", help="skip the PNG")
     p.set_defaults(func=_main)
-
-
-def paper_scenarios(base: Scenario | None = None) -> list[Scenario]:
-    """The paper's cases on ``base`` (default: the ``paper`` preset): each case's name,
-    gains and mode, a unit step."""
-    base = preset_scenario(PRESET) if base is None else base
-    return [
-        base.with_settings([
-            ("name", case.name), ("ecu.kp", case.kp), ("ecu.ki", case.ki), ("ecu.kd", case.kd),
-            ("run.open_loop", case.open_loop), ("run.setpoint_m", SETPOINT_M),
-        ])
-        for case in PAPER_CASES
-    ]
-
-
-def _run_one(job: tuple[Scenario, Path]) -> RunResult:
-    scenario, log = job
-    with running():
-        return run_scenario(scenario, log)
-
-
-def run_paper(
-    scenarios: list[Scenario],
-    out: Path,
-    *,
-    executor: Executor | None = None,
-    window: int = 2,
-) -> list[RunResult]:
-    """Run the cases (in ``executor`` if given), logs under ``out/runs/``, results in order.
-
-    At most ``window`` runs are handed to the executor at a time (``hilbench.pool.bounded``).
-    """
-    jobs = [(s, out / "runs" / f"{slug(s.label)}.log") for s in scenarios]
-    if executor is None:
-        return [_run_one(job) for job in jobs]
-    results: list[RunResult | None] = [None] * len(jobs)
-    for index, result in bounded(executor, _run_one, jobs, window):
-        results[index] = result
-    return [r for r in results if r is not None]
-
-
-def _fmt(value: float | None, digits: int) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "-"
-    return f"{value:.{digits}f}"
-
-
-def _printed(value: float | None) -> str:
-    """The paper's figure as the paper prints it (2.95, not 2.950)."""
-    return "-" if value is None else str(value)
-
-
-_FIGURES = (
-    ("rise_time_s", "rise time (s)", 3),
-    ("settling_time_s", "settling (s)", 3),
-    ("overshoot_pct", "overshoot (%)", 2),
-    ("steady_state", "steady state", 3),
-)
-
-
-def _table(rows: list[dict[str, Any]]) -> str:
-    head1 = f"{'':14}" + "".join(f"{title:^22}" for _, title, _ in _FIGURES) + "  criteria"
-    head2 = f"{'run':14}" + "".join(f"{'paper':>7}{'ref':>7}{'bench':>8}" for _ in _FIGURES)
-    head2 += "  ref/bench"
-    lines = [head1, head2]
-    for row in rows:
-        cells = "".join(
-            f"{_printed(row['paper'][k]):>7}{_fmt(row['reference'][k], d):>7}"
-            f"{_fmt(row['bench'][k], d):>8}"
-            for k, _, d in _FIGURES
-        )
-        verdict = "/".join("meets" if row["meets_criteria"][w] else "fails"
-                           for w in ("reference", "bench"))
-        lines.append(f"{row['name']:14}{cells}  {verdict}")
-    return "\n".join(lines)
 
 
 def _main(args: argparse.Namespace) -> int:
@@ -171,7 +95,7 @@ def _main(args: argparse.Namespace) -> int:
     level, _ = s0.sensor_periods_s()
     print(f"hilbench paper: ECU period {_ms(s0.ecu.period_s)}, sensors {_ms(level)}, "
           f"{s0.run.duration_s:g} s after the step, interface {s0.run.interface}")
-    print(_table([r.to_dict() for r in records]))
+    print(paper_table([r.to_dict() for r in records]))
     for r in results:
         actuator = actuator_report(r.scenario, r.plant, r.ecu)
         if actuator is not None:

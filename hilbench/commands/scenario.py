@@ -17,7 +17,7 @@ from typing import Any, get_type_hints
 from nodekit.settings import NONE, describe, leaves
 
 from ..errors import ConfigError
-from ..settings import PRESETS, Scenario
+from ..settings import Scenario
 from .options import add_scenario_options, preset_scenario, scenario_from_args, show_scenario
 
 __all__ = ["add_subparser", "fields_reference"]
@@ -33,9 +33,6 @@ def add_subparser(subparsers: Any) -> None:
     )
     p.add_argument("scenario_file", nargs="?", type=Path, default=None, metavar="SCENARIO",
                    help="a scenario file (TOML) or a run's JSON, as --scenario")
-    p.add_argument("--preset", choices=sorted(PRESETS), default=None,
-                   help="start from a named preset (paper: ECU and sensors every 1 ms, the "
-                   "task at the sample; margin: the same, 5 s after the step)")
     p.add_argument("--fields", action="store_true",
                    help="list every setting of the model (path, type, default, meaning)")
     add_scenario_options(p, base=Scenario())
@@ -73,4 +70,4 @@ def _main(args: argparse.Namespace) -> int:
     if args.fields:
         sys.stdout.write(fields_reference(preset_scenario(args.preset)))
         return 0
-    return show_scenario(scenario_from_args(args, preset=args.preset), "run")
+    return show_scenario(scenario_from_args(args), "run")
