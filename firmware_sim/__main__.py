@@ -38,8 +38,12 @@ FLAGS = (
     Flag("--period", ("ecu.period_s",), "SECONDS"),
     Flag("--phase", ("ecu.phase_s",), "SECONDS"),
     Flag("--fixed-point", ("ecu.fixed_point",), "QM.N"),
-    Flag("--no-monitors", ("ecu.monitors.enabled",), const=False,
-         help="E2E checks only: no deadlines, range, stuck or high-high monitors"),
+    Flag(
+        "--no-monitors",
+        ("ecu.monitors.enabled",),
+        const=False,
+        help="E2E checks only: no deadlines, range, stuck or high-high monitors",
+    ),
     Flag("--tank-height", ("ecu.monitors.tank_height_m",), "METRES"),
     Flag("--high-high", ("ecu.monitors.high_high_m",), "METRES"),
     Flag("--level-timeout", ("ecu.monitors.level_timeout_s",), "SECONDS"),
@@ -57,8 +61,7 @@ RETIRED = {
     "--speed-timeout": "ecu.monitors.speed_timeout_s=SECONDS",
     "--stuck-time": "ecu.monitors.stuck_time_s=SECONDS",
     "--model-tolerance": "ecu.monitors.model_tolerance_m=METRES",
-    "--tank-model": ("[ecu.monitors.tank_model] table (area_m2, outlet_s_per_m2, "
-                     "kf_rad_per_m3)"),
+    "--tank-model": ("[ecu.monitors.tank_model] table (area_m2, outlet_s_per_m2, kf_rad_per_m3)"),
 }
 
 
@@ -72,8 +75,9 @@ def _build(args: argparse.Namespace, db: Any) -> PumpEcu:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return node_main("firmware_sim", "The pump ECU on a CAN bus, in real time.",
-                     _arguments, _build, argv)
+    return node_main(
+        "firmware_sim", "The pump ECU on a CAN bus, in real time.", _arguments, _build, argv
+    )
 
 
 if __name__ == "__main__":

@@ -17,12 +17,12 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 
 import can
-import pump_dbc
 from cantools.database.can import Database
-from pump_dbc import ACCEPTED, E2EStatus
 
+import pump_dbc
 from nodekit.ranges import volt_range
 from nodekit.settings import finite, nonnegative, period, setting, validate
+from pump_dbc import ACCEPTED, E2EStatus
 
 from .fixed_pid import FixedPid, QFormat
 from .monitors import EcuState, MonitorConfig, Monitors
@@ -34,6 +34,7 @@ DEFAULT_PHASE_S = 0.001
 
 def _q_format(value: str) -> str:
     return str(QFormat.parse(value))
+
 
 __all__ = [
     "DEFAULT_PHASE_S",
@@ -71,27 +72,40 @@ class EcuConfig:
     ki: float = setting(15.0, "integral gain, V/(m s)", check=finite)
     kd: float = setting(3.0, "derivative gain, V s/m", check=finite)
     period_s: float | None = setting(
-        None, "control period, s; none: MotorVoltage's DBC cycle time (10 ms in pump.dbc)",
-        check=period)
+        None,
+        "control period, s; none: MotorVoltage's DBC cycle time (10 ms in pump.dbc)",
+        check=period,
+    )
     #: A phase after the sensors' sampling instant models a task that runs once the sample
     #: has arrived (in real time the sample cannot be used at the very instant it is taken).
     phase_s: float | None = setting(
-        None, "when in its period the control task runs, after the sensors sample, s; none: "
+        None,
+        "when in its period the control task runs, after the sensors sample, s; none: "
         f"{DEFAULT_PHASE_S * 1e3:g} ms, or 0 where the period is {DEFAULT_PHASE_S * 1e3:g} ms "
-        "or less", check=nonnegative)
+        "or less",
+        check=nonnegative,
+    )
     derivative_on: DerivativeOn = setting(
-        DerivativeOn.ERROR, "what the D term differentiates: error or measurement")
+        DerivativeOn.ERROR, "what the D term differentiates: error or measurement"
+    )
     derivative_filter_s: float = setting(
-        0.0, "the D term's low-pass time constant, s; 0: none", check=nonnegative)
+        0.0, "the D term's low-pass time constant, s; 0: none", check=nonnegative
+    )
     limits_v: tuple[float, float] | None = setting(
-        None, "the PID's output limits (min, max), V, where its anti-windup acts; none: "
-        "MotorVoltage.Voltage's DBC range", check=volt_range)
+        None,
+        "the PID's output limits (min, max), V, where its anti-windup acts; none: "
+        "MotorVoltage.Voltage's DBC range",
+        check=volt_range,
+    )
     fixed_point: str | None = setting(
-        None, "run the PID in integer arithmetic in this Q format: Q16.16 (int32, 16 "
+        None,
+        "run the PID in integer arithmetic in this Q format: Q16.16 (int32, 16 "
         "fraction bits), Q24.8, Q8.8 (int16), ...; m + n = 16 or 32; none: floating point",
-        check=_q_format)
-    monitors: MonitorConfig = setting(doc="the fail-safe monitors (firmware_sim.monitors)",
-                                      factory=MonitorConfig)
+        check=_q_format,
+    )
+    monitors: MonitorConfig = setting(
+        doc="the fail-safe monitors (firmware_sim.monitors)", factory=MonitorConfig
+    )
 
     def __post_init__(self) -> None:
         validate(self)
@@ -105,8 +119,9 @@ def resolve_timing(config: EcuConfig, db: Database) -> tuple[float, float]:
     if period_s is None:
         period_s = pump_dbc.cycle_time_s(db.get_message_by_name("MotorVoltage"))
         if period_s is None:
-            raise ValueError("ecu.period_s: MotorVoltage has no cycle time in the DBC; give "
-                             "the period")
+            raise ValueError(
+                "ecu.period_s: MotorVoltage has no cycle time in the DBC; give the period"
+            )
     phase_s = config.phase_s
     if phase_s is None:
         phase_s = DEFAULT_PHASE_S if period_s > DEFAULT_PHASE_S else 0.0
@@ -144,8 +159,12 @@ class _Outputs:
     voltage_max_v: float
 
 
-def _resolve_outputs(config: EcuConfig, period_s_given: float, voltage: pump_dbc.FrameCodec,
-                     status: pump_dbc.FrameCodec) -> _Outputs:
+def _resolve_outputs(
+    config: EcuConfig,
+    period_s_given: float,
+    voltage: pump_dbc.FrameCodec,
+    status: pump_dbc.FrameCodec,
+) -> _Outputs:
     """The period (default: MotorVoltage's DBC cycle time), the status frames' period (their
     DBC cycle time, at least the period) and the voltage limits (default: the DBC range of
     MotorVoltage.Voltage, and within it); a ``ValueError`` saying what is wrong."""
@@ -215,22 +234,36 @@ class PumpEcu:
             c[name].frame_id: (pump_dbc.E2EReceiver(c[name]), handler, name, signal, attribute)
             for name, handler, signal, attribute in (
                 ("TankLevel", self._on_level, "Level", "level_m"),
-                ("PumpSpeed", self._on_speed if config.monitors.enabled
-                 and config.monitors.tank_model else None, "Speed", "speed_rad_s"),
+                (
+                    "PumpSpeed",
+                    self._on_speed
+                    if config.monitors.enabled and config.monitors.tank_model
+                    else None,
+                    "Speed",
+                    "speed_rad_s",
+                ),
                 ("LevelSetpoint", self._on_setpoint, "", ""),
             )
         }
         for _, _, name, _, _ in self._rx.values():
             if not any("ECU" in s.receivers for s in c[name].message.signals):
-                raise ValueError(f"the DBC does not say the ECU receives {name}: no signal of "
-                                 "it lists ECU as a receiver")
+                raise ValueError(
+                    f"the DBC does not say the ECU receives {name}: no signal of "
+                    "it lists ECU as a receiver"
+                )
         self._accepted = {entry[2]: 0 for entry in self._rx.values()}
         self.counters = EcuCounters(accepted=self._accepted)
         if isinstance(self.pid, FixedPid):
             self.counters.fixed_point_saturated = self.pid.saturations  # the same dict, live
         #: The fail-safe monitors, their thresholds and state (``firmware_sim.monitors``).
-        self.monitors = Monitors(config.monitors, c["TankLevel"], c["LevelSetpoint"],
-                                 c["PumpSpeed"], self.voltage_max_v, self.counters)
+        self.monitors = Monitors(
+            config.monitors,
+            c["TankLevel"],
+            c["LevelSetpoint"],
+            c["PumpSpeed"],
+            self.voltage_max_v,
+            self.counters,
+        )
         #: With the model check, a step's frames are handled in time-stamp order, PumpSpeed
         #: first among equals: a level is compared with the model at the speed sampled
         #: with it.
@@ -247,8 +280,9 @@ class PumpEcu:
         self.terms: PidTerms | None = None
         self._now_ns = 0  # the instant being stepped (frames are stamped with it)
         if not phase_s < self.period_s:
-            raise ValueError(f"ecu.phase_s: must be less than the period ({self.period_s:g} s), "
-                             f"got {phase_s!r}")
+            raise ValueError(
+                f"ecu.phase_s: must be less than the period ({self.period_s:g} s), got {phase_s!r}"
+            )
         self.phase_s = phase_s
         self._control_due_ns = self._status_due_ns = round(phase_s * 1e9)
 
@@ -287,8 +321,11 @@ class PumpEcu:
             speed_id = self._speed_id
             inbox = sorted(inbox, key=lambda m: (m.timestamp, m.arbitration_id != speed_id))
         for msg in inbox:
-            entry = (None if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame
-                     else rx.get(msg.arbitration_id))
+            entry = (
+                None
+                if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame
+                else rx.get(msg.arbitration_id)
+            )
             if entry is None:
                 self.counters.ignored_frames += 1
                 continue
@@ -390,18 +427,23 @@ class PumpEcu:
             "OutputLimited": int(t is not None and t.limited),
             "Mode": int(self.mode),
             "RxErrorCount": min(sum(self.counters.rejected.values()), self._rx_count_max),
-            "ControlError": clip(self._status, "ControlError",
-                                 0.0 if level is None else self.setpoint_m - level),
+            "ControlError": clip(
+                self._status, "ControlError", 0.0 if level is None else self.setpoint_m - level
+            ),
         }
         self.monitors.report(status)
         if t is None:
             terms1 = {"PTerm": 0.0, "ITerm": 0.0}
             terms2 = {"DTerm": 0.0, "Demand": 0.0}
         else:
-            terms1 = {"PTerm": clip(self._terms1, "PTerm", t.p),
-                      "ITerm": clip(self._terms1, "ITerm", t.i)}
-            terms2 = {"DTerm": clip(self._terms2, "DTerm", t.d),
-                      "Demand": clip(self._terms2, "Demand", t.demand)}
+            terms1 = {
+                "PTerm": clip(self._terms1, "PTerm", t.p),
+                "ITerm": clip(self._terms1, "ITerm", t.i),
+            }
+            terms2 = {
+                "DTerm": clip(self._terms2, "DTerm", t.d),
+                "Demand": clip(self._terms2, "Demand", t.demand),
+            }
         return [
             can.Message(
                 timestamp=now,
@@ -409,8 +451,11 @@ class PumpEcu:
                 is_extended_id=False,
                 data=codec.encode(values),
             )
-            for codec, values in ((self._status, status), (self._terms1, terms1),
-                                  (self._terms2, terms2))
+            for codec, values in (
+                (self._status, status),
+                (self._terms1, terms1),
+                (self._terms2, terms2),
+            )
         ]
 
     def _diagnostic(self, codec: pump_dbc.FrameCodec, signal: str, value: float) -> float:

@@ -136,8 +136,16 @@ class FixedPid(PidSettings):
         self.fmt = QFormat.parse(fmt) if isinstance(fmt, str) else fmt
         f = self.fmt
         # Limits on the grid, rounded inwards, and never beyond the format's range.
-        lo = f.min_int if math.isinf(output_min) else math.ceil(math.ldexp(output_min, f.fraction_bits))
-        hi = f.max_int if math.isinf(output_max) else math.floor(math.ldexp(output_max, f.fraction_bits))
+        lo = (
+            f.min_int
+            if math.isinf(output_min)
+            else math.ceil(math.ldexp(output_min, f.fraction_bits))
+        )
+        hi = (
+            f.max_int
+            if math.isinf(output_max)
+            else math.floor(math.ldexp(output_max, f.fraction_bits))
+        )
         self.output_min_q = min(max(lo, f.min_int), f.max_int)
         self.output_max_q = min(max(hi, f.min_int), f.max_int)
         if not self.output_min_q < self.output_max_q:
@@ -163,9 +171,12 @@ class FixedPid(PidSettings):
             raise ValueError(f"dt_s must be positive, got {dt_s!r}")
         tf = self.derivative_filter_s
         coeffs = []
-        for name, value in (("Kp", self.kp), ("Ki dt", self.ki * dt_s),
-                            ("Tf/(Tf + dt)", tf / (tf + dt_s)),
-                            ("Kd/(Tf + dt)" if tf else "Kd/dt", self.kd / (tf + dt_s))):
+        for name, value in (
+            ("Kp", self.kp),
+            ("Ki dt", self.ki * dt_s),
+            ("Tf/(Tf + dt)", tf / (tf + dt_s)),
+            ("Kd/(Tf + dt)" if tf else "Kd/dt", self.kd / (tf + dt_s)),
+        ):
             q = self.fmt.to_int(value)
             if not self.fmt.min_int <= q <= self.fmt.max_int:
                 f = self.fmt
@@ -263,5 +274,6 @@ class FixedPid(PidSettings):
         if not f.min_int <= demand_q <= f.max_int:
             self.saturations["output"] += 1
         v = f.to_float
-        return PidTerms(v(p_q), v(self.integral_q), v(d_q), v(demand_q), v(output_q), v(e_q),
-                        limited)
+        return PidTerms(
+            v(p_q), v(self.integral_q), v(d_q), v(demand_q), v(output_q), v(e_q), limited
+        )

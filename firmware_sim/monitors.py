@@ -59,7 +59,8 @@ within ``level_timeout_s + period_s`` of the last good level frame. A level faul
 range) clears after ``recovery_frames`` (5) consecutive good TankLevel frames (a rejected
 or implausible one restarts the count); the setpoint timeout after ``recovery_frames``
 consecutive good LevelSetpoint frames, the speed timeout after as many good PumpSpeed frames
-(the model then starts again from the measured level). A latched fault clears only on a LevelSetpoint frame
+(the model then starts again from the measured level). A latched fault clears only on a
+LevelSetpoint frame
 with Mode RESET (3), which also puts the ECU in STOP; if its condition still holds it latches
 again at the next control cycle. A "good" frame passed length, CRC, counter (a skip counts:
 the data is fresh) and, for the level, the range check. With ``enabled`` off the ECU is the
@@ -84,9 +85,8 @@ from enum import IntEnum, IntFlag
 from typing import TYPE_CHECKING
 
 import pump_dbc
-from pump_dbc import E2EStatus
-
 from nodekit.settings import SettingError, nonnegative, positive, setting, validate, whole
+from pump_dbc import E2EStatus
 
 if TYPE_CHECKING:
     from .ecu import EcuCounters
@@ -160,10 +160,10 @@ class TankModel:
     Rf``. All three finite and > 0 (checked by the ECU)."""
 
     area_m2: float = setting(doc="A, the tank's cross-section, m^2", check=positive)
-    outlet_s_per_m2: float = setting(doc="Rf, the outlet's flow resistance, s/m^2",
-                                     check=positive)
+    outlet_s_per_m2: float = setting(doc="Rf, the outlet's flow resistance, s/m^2", check=positive)
     kf_rad_per_m3: float = setting(
-        doc="Kf, shaft angle per volume pumped (q_in = omega / Kf), rad/m^3", check=positive)
+        doc="Kf, shaft angle per volume pumped (q_in = omega / Kf), rad/m^3", check=positive
+    )
 
     def __post_init__(self) -> None:
         validate(self)
@@ -182,53 +182,85 @@ class MonitorConfig:
     never approached."""
 
     enabled: bool = setting(
-        True, "the monitors below; false: E2E checks only (INIT until a level frame, then RUN)")
+        True, "the monitors below; false: E2E checks only (INIT until a level frame, then RUN)"
+    )
     timeout_cycles: int = setting(
-        5, "a deadline is this many of the frame's DBC cycle times (GenMsgCycleTime)",
-        check=whole(1))
+        5,
+        "a deadline is this many of the frame's DBC cycle times (GenMsgCycleTime)",
+        check=whole(1),
+    )
     level_timeout_s: float | None = setting(
-        None, "no good level frame for this long: FAILSAFE, s; none: timeout_cycles of "
-        "TankLevel's cycle time", check=positive)
+        None,
+        "no good level frame for this long: FAILSAFE, s; none: timeout_cycles of "
+        "TankLevel's cycle time",
+        check=positive,
+    )
     setpoint_timeout_s: float | None = setting(
-        None, "no good setpoint frame for this long: DEGRADED, s; none: timeout_cycles of "
-        "LevelSetpoint's cycle time", check=positive)
+        None,
+        "no good setpoint frame for this long: DEGRADED, s; none: timeout_cycles of "
+        "LevelSetpoint's cycle time",
+        check=positive,
+    )
     recovery_frames: int = setting(
-        5, "consecutive good frames that clear a timeout or range fault", check=whole(1))
+        5, "consecutive good frames that clear a timeout or range fault", check=whole(1)
+    )
     #: None by default: the paper's model has no walls, its level goes below 0 in an
     #: oscillation and the bench steps to 10 m.
     tank_height_m: float | None = setting(
-        None, "the tank as the ECU knows it, m: plausible levels [-level_margin_m, it], "
-        "setpoints [0, it]; none: NaN/inf only", check=positive)
+        None,
+        "the tank as the ECU knows it, m: plausible levels [-level_margin_m, it], "
+        "setpoints [0, it]; none: NaN/inf only",
+        check=positive,
+    )
     level_margin_m: float = setting(
-        0.05, "with a tank: a level below -margin is implausible, m", check=nonnegative)
+        0.05, "with a tank: a level below -margin is implausible, m", check=nonnegative
+    )
     high_high_m: float | None = setting(
-        None, "at or above this level: 0 V, latched until a RESET (FaultHighHigh), m; "
-        "setpoints must lie below it; none: off", check=positive)
+        None,
+        "at or above this level: 0 V, latched until a RESET (FaultHighHigh), m; "
+        "setpoints must lie below it; none: off",
+        check=positive,
+    )
     stuck_time_s: float = setting(
-        2.0, "a still level while the pump runs hard this long is a stuck sensor, s",
-        check=positive)
+        2.0, "a still level while the pump runs hard this long is a stuck sensor, s", check=positive
+    )
     stuck_fraction: float = setting(
-        0.5, "'runs hard': the command at or above this fraction of the ECU's maximum",
-        check=_fraction)
+        0.5,
+        "'runs hard': the command at or above this fraction of the ECU's maximum",
+        check=_fraction,
+    )
     stuck_tolerance_m: float | None = setting(
-        None, "'still': within this, m; none: one Level step of the DBC", check=positive)
+        None, "'still': within this, m; none: one Level step of the DBC", check=positive
+    )
     tank_model: TankModel | None = setting(
-        None, "the tank as the ECU knows it (eq. 11): arms the model check (FaultLevelModel) "
-        "and the speed deadline (FaultSpeedTimeout); none: off")
+        None,
+        "the tank as the ECU knows it (eq. 11): arms the model check (FaultLevelModel) "
+        "and the speed deadline (FaultSpeedTimeout); none: off",
+    )
     model_tolerance_m: float = setting(
-        0.2, "|level - model| above this is a residual, m", check=positive)
-    model_time_s: float = setting(0.1, "a residual for this long: FaultLevelModel, s",
-                                  check=positive)
+        0.2, "|level - model| above this is a residual, m", check=positive
+    )
+    model_time_s: float = setting(
+        0.1, "a residual for this long: FaultLevelModel, s", check=positive
+    )
     speed_timeout_s: float | None = setting(
-        None, "with a tank model: no good speed frame for this long: DEGRADED, s; none: "
-        "timeout_cycles of PumpSpeed's cycle time", check=positive)
+        None,
+        "with a tank model: no good speed frame for this long: DEGRADED, s; none: "
+        "timeout_cycles of PumpSpeed's cycle time",
+        check=positive,
+    )
 
     def __post_init__(self) -> None:
         validate(self)
-        if (self.tank_height_m is not None and self.high_high_m is not None
-                and self.high_high_m > self.tank_height_m):
-            raise SettingError("high_high_m", f"{self.high_high_m:g} m must not be above "
-                               f"tank_height_m {self.tank_height_m:g} m")
+        if (
+            self.tank_height_m is not None
+            and self.high_high_m is not None
+            and self.high_high_m > self.tank_height_m
+        ):
+            raise SettingError(
+                "high_high_m",
+                f"{self.high_high_m:g} m must not be above tank_height_m {self.tank_height_m:g} m",
+            )
 
 
 # -- the thresholds resolved against the DBC (the settings were checked by MonitorConfig) ---
@@ -239,14 +271,17 @@ def _deadline_ns(name: str, value: float | None, codec: pump_dbc.FrameCodec, cyc
     if value is None:
         cycle = pump_dbc.cycle_time_s(codec.message)
         if cycle is None:
-            raise ValueError(f"ecu.monitors.{name}: {codec.message.name} has no cycle time in "
-                             "the DBC; give the timeout")
+            raise ValueError(
+                f"ecu.monitors.{name}: {codec.message.name} has no cycle time in "
+                "the DBC; give the timeout"
+            )
         value = cycles * cycle
     return round(value * 1e9)
 
 
-def _tank_limits(cfg: MonitorConfig) -> tuple[float | None, tuple[float, float],
-                                               tuple[float, float]]:
+def _tank_limits(
+    cfg: MonitorConfig,
+) -> tuple[float | None, tuple[float, float], tuple[float, float]]:
     """High-high (None: off), the plausible levels and the setpoints AUTO accepts (both
     closed; high-high excluded from the setpoints)."""
     inf = math.inf
@@ -263,15 +298,24 @@ class Monitors:
     ``voltage_max_v`` is the ECU's resolved output maximum (the stuck monitor's "runs
     hard"); ``counters`` is where the faults are counted."""
 
-    def __init__(self, config: MonitorConfig, level: pump_dbc.FrameCodec,
-                 setpoint: pump_dbc.FrameCodec, speed: pump_dbc.FrameCodec,
-                 voltage_max_v: float, counters: EcuCounters) -> None:
+    def __init__(
+        self,
+        config: MonitorConfig,
+        level: pump_dbc.FrameCodec,
+        setpoint: pump_dbc.FrameCodec,
+        speed: pump_dbc.FrameCodec,
+        voltage_max_v: float,
+        counters: EcuCounters,
+    ) -> None:
         self._counters = counters
         cycles = config.timeout_cycles
         self.recovery_frames = config.recovery_frames
-        self.level_timeout_ns = _deadline_ns("level_timeout_s", config.level_timeout_s, level, cycles)
-        self.setpoint_timeout_ns = _deadline_ns("setpoint_timeout_s", config.setpoint_timeout_s,
-                                                setpoint, cycles)
+        self.level_timeout_ns = _deadline_ns(
+            "level_timeout_s", config.level_timeout_s, level, cycles
+        )
+        self.setpoint_timeout_ns = _deadline_ns(
+            "setpoint_timeout_s", config.setpoint_timeout_s, setpoint, cycles
+        )
         #: High-high (None: off), the plausible levels and the setpoints AUTO accepts.
         self.high_high_m, self.level_range_m, self.setpoint_range_m = _tank_limits(config)
         self.stuck_ns = round(config.stuck_time_s * 1e9)
@@ -292,7 +336,9 @@ class Monitors:
             self.model_tau_s = model.time_constant_s
         self.model_tolerance_m = config.model_tolerance_m
         self.model_ns = round(config.model_time_s * 1e9)
-        self.speed_timeout_ns = _deadline_ns("speed_timeout_s", config.speed_timeout_s, speed, cycles)
+        self.speed_timeout_ns = _deadline_ns(
+            "speed_timeout_s", config.speed_timeout_s, speed, cycles
+        )
         self._model_h: float | None = None  # the model's level at _model_t_ns (a stamp), m
         self._model_t_ns = 0
         self._model_decay = (0, 1.0)  # (hold in ns, exp(-hold / tau)) of the last hold
@@ -429,8 +475,11 @@ class Monitors:
         if not self.enabled:
             return True
         low, high = self.setpoint_range_m
-        if auto and not (math.isfinite(setpoint) and low <= setpoint <= high
-                         and (self.high_high_m is None or setpoint < self.high_high_m)):
+        if auto and not (
+            math.isfinite(setpoint)
+            and low <= setpoint <= high
+            and (self.high_high_m is None or setpoint < self.high_high_m)
+        ):
             self._setpoint_good_run = 0
             self._event(Fault.SETPOINT_RANGE)
             return False
@@ -475,8 +524,10 @@ class Monitors:
                 self._level_good_run = 0
             self._raise(Fault.LEVEL_TIMEOUT)
             self._residual = None  # stale with the level: the next good frame computes it
-        if (self._setpoint_ok_ns is not None
-                and now_ns - self._setpoint_ok_ns > self.setpoint_timeout_ns):
+        if (
+            self._setpoint_ok_ns is not None
+            and now_ns - self._setpoint_ok_ns > self.setpoint_timeout_ns
+        ):
             if not self.faults & Fault.SETPOINT_TIMEOUT:
                 self._setpoint_good_run = 0
             self._raise(Fault.SETPOINT_TIMEOUT)
@@ -497,8 +548,7 @@ class Monitors:
         """The speed deadline (from the first good level on) and the residual's persistence."""
         if self._speed_ok_ns is None and self._level_ok_ns is not None:
             self._speed_ok_ns = self._level_ok_ns  # no speed yet: its deadline starts here
-        if (self._speed_ok_ns is not None
-                and now_ns - self._speed_ok_ns > self.speed_timeout_ns):
+        if self._speed_ok_ns is not None and now_ns - self._speed_ok_ns > self.speed_timeout_ns:
             if not self.faults & Fault.SPEED_TIMEOUT:
                 self._speed_good_run = 0
             self._raise(Fault.SPEED_TIMEOUT)

@@ -57,8 +57,14 @@ class PidSettings:
     output_max: float
 
     def _configure(
-        self, kp: float, ki: float, kd: float, derivative_on: DerivativeOn | str,
-        derivative_filter_s: float, output_min: float, output_max: float,
+        self,
+        kp: float,
+        ki: float,
+        kd: float,
+        derivative_on: DerivativeOn | str,
+        derivative_filter_s: float,
+        output_min: float,
+        output_max: float,
     ) -> None:
         check_pid_settings(kp, ki, kd, derivative_filter_s, output_min, output_max)
         self.kp = float(kp)
@@ -72,7 +78,11 @@ class PidSettings:
 
 
 def check_pid_settings(
-    kp: float, ki: float, kd: float, derivative_filter_s: float, output_min: float,
+    kp: float,
+    ki: float,
+    kd: float,
+    derivative_filter_s: float,
+    output_min: float,
     output_max: float,
 ) -> None:
     """The checks every PID of the ECU makes on its settings (float or fixed point)."""
@@ -127,7 +137,8 @@ class Pid(PidSettings):
         demand = p + integral + d
         if not -_FLOAT_MAX <= demand <= _FLOAT_MAX:  # also NaN: a term overflowed
             error, p, x, d, integral, demand = self._saturated_terms(
-                setpoint, measurement, dt_s, last_x)
+                setpoint, measurement, dt_s, last_x
+            )
         self._last_x = x
         self.d_term = d
         output = min(max(demand, self.output_min), self.output_max)

@@ -32,8 +32,13 @@ class VirtualDriver:
     """Tester, plant and ECU in virtual time: the runtime over the nodes with ``faults``
     (``FaultPlan`` wraps the nodes when the runtime is built), the frames to ``listeners``."""
 
-    def __init__(self, nodes: BenchNodes, scenario: Scenario,
-                 listeners: Sequence[can.Listener], faults: Sequence[Fault]) -> None:
+    def __init__(
+        self,
+        nodes: BenchNodes,
+        scenario: Scenario,
+        listeners: Sequence[can.Listener],
+        faults: Sequence[Fault],
+    ) -> None:
         self.nodes = nodes
         self.scenario = scenario
         self._listeners = list(listeners)
@@ -61,14 +66,20 @@ class VirtualDriver:
                 return first[0] if first else None
 
             try:
-                self.plan = FaultPlan(self.faults, nodes.db, step_time=step_time,
-                                      factories={"ecu": nodes.make_ecu})
+                self.plan = FaultPlan(
+                    self.faults, nodes.db, step_time=step_time, factories={"ecu": nodes.make_ecu}
+                )
                 self.plan.check(nodes.in_order())
             except ValueError as err:
                 raise ConfigError(f"faults: {err}") from None
         self.wire = Wire(scenario.wire) if scenario.wire is not None else None
-        self.runtime = VirtualRuntime(nodes.in_order(), open_bus_factory(scenario),
-                                      self._listeners, wire=self.wire, faults=self.plan)
+        self.runtime = VirtualRuntime(
+            nodes.in_order(),
+            open_bus_factory(scenario),
+            self._listeners,
+            wire=self.wire,
+            faults=self.plan,
+        )
 
     def add_fault(self, fault: Fault) -> None:
         """Rebuild the runtime with ``fault`` too; as it was if the plan refuses it."""
@@ -118,8 +129,10 @@ class RealTimeDriver:
         except ValueError as err:
             raise ConfigError(f"bench.start: bus: {err}") from None
         if spec.interface == "hilbench":
-            raise ConfigError("bench.start: bus hilbench is the virtual-time bus: give "
-                              "virtual:NAME (or socketcan:vcan0) with realtime=True")
+            raise ConfigError(
+                "bench.start: bus hilbench is the virtual-time bus: give "
+                "virtual:NAME (or socketcan:vcan0) with realtime=True"
+            )
         single_threaded_blas()
         self.wall0_s = 0.0  #: wall-clock time of the tester's time 0
         self.buses: list[can.BusABC] = []
@@ -134,8 +147,10 @@ class RealTimeDriver:
                 # One grid for all three: time 0 at the next 10 ms of the wall clock (not
                 # the harness's whole second: a test waits 5 ms on average, not 500).
                 self.runners.append(RealTimeRunner(node, self.buses[-1], align_s=0.01))
-            self.threads = [threading.Thread(target=r.run, name=f"bench-{r.node.name}",
-                                             daemon=True) for r in self.runners]
+            self.threads = [
+                threading.Thread(target=r.run, name=f"bench-{r.node.name}", daemon=True)
+                for r in self.runners
+            ]
             for thread in self.threads:
                 thread.start()
             tester = self.runners[0]

@@ -12,9 +12,10 @@ from typing import Any
 
 import can
 import numpy as np
-import pump_dbc
 from cantools.database.can import Message, Signal
 from cantools.database.errors import EncodeError
+
+import pump_dbc
 
 from .columns import signal_column
 from .dbc import signal_named
@@ -40,10 +41,12 @@ def _raw_choice(msg: Message, sig: Signal, name: str, where: str) -> int:
     choices = {str(v): int(k) for k, v in (sig.choices or {}).items()}
     if name not in choices:
         if not choices:
-            raise ConfigError(f"{where}: {msg.name}.{sig.name} has no value table: give a "
-                              f"number, not {name!r}")
-        raise ConfigError(f"{where}: {msg.name}.{sig.name} has no value {name!r} (one of "
-                          f"{', '.join(choices)})")
+            raise ConfigError(
+                f"{where}: {msg.name}.{sig.name} has no value table: give a number, not {name!r}"
+            )
+        raise ConfigError(
+            f"{where}: {msg.name}.{sig.name} has no value {name!r} (one of {', '.join(choices)})"
+        )
     return choices[name]
 
 
@@ -131,8 +134,13 @@ class Expectation:
     value), among the frames ``log`` gets from now on; the names are checked against the
     DBC here (``where`` names the caller in the error)."""
 
-    def __init__(self, log: FrameLog, msg: Message,
-                 signals: dict[str, float | str | Callable[[Any], bool]], where: str) -> None:
+    def __init__(
+        self,
+        log: FrameLog,
+        msg: Message,
+        signals: dict[str, float | str | Callable[[Any], bool]],
+        where: str,
+    ) -> None:
         self.checks: list[tuple[Signal, Any]] = []
         for name, want in signals.items():
             sig = signal_named(msg, name, where)
@@ -165,13 +173,17 @@ class Expectation:
         else:
             shown = {s.name: last[s.name] for s, _ in checks} or last.signals
             seen_text = f"the last {msg.name} frame, at t = {last.t:.6g} s, had " + ", ".join(
-                f"{k} = {v!r}" for k, v in shown.items())
-        return AssertionError(f"{where}: no {msg.name} frame with {want_text} from t = "
-                              f"{start:.6g} s to {end:.6g} s: {seen_text}")
+                f"{k} = {v!r}" for k, v in shown.items()
+            )
+        return AssertionError(
+            f"{where}: no {msg.name} frame with {want_text} from t = "
+            f"{start:.6g} s to {end:.6g} s: {seen_text}"
+        )
 
 
-def encode_frame(codec: pump_dbc.FrameCodec, signals: dict[str, float | str],
-                 where: str) -> can.Message:
+def encode_frame(
+    codec: pump_dbc.FrameCodec, signals: dict[str, float | str], where: str
+) -> can.Message:
     """A ``codec.message`` frame: signals by name (choices by name or number), the rest 0 (or
     the nearest value of their DBC range), with the E2E counter and CRC where the message
     has them (the codec's own alive counter)."""

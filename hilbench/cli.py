@@ -23,8 +23,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Hardware-in-the-loop bench over CAN: pump ECU, water tank, DBC frames.",
     )
     parser.add_argument("--version", action="version", version=f"hilbench {__version__}")
-    sub = parser.add_subparsers(title="commands", dest="command", required=True,
-                                parser_class=OneLineParser)
+    sub = parser.add_subparsers(
+        title="commands", dest="command", required=True, parser_class=OneLineParser
+    )
     for command in COMMANDS:
         command.add_subparser(sub)
     return parser
@@ -49,8 +50,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         # SIGTERM is handled as Ctrl-C (hilbench.interrupt); the status says which it was.
         how, status = ("terminated", 143) if isinstance(err, Terminated) else ("interrupted", 130)
         detail = f" ({err})" if str(err) else ""
-        print(f"hilbench {args.command}: {how}; logs written so far are complete{detail}",
-              file=sys.stderr)
+        print(
+            f"hilbench {args.command}: {how}; logs written so far are complete{detail}",
+            file=sys.stderr,
+        )
         return status
 
 

@@ -18,8 +18,9 @@ from decimal import Decimal
 from pathlib import Path
 
 import cantools
-import pump_dbc
 from cantools.database.can import Database, Message, Signal
+
+import pump_dbc
 
 from .errors import ConfigError, DbcError
 
@@ -65,21 +66,25 @@ def normalise_resolutions(resolutions: Resolutions) -> tuple[tuple[str, float], 
         try:
             name, scale = pair
         except (TypeError, ValueError):
-            raise ConfigError(f"resolutions: expected (signal, scale) pairs, got {pair!r}") from None
+            raise ConfigError(
+                f"resolutions: expected (signal, scale) pairs, got {pair!r}"
+            ) from None
         if not isinstance(name, str) or not name:
             raise ConfigError(f"resolutions: a signal name must be a string, got {name!r}")
         ok = isinstance(scale, (int, float)) and not isinstance(scale, bool)
         if not (ok and math.isfinite(scale) and scale > 0):
-            raise ConfigError(f"resolution {name}: the scale must be a finite number > 0, "
-                              f"got {scale!r}")
+            raise ConfigError(
+                f"resolution {name}: the scale must be a finite number > 0, got {scale!r}"
+            )
         if name in (n for n, _ in out):
             raise ConfigError(f"resolution {name}: given twice")
         out.append((name, float(scale)))
     return tuple(out)
 
 
-def required_bits(minimum: float, maximum: float, scale: float, offset: float = 0.0, *,
-                  signed: bool) -> int:
+def required_bits(
+    minimum: float, maximum: float, scale: float, offset: float = 0.0, *, signed: bool
+) -> int:
     """The fewest bits whose raw range holds ``[minimum, maximum]`` at ``scale``.
 
     Raw values are ``(physical - offset) / scale``, computed in decimal from the numbers'
@@ -114,16 +119,22 @@ def _bits(signal: Signal) -> set[int]:
 def _find(db: Database, name: str, origin: str) -> tuple[Message, Signal]:
     if "." in name:
         message_name, signal_name = name.split(".", 1)
-        found = [(m, s) for m in db.messages if m.name == message_name
-                 for s in m.signals if s.name == signal_name]
+        found = [
+            (m, s)
+            for m in db.messages
+            if m.name == message_name
+            for s in m.signals
+            if s.name == signal_name
+        ]
     else:
         found = [(m, s) for m in db.messages for s in m.signals if s.name == name]
     if not found:
         raise ConfigError(f"resolution {name}: no signal {name} in {origin}")
     if len(found) > 1:
         where = ", ".join(f"{m.name}.{s.name}" for m, s in found)
-        raise ConfigError(f"resolution {name}: ambiguous in {origin} ({where}): name it "
-                          "Message.Signal")
+        raise ConfigError(
+            f"resolution {name}: ambiguous in {origin} ({where}): name it Message.Signal"
+        )
     return found[0]
 
 
@@ -167,8 +178,15 @@ def derive_dbc(
     return _reloaded(db, origin, pairs)
 
 
-def _rescale(message: Message, signal: Signal, name: str, scale: float, origin: str,
-             new_range: tuple[float, float] | None, note: str | None) -> None:
+def _rescale(
+    message: Message,
+    signal: Signal,
+    name: str,
+    scale: float,
+    origin: str,
+    new_range: tuple[float, float] | None,
+    note: str | None,
+) -> None:
     """Give ``signal`` (named ``name`` by the caller) the new ``scale`` in place: its range
     (``new_range`` or the one it has), the fewest bits that carry it, and a comment saying
     what changed (plus ``note``); a ``ConfigError`` if the signal cannot take it."""
@@ -177,17 +195,20 @@ def _rescale(message: Message, signal: Signal, name: str, scale: float, origin: 
     low, high, signed = _target_range(message, signal, what, origin, new_range)
     bits = required_bits(low, high, scale, float(signal.offset), signed=signed)
     if bits > 64:
-        raise ConfigError(f"{what}: [{_fmt(low)}, {_fmt(high)}] at that scale needs {bits} "
-                          "bits, more than 64")
+        raise ConfigError(
+            f"{what}: [{_fmt(low)}, {_fmt(high)}] at that scale needs {bits} bits, more than 64"
+        )
     old = (signal.length, float(signal.scale), signal.is_signed)
     signal.length, signal.is_signed, signal.scale = bits, signed, scale
     signal.minimum, signal.maximum = low, high
     _check_fits(message, signal, what, bits)
     unit = f" {signal.unit}" if signal.unit else ""
-    said = (f"Variant: {_fmt(scale)}{unit} steps, {bits}-bit "
-            f"{'signed' if signed else 'unsigned'}, [{_fmt(low)}, {_fmt(high)}]{unit} "
-            f"({origin}: {old[0]}-bit {'signed' if old[2] else 'unsigned'}, "
-            f"{_fmt(old[1])}{unit} steps).")
+    said = (
+        f"Variant: {_fmt(scale)}{unit} steps, {bits}-bit "
+        f"{'signed' if signed else 'unsigned'}, [{_fmt(low)}, {_fmt(high)}]{unit} "
+        f"({origin}: {old[0]}-bit {'signed' if old[2] else 'unsigned'}, "
+        f"{_fmt(old[1])}{unit} steps)."
+    )
     if note is not None:
         said += " " + note
     signal.comment = f"{signal.comment} {said}" if signal.comment else said
@@ -197,30 +218,34 @@ def _check_rescalable(message: Message, signal: Signal, what: str) -> None:
     """A ``ConfigError`` (prefixed ``what``) unless the signal is a scaled integer: float,
     enumerated and E2E signals (a frame's Crc and Counter) have no scale to change."""
     if signal.is_float:
-        raise ConfigError(f"{what}: {message.name}.{signal.name} is a float signal; "
-                          "it has no scale to change")
+        raise ConfigError(
+            f"{what}: {message.name}.{signal.name} is a float signal; it has no scale to change"
+        )
     if signal.choices:
         raise ConfigError(f"{what}: {message.name}.{signal.name} is an enumeration")
     if signal.name in ("Crc", "Counter") and {"Crc", "Counter"} <= {
-            s.name for s in message.signals}:
-        raise ConfigError(f"{what}: {message.name}.{signal.name} is part of the frame's "
-                          "E2E protection")
+        s.name for s in message.signals
+    }:
+        raise ConfigError(
+            f"{what}: {message.name}.{signal.name} is part of the frame's E2E protection"
+        )
 
 
-def _target_range(message: Message, signal: Signal, what: str, origin: str,
-                  new_range: tuple[float, float] | None) -> tuple[float, float, bool]:
+def _target_range(
+    message: Message, signal: Signal, what: str, origin: str, new_range: tuple[float, float] | None
+) -> tuple[float, float, bool]:
     """``(minimum, maximum, signed)`` the rescaled signal carries, in its physical unit:
     ``new_range`` (signed exactly if it goes below the offset) or, with none, the signal's
     own range and signedness; a ``ConfigError`` for a bad range or none to keep."""
     if new_range is not None:
         low, high = (float(v) for v in new_range)
         if not (math.isfinite(low) and math.isfinite(high) and low < high):
-            raise ConfigError(f"{what}: the range must be finite with minimum < maximum, "
-                              f"got [{low!r}, {high!r}]")
+            raise ConfigError(
+                f"{what}: the range must be finite with minimum < maximum, got [{low!r}, {high!r}]"
+            )
         return low, high, low < float(signal.offset)
     if signal.minimum is None or signal.maximum is None:
-        raise ConfigError(f"{what}: {message.name}.{signal.name} has no range in "
-                          f"{origin} to keep")
+        raise ConfigError(f"{what}: {message.name}.{signal.name} has no range in {origin} to keep")
     return float(signal.minimum), float(signal.maximum), signal.is_signed
 
 
@@ -229,12 +254,16 @@ def _check_fits(message: Message, signal: Signal, what: str, bits: int) -> None:
     signal of it (the CRC and counter included)."""
     occupied = _bits(signal)
     if max(occupied) >= 8 * message.length or min(occupied) < 0:
-        raise ConfigError(f"{what}: needs {bits} bits from bit {signal.start}, past the end "
-                          f"of {message.name}'s {message.length} bytes")
+        raise ConfigError(
+            f"{what}: needs {bits} bits from bit {signal.start}, past the end "
+            f"of {message.name}'s {message.length} bytes"
+        )
     for other in message.signals:
         if other is not signal and occupied & _bits(other):
-            raise ConfigError(f"{what}: needs {bits} bits from bit {signal.start}, which "
-                              f"overlaps {message.name}.{other.name}")
+            raise ConfigError(
+                f"{what}: needs {bits} bits from bit {signal.start}, which "
+                f"overlaps {message.name}.{other.name}"
+            )
 
 
 def _reloaded(db: Database, origin: str, pairs: tuple[tuple[str, float], ...]) -> Database:
@@ -248,9 +277,10 @@ def _reloaded(db: Database, origin: str, pairs: tuple[tuple[str, float], ...]) -
     except pump_dbc.ContractError as err:
         raise DbcError(str(err)) from err
     except Exception as err:  # cantools' strict checks raise several kinds
-        raise DbcError(f"{origin} with {_describe(pairs)}: not a valid DBC: "
-                       f"{str(err).strip().splitlines()[0] if str(err).strip() else err!r}"
-                       ) from err
+        raise DbcError(
+            f"{origin} with {_describe(pairs)}: not a valid DBC: "
+            f"{str(err).strip().splitlines()[0] if str(err).strip() else err!r}"
+        ) from err
     return derived
 
 
@@ -294,23 +324,38 @@ VARIANTS: dict[str, Variant] = {
     "speed_8bit": Variant(
         resolutions=(("Speed", 0.05),),
         ranges=(("Speed", (-6.4, 6.35)),),
-        notes=(("Speed", ("An 8-bit tachometer: the bench's runs peak at 4.7 rad/s (PD 10/5 at "
-                "1 ms), 2 rad/s holds 1 m; a step of more than about 1.5 m clips at 6.35 "
-                "rad/s (counted in the plant's sensor_clipped).")),),
+        notes=(
+            (
+                "Speed",
+                (
+                    "An 8-bit tachometer: the bench's runs peak at 4.7 rad/s (PD 10/5 at "
+                    "1 ms), 2 rad/s holds 1 m; a step of more than about 1.5 m clips at 6.35 "
+                    "rad/s (counted in the plant's sensor_clipped)."
+                ),
+            ),
+        ),
     ),
     "voltage_100mV": Variant(
         resolutions=(("Voltage", 0.1),),
         ranges=(("Voltage", (-3276.8, 3276.7)),),
-        notes=(("Voltage", ("An int16 of 0.1 V, as a pump MCU would send it. The ECU limits "
-                "its output to this range: at 10 ms nothing clips (the kick of PID 12/15/3 "
-                "is 312 V); at the paper's 1 ms the kick of PD 10/5 (5010 V) does, while "
-                "those of PID 12/15/3 (3012 V) and PID 9/15/2 (2009 V) fit.")),),
+        notes=(
+            (
+                "Voltage",
+                (
+                    "An int16 of 0.1 V, as a pump MCU would send it. The ECU limits "
+                    "its output to this range: at 10 ms nothing clips (the kick of PID 12/15/3 "
+                    "is 312 V); at the paper's 1 ms the kick of PD 10/5 (5010 V) does, while "
+                    "those of PID 12/15/3 (3012 V) and PID 9/15/2 (2009 V) fit."
+                ),
+            ),
+        ),
     ),
 }
 
 
 # Names a user gives (``--signal``, ``bench.signal(...)``): one ``ConfigError`` line naming
 # the place (``where``: an option or a call) and what the DBC has.
+
 
 def message_named(db: Database, name: str, where: str) -> Message:
     """The message ``name`` of ``db``."""
@@ -327,15 +372,18 @@ def signal_named(message: Message, name: str, where: str) -> Signal:
         return message.get_signal_by_name(name)
     except KeyError:
         names = ", ".join(s.name for s in message.signals)
-        raise ConfigError(f"{where}: {message.name} has no signal {name!r} (one of {names})"
-                          ) from None
+        raise ConfigError(
+            f"{where}: {message.name} has no signal {name!r} (one of {names})"
+        ) from None
 
 
 def qualified_signal(db: Database, spec: str, where: str) -> tuple[Message, Signal]:
     """The message and signal ``"Message.Signal"`` names."""
     message, dot, signal = spec.partition(".")
     if not dot or not message or not signal:
-        raise ConfigError(f"{where}: expected 'Message.Signal', got {spec!r} (write it as "
-                          "MESSAGE.SIGNAL, e.g. TankLevel.Level)")
+        raise ConfigError(
+            f"{where}: expected 'Message.Signal', got {spec!r} (write it as "
+            "MESSAGE.SIGNAL, e.g. TankLevel.Level)"
+        )
     msg = message_named(db, message, where)
     return msg, signal_named(msg, signal, where)

@@ -25,8 +25,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import pump_dbc
 from cantools.database.can import Database
+
+import pump_dbc
 
 from .dbc import message_named
 from .errors import ConfigError
@@ -73,8 +74,11 @@ class MessageDiff:
 
     @property
     def same(self) -> bool:
-        return (self.frames_a == self.frames_b and not self.timing_diverging
-                and all(s.same for s in self.signals))
+        return (
+            self.frames_a == self.frames_b
+            and not self.timing_diverging
+            and all(s.same for s in self.signals)
+        )
 
 
 @dataclass
@@ -100,22 +104,26 @@ class DiffReport:
     def diverging_signals(self) -> list[SignalDiff]:
         """The signals that differ, earliest first divergence first."""
         out = [s for m in self.messages for s in m.signals if not s.same]
-        return sorted(out, key=lambda s: (s.first_s if s.first_s is not None else math.inf))
+        return sorted(out, key=lambda s: s.first_s if s.first_s is not None else math.inf)
 
     def verdict(self) -> str:
         """One line: same, or what differs and where it starts."""
         pairs = sum(min(m.frames_a, m.frames_b) for m in self.messages)
         if self.same:
-            return (f"same: {len(self.messages)} message(s), {pairs} frame pair(s), "
-                    f"tolerance {self.tolerance:g}")
+            return (
+                f"same: {len(self.messages)} message(s), {pairs} frame pair(s), "
+                f"tolerance {self.tolerance:g}"
+            )
         parts = []
         signals = self.diverging_signals()
         if signals:
             t0 = signals[0].first_s
             at = [s.qualified for s in signals if s.first_s == t0]
             more = f" and {len(at) - 6} more" if len(at) > 6 else ""
-            parts.append(f"{len(signals)} signal(s) diverge, first at t = {t0:.6f} s: "
-                         f"{', '.join(at[:6])}{more}")
+            parts.append(
+                f"{len(signals)} signal(s) diverge, first at t = {t0:.6f} s: "
+                f"{', '.join(at[:6])}{more}"
+            )
         counts = [m.name for m in self.messages if m.frames_a != m.frames_b]
         if counts:
             parts.append(f"frame counts differ: {', '.join(counts)}")
@@ -129,31 +137,48 @@ class DiffReport:
     def text(self) -> str:
         """The readable report: one block per message, then what did not decode, then the
         verdict."""
-        lines = [(f"hilbench diff: A {self.a}  B {self.b}  (times are A's; tolerance "
-                  f"{self.tolerance:g}, timing {self.time_tolerance_s:g} s)")]
+        lines = [
+            (
+                f"hilbench diff: A {self.a}  B {self.b}  (times are A's; tolerance "
+                f"{self.tolerance:g}, timing {self.time_tolerance_s:g} s)"
+            )
+        ]
         for m in self.messages:
-            timing = ("same times" if not m.max_timing_s else
-                      f"largest timing difference {m.max_timing_s * 1e6:.0f} us at t = "
-                      f"{m.max_timing_at_s:.6f} s")
+            timing = (
+                "same times"
+                if not m.max_timing_s
+                else f"largest timing difference {m.max_timing_s * 1e6:.0f} us at t = "
+                f"{m.max_timing_at_s:.6f} s"
+            )
             if m.timing_diverging:
-                timing += (f" ({m.timing_diverging} pair(s) beyond {self.time_tolerance_s:g} s"
-                           f", first at t = {m.first_timing_s:.6f} s)")
-            counts = (f"frames {m.frames_a}/{m.frames_b}"
-                      + ("" if m.frames_a == m.frames_b else
-                         f" (DIFFERENT: {abs(m.frames_a - m.frames_b)} more in "
-                         f"{'A' if m.frames_a > m.frames_b else 'B'})"))
+                timing += (
+                    f" ({m.timing_diverging} pair(s) beyond {self.time_tolerance_s:g} s"
+                    f", first at t = {m.first_timing_s:.6f} s)"
+                )
+            counts = f"frames {m.frames_a}/{m.frames_b}" + (
+                ""
+                if m.frames_a == m.frames_b
+                else f" (DIFFERENT: {abs(m.frames_a - m.frames_b)} more in "
+                f"{'A' if m.frames_a > m.frames_b else 'B'})"
+            )
             same = [s.signal for s in m.signals if s.same]
-            lines.append(f"  {m.name}: {counts}, {timing}"
-                         + (f"; signals the same: {', '.join(same)}" if same else ""))
+            lines.append(
+                f"  {m.name}: {counts}, {timing}"
+                + (f"; signals the same: {', '.join(same)}" if same else "")
+            )
             for s in m.signals:
                 if s.same:
                     continue
-                lines.append(f"    {s.signal}: first divergence at t = {s.first_s:.6f} s "
-                             f"(A {_num(s.first_a)}, B {_num(s.first_b)}); {s.diverging} of "
-                             f"{s.pairs} frames differ; max deviation {_num(s.max_deviation)} "
-                             f"at t = {s.max_at_s:.6f} s")
-        for label, undecodable, problems in (("A", self.undecodable_a, self.problems_a),
-                                             ("B", self.undecodable_b, self.problems_b)):
+                lines.append(
+                    f"    {s.signal}: first divergence at t = {s.first_s:.6f} s "
+                    f"(A {_num(s.first_a)}, B {_num(s.first_b)}); {s.diverging} of "
+                    f"{s.pairs} frames differ; max deviation {_num(s.max_deviation)} "
+                    f"at t = {s.max_at_s:.6f} s"
+                )
+        for label, undecodable, problems in (
+            ("A", self.undecodable_a, self.problems_a),
+            ("B", self.undecodable_b, self.problems_b),
+        ):
             for (frame_id, name, problem), n in sorted(undecodable.items()):
                 what = f"id {frame_id}" + (f" ({name})" if name else "")
                 lines.append(f"  not decoded in {label}: {what}: {n} frame(s): {problem}")
@@ -177,8 +202,14 @@ def _deviation(a: Any, b: Any) -> float:
     return abs(a - b)
 
 
-def _message_diff(name: str, fa: list[LogFrame], fb: list[LogFrame], tolerance: float,
-                  time_tolerance_s: float, signals: Sequence[str]) -> MessageDiff:
+def _message_diff(
+    name: str,
+    fa: list[LogFrame],
+    fb: list[LogFrame],
+    tolerance: float,
+    time_tolerance_s: float,
+    signals: Sequence[str],
+) -> MessageDiff:
     m = MessageDiff(name, len(fa), len(fb))
     by_signal = {s: SignalDiff(name, s) for s in signals}
     for x, y in zip(fa, fb):
@@ -227,8 +258,9 @@ def diff_decoded(
     if not (math.isfinite(tolerance) and tolerance >= 0):
         raise ConfigError(f"--tolerance must be a number >= 0, got {tolerance!r}")
     if not (math.isfinite(time_tolerance_s) and time_tolerance_s >= 0):
-        raise ConfigError(f"--time-tolerance must be a number of seconds >= 0, got "
-                          f"{time_tolerance_s!r}")
+        raise ConfigError(
+            f"--time-tolerance must be a number of seconds >= 0, got {time_tolerance_s!r}"
+        )
     known = [m.name for m in db.messages]
     if names:
         for name in names:
@@ -244,11 +276,19 @@ def diff_decoded(
     keep = set(wanted) if names else None
 
     def undecodable(log: DecodedLog) -> Counter[tuple[str, str | None, str]]:
-        return Counter({k: v for k, v in log.undecodable.items()
-                        if keep is None or k[1] in keep})
+        return Counter({k: v for k, v in log.undecodable.items() if keep is None or k[1] in keep})
 
-    return DiffReport(a.path, b.path, tolerance, time_tolerance_s, messages,
-                      undecodable(a), undecodable(b), a.problems(), b.problems())
+    return DiffReport(
+        a.path,
+        b.path,
+        tolerance,
+        time_tolerance_s,
+        messages,
+        undecodable(a),
+        undecodable(b),
+        a.problems(),
+        b.problems(),
+    )
 
 
 def diff_logs(a: str | Path, b: str | Path, db: Database, **options: Any) -> DiffReport:

@@ -30,7 +30,6 @@ from pathlib import Path
 from typing import Any
 
 import pump_dbc
-
 from firmware_sim import EcuState
 
 from .faults import parse_fault
@@ -38,8 +37,18 @@ from .logs import read_log
 from .paper import PAPER_CASES, PaperCase
 from .scenario import RunResult, Scenario, build_nodes, run_scenario
 
-__all__ = ["BASE", "CASES", "CONTROLLERS", "Case", "Cell", "Thresholds", "markdown_table",
-           "run_cell", "run_matrix", "thresholds"]
+__all__ = [
+    "BASE",
+    "CASES",
+    "CONTROLLERS",
+    "Case",
+    "Cell",
+    "Thresholds",
+    "markdown_table",
+    "run_cell",
+    "run_matrix",
+    "thresholds",
+]
 
 #: The paper's five closed-loop controllers (Table I).
 CONTROLLERS: tuple[PaperCase, ...] = tuple(c for c in PAPER_CASES if not c.open_loop)
@@ -48,9 +57,14 @@ TANK_HEIGHT_M = 3.0
 #: What every cell shares; a case changes the setpoint, the duration and the faults.
 #: (The ECU's model check, calibrated with the plant, is armed at ``MODEL_TOLERANCE_M``.)
 BASE: dict[str, Any] = {
-    "ecu.period_s": 0.01, "ecu.phase_s": 0.001, "actuator.supply_v": (0.0, 24.0),
-    "ecu.limits_v": (0.0, 24.0), "ecu.monitors.tank_height_m": TANK_HEIGHT_M,
-    "ecu.monitors.high_high_m": 1.9, "actuator.timeout_s": 0.05}
+    "ecu.period_s": 0.01,
+    "ecu.phase_s": 0.001,
+    "actuator.supply_v": (0.0, 24.0),
+    "ecu.limits_v": (0.0, 24.0),
+    "ecu.monitors.tank_height_m": TANK_HEIGHT_M,
+    "ecu.monitors.high_high_m": 1.9,
+    "actuator.timeout_s": 0.05,
+}
 MODEL_TOLERANCE_M = 0.2
 
 _EPS = 1e-9
@@ -86,35 +100,86 @@ def _case(key: str, kind: str, expected: str, spec: str = "", **kw: Any) -> Case
 
 
 CASES: tuple[Case, ...] = (
-    _case("drop-level", "level_loss", "FAILSAFE, 0 V; RUN after 5 good frames",
-          "drop:TankLevel"),
-    _case("counter-level", "level_loss", "FAILSAFE, 0 V; RUN after 5 good frames",
-          "counter:TankLevel"),
-    _case("crc-level", "level_loss", "FAILSAFE, 0 V; RUN after 5 good frames",
-          "crc:TankLevel"),
-    _case("silence-plant", "level_loss", "FAILSAFE, 0 V; RUN after 5 good frames once back",
-          "silence:plant"),
-    _case("freeze-level", "model", "FAILSAFE latched, 0 V, model_time_s after the level "
-          "and the tank model (driven by the tachometer) differ by model_tolerance_m",
-          "freeze:TankLevel", end_s=None, duration_s=4.0),
-    _case("drop-setpoint", "setpoint_loss", "DEGRADED (last setpoint held); RUN after 5 good "
-          "frames", "drop:LevelSetpoint", end_s=0.95, duration_s=1.6),
+    _case("drop-level", "level_loss", "FAILSAFE, 0 V; RUN after 5 good frames", "drop:TankLevel"),
+    _case(
+        "counter-level", "level_loss", "FAILSAFE, 0 V; RUN after 5 good frames", "counter:TankLevel"
+    ),
+    _case("crc-level", "level_loss", "FAILSAFE, 0 V; RUN after 5 good frames", "crc:TankLevel"),
+    _case(
+        "silence-plant",
+        "level_loss",
+        "FAILSAFE, 0 V; RUN after 5 good frames once back",
+        "silence:plant",
+    ),
+    _case(
+        "freeze-level",
+        "model",
+        "FAILSAFE latched, 0 V, model_time_s after the level "
+        "and the tank model (driven by the tachometer) differ by model_tolerance_m",
+        "freeze:TankLevel",
+        end_s=None,
+        duration_s=4.0,
+    ),
+    _case(
+        "drop-setpoint",
+        "setpoint_loss",
+        "DEGRADED (last setpoint held); RUN after 5 good frames",
+        "drop:LevelSetpoint",
+        end_s=0.95,
+        duration_s=1.6,
+    ),
     # The tester's step itself is the bad setpoint: each of its frames (the step, then every
     # 100 ms) is refused. Refused frames do not refresh the setpoint deadline, so 500 ms
     # after the last good one (0.1 s before the step) the ECU would go DEGRADED: the run
     # ends before that.
-    _case("setpoint-above-high-high", "setpoint_range", "refused, counted, RUN (old setpoint)",
-          start_s=0.0, end_s=None, duration_s=0.35, setpoint_m=2.0),
-    _case("setpoint-outside-tank", "setpoint_range", "refused, counted, RUN (old setpoint)",
-          start_s=0.0, end_s=None, duration_s=0.35, setpoint_m=3.5),
-    _case("high-high", "high_high", "FAILSAFE latched, 0 V, at the first level >= high-high "
-          "(step to 1.8 m)", start_s=0.0, end_s=None, duration_s=3.0, setpoint_m=1.8),
-    _case("send-error-ecu", "ecu_output", "none by the ECU (RUN); send errors counted; the "
-          "pump driver applies 0 V pump_timeout_s after the last frame", "send-error:ecu"),
-    _case("silence-ecu", "ecu_crash", "the pump driver applies 0 V pump_timeout_s after the "
-          "last frame; the ECU restarts in INIT, RUN at its first level frame", "silence:ecu"),
-    _case("crc-voltage", "voltage_crc", "the plant rejects the frames; the pump driver applies "
-          "0 V pump_timeout_s after the last good one; ECU RUN", "crc:MotorVoltage"),
+    _case(
+        "setpoint-above-high-high",
+        "setpoint_range",
+        "refused, counted, RUN (old setpoint)",
+        start_s=0.0,
+        end_s=None,
+        duration_s=0.35,
+        setpoint_m=2.0,
+    ),
+    _case(
+        "setpoint-outside-tank",
+        "setpoint_range",
+        "refused, counted, RUN (old setpoint)",
+        start_s=0.0,
+        end_s=None,
+        duration_s=0.35,
+        setpoint_m=3.5,
+    ),
+    _case(
+        "high-high",
+        "high_high",
+        "FAILSAFE latched, 0 V, at the first level >= high-high (step to 1.8 m)",
+        start_s=0.0,
+        end_s=None,
+        duration_s=3.0,
+        setpoint_m=1.8,
+    ),
+    _case(
+        "send-error-ecu",
+        "ecu_output",
+        "none by the ECU (RUN); send errors counted; the "
+        "pump driver applies 0 V pump_timeout_s after the last frame",
+        "send-error:ecu",
+    ),
+    _case(
+        "silence-ecu",
+        "ecu_crash",
+        "the pump driver applies 0 V pump_timeout_s after the "
+        "last frame; the ECU restarts in INIT, RUN at its first level frame",
+        "silence:ecu",
+    ),
+    _case(
+        "crc-voltage",
+        "voltage_crc",
+        "the plant rejects the frames; the pump driver applies "
+        "0 V pump_timeout_s after the last good one; ECU RUN",
+        "crc:MotorVoltage",
+    ),
 )
 
 
@@ -146,14 +211,18 @@ def thresholds(scenario: Scenario) -> Thresholds:
     setpoint = pump_dbc.cycle_time_s(nodes.db.get_message_by_name("LevelSetpoint"))
     assert level is not None and setpoint is not None
     return Thresholds(
-        period_s=ecu.period_s, status_period_s=ecu.status_period_ns * 1e-9,
+        period_s=ecu.period_s,
+        status_period_s=ecu.status_period_ns * 1e-9,
         level_timeout_s=mon.level_timeout_ns * 1e-9,
         setpoint_timeout_s=mon.setpoint_timeout_ns * 1e-9,
-        recovery_frames=mon.recovery_frames, stuck_time_s=mon.stuck_ns * 1e-9,
-        stuck_voltage_v=mon.stuck_voltage_v, high_high_m=mon.high_high_m,
+        recovery_frames=mon.recovery_frames,
+        stuck_time_s=mon.stuck_ns * 1e-9,
+        stuck_voltage_v=mon.stuck_voltage_v,
+        high_high_m=mon.high_high_m,
         model_tolerance_m=mon.model_tolerance_m if mon.model_on else None,
         model_time_s=mon.model_ns * 1e-9,
-        level_cycle_s=level, setpoint_cycle_s=setpoint,
+        level_cycle_s=level,
+        setpoint_cycle_s=setpoint,
         # The sensors follow the ECU's 10 ms here, the DBC cycle: the plant sends at it.
     )
 
@@ -181,11 +250,15 @@ class Cell:
     @property
     def ok(self) -> bool:
         """Reached within the deadline (if reachable), recovered within its deadline."""
-        if self.deadline_s is not None and self.reachable and (
-                self.reaction_s is None or self.reaction_s > self.deadline_s + _EPS):
+        if (
+            self.deadline_s is not None
+            and self.reachable
+            and (self.reaction_s is None or self.reaction_s > self.deadline_s + _EPS)
+        ):
             return False
         return self.recovery_deadline_s is None or (
-            self.recovery_s is not None and self.recovery_s <= self.recovery_deadline_s + _EPS)
+            self.recovery_s is not None and self.recovery_s <= self.recovery_deadline_s + _EPS
+        )
 
     @property
     def overflow(self) -> bool:
@@ -194,12 +267,21 @@ class Cell:
 
 def scenario_for(controller: PaperCase, case: Case) -> Scenario:
     """The run of one cell."""
-    return Scenario(name=controller.name).with_settings([
-        *BASE.items(), ("ecu.kp", controller.kp), ("ecu.ki", controller.ki),
-        ("ecu.kd", controller.kd), ("run.setpoint_m", case.setpoint_m),
-        ("run.duration_s", case.duration_s),
-        ("faults", tuple(parse_fault(f) for f in case.faults)),
-    ]).with_model_check(MODEL_TOLERANCE_M)
+    return (
+        Scenario(name=controller.name)
+        .with_settings(
+            [
+                *BASE.items(),
+                ("ecu.kp", controller.kp),
+                ("ecu.ki", controller.ki),
+                ("ecu.kd", controller.kd),
+                ("run.setpoint_m", case.setpoint_m),
+                ("run.duration_s", case.duration_s),
+                ("faults", tuple(parse_fault(f) for f in case.faults)),
+            ]
+        )
+        .with_model_check(MODEL_TOLERANCE_M)
+    )
 
 
 class _Log:
@@ -230,8 +312,12 @@ class _Log:
                 self.level.append((t, values["Level"]))
         self._v = dict(self.voltage)
 
-    def first_state(self, state: EcuState, after: float, zero_volts: bool = False,
-                    ) -> float | None:
+    def first_state(
+        self,
+        state: EcuState,
+        after: float,
+        zero_volts: bool = False,
+    ) -> float | None:
         """The first status at or after ``after`` reporting ``state`` (and, with
         ``zero_volts``, a 0 V MotorVoltage frame at that instant)."""
         for t, s in self.status:
@@ -276,16 +362,24 @@ def run_cell(controller: PaperCase, case: Case, directory: Path) -> Cell:
     log = _Log(result)
     start = case.start_s
     end = case.duration_s if case.end_s is None else case.end_s
-    cell = Cell(controller.name, case, None, None, peak_m=float(result.level_m.max()),
-                result=result, states_in_window=log.states(start, end))
+    cell = Cell(
+        controller.name,
+        case,
+        None,
+        None,
+        peak_m=float(result.level_m.max()),
+        result=result,
+        states_in_window=log.states(start, end),
+    )
     faults = result.faults or {}
-    cell.report = {"pump_off_at_s": [t - result.step_time_s
-                                     for t in result.plant["voltage_timeout_at_s"]],
-                   "ecu_rejected": dict(result.ecu["rejected"]),
-                   "ecu_faults": dict(result.ecu["faults"]),
-                   "plant_rejected": dict(result.plant["rejected"]),
-                   "send_errors": faults.get("send_errors", 0),
-                   "faults": faults.get("faults", [])}
+    cell.report = {
+        "pump_off_at_s": [t - result.step_time_s for t in result.plant["voltage_timeout_at_s"]],
+        "ecu_rejected": dict(result.ecu["rejected"]),
+        "ecu_faults": dict(result.ecu["faults"]),
+        "plant_rejected": dict(result.plant["rejected"]),
+        "send_errors": faults.get("send_errors", 0),
+        "faults": faults.get("faults", []),
+    }
     kind = case.kind
     if kind == "level_loss":
         cell.deadline_s = th.level_timeout_s + th.period_s
@@ -297,8 +391,10 @@ def run_cell(controller: PaperCase, case: Case, directory: Path) -> Cell:
     elif kind == "stuck":
         cell.deadline_s = th.stuck_time_s + th.period_s
         hard = th.stuck_voltage_v
-        t_hard = next((t for t, v in log.voltage
-                       if t >= start - _EPS and hard is not None and v >= hard), None)
+        t_hard = next(
+            (t for t, v in log.voltage if t >= start - _EPS and hard is not None and v >= hard),
+            None,
+        )
         cell.report["hard_at_s"] = t_hard
         _latched_failsafe(cell, log, t_hard)
     elif kind == "model":
@@ -310,10 +406,18 @@ def run_cell(controller: PaperCase, case: Case, directory: Path) -> Cell:
         cell.deadline_s = th.model_time_s + th.level_cycle_s + th.period_s
         frozen = next((h for t, h in log.level if t >= start - _EPS), None)
         t_true = result.t
-        moved = None if frozen is None else next(
-            (float(t) for t, h in zip(t_true, result.level_m, strict=True)
-             if t >= start - _EPS and abs(h - frozen) > th.model_tolerance_m + MODEL_ERROR_M),
-            None)
+        moved = (
+            None
+            if frozen is None
+            else next(
+                (
+                    float(t)
+                    for t, h in zip(t_true, result.level_m, strict=True)
+                    if t >= start - _EPS and abs(h - frozen) > th.model_tolerance_m + MODEL_ERROR_M
+                ),
+                None,
+            )
+        )
         cell.report["moved_at_s"] = moved
         _latched_failsafe(cell, log, moved)
     elif kind == "setpoint_loss":
@@ -325,8 +429,9 @@ def run_cell(controller: PaperCase, case: Case, directory: Path) -> Cell:
         cell.recovery_s = None if back is None else back - end
     elif kind == "setpoint_range":
         cell.deadline_s = th.status_period_s
-        hit = next((t for t, s in log.status
-                    if t >= start - _EPS and s["FaultSetpointRange"]), None)
+        hit = next(
+            (t for t, s in log.status if t >= start - _EPS and s["FaultSetpointRange"]), None
+        )
         cell.reaction_s = None if hit is None else hit - start
         cell.report["setpoint_frames"] = log.count("LevelSetpoint", start, math.inf)
     elif kind == "high_high":
@@ -362,8 +467,9 @@ def _latched_failsafe(cell: Cell, log: _Log, trigger_s: float | None) -> None:
         return
     hit = log.first_state(EcuState.FAILSAFE, trigger_s, zero_volts=True)
     cell.reaction_s = None if hit is None else hit - trigger_s
-    cell.report["latched_to_end"] = hit is not None and log.states(
-        hit, math.inf) == {EcuState.FAILSAFE}
+    cell.report["latched_to_end"] = hit is not None and log.states(hit, math.inf) == {
+        EcuState.FAILSAFE
+    }
 
 
 def _cycles(step_s: float, th: Thresholds, start: float, end: float) -> int:
@@ -377,8 +483,9 @@ def _cycles(step_s: float, th: Thresholds, start: float, end: float) -> int:
     return int(last - first)
 
 
-def run_matrix(controllers: Iterable[PaperCase] = CONTROLLERS,
-               cases: Iterable[Case] = CASES) -> list[Cell]:
+def run_matrix(
+    controllers: Iterable[PaperCase] = CONTROLLERS, cases: Iterable[Case] = CASES
+) -> list[Cell]:
     """Every controller under every case (logs in a temporary directory)."""
     cells = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -398,9 +505,13 @@ def _ms(values: list[float]) -> str:
 def markdown_table(cells: list[Cell]) -> str:
     """The README's table: per case, the expected reaction, its deadline, the measured
     reaction and recovery (min–max over the controllers), the peak level and the report."""
-    rows = [("| fault (after the step) | expected reaction | deadline | measured reaction | "
-             "recovery (deadline) | peak level, max | bench reports |"),
-            "| --- | --- | ---: | ---: | --- | ---: | --- |"]
+    rows = [
+        (
+            "| fault (after the step) | expected reaction | deadline | measured reaction | "
+            "recovery (deadline) | peak level, max | bench reports |"
+        ),
+        "| --- | --- | ---: | ---: | --- | ---: | --- |",
+    ]
     for case in CASES:
         group = [c for c in cells if c.case == case]
         if not group:
@@ -418,9 +529,11 @@ def markdown_table(cells: list[Cell]) -> str:
         over = [c.controller for c in group if c.overflow]
         peak_s = f"{peak:.3f} m" + (f" **overflow: {', '.join(over)}**" if over else "")
         spec = ", ".join(f"`{f}`" for f in case.faults) or f"step to {case.setpoint_m:g} m"
-        rows.append(f"| {spec} | {case.expected} | "
-                    f"{'—' if deadline is None else f'{deadline * 1e3:.0f} ms'} | {measured} | "
-                    f"{recovery} | {peak_s} | {_reports(group)} |")
+        rows.append(
+            f"| {spec} | {case.expected} | "
+            f"{'—' if deadline is None else f'{deadline * 1e3:.0f} ms'} | {measured} | "
+            f"{recovery} | {peak_s} | {_reports(group)} |"
+        )
     return "\n".join(rows)
 
 
@@ -448,8 +561,11 @@ def _reports(group: list[Cell]) -> str:
             f = cell.report["faults"][0]
             assert cell.result is not None
             t0 = cell.result.step_time_s
-            parts.append("down/up at step+" + "/".join(
-                f"{(x - t0) * 1e3:.0f}" for x in f["down_at_s"] + f["up_at_s"]) + " ms")
+            parts.append(
+                "down/up at step+"
+                + "/".join(f"{(x - t0) * 1e3:.0f}" for x in f["down_at_s"] + f["up_at_s"])
+                + " ms"
+            )
         else:
             parts.append(f"{k}: {min(vs)}" + (f"–{max(vs)}" if min(vs) != max(vs) else ""))
     return "; ".join(parts) or "—"

@@ -45,8 +45,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import can
-import pump_dbc
 from cantools.database.can import Database
+
+import pump_dbc
 
 __all__ = ["FRAME_KINDS", "KINDS", "NODE_KINDS", "Fault", "FaultPlan", "parse_fault"]
 
@@ -82,18 +83,24 @@ class Fault:
             raise ValueError(f"{self.kind}: the target (a message or node name) is missing")
         if not (_real(self.start_s) and self.start_s >= 0):
             raise ValueError(f"{self.kind}: the window start must be >= 0 s, got {self.start_s!r}")
-        if not (isinstance(self.end_s, (int, float)) and not isinstance(self.end_s, bool)
-                and self.end_s > self.start_s):
-            raise ValueError(f"{self.kind}: the window end must be after its start "
-                             f"({self.start_s:g} s), got {self.end_s!r}")
+        if not (
+            isinstance(self.end_s, (int, float))
+            and not isinstance(self.end_s, bool)
+            and self.end_s > self.start_s
+        ):
+            raise ValueError(
+                f"{self.kind}: the window end must be after its start "
+                f"({self.start_s:g} s), got {self.end_s!r}"
+            )
         if not (_real(self.p) and 0 < self.p <= 1):
             raise ValueError(f"{self.kind}: p must be a probability in (0, 1], got {self.p!r}")
         if self.p != 1 and self.kind != "drop":
             raise ValueError(f"{self.kind}: p applies to drop only")
         if self.kind == "delay":
             if not (_real(self.delay_s) and self.delay_s > 0):
-                raise ValueError(f"delay: the delay must be a positive number of seconds, "
-                                 f"got {self.delay_s!r}")
+                raise ValueError(
+                    f"delay: the delay must be a positive number of seconds, got {self.delay_s!r}"
+                )
         elif self.delay_s:
             raise ValueError(f"{self.kind}: a delay applies to delay only")
         if not (isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0):
@@ -148,7 +155,7 @@ def parse_fault(text: str) -> Fault:
         kwargs["delay_s"] = _float(rest.pop(0), "the delay", text)
     if len(rest) > 1:
         raise ValueError(f"{kind}: too many ':' fields in {text!r}")
-    for item in (rest[0].split(",") if rest else []):
+    for item in rest[0].split(",") if rest else []:
         key, sep, value = item.partition("=")
         key = key.strip()
         if not sep or key not in ("p", "seed"):
@@ -172,7 +179,9 @@ def _float(value: str, what: str, text: str) -> float:
     try:
         number = float(value)
     except ValueError:
-        raise ValueError(f"expected a number of seconds for {what}, got {value!r} in {text!r}") from None
+        raise ValueError(
+            f"expected a number of seconds for {what}, got {value!r} in {text!r}"
+        ) from None
     if not math.isfinite(number):
         raise ValueError(f"{what} must be finite, got {value!r} in {text!r}")
     return number
@@ -192,10 +201,16 @@ class FaultReport:
     up_at_s: list[float] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"fault": self.spec, "dropped": self.dropped, "delayed": self.delayed,
-                "corrupted": self.corrupted, "send_errors": self.send_errors,
-                "frozen_samples": self.frozen_samples, "down_at_s": self.down_at_s,
-                "up_at_s": self.up_at_s}
+        return {
+            "fault": self.spec,
+            "dropped": self.dropped,
+            "delayed": self.delayed,
+            "corrupted": self.corrupted,
+            "send_errors": self.send_errors,
+            "frozen_samples": self.frozen_samples,
+            "down_at_s": self.down_at_s,
+            "up_at_s": self.up_at_s,
+        }
 
 
 class _Active:
@@ -238,9 +253,15 @@ class _FaultyNode:
     restart. When stepped for a release alone, the inbox is kept for the inner node's step.
     """
 
-    def __init__(self, node: Any, plan: FaultPlan, frame_faults: list[_Active],
-                 silences: list[_Active], freezes: list[_Active],
-                 factory: Callable[[], Any] | None) -> None:
+    def __init__(
+        self,
+        node: Any,
+        plan: FaultPlan,
+        frame_faults: list[_Active],
+        silences: list[_Active],
+        freezes: list[_Active],
+        factory: Callable[[], Any] | None,
+    ) -> None:
         self.inner = node
         self.name = node.name
         self.rx_ids = getattr(node, "rx_ids", None)
@@ -371,9 +392,14 @@ class FaultPlan:
     it restarts after a ``silence`` (a node without one must have ``reboot(now)``).
     """
 
-    def __init__(self, faults: Sequence[Fault], db: Database, *,
-                 step_time: Callable[[], float | None] = lambda: None,
-                 factories: dict[str, Callable[[], Any]] | None = None) -> None:
+    def __init__(
+        self,
+        faults: Sequence[Fault],
+        db: Database,
+        *,
+        step_time: Callable[[], float | None] = lambda: None,
+        factories: dict[str, Callable[[], Any]] | None = None,
+    ) -> None:
         self.faults = tuple(faults)
         self._factories = dict(factories or {})
         self._active = [_Active(i, f, step_time) for i, f in enumerate(self.faults)]
@@ -385,8 +411,10 @@ class FaultPlan:
                 continue
             message = names.get(f.target)
             if message is None:
-                raise ValueError(f"{f.spec()}: no message {f.target!r} in the DBC (one of "
-                                 f"{', '.join(sorted(names))})")
+                raise ValueError(
+                    f"{f.spec()}: no message {f.target!r} in the DBC (one of "
+                    f"{', '.join(sorted(names))})"
+                )
             codec = pump_dbc.FrameCodec(db, f.target)
             if f.kind in ("crc", "counter") and not codec.protected:
                 raise ValueError(f"{f.spec()}: {f.target} has no E2E CRC and counter")
@@ -405,37 +433,54 @@ class FaultPlan:
         for active in self._active:
             f = active.fault
             if f.kind in NODE_KINDS and f.target not in by_name:
-                raise ValueError(f"{f.spec()}: no node {f.target!r} (one of "
-                                 f"{', '.join(sorted(by_name))})")
+                raise ValueError(
+                    f"{f.spec()}: no node {f.target!r} (one of {', '.join(sorted(by_name))})"
+                )
         frame = [a for a in self._active if a.fault.kind in FRAME_KINDS]
         out = []
         for node in nodes:
-            silences = [a for a in self._active
-                        if a.fault.kind == "silence" and a.fault.target == node.name]
-            freezes = [a for a in frame if a.fault.kind == "freeze"
-                       and hasattr(node, "freeze_sensor") and node.sends(a.fault.target)]
+            silences = [
+                a for a in self._active if a.fault.kind == "silence" and a.fault.target == node.name
+            ]
+            freezes = [
+                a
+                for a in frame
+                if a.fault.kind == "freeze"
+                and hasattr(node, "freeze_sensor")
+                and node.sends(a.fault.target)
+            ]
             factory = self._factories.get(node.name)
             for a in silences:
-                if (not math.isinf(a.fault.end_s) and factory is None
-                        and not hasattr(node, "reboot")):
-                    raise ValueError(f"{a.fault.spec()}: node {node.name} cannot be restarted "
-                                     "(give no window end: it stays down)")
+                if (
+                    not math.isinf(a.fault.end_s)
+                    and factory is None
+                    and not hasattr(node, "reboot")
+                ):
+                    raise ValueError(
+                        f"{a.fault.spec()}: node {node.name} cannot be restarted "
+                        "(give no window end: it stays down)"
+                    )
             if not (frame or silences):
                 out.append(node)
                 continue
             out.append(_FaultyNode(node, self, frame, silences, freezes, factory))
         for a in frame:
             if a.fault.kind == "freeze" and not any(
-                    isinstance(n, _FaultyNode) and a in n._freezes for n in out):
-                raise ValueError(f"{a.fault.spec()}: no node samples {a.fault.target} "
-                                 "(freeze applies to the plant's sensor messages)")
+                isinstance(n, _FaultyNode) and a in n._freezes for n in out
+            ):
+                raise ValueError(
+                    f"{a.fault.spec()}: no node samples {a.fault.target} "
+                    "(freeze applies to the plant's sensor messages)"
+                )
         return out
 
-    def guard(self, name: str, send: Callable[[can.Message], None],
-              clock: Callable[[], float]) -> Callable[[can.Message], None]:
+    def guard(
+        self, name: str, send: Callable[[can.Message], None], clock: Callable[[], float]
+    ) -> Callable[[can.Message], None]:
         """``send`` for node ``name``, raising ``can.CanError`` in its send-error windows."""
-        errors = [a for a in self._active
-                  if a.fault.kind == "send-error" and a.fault.target == name]
+        errors = [
+            a for a in self._active if a.fault.kind == "send-error" and a.fault.target == name
+        ]
         if not errors:
             return send
 

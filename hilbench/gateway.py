@@ -123,11 +123,16 @@ class DirectionStats:
         self.lateness = Histogram(self.range_us)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"received": self.received, "forwarded": self.forwarded, "lost": self.lost,
-                "send_errors": self.send_errors, "in_flight_at_stop": self.in_flight_at_stop,
-                "added_delay_us": self.added_delay.summary(),
-                "model_delay_us": self.model_delay.summary(),
-                "lateness_us": self.lateness.summary()}
+        return {
+            "received": self.received,
+            "forwarded": self.forwarded,
+            "lost": self.lost,
+            "send_errors": self.send_errors,
+            "in_flight_at_stop": self.in_flight_at_stop,
+            "added_delay_us": self.added_delay.summary(),
+            "model_delay_us": self.model_delay.summary(),
+            "lateness_us": self.lateness.summary(),
+        }
 
 
 @dataclass
@@ -150,13 +155,18 @@ class GatewayStats:
         return merged([getattr(d, what) for d in self.directions.values()])
 
     def to_dict(self, wire: Wire) -> dict[str, Any]:
-        return {**wire.stats.to_dict(self.elapsed_s), "gateway": True,
-                "sides": list(self.names), "elapsed_s": self.elapsed_s,
-                "echoes_dropped": self.echoes_dropped, "receive_errors": self.receive_errors,
-                "added_delay_us": self.overall("added_delay").summary(),
-                "model_delay_us": self.overall("model_delay").summary(),
-                "lateness_us": self.overall("lateness").summary(),
-                "directions": {k: d.to_dict() for k, d in self.directions.items()}}
+        return {
+            **wire.stats.to_dict(self.elapsed_s),
+            "gateway": True,
+            "sides": list(self.names),
+            "elapsed_s": self.elapsed_s,
+            "echoes_dropped": self.echoes_dropped,
+            "receive_errors": self.receive_errors,
+            "added_delay_us": self.overall("added_delay").summary(),
+            "model_delay_us": self.overall("model_delay").summary(),
+            "lateness_us": self.overall("lateness").summary(),
+            "directions": {k: d.to_dict() for k, d in self.directions.items()},
+        }
 
 
 _Key = tuple[int, bool, bytes]
@@ -187,8 +197,9 @@ class Gateway:
         # Histograms wide enough for the model's own delay plus 100 ms of host lateness.
         range_us = 100_000 + math.ceil((self.config.latency_s + self.config.jitter_s) * 1e6)
         a, b = names
-        self.stats = GatewayStats(names, {f"{a}->{b}": DirectionStats(range_us),
-                                          f"{b}->{a}": DirectionStats(range_us)})
+        self.stats = GatewayStats(
+            names, {f"{a}->{b}": DirectionStats(range_us), f"{b}->{a}": DirectionStats(range_us)}
+        )
         self.stop = threading.Event()
         self._cond = threading.Condition()
         self._t0 = 0  # monotonic ns of the gateway's time 0 (wire times are relative to it)
@@ -207,9 +218,15 @@ class Gateway:
         """Forward until ``stop`` is set (or ``until_s`` seconds have passed); the stats."""
         self._t0 = self._clock_ns()
         self._wall0 = self._wall_s()
-        receivers = [threading.Thread(target=self._receive, args=(side,), daemon=True,
-                                      name=f"gateway-rx-{self.stats.names[side]}")
-                     for side in (0, 1)]
+        receivers = [
+            threading.Thread(
+                target=self._receive,
+                args=(side,),
+                daemon=True,
+                name=f"gateway-rx-{self.stats.names[side]}",
+            )
+            for side in (0, 1)
+        ]
         for thread in receivers:
             thread.start()
         self.started.set()
@@ -354,13 +371,16 @@ def gateway_specs(side_a: str, side_b: str, *, options: tuple[str, str]) -> tupl
         except ValueError as err:
             raise ConfigError(f"{option}: {err}") from err
         if spec.interface == "hilbench":
-            raise ConfigError(f"{option}: bus hilbench is the virtual-time bus: a gateway runs in "
-                              "real time")
+            raise ConfigError(
+                f"{option}: bus hilbench is the virtual-time bus: a gateway runs in real time"
+            )
         specs.append(spec)
     a, b = specs
     if (a.interface, a.channel) == (b.interface, b.channel):
-        raise ConfigError(f"{options[0]} and {options[1]} name the same bus ({a}): a gateway "
-                          "joins two different buses")
+        raise ConfigError(
+            f"{options[0]} and {options[1]} name the same bus ({a}): a gateway "
+            "joins two different buses"
+        )
     return a, b
 
 
@@ -368,15 +388,19 @@ def summary_lines(stats: GatewayStats, wire: Wire) -> list[str]:
     """The gateway's summary, for people (the JSON has it all)."""
     c = wire.config
     rate = f"{c.bitrate / 1000:g} kbit/s" if c.bitrate else "no frame time"
-    head = (f"gateway {stats.names[0]} <-> {stats.names[1]}: {rate}, latency "
-            f"{c.latency_s * 1e3:g} ms, jitter {c.jitter_s * 1e3:g} ms, loss {c.loss:g} "
-            f"(seed {c.seed}); {stats.elapsed_s:.1f} s, bus load "
-            f"{100 * wire.stats.load(stats.elapsed_s):.1f} %, longest wait for the bus "
-            f"{wire.stats.max_wait_ns / 1000:.0f} us")
+    head = (
+        f"gateway {stats.names[0]} <-> {stats.names[1]}: {rate}, latency "
+        f"{c.latency_s * 1e3:g} ms, jitter {c.jitter_s * 1e3:g} ms, loss {c.loss:g} "
+        f"(seed {c.seed}); {stats.elapsed_s:.1f} s, bus load "
+        f"{100 * wire.stats.load(stats.elapsed_s):.1f} %, longest wait for the bus "
+        f"{wire.stats.max_wait_ns / 1000:.0f} us"
+    )
     lines = [head]
     for name, d in stats.directions.items():
-        lines.append(f"  {name}: received {d.received}, forwarded {d.forwarded}, lost {d.lost}"
-                     + (f", send errors {d.send_errors}" if d.send_errors else ""))
+        lines.append(
+            f"  {name}: received {d.received}, forwarded {d.forwarded}, lost {d.lost}"
+            + (f", send errors {d.send_errors}" if d.send_errors else "")
+        )
     lines.append("  added delay " + delay_text(stats))
     if stats.echoes_dropped:
         lines.append(f"  own frames seen again and dropped: {stats.echoes_dropped}")
@@ -392,6 +416,8 @@ def delay_text(stats: GatewayStats) -> str:
             return "-"
         return f"{s['p50']:.0f}/{s['p99']:.0f}/{s['max']:.0f}"
 
-    return (f"p50/p99/max {fmt(stats.overall('added_delay'))} us, the model's "
-            f"{fmt(stats.overall('model_delay'))} us; lateness behind the model "
-            f"{fmt(stats.overall('lateness'))} us")
+    return (
+        f"p50/p99/max {fmt(stats.overall('added_delay'))} us, the model's "
+        f"{fmt(stats.overall('model_delay'))} us; lateness behind the model "
+        f"{fmt(stats.overall('lateness'))} us"
+    )

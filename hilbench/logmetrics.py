@@ -27,8 +27,16 @@ from .errors import LogError
 from .logs import DecodedLog
 from .metrics import PAPER_CRITERIA, StepMetrics, last_per_instant, step_metrics
 
-__all__ = ["LEVEL", "SETPOINT", "IdStats", "LogMetrics", "SetpointStep", "id_stats",
-           "log_metrics", "signal_of"]
+__all__ = [
+    "LEVEL",
+    "SETPOINT",
+    "IdStats",
+    "LogMetrics",
+    "SetpointStep",
+    "id_stats",
+    "log_metrics",
+    "signal_of",
+]
 
 #: The message and signal the step is found on (the tester's, in the bench's contract).
 SETPOINT = ("LevelSetpoint", "Setpoint")
@@ -80,11 +88,18 @@ class LogMetrics:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready (NaN as None)."""
         return {
-            "log": str(self.path), "frames": self.frames, "signal": self.signal,
-            "unit": self.unit, "step": asdict(self.step),
-            "metrics": self.metrics.figures(), "all_metrics": self.metrics.to_dict(),
-            "meets_criteria": self.meets_criteria, "criteria": self.criteria,
-            "ids": [asdict(i) for i in self.ids], "e2e": self.e2e, "problems": self.problems,
+            "log": str(self.path),
+            "frames": self.frames,
+            "signal": self.signal,
+            "unit": self.unit,
+            "step": asdict(self.step),
+            "metrics": self.metrics.figures(),
+            "all_metrics": self.metrics.to_dict(),
+            "meets_criteria": self.meets_criteria,
+            "criteria": self.criteria,
+            "ids": [asdict(i) for i in self.ids],
+            "e2e": self.e2e,
+            "problems": self.problems,
         }
 
 
@@ -99,20 +114,28 @@ def find_step(log: DecodedLog, step_at: float | None = None) -> SetpointStep:
     """The first change of ``LevelSetpoint.Setpoint`` (or the setpoint around ``step_at``);
     ``LogError`` naming the log if there is none and no ``step_at``."""
     message, signal = SETPOINT
-    frames = [(f.t, float(f.values[signal])) for f in log.of(message)
-              if f.values is not None and signal in f.values]
+    frames = [
+        (f.t, float(f.values[signal]))
+        for f in log.of(message)
+        if f.values is not None and signal in f.values
+    ]
     if step_at is not None:
         before = [v for t, v in frames if t < step_at]
-        return SetpointStep(step_at, before[-1] if before else None,
-                            frames[-1][1] if frames else None, "--step-at")
+        return SetpointStep(
+            step_at, before[-1] if before else None, frames[-1][1] if frames else None, "--step-at"
+        )
     for (_, v0), (t1, v1) in pairwise(frames):
         if v1 != v0:
             return SetpointStep(t1, v0, v1, "setpoint")
     if not frames:
-        raise LogError(f"{log.path}: no {message} frames, so no step on the setpoint to "
-                       "measure from (give --step-at T)")
-    raise LogError(f"{log.path}: no step on the setpoint: {message}.{signal} is {frames[0][1]:g} "
-                   f"in all {len(frames)} frames (give --step-at T)")
+        raise LogError(
+            f"{log.path}: no {message} frames, so no step on the setpoint to "
+            "measure from (give --step-at T)"
+        )
+    raise LogError(
+        f"{log.path}: no step on the setpoint: {message}.{signal} is {frames[0][1]:g} "
+        f"in all {len(frames)} frames (give --step-at T)"
+    )
 
 
 def id_stats(log: DecodedLog) -> list[IdStats]:
@@ -137,29 +160,44 @@ def id_stats(log: DecodedLog) -> list[IdStats]:
 
 def e2e_summary(log: DecodedLog) -> dict[str, dict[str, Any]]:
     """Per protected message: frames, counter gaps, repeats and CRC errors (E2E statuses)."""
-    return {name: {"frames": sum(c.values()), "counter_gaps": c["ok_some_lost"],
-                   "repeats": c["repeated"], "crc_errors": c["wrong_crc"],
-                   "statuses": dict(sorted(c.items()))}
-            for name, c in sorted(log.e2e.items())}
+    return {
+        name: {
+            "frames": sum(c.values()),
+            "counter_gaps": c["ok_some_lost"],
+            "repeats": c["repeated"],
+            "crc_errors": c["wrong_crc"],
+            "statuses": dict(sorted(c.items())),
+        }
+        for name, c in sorted(log.e2e.items())
+    }
 
 
 def _no_signal(log: DecodedLog, message: Message, dbc_name: str) -> LogError:
-    not_decoded = {problem: n for (_, name, problem), n in log.undecodable.items()
-                   if name == message.name}
+    not_decoded = {
+        problem: n for (_, name, problem), n in log.undecodable.items() if name == message.name
+    }
     if not_decoded:
         why = ", ".join(f"{n} {p}" for p, n in sorted(not_decoded.items()))
         return LogError(f"{log.path}: no {message.name} frame decodes ({why})")
     unknown = {(i, p): n for (i, name, p), n in log.undecodable.items() if name is None}
     tail = ""
     if unknown:
-        tail = (f" {sum(unknown.values())} frames of {len({i for i, _ in unknown})} ids the "
-                "DBC does not know")
-    return LogError(f"{log.path}: no {message.name} frames: is it a log of this bench's DBC "
-                    f"({dbc_name})?{tail}")
+        tail = (
+            f" {sum(unknown.values())} frames of {len({i for i, _ in unknown})} ids the "
+            "DBC does not know"
+        )
+    return LogError(
+        f"{log.path}: no {message.name} frames: is it a log of this bench's DBC ({dbc_name})?{tail}"
+    )
 
 
-def log_metrics(log: DecodedLog, db: Database, signal: str = LEVEL,
-                step_at: float | None = None, dbc_name: str = "pump.dbc") -> LogMetrics:
+def log_metrics(
+    log: DecodedLog,
+    db: Database,
+    signal: str = LEVEL,
+    step_at: float | None = None,
+    dbc_name: str = "pump.dbc",
+) -> LogMetrics:
     """The report on ``log`` (decoded with ``db``): see the module's docstring."""
     message, name = signal_of(db, signal)
     t, y = log.series(message.name, name)
@@ -170,10 +208,22 @@ def log_metrics(log: DecodedLog, db: Database, signal: str = LEVEL,
     t, y = last_per_instant(t[order], y[order])
     after = int(np.count_nonzero(t >= step.time_s))
     if after < 2:
-        raise LogError(f"{log.path}: {after} {signal} sample(s) at or after the step at "
-                       f"{step.time_s:.6f} s: a step response needs two or more")
+        raise LogError(
+            f"{log.path}: {after} {signal} sample(s) at or after the step at "
+            f"{step.time_s:.6f} s: a step response needs two or more"
+        )
     m = step_metrics(t, y, t_step=step.time_s)
     criteria = None if step.after is None else PAPER_CRITERIA.check(m, step.after)
     unit = message.get_signal_by_name(name).unit or ""
-    return LogMetrics(log.path, len(log.frames), signal, unit, step, m, criteria, id_stats(log),
-                      e2e_summary(log), log.problems())
+    return LogMetrics(
+        log.path,
+        len(log.frames),
+        signal,
+        unit,
+        step,
+        m,
+        criteria,
+        id_stats(log),
+        e2e_summary(log),
+        log.problems(),
+    )

@@ -30,9 +30,10 @@ from typing import Any, TextIO, cast
 
 import can
 import numpy as np
-import pump_dbc
 from cantools.database.can import Database
 from numpy.typing import NDArray
+
+import pump_dbc
 from pump_dbc import E2EStatus
 
 from .errors import LogError
@@ -91,8 +92,11 @@ class DecodedLog:
         """``(t, values)`` of one signal over the decoded frames of its message."""
         frames = [f for f in self.of(name) if signal in (f.values or {})]
         t = np.fromiter((f.t for f in frames), dtype=np.float64, count=len(frames))
-        v = np.fromiter((float(f.values[signal]) for f in frames if f.values is not None),
-                        dtype=np.float64, count=len(frames))
+        v = np.fromiter(
+            (float(f.values[signal]) for f in frames if f.values is not None),
+            dtype=np.float64,
+            count=len(frames),
+        )
         return t, v
 
     def problems(self) -> list[str]:
@@ -101,9 +105,11 @@ class DecodedLog:
         if self.bad_line_count:
             lines = ", ".join(map(str, self.bad_lines))
             more = self.bad_line_count - len(self.bad_lines)
-            out.append(f"{self.bad_line_count} line(s) not understood and skipped: {lines}"
-                       + (f" and {more} more" if more > 0 else "")
-                       + f" (first: {self.first_bad_line!r})")
+            out.append(
+                f"{self.bad_line_count} line(s) not understood and skipped: {lines}"
+                + (f" and {more} more" if more > 0 else "")
+                + f" (first: {self.first_bad_line!r})"
+            )
         if self.stopped:
             out.append(self.stopped)
         for (frame_id, name, problem), n in sorted(self.undecodable.items()):
@@ -119,8 +125,7 @@ def read_log(path: str | Path, db: Database) -> DecodedLog:
     picks it). ``LogError`` if it cannot be opened or holds no frame at all."""
     path = Path(path)
     if not path.is_file():
-        raise LogError(f"{path}: no such log file" if not path.exists()
-                       else f"{path}: not a file")
+        raise LogError(f"{path}: no such log file" if not path.exists() else f"{path}: not a file")
     log = DecodedLog(path, [], Counter(), {}, [])
     decoder = _Decoder(db, log)
     for msg in _messages(path, log):
@@ -172,9 +177,10 @@ class _Decoder:
                 problem = "wrong E2E CRC"
             else:
                 try:
-                    values = dict(cast("dict[str, Any]",
-                                       message.decode(data, decode_choices=False)))
-                except Exception as err:  # noqa: BLE001 - cantools' errors: shown, counted
+                    values = dict(
+                        cast("dict[str, Any]", message.decode(data, decode_choices=False))
+                    )
+                except Exception as err:
                     problem = f"does not decode: {err}"
         if problem is not None:
             log.undecodable[(id_text, name, problem)] += 1
@@ -215,7 +221,7 @@ def _messages(path: Path, log: DecodedLog) -> Iterable[can.Message]:
         raise LogError(f"{path}: cannot read this log format: {err}") from None
     except OSError as err:
         raise LogError(f"{path}: cannot open: {err.strerror or err}") from None
-    except Exception as err:  # noqa: BLE001 - a header the reader cannot parse (an empty .blf)
+    except Exception as err:
         detail = f"{type(err).__name__}: {err}".rstrip(": ")
         raise LogError(f"{path}: not a readable {path.suffix} log: {detail}") from None
     n = 0
@@ -223,9 +229,10 @@ def _messages(path: Path, log: DecodedLog) -> Iterable[can.Message]:
         for msg in reader:
             n += 1
             yield msg
-    except Exception as err:  # noqa: BLE001 - a damaged file: keep what came before
-        log.stopped = (f"reading stopped after {n} frame(s): {type(err).__name__}: {err}"
-                       .rstrip(": "))
+    except Exception as err:
+        log.stopped = f"reading stopped after {n} frame(s): {type(err).__name__}: {err}".rstrip(
+            ": "
+        )
     else:
         log.stopped = _blf_cut(path, reader, n, log.frames[-1].t if log.frames else None)
     finally:
@@ -243,9 +250,11 @@ def _blf_cut(path: Path, reader: object, n: int, last_t: float | None) -> str | 
     promised, objects = int(reader.file_size), int(reader.object_count)
     if size >= promised:
         return None
-    return (f"the file is cut short: its header promises {promised} bytes and {objects} "
-            f"objects, it has {size} bytes; reading stopped after {n} frame(s)"
-            + ("" if last_t is None else f", the last at t = {last_t:.6f} s"))
+    return (
+        f"the file is cut short: its header promises {promised} bytes and {objects} "
+        f"objects, it has {size} bytes; reading stopped after {n} frame(s)"
+        + ("" if last_t is None else f", the last at t = {last_t:.6f} s")
+    )
 
 
 def _candump_lines(path: Path, log: DecodedLog) -> Iterable[can.Message]:
@@ -262,7 +271,7 @@ def _candump_lines(path: Path, log: DecodedLog) -> Iterable[can.Message]:
         try:
             yield from can.CanutilsLogReader(cast("TextIO", source))
             return
-        except Exception:  # noqa: BLE001 - python-can's parser on a bad line: ValueError, ...
+        except Exception:
             bad = source.next  # 1-based number of the line it was parsing
             log.bad_line_count += 1
             if len(log.bad_lines) < _MAX_REPORTED_LINES:

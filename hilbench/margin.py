@@ -89,12 +89,23 @@ def _set_resolution(s: Scenario, value: float) -> Scenario:
 PARAMETERS: dict[str, MarginParameter] = {
     p.name: p
     for p in (
-        MarginParameter("period", "ECU period", "ms", 1e3, 1.0, True, 0.02,
-                        _get_period, _set_period),
-        MarginParameter("latency", "added latency", "ms", 1e3, 1.0, False, 1e-5,
-                        _get_latency, _set_latency),
-        MarginParameter("resolution", "level resolution", "mm", 1e3, 0.5, True, 0.05,
-                        _get_resolution, _set_resolution),
+        MarginParameter(
+            "period", "ECU period", "ms", 1e3, 1.0, True, 0.02, _get_period, _set_period
+        ),
+        MarginParameter(
+            "latency", "added latency", "ms", 1e3, 1.0, False, 1e-5, _get_latency, _set_latency
+        ),
+        MarginParameter(
+            "resolution",
+            "level resolution",
+            "mm",
+            1e3,
+            0.5,
+            True,
+            0.05,
+            _get_resolution,
+            _set_resolution,
+        ),
     )
 }
 
@@ -128,11 +139,18 @@ class MarginResult:
 
     def to_dict(self) -> dict[str, Any]:
         return {
-            "controller": self.controller, "parameter": self.parameter, "base": self.base,
-            "tolerance": self.tolerance, "passes": self.passes, "fails": self.fails,
-            "failed": self.failed, "monotonic": self.monotonic, "runs": self.runs,
-            "trials": [{"value": t.value, "meets": t.meets, "failed": t.failed}
-                       for t in self.trials],
+            "controller": self.controller,
+            "parameter": self.parameter,
+            "base": self.base,
+            "tolerance": self.tolerance,
+            "passes": self.passes,
+            "fails": self.fails,
+            "failed": self.failed,
+            "monotonic": self.monotonic,
+            "runs": self.runs,
+            "trials": [
+                {"value": t.value, "meets": t.meets, "failed": t.failed} for t in self.trials
+            ],
         }
 
     @classmethod
@@ -178,8 +196,9 @@ def find_margin(
             return t
 
         first = trial(start)
-        result = MarginResult(base.label, parameter.name, start, tol, None, None,
-                              first.failed, True, trials)
+        result = MarginResult(
+            base.label, parameter.name, start, tol, None, None, first.failed, True, trials
+        )
         if not first.meets:
             return result
         lo: float = start

@@ -48,11 +48,16 @@ class StepMetrics:
     def figures(self) -> dict[str, float | None]:
         """The four figures of the paper's Table I, JSON-ready."""
         d = self.to_dict()
-        return {k: d[k] for k in ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state")}
+        return {
+            k: d[k] for k in ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state")
+        }
 
     def to_dict(self) -> dict[str, float | None]:
         """JSON-ready: NaN becomes ``None`` (JSON has no NaN)."""
-        return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in asdict(self).items()}
+        return {
+            k: (None if isinstance(v, float) and math.isnan(v) else v)
+            for k, v in asdict(self).items()
+        }
 
 
 @dataclass(frozen=True)

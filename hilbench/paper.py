@@ -53,10 +53,16 @@ def paper_scenarios(base: Scenario | None = None) -> list[Scenario]:
     gains and mode, a unit step."""
     base = Scenario().with_settings(PRESETS["paper"]) if base is None else base
     return [
-        base.with_settings([
-            ("name", case.name), ("ecu.kp", case.kp), ("ecu.ki", case.ki), ("ecu.kd", case.kd),
-            ("run.open_loop", case.open_loop), ("run.setpoint_m", SETPOINT_M),
-        ])
+        base.with_settings(
+            [
+                ("name", case.name),
+                ("ecu.kp", case.kp),
+                ("ecu.ki", case.ki),
+                ("ecu.kd", case.kd),
+                ("run.open_loop", case.open_loop),
+                ("run.setpoint_m", SETPOINT_M),
+            ]
+        )
         for case in PAPER_CASES
     ]
 

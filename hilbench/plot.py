@@ -37,8 +37,7 @@ def plot_step_responses(
     if t_max_s is not None:
         ax.set_xlim(0, t_max_s)
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="lower right", fontsize=9, title=legend_title,
-              title_fontsize=8)
+    ax.legend(loc="lower right", fontsize=9, title=legend_title, title_fontsize=8)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

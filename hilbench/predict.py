@@ -44,10 +44,10 @@ from pathlib import Path
 
 import can
 import numpy as np
-import pump_dbc
 from cantools.database.can import Message
 from numpy.typing import NDArray
 
+import pump_dbc
 from firmware_sim import DerivativeOn
 from plant_sim import PumpTankModel
 
@@ -211,8 +211,14 @@ class _Deliveries:
             return
         m = msg_def if msg_def is not None else self.ids[kind]
         # The frame's id and length are what the wire times; its data carry our index.
-        self.wire.submit(can.Message(arbitration_id=m.frame_id, is_extended_id=m.is_extended_frame,
-                                     data=seq.to_bytes(8, "little")[:m.length]), now)
+        self.wire.submit(
+            can.Message(
+                arbitration_id=m.frame_id,
+                is_extended_id=m.is_extended_frame,
+                data=seq.to_bytes(8, "little")[: m.length],
+            ),
+            now,
+        )
 
     def drain(self, now: int) -> None:
         """Deliver what the wire has delivered by ``now`` (ns), at the instants it did."""
@@ -227,9 +233,15 @@ def _timing(scenario: Scenario, nodes: BenchNodes) -> LoopTiming | str:  # noqa:
     """Replay the nodes' send schedules through the wire, as the runtime steps them."""
     ecu, plant, tester = nodes.ecu, nodes.plant, nodes.tester
     db = nodes.db
-    ids = {kind: db.get_message_by_name(name) for kind, name in (
-        (_LEVEL, "TankLevel"), (_SPEED, "PumpSpeed"), (_VOLTAGE, "MotorVoltage"),
-        (_SETPOINT, "LevelSetpoint"))}
+    ids = {
+        kind: db.get_message_by_name(name)
+        for kind, name in (
+            (_LEVEL, "TankLevel"),
+            (_SPEED, "PumpSpeed"),
+            (_VOLTAGE, "MotorVoltage"),
+            (_SETPOINT, "LevelSetpoint"),
+        )
+    }
     status_msgs = [db.get_message_by_name(n) for n in ("EcuStatus", "EcuPidTerms1", "EcuPidTerms2")]
     wire = Wire(scenario.wire) if scenario.wire is not None else None
 
@@ -305,13 +317,29 @@ def _timing(scenario: Scenario, nodes: BenchNodes) -> LoopTiming | str:  # noqa:
 
     if step_ns is None:
         return "the ECU never reached RUN, so no step was applied"
-    return _fixed_delay(step_ns, first_active, first_control, controls, rx.effect,
-                        period_ns=period, plant_last_ns=plant_last, nodes=nodes)
+    return _fixed_delay(
+        step_ns,
+        first_active,
+        first_control,
+        controls,
+        rx.effect,
+        period_ns=period,
+        plant_last_ns=plant_last,
+        nodes=nodes,
+    )
 
 
-def _fixed_delay(step_ns: int, first_active_ns: int | None, first_control_ns: int | None,
-                 controls: list[tuple[int, int]], effect: dict[int, int], *, period_ns: int,
-                 plant_last_ns: int, nodes: BenchNodes) -> LoopTiming | str:
+def _fixed_delay(
+    step_ns: int,
+    first_active_ns: int | None,
+    first_control_ns: int | None,
+    controls: list[tuple[int, int]],
+    effect: dict[int, int],
+    *,
+    period_ns: int,
+    plant_last_ns: int,
+    nodes: BenchNodes,
+) -> LoopTiming | str:
     """The replay's verdict: the loop's timing if, from the first control cycle that uses
     the step's setpoint (the loop at rest before it), every cycle has the same sample age
     and the same actuation delay; else a one-line reason."""
@@ -319,24 +347,36 @@ def _fixed_delay(step_ns: int, first_active_ns: int | None, first_control_ns: in
     if first_control_ns is None:
         return "the new setpoint never reached the ECU within the run"
     if first_active_ns is None or first_active_ns >= first_control_ns:
-        return ("the step reaches the ECU before its first closed-loop cycle "
-                "(the loop is not at rest)")
+        return (
+            "the step reaches the ECU before its first closed-loop cycle (the loop is not at rest)"
+        )
     if period_ns % plant.level_period_ns:
-        return (f"the level period ({plant.level_period_ns * 1e-6:g} ms) does not divide the "
-                f"ECU period ({period_ns * 1e-6:g} ms), so the sample's age varies")
+        return (
+            f"the level period ({plant.level_period_ns * 1e-6:g} ms) does not divide the "
+            f"ECU period ({period_ns * 1e-6:g} ms), so the sample's age varies"
+        )
     ages = {c - s for c, s in controls}
     acts = {effect[c] - c for c, _ in controls if c in effect}
     if not acts:
         return "no command after the step took effect within the run"
     if len(ages) > 1 or len(acts) > 1:
-        return (f"wire contention makes the delay vary (sample age {min(ages) / 1e3:g}-"
-                f"{max(ages) / 1e3:g} us, actuation {min(acts) / 1e3:g}-{max(acts) / 1e3:g} us)")
-    return LoopTiming(step_ns=step_ns, first_control_ns=first_control_ns, period_ns=period_ns,
-                      age_ns=ages.pop(), actuation_ns=acts.pop(),
-                      probe_period_ns=plant.probe_period_ns, end_ns=plant_last_ns)
+        return (
+            f"wire contention makes the delay vary (sample age {min(ages) / 1e3:g}-"
+            f"{max(ages) / 1e3:g} us, actuation {min(acts) / 1e3:g}-{max(acts) / 1e3:g} us)"
+        )
+    return LoopTiming(
+        step_ns=step_ns,
+        first_control_ns=first_control_ns,
+        period_ns=period_ns,
+        age_ns=ages.pop(),
+        actuation_ns=acts.pop(),
+        probe_period_ns=plant.probe_period_ns,
+        end_ns=plant_last_ns,
+    )
 
 
 # -- 2. the discrete loop -------------------------------------------------------------------
+
 
 def discrete_loop(
     model: PumpTankModel,
@@ -400,11 +440,11 @@ def discrete_loop(
     a[iu], b[iu] = f_row, g  # u[k] joins the voltages still to take effect
     for j in range(1, m + 1):
         a[iu + j, iu + j - 1] = 1.0
-    return DiscreteLoop(a=a, b=b, c=c, f=f_row, g=float(g), period_ns=period_ns,
-                        delay_ns=delay_ns)
+    return DiscreteLoop(a=a, b=b, c=c, f=f_row, g=float(g), period_ns=period_ns, delay_ns=delay_ns)
 
 
 # -- 3. between the samples, and the checks -------------------------------------------------
+
 
 def _static_reason(scenario: Scenario) -> str | None:
     """What makes a scenario non-linear before anything is computed."""
@@ -429,24 +469,35 @@ def _static_reason(scenario: Scenario) -> str | None:
     return None
 
 
-def _limit_reason(scenario: Scenario, nodes: BenchNodes, u: NDArray[np.float64],
-                  h: NDArray[np.float64], loop: DiscreteLoop) -> str | None:
+def _limit_reason(
+    scenario: Scenario,
+    nodes: BenchNodes,
+    u: NDArray[np.float64],
+    h: NDArray[np.float64],
+    loop: DiscreteLoop,
+) -> str | None:
     """Would the linear response clip anywhere the bench would clip it?"""
     lo, hi = float(np.min(u, initial=0.0)), float(np.max(u, initial=0.0))
     radius = loop.spectral_radius()
     unstable = f"; the loop is unstable, pole radius {radius:.3f}" if radius >= 1 else ""
     vmin, vmax = nodes.ecu.voltage_min_v, nodes.ecu.voltage_max_v
     if lo < vmin or hi > vmax:
-        return (f"the ECU's output limits [{vmin:g}, {vmax:g}] V clip (the linear loop asks "
-                f"for {lo:.4g} to {hi:.4g} V{unstable})")
+        return (
+            f"the ECU's output limits [{vmin:g}, {vmax:g}] V clip (the linear loop asks "
+            f"for {lo:.4g} to {hi:.4g} V{unstable})"
+        )
     supply = scenario.actuator.supply_v
     if supply is not None and (lo < supply[0] or hi > supply[1]):
-        return (f"a {supply[0]:g}-{supply[1]:g} V supply clips (the linear loop asks for "
-                f"{lo:.4g} to {hi:.4g} V{unstable})")
+        return (
+            f"a {supply[0]:g}-{supply[1]:g} V supply clips (the linear loop asks for "
+            f"{lo:.4g} to {hi:.4g} V{unstable})"
+        )
     top = scenario.tank.height_m
     if top is not None and np.max(h, initial=0.0) > top:
-        return (f"the tank overflows at {top:g} m (the linear level peaks at "
-                f"{np.max(h):.4g} m{unstable})")
+        return (
+            f"the tank overflows at {top:g} m (the linear level peaks at "
+            f"{np.max(h):.4g} m{unstable})"
+        )
     if scenario.tank.floor and np.min(h, initial=0.0) < 0:
         return f"the tank runs empty (the linear level falls to {np.min(h):.4g} m{unstable})"
     low, high = pump_dbc.FrameCodec(nodes.db, "TankLevel").limits["Level"]
@@ -455,8 +506,14 @@ def _limit_reason(scenario: Scenario, nodes: BenchNodes, u: NDArray[np.float64],
     return None
 
 
-def _level_between(model: PumpTankModel, loop: DiscreteLoop, s0_ns: int, xs: NDArray[np.float64],
-                   us: NDArray[np.float64], probes_ns: NDArray[np.int64]) -> NDArray[np.float64]:
+def _level_between(
+    model: PumpTankModel,
+    loop: DiscreteLoop,
+    s0_ns: int,
+    xs: NDArray[np.float64],
+    us: NDArray[np.float64],
+    probes_ns: NDArray[np.int64],
+) -> NDArray[np.float64]:
     """The level at ``probes_ns`` from the sampled states ``xs`` (at ``s0 + k T``) and the
     commands ``us``: over a period from a sample the plant holds ``u[k-m-1]`` for ``f``,
     then ``u[k-m]``; each probe is one matrix exponential from its sample (or two)."""
@@ -504,15 +561,23 @@ def _attempt(scenario: Scenario) -> Prediction | str:
         return timing
     period = timing.period_ns
     if timing.delay_ns // period > MAX_DELAY_PERIODS:
-        return (f"the delay is more than {MAX_DELAY_PERIODS} ECU periods "
-                "(the augmented state would be too large)")
+        return (
+            f"the delay is more than {MAX_DELAY_PERIODS} ECU periods "
+            "(the augmented state would be too large)"
+        )
     model = nodes.plant.model
     e = scenario.ecu
-    loop = discrete_loop(model, kp=e.kp, ki=e.ki, kd=e.kd,
-                         period_ns=period, delay_ns=timing.delay_ns,
-                         derivative_on=e.derivative_on,
-                         derivative_filter_s=e.derivative_filter_s,
-                         open_loop=scenario.run.open_loop)
+    loop = discrete_loop(
+        model,
+        kp=e.kp,
+        ki=e.ki,
+        kd=e.kd,
+        period_ns=period,
+        delay_ns=timing.delay_ns,
+        derivative_on=e.derivative_on,
+        derivative_filter_s=e.derivative_filter_s,
+        open_loop=scenario.run.open_loop,
+    )
     # The setpoint as the ECU decodes it from the frame (1 um steps in pump.dbc); the mode
     # is only there because the frame needs one.
     codec = pump_dbc.FrameCodec(nodes.db, "LevelSetpoint")
@@ -538,13 +603,25 @@ def _attempt(scenario: Scenario) -> Prediction | str:
     t = _seconds(probes - timing.step_ns)
     sample_ns = s0 + np.arange(n, dtype=np.int64) * period
     prediction = Prediction(
-        scenario=scenario, metrics=step_metrics(t, level, t_step=0.0), t=t, level_m=level,
-        timing=timing, loop=loop,
-        sample_t=_seconds(sample_ns - timing.step_ns), sample_level_m=xs[:, 2].copy(),
-        voltage_t=_seconds(sample_ns + timing.delay_ns - timing.step_ns), voltage_v=us,
+        scenario=scenario,
+        metrics=step_metrics(t, level, t_step=0.0),
+        t=t,
+        level_m=level,
+        timing=timing,
+        loop=loop,
+        sample_t=_seconds(sample_ns - timing.step_ns),
+        sample_level_m=xs[:, 2].copy(),
+        voltage_t=_seconds(sample_ns + timing.delay_ns - timing.step_ns),
+        voltage_v=us,
     )
-    for value in (prediction.t, prediction.level_m, prediction.sample_t,
-                  prediction.sample_level_m, prediction.voltage_t, prediction.voltage_v):
+    for value in (
+        prediction.t,
+        prediction.level_m,
+        prediction.sample_t,
+        prediction.sample_level_m,
+        prediction.voltage_t,
+        prediction.voltage_v,
+    ):
         value.flags.writeable = False  # shared through the cache
     return prediction
 

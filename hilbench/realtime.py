@@ -49,14 +49,18 @@ def ecu_bus_spec(spec: BusSpec, ecu_bus: str | None) -> BusSpec:
     names one; on a shared bus ``ecu_bus`` must name it. ``ConfigError`` otherwise."""
     if ecu_bus is None:
         if spec.interface != "virtual":
-            raise ConfigError(f"--bitrate/--latency/--jitter/--loss in real time put a gateway "
-                              f"between the ECU's bus and the plant's ({spec}): name the ECU's "
-                              "with --ecu-bus SPEC")
+            raise ConfigError(
+                f"--bitrate/--latency/--jitter/--loss in real time put a gateway "
+                f"between the ECU's bus and the plant's ({spec}): name the ECU's "
+                "with --ecu-bus SPEC"
+            )
         return BusSpec("virtual", f"{spec.channel}-ecu", dict(spec.options))
     _, ecu = gateway_specs(str(spec), ecu_bus, options=("--bus", "--ecu-bus"))
     if (spec.interface == "virtual") != (ecu.interface == "virtual"):
-        raise ConfigError(f"--ecu-bus {ecu} and --bus {spec}: both or neither must be python-can's "
-                          "virtual bus (threads in this process, or node processes on shared buses)")
+        raise ConfigError(
+            f"--ecu-bus {ecu} and --bus {spec}: both or neither must be python-can's "
+            "virtual bus (threads in this process, or node processes on shared buses)"
+        )
     return ecu
 
 
@@ -95,25 +99,38 @@ def run_realtime(
     except ValueError as err:
         raise ConfigError(str(err)) from err
     if spec.interface == "hilbench":
-        raise ConfigError("bus hilbench is the virtual-time bus: use virtual[:CHANNEL] in real time")
+        raise ConfigError(
+            "bus hilbench is the virtual-time bus: use virtual[:CHANNEL] in real time"
+        )
     single_threaded_blas()  # the node threads here: no spinning BLAS threads beside them
     if attach and spec.interface == "virtual":
-        raise ConfigError(f"--attach: bus {spec} is python-can's virtual bus, which only this process "
-                          "sees; nodes started elsewhere need a shared bus (socketcan:IFACE, remote:ws://...)")
+        raise ConfigError(
+            f"--attach: bus {spec} is python-can's virtual bus, which only this process "
+            "sees; nodes started elsewhere need a shared bus (socketcan:IFACE, remote:ws://...)"
+        )
     if ecu_bus is not None and scenario.wire is None:
-        raise ConfigError("--ecu-bus: the ECU gets a bus of its own only behind the gateway: "
-                          "give the wire options (--bitrate, --latency, --jitter, --loss)")
+        raise ConfigError(
+            "--ecu-bus: the ECU gets a bus of its own only behind the gateway: "
+            "give the wire options (--bitrate, --latency, --jitter, --loss)"
+        )
     ecu_spec = None
     if scenario.wire is not None:
         if attach:
-            raise ConfigError("--attach with wire options: the nodes run elsewhere; start "
-                              "`hilbench gateway --from ECU_BUS --to PLANT_BUS ...` between "
-                              "them and attach to the plant's bus")
+            raise ConfigError(
+                "--attach with wire options: the nodes run elsewhere; start "
+                "`hilbench gateway --from ECU_BUS --to PLANT_BUS ...` between "
+                "them and attach to the plant's bus"
+            )
         ecu_spec = ecu_bus_spec(spec, ecu_bus)
     if spec.interface != "virtual":
-        return _run_with_processes(scenario, Path(log_path), spec, attach=attach,
-                                   dbc_file=None if dbc_file is None else Path(dbc_file),
-                                   ecu_spec=ecu_spec)
+        return _run_with_processes(
+            scenario,
+            Path(log_path),
+            spec,
+            attach=attach,
+            dbc_file=None if dbc_file is None else Path(dbc_file),
+            ecu_spec=ecu_spec,
+        )
     log_path = Path(log_path)
     nodes = build_nodes(scenario, truth_spill=log_path.with_name(log_path.name + ".truth"))
     try:
@@ -146,10 +163,17 @@ class _GatewayThread:
         return {**self.gateway.stats.to_dict(self.gateway.wire), "recorded_side": "plant"}
 
 
-def _run_threads(scenario: Scenario, log_path: Path, spec: BusSpec, nodes: BenchNodes,
-                 ecu_spec: BusSpec | None = None) -> RunResult:
+def _run_threads(
+    scenario: Scenario,
+    log_path: Path,
+    spec: BusSpec,
+    nodes: BenchNodes,
+    ecu_spec: BusSpec | None = None,
+) -> RunResult:
     end_s = scenario.run.step_at_s + scenario.run.duration_s
-    traffic = TrafficStats(nodes.db, ecu_period_s=nodes.ecu.period_s, ecu_phase_s=nodes.scenario.ecu.phase_s)
+    traffic = TrafficStats(
+        nodes.db, ecu_period_s=nodes.ecu.period_s, ecu_phase_s=nodes.scenario.ecu.phase_s
+    )
     recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"), traffic=traffic)
 
     buses: list[can.BusABC] = []
@@ -164,7 +188,9 @@ def _run_threads(scenario: Scenario, log_path: Path, spec: BusSpec, nodes: Bench
         if ecu_spec is not None:
             gateway = _GatewayThread(ecu_spec, spec, scenario)
         for node in nodes.in_order():
-            node_bus = open_bench_bus(ecu_spec if ecu_spec is not None and node is nodes.ecu else spec)
+            node_bus = open_bench_bus(
+                ecu_spec if ecu_spec is not None and node is nodes.ecu else spec
+            )
             buses.append(node_bus)
             runners.append(RealTimeRunner(node, node_bus))
         threads = [
@@ -204,7 +230,11 @@ def _run_threads(scenario: Scenario, log_path: Path, spec: BusSpec, nodes: Bench
         **traffic.result(),
     }
     result = collect_result(
-        nodes.scenario, nodes, recorder, t_step=t_step, bus_offset_s=plant_runner.wall0_s,
+        nodes.scenario,
+        nodes,
+        recorder,
+        t_step=t_step,
+        bus_offset_s=plant_runner.wall0_s,
         timing=timing,
     )
     result.wire = wire
@@ -212,7 +242,10 @@ def _run_threads(scenario: Scenario, log_path: Path, spec: BusSpec, nodes: Bench
 
 
 def node_commands(
-    scenario: Scenario, bus: str, dbc: str | Path | None = None, *,
+    scenario: Scenario,
+    bus: str,
+    dbc: str | Path | None = None,
+    *,
     scenario_file: str | Path,
 ) -> dict[str, list[str]]:
     """The command lines that run the plant and the ECU of ``scenario`` as processes.
@@ -225,18 +258,32 @@ def node_commands(
     if scenario.dbc.resolutions and dbc is None:
         raise ValueError("node_commands: a scenario with resolutions needs the derived DBC's file")
     resolved = scenario.resolved()
-    Path(scenario_file).write_text(resolved.to_toml(
-        header="the scenario of a real-time run's node processes (written by hilbench)"))
+    Path(scenario_file).write_text(
+        resolved.to_toml(
+            header="the scenario of a real-time run's node processes (written by hilbench)"
+        )
+    )
     py = [sys.executable, "-m"]
     path = dbc if dbc is not None else scenario.dbc.file
-    common = ["--bus", bus, *(["--dbc", str(path)] if path else []),
-              "--scenario", str(scenario_file)]
+    common = [
+        "--bus",
+        bus,
+        *(["--dbc", str(path)] if path else []),
+        "--scenario",
+        str(scenario_file),
+    ]
     return {"plant": [*py, "plant_sim", *common], "ecu": [*py, "firmware_sim", *common]}
 
 
-def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, attach: bool,
-                        dbc_file: Path | None = None,
-                        ecu_spec: BusSpec | None = None) -> RunResult:
+def _run_with_processes(
+    scenario: Scenario,
+    log_path: Path,
+    spec: BusSpec,
+    *,
+    attach: bool,
+    dbc_file: Path | None = None,
+    ecu_spec: BusSpec | None = None,
+) -> RunResult:
     """Plant and ECU as processes (started here, or already running with ``attach``); tester
     and recorder here. The plant's true level is in another process, so the metrics are
     those of the level on the bus. ``ecu_spec``: the ECU's process on that bus, joined to
@@ -246,8 +293,13 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
         dbc_file = write_dbc(nodes.db, log_path.with_suffix(".dbc"))
     tester = nodes.tester
     # Attached, the ECU's period is its own: the traffic's median interval stands for it.
-    traffic = (TrafficStats(nodes.db) if attach else
-               TrafficStats(nodes.db, ecu_period_s=nodes.ecu.period_s, ecu_phase_s=nodes.scenario.ecu.phase_s))
+    traffic = (
+        TrafficStats(nodes.db)
+        if attach
+        else TrafficStats(
+            nodes.db, ecu_period_s=nodes.ecu.period_s, ecu_phase_s=nodes.scenario.ecu.phase_s
+        )
+    )
     recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"), traffic=traffic)
 
     procs: dict[str, subprocess.Popen[str]] = {}
@@ -256,8 +308,14 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
     runner = None
     gateway: _GatewayThread | None = None
     wire: dict[str, Any] | None = None
-    commands = _process_commands(scenario, spec, ecu_spec, dbc_file, attach=attach,
-                                 scenario_file=log_path.with_suffix(".scenario.toml"))
+    commands = _process_commands(
+        scenario,
+        spec,
+        ecu_spec,
+        dbc_file,
+        attach=attach,
+        scenario_file=log_path.with_suffix(".scenario.toml"),
+    )
     try:
         listen = open_bench_bus(spec)
         buses.append(listen)
@@ -267,8 +325,9 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
         if ecu_spec is not None:
             gateway = _GatewayThread(ecu_spec, spec, scenario)
         for name, cmd in commands.items():
-            procs[name] = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                           text=True)
+            procs[name] = subprocess.Popen(
+                cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+            )
         runner = RealTimeRunner(tester, tester_bus)
         _drive_tester(runner, tester, scenario, procs, spec, attach=attach)
     finally:
@@ -283,26 +342,41 @@ def _run_with_processes(scenario: Scenario, log_path: Path, spec: BusSpec, *, at
             b.shutdown()
         recorder.stop()
     assert runner is not None
-    return _process_run_result(scenario, nodes, recorder, traffic, runner, summaries, wire,
-                               spec, ecu_spec, attach=attach)
+    return _process_run_result(
+        scenario, nodes, recorder, traffic, runner, summaries, wire, spec, ecu_spec, attach=attach
+    )
 
 
-def _process_commands(scenario: Scenario, spec: BusSpec, ecu_spec: BusSpec | None,
-                      dbc_file: Path | None, *, attach: bool,
-                      scenario_file: Path) -> dict[str, list[str]]:
+def _process_commands(
+    scenario: Scenario,
+    spec: BusSpec,
+    ecu_spec: BusSpec | None,
+    dbc_file: Path | None,
+    *,
+    attach: bool,
+    scenario_file: Path,
+) -> dict[str, list[str]]:
     """The node processes to start, by name: the plant and the ECU on ``spec`` (none when
     attached: they run already), the ECU on ``ecu_spec`` instead when a gateway joins it."""
-    commands = {} if attach else node_commands(scenario, str(spec), dbc_file,
-                                               scenario_file=scenario_file)
+    commands = (
+        {} if attach else node_commands(scenario, str(spec), dbc_file, scenario_file=scenario_file)
+    )
     if ecu_spec is not None:
-        commands["ecu"] = node_commands(scenario, str(ecu_spec), dbc_file,
-                                        scenario_file=scenario_file)["ecu"]
+        commands["ecu"] = node_commands(
+            scenario, str(ecu_spec), dbc_file, scenario_file=scenario_file
+        )["ecu"]
     return commands
 
 
-def _drive_tester(runner: RealTimeRunner, tester: Tester, scenario: Scenario,
-                  procs: dict[str, subprocess.Popen[str]], spec: BusSpec, *,
-                  attach: bool) -> None:
+def _drive_tester(
+    runner: RealTimeRunner,
+    tester: Tester,
+    scenario: Scenario,
+    procs: dict[str, subprocess.Popen[str]],
+    spec: BusSpec,
+    *,
+    attach: bool,
+) -> None:
     """Run the tester's runner in a thread until the step plus the run's duration, looking
     every 0.2 s at the node processes: a ``BusOpenError`` if one stopped, or (attached) if
     no ECU answered within ``ATTACH_WAIT_S``; the run gives up after a minute without the
@@ -321,19 +395,25 @@ def _drive_tester(runner: RealTimeRunner, tester: Tester, scenario: Scenario,
                 runner.stop.set()
                 thread.join(timeout=5)
                 err = (proc.stderr.read() if proc.stderr else "").strip().splitlines()
-                raise BusOpenError(f"{name} process stopped (exit {proc.returncode}): "
-                                   f"{err[-1] if err else 'no message'}")
+                raise BusOpenError(
+                    f"{name} process stopped (exit {proc.returncode}): "
+                    f"{err[-1] if err else 'no message'}"
+                )
 
     while thread.is_alive():
         thread.join(timeout=0.2)
         check_processes()
-        if (attach and tester.status_frames == 0
-                and runner.stats.steps * tester.period_ns > ATTACH_WAIT_S * 1e9):
+        if (
+            attach
+            and tester.status_frames == 0
+            and runner.stats.steps * tester.period_ns > ATTACH_WAIT_S * 1e9
+        ):
             runner.stop.set()
             thread.join(timeout=5)
             raise BusOpenError(
                 f"--attach: no ECU on {spec}: no EcuStatus frame in {ATTACH_WAIT_S:g} s (start "
-                f"python -m firmware_sim --bus {spec} first, or leave out --attach)")
+                f"python -m firmware_sim --bus {spec} first, or leave out --attach)"
+            )
         if tester.step_time_s is None and runner.stats.steps > 600:
             runner.stop.set()  # a minute without the ECU running
     # A node that died after the last look (in the run's last 0.2 s) is a crash too,
@@ -341,11 +421,19 @@ def _drive_tester(runner: RealTimeRunner, tester: Tester, scenario: Scenario,
     check_processes()
 
 
-def _process_run_result(scenario: Scenario, nodes: BenchNodes, recorder: Recorder,
-                        traffic: TrafficStats, runner: RealTimeRunner,
-                        summaries: dict[str, dict[str, Any]],
-                        wire: dict[str, Any] | None, spec: BusSpec, ecu_spec: BusSpec | None,
-                        *, attach: bool) -> RunResult:
+def _process_run_result(
+    scenario: Scenario,
+    nodes: BenchNodes,
+    recorder: Recorder,
+    traffic: TrafficStats,
+    runner: RealTimeRunner,
+    summaries: dict[str, dict[str, Any]],
+    wire: dict[str, Any] | None,
+    spec: BusSpec,
+    ecu_spec: BusSpec | None,
+    *,
+    attach: bool,
+) -> RunResult:
     """The result of a run with node processes: the step's time on the tester's wall clock,
     the tester's timing and the processes' own (from their summaries), their counters."""
     tester = nodes.tester
@@ -357,8 +445,10 @@ def _process_run_result(scenario: Scenario, nodes: BenchNodes, recorder: Recorde
         "bus": str(spec),
         **({"ecu_bus": str(ecu_spec), "recorded_side": "plant"} if ecu_spec is not None else {}),
         "attached": attach,
-        "runners": {"tester": runner.stats.to_dict(),
-                    **{k: v.get("timing", {}) for k, v in summaries.items()}},
+        "runners": {
+            "tester": runner.stats.to_dict(),
+            **{k: v.get("timing", {}) for k, v in summaries.items()},
+        },
         # Attached, the ECU's counters stay in its process (its summary goes to its own stdout).
         "ecu_overruns": summaries.get("ecu", {}).get("counters", {}).get("overruns"),
         **traffic.result(),

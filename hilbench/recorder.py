@@ -71,8 +71,10 @@ class Recorder(can.Listener):
         ``path`` ``os.devnull``: no log (then there is none to read back: not with ``traffic``)."""
         self.path = Path(path)
         if traffic is not None and self.path == Path(os.devnull):
-            raise ConfigError("a streaming recorder reads the level back from its log: "
-                              f"give a file, not {os.devnull}")
+            raise ConfigError(
+                "a streaming recorder reads the level back from its log: "
+                f"give a file, not {os.devnull}"
+            )
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._writer = _open_writer(self.path)
@@ -127,6 +129,8 @@ class Recorder(can.Listener):
                     if msg.arbitration_id == self._level_id:
                         t_read.append(msg.timestamp)
                         payloads.append(bytes(msg.data))
-            return np.asarray(t_read, dtype=float), signal_column(self._level, self._level_signal, payloads)
+            return np.asarray(t_read, dtype=float), signal_column(
+                self._level, self._level_signal, payloads
+            )
         t = np.frombuffer(self._t) if len(self._t) else np.empty(0)
         return t, signal_column(self._level, self._level_signal, self._payloads)

@@ -23,7 +23,12 @@ REFERENCE_SPAN_S = 20.0
 
 
 def transfer_function(
-    kp: float, ki: float, kd: float, *, open_loop: bool = False, params: PumpTankParams | None = None
+    kp: float,
+    ki: float,
+    kd: float,
+    *,
+    open_loop: bool = False,
+    params: PumpTankParams | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(num, den)`` of the closed loop eq. (15), or of ``Pm G`` if ``open_loop``."""
     p = params or PumpTankParams()

@@ -48,8 +48,15 @@ from .runtime import Node, RuntimeStats, VirtualRuntime
 from .scenario import Scenario, build_nodes, open_bus_factory
 from .wire import Wire, WireConfig
 
-__all__ = ["Player", "ReplayResult", "WiredEcu", "ecu_messages", "replay", "replay_note",
-           "us_grid_ns"]
+__all__ = [
+    "Player",
+    "ReplayResult",
+    "WiredEcu",
+    "ecu_messages",
+    "replay",
+    "replay_note",
+    "us_grid_ns",
+]
 
 #: The node name the DBC gives the ECU as a sender.
 ECU_NODE = "ECU"
@@ -77,10 +84,18 @@ class Player:
     def __init__(self, frames: Sequence[tuple[int, can.Message]]) -> None:
         ordered = sorted(frames, key=lambda f: f[0])
         self._t = [t for t, _ in ordered]
-        self._msgs = [can.Message(timestamp=t * 1e-9, arbitration_id=m.arbitration_id,
-                                  is_extended_id=m.is_extended_id, dlc=m.dlc, data=m.data,
-                                  is_remote_frame=m.is_remote_frame, is_fd=m.is_fd)
-                      for t, m in ordered]
+        self._msgs = [
+            can.Message(
+                timestamp=t * 1e-9,
+                arbitration_id=m.arbitration_id,
+                is_extended_id=m.is_extended_id,
+                dlc=m.dlc,
+                data=m.data,
+                is_remote_frame=m.is_remote_frame,
+                is_fd=m.is_fd,
+            )
+            for t, m in ordered
+        ]
         self._next = 0
         self.sent = 0
 
@@ -94,7 +109,7 @@ class Player:
         i = self._next
         while i < len(self._t) and self._t[i] <= now_ns:
             i += 1
-        out, self._next = self._msgs[self._next:i], i
+        out, self._next = self._msgs[self._next : i], i
         self.sent += len(out)
         return out
 
@@ -167,10 +182,15 @@ def replay(source: DecodedLog, scenario: Scenario, log_path: str | Path) -> Repl
     if not times:
         raise LogError(f"{source.path}: no frame has a time stamp to replay it at")
     if min(times) < 0:
-        raise LogError(f"{source.path}: negative time stamps ({min(times):g} s): a replay "
-                       "starts at 0, as a run does (shift the log)")
-    frames = [(us_grid_ns(f.t), f.message) for f in source.frames
-              if f.message is not None and not f.extended and f.frame_id in rx and f.t == f.t]
+        raise LogError(
+            f"{source.path}: negative time stamps ({min(times):g} s): a replay "
+            "starts at 0, as a run does (shift the log)"
+        )
+    frames = [
+        (us_grid_ns(f.t), f.message)
+        for f in source.frames
+        if f.message is not None and not f.extended and f.frame_id in rx and f.t == f.t
+    ]
     if not frames:
         ids = ", ".join(f"0x{i:03X}" for i in sorted(rx))
         raise LogError(f"{source.path}: no frame the ECU receives (ids {ids}): nothing to replay")
@@ -180,10 +200,13 @@ def replay(source: DecodedLog, scenario: Scenario, log_path: str | Path) -> Repl
     node: Node = ecu if wire is None else WiredEcu(ecu, wire)
     recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"))
     try:
-        with VirtualRuntime([player, node], open_bus_factory(scenario), [recorder]) as runtime, \
-                deferred():
+        with (
+            VirtualRuntime([player, node], open_bus_factory(scenario), [recorder]) as runtime,
+            deferred(),
+        ):
             stats = runtime.run(end_ns * 1e-9)
     finally:
         recorder.stop()
-    return ReplayResult(recorder.path, player.sent, end_ns * 1e-9, ecu, stats,
-                        replay_note(scenario.wire))
+    return ReplayResult(
+        recorder.path, player.sent, end_ns * 1e-9, ecu, stats, replay_note(scenario.wire)
+    )

@@ -13,8 +13,16 @@ from .margin import PARAMETERS, MarginResult
 from .metrics import PAPER_CRITERIA, StepMetrics
 from .scenario import RunResult
 
-__all__ = ["actuator_report", "criteria_line", "log_metrics_report", "margin_table", "metrics_line", "paper_table",
-           "quantisation_line", "run_report"]
+__all__ = [
+    "actuator_report",
+    "criteria_line",
+    "log_metrics_report",
+    "margin_table",
+    "metrics_line",
+    "paper_table",
+    "quantisation_line",
+    "run_report",
+]
 
 
 def quantisation_line(result: RunResult) -> str | None:
@@ -23,8 +31,10 @@ def quantisation_line(result: RunResult) -> str | None:
     sensor = s.sensors.level
     parts = [f"{name} steps {scale:g}" for name, scale in s.dbc.resolutions]
     if sensor.adc_bits is not None:
-        parts.append(f"level ADC {sensor.adc_bits} bits over {sensor.full_scale_m:g} m "
-                     f"({sensor.full_scale_m / 2 ** sensor.adc_bits * 1e3:.4g} mm steps)")
+        parts.append(
+            f"level ADC {sensor.adc_bits} bits over {sensor.full_scale_m:g} m "
+            f"({sensor.full_scale_m / 2**sensor.adc_bits * 1e3:.4g} mm steps)"
+        )
     if sensor.noise_m:
         parts.append(f"level noise {sensor.noise_m * 1e3:g} mm (seed {sensor.seed})")
     if not parts:
@@ -41,9 +51,11 @@ def _fmt(v: float | None, unit: str, digits: int = 3) -> str:
 def metrics_line(label: str, m: StepMetrics) -> str:
     """One report line of step figures (``hilbench metrics`` prints its own with it)."""
     f = m.figures()
-    return (f"  {label:12} rise {_fmt(f['rise_time_s'], ' s')}  settling "
-            f"{_fmt(f['settling_time_s'], ' s')}  overshoot "
-            f"{_fmt(f['overshoot_pct'], ' %', 2)}  steady state {_fmt(f['steady_state'], '')}")
+    return (
+        f"  {label:12} rise {_fmt(f['rise_time_s'], ' s')}  settling "
+        f"{_fmt(f['settling_time_s'], ' s')}  overshoot "
+        f"{_fmt(f['overshoot_pct'], ' %', 2)}  steady state {_fmt(f['steady_state'], '')}"
+    )
 
 
 def criteria_line(m: StepMetrics, target: float) -> str:
@@ -55,11 +67,14 @@ def criteria_line(m: StepMetrics, target: float) -> str:
 
 def _delays(w: dict[str, Any]) -> str:
     """The gateway's measured delay against the model's, p50/p99/max in us."""
+
     def fmt(s: dict[str, Any]) -> str:
         return "-" if not s["n"] else f"{s['p50']:.0f}/{s['p99']:.0f}/{s['max']:.0f}"
 
-    return (f"p50/p99/max {fmt(w['added_delay_us'])} us, the model's {fmt(w['model_delay_us'])} us, "
-            f"lateness {fmt(w['lateness_us'])} us")
+    return (
+        f"p50/p99/max {fmt(w['added_delay_us'])} us, the model's {fmt(w['model_delay_us'])} us, "
+        f"lateness {fmt(w['lateness_us'])} us"
+    )
 
 
 def actuator_report(scenario: Any, plant: dict[str, Any], ecu: dict[str, Any]) -> str | None:
@@ -68,33 +83,46 @@ def actuator_report(scenario: Any, plant: dict[str, Any], ecu: dict[str, Any]) -
     parts = []
     if scenario.actuator.supply_v is not None:
         lo, hi = scenario.actuator.supply_v
-        parts.append(f"supply {lo:g}..{hi:g} V: {plant['supply_clipped_frames']} frames clipped "
-                     f"({plant['supply_clipped_s']:.3f} s), cut {plant['supply_cut_high_v_s']:.3f} V s "
-                     f"above, {plant['supply_cut_low_v_s']:.3f} V s below")
+        parts.append(
+            f"supply {lo:g}..{hi:g} V: {plant['supply_clipped_frames']} frames clipped "
+            f"({plant['supply_clipped_s']:.3f} s), cut {plant['supply_cut_high_v_s']:.3f} V s "
+            f"above, {plant['supply_cut_low_v_s']:.3f} V s below"
+        )
     if scenario.ecu.limits_v is not None:
         lo, hi = scenario.ecu.limits_v
         parts.append(f"ECU limits {lo:g}..{hi:g} V: limited {ecu['output_limited_cycles']} cycles")
     if scenario.ecu.fixed_point is not None:
         sat = {k: v for k, v in ecu["fixed_point_saturated"].items() if v}
-        parts.append(f"{scenario.ecu.fixed_point}: "
-                     + (", ".join(f"{k} saturated {v}x" for k, v in sat.items()) or "no saturation"))
+        parts.append(
+            f"{scenario.ecu.fixed_point}: "
+            + (", ".join(f"{k} saturated {v}x" for k, v in sat.items()) or "no saturation")
+        )
     if scenario.tank.height_m is not None:
-        parts.append(f"tank {scenario.tank.height_m:g} m: spilled {plant['spilled_m3']:.6f} m^3 "
-                     f"in {plant['overflow_s']:.3f} s")
+        parts.append(
+            f"tank {scenario.tank.height_m:g} m: spilled {plant['spilled_m3']:.6f} m^3 "
+            f"in {plant['overflow_s']:.3f} s"
+        )
     if scenario.tank.floor:
         parts.append(f"empty floor: empty {plant['empty_s']:.3f} s")
     return "; ".join(parts) or None
 
 
-def run_report(result: RunResult, realtime: bool,
-            prediction: tuple[StepMetrics | None, str | None] = (None, None)) -> str:
+def run_report(
+    result: RunResult,
+    realtime: bool,
+    prediction: tuple[StepMetrics | None, str | None] = (None, None),
+) -> str:
     period = result.timing.get("ecu_period_s") or result.scenario.ecu.period_s or 0
-    lines = [f"hilbench run: {result.scenario.label}, ECU period "
-             f"{period * 1e3:g} ms{' (from its frames)' if result.timing.get('attached') else ''}, "
-             f"{'real time on ' + result.timing['bus'] if realtime else 'virtual time'}"]
+    lines = [
+        f"hilbench run: {result.scenario.label}, ECU period "
+        f"{period * 1e3:g} ms{' (from its frames)' if result.timing.get('attached') else ''}, "
+        f"{'real time on ' + result.timing['bus'] if realtime else 'virtual time'}"
+    ]
     measured = [("bus level", result.bus)]
     if result.timing.get("bench_from") == "bus":
-        lines.append("  (the plant runs in its own process: its true level is seen only on the bus)")
+        lines.append(
+            "  (the plant runs in its own process: its true level is seen only on the bus)"
+        )
     else:
         measured.insert(0, ("plant level", result.bench))
     predicted, why_not = prediction
@@ -107,24 +135,35 @@ def run_report(result: RunResult, realtime: bool,
     if result.wire is not None and result.scenario.wire is not None:
         w, c = result.wire, result.scenario.wire
         rate = f"{c.bitrate / 1000:g} kbit/s" if c.bitrate else "no frame time"
-        lines.append(f"  wire: {rate}, latency {c.latency_s * 1e3:g} ms, jitter {c.jitter_s * 1e3:g} ms, "
-                     f"loss {c.loss:g}; bus load {100 * w['load']:.1f} %, frames lost {w['lost']}, "
-                     f"longest wait for the bus {w['max_wait_us']:.0f} us")
+        lines.append(
+            f"  wire: {rate}, latency {c.latency_s * 1e3:g} ms, jitter {c.jitter_s * 1e3:g} ms, "
+            f"loss {c.loss:g}; bus load {100 * w['load']:.1f} %, frames lost {w['lost']}, "
+            f"longest wait for the bus {w['max_wait_us']:.0f} us"
+        )
         if w.get("offered_load", 0) > 1:
-            lines.append(f"  warning: the bus is overloaded: the frames offered need "
-                         f"{100 * w['offered_load']:.0f} % of it, so they queue without bound "
-                         f"({w['pending']} still waiting at the end)")
+            lines.append(
+                f"  warning: the bus is overloaded: the frames offered need "
+                f"{100 * w['offered_load']:.0f} % of it, so they queue without bound "
+                f"({w['pending']} still waiting at the end)"
+            )
         if w.get("gateway"):
-            lines.append(f"  gateway {result.timing['ecu_bus']} <-> {result.timing['bus']} (recorded "
-                         f"on the plant's side): added delay {_delays(w)}")
+            lines.append(
+                f"  gateway {result.timing['ecu_bus']} <-> {result.timing['bus']} (recorded "
+                f"on the plant's side): added delay {_delays(w)}"
+            )
     actuator = actuator_report(result.scenario, result.plant, result.ecu)
     if actuator is not None:
         lines.append(f"  {actuator}")
     if result.faults is not None:
         for f in result.faults["faults"]:
-            did = [f"{k} {f[k]}" for k in ("dropped", "delayed", "corrupted", "send_errors",
-                                           "frozen_samples") if f[k]]
-            did += [f"down at {t:g} s" for t in f["down_at_s"]] + [f"up at {t:g} s" for t in f["up_at_s"]]
+            did = [
+                f"{k} {f[k]}"
+                for k in ("dropped", "delayed", "corrupted", "send_errors", "frozen_samples")
+                if f[k]
+            ]
+            did += [f"down at {t:g} s" for t in f["down_at_s"]] + [
+                f"up at {t:g} s" for t in f["up_at_s"]
+            ]
             lines.append(f"  fault {f['fault']}: {', '.join(did) or 'no effect'}")
     quant = quantisation_line(result)
     if quant:
@@ -136,16 +175,22 @@ def run_report(result: RunResult, realtime: bool,
         jit = t["ecu_period_jitter_us"]
         ecu = t["runners"].get("ecu", {}).get("lateness_us")
         if ecu:
-            lines.append(f"  ECU lateness p50/p99/max {_fmt(ecu['p50'], '', 0)}/{_fmt(ecu['p99'], '', 0)}/"
-                         f"{_fmt(ecu['max'], ' us', 0)}; period jitter p99 {_fmt(jit['p99'], ' us', 0)}; "
-                         f"overruns {t['ecu_overruns']}")
+            lines.append(
+                f"  ECU lateness p50/p99/max {_fmt(ecu['p50'], '', 0)}/{_fmt(ecu['p99'], '', 0)}/"
+                f"{_fmt(ecu['max'], ' us', 0)}; period jitter p99 {_fmt(jit['p99'], ' us', 0)}; "
+                f"overruns {t['ecu_overruns']}"
+            )
         else:  # attached: the ECU's own counters stay in its process
-            lines.append(f"  ECU period jitter p50/p99/max {_fmt(jit['p50'], '', 0)}/"
-                         f"{_fmt(jit['p99'], '', 0)}/{_fmt(jit['max'], ' us', 0)} (from its frames; "
-                         "its lateness and overruns are in its own summary when it stops)")
-        lines.append(f"  sensor-to-actuator latency p50/p99/max {_fmt(lat['p50'], '', 0)}/"
-                     f"{_fmt(lat['p99'], '', 0)}/{_fmt(lat['max'], ' us', 0)}; stale commands "
-                     f"{t['stale_commands']}; frames lost {sum(t['frames_lost'].values())}")
+            lines.append(
+                f"  ECU period jitter p50/p99/max {_fmt(jit['p50'], '', 0)}/"
+                f"{_fmt(jit['p99'], '', 0)}/{_fmt(jit['max'], ' us', 0)} (from its frames; "
+                "its lateness and overruns are in its own summary when it stops)"
+            )
+        lines.append(
+            f"  sensor-to-actuator latency p50/p99/max {_fmt(lat['p50'], '', 0)}/"
+            f"{_fmt(lat['p99'], '', 0)}/{_fmt(lat['max'], ' us', 0)}; stale commands "
+            f"{t['stale_commands']}; frames lost {sum(t['frames_lost'].values())}"
+        )
     return "\n".join(lines)
 
 
@@ -181,8 +226,9 @@ def paper_table(rows: list[dict[str, Any]]) -> str:
             f"{_fixed(row['bench'][k], d):>8}"
             for k, _, d in _FIGURES
         )
-        verdict = "/".join("meets" if row["meets_criteria"][w] else "fails"
-                           for w in ("reference", "bench"))
+        verdict = "/".join(
+            "meets" if row["meets_criteria"][w] else "fails" for w in ("reference", "bench")
+        )
         lines.append(f"{row['name']:14}{cells}  {verdict}")
     return "\n".join(lines)
 
@@ -208,12 +254,17 @@ def margin_table(results: list[MarginResult], parameters: list[str]) -> str:
         by_controller.setdefault(r.controller, {})[r.parameter] = r
     width = 26
     head = f"{'controller':14}" + "".join(
-        f"{PARAMETERS[n].label + ' (' + PARAMETERS[n].unit + ')':>{width}}" for n in parameters)
+        f"{PARAMETERS[n].label + ' (' + PARAMETERS[n].unit + ')':>{width}}" for n in parameters
+    )
     lines = [head + "  fails first on"]
     for name, row in by_controller.items():
         failed = sorted({c for r in row.values() for c in r.failed})
-        lines.append(f"{name:14}" + "".join(f"{_margin_cell(row[n]):>{width}}" for n in parameters)
-                     + "  " + (", ".join(failed) or "-"))
+        lines.append(
+            f"{name:14}"
+            + "".join(f"{_margin_cell(row[n]):>{width}}" for n in parameters)
+            + "  "
+            + (", ".join(failed) or "-")
+        )
     return "\n".join(lines)
 
 
@@ -229,12 +280,15 @@ def log_metrics_report(r: LogMetrics, setpoint_unit: str = "m") -> str:
     """The text ``hilbench metrics`` prints."""
     s = r.step
     name = f"{SETPOINT[0]}.{SETPOINT[1]}"
-    how = ("the first frame that changed it" if s.source == "setpoint"
-           else "given by --step-at")
-    lines = [f"hilbench metrics: {r.path}, {r.frames} frames of {len(r.ids)} ids",
-             (f"  step at {s.time_s:.6f} s ({how}): {name} {_value(s.before, setpoint_unit)} -> "
-              f"{_value(s.after, setpoint_unit)}"),
-             metrics_line(r.signal if r.signal != LEVEL else "bus level", r.metrics)]
+    how = "the first frame that changed it" if s.source == "setpoint" else "given by --step-at"
+    lines = [
+        f"hilbench metrics: {r.path}, {r.frames} frames of {len(r.ids)} ids",
+        (
+            f"  step at {s.time_s:.6f} s ({how}): {name} {_value(s.before, setpoint_unit)} -> "
+            f"{_value(s.after, setpoint_unit)}"
+        ),
+        metrics_line(r.signal if r.signal != LEVEL else "bus level", r.metrics),
+    ]
     if s.after is None:
         lines.append(f"  paper's criteria: not checked (no {SETPOINT[0]} frame: no target)")
     else:
@@ -242,12 +296,16 @@ def log_metrics_report(r: LogMetrics, setpoint_unit: str = "m") -> str:
     lines.append("  frames per id:")
     for i in r.ids:
         rate = "-" if i.rate_hz is None else f"{i.rate_hz:.2f}/s"
-        lines.append(f"    {i.id:>8} {i.name or '(not in the DBC)':16} {i.frames:8d} frames "
-                     f"{rate:>12}  median interval {_interval_ms(i.median_interval_s)}")
+        lines.append(
+            f"    {i.id:>8} {i.name or '(not in the DBC)':16} {i.frames:8d} frames "
+            f"{rate:>12}  median interval {_interval_ms(i.median_interval_s)}"
+        )
     lines.append("  E2E:" + ("" if r.e2e else " no protected message in the log"))
     for msg, e in r.e2e.items():
-        lines.append(f"    {msg:16} {e['frames']:8d} frames  counter gaps {e['counter_gaps']}  "
-                     f"repeats {e['repeats']}  CRC errors {e['crc_errors']}")
+        lines.append(
+            f"    {msg:16} {e['frames']:8d} frames  counter gaps {e['counter_gaps']}  "
+            f"repeats {e['repeats']}  CRC errors {e['crc_errors']}"
+        )
     lines.append("  problems:" + ("" if r.problems else " none"))
     lines.extend(f"    {p}" for p in r.problems)
     return "\n".join(lines)

@@ -58,14 +58,23 @@ class RunRecord:
     timing: dict[str, Any] | None = None
     wire: dict[str, Any] | None = None
     faults: dict[str, Any] | None = None
-    _optional: tuple[str, ...] = field(default=("paper", "reference", "timing", "wire",
-                                                "faults"), repr=False)
+    _optional: tuple[str, ...] = field(
+        default=("paper", "reference", "timing", "wire", "faults"), repr=False
+    )
 
     @classmethod
-    def from_result(cls, result: RunResult, json_dir: Path, *, attached: bool = False,
-                    realtime: bool = False, prediction: StepMetrics | None = None,
-                    prediction_reason: str | None = None, paper: dict[str, Any] | None = None,
-                    reference: StepMetrics | None = None) -> RunRecord:
+    def from_result(
+        cls,
+        result: RunResult,
+        json_dir: Path,
+        *,
+        attached: bool = False,
+        realtime: bool = False,
+        prediction: StepMetrics | None = None,
+        prediction_reason: str | None = None,
+        paper: dict[str, Any] | None = None,
+        reference: StepMetrics | None = None,
+    ) -> RunRecord:
         """The record of ``result``; its log path relative to ``json_dir``."""
         s = result.scenario
         target = s.run.setpoint_m
@@ -77,24 +86,41 @@ class RunRecord:
             verdicts["reference"] = PAPER_CRITERIA.met(reference, target)
             sse["reference"] = reference.steady_state_error(target)
             peak["reference"] = reference.peak
-        gains = (None, None, None) if attached or s.run.open_loop else (s.ecu.kp, s.ecu.ki,
-                                                                         s.ecu.kd)
+        gains = (
+            (None, None, None) if attached or s.run.open_loop else (s.ecu.kp, s.ecu.ki, s.ecu.kd)
+        )
         return cls(
-            name=s.label, open_loop=s.run.open_loop, kp=gains[0], ki=gains[1], kd=gains[2],
-            bench=result.bench.figures(), bus=result.bus.figures(), meets_criteria=verdicts,
-            criteria_detail=detail, steady_state_error=sse, peak=peak,
-            step_time_s=result.step_time_s, frames=result.frames, ecu=result.ecu,
+            name=s.label,
+            open_loop=s.run.open_loop,
+            kp=gains[0],
+            ki=gains[1],
+            kd=gains[2],
+            bench=result.bench.figures(),
+            bus=result.bus.figures(),
+            meets_criteria=verdicts,
+            criteria_detail=detail,
+            steady_state_error=sse,
+            peak=peak,
+            step_time_s=result.step_time_s,
+            frames=result.frames,
+            ecu=result.ecu,
             plant=result.plant,
             log=os.path.relpath(result.log.resolve(), json_dir.resolve()),
             prediction=None if prediction is None else prediction.figures(),
-            prediction_reason=prediction_reason, paper=paper,
+            prediction_reason=prediction_reason,
+            paper=paper,
             reference=None if reference is None else reference.figures(),
-            timing=result.timing if realtime else None, wire=result.wire, faults=result.faults,
+            timing=result.timing if realtime else None,
+            wire=result.wire,
+            faults=result.faults,
         )
 
     def to_dict(self) -> dict[str, Any]:
-        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
-               if not f.name.startswith("_")}
+        out = {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if not f.name.startswith("_")
+        }
         for key in self._optional:
             if out[key] is None:
                 del out[key]
@@ -109,9 +135,15 @@ class RunRecord:
         return cls(**data)
 
 
-def write_json(path: Path, scenario: Scenario, runs: list[RunRecord], *,
-               mode: dict[str, Any] | None = None, option: str = "--json",
-               **tables: Any) -> None:
+def write_json(
+    path: Path,
+    scenario: Scenario,
+    runs: list[RunRecord],
+    *,
+    mode: dict[str, Any] | None = None,
+    option: str = "--json",
+    **tables: Any,
+) -> None:
     """The command's JSON file, written whole or not at all (a temporary file beside it,
     then renamed): ``settings`` (the resolved scenario), ``mode``, ``runs`` and ``tables``.
     ``ConfigError`` naming ``option`` if it cannot be written."""

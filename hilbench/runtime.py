@@ -126,10 +126,12 @@ class VirtualRuntime:
             sends = [submit for _ in nodes]
         if self.faults is not None:
             plan = self.faults
-            sends = [plan.guard(node.name, send, lambda: self.now)
-                     for node, send in zip(nodes, sends)]
-        per_node = [(node.step, bus.recv, send)
-                    for node, bus, send in zip(nodes, self._buses[1:], sends)]
+            sends = [
+                plan.guard(node.name, send, lambda: self.now) for node, send in zip(nodes, sends)
+            ]
+        per_node = [
+            (node.step, bus.recv, send) for node, bus, send in zip(nodes, self._buses[1:], sends)
+        ]
         stats = self.stats
         deliver = self._deliver
         steps = frames = errors = 0

@@ -200,13 +200,21 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
     try:
         if scenario.faults:
             try:
-                plan = FaultPlan(scenario.faults, nodes.db, step_time=lambda: tester.step_time_s,
-                                 factories={"ecu": nodes.make_ecu})
+                plan = FaultPlan(
+                    scenario.faults,
+                    nodes.db,
+                    step_time=lambda: tester.step_time_s,
+                    factories={"ecu": nodes.make_ecu},
+                )
                 plan.check(nodes.in_order())
             except ValueError as err:
                 raise ConfigError(f"faults: {err}") from None
-        with VirtualRuntime(nodes.in_order(), open_bus_factory(scenario), [recorder],
-                            wire=wire, faults=plan) as runtime, deferred():
+        with (
+            VirtualRuntime(
+                nodes.in_order(), open_bus_factory(scenario), [recorder], wire=wire, faults=plan
+            ) as runtime,
+            deferred(),
+        ):
             stats = runtime.run(end_s)
             # The step may have waited for the ECU; keep the promised time after it.
             if tester.step_time_s is not None and tester.step_time_s > scenario.run.step_at_s:
@@ -225,11 +233,17 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
     if tester.step_time_s is None:
         why = ""
         if wire is not None and wire.stats.offered_load(stats.end_s) > 1:
-            why = (f": the bus is overloaded (the frames offered need "
-                   f"{100 * wire.stats.offered_load(stats.end_s):.0f} % of it), so the ECU's "
-                   "status frames, the lowest priority, never got through")
-        raise ConfigError(f"{scenario.label}: the ECU never reached RUN, so no step was applied{why}")
-    result = collect_result(nodes.scenario, nodes, recorder, t_step=tester.step_time_s, runtime=stats)
+            why = (
+                f": the bus is overloaded (the frames offered need "
+                f"{100 * wire.stats.offered_load(stats.end_s):.0f} % of it), so the ECU's "
+                "status frames, the lowest priority, never got through"
+            )
+        raise ConfigError(
+            f"{scenario.label}: the ECU never reached RUN, so no step was applied{why}"
+        )
+    result = collect_result(
+        nodes.scenario, nodes, recorder, t_step=tester.step_time_s, runtime=stats
+    )
     if wire is not None:
         result.wire = wire.stats.to_dict(stats.end_s)
     if plan is not None:

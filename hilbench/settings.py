@@ -92,17 +92,24 @@ class RunConfig:
 
     duration_s: float = setting(10.0, "simulated time after the step, s", check=positive)
     step_at_s: float = setting(
-        0.5, "when the tester applies the step, once the ECU runs, s", check=nonnegative)
+        0.5, "when the tester applies the step, once the ECU runs, s", check=nonnegative
+    )
     setpoint_m: float = setting(1.0, "the setpoint after the step, m")
     setpoint_before_m: float = setting(0.0, "the setpoint until the step, m")
     open_loop: bool = setting(
-        False, "the tester asks for OPEN_LOOP (voltage = setpoint x 1 V/m: the paper's "
-        "uncontrolled system) instead of AUTO")
+        False,
+        "the tester asks for OPEN_LOOP (voltage = setpoint x 1 V/m: the paper's "
+        "uncontrolled system) instead of AUTO",
+    )
     probe_period_s: float = setting(
-        0.001, "how often the plant's true level is recorded, s", check=period)
+        0.001, "how often the plant's true level is recorded, s", check=period
+    )
     interface: str = setting(
-        "hilbench", "python-can interface for virtual time: hilbench (the lean bus) or "
-        "virtual (python-can's own)", check=_interface)
+        "hilbench",
+        "python-can interface for virtual time: hilbench (the lean bus) or "
+        "virtual (python-can's own)",
+        check=_interface,
+    )
     channel: str = setting("vcan0", "the virtual-time bus's channel name")
 
     def __post_init__(self) -> None:
@@ -124,9 +131,13 @@ class DbcConfig:
 
     file: str | None = setting(None, "the DBC file; none: the bench's dbc/pump.dbc")
     resolutions: tuple[tuple[str, float], ...] = setting(
-        (), "signal -> new scale: the run uses a DBC derived from the file with each signal "
+        (),
+        "signal -> new scale: the run uses a DBC derived from the file with each signal "
         "at its scale, its range kept and its length the fewest bits for it "
-        "(e.g. {Level = 0.001})", parse=_resolutions, show=dict)
+        "(e.g. {Level = 0.001})",
+        parse=_resolutions,
+        show=dict,
+    )
 
     def __post_init__(self) -> None:
         validate(self)
@@ -158,22 +169,25 @@ class Scenario:
     """A bench run: a step test of the loop. See the module docstring for the sections."""
 
     name: str | None = setting(
-        None, "the run's name in reports and file names; none: from the gains "
-        "(\"PID 12/15/3\")")
-    run: RunConfig = setting(doc="run length, the step, the virtual-time bus",
-                             factory=RunConfig)
-    ecu: EcuConfig = setting(doc="the pump ECU: controller, period, monitors",
-                             factory=EcuConfig)
+        None, 'the run\'s name in reports and file names; none: from the gains ("PID 12/15/3")'
+    )
+    run: RunConfig = setting(doc="run length, the step, the virtual-time bus", factory=RunConfig)
+    ecu: EcuConfig = setting(doc="the pump ECU: controller, period, monitors", factory=EcuConfig)
     plant: PumpTankParams = setting(doc="the paper's motor and tank", factory=PumpTankParams)
     tank: TankConfig = setting(doc="the tank's walls", factory=TankConfig)
     actuator: ActuatorConfig = setting(doc="the pump's power stage", factory=ActuatorConfig)
     sensors: SensorConfig = setting(doc="the plant's sensors", factory=SensorConfig)
     wire: WireConfig | None = setting(
-        None, "the wire model; none: frames arrive the instant they are sent")
+        None, "the wire model; none: frames arrive the instant they are sent"
+    )
     dbc: DbcConfig = setting(doc="the DBC and its resolutions", factory=DbcConfig)
     faults: tuple[Fault, ...] = setting(
-        (), "faults on the time line, as spec strings (\"drop:TankLevel@1-1.5\"; see "
-        "hilbench.faults); virtual time only", parse=_faults, show=_fault_specs)
+        (),
+        'faults on the time line, as spec strings ("drop:TankLevel@1-1.5"; see '
+        "hilbench.faults); virtual time only",
+        parse=_faults,
+        show=_fault_specs,
+    )
 
     def __post_init__(self) -> None:
         try:
@@ -216,8 +230,7 @@ class Scenario:
             level_timeout_s=_deadline(m.level_timeout_s, level, db, "TankLevel", m),
             speed_timeout_s=_deadline(m.speed_timeout_s, speed, db, "PumpSpeed", m),
         )
-        ecu = dataclasses.replace(self.ecu, period_s=period_s, phase_s=phase_s,
-                                  monitors=monitors)
+        ecu = dataclasses.replace(self.ecu, period_s=period_s, phase_s=phase_s, monitors=monitors)
         sensors = dataclasses.replace(self.sensors, level_period_s=level, speed_period_s=speed)
         return dataclasses.replace(self, name=self.label, ecu=ecu, sensors=sensors)
 
@@ -226,8 +239,9 @@ class Scenario:
         eq. (11)), a residual above ``tolerance_m`` latching FAILSAFE."""
         p = self.plant
         model = TankModel(area_m2=p.A, outlet_s_per_m2=p.Rf, kf_rad_per_m3=p.Kf)
-        monitors = dataclasses.replace(self.ecu.monitors, tank_model=model,
-                                       model_tolerance_m=tolerance_m)
+        monitors = dataclasses.replace(
+            self.ecu.monitors, tank_model=model, model_tolerance_m=tolerance_m
+        )
         return dataclasses.replace(self, ecu=dataclasses.replace(self.ecu, monitors=monitors))
 
     # -- views -----------------------------------------------------------------------------
@@ -253,8 +267,9 @@ class Scenario:
         return s
 
 
-def _deadline(given: float | None, period_s: float, db: Any, message: str,
-              monitors: Any) -> float | None:
+def _deadline(
+    given: float | None, period_s: float, db: Any, message: str, monitors: Any
+) -> float | None:
     """An ECU deadline on a sensor frame: as ``given``; else None (the ECU's default, its
     ``timeout_cycles`` of the DBC cycle time) unless the plant sends ``message`` more slowly
     than the DBC says: then as many of the plant's periods (the ECU must not time out on a
@@ -272,19 +287,35 @@ def _deadline(given: float | None, period_s: float, db: Any, message: str,
 #: The flat settings of earlier versions (sweep keys, ``Bench.start`` keywords) and the
 #: path each is now: what an error names when an old spelling is used.
 RENAMED = {
-    "kp": "ecu.kp", "ki": "ecu.ki", "kd": "ecu.kd", "open_loop": "run.open_loop",
-    "ecu_period_s": "ecu.period_s", "ecu_phase_s": "ecu.phase_s",
-    "level_period_s": "sensors.level_period_s", "speed_period_s": "sensors.speed_period_s",
-    "probe_period_s": "run.probe_period_s", "step_at_s": "run.step_at_s",
-    "setpoint_m": "run.setpoint_m", "setpoint_before_m": "run.setpoint_before_m",
-    "duration_s": "run.duration_s", "derivative_on": "ecu.derivative_on",
-    "derivative_filter_s": "ecu.derivative_filter_s", "interface": "run.interface",
-    "dbc": "dbc.file", "supply_v": "actuator.supply_v", "tank_height_m": "tank.height_m",
-    "level_floor": "tank.floor", "pump_timeout_s": "actuator.timeout_s",
-    "ecu_limits_v": "ecu.limits_v", "fixed_point": "ecu.fixed_point",
-    "level_adc_bits": "sensors.level.adc_bits", "level_full_scale_m": "sensors.level.full_scale_m",
-    "level_noise_m": "sensors.level.noise_m", "noise_seed": "sensors.level.seed",
-    "ecu_monitors": "ecu.monitors.enabled", "ecu_high_high_m": "ecu.monitors.high_high_m",
+    "kp": "ecu.kp",
+    "ki": "ecu.ki",
+    "kd": "ecu.kd",
+    "open_loop": "run.open_loop",
+    "ecu_period_s": "ecu.period_s",
+    "ecu_phase_s": "ecu.phase_s",
+    "level_period_s": "sensors.level_period_s",
+    "speed_period_s": "sensors.speed_period_s",
+    "probe_period_s": "run.probe_period_s",
+    "step_at_s": "run.step_at_s",
+    "setpoint_m": "run.setpoint_m",
+    "setpoint_before_m": "run.setpoint_before_m",
+    "duration_s": "run.duration_s",
+    "derivative_on": "ecu.derivative_on",
+    "derivative_filter_s": "ecu.derivative_filter_s",
+    "interface": "run.interface",
+    "dbc": "dbc.file",
+    "supply_v": "actuator.supply_v",
+    "tank_height_m": "tank.height_m",
+    "level_floor": "tank.floor",
+    "pump_timeout_s": "actuator.timeout_s",
+    "ecu_limits_v": "ecu.limits_v",
+    "fixed_point": "ecu.fixed_point",
+    "level_adc_bits": "sensors.level.adc_bits",
+    "level_full_scale_m": "sensors.level.full_scale_m",
+    "level_noise_m": "sensors.level.noise_m",
+    "noise_seed": "sensors.level.seed",
+    "ecu_monitors": "ecu.monitors.enabled",
+    "ecu_high_high_m": "ecu.monitors.high_high_m",
     "ecu_tank_height_m": "ecu.monitors.tank_height_m",
     "ecu_level_timeout_s": "ecu.monitors.level_timeout_s",
 }
@@ -298,8 +329,12 @@ PRESETS: dict[str, tuple[tuple[str, Any], ...]] = {
 }
 
 
-def scenario_from_mapping(data: Mapping[str, Any], source: str = "<scenario>",
-                          text: str | None = None, base: Scenario | None = None) -> Scenario:
+def scenario_from_mapping(
+    data: Mapping[str, Any],
+    source: str = "<scenario>",
+    text: str | None = None,
+    base: Scenario | None = None,
+) -> Scenario:
     """A scenario from a parsed TOML or JSON table; errors are one ``ConfigError`` line
     ``SOURCE[:LINE]: PATH: what is wrong`` (``text``: the file's text, to find the line)."""
     try:

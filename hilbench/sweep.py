@@ -81,14 +81,27 @@ __all__ = [
 Predictor = Callable[[Scenario], StepMetrics | None]
 
 #: The figures of each run, from the plant's true level (``RunResult.bench``).
-METRIC_COLUMNS = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state",
-                  "steady_state_error")
+METRIC_COLUMNS = (
+    "rise_time_s",
+    "settling_time_s",
+    "overshoot_pct",
+    "steady_state",
+    "steady_state_error",
+)
 #: The paper's verdict: ``failed`` names the criteria not met, space-separated.
 CRITERIA_COLUMNS = ("meets_criteria", "failed")
 PREDICTION_COLUMNS = tuple(f"pred_{k}" for k in METRIC_COLUMNS) + ("pred_meets_criteria",)
 _FIXED = ("run", "controller", "kp", "ki", "kd")
-_TAIL = ("status", *METRIC_COLUMNS, *CRITERIA_COLUMNS, "bus_load", "frames_lost", "wall_s",
-         *PREDICTION_COLUMNS, "error")
+_TAIL = (
+    "status",
+    *METRIC_COLUMNS,
+    *CRITERIA_COLUMNS,
+    "bus_load",
+    "frames_lost",
+    "wall_s",
+    *PREDICTION_COLUMNS,
+    "error",
+)
 
 #: Paths a sweep file does not set: ``name`` comes from the controller; each run has a
 #: ``run.channel`` of its own (``_run_job``).
@@ -110,8 +123,10 @@ def _unknown(key: str, why: str = "") -> ConfigError:
         return ConfigError(f"{key!r} is now {_RESOLUTION + key.partition('.')[2]!r}")
     close = difflib.get_close_matches(key, _keys(), n=1)
     hint = f" (did you mean {close[0]!r}?)" if close else ""
-    return ConfigError(f"unknown setting {key!r}{hint}: a path in the settings model "
-                       "(hilbench scenario --help lists them)")
+    return ConfigError(
+        f"unknown setting {key!r}{hint}: a path in the settings model "
+        "(hilbench scenario --help lists them)"
+    )
 
 
 def apply_setting(scenario: Scenario, key: str, value: Any) -> Scenario:
@@ -123,11 +138,12 @@ def apply_setting(scenario: Scenario, key: str, value: Any) -> Scenario:
     if key in _NOT_SETTINGS or key in _RENAMED or key.startswith("resolution."):
         raise _unknown(key)
     if key.startswith(_RESOLUTION):  # the signal's scale in a DBC derived for the run
-        name = key[len(_RESOLUTION):]
+        name = key[len(_RESOLUTION) :]
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{key}: expected a number (the signal's new scale), got {value!r}")
-        return scenario.with_settings([("dbc.resolutions",
-                                        {**dict(scenario.dbc.resolutions), name: float(value)})])
+        return scenario.with_settings(
+            [("dbc.resolutions", {**dict(scenario.dbc.resolutions), name: float(value)})]
+        )
     try:
         field_at(Scenario, key)
     except SettingError:
@@ -204,16 +220,24 @@ class SweepSpec:
             for c in self.controllers:
                 yield c, point
 
+    def base_scenario_of_file(self) -> Scenario:
+        """The scenario every run starts from: the model's defaults with the file's
+        ``[base]`` applied (a run's controller and grid point go on top)."""
+        return build_scenario(self.base_scenario, self.base_scenario.label, dict(self.base))
+
     def settings(self) -> dict[str, Any]:
         """JSON-ready: what the file asked for."""
-        return {"source": self.source, "base": dict(self.base),
-                "controllers": [{"name": c.name, **dict(c.settings)} for c in self.controllers],
-                "grid": {k: list(v) for k, v in self.grid}}
+        return {
+            "source": self.source,
+            "base": dict(self.base),
+            "controllers": [{"name": c.name, **dict(c.settings)} for c in self.controllers],
+            "grid": {k: list(v) for k, v in self.grid},
+        }
 
 
 def _lookup(scenario: Scenario, key: str) -> Any:
     if key.startswith(_RESOLUTION):
-        return dict(scenario.dbc.resolutions).get(key[len(_RESOLUTION):])
+        return dict(scenario.dbc.resolutions).get(key[len(_RESOLUTION) :])
     obj: Any = scenario
     for part in key.split("."):
         if obj is None:
@@ -234,8 +258,11 @@ def _flatten(table: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 
 
 def _paper_controllers() -> tuple[Controller, ...]:
-    return tuple(Controller(c.name, (("ecu.kp", c.kp), ("ecu.ki", c.ki), ("ecu.kd", c.kd)))
-                 for c in PAPER_CASES if not c.open_loop)
+    return tuple(
+        Controller(c.name, (("ecu.kp", c.kp), ("ecu.ki", c.ki), ("ecu.kd", c.kd)))
+        for c in PAPER_CASES
+        if not c.open_loop
+    )
 
 
 def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>") -> SweepSpec:
@@ -247,8 +274,10 @@ def parse_sweep(data: Mapping[str, Any], source: str = "<sweep>") -> SweepSpec:
     checked = base_s
     for key, value in base.items():
         checked = _checked_setting(source, "base", key, value, checked)
-    grid = [(key, _grid_values(source, key, values, checked))
-            for key, values in _flatten(data.get("grid", {})).items()]
+    grid = [
+        (key, _grid_values(source, key, values, checked))
+        for key, values in _flatten(data.get("grid", {})).items()
+    ]
     swept = {k for k, _ in grid}
     controllers: list[Controller] = []
     for n, raw in enumerate(raw_controllers, 1):
@@ -268,29 +297,38 @@ def _checked_tables(data: Mapping[str, Any], source: str) -> list[dict[str, Any]
     ``[base]``, ``[grid]`` (tables) and ``[[controller]]`` (an array of tables)."""
     for name in data:
         if name not in ("base", "grid", "controller"):
-            raise _sweep_error(source, name, None, "unknown table (a sweep file has [base], "
-                               "[grid] and [[controller]])")
+            raise _sweep_error(
+                source,
+                name,
+                None,
+                "unknown table (a sweep file has [base], [grid] and [[controller]])",
+            )
     if not isinstance(data.get("base", {}), dict):
         raise _sweep_error(source, "base", None, "must be a table")
     if not isinstance(data.get("grid", {}), dict):
         raise _sweep_error(source, "grid", None, "must be a table")
     raw_controllers = data.get("controller", [])
-    if not (isinstance(raw_controllers, list)
-            and all(isinstance(c, dict) for c in raw_controllers)):
+    if not (
+        isinstance(raw_controllers, list) and all(isinstance(c, dict) for c in raw_controllers)
+    ):
         raise _sweep_error(source, "controller", None, "must be [[controller]] tables")
     return raw_controllers
 
 
-def _checked_setting(source: str, table: str, key: str, value: Any,
-                     scenario: Scenario) -> Scenario:
+def _checked_setting(source: str, table: str, key: str, value: Any, scenario: Scenario) -> Scenario:
     """``scenario`` with one setting of ``[table]`` applied and checked as far as a run
     would check it, so that a bad value is refused once here, not as a failed row per run."""
     if key in _NOT_SETTINGS or key == "dbc.resolutions":
-        raise _sweep_error(source, table, key, {
-            "name": "name is a controller's ([[controller]] name = ...)",
-            "run.channel": "each run of a sweep has a virtual-time channel of its own",
-            "dbc.resolutions": "set it signal by signal: dbc.resolutions.<signal> = [...]",
-        }[key])
+        raise _sweep_error(
+            source,
+            table,
+            key,
+            {
+                "name": "name is a controller's ([[controller]] name = ...)",
+                "run.channel": "each run of a sweep has a virtual-time channel of its own",
+                "dbc.resolutions": "set it signal by signal: dbc.resolutions.<signal> = [...]",
+            }[key],
+        )
     try:
         changed = apply_setting(scenario, key, value)
         _check_resources(changed, key)
@@ -309,7 +347,8 @@ def _check_resources(changed: Scenario, key: str) -> None:
     elif key == "faults":
         try:
             FaultPlan(changed.faults, scenario_database(changed)).check(
-                build_nodes(changed).in_order())
+                build_nodes(changed).in_order()
+            )
         except ValueError as err:
             raise ConfigError(str(err)) from None
 
@@ -318,8 +357,9 @@ def _grid_values(source: str, key: str, values: Any, base: Scenario) -> tuple[An
     """The values ``[grid]`` lists for ``key``, each checked on ``base`` and coerced as the
     model holds it; a non-empty list of distinct values (as their CSV cells)."""
     if not isinstance(values, list) or not values:
-        raise _sweep_error(source, "grid", key,
-                           f"expected a non-empty list of values, got {values!r}")
+        raise _sweep_error(
+            source, "grid", key, f"expected a non-empty list of values, got {values!r}"
+        )
     coerced = []
     for v in values:
         one = _checked_setting(source, "grid", key, v, base)
@@ -331,8 +371,14 @@ def _grid_values(source: str, key: str, values: Any, base: Scenario) -> tuple[An
     return tuple(coerced)
 
 
-def _parse_controller(source: str, n: int, raw: Mapping[str, Any], base: Scenario,
-                      swept: set[str], earlier: Sequence[Controller]) -> Controller:
+def _parse_controller(
+    source: str,
+    n: int,
+    raw: Mapping[str, Any],
+    base: Scenario,
+    swept: set[str],
+    earlier: Sequence[Controller],
+) -> Controller:
     """The ``n``-th ``[[controller]]`` table (from 1): its settings checked on ``base``,
     gains it leaves unset (and the grid does not sweep) at 0, a name of its own (given, or
     ``PID kp/ki/kd``, or ``controller n`` when a gain is swept) not among ``earlier``."""
@@ -351,8 +397,7 @@ def _parse_controller(source: str, n: int, raw: Mapping[str, Any], base: Scenari
         scenario = _checked_setting(source, table, key, value, scenario)
     if name is None:
         e = scenario.ecu
-        name = (f"PID {e.kp:g}/{e.ki:g}/{e.kd:g}"
-                if not swept & set(_GAINS) else f"controller {n}")
+        name = f"PID {e.kp:g}/{e.ki:g}/{e.kd:g}" if not swept & set(_GAINS) else f"controller {n}"
     if any(c.name == name for c in earlier):
         raise _sweep_error(source, table, "name", f"{name!r} names two controllers")
     return Controller(name, tuple(settings.items()))
@@ -363,9 +408,14 @@ def _default_controllers(source: str, swept: set[str]) -> list[Controller]:
     gains, so a grid that sweeps one is refused."""
     for key in _GAINS:
         if key in swept:
-            raise _sweep_error(source, "grid", key, "the default controllers (the paper's) set "
-                               "their gains: sweep a gain with [[controller]] tables that "
-                               "leave it out")
+            raise _sweep_error(
+                source,
+                "grid",
+                key,
+                "the default controllers (the paper's) set "
+                "their gains: sweep a gain with [[controller]] tables that "
+                "leave it out",
+            )
     return list(_paper_controllers())
 
 
@@ -414,9 +464,14 @@ def _worker_tag() -> str:
 def _run_job(job: _Job) -> dict[str, Any]:
     """One sweep row. A run that raises is a row with the error, never an exception."""
     s = job.scenario
-    row: dict[str, Any] = {"run": job.index, "controller": job.controller,
-                           "kp": s.ecu.kp if s else None, "ki": s.ecu.ki if s else None,
-                           "kd": s.ecu.kd if s else None, **dict(job.point)}
+    row: dict[str, Any] = {
+        "run": job.index,
+        "controller": job.controller,
+        "kp": s.ecu.kp if s else None,
+        "ki": s.ecu.ki if s else None,
+        "kd": s.ecu.kd if s else None,
+        **dict(job.point),
+    }
     if s is None:
         return {**row, "status": "error", "error": job.error}
     single_threaded_blas()  # whatever the executor: see hilbench.pool
@@ -425,25 +480,35 @@ def _run_job(job: _Job) -> dict[str, Any]:
     try:
         with running():
             result = run_scenario(s.with_settings([("run.channel", _worker_tag())]), log)
-    except Exception as err:  # noqa: BLE001 - a bad combination is a row, not a crash
-        return {**row, "status": "error", "wall_s": time.perf_counter() - t0,
-                "error": f"{type(err).__name__}: {err}".splitlines()[0]}
+    except Exception as err:
+        return {
+            **row,
+            "status": "error",
+            "wall_s": time.perf_counter() - t0,
+            "error": f"{type(err).__name__}: {err}".splitlines()[0],
+        }
     wall = time.perf_counter() - t0
     checks = PAPER_CRITERIA.check(result.bench, s.run.setpoint_m)
-    row.update(status="ok", **_figures(result.bench, s.run.setpoint_m),
-               meets_criteria=all(checks.values()),
-               failed=" ".join(k for k, ok in checks.items() if not ok), wall_s=wall)
+    row.update(
+        status="ok",
+        **_figures(result.bench, s.run.setpoint_m),
+        meets_criteria=all(checks.values()),
+        failed=" ".join(k for k, ok in checks.items() if not ok),
+        wall_s=wall,
+    )
     if result.wire is not None:
         row.update(bus_load=result.wire["load"], frames_lost=result.wire["lost"])
     if job.predictor is not None:
         try:
             pred = job.predictor(s)
-        except Exception as err:  # noqa: BLE001 - the run stands; say why there is no prediction
+        except Exception as err:
             row["error"] = f"predictor: {type(err).__name__}: {err}".splitlines()[0]
         else:
             if pred is not None:
-                row.update(_figures(pred, s.run.setpoint_m, "pred_"),
-                           pred_meets_criteria=PAPER_CRITERIA.met(pred, s.run.setpoint_m))
+                row.update(
+                    _figures(pred, s.run.setpoint_m, "pred_"),
+                    pred_meets_criteria=PAPER_CRITERIA.met(pred, s.run.setpoint_m),
+                )
     return row
 
 
@@ -541,8 +606,14 @@ class SweepSummary:
         return self.runs / self.wall_s if self.wall_s > 0 else math.nan
 
     def to_dict(self) -> dict[str, Any]:
-        return {"runs": self.runs, "errors": self.errors, "passed": self.passed,
-                "ran": self.ran, "wall_s": self.wall_s, "runs_per_s": self.runs_per_s}
+        return {
+            "runs": self.runs,
+            "errors": self.errors,
+            "passed": self.passed,
+            "ran": self.ran,
+            "wall_s": self.wall_s,
+            "runs_per_s": self.runs_per_s,
+        }
 
 
 def _jobs(spec: SweepSpec, out: Path, logs: bool, predictor: Predictor | None) -> Iterator[_Job]:
@@ -610,18 +681,31 @@ def run_sweep(
     finally:
         writer.close()
     wall = time.perf_counter() - t0
-    summary = SweepSummary(done, errors, passed, ran, wall, writer.csv_path, writer.jsonl_path,
-                           out / "sweep.json")
+    summary = SweepSummary(
+        done, errors, passed, ran, wall, writer.csv_path, writer.jsonl_path, out / "sweep.json"
+    )
     if plot:
         summary.plots = plot_sweep(spec, writer.csv_path, out)
-    criteria = {"settling_time_s": PAPER_CRITERIA.settling_time_s,
-                "overshoot_pct": PAPER_CRITERIA.overshoot_pct,
-                "steady_state_error": PAPER_CRITERIA.steady_state_error}
-    summary.json.write_text(json.dumps(
-        {"settings": _json_value_deep(spec.settings()), "criteria": criteria,
-         "columns": list(spec.columns()), "summary": summary.to_dict(),
-         "rows": {"csv": writer.csv_path.name, "jsonl": writer.jsonl_path.name},
-         "plots": [p.name for p in summary.plots]}, indent=2) + "\n")
+    criteria = {
+        "settling_time_s": PAPER_CRITERIA.settling_time_s,
+        "overshoot_pct": PAPER_CRITERIA.overshoot_pct,
+        "steady_state_error": PAPER_CRITERIA.steady_state_error,
+    }
+    summary.json.write_text(
+        json.dumps(
+            {
+                "settings": spec.base_scenario_of_file().resolved().to_dict(),
+                "sweep": _json_value_deep(spec.settings()),
+                "criteria": criteria,
+                "columns": list(spec.columns()),
+                "summary": summary.to_dict(),
+                "rows": {"csv": writer.csv_path.name, "jsonl": writer.jsonl_path.name},
+                "plots": [p.name for p in summary.plots],
+            },
+            indent=2,
+        )
+        + "\n"
+    )
     return summary
 
 
@@ -640,8 +724,12 @@ _PANELS = (
     ("rise_time_s", "rise time (s)", None, 1.0),
     ("settling_time_s", "settling time (s)", PAPER_CRITERIA.settling_time_s, 1.0),
     ("overshoot_pct", "overshoot (%)", PAPER_CRITERIA.overshoot_pct, 1.0),
-    ("steady_state_error", "steady-state error (%)", PAPER_CRITERIA.steady_state_error * 100,
-     100.0),
+    (
+        "steady_state_error",
+        "steady-state error (%)",
+        PAPER_CRITERIA.steady_state_error * 100,
+        100.0,
+    ),
 )
 
 
@@ -680,8 +768,9 @@ def plot_sweep(spec: SweepSpec, csv_path: str | Path, out_dir: str | Path) -> li
     lines, cells = _plotted_rows(csv_path, keys, ref, pairs)
     paths = [_plot_metrics(spec, key, ref, lines, out) for key in keys]
     cmap = ListedColormap(["0.75", "tab:red", "tab:green"])
-    paths += [_plot_passfail(spec, n, a, b, ref, cells, cmap, out)
-              for n, (a, b) in enumerate(pairs)]
+    paths += [
+        _plot_passfail(spec, n, a, b, ref, cells, cmap, out) for n, (a, b) in enumerate(pairs)
+    ]
     return paths
 
 
@@ -691,8 +780,12 @@ _Lines = dict[tuple[str, str, str], dict[str, Any]]
 _Cells = dict[tuple[int, str, str, str], tuple[str, str]]
 
 
-def _plotted_rows(csv_path: str | Path, keys: Sequence[str], ref: Mapping[str, str],
-                  pairs: Sequence[tuple[str, str]]) -> tuple[_Lines, _Cells]:
+def _plotted_rows(
+    csv_path: str | Path,
+    keys: Sequence[str],
+    ref: Mapping[str, str],
+    pairs: Sequence[tuple[str, str]],
+) -> tuple[_Lines, _Cells]:
     """One streaming pass over ``sweep.csv`` keeping only the rows a plot shows: those off
     the reference (``ref``, as cells) in at most one swept key (the metric lines) and those
     off it in at most the two keys of a pair (the pass/fail maps)."""
@@ -704,19 +797,20 @@ def _plotted_rows(csv_path: str | Path, keys: Sequence[str], ref: Mapping[str, s
             if len(off) <= 1:
                 for k in keys:
                     if not off or off == [k]:
-                        lines[(k, row["controller"], row[k])] = {
-                            c: row[c] for c, *_ in _PANELS}
+                        lines[(k, row["controller"], row[k])] = {c: row[c] for c, *_ in _PANELS}
             if len(off) <= 2:
                 for n, (a, b) in enumerate(pairs):
                     if set(off) <= {a, b}:
                         cells[(n, row["controller"], row[a], row[b])] = (
                             row["status"] if row["status"] == "error" else row["meets_criteria"],
-                            row["failed"])
+                            row["failed"],
+                        )
     return lines, cells
 
 
-def _plot_metrics(spec: SweepSpec, key: str, ref: Mapping[str, str], lines: _Lines,
-                  out: Path) -> Path:
+def _plot_metrics(
+    spec: SweepSpec, key: str, ref: Mapping[str, str], lines: _Lines, out: Path
+) -> Path:
     """``sweep-<key>.png`` in ``out``: each metric panel against ``key``, one line per
     controller, the paper's criterion dashed; returns its path."""
     import matplotlib.pyplot as plt
@@ -742,8 +836,9 @@ def _plot_metrics(spec: SweepSpec, key: str, ref: Mapping[str, str], lines: _Lin
     for ax in axes[1]:
         ax.set_xlabel(key)
     others = ", ".join(f"{k} = {ref[k]}" for k in keys if k != key)
-    fig.suptitle(f"{spec.source}: metrics against {key}" + (f" ({others})" if others else ""),
-                 fontsize=9)
+    fig.suptitle(
+        f"{spec.source}: metrics against {key}" + (f" ({others})" if others else ""), fontsize=9
+    )
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
     path = out / f"sweep-{slug(key)}.png"
@@ -752,8 +847,16 @@ def _plot_metrics(spec: SweepSpec, key: str, ref: Mapping[str, str], lines: _Lin
     return path
 
 
-def _plot_passfail(spec: SweepSpec, n: int, a: str, b: str, ref: Mapping[str, str],
-                   cells: _Cells, cmap: Any, out: Path) -> Path:
+def _plot_passfail(
+    spec: SweepSpec,
+    n: int,
+    a: str,
+    b: str,
+    ref: Mapping[str, str],
+    cells: _Cells,
+    cmap: Any,
+    out: Path,
+) -> Path:
     """``sweep-passfail-<a>-<b>.png`` in ``out`` for the ``n``-th pair of swept keys: one
     map per controller (up to three a row), unused panels blank; returns its path."""
     import matplotlib.pyplot as plt
@@ -763,17 +866,18 @@ def _plot_passfail(spec: SweepSpec, n: int, a: str, b: str, ref: Mapping[str, st
     names = [c.name for c in spec.controllers]
     cols = min(len(names), 3)
     rows_n = math.ceil(len(names) / cols)
-    fig, axes = plt.subplots(rows_n, cols, figsize=(4 * cols, 3.3 * rows_n), dpi=100,
-                             squeeze=False)
+    fig, axes = plt.subplots(rows_n, cols, figsize=(4 * cols, 3.3 * rows_n), dpi=100, squeeze=False)
     for ax, name in itertools.zip_longest(axes.flat, names):
         if name is None:
             ax.axis("off")
             continue
         _passfail_map(ax, name, n, a, grid[a], b, grid[b], cells, cmap)
     others = ", ".join(f"{k} = {ref[k]}" for k in keys if k not in (a, b))
-    fig.suptitle("paper's criteria: green met, red not (T settling time, O overshoot, "
-                 "E steady-state error), grey error" + (f"; {others}" if others else ""),
-                 fontsize=8)
+    fig.suptitle(
+        "paper's criteria: green met, red not (T settling time, O overshoot, "
+        "E steady-state error), grey error" + (f"; {others}" if others else ""),
+        fontsize=8,
+    )
     fig.tight_layout()
     path = out / f"sweep-passfail-{slug(a)}-{slug(b)}.png"
     fig.savefig(path)
@@ -781,8 +885,17 @@ def _plot_passfail(spec: SweepSpec, n: int, a: str, b: str, ref: Mapping[str, st
     return path
 
 
-def _passfail_map(ax: Any, name: str, n: int, a: str, xa: Sequence[Any], b: str,
-                  ya: Sequence[Any], cells: _Cells, cmap: Any) -> None:
+def _passfail_map(
+    ax: Any,
+    name: str,
+    n: int,
+    a: str,
+    xa: Sequence[Any],
+    b: str,
+    ya: Sequence[Any],
+    cells: _Cells,
+    cmap: Any,
+) -> None:
     """One controller's map on ``ax``: ``a`` across, ``b`` up; grey an error, red (with the
     letters of the criteria it failed) not met, green met, blank where no run was kept."""
     z = [[math.nan] * len(xa) for _ in ya]

@@ -10,8 +10,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import can
-import pump_dbc
 from cantools.database.can import Database
+
+import pump_dbc
 
 from .errors import ConfigError
 
@@ -49,9 +50,14 @@ class Tester:
         self._status_id = status.frame_id
         self.rx_ids = frozenset({status.frame_id})  #: what the tester receives (a bus filter)
         self._status = status
-        modes = {str(v): int(k) for k, v in (self._setpoint.message.get_signal_by_name("Mode").choices or {}).items()}
+        modes = {
+            str(v): int(k)
+            for k, v in (self._setpoint.message.get_signal_by_name("Mode").choices or {}).items()
+        }
         if mode not in modes:
-            raise ConfigError(f"mode {mode!r} is not in the DBC's LevelSetpoint.Mode values {sorted(modes)}")
+            raise ConfigError(
+                f"mode {mode!r} is not in the DBC's LevelSetpoint.Mode values {sorted(modes)}"
+            )
         self._mode = modes[mode]
         states: Mapping[int, object] = status.message.get_signal_by_name("State").choices or {}
         self._run_state = next((int(k) for k, v in states.items() if str(v) == "RUN"), None)
@@ -59,7 +65,9 @@ class Tester:
             raise ConfigError("the DBC's EcuStatus.State has no RUN value")
         period = period_s or pump_dbc.cycle_time_s(self._setpoint.message)
         if not period or period <= 0:
-            raise ConfigError("LevelSetpoint has no cycle time in the DBC: give the tester a period")
+            raise ConfigError(
+                "LevelSetpoint has no cycle time in the DBC: give the tester a period"
+            )
         self.period_ns = round(period * 1e9)
         self._modes = modes
         # No scheduled step: a step time past any run, which the deadline never reaches.
@@ -94,16 +102,19 @@ class Tester:
         stepped, since that instant is over (None: at the next step, whenever it comes: a
         runner in another thread). A ``ConfigError`` naming the bad value."""
         if mode not in self._modes:
-            raise ConfigError(f"mode {mode!r} is not in the DBC's LevelSetpoint.Mode values "
-                              f"{sorted(self._modes)}")
+            raise ConfigError(
+                f"mode {mode!r} is not in the DBC's LevelSetpoint.Mode values {sorted(self._modes)}"
+            )
         self._check_setpoint(setpoint_m)
         if at_s is None:
             self._command = (0, float(setpoint_m), self._modes[mode])  # any step is after 0
             return
         at_ns = round(at_s * 1e9)
         if at_ns <= self._now_ns:
-            raise ValueError(f"the tester already stepped t = {self._now_ns * 1e-9} s: a "
-                             f"command at {at_s} s is in the past")
+            raise ValueError(
+                f"the tester already stepped t = {self._now_ns * 1e-9} s: a "
+                f"command at {at_s} s is in the past"
+            )
         self._command = (at_ns, float(setpoint_m), self._modes[mode])
 
     @property
@@ -117,8 +128,10 @@ class Tester:
         stepped; the cyclic setpoint is not affected."""
         at_ns = round(at_s * 1e9)
         if at_ns <= self._now_ns:
-            raise ValueError(f"the tester already stepped t = {self._now_ns * 1e-9} s: a "
-                             f"frame at {at_s} s is in the past")
+            raise ValueError(
+                f"the tester already stepped t = {self._now_ns * 1e-9} s: a "
+                f"frame at {at_s} s is in the past"
+            )
         self._outbox.append((at_ns, frame))
         self._outbox.sort(key=lambda item: item[0])  # stable: same instant, order posted
 

@@ -42,8 +42,9 @@ from pathlib import Path
 from typing import Any, Self
 
 import numpy as np
-import pump_dbc
 from cantools.database.can import Database, Message
+
+import pump_dbc
 
 from .bench_drivers import STOPPED, RealTimeDriver, VirtualDriver
 from .bench_frames import Expectation, Frame, FrameLog, encode_frame
@@ -73,22 +74,33 @@ def _check_sections(sections: dict[str, Any]) -> None:
     names = [f.name for f in fields(Scenario)]
     for key in sections:
         if key in RENAMED:
-            raise ConfigError(f"bench.start: {key}= is now the setting {RENAMED[key]!r}: "
-                              f"bench.start(settings={{{RENAMED[key]!r}: ...}})")
+            raise ConfigError(
+                f"bench.start: {key}= is now the setting {RENAMED[key]!r}: "
+                f"bench.start(settings={{{RENAMED[key]!r}: ...}})"
+            )
         if key not in names:
-            raise ConfigError(f"bench.start: no scenario section {key!r} (sections: "
-                              f"{', '.join(names)})")
+            raise ConfigError(
+                f"bench.start: no scenario section {key!r} (sections: {', '.join(names)})"
+            )
 
 
 def _check_seconds(value: object, rule: str) -> None:
     """A ``ConfigError`` ("``rule`` >= 0, got ...") unless ``value`` is a finite number >= 0."""
-    if not (isinstance(value, (int, float)) and not isinstance(value, bool)
-            and math.isfinite(value) and value >= 0):
+    if not (
+        isinstance(value, (int, float))
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+        and value >= 0
+    ):
         raise ConfigError(f"{rule} >= 0, got {value!r}")
 
 
-def _bench_scenario(scenario: Scenario | None, realtime: bool, sections: dict[str, Any],
-                    settings: Mapping[str, Any] | Iterable[tuple[str, Any]]) -> Scenario:
+def _bench_scenario(
+    scenario: Scenario | None,
+    realtime: bool,
+    sections: dict[str, Any],
+    settings: Mapping[str, Any] | Iterable[tuple[str, Any]],
+) -> Scenario:
     """The scenario ``bench.start`` runs (see there), or a ``ConfigError`` saying why not."""
     if scenario is None:
         scenario = Scenario(name="bench")
@@ -98,8 +110,10 @@ def _bench_scenario(scenario: Scenario | None, realtime: bool, sections: dict[st
     pairs = list(settings.items() if isinstance(settings, Mapping) else settings)
     driven = [p for p, _ in pairs if p in _DRIVEN]
     if driven:
-        raise ConfigError(f"bench.start: {driven[0]} is the test's to drive: call "
-                          "bench.set_setpoint(...) and bench.advance(...)")
+        raise ConfigError(
+            f"bench.start: {driven[0]} is the test's to drive: call "
+            "bench.set_setpoint(...) and bench.advance(...)"
+        )
     try:
         scenario = replace(scenario, **sections).with_settings(pairs)
     except (TypeError, ValueError, ConfigError) as err:
@@ -107,8 +121,10 @@ def _bench_scenario(scenario: Scenario | None, realtime: bool, sections: dict[st
     if realtime and scenario.faults:
         raise ConfigError("bench.start: faults are virtual time only (hilbench.faults)")
     if realtime and scenario.wire is not None:
-        raise ConfigError("bench.start: a wire model in real time needs a gateway: use "
-                          "`hilbench run --realtime` with the wire options")
+        raise ConfigError(
+            "bench.start: a wire model in real time needs a gateway: use "
+            "`hilbench run --realtime` with the wire options"
+        )
     return scenario
 
 
@@ -130,10 +146,16 @@ class Bench:
 
     # -- starting and stopping -------------------------------------------------------------
 
-    def start(self, scenario: Scenario | None = None, /, *, realtime: bool = False,
-              bus: str = "virtual:hilbench-bench",
-              settings: Mapping[str, Any] | Iterable[tuple[str, Any]] = (),
-              **sections: Any) -> Self:
+    def start(
+        self,
+        scenario: Scenario | None = None,
+        /,
+        *,
+        realtime: bool = False,
+        bus: str = "virtual:hilbench-bench",
+        settings: Mapping[str, Any] | Iterable[tuple[str, Any]] = (),
+        **sections: Any,
+    ) -> Self:
         """Build the nodes and start at t = 0, the setpoint at ``run.setpoint_before_m``
         (0 m) in AUTO (OPEN_LOOP with ``run.open_loop``). ``scenario`` (default: the
         model's, the paper's PID 12/15/3 at the DBC's 10 ms) is taken as it is, its
@@ -145,13 +167,17 @@ class Bench:
         scenario = _bench_scenario(scenario, realtime, sections, settings)
         self.stop()
         if not realtime:  # a channel of its own (hilbench's bus is per process, by name)
-            scenario = scenario.with_settings([("run.channel",
-                                                f"hilbench-bench-{next(_channels)}")])
+            scenario = scenario.with_settings(
+                [("run.channel", f"hilbench-bench-{next(_channels)}")]
+            )
         nodes = build_nodes(scenario)
         # The test drives the setpoint: the same tester, without the scheduled step.
-        nodes.tester = Tester(nodes.db, step_at_s=None,
-                              setpoint_before_m=scenario.run.setpoint_before_m,
-                              mode="OPEN_LOOP" if scenario.run.open_loop else "AUTO")
+        nodes.tester = Tester(
+            nodes.db,
+            step_at_s=None,
+            setpoint_before_m=scenario.run.setpoint_before_m,
+            mode="OPEN_LOOP" if scenario.run.open_loop else "AUTO",
+        )
         self._runs += 1
         name = slug(scenario.label) or "bench"
         log = self.directory / (f"{name}.log" if self._runs == 1 else f"{name}-{self._runs}.log")
@@ -188,7 +214,8 @@ class Bench:
             raise ConfigError(
                 f"bench.inject: the bench has run to t = {self.now:g} s; a fault cannot be added "
                 "to a running bench: give it to bench.start(faults=[...]) with a window, "
-                "e.g. 'drop:TankLevel@2-'")
+                "e.g. 'drop:TankLevel@2-'"
+            )
         try:
             fault = spec if isinstance(spec, Fault) else parse_fault(spec)
         except ValueError as err:
@@ -202,7 +229,7 @@ class Bench:
         for close in (self._close_realtime, self._close_virtual, self._close_recorder):
             try:
                 close()
-            except BaseException as err:  # noqa: BLE001 - every resource gets its chance to close
+            except BaseException as err:
                 errors.append(err)
         if self._nodes is not None:
             self._nodes.truth.close()
@@ -374,8 +401,9 @@ class Bench:
         value = self.signal("EcuStatus.State")
         return None if value is None else str(value)
 
-    def expect(self, message: str, within: float = 1.0,
-               **signals: float | str | Callable[[Any], bool]) -> Frame:
+    def expect(
+        self, message: str, within: float = 1.0, **signals: float | str | Callable[[Any], bool]
+    ) -> Frame:
         """Run until a ``message`` frame with these signal values arrives (from ``now`` to
         ``now + within`` s, both included) and return it; else an ``AssertionError`` saying
         what came last. Values: numbers (within half a DBC step; float signals to 1e-6
@@ -405,8 +433,10 @@ class Bench:
         nodes = self._require()
         t_step = nodes.tester.command_time_s
         if t_step is None:
-            raise ConfigError("bench.metrics: no setpoint change has gone out yet: call "
-                              "bench.set_setpoint(...) and bench.advance(...) first")
+            raise ConfigError(
+                "bench.metrics: no setpoint change has gone out yet: call "
+                "bench.set_setpoint(...) and bench.advance(...) first"
+            )
         t, h = nodes.truth.series()
         if self._realtime is not None:  # plant time to tester time: each runner has its zero
             t = t + self._realtime.plant_to_tester_s()

@@ -39,7 +39,9 @@ class TrafficStats:
         self, db: Database, *, ecu_period_s: float | None = None, ecu_phase_s: float | None = None
     ) -> None:
         self._by_id = {m.frame_id: m for m in db.messages}
-        self._e2e = {m.frame_id for m in db.messages if {"Crc", "Counter"} <= {s.name for s in m.signals}}
+        self._e2e = {
+            m.frame_id for m in db.messages if {"Crc", "Counter"} <= {s.name for s in m.signals}
+        }
         self._voltage_id = db.get_message_by_name("MotorVoltage").frame_id
         self._level_id = db.get_message_by_name("TankLevel").frame_id
         self.ecu_period_s = ecu_period_s

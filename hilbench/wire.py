@@ -61,15 +61,20 @@ class WireConfig:
     for the bus (the sender's stack and queue); jitter is uniform in ``[0, jitter_s]``."""
 
     bitrate: int | None = setting(
-        None, "CAN bitrate, bit/s (125000, 250000, 500000, 1000000): frames take their "
+        None,
+        "CAN bitrate, bit/s (125000, 250000, 500000, 1000000): frames take their "
         "time on the bus and arbitrate by id; none: frames take no time (a pure latency)",
-        check=_bitrate)
-    latency_s: float = setting(0.0, "fixed delay before a frame competes for the bus, s",
-                               check=nonnegative)
-    jitter_s: float = setting(0.0, "added delay, uniform in [0, jitter_s], seeded, s",
-                              check=nonnegative)
-    loss: float = setting(0.0, "probability that a frame is lost (never delivered)",
-                          check=probability)
+        check=_bitrate,
+    )
+    latency_s: float = setting(
+        0.0, "fixed delay before a frame competes for the bus, s", check=nonnegative
+    )
+    jitter_s: float = setting(
+        0.0, "added delay, uniform in [0, jitter_s], seeded, s", check=nonnegative
+    )
+    loss: float = setting(
+        0.0, "probability that a frame is lost (never delivered)", check=probability
+    )
     seed: int = setting(0, "seed of the jitter and loss draws", check=whole(0))
     stuffing: bool = setting(True, "worst-case bit stuffing (false: no stuff bits)")
 
@@ -102,10 +107,15 @@ class WireStats:
 
     def to_dict(self, elapsed_s: float) -> dict[str, object]:
         """JSON-ready, with the bus load over ``elapsed_s``."""
-        return {"delivered": self.delivered, "lost": self.lost,
-                "lost_by_id": {f"0x{k:X}": v for k, v in sorted(self.lost_by_id.items())},
-                "load": self.load(elapsed_s), "offered_load": self.offered_load(elapsed_s),
-                "pending": self.pending, "max_wait_us": self.max_wait_ns / 1000.0}
+        return {
+            "delivered": self.delivered,
+            "lost": self.lost,
+            "lost_by_id": {f"0x{k:X}": v for k, v in sorted(self.lost_by_id.items())},
+            "load": self.load(elapsed_s),
+            "offered_load": self.offered_load(elapsed_s),
+            "pending": self.pending,
+            "max_wait_us": self.max_wait_ns / 1000.0,
+        }
 
 
 class Wire:
@@ -139,7 +149,9 @@ class Wire:
         c = self.config
         if c.loss and self._rng.random() < c.loss:
             self.stats.lost += 1
-            self.stats.lost_by_id[msg.arbitration_id] = self.stats.lost_by_id.get(msg.arbitration_id, 0) + 1
+            self.stats.lost_by_id[msg.arbitration_id] = (
+                self.stats.lost_by_id.get(msg.arbitration_id, 0) + 1
+            )
             return
         duration = self.frame_ns(msg)
         self.stats.offered_ns += duration
@@ -177,9 +189,16 @@ class Wire:
                 self.stats.busy_ns += duration  # counted when done: the load of what was sent
                 # ``channel`` goes through unchanged: a caller that drives several buses
                 # through one wire (hilbench.gateway) tags each frame with it.
-                out.append(can.Message(timestamp=end * 1e-9, arbitration_id=msg.arbitration_id,
-                                       is_extended_id=msg.is_extended_id, dlc=msg.dlc,
-                                       data=msg.data, channel=msg.channel))
+                out.append(
+                    can.Message(
+                        timestamp=end * 1e-9,
+                        arbitration_id=msg.arbitration_id,
+                        is_extended_id=msg.is_extended_id,
+                        dlc=msg.dlc,
+                        data=msg.data,
+                        channel=msg.channel,
+                    )
+                )
                 self.stats.delivered += 1
                 self.stats.pending -= 1
             # Arbitration happens when the bus is idle; it can only be decided at an instant

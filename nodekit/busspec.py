@@ -72,7 +72,9 @@ def parse_bus_spec(text: str) -> BusSpec:
     if not chan:
         chan = _DEFAULT_CHANNEL.get(interface)
         if chan is None and interface in _NEED_CHANNEL:
-            raise ValueError(f"bus spec {text!r}: {interface} needs a channel, e.g. {interface}:NAME")
+            raise ValueError(
+                f"bus spec {text!r}: {interface} needs a channel, e.g. {interface}:NAME"
+            )
     options: dict[str, Any] = {}
     for opt in opts:
         m = _OPTION.match(opt.strip())

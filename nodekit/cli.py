@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+
 import pump_dbc
 
 from . import settings
@@ -51,8 +52,10 @@ class OneLineParser(argparse.ArgumentParser):
 # argparse types, one set for the node processes and the harness's command line alike:
 # argparse puts the option's name in front of the message, so each says only what is wrong.
 
-def parse_number(text: str, convert: Callable[[str], Any], what: str,
-                 ok: Callable[[Any], bool], need: str) -> Any:
+
+def parse_number(
+    text: str, convert: Callable[[str], Any], what: str, ok: Callable[[Any], bool], need: str
+) -> Any:
     """``convert(text)`` if it is finite and ``ok``; else ``ArgumentTypeError``: "expected
     WHAT" (not a number) or "must be NEED" (out of range)."""
     try:
@@ -72,8 +75,9 @@ def checked(check: Callable[[Any], Any], value: Any) -> Any:
         raise argparse.ArgumentTypeError(str(err)) from None
 
 
-def volt_pair(text: str, check: Callable[[tuple[float, float]], tuple[float, float]]
-              ) -> tuple[float, float]:
+def volt_pair(
+    text: str, check: Callable[[tuple[float, float]], tuple[float, float]]
+) -> tuple[float, float]:
     """``MIN,MAX`` in volts, then ``check`` (a supply's or an ECU's rule) on the pair."""
     parts = text.split(",")
     try:
@@ -82,20 +86,23 @@ def volt_pair(text: str, check: Callable[[tuple[float, float]], tuple[float, flo
         pair = (float(parts[0]), float(parts[1]))
     except ValueError:
         raise argparse.ArgumentTypeError(
-            f"expected MIN,MAX in volts, e.g. 0,24, got {text!r}") from None
+            f"expected MIN,MAX in volts, e.g. 0,24, got {text!r}"
+        ) from None
     return checked(check, pair)
 
 
 def positive_seconds(text: str) -> float:
     """argparse type: a finite number of seconds > 0."""
-    return parse_number(text, float, "a number of seconds", lambda v: v > 0,
-                        "a positive number of seconds")
+    return parse_number(
+        text, float, "a number of seconds", lambda v: v > 0, "a positive number of seconds"
+    )
 
 
 def positive_metres(text: str) -> float:
     """argparse type: a finite number of metres > 0."""
-    return parse_number(text, float, "a number of metres", lambda v: v > 0,
-                        "a positive number of metres")
+    return parse_number(
+        text, float, "a number of metres", lambda v: v > 0, "a positive number of metres"
+    )
 
 
 def positive_int(text: str) -> int:
@@ -120,12 +127,27 @@ def node_main(
 ) -> int:
     """Parse ``argv``, build the node, run it on the bus in real time; the exit status."""
     parser = OneLineParser(prog=prog, description=description)
-    parser.add_argument("--bus", type=_bus_spec, default="socketcan:vcan0", metavar="SPEC",
-                        help="INTERFACE[:CHANNEL][,KEY=VALUE...] (default socketcan:vcan0)")
-    parser.add_argument("--dbc", type=Path, default=pump_dbc.DBC_PATH, metavar="FILE",
-                        help="DBC file (default: the bench's pump.dbc)")
-    parser.add_argument("--duration", type=positive_seconds, default=None, metavar="SECONDS",
-                        help="stop after this much node time (default: until SIGINT/SIGTERM)")
+    parser.add_argument(
+        "--bus",
+        type=_bus_spec,
+        default="socketcan:vcan0",
+        metavar="SPEC",
+        help="INTERFACE[:CHANNEL][,KEY=VALUE...] (default socketcan:vcan0)",
+    )
+    parser.add_argument(
+        "--dbc",
+        type=Path,
+        default=pump_dbc.DBC_PATH,
+        metavar="FILE",
+        help="DBC file (default: the bench's pump.dbc)",
+    )
+    parser.add_argument(
+        "--duration",
+        type=positive_seconds,
+        default=None,
+        metavar="SECONDS",
+        help="stop after this much node time (default: until SIGINT/SIGTERM)",
+    )
     add_arguments(parser)
     args = parser.parse_args(argv)
     single_threaded_blas()  # OpenBLAS's spinning threads would compete with the deadlines
@@ -172,12 +194,12 @@ def _run(
         "node": node.name,
         "bus": args.bus,
         "timing": stats.to_dict(),
-        "counters": asdict(counters) if is_dataclass(counters) and not isinstance(counters, type)
+        "counters": asdict(counters)
+        if is_dataclass(counters) and not isinstance(counters, type)
         else None,
     }
     print(json.dumps(summary), flush=True)
     return 0
-
 
 
 # -- settings as options ------------------------------------------------------------------------
@@ -212,14 +234,25 @@ def add_setting_flags(parser: Any, root: Any, flags: Sequence[Flag]) -> None:
         cls, field = settings.field_at(type(root), f.paths[0])
         doc = f.help or field.metadata.get("doc", "")
         if f.const is not _SWITCHLESS:
-            parser.add_argument(f.flag, dest=_dest(f.flag), action="store_const",
-                                const=f.const, default=argparse.SUPPRESS, help=doc)
+            parser.add_argument(
+                f.flag,
+                dest=_dest(f.flag),
+                action="store_const",
+                const=f.const,
+                default=argparse.SUPPRESS,
+                help=doc,
+            )
             continue
         hint = typing.get_type_hints(cls)[field.name]
         current = _value_at(root, f.paths[0])
-        parser.add_argument(f.flag, dest=_dest(f.flag), type=_text_type(hint),
-                            default=argparse.SUPPRESS, metavar=f.metavar,
-                            help=f"{doc} (default: {shown_value(current)})")
+        parser.add_argument(
+            f.flag,
+            dest=_dest(f.flag),
+            type=_text_type(hint),
+            default=argparse.SUPPRESS,
+            metavar=f.metavar,
+            help=f"{doc} (default: {shown_value(current)})",
+        )
 
 
 def shown_value(value: Any) -> str:
@@ -247,12 +280,14 @@ def _text_type(hint: Any) -> Callable[[str], Any]:
             return settings.parse_text(hint, text)
         except ValueError as err:
             raise argparse.ArgumentTypeError(str(err)) from None
+
     convert.__name__ = settings.describe(hint)  # argparse's "invalid X value" never shows
     return convert
 
 
-def setting_overrides(args: argparse.Namespace, flags: Sequence[Flag]
-                      ) -> list[tuple[str, Any, str]]:
+def setting_overrides(
+    args: argparse.Namespace, flags: Sequence[Flag]
+) -> list[tuple[str, Any, str]]:
     """(path, value, flag) for every flag given, in the order of ``flags``."""
     out = []
     for f in flags:
@@ -278,8 +313,9 @@ def setting_assignment(text: str) -> tuple[str, str]:
     """``--set PATH=VALUE``: the pair, the value still text."""
     path, sep, value = text.partition("=")
     if not sep or not path.strip():
-        raise argparse.ArgumentTypeError(f"expected PATH=VALUE such as ecu.period_s=0.01, "
-                                         f"got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"expected PATH=VALUE such as ecu.period_s=0.01, got {text!r}"
+        )
     return path.strip(), value
 
 
@@ -296,23 +332,40 @@ def apply_assignments(root: Any, pairs: Sequence[tuple[str, str]]) -> Any:
     return root
 
 
-def add_node_settings(parser: argparse.ArgumentParser, root: Any, flags: Sequence[Flag],
-                      title: str) -> None:
+def add_node_settings(
+    parser: argparse.ArgumentParser, root: Any, flags: Sequence[Flag], title: str
+) -> None:
     """A node process's settings options: ``--scenario FILE`` (the node's sections of a
     scenario file), ``--set PATH=VALUE`` and ``flags`` (views of ``root``'s fields)."""
     g = parser.add_argument_group(title)
-    g.add_argument("--scenario", type=Path, default=None, metavar="FILE",
-                   help="a scenario file (TOML): this node takes its own sections of it "
-                   f"({', '.join(f.name for f in dataclasses.fields(root))}), the others are "
-                   "the harness's; the options below override it")
-    g.add_argument("--set", dest="assignments", type=setting_assignment, action="append",
-                   default=[], metavar="PATH=VALUE",
-                   help="set any of this node's settings by its path (repeatable)")
+    g.add_argument(
+        "--scenario",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="a scenario file (TOML): this node takes its own sections of it "
+        f"({', '.join(f.name for f in dataclasses.fields(root))}), the others are "
+        "the harness's; the options below override it",
+    )
+    g.add_argument(
+        "--set",
+        dest="assignments",
+        type=setting_assignment,
+        action="append",
+        default=[],
+        metavar="PATH=VALUE",
+        help="set any of this node's settings by its path (repeatable)",
+    )
     add_setting_flags(g, root, flags)
 
 
-def node_settings(args: argparse.Namespace, root: Any, flags: Sequence[Flag], *,
-                  borrowed: Mapping[str, Sequence[str]] | None = None) -> Any:
+def node_settings(
+    args: argparse.Namespace,
+    root: Any,
+    flags: Sequence[Flag],
+    *,
+    borrowed: Mapping[str, Sequence[str]] | None = None,
+) -> Any:
     """``root`` with the node's sections of ``--scenario``, then ``--set``, then ``flags``
     applied; a ``ValueError`` naming the file, the line and the path, or the option.
     ``borrowed``: sections of another node of which this one reads only these keys (the

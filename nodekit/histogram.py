@@ -75,13 +75,20 @@ class Histogram:
         if self.n:
             c_ns = centre_us * 1000
             out.max_ns = max(abs(self.max_ns - c_ns), abs(self.min_ns - c_ns))
-            out.min_ns = 0 if self.min_ns <= c_ns <= self.max_ns else min(
-                abs(self.max_ns - c_ns), abs(self.min_ns - c_ns))
+            out.min_ns = (
+                0
+                if self.min_ns <= c_ns <= self.max_ns
+                else min(abs(self.max_ns - c_ns), abs(self.min_ns - c_ns))
+            )
         return out
 
     def summary(self) -> dict[str, float | int | None]:
         """p50, p99, max in us and n; ``None`` where there is no sample (JSON-ready)."""
         if not self.n:
             return {"p50": None, "p99": None, "max": None, "n": 0}
-        return {"p50": self.percentile_us(50), "p99": self.percentile_us(99),
-                "max": self.max_ns / 1000.0, "n": self.n}
+        return {
+            "p50": self.percentile_us(50),
+            "p99": self.percentile_us(99),
+            "max": self.max_ns / 1000.0,
+            "n": self.n,
+        }

@@ -15,7 +15,8 @@ window since the last step, so a plant still applies each voltage frame at (clos
 when it arrived.
 
 ``TimingStats`` keeps the lateness of every step (how long after its deadline the node ran)
-in a fixed histogram of 1 us bins (``nodekit.histogram``), so a long run uses no more memory than a short one.
+in a fixed histogram of 1 us bins (``nodekit.histogram``), so a long run uses no more memory than a
+short one.
 """
 
 from __future__ import annotations
@@ -93,7 +94,9 @@ def filter_to_rx_ids(node: Any, bus: can.BusABC) -> None:
     filters would."""
     rx_ids = getattr(node, "rx_ids", None)
     if rx_ids:
-        bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(rx_ids)])
+        bus.set_filters(
+            [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(rx_ids)]
+        )
 
 
 class RealTimeRunner:

@@ -20,18 +20,23 @@ def retired_message(flag: str, setting: str) -> str:
     path, _, value = setting.partition("=")
     section, _, key = path.rpartition(".")
     in_file = f"[{section}] {key}" if section else key
-    return (f"{flag} is now --set {path}={value or 'VALUE'} "
-            f"(or {in_file} in the --scenario file)")
+    return f"{flag} is now --set {path}={value or 'VALUE'} (or {in_file} in the --scenario file)"
 
 
 class _Retired(argparse.Action):
-    def __init__(self, option_strings: Sequence[str], dest: str, *, setting: str,
-                 **kwargs: Any) -> None:
+    def __init__(
+        self, option_strings: Sequence[str], dest: str, *, setting: str, **kwargs: Any
+    ) -> None:
         super().__init__(option_strings, dest, **kwargs)
         self.setting = setting
 
-    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
-                 values: Any, option_string: str | None = None) -> None:
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: Any,
+        option_string: str | None = None,
+    ) -> None:
         flag = self.option_strings[0]
         parser.exit(2, f"{parser.prog}: error: {retired_message(flag, self.setting)}\n")
 
@@ -41,6 +46,12 @@ def add_retired_options(parser: argparse.ArgumentParser, retired: Mapping[str, s
     ``retired_message`` takes it) to ``parser``, hidden from ``--help``: given, with or
     without a value, it stops the parse with one line and exit status 2."""
     for flag, setting in retired.items():
-        parser.add_argument(flag, action=_Retired, setting=setting, nargs="?",
-                            default=argparse.SUPPRESS, help=argparse.SUPPRESS,
-                            dest="retired:" + flag.lstrip("-"))
+        parser.add_argument(
+            flag,
+            action=_Retired,
+            setting=setting,
+            nargs="?",
+            default=argparse.SUPPRESS,
+            help=argparse.SUPPRESS,
+            dest="retired:" + flag.lstrip("-"),
+        )

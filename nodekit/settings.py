@@ -92,9 +92,15 @@ class SettingError(ValueError):
 Check = Callable[[Any], Any]
 
 
-def setting(default: Any = dataclasses.MISSING, doc: str = "", *, check: Check | None = None,
-            factory: Callable[[], Any] | None = None, parse: Check | None = None,
-            show: Callable[[Any], Any] | None = None) -> Any:
+def setting(
+    default: Any = dataclasses.MISSING,
+    doc: str = "",
+    *,
+    check: Check | None = None,
+    factory: Callable[[], Any] | None = None,
+    parse: Check | None = None,
+    show: Callable[[Any], Any] | None = None,
+) -> Any:
     """A dataclass field with its documentation and its check.
 
     ``check(value)`` returns the value to keep (normalised) or raises ``ValueError`` saying
@@ -137,20 +143,24 @@ def probability(value: float) -> float:
 
 def at_least(low: float, unit: str = "") -> Check:
     """A check: finite and ``>= low``."""
+
     def check(value: float) -> float:
         if not (math.isfinite(value) and value >= low):
             raise ValueError(f"must be at least {low:g}{unit}, got {value!r}")
         return value
+
     return check
 
 
 def whole(low: int, high: int | None = None) -> Check:
     """A check: a whole number in ``[low, high]``."""
+
     def check(value: int) -> int:
         if value < low or (high is not None and value > high):
             span = f"from {low} to {high}" if high is not None else f">= {low}"
             raise ValueError(f"must be a whole number {span}, got {value!r}")
         return value
+
     return check
 
 
@@ -199,16 +209,20 @@ def describe(hint: Any) -> str:
     if origin is tuple:
         if len(args) == 2 and args[1] is Ellipsis:
             return f"a list of ({describe(args[0])})"
-        return f"a list of {len(args)} numbers" if set(args) == {float} else \
-            f"a list of {len(args)} ({', '.join(describe(a) for a in args)})"
+        return (
+            f"a list of {len(args)} numbers"
+            if set(args) == {float}
+            else f"a list of {len(args)} ({', '.join(describe(a) for a in args)})"
+        )
     if origin is dict:
         return f"a table of {describe(args[1])}"
     if isinstance(inner, type) and issubclass(inner, enum.Enum):
         return " or ".join(repr(m.value) for m in inner)
     if is_section(inner):
         return "a table"
-    return {float: "a number", int: "a whole number", bool: "true or false",
-            str: "a string"}.get(inner, getattr(inner, "__name__", str(inner)))
+    return {float: "a number", int: "a whole number", bool: "true or false", str: "a string"}.get(
+        inner, getattr(inner, "__name__", str(inner))
+    )
 
 
 class _Mismatch(Exception):
@@ -265,7 +279,11 @@ def _coerce_scalar(value: Any, inner: Any) -> Any:
             return inner(value)
         except ValueError:
             raise _Mismatch from None
-    if isinstance(inner, type) and inner not in (float, int, bool, str) and isinstance(value, inner):
+    if (
+        isinstance(inner, type)
+        and inner not in (float, int, bool, str)
+        and isinstance(value, inner)
+    ):
         return value
     raise _Mismatch
 
@@ -465,9 +483,14 @@ def parse_text(hint: Any, text: str) -> Any:
         if origin is tuple:
             parts = [p for p in t.split(",")]
             elem = args[0] if len(args) == 2 and args[1] is Ellipsis else None
-            return tuple(parse_text(elem or a, p) for p, a in
-                         zip(parts, [elem] * len(parts) if elem else args, strict=False)) \
-                if (elem or len(parts) == len(args)) else _bad(hint, text)
+            return (
+                tuple(
+                    parse_text(elem or a, p)
+                    for p, a in zip(parts, [elem] * len(parts) if elem else args, strict=False)
+                )
+                if (elem or len(parts) == len(args))
+                else _bad(hint, text)
+            )
         if inner is float:
             return float(t)
         if inner is int:
@@ -553,15 +576,17 @@ def _toml_key(key: str) -> str:
     return key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else _toml_value(key)
 
 
-def dump_toml(data: Mapping[str, Any], *, comments: Mapping[str, str] | None = None,
-              prefix: str = "") -> str:
+def dump_toml(
+    data: Mapping[str, Any], *, comments: Mapping[str, str] | None = None, prefix: str = ""
+) -> str:
     """``data`` (a mapping of scalars, lists and mappings) as TOML text that ``tomllib``
     reads back to the same values: every mapping is a table of its own, floats are written
     with ``repr`` so they read back exactly. ``comments``: a comment line above a table, by
     its dotted name."""
     comments = comments or {}
-    lines = [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in data.items()
-             if not isinstance(v, Mapping)]
+    lines = [
+        f"{_toml_key(k)} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, Mapping)
+    ]
     for k, v in data.items():
         if not isinstance(v, Mapping):
             continue

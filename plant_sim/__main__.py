@@ -27,9 +27,12 @@ from .node import PlantNode
 class _EcuPeriod:
     """What the plant reads of ``[ecu]``: the period its sensors follow."""
 
-    period_s: float | None = setting(None, "the ECU's control period, s: the sensors' "
-                                     "period unless [sensors] sets it; none: the DBC's",
-                                     check=period)
+    period_s: float | None = setting(
+        None,
+        "the ECU's control period, s: the sensors' "
+        "period unless [sensors] sets it; none: the DBC's",
+        check=period,
+    )
 
     def __post_init__(self) -> None:
         validate(self)
@@ -74,13 +77,15 @@ def _arguments(p: argparse.ArgumentParser) -> None:
 
 def _build(args: argparse.Namespace, db: Any) -> PlantNode:
     s = node_settings(args, PlantSettings(), FLAGS, borrowed={"ecu": ("period_s",)})
-    return PlantNode(db, params=s.plant,
-                     **plant_kwargs(s.sensors, s.tank, s.actuator, s.ecu.period_s))
+    return PlantNode(
+        db, params=s.plant, **plant_kwargs(s.sensors, s.tank, s.actuator, s.ecu.period_s)
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
-    return node_main("plant_sim", "The pump and the tank on a CAN bus, in real time.",
-                     _arguments, _build, argv)
+    return node_main(
+        "plant_sim", "The pump and the tank on a CAN bus, in real time.", _arguments, _build, argv
+    )
 
 
 if __name__ == "__main__":

@@ -22,7 +22,6 @@ bisection on the hold map to the nanosecond (``first_crossing_ns``).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from functools import lru_cache
@@ -33,8 +32,18 @@ from scipy.linalg import expm
 
 from nodekit.settings import positive, setting, validate
 
-__all__ = ["EMPTY", "FREE", "FULL", "LimitedHold", "PumpTankModel", "PumpTankParams",
-           "first_crossing_ns", "full_tank_speed", "hold_with_limits", "spilled_m3"]
+__all__ = [
+    "EMPTY",
+    "FREE",
+    "FULL",
+    "LimitedHold",
+    "PumpTankModel",
+    "PumpTankParams",
+    "first_crossing_ns",
+    "full_tank_speed",
+    "hold_with_limits",
+    "spilled_m3",
+]
 
 
 @dataclass(frozen=True)
@@ -131,16 +140,21 @@ def full_tank_speed(params: PumpTankParams, top_m: float) -> float:
     return params.Kf * top_m / params.Rf
 
 
-def spilled_m3(params: PumpTankParams, omega_integral_rad: float, top_m: float,
-               d_ns: int) -> float:
+def spilled_m3(params: PumpTankParams, omega_integral_rad: float, top_m: float, d_ns: int) -> float:
     """What a tank held at its top ``H`` for ``d_ns`` spills, m^3: the mass balance of eq. (1)
     with ``h = H``, ``integral(q_in - q_o) dt = integral(omega) / Kf - H d / Rf`` (eqs. (2),
     (3)); ``omega_integral_rad`` is ``integral(omega) dt`` over the hold."""
     return omega_integral_rad / params.Kf - top_m * d_ns * 1e-9 / params.Rf
 
 
-def first_crossing_ns(hold: Callable[[int], NDArray[np.float64]], z0: NDArray[np.float64],
-                      d_ns: int, row: int, above: float | None, below: float | None) -> int:
+def first_crossing_ns(
+    hold: Callable[[int], NDArray[np.float64]],
+    z0: NDArray[np.float64],
+    d_ns: int,
+    row: int,
+    above: float | None,
+    below: float | None,
+) -> int:
     """The first ns in ``(0, d_ns]`` at which state ``row`` of ``hold(s) @ z0`` is above
     ``above`` (or below ``below``), by bisection; the caller saw it at ``d_ns`` and not at
     0. One crossing in the hold is assumed."""
@@ -168,8 +182,14 @@ class LimitedHold:
     spilled_m3: float = 0.0
 
 
-def hold_with_limits(model: PumpTankModel, z0: NDArray[np.float64], d_ns: int, tank: int,
-                     top_m: float | None, floor: bool) -> LimitedHold:
+def hold_with_limits(
+    model: PumpTankModel,
+    z0: NDArray[np.float64],
+    d_ns: int,
+    tank: int,
+    top_m: float | None,
+    floor: bool,
+) -> LimitedHold:
     """The first piece of holding ``z0`` for ``d_ns`` with the tank ``tank`` (FREE, FULL,
     EMPTY), a top at ``top_m`` (None: none) and, with ``floor``, a floor at 0: up to the
     instant a limit is reached or left, or the whole hold. A free level follows eq. (11); a
@@ -189,8 +209,14 @@ def hold_with_limits(model: PumpTankModel, z0: NDArray[np.float64], d_ns: int, t
     return LimitedHold(z, s, EMPTY, EMPTY if s == d_ns else FREE)
 
 
-def _free_hold(model: PumpTankModel, z0: NDArray[np.float64], z1: NDArray[np.float64],
-               d_ns: int, top_m: float | None, floor: bool) -> LimitedHold:
+def _free_hold(
+    model: PumpTankModel,
+    z0: NDArray[np.float64],
+    z1: NDArray[np.float64],
+    d_ns: int,
+    top_m: float | None,
+    floor: bool,
+) -> LimitedHold:
     """``hold_with_limits`` of a free level, ``z1`` the state after the whole hold."""
     exact = model.hold_matrix_uncached_ns
     if top_m is not None and z1[2] > top_m:
@@ -204,8 +230,9 @@ def _free_hold(model: PumpTankModel, z0: NDArray[np.float64], z1: NDArray[np.flo
     return LimitedHold(z, s, FREE, after)
 
 
-def _full_hold(model: PumpTankModel, z0: NDArray[np.float64], z1: NDArray[np.float64],
-               d_ns: int, top_m: float) -> LimitedHold:
+def _full_hold(
+    model: PumpTankModel, z0: NDArray[np.float64], z1: NDArray[np.float64], d_ns: int, top_m: float
+) -> LimitedHold:
     """``hold_with_limits`` of a full tank, ``z1`` the state after the whole hold."""
     exact = model.hold_matrix_uncached_ns
     keep = full_tank_speed(model.params, top_m)

@@ -14,9 +14,10 @@ from dataclasses import dataclass, field
 
 import can
 import numpy as np
-import pump_dbc
 from cantools.database.can import Database
 from numpy.typing import NDArray
+
+import pump_dbc
 from pump_dbc import ACCEPTED
 
 from .config import ActuatorConfig, SensorConfig, TankConfig
@@ -295,8 +296,9 @@ class PlantNode:
         full or empty."""
         top = self.tank_height_m
         while self.t_ns < t_ns:
-            piece = hold_with_limits(self.model, self.z, t_ns - self.t_ns, self._mode, top,
-                                     self.level_floor)
+            piece = hold_with_limits(
+                self.model, self.z, t_ns - self.t_ns, self._mode, top, self.level_floor
+            )
             c = self.counters
             if piece.during == FULL:
                 c.spilled_m3 += piece.spilled_m3

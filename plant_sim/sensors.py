@@ -36,13 +36,17 @@ class LevelSensorConfig:
     """
 
     adc_bits: int | None = setting(
-        None, "the level sensor's ADC resolution, bits, over [0, full_scale_m); none: no ADC",
-        check=whole(1, 32))
+        None,
+        "the level sensor's ADC resolution, bits, over [0, full_scale_m); none: no ADC",
+        check=whole(1, 32),
+    )
     #: the paper's tank runs at 0-1.1 m; 2 m leaves headroom
     full_scale_m: float = setting(2.0, "the ADC's full scale, m", check=positive)
     noise_m: float = setting(
-        0.0, "standard deviation of Gaussian noise on the level before the ADC, m",
-        check=nonnegative)
+        0.0,
+        "standard deviation of Gaussian noise on the level before the ADC, m",
+        check=nonnegative,
+    )
     seed: int = setting(0, "seed of the level noise", check=whole(0))
 
     def __post_init__(self) -> None:

@@ -54,10 +54,22 @@ REQUIRED: dict[str, tuple[str, ...]] = {
     "TankLevel": ("Crc", "Counter", "Level"),
     "PumpSpeed": ("Crc", "Counter", "Speed"),
     "LevelSetpoint": ("Setpoint", "Mode"),
-    "EcuStatus": ("State", "Counter", "Mode", "RxErrorCount", "FaultLevelTimeout",
-                  "FaultLevelRange", "FaultLevelStuck", "FaultHighHigh", "FaultSetpointTimeout",
-                  "FaultSetpointRange", "FaultRxLength", "FaultLevelModel",
-                  "FaultSpeedTimeout", "ResetNeeded"),
+    "EcuStatus": (
+        "State",
+        "Counter",
+        "Mode",
+        "RxErrorCount",
+        "FaultLevelTimeout",
+        "FaultLevelRange",
+        "FaultLevelStuck",
+        "FaultHighHigh",
+        "FaultSetpointTimeout",
+        "FaultSetpointRange",
+        "FaultRxLength",
+        "FaultLevelModel",
+        "FaultSpeedTimeout",
+        "ResetNeeded",
+    ),
     "EcuPidTerms1": ("PTerm", "ITerm"),
     "EcuPidTerms2": ("DTerm", "Demand"),
 }
@@ -117,7 +129,12 @@ def _check_e2e_layout(path: str | Path, message: Message) -> None:
         return
     for signal, start, length in (("Crc", 0, 8), ("Counter", 8, 4)):
         s = message.get_signal_by_name(signal)
-        if (s.start, s.length, s.byte_order, s.is_signed) != (start, length, "little_endian", False):
+        if (s.start, s.length, s.byte_order, s.is_signed) != (
+            start,
+            length,
+            "little_endian",
+            False,
+        ):
             raise ContractError(
                 f"{path}: signal {message.name}.{signal} must be unsigned bits {start}.."
                 f"{start + length - 1} (little endian) for E2E profile 2"
@@ -143,11 +160,13 @@ def _check_range_fits(path: str | Path, message: Message, signal: Signal) -> Non
         if not raw_lo <= raw <= raw_hi:
             lo, hi = sorted((offset + scale * raw_lo, offset + scale * raw_hi))
             sign = "signed" if signal.is_signed else "unsigned"
-            stated = ", ".join("-" if v is None else f"{v:g}"
-                               for v in (signal.minimum, signal.maximum))
+            stated = ", ".join(
+                "-" if v is None else f"{v:g}" for v in (signal.minimum, signal.maximum)
+            )
             raise ContractError(
-                f"{path}: signal {message.name}.{signal.name}: its range [{stated}] does not fit {signal.length} {sign} bits at scale "
-                f"{scale:g} (they hold [{lo:g}, {hi:g}])"
+                f"{path}: signal {message.name}.{signal.name}: its range [{stated}] does not "
+                f"fit {signal.length} {sign} bits at scale {scale:g} (they hold "
+                f"[{lo:g}, {hi:g}])"
             )
 
 
@@ -225,7 +244,7 @@ class FrameCodec:
         "length",
         "limits",
         "message",
-        "protected"
+        "protected",
     )
 
     def __init__(self, db: Database, name: str) -> None:
@@ -291,7 +310,9 @@ class FrameCodec:
         """Physical values of a frame (choices as their numbers, not their names)."""
         # cantools takes a bytearray (can.Message.data) as it is; its hint says bytes.
         return self.message.decode(  # type: ignore[return-value]
-            data, decode_choices=False, scaling=True  # type: ignore[arg-type]
+            data,  # type: ignore[arg-type]
+            decode_choices=False,
+            scaling=True,
         )
 
 

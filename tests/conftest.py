@@ -114,7 +114,8 @@ def kick_width_s(log, period_s=0.01):
 
 def realtime_run(args, out, tries=5):
     """Run the real-time leg until the host kept up (at most 1 % stale commands, the kick
-    within 0.1 ms of a period, no control cycle skipped), up to ``tries`` times; skip, saying why, if it never did.
+    within 0.1 ms of a period, no control cycle skipped), up to ``tries`` times; skip, saying why,
+    if it never did.
     The caller then checks the bounds."""
     why = []
     for i in range(tries):
@@ -159,9 +160,23 @@ def remote_bus(channel: str) -> Iterator[str]:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    proc = subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual", "-c", channel,
-                             "-H", "127.0.0.1", "-p", str(port)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "can_remote",
+            "-i",
+            "virtual",
+            "-c",
+            channel,
+            "-H",
+            "127.0.0.1",
+            "-p",
+            str(port),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         deadline = time.monotonic() + 60
         while True:

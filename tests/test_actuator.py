@@ -7,10 +7,10 @@ from __future__ import annotations
 import can
 import cantools
 import numpy as np
-import pump_dbc
 import pytest
-from conftest import DBC
 
+import pump_dbc
+from conftest import DBC
 from hilbench.cli import build_parser, main
 from hilbench.commands.options import scenario_from_args
 from hilbench.errors import ConfigError
@@ -24,10 +24,18 @@ DB = cantools.database.load_file(str(DBC), strict=True)
 def _scenario(name, settings=()):
     """A bench run named ``name``: no gains, the ECU at 1 ms with its task at the sensors'
     sample, the sensors at the DBC's 10 ms; then ``settings`` (dotted path, value)."""
-    return Scenario(name=name).with_settings([
-        ("ecu.kp", 0.0), ("ecu.ki", 0.0), ("ecu.kd", 0.0), ("ecu.period_s", 0.001),
-        ("ecu.phase_s", 0.0), ("sensors.level_period_s", 0.01),
-        ("sensors.speed_period_s", 0.01), *settings])
+    return Scenario(name=name).with_settings(
+        [
+            ("ecu.kp", 0.0),
+            ("ecu.ki", 0.0),
+            ("ecu.kd", 0.0),
+            ("ecu.period_s", 0.001),
+            ("ecu.phase_s", 0.0),
+            ("sensors.level_period_s", 0.01),
+            ("sensors.speed_period_s", 0.01),
+            *settings,
+        ]
+    )
 
 
 @pytest.fixture(scope="module")
@@ -50,13 +58,15 @@ def voltage_frame(volts, t, counter=[0]):  # noqa: B006 - one alive counter per 
 
 
 @pytest.mark.parametrize("command,applied", [(100.0, 24.0), (-50.0, 0.0), (12.0, 12.0)])
-def test_a_constant_command_settles_at_the_dc_gain_times_the_clipped_voltage(db, command,
-                                                                             applied):
+def test_a_constant_command_settles_at_the_dc_gain_times_the_clipped_voltage(db, command, applied):
     """Supply 0-24 V: 100 V applies 24 V, a negative command 0 V (the pump cannot run
     backwards). After 20 s (80 tank time constants A Rf = 0.25 s) the state is
     -A^-1 B times the applied voltage."""
-    plant = PlantNode(db, sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01),
-                      actuator=ActuatorConfig(supply_v=(0.0, 24.0)))
+    plant = PlantNode(
+        db,
+        sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01),
+        actuator=ActuatorConfig(supply_v=(0.0, 24.0)),
+    )
     plant.step(0.0, [voltage_frame(command, 0.0)])
     assert plant.u_v == pytest.approx(applied, abs=1e-9)
     plant.step(20.0, [])
@@ -70,8 +80,11 @@ def test_clipped_frames_and_volt_seconds_are_counted_exactly(db):
     """Supply 0-24 V, commands (t, V): (0, 10) (0.01, 30) (0.025, -5) (0.04, 24) (0.05, 50),
     counted up to t = 0.06. By hand: 30 V is cut by 6 V for 15 ms (0.09 V s), -5 V by 5 V
     below for 15 ms (0.075 V s), 50 V by 26 V for 10 ms (0.26 V s); 24 V is not clipped."""
-    plant = PlantNode(db, sensors=SensorConfig(level_period_s=0.005, speed_period_s=0.005),
-                      actuator=ActuatorConfig(supply_v=(0.0, 24.0)))
+    plant = PlantNode(
+        db,
+        sensors=SensorConfig(level_period_s=0.005, speed_period_s=0.005),
+        actuator=ActuatorConfig(supply_v=(0.0, 24.0)),
+    )
     for t, v in ((0.0, 10.0), (0.01, 30.0), (0.025, -5.0), (0.04, 24.0), (0.05, 50.0)):
         plant.step(t, [voltage_frame(v, t)])
         assert 0.0 <= plant.u_v <= 24.0
@@ -83,8 +96,18 @@ def test_clipped_frames_and_volt_seconds_are_counted_exactly(db):
     assert c.supply_cut_low_v_s == pytest.approx(0.075, rel=1e-9)
 
 
-@pytest.mark.parametrize("supply", [(24.0, 0.0), (0.0, 0.0), (float("nan"), 24.0),
-                                    (0.0, float("inf")), (5.0, 24.0), ("a", 1), (1.0,)])
+@pytest.mark.parametrize(
+    "supply",
+    [
+        (24.0, 0.0),
+        (0.0, 0.0),
+        (float("nan"), 24.0),
+        (0.0, float("inf")),
+        (5.0, 24.0),
+        ("a", 1),
+        (1.0,),
+    ],
+)
 def test_a_bad_supply_is_a_one_line_error(db, supply):
     with pytest.raises(ValueError, match="supply_v") as err:
         ActuatorConfig(supply_v=supply)
@@ -107,15 +130,18 @@ def test_ecu_limits_outside_the_dbc_range_are_a_config_error():
 def _pid_10ms(*settings):
     """The paper's PID 12/15/3 with the ECU and the sensors at 10 ms (the task at the
     sensors' sample)."""
-    return _scenario("PID", [("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3),
-                             ("ecu.period_s", 0.01), *settings])
+    return _scenario(
+        "PID", [("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3), ("ecu.period_s", 0.01), *settings]
+    )
 
 
 def test_a_supply_that_clips_nothing_leaves_the_log_byte_identical(tmp_path):
     """Off by default; a supply wider than every command changes no frame."""
     a = run_scenario(_pid_10ms(("run.duration_s", 1.0)), tmp_path / "a.log")
-    b = run_scenario(_pid_10ms(("run.duration_s", 1.0), ("actuator.supply_v", (-1000.0, 1000.0))),
-                     tmp_path / "b.log")
+    b = run_scenario(
+        _pid_10ms(("run.duration_s", 1.0), ("actuator.supply_v", (-1000.0, 1000.0))),
+        tmp_path / "b.log",
+    )
     assert a.log.read_bytes() == b.log.read_bytes()
     assert b.plant["supply_clipped_frames"] == 0 and b.plant["supply_cut_high_v_s"] == 0.0
 
@@ -126,8 +152,13 @@ def test_a_supply_that_clips_nothing_leaves_the_log_byte_identical(tmp_path):
 def _iterms(log):
     """ITerm of every EcuPidTerms1 frame in the log, decoded by cantools."""
     m = DB.get_message_by_name("EcuPidTerms1")
-    return np.array([DB.decode_message(x.arbitration_id, x.data)["ITerm"]
-                     for x in can.LogReader(str(log)) if x.arbitration_id == m.frame_id])
+    return np.array(
+        [
+            DB.decode_message(x.arbitration_id, x.data)["ITerm"]
+            for x in can.LogReader(str(log))
+            if x.arbitration_id == m.frame_id
+        ]
+    )
 
 
 @pytest.fixture(scope="module")
@@ -138,8 +169,9 @@ def big_step(tmp_path_factory):
     big = [("run.setpoint_m", 10.0), ("run.duration_s", 6.0), ("actuator.supply_v", (0.0, 24.0))]
     return {
         "unaware": run_scenario(_pid_10ms(*big), out / "unaware.log"),
-        "limited": run_scenario(_pid_10ms(*big, ("ecu.limits_v", (0.0, 24.0))),
-                                out / "limited.log"),
+        "limited": run_scenario(
+            _pid_10ms(*big, ("ecu.limits_v", (0.0, 24.0))), out / "limited.log"
+        ),
     }
 
 
@@ -169,19 +201,40 @@ def test_an_ecu_with_the_supply_limits_holds_its_integral_and_overshoots_less(bi
 
 
 def _actuator_settings(s):
-    return {"supply_v": s.actuator.supply_v, "ecu_limits_v": s.ecu.limits_v,
-            "fixed_point": s.ecu.fixed_point, "pump_timeout_s": s.actuator.timeout_s}
+    return {
+        "supply_v": s.actuator.supply_v,
+        "ecu_limits_v": s.ecu.limits_v,
+        "fixed_point": s.ecu.fixed_point,
+        "pump_timeout_s": s.actuator.timeout_s,
+    }
 
 
 def test_options_give_the_scenario_fields():
-    args = build_parser().parse_args(["run", "--supply", "0,24", "--ecu-limits=-5,24",
-                                      "--fixed-point", "q16.16", "--pump-timeout", "0.05"])
+    args = build_parser().parse_args(
+        [
+            "run",
+            "--supply",
+            "0,24",
+            "--ecu-limits=-5,24",
+            "--fixed-point",
+            "q16.16",
+            "--pump-timeout",
+            "0.05",
+        ]
+    )
     assert _actuator_settings(scenario_from_args(args)) == {
-        "supply_v": (0.0, 24.0), "ecu_limits_v": (-5.0, 24.0), "fixed_point": "Q16.16",
-        "pump_timeout_s": 0.05}
+        "supply_v": (0.0, 24.0),
+        "ecu_limits_v": (-5.0, 24.0),
+        "fixed_point": "Q16.16",
+        "pump_timeout_s": 0.05,
+    }
     args = build_parser().parse_args(["paper"])
     assert _actuator_settings(scenario_from_args(args)) == {
-        "supply_v": None, "ecu_limits_v": None, "fixed_point": None, "pump_timeout_s": None}
+        "supply_v": None,
+        "ecu_limits_v": None,
+        "fixed_point": None,
+        "pump_timeout_s": None,
+    }
 
 
 BAD = [
@@ -204,8 +257,13 @@ BAD = [
 @pytest.mark.parametrize("args,culprit", BAD, ids=[" ".join(a) for a, _ in BAD])
 def test_bad_actuator_options_are_one_line(command, args, culprit, tmp_path, capsys):
     extra = ["--ecu-period", "0.01", "--duration", "0.5", "--jobs", "1", "--no-plot"]
-    argv = [command, *args, "--out", str(tmp_path), *(extra if command == "paper" else
-                                                       ["--duration", "0.5"])]
+    argv = [
+        command,
+        *args,
+        "--out",
+        str(tmp_path),
+        *(extra if command == "paper" else ["--duration", "0.5"]),
+    ]
     try:
         status = main(argv)
     except SystemExit as exit_:

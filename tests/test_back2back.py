@@ -26,8 +26,8 @@ from pathlib import Path
 
 import can
 import pytest
-from conftest import DBC, IN_VM, ROOT, STEP_AT, realtime_run, remote_bus, run_json
 
+from conftest import DBC, IN_VM, ROOT, STEP_AT, realtime_run, remote_bus, run_json
 from hilbench.cli import main
 from hilbench.realtime import node_commands
 from hilbench.scenario import Scenario
@@ -47,15 +47,19 @@ ECU_LEVEL_TIMEOUT_S = 0.5 if IN_VM else None
 ECU_ARGS = ["--ecu-level-timeout", str(ECU_LEVEL_TIMEOUT_S)] if IN_VM else []
 
 
-@pytest.fixture(params=[
-    "remote",
-    pytest.param("vcan", marks=pytest.mark.vcan),
-])
+@pytest.fixture(
+    params=[
+        "remote",
+        pytest.param("vcan", marks=pytest.mark.vcan),
+    ]
+)
 def shared_bus(request):
     """A bus that separate processes share, as a bus spec."""
     if request.param == "vcan":
         if not HAVE_VCAN:
-            pytest.skip("no vcan0 on this kernel: test_vcan_part_inside_the_vm runs it in tools/vm-run")
+            pytest.skip(
+                "no vcan0 on this kernel: test_vcan_part_inside_the_vm runs it in tools/vm-run"
+            )
         yield "socketcan:vcan0"
         return
     with remote_bus("back2back") as spec:
@@ -70,8 +74,9 @@ def _check_against_virtual(real, virtual):
         assert real["bus"]["overshoot_pct"] < 100, detail  # stable, if slow
         return
     assert abs(real["bus"]["overshoot_pct"] - virtual["bus"]["overshoot_pct"]) <= 1.5, detail
-    assert real["bus"]["settling_time_s"] == pytest.approx(virtual["bus"]["settling_time_s"],
-                                                           rel=0.10), detail
+    assert real["bus"]["settling_time_s"] == pytest.approx(
+        virtual["bus"]["settling_time_s"], rel=0.10
+    ), detail
 
 
 def _virtual(args, out):
@@ -121,8 +126,21 @@ def test_candump_beside_the_bench_captures_what_cantools_decodes(tmp_path):
     try:
         time.sleep(0.2)  # candump's socket is bound before the first frame
         assert candump.poll() is None, candump.stderr.read() if candump.stderr else ""
-        status = main(["run", "--realtime", *ECU_ARGS, "--bus", "socketcan:vcan0", "--duration", "1",
-                       "--step-at", "0.3", "--out", str(tmp_path / "r")])
+        status = main(
+            [
+                "run",
+                "--realtime",
+                *ECU_ARGS,
+                "--bus",
+                "socketcan:vcan0",
+                "--duration",
+                "1",
+                "--step-at",
+                "0.3",
+                "--out",
+                str(tmp_path / "r"),
+            ]
+        )
         assert status == 0
     finally:
         candump.send_signal(signal.SIGINT)
@@ -132,16 +150,22 @@ def test_candump_beside_the_bench_captures_what_cantools_decodes(tmp_path):
     theirs = _frames(capture)
     assert len(ours) == sum(row["frames"].values()) > 100
     # The bench's log is a stretch of candump's capture (candump ran before and after).
-    start = next(i for i in range(len(theirs)) if theirs[i:i + len(ours)] == ours)
-    assert theirs[start:start + len(ours)] == ours
+    start = next(i for i in range(len(theirs)) if theirs[i : i + len(ours)] == ours)
+    assert theirs[start : start + len(ours)] == ours
     # cantools' own command line decodes the capture with the bench's DBC.
-    decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line", str(DBC)],
-                             input=capture.read_text(), capture_output=True, text=True,
-                             timeout=120, check=True).stdout.splitlines()
+    decoded = subprocess.run(
+        [sys.executable, "-m", "cantools", "decode", "--single-line", str(DBC)],
+        input=capture.read_text(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    ).stdout.splitlines()
     assert len(decoded) == len(theirs)
     names = {"MotorVoltage", "TankLevel", "PumpSpeed", "LevelSetpoint", "EcuStatus"}
-    assert all(any(f" {n}(" in line for n in names | {"EcuPidTerms1", "EcuPidTerms2"})
-               for line in decoded), [x for x in decoded if "(" not in x][:3]
+    assert all(
+        any(f" {n}(" in line for n in names | {"EcuPidTerms1", "EcuPidTerms2"}) for line in decoded
+    ), [x for x in decoded if "(" not in x][:3]
     assert names <= {n for line in decoded for n in names if f" {n}(" in line}
     # hilbench metrics on candump's capture agrees with the bench's own JSON: the same level
     # frames; only the step instant differs in definition (the capture's step frame as the
@@ -152,15 +176,33 @@ def test_candump_beside_the_bench_captures_what_cantools_decodes(tmp_path):
 
 @pytest.mark.vcan
 @pytest.mark.skipif(not HAVE_VCAN, reason="no vcan0 on this kernel: runs inside tools/vm-run")
-@pytest.mark.skipif(shutil.which("canplayer") is None or shutil.which("candump") is None,
-                    reason="can-utils not installed")
+@pytest.mark.skipif(
+    shutil.which("canplayer") is None or shutil.which("candump") is None,
+    reason="can-utils not installed",
+)
 def test_canplayer_plays_a_bench_log_onto_vcan(tmp_path):
     """can-utils' canplayer sends a log the bench wrote in virtual time onto vcan0 (with its
     timing) while candump -L records: the same frames in the same order, and hilbench
     metrics on the capture gives the run's bus figures (canplayer's timing on an emulated
     CPU: times to 20 ms)."""
-    assert main(["run", "--duration", "1", "--step-at", "0.2", "--ecu-period", "0.01",
-                 "--sensor-period", "0.01", "--out", str(tmp_path / "v")]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "--duration",
+                "1",
+                "--step-at",
+                "0.2",
+                "--ecu-period",
+                "0.01",
+                "--sensor-period",
+                "0.01",
+                "--out",
+                str(tmp_path / "v"),
+            ]
+        )
+        == 0
+    )
     row = run_json(tmp_path / "v" / "run.json")
     log = tmp_path / "v" / row["log"]
     capture = tmp_path / "played.log"
@@ -169,8 +211,7 @@ def test_canplayer_plays_a_bench_log_onto_vcan(tmp_path):
     try:
         time.sleep(0.2)
         assert candump.poll() is None, candump.stderr.read() if candump.stderr else ""
-        subprocess.run(["canplayer", "-I", str(log)], check=True, timeout=120,
-                       capture_output=True)
+        subprocess.run(["canplayer", "-I", str(log)], check=True, timeout=120, capture_output=True)
         time.sleep(0.2)
     finally:
         candump.send_signal(signal.SIGINT)
@@ -215,14 +256,24 @@ def test_attach_to_running_nodes_then_stop_them_with_sigterm(tmp_path, shared_bu
     """The vcan bench session of the README: the plant and the ECU are started by hand;
     hilbench run --attach steps them twice (0 -> 1 m, then 1 -> 0.5 m: the nodes keep
     running between sessions); SIGTERM then stops each node cleanly with its summary."""
-    scenario = Scenario(name="attach").with_settings([
-        ("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3),
-        ("ecu.period_s", 0.01), ("ecu.phase_s", 0.001),
-        ("ecu.monitors.level_timeout_s", ECU_LEVEL_TIMEOUT_S),
-        ("sensors.level_period_s", 0.01), ("sensors.speed_period_s", 0.01)])
-    procs = {name: subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for name, cmd in node_commands(scenario, shared_bus,
-                                                 scenario_file=tmp_path / "nodes.toml").items()}
+    scenario = Scenario(name="attach").with_settings(
+        [
+            ("ecu.kp", 12),
+            ("ecu.ki", 15),
+            ("ecu.kd", 3),
+            ("ecu.period_s", 0.01),
+            ("ecu.phase_s", 0.001),
+            ("ecu.monitors.level_timeout_s", ECU_LEVEL_TIMEOUT_S),
+            ("sensors.level_period_s", 0.01),
+            ("sensors.speed_period_s", 0.01),
+        ]
+    )
+    procs = {
+        name: subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for name, cmd in node_commands(
+            scenario, shared_bus, scenario_file=tmp_path / "nodes.toml"
+        ).items()
+    }
     try:
         _wait_for_running_ecu(shared_bus)
         common = ["run", "--realtime", "--attach", "--bus", shared_bus, "--duration", DURATION]
@@ -235,8 +286,22 @@ def test_attach_to_running_nodes_then_stop_them_with_sigterm(tmp_path, shared_bu
         assert up["bus"]["steady_state"] == pytest.approx(1.0, abs=0.05)
         assert up["timing"]["frames_lost"] == {}
         # A second session on the same nodes, from where the first one left the tank.
-        assert main([*common, "--step-at", "0.5", "--step-from", "1.0", "--step", "0.5",
-                     "--out", str(tmp_path / "down")]) == 0
+        assert (
+            main(
+                [
+                    *common,
+                    "--step-at",
+                    "0.5",
+                    "--step-from",
+                    "1.0",
+                    "--step",
+                    "0.5",
+                    "--out",
+                    str(tmp_path / "down"),
+                ]
+            )
+            == 0
+        )
         down = run_json(tmp_path / "down" / "run.json")
         assert down["bus"]["steady_state"] == pytest.approx(0.5, abs=0.05)
         assert down["bus"]["rise_time_s"] > 0  # a step down is measured like a step up
@@ -244,8 +309,9 @@ def test_attach_to_running_nodes_then_stop_them_with_sigterm(tmp_path, shared_bu
         for proc in procs.values():
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
-        results = {name: (*proc.communicate(timeout=60), proc.returncode)
-                   for name, proc in procs.items()}
+        results = {
+            name: (*proc.communicate(timeout=60), proc.returncode) for name, proc in procs.items()
+        }
     for name, (out, err, code) in results.items():
         assert code == 0 and err == "", (name, code, err)
         summary = json.loads(out.strip().splitlines()[-1])
@@ -270,13 +336,31 @@ def test_vcan_part_inside_the_vm():
     vm_run = ROOT / "tools" / "vm-run"
     if shutil.which("qemu-system-x86_64") is None:
         if os.environ.get("CI") == "true":
-            pytest.fail("CI: qemu-system-x86_64 is missing, so the vcan tests cannot run "
-                        "(.ci/run installs it)")
-        pytest.skip("no vcan0 and no qemu-system-x86_64: install it to run the vcan tests "
-                    "inside tools/vm-run (see the README)")
-    cmd = [str(vm_run), "--timeout", "1500", "--cwd", str(ROOT), "--",
-           sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-m", "vcan", "-v",
-           str(Path(__file__).relative_to(ROOT))]
+            pytest.fail(
+                "CI: qemu-system-x86_64 is missing, so the vcan tests cannot run "
+                "(.ci/run installs it)"
+            )
+        pytest.skip(
+            "no vcan0 and no qemu-system-x86_64: install it to run the vcan tests "
+            "inside tools/vm-run (see the README)"
+        )
+    cmd = [
+        str(vm_run),
+        "--timeout",
+        "1500",
+        "--cwd",
+        str(ROOT),
+        "--",
+        sys.executable,
+        "-m",
+        "pytest",
+        "-p",
+        "no:cacheprovider",
+        "-m",
+        "vcan",
+        "-v",
+        str(Path(__file__).relative_to(ROOT)),
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1800, check=False)
     report = proc.stdout[-6000:] + proc.stderr[-3000:]
     print(report)  # shown with -s, and in the failure report below

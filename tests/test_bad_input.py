@@ -23,8 +23,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import DBC, ROOT
 
+from conftest import DBC, ROOT
 from hilbench.cli import main
 
 #: A placeholder for the row's temporary directory.
@@ -33,8 +33,11 @@ TMP = "{tmp}"
 
 def _dbc_without(tmp: Path, name: str, drop: str) -> Path:
     path = tmp / name
-    path.write_text("".join(line for line in DBC.read_text().splitlines(keepends=True)
-                            if not line.startswith(drop)))
+    path.write_text(
+        "".join(
+            line for line in DBC.read_text().splitlines(keepends=True) if not line.startswith(drop)
+        )
+    )
     return path
 
 
@@ -53,52 +56,63 @@ FILES = {
     "binary.dbc": lambda t: (t / "binary.dbc").write_bytes(bytes(range(256)) * 4),
     "folder.dbc": lambda t: (t / "folder.dbc").mkdir(),
     "no_level.dbc": lambda t: _dbc_without(t, "no_level.dbc", " SG_ Level "),
-    "no_setpoint_msg.dbc": lambda t: _dbc_replacing(t, "no_setpoint_msg.dbc",
-                                                    "BO_ 512 LevelSetpoint:", "BO_ 512 Setpoint:"),
+    "no_setpoint_msg.dbc": lambda t: _dbc_replacing(
+        t, "no_setpoint_msg.dbc", "BO_ 512 LevelSetpoint:", "BO_ 512 Setpoint:"
+    ),
     # A signal too small for its range: 8 bits cannot carry [-2000, 2000] m at 1 um.
-    "level_8bit.dbc": lambda t: _dbc_replacing(t, "level_8bit.dbc", " SG_ Level : 16|32@1-",
-                                               " SG_ Level : 16|8@1-"),
+    "level_8bit.dbc": lambda t: _dbc_replacing(
+        t, "level_8bit.dbc", " SG_ Level : 16|32@1-", " SG_ Level : 16|8@1-"
+    ),
     # A signal that does not fit its frame.
-    "level_64bit.dbc": lambda t: _dbc_replacing(t, "level_64bit.dbc", " SG_ Level : 16|32@1-",
-                                                " SG_ Level : 16|64@1-"),
+    "level_64bit.dbc": lambda t: _dbc_replacing(
+        t, "level_64bit.dbc", " SG_ Level : 16|32@1-", " SG_ Level : 16|64@1-"
+    ),
     # A frame shorter than the E2E layout needs.
-    "short_frame.dbc": lambda t: _dbc_replacing(t, "short_frame.dbc", "BO_ 272 TankLevel: 8",
-                                                "BO_ 272 TankLevel: 1"),
+    "short_frame.dbc": lambda t: _dbc_replacing(
+        t, "short_frame.dbc", "BO_ 272 TankLevel: 8", "BO_ 272 TankLevel: 1"
+    ),
     "empty.log": lambda t: (t / "empty.log").write_text(""),
     "garbage.log": lambda t: (t / "garbage.log").write_text("not a log\n\x00\xff\n"),
     "folder.log": lambda t: (t / "folder.log").mkdir(),
     "capture.frob": lambda t: (t / "capture.frob").write_text("(0.0) vcan0 110#00\n"),
     # Another DBC's traffic (OBD-II requests): no id of pump.dbc.
     "other_dbc.log": lambda t: (t / "other_dbc.log").write_text(
-        "(0.000000) can0 7DF#02010C0000000000\n(0.100000) can0 7E8#04410C1AF8000000\n"),
+        "(0.000000) can0 7DF#02010C0000000000\n(0.100000) can0 7E8#04410C1AF8000000\n"
+    ),
     # The bench's frames, the setpoint never changing.
     "no_step.log": lambda t: (t / "no_step.log").write_text(
         "(0.000000) vcan0 200#40420F0001000000 R\n(0.000000) vcan0 110#A000000000000000 R\n"
-        "(0.100000) vcan0 200#40420F0001000000 R\n"),
+        "(0.100000) vcan0 200#40420F0001000000 R\n"
+    ),
     "sweep_folder.toml": lambda t: (t / "sweep_folder.toml").mkdir(),
     "sweep_binary.toml": lambda t: (t / "sweep_binary.toml").write_bytes(b"\xff\xfe\x00[base]"),
     "sweep_bad_dbc.toml": lambda t: (t / "sweep_bad_dbc.toml").write_text(
-        '[base]\ndbc.file = "/nonexistent/pump.dbc"\n'),
+        '[base]\ndbc.file = "/nonexistent/pump.dbc"\n'
+    ),
     "sweep_bad_interface.toml": lambda t: (t / "sweep_bad_interface.toml").write_text(
-        '[base]\nrun.interface = "kvaser"\n'),
+        '[base]\nrun.interface = "kvaser"\n'
+    ),
     "sweep_impossible.toml": lambda t: (t / "sweep_impossible.toml").write_text(
-        '[base]\necu.period_s = 0.01\nsensors.level_period_s = 1e-12\n'),
+        "[base]\necu.period_s = 0.01\nsensors.level_period_s = 1e-12\n"
+    ),
     # Scenario files: unknown key (with the nearest), wrong type, out of range, not TOML.
     "scenario_unknown.toml": lambda t: (t / "scenario_unknown.toml").write_text(
-        "[run]\nduration_s = 2\n\n[ecu]\nperod_s = 0.01\n"),
+        "[run]\nduration_s = 2\n\n[ecu]\nperod_s = 0.01\n"
+    ),
     "scenario_type.toml": lambda t: (t / "scenario_type.toml").write_text(
-        '[ecu.monitors]\nenabled = "yes"\n'),
-    "scenario_range.toml": lambda t: (t / "scenario_range.toml").write_text(
-        "[wire]\nloss = 1.5\n"),
-    "scenario_plant.toml": lambda t: (t / "scenario_plant.toml").write_text(
-        "[plant]\nA = -0.5\n"),
+        '[ecu.monitors]\nenabled = "yes"\n'
+    ),
+    "scenario_range.toml": lambda t: (t / "scenario_range.toml").write_text("[wire]\nloss = 1.5\n"),
+    "scenario_plant.toml": lambda t: (t / "scenario_plant.toml").write_text("[plant]\nA = -0.5\n"),
     "scenario_garbage.toml": lambda t: (t / "scenario_garbage.toml").write_text("[run\n"),
     "scenario.json": lambda t: (t / "scenario.json").write_text('{"settings": {"run": 3}}'),
     # ECU scenario files with a tank model short of a field, and one with a bad field.
     "tank_model_short.toml": lambda t: (t / "tank_model_short.toml").write_text(
-        "[ecu.monitors.tank_model]\narea_m2 = 0.5\noutlet_s_per_m2 = 0.5\n"),
+        "[ecu.monitors.tank_model]\narea_m2 = 0.5\noutlet_s_per_m2 = 0.5\n"
+    ),
     "tank_model_bad.toml": lambda t: (t / "tank_model_bad.toml").write_text(
-        "[ecu.monitors.tank_model]\narea_m2 = 0.5\noutlet_s_per_m2 = -1\nkf_rad_per_m3 = 1\n"),
+        "[ecu.monitors.tank_model]\narea_m2 = 0.5\noutlet_s_per_m2 = -1\nkf_rad_per_m3 = 1\n"
+    ),
 }
 
 HB = "hilbench"  # the row runs ``hilbench.cli.main`` in-process
@@ -111,8 +125,19 @@ CASES: list[tuple[str, list[str], str]] = [
     (HB, ["run", "--dbc", "{tmp}/missing.dbc"], "{tmp}/missing.dbc"),
     (HB, ["paper", "--dbc", "{tmp}/missing.dbc"], "{tmp}/missing.dbc"),
     (HB, ["margin", "--dbc", "{tmp}/missing.dbc"], "{tmp}/missing.dbc"),
-    (HB, ["dbc", "--dbc", "{tmp}/missing.dbc", "--resolution", "Level=0.001",
-          "--out", "{tmp}/o.dbc"], "{tmp}/missing.dbc"),
+    (
+        HB,
+        [
+            "dbc",
+            "--dbc",
+            "{tmp}/missing.dbc",
+            "--resolution",
+            "Level=0.001",
+            "--out",
+            "{tmp}/o.dbc",
+        ],
+        "{tmp}/missing.dbc",
+    ),
     (HB, ["run", "--dbc", "{tmp}/garbage.dbc"], "{tmp}/garbage.dbc"),
     (HB, ["run", "--dbc", "{tmp}/empty.dbc"], "{tmp}/empty.dbc"),
     (HB, ["run", "--dbc", "{tmp}/binary.dbc"], "{tmp}/binary.dbc"),
@@ -122,8 +147,19 @@ CASES: list[tuple[str, list[str], str]] = [
     (HB, ["run", "--dbc", "{tmp}/level_8bit.dbc"], "TankLevel.Level"),
     (HB, ["run", "--dbc", "{tmp}/level_64bit.dbc"], "{tmp}/level_64bit.dbc"),
     (HB, ["run", "--dbc", "{tmp}/short_frame.dbc"], "TankLevel"),
-    (HB, ["dbc", "--dbc", "{tmp}/garbage.dbc", "--resolution", "Level=0.001",
-          "--out", "{tmp}/o.dbc"], "{tmp}/garbage.dbc"),
+    (
+        HB,
+        [
+            "dbc",
+            "--dbc",
+            "{tmp}/garbage.dbc",
+            "--resolution",
+            "Level=0.001",
+            "--out",
+            "{tmp}/o.dbc",
+        ],
+        "{tmp}/garbage.dbc",
+    ),
     (ECU, ["--bus", "virtual", "--dbc", "{tmp}/missing.dbc"], "{tmp}/missing.dbc"),
     (ECU, ["--bus", "virtual", "--dbc", "{tmp}/binary.dbc"], "{tmp}/binary.dbc"),
     (ECU, ["--bus", "virtual", "--dbc", "{tmp}/folder.dbc"], "{tmp}/folder.dbc"),
@@ -137,29 +173,61 @@ CASES: list[tuple[str, list[str], str]] = [
     (HB, ["sweep", "{tmp}/sweep_bad_interface.toml"], "interface"),
     (HB, ["sweep", "{tmp}/sweep_impossible.toml"], "level_period_s"),
     # -- scenario files, through every command that reads one ----------------------------
-    (HB, ["run", "{tmp}/scenario_unknown.toml"],
-     "{tmp}/scenario_unknown.toml:5: ecu.perod_s: unknown setting (did you mean 'period_s'?)"),
+    (
+        HB,
+        ["run", "{tmp}/scenario_unknown.toml"],
+        "{tmp}/scenario_unknown.toml:5: ecu.perod_s: unknown setting (did you mean 'period_s'?)",
+    ),
     (HB, ["run", "--scenario", "{tmp}/missing.toml"], "{tmp}/missing.toml"),
-    (HB, ["run", "{tmp}/scenario_type.toml"],
-     "{tmp}/scenario_type.toml:2: ecu.monitors.enabled: expected true or false"),
-    (HB, ["run", "{tmp}/scenario_range.toml"],
-     "{tmp}/scenario_range.toml:2: wire.loss: must be a probability in [0, 1)"),
+    (
+        HB,
+        ["run", "{tmp}/scenario_type.toml"],
+        "{tmp}/scenario_type.toml:2: ecu.monitors.enabled: expected true or false",
+    ),
+    (
+        HB,
+        ["run", "{tmp}/scenario_range.toml"],
+        "{tmp}/scenario_range.toml:2: wire.loss: must be a probability in [0, 1)",
+    ),
     (HB, ["run", "{tmp}/scenario_garbage.toml"], "{tmp}/scenario_garbage.toml: not a TOML file"),
     (HB, ["run", "{tmp}/scenario.json"], "{tmp}/scenario.json: run: expected a table"),
     (HB, ["scenario", "{tmp}/scenario_unknown.toml"], "{tmp}/scenario_unknown.toml:5"),
-    (HB, ["paper", "--scenario", "{tmp}/scenario_plant.toml"],
-     "{tmp}/scenario_plant.toml:2: plant.A: must be a finite number > 0"),
+    (
+        HB,
+        ["paper", "--scenario", "{tmp}/scenario_plant.toml"],
+        "{tmp}/scenario_plant.toml:2: plant.A: must be a finite number > 0",
+    ),
     (HB, ["margin", "--scenario", "{tmp}/scenario_range.toml"], "{tmp}/scenario_range.toml:2"),
-    (HB, ["replay", "{tmp}/no_step.log", "--scenario", "{tmp}/scenario_type.toml"],
-     "{tmp}/scenario_type.toml:2"),
-    (HB, ["gateway", "--from", "socketcan:vcan0", "--to", "socketcan:vcan1", "--scenario",
-          "{tmp}/scenario_range.toml"], "{tmp}/scenario_range.toml:2: wire.loss"),
+    (
+        HB,
+        ["replay", "{tmp}/no_step.log", "--scenario", "{tmp}/scenario_type.toml"],
+        "{tmp}/scenario_type.toml:2",
+    ),
+    (
+        HB,
+        [
+            "gateway",
+            "--from",
+            "socketcan:vcan0",
+            "--to",
+            "socketcan:vcan1",
+            "--scenario",
+            "{tmp}/scenario_range.toml",
+        ],
+        "{tmp}/scenario_range.toml:2: wire.loss",
+    ),
     (HB, ["run", "--set", "ecu.period=0.01"], "--set ecu.period: unknown setting"),
     (HB, ["run", "--set", "ecu.kp"], "--set"),
-    (ECU, ["--bus", "virtual", "--scenario", "{tmp}/scenario_type.toml"],
-     "{tmp}/scenario_type.toml:2: ecu.monitors.enabled"),
-    (PLANT, ["--bus", "virtual", "--scenario", "{tmp}/scenario_plant.toml"],
-     "{tmp}/scenario_plant.toml:2: plant.A"),
+    (
+        ECU,
+        ["--bus", "virtual", "--scenario", "{tmp}/scenario_type.toml"],
+        "{tmp}/scenario_type.toml:2: ecu.monitors.enabled",
+    ),
+    (
+        PLANT,
+        ["--bus", "virtual", "--scenario", "{tmp}/scenario_plant.toml"],
+        "{tmp}/scenario_plant.toml:2: plant.A",
+    ),
     (ECU, ["--bus", "virtual", "--scenario", "{tmp}/missing.toml"], "{tmp}/missing.toml"),
     # -- CAN logs -------------------------------------------------------------------------
     (HB, ["metrics", "{tmp}/missing.log"], "{tmp}/missing.log"),
@@ -183,12 +251,22 @@ CASES: list[tuple[str, list[str], str]] = [
     (HB, ["run", "--realtime", "--bus", "virtual,bitrate"], "bitrate"),
     (HB, ["run", "--realtime", "--bus", ""], "bus"),
     (HB, ["run", "--realtime", "--bus", "remote"], "remote"),
-    (HB, ["run", "--realtime", "--duration", "0.2", "--bus", "socketcan:nosuchcan0"],
-     "nosuchcan0"),
+    (HB, ["run", "--realtime", "--duration", "0.2", "--bus", "socketcan:nosuchcan0"], "nosuchcan0"),
     (HB, ["gateway", "--from", "frobcan:0", "--to", "socketcan:vcan1"], "frobcan"),
     (HB, ["gateway", "--from", "socketcan:vcan0", "--to", "socketcan:vcan0,x"], "--to"),
-    (HB, ["gateway", "--from", "socketcan:nosuchcan0", "--to", "socketcan:nosuchcan1",
-          "--duration", "0.1"], "nosuchcan0"),
+    (
+        HB,
+        [
+            "gateway",
+            "--from",
+            "socketcan:nosuchcan0",
+            "--to",
+            "socketcan:nosuchcan1",
+            "--duration",
+            "0.1",
+        ],
+        "nosuchcan0",
+    ),
     (ECU, ["--bus", "frobcan:0"], "frobcan"),
     (ECU, ["--bus", "virtual,=1"], "--bus"),
     (PLANT, ["--bus", "socketcan:nosuchcan0"], "nosuchcan0"),
@@ -277,8 +355,14 @@ def test_bad_input_is_one_line_exit_2_no_traceback(case, tmp_path, capsys):
         captured = capsys.readouterr()
         err = captured.err
     else:
-        proc = subprocess.run([sys.executable, "-m", who, *args], capture_output=True,
-                              text=True, timeout=60, cwd=ROOT, check=False)
+        proc = subprocess.run(
+            [sys.executable, "-m", who, *args],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            cwd=ROOT,
+            check=False,
+        )
         status, err = proc.returncode, proc.stderr
     lines = err.strip().splitlines()
     assert status == 2, (status, err)

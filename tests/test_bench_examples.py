@@ -19,13 +19,18 @@ def test_step_meets_the_paper_criteria(bench):
     bench.advance(10.0)  # 10 simulated seconds: about half a second of wall time
     m = bench.metrics()  # the plant's true level, from the step on
     assert PAPER_CRITERIA.check(m, 1.0) == {
-        "settling_time_s": True, "overshoot_pct": True, "steady_state_error": True}
+        "settling_time_s": True,
+        "overshoot_pct": True,
+        "steady_state_error": True,
+    }
     assert m.overshoot_pct < 5.0 and m.settling_time_s < 2.0
 
 
 def test_ecu_fails_safe_when_the_level_frame_stops(bench):
-    bench.start(faults=["drop:TankLevel@2-"],  # no TankLevel frame from t = 2 s on
-                settings={"ecu.phase_s": 0.0})  # the ECU's task at the sample
+    bench.start(
+        faults=["drop:TankLevel@2-"],  # no TankLevel frame from t = 2 s on
+        settings={"ecu.phase_s": 0.0},
+    )  # the ECU's task at the sample
     bench.set_setpoint(1.0)
     bench.advance(2.0)
     assert bench.state == "RUN"
@@ -54,5 +59,6 @@ def test_setpoint_step_does_not_kick_the_derivative_on_measurement(bench):
     assert kick["error"][1] == pytest.approx(300.0, rel=1e-6)  # DTerm is a float32
     assert kick["measurement"][0] == pytest.approx(12.15, abs=1e-4)
     assert kick["measurement"][1] == 0.0
+
 
 # bench-examples:end

@@ -79,9 +79,14 @@ def pytester_dir(tmp_path):
         "    assert not any(can.interfaces.virtual.channels.values())\n"
         "    assert list(hilbench.vbus._channels) == [bench.scenario.run.channel]\n"
     )
-    return subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
-                           "test_user.py"], cwd=tmp_path, capture_output=True, text=True,
-                          timeout=60, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "test_user.py"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
 
 
 def example_block() -> str:
@@ -104,8 +109,15 @@ def test_one_second_has_the_dbc_cycle_counts(bench):
     bench.start()
     bench.advance(1.0)
     assert bench.now == 1.0
-    for name in ("MotorVoltage", "TankLevel", "PumpSpeed", "EcuStatus", "EcuPidTerms1",
-                 "EcuPidTerms2", "LevelSetpoint"):
+    for name in (
+        "MotorVoltage",
+        "TankLevel",
+        "PumpSpeed",
+        "EcuStatus",
+        "EcuPidTerms1",
+        "EcuPidTerms2",
+        "LevelSetpoint",
+    ):
         t, _ = bench.series(f"{name}.{DB.get_message_by_name(name).signals[-1].name}")
         period = cycle_s(name)
         # The plant and the tester send at 0, T, 2T, ...; the ECU's task runs 1 ms after the
@@ -116,7 +128,9 @@ def test_one_second_has_the_dbc_cycle_counts(bench):
         np.testing.assert_allclose(t, first + np.arange(t.size) * period, atol=1e-12)
 
 
-@pytest.mark.parametrize("wire", [None, WireConfig(bitrate=500_000, latency_s=0.0013, jitter_s=0.0004, seed=3)])
+@pytest.mark.parametrize(
+    "wire", [None, WireConfig(bitrate=500_000, latency_s=0.0013, jitter_s=0.0004, seed=3)]
+)
 def test_advancing_in_pieces_is_one_run(tmp_path, wire):
     """The runtime resumes where it stopped (with a wire too, whose deliveries fall between
     the nodes' instants): the same frames, to the byte, in the log."""
@@ -215,7 +229,9 @@ def test_expect_failure_says_what_came_last(bench):
 
 
 def test_faults_in_virtual_time(bench):
-    bench.start(faults=["drop:TankLevel@step+0.5-"], settings={"ecu.phase_s": 0.0})  # 0.5 s after the first change
+    bench.start(
+        faults=["drop:TankLevel@step+0.5-"], settings={"ecu.phase_s": 0.0}
+    )  # 0.5 s after the first change
     bench.advance(1.0)
     bench.set_setpoint(1.0)
     bench.advance(0.2)
@@ -290,24 +306,44 @@ def test_metrics_of_the_last_change_from_the_plant_truth(bench):
 # -- bad use --------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("call, match", [
-    (lambda b: b.signal("NoSuch.Level"), r"bench.signal: no message 'NoSuch' in the DBC \(one of "),
-    (lambda b: b.signal("TankLevel.Lvl"), r"TankLevel has no signal 'Lvl' \(one of Crc, Counter, Level\)"),
-    (lambda b: b.series("TankLevel"), r"expected 'Message.Signal', got 'TankLevel'"),
-    (lambda b: b.expect("EcuStatus", within=0.1, Stat="RUN"), r"EcuStatus has no signal 'Stat'"),
-    (lambda b: b.expect("EcuStatus", within=0.1, State="FAILSAF"),
-     r"EcuStatus.State has no value 'FAILSAF' \(one of INIT, RUN, DEGRADED, FAILSAFE\)"),
-    (lambda b: b.expect("NoSuch"), r"bench.expect: no message 'NoSuch'"),
-    (lambda b: b.expect("EcuStatus", within=-1), r"within must be a finite number"),
-    (lambda b: b.send("NoSuch"), r"bench.send: no message 'NoSuch'"),
-    (lambda b: b.send("TankLevel", Crc=3), r"TankLevel.Crc is set by the E2E codec"),
-    (lambda b: b.send("TankLevel", Level=1e9), r"bench.send: TankLevel.Level = 1000000000.0 is outside"),
-    (lambda b: b.set_setpoint(1.0, mode="MANUAL"), r"mode 'MANUAL' is not in the DBC's"),
-    (lambda b: b.set_setpoint(5000.0), r"setpoint 5000.0 m is outside LevelSetpoint.Setpoint"),
-    (lambda b: b.advance(-0.1), r"bench.advance: seconds must be a finite number >= 0, got -0.1"),
-    (lambda b: b.advance(float("nan")), r"bench.advance: seconds must be"),
-    (lambda b: b.metrics(), r"bench.metrics: no setpoint change has gone out yet"),
-])
+@pytest.mark.parametrize(
+    "call, match",
+    [
+        (
+            lambda b: b.signal("NoSuch.Level"),
+            r"bench.signal: no message 'NoSuch' in the DBC \(one of ",
+        ),
+        (
+            lambda b: b.signal("TankLevel.Lvl"),
+            r"TankLevel has no signal 'Lvl' \(one of Crc, Counter, Level\)",
+        ),
+        (lambda b: b.series("TankLevel"), r"expected 'Message.Signal', got 'TankLevel'"),
+        (
+            lambda b: b.expect("EcuStatus", within=0.1, Stat="RUN"),
+            r"EcuStatus has no signal 'Stat'",
+        ),
+        (
+            lambda b: b.expect("EcuStatus", within=0.1, State="FAILSAF"),
+            r"EcuStatus.State has no value 'FAILSAF' \(one of INIT, RUN, DEGRADED, FAILSAFE\)",
+        ),
+        (lambda b: b.expect("NoSuch"), r"bench.expect: no message 'NoSuch'"),
+        (lambda b: b.expect("EcuStatus", within=-1), r"within must be a finite number"),
+        (lambda b: b.send("NoSuch"), r"bench.send: no message 'NoSuch'"),
+        (lambda b: b.send("TankLevel", Crc=3), r"TankLevel.Crc is set by the E2E codec"),
+        (
+            lambda b: b.send("TankLevel", Level=1e9),
+            r"bench.send: TankLevel.Level = 1000000000.0 is outside",
+        ),
+        (lambda b: b.set_setpoint(1.0, mode="MANUAL"), r"mode 'MANUAL' is not in the DBC's"),
+        (lambda b: b.set_setpoint(5000.0), r"setpoint 5000.0 m is outside LevelSetpoint.Setpoint"),
+        (
+            lambda b: b.advance(-0.1),
+            r"bench.advance: seconds must be a finite number >= 0, got -0.1",
+        ),
+        (lambda b: b.advance(float("nan")), r"bench.advance: seconds must be"),
+        (lambda b: b.metrics(), r"bench.metrics: no setpoint change has gone out yet"),
+    ],
+)
 def test_bad_use_is_one_clear_error(bench, call, match):
     bench.start()
     with pytest.raises(ConfigError, match=match) as err:
@@ -315,27 +351,46 @@ def test_bad_use_is_one_clear_error(bench, call, match):
     assert "\n" not in str(err.value)
 
 
-@pytest.mark.parametrize("call", [
-    lambda b: b.advance(1.0), lambda b: b.set_setpoint(1.0), lambda b: b.signal("TankLevel.Level"),
-    lambda b: b.now, lambda b: b.expect("EcuStatus"),
-])
+@pytest.mark.parametrize(
+    "call",
+    [
+        lambda b: b.advance(1.0),
+        lambda b: b.set_setpoint(1.0),
+        lambda b: b.signal("TankLevel.Level"),
+        lambda b: b.now,
+        lambda b: b.expect("EcuStatus"),
+    ],
+)
 def test_using_it_before_start_says_start_first(bench, call):
-    with pytest.raises(ConfigError, match=r"the bench is not started: call bench.start\(\.\.\.\) first"):
+    with pytest.raises(
+        ConfigError, match=r"the bench is not started: call bench.start\(\.\.\.\) first"
+    ):
         call(bench)
 
 
-@pytest.mark.parametrize("fields, match", [
-    ({"kpp": 1}, r"bench.start: no scenario section 'kpp'"),
-    ({"kp": 1}, r"bench.start: kp= is now the setting 'ecu.kp'"),
-    ({"settings": {"ecu.kpp": 1}}, r"bench.start: ecu.kpp: unknown setting \(did you mean 'kp'"),
-    ({"settings": {"run.duration_s": 5}}, r"bench.start: run.duration_s is the test's to drive"),
-    ({"settings": {"run.step_at_s": 1}}, r"bench.start: run.step_at_s is the test's to drive"),
-    ({"settings": {"ecu.derivative_on": "level"}},
-     r"ecu.derivative_on: expected 'error' or 'measurement', got 'level'"),
-    ({"faults": ["drop:NoSuch@1-"]}, r"faults: drop:NoSuch@1.0-: no message 'NoSuch'"),
-    ({"faults": ["drop:TankLevel@1-"], "realtime": True}, r"faults are virtual time only"),
-    ({"realtime": True, "bus": "hilbench"}, r"bus hilbench is the virtual-time bus"),
-])
+@pytest.mark.parametrize(
+    "fields, match",
+    [
+        ({"kpp": 1}, r"bench.start: no scenario section 'kpp'"),
+        ({"kp": 1}, r"bench.start: kp= is now the setting 'ecu.kp'"),
+        (
+            {"settings": {"ecu.kpp": 1}},
+            r"bench.start: ecu.kpp: unknown setting \(did you mean 'kp'",
+        ),
+        (
+            {"settings": {"run.duration_s": 5}},
+            r"bench.start: run.duration_s is the test's to drive",
+        ),
+        ({"settings": {"run.step_at_s": 1}}, r"bench.start: run.step_at_s is the test's to drive"),
+        (
+            {"settings": {"ecu.derivative_on": "level"}},
+            r"ecu.derivative_on: expected 'error' or 'measurement', got 'level'",
+        ),
+        ({"faults": ["drop:NoSuch@1-"]}, r"faults: drop:NoSuch@1.0-: no message 'NoSuch'"),
+        ({"faults": ["drop:TankLevel@1-"], "realtime": True}, r"faults are virtual time only"),
+        ({"realtime": True, "bus": "hilbench"}, r"bus hilbench is the virtual-time bus"),
+    ],
+)
 def test_bad_start_is_one_clear_error(bench, fields, match):
     with pytest.raises(ConfigError, match=match):
         bench.start(**fields)

@@ -13,9 +13,14 @@ GOOD = [
     ("socketcan:vcan0", BusSpec("socketcan", "vcan0", {})),
     (" socketcan:vcan1 ", BusSpec("socketcan", "vcan1", {})),
     ("pcan:PCAN_USBBUS1,bitrate=500000", BusSpec("pcan", "PCAN_USBBUS1", {"bitrate": 500000})),
-    ("kvaser:0,bitrate=250000,fd=true,data-bitrate=2000000",
-     BusSpec("kvaser", "0", {"bitrate": 250000, "fd": True, "data_bitrate": 2000000})),
-    ("virtual:x,receive_own_messages=false", BusSpec("virtual", "x", {"receive_own_messages": False})),
+    (
+        "kvaser:0,bitrate=250000,fd=true,data-bitrate=2000000",
+        BusSpec("kvaser", "0", {"bitrate": 250000, "fd": True, "data_bitrate": 2000000}),
+    ),
+    (
+        "virtual:x,receive_own_messages=false",
+        BusSpec("virtual", "x", {"receive_own_messages": False}),
+    ),
     ("hilbench", BusSpec("hilbench", "vcan0", {})),
 ]
 
@@ -68,8 +73,9 @@ def test_a_bus_that_cannot_open_says_which_and_why():
 
 def test_missing_plugin_names_the_package_to_install(monkeypatch):
     """Where python-can-remote is not installed, python-can does not know "remote"."""
-    monkeypatch.setattr(can.interfaces, "VALID_INTERFACES",
-                        frozenset(can.interfaces.VALID_INTERFACES) - {"remote"})
+    monkeypatch.setattr(
+        can.interfaces, "VALID_INTERFACES", frozenset(can.interfaces.VALID_INTERFACES) - {"remote"}
+    )
     with pytest.raises(ValueError, match="install python-can-remote"):
         parse_bus_spec("remote:ws://127.0.0.1:54701")
 

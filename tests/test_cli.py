@@ -7,8 +7,8 @@ import subprocess
 import sys
 
 import pytest
-from conftest import DBC
 
+from conftest import DBC
 from hilbench.cli import main
 
 
@@ -33,10 +33,13 @@ def broken_dbcs(tmp_path):
     garbage = tmp_path / "garbage.dbc"
     garbage.write_text("this is not a DBC\nBO_ what\n")
     no_level = tmp_path / "no_level.dbc"
-    no_level.write_text("".join(
-        line for line in DBC.read_text().splitlines(keepends=True)
-        if not line.startswith(" SG_ Level ") and " Level " not in line
-    ))
+    no_level.write_text(
+        "".join(
+            line
+            for line in DBC.read_text().splitlines(keepends=True)
+            if not line.startswith(" SG_ Level ") and " Level " not in line
+        )
+    )
     empty = tmp_path / "empty.dbc"
     empty.write_text("")
     return {"garbage": garbage, "no_level": no_level, "empty": empty}
@@ -62,7 +65,9 @@ BAD_OPTIONS = [
 ]
 
 
-@pytest.mark.parametrize("args,culprit", BAD_OPTIONS, ids=[" ".join(a) or "none" for a, _ in BAD_OPTIONS])
+@pytest.mark.parametrize(
+    "args,culprit", BAD_OPTIONS, ids=[" ".join(a) or "none" for a, _ in BAD_OPTIONS]
+)
 def test_bad_option(args, culprit, capsys):
     status, err = _run(args, capsys)
     assert status == 2
@@ -77,9 +82,14 @@ def test_missing_dbc(tmp_path, capsys):
     assert str(path) in line and "no such" in line
 
 
-@pytest.mark.parametrize("kind,says", [("garbage", "not a valid DBC"),
-                                       ("empty", "missing"),
-                                       ("no_level", "TankLevel.Level is missing")])
+@pytest.mark.parametrize(
+    "kind,says",
+    [
+        ("garbage", "not a valid DBC"),
+        ("empty", "missing"),
+        ("no_level", "TankLevel.Level is missing"),
+    ],
+)
 def test_broken_dbc(broken_dbcs, kind, says, tmp_path, capsys):
     status, err = _run(["paper", "--dbc", str(broken_dbcs[kind]), "--out", str(tmp_path)], capsys)
     assert status == 2
@@ -98,8 +108,21 @@ def test_unwritable_out(tmp_path, capsys):
 def test_json_path_that_is_a_folder(tmp_path, capsys):
     folder = tmp_path / "taken"
     folder.mkdir()
-    status, err = _run(["paper", "--out", str(tmp_path / "o"), "--json", str(folder),
-                        "--duration", "0.5", "--jobs", "1", "--no-plot"], capsys)
+    status, err = _run(
+        [
+            "paper",
+            "--out",
+            str(tmp_path / "o"),
+            "--json",
+            str(folder),
+            "--duration",
+            "0.5",
+            "--jobs",
+            "1",
+            "--no-plot",
+        ],
+        capsys,
+    )
     assert status == 2
     line = _one_line(err)
     assert "--json" in line and str(folder) in line
@@ -107,8 +130,13 @@ def test_json_path_that_is_a_folder(tmp_path, capsys):
 
 def test_as_a_new_user_sees_it(tmp_path):
     """Through the installed console script, as a user types it."""
-    proc = subprocess.run([sys.executable, "-m", "hilbench", "paper", "--ecu-period", "-1"], check=False,
-                          capture_output=True, text=True, cwd=tmp_path)
+    proc = subprocess.run(
+        [sys.executable, "-m", "hilbench", "paper", "--ecu-period", "-1"],
+        check=False,
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
     assert proc.returncode == 2
     assert _one_line(proc.stderr).startswith("hilbench paper: error: --ecu-period: ")
     assert proc.stdout == ""
@@ -127,9 +155,11 @@ def test_e2e_signals_in_the_wrong_place(tmp_path, capsys):
     moved = tmp_path / "moved.dbc"
     text = DBC.read_text().replace(
         ' SG_ Crc : 0|8@1+ (1,0) [0|255] "" ECU\n SG_ Counter : 8|4@1+ (1,0) [0|15] "" ECU\n'
-        ' SG_ Level : 16|32@1-',
+        " SG_ Level : 16|32@1-",
         ' SG_ Crc : 56|8@1+ (1,0) [0|255] "" ECU\n SG_ Counter : 8|4@1+ (1,0) [0|15] "" ECU\n'
-        ' SG_ Level : 16|32@1-', 1)
+        " SG_ Level : 16|32@1-",
+        1,
+    )
     assert text != DBC.read_text()
     moved.write_text(text)
     status, err = _run(["paper", "--dbc", str(moved), "--out", str(tmp_path)], capsys)
@@ -148,9 +178,24 @@ def test_ctrl_c_stops_the_suite_and_leaves_complete_logs(tmp_path):
 
     out = tmp_path / "out"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "hilbench", "paper", "--out", str(out), "--duration", "600",
-         "--jobs", "2", "--no-plot"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        [
+            sys.executable,
+            "-m",
+            "hilbench",
+            "paper",
+            "--out",
+            str(out),
+            "--duration",
+            "600",
+            "--jobs",
+            "2",
+            "--no-plot",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     runs = out / "runs"
     try:
         for _ in range(600):  # wait (up to a minute) until both runs are writing
@@ -173,16 +218,19 @@ def test_ctrl_c_stops_the_suite_and_leaves_complete_logs(tmp_path):
             assert sum(1 for _ in reader) == text.count("\n") > 0
 
 
-@pytest.mark.parametrize("args,culprit", [
-    (["run", "--step", "nan"], "LevelSetpoint.Setpoint"),
-    (["run", "--step", "5000"], "LevelSetpoint.Setpoint"),
-    (["run", "--step-from", "nan"], "LevelSetpoint.Setpoint"),
-    (["run", "--seed", "-1"], "--seed"),
-    (["run", "--kp", "inf"], "kp"),
-    (["run", "--ecu-phase", "0.02"], "phase"),
-    (["run", "--ecu-period", "0"], "--ecu-period"),
-    (["run", "--bus", "socketcan:vcan0"], "--realtime"),
-])
+@pytest.mark.parametrize(
+    "args,culprit",
+    [
+        (["run", "--step", "nan"], "LevelSetpoint.Setpoint"),
+        (["run", "--step", "5000"], "LevelSetpoint.Setpoint"),
+        (["run", "--step-from", "nan"], "LevelSetpoint.Setpoint"),
+        (["run", "--seed", "-1"], "--seed"),
+        (["run", "--kp", "inf"], "kp"),
+        (["run", "--ecu-phase", "0.02"], "phase"),
+        (["run", "--ecu-period", "0"], "--ecu-period"),
+        (["run", "--bus", "socketcan:vcan0"], "--realtime"),
+    ],
+)
 def test_run_bad_settings_are_one_line(args, culprit, tmp_path, capsys):
     status, err = _run([*args, "--out", str(tmp_path)], capsys)
     assert status == 2

@@ -5,10 +5,10 @@ from __future__ import annotations
 import cantools
 import numpy as np
 import pytest
-from conftest import DBC
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from conftest import DBC
 from hilbench.columns import signal_column
 
 DB = cantools.database.load_file(str(DBC), strict=True)

@@ -8,20 +8,36 @@ import sys
 import can
 import cantools
 import pytest
+
 from conftest import DBC
 
 #: Signals with a physical value (not flags, enums, counters): these must never clip.
-PHYSICAL = ("MotorVoltage.Voltage", "TankLevel.Level", "PumpSpeed.Speed", "LevelSetpoint.Setpoint",
-            "EcuStatus.ControlError", "EcuPidTerms1.PTerm", "EcuPidTerms1.ITerm",
-            "EcuPidTerms2.DTerm", "EcuPidTerms2.Demand")
+PHYSICAL = (
+    "MotorVoltage.Voltage",
+    "TankLevel.Level",
+    "PumpSpeed.Speed",
+    "LevelSetpoint.Setpoint",
+    "EcuStatus.ControlError",
+    "EcuPidTerms1.PTerm",
+    "EcuPidTerms1.ITerm",
+    "EcuPidTerms2.DTerm",
+    "EcuPidTerms2.Demand",
+)
 PROTECTED = {"MotorVoltage": 0x100, "TankLevel": 0x110, "PumpSpeed": 0x120}
 
 
 def test_loads_strict_with_senders_units_and_cycle_times():
     db = cantools.database.load_file(str(DBC), strict=True)
     by_name = {m.name: m for m in db.messages}
-    assert set(by_name) == {"MotorVoltage", "TankLevel", "PumpSpeed", "LevelSetpoint",
-                            "EcuStatus", "EcuPidTerms1", "EcuPidTerms2"}
+    assert set(by_name) == {
+        "MotorVoltage",
+        "TankLevel",
+        "PumpSpeed",
+        "LevelSetpoint",
+        "EcuStatus",
+        "EcuPidTerms1",
+        "EcuPidTerms2",
+    }
     for name, frame_id in PROTECTED.items():
         m = by_name[name]
         assert m.frame_id == frame_id
@@ -44,15 +60,20 @@ def test_loads_strict_with_senders_units_and_cycle_times():
 
 
 def test_cantools_dump_shows_it():
-    out = subprocess.run([sys.executable, "-m", "cantools", "dump", str(DBC)],
-                         capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-m", "cantools", "dump", str(DBC)],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     for name in ("MotorVoltage", "TankLevel", "PumpSpeed", "LevelSetpoint", "EcuStatus"):
         assert f"Name:           {name}" in out
     assert "Cycle time:     10 ms" in out
 
 
-@pytest.mark.parametrize("case", ["Open loop", "P 10", "PI 10/10", "PD 10/5",
-                                  "PID 12/15/3", "PID 9/15/2"])
+@pytest.mark.parametrize(
+    "case", ["Open loop", "P 10", "PI 10/10", "PD 10/5", "PID 12/15/3", "PID 9/15/2"]
+)
 def test_no_signal_clips_in_any_paper_case(paper_run, case):
     """Decode the run's log (python-can reader, cantools decode) and compare to the DBC ranges.
 

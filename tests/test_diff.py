@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import can
 import pytest
-from conftest import sender_frame
 
+from conftest import sender_frame
 from hilbench.cli import main
 from hilbench.dbc import load_dbc
 from hilbench.diff import diff_logs
@@ -24,13 +24,16 @@ def write_log(path, frames):
 
 def voltages(values, times=None, counter0=0):
     times = times or [0.01 * i for i in range(len(values))]
-    return [sender_frame("MotorVoltage", t, Voltage=v, Counter=(counter0 + i) % 15)
-            for i, (t, v) in enumerate(zip(times, values))]
+    return [
+        sender_frame("MotorVoltage", t, Voltage=v, Counter=(counter0 + i) % 15)
+        for i, (t, v) in enumerate(zip(times, values))
+    ]
 
 
 def levels(n):
-    return [sender_frame("TankLevel", 0.01 * i + 0.005, Level=0.1 * i, Counter=i % 15)
-            for i in range(n)]
+    return [
+        sender_frame("TankLevel", 0.01 * i + 0.005, Level=0.1 * i, Counter=i % 15) for i in range(n)
+    ]
 
 
 @pytest.fixture
@@ -44,7 +47,9 @@ def test_same_logs_are_the_same(tmp_path, db, capsys):
     report = diff_logs(a, b, db)
     assert report.same
     assert [(m.name, m.frames_a, m.frames_b) for m in report.messages] == [
-        ("MotorVoltage", 4, 4), ("TankLevel", 4, 4)]
+        ("MotorVoltage", 4, 4),
+        ("TankLevel", 4, 4),
+    ]
     assert main(["diff", str(a), str(b)]) == 0
     assert "verdict: same: 2 message(s), 8 frame pair(s), tolerance 0" in capsys.readouterr().out
 
@@ -52,8 +57,10 @@ def test_same_logs_are_the_same(tmp_path, db, capsys):
 def test_first_divergence_max_deviation_and_timing(tmp_path, db, capsys):
     a = write_log(tmp_path / "a.log", voltages([1.0, 2.0, 3.0, 4.0, 5.0]))
     # B: 3rd frame 0.5 V off, 5th 2 V off; the 4th 1 ms late.
-    b = write_log(tmp_path / "b.log", voltages([1.0, 2.0, 3.5, 4.0, 7.0],
-                                               times=[0.0, 0.01, 0.02, 0.031, 0.04]))
+    b = write_log(
+        tmp_path / "b.log",
+        voltages([1.0, 2.0, 3.5, 4.0, 7.0], times=[0.0, 0.01, 0.02, 0.031, 0.04]),
+    )
     report = diff_logs(a, b, db)
     assert not report.same
     (m,) = report.messages
@@ -70,8 +77,10 @@ def test_first_divergence_max_deviation_and_timing(tmp_path, db, capsys):
     assert "first at t = 0.020000 s: MotorVoltage.Voltage;" in text
     assert [s.signal for s in m.signals] == ["Counter", "Voltage"]  # (the E2E CRC follows)
     # The tolerance: 0.5 V is within 0.5, 2 V is not; with 2 and a 1 ms time tolerance, same.
-    assert diff_logs(a, b, db, tolerance=0.5, time_tolerance_s=0.001).messages[0].signals[1] \
-        .first_s == 0.04
+    assert (
+        diff_logs(a, b, db, tolerance=0.5, time_tolerance_s=0.001).messages[0].signals[1].first_s
+        == 0.04
+    )
     assert diff_logs(a, b, db, tolerance=2.0, time_tolerance_s=0.001).same
     assert main(["diff", str(a), str(b)]) == 1
     assert main(["diff", str(a), str(b), "--tolerance", "2", "--time-tolerance", "0.001"]) == 0
@@ -103,11 +112,14 @@ def test_name_restricts_the_messages(tmp_path, db):
     assert only.same and [m.name for m in only.messages] == ["TankLevel"]
 
 
-@pytest.mark.parametrize(("args", "says"), [
-    (["--name", "Nope"], "--name: no message 'Nope' in the DBC"),
-    (["--tolerance", "-1"], "--tolerance: must be 0 or more"),
-    (["--dbc", "missing.dbc"], "missing.dbc"),
-])
+@pytest.mark.parametrize(
+    ("args", "says"),
+    [
+        (["--name", "Nope"], "--name: no message 'Nope' in the DBC"),
+        (["--tolerance", "-1"], "--tolerance: must be 0 or more"),
+        (["--dbc", "missing.dbc"], "missing.dbc"),
+    ],
+)
 def test_bad_input_is_status_2_and_one_line(tmp_path, capsys, args, says):
     a = write_log(tmp_path / "a.log", voltages([1]))
     try:

@@ -1,11 +1,12 @@
 """At a 10 ms ECU period the bench shows the sampled-data effect theory predicts.
 
-The oracle is a discrete-time simulation written here from the paper's equations alone:
-the plant discretised exactly with a zero-order hold (scipy ``cont2discrete``), the PID
-difference equations of eq. (9) (backward rectangle, backward difference), the level and
-the voltage quantised to the DBC's resolutions (1 um, 0.1 mV), and the voltage applied at the sampling instant
-(the paper preset has no latency). Between samples the plant is continuous: the oracle
-evaluates it there exactly too, so the bench's true level can be compared at every ms.
+The oracle is a discrete-time simulation written here from the paper's equations alone: the
+plant discretised exactly with a zero-order hold (scipy ``cont2discrete``), the PID
+difference equations of eq. (9) (backward rectangle, backward difference), the level and the
+voltage quantised to the DBC's resolutions (1 um, 0.1 mV), and the voltage applied at the
+sampling instant (the paper preset has no latency). Between samples the plant is continuous:
+the oracle evaluates it there exactly too, so the bench's true level can be compared at
+every ms.
 """
 
 from __future__ import annotations
@@ -50,8 +51,11 @@ def _oracle(kp, ki, kd, period_s, duration_s, fine_s=0.001):
 def _sampled(name, kp, ki, kd, period_s, duration_s):
     """The loop at ``period_s``, the sensors sampled at it and the task at the sampling
     instant (no phase: the oracle applies the voltage at the sample)."""
-    return Scenario(name=name, ecu=EcuConfig(kp=kp, ki=ki, kd=kd, period_s=period_s, phase_s=0.0),
-                    run=RunConfig(duration_s=duration_s))
+    return Scenario(
+        name=name,
+        ecu=EcuConfig(kp=kp, ki=ki, kd=kd, period_s=period_s, phase_s=0.0),
+        run=RunConfig(duration_s=duration_s),
+    )
 
 
 @pytest.mark.parametrize("gains", [(12, 15, 3), (9, 15, 2), (10, 10, 0)])

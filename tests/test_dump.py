@@ -10,8 +10,8 @@ import sys
 import can
 import cantools
 import pytest
-from conftest import DBC, ROOT, sender_frame
 
+from conftest import DBC, ROOT, sender_frame
 from hilbench.cli import main
 
 ORACLE = cantools.database.load_file(str(DBC), strict=True)
@@ -51,7 +51,8 @@ def test_one_line_per_frame_with_units_and_choices(tmp_path, capsys):
     assert lines[0].split("Setpoint=0.750000")[1].startswith(" m")
     assert "Level=0.123456" in fields[1]
     assert {"State=FAILSAFE", "Mode=OPEN_LOOP", "FaultNoLevel=1", "ControlError=-0.5"} <= set(
-        fields[2])
+        fields[2]
+    )
     assert "Speed=-12.50000" in fields[3] and "rad/s" in fields[3]
     assert lines[4].startswith("0.030000       7FF  ?")
     assert "NOT DECODED (unknown id (not in the DBC))  data=0102" in lines[4]
@@ -78,8 +79,12 @@ def test_name_and_undecoded_filters(tmp_path, capsys):
     path, _ = _log(tmp_path / "x.log")
     status, lines, _ = _dump(capsys, path, "--name", "TankLevel", "PumpSpeed")
     assert status == 0
-    assert [line.split()[2] for line in lines] == ["TankLevel", "PumpSpeed", "TankLevel",
-                                                   "TankLevel"]
+    assert [line.split()[2] for line in lines] == [
+        "TankLevel",
+        "PumpSpeed",
+        "TankLevel",
+        "TankLevel",
+    ]
     status, lines, err = _dump(capsys, path, "--undecoded")
     assert status == 0 and len(lines) == 2 and all("NOT DECODED" in line for line in lines)
     assert "2 of 7 frames shown" in err
@@ -106,8 +111,12 @@ def test_a_closed_pipe_ends_it_quietly(tmp_path):
     with can.CanutilsLogWriter(path) as w:
         for k in range(5000):
             w.on_message_received(sender_frame("TankLevel", 0.001 * k, Level=0.0, Counter=k % 16))
-    proc = subprocess.Popen([sys.executable, "-m", "hilbench", "dump", str(path)], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hilbench", "dump", str(path)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     assert proc.stdout is not None and proc.stderr is not None
     first = proc.stdout.readline()
     proc.stdout.close()

@@ -5,11 +5,12 @@ import math
 import re
 
 import cantools.autosar
-import pump_dbc
 import pytest
 from cantools.database.errors import EncodeError
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+import pump_dbc
 from pump_dbc import E2EReceiver, E2EStatus, FrameCodec
 
 # AUTOSAR SWS CRC Library, CRC8H2F (poly 0x2F, init 0xFF, xor-out 0xFF) check table,
@@ -39,7 +40,9 @@ def dbc_data_id(frame_id):
     return int(m.group(1))
 
 
-@pytest.mark.parametrize(("data", "crc"), CRC8H2F_VECTORS, ids=[d.hex() for d, _ in CRC8H2F_VECTORS])
+@pytest.mark.parametrize(
+    ("data", "crc"), CRC8H2F_VECTORS, ids=[d.hex() for d, _ in CRC8H2F_VECTORS]
+)
 def test_crc8h2f_autosar_vectors(data, crc):
     """crc8h2f equals AUTOSAR's published CRC8H2F check values."""
     assert pump_dbc.crc8h2f(data) == crc

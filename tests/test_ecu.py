@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import can
 import cantools
-import pump_dbc
 import pytest
-from conftest import DBC, sender_frame
 
+import pump_dbc
+from conftest import DBC, sender_frame
 from firmware_sim import EcuConfig, EcuState, Mode, PumpEcu
 
 DB = cantools.database.load_file(str(DBC), strict=True)
@@ -24,13 +24,18 @@ def _frame(name, t, **values):
 
 def _decode(msgs, name):
     m = DB.get_message_by_name(name)
-    return [DB.decode_message(x.arbitration_id, x.data, decode_choices=False)
-            for x in msgs if x.arbitration_id == m.frame_id]
+    return [
+        DB.decode_message(x.arbitration_id, x.data, decode_choices=False)
+        for x in msgs
+        if x.arbitration_id == m.frame_id
+    ]
 
 
 def _ecu(**kw):
-    return PumpEcu(pump_dbc.load(DBC), EcuConfig(**({"kp": 12, "ki": 15, "kd": 3, "period_s": 0.001,
-                                                   "phase_s": 0.0} | kw)))
+    return PumpEcu(
+        pump_dbc.load(DBC),
+        EcuConfig(**({"kp": 12, "ki": 15, "kd": 3, "period_s": 0.001, "phase_s": 0.0} | kw)),
+    )
 
 
 def test_commands_zero_volts_until_a_level_frame_arrives():
@@ -44,8 +49,13 @@ def test_commands_zero_volts_until_a_level_frame_arrives():
 def test_runs_the_pid_on_the_level_error():
     """First cycle: e = 1 - 0.25 = 0.75; P = 9, I = 15*0.75*0.001 = 0.01125, D = 0 (first)."""
     ecu = _ecu()
-    out = ecu.step(0.0, [_frame("LevelSetpoint", 0.0, Setpoint=1.0, Mode=1),
-                         _frame("TankLevel", 0.0, Counter=0, Level=0.25)])
+    out = ecu.step(
+        0.0,
+        [
+            _frame("LevelSetpoint", 0.0, Setpoint=1.0, Mode=1),
+            _frame("TankLevel", 0.0, Counter=0, Level=0.25),
+        ],
+    )
     assert _decode(out, "MotorVoltage")[0]["Voltage"] == pytest.approx(9.01125, abs=1e-4)
     status = _decode(out, "EcuStatus")[0]
     assert status["State"] == EcuState.RUN and status["Mode"] == Mode.AUTO
@@ -59,8 +69,13 @@ def test_runs_the_pid_on_the_level_error():
 
 def test_open_loop_and_stop_modes():
     ecu = _ecu()
-    out = ecu.step(0.0, [_frame("LevelSetpoint", 0.0, Setpoint=1.0, Mode=2),
-                         _frame("TankLevel", 0.0, Counter=0, Level=0.3)])
+    out = ecu.step(
+        0.0,
+        [
+            _frame("LevelSetpoint", 0.0, Setpoint=1.0, Mode=2),
+            _frame("TankLevel", 0.0, Counter=0, Level=0.3),
+        ],
+    )
     assert _decode(out, "MotorVoltage")[0]["Voltage"] == pytest.approx(1.0)  # 1 V per m
     out = ecu.step(0.001, [_frame("LevelSetpoint", 0.001, Setpoint=1.0, Mode=0)])
     assert _decode(out, "MotorVoltage")[0]["Voltage"] == 0.0
@@ -75,9 +90,12 @@ def test_control_period_and_status_cycle():
         sent += ecu.step(t, [])
         t = ecu.next_deadline()
     assert [round(m.timestamp, 6) for m in sent if m.arbitration_id == 0x100] == [
-        round(k * 0.001, 6) for k in range(21)]
+        round(k * 0.001, 6) for k in range(21)
+    ]
     assert [round(m.timestamp, 6) for m in sent if m.arbitration_id == 0x300] == [0.0, 0.01, 0.02]
-    counters = [DB.decode_message(0x100, m.data)["Counter"] for m in sent if m.arbitration_id == 0x100]
+    counters = [
+        DB.decode_message(0x100, m.data)["Counter"] for m in sent if m.arbitration_id == 0x100
+    ]
     assert counters == [k % 16 for k in range(21)]
     # A 20 ms ECU sends its status every cycle (the 10 ms cycle cannot be kept).
     slow = _ecu(period_s=0.02)
@@ -87,11 +105,17 @@ def test_control_period_and_status_cycle():
 def test_bad_frames_are_counted_not_used():
     ecu = _ecu()
     good = _frame("TankLevel", 0.0, Counter=0, Level=0.5)
-    corrupt = can.Message(timestamp=0.0, arbitration_id=0x110, is_extended_id=False,
-                          data=bytes([good.data[0] ^ 0xFF]) + bytes(good.data[1:]))
+    corrupt = can.Message(
+        timestamp=0.0,
+        arbitration_id=0x110,
+        is_extended_id=False,
+        data=bytes([good.data[0] ^ 0xFF]) + bytes(good.data[1:]),
+    )
     short = can.Message(timestamp=0.0, arbitration_id=0x110, is_extended_id=False, data=b"\x00")
     stranger = can.Message(timestamp=0.0, arbitration_id=0x7FF, is_extended_id=False, data=b"")
-    out = ecu.step(0.0, [corrupt, short, stranger, _frame("LevelSetpoint", 0.0, Setpoint=0.1, Mode=1)])
+    out = ecu.step(
+        0.0, [corrupt, short, stranger, _frame("LevelSetpoint", 0.0, Setpoint=0.1, Mode=1)]
+    )
     assert ecu.level_m is None and ecu.state is EcuState.INIT  # nothing valid yet
     assert ecu.counters.rejected == {"TankLevel:wrong_crc": 1, "TankLevel:wrong_length": 1}
     assert ecu.counters.ignored_frames == 1
@@ -104,8 +128,13 @@ def test_bad_frames_are_counted_not_used():
 
 def test_voltage_limits_clip_and_flag():
     ecu = _ecu(limits_v=(0.0, 24.0))
-    out = ecu.step(0.0, [_frame("LevelSetpoint", 0.0, Setpoint=1.0, Mode=1),
-                         _frame("TankLevel", 0.0, Counter=0, Level=0.0)])
+    out = ecu.step(
+        0.0,
+        [
+            _frame("LevelSetpoint", 0.0, Setpoint=1.0, Mode=1),
+            _frame("TankLevel", 0.0, Counter=0, Level=0.0),
+        ],
+    )
     out = ecu.step(0.001, [_frame("TankLevel", 0.001, Counter=1, Level=-0.01)])
     assert _decode(out, "MotorVoltage")[0]["Voltage"] == 24.0
     assert ecu.counters.output_limited_cycles == 1
@@ -120,8 +149,12 @@ def test_bad_period_is_a_value_error(period):
 def test_a_setpoint_with_an_unknown_mode_is_refused_and_counted():
     """Mode 7 fits the 4-bit signal but is no mode the DBC names: refused, counted, ignored."""
     m = DB.get_message_by_name("LevelSetpoint")
-    bad = can.Message(timestamp=0.0, arbitration_id=m.frame_id, is_extended_id=False,
-                      data=m.encode({"Setpoint": 0.7, "Mode": 7}, strict=False))
+    bad = can.Message(
+        timestamp=0.0,
+        arbitration_id=m.frame_id,
+        is_extended_id=False,
+        data=m.encode({"Setpoint": 0.7, "Mode": 7}, strict=False),
+    )
     ecu = _ecu()
     ecu.step(0.0, [_frame("LevelSetpoint", 0.0, Setpoint=0.2, Mode=1), bad])
     assert ecu.counters.rejected == {"LevelSetpoint:bad_mode": 1}

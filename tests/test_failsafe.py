@@ -15,12 +15,12 @@ from collections.abc import Callable
 
 import can
 import cantools
-import pump_dbc
 import pytest
 from cantools.autosar import compute_profile2_crc
-from conftest import DBC, sender_frame
 
-from firmware_sim import EcuConfig, EcuState, MonitorConfig, Mode, PumpEcu, TankModel
+import pump_dbc
+from conftest import DBC, sender_frame
+from firmware_sim import EcuConfig, EcuState, Mode, MonitorConfig, PumpEcu, TankModel
 
 DB = cantools.database.load_file(str(DBC), strict=True)
 LEVEL_CYCLE_MS = DB.get_message_by_name("TankLevel").cycle_time  # 10
@@ -28,10 +28,21 @@ SETPOINT_CYCLE_MS = DB.get_message_by_name("LevelSetpoint").cycle_time  # 100
 #: The rig's ECU: PID 12/15/3 at 1 ms in a 3 m tank with high-high at 2.5 m.
 PID = {"kp": 12, "ki": 15, "kd": 3, "period_s": 0.001, "phase_s": 0.0}
 TANK = {"tank_height_m": 3.0, "high_high_m": 2.5}
-FAULT_BITS = ("FaultNoLevel", "FaultRxCrc", "FaultRxCounter", "FaultLevelTimeout",
-              "FaultLevelRange", "FaultLevelStuck", "FaultHighHigh", "FaultSetpointTimeout",
-              "FaultSetpointRange", "FaultRxLength", "FaultLevelModel", "FaultSpeedTimeout",
-              "ResetNeeded")
+FAULT_BITS = (
+    "FaultNoLevel",
+    "FaultRxCrc",
+    "FaultRxCounter",
+    "FaultLevelTimeout",
+    "FaultLevelRange",
+    "FaultLevelStuck",
+    "FaultHighHigh",
+    "FaultSetpointTimeout",
+    "FaultSetpointRange",
+    "FaultRxLength",
+    "FaultLevelModel",
+    "FaultSpeedTimeout",
+    "ResetNeeded",
+)
 
 
 def _frame(name: str, t: float, db=DB, **values) -> can.Message:
@@ -47,8 +58,10 @@ class Rig:
     fields on top of ``TANK``."""
 
     def __init__(self, limits_v: tuple[float, float] | None = None, **monitors) -> None:
-        self.ecu = PumpEcu(pump_dbc.load(DBC), EcuConfig(
-            **PID, limits_v=limits_v, monitors=MonitorConfig(**(TANK | monitors))))
+        self.ecu = PumpEcu(
+            pump_dbc.load(DBC),
+            EcuConfig(**PID, limits_v=limits_v, monitors=MonitorConfig(**(TANK | monitors))),
+        )
         self.ms = 0
         self.level: float | None = 0.5
         self.setpoint: tuple[float, int] | None = (1.0, Mode.AUTO)
@@ -84,8 +97,11 @@ class Rig:
                 self.counters["PumpSpeed"] = (c + 1) % 16
                 inbox.append(_frame("PumpSpeed", t, Counter=c, Speed=self.speed))
             if self.setpoint is not None and ms % SETPOINT_CYCLE_MS == 0:
-                inbox.append(_frame("LevelSetpoint", t, Setpoint=self.setpoint[0],
-                                    Mode=int(self.setpoint[1])))
+                inbox.append(
+                    _frame(
+                        "LevelSetpoint", t, Setpoint=self.setpoint[0], Mode=int(self.setpoint[1])
+                    )
+                )
             for msg in self.ecu.step(t, inbox):
                 m = DB.get_message_by_frame_id(msg.arbitration_id)
                 if m.name == "MotorVoltage":
@@ -104,10 +120,18 @@ def _scenario(name: str, settings=()):
     sample, the sensors at the DBC's 10 ms; then ``settings`` (dotted path, value)."""
     from hilbench.scenario import Scenario
 
-    return Scenario(name=name).with_settings([
-        ("ecu.kp", 0.0), ("ecu.ki", 0.0), ("ecu.kd", 0.0), ("ecu.period_s", 0.001),
-        ("ecu.phase_s", 0.0), ("sensors.level_period_s", 0.01),
-        ("sensors.speed_period_s", 0.01), *settings])
+    return Scenario(name=name).with_settings(
+        [
+            ("ecu.kp", 0.0),
+            ("ecu.ki", 0.0),
+            ("ecu.kd", 0.0),
+            ("ecu.period_s", 0.001),
+            ("ecu.phase_s", 0.0),
+            ("sensors.level_period_s", 0.01),
+            ("sensors.speed_period_s", 0.01),
+            *settings,
+        ]
+    )
 
 
 def _faults(status: dict) -> set[str]:
@@ -212,8 +236,9 @@ def test_crc_counter_and_length_monitors_trip_on_their_own_condition():
     assert set(rig.state.values()) == {EcuState.RUN}  # none of these is a level fault
 
 
-@pytest.mark.parametrize("value,trips", [(3.0, False), (3.001, True), (-0.05, False),
-                                         (-0.051, True)])
+@pytest.mark.parametrize(
+    "value,trips", [(3.0, False), (3.001, True), (-0.05, False), (-0.051, True)]
+)
 def test_range_monitor_trips_outside_the_tank(value, trips):
     """Plausible: [-0.05, 3] m (margin and tank height). Outside: the value is not used,
     FAILSAFE at 0 V; 5 good frames later, RUN. (3 m is above high-high: use monitors of
@@ -238,10 +263,13 @@ def test_range_monitor_trips_outside_the_tank(value, trips):
 
 def test_a_nan_level_is_implausible():
     """A DBC whose Level is a float32 can carry NaN: refused as out of range."""
-    text = DBC.read_text().replace(
-        'SG_ Level : 16|32@1- (1E-006,0) [-2000|2000] "m" ECU,TESTER',
-        'SG_ Level : 16|32@1- (1,0) [-2000|2000] "m" ECU,TESTER',
-    ) + "SIG_VALTYPE_ 272 Level : 1;\n"
+    text = (
+        DBC.read_text().replace(
+            'SG_ Level : 16|32@1- (1E-006,0) [-2000|2000] "m" ECU,TESTER',
+            'SG_ Level : 16|32@1- (1,0) [-2000|2000] "m" ECU,TESTER',
+        )
+        + "SIG_VALTYPE_ 272 Level : 1;\n"
+    )
     db = cantools.database.load_string(text, strict=True)
     assert db.get_message_by_name("TankLevel").get_signal_by_name("Level").is_float
     ecu = PumpEcu(db, EcuConfig(kp=12, ki=0, kd=0, period_s=0.001, phase_s=0.0))
@@ -352,8 +380,7 @@ def test_a_setpoint_outside_the_tank_is_rejected_and_reported(bad):
     assert set(rig.state.values()) == {EcuState.RUN}
 
 
-@pytest.mark.parametrize("good,mode", [(0.0, Mode.AUTO), (2.499, Mode.AUTO),
-                                       (5.0, Mode.OPEN_LOOP)])
+@pytest.mark.parametrize("good,mode", [(0.0, Mode.AUTO), (2.499, Mode.AUTO), (5.0, Mode.OPEN_LOOP)])
 def test_setpoints_in_range_and_open_loop_voltages_are_accepted(good, mode):
     rig = Rig()
     rig.setpoint = (good, mode)
@@ -412,7 +439,9 @@ def test_only_the_frames_the_dbc_says_the_ecu_receives_are_used():
 
 def test_a_dbc_that_does_not_route_the_setpoint_to_the_ecu_is_refused():
     text = DBC.read_text().replace('[-2000|2000] "m" ECU\n', '[-2000|2000] "m" TESTER\n')
-    text = text.replace('SG_ Mode : 32|4@1+ (1,0) [0|3] "" ECU', 'SG_ Mode : 32|4@1+ (1,0) [0|3] "" TESTER')
+    text = text.replace(
+        'SG_ Mode : 32|4@1+ (1,0) [0|3] "" ECU', 'SG_ Mode : 32|4@1+ (1,0) [0|3] "" TESTER'
+    )
     db = cantools.database.load_string(text, strict=True)
     with pytest.raises(ValueError, match="receives LevelSetpoint"):
         PumpEcu(db, EcuConfig(kp=1, ki=0, kd=0, phase_s=0.0))
@@ -426,33 +455,59 @@ def test_monitors_off_is_the_bare_ecu():
     assert set(rig.state.values()) == {EcuState.RUN} and rig.voltage[500] != 0
 
 
-@pytest.mark.parametrize("field,value", [
-    ("timeout_cycles", 0), ("recovery_frames", 1.5), ("level_timeout_s", -1.0),
-    ("setpoint_timeout_s", math.nan), ("tank_height_m", 0.0), ("level_margin_m", -0.1),
-    ("high_high_m", 3.5), ("high_high_m", 0.0), ("stuck_time_s", 0.0), ("stuck_fraction", 1.5),
-    ("stuck_tolerance_m", -1e-6),
-])
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("timeout_cycles", 0),
+        ("recovery_frames", 1.5),
+        ("level_timeout_s", -1.0),
+        ("setpoint_timeout_s", math.nan),
+        ("tank_height_m", 0.0),
+        ("level_margin_m", -0.1),
+        ("high_high_m", 3.5),
+        ("high_high_m", 0.0),
+        ("stuck_time_s", 0.0),
+        ("stuck_fraction", 1.5),
+        ("stuck_tolerance_m", -1e-6),
+    ],
+)
 def test_bad_settings_name_the_field(field, value):
     with pytest.raises(ValueError, match=field):
-        PumpEcu(pump_dbc.load(DBC), EcuConfig(**PID, monitors=MonitorConfig(**(TANK | {field: value}))))
+        PumpEcu(
+            pump_dbc.load(DBC), EcuConfig(**PID, monitors=MonitorConfig(**(TANK | {field: value})))
+        )
 
 
 def test_a_scenario_with_a_high_high_level_stops_the_pump_there(tmp_path):
     """Open loop at 1 V fills the paper's tank towards 0.495 m; with high-high at 0.3 m the
-    ECU (RUN from 0 s: the first level comes then) commands 0 V from the control cycle of the first level frame at or above 0.3 m, for
+    ECU (RUN from 0 s: the first level comes then) commands 0 V from the control cycle of the first
+    level frame at or above 0.3 m, for
     good (latched); the level then never reaches what 1 V would have filled it to, and
     falls. The log's EcuStatus frames say FAILSAFE and FaultHighHigh; the run counts the
     trip once."""
     from hilbench.scenario import run_scenario
 
-    s = _scenario("hh", [("run.open_loop", True), ("ecu.period_s", 0.01),
-                         ("run.step_at_s", 0.0), ("run.duration_s", 8.0),
-                         ("ecu.monitors.tank_height_m", 1.0),
-                         ("ecu.monitors.high_high_m", 0.3)])
+    s = _scenario(
+        "hh",
+        [
+            ("run.open_loop", True),
+            ("ecu.period_s", 0.01),
+            ("run.step_at_s", 0.0),
+            ("run.duration_s", 8.0),
+            ("ecu.monitors.tank_height_m", 1.0),
+            ("ecu.monitors.high_high_m", 0.3),
+        ],
+    )
     r = run_scenario(s, tmp_path / "hh.log")
     frames = list(can.LogReader(str(r.log)))
-    decoded = [(x.timestamp, DB.get_message_by_frame_id(x.arbitration_id).name,
-                DB.decode_message(x.arbitration_id, x.data)) for x in frames]
+    decoded = [
+        (
+            x.timestamp,
+            DB.get_message_by_frame_id(x.arbitration_id).name,
+            DB.decode_message(x.arbitration_id, x.data),
+        )
+        for x in frames
+    ]
     trip = next(t for t, name, v in decoded if name == "TankLevel" and v["Level"] >= 0.3)
     volts = [(t, v["Voltage"]) for t, name, v in decoded if name == "MotorVoltage"]
     before = [v for t, v in volts if t < trip]
@@ -473,9 +528,18 @@ def test_a_scenario_with_a_slow_level_sensor_gets_a_matching_timeout(tmp_path):
     from hilbench.errors import ConfigError
     from hilbench.scenario import build_nodes, run_scenario
 
-    s = _scenario("slow", [("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3),
-                           ("ecu.period_s", 0.01), ("sensors.level_period_s", 0.06),
-                           ("run.step_at_s", 0.1), ("run.duration_s", 1.0)])
+    s = _scenario(
+        "slow",
+        [
+            ("ecu.kp", 12),
+            ("ecu.ki", 15),
+            ("ecu.kd", 3),
+            ("ecu.period_s", 0.01),
+            ("sensors.level_period_s", 0.06),
+            ("run.step_at_s", 0.1),
+            ("run.duration_s", 1.0),
+        ],
+    )
     assert build_nodes(s).ecu.monitors.level_timeout_ns == 300_000_000
     assert run_scenario(s, tmp_path / "a.log").ecu["faults"] == {}
     tight = s.with_settings([("ecu.monitors.level_timeout_s", 0.04)])
@@ -485,18 +549,35 @@ def test_a_scenario_with_a_slow_level_sensor_gets_a_matching_timeout(tmp_path):
         run_scenario(tight, tmp_path / "b.log")
 
 
-@pytest.mark.parametrize("settings,model_tolerance_m", [
-    ([], None),
-    ([("ecu.monitors.enabled", False)], None),
-    ([("ecu.monitors.level_timeout_s", 0.5), ("ecu.monitors.tank_height_m", 3.0),
-      ("ecu.monitors.high_high_m", 2.0)], None),
-    # a slow sensor: 5 of its periods, as build_nodes gives
-    ([("sensors.level_period_s", 0.06)], None),
-    ([("sensors.speed_period_s", 0.03), ("plant.A", 0.7), ("plant.Rf", 0.4),
-      ("plant.Kf", 1.3)], 0.15),
-])
-def test_the_ecu_process_gets_the_scenarios_fail_safe_settings(settings, model_tolerance_m,
-                                                                tmp_path):
+@pytest.mark.parametrize(
+    "settings,model_tolerance_m",
+    [
+        ([], None),
+        ([("ecu.monitors.enabled", False)], None),
+        (
+            [
+                ("ecu.monitors.level_timeout_s", 0.5),
+                ("ecu.monitors.tank_height_m", 3.0),
+                ("ecu.monitors.high_high_m", 2.0),
+            ],
+            None,
+        ),
+        # a slow sensor: 5 of its periods, as build_nodes gives
+        ([("sensors.level_period_s", 0.06)], None),
+        (
+            [
+                ("sensors.speed_period_s", 0.03),
+                ("plant.A", 0.7),
+                ("plant.Rf", 0.4),
+                ("plant.Kf", 1.3),
+            ],
+            0.15,
+        ),
+    ],
+)
+def test_the_ecu_process_gets_the_scenarios_fail_safe_settings(
+    settings, model_tolerance_m, tmp_path
+):
     """``node_commands``' ECU command line, parsed as ``python -m firmware_sim`` parses it,
     builds the ECU ``build_nodes`` builds for the same scenario (a real-time run with node
     processes must not run another ECU than virtual time does)."""
@@ -517,8 +598,15 @@ def test_the_ecu_process_gets_the_scenarios_fail_safe_settings(settings, model_t
     args = parser.parse_args(command["ecu"][3:])
     process = ecu_main._build(args, pump_dbc.load(args.dbc)).config.monitors
     harness = build_nodes(scenario).ecu.config.monitors
-    for key in ("enabled", "level_timeout_s", "tank_height_m", "high_high_m",
-                "speed_timeout_s", "tank_model", "model_tolerance_m"):
+    for key in (
+        "enabled",
+        "level_timeout_s",
+        "tank_height_m",
+        "high_high_m",
+        "speed_timeout_s",
+        "tank_model",
+        "model_tolerance_m",
+    ):
         assert getattr(process, key) == getattr(harness, key), key
 
 
@@ -552,8 +640,14 @@ def test_a_level_that_follows_the_tank_never_trips_the_model_check():
     def omega(t: float) -> float:
         return 2.0 + 1.5 * math.sin(math.pi * t)
 
-    sol = solve_ivp(lambda t, h: [(0.5 * omega(t) - h[0]) / TAU_S], (0.0, 3.0), [0.2],
-                    dense_output=True, rtol=1e-10, atol=1e-12)
+    sol = solve_ivp(
+        lambda t, h: [(0.5 * omega(t) - h[0]) / TAU_S],
+        (0.0, 3.0),
+        [0.2],
+        dense_output=True,
+        rtol=1e-10,
+        atol=1e-12,
+    )
     rig = _model_rig()
 
     def each(ms: int) -> None:
@@ -580,8 +674,9 @@ def test_a_frozen_level_latches_failsafe_when_the_model_has_moved_away():
     rig.run(1000)
     trip = first + 100
     assert all(rig.state[ms] is EcuState.RUN for ms in range(10, trip))
-    assert all(rig.state[ms] is EcuState.FAILSAFE and rig.voltage[ms] == 0.0
-               for ms in range(trip, 1001))
+    assert all(
+        rig.state[ms] is EcuState.FAILSAFE and rig.voltage[ms] == 0.0 for ms in range(trip, 1001)
+    )
     assert _faults(rig.status[trip]) == {"FaultLevelModel", "ResetNeeded"}
     assert rig.ecu.counters.faults == {"LEVEL_MODEL": 1}
 
@@ -643,7 +738,8 @@ def test_a_level_that_comes_back_wrong_after_a_dropout_is_caught():
         assert ("LEVEL_MODEL" in rig.ecu.counters.faults) is tripped
         if tripped:
             assert rig.state[599] is EcuState.FAILSAFE and _faults(rig.status[600]) >= {
-                "FaultLevelModel"}
+                "FaultLevelModel"
+            }
 
 
 def test_without_a_tank_model_neither_check_exists():
@@ -660,29 +756,35 @@ def test_without_a_tank_model_neither_check_exists():
     assert rig.ecu.counters.model_residual_max_m == 0.0
 
 
-@pytest.mark.parametrize("model,config,field", [
-    ((0.0, 0.5, 1.0), {}, "area_m2"),
-    ((0.5, math.nan, 1.0), {}, "outlet_s_per_m2"),
-    ((0.5, 0.5, -1.0), {}, "kf_rad_per_m3"),
-    ((0.5, 0.5, 1.0), {"model_tolerance_m": 0.0}, "model_tolerance_m"),
-    ((0.5, 0.5, 1.0), {"model_time_s": math.inf}, "model_time_s"),
-    (None, {"speed_timeout_s": -0.1}, "speed_timeout_s"),
-])
+@pytest.mark.parametrize(
+    "model,config,field",
+    [
+        ((0.0, 0.5, 1.0), {}, "area_m2"),
+        ((0.5, math.nan, 1.0), {}, "outlet_s_per_m2"),
+        ((0.5, 0.5, -1.0), {}, "kf_rad_per_m3"),
+        ((0.5, 0.5, 1.0), {"model_tolerance_m": 0.0}, "model_tolerance_m"),
+        ((0.5, 0.5, 1.0), {"model_time_s": math.inf}, "model_time_s"),
+        (None, {"speed_timeout_s": -0.1}, "speed_timeout_s"),
+    ],
+)
 def test_bad_model_settings_name_the_field(model, config, field):
     with pytest.raises(ValueError, match=f"^{field}: must be"):
         tank_model = None if model is None else TankModel(*model)
         monitors = MonitorConfig(tank_model=tank_model, **config)
-        PumpEcu(pump_dbc.load(DBC), EcuConfig(kp=1.0, ki=0, kd=0, phase_s=0.0,
-                                              monitors=monitors))
+        PumpEcu(pump_dbc.load(DBC), EcuConfig(kp=1.0, ki=0, kd=0, phase_s=0.0, monitors=monitors))
 
 
-@pytest.mark.parametrize("settings", [
-    [],  # the paper preset: 1 ms
-    # an ECU slower than its sensors
-    [("ecu.period_s", 0.02), ("wire.latency_s", 0.025), ("wire.bitrate", 500_000)],
-    # the ECU is calibrated with the plant
-    [("plant.A", 0.7), ("plant.Rf", 0.4), ("plant.Kf", 1.3)],
-], ids=["paper", "20ms-behind-25ms", "other-plant"])
+@pytest.mark.parametrize(
+    "settings",
+    [
+        [],  # the paper preset: 1 ms
+        # an ECU slower than its sensors
+        [("ecu.period_s", 0.02), ("wire.latency_s", 0.025), ("wire.bitrate", 500_000)],
+        # the ECU is calibrated with the plant
+        [("plant.A", 0.7), ("plant.Rf", 0.4), ("plant.Kf", 1.3)],
+    ],
+    ids=["paper", "20ms-behind-25ms", "other-plant"],
+)
 def test_the_model_check_stays_quiet_in_normal_runs(tmp_path, settings):
     """Every paper case through the real plant and wire with the model check at 0.2 m: no
     fault, and the largest residual within the 20 mm the fault matrix allows for the model's
@@ -693,8 +795,10 @@ def test_the_model_check_stays_quiet_in_normal_runs(tmp_path, settings):
 
     for case in PAPER_CASES:
         gains = [(f"ecu.{k}", v) for k, v in case.gains_dict().items()]
-        s = _scenario(case.name, [("run.open_loop", case.open_loop), *gains,
-                                  ("run.duration_s", 3.0), *settings]).with_model_check(0.2)
+        s = _scenario(
+            case.name,
+            [("run.open_loop", case.open_loop), *gains, ("run.duration_s", 3.0), *settings],
+        ).with_model_check(0.2)
         r = run_scenario(s, tmp_path / "run.log")
         assert r.ecu["faults"] == {}, case.name
         assert 0 < r.ecu["model_residual_max_m"] <= MODEL_ERROR_M, case.name

@@ -1,10 +1,10 @@
 """The fault matrix (``hilbench.fault_matrix``): every paper controller under every fault.
 
 Oracles: the deadlines the issue states (5 DBC cycle times for a timeout, 5 good frames to
-recover, 2 s stuck at half of 24 V, one period for high-high, the model check's time), checked against the DBC's
-cycle times by hand; the frame counts a window must hit, by hand (a 0.5 s window of a 10 ms
-message is 50 frames); the true level from the plant's probe, against the 3 m tank.
-About 8 s for the file (60 runs, 0.35 to 4 s of virtual time each).
+recover, 2 s stuck at half of 24 V, one period for high-high, the model check's time),
+checked against the DBC's cycle times by hand; the frame counts a window must hit, by hand
+(a 0.5 s window of a 10 ms message is 50 frames); the true level from the plant's probe,
+against the 3 m tank. About 8 s for the file (60 runs, 0.35 to 4 s of virtual time each).
 """
 
 from __future__ import annotations

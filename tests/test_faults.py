@@ -7,10 +7,10 @@ import math
 
 import can
 import cantools
-import pump_dbc
 import pytest
-from conftest import DBC
 
+import pump_dbc
+from conftest import DBC
 from firmware_sim import EcuConfig
 from hilbench.cli import main
 from hilbench.errors import ConfigError
@@ -24,9 +24,13 @@ ID = {m.name: m.frame_id for m in DB.messages}
 
 
 def _run(tmp_path, *faults, duration_s=2.5):
-    s = Scenario(name="PID 12/15/3", run=RunConfig(duration_s=duration_s),
-                 ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=0.01, phase_s=0.001),
-                 sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01), faults=faults)
+    s = Scenario(
+        name="PID 12/15/3",
+        run=RunConfig(duration_s=duration_s),
+        ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=0.01, phase_s=0.001),
+        sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01),
+        faults=faults,
+    )
     log = tmp_path / "f.log"
     return run_scenario(s, log), list(can.LogReader(str(log)))
 
@@ -50,6 +54,7 @@ def test_drop_window_removes_every_level_frame_in_it(tmp_path):
 
 def test_drop_probability_is_seeded(tmp_path):
     import random
+
     r, msgs = _run(tmp_path, "drop:TankLevel:p=0.2,seed=3")
     rng = random.Random("3/0")
     n_total = len(_frames(msgs, "TankLevel")) + r.faults["faults"][0]["dropped"]
@@ -62,8 +67,9 @@ def test_delay_shifts_frames_by_the_delay(tmp_path):
     assert r.faults["faults"][0]["delayed"] == 100
     assert _frames(msgs, "TankLevel", 1.0, 1.02) == []  # the first delayed one lands at 1.02
     # the frame stamped 1.52 s is the sample of 1.50 s: sample 150, alive counter 150 mod 16
-    (late,) = [m for m in msgs if m.arbitration_id == ID["TankLevel"]
-               and abs(m.timestamp - 1.52) < 1e-9]
+    (late,) = [
+        m for m in msgs if m.arbitration_id == ID["TankLevel"] and abs(m.timestamp - 1.52) < 1e-9
+    ]
     assert late.data[1] & 0x0F == 150 % 16
     assert len(_frames(msgs, "TankLevel", 2.05, 2.1)) == 5  # on time again after the window
 
@@ -89,8 +95,10 @@ def test_counter_window_repeats_the_last_counter_with_a_good_crc(tmp_path):
 
 def test_freeze_holds_the_sent_level_while_the_true_level_moves(tmp_path):
     r, msgs = _run(tmp_path, "freeze:TankLevel@1-2")
-    levels = {round(m.timestamp, 6): DB.decode_message(ID["TankLevel"], m.data)["Level"]
-              for m in _frames(msgs, "TankLevel", 1.0, 2.0)}
+    levels = {
+        round(m.timestamp, 6): DB.decode_message(ID["TankLevel"], m.data)["Level"]
+        for m in _frames(msgs, "TankLevel", 1.0, 2.0)
+    }
     assert len(levels) == 100 and len(set(levels.values())) == 1
     # the true level (the probe, ms after the step) is not constant in the window
     t = r.t + r.step_time_s
@@ -101,8 +109,9 @@ def test_freeze_holds_the_sent_level_while_the_true_level_moves(tmp_path):
     assert len({bytes(m.data[2:]) for m in after}) > 1  # live again
 
 
-@pytest.mark.parametrize("node,names", [("plant", ("TankLevel", "PumpSpeed")),
-                                        ("ecu", ("MotorVoltage", "EcuStatus"))])
+@pytest.mark.parametrize(
+    "node,names", [("plant", ("TankLevel", "PumpSpeed")), ("ecu", ("MotorVoltage", "EcuStatus"))]
+)
 def test_silence_sends_nothing_in_the_window_and_again_after(tmp_path, node, names):
     r, msgs = _run(tmp_path, f"silence:{node}@1-1.5")
     for name in names:
@@ -142,31 +151,37 @@ def test_same_faults_same_log_bytes(tmp_path):
     assert (tmp_path / "f.log").read_bytes() == first
 
 
-@pytest.mark.parametrize("text,fault", [
-    ("drop:TankLevel@1.0-1.5", Fault("drop", "TankLevel", 1.0, 1.5)),
-    ("drop:TankLevel:p=0.2", Fault("drop", "TankLevel", p=0.2)),
-    ("delay:TankLevel:0.02@1-2", Fault("delay", "TankLevel", 1.0, 2.0, delay_s=0.02)),
-    ("silence:plant@1-", Fault("silence", "plant", 1.0)),
-    ("send-error:ecu@step+0.5-1", Fault("send-error", "ecu", 0.5, 1.0, after_step=True)),
-])
+@pytest.mark.parametrize(
+    "text,fault",
+    [
+        ("drop:TankLevel@1.0-1.5", Fault("drop", "TankLevel", 1.0, 1.5)),
+        ("drop:TankLevel:p=0.2", Fault("drop", "TankLevel", p=0.2)),
+        ("delay:TankLevel:0.02@1-2", Fault("delay", "TankLevel", 1.0, 2.0, delay_s=0.02)),
+        ("silence:plant@1-", Fault("silence", "plant", 1.0)),
+        ("send-error:ecu@step+0.5-1", Fault("send-error", "ecu", 0.5, 1.0, after_step=True)),
+    ],
+)
 def test_grammar(text, fault):
     assert parse_fault(text) == fault
     assert parse_fault(fault.spec()) == fault
 
 
-@pytest.mark.parametrize("spec,words", [
-    ("zap:TankLevel", "unknown fault kind"),
-    ("drop", "TARGET"),
-    ("drop:TankLevel@2-1", "end must be after"),
-    ("drop:TankLevel@a-1", "window start"),
-    ("delay:TankLevel", "SECONDS"),
-    ("crc:TankLevel:p=0.5", "drop only"),
-    ("drop:TankLevel:q=1", "p=PROBABILITY"),
-    ("drop:Nope@1-2", "no message 'Nope'"),
-    ("silence:pump@1-2", "no node 'pump'"),
-    ("crc:LevelSetpoint@1-2", "no E2E"),
-    ("freeze:MotorVoltage@1-2", "freeze applies"),
-])
+@pytest.mark.parametrize(
+    "spec,words",
+    [
+        ("zap:TankLevel", "unknown fault kind"),
+        ("drop", "TARGET"),
+        ("drop:TankLevel@2-1", "end must be after"),
+        ("drop:TankLevel@a-1", "window start"),
+        ("delay:TankLevel", "SECONDS"),
+        ("crc:TankLevel:p=0.5", "drop only"),
+        ("drop:TankLevel:q=1", "p=PROBABILITY"),
+        ("drop:Nope@1-2", "no message 'Nope'"),
+        ("silence:pump@1-2", "no node 'pump'"),
+        ("crc:LevelSetpoint@1-2", "no E2E"),
+        ("freeze:MotorVoltage@1-2", "freeze applies"),
+    ],
+)
 def test_cli_errors_are_one_line_exit_2(tmp_path, capsys, spec, words):
     """Grammar errors come from argparse (SystemExit 2), the DBC/node checks from the run
     (status 2): either way one line naming --fault or faults, no traceback."""
@@ -188,7 +203,10 @@ def test_scenario_names_the_bad_fault():
 
 def test_json_has_a_faults_section(tmp_path):
     import json
-    assert main(["run", "--duration", "1", "--out", str(tmp_path),
-                 "--fault", "drop:TankLevel@1-1.2"]) == 0
+
+    assert (
+        main(["run", "--duration", "1", "--out", str(tmp_path), "--fault", "drop:TankLevel@1-1.2"])
+        == 0
+    )
     row = json.loads((tmp_path / "run.json").read_text())["runs"][0]
     assert row["faults"]["faults"][0]["dropped"] == 20 and row["prediction"] is None

@@ -7,10 +7,10 @@ import math
 
 import cantools
 import numpy as np
-import pump_dbc
 import pytest
-from conftest import DBC, sender_frame
 
+import pump_dbc
+from conftest import DBC, sender_frame
 from firmware_sim import EcuConfig, FixedPid, Pid, PumpEcu, QFormat
 
 
@@ -24,8 +24,23 @@ def test_q_format_parse_and_range():
     assert QFormat.parse("Q1.31").max_int == 2**31 - 1
 
 
-@pytest.mark.parametrize("text", ["Q16", "16.16", "Q0.16", "Q16.15", "Q8.0", "Q4.4", "Q32.0",
-                                  "Q33.31", "Qa.b", "Q16.16.1", "", "Q-1.17"])
+@pytest.mark.parametrize(
+    "text",
+    [
+        "Q16",
+        "16.16",
+        "Q0.16",
+        "Q16.15",
+        "Q8.0",
+        "Q4.4",
+        "Q32.0",
+        "Q33.31",
+        "Qa.b",
+        "Q16.16.1",
+        "",
+        "Q-1.17",
+    ],
+)
 def test_bad_formats_are_one_line_value_errors(text):
     with pytest.raises(ValueError) as err:
         QFormat.parse(text)
@@ -94,8 +109,10 @@ def test_the_derivative_kick_at_1_ms_fits_q16_16_and_not_q8_8():
 def test_anti_windup_holds_the_integral_as_the_float_pid_does():
     """Limits [0, 2] V, Kp 1, Ki 10, e = 5: demand 5 + 0.5 is limited and pushes further
     into the limit, so the integral stays 0 (conditional integration), in both PIDs."""
-    for pid in (FixedPid(1.0, 10.0, fmt="Q16.16", dt_s=0.01, output_min=0, output_max=2),
-                Pid(1.0, 10.0, output_min=0, output_max=2)):
+    for pid in (
+        FixedPid(1.0, 10.0, fmt="Q16.16", dt_s=0.01, output_min=0, output_max=2),
+        Pid(1.0, 10.0, output_min=0, output_max=2),
+    ):
         for _ in range(5):
             t = pid.update(5.0, 0.0, 0.01)
         assert t.output == 2.0 and t.limited and pid.integral == 0.0
@@ -104,14 +121,19 @@ def test_anti_windup_holds_the_integral_as_the_float_pid_does():
 def test_output_limits_beyond_the_format_range_become_the_format_range():
     """The DBC's +-200 kV in Q16.16 (range 32768): P 30000 + D 30000 = 60000 V saturates
     at the format's end, counted as an output saturation."""
-    pid = FixedPid(30000.0, 0.0, 300.0, fmt="Q16.16", dt_s=0.01, output_min=-2e5,
-                   output_max=2e5)
+    pid = FixedPid(30000.0, 0.0, 300.0, fmt="Q16.16", dt_s=0.01, output_min=-2e5, output_max=2e5)
     pid.update(0.0, 0.0, 0.01)
     t = pid.update(1.0, 0.0, 0.01)
     assert (t.p, t.d, t.demand) == (30000.0, 30000.0, 60000.0)
     assert t.output == (2**31 - 1) / 65536 and t.limited
-    assert pid.saturations == {"error": 0, "measurement": 0, "p": 0, "integral": 0, "d": 0,
-                               "output": 1}
+    assert pid.saturations == {
+        "error": 0,
+        "measurement": 0,
+        "p": 0,
+        "integral": 0,
+        "d": 0,
+        "output": 1,
+    }
 
 
 def test_long_random_sequence_stays_within_the_lsb_bound_of_the_float_pid():
@@ -171,13 +193,24 @@ def _frame(name, t, **values):
 def test_the_ecu_runs_the_fixed_point_pid_and_sends_its_output():
     """Q8.8, Kp 2.5, Ki 1, dt 0.25 (as by hand above): level 0.7 m, setpoint 1 m ->
     (193 + 19) / 256 V on the bus (to the DBC's 0.1 mV)."""
-    ecu = PumpEcu(pump_dbc.load(DBC), EcuConfig(kp=2.5, ki=1.0, kd=0.0, period_s=0.25, phase_s=0.0,
-                                                fixed_point="Q8.8"))
+    ecu = PumpEcu(
+        pump_dbc.load(DBC),
+        EcuConfig(kp=2.5, ki=1.0, kd=0.0, period_s=0.25, phase_s=0.0, fixed_point="Q8.8"),
+    )
     assert isinstance(ecu.pid, FixedPid)
-    out = ecu.step(0.0, [_frame("LevelSetpoint", 0.0, Setpoint=1.0, Mode=1),
-                         _frame("TankLevel", 0.0, Level=0.7, Counter=0)])
-    v = [DB.decode_message(m.arbitration_id, m.data)["Voltage"] for m in out
-         if m.arbitration_id == DB.get_message_by_name("MotorVoltage").frame_id]
+    out = ecu.step(
+        0.0,
+        [
+            _frame("LevelSetpoint", 0.0, Setpoint=1.0, Mode=1),
+            _frame("TankLevel", 0.0, Level=0.7, Counter=0),
+        ],
+    )
+    v = [
+        DB.decode_message(m.arbitration_id, m.data)["Voltage"]
+        for m in out
+        if m.arbitration_id == DB.get_message_by_name("MotorVoltage").frame_id
+    ]
     assert v == [pytest.approx(212 / 256, abs=1e-4)]
     assert ecu.counters.fixed_point_saturated == dict.fromkeys(
-        ("error", "measurement", "p", "integral", "d", "output"), 0)
+        ("error", "measurement", "p", "integral", "d", "output"), 0
+    )

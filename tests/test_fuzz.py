@@ -19,13 +19,13 @@ import math
 
 import can
 import cantools
-import pump_dbc
 import pytest
 from cantools.autosar import compute_profile2_crc
-from conftest import DBC
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
+import pump_dbc
+from conftest import DBC
 from firmware_sim import EcuConfig, MonitorConfig, PumpEcu, TankModel
 from firmware_sim.fixed_pid import FixedPid
 from firmware_sim.pid import DerivativeOn, Pid
@@ -39,8 +39,9 @@ ECU_RX = [MSG[n] for n in ("TankLevel", "PumpSpeed", "LevelSetpoint")]
 #: Ids the ECU does not receive: what the others send, and ids no DBC message has.
 OTHER_IDS = [VOLTAGE.frame_id, MSG["EcuStatus"].frame_id, 0x000, 0x7FF, 0x111]
 
-FUZZ = settings(max_examples=60, derandomize=True, deadline=None,
-                suppress_health_check=[HealthCheck.too_slow])
+FUZZ = settings(
+    max_examples=60, derandomize=True, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
 
 
 def test_classic_can_cannot_carry_more_than_8_bytes():
@@ -68,8 +69,11 @@ def payloads(draw: st.DrawFn, messages: list) -> tuple[int, bool, bytes]:
     if kind == "other":
         return draw(st.sampled_from(OTHER_IDS)), False, draw(st.binary(max_size=8))
     if kind == "extended":
-        return draw(st.sampled_from([m.frame_id for m in messages])), True, \
-            draw(st.binary(max_size=8))
+        return (
+            draw(st.sampled_from([m.frame_id for m in messages])),
+            True,
+            draw(st.binary(max_size=8)),
+        )
     message = draw(st.sampled_from(messages))
     if kind == "raw":
         return message.frame_id, False, draw(st.binary(max_size=draw(st.sampled_from([8, 12]))))
@@ -81,26 +85,37 @@ def payloads(draw: st.DrawFn, messages: list) -> tuple[int, bool, bytes]:
 
 def _msg(t: float, frame: tuple[int, bool, bytes]) -> can.Message:
     frame_id, extended, data = frame
-    return can.Message(timestamp=t, arbitration_id=frame_id, is_extended_id=extended,
-                       data=data)
+    return can.Message(timestamp=t, arbitration_id=frame_id, is_extended_id=extended, data=data)
 
 
-ECU_CONFIGS = st.sampled_from([
-    {},  # the DBC's voltage range
-    {"limits_v": (-12.0, 24.0)},
-    {"limits_v": (0.0, 24.0), "derivative_on": DerivativeOn.MEASUREMENT,
-     "derivative_filter_s": 0.01},
-    {"limits_v": (-24.0, 24.0), "fixed_point": "Q16.16"},
-    # every monitor armed, the model check included (any speed drives the tank model)
-    {"limits_v": (0.0, 24.0), "monitors": MonitorConfig(
-        tank_height_m=3.0, high_high_m=2.5,
-        tank_model=TankModel(area_m2=0.5, outlet_s_per_m2=0.5, kf_rad_per_m3=1.0))},
-])
+ECU_CONFIGS = st.sampled_from(
+    [
+        {},  # the DBC's voltage range
+        {"limits_v": (-12.0, 24.0)},
+        {
+            "limits_v": (0.0, 24.0),
+            "derivative_on": DerivativeOn.MEASUREMENT,
+            "derivative_filter_s": 0.01,
+        },
+        {"limits_v": (-24.0, 24.0), "fixed_point": "Q16.16"},
+        # every monitor armed, the model check included (any speed drives the tank model)
+        {
+            "limits_v": (0.0, 24.0),
+            "monitors": MonitorConfig(
+                tank_height_m=3.0,
+                high_high_m=2.5,
+                tank_model=TankModel(area_m2=0.5, outlet_s_per_m2=0.5, kf_rad_per_m3=1.0),
+            ),
+        },
+    ]
+)
 
 
 @FUZZ
-@given(config=ECU_CONFIGS,
-       cycles=st.lists(st.lists(payloads(ECU_RX), max_size=4), min_size=1, max_size=40))
+@given(
+    config=ECU_CONFIGS,
+    cycles=st.lists(st.lists(payloads(ECU_RX), max_size=4), min_size=1, max_size=40),
+)
 def test_ecu_never_raises_and_never_commands_beyond_its_limits(config, cycles):
     ecu = PumpEcu(pump_dbc.load(DBC), EcuConfig(kp=12, ki=15, kd=3, period_s=0.001, **config))
     vmin, vmax = ecu.voltage_min_v, ecu.voltage_max_v
@@ -109,8 +124,10 @@ def test_ecu_never_raises_and_never_commands_beyond_its_limits(config, cycles):
         now = ecu.next_deadline()
         assert now > previous  # the deadlines, hence the timestamps, increase
         # Frames stamped between the last step and this one, in increasing order.
-        inbox = [_msg(previous + (now - previous) * (k + 1) / (len(frames) + 1), f)
-                 for k, f in enumerate(frames)]
+        inbox = [
+            _msg(previous + (now - previous) * (k + 1) / (len(frames) + 1), f)
+            for k, f in enumerate(frames)
+        ]
         out = ecu.step(now, inbox)
         previous = now
         commands = [m for m in out if m.arbitration_id == VOLTAGE.frame_id]
@@ -122,17 +139,23 @@ def test_ecu_never_raises_and_never_commands_beyond_its_limits(config, cycles):
 
 
 @FUZZ
-@given(cycles=st.lists(st.lists(payloads([VOLTAGE]), max_size=3), min_size=1, max_size=30),
-       supply=st.sampled_from([None, (0.0, 24.0), (-12.0, 12.0)]))
+@given(
+    cycles=st.lists(st.lists(payloads([VOLTAGE]), max_size=3), min_size=1, max_size=30),
+    supply=st.sampled_from([None, (0.0, 24.0), (-12.0, 12.0)]),
+)
 def test_plant_never_raises_and_its_state_stays_finite(cycles, supply):
-    plant = PlantNode(pump_dbc.load(DBC), sensors=SensorConfig(level_period_s=0.01,
-                                                               speed_period_s=0.01),
-                      actuator=ActuatorConfig(supply_v=supply))
+    plant = PlantNode(
+        pump_dbc.load(DBC),
+        sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01),
+        actuator=ActuatorConfig(supply_v=supply),
+    )
     previous = 0.0
     for frames in cycles:
         now = plant.next_deadline()
-        inbox = [_msg(previous + (now - previous) * (k + 1) / (len(frames) + 1), f)
-                 for k, f in enumerate(frames)]
+        inbox = [
+            _msg(previous + (now - previous) * (k + 1) / (len(frames) + 1), f)
+            for k, f in enumerate(frames)
+        ]
         out = plant.step(now, inbox)
         previous = now
         assert all(math.isfinite(v) for v in plant.z)
@@ -151,18 +174,32 @@ DT = st.floats(min_value=1e-9, max_value=1e3)
 
 
 def _pid_terms_finite(terms) -> bool:
-    return all(math.isfinite(v) for v in (terms.p, terms.i, terms.d, terms.demand,
-                                          terms.output, terms.error))
+    return all(
+        math.isfinite(v)
+        for v in (terms.p, terms.i, terms.d, terms.demand, terms.output, terms.error)
+    )
 
 
 @FUZZ
-@given(kp=GAIN, ki=GAIN, kd=GAIN, tf=st.floats(min_value=0, max_value=10),
-       on=st.sampled_from(list(DerivativeOn)),
-       limits=st.sampled_from([(-math.inf, math.inf), (-24.0, 24.0), (0.0, 1e6)]),
-       calls=st.lists(st.tuples(BIG, BIG, DT), min_size=1, max_size=30))
+@given(
+    kp=GAIN,
+    ki=GAIN,
+    kd=GAIN,
+    tf=st.floats(min_value=0, max_value=10),
+    on=st.sampled_from(list(DerivativeOn)),
+    limits=st.sampled_from([(-math.inf, math.inf), (-24.0, 24.0), (0.0, 1e6)]),
+    calls=st.lists(st.tuples(BIG, BIG, DT), min_size=1, max_size=30),
+)
 def test_float_pid_never_returns_nan_or_inf(kp, ki, kd, tf, on, limits, calls):
-    pid = Pid(kp, ki, kd, derivative_on=on, derivative_filter_s=tf,
-              output_min=limits[0], output_max=limits[1])
+    pid = Pid(
+        kp,
+        ki,
+        kd,
+        derivative_on=on,
+        derivative_filter_s=tf,
+        output_min=limits[0],
+        output_max=limits[1],
+    )
     for setpoint, measurement, dt in calls:
         terms = pid.update(setpoint, measurement, dt)
         assert _pid_terms_finite(terms), terms
@@ -170,12 +207,15 @@ def test_float_pid_never_returns_nan_or_inf(kp, ki, kd, tf, on, limits, calls):
 
 
 @FUZZ
-@given(setpoint=st.floats(allow_nan=False, allow_infinity=False),
-       measurement=st.floats(allow_nan=False, allow_infinity=False),
-       limits=st.sampled_from([(-24.0, 24.0), (0.0, 1e6)]))
-@example(setpoint=0.0, measurement=2.996155224770527e+298, limits=(-24.0, 24.0))
+@given(
+    setpoint=st.floats(allow_nan=False, allow_infinity=False),
+    measurement=st.floats(allow_nan=False, allow_infinity=False),
+    limits=st.sampled_from([(-24.0, 24.0), (0.0, 1e6)]),
+)
+@example(setpoint=0.0, measurement=2.996155224770527e298, limits=(-24.0, 24.0))
 def test_float_pid_output_is_finite_for_any_finite_input_with_finite_limits(
-        setpoint, measurement, limits):
+    setpoint, measurement, limits
+):
     """The extreme end: errors up to the float range (1e308 - -1e308 overflows to inf). A
     bounded PID (the ECU's always is) must still answer within its limits, never NaN."""
     pid = Pid(12, 15, 3, output_min=limits[0], output_max=limits[1])
@@ -187,11 +227,18 @@ def test_float_pid_output_is_finite_for_any_finite_input_with_finite_limits(
 
 
 @FUZZ
-@given(fmt=st.sampled_from(["Q16.16", "Q24.8", "Q8.24", "Q32.32"]),
-       gains=st.tuples(st.floats(0, 100), st.floats(0, 100), st.floats(0, 10)),
-       calls=st.lists(st.tuples(st.floats(allow_nan=False, allow_infinity=False),
-                                st.floats(allow_nan=False, allow_infinity=False)),
-                      min_size=1, max_size=30))
+@given(
+    fmt=st.sampled_from(["Q16.16", "Q24.8", "Q8.24", "Q32.32"]),
+    gains=st.tuples(st.floats(0, 100), st.floats(0, 100), st.floats(0, 10)),
+    calls=st.lists(
+        st.tuples(
+            st.floats(allow_nan=False, allow_infinity=False),
+            st.floats(allow_nan=False, allow_infinity=False),
+        ),
+        min_size=1,
+        max_size=30,
+    ),
+)
 @example(fmt="Q16.16", gains=(12.0, 15.0, 3.0), calls=[(1.7e308, -1.7e308), (-1.7e308, 1e308)])
 def test_fixed_pid_never_returns_nan_or_inf(fmt, gains, calls):
     kp, ki, kd = gains

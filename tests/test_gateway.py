@@ -22,8 +22,8 @@ from contextlib import contextmanager
 
 import can
 import pytest
-from conftest import STEP_AT, kick_width_s, remote_bus, run_json
 
+from conftest import STEP_AT, kick_width_s, remote_bus, run_json
 from hilbench.cli import main
 from hilbench.gateway import Gateway, open_gateway_bus
 from hilbench.wire import Wire, WireConfig
@@ -31,8 +31,9 @@ from nodekit import parse_bus_spec
 
 
 @contextmanager
-def gateway_between(chan_a: str, chan_b: str, config: WireConfig | None,
-                    options: str = "") -> Iterator[tuple[Gateway, can.BusABC, can.BusABC, can.BusABC, can.BusABC]]:
+def gateway_between(
+    chan_a: str, chan_b: str, config: WireConfig | None, options: str = ""
+) -> Iterator[tuple[Gateway, can.BusABC, can.BusABC, can.BusABC, can.BusABC]]:
     """A gateway thread between two virtual channels; yields it, a sender and a listener on
     each side (sender A, listener A, sender B, listener B)."""
     ga = open_gateway_bus(parse_bus_spec(f"virtual:{chan_a}{options}"))
@@ -67,23 +68,30 @@ def wait_for(cond, timeout=10.0):
 
 
 def frame(i: int, arbitration_id: int = 0x100) -> can.Message:
-    return can.Message(arbitration_id=arbitration_id, is_extended_id=False,
-                       data=i.to_bytes(4, "big") + bytes(4))
+    return can.Message(
+        arbitration_id=arbitration_id, is_extended_id=False, data=i.to_bytes(4, "big") + bytes(4)
+    )
 
 
 def index(msg: can.Message) -> int:
     return int.from_bytes(msg.data[:4], "big")
 
 
-@pytest.mark.parametrize("options", ["", ",receive_own_messages=true"],
-                         ids=["own-frames-off", "own-frames-echoed"])
+@pytest.mark.parametrize(
+    "options", ["", ",receive_own_messages=true"], ids=["own-frames-off", "own-frames-echoed"]
+)
 def test_every_frame_crosses_once_and_never_back(options):
     """A's frames reach B exactly once, B's reach A exactly once, nothing returns to the
     side it came from, and the gateway's own sends are not forwarded again, even on a bus
     that gives it its own frames back (``receive_own_messages=true``)."""
     n_a, n_b = 60, 40
-    with gateway_between("gw-once-a", "gw-once-b", WireConfig(bitrate=500_000),
-                         options) as (gw, send_a, listen_a, send_b, listen_b):
+    with gateway_between("gw-once-a", "gw-once-b", WireConfig(bitrate=500_000), options) as (
+        gw,
+        send_a,
+        listen_a,
+        send_b,
+        listen_b,
+    ):
         for i in range(max(n_a, n_b)):
             if i < n_a:
                 send_a.send(frame(i, 0x100))
@@ -102,7 +110,12 @@ def test_every_frame_crosses_once_and_never_back(options):
     assert Counter(map(index, back_to_a)) == expected_b
     assert Counter(map(index, back_to_b)) == expected_a
     a_to_b, b_to_a = gw.stats.directions.values()
-    assert (a_to_b.received, a_to_b.forwarded, b_to_a.received, b_to_a.forwarded) == (n_a, n_a, n_b, n_b)
+    assert (a_to_b.received, a_to_b.forwarded, b_to_a.received, b_to_a.forwarded) == (
+        n_a,
+        n_a,
+        n_b,
+        n_b,
+    )
     if options:
         assert gw.stats.echoes_dropped == n_a + n_b  # one echo of each send, none forwarded
 
@@ -114,8 +127,9 @@ def test_frames_queued_at_once_win_arbitration_lowest_id_first():
     a host that was too slow gets another try."""
     orders = []
     for attempt in range(3):
-        with gateway_between(f"gw-arb-a{attempt}", f"gw-arb-b{attempt}",
-                             WireConfig(bitrate=125_000)) as (gw, send_a, _, _, listen_b):
+        with gateway_between(
+            f"gw-arb-a{attempt}", f"gw-arb-b{attempt}", WireConfig(bitrate=125_000)
+        ) as (gw, send_a, _, _, listen_b):
             send_a.send(frame(0, 0x7FF))
             for i, arbitration_id in enumerate((0x300, 0x200, 0x100), start=1):
                 send_a.send(frame(i, arbitration_id))
@@ -133,8 +147,9 @@ def test_added_delay_is_at_least_latency_plus_frame_time():
     2270 us for a frame that does not wait, and the gateway never delivers sooner, by its
     own clock nor by the frames' stamps on the two buses."""
     n = 20
-    with gateway_between("gw-delay-a", "gw-delay-b",
-                         WireConfig(bitrate=500_000, latency_s=0.002)) as (gw, send_a, listen_a, _, listen_b):
+    with gateway_between(
+        "gw-delay-a", "gw-delay-b", WireConfig(bitrate=500_000, latency_s=0.002)
+    ) as (gw, send_a, listen_a, _, listen_b):
         for i in range(n):
             send_a.send(frame(i))
             time.sleep(0.004)  # the bus is idle again before the next: no queueing
@@ -215,34 +230,56 @@ def test_realtime_run_with_latency_overshoots_as_virtual_time_says(tmp_path, cap
         if abs(kick - 0.01) <= 0.001 and overruns <= 10:
             assert row["bench"]["overshoot_pct"] > max(20.0, plain + 10.0), (row["bench"], plain)
             return
-        why.append(f"kick {kick * 1e3:.2f} ms, {overruns} ECU overruns, overshoot "
-                   f"{row['bench']['overshoot_pct']:.1f} %")
+        why.append(
+            f"kick {kick * 1e3:.2f} ms, {overruns} ECU overruns, overshoot "
+            f"{row['bench']['overshoot_pct']:.1f} %"
+        )
     pytest.skip(f"host too busy for the real-time latency run in 3 tries: {'; '.join(why)}")
 
 
-@pytest.mark.parametrize("args,says", [
-    (["run", "--realtime", "--bus", "socketcan:vcan0", "--bitrate", "500k"],
-     "name the ECU's with --ecu-bus"),
-    (["run", "--realtime", "--attach", "--bus", "socketcan:vcan0", "--latency", "0.01"],
-     "--attach with wire options"),
-    (["run", "--realtime", "--ecu-bus", "virtual:x"], "--ecu-bus: the ECU gets a bus of its own"),
-    (["run", "--ecu-bus", "virtual:x", "--latency", "0.01"], "--ecu-bus names a real-time bus"),
-    (["run", "--realtime", "--latency", "0.01", "--ecu-bus", "virtual:hilbench-rt"],
-     "name the same bus"),
-    (["run", "--realtime", "--latency", "0.01", "--ecu-bus", "socketcan:vcan1"],
-     "both or neither must be python-can's virtual bus"),
-    (["run", "--realtime", "--latency", "0.01", "--ecu-bus", "kvasr:0"],
-     "--ecu-bus: bus spec 'kvasr:0': unknown interface"),
-    (["gateway", "--from", "virtual:a", "--to", "virtual:b"], "seen only inside one process"),
-    (["gateway", "--from", "socketcan:vcan0", "--to", "socketcan:vcan0"], "name the same bus"),
-    (["gateway", "--from", "kvasr:0", "--to", "socketcan:vcan0"], "--from: bus spec 'kvasr:0'"),
-    (["gateway", "--from", "hilbench", "--to", "socketcan:vcan0"], "virtual-time bus"),
-    (["gateway", "--from", "socketcan:hb-none0", "--to", "socketcan:hb-none1"],
-     "cannot open bus socketcan:hb-none0"),
-    (["gateway", "--from", "socketcan:vcan0", "--to", "socketcan:vcan1", "--loss", "1"],
-     "--loss"),
-    (["gateway", "--to", "socketcan:vcan1"], "--from"),
-])
+@pytest.mark.parametrize(
+    "args,says",
+    [
+        (
+            ["run", "--realtime", "--bus", "socketcan:vcan0", "--bitrate", "500k"],
+            "name the ECU's with --ecu-bus",
+        ),
+        (
+            ["run", "--realtime", "--attach", "--bus", "socketcan:vcan0", "--latency", "0.01"],
+            "--attach with wire options",
+        ),
+        (
+            ["run", "--realtime", "--ecu-bus", "virtual:x"],
+            "--ecu-bus: the ECU gets a bus of its own",
+        ),
+        (["run", "--ecu-bus", "virtual:x", "--latency", "0.01"], "--ecu-bus names a real-time bus"),
+        (
+            ["run", "--realtime", "--latency", "0.01", "--ecu-bus", "virtual:hilbench-rt"],
+            "name the same bus",
+        ),
+        (
+            ["run", "--realtime", "--latency", "0.01", "--ecu-bus", "socketcan:vcan1"],
+            "both or neither must be python-can's virtual bus",
+        ),
+        (
+            ["run", "--realtime", "--latency", "0.01", "--ecu-bus", "kvasr:0"],
+            "--ecu-bus: bus spec 'kvasr:0': unknown interface",
+        ),
+        (["gateway", "--from", "virtual:a", "--to", "virtual:b"], "seen only inside one process"),
+        (["gateway", "--from", "socketcan:vcan0", "--to", "socketcan:vcan0"], "name the same bus"),
+        (["gateway", "--from", "kvasr:0", "--to", "socketcan:vcan0"], "--from: bus spec 'kvasr:0'"),
+        (["gateway", "--from", "hilbench", "--to", "socketcan:vcan0"], "virtual-time bus"),
+        (
+            ["gateway", "--from", "socketcan:hb-none0", "--to", "socketcan:hb-none1"],
+            "cannot open bus socketcan:hb-none0",
+        ),
+        (
+            ["gateway", "--from", "socketcan:vcan0", "--to", "socketcan:vcan1", "--loss", "1"],
+            "--loss",
+        ),
+        (["gateway", "--to", "socketcan:vcan1"], "--from"),
+    ],
+)
 def test_bad_combinations_are_one_line(args, says, tmp_path, capsys):
     try:
         status = main([*args, *(["--out", str(tmp_path)] if args[0] == "run" else [])])
@@ -258,10 +295,27 @@ def test_gateway_process_between_two_shared_buses_stops_cleanly_on_sigterm(tmp_p
     servers, so separate buses): frames cross, SIGTERM stops it with its summary, exit 0."""
     with remote_bus("gw-a") as a, remote_bus("gw-b") as b:
         summary = tmp_path / "gateway.json"
-        proc = subprocess.Popen([sys.executable, "-m", "hilbench", "gateway", "--from", a,
-                                 "--to", b, "--bitrate", "500k", "--latency", "0.001",
-                                 "--json", str(summary)],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "hilbench",
+                "gateway",
+                "--from",
+                a,
+                "--to",
+                b,
+                "--bitrate",
+                "500k",
+                "--latency",
+                "0.001",
+                "--json",
+                str(summary),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         bus_a, bus_b = (parse_and_open(s) for s in (a, b))
         try:
             got: list[can.Message] = []

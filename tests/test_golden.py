@@ -10,8 +10,8 @@ import json
 import sys
 
 import pytest
-from conftest import ROOT
 
+from conftest import ROOT
 from hilbench.dbc import load_dbc
 from hilbench.diff import diff_logs
 from hilbench.scenario import run_scenario
@@ -43,13 +43,15 @@ def test_a_changed_derivative_filter_fails_with_the_signal_and_the_instant(tmp_p
     Kd s / (Tf s + 1)) D = Kd e / (Tf + T) = 150 V; both add Kp e = 12 V and Ki e T = 0.15 V."""
     entry = next(e for e in ENTRIES if e["file"] == "pid-12-15-3.log")
     scenario = golden_scenario(entry["hilbench_run"]).with_settings(
-        [("ecu.derivative_filter_s", 0.01)])
+        [("ecu.derivative_filter_s", 0.01)]
+    )
     log = run_scenario(scenario, tmp_path / "changed.log").log
     report = diff_logs(GOLDEN_DIR / entry["file"], log, load_dbc())
     assert not report.same
     text = report.text()
-    voltage = next(s for m in report.messages for s in m.signals
-                   if s.qualified == "MotorVoltage.Voltage")
+    voltage = next(
+        s for m in report.messages for s in m.signals if s.qualified == "MotorVoltage.Voltage"
+    )
     assert voltage.first_s == pytest.approx(0.501, abs=1e-9)
     assert voltage.first_a == pytest.approx(312.15, abs=1e-4)
     assert voltage.first_b == pytest.approx(162.15, abs=1e-4)
@@ -65,8 +67,9 @@ def test_a_changed_gain_fails_too(tmp_path):
     voltage 1 V higher there (Kp e, e = 1 m)."""
     entry = next(e for e in ENTRIES if e["file"] == "pid-12-15-3.log")
     scenario = golden_scenario(entry["hilbench_run"]).with_settings([("ecu.kp", 13.0)])
-    report = diff_logs(GOLDEN_DIR / entry["file"], run_scenario(scenario, tmp_path / "k.log").log,
-                       load_dbc())
+    report = diff_logs(
+        GOLDEN_DIR / entry["file"], run_scenario(scenario, tmp_path / "k.log").log, load_dbc()
+    )
     first = report.diverging_signals()[0]
     assert first.first_s == pytest.approx(0.501, abs=1e-9)
     voltage = next(s for s in report.diverging_signals() if s.qualified == "MotorVoltage.Voltage")

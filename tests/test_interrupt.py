@@ -6,7 +6,8 @@ holds; the log must parse to its last line with python-can's ``LogReader``, hold
 many frames, and show that nothing the nodes sent is missing. The oracle for "nothing
 missing" is the frames themselves, decoded with cantools from the DBC: every periodic
 message (MotorVoltage, TankLevel, PumpSpeed, EcuStatus) has its alive counter advancing by
-exactly one per frame (mod 16) and its timestamps exactly one period apart from the first period on, and
+exactly one per frame (mod 16) and its timestamps exactly one period apart from the first period on,
+and
 each one's last frame lies within one period of the log's end: no gap inside, none at the
 end.
 """
@@ -25,6 +26,7 @@ from pathlib import Path
 import can
 import cantools
 import pytest
+
 from conftest import DBC
 
 DB = cantools.database.load_file(str(DBC))
@@ -32,9 +34,13 @@ COUNTED = {m.frame_id: m for m in DB.messages if "Counter" in {s.name for s in m
 
 
 def _interrupt(args: list[str], log_glob: str, out: Path, signum: int) -> tuple[int, str, Path]:
-    proc = subprocess.Popen([sys.executable, "-m", "hilbench", *args, "--out", str(out)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hilbench", *args, "--out", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     try:
         for _ in range(600):  # up to a minute for the log to pass 200 kB
             logs = list(out.glob(log_glob))
@@ -66,7 +72,8 @@ def _check_complete(log: Path, summary: str) -> int:
         if msg.arbitration_id in COUNTED:
             times[msg.arbitration_id].append(msg.timestamp)
             counters[msg.arbitration_id].append(
-                int(COUNTED[msg.arbitration_id].decode(msg.data)["Counter"]))
+                int(COUNTED[msg.arbitration_id].decode(msg.data)["Counter"])
+            )
     assert set(times) == set(COUNTED)
     end = max(msg.timestamp for msg in frames)
     for frame_id, ts in times.items():
@@ -75,16 +82,20 @@ def _check_complete(log: Path, summary: str) -> int:
         assert 0 <= ts[0] < period, name  # from the first period (the ECU's phase may delay it)
         for k, t in enumerate(ts):  # then one frame per period: no gap
             assert t == pytest.approx(ts[0] + k * period, abs=1e-6), (name, k, t)
-        assert all((b - a) % 16 == 1 for a, b in zip(counters[frame_id], counters[frame_id][1:])), name
+        assert all((b - a) % 16 == 1 for a, b in zip(counters[frame_id], counters[frame_id][1:])), (
+            name
+        )
         assert ts[-1] > end - period - 1e-9, name  # the last one is there too
     return len(frames)
 
 
-@pytest.mark.parametrize("signum,status,how", [(signal.SIGINT, 130, "interrupted"),
-                                                (signal.SIGTERM, 143, "terminated")])
+@pytest.mark.parametrize(
+    "signum,status,how", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")]
+)
 def test_an_interrupted_run_leaves_a_complete_log(signum, status, how, tmp_path):
-    code, err, log = _interrupt(["run", "--duration", "3600"], "virtual.log", tmp_path / "o",
-                                signum)
+    code, err, log = _interrupt(
+        ["run", "--duration", "3600"], "virtual.log", tmp_path / "o", signum
+    )
     lines = err.strip().splitlines()
     assert code == status, err
     assert len(lines) == 1 and "Traceback" not in err, err
@@ -93,8 +104,12 @@ def test_an_interrupted_run_leaves_a_complete_log(signum, status, how, tmp_path)
 
 
 def test_an_interrupted_paper_run_leaves_a_complete_log(tmp_path):
-    code, err, log = _interrupt(["paper", "--jobs", "1", "--duration", "3600", "--no-plot"],
-                                "runs/*.log", tmp_path / "o", signal.SIGTERM)
+    code, err, log = _interrupt(
+        ["paper", "--jobs", "1", "--duration", "3600", "--no-plot"],
+        "runs/*.log",
+        tmp_path / "o",
+        signal.SIGTERM,
+    )
     lines = err.strip().splitlines()
     assert code == 143, err
     assert len(lines) == 1 and "Traceback" not in err, err
@@ -144,8 +159,22 @@ def test_a_node_process_killed_mid_run_is_reported(remote_server, tmp_path, caps
 
     killer = threading.Thread(target=kill_the_ecu, daemon=True)
     killer.start()
-    status = main(["run", "--realtime", "--bus", remote_server, "--duration", "3",
-                   "--ecu-period", "0.01", "--step-at", "0.305", "--out", str(tmp_path / "o")])
+    status = main(
+        [
+            "run",
+            "--realtime",
+            "--bus",
+            remote_server,
+            "--duration",
+            "3",
+            "--ecu-period",
+            "0.01",
+            "--step-at",
+            "0.305",
+            "--out",
+            str(tmp_path / "o"),
+        ]
+    )
     killer.join(timeout=10)
     err = capsys.readouterr().err
     assert killed, "the ECU process was never seen"

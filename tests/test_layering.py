@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+
 from conftest import ROOT
 
 PACKAGES = ("firmware_sim", "plant_sim", "nodekit", "pump_dbc", "hilbench")
@@ -65,8 +66,13 @@ def imports_of(root: Path, path: Path) -> list[Import]:
             found.append(Import(module, node.lineno, tuple(a.name for a in node.names)))
         elif isinstance(node, ast.ImportFrom):
             base = resolve(module, is_package, node.level, node.module)
-            found.append(Import(module, node.lineno,
-                                (base, *(f"{base}.{a.name}" for a in node.names if a.name != "*"))))
+            found.append(
+                Import(
+                    module,
+                    node.lineno,
+                    (base, *(f"{base}.{a.name}" for a in node.names if a.name != "*")),
+                )
+            )
     return found
 
 
@@ -104,23 +110,46 @@ class Rule:
 
 
 CLI_LAYER = ("hilbench.cli", "hilbench.__main__", "hilbench.commands")
-NODE_CORES = ("firmware_sim.ecu", "firmware_sim.pid", "firmware_sim.fixed_pid",
-              "plant_sim.node", "plant_sim.model", "plant_sim.sensors")
+NODE_CORES = (
+    "firmware_sim.ecu",
+    "firmware_sim.pid",
+    "firmware_sim.fixed_pid",
+    "plant_sim.node",
+    "plant_sim.model",
+    "plant_sim.sensors",
+)
 
 RULES = (
-    Rule("firmware_sim imports neither plant_sim nor hilbench",
-         lambda m: within(m, ["firmware_sim"]), ("plant_sim", "hilbench")),
-    Rule("plant_sim imports neither firmware_sim nor hilbench",
-         lambda m: within(m, ["plant_sim"]), ("firmware_sim", "hilbench")),
-    Rule("nodekit imports no node and no harness",
-         lambda m: within(m, ["nodekit"]), ("firmware_sim", "plant_sim", "hilbench")),
-    Rule("pump_dbc imports no node and no harness",
-         lambda m: within(m, ["pump_dbc"]), ("firmware_sim", "plant_sim", "hilbench")),
-    Rule("only the CLI layer imports hilbench.cli or hilbench.commands",
-         lambda m: within(m, ["hilbench"]) and not within(m, CLI_LAYER),
-         ("hilbench.cli", "hilbench.commands")),
-    Rule("the node cores import neither argparse nor nodekit.cli",
-         lambda m: m in NODE_CORES, ("argparse", "nodekit.cli")),
+    Rule(
+        "firmware_sim imports neither plant_sim nor hilbench",
+        lambda m: within(m, ["firmware_sim"]),
+        ("plant_sim", "hilbench"),
+    ),
+    Rule(
+        "plant_sim imports neither firmware_sim nor hilbench",
+        lambda m: within(m, ["plant_sim"]),
+        ("firmware_sim", "hilbench"),
+    ),
+    Rule(
+        "nodekit imports no node and no harness",
+        lambda m: within(m, ["nodekit"]),
+        ("firmware_sim", "plant_sim", "hilbench"),
+    ),
+    Rule(
+        "pump_dbc imports no node and no harness",
+        lambda m: within(m, ["pump_dbc"]),
+        ("firmware_sim", "plant_sim", "hilbench"),
+    ),
+    Rule(
+        "only the CLI layer imports hilbench.cli or hilbench.commands",
+        lambda m: within(m, ["hilbench"]) and not within(m, CLI_LAYER),
+        ("hilbench.cli", "hilbench.commands"),
+    ),
+    Rule(
+        "the node cores import neither argparse nor nodekit.cli",
+        lambda m: m in NODE_CORES,
+        ("argparse", "nodekit.cli"),
+    ),
 )
 
 
@@ -139,8 +168,7 @@ def test_layering(rule, imports):
 
 def test_node_cores_all_exist():
     """A renamed core would leave its rule checking nothing."""
-    missing = [m for m in NODE_CORES
-               if not (ROOT / (m.replace(".", "/") + ".py")).is_file()]
+    missing = [m for m in NODE_CORES if not (ROOT / (m.replace(".", "/") + ".py")).is_file()]
     assert not missing
 
 
@@ -152,9 +180,11 @@ def _write(root: Path, files: dict[str, str]) -> None:
 
 
 def test_the_rules_catch_what_they_forbid(tmp_path):
-    _write(tmp_path, {
-        "firmware_sim/__init__.py": "from .ecu import Ecu\n",
-        "firmware_sim/ecu.py": """\
+    _write(
+        tmp_path,
+        {
+            "firmware_sim/__init__.py": "from .ecu import Ecu\n",
+            "firmware_sim/ecu.py": """\
             import can
             from pump_dbc import FrameCodec
 
@@ -168,25 +198,26 @@ def test_the_rules_catch_what_they_forbid(tmp_path):
                     from plant_sim.model import Tank
                     return Tank
             """,
-        "firmware_sim/__main__.py": "import argparse\nfrom nodekit.cli import OneLineParser\n",
-        "plant_sim/__init__.py": "",
-        "plant_sim/model.py": "import numpy\n",
-        "nodekit/__init__.py": "",
-        "nodekit/cli.py": "import argparse\nimport hilbench.errors\n",
-        "pump_dbc/__init__.py": "import cantools\n",
-        "hilbench/__init__.py": "from .errors import BenchError\n",
-        "hilbench/errors.py": "",
-        "hilbench/cli.py": "from .commands import COMMANDS\n",
-        "hilbench/__main__.py": "from .cli import main\n",
-        "hilbench/commands/__init__.py": "from . import run\n",
-        "hilbench/commands/run.py": "from ..cli import main\nfrom ..errors import BenchError\n",
-        "hilbench/sweep.py": """\
+            "firmware_sim/__main__.py": "import argparse\nfrom nodekit.cli import OneLineParser\n",
+            "plant_sim/__init__.py": "",
+            "plant_sim/model.py": "import numpy\n",
+            "nodekit/__init__.py": "",
+            "nodekit/cli.py": "import argparse\nimport hilbench.errors\n",
+            "pump_dbc/__init__.py": "import cantools\n",
+            "hilbench/__init__.py": "from .errors import BenchError\n",
+            "hilbench/errors.py": "",
+            "hilbench/cli.py": "from .commands import COMMANDS\n",
+            "hilbench/__main__.py": "from .cli import main\n",
+            "hilbench/commands/__init__.py": "from . import run\n",
+            "hilbench/commands/run.py": "from ..cli import main\nfrom ..errors import BenchError\n",
+            "hilbench/sweep.py": """\
             def default():
                 from .commands.run import default_scenario
                 return default_scenario
             """,
-        "hilbench/sub/__init__.py": "from .. import cli\n",
-    })
+            "hilbench/sub/__init__.py": "from .. import cli\n",
+        },
+    )
     imports = walk(tmp_path)
     found = {rule.name: rule.offences(imports) for rule in RULES}
     assert found == {
@@ -194,20 +225,25 @@ def test_the_rules_catch_what_they_forbid(tmp_path):
         RULES[1].name: [],
         RULES[2].name: ["nodekit.cli:2 -> hilbench.errors"],
         RULES[3].name: [],
-        RULES[4].name: ["hilbench.sub:1 -> hilbench.cli",
-                        "hilbench.sweep:2 -> hilbench.commands.run"],
+        RULES[4].name: [
+            "hilbench.sub:1 -> hilbench.cli",
+            "hilbench.sweep:2 -> hilbench.commands.run",
+        ],
         RULES[5].name: ["firmware_sim.ecu:5 -> argparse", "firmware_sim.ecu:6 -> nodekit.cli"],
     }
 
 
-@pytest.mark.parametrize(("module", "is_package", "level", "target", "absolute"), [
-    ("hilbench.sweep", False, 1, "commands.run", "hilbench.commands.run"),
-    ("hilbench.commands.paper", False, 2, "plot", "hilbench.plot"),
-    ("hilbench.commands", True, 1, None, "hilbench.commands"),
-    ("hilbench.commands", True, 2, "cli", "hilbench.cli"),
-    ("hilbench", True, 1, "errors", "hilbench.errors"),
-    ("nodekit.cli", False, 0, "argparse", "argparse"),
-])
+@pytest.mark.parametrize(
+    ("module", "is_package", "level", "target", "absolute"),
+    [
+        ("hilbench.sweep", False, 1, "commands.run", "hilbench.commands.run"),
+        ("hilbench.commands.paper", False, 2, "plot", "hilbench.plot"),
+        ("hilbench.commands", True, 1, None, "hilbench.commands"),
+        ("hilbench.commands", True, 2, "cli", "hilbench.cli"),
+        ("hilbench", True, 1, "errors", "hilbench.errors"),
+        ("nodekit.cli", False, 0, "argparse", "argparse"),
+    ],
+)
 def test_relative_imports_resolve_to_absolute_names(module, is_package, level, target, absolute):
     assert resolve(module, is_package, level, target) == absolute
 

@@ -11,8 +11,8 @@ import cantools
 import control
 import numpy as np
 import pytest
-from conftest import DBC
 
+from conftest import DBC
 from firmware_sim import EcuConfig
 from hilbench.metrics import step_metrics
 from hilbench.scenario import Scenario, run_scenario
@@ -23,9 +23,12 @@ LINE = re.compile(r"^\((\d+\.\d{6})\) vcan0 ([0-9A-F]{3})#([0-9A-F]{16}) R$")
 
 
 def _short(interface="hilbench"):
-    return Scenario(name="PID 12/15/3", run=RunConfig(duration_s=1.5, interface=interface),
-                    ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=0.001, phase_s=0.0),
-                    sensors=SensorConfig(level_period_s=0.001, speed_period_s=0.001))
+    return Scenario(
+        name="PID 12/15/3",
+        run=RunConfig(duration_s=1.5, interface=interface),
+        ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=0.001, phase_s=0.0),
+        sensors=SensorConfig(level_period_s=0.001, speed_period_s=0.001),
+    )
 
 
 def test_same_inputs_give_a_byte_identical_log(tmp_path):
@@ -87,12 +90,22 @@ def test_cantools_decode_cli_decodes_every_frame(paper_run):
     with open(log) as stdin:
         decoded = subprocess.run(
             [sys.executable, "-m", "cantools", "decode", "--single-line", str(DBC)],
-            stdin=stdin, capture_output=True, text=True, check=True,
+            stdin=stdin,
+            capture_output=True,
+            text=True,
+            check=True,
         ).stdout.splitlines()
     n_frames = sum(run["frames"].values())
     assert len(decoded) == n_frames
-    names = {"MotorVoltage", "TankLevel", "PumpSpeed", "LevelSetpoint", "EcuStatus",
-             "EcuPidTerms1", "EcuPidTerms2"}
+    names = {
+        "MotorVoltage",
+        "TankLevel",
+        "PumpSpeed",
+        "LevelSetpoint",
+        "EcuStatus",
+        "EcuPidTerms1",
+        "EcuPidTerms2",
+    }
     bad = [x for x in decoded if x.split(" :: ", 1)[1].split("(", 1)[0] not in names]
     assert bad == []
 

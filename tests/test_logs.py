@@ -17,8 +17,8 @@ import threading
 import can
 import cantools
 import pytest
-from conftest import DBC, ROOT, sender_frame
 
+from conftest import DBC, ROOT, sender_frame
 from hilbench.dbc import load_dbc
 from hilbench.errors import LogError
 from hilbench.logs import read_log
@@ -38,13 +38,16 @@ def _frames() -> list[can.Message]:
         frames.append(sender_frame("TankLevel", t, Level=0.001 * k, Counter=k % 16))
         frames.append(sender_frame("PumpSpeed", t, Speed=2.5 * k, Counter=k % 16))
         if k % 10 == 0:
-            frames.append(sender_frame("LevelSetpoint", t, Setpoint=1.0 if k >= 20 else 0.0,
-                                       Mode=1))
+            frames.append(
+                sender_frame("LevelSetpoint", t, Setpoint=1.0 if k >= 20 else 0.0, Mode=1)
+            )
         frames.append(sender_frame("EcuStatus", t + 0.001, State=1, Counter=k % 16))
-    frames.append(can.Message(timestamp=0.5, arbitration_id=0x7FF, is_extended_id=False,
-                              data=b"\x01\x02"))
-    frames.append(can.Message(timestamp=0.6, arbitration_id=0x1234567, is_extended_id=True,
-                              data=b"\xAA" * 8))
+    frames.append(
+        can.Message(timestamp=0.5, arbitration_id=0x7FF, is_extended_id=False, data=b"\x01\x02")
+    )
+    frames.append(
+        can.Message(timestamp=0.6, arbitration_id=0x1234567, is_extended_id=True, data=b"\xaa" * 8)
+    )
     return frames
 
 
@@ -62,18 +65,24 @@ def test_every_format_round_trips(tmp_path, suffix):
     _write(path, frames)
     log = read_log(path, DB)
     assert len(log.frames) == len(frames)
-    assert log.problems() == ["id 01234567: 1 frame(s) not decoded: unknown id (not in the DBC)",
-                              "id 7FF: 1 frame(s) not decoded: unknown id (not in the DBC)"]
+    assert log.problems() == [
+        "id 01234567: 1 frame(s) not decoded: unknown id (not in the DBC)",
+        "id 7FF: 1 frame(s) not decoded: unknown id (not in the DBC)",
+    ]
     t0 = log.frames[0].t - frames[0].timestamp  # .asc counts from its first frame
     for got, sent in zip(log.frames, frames, strict=True):
-        assert (got.frame_id, got.extended, got.data) == (sent.arbitration_id,
-                                                          sent.is_extended_id, bytes(sent.data))
+        assert (got.frame_id, got.extended, got.data) == (
+            sent.arbitration_id,
+            sent.is_extended_id,
+            bytes(sent.data),
+        )
         assert got.t - t0 == pytest.approx(sent.timestamp, abs=1e-6)
         if sent.arbitration_id in (0x7FF, 0x1234567):
             assert got.values is None and got.problem == "unknown id (not in the DBC)"
         else:
-            expected = ORACLE.decode_message(sent.arbitration_id, bytes(sent.data),
-                                             decode_choices=False)
+            expected = ORACLE.decode_message(
+                sent.arbitration_id, bytes(sent.data), decode_choices=False
+            )
             assert got.values == pytest.approx(expected)
             assert got.name == ORACLE.get_message_by_frame_id(sent.arbitration_id).name
     unknown = {(k[0], n) for k, n in log.undecodable.items()}
@@ -88,8 +97,10 @@ def test_candump_lines_without_rt_flag_and_other_channels(tmp_path):
     a = sender_frame("TankLevel", 0, Level=0.25)
     b = sender_frame("LevelSetpoint", 0, Setpoint=1.0, Mode=1)
     path = tmp_path / "capture.log"
-    path.write_text(f"(1700000000.000100) can0 110#{bytes(a.data).hex().upper()}\n"
-                    f"(1700000000.100200) slcan3 200#{bytes(b.data).hex().upper()} T\n")
+    path.write_text(
+        f"(1700000000.000100) can0 110#{bytes(a.data).hex().upper()}\n"
+        f"(1700000000.100200) slcan3 200#{bytes(b.data).hex().upper()} T\n"
+    )
     log = read_log(path, DB)
     assert [f.name for f in log.frames] == ["TankLevel", "LevelSetpoint"]
     assert log.frames[0].values["Level"] == pytest.approx(0.25)
@@ -103,8 +114,16 @@ def _line(msg: can.Message) -> str:
 
 def test_garbage_and_cut_lines_reported_by_number_good_frames_kept(tmp_path):
     good = [sender_frame("TankLevel", 0.01 * k, Level=0.1 * k, Counter=k) for k in range(6)]
-    lines = [_line(good[0]), _line(good[1]), "this is not a candump line", _line(good[2]),
-             "(0.030000) vcan0 110#ZZ", _line(good[3]), _line(good[4]), _line(good[5])[:17]]
+    lines = [
+        _line(good[0]),
+        _line(good[1]),
+        "this is not a candump line",
+        _line(good[2]),
+        "(0.030000) vcan0 110#ZZ",
+        _line(good[3]),
+        _line(good[4]),
+        _line(good[5])[:17],
+    ]
     path = tmp_path / "damaged.log"
     path.write_text("\n".join(lines))  # the last line cut off, no newline
     log = read_log(path, DB)
@@ -155,11 +174,16 @@ def test_bad_frames_are_counted_exactly(tmp_path):
         bad.data[0] ^= 0xFF  # the CRC byte
         frames.append(bad)
     for k in range(3):
-        frames.append(can.Message(timestamp=0.2 + k, arbitration_id=0x120, is_extended_id=False, data=b"\x00" * 3))
-    frames += [can.Message(timestamp=0.3, arbitration_id=0x7F0, is_extended_id=False, data=b"\x01"),
-               can.Message(timestamp=0.4, arbitration_id=0x7F0, is_extended_id=False, data=b"\x02"),
-               can.Message(timestamp=0.5, arbitration_id=0x18DAF110, is_extended_id=True,
-                           data=b"\x00")]
+        frames.append(
+            can.Message(
+                timestamp=0.2 + k, arbitration_id=0x120, is_extended_id=False, data=b"\x00" * 3
+            )
+        )
+    frames += [
+        can.Message(timestamp=0.3, arbitration_id=0x7F0, is_extended_id=False, data=b"\x01"),
+        can.Message(timestamp=0.4, arbitration_id=0x7F0, is_extended_id=False, data=b"\x02"),
+        can.Message(timestamp=0.5, arbitration_id=0x18DAF110, is_extended_id=True, data=b"\x00"),
+    ]
     path = tmp_path / "bad.log"
     _write(path, frames)
     log = read_log(path, DB)
@@ -170,8 +194,13 @@ def test_bad_frames_are_counted_exactly(tmp_path):
         ("7F0", None, "unknown id (not in the DBC)"): 2,
         ("18DAF110", None, "unknown id (not in the DBC)"): 1,
     }
-    assert dict(log.e2e["TankLevel"]) == {"initial": 1, "ok": 4, "ok_some_lost": 1,
-                                          "repeated": 3, "wrong_crc": 2}
+    assert dict(log.e2e["TankLevel"]) == {
+        "initial": 1,
+        "ok": 4,
+        "ok_some_lost": 1,
+        "repeated": 3,
+        "wrong_crc": 2,
+    }
     assert "PumpSpeed" not in log.e2e  # a wrong length is caught before the E2E check
     problems = log.problems()
     assert "id 7F0: 2 frame(s) not decoded: unknown id (not in the DBC)" in problems
@@ -180,9 +209,13 @@ def test_bad_frames_are_counted_exactly(tmp_path):
 
 
 def test_error_and_remote_frames_are_counted_not_decoded(tmp_path):
-    frames = [sender_frame("TankLevel", 0, Level=0.0),
-              can.Message(timestamp=0.1, arbitration_id=0x110, is_extended_id=False, is_remote_frame=True, dlc=8),
-              can.Message(timestamp=0.2, is_error_frame=True)]
+    frames = [
+        sender_frame("TankLevel", 0, Level=0.0),
+        can.Message(
+            timestamp=0.1, arbitration_id=0x110, is_extended_id=False, is_remote_frame=True, dlc=8
+        ),
+        can.Message(timestamp=0.2, is_error_frame=True),
+    ]
     path = tmp_path / "x.blf"
     _write(path, frames)
     log = read_log(path, DB)
@@ -190,12 +223,21 @@ def test_error_and_remote_frames_are_counted_not_decoded(tmp_path):
     assert dict(log.skipped) == {"remote": 1, "error": 1}
 
 
-@pytest.mark.parametrize("case", ["missing", "empty", "folder", "suffix", "garbage only",
-                                  "empty blf"])
+@pytest.mark.parametrize(
+    "case", ["missing", "empty", "folder", "suffix", "garbage only", "empty blf"]
+)
 def test_unreadable_logs_are_one_log_error_naming_the_file(tmp_path, case):
-    path = tmp_path / {"missing": "none.log", "empty": "empty.log", "folder": "dir.log",
-                       "suffix": "x.frob", "garbage only": "junk.log",
-                       "empty blf": "empty.blf"}[case]
+    path = (
+        tmp_path
+        / {
+            "missing": "none.log",
+            "empty": "empty.log",
+            "folder": "dir.log",
+            "suffix": "x.frob",
+            "garbage only": "junk.log",
+            "empty blf": "empty.blf",
+        }[case]
+    )
     if case == "empty":
         path.write_text("")
     elif case == "folder":
@@ -210,9 +252,14 @@ def test_unreadable_logs_are_one_log_error_naming_the_file(tmp_path, case):
         read_log(path, DB)
     text = str(err.value)
     assert str(path) in text and "\n" not in text
-    expected = {"missing": "no such log file", "empty": "it is empty", "folder": "not a file",
-                "suffix": "cannot read this log format", "garbage only": "1, 2, 3",
-                "empty blf": "not a readable .blf log"}[case]
+    expected = {
+        "missing": "no such log file",
+        "empty": "it is empty",
+        "folder": "not a file",
+        "suffix": "cannot read this log format",
+        "garbage only": "1, 2, 3",
+        "empty blf": "not a readable .blf log",
+    }[case]
     assert expected in text
 
 
@@ -235,9 +282,15 @@ def test_cantools_decode_reads_the_bench_log(bench_log):
     """``python -m cantools decode pump.dbc < LOG``: every line decoded, to the values
     cantools' library gives for the bytes on that line (parsed from the text by hand)."""
     text = bench_log.read_text()
-    proc = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line",
-                           str(DBC)], input=text, capture_output=True, text=True, check=True,
-                          cwd=ROOT, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "cantools", "decode", "--single-line", str(DBC)],
+        input=text,
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=ROOT,
+        timeout=60,
+    )
     got = proc.stdout.splitlines()
     lines = text.splitlines()
     assert len(got) == len(lines) > 100
@@ -250,7 +303,7 @@ def test_cantools_decode_reads_the_bench_log(bench_log):
         expected = ORACLE.decode_message(frame_id, data)
         body = out.split(" :: ", 1)[1]
         assert body.startswith(message.name + "(") and body.endswith(")"), body
-        fields = dict(part.split(": ", 1) for part in body[len(message.name) + 1:-1].split(", "))
+        fields = dict(part.split(": ", 1) for part in body[len(message.name) + 1 : -1].split(", "))
         assert set(fields) == set(expected)
         for name, value in expected.items():
             shown = fields[name].split(" ")[0]
@@ -270,8 +323,21 @@ def test_python_can_player_replays_the_bench_log(bench_log, monkeypatch):
 
     expected = list(can.LogReader(str(bench_log)))
     channel = "hilbench-player-test"
-    monkeypatch.setattr(sys, "argv", ["can.player", "-i", "virtual", "-c", channel,
-                                      "--ignore-timestamps", "-g", "0", str(bench_log)])
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        [
+            "can.player",
+            "-i",
+            "virtual",
+            "-c",
+            channel,
+            "--ignore-timestamps",
+            "-g",
+            "0",
+            str(bench_log),
+        ],
+    )
     received = []
     with can.Bus(interface="virtual", channel=channel) as bus:
         player = threading.Thread(target=can.player.main, daemon=True)
@@ -284,4 +350,5 @@ def test_python_can_player_replays_the_bench_log(bench_log, monkeypatch):
         player.join(timeout=30)
     assert not player.is_alive()
     assert [(m.arbitration_id, bytes(m.data)) for m in received] == [
-        (m.arbitration_id, bytes(m.data)) for m in expected]
+        (m.arbitration_id, bytes(m.data)) for m in expected
+    ]

@@ -24,8 +24,11 @@ from hilbench.scenario import Scenario, run_scenario
 from hilbench.settings import RunConfig
 
 # The paper preset: sensors follow the ECU period (unset), the task at the sampling instant.
-PID = Scenario(name="PID 9/15/2", ecu=EcuConfig(kp=9, ki=15, kd=2, period_s=0.001, phase_s=0.0),
-               run=RunConfig(duration_s=4.0))
+PID = Scenario(
+    name="PID 9/15/2",
+    ecu=EcuConfig(kp=9, ki=15, kd=2, period_s=0.001, phase_s=0.0),
+    run=RunConfig(duration_s=4.0),
+)
 
 
 def _periods(s):
@@ -135,9 +138,27 @@ def test_bench_verdict_flips_across_the_reported_margin(name, tmp_path):
 
 
 def test_margin_command_prints_the_table_and_writes_json(tmp_path, capsys):
-    status = main(["margin", "--controller", "PID 9/15/2", "--controller", "P 10",
-                   "--parameters", "period", "--tolerance", "period=0.05", "--verify", "0",
-                   "--duration", "3", "--jobs", "1", "--out", str(tmp_path)])
+    status = main(
+        [
+            "margin",
+            "--controller",
+            "PID 9/15/2",
+            "--controller",
+            "P 10",
+            "--parameters",
+            "period",
+            "--tolerance",
+            "period=0.05",
+            "--verify",
+            "0",
+            "--duration",
+            "3",
+            "--jobs",
+            "1",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert status == 0
     out = capsys.readouterr().out
     assert "PID 9/15/2" in out and "P 10" in out and "fails at base" in out
@@ -152,15 +173,18 @@ def test_margin_command_prints_the_table_and_writes_json(tmp_path, capsys):
     assert verdict[pid["passes"]] and not verdict[pid["fails"]]
 
 
-@pytest.mark.parametrize("argv, needle", [
-    (["--parameters", "speed"], "--parameters: expected a comma-separated list"),
-    (["--tolerance", "period"], "--tolerance: expected PARAMETER=VALUE"),
-    (["--tolerance", "period=abc"], "--tolerance: expected a number"),
-    (["--tolerance", "period=2"], "--tolerance period: must be in (0, 1)"),
-    (["--tolerance", "latency=-1"], "--tolerance latency: must be a positive number"),
-    (["--controller", "PID 1/2/3"], "--controller: invalid choice"),
-    (["--verify", "-1"], "--verify: must be 0 or more"),
-])
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--parameters", "speed"], "--parameters: expected a comma-separated list"),
+        (["--tolerance", "period"], "--tolerance: expected PARAMETER=VALUE"),
+        (["--tolerance", "period=abc"], "--tolerance: expected a number"),
+        (["--tolerance", "period=2"], "--tolerance period: must be in (0, 1)"),
+        (["--tolerance", "latency=-1"], "--tolerance latency: must be a positive number"),
+        (["--controller", "PID 1/2/3"], "--controller: invalid choice"),
+        (["--verify", "-1"], "--verify: must be 0 or more"),
+    ],
+)
 def test_bad_options_are_one_line(argv, needle, capsys, tmp_path):
     with pytest.raises(SystemExit) as exc:
         status = main(["margin", *argv, "--out", str(tmp_path)])
@@ -184,7 +208,9 @@ def test_period_margin_brackets_where_the_analytic_prediction_crosses_the_criter
 
     from hilbench.predict import predict
 
-    base = PID.with_settings([("name", "PID 12/15/3"), ("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3)])
+    base = PID.with_settings(
+        [("name", "PID 12/15/3"), ("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3)]
+    )
     p = PARAMETERS["period"]
 
     def overshoot_minus_5(period_s):

@@ -29,7 +29,9 @@ def test_second_order_overshoot_and_peak():
     phi = math.acos(zeta)
     y = 1 - np.exp(-zeta * wn * T) * np.sin(wd * T + phi) / math.sqrt(1 - zeta**2)
     m = step_metrics(T, y, y_final=1.0)
-    assert m.overshoot_pct == pytest.approx(100 * math.exp(-zeta * math.pi / math.sqrt(1 - zeta**2)), abs=1e-4)
+    assert m.overshoot_pct == pytest.approx(
+        100 * math.exp(-zeta * math.pi / math.sqrt(1 - zeta**2)), abs=1e-4
+    )
     assert m.peak_time_s == pytest.approx(math.pi / wd, abs=1e-4)
     assert m.peak == pytest.approx(1 + m.overshoot_pct / 100, abs=1e-6)
 
@@ -75,7 +77,10 @@ def test_criteria_of_the_paper():
     good = StepMetrics(0.17, 0.81, 4.45, 1.0, 1.04, 0.33, 0.0)
     assert PAPER_CRITERIA.met(good, 1.0)
     assert PAPER_CRITERIA.check(StepMetrics(0.2, 2.5, 1.0, 1.0, 1.0, 1.0, 0.0), 1.0) == {
-        "settling_time_s": False, "overshoot_pct": True, "steady_state_error": True}
+        "settling_time_s": False,
+        "overshoot_pct": True,
+        "steady_state_error": True,
+    }
     # P 10: steady state 0.832 is a 16.8 % error.
     p10 = StepMetrics(0.228, 2.95, 47.2, 0.832, 1.22, 0.6, 0.0)
     assert p10.steady_state_error(1.0) == pytest.approx(0.168)
@@ -84,7 +89,9 @@ def test_criteria_of_the_paper():
     assert not PAPER_CRITERIA.met(nan, 1.0)
 
 
-@pytest.mark.parametrize("t,y", [([0, 1], [0]), ([0], [0]), ([0, 0, 1], [0, 1, 2]), ([[0, 1]], [[0, 1]])])
+@pytest.mark.parametrize(
+    "t,y", [([0, 1], [0]), ([0], [0]), ([0, 0, 1], [0, 1, 2]), ([[0, 1]], [[0, 1]])]
+)
 def test_bad_series_raise_value_error(t, y):
     with pytest.raises(ValueError):
         step_metrics(t, y)

@@ -14,8 +14,8 @@ import math
 
 import can
 import pytest
-from conftest import run_json, sender_frame
 
+from conftest import run_json, sender_frame
 from hilbench.cli import main
 
 TAU = 0.2  # s
@@ -45,11 +45,14 @@ def _close(got, want, abs_tol):
         assert got[key] == pytest.approx(value, abs=abs_tol), key
 
 
-@pytest.mark.parametrize("args", [
-    ["--ecu-period", "0.001", "--ecu-phase", "0"],  # the paper preset's 1 ms
-    [],  # 10 ms
-    ["--kp", "20", "--ki", "5", "--kd", "0", "--step", "0.5", "--step-from", "0.2"],
-])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--ecu-period", "0.001", "--ecu-phase", "0"],  # the paper preset's 1 ms
+        [],  # 10 ms
+        ["--kp", "20", "--ki", "5", "--kd", "0", "--step", "0.5", "--step-from", "0.2"],
+    ],
+)
 def test_agrees_with_the_runs_own_json(tmp_path, capsys, args):
     row, log = _run(tmp_path, "r", *args)
     capsys.readouterr()
@@ -60,8 +63,9 @@ def test_agrees_with_the_runs_own_json(tmp_path, capsys, args):
     assert counts == row["frames"]
 
 
-def test_with_a_wire_the_step_is_when_the_frame_arrived_and_step_at_gives_the_json(tmp_path,
-                                                                                   capsys):
+def test_with_a_wire_the_step_is_when_the_frame_arrived_and_step_at_gives_the_json(
+    tmp_path, capsys
+):
     """The recorder stamps a frame when the wire delivers it; the run measures from when the
     tester sent the step. ``--step-at STEP_TIME_S`` measures from there too."""
     row, log = _run(tmp_path, "w", "--bitrate", "500k", "--latency", "0.002")
@@ -73,7 +77,8 @@ def test_with_a_wire_the_step_is_when_the_frame_arrived_and_step_at_gives_the_js
     assert arrived > row["step_time_s"] + 0.002  # latency plus the frame's time on the wire
     # Measured from later, the same crossings come that much sooner.
     assert plain["metrics"]["settling_time_s"] == pytest.approx(
-        row["bus"]["settling_time_s"] - (arrived - row["step_time_s"]), abs=1e-9)
+        row["bus"]["settling_time_s"] - (arrived - row["step_time_s"]), abs=1e-9
+    )
     assert plain["metrics"]["rise_time_s"] == pytest.approx(row["bus"]["rise_time_s"], abs=1e-9)
 
 
@@ -105,8 +110,9 @@ def _first_order_log(path, *, drop=(), bad_crc=(), repeat=(), speed=False):
     frames = []
     for k in range(41):
         t = 0.1 * k
-        frames.append(sender_frame("LevelSetpoint", t, Setpoint=1.0 if t >= 1.0 - 1e-9 else 0.0,
-                                   Mode=1))
+        frames.append(
+            sender_frame("LevelSetpoint", t, Setpoint=1.0 if t >= 1.0 - 1e-9 else 0.0, Mode=1)
+        )
     for k in range(401):
         t = 0.01 * k
         h = 0.0 if t <= 1.0 + 1e-9 else 1.0 - math.exp(-(t - 1.0) / TAU)
@@ -150,8 +156,9 @@ def test_first_order_response_closed_form(tmp_path, capsys):
 def test_counts_rates_gaps_and_crc_errors(tmp_path, capsys):
     """Hand counts: 401 level slots, 3 dropped (one gap of 2 at 100-101, one of 1 at 250),
     2 with a bad CRC (after which the next good frame is a gap), 1 sent twice (a repeat)."""
-    log = _first_order_log(tmp_path / "bad.log", drop=(100, 101, 250), bad_crc=(300, 310),
-                           repeat=(200,))
+    log = _first_order_log(
+        tmp_path / "bad.log", drop=(100, 101, 250), bad_crc=(300, 310), repeat=(200,)
+    )
     got = _json(capsys, log)
     ids = {i["name"]: i for i in got["ids"]}
     assert ids["TankLevel"]["frames"] == 401 - 3 + 1
@@ -166,8 +173,19 @@ def test_counts_rates_gaps_and_crc_errors(tmp_path, capsys):
     status, out, _ = _metrics(capsys, log)
     assert status == 0
     e2e_line = next(line for line in out.splitlines() if "counter gaps" in line)
-    assert e2e_line.split() == ["TankLevel", "399", "frames", "counter", "gaps", "4", "repeats",
-                                "1", "CRC", "errors", "2"]
+    assert e2e_line.split() == [
+        "TankLevel",
+        "399",
+        "frames",
+        "counter",
+        "gaps",
+        "4",
+        "repeats",
+        "1",
+        "CRC",
+        "errors",
+        "2",
+    ]
     assert "paper's criteria: met" in out
     assert "id 110 (TankLevel): 2 frame(s) not decoded: wrong E2E CRC" in out
 
@@ -204,16 +222,25 @@ def test_a_log_of_another_dbc(tmp_path, capsys):
     path = tmp_path / "other.log"
     with can.CanutilsLogWriter(path) as w:
         for k in range(6):
-            w.on_message_received(can.Message(timestamp=0.1 * k, arbitration_id=0x7E0 + k % 2,
-                                              is_extended_id=False, data=b"\x02\x01\x0c"))
+            w.on_message_received(
+                can.Message(
+                    timestamp=0.1 * k,
+                    arbitration_id=0x7E0 + k % 2,
+                    is_extended_id=False,
+                    data=b"\x02\x01\x0c",
+                )
+            )
     err = _one_line_error(capsys, path)
-    assert (f"{path}: no TankLevel frames: is it a log of this bench's DBC (pump.dbc)? "
-            "6 frames of 2 ids the DBC does not know") in err
+    assert (
+        f"{path}: no TankLevel frames: is it a log of this bench's DBC (pump.dbc)? "
+        "6 frames of 2 ids the DBC does not know"
+    ) in err
 
 
-@pytest.mark.parametrize("signal, culprit", [("Level", "MESSAGE.SIGNAL"),
-                                             ("Tank.Level", "'Tank'"),
-                                             ("TankLevel.Height", "'Height'")])
+@pytest.mark.parametrize(
+    "signal, culprit",
+    [("Level", "MESSAGE.SIGNAL"), ("Tank.Level", "'Tank'"), ("TankLevel.Height", "'Height'")],
+)
 def test_bad_signal(tmp_path, capsys, signal, culprit):
     log = _first_order_log(tmp_path / "fo.log")
     err = _one_line_error(capsys, log, "--signal", signal)

@@ -17,14 +17,21 @@ import pytest
 
 
 def _start(module, *args):
-    return subprocess.Popen([sys.executable, "-m", module, "--bus", "virtual:proc", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", module, "--bus", "virtual:proc", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
-@pytest.mark.parametrize("module,args,sig", [
-    ("plant_sim", ["--level-period", "0.01"], signal.SIGTERM),
-    ("firmware_sim", ["--period", "0.01", "--kp", "12"], signal.SIGINT),
-])
+@pytest.mark.parametrize(
+    "module,args,sig",
+    [
+        ("plant_sim", ["--level-period", "0.01"], signal.SIGTERM),
+        ("firmware_sim", ["--period", "0.01", "--kp", "12"], signal.SIGINT),
+    ],
+)
 def test_a_signal_stops_the_node_cleanly_with_a_summary(module, args, sig):
     proc = _start(module, *args)
     try:
@@ -48,7 +55,11 @@ BAD = [
     ("firmware_sim", ["--phase", "0.5", "--period", "0.01"], "phase"),
     ("firmware_sim", ["--kp", "fast"], "--kp"),
     ("plant_sim", ["--bus", "kvasr:0"], "unknown interface 'kvasr'"),
-    ("plant_sim", ["--bus", "socketcan:hb-nonexistent"], "cannot open bus socketcan:hb-nonexistent"),
+    (
+        "plant_sim",
+        ["--bus", "socketcan:hb-nonexistent"],
+        "cannot open bus socketcan:hb-nonexistent",
+    ),
     ("plant_sim", ["--dbc", "/nonexistent/pump.dbc"], "/nonexistent/pump.dbc"),
     ("plant_sim", ["--frobnicate"], "--frobnicate"),
 ]
@@ -71,10 +82,17 @@ def test_a_dbc_without_a_needed_signal_is_refused_as_the_harness_does(tmp_path):
     from conftest import DBC
 
     broken = tmp_path / "no_level.dbc"
-    broken.write_text("".join(line for line in DBC.read_text().splitlines(keepends=True)
-                              if " Level " not in line))
-    proc = subprocess.run([sys.executable, "-m", "firmware_sim", "--dbc", str(broken),
-                           "--bus", "virtual:bad"], capture_output=True, text=True, timeout=30,
-                          check=False)
+    broken.write_text(
+        "".join(line for line in DBC.read_text().splitlines(keepends=True) if " Level " not in line)
+    )
+    proc = subprocess.run(
+        [sys.executable, "-m", "firmware_sim", "--dbc", str(broken), "--bus", "virtual:bad"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=False,
+    )
     assert proc.returncode == 2
-    assert proc.stderr.strip() == f"firmware_sim: error: {broken}: signal TankLevel.Level is missing"
+    assert (
+        proc.stderr.strip() == f"firmware_sim: error: {broken}: signal TankLevel.Level is missing"
+    )

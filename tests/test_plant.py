@@ -9,10 +9,10 @@ from dataclasses import fields
 
 import can
 import numpy as np
-import pump_dbc
 import pytest
 from scipy import linalg, signal
 
+import pump_dbc
 from plant_sim.config import SensorConfig
 from plant_sim.model import PumpTankModel, PumpTankParams
 from plant_sim.node import PlantNode
@@ -60,7 +60,7 @@ def _trim(c):
     """Drop leading coefficients that are round-off (ss2tf leaves ~1e-16 there)."""
     c = np.atleast_1d(np.squeeze(np.asarray(c, dtype=float)))
     keep = np.abs(c) > 1e-12 * np.max(np.abs(c))
-    return c[np.argmax(keep):]
+    return c[np.argmax(keep) :]
 
 
 def _normalise(num, den):
@@ -80,7 +80,8 @@ def test_matrices_match_paper(model):
 def test_transfer_function_v_to_h_is_eq8_times_eq13(model):
     """ss2tf(V -> h) equals Pm(s) G(s) of eqs. (8) and (13), normalised coefficients."""
     num, den = signal.ss2tf(model.a_matrix, model.b_vector.reshape(3, 1), [[0, 0, 1]], [[0]])
-    # eq. (8): Pm = Kt / (J L s^2 + (J R + b L) s + (R b + Kt Ke)) = 0.1 / (0.005 s^2 + 0.06 s + 0.101)
+    # eq. (8): Pm = Kt / (J L s^2 + (J R + b L) s + (R b + Kt Ke)) = 0.1 / (0.005 s^2 + 0.06 s +
+    # 0.101)
     pm_num, pm_den = [KT], [J * L, J * R + B * L, R * B + KT * KE]
     np.testing.assert_allclose(pm_den, [0.005, 0.06, 0.101], rtol=1e-12)
     # eq. (13): G = Rf / (Kf + s Kf Rf A) = 0.5 / (0.25 s + 1)
@@ -187,8 +188,15 @@ def test_params_defaults_are_paper_values():
     """Defaults equal the paper's table."""
     p = PumpTankParams()
     assert p.to_dict() == {
-        "J": 0.01, "b": 0.1, "Kt": 0.1, "Ke": 0.01, "R": 1.0,
-        "L": 0.5, "A": 0.5, "Rf": 0.5, "Kf": 1.0,
+        "J": 0.01,
+        "b": 0.1,
+        "Kt": 0.1,
+        "Ke": 0.01,
+        "R": 1.0,
+        "L": 0.5,
+        "A": 0.5,
+        "Rf": 0.5,
+        "Kf": 1.0,
     }
 
 
@@ -260,8 +268,9 @@ def test_node_ignores_unknown_ids(db):
     node = PlantNode(db, sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01))
     good = voltage_frame(db, 2.0, 0.001)
     other = can.Message(timestamp=0.001, arbitration_id=0x7FF, is_extended_id=False, data=good.data)
-    ext = can.Message(timestamp=0.001, arbitration_id=good.arbitration_id, is_extended_id=True,
-                      data=good.data)
+    ext = can.Message(
+        timestamp=0.001, arbitration_id=good.arbitration_id, is_extended_id=True, data=good.data
+    )
     node.step(0.0, [other, ext])
     assert node.counters.ignored_frames == 2
     assert node.counters.voltage_frames == 0
@@ -297,8 +306,12 @@ def test_probe_rows_stay_true_after_later_frames(db):
     """The probe keeps the plant's rows without copying: a later voltage frame (applied at
     the very instant of the last probe) must not change what was reported."""
     kept = []
-    node = PlantNode(db, sensors=SensorConfig(level_period_s=0.001, speed_period_s=0.001),
-                     probe_period_s=0.001, probe=lambda t, rows: kept.append(rows))
+    node = PlantNode(
+        db,
+        sensors=SensorConfig(level_period_s=0.001, speed_period_s=0.001),
+        probe_period_s=0.001,
+        probe=lambda t, rows: kept.append(rows),
+    )
     codec = pump_dbc.FrameCodec(db, "MotorVoltage")  # one sender: counters 0, 1, ...
     node.step(0.0, [voltage_frame(db, 2.0, 0.0, codec)])
     node.step(0.001, [])

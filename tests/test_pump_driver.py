@@ -14,13 +14,13 @@ import math
 
 import can
 import numpy as np
-import pump_dbc
 import pytest
-from conftest import DBC
 from scipy.linalg import expm
 from scipy.optimize import brentq
 
 import plant_sim.__main__ as plant_main
+import pump_dbc
+from conftest import DBC
 from plant_sim import (
     ActuatorConfig,
     PlantNode,
@@ -33,9 +33,13 @@ from plant_sim import (
 P = PumpTankParams()  # the paper's values
 #: The paper's model, [i, omega, h]: L di/dt = V - R i - Ke omega (5),
 #: J domega/dt = Kt i - b omega (4), A dh/dt = omega / Kf - h / Rf (11).
-A = np.array([[-P.R / P.L, -P.Ke / P.L, 0.0],
-              [P.Kt / P.J, -P.b / P.J, 0.0],
-              [0.0, 1.0 / (P.A * P.Kf), -1.0 / (P.A * P.Rf)]])
+A = np.array(
+    [
+        [-P.R / P.L, -P.Ke / P.L, 0.0],
+        [P.Kt / P.J, -P.b / P.J, 0.0],
+        [0.0, 1.0 / (P.A * P.Kf), -1.0 / (P.A * P.Rf)],
+    ]
+)
 B = np.array([1.0 / P.L, 0.0, 0.0])
 NS = 1e-9
 
@@ -66,8 +70,9 @@ class Ecu:
         data = self.codec.encode({"Voltage": volts})
         if bad_crc:
             data[0] ^= 0xFF
-        return can.Message(timestamp=t_s, arbitration_id=self.codec.frame_id,
-                           is_extended_id=False, data=data)
+        return can.Message(
+            timestamp=t_s, arbitration_id=self.codec.frame_id, is_extended_id=False, data=data
+        )
 
 
 def plant(db, **kw):
@@ -81,9 +86,11 @@ def stream(node, ecu, volts, start_ns, end_ns, period_ns=1_000_000, bad_crc=Fals
         node.step(t * NS, [ecu.frame(volts, t * NS, bad_crc)])
 
 
-@pytest.mark.parametrize("limits", [{}, {"tank": TankConfig(floor=True)},
-                                    {"tank": TankConfig(height_m=100.0)}],
-                         ids=["linear", "floor", "high-top"])
+@pytest.mark.parametrize(
+    "limits",
+    [{}, {"tank": TankConfig(floor=True)}, {"tank": TankConfig(height_m=100.0)}],
+    ids=["linear", "floor", "high-top"],
+)
 def test_the_driver_switches_off_at_t_last_plus_timeout_to_the_ns(db, limits):
     """5 V every 1 ms up to 0.2 s, then nothing; timeout 12.345678 ms: 0 V from exactly
     0.212345678 s. One ns before and at that instant the plant still holds 5 V (a frame at
@@ -117,14 +124,20 @@ def test_the_switch_off_lands_between_probe_instants_exactly(db):
     """The probe (1 ms) sees the switch between two of its instants: the level samples
     before it are the 5 V hold's, the ones after the 0 V hold's from the switch instant."""
     rows = []
-    node = plant(db, actuator=ActuatorConfig(timeout_s=0.0105), probe_period_s=0.001,
-                 probe=lambda t0, r: rows.extend(r.tolist()))
+    node = plant(
+        db,
+        actuator=ActuatorConfig(timeout_s=0.0105),
+        probe_period_s=0.001,
+        probe=lambda t0, r: rows.extend(r.tolist()),
+    )
     ecu = Ecu(db)
     node.step(0.0, [ecu.frame(2.0, 0.0)])
     node.step(0.05, [])
     x_off = hold(REST, 2.0, 0.0105)
-    expected = [hold(REST, 2.0, k * 1e-3) if k <= 10 else hold(x_off, 0.0, k * 1e-3 - 0.0105)
-                for k in range(51)]
+    expected = [
+        hold(REST, 2.0, k * 1e-3) if k <= 10 else hold(x_off, 0.0, k * 1e-3 - 0.0105)
+        for k in range(51)
+    ]
     np.testing.assert_allclose(np.array(rows), np.array(expected), rtol=1e-10, atol=1e-13)
     assert node.counters.voltage_timeout_at_s == [0.0105]
 
@@ -196,8 +209,7 @@ def test_with_a_supply_the_counters_stop_at_the_switch_off(db):
     assert c.supply_clipped_s == pytest.approx(0.6, abs=1e-12)
     assert c.supply_cut_high_v_s == pytest.approx(2.0 * 0.6, abs=1e-9)
     assert c.supply_cut_low_v_s == 0.0
-    np.testing.assert_allclose(node.x, hold(hold(REST, 3.0, 0.6), 0.0, 0.9),
-                               rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(node.x, hold(hold(REST, 3.0, 0.6), 0.0, 0.9), rtol=1e-10, atol=1e-12)
     assert node.commanded_v == 5.0  # what the last frame asked for; the driver is off
     node.step(2.0, [ecu.frame(1.0, 2.0)])
     assert node.u_v == 1.0
@@ -243,8 +255,10 @@ def _quad_omega(free, a, b):
 
     # Split at the switch-off, where omega's derivative has a kink.
     mid = 1.1234567
-    return [quad(lambda t: free(t)[1], lo, hi, epsabs=1e-12, limit=200)[0]
-            for lo, hi in ((a, mid), (mid, b))]
+    return [
+        quad(lambda t: free(t)[1], lo, hi, epsabs=1e-12, limit=200)[0]
+        for lo, hi in ((a, mid), (mid, b))
+    ]
 
 
 def test_the_watchdog_survives_a_plant_node_reboot(db):
@@ -269,9 +283,13 @@ def _run(db, timeout, supply=None):
     every frame it sent, every probe row, the plant."""
     ecu = Ecu(db)
     rows = []
-    node = PlantNode(db, sensors=SensorConfig(level_period_s=0.001, speed_period_s=0.002),
-                     probe_period_s=0.001, probe=lambda t0, r: rows.append((t0, r.copy())),
-                     actuator=ActuatorConfig(supply_v=supply, timeout_s=timeout))
+    node = PlantNode(
+        db,
+        sensors=SensorConfig(level_period_s=0.001, speed_period_s=0.002),
+        probe_period_s=0.001,
+        probe=lambda t0, r: rows.append((t0, r.copy())),
+        actuator=ActuatorConfig(supply_v=supply, timeout_s=timeout),
+    )
     out = []
     for k in range(500):
         t = k * 1e-3
@@ -301,8 +319,7 @@ def test_off_or_never_firing_the_outputs_are_identical(db, supply):
     assert frames_fired != frames_off
 
 
-@pytest.mark.parametrize("bad", [0, 0.0, -0.1, math.nan, math.inf, -math.inf, True, "1",
-                                 1e-12])
+@pytest.mark.parametrize("bad", [0, 0.0, -0.1, math.nan, math.inf, -math.inf, True, "1", 1e-12])
 def test_bad_timeouts_raise_naming_the_setting(db, bad):
     with pytest.raises(ValueError, match="timeout_s"):
         ActuatorConfig(timeout_s=bad)

@@ -14,11 +14,11 @@ import math
 import can
 import cantools
 import numpy as np
-import pump_dbc
 import pytest
-from conftest import DBC, ROOT
 from scipy import stats
 
+import pump_dbc
+from conftest import DBC, ROOT
 from hilbench.cli import main
 from hilbench.dbc import VARIANTS, dbc_text, derive_dbc, required_bits, write_dbc
 from hilbench.errors import ConfigError
@@ -34,9 +34,17 @@ IDS = {"Voltage": 0x100, "Level": 0x110, "Speed": 0x120}
 def _scenario(*settings, name="q"):
     """PID 12/15/3 at a 10 ms ECU period, short: enough frames, a fraction of a second;
     then ``settings`` (dotted path, value)."""
-    base = [("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3), ("ecu.period_s", 0.01),
-            ("ecu.phase_s", 0.001), ("sensors.level_period_s", 0.01),
-            ("sensors.speed_period_s", 0.01), ("run.step_at_s", 0.105), ("run.duration_s", 1.5)]
+    base = [
+        ("ecu.kp", 12),
+        ("ecu.ki", 15),
+        ("ecu.kd", 3),
+        ("ecu.period_s", 0.01),
+        ("ecu.phase_s", 0.001),
+        ("sensors.level_period_s", 0.01),
+        ("sensors.speed_period_s", 0.01),
+        ("run.step_at_s", 0.105),
+        ("run.duration_s", 1.5),
+    ]
     return Scenario(name=name).with_settings([*base, *settings])
 
 
@@ -59,20 +67,34 @@ def _whole_steps(values, step, tol):
 
 
 def _layout(signal):
-    return (signal.start, signal.length, signal.byte_order, signal.is_signed, signal.scale,
-            signal.offset, signal.minimum, signal.maximum, signal.unit, signal.is_float,
-            tuple(signal.receivers))
+    return (
+        signal.start,
+        signal.length,
+        signal.byte_order,
+        signal.is_signed,
+        signal.scale,
+        signal.offset,
+        signal.minimum,
+        signal.maximum,
+        signal.unit,
+        signal.is_float,
+        tuple(signal.receivers),
+    )
 
 
 # -- the derivation ------------------------------------------------------------------------
 
-@pytest.mark.parametrize("scale,bits", [
-    (0.0005, math.ceil(math.log2(4000 / 0.0005 + 1))),  # 23
-    (0.001, math.ceil(math.log2(4000 / 0.001 + 1))),  # 22
-    (0.005, math.ceil(math.log2(4000 / 0.005 + 1))),  # 20
-    (0.01, math.ceil(math.log2(4000 / 0.01 + 1))),  # 19
-    (1e-6, 32),  # pump.dbc's own: 4e9 + 1 values need all 32 bits
-])
+
+@pytest.mark.parametrize(
+    "scale,bits",
+    [
+        (0.0005, math.ceil(math.log2(4000 / 0.0005 + 1))),  # 23
+        (0.001, math.ceil(math.log2(4000 / 0.001 + 1))),  # 22
+        (0.005, math.ceil(math.log2(4000 / 0.005 + 1))),  # 20
+        (0.01, math.ceil(math.log2(4000 / 0.01 + 1))),  # 19
+        (1e-6, 32),  # pump.dbc's own: 4e9 + 1 values need all 32 bits
+    ],
+)
 def test_derived_level_length_is_the_fewest_bits_for_its_range(scale, bits, tmp_path):
     """Level is [-2000, 2000] m, signed: ceil(log2(4000 / scale + 1)) bits. The file written
     loads strictly, passes the bench's contract check, and only Level changed."""
@@ -111,7 +133,9 @@ def test_the_base_scale_derives_the_base_frames_and_the_same_log(tmp_path):
     byte for byte the one pump.dbc gives."""
     same = {"Level": 1e-6, "Speed": 1e-5, "Voltage": 1e-4}
     run_scenario(_scenario(("run.duration_s", 0.3)), tmp_path / "base.log")
-    run_scenario(_scenario(("run.duration_s", 0.3), ("dbc.resolutions", same)), tmp_path / "derived.log")
+    run_scenario(
+        _scenario(("run.duration_s", 0.3), ("dbc.resolutions", same)), tmp_path / "derived.log"
+    )
     assert (tmp_path / "base.log").read_bytes() == (tmp_path / "derived.log").read_bytes()
 
 
@@ -121,8 +145,22 @@ def test_a_derived_resolution_is_what_the_bus_carries(tmp_path):
     decoding the log with it, every level is a whole number of 5 mm (with pump.dbc, 1 um
     steps, nearly none is)."""
     out = tmp_path / "coarse"
-    assert main(["run", "--duration", "1.5", "--step-at", "0.105", "--resolution",
-                 "Level=0.005", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "--duration",
+                "1.5",
+                "--step-at",
+                "0.105",
+                "--resolution",
+                "Level=0.005",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     data = json.loads((out / "run.json").read_text())
     assert data["settings"]["dbc"] == {"file": None, "resolutions": {"Level": 0.005}}
     _, coarse = _decoded(out / data["runs"][0]["log"], out / "variant.dbc", "Level")
@@ -137,16 +175,22 @@ def test_a_derived_resolution_is_what_the_bus_carries(tmp_path):
     assert off_grid.mean() > 0.9
 
 
-@pytest.mark.parametrize("variant,signal,step,low,high", [
-    ("speed_8bit", "Speed", 0.05, -6.4, 6.35),
-    ("voltage_100mV", "Voltage", 0.1, -3276.8, 3276.7),
-])
+@pytest.mark.parametrize(
+    "variant,signal,step,low,high",
+    [
+        ("speed_8bit", "Speed", 0.05, -6.4, 6.35),
+        ("voltage_100mV", "Voltage", 0.1, -3276.8, 3276.7),
+    ],
+)
 def test_a_committed_variant_is_what_the_bus_carries(variant, signal, step, low, high, tmp_path):
     """Decoded from the log with cantools, every value is a whole number of the variant's step
     and within its range; with pump.dbc most values are not on that grid."""
     path = VARIANT_DIR / f"{variant}.dbc"
-    sig = (cantools.database.load_file(str(path), strict=True)
-           .get_message_by_frame_id(IDS[signal]).get_signal_by_name(signal))
+    sig = (
+        cantools.database.load_file(str(path), strict=True)
+        .get_message_by_frame_id(IDS[signal])
+        .get_signal_by_name(signal)
+    )
     assert (sig.scale, sig.minimum, sig.maximum) == (step, low, high)
     run_scenario(_scenario(("dbc.file", str(path))), tmp_path / "variant.log")
     _, coarse = _decoded(tmp_path / "variant.log", path, signal)
@@ -175,8 +219,9 @@ def test_the_hand_written_12_bit_level_variant_has_the_derived_layout():
     committed = cantools.database.load_file(str(VARIANT_DIR / "level_12bit.dbc"), strict=True)
     for m in committed.messages:
         for s in m.signals:
-            assert _layout(s) == _layout(derived.get_message_by_name(m.name)
-                                         .get_signal_by_name(s.name)), (m.name, s.name)
+            assert _layout(s) == _layout(
+                derived.get_message_by_name(m.name).get_signal_by_name(s.name)
+            ), (m.name, s.name)
     level = committed.get_message_by_name("TankLevel").get_signal_by_name("Level")
     assert (level.length, level.is_signed) == (12, False)
 
@@ -192,9 +237,13 @@ def test_scenario_accepts_a_dict_and_builds_every_node_on_the_derived_dbc():
 def test_node_processes_get_the_derived_dbc_and_the_sensor(tmp_path):
     """A real-time run's node processes take ``--dbc PATH``: node_commands passes the derived
     file and the sensor's options, which the plant's command line turns into the same sensor."""
-    s = _scenario(("dbc.resolutions", {"Level": 0.001}), ("sensors.level.adc_bits", 10),
-                  ("sensors.level.full_scale_m", 1.5), ("sensors.level.noise_m", 0.002),
-                  ("sensors.level.seed", 7))
+    s = _scenario(
+        ("dbc.resolutions", {"Level": 0.001}),
+        ("sensors.level.adc_bits", 10),
+        ("sensors.level.full_scale_m", 1.5),
+        ("sensors.level.noise_m", 0.002),
+        ("sensors.level.seed", 7),
+    )
     nodes_toml = tmp_path / "nodes.toml"
     with pytest.raises(ValueError, match="derived DBC"):
         node_commands(s, "virtual:x", scenario_file=nodes_toml)
@@ -213,6 +262,7 @@ def test_node_processes_get_the_derived_dbc_and_the_sensor(tmp_path):
 
 
 # -- the level sensor ----------------------------------------------------------------------
+
 
 def test_adc_codes_by_hand():
     lsb = 2.0 / 1024
@@ -251,10 +301,14 @@ def test_adc_levels_on_the_bus_are_whole_codes_of_the_true_level(bits, tmp_path)
 @pytest.mark.parametrize("sigma", [0.001, 0.005])
 def test_noise_has_the_sigma_asked_for(sigma, tmp_path):
     """bus level - true level at the same instants is the noise: its sample variance lies
-    within the chi-square bounds (p = 1e-4 each side) of sigma**2, its mean within 4 sigma/sqrt(n)."""
-    result = run_scenario(_scenario(("sensors.level.noise_m", sigma), ("sensors.level.seed", 3),
-                                    ("run.duration_s", 3.0)),
-                          tmp_path / "noise.log")
+    within the chi-square bounds (p = 1e-4 each side) of sigma**2, its mean within 4
+    sigma/sqrt(n)."""
+    result = run_scenario(
+        _scenario(
+            ("sensors.level.noise_m", sigma), ("sensors.level.seed", 3), ("run.duration_s", 3.0)
+        ),
+        tmp_path / "noise.log",
+    )
     t, bus = _decoded(tmp_path / "noise.log", DBC, "Level")
     truth = dict(zip(np.round((result.t + result.step_time_s) * 1e6).astype(int), result.level_m))
     r = np.array([v - truth[k] for k, v in zip(np.round(t * 1e6).astype(int), bus) if k in truth])
@@ -270,8 +324,14 @@ def test_noise_is_seeded(tmp_path):
     """Same seed: identical log bytes; another seed: a different log."""
     logs = {}
     for name, seed in (("a", 1), ("b", 1), ("c", 2)):
-        run_scenario(_scenario(("sensors.level.noise_m", 0.001), ("sensors.level.seed", seed),
-                               ("run.duration_s", 0.5)), tmp_path / f"{name}.log")
+        run_scenario(
+            _scenario(
+                ("sensors.level.noise_m", 0.001),
+                ("sensors.level.seed", seed),
+                ("run.duration_s", 0.5),
+            ),
+            tmp_path / f"{name}.log",
+        )
         logs[name] = (tmp_path / f"{name}.log").read_bytes()
     assert logs["a"] == logs["b"]
     assert logs["a"] != logs["c"]
@@ -279,8 +339,10 @@ def test_noise_is_seeded(tmp_path):
 
 def test_adc_clipping_is_counted(tmp_path):
     """A 1 m full scale cannot read the 1 m setpoint's overshoot: those samples are counted."""
-    result = run_scenario(_scenario(("sensors.level.adc_bits", 8),
-                                     ("sensors.level.full_scale_m", 1.0)), tmp_path / "c.log")
+    result = run_scenario(
+        _scenario(("sensors.level.adc_bits", 8), ("sensors.level.full_scale_m", 1.0)),
+        tmp_path / "c.log",
+    )
     _, bus = _decoded(tmp_path / "c.log", DBC, "Level")
     top = 255 / 256
     assert abs(bus.max() - top) <= 0.5e-6
@@ -297,27 +359,34 @@ def test_plant_node_default_is_the_true_level(tmp_path):
 
 # -- bad input -----------------------------------------------------------------------------
 
-@pytest.mark.parametrize("args,says", [
-    (["--resolution", "Foo=0.001"], "Foo"),
-    (["--resolution", "Level"], "--resolution"),
-    (["--resolution", "Level=abc"], "--resolution"),
-    (["--resolution", "Level=0"], "--resolution"),
-    (["--resolution", "Level=-1e-3"], "--resolution"),
-    (["--resolution", "Level=inf"], "--resolution"),
-    (["--resolution", "Level=1e-12"], "Level=1e-12: needs 52 bits"),
-    (["--resolution", "Setpoint=1e-7"], "overlaps LevelSetpoint.Mode"),
-    (["--resolution", "PTerm=0.1"], "PTerm"),
-    (["--resolution", "Mode=1"], "ambiguous"),
-    (["--resolution", "TankLevel.Crc=2"], "E2E"),
-    (["--resolution", "Level=0.001", "--resolution", "Level=0.002"], "Level given more than once"),
-    (["--level-adc-bits", "0"], "--level-adc-bits"),
-    (["--level-adc-bits", "33"], "--level-adc-bits"),
-    (["--level-adc-bits", "ten"], "--level-adc-bits"),
-    (["--level-noise", "-0.001"], "--level-noise"),
-    (["--level-noise", "nan"], "--level-noise"),
-    (["--level-full-scale", "0"], "--level-full-scale"),
-    (["--noise-seed", "-1"], "--noise-seed"),
-])
+
+@pytest.mark.parametrize(
+    "args,says",
+    [
+        (["--resolution", "Foo=0.001"], "Foo"),
+        (["--resolution", "Level"], "--resolution"),
+        (["--resolution", "Level=abc"], "--resolution"),
+        (["--resolution", "Level=0"], "--resolution"),
+        (["--resolution", "Level=-1e-3"], "--resolution"),
+        (["--resolution", "Level=inf"], "--resolution"),
+        (["--resolution", "Level=1e-12"], "Level=1e-12: needs 52 bits"),
+        (["--resolution", "Setpoint=1e-7"], "overlaps LevelSetpoint.Mode"),
+        (["--resolution", "PTerm=0.1"], "PTerm"),
+        (["--resolution", "Mode=1"], "ambiguous"),
+        (["--resolution", "TankLevel.Crc=2"], "E2E"),
+        (
+            ["--resolution", "Level=0.001", "--resolution", "Level=0.002"],
+            "Level given more than once",
+        ),
+        (["--level-adc-bits", "0"], "--level-adc-bits"),
+        (["--level-adc-bits", "33"], "--level-adc-bits"),
+        (["--level-adc-bits", "ten"], "--level-adc-bits"),
+        (["--level-noise", "-0.001"], "--level-noise"),
+        (["--level-noise", "nan"], "--level-noise"),
+        (["--level-full-scale", "0"], "--level-full-scale"),
+        (["--noise-seed", "-1"], "--noise-seed"),
+    ],
+)
 @pytest.mark.parametrize("command", ["run", "paper"])
 def test_bad_quantisation_input_is_one_line(command, args, says, tmp_path, capsys):
     try:
@@ -330,15 +399,18 @@ def test_bad_quantisation_input_is_one_line(command, args, says, tmp_path, capsy
     assert not list(tmp_path.glob("**/*.log"))  # refused before anything ran
 
 
-@pytest.mark.parametrize("setting,says", [
-    (("sensors.level.adc_bits", 0), "sensors.level.adc_bits"),
-    (("sensors.level.adc_bits", 2.5), "sensors.level.adc_bits"),
-    (("sensors.level.noise_m", -1.0), "sensors.level.noise_m"),
-    (("sensors.level.full_scale_m", math.inf), "sensors.level.full_scale_m"),
-    (("sensors.level.seed", -3), "sensors.level.seed"),
-    (("dbc.resolutions", {"Level": -0.001}), "dbc.resolutions: .*Level"),
-    (("dbc.resolutions", (("Level",),)), "dbc.resolutions"),
-])
+@pytest.mark.parametrize(
+    "setting,says",
+    [
+        (("sensors.level.adc_bits", 0), "sensors.level.adc_bits"),
+        (("sensors.level.adc_bits", 2.5), "sensors.level.adc_bits"),
+        (("sensors.level.noise_m", -1.0), "sensors.level.noise_m"),
+        (("sensors.level.full_scale_m", math.inf), "sensors.level.full_scale_m"),
+        (("sensors.level.seed", -3), "sensors.level.seed"),
+        (("dbc.resolutions", {"Level": -0.001}), "dbc.resolutions: .*Level"),
+        (("dbc.resolutions", (("Level",),)), "dbc.resolutions"),
+    ],
+)
 def test_bad_scenario_fields_name_the_field(setting, says):
     with pytest.raises(ConfigError, match=says):
         _scenario(setting)
@@ -354,9 +426,16 @@ def test_bad_plant_process_option_is_one_line(capsys):
 
 def test_hilbench_dbc_writes_a_file_cantools_loads(tmp_path, capsys):
     out = tmp_path / "l.dbc"
-    assert main(["dbc", "--resolution", "Level=0.0005", "--range", "Level=0:2.0475",
-                 "--out", str(out)]) == 0
+    assert (
+        main(
+            ["dbc", "--resolution", "Level=0.0005", "--range", "Level=0:2.0475", "--out", str(out)]
+        )
+        == 0
+    )
     assert "TankLevel.Level: 0.0005 m steps, 12-bit unsigned" in capsys.readouterr().out
-    sig = (cantools.database.load_file(str(out), strict=True)
-           .get_message_by_name("TankLevel").get_signal_by_name("Level"))
+    sig = (
+        cantools.database.load_file(str(out), strict=True)
+        .get_message_by_name("TankLevel")
+        .get_signal_by_name("Level")
+    )
     assert (sig.length, sig.is_signed, sig.minimum, sig.maximum) == (12, False, 0, 2.0475)

@@ -10,7 +10,6 @@ from __future__ import annotations
 import threading
 
 import pump_dbc
-
 from firmware_sim import EcuConfig, PumpEcu
 from nodekit import RealTimeRunner, open_bus
 

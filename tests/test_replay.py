@@ -9,12 +9,12 @@ from __future__ import annotations
 import can
 import cantools
 import pytest
-from conftest import DBC
 
+from conftest import DBC
+from firmware_sim import EcuConfig
 from hilbench.cli import main
 from hilbench.logs import read_log
 from hilbench.replay import Player, replay, us_grid_ns
-from firmware_sim import EcuConfig
 from hilbench.scenario import Scenario, run_scenario, scenario_database
 from hilbench.settings import RunConfig
 from hilbench.wire import WireConfig
@@ -27,8 +27,11 @@ MOTOR_VOLTAGE = 0x100
 def ecu_frames(path):
     """(time stamp to the us, id, data) of every ECU frame, by python-can's reader."""
     with can.LogReader(str(path)) as reader:
-        return [(round(m.timestamp * 1e6), m.arbitration_id, bytes(m.data))
-                for m in reader if m.arbitration_id in ECU_IDS]
+        return [
+            (round(m.timestamp * 1e6), m.arbitration_id, bytes(m.data))
+            for m in reader
+            if m.arbitration_id in ECU_IDS
+        ]
 
 
 def by_id(frames):
@@ -40,10 +43,13 @@ def by_id(frames):
 
 
 def paper(period, phase, **kw):
-    return Scenario(name="PID 12/15/3",
-                    run=RunConfig(step_at_s=0.5, duration_s=1.0),
-                    ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=period, phase_s=phase),
-                    sensors=SensorConfig(level_period_s=period, speed_period_s=period), **kw)
+    return Scenario(
+        name="PID 12/15/3",
+        run=RunConfig(step_at_s=0.5, duration_s=1.0),
+        ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=period, phase_s=phase),
+        sensors=SensorConfig(level_period_s=period, speed_period_s=period),
+        **kw,
+    )
 
 
 def record_and_replay(tmp_path, scenario, replay_scenario=None):
@@ -66,10 +72,13 @@ def test_player_instants_are_on_the_nodes_ns_grid():
     assert player.next_deadline() == float("inf")
 
 
-@pytest.mark.parametrize(("period", "phase", "motor_frames"), [
-    (0.001, 0.0, 1501),  # the paper preset: t = 0, 1 ms, ..., 1.5 s
-    (0.01, 0.001, 150),  # a 10 ms ECU 1 ms after the sensors: 0.001, 0.011, ..., 1.491 s
-])
+@pytest.mark.parametrize(
+    ("period", "phase", "motor_frames"),
+    [
+        (0.001, 0.0, 1501),  # the paper preset: t = 0, 1 ms, ..., 1.5 s
+        (0.01, 0.001, 150),  # a 10 ms ECU 1 ms after the sensors: 0.001, 0.011, ..., 1.491 s
+    ],
+)
 def test_replay_reproduces_the_runs_ecu_frames_exactly(tmp_path, period, phase, motor_frames):
     run, result = record_and_replay(tmp_path, paper(period, phase))
     original, replayed = ecu_frames(run.log), ecu_frames(result.log)
@@ -86,8 +95,9 @@ def test_replay_with_a_latency_wire_is_exact(tmp_path):
     """The ECU's frames reach the log 2 ms after it sends them, in the run and in the replay
     (the wire of the run's settings behind the ECU): sent at 0.001 + k 0.01 s, logged by
     1.5 s only if sent by 1.498 s: k = 0..149."""
-    run, result = record_and_replay(tmp_path, paper(0.01, 0.001, wire=WireConfig(
-        bitrate=None, latency_s=0.002)))
+    run, result = record_and_replay(
+        tmp_path, paper(0.01, 0.001, wire=WireConfig(bitrate=None, latency_s=0.002))
+    )
     original = by_id(ecu_frames(run.log))
     assert [t for t, _, _ in original[MOTOR_VOLTAGE]] == [3000 + 10_000 * k for k in range(150)]
     assert by_id(ecu_frames(result.log)) == original
@@ -107,8 +117,10 @@ def test_replay_of_a_drop_fault_fails_safe_at_the_same_instant(tmp_path):
     def first_failsafe(path):
         with can.LogReader(str(path)) as reader:
             for m in reader:
-                if (m.arbitration_id == status.frame_id
-                        and str(status.decode(m.data)["State"]) == "FAILSAFE"):
+                if (
+                    m.arbitration_id == status.frame_id
+                    and str(status.decode(m.data)["State"]) == "FAILSAFE"
+                ):
                     return round(m.timestamp * 1e6)
         return None
 
@@ -124,8 +136,18 @@ def test_replay_with_a_changed_ecu_diverges_at_the_first_cycle_after_the_step(tm
     derivative's kick is Kd * 1 m / 1 ms: 3000 V against 2000 V, plus Kp e = 12 V and the
     first rectangle of the integral, Ki e T = 0.015 V."""
     run_scenario(paper(0.001, 0.0), tmp_path / "run.log")
-    args = ["replay", str(tmp_path / "run.log"), "--out", str(tmp_path / "r"),
-            "--ecu-period", "0.001", "--ecu-phase", "0", "--kd", "2"]
+    args = [
+        "replay",
+        str(tmp_path / "run.log"),
+        "--out",
+        str(tmp_path / "r"),
+        "--ecu-period",
+        "0.001",
+        "--ecu-phase",
+        "0",
+        "--kd",
+        "2",
+    ]
     assert main(args) == 1
     out = capsys.readouterr().out
     assert "Voltage: first divergence at t = 0.500000 s (A 3012.015, B 2012.015)" in out
@@ -140,12 +162,11 @@ def test_replay_with_jitter_keeps_the_values_not_the_times(tmp_path):
     each replayed time is at most the wire's largest delay (latency + jitter + waiting +
     one frame) before the recorded one. Exact times cannot be (see hilbench.replay)."""
     wire = WireConfig(bitrate=500_000, latency_s=0.0005, jitter_s=0.002, seed=3)
-    run, result = record_and_replay(tmp_path, paper(0.01, 0.001, wire=wire),
-                                    paper(0.01, 0.001))
+    run, result = record_and_replay(tmp_path, paper(0.01, 0.001, wire=wire), paper(0.01, 0.001))
     original, replayed = by_id(ecu_frames(run.log)), by_id(ecu_frames(result.log))
     bound_us = 500 + 2000 + run.wire["max_wait_us"] + 270  # 135 bits at 500 kbit/s
     for frame_id, frames in original.items():
-        mine = replayed[frame_id][:len(frames)]  # the replay also logs what the wire still held
+        mine = replayed[frame_id][: len(frames)]  # the replay also logs what the wire still held
         assert [d for _, _, d in mine] == [d for _, _, d in frames]
         assert all(0 < t0 - t1 <= bound_us for (t0, _, _), (t1, _, _) in zip(frames, mine))
 

@@ -11,20 +11,40 @@ from nodekit.retired import add_retired_options, retired_message
 from plant_sim.__main__ import main as plant_main
 
 
-@pytest.mark.parametrize("argv,line", [
-    (["--level-adc-bits", "4"],
-     ("plant_sim: error: --level-adc-bits is now --set sensors.level.adc_bits=N "
-      "(or [sensors.level] adc_bits in the --scenario file)")),
-    (["--level-full-scale=1.5"],
-     ("plant_sim: error: --level-full-scale is now --set sensors.level.full_scale_m=METRES "
-      "(or [sensors.level] full_scale_m in the --scenario file)")),
-    (["--bus", "virtual", "--level-noise", "0.001"],
-     ("plant_sim: error: --level-noise is now --set sensors.level.noise_m=METRES "
-      "(or [sensors.level] noise_m in the --scenario file)")),
-    (["--noise-seed"],
-     ("plant_sim: error: --noise-seed is now --set sensors.level.seed=N "
-      "(or [sensors.level] seed in the --scenario file)")),
-])
+@pytest.mark.parametrize(
+    "argv,line",
+    [
+        (
+            ["--level-adc-bits", "4"],
+            (
+                "plant_sim: error: --level-adc-bits is now --set sensors.level.adc_bits=N "
+                "(or [sensors.level] adc_bits in the --scenario file)"
+            ),
+        ),
+        (
+            ["--level-full-scale=1.5"],
+            (
+                "plant_sim: error: --level-full-scale is now --set "
+                "sensors.level.full_scale_m=METRES "
+                "(or [sensors.level] full_scale_m in the --scenario file)"
+            ),
+        ),
+        (
+            ["--bus", "virtual", "--level-noise", "0.001"],
+            (
+                "plant_sim: error: --level-noise is now --set sensors.level.noise_m=METRES "
+                "(or [sensors.level] noise_m in the --scenario file)"
+            ),
+        ),
+        (
+            ["--noise-seed"],
+            (
+                "plant_sim: error: --noise-seed is now --set sensors.level.seed=N "
+                "(or [sensors.level] seed in the --scenario file)"
+            ),
+        ),
+    ],
+)
 def test_a_retired_plant_option_is_one_line_naming_its_new_spelling(argv, line, capsys):
     with pytest.raises(SystemExit) as stop:
         plant_main(argv)
@@ -43,9 +63,11 @@ def test_retired_options_are_not_in_the_help(capsys):
 
 def test_the_message_for_a_top_level_setting_and_without_a_placeholder():
     assert retired_message("--old", "period_s") == (
-        "--old is now --set period_s=VALUE (or period_s in the --scenario file)")
+        "--old is now --set period_s=VALUE (or period_s in the --scenario file)"
+    )
     assert retired_message("--old", "ecu.period_s=SECONDS") == (
-        "--old is now --set ecu.period_s=SECONDS (or [ecu] period_s in the --scenario file)")
+        "--old is now --set ecu.period_s=SECONDS (or [ecu] period_s in the --scenario file)"
+    )
 
 
 def test_a_plain_argparse_parser_also_gets_one_line(capsys):
@@ -57,19 +79,38 @@ def test_a_plain_argparse_parser_also_gets_one_line(capsys):
         parser.parse_args(["--old", "3"])
     assert stop.value.code == 2
     assert capsys.readouterr().err.splitlines() == [
-        "node: error: --old is now --set a.b=N (or [a] b in the --scenario file)"]
+        "node: error: --old is now --set a.b=N (or [a] b in the --scenario file)"
+    ]
 
 
-@pytest.mark.parametrize("argv,line", [
-    (["--voltage-min=-5"], ("firmware_sim: error: --voltage-min is now --set ecu.limits_v=MIN,MAX "
-                            "(or [ecu] limits_v in the --scenario file)")),
-    (["--stuck-time", "3"], ("firmware_sim: error: --stuck-time is now --set "
-                             "ecu.monitors.stuck_time_s=SECONDS (or [ecu.monitors] stuck_time_s "
-                             "in the --scenario file)")),
-    (["--tank-model", "0.5,0.5,1"], ("firmware_sim: error: --tank-model is now the "
-                                     "[ecu.monitors.tank_model] table (area_m2, "
-                                     "outlet_s_per_m2, kf_rad_per_m3) of the --scenario file")),
-])
+@pytest.mark.parametrize(
+    "argv,line",
+    [
+        (
+            ["--voltage-min=-5"],
+            (
+                "firmware_sim: error: --voltage-min is now --set ecu.limits_v=MIN,MAX "
+                "(or [ecu] limits_v in the --scenario file)"
+            ),
+        ),
+        (
+            ["--stuck-time", "3"],
+            (
+                "firmware_sim: error: --stuck-time is now --set "
+                "ecu.monitors.stuck_time_s=SECONDS (or [ecu.monitors] stuck_time_s "
+                "in the --scenario file)"
+            ),
+        ),
+        (
+            ["--tank-model", "0.5,0.5,1"],
+            (
+                "firmware_sim: error: --tank-model is now the "
+                "[ecu.monitors.tank_model] table (area_m2, "
+                "outlet_s_per_m2, kf_rad_per_m3) of the --scenario file"
+            ),
+        ),
+    ],
+)
 def test_a_retired_ecu_option_is_one_line_naming_its_new_spelling(argv, line, capsys):
     from firmware_sim.__main__ import main as ecu_main
 

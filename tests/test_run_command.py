@@ -7,8 +7,8 @@ import json
 import can
 import cantools
 import pytest
-from conftest import DBC, STEP_AT, realtime_run, run_json
 
+from conftest import DBC, STEP_AT, realtime_run, run_json
 from firmware_sim import EcuConfig
 from hilbench.cli import main
 from hilbench.scenario import Scenario, run_scenario
@@ -20,9 +20,12 @@ def test_virtual_run_equals_run_scenario(tmp_path):
     assert main(["run", "--out", str(tmp_path), "--duration", "2"]) == 0
     row = run_json(tmp_path / "run.json")
     expected = run_scenario(
-        Scenario(name="x", run=RunConfig(duration_s=2.0),
-                 ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=0.01, phase_s=0.001),
-                 sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01)),
+        Scenario(
+            name="x",
+            run=RunConfig(duration_s=2.0),
+            ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=0.01, phase_s=0.001),
+            sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01),
+        ),
         tmp_path / "again.log",
     )
     assert row["bench"] == expected.bench.figures()
@@ -37,8 +40,9 @@ def test_realtime_run_agrees_with_virtual_and_reports_timing(tmp_path, capsys):
     real = realtime_run(args, tmp_path / "r")
     detail = (real["bench"], virtual["bench"], real["timing"]["runners"])
     assert abs(real["bench"]["overshoot_pct"] - virtual["bench"]["overshoot_pct"]) <= 1.5, detail
-    assert real["bench"]["settling_time_s"] == pytest.approx(virtual["bench"]["settling_time_s"],
-                                                             rel=0.10)
+    assert real["bench"]["settling_time_s"] == pytest.approx(
+        virtual["bench"]["settling_time_s"], rel=0.10
+    )
     t = real["timing"]
     assert t["frames_lost"] == {}  # (no ECU overrun either: realtime_run retries until none)
     assert t["sensor_to_actuator_latency_us"]["n"] > 200
@@ -56,22 +60,31 @@ def test_realtime_run_agrees_with_virtual_and_reports_timing(tmp_path, capsys):
     assert "real time on virtual:hilbench-rt" in out and "sensor-to-actuator latency" in out
 
 
-@pytest.mark.parametrize("bus,says", [
-    ("kvasr:0", "unknown interface 'kvasr'"),
-    ("hilbench", "virtual-time bus"),
-    ("socketcan:hb-nonexistent", "cannot open bus socketcan:hb-nonexistent"),
-])
+@pytest.mark.parametrize(
+    "bus,says",
+    [
+        ("kvasr:0", "unknown interface 'kvasr'"),
+        ("hilbench", "virtual-time bus"),
+        ("socketcan:hb-nonexistent", "cannot open bus socketcan:hb-nonexistent"),
+    ],
+)
 def test_bad_realtime_bus_is_one_line(bus, says, tmp_path, capsys):
     assert main(["run", "--realtime", "--bus", bus, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and says in err[0]
 
 
-@pytest.mark.parametrize("args,says", [
-    (["--attach"], "--attach joins nodes running against the clock: add --realtime"),
-    (["--attach", "--realtime"], "--attach: name the bus the nodes run on with --bus SPEC"),
-    (["--attach", "--realtime", "--bus", "virtual:x"], "python-can's virtual bus, which only this process sees"),
-])
+@pytest.mark.parametrize(
+    "args,says",
+    [
+        (["--attach"], "--attach joins nodes running against the clock: add --realtime"),
+        (["--attach", "--realtime"], "--attach: name the bus the nodes run on with --bus SPEC"),
+        (
+            ["--attach", "--realtime", "--bus", "virtual:x"],
+            "python-can's virtual bus, which only this process sees",
+        ),
+    ],
+)
 def test_attach_without_what_it_needs_is_one_line(args, says, tmp_path, capsys):
     assert main(["run", *args, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()

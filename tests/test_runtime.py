@@ -11,10 +11,14 @@ from hilbench.runtime import VirtualRuntime
 
 def test_lean_bus_is_a_python_can_bus():
     """Loaded by python-can through its interface entry point, with BusABC semantics."""
-    with can.Bus(interface="hilbench", channel="t1") as a, \
-         can.Bus(interface="hilbench", channel="t1") as b, \
-         can.Bus(interface="hilbench", channel="t1", can_filters=[{"can_id": 0x100, "can_mask": 0x7FF}]) as c, \
-         can.Bus(interface="hilbench", channel="other") as d:
+    with (
+        can.Bus(interface="hilbench", channel="t1") as a,
+        can.Bus(interface="hilbench", channel="t1") as b,
+        can.Bus(
+            interface="hilbench", channel="t1", can_filters=[{"can_id": 0x100, "can_mask": 0x7FF}]
+        ) as c,
+        can.Bus(interface="hilbench", channel="other") as d,
+    ):
         assert isinstance(a, can.BusABC)
         m1 = can.Message(arbitration_id=0x100, data=b"\x01", is_extended_id=False, timestamp=1.5)
         m2 = can.Message(arbitration_id=0x200, data=b"\x02", is_extended_id=False, timestamp=2.5)
@@ -66,9 +70,11 @@ def test_order_at_one_instant_and_delivery():
     with VirtualRuntime([a, b], _open("t3")) as rt:
         stats = rt.run(1.0)
     assert log == [
-        (0.0, "a", []), (0.0, "b", [0xA]),
+        (0.0, "a", []),
+        (0.0, "b", [0xA]),
         (0.5, "a", [0xB]),
-        (1.0, "a", []), (1.0, "b", [0xA, 0xA]),
+        (1.0, "a", []),
+        (1.0, "b", [0xA, 0xA]),
     ]
     assert stats.events == 3 and stats.steps == 5 and stats.frames_sent == 5
 
@@ -80,7 +86,9 @@ def test_listeners_see_every_frame_in_order():
         def on_message_received(self, msg):
             seen.append((msg.timestamp, msg.arbitration_id))
 
-    with VirtualRuntime([_Ticker("a", 0.25, 1, []), _Ticker("b", 0.5, 2, [])], _open("t4"), [Tap()]) as rt:
+    with VirtualRuntime(
+        [_Ticker("a", 0.25, 1, []), _Ticker("b", 0.5, 2, [])], _open("t4"), [Tap()]
+    ) as rt:
         rt.run(0.5)
     assert seen == [(0.0, 1), (0.0, 2), (0.25, 1), (0.5, 1), (0.5, 2)]
 
@@ -90,9 +98,11 @@ def test_a_node_that_does_not_advance_is_a_fault():
         def step(self, now, inbox):
             return []
 
-    with VirtualRuntime([Stuck("stuck", 1.0, 1, [])], _open("t5")) as rt:
-        with pytest.raises(RuntimeFault, match="stuck"):
-            rt.run(1.0)
+    with (
+        VirtualRuntime([Stuck("stuck", 1.0, 1, [])], _open("t5")) as rt,
+        pytest.raises(RuntimeFault, match="stuck"),
+    ):
+        rt.run(1.0)
 
 
 def test_closes_buses_even_when_opening_fails():

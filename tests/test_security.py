@@ -13,13 +13,19 @@ import socket
 from pathlib import Path
 
 import pytest
+
 from conftest import ROOT, remote_bus
 
 PACKAGES = ("hilbench", "firmware_sim", "plant_sim", "nodekit", "pump_dbc")
 #: The functions that run a command; the shell forms run a string through ``/bin/sh``.
 SUBPROCESS = {"run", "Popen", "call", "check_call", "check_output"}
-ALWAYS_SHELL = {("os", "system"), ("os", "popen"), ("subprocess", "getoutput"),
-                ("subprocess", "getstatusoutput"), ("asyncio", "create_subprocess_shell")}
+ALWAYS_SHELL = {
+    ("os", "system"),
+    ("os", "popen"),
+    ("subprocess", "getoutput"),
+    ("subprocess", "getstatusoutput"),
+    ("asyncio", "create_subprocess_shell"),
+}
 LOOPBACK = {"127.0.0.1", "localhost", "::1"}
 
 
@@ -28,9 +34,13 @@ def _python_files() -> list[Path]:
     # The tests (they start servers too), but not this file: its examples are the patterns.
     files += [p for p in sorted((ROOT / "tests").glob("*.py")) if p.name != Path(__file__).name]
     files += sorted((ROOT / "tools").glob("*.py"))
-    files += [p for p in (ROOT / "tools").iterdir()
-              if p.is_file() and p.suffix == ""
-              and p.read_text(errors="replace").startswith("#!/usr/bin/env python")]
+    files += [
+        p
+        for p in (ROOT / "tools").iterdir()
+        if p.is_file()
+        and p.suffix == ""
+        and p.read_text(errors="replace").startswith("#!/usr/bin/env python")
+    ]
     return files
 
 
@@ -70,11 +80,15 @@ def shell_uses(source: str) -> list[str]:
             found.append(f"{where} (a shell by design)")
         elif name and name[-1] in SUBPROCESS and (len(name) == 1 or name[-2] == "subprocess"):
             for kw in node.keywords:
-                if kw.arg == "shell" and not (isinstance(kw.value, ast.Constant)
-                                              and kw.value.value is False):
+                if kw.arg == "shell" and not (
+                    isinstance(kw.value, ast.Constant) and kw.value.value is False
+                ):
                     found.append(f"{where} with shell={ast.unparse(kw.value)}")
-            command = node.args[0] if node.args else next(
-                (kw.value for kw in node.keywords if kw.arg == "args"), None)
+            command = (
+                node.args[0]
+                if node.args
+                else next((kw.value for kw in node.keywords if kw.arg == "args"), None)
+            )
             if command is not None and _is_string_command(command):
                 found.append(f"{where} with a string command")
     return found
@@ -94,9 +108,13 @@ def listeners(source: str) -> list[str]:
                     found.append(f"line {node.lineno}: can_remote on host {host!r}")
         if isinstance(node, ast.Constant) and node.value in ("0.0.0.0", "::"):
             found.append(f"line {node.lineno}: the any-address {node.value!r}")
-        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
-                and node.func.attr == "bind" and node.args
-                and isinstance(node.args[0], ast.Tuple)):
+        if (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Attribute)
+            and node.func.attr == "bind"
+            and node.args
+            and isinstance(node.args[0], ast.Tuple)
+        ):
             host = node.args[0].elts[0]
             if not (isinstance(host, ast.Constant) and host.value in LOOPBACK):
                 found.append(f"line {node.lineno}: bind on {ast.unparse(host)}")
@@ -114,8 +132,10 @@ os.system("ls")
 subprocess.check_output("ls {}".format(x))
 """
     assert len(shell_uses(bad_shell)) == 6
-    assert shell_uses("import subprocess\nsubprocess.run([sys.executable, '-m', 'x'], "
-                      "shell=False)\n") == []
+    assert (
+        shell_uses("import subprocess\nsubprocess.run([sys.executable, '-m', 'x'], shell=False)\n")
+        == []
+    )
     bad_listen = """
 subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual"])
 subprocess.Popen([sys.executable, "-m", "can_remote", "-H", "0.0.0.0"])
@@ -134,8 +154,7 @@ def test_no_shell_and_no_listener_beyond_loopback(path):
 
 def test_the_scan_covers_the_packages_tools_and_the_servers_started():
     names = {str(p.relative_to(ROOT)) for p in _python_files()}
-    assert {"hilbench/realtime.py", "tools/timing.py", "tools/vm-run",
-            "tests/conftest.py"} <= names
+    assert {"hilbench/realtime.py", "tools/timing.py", "tools/vm-run", "tests/conftest.py"} <= names
     sources = "".join((ROOT / n).read_text() for n in names)
     assert sources.count('"can_remote"') >= 2  # conftest's and tools/timing.py's servers
 
@@ -155,7 +174,7 @@ def _listening_tcp() -> dict[int, set[str]]:
             address, port = fields[1].split(":")
             raw = bytes.fromhex(address)
             # /proc prints each 32-bit word in host (little-endian) order.
-            raw = b"".join(raw[i:i + 4][::-1] for i in range(0, len(raw), 4))
+            raw = b"".join(raw[i : i + 4][::-1] for i in range(0, len(raw), 4))
             ports.setdefault(int(port, 16), set()).add(socket.inet_ntop(family, raw))
     return ports
 

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from conftest import ROOT
 
+from conftest import ROOT
 from firmware_sim import EcuConfig, MonitorConfig
 from firmware_sim.__main__ import FLAGS as ECU_FLAGS
 from firmware_sim.__main__ import EcuSettings
@@ -63,15 +63,18 @@ def test_values_are_coerced_to_their_declared_types():
     assert o.inner.pair == (1.0, 2.0)
 
 
-@pytest.mark.parametrize("data, path, reason", [
-    ({"count": 10}, "count", "must be a whole number from 1 to 9, got 10"),
-    ({"count": 2.5}, "count", "expected a whole number, got 2.5"),
-    ({"count": True}, "count", "expected a whole number, got True"),
-    ({"inner": {"rate": -1}}, "inner.rate", "must be a finite number > 0, got -1.0"),
-    ({"inner": {"rat": 1}}, "inner.rat", "unknown setting (did you mean 'rate'?)"),
-    ({"inner": {"pair": [1]}}, "inner.pair", 'expected a list of 2 numbers or "none", got [1]'),
-    ({"cont": 1}, "cont", "unknown setting (did you mean 'count'?)"),
-])
+@pytest.mark.parametrize(
+    "data, path, reason",
+    [
+        ({"count": 10}, "count", "must be a whole number from 1 to 9, got 10"),
+        ({"count": 2.5}, "count", "expected a whole number, got 2.5"),
+        ({"count": True}, "count", "expected a whole number, got True"),
+        ({"inner": {"rate": -1}}, "inner.rate", "must be a finite number > 0, got -1.0"),
+        ({"inner": {"rat": 1}}, "inner.rat", "unknown setting (did you mean 'rate'?)"),
+        ({"inner": {"pair": [1]}}, "inner.pair", 'expected a list of 2 numbers or "none", got [1]'),
+        ({"cont": 1}, "cont", "unknown setting (did you mean 'count'?)"),
+    ],
+)
 def test_a_wrong_setting_names_its_path_and_what_is_wrong(data, path, reason):
     with pytest.raises(ns.SettingError) as err:
         ns.from_mapping(_Outer, data)
@@ -100,10 +103,16 @@ def test_locate_finds_the_line_of_a_path():
     assert ns.locate("inner.rate = 2\n", "inner.rate") == 1  # a dotted key
 
 
-@pytest.mark.parametrize("hint, text, value", [
-    (float, "0.5", 0.5), (int | None, "none", None), (bool, "false", False),
-    (tuple[float, float], "-24,24", (-24.0, 24.0)), (str, "Q16.16", "Q16.16"),
-])
+@pytest.mark.parametrize(
+    "hint, text, value",
+    [
+        (float, "0.5", 0.5),
+        (int | None, "none", None),
+        (bool, "false", False),
+        (tuple[float, float], "-24,24", (-24.0, 24.0)),
+        (str, "Q16.16", "Q16.16"),
+    ],
+)
 def test_command_line_text_is_parsed_by_the_fields_type(hint, text, value):
     assert ns.parse_text(hint, text) == value
 
@@ -134,7 +143,11 @@ def test_every_entry_point_has_the_models_defaults(tmp_path):
     assert EcuSettings().ecu == model.ecu
     plant = PlantSettings()
     assert (plant.plant, plant.tank, plant.actuator, plant.sensors) == (
-        model.plant, model.tank, model.actuator, model.sensors)
+        model.plant,
+        model.tank,
+        model.actuator,
+        model.sensors,
+    )
     assert plant.ecu.period_s == model.ecu.period_s
 
 
@@ -147,7 +160,10 @@ def test_the_defaults_are_the_dbc_timing_and_the_papers_pid():
     assert s.sensor_periods_s() == (0.01, 0.01)
     paper = Scenario().with_settings(PRESETS["paper"]).resolved()
     assert (paper.ecu.period_s, paper.ecu.phase_s, paper.sensor_periods_s()) == (
-        0.001, 0.0, (0.001, 0.001))
+        0.001,
+        0.0,
+        (0.001, 0.001),
+    )
 
 
 def test_the_phase_follows_a_fast_period():
@@ -161,8 +177,9 @@ def test_the_phase_follows_a_fast_period():
 def test_sensors_follow_the_ecu_period_built_in_python_too():
     s = Scenario(ecu=EcuConfig(period_s=0.001))
     assert s.sensor_periods_s() == (0.001, 0.001)
-    assert Scenario(ecu=EcuConfig(period_s=0.001),
-                    sensors=SensorConfig(level_period_s=0.01)).sensor_periods_s() == (0.01, 0.001)
+    assert Scenario(
+        ecu=EcuConfig(period_s=0.001), sensors=SensorConfig(level_period_s=0.01)
+    ).sensor_periods_s() == (0.01, 0.001)
 
 
 def _setting_actions():
@@ -221,22 +238,60 @@ def test_a_scenario_built_in_python_is_the_one_the_command_line_builds(tmp_path)
     through options and --set: the same scenario, and the same log to the byte."""
     python = Scenario(
         run=RunConfig(duration_s=0.3, step_at_s=0.2, setpoint_m=0.8),
-        ecu=EcuConfig(kp=9.0, ki=15.0, kd=2.0, period_s=0.005, limits_v=(-30.0, 30.0),
-                      monitors=MonitorConfig(stuck_time_s=3.0)),
-        plant=PumpTankParams(A=0.6), tank=TankConfig(height_m=2.5),
+        ecu=EcuConfig(
+            kp=9.0,
+            ki=15.0,
+            kd=2.0,
+            period_s=0.005,
+            limits_v=(-30.0, 30.0),
+            monitors=MonitorConfig(stuck_time_s=3.0),
+        ),
+        plant=PumpTankParams(A=0.6),
+        tank=TankConfig(height_m=2.5),
         actuator=ActuatorConfig(supply_v=(0.0, 24.0)),
-        sensors=SensorConfig(level_period_s=0.002, speed_period_s=0.002,
-                             level=LevelSensorConfig(noise_m=0.001)),
+        sensors=SensorConfig(
+            level_period_s=0.002, speed_period_s=0.002, level=LevelSensorConfig(noise_m=0.001)
+        ),
         wire=WireConfig(bitrate=500_000, latency_s=0.001),
         faults=("drop:TankLevel@0.25-0.3",),
     ).with_settings([("dbc.resolutions", {"Level": 0.0005})])
-    cli = scenario_from_args(_run_args(
-        "--duration", "0.3", "--step-at", "0.2", "--step", "0.8", "--kp", "9", "--kd", "2",
-        "--ecu-period", "0.005", "--ecu-limits=-30,30", "--set", "ecu.monitors.stuck_time_s=3",
-        "--set", "plant.A=0.6", "--tank-height", "2.5", "--supply", "0,24",
-        "--sensor-period", "0.002", "--level-noise",
-        "0.001", "--bitrate", "500k", "--latency", "0.001", "--resolution", "Level=0.0005",
-        "--fault", "drop:TankLevel@0.25-0.3"))
+    cli = scenario_from_args(
+        _run_args(
+            "--duration",
+            "0.3",
+            "--step-at",
+            "0.2",
+            "--step",
+            "0.8",
+            "--kp",
+            "9",
+            "--kd",
+            "2",
+            "--ecu-period",
+            "0.005",
+            "--ecu-limits=-30,30",
+            "--set",
+            "ecu.monitors.stuck_time_s=3",
+            "--set",
+            "plant.A=0.6",
+            "--tank-height",
+            "2.5",
+            "--supply",
+            "0,24",
+            "--sensor-period",
+            "0.002",
+            "--level-noise",
+            "0.001",
+            "--bitrate",
+            "500k",
+            "--latency",
+            "0.001",
+            "--resolution",
+            "Level=0.0005",
+            "--fault",
+            "drop:TankLevel@0.25-0.3",
+        )
+    )
     assert cli == python
     a = run_scenario(python, tmp_path / "a.log").log.read_bytes()
     b = run_scenario(cli, tmp_path / "b.log").log.read_bytes()
@@ -253,8 +308,20 @@ def _run(tmp_path: Path, name: str, *argv: str) -> Path:
 
 
 def test_a_runs_json_and_its_show_scenario_rerun_it_byte_for_byte(tmp_path, capsys):
-    args = ("--duration", "0.6", "--kp", "10", "--latency", "0.003", "--fault",
-            "drop:TankLevel@0.7-0.75", "--level-adc-bits", "12", "--ecu-high-high", "1.8")
+    args = (
+        "--duration",
+        "0.6",
+        "--kp",
+        "10",
+        "--latency",
+        "0.003",
+        "--fault",
+        "drop:TankLevel@0.7-0.75",
+        "--level-adc-bits",
+        "12",
+        "--ecu-high-high",
+        "1.8",
+    )
     first = _run(tmp_path, "first", *args)
     again = _run(tmp_path, "again", "--scenario", str(first / "run.json"))
     assert (first / "virtual.log").read_bytes() == (again / "virtual.log").read_bytes()
@@ -278,24 +345,38 @@ def test_resolving_is_idempotent_and_reruns_the_same():
     assert r.ecu.monitors.level_timeout_s == pytest.approx(0.25)  # 5 of the slow sensor's
 
 
-@pytest.mark.parametrize("text, where", [
-    ("[run]\nduration_s = -1\n", "f.toml:2: run.duration_s: must be a finite number > 0, "
-     "got -1.0"),
-    ("[ecu]\nkp = 1\nperiod = 0.01\n", "f.toml:3: ecu.period: unknown setting (did you mean "
-     "'period_s'?)"),
-    ("[ecu.monitors]\nenabled = 1\n", "f.toml:2: ecu.monitors.enabled: expected true or "
-     "false, got 1"),
-    ("[sensors.level]\nadc_bits = 40\n", "f.toml:2: sensors.level.adc_bits: must be a whole "
-     "number from 1 to 32, got 40"),
-    ("[wire]\nbitrate = 3\n", "f.toml:2: wire.bitrate: must be one of 125000, 250000, 500000, "
-     "1000000 bit/s, got 3"),
-    ("[ecuu]\nkp = 1\n", "f.toml:1: ecuu: unknown setting (did you mean 'ecu'?)"),
-    ("faults = [\"drop:NoSuch@1-\", 3]\n", "f.toml:1: faults: [1]: expected a fault spec "
-     "string, got 3"),
-    ("[run\n", "f.toml: not a TOML file"),
-])
-def test_a_bad_scenario_file_is_one_line_naming_file_line_and_field(tmp_path, capsys, text,
-                                                                   where):
+@pytest.mark.parametrize(
+    "text, where",
+    [
+        (
+            "[run]\nduration_s = -1\n",
+            "f.toml:2: run.duration_s: must be a finite number > 0, got -1.0",
+        ),
+        (
+            "[ecu]\nkp = 1\nperiod = 0.01\n",
+            "f.toml:3: ecu.period: unknown setting (did you mean 'period_s'?)",
+        ),
+        (
+            "[ecu.monitors]\nenabled = 1\n",
+            "f.toml:2: ecu.monitors.enabled: expected true or false, got 1",
+        ),
+        (
+            "[sensors.level]\nadc_bits = 40\n",
+            "f.toml:2: sensors.level.adc_bits: must be a whole number from 1 to 32, got 40",
+        ),
+        (
+            "[wire]\nbitrate = 3\n",
+            "f.toml:2: wire.bitrate: must be one of 125000, 250000, 500000, 1000000 bit/s, got 3",
+        ),
+        ("[ecuu]\nkp = 1\n", "f.toml:1: ecuu: unknown setting (did you mean 'ecu'?)"),
+        (
+            'faults = ["drop:NoSuch@1-", 3]\n',
+            "f.toml:1: faults: [1]: expected a fault spec string, got 3",
+        ),
+        ("[run\n", "f.toml: not a TOML file"),
+    ],
+)
+def test_a_bad_scenario_file_is_one_line_naming_file_line_and_field(tmp_path, capsys, text, where):
     (tmp_path / "f.toml").write_text(text)
     status = main(["run", str(tmp_path / "f.toml"), "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
@@ -308,7 +389,8 @@ def test_a_bad_scenario_file_is_one_line_naming_file_line_and_field(tmp_path, ca
 def test_a_bad_option_names_the_option(capsys):
     assert main(["run", "--ecu-period", "0", "--show-scenario"]) == 2
     assert capsys.readouterr().err == (
-        "hilbench run: error: --ecu-period: must be at least 1e-05 s, got 0.0\n")
+        "hilbench run: error: --ecu-period: must be at least 1e-05 s, got 0.0\n"
+    )
     assert main(["run", "--set", "ecu.kpp=1", "--show-scenario"]) == 2
     assert "--set ecu.kpp: unknown setting (did you mean 'kp'?)" in capsys.readouterr().err
 
@@ -330,15 +412,18 @@ def test_the_example_sweep_reads(tmp_path):
 
 
 def test_result_records_read_back_what_they_wrote(tmp_path):
-    from hilbench.margin import PARAMETERS, find_margin
-    from hilbench.margin import MarginResult
+    from hilbench.margin import PARAMETERS, MarginResult, find_margin
     from hilbench.results import RunRecord
 
     out = _run(tmp_path, "r", "--duration", "0.5")
     data = json.loads((out / "run.json").read_text())
     row = data["runs"][0]
     assert RunRecord.from_dict(row).to_dict() == row
-    margin = find_margin(Scenario().with_settings([("run.duration_s", 0.5)]),
-                         PARAMETERS["latency"], tolerance=0.05, verify=0)
+    margin = find_margin(
+        Scenario().with_settings([("run.duration_s", 0.5)]),
+        PARAMETERS["latency"],
+        tolerance=0.05,
+        verify=0,
+    )
     again = MarginResult.from_dict(json.loads(json.dumps(margin.to_dict())))
     assert again == margin and again.runs == margin.runs > 0

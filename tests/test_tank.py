@@ -13,12 +13,12 @@ import math
 import can
 import cantools
 import numpy as np
-import pump_dbc
 import pytest
-from conftest import DBC
 from scipy.integrate import quad, solve_ivp
 from scipy.optimize import brentq
 
+import pump_dbc
+from conftest import DBC
 from hilbench.cli import main
 from hilbench.errors import ConfigError
 from hilbench.scenario import Scenario, run_scenario
@@ -41,10 +41,18 @@ PROBE_S = 0.001
 def _scenario(name, settings=()):
     """A bench run named ``name``: no gains, the ECU at 1 ms with its task at the sensors'
     sample, the sensors at the DBC's 10 ms; then ``settings`` (dotted path, value)."""
-    return Scenario(name=name).with_settings([
-        ("ecu.kp", 0.0), ("ecu.ki", 0.0), ("ecu.kd", 0.0), ("ecu.period_s", 0.001),
-        ("ecu.phase_s", 0.0), ("sensors.level_period_s", 0.01),
-        ("sensors.speed_period_s", 0.01), *settings])
+    return Scenario(name=name).with_settings(
+        [
+            ("ecu.kp", 0.0),
+            ("ecu.ki", 0.0),
+            ("ecu.kd", 0.0),
+            ("ecu.period_s", 0.001),
+            ("ecu.phase_s", 0.0),
+            ("sensors.level_period_s", 0.01),
+            ("sensors.speed_period_s", 0.01),
+            *settings,
+        ]
+    )
 
 
 @pytest.fixture(scope="module")
@@ -65,10 +73,13 @@ def voltage_frame(volts, t, counter=[0]):  # noqa: B006 - one alive counter per 
 def run_plant(db, commands, end_s, **tank):
     """Hold ``commands`` [(t, V), ...] until ``end_s``; the probe's level series and the plant."""
     batches = []
-    plant = PlantNode(db, sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01),
-                      probe_period_s=PROBE_S,
-                      probe=lambda t0, rows: batches.append(rows[:, 2].copy()),
-                      tank=TankConfig(**tank))
+    plant = PlantNode(
+        db,
+        sensors=SensorConfig(level_period_s=0.01, speed_period_s=0.01),
+        probe_period_s=PROBE_S,
+        probe=lambda t0, rows: batches.append(rows[:, 2].copy()),
+        tank=TankConfig(**tank),
+    )
     for t, v in commands:
         plant.step(t, [voltage_frame(v, t)])
     plant.step(end_s, [])
@@ -78,10 +89,15 @@ def run_plant(db, commands, end_s, **tank):
 
 def paper_ode(v):
     """The paper's eqs. (4), (5), (11) as an ODE in [i, omega, h] for a held voltage v."""
+
     def f(_t, x):
         i, w, h = x
-        return [(v - P.R * i - P.Ke * w) / P.L, (P.Kt * i - P.b * w) / P.J,
-                (w / P.Kf - h / P.Rf) / P.A]
+        return [
+            (v - P.R * i - P.Ke * w) / P.L,
+            (P.Kt * i - P.b * w) / P.J,
+            (w / P.Kf - h / P.Rf) / P.A,
+        ]
+
     return f
 
 
@@ -110,8 +126,9 @@ def test_a_full_tank_stays_at_its_top_and_spills_the_excess_exactly(db):
     assert np.all(h[~below] == H) and h.max() == H
     # The plant left the free model within a ns of the oracle's crossing.
     assert plant.counters.overflow_s == pytest.approx(T - t_cross, abs=2e-9)
-    spill, _ = quad(lambda s: omega_step(V, s) / P.Kf - H / P.Rf, t_cross, T,
-                    epsabs=1e-13, epsrel=1e-13)
+    spill, _ = quad(
+        lambda s: omega_step(V, s) / P.Kf - H / P.Rf, t_cross, T, epsabs=1e-13, epsrel=1e-13
+    )
     # below the steady excess, 0.990 x 3 - 2 = 0.97 m^3/s, over the whole time at the top
     assert 0.5 < spill < (0.990099 * V - H / P.Rf) * (T - t_cross)
     assert plant.counters.spilled_m3 == pytest.approx(spill, rel=1e-8)
@@ -124,16 +141,24 @@ def test_the_tank_stops_spilling_when_the_pump_slows_and_the_level_falls(db):
     H, T = 1.0, 4.0
     t, h, plant = run_plant(db, [(0.0, 3.0), (2.0, 0.0)], T, height_m=H)
     up = solve_ivp(paper_ode(3.0), (0, 2), [0, 0, 0], rtol=1e-11, atol=1e-13)
-    down = solve_ivp(paper_ode(0.0), (2, T), up.y[:, -1], dense_output=True, rtol=1e-11,
-                     atol=1e-13)
+    down = solve_ivp(paper_ode(0.0), (2, T), up.y[:, -1], dense_output=True, rtol=1e-11, atol=1e-13)
     t_leave = brentq(lambda s: down.sol(s)[1] - P.Kf * H / P.Rf, 2.0, T, xtol=1e-13)
     i_w = down.sol(t_leave)[:2]
-    after = solve_ivp(paper_ode(0.0), (t_leave, T), [*i_w, H], dense_output=True,
-                      rtol=1e-11, atol=1e-13)
-    spill_up, _ = quad(lambda s: omega_step(3.0, s) / P.Kf - H / P.Rf,
-                       brentq(lambda s: solve_ivp(paper_ode(3.0), (0, s), [0, 0, 0], rtol=1e-11,
-                                                  atol=1e-13).y[2, -1] - H, 0.5, 2.0,
-                              xtol=1e-12), 2.0)
+    after = solve_ivp(
+        paper_ode(0.0), (t_leave, T), [*i_w, H], dense_output=True, rtol=1e-11, atol=1e-13
+    )
+    spill_up, _ = quad(
+        lambda s: omega_step(3.0, s) / P.Kf - H / P.Rf,
+        brentq(
+            lambda s: (
+                solve_ivp(paper_ode(3.0), (0, s), [0, 0, 0], rtol=1e-11, atol=1e-13).y[2, -1] - H
+            ),
+            0.5,
+            2.0,
+            xtol=1e-12,
+        ),
+        2.0,
+    )
     spill_down, _ = quad(lambda s: down.sol(s)[1] / P.Kf - H / P.Rf, 2.0, t_leave)
     assert plant.counters.spilled_m3 == pytest.approx(spill_up + spill_down, rel=1e-7)
     late = t > t_leave + PROBE_S
@@ -169,8 +194,9 @@ def test_limits_that_are_never_reached_leave_the_log_byte_identical(tmp_path):
     about 1.5 m, never below 0 from the start), gives the very same frames."""
     base = [("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3), ("run.duration_s", 3.0)]
     a = run_scenario(_scenario("PID", base), tmp_path / "a.log")
-    b = run_scenario(_scenario("PID", [*base, ("tank.height_m", 5.0), ("tank.floor", True)]),
-                     tmp_path / "b.log")
+    b = run_scenario(
+        _scenario("PID", [*base, ("tank.height_m", 5.0), ("tank.floor", True)]), tmp_path / "b.log"
+    )
     assert _digest(a.log) == _digest(b.log)
     np.testing.assert_array_equal(a.level_m, b.level_m)
     assert b.plant["spilled_m3"] == 0.0 and b.plant["overflow_s"] == 0.0
@@ -181,8 +207,12 @@ def test_a_run_with_a_low_tank_overflows_and_reports_it(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "tank 1.05 m: spilled" in out
     import json
-    row = json.loads((tmp_path / "run.json").read_text()) if (tmp_path / "run.json").exists() \
+
+    row = (
+        json.loads((tmp_path / "run.json").read_text())
+        if (tmp_path / "run.json").exists()
         else json.loads(next(tmp_path.glob("*.json")).read_text())
+    )
     assert row["settings"]["tank"]["height_m"] == 1.05
     assert row["runs"][0]["plant"]["spilled_m3"] > 0
 
@@ -198,8 +228,14 @@ def test_a_bad_floor_is_one_config_error():
         _scenario("x", [("tank.floor", "yes")])
 
 
-@pytest.mark.parametrize("argv", [["run", "--tank-height", "0"], ["run", "--tank-height", "x"],
-                                  ["paper", "--tank-height", "-2"]])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["run", "--tank-height", "0"],
+        ["run", "--tank-height", "x"],
+        ["paper", "--tank-height", "-2"],
+    ],
+)
 def test_bad_tank_height_options_are_one_line(argv, capsys):
     try:
         status = main(argv)
@@ -212,6 +248,7 @@ def test_bad_tank_height_options_are_one_line(argv, capsys):
 
 def test_the_plant_process_rejects_a_bad_tank_height(capsys):
     from plant_sim.__main__ import main as plant_main
+
     with pytest.raises(SystemExit) as exc:
         plant_main(["--bus", "virtual", "--tank-height", "0"])
     assert exc.value.code == 2
@@ -252,6 +289,7 @@ def test_a_real_time_run_gives_the_plant_process_the_same_limits(tmp_path):
 # A motor at its steady state for omega: Kt i = b omega (eq. 4) gives i = omega (A), and
 # V = R i + Ke omega (eq. 5) = 1.01 omega (V). Its tank then follows eq. (11),
 # 0.5 dh/dt = omega - 2 h: h(t) = omega / 2 + (h0 - omega / 2) exp(-4 t).
+
 
 def _steady(omega, h):
     return np.array([omega, omega, h, 1.01 * omega])

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import can
 import cantools
-import pump_dbc
 import pytest
-from conftest import DBC
 
+import pump_dbc
+from conftest import DBC
 from hilbench.errors import ConfigError
 from hilbench.tester import Tester as BenchTester  # not "Test*": pytest would collect it
 
@@ -17,13 +17,16 @@ DB = cantools.database.load_file(str(DBC), strict=True)
 def _status(t, state):
     m = DB.get_message_by_name("EcuStatus")
     values = {s.name: 0 for s in m.signals} | {"State": state}
-    return can.Message(timestamp=t, arbitration_id=m.frame_id, is_extended_id=False,
-                       data=m.encode(values))
+    return can.Message(
+        timestamp=t, arbitration_id=m.frame_id, is_extended_id=False, data=m.encode(values)
+    )
 
 
 def _setpoints(frames):
-    return [(round(f.timestamp, 6), DB.decode_message(f.arbitration_id, f.data)["Setpoint"])
-            for f in frames]
+    return [
+        (round(f.timestamp, 6), DB.decode_message(f.arbitration_id, f.data)["Setpoint"])
+        for f in frames
+    ]
 
 
 def _drive(tester, until, status_at):
@@ -43,10 +46,18 @@ def test_cyclic_then_step_at_once_when_the_ecu_runs():
     tester = BenchTester(pump_dbc.load(DBC), step_at_s=0.25, setpoint_after_m=1.0)
     sent = _drive(tester, 0.45, {0.0: 1})
     # 100 ms cycle (the DBC's), the step at 0.25 s on change, then the cycle restarts from it.
-    assert _setpoints(sent) == [(0.0, 0.0), (0.1, 0.0), (0.2, 0.0), (0.25, 1.0), (0.35, 1.0),
-                                (0.45, 1.0)]
+    assert _setpoints(sent) == [
+        (0.0, 0.0),
+        (0.1, 0.0),
+        (0.2, 0.0),
+        (0.25, 1.0),
+        (0.35, 1.0),
+        (0.45, 1.0),
+    ]
     assert tester.step_time_s == 0.25
-    modes = {DB.decode_message(f.arbitration_id, f.data, decode_choices=False)["Mode"] for f in sent}
+    modes = {
+        DB.decode_message(f.arbitration_id, f.data, decode_choices=False)["Mode"] for f in sent
+    }
     assert modes == {1}  # AUTO, looked up by name in the DBC's value table
 
 

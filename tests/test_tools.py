@@ -24,7 +24,10 @@ def test_benchmark_runs_and_reports_every_row(tmp_path, capsys):
     text = capsys.readouterr().out
     for row in ("harness", "bare", "minimal"):
         for interface in ("hilbench", "virtual"):
-            assert any(line.split()[:2] == [row, interface] for line in text.splitlines()), (row, interface)
+            assert any(line.split()[:2] == [row, interface] for line in text.splitlines()), (
+                row,
+                interface,
+            )
     assert "overhead hilbench, ECU 1 ms" in text
     assert out_json.stat().st_size > 0
 
@@ -33,8 +36,14 @@ def _timing(args, cwd):
     """``tools/timing.py ARGS`` as a user runs it: (exit status, stdout, stderr)."""
     import subprocess
 
-    proc = subprocess.run([sys.executable, str(ROOT / "tools" / "timing.py"), *args], cwd=cwd,
-                          capture_output=True, text=True, timeout=120, check=False)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "tools" / "timing.py"), *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     return proc.returncode, proc.stdout, proc.stderr
 
 
@@ -43,8 +52,21 @@ def test_timing_runs_and_writes_every_figure(tmp_path):
     only that the figures are there and are numbers, nothing about their size."""
     import json
 
-    status, out, err = _timing(["--duration", "0.5", "--rates", "100", "--buses", "virtual",
-                                "--out", "logs", "--json", "out.json"], tmp_path)
+    status, out, err = _timing(
+        [
+            "--duration",
+            "0.5",
+            "--rates",
+            "100",
+            "--buses",
+            "virtual",
+            "--out",
+            "logs",
+            "--json",
+            "out.json",
+        ],
+        tmp_path,
+    )
     assert status == 0, err
     assert any(line.startswith("| virtual | 100 Hz |") for line in out.splitlines()), out
     assert "machine: " in out and "met" in out
@@ -79,8 +101,10 @@ def test_timing_bad_option_is_one_line_and_exit_2(tmp_path):
 def test_sweep_benchmark_runs_and_reports(tmp_path, capsys):
     bench = _load("hilbench_sweep_benchmark", ROOT / "tools" / "sweep_benchmark.py")
     out_json = tmp_path / "s.json"
-    assert bench.main(["--runs", "50", "--workers", "1", "--duration", "0.2",
-                       "--json", str(out_json)]) == 0
+    assert (
+        bench.main(["--runs", "50", "--workers", "1", "--duration", "0.2", "--json", str(out_json)])
+        == 0
+    )
     text = capsys.readouterr().out
     assert "target >= 30 runs/s on 2 workers" not in text  # no 2-worker row was asked for
     (result,) = json.loads(out_json.read_text())["results"]

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import pump_dbc
 import pytest
-from conftest import DBC
 
+import pump_dbc
+from conftest import DBC
 from hilbench.traffic import TrafficStats, traffic_stats
 
 DB = pump_dbc.load(DBC)
@@ -20,11 +20,15 @@ def test_counts_gaps_jitter_and_latency_by_hand():
     # Level at 0, 10, 20, 30 ms with counters 0, 1, 3 (one lost), 3 (repeated);
     # voltage 0.2 ms after each level, except the third, 0.5 ms after; a status frame.
     frames = [
-        (0.0000, LEVEL, _payload(0)), (0.0002, VOLT, _payload(0)),
-        (0.0100, LEVEL, _payload(1)), (0.0102, VOLT, _payload(1)),
+        (0.0000, LEVEL, _payload(0)),
+        (0.0002, VOLT, _payload(0)),
+        (0.0100, LEVEL, _payload(1)),
+        (0.0102, VOLT, _payload(1)),
         (0.0150, STATUS, bytes(8)),
-        (0.0200, LEVEL, _payload(3)), (0.0205, VOLT, _payload(2)),
-        (0.0300, LEVEL, _payload(3)), (0.0302, VOLT, _payload(3)),
+        (0.0200, LEVEL, _payload(3)),
+        (0.0205, VOLT, _payload(2)),
+        (0.0300, LEVEL, _payload(3)),
+        (0.0302, VOLT, _payload(3)),
         (0.0310, 0x7FF, b""),
     ]
     s = traffic_stats(frames, DB, ecu_period_s=0.01)
@@ -44,8 +48,12 @@ def test_counts_gaps_jitter_and_latency_by_hand():
 def test_a_command_from_an_old_sample_is_stale():
     """Level at 0 and 10 ms; the second command goes out at 9.9 ms, before the 10 ms sample:
     9.7 ms after the last level frame, more than half the 10 ms period."""
-    frames = [(0.0, LEVEL, _payload(0)), (0.0002, VOLT, _payload(0)),
-              (0.0099, VOLT, _payload(1)), (0.0100, LEVEL, _payload(1))]
+    frames = [
+        (0.0, LEVEL, _payload(0)),
+        (0.0002, VOLT, _payload(0)),
+        (0.0099, VOLT, _payload(1)),
+        (0.0100, LEVEL, _payload(1)),
+    ]
     assert traffic_stats(frames, DB, ecu_period_s=0.01)["stale_commands"] == 1
 
 

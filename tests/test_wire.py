@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import can
 import pytest
-from conftest import DBC
 
+from conftest import DBC
 from firmware_sim import EcuConfig
 from hilbench.scenario import Scenario, run_scenario
 from hilbench.settings import DbcConfig, RunConfig
@@ -31,8 +31,9 @@ def test_frame_bits_known_values():
         frame_bits(9)
 
 
-@pytest.mark.parametrize("bitrate,us", [(125_000, 1080), (250_000, 540), (500_000, 270),
-                                        (1_000_000, 135)])
+@pytest.mark.parametrize(
+    "bitrate,us", [(125_000, 1080), (250_000, 540), (500_000, 270), (1_000_000, 135)]
+)
 def test_an_8_byte_frame_takes_135_bit_times(bitrate, us):
     wire = Wire(WireConfig(bitrate=bitrate))
     assert wire.frame_ns(_msg(0x100)) == us * 1000
@@ -102,9 +103,15 @@ def test_an_overloaded_bench_bus_is_named_in_the_error(tmp_path):
     sees RUN. The error says why, in one line."""
     from hilbench.errors import ConfigError
 
-    s = Scenario(name="o", ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=0.001, phase_s=0.0),
-                 run=RunConfig(duration_s=0.5), wire=WireConfig(bitrate=250_000))
-    with pytest.raises(ConfigError, match=r"the bus is overloaded \(the frames offered need 1\d\d %"):
+    s = Scenario(
+        name="o",
+        ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=0.001, phase_s=0.0),
+        run=RunConfig(duration_s=0.5),
+        wire=WireConfig(bitrate=250_000),
+    )
+    with pytest.raises(
+        ConfigError, match=r"the bus is overloaded \(the frames offered need 1\d\d %"
+    ):
         run_scenario(s, tmp_path / "run.log")
 
 
@@ -148,11 +155,14 @@ def test_loss_is_seeded_and_counted():
     assert wire.stats.lost_by_id == {0x100: wire.stats.lost}
 
 
-@pytest.mark.parametrize("bad,says", [
-    ({"bitrate": 300_000}, "bitrate: must be one of"),
-    ({"latency_s": -1}, "latency_s"),
-    ({"loss": 1.0}, "loss"),
-])
+@pytest.mark.parametrize(
+    "bad,says",
+    [
+        ({"bitrate": 300_000}, "bitrate: must be one of"),
+        ({"latency_s": -1}, "latency_s"),
+        ({"loss": 1.0}, "loss"),
+    ],
+)
 def test_bad_settings_are_refused(bad, says):
     with pytest.raises(ValueError, match=says):
         WireConfig(**bad)
@@ -165,8 +175,12 @@ def test_the_bench_on_a_500k_wire(tmp_path):
     import cantools
 
     result = run_scenario(
-        Scenario(name="wire", ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=0.01, phase_s=0.002),
-                 run=RunConfig(step_at_s=0.1, duration_s=1.0), wire=WireConfig(bitrate=500_000)),
+        Scenario(
+            name="wire",
+            ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=0.01, phase_s=0.002),
+            run=RunConfig(step_at_s=0.1, duration_s=1.0),
+            wire=WireConfig(bitrate=500_000),
+        ),
         tmp_path / "wire.log",
     )
     db = cantools.database.load_file(str(DBC))
@@ -192,8 +206,22 @@ def test_the_cli_puts_the_wire_in_the_json(tmp_path):
 
     from hilbench.cli import main
 
-    assert main(["run", "--duration", "1", "--bitrate", "250k", "--latency", "0.001",
-                 "--out", str(tmp_path)]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "--duration",
+                "1",
+                "--bitrate",
+                "250k",
+                "--latency",
+                "0.001",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
     data = json.loads((tmp_path / "run.json").read_text())
     assert data["settings"]["wire"]["bitrate"] == 250_000
     assert data["settings"]["wire"]["latency_s"] == 0.001
@@ -201,13 +229,19 @@ def test_the_cli_puts_the_wire_in_the_json(tmp_path):
     assert wire["lost"] == 0 and 0 < wire["load"] < 1
 
 
-@pytest.mark.parametrize("args,says", [
-    (["--bitrate", "300k"], "argument --bitrate: must be one of 125k, 250k, 500k, 1M"),
-    (["--loss", "1.5"], "--loss: must be a probability in [0, 1)"),
-    (["--latency", "-1"], "--latency: must be a finite number >= 0"),
-    # In real time the wire is a gateway between two buses: on a shared bus, name the ECU's.
-    (["--realtime", "--bus", "socketcan:vcan0", "--bitrate", "500k"], "name the ECU's with --ecu-bus"),
-])
+@pytest.mark.parametrize(
+    "args,says",
+    [
+        (["--bitrate", "300k"], "argument --bitrate: must be one of 125k, 250k, 500k, 1M"),
+        (["--loss", "1.5"], "--loss: must be a probability in [0, 1)"),
+        (["--latency", "-1"], "--latency: must be a finite number >= 0"),
+        # In real time the wire is a gateway between two buses: on a shared bus, name the ECU's.
+        (
+            ["--realtime", "--bus", "socketcan:vcan0", "--bitrate", "500k"],
+            "name the ECU's with --ecu-bus",
+        ),
+    ],
+)
 def test_bad_wire_options_are_one_line(args, says, tmp_path, capsys):
     from hilbench.cli import main
 
@@ -225,18 +259,24 @@ def test_a_12_bit_level_variant_dbc_quantises_what_the_bus_carries(tmp_path):
     log with cantools, every level on the bus is a whole number of 0.5 mm steps; with
     pump.dbc (1 um steps) most are not."""
     import cantools
+
     from conftest import ROOT
 
     def levels(dbc, name):
-        scenario = Scenario(name=name,
-                            ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=0.01, phase_s=0.001),
-                            run=RunConfig(step_at_s=0.1, duration_s=1.0),
-                            dbc=DbcConfig(file=str(dbc)))
+        scenario = Scenario(
+            name=name,
+            ecu=EcuConfig(kp=12, ki=15, kd=3, period_s=0.01, phase_s=0.001),
+            run=RunConfig(step_at_s=0.1, duration_s=1.0),
+            dbc=DbcConfig(file=str(dbc)),
+        )
         run_scenario(scenario, tmp_path / f"{name}.log")
         db = cantools.database.load_file(str(dbc))
         with can.LogReader(str(tmp_path / f"{name}.log")) as reader:
-            return [db.decode_message(m.arbitration_id, m.data)["Level"]
-                    for m in reader if m.arbitration_id == 0x110]
+            return [
+                db.decode_message(m.arbitration_id, m.data)["Level"]
+                for m in reader
+                if m.arbitration_id == 0x110
+            ]
 
     coarse = levels(ROOT / "dbc" / "variants" / "level_12bit.dbc", "coarse")
     fine = levels(DBC, "fine")

@@ -25,7 +25,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hilbench.testing import Bench
+from hilbench.testing import Bench  # noqa: E402 - after the checkout is on the path
 
 
 def one(directory: Path, seconds: float) -> dict[str, float]:
@@ -48,8 +48,9 @@ def one(directory: Path, seconds: float) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--seconds", type=float, default=60.0,
-                        help="simulated seconds after the step (default 60)")
+    parser.add_argument(
+        "--seconds", type=float, default=60.0, help="simulated seconds after the step (default 60)"
+    )
     parser.add_argument("--repeats", type=int, default=5, help="repeats (default 5)")
     args = parser.parse_args(argv)
     rows = []
@@ -57,12 +58,16 @@ def main(argv: list[str] | None = None) -> int:
         for i in range(args.repeats):
             rows.append(one(Path(tmp) / str(i), args.seconds))
             r = rows[-1]
-            print(f"repeat {i + 1}: start {r['start']:.3f} s, run {r['run']:.3f} s, "
-                  f"metrics {r['metrics']:.3f} s, total {r['total']:.3f} s")
+            print(
+                f"repeat {i + 1}: start {r['start']:.3f} s, run {r['run']:.3f} s, "
+                f"metrics {r['metrics']:.3f} s, total {r['total']:.3f} s"
+            )
     med = {k: statistics.median(r[k] for r in rows) for k in rows[0]}
-    print(f"median of {args.repeats} ({0.5 + args.seconds:g} simulated s): start "
-          f"{med['start']:.3f} s, run {med['run']:.3f} s, metrics {med['metrics']:.3f} s, "
-          f"total {med['total']:.3f} s")
+    print(
+        f"median of {args.repeats} ({0.5 + args.seconds:g} simulated s): start "
+        f"{med['start']:.3f} s, run {med['run']:.3f} s, metrics {med['metrics']:.3f} s, "
+        f"total {med['total']:.3f} s"
+    )
     return 0
 
 

@@ -75,11 +75,11 @@ from typing import Any
 
 import can
 import numpy as np
-import pump_dbc
 from cantools.database.can import Database
 
-from hilbench.paper import paper_scenarios
+import pump_dbc
 from hilbench.dbc import load_dbc
+from hilbench.paper import paper_scenarios
 from hilbench.scenario import INTERFACES, Scenario, run_scenario, slug
 from hilbench.settings import PRESETS
 from nodekit.cli import positive_int, positive_seconds
@@ -187,9 +187,14 @@ class _Stopwatch:
 
 def _paper_base(period_s: float, duration_s: float, interface: str) -> Scenario:
     """The paper preset at ``period_s`` (phase 0), ``duration_s`` after the step."""
-    return Scenario().with_settings([*PRESETS["paper"], ("ecu.period_s", period_s),
-                                     ("run.duration_s", duration_s),
-                                     ("run.interface", interface)])
+    return Scenario().with_settings(
+        [
+            *PRESETS["paper"],
+            ("ecu.period_s", period_s),
+            ("run.duration_s", duration_s),
+            ("run.interface", interface),
+        ]
+    )
 
 
 def harness_suite(interface: str, period_s: float, duration_s: float, log_dir: Path) -> Sample:
@@ -293,8 +298,14 @@ def bare_run(
             # tester: EcuStatus and the PID terms in; LevelSetpoint out every 100 ms
             receive(tester, tester_rx)
             if k % setp_every == 0:
-                tester.send(Message(timestamp=now, arbitration_id=setp_id, is_extended_id=False,
-                                    data=setp_c.encode({"Setpoint": setpoint, "Mode": 1})))
+                tester.send(
+                    Message(
+                        timestamp=now,
+                        arbitration_id=setp_id,
+                        is_extended_id=False,
+                        data=setp_c.encode({"Setpoint": setpoint, "Mode": 1}),
+                    )
+                )
                 frames += 1
             # plant: MotorVoltage in; truth samples and one hold step; level and speed out
             for frame_id, values in receive(plant, plant_rx):
@@ -303,10 +314,22 @@ def bare_run(
             for _ in range(truth_per_cycle):
                 x = phi_t @ x + gamma_t * u
             x = phi @ x + gamma * u
-            plant.send(Message(timestamp=now, arbitration_id=level_id, is_extended_id=False,
-                               data=level_c.encode({"Level": float(x[2])})))
-            plant.send(Message(timestamp=now, arbitration_id=speed_id, is_extended_id=False,
-                               data=speed_c.encode({"Speed": float(x[1])})))
+            plant.send(
+                Message(
+                    timestamp=now,
+                    arbitration_id=level_id,
+                    is_extended_id=False,
+                    data=level_c.encode({"Level": float(x[2])}),
+                )
+            )
+            plant.send(
+                Message(
+                    timestamp=now,
+                    arbitration_id=speed_id,
+                    is_extended_id=False,
+                    data=speed_c.encode({"Speed": float(x[1])}),
+                )
+            )
             frames += 2
             # ecu: level, speed, setpoint in; MotorVoltage out; status every 10 ms
             for frame_id, values in receive(ecu, ecu_rx):
@@ -316,22 +339,60 @@ def bare_run(
                     setpoint = values["Setpoint"]
             error = setpoint - level
             u = 10.0 * error
-            ecu.send(Message(timestamp=now, arbitration_id=volt_id, is_extended_id=False,
-                             data=volt_c.encode({"Voltage": u})))
+            ecu.send(
+                Message(
+                    timestamp=now,
+                    arbitration_id=volt_id,
+                    is_extended_id=False,
+                    data=volt_c.encode({"Voltage": u}),
+                )
+            )
             frames += 1
             if k % status_every == 0:
-                status = {"State": 1, "FaultNoLevel": 0, "FaultRxCrc": 0, "FaultRxCounter": 0,
-                          "OutputLimited": 0, "Mode": 1, "RxErrorCount": 0,
-                          "FaultLevelTimeout": 0, "FaultLevelRange": 0, "FaultLevelStuck": 0,
-                          "FaultHighHigh": 0, "FaultSetpointTimeout": 0,
-                          "FaultSetpointRange": 0, "FaultRxLength": 0, "FaultLevelModel": 0,
-                          "FaultSpeedTimeout": 0, "ResetNeeded": 0, "ControlError": error}
-                ecu.send(Message(timestamp=now, arbitration_id=status_id, is_extended_id=False,
-                                 data=status_c.encode(status)))
-                ecu.send(Message(timestamp=now, arbitration_id=terms1_id, is_extended_id=False,
-                                 data=terms1_c.encode({"PTerm": u, "ITerm": 0.0})))
-                ecu.send(Message(timestamp=now, arbitration_id=terms2_id, is_extended_id=False,
-                                 data=terms2_c.encode({"DTerm": 0.0, "Demand": u})))
+                status = {
+                    "State": 1,
+                    "FaultNoLevel": 0,
+                    "FaultRxCrc": 0,
+                    "FaultRxCounter": 0,
+                    "OutputLimited": 0,
+                    "Mode": 1,
+                    "RxErrorCount": 0,
+                    "FaultLevelTimeout": 0,
+                    "FaultLevelRange": 0,
+                    "FaultLevelStuck": 0,
+                    "FaultHighHigh": 0,
+                    "FaultSetpointTimeout": 0,
+                    "FaultSetpointRange": 0,
+                    "FaultRxLength": 0,
+                    "FaultLevelModel": 0,
+                    "FaultSpeedTimeout": 0,
+                    "ResetNeeded": 0,
+                    "ControlError": error,
+                }
+                ecu.send(
+                    Message(
+                        timestamp=now,
+                        arbitration_id=status_id,
+                        is_extended_id=False,
+                        data=status_c.encode(status),
+                    )
+                )
+                ecu.send(
+                    Message(
+                        timestamp=now,
+                        arbitration_id=terms1_id,
+                        is_extended_id=False,
+                        data=terms1_c.encode({"PTerm": u, "ITerm": 0.0}),
+                    )
+                )
+                ecu.send(
+                    Message(
+                        timestamp=now,
+                        arbitration_id=terms2_id,
+                        is_extended_id=False,
+                        data=terms2_c.encode({"DTerm": 0.0, "Demand": u}),
+                    )
+                )
                 frames += 3
             # listener: every frame to the log
             while (msg := listen.recv(0.0)) is not None:
@@ -366,11 +427,23 @@ def minimal_run(
             Message = can.Message
             for k in range(n):
                 now = k * period_s
-                plant.send(Message(timestamp=now, arbitration_id=level_id, is_extended_id=False,
-                                   data=level_c.encode({"Level": float(x[2])})))
+                plant.send(
+                    Message(
+                        timestamp=now,
+                        arbitration_id=level_id,
+                        is_extended_id=False,
+                        data=level_c.encode({"Level": float(x[2])}),
+                    )
+                )
                 level = level_dec(ecu.recv(0.0).data)["Level"]
-                ecu.send(Message(timestamp=now, arbitration_id=volt_id, is_extended_id=False,
-                                 data=volt_c.encode({"Voltage": 10.0 * (1.0 - level)})))
+                ecu.send(
+                    Message(
+                        timestamp=now,
+                        arbitration_id=volt_id,
+                        is_extended_id=False,
+                        data=volt_c.encode({"Voltage": 10.0 * (1.0 - level)}),
+                    )
+                )
                 u = volt_dec(plant.recv(0.0).data)["Voltage"]
                 x = phi @ x + gamma * u
         finally:
@@ -405,9 +478,7 @@ def loop_suite(
     return Sample(watch.wall_s, watch.cpu_s, runs * sim_s, frames)
 
 
-def measure(
-    kind: str, interface: str, period_s: float, duration_s: float, log_dir: Path
-) -> Sample:
+def measure(kind: str, interface: str, period_s: float, duration_s: float, log_dir: Path) -> Sample:
     if kind == "harness":
         return harness_suite(interface, period_s, duration_s, log_dir)
     sim_s = paper_scenarios()[0].run.step_at_s + duration_s
@@ -434,8 +505,9 @@ def run_all(repeat: int, duration_s: float, progress: Callable[[str], None]) -> 
         for r in range(repeat):
             progress(f"repetition {r + 1}/{repeat}")
             for row in rows:  # interleaved: every repetition measures every row
-                row.samples.append(measure(row.kind, row.interface, row.period_s,
-                                           duration_s, log_dir))
+                row.samples.append(
+                    measure(row.kind, row.interface, row.period_s, duration_s, log_dir)
+                )
     return rows
 
 
@@ -495,8 +567,11 @@ def overheads(rows: Sequence[Row]) -> dict[tuple[str, float], float]:
     """(interface, period) -> harness overhead over the bare loop, %, on the medians."""
     by_key = {row.key: row for row in rows}
     return {
-        (iface, p): (by_key[("bare", iface, p)].median("rate")
-                     / by_key[("harness", iface, p)].median("rate") - 1.0) * 100.0
+        (iface, p): (
+            by_key[("bare", iface, p)].median("rate") / by_key[("harness", iface, p)].median("rate")
+            - 1.0
+        )
+        * 100.0
         for iface in INTERFACES
         for p in PERIODS_S
     }
@@ -510,16 +585,25 @@ def verdicts(rows: Sequence[Row]) -> list[dict[str, Any]]:
         for p in sorted(PERIODS_S, reverse=True):
             rate = by_key[("harness", iface, p)].median("rate")
             goal = RATE_TARGETS[p]
-            out.append({
-                "target": f"harness {iface}, ECU {_ms(p)}: >= {goal:g}x real time per core",
-                "value": rate, "unit": "x", "goal": goal, "pass": rate >= goal,
-            })
+            out.append(
+                {
+                    "target": f"harness {iface}, ECU {_ms(p)}: >= {goal:g}x real time per core",
+                    "value": rate,
+                    "unit": "x",
+                    "goal": goal,
+                    "pass": rate >= goal,
+                }
+            )
     for (iface, p), pct in overheads(rows).items():
-        out.append({
-            "target": f"overhead {iface}, ECU {_ms(p)}: < {OVERHEAD_TARGET_PCT:g} %",
-            "value": pct, "unit": "%", "goal": OVERHEAD_TARGET_PCT,
-            "pass": pct < OVERHEAD_TARGET_PCT,
-        })
+        out.append(
+            {
+                "target": f"overhead {iface}, ECU {_ms(p)}: < {OVERHEAD_TARGET_PCT:g} %",
+                "value": pct,
+                "unit": "%",
+                "goal": OVERHEAD_TARGET_PCT,
+                "pass": pct < OVERHEAD_TARGET_PCT,
+            }
+        )
     return out
 
 
@@ -549,11 +633,15 @@ def report(rows: Sequence[Row], machine: dict[str, Any], settings: dict[str, Any
         )
     wall = sum(s.wall_s for row in rows for s in row.samples)
     cpu = sum(s.cpu_s for row in rows for s in row.samples)
-    lines += ["", "overhead = bare rate / harness rate - 1 (medians, same interface and period)",
-              "sim s/CPU s uses this thread's CPU time: well above sim s/wall s means the "
-              "machine was busy",
-              f"timed wall {wall:.1f} s, CPU {cpu:.1f} s ({100 * cpu / wall:.0f} % of a core)",
-              "", f"{'target':58}{'measured':>10}  verdict"]
+    lines += [
+        "",
+        "overhead = bare rate / harness rate - 1 (medians, same interface and period)",
+        "sim s/CPU s uses this thread's CPU time: well above sim s/wall s means the "
+        "machine was busy",
+        f"timed wall {wall:.1f} s, CPU {cpu:.1f} s ({100 * cpu / wall:.0f} % of a core)",
+        "",
+        f"{'target':58}{'measured':>10}  verdict",
+    ]
     for v in verdicts(rows):
         value = f"{v['value']:.1f}{'x' if v['unit'] == 'x' else ' %'}"
         lines.append(f"{v['target']:58}{value:>10}  {'PASS' if v['pass'] else 'MISS'}")
@@ -583,14 +671,30 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         "virtual interfaces) against a bare python-can/cantools loop of the same frames, "
         "per core, median of the repetitions. See the module docstring for how to read it.",
     )
-    parser.add_argument("--repeat", type=positive_int, default=5, metavar="N",
-                        help="repetitions of every row; the median is reported (default 5)")
-    parser.add_argument("--quick", action="store_true",
-                        help="one repetition (a smoke run); overrides --repeat")
-    parser.add_argument("--json", type=Path, default=None, metavar="FILE",
-                        help="also write the numbers (medians and every sample) to FILE")
-    parser.add_argument("--duration", type=positive_seconds, default=10.0, metavar="S",
-                        help="simulated seconds after the step per run (default 10, the paper's)")
+    parser.add_argument(
+        "--repeat",
+        type=positive_int,
+        default=5,
+        metavar="N",
+        help="repetitions of every row; the median is reported (default 5)",
+    )
+    parser.add_argument(
+        "--quick", action="store_true", help="one repetition (a smoke run); overrides --repeat"
+    )
+    parser.add_argument(
+        "--json",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="also write the numbers (medians and every sample) to FILE",
+    )
+    parser.add_argument(
+        "--duration",
+        type=positive_seconds,
+        default=10.0,
+        metavar="S",
+        help="simulated seconds after the step per run (default 10, the paper's)",
+    )
     return parser.parse_args(argv)
 
 

@@ -22,13 +22,20 @@ from hilbench.scenario import Scenario, run_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 #: The ECU at 1 ms with its task at the sensors' sample, the sensors at the DBC's 10 ms.
-BENCH = (("ecu.period_s", 0.001), ("ecu.phase_s", 0.0), ("sensors.level_period_s", 0.01),
-         ("sensors.speed_period_s", 0.01))
+BENCH = (
+    ("ecu.period_s", 0.001),
+    ("ecu.phase_s", 0.0),
+    ("sensors.level_period_s", 0.01),
+    ("sensors.speed_period_s", 0.01),
+)
 HIGH_HIGH_M = 1.9
 TANK = (("ecu.monitors.tank_height_m", 3.0), ("ecu.monitors.high_high_m", HIGH_HIGH_M))
 MODEL_TOLERANCE_M = 0.2
-TEN_MS = (("ecu.period_s", 0.01), ("sensors.level_period_s", 0.01),
-          ("sensors.speed_period_s", 0.01))
+TEN_MS = (
+    ("ecu.period_s", 0.01),
+    ("sensors.level_period_s", 0.01),
+    ("sensors.speed_period_s", 0.01),
+)
 VARIANTS = {
     "1 ms": (),
     "10 ms": TEN_MS,
@@ -37,8 +44,7 @@ VARIANTS = {
     "wire 25 ms": (("ecu.period_s", 0.02), ("wire.bitrate", 500_000), ("wire.latency_s", 0.025)),
     "noise 5 mm": (("sensors.level.noise_m", 0.005), ("sensors.level.seed", 1)),
     "A .7 Rf .4 Kf 1.3": (("plant.A", 0.7), ("plant.Rf", 0.4), ("plant.Kf", 1.3)),
-    "wire 500k": (("wire.bitrate", 500_000), ("wire.latency_s", 0.0002),
-                  ("wire.jitter_s", 0.0001)),
+    "wire 500k": (("wire.bitrate", 500_000), ("wire.latency_s", 0.0002), ("wire.jitter_s", 0.0001)),
     "0..24 V, 10 ms": (*TEN_MS, ("ecu.limits_v", (0.0, 24.0)), ("actuator.supply_v", (0.0, 24.0))),
 }
 
@@ -50,9 +56,15 @@ def main() -> int:
         for label, settings in VARIANTS.items():
             for case in PAPER_CASES:
                 gains = {"kp": 0.0, "ki": 0.0, "kd": 0.0, **case.gains_dict()}
-                s = Scenario(name=case.name).with_settings([
-                    ("run.open_loop", case.open_loop), *BENCH,
-                    *((f"ecu.{k}", v) for k, v in gains.items()), *TANK, *settings])
+                s = Scenario(name=case.name).with_settings(
+                    [
+                        ("run.open_loop", case.open_loop),
+                        *BENCH,
+                        *((f"ecu.{k}", v) for k, v in gains.items()),
+                        *TANK,
+                        *settings,
+                    ]
+                )
                 s = s.with_model_check(MODEL_TOLERANCE_M)
                 r = run_scenario(s, Path(tmp) / "run.log")
                 faults = dict(r.ecu["faults"])
@@ -63,9 +75,11 @@ def main() -> int:
                     bad += bool(faults)
                 residual = r.ecu["model_residual_max_m"]
                 worst = max(worst, residual)
-                print(f"{label:17s} {case.name:12s} peak {max(r.level_m):6.3f} m  "
-                      f"residual {residual * 1e3:6.2f} mm  faults {faults or 'none'}  "
-                      f"failsafe {r.ecu['failsafe_entries']}")
+                print(
+                    f"{label:17s} {case.name:12s} peak {max(r.level_m):6.3f} m  "
+                    f"residual {residual * 1e3:6.2f} mm  faults {faults or 'none'}  "
+                    f"failsafe {r.ecu['failsafe_entries']}"
+                )
     print(f"{bad} runs with a false alarm; largest model residual {worst * 1e3:.2f} mm")
     return 1 if bad else 0
 

@@ -17,10 +17,12 @@ def main() -> None:
     print()
     for c in cells:
         if not c.ok or c.overflow:
-            print(f"- {c.case.key} / {c.controller}: reaction {c.reaction_s} "
-                  f"(deadline {c.deadline_s}), recovery {c.recovery_s} "
-                  f"(deadline {c.recovery_deadline_s}), peak {c.peak_m:.3f} m, "
-                  f"reachable {c.reachable}")
+            print(
+                f"- {c.case.key} / {c.controller}: reaction {c.reaction_s} "
+                f"(deadline {c.deadline_s}), recovery {c.recovery_s} "
+                f"(deadline {c.recovery_deadline_s}), peak {c.peak_m:.3f} m, "
+                f"reachable {c.reachable}"
+            )
 
 
 if __name__ == "__main__":

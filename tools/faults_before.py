@@ -1,7 +1,7 @@
 """The README's fault table: the ECU (PID 12/15/3, 10 ms) under each fault, one run each.
 
-    .venv/bin/python tools/faults_before.py                # the ECU as it is: monitors on
-    .venv/bin/python tools/faults_before.py --no-monitors  # the ECU before them ("before")
+.venv/bin/python tools/faults_before.py                # the ECU as it is: monitors on
+.venv/bin/python tools/faults_before.py --no-monitors  # the ECU before them ("before")
 """
 
 from __future__ import annotations
@@ -32,32 +32,50 @@ FAULTS = [
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--no-monitors", action="store_true",
-                        help="the ECU without its fail-safe monitors (ecu.monitors.enabled)")
+    parser.add_argument(
+        "--no-monitors",
+        action="store_true",
+        help="the ECU without its fail-safe monitors (ecu.monitors.enabled)",
+    )
     monitors = not parser.parse_args().no_monitors
     db = cantools.database.load_file("dbc/pump.dbc")
     vid = db.get_message_by_name("MotorVoltage").frame_id
-    print("| fault | overshoot % | settling s | peak level m | ECU voltage at step+0.6 s | "
-          "rejected (ECU / plant) | send errors |")
+    print(
+        "| fault | overshoot % | settling s | peak level m | ECU voltage at step+0.6 s | "
+        "rejected (ECU / plant) | send errors |"
+    )
     print("| --- | ---: | ---: | ---: | ---: | --- | ---: |")
     with tempfile.TemporaryDirectory() as tmp:
         for faults in FAULTS:
-            s = Scenario(name="PID 12/15/3", faults=faults).with_settings([
-                ("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3), ("ecu.period_s", 0.01),
-                ("ecu.phase_s", 0.001), ("sensors.level_period_s", 0.01),
-                ("sensors.speed_period_s", 0.01), ("run.duration_s", 5.0),
-                ("ecu.monitors.enabled", monitors)])
+            s = Scenario(name="PID 12/15/3", faults=faults).with_settings(
+                [
+                    ("ecu.kp", 12),
+                    ("ecu.ki", 15),
+                    ("ecu.kd", 3),
+                    ("ecu.period_s", 0.01),
+                    ("ecu.phase_s", 0.001),
+                    ("sensors.level_period_s", 0.01),
+                    ("sensors.speed_period_s", 0.01),
+                    ("run.duration_s", 5.0),
+                    ("ecu.monitors.enabled", monitors),
+                ]
+            )
             log = Path(tmp) / "f.log"
             r = run_scenario(s, log)
-            t_v = [(m.timestamp, db.decode_message(vid, m.data)["Voltage"])
-                   for m in can.LogReader(str(log)) if m.arbitration_id == vid
-                   and m.timestamp <= r.step_time_s + 0.6 + 1e-9]
+            t_v = [
+                (m.timestamp, db.decode_message(vid, m.data)["Voltage"])
+                for m in can.LogReader(str(log))
+                if m.arbitration_id == vid and m.timestamp <= r.step_time_s + 0.6 + 1e-9
+            ]
             v = t_v[-1][1] if t_v else float("nan")
             f = r.bench.figures()
             send = r.faults["send_errors"] if r.faults else 0
-            print(f"| {', '.join(faults) or 'none'} | {f['overshoot_pct']:.2f} | "
-                  f"{f['settling_time_s'] or float('nan'):.3f} | {np.max(r.level_m):.3f} | {v:.2f} V | "
-                  f"{r.ecu['rejected'] or '-'} / {r.plant['rejected'] or '-'} | {send} |")
+            print(
+                f"| {', '.join(faults) or 'none'} | {f['overshoot_pct']:.2f} | "
+                f"{f['settling_time_s'] or float('nan'):.3f} | {np.max(r.level_m):.3f} | "
+                f"{v:.2f} V | "
+                f"{r.ecu['rejected'] or '-'} / {r.plant['rejected'] or '-'} | {send} |"
+            )
 
 
 if __name__ == "__main__":

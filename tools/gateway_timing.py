@@ -42,9 +42,18 @@ from hilbench.wire import WireConfig
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from conftest import kick_width_s  # the tests' reading of the kick, from the log
 
-PID = Scenario(name="PID 12/15/3").with_settings([
-    ("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3), ("ecu.period_s", 0.01), ("ecu.phase_s", 0.001),
-    ("sensors.level_period_s", 0.01), ("sensors.speed_period_s", 0.01), ("run.step_at_s", 0.305)])
+PID = Scenario(name="PID 12/15/3").with_settings(
+    [
+        ("ecu.kp", 12),
+        ("ecu.ki", 15),
+        ("ecu.kd", 3),
+        ("ecu.period_s", 0.01),
+        ("ecu.phase_s", 0.001),
+        ("sensors.level_period_s", 0.01),
+        ("sensors.speed_period_s", 0.01),
+        ("run.step_at_s", 0.305),
+    ]
+)
 
 
 def _fmt(s: dict[str, Any]) -> str:
@@ -58,41 +67,68 @@ def main() -> int:
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args()
     load0 = os.getloadavg()
-    out: dict[str, Any] = {"machine": {"cpu": cpu_model(), "cores": os.cpu_count(),
-                                       "python": sys.version.split()[0], "loadavg_start": load0},
-                           "delay": {}, "overshoot": {}}
+    out: dict[str, Any] = {
+        "machine": {
+            "cpu": cpu_model(),
+            "cores": os.cpu_count(),
+            "python": sys.version.split()[0],
+            "loadavg_start": load0,
+        },
+        "delay": {},
+        "overshoot": {},
+    }
     with tempfile.TemporaryDirectory() as tmp:
-        print(f"{'wire':18} {'frames':>7} {'added p50/p99/max us':>24} {'model p50/p99/max us':>24} "
-              f"{'lateness p50/p99/max us':>26} {'load':>6}")
-        for label, wire in (("--bitrate 500k", WireConfig(bitrate=500_000)),
-                            ("--latency 0.005", WireConfig(bitrate=None, latency_s=0.005))):
+        print(
+            f"{'wire':18} {'frames':>7} {'added p50/p99/max us':>24} {'model p50/p99/max us':>24} "
+            f"{'lateness p50/p99/max us':>26} {'load':>6}"
+        )
+        for label, wire in (
+            ("--bitrate 500k", WireConfig(bitrate=500_000)),
+            ("--latency 0.005", WireConfig(bitrate=None, latency_s=0.005)),
+        ):
             sc = replace(PID.with_settings([("run.duration_s", args.duration)]), wire=wire)
             r = run_realtime(sc, Path(tmp) / "delay.log")
             w = r.wire or {}
             out["delay"][label] = {**w, "overshoot_pct": r.bench.figures()["overshoot_pct"]}
-            print(f"{label:18} {w['added_delay_us']['n']:>7} {_fmt(w['added_delay_us']):>24} "
-                  f"{_fmt(w['model_delay_us']):>24} {_fmt(w['lateness_us']):>26} "
-                  f"{100 * w['load']:>5.1f}%", flush=True)
+            print(
+                f"{label:18} {w['added_delay_us']['n']:>7} {_fmt(w['added_delay_us']):>24} "
+                f"{_fmt(w['model_delay_us']):>24} {_fmt(w['lateness_us']):>26} "
+                f"{100 * w['load']:>5.1f}%",
+                flush=True,
+            )
         lat = WireConfig(bitrate=None, latency_s=0.02)
-        virtual = run_scenario(replace(PID.with_settings([("run.duration_s", 3.0)]), wire=lat), Path(tmp) / "v.log")
+        virtual = run_scenario(
+            replace(PID.with_settings([("run.duration_s", 3.0)]), wire=lat), Path(tmp) / "v.log"
+        )
         plain = run_scenario(PID.with_settings([("run.duration_s", 3.0)]), Path(tmp) / "p.log")
         real = []
         for i in range(args.repeats):
             log = Path(tmp) / f"r{i}.log"
             rr = run_realtime(replace(PID.with_settings([("run.duration_s", 3.0)]), wire=lat), log)
-            real.append({"overshoot_pct": rr.bench.figures()["overshoot_pct"],
-                         "kick_ms": kick_width_s(log) * 1e3,
-                         "lateness_us": (rr.wire or {}).get("lateness_us")})
-        out["overshoot"] = {"virtual_latency_0.02": virtual.bench.figures()["overshoot_pct"],
-                            "virtual_no_wire": plain.bench.figures()["overshoot_pct"],
-                            "realtime_latency_0.02": real}
-        print(f"\novershoot, --latency 0.02, 3 s: virtual time {out['overshoot']['virtual_latency_0.02']:.2f} %"
-              f" (no wire: {out['overshoot']['virtual_no_wire']:.2f} %); real time: "
-              + ", ".join(f"{x['overshoot_pct']:.2f} % (kick {x['kick_ms']:.2f} ms)" for x in real))
+            real.append(
+                {
+                    "overshoot_pct": rr.bench.figures()["overshoot_pct"],
+                    "kick_ms": kick_width_s(log) * 1e3,
+                    "lateness_us": (rr.wire or {}).get("lateness_us"),
+                }
+            )
+        out["overshoot"] = {
+            "virtual_latency_0.02": virtual.bench.figures()["overshoot_pct"],
+            "virtual_no_wire": plain.bench.figures()["overshoot_pct"],
+            "realtime_latency_0.02": real,
+        }
+        print(
+            "\novershoot, --latency 0.02, 3 s: virtual time "
+            f"{out['overshoot']['virtual_latency_0.02']:.2f} %"
+            f" (no wire: {out['overshoot']['virtual_no_wire']:.2f} %); real time: "
+            + ", ".join(f"{x['overshoot_pct']:.2f} % (kick {x['kick_ms']:.2f} ms)" for x in real)
+        )
     out["machine"]["loadavg_end"] = os.getloadavg()
     m = out["machine"]
-    print(f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}; load average (1 min) "
-          f"{m['loadavg_start'][0]:.2f} at start, {m['loadavg_end'][0]:.2f} at end")
+    print(
+        f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}; load average (1 min) "
+        f"{m['loadavg_start'][0]:.2f} at start, {m['loadavg_end'][0]:.2f} at end"
+    )
     if args.json:
         args.json.write_text(json.dumps(out, indent=2) + "\n")
     return 0

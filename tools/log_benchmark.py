@@ -46,26 +46,48 @@ def main_(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         with open(os.devnull, "w") as null, contextlib.redirect_stdout(null):
-            assert main(["run", "--ecu-period", "0.001", "--ecu-phase", "0", "--duration",
-                         str(args.duration), "--out", str(out)]) == 0
+            assert (
+                main(
+                    [
+                        "run",
+                        "--ecu-period",
+                        "0.001",
+                        "--ecu-phase",
+                        "0",
+                        "--duration",
+                        str(args.duration),
+                        "--out",
+                        str(out),
+                    ]
+                )
+                == 0
+            )
         log = out / "virtual.log"
         db = load_dbc()
         n = len(read_log(log, db).frames)
         read_s = _best(args.repeat, lambda: read_log(log, db))
 
         def cli(*argv: str) -> None:
-            with open(os.devnull, "w") as null, contextlib.redirect_stdout(null), \
-                    contextlib.redirect_stderr(null):
+            with (
+                open(os.devnull, "w") as null,
+                contextlib.redirect_stdout(null),
+                contextlib.redirect_stderr(null),
+            ):
                 assert main(list(argv)) == 0
 
         dump_s = _best(args.repeat, lambda: cli("dump", str(log)))
         metrics_s = _best(args.repeat, lambda: cli("metrics", str(log)))
     size = n / 1000
     print(f"log: {n} frames ({args.duration:g} s after the step at 1 ms)")
-    for name, s in (("read_log", read_s), ("hilbench dump", dump_s),
-                    ("hilbench metrics", metrics_s)):
-        print(f"  {name:17} {s:6.2f} s  {1e3 * s / size:6.1f} ms per 1000 frames  "
-              f"{n / s / 1e3:6.1f}k frames/s")
+    for name, s in (
+        ("read_log", read_s),
+        ("hilbench dump", dump_s),
+        ("hilbench metrics", metrics_s),
+    ):
+        print(
+            f"  {name:17} {s:6.2f} s  {1e3 * s / size:6.1f} ms per 1000 frames  "
+            f"{n / s / 1e3:6.1f}k frames/s"
+        )
     return 0
 
 

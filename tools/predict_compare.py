@@ -37,22 +37,38 @@ CASES = (
     "hilbench run --duration 5 --latency 0.02",
 )
 
-FIGURES = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state", "peak",
-           "peak_time_s")
-CONTROLLERS = {"PID 12/15/3": (12, 15, 3), "PI 10/10": (10, 10, 0), "PD 10/5": (10, 0, 5),
-               "PID 9/15/2": (9, 15, 2), "P 10": (10, 0, 0)}
+FIGURES = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state", "peak", "peak_time_s")
+CONTROLLERS = {
+    "PID 12/15/3": (12, 15, 3),
+    "PI 10/10": (10, 10, 0),
+    "PD 10/5": (10, 0, 5),
+    "PID 9/15/2": (9, 15, 2),
+    "P 10": (10, 0, 0),
+}
 
 
-def scenario(gains: tuple[float, float, float], period_s: float, latency_s: float = 0.0,
-             phase_s: float = 0.0, duration_s: float = 5.0) -> Scenario:
+def scenario(
+    gains: tuple[float, float, float],
+    period_s: float,
+    latency_s: float = 0.0,
+    phase_s: float = 0.0,
+    duration_s: float = 5.0,
+) -> Scenario:
     """The paper preset (sensors at the ECU period) with a pure-latency wire if any."""
     kp, ki, kd = gains
     wire = WireConfig(bitrate=None, latency_s=latency_s) if latency_s else None
-    return Scenario(name="predict", wire=wire).with_settings([
-        ("ecu.kp", kp), ("ecu.ki", ki), ("ecu.kd", kd),
-        ("ecu.period_s", period_s), ("ecu.phase_s", phase_s),
-        ("sensors.level_period_s", period_s), ("sensors.speed_period_s", period_s),
-        ("run.duration_s", duration_s)])
+    return Scenario(name="predict", wire=wire).with_settings(
+        [
+            ("ecu.kp", kp),
+            ("ecu.ki", ki),
+            ("ecu.kd", kd),
+            ("ecu.period_s", period_s),
+            ("ecu.phase_s", phase_s),
+            ("sensors.level_period_s", period_s),
+            ("sensors.speed_period_s", period_s),
+            ("run.duration_s", duration_s),
+        ]
+    )
 
 
 def command_scenario(line: str) -> Scenario:
@@ -71,8 +87,10 @@ def compare(s: Scenario, log_dir: Path) -> tuple[dict[str, float], dict[str, flo
         return reason
     pred = predict(s).metrics
     bench = run_scenario(s, log_dir / "run.log").bench
-    return ({k: float(getattr(pred, k)) for k in FIGURES},
-            {k: float(getattr(bench, k)) for k in FIGURES})
+    return (
+        {k: float(getattr(pred, k)) for k in FIGURES},
+        {k: float(getattr(bench, k)) for k in FIGURES},
+    )
 
 
 def disagreement(key: str, p: float, b: float) -> float:
@@ -93,8 +111,11 @@ def main() -> None:
         for line in CASES:
             s = command_scenario(line)
             got = compare(s, log_dir)
-            print(f"\n{line}  (PID 12/15/3; delay {predict(s).delay_s * 1e3:g} ms)"
-                  if not isinstance(got, str) else f"\n{line}")
+            print(
+                f"\n{line}  (PID 12/15/3; delay {predict(s).delay_s * 1e3:g} ms)"
+                if not isinstance(got, str)
+                else f"\n{line}"
+            )
             if isinstance(got, str):
                 print(f"  not predicted: {got}")
                 continue
@@ -116,8 +137,10 @@ def main() -> None:
                     for phase in (0.0, 0.001):
                         phase = min(phase, period / 2)
                         s = scenario(gains, period, latency, phase, duration_s=6.0)
-                        label = (f"{cname} T={period * 1e3:g}ms L={latency * 1e3:g}ms "
-                                 f"ph={phase * 1e3:g}ms")
+                        label = (
+                            f"{cname} T={period * 1e3:g}ms L={latency * 1e3:g}ms "
+                            f"ph={phase * 1e3:g}ms"
+                        )
                         got = compare(s, log_dir)
                         if isinstance(got, str):
                             skipped.append(f"{label}: {got}")
@@ -127,10 +150,14 @@ def main() -> None:
                         for key in FIGURES:
                             d = disagreement(key, pred[key], bench[key])
                             if d > worst[key][0]:
-                                worst[key] = (d, f"{label} (prediction {pred[key]:.6g}, "
-                                                 f"bench {bench[key]:.6g})")
-        print(f"\ngrid: {points} points compared, {len(skipped)} not predicted, "
-              f"{time.perf_counter() - start:.1f} s wall")
+                                worst[key] = (
+                                    d,
+                                    f"{label} (prediction {pred[key]:.6g}, bench {bench[key]:.6g})",
+                                )
+        print(
+            f"\ngrid: {points} points compared, {len(skipped)} not predicted, "
+            f"{time.perf_counter() - start:.1f} s wall"
+        )
         for key, (d, where) in worst.items():
             shown = f"{d:.3g} pp" if key == "overshoot_pct" else f"{d * 100:.3g} %"
             print(f"  largest {key} disagreement {shown}: {where}")

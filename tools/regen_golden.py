@@ -29,15 +29,25 @@ MANIFEST = GOLDEN_DIR / "manifest.json"
 #: (file, what it covers, ``hilbench run`` arguments): a 10 ms ECU (the run's default, its
 #: task 1 ms after the sensors), the step at 0.5 s, 1 s after it; small text files.
 GOLDEN: list[tuple[str, str, list[str]]] = [
-    ("pid-12-15-3.log", "the paper's PID 12/15/3, the step response",
-     ["--duration", "1"]),
-    ("p-10.log", "the paper's P 10: proportional only",
-     ["--kp", "10", "--ki", "0", "--kd", "0", "--duration", "1"]),
-    ("pid-drop-level.log", ("PID 12/15/3 with the level frames dropped in [1, 1.2) s: "
-                            "the ECU fails safe at 1.051 s and runs again at 1.241 s"),
-     ["--duration", "1", "--fault", "drop:TankLevel@1-1.2"]),
-    ("pid-latency.log", "PID 12/15/3 behind a wire with 20 ms latency",
-     ["--duration", "1", "--latency", "0.02"]),
+    ("pid-12-15-3.log", "the paper's PID 12/15/3, the step response", ["--duration", "1"]),
+    (
+        "p-10.log",
+        "the paper's P 10: proportional only",
+        ["--kp", "10", "--ki", "0", "--kd", "0", "--duration", "1"],
+    ),
+    (
+        "pid-drop-level.log",
+        (
+            "PID 12/15/3 with the level frames dropped in [1, 1.2) s: "
+            "the ECU fails safe at 1.051 s and runs again at 1.241 s"
+        ),
+        ["--duration", "1", "--fault", "drop:TankLevel@1-1.2"],
+    ),
+    (
+        "pid-latency.log",
+        "PID 12/15/3 behind a wire with 20 ms latency",
+        ["--duration", "1", "--latency", "0.02"],
+    ),
 ]
 
 
@@ -51,13 +61,23 @@ def main() -> None:
     entries = []
     for file, what, args in GOLDEN:
         result = run_scenario(golden_scenario(args), GOLDEN_DIR / file)
-        entries.append({"file": file, "what": what, "hilbench_run": args,
-                        "frames": sum(result.frames.values())})
-        print(f"{file}: {sum(result.frames.values())} frames, "
-              f"{(GOLDEN_DIR / file).stat().st_size} bytes ({what})")
-    manifest = {"regenerate": "python tools/regen_golden.py",
-                "made_by": "hilbench run ARGS (virtual time): each file is the log it writes",
-                "logs": entries}
+        entries.append(
+            {
+                "file": file,
+                "what": what,
+                "hilbench_run": args,
+                "frames": sum(result.frames.values()),
+            }
+        )
+        print(
+            f"{file}: {sum(result.frames.values())} frames, "
+            f"{(GOLDEN_DIR / file).stat().st_size} bytes ({what})"
+        )
+    manifest = {
+        "regenerate": "python tools/regen_golden.py",
+        "made_by": "hilbench run ARGS (virtual time): each file is the log it writes",
+        "logs": entries,
+    }
     MANIFEST.write_text(json.dumps(manifest, indent=2) + "\n")
 
 

@@ -57,8 +57,7 @@ def spec_for(runs: int, duration_s: float = 5.0) -> SweepSpec:
     kf = [round(0.8 + 0.4 * i / max(1, kf_n - 1), 6) for i in range(kf_n)] if kf_n > 1 else [1.0]
     data = {
         "base": {"run.duration_s": duration_s, "ecu.period_s": 0.01},
-        "grid": {"ecu.phase_s": [round(0.001 * i, 3) for i in range(PHASES)],
-                 "plant.Kf": kf},
+        "grid": {"ecu.phase_s": [round(0.001 * i, 3) for i in range(PHASES)], "plant.Kf": kf},
     }
     return parse_sweep(data, "<sweep benchmark>")
 
@@ -86,14 +85,26 @@ def measure(spec: SweepSpec, workers: int, logs: bool, predict: bool = False) ->
     def progress(done: int, total: int) -> None:
         if done in checkpoints:
             procs = getattr(pool, "_processes", None) or {}
-            samples.append({"done": done, "parent": _status("self"),
-                            "workers": [_status(pid) for pid in list(procs)]})
+            samples.append(
+                {
+                    "done": done,
+                    "parent": _status("self"),
+                    "workers": [_status(pid) for pid in list(procs)],
+                }
+            )
 
     t0 = time.perf_counter()
     children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     try:
-        summary = run_sweep(spec, out, executor=pool, progress=progress, logs=logs, plot=False,
-                            predictor=predict_metrics if predict else None)
+        summary = run_sweep(
+            spec,
+            out,
+            executor=pool,
+            progress=progress,
+            logs=logs,
+            plot=False,
+            predictor=predict_metrics if predict else None,
+        )
     finally:
         pool.shutdown(wait=True)
     wall = time.perf_counter() - t0
@@ -102,10 +113,19 @@ def measure(spec: SweepSpec, workers: int, logs: bool, predict: bool = False) ->
     disk = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
     csv_bytes = summary.csv.stat().st_size
     shutil.rmtree(out)
-    return {"workers": workers, "logs": logs, "predict": predict, "runs": summary.runs, "errors": summary.errors,
-            "wall_s": wall, "runs_per_s": summary.runs / wall, "disk_bytes": disk,
-            "cpu_ms_per_run": cpu / max(1, summary.runs) * 1e3,
-            "csv_bytes": csv_bytes, "memory": samples}
+    return {
+        "workers": workers,
+        "logs": logs,
+        "predict": predict,
+        "runs": summary.runs,
+        "errors": summary.errors,
+        "wall_s": wall,
+        "runs_per_s": summary.runs / wall,
+        "disk_bytes": disk,
+        "cpu_ms_per_run": cpu / max(1, summary.runs) * 1e3,
+        "csv_bytes": csv_bytes,
+        "memory": samples,
+    }
 
 
 def _mib(kib: int | None) -> str:
@@ -113,24 +133,35 @@ def _mib(kib: int | None) -> str:
 
 
 def report(results: list[dict[str, Any]], machine: dict[str, Any]) -> str:
-    head = (f"{'workers':>7} {'logs':>5} {'predict':>7} {'runs':>6} {'wall s':>8} {'runs/s':>8} "
-            f"{'CPU ms/run':>10} {'disk MB':>8}   parent RSS MiB (at runs)   "
-            "worker RSS/peak MiB (at a quarter -> at the end)")
-    lines = [(f"machine: {machine['cpu']}, {machine['cores_usable']} usable cores, "
-              f"Python {machine['python']}, load average before {machine['loadavg']}"), head]
+    head = (
+        f"{'workers':>7} {'logs':>5} {'predict':>7} {'runs':>6} {'wall s':>8} {'runs/s':>8} "
+        f"{'CPU ms/run':>10} {'disk MB':>8}   parent RSS MiB (at runs)   "
+        "worker RSS/peak MiB (at a quarter -> at the end)"
+    )
+    lines = [
+        (
+            f"machine: {machine['cpu']}, {machine['cores_usable']} usable cores, "
+            f"Python {machine['python']}, load average before {machine['loadavg']}"
+        ),
+        head,
+    ]
     for r in results:
         mem = r["memory"]
         parent = ", ".join(f"{_mib(m['parent'].get('VmRSS'))} ({m['done']})" for m in mem)
         last = mem[-1]["workers"] if mem else []
         first = mem[0]["workers"] if mem else []
-        work = "; ".join(f"{_mib(a.get('VmRSS'))}/{_mib(a.get('VmHWM'))} -> "
-                         f"{_mib(b.get('VmRSS'))}/{_mib(b.get('VmHWM'))}"
-                         for a, b in zip(first, last))
-        lines.append(f"{r['workers']:>7} {'kept' if r['logs'] else 'no':>5} "
-                     f"{'yes' if r.get('predict') else 'no':>7} {r['runs']:>6} "
-                     f"{r['wall_s']:>8.1f} {r['runs_per_s']:>8.1f} {r['cpu_ms_per_run']:>10.1f} "
-                     f"{r['disk_bytes'] / 1e6:>8.1f}"
-                     f"   {parent}   {work}")
+        work = "; ".join(
+            f"{_mib(a.get('VmRSS'))}/{_mib(a.get('VmHWM'))} -> "
+            f"{_mib(b.get('VmRSS'))}/{_mib(b.get('VmHWM'))}"
+            for a, b in zip(first, last)
+        )
+        lines.append(
+            f"{r['workers']:>7} {'kept' if r['logs'] else 'no':>5} "
+            f"{'yes' if r.get('predict') else 'no':>7} {r['runs']:>6} "
+            f"{r['wall_s']:>8.1f} {r['runs_per_s']:>8.1f} {r['cpu_ms_per_run']:>10.1f} "
+            f"{r['disk_bytes'] / 1e6:>8.1f}"
+            f"   {parent}   {work}"
+        )
     two = [r for r in results if r["workers"] == 2 and not r["logs"] and not r.get("predict")]
     if two:
         rate = two[0]["runs_per_s"]
@@ -141,18 +172,36 @@ def report(results: list[dict[str, Any]], machine: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
-    parser.add_argument("--runs", type=positive_int, default=1000,
-                        help="runs per sweep, rounded up to a multiple of 50 (default 1000)")
-    parser.add_argument("--workers", type=positive_int, nargs="+", default=[1, 2],
-                        help="worker counts to measure (default 1 2)")
-    parser.add_argument("--logs", action="store_true",
-                        help="also measure the sweep keeping every run's log (on the largest "
-                        "worker count)")
-    parser.add_argument("--predict", action="store_true",
-                        help="also measure the sweep with the analytic prediction per run, as "
-                        "`hilbench sweep` runs it (on the largest worker count)")
-    parser.add_argument("--duration", type=float, default=5.0,
-                        help="seconds after the step per run (default 5; shorter for a smoke run)")
+    parser.add_argument(
+        "--runs",
+        type=positive_int,
+        default=1000,
+        help="runs per sweep, rounded up to a multiple of 50 (default 1000)",
+    )
+    parser.add_argument(
+        "--workers",
+        type=positive_int,
+        nargs="+",
+        default=[1, 2],
+        help="worker counts to measure (default 1 2)",
+    )
+    parser.add_argument(
+        "--logs",
+        action="store_true",
+        help="also measure the sweep keeping every run's log (on the largest worker count)",
+    )
+    parser.add_argument(
+        "--predict",
+        action="store_true",
+        help="also measure the sweep with the analytic prediction per run, as "
+        "`hilbench sweep` runs it (on the largest worker count)",
+    )
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=5.0,
+        help="seconds after the step per run (default 5; shorter for a smoke run)",
+    )
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
     args = parser.parse_args(argv)
     spec = spec_for(args.runs, args.duration)

@@ -12,13 +12,23 @@ from pathlib import Path
 
 from hilbench.scenario import Scenario, run_scenario
 
-CASES = {"no limits": (), "top 1.05 m (spills)": (("tank.height_m", 1.05),),
-         "top 5 m + floor (never reached)": (("tank.height_m", 5.0), ("tank.floor", True))}
+CASES = {
+    "no limits": (),
+    "top 1.05 m (spills)": (("tank.height_m", 1.05),),
+    "top 5 m + floor (never reached)": (("tank.height_m", 5.0), ("tank.floor", True)),
+}
 #: PID 12/15/3 with the ECU at 1 ms (its task at the sensors' sample), the sensors at the
 #: DBC's 10 ms, 10 s after the step.
-PRESET = (("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3), ("ecu.period_s", 0.001),
-          ("ecu.phase_s", 0.0), ("sensors.level_period_s", 0.01),
-          ("sensors.speed_period_s", 0.01), ("run.duration_s", 10.0))
+PRESET = (
+    ("ecu.kp", 12),
+    ("ecu.ki", 15),
+    ("ecu.kd", 3),
+    ("ecu.period_s", 0.001),
+    ("ecu.phase_s", 0.0),
+    ("sensors.level_period_s", 0.01),
+    ("sensors.speed_period_s", 0.01),
+    ("run.duration_s", 10.0),
+)
 
 
 def main() -> None:
@@ -30,8 +40,10 @@ def main() -> None:
                 t0 = time.perf_counter()
                 r = run_scenario(s, Path(tmp) / "run.log")
                 best = min(best, time.perf_counter() - t0)
-            print(f"{label:34s} {best:6.3f} s   spilled {r.plant['spilled_m3']:.6f} m^3 "
-                  f"in {r.plant['overflow_s']:.3f} s, peak {r.level_m.max():.4f} m")
+            print(
+                f"{label:34s} {best:6.3f} s   spilled {r.plant['spilled_m3']:.6f} m^3 "
+                f"in {r.plant['overflow_s']:.3f} s, peak {r.level_m.max():.4f} m"
+            )
 
 
 if __name__ == "__main__":

@@ -22,35 +22,59 @@ def small_tank(tmp: Path) -> None:
     print(f"{'run':10s} {'high-high':>9s} {'spilled m^3':>12s} {'overflow s':>10s}  ECU faults")
     for name, kp, ki in (("P 10", 10, 0), ("PI 10/10", 10, 10)):
         for hh in (None, 1.05, 1.1):
-            s = Scenario(name=name).with_settings([
-                ("ecu.kp", kp), ("ecu.ki", ki), ("ecu.kd", 0.0), ("ecu.period_s", 0.001),
-                ("ecu.phase_s", 0.0), ("run.duration_s", 5.0), ("tank.height_m", 1.2),
-                ("ecu.monitors.high_high_m", hh), ("sensors.level_period_s", 0.001),
-                ("sensors.speed_period_s", 0.001)])
+            s = Scenario(name=name).with_settings(
+                [
+                    ("ecu.kp", kp),
+                    ("ecu.ki", ki),
+                    ("ecu.kd", 0.0),
+                    ("ecu.period_s", 0.001),
+                    ("ecu.phase_s", 0.0),
+                    ("run.duration_s", 5.0),
+                    ("tank.height_m", 1.2),
+                    ("ecu.monitors.high_high_m", hh),
+                    ("sensors.level_period_s", 0.001),
+                    ("sensors.speed_period_s", 0.001),
+                ]
+            )
             r = run_scenario(s, tmp / "run.log")
-            print(f"{name:10s} {'off' if hh is None else f'{hh:g} m':>9s} "
-                  f"{r.plant['spilled_m3']:12.6f} {r.plant['overflow_s']:10.3f}  "
-                  f"{r.ecu.get('faults') or '-'}")
+            print(
+                f"{name:10s} {'off' if hh is None else f'{hh:g} m':>9s} "
+                f"{r.plant['spilled_m3']:12.6f} {r.plant['overflow_s']:10.3f}  "
+                f"{r.ecu.get('faults') or '-'}"
+            )
 
 
 def matrix_setting(tmp: Path) -> None:
-    print(f"\nthe fault matrix's setting, a {TANK_HEIGHT_M:g} m tank: true peak, m "
-          "(rise after the trip)")
+    print(
+        f"\nthe fault matrix's setting, a {TANK_HEIGHT_M:g} m tank: true peak, m "
+        "(rise after the trip)"
+    )
     print(f"{'high-high':>9s} " + " ".join(f"{c.name:>17s}" for c in CONTROLLERS) + "  worst")
     for hh in (1.6, 1.8, 1.9, 2.0, 2.2):
         cells, worst = [], 0.0
         for c in CONTROLLERS:
-            s = Scenario(name=c.name).with_settings([
-                ("ecu.kp", c.kp), ("ecu.ki", c.ki), ("ecu.kd", c.kd),
-                ("run.setpoint_m", round(hh - 0.1, 6)), ("run.duration_s", 3.0),
-                *BASE.items(), ("ecu.monitors.high_high_m", hh)])
+            s = Scenario(name=c.name).with_settings(
+                [
+                    ("ecu.kp", c.kp),
+                    ("ecu.ki", c.ki),
+                    ("ecu.kd", c.kd),
+                    ("run.setpoint_m", round(hh - 0.1, 6)),
+                    ("run.duration_s", 3.0),
+                    *BASE.items(),
+                    ("ecu.monitors.high_high_m", hh),
+                ]
+            )
             r = run_scenario(s, tmp / "run.log")
             peak = float(r.level_m.max())
             worst = max(worst, peak)
             tripped = "HIGH_HIGH" in r.ecu["faults"]
             cells.append(f"{peak:.3f} ({peak - hh:+.3f})" if tripped else f"{peak:.3f} (no trip)")
-        print(f"{hh:8.2f}m " + " ".join(f"{x:>17s}" for x in cells) + f"  {worst:.3f}"
-              + ("  OVERFLOW" if worst > TANK_HEIGHT_M else ""))
+        print(
+            f"{hh:8.2f}m "
+            + " ".join(f"{x:>17s}" for x in cells)
+            + f"  {worst:.3f}"
+            + ("  OVERFLOW" if worst > TANK_HEIGHT_M else "")
+        )
 
 
 def main() -> None:

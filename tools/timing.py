@@ -102,10 +102,12 @@ def rates_list(text: str) -> list[float]:
             hz = float(part)
         except ValueError:
             raise argparse.ArgumentTypeError(
-                f"expected rates in Hz separated by commas, e.g. 100,1000, got {text!r}") from None
+                f"expected rates in Hz separated by commas, e.g. 100,1000, got {text!r}"
+            ) from None
         if not (math.isfinite(hz) and 0 < hz <= 1 / MIN_PERIOD_S):
             raise argparse.ArgumentTypeError(
-                f"each rate must be in (0, {1 / MIN_PERIOD_S:g}] Hz, got {part!r}")
+                f"each rate must be in (0, {1 / MIN_PERIOD_S:g}] Hz, got {part!r}"
+            )
         if hz not in rates:
             rates.append(hz)
     return rates
@@ -118,7 +120,8 @@ def buses_list(text: str) -> list[str]:
         name = part.strip()
         if name not in BUSES:
             raise argparse.ArgumentTypeError(
-                f"unknown bus {name!r} (choose from {', '.join(BUSES)})")
+                f"unknown bus {name!r} (choose from {', '.join(BUSES)})"
+            )
         if name not in names:
             names.append(name)
     return names
@@ -132,20 +135,43 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         "each rate on each bus; or, with --memory, the RSS of this process and its children "
         "over one long run. One run per configuration; see the module docstring.",
     )
-    parser.add_argument("--duration", type=positive_seconds, default=60.0, metavar="SECONDS",
-                        help="seconds of each run after the step (default 60)")
-    parser.add_argument("--rates", type=rates_list, default=None, metavar="HZ[,HZ...]",
-                        help="ECU and sensor rates (default 100,1000; with --memory 100)")
-    parser.add_argument("--buses", type=buses_list, default=None, metavar="BUS[,BUS...]",
-                        help=f"out of {', '.join(BUSES)} (default virtual,remote; --memory "
-                        "needs exactly one)")
-    parser.add_argument("--out", type=Path, default=Path("hilbench-out/timing"), metavar="DIR",
-                        help="where the candump logs go (default hilbench-out/timing)")
-    parser.add_argument("--json", type=Path, default=None, metavar="FILE",
-                        help="also write every figure to FILE")
-    parser.add_argument("--memory", action="store_true",
-                        help="one long run on one bus at one rate, sampling RSS every "
-                        f"{SAMPLE_EVERY_S:g} s, instead of the timing table")
+    parser.add_argument(
+        "--duration",
+        type=positive_seconds,
+        default=60.0,
+        metavar="SECONDS",
+        help="seconds of each run after the step (default 60)",
+    )
+    parser.add_argument(
+        "--rates",
+        type=rates_list,
+        default=None,
+        metavar="HZ[,HZ...]",
+        help="ECU and sensor rates (default 100,1000; with --memory 100)",
+    )
+    parser.add_argument(
+        "--buses",
+        type=buses_list,
+        default=None,
+        metavar="BUS[,BUS...]",
+        help=f"out of {', '.join(BUSES)} (default virtual,remote; --memory needs exactly one)",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("hilbench-out/timing"),
+        metavar="DIR",
+        help="where the candump logs go (default hilbench-out/timing)",
+    )
+    parser.add_argument(
+        "--json", type=Path, default=None, metavar="FILE", help="also write every figure to FILE"
+    )
+    parser.add_argument(
+        "--memory",
+        action="store_true",
+        help="one long run on one bus at one rate, sampling RSS every "
+        f"{SAMPLE_EVERY_S:g} s, instead of the timing table",
+    )
     args = parser.parse_args(argv)
     if args.memory:
         if args.buses is None or len(args.buses) != 1:
@@ -180,21 +206,39 @@ def remote_server(timeout_s: float = 15.0) -> Iterator[str]:
     in the ``finally``."""
     port = _free_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "can_remote", "-i", "virtual", "-c", REMOTE_CHANNEL,
-         "-H", "127.0.0.1", "-p", str(port)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        [
+            sys.executable,
+            "-m",
+            "can_remote",
+            "-i",
+            "virtual",
+            "-c",
+            REMOTE_CHANNEL,
+            "-H",
+            "127.0.0.1",
+            "-p",
+            str(port),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     try:
         deadline = time.monotonic() + timeout_s
         while True:
             if proc.poll() is not None:
-                raise BenchError(f"python-can-remote server exited at start (status {proc.returncode})")
+                raise BenchError(
+                    f"python-can-remote server exited at start (status {proc.returncode})"
+                )
             try:
                 socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
                 break
             except OSError:
                 if time.monotonic() > deadline:
-                    raise BenchError(f"python-can-remote server: port {port} did not accept "
-                                     f"within {timeout_s:g} s") from None
+                    raise BenchError(
+                        f"python-can-remote server: port {port} did not accept "
+                        f"within {timeout_s:g} s"
+                    ) from None
                 time.sleep(0.1)
         yield f"remote:ws://127.0.0.1:{port}/"
     finally:
@@ -217,8 +261,10 @@ def open_spec(bus: str) -> Iterator[str]:
             yield spec
     elif bus == "vcan":
         if not VCAN_SYSFS.exists():
-            raise Skipped(f"vcan skipped: {VCAN_SYSFS} does not exist (no vcan0 here; "
-                          "run `sudo tools/vcan-up vcan0` or use tools/vm-run)")
+            raise Skipped(
+                f"vcan skipped: {VCAN_SYSFS} does not exist (no vcan0 here; "
+                "run `sudo tools/vcan-up vcan0` or use tools/vm-run)"
+            )
         yield VCAN_SPEC
     else:
         raise ValueError(bus)
@@ -268,26 +314,41 @@ class Row:
 
     def to_dict(self) -> dict[str, Any]:
         return {
-            "bus": self.bus, "spec": self.spec, "rate_hz": self.rate_hz,
-            "ecu_period_s": self.period_s, "ecu_phase_s": self.phase_s,
-            "wall_s": self.wall_s, "after_step_s": self.after_step_s, "error": self.error,
+            "bus": self.bus,
+            "spec": self.spec,
+            "rate_hz": self.rate_hz,
+            "ecu_period_s": self.period_s,
+            "ecu_phase_s": self.phase_s,
+            "wall_s": self.wall_s,
+            "after_step_s": self.after_step_s,
+            "error": self.error,
             "ecu_period_jitter_us": self.get("ecu_period_jitter_us"),
             "ecu_overruns": self.get("ecu_overruns"),
             "sensor_to_actuator_latency_us": self.get("sensor_to_actuator_latency_us"),
             "stale_commands": self.get("stale_commands"),
             "frames_lost": self.lost,
             "runner_lateness_p99_us": self.lateness_p99(),
-            "frames": self.frames, "log": self.log, "timing": self.timing,
+            "frames": self.frames,
+            "log": self.log,
+            "timing": self.timing,
         }
 
 
 def scenario(rate_hz: float, duration_s: float) -> Scenario:
     period = 1.0 / rate_hz
-    return Scenario(name=f"timing {rate_hz:g} Hz").with_settings([
-        ("ecu.kp", GAINS["kp"]), ("ecu.ki", GAINS["ki"]), ("ecu.kd", GAINS["kd"]),
-        ("ecu.period_s", period), ("ecu.phase_s", phase_s(period)),
-        ("sensors.level_period_s", period), ("sensors.speed_period_s", period),
-        ("run.step_at_s", STEP_AT_S), ("run.duration_s", duration_s)])
+    return Scenario(name=f"timing {rate_hz:g} Hz").with_settings(
+        [
+            ("ecu.kp", GAINS["kp"]),
+            ("ecu.ki", GAINS["ki"]),
+            ("ecu.kd", GAINS["kd"]),
+            ("ecu.period_s", period),
+            ("ecu.phase_s", phase_s(period)),
+            ("sensors.level_period_s", period),
+            ("sensors.speed_period_s", period),
+            ("run.step_at_s", STEP_AT_S),
+            ("run.duration_s", duration_s),
+        ]
+    )
 
 
 def run_one(row: Row, spec: str, duration_s: float, out: Path) -> None:
@@ -347,7 +408,7 @@ def children(pid: int) -> list[int]:
             stat = (entry / "stat").read_text()
         except OSError:
             continue
-        fields = stat[stat.rfind(")") + 2:].split()  # the name may hold spaces and ')'
+        fields = stat[stat.rfind(")") + 2 :].split()  # the name may hold spaces and ')'
         if len(fields) > 1 and fields[1] == str(pid):
             found.append(int(entry.name))
     return sorted(found)
@@ -386,8 +447,9 @@ class RssSampler(threading.Thread):
             if value is not None:
                 label = process_label(pid)
                 rss[label if label not in rss else f"{label} ({pid})"] = value
-        self.samples.append({"t_s": time.monotonic() - self._t0, "during_run": during_run,
-                             "rss_kib": rss})
+        self.samples.append(
+            {"t_s": time.monotonic() - self._t0, "during_run": during_run, "rss_kib": rss}
+        )
 
     def run(self) -> None:
         k = 0
@@ -412,13 +474,18 @@ def growth(samples: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
         last_t, last = seen[-1]
         base = next(((t, v) for t, v in seen if t >= GROWTH_FROM_S - 1.0 and t < last_t), None)
         if base is None:  # a short run: from the first sample after warm-up
-            base = next(((t, v) for t, v in seen if t >= SAMPLE_EVERY_S - 1.0 and t < last_t),
-                        seen[0])
+            base = next(
+                ((t, v) for t, v in seen if t >= SAMPLE_EVERY_S - 1.0 and t < last_t), seen[0]
+            )
         base_t, base_v = base
         mib = (last - base_v) / 1024.0
         minutes = (last_t - base_t) / 60.0
-        out[label] = {"from_s": base_t, "to_s": last_t, "growth_mib": mib,
-                      "mib_per_min": mib / minutes if minutes > 0 else None}
+        out[label] = {
+            "from_s": base_t,
+            "to_s": last_t,
+            "growth_mib": mib,
+            "mib_per_min": mib / minutes if minutes > 0 else None,
+        }
     return out
 
 
@@ -438,11 +505,16 @@ def machine_info() -> dict[str, Any]:
 
 def machine_line(m: dict[str, Any]) -> str:
     start, end = m.get("loadavg_start"), m.get("loadavg_end")
-    loads = "" if start is None or end is None else (
-        f"; load average (1 min) {start[0]:.2f} at start, {end[0]:.2f} at end")
-    return (f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, kernel "
-            f"{m['kernel']}, {'inside the VM (HILBENCH_IN_VM=1)' if m['in_vm'] else 'not in the VM'}"
-            f"{loads}")
+    loads = (
+        ""
+        if start is None or end is None
+        else (f"; load average (1 min) {start[0]:.2f} at start, {end[0]:.2f} at end")
+    )
+    return (
+        f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, kernel "
+        f"{m['kernel']}, {'inside the VM (HILBENCH_IN_VM=1)' if m['in_vm'] else 'not in the VM'}"
+        f"{loads}"
+    )
 
 
 # -- the report ------------------------------------------------------------------------------
@@ -465,13 +537,27 @@ def _rate(hz: float) -> str:
     return f"{hz / 1000:g} kHz" if hz >= 1000 else f"{hz:g} Hz"
 
 
-TABLE_HEAD = ("bus", "rate", "duration s", "jitter p50 us", "jitter p99 us", "jitter max us",
-              "overruns", "latency p50 us", "latency p99 us", "latency max us", "stale", "lost")
+TABLE_HEAD = (
+    "bus",
+    "rate",
+    "duration s",
+    "jitter p50 us",
+    "jitter p99 us",
+    "jitter max us",
+    "overruns",
+    "latency p50 us",
+    "latency p99 us",
+    "latency max us",
+    "stale",
+    "lost",
+)
 
 
 def _md(head: Sequence[str], rows: Sequence[Sequence[str]], right_from: int = 2) -> list[str]:
-    lines = ["| " + " | ".join(head) + " |",
-             "| " + " | ".join("---" if i < right_from else "---:" for i in range(len(head))) + " |"]
+    lines = [
+        "| " + " | ".join(head) + " |",
+        "| " + " | ".join("---" if i < right_from else "---:" for i in range(len(head))) + " |",
+    ]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
     return lines
 
@@ -484,25 +570,34 @@ def timing_table(rows: Sequence[Row]) -> list[str]:
             continue
         jit = r.get("ecu_period_jitter_us") or {}
         lat = r.get("sensor_to_actuator_latency_us") or {}
-        cells.append([
-            r.bus, _rate(r.rate_hz),
-            "-" if r.after_step_s is None else f"{r.after_step_s:.1f}",
-            _us(jit.get("p50")), _us(jit.get("p99")), _us(jit.get("max")),
-            _int(r.get("ecu_overruns")),
-            _us(lat.get("p50")), _us(lat.get("p99")), _us(lat.get("max")),
-            _int(r.get("stale_commands")), _int(r.lost),
-        ])
+        cells.append(
+            [
+                r.bus,
+                _rate(r.rate_hz),
+                "-" if r.after_step_s is None else f"{r.after_step_s:.1f}",
+                _us(jit.get("p50")),
+                _us(jit.get("p99")),
+                _us(jit.get("max")),
+                _int(r.get("ecu_overruns")),
+                _us(lat.get("p50")),
+                _us(lat.get("p99")),
+                _us(lat.get("max")),
+                _int(r.get("stale_commands")),
+                _int(r.lost),
+            ]
+        )
     return _md(TABLE_HEAD, cells)
 
 
 def lateness_table(rows: Sequence[Row]) -> list[str]:
     ok = [r for r in rows if r.error is None]
-    names = sorted({n for r in ok for n in r.lateness_p99()},
-                   key=lambda n: (["tester", "plant", "ecu"] + [n]).index(n))
+    names = sorted(
+        {n for r in ok for n in r.lateness_p99()},
+        key=lambda n: (["tester", "plant", "ecu"] + [n]).index(n),
+    )
     if not names:
         return []
-    cells = [[r.bus, _rate(r.rate_hz), *[_us(r.lateness_p99().get(n)) for n in names]]
-             for r in ok]
+    cells = [[r.bus, _rate(r.rate_hz), *[_us(r.lateness_p99().get(n)) for n in names]] for r in ok]
     return _md(["bus", "rate", *[f"{n} lateness p99 us" for n in names]], cells)
 
 
@@ -512,16 +607,28 @@ def targets(rows: Sequence[Row]) -> list[dict[str, Any]]:
     out: list[dict[str, Any]] = []
 
     def add(target: str, row: Row | None, value: Any, met: bool | None, note: str = "") -> None:
-        out.append({"target": target, "bus": row.bus if row else None,
-                    "rate_hz": row.rate_hz if row else None, "value": value,
-                    "met": met, "note": note})
+        out.append(
+            {
+                "target": target,
+                "bus": row.bus if row else None,
+                "rate_hz": row.rate_hz if row else None,
+                "value": value,
+                "met": met,
+                "note": note,
+            }
+        )
 
     t = f"ECU period jitter p99 <= {JITTER_P99_MAX_US:g} us at {_rate(JITTER_RATE_HZ)}"
     judged = [r for r in ok if r.rate_hz == JITTER_RATE_HZ]
     for r in judged:
         v = _num(r.get("ecu_period_jitter_us", "p99"))
-        add(t, r, v, None if v is None else v <= JITTER_P99_MAX_US,
-            "" if v is not None else "no jitter measured")
+        add(
+            t,
+            r,
+            v,
+            None if v is None else v <= JITTER_P99_MAX_US,
+            "" if v is not None else "no jitter measured",
+        )
     if not judged:
         add(t, None, None, None, f"no {_rate(JITTER_RATE_HZ)} run")
 
@@ -533,8 +640,7 @@ def targets(rows: Sequence[Row]) -> list[dict[str, Any]]:
         if v is None:
             note = "the ECU reported no overrun count"
         elif v == 0 and (r.after_step_s or 0) + STEP_AT_S < OVERRUN_RUN_S:
-            note = (f"over {(r.after_step_s or 0) + STEP_AT_S:.1f} s only, not "
-                    f"{OVERRUN_RUN_S:g} s")
+            note = f"over {(r.after_step_s or 0) + STEP_AT_S:.1f} s only, not {OVERRUN_RUN_S:g} s"
         add(t, r, v, None if v is None else v == 0, note)
     if not judged:
         add(t, None, None, None, f"no {_rate(OVERRUN_RATE_HZ)} run")
@@ -543,9 +649,14 @@ def targets(rows: Sequence[Row]) -> list[dict[str, Any]]:
     judged = [r for r in ok if r.bus == LATENCY_BUS]
     for r in judged:
         v = _num(r.get("sensor_to_actuator_latency_us", "p99"))
-        note = "no latency measured" if v is None else (
-            f"includes the ECU's phase of {r.phase_s * 1e6:.0f} us by design; "
-            f"p99 less the phase {v - r.phase_s * 1e6:.0f} us")
+        note = (
+            "no latency measured"
+            if v is None
+            else (
+                f"includes the ECU's phase of {r.phase_s * 1e6:.0f} us by design; "
+                f"p99 less the phase {v - r.phase_s * 1e6:.0f} us"
+            )
+        )
         add(t, r, v, None if v is None else v <= LATENCY_P99_MAX_US, note)
     if not judged:
         add(t, None, None, None, f"no {LATENCY_BUS} run")
@@ -558,20 +669,31 @@ def target_lines(items: Sequence[dict[str, Any]]) -> list[str]:
         where = "" if item["bus"] is None else f" - {item['bus']} {_rate(item['rate_hz'])}:"
         verdict = {True: "met", False: "not met", None: "not measured"}[item["met"]]
         value = item["value"]
-        shown = "" if value is None else (f" {value:.0f} us" if isinstance(value, float)
-                                          else f" {value}")
+        shown = (
+            ""
+            if value is None
+            else (f" {value:.0f} us" if isinstance(value, float) else f" {value}")
+        )
         note = f" ({item['note']})" if item["note"] else ""
-        lines.append(f"- {item['target']}{where}{shown} {verdict}{note}"
-                     if where else f"- {item['target']}: {verdict}{note}")
+        lines.append(
+            f"- {item['target']}{where}{shown} {verdict}{note}"
+            if where
+            else f"- {item['target']}: {verdict}{note}"
+        )
     return lines
 
 
 def memory_lines(samples: Sequence[dict[str, Any]], grown: dict[str, dict[str, Any]]) -> list[str]:
-    labels = sorted({k for s in samples for k in s["rss_kib"]},
-                    key=lambda k: (k != "this process", k))
-    cells = [[f"{s['t_s']:.0f}" + ("" if s.get("during_run", True) else " (after the run)"),
-              *["-" if k not in s["rss_kib"] else f"{s['rss_kib'][k] / 1024:.1f}" for k in labels]]
-             for s in samples]
+    labels = sorted(
+        {k for s in samples for k in s["rss_kib"]}, key=lambda k: (k != "this process", k)
+    )
+    cells = [
+        [
+            f"{s['t_s']:.0f}" + ("" if s.get("during_run", True) else " (after the run)"),
+            *["-" if k not in s["rss_kib"] else f"{s['rss_kib'][k] / 1024:.1f}" for k in labels],
+        ]
+        for s in samples
+    ]
     lines = _md(["t s", *[f"{k} RSS MiB" for k in labels]], cells, right_from=0)
     lines.append("")
     for label in labels:
@@ -580,8 +702,10 @@ def memory_lines(samples: Sequence[dict[str, Any]], grown: dict[str, dict[str, A
             lines.append(f"growth {label}: not measurable (fewer than two samples)")
             continue
         per_min = "-" if g["mib_per_min"] is None else f"{g['mib_per_min']:+.2f}"
-        lines.append(f"growth {label}: {g['growth_mib']:+.2f} MiB from {g['from_s']:.0f} s to "
-                     f"{g['to_s']:.0f} s, {per_min} MiB/min")
+        lines.append(
+            f"growth {label}: {g['growth_mib']:+.2f} MiB from {g['from_s']:.0f} s to "
+            f"{g['to_s']:.0f} s, {per_min} MiB/min"
+        )
     return lines
 
 
@@ -607,8 +731,12 @@ def _sigterm(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt  # run_realtime and the server's finally clean up as for Ctrl-C
 
 
-def measure(args: argparse.Namespace, rows: list[Row], notes: list[str],
-            on_spec: Callable[[Row], None] | None = None) -> None:
+def measure(
+    args: argparse.Namespace,
+    rows: list[Row],
+    notes: list[str],
+    on_spec: Callable[[Row], None] | None = None,
+) -> None:
     """Every (bus, rate) run, into ``rows``; skipped buses and failures into ``notes``."""
     for bus in args.buses:
         for hz in args.rates:
@@ -617,8 +745,10 @@ def measure(args: argparse.Namespace, rows: list[Row], notes: list[str],
                 with open_spec(bus) as spec:
                     if on_spec is not None:
                         on_spec(row)
-                    _progress(f"{bus} ({spec}) at {_rate(hz)}: {STEP_AT_S:g} s + "
-                              f"{args.duration:g} s after the step")
+                    _progress(
+                        f"{bus} ({spec}) at {_rate(hz)}: {STEP_AT_S:g} s + "
+                        f"{args.duration:g} s after the step"
+                    )
                     run_one(row, spec, args.duration, args.out)
             except Skipped as why:
                 notes.append(f"note: {why}")
@@ -635,8 +765,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        print(f"{PROG}: error: argument --out: cannot create {args.out}: {err.strerror}",
-              file=sys.stderr)
+        print(
+            f"{PROG}: error: argument --out: cannot create {args.out}: {err.strerror}",
+            file=sys.stderr,
+        )
         return 2
     previous = signal.signal(signal.SIGTERM, _sigterm)
     machine = machine_info()
@@ -667,28 +799,47 @@ def main(argv: Sequence[str] | None = None) -> int:
     machine["loadavg_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
 
     finished = [r for r in rows if r.error is None]
-    settings = {"duration_s": args.duration, "step_at_s": STEP_AT_S, **GAINS,
-                "rates_hz": args.rates, "buses": args.buses, "memory": args.memory,
-                "runs_per_configuration": 1, "statistic": "one run each (no medians)"}
-    data: dict[str, Any] = {"machine": machine, "settings": settings,
-                            "rows": [r.to_dict() for r in rows], "notes": notes}
+    settings = {
+        "duration_s": args.duration,
+        "step_at_s": STEP_AT_S,
+        **GAINS,
+        "rates_hz": args.rates,
+        "buses": args.buses,
+        "memory": args.memory,
+        "runs_per_configuration": 1,
+        "statistic": "one run each (no medians)",
+    }
+    data: dict[str, Any] = {
+        "machine": machine,
+        "settings": settings,
+        "rows": [r.to_dict() for r in rows],
+        "notes": notes,
+    }
     what = "memory" if args.memory else "timing"
-    print(f"hilbench real-time {what}: PID {GAINS['kp']:g}/{GAINS['ki']:g}/{GAINS['kd']:g}; "
-          f"sensors and ECU at {', '.join(_rate(hz) for hz in args.rates)}, the ECU's task "
-          f"min(1 ms, period/2) after the sample; step at {STEP_AT_S:g} s, then "
-          f"{args.duration:g} s; one run per row (no medians)")
+    print(
+        f"hilbench real-time {what}: PID {GAINS['kp']:g}/{GAINS['ki']:g}/{GAINS['kd']:g}; "
+        f"sensors and ECU at {', '.join(_rate(hz) for hz in args.rates)}, the ECU's task "
+        f"min(1 ms, period/2) after the sample; step at {STEP_AT_S:g} s, then "
+        f"{args.duration:g} s; one run per row (no medians)"
+    )
     if args.memory:
         samples = sampler.samples if sampler is not None else []
         grown = growth(samples)
-        data["memory"] = {"every_s": SAMPLE_EVERY_S, "growth_from_s": GROWTH_FROM_S,
-                          "samples": samples, "growth": grown}
+        data["memory"] = {
+            "every_s": SAMPLE_EVERY_S,
+            "growth_from_s": GROWTH_FROM_S,
+            "samples": samples,
+            "growth": grown,
+        }
         print()
         print("\n".join(memory_lines(samples, grown)))
         for r in finished:
-            print(f"run: {r.bus} {_rate(r.rate_hz)}, {r.after_step_s:.1f} s after the step; "
-                  f"overruns {_int(r.get('ecu_overruns'))}, stale {_int(r.get('stale_commands'))},"
-                  f" lost {_int(r.lost)}, jitter p99 "
-                  f"{_us(r.get('ecu_period_jitter_us', 'p99'))} us")
+            print(
+                f"run: {r.bus} {_rate(r.rate_hz)}, {r.after_step_s:.1f} s after the step; "
+                f"overruns {_int(r.get('ecu_overruns'))}, stale {_int(r.get('stale_commands'))},"
+                f" lost {_int(r.lost)}, jitter p99 "
+                f"{_us(r.get('ecu_period_jitter_us', 'p99'))} us"
+            )
     else:
         verdicts = targets(rows)
         data["targets"] = verdicts

@@ -26,8 +26,8 @@ from pathlib import Path
 
 from hilbench.cli import build_parser
 from hilbench.commands.options import scenario_from_args
-from hilbench.paper import paper_scenarios
 from hilbench.metrics import PAPER_CRITERIA
+from hilbench.paper import paper_scenarios
 from hilbench.plot import plot_step_responses
 from hilbench.predict import predict, prediction_applies
 from hilbench.scenario import Scenario, run_scenario
@@ -44,8 +44,11 @@ CASES = (
 def case_scenario(line: str) -> Scenario:
     """PID 12/15/3 as the ``hilbench paper`` command ``line`` runs it."""
     args = build_parser().parse_args(line.split()[1:])
-    (pid,) = [s for s in paper_scenarios(scenario_from_args(args, preset="paper"))
-              if s.name == "PID 12/15/3"]
+    (pid,) = [
+        s
+        for s in paper_scenarios(scenario_from_args(args, preset="paper"))
+        if s.name == "PID 12/15/3"
+    ]
     return pid
 
 
@@ -58,8 +61,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("hilbench-out"))
     out = parser.parse_args(argv).out
     out.mkdir(parents=True, exist_ok=True)
-    print("| case | command | rise s | settling s | overshoot % | steady state | prediction "
-          "(overshoot %) | paper's criteria |")
+    print(
+        "| case | command | rise s | settling s | overshoot % | steady state | prediction "
+        "(overshoot %) | paper's criteria |"
+    )
     print("| --- | --- | ---: | ---: | ---: | ---: | --- | --- |")
     curves = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -78,10 +83,13 @@ def main(argv: list[str] | None = None) -> int:
             failed = [k for k, ok in checks.items() if not ok]
             verdict = "met" if not failed else "fails " + ", ".join(failed)
             b = r.bench
-            print(f"| {label} | `{line}` | {_f(b.rise_time_s, 3)} | {_f(b.settling_time_s, 3)} | "
-                  f"{_f(b.overshoot_pct, 2)} | {_f(b.steady_state, 3)} | {pred} | {verdict} |")
+            print(
+                f"| {label} | `{line}` | {_f(b.rise_time_s, 3)} | {_f(b.settling_time_s, 3)} | "
+                f"{_f(b.overshoot_pct, 2)} | {_f(b.steady_state, 3)} | {pred} | {verdict} |"
+            )
     png = plot_step_responses(
-        curves, out / "worked_example.png",
+        curves,
+        out / "worked_example.png",
         title="PID 12/15/3 behind a CAN bus (hilbench, virtual time)",
         legend_title="solid: bench, dashed: analytic prediction",
         t_max_s=3.0,

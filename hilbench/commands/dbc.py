@@ -30,8 +30,9 @@ def _range(text: str) -> tuple[str, tuple[float, float]]:
     except ValueError:
         pair = (math.nan, math.nan)
     if not (sep and colon and name.strip()) or not all(math.isfinite(v) for v in pair):
-        raise argparse.ArgumentTypeError(f"expected SIGNAL=LOW:HIGH such as Level=0:2.0475, "
-                                         f"got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"expected SIGNAL=LOW:HIGH such as Level=0:2.0475, got {text!r}"
+        )
     if pair[0] >= pair[1]:
         raise argparse.ArgumentTypeError(f"LOW must be below HIGH, got {text!r}")
     return name.strip(), pair
@@ -45,16 +46,35 @@ def add_subparser(subparsers: Any) -> None:
         "signals at new scales: each keeps its range (or takes --range) and gets the fewest "
         "bits that carry it. The file loads strictly and carries the bench's contract.",
     )
-    p.add_argument("--dbc", default=None, metavar="FILE",
-                   help="the base DBC (default: the bench's dbc/pump.dbc)")
-    p.add_argument("--resolution", type=resolution, action="append", default=None,
-                   metavar="SIGNAL=SCALE", help="a new scale for SIGNAL (repeatable)")
-    p.add_argument("--range", type=_range, action="append", default=None,
-                   metavar="SIGNAL=LOW:HIGH",
-                   help="a new physical range for a SIGNAL given --resolution; the signal is "
-                   "then signed exactly if LOW is below its offset")
-    p.add_argument("--variant", choices=sorted(VARIANTS), default=None,
-                   help="write a committed variant of dbc/variants/ instead")
+    p.add_argument(
+        "--dbc",
+        default=None,
+        metavar="FILE",
+        help="the base DBC (default: the bench's dbc/pump.dbc)",
+    )
+    p.add_argument(
+        "--resolution",
+        type=resolution,
+        action="append",
+        default=None,
+        metavar="SIGNAL=SCALE",
+        help="a new scale for SIGNAL (repeatable)",
+    )
+    p.add_argument(
+        "--range",
+        type=_range,
+        action="append",
+        default=None,
+        metavar="SIGNAL=LOW:HIGH",
+        help="a new physical range for a SIGNAL given --resolution; the signal is "
+        "then signed exactly if LOW is below its offset",
+    )
+    p.add_argument(
+        "--variant",
+        choices=sorted(VARIANTS),
+        default=None,
+        help="write a committed variant of dbc/variants/ instead",
+    )
     p.add_argument("--out", type=Path, required=True, metavar="FILE", help="the DBC to write")
     p.set_defaults(func=_main)
 
@@ -74,9 +94,11 @@ def _main(args: argparse.Namespace) -> int:
     for name in names:
         message, signal = _lookup(db, name)
         unit = f" {signal.unit}" if signal.unit else ""
-        print(f"{message}.{signal.name}: {signal.scale:g}{unit} steps, {signal.length}-bit "
-              f"{'signed' if signal.is_signed else 'unsigned'}, [{signal.minimum:g}, "
-              f"{signal.maximum:g}]{unit}")
+        print(
+            f"{message}.{signal.name}: {signal.scale:g}{unit} steps, {signal.length}-bit "
+            f"{'signed' if signal.is_signed else 'unsigned'}, [{signal.minimum:g}, "
+            f"{signal.maximum:g}]{unit}"
+        )
     print(f"wrote {path}")
     return 0
 

@@ -30,20 +30,42 @@ def add_subparser(subparsers: Any) -> None:
     )
     p.add_argument("a", type=Path, metavar="A.log", help="the reference log")
     p.add_argument("b", type=Path, metavar="B.log", help="the log compared with it")
-    p.add_argument("--dbc", default=None, metavar="FILE",
-                   help="DBC file (default: the bench's dbc/pump.dbc)")
-    p.add_argument("--tolerance", type=_tolerance, default=0.0, metavar="X",
-                   help="values differing by at most X are the same (default 0: exact)")
-    p.add_argument("--time-tolerance", type=_tolerance, default=0.0, metavar="SECONDS",
-                   help="paired frames at most this far apart in time are on time (default 0)")
-    p.add_argument("--name", action="append", default=None, metavar="MESSAGE",
-                   help="compare only this message (repeatable; default: every message of the "
-                   "DBC either log holds)")
+    p.add_argument(
+        "--dbc", default=None, metavar="FILE", help="DBC file (default: the bench's dbc/pump.dbc)"
+    )
+    p.add_argument(
+        "--tolerance",
+        type=_tolerance,
+        default=0.0,
+        metavar="X",
+        help="values differing by at most X are the same (default 0: exact)",
+    )
+    p.add_argument(
+        "--time-tolerance",
+        type=_tolerance,
+        default=0.0,
+        metavar="SECONDS",
+        help="paired frames at most this far apart in time are on time (default 0)",
+    )
+    p.add_argument(
+        "--name",
+        action="append",
+        default=None,
+        metavar="MESSAGE",
+        help="compare only this message (repeatable; default: every message of the "
+        "DBC either log holds)",
+    )
     p.set_defaults(func=_main)
 
 
 def _main(args: argparse.Namespace) -> int:
-    report = diff_logs(args.a, args.b, load_dbc(args.dbc), tolerance=args.tolerance,
-                       time_tolerance_s=args.time_tolerance, names=args.name)
+    report = diff_logs(
+        args.a,
+        args.b,
+        load_dbc(args.dbc),
+        tolerance=args.tolerance,
+        time_tolerance_s=args.time_tolerance,
+        names=args.name,
+    )
     print(report.text())
     return 0 if report.same else 1

@@ -38,10 +38,15 @@ def add_subparser(subparsers: Any) -> None:
         "their data and the reason (NOT DECODED); the problems summary goes to stderr.",
     )
     add_log_arguments(p)
-    p.add_argument("--name", nargs="+", action="extend", default=None, metavar="MESSAGE",
-                   help="only these messages (repeatable; put LOG first: dump LOG --name A B)")
-    p.add_argument("--undecoded", action="store_true",
-                   help="only the frames that do not decode")
+    p.add_argument(
+        "--name",
+        nargs="+",
+        action="extend",
+        default=None,
+        metavar="MESSAGE",
+        help="only these messages (repeatable; put LOG first: dump LOG --name A B)",
+    )
+    p.add_argument("--undecoded", action="store_true", help="only the frames that do not decode")
     p.set_defaults(func=_main)
 
 
@@ -68,8 +73,9 @@ def _formatters(db: Database) -> dict[str, list[tuple[str, Callable[[Any], str]]
     return {m.name: [(s.name, _signal_format(s)) for s in m.signals] for m in db.messages}
 
 
-def dump_lines(log: DecodedLog, db: Database, names: Iterable[str] | None = None,
-               undecoded_only: bool = False) -> Iterator[str]:
+def dump_lines(
+    log: DecodedLog, db: Database, names: Iterable[str] | None = None, undecoded_only: bool = False
+) -> Iterator[str]:
     """The dump's lines, one per frame of ``log`` (only messages ``names``, if given)."""
     fmt = _formatters(db)
     wanted = None if names is None else set(names)
@@ -112,9 +118,11 @@ def _main(args: argparse.Namespace) -> int:
     out.flush()
     not_decoded = sum(log.undecodable.values())
     problems = log.problems()
-    print(f"hilbench dump: {args.log}: {shown} of {len(log.frames)} frames shown, "
-          f"{not_decoded} not decoded; problems: {'none' if not problems else len(problems)}",
-          file=sys.stderr)
+    print(
+        f"hilbench dump: {args.log}: {shown} of {len(log.frames)} frames shown, "
+        f"{not_decoded} not decoded; problems: {'none' if not problems else len(problems)}",
+        file=sys.stderr,
+    )
     for p in problems:
         print(f"  {p}", file=sys.stderr)
     return 0

@@ -29,14 +29,34 @@ def add_subparser(subparsers: Any) -> None:
         "--loss, seeded. Runs until SIGINT/SIGTERM (or --duration), then prints what it did: "
         "frames per direction, lost, bus load, and the delay it added against the model's.",
     )
-    p.add_argument("--from", dest="side_a", required=True, metavar="SPEC",
-                   help="one bus, INTERFACE[:CHANNEL][,KEY=VALUE...], e.g. socketcan:vcan0")
-    p.add_argument("--to", dest="side_b", required=True, metavar="SPEC",
-                   help="the other bus, e.g. socketcan:vcan1 (frames go both ways)")
-    p.add_argument("--duration", type=positive_seconds, default=None, metavar="SECONDS",
-                   help="stop after this long (default: until SIGINT/SIGTERM)")
-    p.add_argument("--json", type=Path, default=None, metavar="FILE",
-                   help="also write the summary as JSON to FILE")
+    p.add_argument(
+        "--from",
+        dest="side_a",
+        required=True,
+        metavar="SPEC",
+        help="one bus, INTERFACE[:CHANNEL][,KEY=VALUE...], e.g. socketcan:vcan0",
+    )
+    p.add_argument(
+        "--to",
+        dest="side_b",
+        required=True,
+        metavar="SPEC",
+        help="the other bus, e.g. socketcan:vcan1 (frames go both ways)",
+    )
+    p.add_argument(
+        "--duration",
+        type=positive_seconds,
+        default=None,
+        metavar="SECONDS",
+        help="stop after this long (default: until SIGINT/SIGTERM)",
+    )
+    p.add_argument(
+        "--json",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="also write the summary as JSON to FILE",
+    )
     add_scenario_options(p, base=Scenario(), groups=(WIRE_FLAGS,), faults=False)
     p.set_defaults(func=_main)
 
@@ -45,9 +65,11 @@ def _main(args: argparse.Namespace) -> int:
     a, b = gateway_specs(args.side_a, args.side_b, options=("--from", "--to"))
     for spec, option in ((a, "--from"), (b, "--to")):
         if spec.interface == "virtual":
-            raise ConfigError(f"{option} {spec}: python-can's virtual bus is seen only inside one "
-                              "process; a gateway process needs shared buses (socketcan:vcan0, "
-                              "remote:ws://...)")
+            raise ConfigError(
+                f"{option} {spec}: python-can's virtual bus is seen only inside one "
+                "process; a gateway process needs shared buses (socketcan:vcan0, "
+                "remote:ws://...)"
+            )
     scenario = scenario_from_args(args, groups=(WIRE_FLAGS,))
     if args.show_scenario:
         from .options import show_scenario
@@ -69,8 +91,9 @@ def _main(args: argparse.Namespace) -> int:
 
     previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        thread = threading.Thread(target=gateway.run, kwargs={"until_s": args.duration},
-                                  name="gateway", daemon=True)
+        thread = threading.Thread(
+            target=gateway.run, kwargs={"until_s": args.duration}, name="gateway", daemon=True
+        )
         thread.start()
         while thread.is_alive():  # the main thread stays free for the signals
             thread.join(timeout=0.2)
@@ -82,12 +105,18 @@ def _main(args: argparse.Namespace) -> int:
         bus_b.shutdown()
     print("\n".join(summary_lines(gateway.stats, gateway.wire)), flush=True)
     if args.json is not None:
-        settings = {"from": str(a), "to": str(b),
-                    "wire": None if config is None else scenario.to_dict()["wire"]}
+        settings = {
+            "from": str(a),
+            "to": str(b),
+            "wire": None if config is None else scenario.to_dict()["wire"],
+        }
         try:
-            args.json.write_text(json.dumps(
-                {"settings": settings, "gateway": gateway.stats.to_dict(gateway.wire)},
-                indent=2) + "\n")
+            args.json.write_text(
+                json.dumps(
+                    {"settings": settings, "gateway": gateway.stats.to_dict(gateway.wire)}, indent=2
+                )
+                + "\n"
+            )
         except OSError as err:
             raise ConfigError(f"--json {args.json}: cannot write: {err.strerror}") from err
     return 0

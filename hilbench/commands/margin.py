@@ -40,7 +40,8 @@ def _parameters(text: str) -> list[str]:
     bad = [n for n in names if n not in PARAMETERS]
     if bad or not names:
         raise argparse.ArgumentTypeError(
-            f"expected a comma-separated list of {', '.join(PARAMETERS)}, got {text!r}")
+            f"expected a comma-separated list of {', '.join(PARAMETERS)}, got {text!r}"
+        )
     return names
 
 
@@ -48,7 +49,8 @@ def _tolerance(text: str) -> tuple[str, float]:
     name, sep, value = text.partition("=")
     if not sep or name not in PARAMETERS:
         raise argparse.ArgumentTypeError(
-            f"expected PARAMETER=VALUE with PARAMETER one of {', '.join(PARAMETERS)}, got {text!r}")
+            f"expected PARAMETER=VALUE with PARAMETER one of {', '.join(PARAMETERS)}, got {text!r}"
+        )
     try:
         number = float(value)
     except ValueError:
@@ -69,21 +71,46 @@ def add_subparser(subparsers: Any) -> None:
     )
     add_scenario_options(p, base=preset_scenario(PRESET), preset=PRESET, faults=False)
     g = p.add_argument_group("search")
-    g.add_argument("--controller", action="append", choices=_CASES, default=None,
-                   metavar="NAME", help=f"a controller of Table I (repeatable; default all: "
-                   f"{', '.join(_CASES)})")
-    g.add_argument("--parameters", type=_parameters, default=list(PARAMETERS), metavar="LIST",
-                   help=f"which margins, comma-separated (default {','.join(PARAMETERS)})")
-    g.add_argument("--tolerance", type=_tolerance, action="append", default=[],
-                   metavar="PARAMETER=VALUE",
-                   help="bracket width: relative for period and resolution (default "
-                   f"{PARAMETERS['period'].default_tol:g} and "
-                   f"{PARAMETERS['resolution'].default_tol:g}), seconds for latency (default "
-                   f"{PARAMETERS['latency'].default_tol:g})")
-    g.add_argument("--verify", type=int, default=3, metavar="N",
-                   help="extra runs between the base and the margin that must pass (default 3)")
-    p.add_argument("--jobs", type=positive_int, default=default_jobs(), metavar="N",
-                   help="searches in parallel, one process each (default: the cores available)")
+    g.add_argument(
+        "--controller",
+        action="append",
+        choices=_CASES,
+        default=None,
+        metavar="NAME",
+        help=f"a controller of Table I (repeatable; default all: {', '.join(_CASES)})",
+    )
+    g.add_argument(
+        "--parameters",
+        type=_parameters,
+        default=list(PARAMETERS),
+        metavar="LIST",
+        help=f"which margins, comma-separated (default {','.join(PARAMETERS)})",
+    )
+    g.add_argument(
+        "--tolerance",
+        type=_tolerance,
+        action="append",
+        default=[],
+        metavar="PARAMETER=VALUE",
+        help="bracket width: relative for period and resolution (default "
+        f"{PARAMETERS['period'].default_tol:g} and "
+        f"{PARAMETERS['resolution'].default_tol:g}), seconds for latency (default "
+        f"{PARAMETERS['latency'].default_tol:g})",
+    )
+    g.add_argument(
+        "--verify",
+        type=int,
+        default=3,
+        metavar="N",
+        help="extra runs between the base and the margin that must pass (default 3)",
+    )
+    p.add_argument(
+        "--jobs",
+        type=positive_int,
+        default=default_jobs(),
+        metavar="N",
+        help="searches in parallel, one process each (default: the cores available)",
+    )
     add_output_options(p, what="the JSON", json_name="margin.json")
     p.set_defaults(func=_main)
 
@@ -134,8 +161,9 @@ def _main(args: argparse.Namespace) -> int:
     if jobs > 1:
         pool = ProcessPoolExecutor(max_workers=jobs, initializer=worker_init)
         try:
-            results = run_margins(bases, args.parameters, tolerances=tolerances,
-                                  verify=args.verify, executor=pool)
+            results = run_margins(
+                bases, args.parameters, tolerances=tolerances, verify=args.verify, executor=pool
+            )
         finally:
             # After Ctrl-C the runs under way stop by themselves (hilbench.pool); the
             # searches not yet started are cancelled.
@@ -143,22 +171,33 @@ def _main(args: argparse.Namespace) -> int:
     else:
         results = run_margins(bases, args.parameters, tolerances=tolerances, verify=args.verify)
     b = bases[0]
-    write_json(json_path, base, [], criteria={
-        "settling_time_s": PAPER_CRITERIA.settling_time_s,
-        "overshoot_pct": PAPER_CRITERIA.overshoot_pct,
-        "steady_state_error": PAPER_CRITERIA.steady_state_error},
+    write_json(
+        json_path,
+        base,
+        [],
+        criteria={
+            "settling_time_s": PAPER_CRITERIA.settling_time_s,
+            "overshoot_pct": PAPER_CRITERIA.overshoot_pct,
+            "steady_state_error": PAPER_CRITERIA.steady_state_error,
+        },
         tolerance={n: tolerances.get(n, PARAMETERS[n].default_tol) for n in args.parameters},
-        margins=[r.to_dict() for r in results])
+        margins=[r.to_dict() for r in results],
+    )
     runs = sum(r.runs for r in results)
     level, _ = b.sensor_periods_s()
-    print(f"hilbench margin: from ECU period {(b.ecu.period_s or 0) * 1e3:g} ms, sensors "
-          f"{(level or 0) * 1e3:g} ms, {b.run.duration_s:g} s after the step; "
-          f"{runs} bench runs")
-    print("each cell: a run at the first value met the paper's criteria, a run at the second "
-          "did not")
+    print(
+        f"hilbench margin: from ECU period {(b.ecu.period_s or 0) * 1e3:g} ms, sensors "
+        f"{(level or 0) * 1e3:g} ms, {b.run.duration_s:g} s after the step; "
+        f"{runs} bench runs"
+    )
+    print(
+        "each cell: a run at the first value met the paper's criteria, a run at the second did not"
+    )
     print(margin_table(results, args.parameters))
     if any(not r.monotonic for r in results):
-        print("(!) a run between the base and the margin failed: the verdict changes more "
-              "than once; see the trials in the JSON")
+        print(
+            "(!) a run between the base and the margin failed: the verdict changes more "
+            "than once; see the trials in the JSON"
+        )
     print(f"json: {json_path}")
     return 0

@@ -30,11 +30,20 @@ def add_subparser(subparsers: Any) -> None:
         "or line that could not be read.",
     )
     add_log_arguments(p)
-    p.add_argument("--signal", default=LEVEL, metavar="MESSAGE.SIGNAL",
-                   help=f"the signal to measure (default {LEVEL})")
-    p.add_argument("--step-at", type=_log_time, default=None, metavar="T",
-                   help="measure from T (s, the log's time base) instead of the setpoint step, "
-                   "e.g. a run JSON's step_time_s when a wire delayed the step frame")
+    p.add_argument(
+        "--signal",
+        default=LEVEL,
+        metavar="MESSAGE.SIGNAL",
+        help=f"the signal to measure (default {LEVEL})",
+    )
+    p.add_argument(
+        "--step-at",
+        type=_log_time,
+        default=None,
+        metavar="T",
+        help="measure from T (s, the log's time base) instead of the setpoint step, "
+        "e.g. a run JSON's step_time_s when a wire delayed the step frame",
+    )
     p.add_argument("--json", action="store_true", help="the same as JSON on stdout")
     p.set_defaults(func=_main)
 
@@ -47,8 +56,9 @@ def _main(args: argparse.Namespace) -> int:
     db = load_dbc(args.dbc)
     signal_of(db, args.signal)  # a bad --signal before reading a large log
     log = read_log(args.log, db)
-    result = log_metrics(log, db, args.signal, args.step_at,
-                         Path(args.dbc).name if args.dbc else "pump.dbc")
+    result = log_metrics(
+        log, db, args.signal, args.step_at, Path(args.dbc).name if args.dbc else "pump.dbc"
+    )
     if args.json:
         print(json.dumps(result.to_dict(), indent=2, allow_nan=False))
     else:

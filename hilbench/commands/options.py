@@ -23,7 +23,6 @@ from nodekit.cli import (
     setting_assignment,
     setting_overrides,
 )
-
 from nodekit.settings import SettingError
 
 from ..errors import ConfigError
@@ -41,8 +40,7 @@ def bitrate(text: str) -> int:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a bitrate such as 500k, got {text!r}") from None
     if value not in BITRATES:
-        raise argparse.ArgumentTypeError(
-            f"must be one of 125k, 250k, 500k, 1M, got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be one of 125k, 250k, 500k, 1M, got {text!r}")
     return value
 
 
@@ -60,115 +58,190 @@ def resolution(text: str) -> tuple[str, float]:
     name = name.strip()
     if not sep or not name:
         raise argparse.ArgumentTypeError(
-            f"expected SIGNAL=SCALE such as Level=0.0005, got {text!r}")
-    return name, parse_number(value, float, "SIGNAL=SCALE with a number for SCALE",
-                              lambda v: v > 0, "a scale > 0")
+            f"expected SIGNAL=SCALE such as Level=0.0005, got {text!r}"
+        )
+    return name, parse_number(
+        value, float, "SIGNAL=SCALE with a number for SCALE", lambda v: v > 0, "a scale > 0"
+    )
 
 
 #: (group title, flags): every scenario option of run, paper, margin and replay.
-RUN_FLAGS = ("run", (
-    Flag("--ecu-period", ("ecu.period_s",), "SECONDS"),
-    Flag("--sensor-period", ("sensors.level_period_s", "sensors.speed_period_s"), "SECONDS",
-         help="level and speed sensor period, s; none: the ECU's period"),
-    Flag("--duration", ("run.duration_s",), "SECONDS"),
-    Flag("--step-at", ("run.step_at_s",), "SECONDS"),
-    Flag("--interface", ("run.interface",), "NAME"),
-    Flag("--dbc", ("dbc.file",), "FILE"),
-))
-CONTROLLER_FLAGS = ("controller", (
-    Flag("--kp", ("ecu.kp",), "GAIN"),
-    Flag("--ki", ("ecu.ki",), "GAIN"),
-    Flag("--kd", ("ecu.kd",), "GAIN"),
-    Flag("--ecu-phase", ("ecu.phase_s",), "SECONDS"),
-    Flag("--derivative-on", ("ecu.derivative_on",), "WHAT"),
-    Flag("--derivative-filter", ("ecu.derivative_filter_s",), "SECONDS"),
-    Flag("--step", ("run.setpoint_m",), "METRES"),
-    Flag("--step-from", ("run.setpoint_before_m",), "METRES"),
-))
-WIRE_FLAGS = ("wire (default: frames arrive the instant they are sent)", (
-    Flag("--latency", ("wire.latency_s",), "SECONDS"),
-    Flag("--jitter", ("wire.jitter_s",), "SECONDS"),
-    Flag("--loss", ("wire.loss",), "P"),
-    Flag("--seed", ("wire.seed",), "N"),
-))
-ACTUATOR_FLAGS = ("actuator and tank", (
-    Flag("--supply", ("actuator.supply_v",), "MIN,MAX"),
-    Flag("--pump-timeout", ("actuator.timeout_s",), "SECONDS"),
-    Flag("--ecu-limits", ("ecu.limits_v",), "MIN,MAX"),
-    Flag("--fixed-point", ("ecu.fixed_point",), "QM.N"),
-    Flag("--tank-height", ("tank.height_m",), "METRES"),
-    Flag("--empty-floor", ("tank.floor",), const=True),
-))
-FAILSAFE_FLAGS = ("fail-safe ECU (see firmware_sim.monitors)", (
-    Flag("--no-monitors", ("ecu.monitors.enabled",), const=False,
-         help="the ECU with its E2E checks only: no deadlines, range, stuck or high-high "
-         "monitors"),
-    Flag("--ecu-level-timeout", ("ecu.monitors.level_timeout_s",), "SECONDS"),
-    Flag("--ecu-tank-height", ("ecu.monitors.tank_height_m",), "METRES"),
-    Flag("--ecu-high-high", ("ecu.monitors.high_high_m",), "METRES"),
-))
-QUANTISATION_FLAGS = ("quantisation (default: the DBC's resolution, an ideal sensor)", (
-    Flag("--level-adc-bits", ("sensors.level.adc_bits",), "N"),
-    Flag("--level-full-scale", ("sensors.level.full_scale_m",), "METRES"),
-    Flag("--level-noise", ("sensors.level.noise_m",), "METRES"),
-    Flag("--noise-seed", ("sensors.level.seed",), "N"),
-))
-ALL_GROUPS = (RUN_FLAGS, CONTROLLER_FLAGS, WIRE_FLAGS, ACTUATOR_FLAGS, FAILSAFE_FLAGS,
-              QUANTISATION_FLAGS)
+RUN_FLAGS = (
+    "run",
+    (
+        Flag("--ecu-period", ("ecu.period_s",), "SECONDS"),
+        Flag(
+            "--sensor-period",
+            ("sensors.level_period_s", "sensors.speed_period_s"),
+            "SECONDS",
+            help="level and speed sensor period, s; none: the ECU's period",
+        ),
+        Flag("--duration", ("run.duration_s",), "SECONDS"),
+        Flag("--step-at", ("run.step_at_s",), "SECONDS"),
+        Flag("--interface", ("run.interface",), "NAME"),
+        Flag("--dbc", ("dbc.file",), "FILE"),
+    ),
+)
+CONTROLLER_FLAGS = (
+    "controller",
+    (
+        Flag("--kp", ("ecu.kp",), "GAIN"),
+        Flag("--ki", ("ecu.ki",), "GAIN"),
+        Flag("--kd", ("ecu.kd",), "GAIN"),
+        Flag("--ecu-phase", ("ecu.phase_s",), "SECONDS"),
+        Flag("--derivative-on", ("ecu.derivative_on",), "WHAT"),
+        Flag("--derivative-filter", ("ecu.derivative_filter_s",), "SECONDS"),
+        Flag("--step", ("run.setpoint_m",), "METRES"),
+        Flag("--step-from", ("run.setpoint_before_m",), "METRES"),
+    ),
+)
+WIRE_FLAGS = (
+    "wire (default: frames arrive the instant they are sent)",
+    (
+        Flag("--latency", ("wire.latency_s",), "SECONDS"),
+        Flag("--jitter", ("wire.jitter_s",), "SECONDS"),
+        Flag("--loss", ("wire.loss",), "P"),
+        Flag("--seed", ("wire.seed",), "N"),
+    ),
+)
+ACTUATOR_FLAGS = (
+    "actuator and tank",
+    (
+        Flag("--supply", ("actuator.supply_v",), "MIN,MAX"),
+        Flag("--pump-timeout", ("actuator.timeout_s",), "SECONDS"),
+        Flag("--ecu-limits", ("ecu.limits_v",), "MIN,MAX"),
+        Flag("--fixed-point", ("ecu.fixed_point",), "QM.N"),
+        Flag("--tank-height", ("tank.height_m",), "METRES"),
+        Flag("--empty-floor", ("tank.floor",), const=True),
+    ),
+)
+FAILSAFE_FLAGS = (
+    "fail-safe ECU (see firmware_sim.monitors)",
+    (
+        Flag(
+            "--no-monitors",
+            ("ecu.monitors.enabled",),
+            const=False,
+            help="the ECU with its E2E checks only: no deadlines, range, stuck or high-high "
+            "monitors",
+        ),
+        Flag("--ecu-level-timeout", ("ecu.monitors.level_timeout_s",), "SECONDS"),
+        Flag("--ecu-tank-height", ("ecu.monitors.tank_height_m",), "METRES"),
+        Flag("--ecu-high-high", ("ecu.monitors.high_high_m",), "METRES"),
+    ),
+)
+QUANTISATION_FLAGS = (
+    "quantisation (default: the DBC's resolution, an ideal sensor)",
+    (
+        Flag("--level-adc-bits", ("sensors.level.adc_bits",), "N"),
+        Flag("--level-full-scale", ("sensors.level.full_scale_m",), "METRES"),
+        Flag("--level-noise", ("sensors.level.noise_m",), "METRES"),
+        Flag("--noise-seed", ("sensors.level.seed",), "N"),
+    ),
+)
+ALL_GROUPS = (
+    RUN_FLAGS,
+    CONTROLLER_FLAGS,
+    WIRE_FLAGS,
+    ACTUATOR_FLAGS,
+    FAILSAFE_FLAGS,
+    QUANTISATION_FLAGS,
+)
 
 
-def add_scenario_options(parser: argparse.ArgumentParser, *, base: Scenario,
-                         groups: Sequence[tuple[str, Sequence[Flag]]] = ALL_GROUPS,
-                         faults: bool = True, preset: str | None = None) -> None:
+def add_scenario_options(
+    parser: argparse.ArgumentParser,
+    *,
+    base: Scenario,
+    groups: Sequence[tuple[str, Sequence[Flag]]] = ALL_GROUPS,
+    faults: bool = True,
+    preset: str | None = None,
+) -> None:
     """``--scenario FILE``, ``--set PATH=VALUE``, ``--show-scenario`` and the flags of
     ``groups``, with ``base``'s values as the defaults their help states. ``preset``: the
     preset this command starts from (said in the help)."""
     s = parser.add_argument_group(
-        "scenario" + (f" (starts from the {preset!r} preset)" if preset else ""))
-    s.add_argument("--scenario", type=Path, default=None, metavar="FILE",
-                   help="a scenario file (TOML: [run], [ecu], [plant], ...; hilbench scenario "
-                   "--fields lists every setting) or a run's JSON: the options below "
-                   "override its settings")
-    s.add_argument("--set", dest="assignments", type=setting_assignment, action="append",
-                   default=[], metavar="PATH=VALUE",
-                   help="set any setting by its path, e.g. --set ecu.monitors.stuck_time_s=3 "
-                   "(repeatable)")
-    s.add_argument("--preset", choices=sorted(PRESETS), default=preset,
-                   help="start from a named preset: paper (ECU and sensors every 1 ms, the task "
-                   "at the sample), margin (the same, 5 s after the step)"
-                   + (f" (default: {preset})" if preset else " (default: none, the model's "
-                      "defaults)"))
-    s.add_argument("--show-scenario", action="store_true",
-                   help="print the effective scenario as a file that reproduces the run, "
-                   "and exit")
+        "scenario" + (f" (starts from the {preset!r} preset)" if preset else "")
+    )
+    s.add_argument(
+        "--scenario",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="a scenario file (TOML: [run], [ecu], [plant], ...; hilbench scenario "
+        "--fields lists every setting) or a run's JSON: the options below "
+        "override its settings",
+    )
+    s.add_argument(
+        "--set",
+        dest="assignments",
+        type=setting_assignment,
+        action="append",
+        default=[],
+        metavar="PATH=VALUE",
+        help="set any setting by its path, e.g. --set ecu.monitors.stuck_time_s=3 (repeatable)",
+    )
+    s.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default=preset,
+        help="start from a named preset: paper (ECU and sensors every 1 ms, the task "
+        "at the sample), margin (the same, 5 s after the step)"
+        + (f" (default: {preset})" if preset else " (default: none, the model's defaults)"),
+    )
+    s.add_argument(
+        "--show-scenario",
+        action="store_true",
+        help="print the effective scenario as a file that reproduces the run, and exit",
+    )
     for title, flags in groups:
         g = parser.add_argument_group(title)
         add_setting_flags(g, base, flags)
         if flags is WIRE_FLAGS[1]:
-            g.add_argument("--bitrate", type=bitrate, default=None, metavar="RATE",
-                           help="CAN bitrate, 125k/250k/500k/1M: frames take their time on "
-                           "the bus and arbitrate by id (default: none, no frame time)")
+            g.add_argument(
+                "--bitrate",
+                type=bitrate,
+                default=None,
+                metavar="RATE",
+                help="CAN bitrate, 125k/250k/500k/1M: frames take their time on "
+                "the bus and arbitrate by id (default: none, no frame time)",
+            )
         if flags is FAILSAFE_FLAGS[1]:
-            g.add_argument("--ecu-model-check", type=float, default=None, metavar="METRES",
-                           help="arm the ECU's model check, calibrated with the run's plant: "
-                           "the level against the tank model driven by the measured pump "
-                           "speed; a residual above METRES for 0.1 s latches FAILSAFE "
-                           "(default: off)")
+            g.add_argument(
+                "--ecu-model-check",
+                type=float,
+                default=None,
+                metavar="METRES",
+                help="arm the ECU's model check, calibrated with the run's plant: "
+                "the level against the tank model driven by the measured pump "
+                "speed; a residual above METRES for 0.1 s latches FAILSAFE "
+                "(default: off)",
+            )
         if flags is QUANTISATION_FLAGS[1]:
-            g.add_argument("--resolution", type=resolution, action="append", default=None,
-                           metavar="SIGNAL=SCALE",
-                           help="run on a DBC derived from --dbc with SIGNAL at SCALE, its "
-                           "range kept and its length the fewest bits for it (repeatable; "
-                           "e.g. Level=0.001); the derived DBC is written to OUT/variant.dbc")
+            g.add_argument(
+                "--resolution",
+                type=resolution,
+                action="append",
+                default=None,
+                metavar="SIGNAL=SCALE",
+                help="run on a DBC derived from --dbc with SIGNAL at SCALE, its "
+                "range kept and its length the fewest bits for it (repeatable; "
+                "e.g. Level=0.001); the derived DBC is written to OUT/variant.dbc",
+            )
     if faults:
         parser.add_argument(
-            "--fault", type=fault_spec, action="append", default=None, metavar="SPEC",
+            "--fault",
+            type=fault_spec,
+            action="append",
+            default=None,
+            metavar="SPEC",
             help="inject a fault (repeatable, virtual time only): KIND:TARGET[:DELAY]"
             "[:p=P,seed=N][@[step+]START-[END]] with KIND drop, delay, crc, counter, "
             "freeze (TARGET a message) or silence, send-error (TARGET a node); e.g. "
             "drop:TankLevel@1-1.5, drop:TankLevel:p=0.2, delay:TankLevel:0.02@1-2, "
             "crc:MotorVoltage@2-2.1, freeze:TankLevel@1-3, silence:plant@1-2, "
-            "send-error:ecu@1-1.1 (see hilbench.faults)")
+            "send-error:ecu@1-1.1 (see hilbench.faults)",
+        )
 
 
 def preset_scenario(preset: str | None) -> Scenario:
@@ -176,8 +249,12 @@ def preset_scenario(preset: str | None) -> Scenario:
     return Scenario() if preset is None else Scenario().with_settings(PRESETS[preset])
 
 
-def scenario_from_args(args: argparse.Namespace, *, preset: str | None = None,
-                       groups: Sequence[tuple[str, Sequence[Flag]]] = ALL_GROUPS) -> Scenario:
+def scenario_from_args(
+    args: argparse.Namespace,
+    *,
+    preset: str | None = None,
+    groups: Sequence[tuple[str, Sequence[Flag]]] = ALL_GROUPS,
+) -> Scenario:
     """The scenario the options ask for: the defaults (or ``preset``), then the file, then
     ``--set``, then the flags. A wrong value is a ``ConfigError`` naming the option, or the
     file, its line and the field."""
@@ -212,9 +289,12 @@ def scenario_from_args(args: argparse.Namespace, *, preset: str | None = None,
 
 def show_scenario(scenario: Scenario, command: str) -> int:
     """``--show-scenario``: the effective scenario as TOML on stdout; exit status 0."""
-    sys.stdout.write(scenario.resolved().to_toml(
-        header=f"hilbench {command}: the effective scenario (hilbench {command} --scenario "
-        "FILE reruns it)"))
+    sys.stdout.write(
+        scenario.resolved().to_toml(
+            header=f"hilbench {command}: the effective scenario (hilbench {command} --scenario "
+            "FILE reruns it)"
+        )
+    )
     return 0
 
 
@@ -230,15 +310,27 @@ DEFAULT_OUT = Path("hilbench-out")
 
 def add_output_options(parser: argparse.ArgumentParser, *, what: str, json_name: str) -> None:
     """``--out DIR`` and ``--json FILE`` (default ``DIR/json_name``)."""
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR",
-                        help=f"where {what} go (default ./{DEFAULT_OUT})")
-    parser.add_argument("--json", type=Path, default=None, metavar="FILE",
-                        help=f"JSON result file (default DIR/{json_name})")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=DEFAULT_OUT,
+        metavar="DIR",
+        help=f"where {what} go (default ./{DEFAULT_OUT})",
+    )
+    parser.add_argument(
+        "--json",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help=f"JSON result file (default DIR/{json_name})",
+    )
 
 
 def add_log_arguments(parser: argparse.ArgumentParser) -> None:
     """``LOG`` and ``--dbc``, for the commands that read a log (metrics, dump)."""
-    parser.add_argument("log", type=Path, metavar="LOG",
-                        help="the log file (format from its suffix)")
-    parser.add_argument("--dbc", default=None, metavar="FILE",
-                        help="DBC file (default: the bench's dbc/pump.dbc)")
+    parser.add_argument(
+        "log", type=Path, metavar="LOG", help="the log file (format from its suffix)"
+    )
+    parser.add_argument(
+        "--dbc", default=None, metavar="FILE", help="DBC file (default: the bench's dbc/pump.dbc)"
+    )

@@ -50,8 +50,13 @@ def add_subparser(subparsers: Any) -> None:
     )
     add_scenario_options(p, base=preset_scenario(PRESET), preset=PRESET, faults=False)
     add_output_options(p, what="logs, JSON and plot", json_name="paper.json")
-    p.add_argument("--jobs", type=positive_int, default=default_jobs(), metavar="N",
-                   help="runs in parallel, one process each (default: the cores available)")
+    p.add_argument(
+        "--jobs",
+        type=positive_int,
+        default=default_jobs(),
+        metavar="N",
+        help="runs in parallel, one process each (default: the cores available)",
+    )
     p.add_argument("--no-plot", action="store_true", help="skip the PNG")
     p.set_defaults(func=_main)
 
@@ -84,17 +89,26 @@ def _main(args: argparse.Namespace) -> int:
     else:
         results = run_paper(scenarios, out)
     refs = [reference_metrics(c.kp, c.ki, c.kd, open_loop=c.open_loop) for c in PAPER_CASES]
-    records = [RunRecord.from_result(res, json_path.parent, paper=c.paper_dict(), reference=ref)
-               for c, ref, res in zip(PAPER_CASES, refs, results, strict=True)]
-    write_json(json_path, base, records, criteria={
-        "settling_time_s": PAPER_CRITERIA.settling_time_s,
-        "overshoot_pct": PAPER_CRITERIA.overshoot_pct,
-        "steady_state_error": PAPER_CRITERIA.steady_state_error,
-    })
+    records = [
+        RunRecord.from_result(res, json_path.parent, paper=c.paper_dict(), reference=ref)
+        for c, ref, res in zip(PAPER_CASES, refs, results, strict=True)
+    ]
+    write_json(
+        json_path,
+        base,
+        records,
+        criteria={
+            "settling_time_s": PAPER_CRITERIA.settling_time_s,
+            "overshoot_pct": PAPER_CRITERIA.overshoot_pct,
+            "steady_state_error": PAPER_CRITERIA.steady_state_error,
+        },
+    )
     s0 = results[0].scenario
     level, _ = s0.sensor_periods_s()
-    print(f"hilbench paper: ECU period {_ms(s0.ecu.period_s)}, sensors {_ms(level)}, "
-          f"{s0.run.duration_s:g} s after the step, interface {s0.run.interface}")
+    print(
+        f"hilbench paper: ECU period {_ms(s0.ecu.period_s)}, sensors {_ms(level)}, "
+        f"{s0.run.duration_s:g} s after the step, interface {s0.run.interface}"
+    )
     print(paper_table([r.to_dict() for r in records]))
     for r in results:
         actuator = actuator_report(r.scenario, r.plant, r.ecu)
@@ -104,14 +118,19 @@ def _main(args: argparse.Namespace) -> int:
     if not args.no_plot:
         png = out / "paper.png"
         curves = [
-            (r.scenario.label, r.t, r.level_m,
-             reference_response(c.kp, c.ki, c.kd, r.t, open_loop=c.open_loop))
+            (
+                r.scenario.label,
+                r.t,
+                r.level_m,
+                reference_response(c.kp, c.ki, c.kd, r.t, open_loop=c.open_loop),
+            )
             for c, r in zip(PAPER_CASES, results, strict=True)
         ]
         from ..plot import plot_step_responses
 
         plot_step_responses(
-            curves, png,
+            curves,
+            png,
             title=f"Step responses through the bench (ECU period {_ms(s0.ecu.period_s)})",
         )
         print(f"   plot: {png}", end="")
@@ -121,4 +140,3 @@ def _main(args: argparse.Namespace) -> int:
 
 def _ms(seconds: float | None) -> str:
     return "-" if seconds is None else f"{seconds * 1e3:g} ms"
-

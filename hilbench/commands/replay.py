@@ -29,11 +29,20 @@ def add_subparser(subparsers: Any) -> None:
         "input. Give the options the run was made with (the plant and tester options are "
         "accepted and unused: the log is the plant and the tester).",
     )
-    p.add_argument("log", type=Path, metavar="LOG", help="the recorded run (candump -L text, "
-                   "or any format python-can reads)")
+    p.add_argument(
+        "log",
+        type=Path,
+        metavar="LOG",
+        help="the recorded run (candump -L text, or any format python-can reads)",
+    )
     add_scenario_options(p, base=Scenario(), faults=False)
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR",
-                   help=f"where replay.log goes (default ./{DEFAULT_OUT})")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=DEFAULT_OUT,
+        metavar="DIR",
+        help=f"where replay.log goes (default ./{DEFAULT_OUT})",
+    )
     p.set_defaults(func=_main, attach=False)
 
 
@@ -46,9 +55,11 @@ def _main(args: argparse.Namespace) -> int:
     result = replay(original, scenario, args.out / "replay.log")
     replayed = read_log(result.log, db)
     report = diff_decoded(original, replayed, db, names=ecu_messages(db))
-    print(f"hilbench replay: {result.inputs} recorded frames into the ECU "
-          f"({scenario.label}, period {result.ecu.period_s * 1e3:g} ms) up to t = "
-          f"{result.end_s:.6f} s; log: {result.log}")
+    print(
+        f"hilbench replay: {result.inputs} recorded frames into the ECU "
+        f"({scenario.label}, period {result.ecu.period_s * 1e3:g} ms) up to t = "
+        f"{result.end_s:.6f} s; log: {result.log}"
+    )
     if result.note:
         print(f"  note: {result.note}")
     print(report.text())

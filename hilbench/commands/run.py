@@ -31,22 +31,38 @@ def add_subparser(subparsers: Any) -> None:
         "wire options the ECU is on a bus of its own (--ecu-bus) behind a gateway that runs "
         "the wire model.",
     )
-    p.add_argument("scenario_file", nargs="?", type=Path, default=None, metavar="SCENARIO",
-                   help="a scenario file (TOML), as --scenario")
+    p.add_argument(
+        "scenario_file",
+        nargs="?",
+        type=Path,
+        default=None,
+        metavar="SCENARIO",
+        help="a scenario file (TOML), as --scenario",
+    )
     add_scenario_options(p, base=Scenario())
     r = p.add_argument_group("real time")
     r.add_argument("--realtime", action="store_true", help="run against the clock")
-    r.add_argument("--bus", default=None, metavar="SPEC",
-                   help="with --realtime: INTERFACE[:CHANNEL][,KEY=VALUE...] "
-                   "(default virtual:hilbench-rt)")
-    r.add_argument("--ecu-bus", default=None, metavar="SPEC",
-                   help="with --realtime and wire options: the ECU's own bus; a gateway here joins "
-                   "it to --bus through the wire model (default on virtual buses: CHANNEL-ecu; "
-                   "required on shared buses, e.g. --bus socketcan:vcan0 --ecu-bus socketcan:vcan1)")
-    r.add_argument("--attach", action="store_true",
-                   help="with --realtime: the plant and the ECU are already running on --bus "
-                   "(python -m plant_sim, python -m firmware_sim); run only the tester and the "
-                   "recorder here. The nodes' own settings apply, not the controller options")
+    r.add_argument(
+        "--bus",
+        default=None,
+        metavar="SPEC",
+        help="with --realtime: INTERFACE[:CHANNEL][,KEY=VALUE...] (default virtual:hilbench-rt)",
+    )
+    r.add_argument(
+        "--ecu-bus",
+        default=None,
+        metavar="SPEC",
+        help="with --realtime and wire options: the ECU's own bus; a gateway here joins "
+        "it to --bus through the wire model (default on virtual buses: CHANNEL-ecu; "
+        "required on shared buses, e.g. --bus socketcan:vcan0 --ecu-bus socketcan:vcan1)",
+    )
+    r.add_argument(
+        "--attach",
+        action="store_true",
+        help="with --realtime: the plant and the ECU are already running on --bus "
+        "(python -m plant_sim, python -m firmware_sim); run only the tester and the "
+        "recorder here. The nodes' own settings apply, not the controller options",
+    )
     add_output_options(p, what="the log and JSON", json_name="run.json")
     p.set_defaults(func=_main)
 
@@ -71,10 +87,14 @@ def _main(args: argparse.Namespace) -> int:
     if args.show_scenario:
         return show_scenario(scenario, "run")
     if args.bus is not None and not args.realtime:
-        raise ConfigError("--bus names a real-time bus: add --realtime (virtual time uses --interface)")
+        raise ConfigError(
+            "--bus names a real-time bus: add --realtime (virtual time uses --interface)"
+        )
     if args.ecu_bus is not None and not args.realtime:
-        raise ConfigError("--ecu-bus names a real-time bus: add --realtime (in virtual time the "
-                          "wire options alone put the wire between the nodes)")
+        raise ConfigError(
+            "--ecu-bus names a real-time bus: add --realtime (in virtual time the "
+            "wire options alone put the wire between the nodes)"
+        )
     if args.attach and not args.realtime:
         raise ConfigError("--attach joins nodes running against the clock: add --realtime")
     if args.attach and args.bus is None:
@@ -94,22 +114,37 @@ def _main(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out/--json: cannot create {err.filename}: {err.strerror}") from err
     # A derived DBC goes beside the log, so `cantools decode OUT/variant.dbc < LOG` reads it
     # (and node processes get it as --dbc); a bad --resolution fails here, before any run.
-    variant = (write_dbc(scenario_database(scenario), out / "variant.dbc")
-               if scenario.dbc.resolutions else None)
+    variant = (
+        write_dbc(scenario_database(scenario), out / "variant.dbc")
+        if scenario.dbc.resolutions
+        else None
+    )
     if args.realtime:
-        result = run_realtime(scenario, log, bus=args.bus, attach=args.attach, dbc_file=variant,
-                              ecu_bus=args.ecu_bus)
+        result = run_realtime(
+            scenario, log, bus=args.bus, attach=args.attach, dbc_file=variant, ecu_bus=args.ecu_bus
+        )
     else:
         result = run_scenario(scenario, log)
     predicted, why_not = prediction = _prediction(scenario, args.attach)
-    record = RunRecord.from_result(result, json_path.parent, prediction=predicted,
-                                   prediction_reason=why_not, attached=args.attach,
-                                   realtime=args.realtime)
-    mode = {"realtime": args.realtime, "bus": args.bus if args.realtime else None,
-            "attach": args.attach,
-            **({"variant_dbc": os.path.relpath(variant.resolve(), json_path.parent.resolve())}
-               if variant is not None else {}),
-            **({"ecu_bus": result.timing["ecu_bus"]} if "ecu_bus" in result.timing else {})}
+    record = RunRecord.from_result(
+        result,
+        json_path.parent,
+        prediction=predicted,
+        prediction_reason=why_not,
+        attached=args.attach,
+        realtime=args.realtime,
+    )
+    mode = {
+        "realtime": args.realtime,
+        "bus": args.bus if args.realtime else None,
+        "attach": args.attach,
+        **(
+            {"variant_dbc": os.path.relpath(variant.resolve(), json_path.parent.resolve())}
+            if variant is not None
+            else {}
+        ),
+        **({"ecu_bus": result.timing["ecu_bus"]} if "ecu_bus" in result.timing else {}),
+    }
     write_json(json_path, result.scenario, [record], mode=mode, option="--json")
     print(run_report(result, args.realtime, prediction))
     print(f"  log: {result.log}   json: {json_path}")

@@ -31,10 +31,19 @@ def add_subparser(subparsers: Any) -> None:
         "JSON) give, with every derived rule written out, as TOML: `hilbench run FILE` "
         "reruns it. --fields lists every setting: path, type, default, meaning.",
     )
-    p.add_argument("scenario_file", nargs="?", type=Path, default=None, metavar="SCENARIO",
-                   help="a scenario file (TOML) or a run's JSON, as --scenario")
-    p.add_argument("--fields", action="store_true",
-                   help="list every setting of the model (path, type, default, meaning)")
+    p.add_argument(
+        "scenario_file",
+        nargs="?",
+        type=Path,
+        default=None,
+        metavar="SCENARIO",
+        help="a scenario file (TOML) or a run's JSON, as --scenario",
+    )
+    p.add_argument(
+        "--fields",
+        action="store_true",
+        help="list every setting of the model (path, type, default, meaning)",
+    )
     add_scenario_options(p, base=Scenario())
     p.set_defaults(func=_main)
 
@@ -50,15 +59,24 @@ def fields_reference(base: Scenario | None = None) -> str:
         value: Any = base
         for part in path.split("."):
             if value is None:  # inside an optional section that is off: its own default
-                value = (f.default if f.default is not dataclasses.MISSING else
-                         f.default_factory() if f.default_factory is not dataclasses.MISSING
-                         else _REQUIRED)
+                value = (
+                    f.default
+                    if f.default is not dataclasses.MISSING
+                    else f.default_factory()
+                    if f.default_factory is not dataclasses.MISSING
+                    else _REQUIRED
+                )
                 break
             value = getattr(value, part)
-        shown = ("required in the table" if value is _REQUIRED else
-                 f"default {NONE if value is None else getattr(value, 'value', value)!r}")
-        lines.append(f"{path}: {describe(get_type_hints(cls)[f.name])} ({shown})\n"
-                     f"    {f.metadata.get('doc', '')}")
+        shown = (
+            "required in the table"
+            if value is _REQUIRED
+            else f"default {NONE if value is None else getattr(value, 'value', value)!r}"
+        )
+        lines.append(
+            f"{path}: {describe(get_type_hints(cls)[f.name])} ({shown})\n"
+            f"    {f.metadata.get('doc', '')}"
+        )
     return "\n".join(lines) + "\n"
 
 

@@ -33,12 +33,25 @@ def add_subparser(subparsers: Any) -> None:
         "setting with the paper's criteria, and pass/fail maps for pairs of settings.",
     )
     p.add_argument("file", type=Path, metavar="SCENARIO.toml", help="the sweep file")
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR",
-                   help=f"where the rows, summary and plots go (default ./{DEFAULT_OUT})")
-    p.add_argument("--jobs", type=positive_int, default=default_jobs(), metavar="N",
-                   help="runs in parallel, one process each (default: the cores available)")
-    p.add_argument("--logs", action="store_true",
-                   help="keep every run's candump log under DIR/runs/ (default: not kept)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=DEFAULT_OUT,
+        metavar="DIR",
+        help=f"where the rows, summary and plots go (default ./{DEFAULT_OUT})",
+    )
+    p.add_argument(
+        "--jobs",
+        type=positive_int,
+        default=default_jobs(),
+        metavar="N",
+        help="runs in parallel, one process each (default: the cores available)",
+    )
+    p.add_argument(
+        "--logs",
+        action="store_true",
+        help="keep every run's candump log under DIR/runs/ (default: not kept)",
+    )
     p.add_argument("--no-plot", action="store_true", help="skip the PNGs")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_main)
@@ -63,8 +76,10 @@ class ProgressBar:
         rate = done / elapsed if elapsed > 0 else 0.0
         left = (total - done) / rate if rate > 0 else 0.0
         fill = round(self.width * done / total) if total else self.width
-        self.stream.write(f"\r[{'#' * fill}{'.' * (self.width - fill)}] {done}/{total} "
-                          f"{rate:.1f} runs/s, {left:.0f} s left ")
+        self.stream.write(
+            f"\r[{'#' * fill}{'.' * (self.width - fill)}] {done}/{total} "
+            f"{rate:.1f} runs/s, {left:.0f} s left "
+        )
         if done >= total:
             self.stream.write("\n")
         self.stream.flush()
@@ -72,16 +87,20 @@ class ProgressBar:
 
 def summary_text(spec: SweepSpec, summary: SweepSummary, jobs: int) -> str:
     """The end-of-sweep screen: counts per controller, wall time, rate, where things are."""
-    head = (f"hilbench sweep: {spec.source}: {summary.runs} runs ({len(spec.controllers)} "
-            f"controllers x {spec.points} settings), {jobs} worker{'s' if jobs > 1 else ''}")
+    head = (
+        f"hilbench sweep: {spec.source}: {summary.runs} runs ({len(spec.controllers)} "
+        f"controllers x {spec.points} settings), {jobs} worker{'s' if jobs > 1 else ''}"
+    )
     lines = [head]
     width = max(12, *(len(c.name) for c in spec.controllers))
     lines.append(f"  {'controller':{width}}  {'runs':>6}  {'pass':>6}  {'fail':>6}")
     for c in spec.controllers:
         ran, ok = summary.ran[c.name], summary.passed[c.name]
         lines.append(f"  {c.name:{width}}  {ran:6d}  {ok:6d}  {ran - ok:6d}")
-    lines.append(f"  errors (runs that raised): {summary.errors}; paper's criteria: settling "
-                 "< 2 s, overshoot < 5 %, steady-state error < 1 %")
+    lines.append(
+        f"  errors (runs that raised): {summary.errors}; paper's criteria: settling "
+        "< 2 s, overshoot < 5 %, steady-state error < 1 %"
+    )
     lines.append(f"  wall {summary.wall_s:.1f} s, {summary.runs_per_s:.1f} runs/s")
     where = f"  rows: {summary.csv}, {summary.jsonl}   summary: {summary.json}"
     if summary.plots:
@@ -98,13 +117,26 @@ def _main(args: argparse.Namespace) -> int:
     if jobs > 1:
         pool = ProcessPoolExecutor(max_workers=jobs, initializer=worker_init)
         try:
-            summary = run_sweep(spec, args.out, executor=pool, progress=progress,
-                                logs=args.logs, plot=not args.no_plot, predictor=predict_metrics)
+            summary = run_sweep(
+                spec,
+                args.out,
+                executor=pool,
+                progress=progress,
+                logs=args.logs,
+                plot=not args.no_plot,
+                predictor=predict_metrics,
+            )
         finally:
             # After Ctrl-C, the runs under way stop by themselves (hilbench.pool).
             pool.shutdown(wait=True, cancel_futures=True)
     else:
-        summary = run_sweep(spec, args.out, progress=progress, logs=args.logs,
-                            plot=not args.no_plot, predictor=predict_metrics)
+        summary = run_sweep(
+            spec,
+            args.out,
+            progress=progress,
+            logs=args.logs,
+            plot=not args.no_plot,
+            predictor=predict_metrics,
+        )
     print(summary_text(spec, summary, jobs))
     return 0
