@@ -338,25 +338,29 @@ def add_node_settings(
     """A node process's settings options: ``--scenario FILE`` (the node's sections of a
     scenario file), ``--set PATH=VALUE`` and ``flags`` (views of ``root``'s fields)."""
     g = parser.add_argument_group(title)
-    g.add_argument(
-        "--scenario",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="a scenario file (TOML): this node takes its own sections of it "
+    add_file_options(
+        g,
+        scenario_help="a scenario file (TOML): this node takes its own sections of it "
         f"({', '.join(f.name for f in dataclasses.fields(root))}), the others are "
         "the harness's; the options below override it",
+        set_help="set any of this node's settings by its path (repeatable)",
     )
-    g.add_argument(
+    add_setting_flags(g, root, flags)
+
+
+def add_file_options(group: Any, *, scenario_help: str, set_help: str) -> None:
+    """``--scenario FILE`` and ``--set PATH=VALUE`` (repeatable), the two ways to give a
+    setting that every command and node process shares."""
+    group.add_argument("--scenario", type=Path, default=None, metavar="FILE", help=scenario_help)
+    group.add_argument(
         "--set",
         dest="assignments",
         type=setting_assignment,
         action="append",
         default=[],
         metavar="PATH=VALUE",
-        help="set any of this node's settings by its path (repeatable)",
+        help=set_help,
     )
-    add_setting_flags(g, root, flags)
 
 
 def node_settings(

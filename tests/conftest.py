@@ -197,3 +197,23 @@ def remote_bus(channel: str) -> Iterator[str]:
 def remote_server():
     with remote_bus("remote-test") as spec:
         yield spec
+
+
+def scenario_1ms(name, settings=()):
+    """A bench run named ``name`` with no gains, the ECU at 1 ms with its task at the
+    sensors' sample and the sensors at the DBC's 10 ms (the tests' common loop), then
+    ``settings`` (dotted path, value) on top."""
+    from hilbench.scenario import Scenario
+
+    return Scenario(name=name).with_settings(
+        [
+            ("ecu.kp", 0.0),
+            ("ecu.ki", 0.0),
+            ("ecu.kd", 0.0),
+            ("ecu.period_s", 0.001),
+            ("ecu.phase_s", 0.0),
+            ("sensors.level_period_s", 0.01),
+            ("sensors.speed_period_s", 0.01),
+            *settings,
+        ]
+    )

@@ -10,32 +10,15 @@ import numpy as np
 import pytest
 
 import pump_dbc
-from conftest import DBC
+from conftest import DBC, scenario_1ms
 from hilbench.cli import build_parser, main
 from hilbench.commands.options import scenario_from_args
 from hilbench.errors import ConfigError
 from hilbench.metrics import step_metrics
-from hilbench.scenario import Scenario, build_nodes, run_scenario
+from hilbench.scenario import build_nodes, run_scenario
 from plant_sim import ActuatorConfig, PlantNode, PumpTankModel, SensorConfig
 
 DB = cantools.database.load_file(str(DBC), strict=True)
-
-
-def _scenario(name, settings=()):
-    """A bench run named ``name``: no gains, the ECU at 1 ms with its task at the sensors'
-    sample, the sensors at the DBC's 10 ms; then ``settings`` (dotted path, value)."""
-    return Scenario(name=name).with_settings(
-        [
-            ("ecu.kp", 0.0),
-            ("ecu.ki", 0.0),
-            ("ecu.kd", 0.0),
-            ("ecu.period_s", 0.001),
-            ("ecu.phase_s", 0.0),
-            ("sensors.level_period_s", 0.01),
-            ("sensors.speed_period_s", 0.01),
-            *settings,
-        ]
-    )
 
 
 @pytest.fixture(scope="module")
@@ -113,24 +96,24 @@ def test_a_bad_supply_is_a_one_line_error(db, supply):
         ActuatorConfig(supply_v=supply)
     assert "\n" not in str(err.value)
     with pytest.raises(ConfigError, match="actuator.supply_v"):
-        _scenario("x", [("actuator.supply_v", supply)])
+        scenario_1ms("x", [("actuator.supply_v", supply)])
 
 
 @pytest.mark.parametrize("limits", [(1.0, 1.0), (2.0, -2.0), (0.0, float("nan"))])
 def test_bad_ecu_limits_are_a_config_error(limits):
     with pytest.raises(ConfigError, match="ecu.limits_v"):
-        _scenario("x", [("ecu.limits_v", limits)])
+        scenario_1ms("x", [("ecu.limits_v", limits)])
 
 
 def test_ecu_limits_outside_the_dbc_range_are_a_config_error():
     with pytest.raises(ConfigError, match="DBC range"):
-        build_nodes(_scenario("x", [("ecu.kp", 1), ("ecu.limits_v", (0.0, 1e6))]))
+        build_nodes(scenario_1ms("x", [("ecu.kp", 1), ("ecu.limits_v", (0.0, 1e6))]))
 
 
 def _pid_10ms(*settings):
     """The paper's PID 12/15/3 with the ECU and the sensors at 10 ms (the task at the
     sensors' sample)."""
-    return _scenario(
+    return scenario_1ms(
         "PID", [("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3), ("ecu.period_s", 0.01), *settings]
     )
 

@@ -19,7 +19,7 @@ import pytest
 from cantools.autosar import compute_profile2_crc
 
 import pump_dbc
-from conftest import DBC, sender_frame
+from conftest import DBC, scenario_1ms, sender_frame
 from firmware_sim import EcuConfig, EcuState, Mode, MonitorConfig, PumpEcu, TankModel
 
 DB = cantools.database.load_file(str(DBC), strict=True)
@@ -113,25 +113,6 @@ class Rig:
 
     def last_status(self) -> dict:
         return self.status[max(self.status)]
-
-
-def _scenario(name: str, settings=()):
-    """A bench run named ``name``: no gains, the ECU at 1 ms with its task at the sensors'
-    sample, the sensors at the DBC's 10 ms; then ``settings`` (dotted path, value)."""
-    from hilbench.scenario import Scenario
-
-    return Scenario(name=name).with_settings(
-        [
-            ("ecu.kp", 0.0),
-            ("ecu.ki", 0.0),
-            ("ecu.kd", 0.0),
-            ("ecu.period_s", 0.001),
-            ("ecu.phase_s", 0.0),
-            ("sensors.level_period_s", 0.01),
-            ("sensors.speed_period_s", 0.01),
-            *settings,
-        ]
-    )
 
 
 def _faults(status: dict) -> set[str]:
@@ -487,7 +468,7 @@ def test_a_scenario_with_a_high_high_level_stops_the_pump_there(tmp_path):
     trip once."""
     from hilbench.scenario import run_scenario
 
-    s = _scenario(
+    s = scenario_1ms(
         "hh",
         [
             ("run.open_loop", True),
@@ -528,7 +509,7 @@ def test_a_scenario_with_a_slow_level_sensor_gets_a_matching_timeout(tmp_path):
     from hilbench.errors import ConfigError
     from hilbench.scenario import build_nodes, run_scenario
 
-    s = _scenario(
+    s = scenario_1ms(
         "slow",
         [
             ("ecu.kp", 12),
@@ -587,7 +568,7 @@ def test_the_ecu_process_gets_the_scenarios_fail_safe_settings(
     from hilbench.realtime import node_commands
     from hilbench.scenario import build_nodes
 
-    scenario = _scenario("x", [("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3), *settings])
+    scenario = scenario_1ms("x", [("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3), *settings])
     if model_tolerance_m is not None:
         scenario = scenario.with_model_check(model_tolerance_m)
     parser = argparse.ArgumentParser()
@@ -795,7 +776,7 @@ def test_the_model_check_stays_quiet_in_normal_runs(tmp_path, settings):
 
     for case in PAPER_CASES:
         gains = [(f"ecu.{k}", v) for k, v in case.gains_dict().items()]
-        s = _scenario(
+        s = scenario_1ms(
             case.name,
             [("run.open_loop", case.open_loop), *gains, ("run.duration_s", 3.0), *settings],
         ).with_model_check(0.2)

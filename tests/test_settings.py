@@ -427,3 +427,12 @@ def test_result_records_read_back_what_they_wrote(tmp_path):
     )
     again = MarginResult.from_dict(json.loads(json.dumps(margin.to_dict())))
     assert again == margin and again.runs == margin.runs > 0
+
+
+def test_the_plants_view_of_the_ecu_period_is_the_ecus_field():
+    """The plant process cannot import the ECU's package, so it declares the one field of
+    ``[ecu]`` it reads (its sensors follow the ECU's period); both declarations must agree."""
+    _, plants = ns.field_at(PlantSettings, "ecu.period_s")
+    _, ecus = ns.field_at(EcuSettings, "ecu.period_s")
+    assert plants.default is ecus.default is None
+    assert plants.metadata["check"] is ecus.metadata["check"] is ns.period

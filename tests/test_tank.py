@@ -18,10 +18,10 @@ from scipy.integrate import quad, solve_ivp
 from scipy.optimize import brentq
 
 import pump_dbc
-from conftest import DBC
+from conftest import DBC, scenario_1ms
 from hilbench.cli import main
 from hilbench.errors import ConfigError
-from hilbench.scenario import Scenario, run_scenario
+from hilbench.scenario import run_scenario
 from plant_sim import PlantNode, PumpTankModel, PumpTankParams, SensorConfig, TankConfig
 from plant_sim.model import (
     EMPTY,
@@ -36,23 +36,6 @@ from plant_sim.model import (
 DB = cantools.database.load_file(str(DBC), strict=True)
 P = PumpTankParams()
 PROBE_S = 0.001
-
-
-def _scenario(name, settings=()):
-    """A bench run named ``name``: no gains, the ECU at 1 ms with its task at the sensors'
-    sample, the sensors at the DBC's 10 ms; then ``settings`` (dotted path, value)."""
-    return Scenario(name=name).with_settings(
-        [
-            ("ecu.kp", 0.0),
-            ("ecu.ki", 0.0),
-            ("ecu.kd", 0.0),
-            ("ecu.period_s", 0.001),
-            ("ecu.phase_s", 0.0),
-            ("sensors.level_period_s", 0.01),
-            ("sensors.speed_period_s", 0.01),
-            *settings,
-        ]
-    )
 
 
 @pytest.fixture(scope="module")
@@ -193,9 +176,10 @@ def test_limits_that_are_never_reached_leave_the_log_byte_identical(tmp_path):
     """Off by default; and a 5 m top with a floor, never reached by the PID preset (peak
     about 1.5 m, never below 0 from the start), gives the very same frames."""
     base = [("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3), ("run.duration_s", 3.0)]
-    a = run_scenario(_scenario("PID", base), tmp_path / "a.log")
+    a = run_scenario(scenario_1ms("PID", base), tmp_path / "a.log")
     b = run_scenario(
-        _scenario("PID", [*base, ("tank.height_m", 5.0), ("tank.floor", True)]), tmp_path / "b.log"
+        scenario_1ms("PID", [*base, ("tank.height_m", 5.0), ("tank.floor", True)]),
+        tmp_path / "b.log",
     )
     assert _digest(a.log) == _digest(b.log)
     np.testing.assert_array_equal(a.level_m, b.level_m)
@@ -220,12 +204,12 @@ def test_a_run_with_a_low_tank_overflows_and_reports_it(tmp_path, capsys):
 @pytest.mark.parametrize("value", [0.0, -1.0, float("nan"), float("inf"), "1", True])
 def test_bad_tank_heights_are_one_config_error(value):
     with pytest.raises(ConfigError, match="tank.height_m"):
-        _scenario("x", [("tank.height_m", value)])
+        scenario_1ms("x", [("tank.height_m", value)])
 
 
 def test_a_bad_floor_is_one_config_error():
     with pytest.raises(ConfigError, match="tank.floor"):
-        _scenario("x", [("tank.floor", "yes")])
+        scenario_1ms("x", [("tank.floor", "yes")])
 
 
 @pytest.mark.parametrize(
@@ -269,7 +253,7 @@ def test_a_real_time_run_gives_the_plant_process_the_same_limits(tmp_path):
     from plant_sim import __main__ as plant_main
 
     limits = [("tank.height_m", 1.25), ("tank.floor", True), ("actuator.timeout_s", 0.05)]
-    cmd = node_commands(_scenario("x", limits), "virtual", scenario_file=tmp_path / "a.toml")
+    cmd = node_commands(scenario_1ms("x", limits), "virtual", scenario_file=tmp_path / "a.toml")
     parser = argparse.ArgumentParser()
     parser.add_argument("--bus")
     parser.add_argument("--dbc", default=str(DBC))
@@ -278,7 +262,7 @@ def test_a_real_time_run_gives_the_plant_process_the_same_limits(tmp_path):
     node = plant_main._build(args, pump_dbc.load(args.dbc))
     assert node.tank_height_m == 1.25 and node.level_floor is True
     assert node.voltage_timeout_s == 0.05  # the driver's watchdog
-    cmd = node_commands(_scenario("x"), "virtual", scenario_file=tmp_path / "b.toml")
+    cmd = node_commands(scenario_1ms("x"), "virtual", scenario_file=tmp_path / "b.toml")
     args = parser.parse_args(cmd["plant"][3:])
     node = plant_main._build(args, pump_dbc.load(args.dbc))
     assert node.tank_height_m is None and node.level_floor is False

@@ -21,6 +21,7 @@ from ..reporting import margin_table
 from ..results import write_json
 from ..scenario import Scenario
 from .options import (
+    CASES_GROUPS,
     add_output_options,
     add_scenario_options,
     default_jobs,
@@ -69,7 +70,9 @@ def add_subparser(subparsers: Any) -> None:
         "error < 1 %), one setting at a time from the base scenario (the paper preset by "
         "default). Each bracket's ends are bench runs: one passed, one failed.",
     )
-    add_scenario_options(p, base=preset_scenario(PRESET), preset=PRESET, faults=False)
+    add_scenario_options(
+        p, base=preset_scenario(PRESET), preset=PRESET, faults=False, groups=CASES_GROUPS
+    )
     g = p.add_argument_group("search")
     g.add_argument(
         "--controller",
@@ -137,7 +140,7 @@ def run_margins(
 
 
 def _main(args: argparse.Namespace) -> int:
-    base = scenario_from_args(args, preset=PRESET)
+    base = scenario_from_args(args, preset=PRESET, groups=CASES_GROUPS)
     if args.show_scenario:
         return show_scenario(base, "margin")
     load_dbc(base.dbc.file)

@@ -16,11 +16,11 @@ from pathlib import Path
 
 from nodekit.cli import (
     Flag,
+    add_file_options,
     add_setting_flags,
     apply_assignments,
     apply_overrides,
     parse_number,
-    setting_assignment,
     setting_overrides,
 )
 from nodekit.settings import SettingError
@@ -82,17 +82,24 @@ RUN_FLAGS = (
         Flag("--dbc", ("dbc.file",), "FILE"),
     ),
 )
-CONTROLLER_FLAGS = (
-    "controller",
+#: The gains and the step: one run's (``hilbench paper`` and ``margin`` take them from the
+#: paper's cases instead).
+GAIN_FLAGS = (
+    "controller and step",
     (
         Flag("--kp", ("ecu.kp",), "GAIN"),
         Flag("--ki", ("ecu.ki",), "GAIN"),
         Flag("--kd", ("ecu.kd",), "GAIN"),
+        Flag("--step", ("run.setpoint_m",), "METRES"),
+        Flag("--step-from", ("run.setpoint_before_m",), "METRES"),
+    ),
+)
+CONTROLLER_FLAGS = (
+    "the ECU's task and derivative",
+    (
         Flag("--ecu-phase", ("ecu.phase_s",), "SECONDS"),
         Flag("--derivative-on", ("ecu.derivative_on",), "WHAT"),
         Flag("--derivative-filter", ("ecu.derivative_filter_s",), "SECONDS"),
-        Flag("--step", ("run.setpoint_m",), "METRES"),
-        Flag("--step-from", ("run.setpoint_before_m",), "METRES"),
     ),
 )
 WIRE_FLAGS = (
@@ -141,12 +148,15 @@ QUANTISATION_FLAGS = (
 )
 ALL_GROUPS = (
     RUN_FLAGS,
+    GAIN_FLAGS,
     CONTROLLER_FLAGS,
     WIRE_FLAGS,
     ACTUATOR_FLAGS,
     FAILSAFE_FLAGS,
     QUANTISATION_FLAGS,
 )
+#: What a command that runs the paper's cases takes: everything but a run's gains and step.
+CASES_GROUPS = tuple(g for g in ALL_GROUPS if g is not GAIN_FLAGS)
 
 
 def add_scenario_options(
@@ -156,30 +166,29 @@ def add_scenario_options(
     groups: Sequence[tuple[str, Sequence[Flag]]] = ALL_GROUPS,
     faults: bool = True,
     preset: str | None = None,
+    positional: bool = False,
 ) -> None:
     """``--scenario FILE``, ``--set PATH=VALUE``, ``--show-scenario`` and the flags of
     ``groups``, with ``base``'s values as the defaults their help states. ``preset``: the
     preset this command starts from (said in the help)."""
+    if positional:
+        parser.add_argument(
+            "scenario_file",
+            nargs="?",
+            type=Path,
+            default=None,
+            metavar="SCENARIO",
+            help="a scenario file (TOML) or a run's JSON, as --scenario",
+        )
     s = parser.add_argument_group(
         "scenario" + (f" (starts from the {preset!r} preset)" if preset else "")
     )
-    s.add_argument(
-        "--scenario",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="a scenario file (TOML: [run], [ecu], [plant], ...; hilbench scenario "
-        "--fields lists every setting) or a run's JSON: the options below "
-        "override its settings",
-    )
-    s.add_argument(
-        "--set",
-        dest="assignments",
-        type=setting_assignment,
-        action="append",
-        default=[],
-        metavar="PATH=VALUE",
-        help="set any setting by its path, e.g. --set ecu.monitors.stuck_time_s=3 (repeatable)",
+    add_file_options(
+        s,
+        scenario_help="a scenario file (TOML: [run], [ecu], [plant], ...; hilbench scenario "
+        "--fields lists every setting) or a run's JSON: the options below override its "
+        "settings",
+        set_help="set any setting by its path, e.g. --set ecu.monitors.stuck_time_s=3 (repeatable)",
     )
     s.add_argument(
         "--preset",
@@ -259,8 +268,13 @@ def scenario_from_args(
     ``--set``, then the flags. A wrong value is a ``ConfigError`` naming the option, or the
     file, its line and the field."""
     scenario = preset_scenario(getattr(args, "preset", preset))
-    if getattr(args, "scenario", None) is not None:
-        scenario = load_scenario(args.scenario, base=scenario)
+    path = getattr(args, "scenario", None)
+    if getattr(args, "scenario_file", None) is not None:
+        if path is not None:
+            raise ConfigError("give the scenario file once: as SCENARIO or as --scenario")
+        path = args.scenario_file
+    if path is not None:
+        scenario = load_scenario(path, base=scenario)
     try:
         scenario = apply_assignments(scenario, getattr(args, "assignments", []))
         flags = [f for _, group in groups for f in group]

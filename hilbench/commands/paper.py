@@ -25,6 +25,7 @@ from ..reporting import actuator_report, paper_table
 from ..results import RunRecord, write_json
 from ..scenario import scenario_database
 from .options import (
+    CASES_GROUPS,
     add_output_options,
     add_scenario_options,
     default_jobs,
@@ -48,7 +49,9 @@ def add_subparser(subparsers: Any) -> None:
         "from the 'paper' preset (ECU and sensors every 1 ms, the task at the sample); the "
         "gains and the step are each case's.",
     )
-    add_scenario_options(p, base=preset_scenario(PRESET), preset=PRESET, faults=False)
+    add_scenario_options(
+        p, base=preset_scenario(PRESET), preset=PRESET, faults=False, groups=CASES_GROUPS
+    )
     add_output_options(p, what="logs, JSON and plot", json_name="paper.json")
     p.add_argument(
         "--jobs",
@@ -62,7 +65,7 @@ def add_subparser(subparsers: Any) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
-    base = scenario_from_args(args, preset=PRESET)
+    base = scenario_from_args(args, preset=PRESET, groups=CASES_GROUPS)
     if args.show_scenario:
         return show_scenario(base, "paper")
     load_dbc(base.dbc.file)  # a bad DBC is a one-line error before any process starts

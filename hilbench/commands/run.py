@@ -31,15 +31,7 @@ def add_subparser(subparsers: Any) -> None:
         "wire options the ECU is on a bus of its own (--ecu-bus) behind a gateway that runs "
         "the wire model.",
     )
-    p.add_argument(
-        "scenario_file",
-        nargs="?",
-        type=Path,
-        default=None,
-        metavar="SCENARIO",
-        help="a scenario file (TOML), as --scenario",
-    )
-    add_scenario_options(p, base=Scenario())
+    add_scenario_options(p, base=Scenario(), positional=True)
     r = p.add_argument_group("real time")
     r.add_argument("--realtime", action="store_true", help="run against the clock")
     r.add_argument(
@@ -79,10 +71,6 @@ def _prediction(scenario: Scenario, attach: bool) -> tuple[StepMetrics | None, s
 
 
 def _main(args: argparse.Namespace) -> int:
-    if args.scenario_file is not None:
-        if args.scenario is not None:
-            raise ConfigError("give the scenario file once: as SCENARIO or as --scenario")
-        args.scenario = args.scenario_file
     scenario = scenario_from_args(args)
     if args.show_scenario:
         return show_scenario(scenario, "run")

@@ -11,12 +11,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
-from pathlib import Path
 from typing import Any, get_type_hints
 
 from nodekit.settings import NONE, describe, leaves
 
-from ..errors import ConfigError
 from ..settings import Scenario
 from .options import add_scenario_options, preset_scenario, scenario_from_args, show_scenario
 
@@ -32,19 +30,11 @@ def add_subparser(subparsers: Any) -> None:
         "reruns it. --fields lists every setting: path, type, default, meaning.",
     )
     p.add_argument(
-        "scenario_file",
-        nargs="?",
-        type=Path,
-        default=None,
-        metavar="SCENARIO",
-        help="a scenario file (TOML) or a run's JSON, as --scenario",
-    )
-    p.add_argument(
         "--fields",
         action="store_true",
         help="list every setting of the model (path, type, default, meaning)",
     )
-    add_scenario_options(p, base=Scenario())
+    add_scenario_options(p, base=Scenario(), positional=True)
     p.set_defaults(func=_main)
 
 
@@ -81,10 +71,6 @@ def fields_reference(base: Scenario | None = None) -> str:
 
 
 def _main(args: argparse.Namespace) -> int:
-    if args.scenario_file is not None:
-        if args.scenario is not None:
-            raise ConfigError("give the scenario file once: as SCENARIO or as --scenario")
-        args.scenario = args.scenario_file
     if args.fields:
         sys.stdout.write(fields_reference(preset_scenario(args.preset)))
         return 0
