@@ -3,10 +3,10 @@
 ``firmware_sim`` never imports ``plant_sim`` or ``hilbench``: it meets the plant on the bus.
 """
 
+from .counters import EcuCounters
 from .ecu import (
     DEFAULT_PHASE_S,
     EcuConfig,
-    EcuCounters,
     Mode,
     PumpEcu,
     resolve_timing,

@@ -13,7 +13,7 @@ monitors and states. ``EcuConfig.monitors`` holds their settings (``MonitorConfi
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import IntEnum
 
 import can
@@ -24,6 +24,7 @@ from nodekit.ranges import volt_range
 from nodekit.settings import finite, nonnegative, period, setting, validate
 from pump_dbc import ACCEPTED, E2EStatus
 
+from .counters import EcuCounters
 from .fixed_pid import FixedPid, QFormat
 from .monitors import EcuState, MonitorConfig, Monitors
 from .pid import DerivativeOn, Pid, PidTerms
@@ -126,27 +127,6 @@ def resolve_timing(config: EcuConfig, db: Database) -> tuple[float, float]:
     if phase_s is None:
         phase_s = DEFAULT_PHASE_S if period_s > DEFAULT_PHASE_S else 0.0
     return period_s, phase_s
-
-
-@dataclass
-class EcuCounters:
-    """What the ECU saw; faults on the bus are counted, never raised."""
-
-    control_cycles: int = 0
-    accepted: dict[str, int] = field(default_factory=dict)  # message name -> frames used
-    rejected: dict[str, int] = field(default_factory=dict)  # "Msg:reason" -> frames
-    ignored_frames: int = 0  # ids the ECU does not receive
-    output_limited_cycles: int = 0
-    overruns: int = 0  # control cycles skipped because the task ran a period or more late
-    diagnostics_clipped: int = 0  # status values saturated at their DBC range
-    #: Times each monitor tripped (Fault name -> count), and FAILSAFE entries.
-    faults: dict[str, int] = field(default_factory=dict)
-    failsafe_entries: int = 0
-    resets: int = 0  # RESET frames accepted
-    #: With a tank model: the largest |level - model| compared while no fault was set, m
-    model_residual_max_m: float = 0.0
-    #: fixed point only: values clamped to the format's range, by where (see FixedPid)
-    fixed_point_saturated: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

@@ -82,14 +82,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
-from typing import TYPE_CHECKING
 
 import pump_dbc
 from nodekit.settings import SettingError, nonnegative, positive, setting, validate, whole
 from pump_dbc import E2EStatus
 
-if TYPE_CHECKING:
-    from .ecu import EcuCounters
+from .counters import EcuCounters
 
 __all__ = ["LATCHED", "EcuState", "Fault", "MonitorConfig", "Monitors", "TankModel"]
 

@@ -15,21 +15,19 @@ from typing import Any
 
 import can
 import numpy as np
-from cantools.database.can import Database
 
 from firmware_sim import PumpEcu
 from nodekit import BusSpec, open_bus
 from plant_sim import PlantNode
 from plant_sim.config import plant_kwargs
 
-from .dbc import derive_dbc, load_dbc
 from .errors import BusOpenError, ConfigError
 from .faults import FaultPlan
 from .interrupt import deferred
 from .metrics import PAPER_CRITERIA, StepMetrics, last_per_instant, step_metrics
 from .recorder import Recorder
 from .runtime import Node, RuntimeStats, VirtualRuntime
-from .settings import INTERFACES, MIN_PERIOD_S, Scenario
+from .settings import INTERFACES, MIN_PERIOD_S, Scenario, scenario_database
 from .tester import Tester
 from .wire import Wire
 
@@ -51,14 +49,6 @@ __all__ = [
 def slug(name: str) -> str:
     """A file name from a run name: ``"PID 12/15/3"`` -> ``"pid-12-15-3"``."""
     return re.sub(r"[^a-z0-9.]+", "-", name.lower()).strip("-")
-
-
-def scenario_database(scenario: Scenario) -> Database:
-    """The DBC the run uses: ``scenario.dbc`` (default ``pump.dbc``), or the variant derived
-    from it with ``scenario.resolutions``. Every node and the recorder get this one."""
-    if scenario.dbc.resolutions:
-        return derive_dbc(scenario.dbc.resolutions, scenario.dbc.file)
-    return load_dbc(scenario.dbc.file)
 
 
 @dataclass

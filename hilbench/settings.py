@@ -39,6 +39,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from cantools.database.can import Database
+
 from firmware_sim import EcuConfig, TankModel, resolve_timing
 from nodekit.settings import (
     MIN_PERIOD_S,
@@ -59,6 +61,7 @@ from nodekit.settings import (
 from plant_sim import ActuatorConfig, PumpTankParams, SensorConfig, TankConfig
 from plant_sim.config import sensor_periods
 
+from .dbc import derive_dbc, load_dbc
 from .errors import BenchError, ConfigError
 from .faults import Fault, parse_fault
 from .wire import WireConfig
@@ -72,6 +75,7 @@ __all__ = [
     "RunConfig",
     "Scenario",
     "load_scenario",
+    "scenario_database",
     "scenario_from_mapping",
 ]
 
@@ -217,8 +221,6 @@ class Scenario:
         tank model. Resolving again changes nothing; a resolved scenario runs the same run.
         ``db``: the run's DBC (default: loaded as ``dbc`` says)."""
         if db is None:
-            from .scenario import scenario_database
-
             db = scenario_database(self)
         period_s, phase_s = resolve_timing(self.ecu, db)
         level, speed = sensor_periods(self.sensors, self.ecu.period_s)
@@ -392,3 +394,11 @@ def setting_from_text(path: str, text: str) -> Any:
         return parse_text(hint, text)
     except ValueError as err:
         raise SettingError(path, str(err)) from None
+
+
+def scenario_database(scenario: Scenario) -> Database:
+    """The DBC the run uses: ``scenario.dbc`` (default ``pump.dbc``), or the variant derived
+    from it with ``scenario.resolutions``. Every node and the recorder get this one."""
+    if scenario.dbc.resolutions:
+        return derive_dbc(scenario.dbc.resolutions, scenario.dbc.file)
+    return load_dbc(scenario.dbc.file)

@@ -40,9 +40,9 @@ class Tester:
         db: Database,
         *,
         step_at_s: float | None,
-        setpoint_before_m: float = 0.0,
-        setpoint_after_m: float = 1.0,
-        mode: str = "AUTO",
+        setpoint_before_m: float,
+        setpoint_after_m: float,
+        mode: str,
         period_s: float | None = None,
     ) -> None:
         self._setpoint = pump_dbc.FrameCodec(db, "LevelSetpoint")

@@ -176,6 +176,7 @@ class Bench:
             nodes.db,
             step_at_s=None,
             setpoint_before_m=scenario.run.setpoint_before_m,
+            setpoint_after_m=scenario.run.setpoint_m,
             mode="OPEN_LOOP" if scenario.run.open_loop else "AUTO",
         )
         self._runs += 1

@@ -123,8 +123,8 @@ class Wire:
     bus delivers them. The caller drives time: ``next_event_ns`` says when something
     happens next, ``advance(now_ns)`` makes it happen."""
 
-    def __init__(self, config: WireConfig | None = None) -> None:
-        self.config = c = config or WireConfig(bitrate=500_000)
+    def __init__(self, config: WireConfig) -> None:
+        self.config = c = config
         self._bit_ns = 1e9 / c.bitrate if c.bitrate else 0.0
         self._latency_ns = round(c.latency_s * 1e9)
         self._jitter_ns = round(c.jitter_s * 1e9)

@@ -13,8 +13,9 @@ from .config import (
     tank_height,
     voltage_timeout,
 )
+from .counters import PlantCounters
 from .model import PumpTankModel, PumpTankParams
-from .node import PlantCounters, PlantNode, Probe
+from .node import PlantNode, Probe
 from .power import PowerStage
 from .sensors import LevelSensor, LevelSensorConfig
 

@@ -10,7 +10,6 @@ sample schedules are kept in integer nanoseconds so that instants that coincide 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import can
 import numpy as np
@@ -21,6 +20,7 @@ import pump_dbc
 from pump_dbc import ACCEPTED
 
 from .config import ActuatorConfig, SensorConfig, TankConfig
+from .counters import PlantCounters
 from .model import EMPTY, FREE, FULL, PumpTankModel, PumpTankParams, hold_with_limits
 from .power import NEVER_NS, PowerStage
 from .sensors import LevelSensor
@@ -33,37 +33,6 @@ __all__ = ["PlantCounters", "PlantNode", "Probe"]
 #: overall is at ``n * probe_period_s``. The rows stay valid (the plant never writes into
 #: them). The harness records the true level so.
 Probe = Callable[[float, NDArray[np.float64]], None]
-
-
-@dataclass
-class PlantCounters:
-    """What the plant saw on the bus; faults are counted, never raised."""
-
-    voltage_frames: int = 0
-    rejected: dict[str, int] = field(default_factory=dict)  # E2E status -> count
-    ignored_frames: int = 0  # frames of ids the plant does not receive
-    sensor_clipped: int = 0  # samples outside the DBC range of their signal, or the ADC's
-    overruns: int = 0  # sensor samples skipped because the plant ran a period or more late
-    #: With a supply (``actuator.supply_v``): voltage frames whose command lay outside it,
-    #: the time a clipped command was held, and the volt-seconds the supply cut away above
-    #: its maximum and below its minimum (the integral of |commanded - applied|).
-    supply_clipped_frames: int = 0
-    supply_clipped_s: float = 0.0
-    supply_cut_high_v_s: float = 0.0
-    supply_cut_low_v_s: float = 0.0
-    #: With a tank height (``tank.height_m``): the water that spilled over the top (m^3),
-    #: and the time the tank was full and spilling. With ``tank.floor``: the time the tank
-    #: was empty while the pump ran backwards or stood (the level held at 0).
-    spilled_m3: float = 0.0
-    overflow_s: float = 0.0
-    empty_s: float = 0.0
-    #: With a driver watchdog (``actuator.timeout_s``): the times it switched the motor off
-    #: (no accepted voltage frame for the timeout), and the instants it did, s.
-    voltage_timeouts: int = 0
-    voltage_timeout_at_s: list[float] = field(default_factory=list)
-
-    def reject(self, reason: str) -> None:
-        self.rejected[reason] = self.rejected.get(reason, 0) + 1
 
 
 _CAPTURE = float("nan")  # a frozen sensor's value before its first frozen sample (by identity)

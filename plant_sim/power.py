@@ -7,9 +7,10 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from .counters import PlantCounters
+
 if TYPE_CHECKING:
     from .config import ActuatorConfig
-    from .node import PlantCounters
 
 __all__ = ["NEVER_NS", "PowerStage"]
 

@@ -93,6 +93,7 @@ def example_block() -> str:
     """The README block the example file's marked text makes."""
     examples = (ROOT / "tests" / "test_bench_examples.py").read_text()
     code = examples.split("# bench-examples:begin\n")[1].split("# bench-examples:end")[0]
+    code = code.rstrip() + "\n"  # the formatter's blank lines before the end marker aside
     return f"<!-- bench-examples:begin -->\n```python\n{code}```\n<!-- bench-examples:end -->"
 
 

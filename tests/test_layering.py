@@ -251,3 +251,59 @@ def test_relative_imports_resolve_to_absolute_names(module, is_package, level, t
 def test_a_relative_import_beyond_the_top_is_refused():
     with pytest.raises(ValueError, match="beyond its top-level package"):
         resolve("hilbench.sweep", False, 2, "x")
+
+
+def import_cycles(found: list[Import], modules: set[str]) -> list[list[str]]:
+    """The groups of modules that import each other, directly or round a loop (imports for
+    type checking only and inside functions count: a reader follows them all the same)."""
+    edges: dict[str, set[str]] = {m: set() for m in modules}
+    for imp in found:
+        edges[imp.module] |= {n for n in imp.names if n in modules and n != imp.module}
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    groups: list[list[str]] = []
+
+    def visit(v: str) -> None:  # Tarjan's strongly connected components
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in sorted(edges[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            group = []
+            while True:
+                w = stack.pop()
+                group.append(w)
+                if w == v:
+                    break
+            if len(group) > 1:
+                groups.append(sorted(group))
+
+    for v in sorted(modules):
+        if v not in index:
+            visit(v)
+    return groups
+
+
+def test_no_module_imports_itself_round_a_loop(imports):
+    modules = {module_name(ROOT, p) for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py")}
+    assert import_cycles(imports, modules) == []
+
+
+def test_a_loop_is_found(tmp_path):
+    _write(
+        tmp_path,
+        {
+            "a/__init__.py": "",
+            "a/x.py": "from . import y\n",
+            "a/y.py": "def f():\n    from .z import g\n",
+            "a/z.py": "import a.x\n",
+        },
+    )
+    found = walk(tmp_path, ("a",))
+    modules = {"a", "a.x", "a.y", "a.z"}
+    assert import_cycles(found, modules) == [["a.x", "a.y", "a.z"]]
