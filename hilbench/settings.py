@@ -46,11 +46,9 @@ from nodekit.settings import (
     MIN_PERIOD_S,
     SettingError,
     dump_toml,
-    field_at,
     from_mapping,
     locate,
     nonnegative,
-    parse_text,
     period,
     positive,
     setting,
@@ -381,19 +379,6 @@ def load_scenario(path: str | Path, base: Scenario | None = None) -> Scenario:
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{p}: not a TOML file: {err}") from None
     return scenario_from_mapping(data, str(p), text, base)
-
-
-def setting_from_text(path: str, text: str) -> Any:
-    """A command-line string for the setting at dotted ``path``, as the field's type
-    (``SettingError`` naming the path)."""
-    cls, f = field_at(Scenario, path)
-    from typing import get_type_hints
-
-    hint = get_type_hints(cls)[f.name]
-    try:
-        return parse_text(hint, text)
-    except ValueError as err:
-        raise SettingError(path, str(err)) from None
 
 
 def scenario_database(scenario: Scenario) -> Database:

@@ -481,16 +481,12 @@ def parse_text(hint: Any, text: str) -> Any:
     origin, args = get_origin(inner), get_args(inner)
     try:
         if origin is tuple:
-            parts = [p for p in t.split(",")]
-            elem = args[0] if len(args) == 2 and args[1] is Ellipsis else None
-            return (
-                tuple(
-                    parse_text(elem or a, p)
-                    for p, a in zip(parts, [elem] * len(parts) if elem else args, strict=False)
-                )
-                if (elem or len(parts) == len(args))
-                else _bad(hint, text)
-            )
+            parts = t.split(",")
+            if len(args) == 2 and args[1] is Ellipsis:  # tuple[X, ...]: any length
+                return tuple(parse_text(args[0], p) for p in parts)
+            if len(parts) != len(args):
+                raise ValueError
+            return tuple(parse_text(a, p) for a, p in zip(args, parts, strict=True))
         if inner is float:
             return float(t)
         if inner is int:
@@ -500,7 +496,7 @@ def parse_text(hint: Any, text: str) -> Any:
                 return True
             if t.lower() in ("false", "no", "0", "off"):
                 return False
-            return _bad(hint, text)
+            raise ValueError
     except ValueError:
         return _bad(hint, text)
     return t
