@@ -128,6 +128,39 @@ def _bench_scenario(
     return scenario
 
 
+def _bench_nodes(scenario: Scenario, realtime: bool) -> tuple[Scenario, BenchNodes]:
+    """The nodes of a bench run: those ``build_nodes`` makes, the tester without a scheduled
+    step (the test drives the setpoint); in virtual time on a channel of its own (hilbench's
+    bus is per process, by name)."""
+    if not realtime:
+        scenario = scenario.with_settings([("run.channel", f"hilbench-bench-{next(_channels)}")])
+    nodes = build_nodes(scenario)
+    nodes.tester = Tester(
+        nodes.db,
+        step_at_s=None,
+        setpoint_before_m=scenario.run.setpoint_before_m,
+        setpoint_after_m=scenario.run.setpoint_m,
+        mode="OPEN_LOOP" if scenario.run.open_loop else "AUTO",
+    )
+    return scenario, nodes
+
+
+def _last_step_metrics(nodes: BenchNodes, offset_s: float) -> StepMetrics:
+    """Step metrics of the last setpoint change from the plant's true level; ``offset_s``
+    moves plant time onto the tester's (real time: each runner has its own zero)."""
+    t_step = nodes.tester.command_time_s
+    if t_step is None:
+        raise ConfigError(
+            "bench.metrics: no setpoint change has gone out yet: call "
+            "bench.set_setpoint(...) and bench.advance(...) first"
+        )
+    t, h = nodes.truth.series()
+    try:
+        return step_metrics(t + offset_s, h, t_step=t_step)
+    except ValueError as err:
+        raise ConfigError(f"bench.metrics: {err}: advance past the step first") from None
+
+
 class Bench:
     """A bench under a test's control. ``directory``: where the candump logs go (one per
     ``start``). See the module docstring for time, values and real time."""
@@ -166,19 +199,7 @@ class Bench:
         t = 0."""
         scenario = _bench_scenario(scenario, realtime, sections, settings)
         self.stop()
-        if not realtime:  # a channel of its own (hilbench's bus is per process, by name)
-            scenario = scenario.with_settings(
-                [("run.channel", f"hilbench-bench-{next(_channels)}")]
-            )
-        nodes = build_nodes(scenario)
-        # The test drives the setpoint: the same tester, without the scheduled step.
-        nodes.tester = Tester(
-            nodes.db,
-            step_at_s=None,
-            setpoint_before_m=scenario.run.setpoint_before_m,
-            setpoint_after_m=scenario.run.setpoint_m,
-            mode="OPEN_LOOP" if scenario.run.open_loop else "AUTO",
-        )
+        scenario, nodes = _bench_nodes(scenario, realtime)
         self._runs += 1
         name = slug(scenario.label) or "bench"
         log = self.directory / (f"{name}.log" if self._runs == 1 else f"{name}-{self._runs}.log")
@@ -431,20 +452,8 @@ class Bench:
         """``hilbench.metrics.step_metrics`` of the last setpoint change, from the plant's true
         level (the probe) up to now. Advance long enough for the final value to be the
         settled one: step_metrics takes the last sample as the final value."""
-        nodes = self._require()
-        t_step = nodes.tester.command_time_s
-        if t_step is None:
-            raise ConfigError(
-                "bench.metrics: no setpoint change has gone out yet: call "
-                "bench.set_setpoint(...) and bench.advance(...) first"
-            )
-        t, h = nodes.truth.series()
-        if self._realtime is not None:  # plant time to tester time: each runner has its zero
-            t = t + self._realtime.plant_to_tester_s()
-        try:
-            return step_metrics(t, h, t_step=t_step)
-        except ValueError as err:
-            raise ConfigError(f"bench.metrics: {err}: advance past the step first") from None
+        offset_s = 0.0 if self._realtime is None else self._realtime.plant_to_tester_s()
+        return _last_step_metrics(self._require(), offset_s)
 
     def __repr__(self) -> str:
         if self._nodes is None:
