@@ -32,16 +32,10 @@ IDS = {"Voltage": 0x100, "Level": 0x110, "Speed": 0x120}
 
 
 def _scenario(*settings, name="q"):
-    """PID 12/15/3 at a 10 ms ECU period, short: enough frames, a fraction of a second;
-    then ``settings`` (dotted path, value)."""
+    """The model's defaults (PID 12/15/3, a 10 ms ECU, its task 1 ms after the sensors'
+    sample, the sensors at its period), short: enough frames, a fraction of a second; then
+    ``settings`` (dotted path, value)."""
     base = [
-        ("ecu.kp", 12),
-        ("ecu.ki", 15),
-        ("ecu.kd", 3),
-        ("ecu.period_s", 0.01),
-        ("ecu.phase_s", 0.001),
-        ("sensors.level_period_s", 0.01),
-        ("sensors.speed_period_s", 0.01),
         ("run.step_at_s", 0.105),
         ("run.duration_s", 1.5),
     ]

@@ -49,13 +49,6 @@ def main() -> None:
         for faults in FAULTS:
             s = Scenario(name="PID 12/15/3", faults=faults).with_settings(
                 [
-                    ("ecu.kp", 12),
-                    ("ecu.ki", 15),
-                    ("ecu.kd", 3),
-                    ("ecu.period_s", 0.01),
-                    ("ecu.phase_s", 0.001),
-                    ("sensors.level_period_s", 0.01),
-                    ("sensors.speed_period_s", 0.01),
                     ("run.duration_s", 5.0),
                     ("ecu.monitors.enabled", monitors),
                 ]

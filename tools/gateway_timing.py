@@ -44,13 +44,6 @@ from conftest import kick_width_s  # the tests' reading of the kick, from the lo
 
 PID = Scenario(name="PID 12/15/3").with_settings(
     [
-        ("ecu.kp", 12),
-        ("ecu.ki", 15),
-        ("ecu.kd", 3),
-        ("ecu.period_s", 0.01),
-        ("ecu.phase_s", 0.001),
-        ("sensors.level_period_s", 0.01),
-        ("sensors.speed_period_s", 0.01),
         ("run.step_at_s", 0.305),
     ]
 )
