@@ -1,8 +1,9 @@
 # The two commands of the quick start. Each sets up .venv (once, and again when
 # pyproject.toml changes) and then does its job.
 #
-#   make paper   # hilbench paper: Table I through the bench, into ./hilbench-out
-#   make test    # the whole test suite
+#   make paper      # hilbench paper: Table I through the bench, into ./hilbench-out
+#   make test       # the test suite on this host (no VM, nothing downloaded)
+#   make test-vcan  # the vcan tests inside a QEMU VM (fetches a Debian kernel once)
 #
 # PYTHON picks the interpreter for the venv (3.11 or newer); ARGS passes options on,
 # e.g. make paper ARGS="--ecu-period 0.01", make test ARGS="-k metrics".
@@ -11,7 +12,7 @@ PYTHON ?= python3
 VENV   := .venv
 STAMP  := $(VENV)/.installed
 
-.PHONY: paper test lint bench clean
+.PHONY: paper test test-vcan lint bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,7 +24,10 @@ paper: $(STAMP)
 	$(VENV)/bin/hilbench paper $(ARGS)
 
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest $(ARGS)
+	$(VENV)/bin/python -m pytest -m "not vm" $(ARGS)
+
+test-vcan: $(STAMP)
+	$(VENV)/bin/python -m pytest -m vm -rA $(ARGS)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

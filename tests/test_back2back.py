@@ -329,6 +329,7 @@ def test_attach_with_nobody_there_is_one_line(tmp_path, shared_bus, capsys):
     assert len(err) == 1 and "no ECU on" in err[0] and shared_bus in err[0]
 
 
+@pytest.mark.vm
 @pytest.mark.skipif(HAVE_VCAN or IN_VM, reason="vcan0 is here: the vcan tests ran above")
 def test_vcan_part_inside_the_vm():
     """The vcan tests of this module inside tools/vm-run, on machines whose kernel has no
