@@ -10,7 +10,6 @@ from .ecu import (
     Mode,
     PumpEcu,
     resolve_timing,
-    voltage_limits,
 )
 from .fixed_pid import FixedPid, QFormat
 from .monitors import LATCHED, EcuState, Fault, MonitorConfig, Monitors, TankModel
@@ -34,5 +33,4 @@ __all__ = [
     "QFormat",
     "TankModel",
     "resolve_timing",
-    "voltage_limits",
 ]

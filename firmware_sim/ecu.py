@@ -44,15 +44,7 @@ __all__ = [
     "Mode",
     "PumpEcu",
     "resolve_timing",
-    "voltage_limits",
 ]
-
-
-def voltage_limits(value: tuple[float, float]) -> tuple[float, float]:
-    """Output limits ``(min, max)`` in V as floats, or a ``ValueError`` saying what is wrong
-    (the caller names the setting): finite and ``min < max``. Whether they lie within the
-    DBC's range is the ECU's check, once it has the DBC."""
-    return volt_range(value)
 
 
 class Mode(IntEnum):

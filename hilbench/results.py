@@ -17,9 +17,9 @@ import dataclasses
 import json
 import os
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from .errors import ConfigError
 from .metrics import PAPER_CRITERIA, StepMetrics
@@ -58,9 +58,8 @@ class RunRecord:
     timing: dict[str, Any] | None = None
     wire: dict[str, Any] | None = None
     faults: dict[str, Any] | None = None
-    _optional: tuple[str, ...] = field(
-        default=("paper", "reference", "timing", "wire", "faults"), repr=False
-    )
+    #: Parts left out of the JSON when absent.
+    OPTIONAL: ClassVar[tuple[str, ...]] = ("paper", "reference", "timing", "wire", "faults")
 
     @classmethod
     def from_result(
@@ -116,19 +115,15 @@ class RunRecord:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        out = {
-            f.name: getattr(self, f.name)
-            for f in dataclasses.fields(self)
-            if not f.name.startswith("_")
-        }
-        for key in self._optional:
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        for key in self.OPTIONAL:
             if out[key] is None:
                 del out[key]
         return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> RunRecord:
-        names = {f.name for f in dataclasses.fields(cls) if not f.name.startswith("_")}
+        names = {f.name for f in dataclasses.fields(cls)}
         unknown = set(data) - names
         if unknown:
             raise ConfigError(f"a run record has unknown keys: {', '.join(sorted(unknown))}")

@@ -51,6 +51,7 @@ from nodekit.settings import (
     nonnegative,
     period,
     positive,
+    read_toml,
     setting,
     to_mapping,
     validate,
@@ -356,29 +357,24 @@ def load_scenario(path: str | Path, base: Scenario | None = None) -> Scenario:
     """Read a scenario file; ``base``: the scenario its settings apply to (default: the
     model's defaults). ``ConfigError`` naming the file, the line and the field."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as err:
-        raise ConfigError(f"{p}: cannot read the scenario: {err.strerror}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{p}: not a TOML file (not UTF-8 text)") from None
-    if p.suffix.lower() == ".json":  # a command's JSON: its settings are the scenario
-        import json
-
+    if p.suffix.lower() != ".json":
         try:
-            data = json.loads(text)
-        except json.JSONDecodeError as err:
-            raise ConfigError(f"{p}: not a JSON file: {err}") from None
-        if isinstance(data, dict) and isinstance(data.get("settings"), dict):
-            data = data["settings"]
-        return scenario_from_mapping(data, str(p), None, base)
-    import tomllib
+            data, text = read_toml(p)
+        except SettingError as err:
+            raise ConfigError(str(err)) from None
+        return scenario_from_mapping(data, str(p), text, base)
+    # A command's JSON: its settings are the scenario.
+    import json
 
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{p}: not a TOML file: {err}") from None
-    return scenario_from_mapping(data, str(p), text, base)
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise ConfigError(f"{p}: cannot read: {err.strerror}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{p}: not a JSON file: {err}") from None
+    if isinstance(data, dict) and isinstance(data.get("settings"), dict):
+        data = data["settings"]
+    return scenario_from_mapping(data, str(p), None, base)
 
 
 def scenario_database(scenario: Scenario) -> Database:

@@ -43,14 +43,13 @@ import math
 import os
 import threading
 import time
-import tomllib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from nodekit.settings import SettingError, field_at, leaves
+from nodekit.settings import SettingError, field_at, leaves, read_toml
 
 from .errors import BenchError, ConfigError
 from .faults import FaultPlan
@@ -421,13 +420,10 @@ def _default_controllers(source: str, swept: set[str]) -> list[Controller]:
 
 def load_sweep(path: str | Path) -> SweepSpec:
     """Read and parse a sweep file (``ConfigError`` naming it if it cannot be read)."""
-    path = Path(path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot read: {err.strerror}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise ConfigError(f"{path}: not a TOML file: {err}") from None
+        data, _ = read_toml(path)
+    except SettingError as err:
+        raise ConfigError(str(err)) from None
     return parse_sweep(data, str(path))
 
 

@@ -32,13 +32,10 @@ from .realtime import Node, RealTimeRunner
 
 __all__ = [
     "OneLineParser",
-    "checked",
     "node_main",
     "parse_number",
     "positive_int",
-    "positive_metres",
     "positive_seconds",
-    "volt_pair",
 ]
 
 
@@ -67,41 +64,10 @@ def parse_number(
     return value
 
 
-def checked(check: Callable[[Any], Any], value: Any) -> Any:
-    """``check(value)``, its ``ValueError`` (which says what is wrong) as argparse's error."""
-    try:
-        return check(value)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(str(err)) from None
-
-
-def volt_pair(
-    text: str, check: Callable[[tuple[float, float]], tuple[float, float]]
-) -> tuple[float, float]:
-    """``MIN,MAX`` in volts, then ``check`` (a supply's or an ECU's rule) on the pair."""
-    parts = text.split(",")
-    try:
-        if len(parts) != 2:
-            raise ValueError
-        pair = (float(parts[0]), float(parts[1]))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected MIN,MAX in volts, e.g. 0,24, got {text!r}"
-        ) from None
-    return checked(check, pair)
-
-
 def positive_seconds(text: str) -> float:
     """argparse type: a finite number of seconds > 0."""
     return parse_number(
         text, float, "a number of seconds", lambda v: v > 0, "a positive number of seconds"
-    )
-
-
-def positive_metres(text: str) -> float:
-    """argparse type: a finite number of metres > 0."""
-    return parse_number(
-        text, float, "a number of metres", lambda v: v > 0, "a positive number of metres"
     )
 
 
@@ -375,10 +341,7 @@ def node_settings(
     ``borrowed``: sections of another node of which this one reads only these keys (the
     plant reads the ECU's ``period_s``)."""
     if args.scenario is not None:
-        data = settings.load_toml(args.scenario) if args.scenario.exists() else None
-        if data is None:
-            raise ValueError(f"--scenario {args.scenario}: no such file")
-        text = args.scenario.read_text(encoding="utf-8")
+        data, text = settings.read_toml(args.scenario)
         mine = {f.name for f in dataclasses.fields(root)}
         taken = {k: v for k, v in data.items() if k in mine}
         for section, keys in (borrowed or {}).items():

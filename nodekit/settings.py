@@ -46,13 +46,13 @@ __all__ = [
     "from_mapping",
     "is_section",
     "leaves",
-    "load_toml",
     "locate",
     "nonnegative",
     "parse_text",
     "period",
     "positive",
     "probability",
+    "read_toml",
     "setting",
     "to_mapping",
     "validate",
@@ -509,11 +509,13 @@ def _bad(hint: Any, text: str) -> Any:
 # -- TOML files -----------------------------------------------------------------------------
 
 
-def load_toml(path: str | Path) -> dict[str, Any]:
-    """A TOML file as a dict; ``SettingError`` (path "") saying the file and what is wrong."""
+def read_toml(path: str | Path) -> tuple[dict[str, Any], str]:
+    """A TOML file as a dict, and its text (for ``locate``); ``SettingError`` (path "")
+    saying the file and what is wrong."""
     path = Path(path)
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
+        return tomllib.loads(text), text
     except OSError as err:
         raise SettingError("", f"{path}: cannot read: {err.strerror}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
