@@ -140,6 +140,7 @@ class DbcConfig:
         "(e.g. {Level = 0.001})",
         parse=_resolutions,
         show=dict,
+        keyed=True,
     )
 
     def __post_init__(self) -> None:

@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from nodekit.settings import SettingError, field_at, leaves, read_toml
+from nodekit.settings import SettingError, field_at, leaves, read_toml, value_at
 
 from .errors import BenchError, ConfigError
 from .faults import FaultPlan
@@ -130,19 +130,12 @@ def _unknown(key: str, why: str = "") -> ConfigError:
 
 def apply_setting(scenario: Scenario, key: str, value: Any) -> Scenario:
     """``scenario`` with one setting changed: ``key`` is its dotted path in the settings
-    model (``ecu.period_s``), or ``dbc.resolutions.<signal>`` for one signal's scale;
-    ``value`` is as TOML gives it (lists become tuples; ``"none"`` is None for an optional
-    field). A one-line ``ConfigError`` naming the key for an unknown key or a value of the
-    wrong type or range."""
+    model (``ecu.period_s``, ``dbc.resolutions.Level`` for one signal's scale); ``value``
+    is as TOML gives it (lists become tuples; ``"none"`` is None for an optional field). A
+    one-line ``ConfigError`` naming the key for an unknown key or a value of the wrong type
+    or range."""
     if key in _NOT_SETTINGS or key in _RENAMED or key.startswith("resolution."):
         raise _unknown(key)
-    if key.startswith(_RESOLUTION):  # the signal's scale in a DBC derived for the run
-        name = key[len(_RESOLUTION) :]
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{key}: expected a number (the signal's new scale), got {value!r}")
-        return scenario.with_settings(
-            [("dbc.resolutions", {**dict(scenario.dbc.resolutions), name: float(value)})]
-        )
     try:
         field_at(Scenario, key)
     except SettingError:
@@ -235,14 +228,8 @@ class SweepSpec:
 
 
 def _lookup(scenario: Scenario, key: str) -> Any:
-    if key.startswith(_RESOLUTION):
-        return dict(scenario.dbc.resolutions).get(key[len(_RESOLUTION) :])
-    obj: Any = scenario
-    for part in key.split("."):
-        if obj is None:
-            return None
-        obj = getattr(obj, part)
-    return getattr(obj, "value", obj)  # an enum as the value a file gives
+    value = value_at(scenario, key)
+    return getattr(value, "value", value)  # an enum as the value a file gives
 
 
 def _flatten(table: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:

@@ -210,7 +210,7 @@ def add_setting_flags(parser: Any, root: Any, flags: Sequence[Flag]) -> None:
             )
             continue
         hint = typing.get_type_hints(cls)[field.name]
-        current = _value_at(root, f.paths[0])
+        current = settings.value_at(root, f.paths[0])
         parser.add_argument(
             f.flag,
             dest=_dest(f.flag),
@@ -230,14 +230,6 @@ def shown_value(value: Any) -> str:
     if isinstance(value, tuple):
         return ",".join(shown_value(v) for v in value)
     return str(getattr(value, "value", value))
-
-
-def _value_at(obj: Any, path: str) -> Any:
-    for part in path.split("."):
-        if obj is None:
-            return None
-        obj = getattr(obj, part)
-    return obj
 
 
 def _text_type(hint: Any) -> Callable[[str], Any]:
@@ -290,10 +282,15 @@ def apply_assignments(root: Any, pairs: Sequence[tuple[str, str]]) -> Any:
     type); a ``ValueError`` naming ``--set`` and the path."""
     for path, text in pairs:
         try:
-            cls, field = settings.field_at(type(root), path)
-            value = settings.parse_text(typing.get_type_hints(cls)[field.name], text)
+            hint = settings.value_hint(type(root), path)
+            value = settings.parse_text(hint, text)
+        except settings.SettingError as err:
+            raise ValueError(f"--set {err}") from None
+        except ValueError as err:
+            raise ValueError(f"--set {path}: {err}") from None
+        try:
             root = settings.with_value(root, path, value)
-        except (settings.SettingError, ValueError) as err:
+        except settings.SettingError as err:
             raise ValueError(f"--set {err}") from None
     return root
 

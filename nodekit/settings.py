@@ -56,6 +56,8 @@ __all__ = [
     "setting",
     "to_mapping",
     "validate",
+    "value_at",
+    "value_hint",
     "whole",
     "with_value",
 ]
@@ -100,6 +102,7 @@ def setting(
     factory: Callable[[], Any] | None = None,
     parse: Check | None = None,
     show: Callable[[Any], Any] | None = None,
+    keyed: bool = False,
 ) -> Any:
     """A dataclass field with its documentation and its check.
 
@@ -107,8 +110,9 @@ def setting(
     what is wrong (without the field's name: the error adds it). ``parse(raw)`` turns what
     a file or an option holds (a string, a list) into the field's type before the type is
     checked; ``show(value)`` is its inverse, for ``to_mapping``. ``factory`` for a mutable
-    or nested default."""
-    metadata = {"doc": doc, "check": check, "parse": parse, "show": show}
+    or nested default. ``keyed``: the field holds ``(name, value)`` pairs (a table in a
+    file), and a path may name one of them: ``dbc.resolutions.Level``."""
+    metadata = {"doc": doc, "check": check, "parse": parse, "show": show, "keyed": keyed}
     if factory is not None:
         return dataclasses.field(default_factory=factory, metadata=metadata)
     return dataclasses.field(default=default, metadata=metadata)
@@ -430,7 +434,7 @@ def field_at(cls: type, path: str) -> tuple[type, dataclasses.Field[Any]]:
         raise SettingError(path, f"unknown setting{_nearest(head, names)}")
     f = next(f for f in _fields(cls) if f.name == head)
     inner = _optional(_hints(cls)[head])[1]
-    if not dot:
+    if not dot or (f.metadata.get("keyed") and "." not in rest):
         return cls, f
     if not is_section(inner):
         raise SettingError(path, f"{head} is not a table")
@@ -454,6 +458,9 @@ def with_value(obj: Any, path: str, value: Any) -> Any:
             return dataclasses.replace(obj, **{head: value})
         except SettingError as err:
             raise (err if err.path == head else err.under(head)) from None
+    field = next(f for f in _fields(cls) if f.name == head)
+    if field.metadata.get("keyed") and "." not in rest:
+        return _with_key(obj, field, rest, value)
     inner = _optional(_hints(cls)[head])[1]
     if not is_section(inner):
         raise SettingError(path, f"{head} is not a table")
@@ -468,6 +475,47 @@ def with_value(obj: Any, path: str, value: Any) -> Any:
     except SettingError as err:
         raise err.under(head) from None
     return dataclasses.replace(obj, **{head: new})
+
+
+def _key_hint(cls: Any, f: dataclasses.Field[Any]) -> Any:
+    """The type of one value of a keyed field (``tuple[tuple[str, X], ...]``: ``X``)."""
+    return get_args(get_args(_optional(_hints(cls)[f.name])[1])[0])[1]
+
+
+def _with_key(obj: Any, f: dataclasses.Field[Any], key: str, value: Any) -> Any:
+    """``obj`` with one pair of the keyed field ``f`` set (added, or replaced in place)."""
+    path = f"{f.name}.{key}"
+    hint = _key_hint(type(obj), f)
+    try:
+        value = _coerce(value, hint)
+    except _Mismatch:
+        raise SettingError(path, f"expected {describe(hint)}, got {value!r}") from None
+    pairs = {**dict(getattr(obj, f.name)), key: value}
+    try:
+        return dataclasses.replace(obj, **{f.name: pairs})
+    except SettingError as err:
+        raise SettingError(path, err.reason) from None
+
+
+def value_hint(cls: type, path: str) -> Any:
+    """The type of what a dotted path names: the field's, or one value of a keyed field."""
+    owner, f = field_at(cls, path)
+    if f.metadata.get("keyed") and not path.endswith(f.name):
+        return _key_hint(owner, f)
+    return _hints(owner)[f.name]
+
+
+def value_at(obj: Any, path: str) -> Any:
+    """The value a dotted path names in ``obj`` (None inside an optional section that is
+    off, or for a key a keyed field does not hold)."""
+    head, dot, rest = path.partition(".")
+    value = getattr(obj, head)
+    if not dot or value is None:
+        return value
+    f = next(f for f in _fields(type(obj)) if f.name == head)
+    if f.metadata.get("keyed"):
+        return dict(value).get(rest)
+    return value_at(value, rest)
 
 
 def parse_text(hint: Any, text: str) -> Any:

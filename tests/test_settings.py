@@ -436,3 +436,19 @@ def test_the_plants_view_of_the_ecu_period_is_the_ecus_field():
     _, ecus = ns.field_at(EcuSettings, "ecu.period_s")
     assert plants.default is ecus.default is None
     assert plants.metadata["check"] is ecus.metadata["check"] is ns.period
+
+
+def test_one_signals_resolution_is_a_path_everywhere():
+    """``dbc.resolutions.Level``: the same path on the command line, in Python and in a
+    sweep; a wrong value names the path."""
+    from hilbench.sweep import apply_setting
+
+    cli = scenario_from_args(_run_args("--set", "dbc.resolutions.Level=0.001"))
+    python = Scenario().with_settings([("dbc.resolutions.Level", 0.001)])
+    assert cli == python == apply_setting(Scenario(), "dbc.resolutions.Level", 0.001)
+    assert cli.dbc.resolutions == (("Level", 0.001),)
+    assert ns.value_at(cli, "dbc.resolutions.Level") == 0.001
+    with pytest.raises(ConfigError, match=r"^dbc\.resolutions\.Level: expected a number, got 'x'$"):
+        Scenario().with_settings([("dbc.resolutions.Level", "x")])
+    with pytest.raises(ConfigError, match=r"^--set dbc\.resolutions\.Level: expected a number"):
+        scenario_from_args(_run_args("--set", "dbc.resolutions.Level=x"))
