@@ -3,7 +3,9 @@
 A node package supplies its own options and a function that builds its node from them and
 the DBC; ``node_main`` adds the common ones (``--bus``, ``--dbc``, ``--duration``), opens
 the bus, runs the node in real time until SIGINT/SIGTERM (or ``--duration``), shuts the bus
-down and prints one JSON line with its counters and timing. Bad input is one line on
+down and prints one JSON line with its counters and timing. One JSON line before that, after
+the first step, says the node is running (``started_wall_s``: the wall-clock time of its
+time 0), for a script that waits on it. Bad input is one line on
 stderr and exit status 2; a signal is a clean stop, exit 0.
 """
 
@@ -151,6 +153,12 @@ def _run(
         parser.exit(2, f"{prog}: error: {err}\n")
     runner = RealTimeRunner(node, bus)
     runner.stop = stopping
+
+    def started() -> None:  # a line a script can wait for before starting the next node
+        line = {"node": node.name, "bus": args.bus, "started_wall_s": runner.wall0_s}
+        print(json.dumps(line), flush=True)
+
+    runner.on_first_step = started
     try:
         stats = runner.run(until_s=args.duration)
     finally:

@@ -127,6 +127,9 @@ class RealTimeRunner:
         #: Wall-clock time (s) of the node's time 0, once ``run`` has started: how to put
         #: several nodes' times (each starts its own clock) on one axis.
         self.wall0_s: float | None = None
+        #: Called once, right after the node's first step (its frames sent): the moment
+        #: a node is running, for whoever waits on it (a line on stdout, an event).
+        self.on_first_step: Callable[[], None] | None = None
 
     def run(self, until_s: float | Callable[[], float] | None = None) -> TimingStats:
         """Step the node until ``stop`` is set or its next deadline is past ``until_s`` (node
@@ -183,4 +186,6 @@ class RealTimeRunner:
             last_now = now
             if node.next_deadline() <= now:
                 stats.late_steps += 1
+            if stats.steps == 1 and self.on_first_step is not None:
+                self.on_first_step()
         return stats

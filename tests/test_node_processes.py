@@ -11,9 +11,12 @@ import json
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
+
+pytestmark = pytest.mark.slow  # processes, real time or whole scenarios
 
 
 def _start(module, *args):
@@ -23,6 +26,18 @@ def _start(module, *args):
         stderr=subprocess.PIPE,
         text=True,
     )
+
+
+def _readline_within(proc, timeout_s):
+    """The process's next stdout line, or fail after ``timeout_s`` (readline alone blocks)."""
+    lines = []
+    reader = threading.Thread(target=lambda: lines.append(proc.stdout.readline()), daemon=True)
+    reader.start()
+    reader.join(timeout_s)
+    if not lines or not lines[0]:
+        proc.kill()
+        pytest.fail(f"no line from the node within {timeout_s} s: {proc.stderr.read()}")
+    return lines[0]
 
 
 @pytest.mark.parametrize(
@@ -35,16 +50,22 @@ def _start(module, *args):
 def test_a_signal_stops_the_node_cleanly_with_a_summary(module, args, sig):
     proc = _start(module, *args)
     try:
-        time.sleep(2.0)  # interpreter start-up, then up to 1 s to the aligned start
+        # Wait for the event, not for a guess at start-up time: the line the node prints
+        # after its first step (a generous deadline, for a loaded host).
+        first = _readline_within(proc, 60.0)
         proc.send_signal(sig)
-        out, err = proc.communicate(timeout=20)
+        out, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, err
     assert err == ""
+    node = {"plant_sim": "plant", "firmware_sim": "ecu"}[module]
+    started = json.loads(first)
+    assert started["node"] == node and started["bus"] == "virtual:proc"
+    assert abs(started["started_wall_s"] - time.time()) < 120
     summary = json.loads(out.strip().splitlines()[-1])
-    assert summary["node"] == {"plant_sim": "plant", "firmware_sim": "ecu"}[module]
+    assert summary["node"] == node
     assert summary["timing"]["steps"] > 0 and summary["timing"]["send_errors"] == 0
     assert summary["timing"]["frames_out"] >= summary["timing"]["steps"]
     assert summary["counters"] is not None
