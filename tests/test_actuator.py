@@ -236,6 +236,7 @@ BAD = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", ["run", "paper"])
 @pytest.mark.parametrize("args,culprit", BAD, ids=[" ".join(a) for a, _ in BAD])
 def test_bad_actuator_options_are_one_line(command, args, culprit, tmp_path, capsys):

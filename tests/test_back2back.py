@@ -33,6 +33,8 @@ from hilbench.realtime import node_commands
 from hilbench.scenario import Scenario
 from nodekit import open_bus
 
+pytestmark = pytest.mark.slow  # processes, real time or whole scenarios
+
 HAVE_VCAN = Path("/sys/class/net/vcan0").exists()
 #: Seconds after the step: the emulated VM settles more slowly than the paper's loop.
 DURATION = "5" if IN_VM else "2.2"

@@ -340,7 +340,13 @@ def _materialise(tmp: Path, args: list[str]) -> list[str]:
     return out
 
 
-@pytest.mark.parametrize("case", CASES, ids=[_row_id(c) for c in CASES])
+# A node process's case starts an interpreter (about half a second): slow.
+PARAMS = [
+    pytest.param(c, id=_row_id(c), marks=() if c[0] == HB else pytest.mark.slow) for c in CASES
+]
+
+
+@pytest.mark.parametrize("case", PARAMS)
 def test_bad_input_is_one_line_exit_2_no_traceback(case, tmp_path, capsys):
     who, args, culprit = case
     args = _materialise(tmp_path, args)

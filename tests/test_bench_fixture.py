@@ -51,6 +51,7 @@ def test_the_fixture_comes_from_the_installed_plugin(request):
     assert "def bench" not in (ROOT / "tests" / "conftest.py").read_text()  # no local one
 
 
+@pytest.mark.slow
 def test_a_project_without_conftest_gets_it_and_it_cleans_up_after_a_failure(pytester_dir):
     """A fresh directory, no conftest: the first test fails with a real-time bench running;
     the second finds no bench thread and no open bus left."""
@@ -165,6 +166,7 @@ def test_a_setpoint_goes_out_at_once_then_every_cycle(bench):
     assert bench.signal("LevelSetpoint.Mode") == "AUTO"
 
 
+@pytest.mark.slow
 def test_p_controller_settles_at_the_papers_steady_state(bench):
     """P 10: h = Kp K / (1 + Kp K) of the setpoint (K the open loop's 0.495, so 4.95/5.95 of
     it, Table I's 0.832)."""
@@ -184,6 +186,7 @@ def test_p_controller_settles_at_the_papers_steady_state(bench):
     assert m.initial == 0.0
 
 
+@pytest.mark.slow
 def test_open_loop_settles_at_the_plant_gain(bench):
     bench.start(settings={"run.open_loop": True})
     assert bench.nodes.tester.mode == "OPEN_LOOP"
@@ -291,6 +294,7 @@ def test_send_is_e2e_protected_and_reaches_the_ecu(bench):
     assert sent == [pytest.approx(0.2)]
 
 
+@pytest.mark.slow
 def test_metrics_of_the_last_change_from_the_plant_truth(bench):
     bench.start(settings={"ecu.kp": 10, "ecu.ki": 0, "ecu.kd": 0, "ecu.phase_s": 0.0})
     bench.set_setpoint(1.0)
@@ -414,6 +418,7 @@ def test_stop_is_idempotent_and_a_stopped_bench_says_so(tmp_path):
 # -- real time (python-can's virtual bus; short, nothing timed) -----------------------------
 
 
+@pytest.mark.slow
 def test_real_time_on_a_named_virtual_bus(bench):
     bench.start(realtime=True, bus="virtual:bench-fixture-rt")
     status = bench.expect("EcuStatus", within=1.0, State="RUN")

@@ -9,6 +9,8 @@ import pytest
 
 from hilbench.reference import reference_metrics
 
+pytestmark = pytest.mark.slow  # processes, real time or whole scenarios
+
 CLOSED_LOOP = ["P 10", "PI 10/10", "PD 10/5", "PID 12/15/3", "PID 9/15/2"]
 KEYS = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state")
 

@@ -65,6 +65,7 @@ BAD_OPTIONS = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "args,culprit", BAD_OPTIONS, ids=[" ".join(a) or "none" for a, _ in BAD_OPTIONS]
 )
@@ -105,6 +106,7 @@ def test_unwritable_out(tmp_path, capsys):
     assert "--out" in _one_line(err)
 
 
+@pytest.mark.slow
 def test_json_path_that_is_a_folder(tmp_path, capsys):
     folder = tmp_path / "taken"
     folder.mkdir()
@@ -128,6 +130,7 @@ def test_json_path_that_is_a_folder(tmp_path, capsys):
     assert "--json" in line and str(folder) in line
 
 
+@pytest.mark.slow
 def test_as_a_new_user_sees_it(tmp_path):
     """Through the installed console script, as a user types it."""
     proc = subprocess.run(
@@ -168,6 +171,7 @@ def test_e2e_signals_in_the_wrong_place(tmp_path, capsys):
     assert str(moved) in line and "TankLevel.Crc" in line and "profile 2" in line
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_the_suite_and_leaves_complete_logs(tmp_path):
     """SIGINT to the process group (what Ctrl-C does) while two runs are under way: exit 130
     with one line, no further run starts, and both logs parse to their last line."""

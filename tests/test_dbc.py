@@ -59,6 +59,7 @@ def test_loads_strict_with_senders_units_and_cycle_times():
     assert by_name["PumpSpeed"].get_signal_by_name("Speed").unit == "rad/s"
 
 
+@pytest.mark.slow
 def test_cantools_dump_shows_it():
     out = subprocess.run(
         [sys.executable, "-m", "cantools", "dump", str(DBC)],
@@ -71,6 +72,7 @@ def test_cantools_dump_shows_it():
     assert "Cycle time:     10 ms" in out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "case", ["Open loop", "P 10", "PI 10/10", "PD 10/5", "PID 12/15/3", "PID 9/15/2"]
 )

@@ -69,6 +69,7 @@ def test_bench_matches_independent_sampled_data_simulation(gains, tmp_path):
     assert np.max(np.abs(result.level_m[:n] - h[:n])) < 1e-7
 
 
+@pytest.mark.slow
 def test_sampling_adds_the_lag_theory_predicts(tmp_path):
     """A ZOH at period T acts like a delay of about T/2: less phase margin, more overshoot.
 

@@ -105,6 +105,7 @@ def test_bad_lines_are_in_the_summary(tmp_path, capsys):
     assert "1 line(s) not understood and skipped: 8" in err
 
 
+@pytest.mark.slow
 def test_a_closed_pipe_ends_it_quietly(tmp_path):
     """``hilbench dump LOG | head -1``: status 141, nothing on stderr but what came before."""
     path = tmp_path / "long.log"

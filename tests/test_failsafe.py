@@ -459,6 +459,7 @@ def test_bad_settings_name_the_field(field, value):
         )
 
 
+@pytest.mark.slow
 def test_a_scenario_with_a_high_high_level_stops_the_pump_there(tmp_path):
     """Open loop at 1 V fills the paper's tank towards 0.495 m; with high-high at 0.3 m the
     ECU (RUN from 0 s: the first level comes then) commands 0 V from the control cycle of the first
@@ -755,6 +756,7 @@ def test_bad_model_settings_name_the_field(model, config, field):
         PumpEcu(pump_dbc.load(DBC), EcuConfig(kp=1.0, ki=0, kd=0, phase_s=0.0, monitors=monitors))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "settings",
     [

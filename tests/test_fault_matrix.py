@@ -24,6 +24,8 @@ from hilbench.fault_matrix import (
     thresholds,
 )
 
+pytestmark = pytest.mark.slow  # processes, real time or whole scenarios
+
 ALL = [(case, c) for case in CASES for c in CONTROLLERS]
 
 

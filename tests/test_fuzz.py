@@ -111,6 +111,7 @@ ECU_CONFIGS = st.sampled_from(
 )
 
 
+@pytest.mark.slow
 @FUZZ
 @given(
     config=ECU_CONFIGS,
@@ -138,6 +139,7 @@ def test_ecu_never_raises_and_never_commands_beyond_its_limits(config, cycles):
             DB.decode_message(m.arbitration_id, m.data)
 
 
+@pytest.mark.slow
 @FUZZ
 @given(
     cycles=st.lists(st.lists(payloads([VOLTAGE]), max_size=3), min_size=1, max_size=30),

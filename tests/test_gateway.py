@@ -194,6 +194,7 @@ def test_seeded_loss_drops_the_frames_the_virtual_time_wire_drops():
     assert abs(lost - n * p) <= 5 * math.sqrt(n * p * (1 - p))
 
 
+@pytest.mark.slow
 def test_realtime_run_with_latency_overshoots_as_virtual_time_says(tmp_path, capsys):
     """``hilbench run --realtime --latency 0.02`` on threads: the ECU on its own bus behind
     the gateway. Virtual time says about 32 % overshoot with 20 ms each way against about
@@ -290,6 +291,7 @@ def test_bad_combinations_are_one_line(args, says, tmp_path, capsys):
     assert len(err) == 1 and says in err[0], err
 
 
+@pytest.mark.slow
 def test_gateway_process_between_two_shared_buses_stops_cleanly_on_sigterm(tmp_path):
     """``python -m hilbench gateway`` between two python-can-remote buses (separate
     servers, so separate buses): frames cross, SIGTERM stops it with its summary, exit 0."""

@@ -29,6 +29,8 @@ import pytest
 
 from conftest import DBC
 
+pytestmark = pytest.mark.slow  # processes, real time or whole scenarios
+
 DB = cantools.database.load_file(str(DBC))
 COUNTED = {m.frame_id: m for m in DB.messages if "Counter" in {s.name for s in m.signals}}
 

@@ -31,6 +31,7 @@ def _short(interface="hilbench"):
     )
 
 
+@pytest.mark.slow
 def test_same_inputs_give_a_byte_identical_log(tmp_path):
     a = run_scenario(_short(), tmp_path / "a.log")
     b = run_scenario(_short(), tmp_path / "b.log")
@@ -38,6 +39,7 @@ def test_same_inputs_give_a_byte_identical_log(tmp_path):
     assert a.bench == b.bench
 
 
+@pytest.mark.slow
 def test_the_log_is_what_can_logger_writes(tmp_path, monkeypatch):
     """The recorder builds the candump writer itself (can.Logger costs ~3 ms a call):
     the bytes must be python-can's own."""
@@ -50,6 +52,7 @@ def test_the_log_is_what_can_logger_writes(tmp_path, monkeypatch):
     assert type(can.Logger(str(tmp_path / "x.log"))) is can.CanutilsLogWriter
 
 
+@pytest.mark.slow
 def test_a_run_to_devnull_writes_no_log_and_measures_the_same(tmp_path):
     import os
 
@@ -66,6 +69,7 @@ def test_a_run_to_devnull_writes_no_log_and_measures_the_same(tmp_path):
         Recorder(os.devnull, db.get_message_by_name("TankLevel"), traffic=TrafficStats(db))
 
 
+@pytest.mark.slow
 def test_both_interfaces_carry_the_same_traffic(tmp_path):
     """python-can's own virtual bus and ours: same frames, same order, same bytes."""
     run_scenario(_short(interface="hilbench"), tmp_path / "lean.log")
@@ -82,6 +86,7 @@ def test_log_is_candump_format(tmp_path):
     assert times == sorted(times)
 
 
+@pytest.mark.slow
 def test_cantools_decode_cli_decodes_every_frame(paper_run):
     """``cantools decode dbc/pump.dbc < log``: no unknown id, no wrong size, no failure."""
     out, data = paper_run
@@ -124,6 +129,7 @@ def _decoded_level(log_path):
     return np.array(t), np.array(h)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["P 10", "PD 10/5", "PID 12/15/3", "PID 9/15/2"])
 def test_metrics_from_the_decoded_log_equal_the_json(paper_run, case):
     out, data = paper_run

@@ -278,6 +278,7 @@ def bench_log(tmp_path_factory):
     return out / "virtual.log"
 
 
+@pytest.mark.slow
 def test_cantools_decode_reads_the_bench_log(bench_log):
     """``python -m cantools decode pump.dbc < LOG``: every line decoded, to the values
     cantools' library gives for the bytes on that line (parsed from the text by hand)."""

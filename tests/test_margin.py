@@ -137,6 +137,7 @@ def test_bench_verdict_flips_across_the_reported_margin(name, tmp_path):
     assert all(t.meets for t in r.trials if t.value <= r.passes)
 
 
+@pytest.mark.slow
 def test_margin_command_prints_the_table_and_writes_json(tmp_path, capsys):
     status = main(
         [
@@ -200,6 +201,7 @@ def test_set_period_keeps_independent_sensor_periods():
     assert _periods(t) == (0.004, 0.0005, 0.002)
 
 
+@pytest.mark.slow
 def test_period_margin_brackets_where_the_analytic_prediction_crosses_the_criterion():
     """A known case from an independent oracle: hilbench.predict (the exact discrete loop,
     no bench run) gives PID 12/15/3's overshoot as a function of the period; the bench's

@@ -45,6 +45,7 @@ def _close(got, want, abs_tol):
         assert got[key] == pytest.approx(value, abs=abs_tol), key
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "args",
     [
@@ -63,6 +64,7 @@ def test_agrees_with_the_runs_own_json(tmp_path, capsys, args):
     assert counts == row["frames"]
 
 
+@pytest.mark.slow
 def test_with_a_wire_the_step_is_when_the_frame_arrived_and_step_at_gives_the_json(
     tmp_path, capsys
 ):

@@ -297,6 +297,7 @@ def test_the_delay_is_continuous_across_whole_periods():
 # -- the continuous limit ---------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_prediction_tends_to_the_continuous_reference_as_the_period_shrinks():
     gains = (12, 15, 3)
     periods = (0.002, 0.0005, 0.0001)

@@ -50,6 +50,7 @@ def test_reference_reproduces_table_i(row):
         assert abs(value - float(text)) <= _unit(text) + 1e-12, (row[0], value, text)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("row", TABLE_I, ids=[r[0] for r in TABLE_I])
 def test_reference_agrees_with_python_control(row):
     """Our transfer function and metrics against python-control's ``step_info`` (oracle)."""

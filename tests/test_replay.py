@@ -72,6 +72,7 @@ def test_player_instants_are_on_the_nodes_ns_grid():
     assert player.next_deadline() == float("inf")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("period", "phase", "motor_frames"),
     [
@@ -130,6 +131,7 @@ def test_replay_of_a_drop_fault_fails_safe_at_the_same_instant(tmp_path):
     assert result.ecu.counters.faults.get("LEVEL_TIMEOUT", 0) >= 1
 
 
+@pytest.mark.slow
 def test_replay_with_a_changed_ecu_diverges_at_the_first_cycle_after_the_step(tmp_path, capsys):
     """Kd 3 -> 2: the same until the step (error 0, every term 0); at the first control
     cycle after the step (0.5 s, the paper preset's ECU steps with the tester) the ideal

@@ -32,6 +32,7 @@ def test_virtual_run_equals_run_scenario(tmp_path):
     assert (tmp_path / row["log"]).read_bytes() == (tmp_path / "again.log").read_bytes()
 
 
+@pytest.mark.slow
 def test_realtime_run_agrees_with_virtual_and_reports_timing(tmp_path, capsys):
     """Real seconds: about 3 s. Bounds from the issue: 1.5 points, 10 %."""
     args = ["run", "--duration", "2.2", "--step-at", STEP_AT]

@@ -326,6 +326,7 @@ def test_sensors_follow_the_ecu_period_unless_set():
 CRITERIA = {"settling_time_s": 2.0, "overshoot_pct": 5.0, "steady_state_error": 0.01}
 
 
+@pytest.mark.slow
 def test_small_sweep_through_the_cli(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["sweep", str(write(tmp_path, SMALL)), "--out", str(out), "--jobs", "1"]) == 0
@@ -468,6 +469,7 @@ class SyncExecutor(Executor):
         return future
 
 
+@pytest.mark.slow
 def test_any_executor_gives_the_same_rows(tmp_path):
     spec = load_sweep(write(tmp_path, TWO_BY_TWO))
     results = {}
@@ -488,6 +490,7 @@ def test_any_executor_gives_the_same_rows(tmp_path):
     assert all(r["bus_load"] == 0.0 and r["frames_lost"] == 0 for r in results["none"])
 
 
+@pytest.mark.slow
 def test_two_swept_settings_give_a_pass_fail_map_and_kept_logs_are_the_runs_logs(tmp_path):
     spec = load_sweep(write(tmp_path, TWO_BY_TWO))
     summary = run_sweep(spec, tmp_path / "out", logs=True)
@@ -524,6 +527,7 @@ def test_two_swept_settings_give_a_pass_fail_map_and_kept_logs_are_the_runs_logs
     )
 
 
+@pytest.mark.slow
 def test_a_run_that_raises_is_a_row(tmp_path):
     # The ECU's task 3 ms into its period: fine at 5 ms, impossible at 2 ms.
     spec = load_sweep(
@@ -599,6 +603,7 @@ def test_progress_bar_draws_to_its_stream():
     assert text.endswith("\n") and "[##########] 10/10" in text
 
 
+@pytest.mark.slow
 def test_dask_client_executor(tmp_path):
     distributed = pytest.importorskip("distributed")
     spec = load_sweep(write(tmp_path, TWO_BY_TWO))

@@ -172,6 +172,7 @@ def _digest(path):
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+@pytest.mark.slow
 def test_limits_that_are_never_reached_leave_the_log_byte_identical(tmp_path):
     """Off by default; and a 5 m top with a floor, never reached by the PID preset (peak
     about 1.5 m, never below 0 from the start), gives the very same frames."""

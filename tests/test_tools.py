@@ -6,7 +6,11 @@ import importlib.util
 import json
 import sys
 
+import pytest
+
 from conftest import ROOT
+
+pytestmark = pytest.mark.slow  # processes, real time or whole scenarios
 
 
 def _load(name, path):
