@@ -15,6 +15,7 @@ setpoint with nothing lost or rejected.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -68,12 +69,22 @@ def shared_bus(request):
         yield spec
 
 
-def _check_against_virtual(real, virtual):
-    """The issue's bounds on the host; in the VM, that the loop works and settles."""
-    detail = (real["bus"], virtual["bus"], real["timing"].get("runners"))
-    assert real["bus"]["steady_state"] == pytest.approx(1.0, abs=0.05), detail
+def _moved_to(metrics, start, target, detail):
+    """The level went to the target: on the host, settled within 5 cm of it; in the VM,
+    at least half of the way there. The emulated CPU runs the 10 ms loop at 10-30 ms (it
+    cannot hold the period, and a loaded host makes it worse), and how far a loop that slow
+    settles in a few seconds says how fast the host was, not what the nodes do."""
     if IN_VM:
-        assert real["bus"]["overshoot_pct"] < 100, detail  # stable, if slow
+        assert abs(metrics["steady_state"] - target) < abs(start - target) / 2, detail
+    else:
+        assert metrics["steady_state"] == pytest.approx(target, abs=0.05), detail
+
+
+def _check_against_virtual(real, virtual):
+    """The bounds against virtual time on the host; in the VM, that the loop works."""
+    detail = (real["bus"], virtual["bus"], real["timing"].get("runners"))
+    _moved_to(real["bus"], 0.0, 1.0, detail)
+    if IN_VM:
         return
     assert abs(real["bus"]["overshoot_pct"] - virtual["bus"]["overshoot_pct"]) <= 1.5, detail
     assert real["bus"]["settling_time_s"] == pytest.approx(
@@ -123,11 +134,7 @@ def test_candump_beside_the_bench_captures_what_cantools_decodes(tmp_path):
     """candump -L vcan0 (can-utils), started beside the bench, sees the same frames as the
     bench's own log, in the same order; cantools decode reads every captured frame."""
     capture = tmp_path / "candump.log"
-    with capture.open("wb") as f:
-        candump = subprocess.Popen(["candump", "-L", "vcan0"], stdout=f, stderr=subprocess.PIPE)
-    try:
-        time.sleep(0.2)  # candump's socket is bound before the first frame
-        assert candump.poll() is None, candump.stderr.read() if candump.stderr else ""
+    with _candump(capture):
         status = main(
             [
                 "run",
@@ -144,9 +151,6 @@ def test_candump_beside_the_bench_captures_what_cantools_decodes(tmp_path):
             ]
         )
         assert status == 0
-    finally:
-        candump.send_signal(signal.SIGINT)
-        candump.wait(timeout=10)
     row = run_json(tmp_path / "r" / "run.json")
     ours = _frames(tmp_path / "r" / row["log"])
     theirs = _frames(capture)
@@ -208,18 +212,49 @@ def test_canplayer_plays_a_bench_log_onto_vcan(tmp_path):
     row = run_json(tmp_path / "v" / "run.json")
     log = tmp_path / "v" / row["log"]
     capture = tmp_path / "played.log"
-    with capture.open("wb") as f:
-        candump = subprocess.Popen(["candump", "-L", "vcan0"], stdout=f, stderr=subprocess.PIPE)
-    try:
-        time.sleep(0.2)
-        assert candump.poll() is None, candump.stderr.read() if candump.stderr else ""
+    with _candump(capture):
         subprocess.run(["canplayer", "-I", str(log)], check=True, timeout=120, capture_output=True)
-        time.sleep(0.2)
+    assert _frames(capture) == _frames(log)
+    _check_capture_metrics(capture, row["bus"], time_tol_s=0.02)
+
+
+#: Not in the DBC: the frame the tests send to see that candump is listening, and that it
+#: has written everything before it.
+PROBE = f" {0x7FF:03X}#"
+
+
+@contextlib.contextmanager
+def _candump(capture, timeout_s=60.0):
+    """``candump -L vcan0`` into ``capture`` around the block. It is listening once a probe
+    frame sent on vcan0 shows up in its output (waited for, with a deadline for a loaded
+    host, rather than a fixed sleep); after the block, a second probe's line says every frame
+    before it is written. The probes are then left out of ``capture``."""
+    raw = capture.with_suffix(".raw")
+    with raw.open("wb") as f:
+        candump = subprocess.Popen(["candump", "-L", "vcan0"], stdout=f, stderr=subprocess.PIPE)
+
+    def probe(more_than):
+        """Send probes until candump has written one more than ``more_than``, last."""
+        deadline = time.monotonic() + timeout_s
+        with can.Bus(interface="socketcan", channel="vcan0") as bus:
+            while True:
+                lines = raw.read_text().splitlines()
+                if lines and PROBE in lines[-1] and sum(PROBE in x for x in lines) > more_than:
+                    return sum(PROBE in x for x in lines)
+                assert candump.poll() is None, candump.stderr.read()
+                assert time.monotonic() < deadline, f"candump wrote no probe frame in {timeout_s} s"
+                bus.send(can.Message(arbitration_id=0x7FF, is_extended_id=False, data=b""))
+                time.sleep(0.05)
+
+    try:
+        seen = probe(0)
+        yield
+        probe(seen)
     finally:
         candump.send_signal(signal.SIGINT)
         candump.wait(timeout=10)
-    assert _frames(capture) == _frames(log)
-    _check_capture_metrics(capture, row["bus"], time_tol_s=0.02)
+    lines = raw.read_text().splitlines(keepends=True)
+    capture.write_text("".join(line for line in lines if PROBE not in line))
 
 
 def _check_capture_metrics(capture, expected, *, time_tol_s):
@@ -283,9 +318,12 @@ def test_attach_to_running_nodes_then_stop_them_with_sigterm(tmp_path, shared_bu
         up = run_json(tmp_path / "up" / "run.json")
         assert up["timing"]["attached"] is True and up["kp"] is None
         # The period from the frames: the median interval, longer where the ECU overran
-        # (in the emulated VM it overruns often).
-        assert up["timing"]["ecu_period_s"] == pytest.approx(0.01, rel=0.5 if IN_VM else 0.02)
-        assert up["bus"]["steady_state"] == pytest.approx(1.0, abs=0.05)
+        # (in the emulated VM it overruns often: there, only never shorter than 10 ms).
+        if IN_VM:
+            assert up["timing"]["ecu_period_s"] >= 0.0095
+        else:
+            assert up["timing"]["ecu_period_s"] == pytest.approx(0.01, rel=0.02)
+        _moved_to(up["bus"], 0.0, 1.0, up["bus"])
         assert up["timing"]["frames_lost"] == {}
         # A second session on the same nodes, from where the first one left the tank.
         assert (
@@ -305,7 +343,7 @@ def test_attach_to_running_nodes_then_stop_them_with_sigterm(tmp_path, shared_bu
             == 0
         )
         down = run_json(tmp_path / "down" / "run.json")
-        assert down["bus"]["steady_state"] == pytest.approx(0.5, abs=0.05)
+        _moved_to(down["bus"], 1.0, 0.5, down["bus"])
         assert down["bus"]["rise_time_s"] > 0  # a step down is measured like a step up
     finally:
         for proc in procs.values():
@@ -320,7 +358,13 @@ def test_attach_to_running_nodes_then_stop_them_with_sigterm(tmp_path, shared_bu
         assert summary["node"] == name and summary["timing"]["send_errors"] == 0
         assert summary["counters"]["rejected"] == {}
     ecu = json.loads(results["ecu"][0].strip().splitlines()[-1])["counters"]
-    assert ecu["control_cycles"] > 2 * float(DURATION) / 0.01
+    # Two sessions' worth of 10 ms cycles: the ECU kept running between them. In the VM,
+    # where it overruns and skips cycles, more than one session's worth at the median
+    # interval it was measured to keep.
+    if IN_VM:
+        assert ecu["control_cycles"] > float(DURATION) / up["timing"]["ecu_period_s"]
+    else:
+        assert ecu["control_cycles"] > 2 * float(DURATION) / 0.01
 
 
 def test_attach_with_nobody_there_is_one_line(tmp_path, shared_bus, capsys):
