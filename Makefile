@@ -2,7 +2,8 @@
 # pyproject.toml changes) and then does its job.
 #
 #   make paper      # hilbench paper: Table I through the bench, into ./hilbench-out
-#   make test       # the test suite on this host (no VM, nothing downloaded)
+#   make test       # the test suite on this host (no VM, nothing downloaded), on every core
+#   make test-fast  # the same without the slow tests (-m "not slow"): the edit-test loop
 #   make test-vcan  # the vcan tests inside a QEMU VM (fetches a Debian kernel once)
 #
 # PYTHON picks the interpreter for the venv (3.11 or newer); ARGS passes options on,
@@ -12,7 +13,7 @@ PYTHON ?= python3
 VENV   := .venv
 STAMP  := $(VENV)/.installed
 
-.PHONY: paper test test-vcan lint bench clean
+.PHONY: paper test test-fast test-vcan lint bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -24,7 +25,10 @@ paper: $(STAMP)
 	$(VENV)/bin/hilbench paper $(ARGS)
 
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest -m "not vm" $(ARGS)
+	$(VENV)/bin/python -m pytest -m "not vm" -n auto $(ARGS)
+
+test-fast: $(STAMP)
+	$(VENV)/bin/python -m pytest -m "not vm and not slow" $(ARGS)
 
 test-vcan: $(STAMP)
 	$(VENV)/bin/python -m pytest -m vm -rA $(ARGS)
