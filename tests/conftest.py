@@ -112,23 +112,42 @@ def kick_width_s(log, period_s=0.01):
     return math.nan
 
 
+def host_fell_behind(row, log, *, kick_tol_s=MAX_KICK_ERROR_S, max_overruns=0):
+    """Why a real-time run is no fair comparison with virtual time, from its own traffic
+    (``None`` if the host kept up): more than ``MAX_STALE`` stale commands, a derivative
+    kick more than ``kick_tol_s`` off one period, more ECU overruns than ``max_overruns``,
+    or, through a gateway, frames forwarded more than 1 ms late at the 99th percentile."""
+    t = row["timing"]
+    stale = t["stale_commands"] / max(t["sensor_to_actuator_latency_us"]["n"], 1)
+    kick = kick_width_s(log)
+    overruns = t.get("ecu_overruns", 0)
+    wire = row.get("wire") or {}
+    late_us = (wire.get("lateness_us") or {}).get("p99") if wire.get("gateway") else None
+    why = f"{100 * stale:.1f} % stale, kick {kick * 1e3:.2f} ms, {overruns} ECU overruns"
+    if late_us is not None:
+        why += f", gateway p99 {late_us:.0f} us late"
+    kept_up = (
+        stale <= MAX_STALE
+        and abs(kick - 0.01) <= kick_tol_s
+        and overruns <= max_overruns
+        and (late_us is None or late_us <= 1000)
+    )
+    return None if kept_up else why
+
+
 def realtime_run(args, out, tries=5):
-    """Run the real-time leg until the host kept up (at most 1 % stale commands, the kick
-    within 0.1 ms of a period, no control cycle skipped), up to ``tries`` times; skip, saying why,
-    if it never did.
-    The caller then checks the bounds."""
+    """Run the real-time leg until the host kept up (``host_fell_behind``: at most 1 % stale
+    commands, the kick within 0.1 ms of a period, no control cycle skipped), up to
+    ``tries`` times; skip, saying why, if it never did. The caller then checks the bounds."""
     why = []
     for i in range(tries):
         assert main([*args, "--realtime", "--out", str(out / f"try{i}")]) == 0
         row = run_json(out / f"try{i}" / "run.json")
-        t = row["timing"]
-        stale = t["stale_commands"] / max(t["sensor_to_actuator_latency_us"]["n"], 1)
-        kick = kick_width_s(out / f"try{i}" / row["log"])
-        overruns = t.get("ecu_overruns", 0)
-        if stale <= MAX_STALE and abs(kick - 0.01) <= MAX_KICK_ERROR_S and not overruns:
+        behind = host_fell_behind(row, out / f"try{i}" / row["log"])
+        if behind is None:
             row["_dir"] = str(out / f"try{i}")
             return row
-        why.append(f"{100 * stale:.1f} % stale, kick {kick * 1e3:.2f} ms, {overruns} ECU overruns")
+        why.append(behind)
     pytest.skip(f"host too busy for a real-time comparison in {tries} tries: {'; '.join(why)}")
 
 

@@ -23,7 +23,7 @@ from contextlib import contextmanager
 import can
 import pytest
 
-from conftest import STEP_AT, kick_width_s, remote_bus, run_json
+from conftest import STEP_AT, host_fell_behind, remote_bus, run_json
 from hilbench.cli import main
 from hilbench.gateway import Gateway, open_gateway_bus
 from hilbench.wire import Wire, WireConfig
@@ -202,10 +202,13 @@ def test_realtime_run_with_latency_overshoots_as_virtual_time_says(tmp_path, cap
     (generously: above 20 %, and above the no-latency virtual run by 10 points).
 
     The overshoot follows the width of the derivative kick, about 5 points per ms
-    (conftest): a run whose kick the host moved by more than 1 ms, or whose ECU skipped more
-    than 10 of its 230 cycles (on a host loaded with 4-5 runnable processes on 2 cores, 3
-    runs gave 2.5 % to 50.7 %), is tried again, and a host that never keeps up is a skip
-    that says so."""
+    (conftest), and the host's own delays add to the wire's: a run is tried again when its
+    traffic says the host fell behind (``host_fell_behind``: the kick more than 1 ms off,
+    more than 10 of the ECU's 230 cycles skipped, more than 1 % stale commands, or the
+    gateway more than 1 ms late at p99), and a host that never keeps up is a skip that says
+    so. On a host loaded with 4-5 runnable processes on 2 cores, 3 runs gave 2.5 % to 50.7 %;
+    one whose kick was in range but whose stale commands and gateway lateness were not
+    checked gave 18.6 %."""
     args = ["run", "--duration", "2", "--step-at", STEP_AT]
     assert main([*args, "--out", str(tmp_path / "v")]) == 0
     plain = run_json(tmp_path / "v" / "run.json")["bench"]["overshoot_pct"]
@@ -226,15 +229,11 @@ def test_realtime_run_with_latency_overshoots_as_virtual_time_says(tmp_path, cap
         printed = capsys.readouterr().out
         assert "recorded on the plant's side" in printed
         assert "the model's 20000/20000/20000 us" in printed
-        kick = kick_width_s(out / row["log"])
-        overruns = row["timing"]["ecu_overruns"]
-        if abs(kick - 0.01) <= 0.001 and overruns <= 10:
+        behind = host_fell_behind(row, out / row["log"], kick_tol_s=0.001, max_overruns=10)
+        if behind is None:
             assert row["bench"]["overshoot_pct"] > max(20.0, plain + 10.0), (row["bench"], plain)
             return
-        why.append(
-            f"kick {kick * 1e3:.2f} ms, {overruns} ECU overruns, overshoot "
-            f"{row['bench']['overshoot_pct']:.1f} %"
-        )
+        why.append(f"{behind}, overshoot {row['bench']['overshoot_pct']:.1f} %")
     pytest.skip(f"host too busy for the real-time latency run in 3 tries: {'; '.join(why)}")
 
 
