@@ -120,7 +120,7 @@ def host_fell_behind(row, log, *, kick_tol_s=MAX_KICK_ERROR_S, max_overruns=0):
     t = row["timing"]
     stale = t["stale_commands"] / max(t["sensor_to_actuator_latency_us"]["n"], 1)
     kick = kick_width_s(log)
-    overruns = t.get("ecu_overruns", 0)
+    overruns = t.get("ecu_overruns") or 0  # None when attached: the ECU is not ours to ask
     wire = row.get("wire") or {}
     late_us = (wire.get("lateness_us") or {}).get("p99") if wire.get("gateway") else None
     why = f"{100 * stale:.1f} % stale, kick {kick * 1e3:.2f} ms, {overruns} ECU overruns"

@@ -28,7 +28,16 @@ from pathlib import Path
 import can
 import pytest
 
-from conftest import DBC, IN_VM, ROOT, STEP_AT, realtime_run, remote_bus, run_json
+from conftest import (
+    DBC,
+    IN_VM,
+    ROOT,
+    STEP_AT,
+    host_fell_behind,
+    realtime_run,
+    remote_bus,
+    run_json,
+)
 from hilbench.cli import main
 from hilbench.realtime import node_commands
 from hilbench.scenario import Scenario
@@ -69,13 +78,15 @@ def shared_bus(request):
         yield spec
 
 
-def _moved_to(metrics, start, target, detail):
-    """The level went to the target: on the host, settled within 5 cm of it; in the VM,
-    at least half of the way there. The emulated CPU runs the 10 ms loop at 10-30 ms (it
-    cannot hold the period, and a loaded host makes it worse), and how far a loop that slow
-    settles in a few seconds says how fast the host was, not what the nodes do."""
-    if IN_VM:
-        assert abs(metrics["steady_state"] - target) < abs(start - target) / 2, detail
+def _moved_to(metrics, start, target, detail, behind=None):
+    """The level went to the target: settled within 5 cm of it where the host kept up;
+    in the VM, or where the run's traffic says the host fell behind (``behind``, from
+    ``host_fell_behind``), at least half of the way there. The emulated CPU runs the 10 ms
+    loop at 10-30 ms, and a loaded host late by whole periods overshoots more and settles
+    later (one loaded run: 21.9 % overshoot, still 0.90 m of 1 m at 2.2 s): how far such a
+    loop settles in a few seconds says how fast the host was, not what the nodes do."""
+    if IN_VM or behind is not None:
+        assert abs(metrics["steady_state"] - target) < abs(start - target) / 2, (detail, behind)
     else:
         assert metrics["steady_state"] == pytest.approx(target, abs=0.05), detail
 
@@ -323,7 +334,8 @@ def test_attach_to_running_nodes_then_stop_them_with_sigterm(tmp_path, shared_bu
             assert up["timing"]["ecu_period_s"] >= 0.0095
         else:
             assert up["timing"]["ecu_period_s"] == pytest.approx(0.01, rel=0.02)
-        _moved_to(up["bus"], 0.0, 1.0, up["bus"])
+        behind = host_fell_behind(up, tmp_path / "up" / up["log"], kick_tol_s=0.001)
+        _moved_to(up["bus"], 0.0, 1.0, up["bus"], behind)
         assert up["timing"]["frames_lost"] == {}
         # A second session on the same nodes, from where the first one left the tank.
         assert (
@@ -343,7 +355,8 @@ def test_attach_to_running_nodes_then_stop_them_with_sigterm(tmp_path, shared_bu
             == 0
         )
         down = run_json(tmp_path / "down" / "run.json")
-        _moved_to(down["bus"], 1.0, 0.5, down["bus"])
+        behind = host_fell_behind(down, tmp_path / "down" / down["log"], kick_tol_s=0.001)
+        _moved_to(down["bus"], 1.0, 0.5, down["bus"], behind)
         assert down["bus"]["rise_time_s"] > 0  # a step down is measured like a step up
     finally:
         for proc in procs.values():
