@@ -4,6 +4,10 @@ in real time, until SIGINT/SIGTERM.
 The ECU takes the ``[ecu]`` section (and ``[ecu.monitors]``) of a scenario file, the one the
 harness runs; the options below override single settings (``--kp 9``, ``--set
 ecu.monitors.stuck_time_s=3``). The bus and the DBC are the process's own options.
+
+On a real bus the ECU is safe by default (``firmware_sim.safe``): output limits left unset
+are 0..24 V, the tank 3 m, high-high 1.9 m (setpoints in [0, 1.9) m). ``--unsafe-ideal-ecu``
+keeps the model's ideal, unlimited controller.
 """
 
 from __future__ import annotations
@@ -18,6 +22,13 @@ from nodekit.retired import add_retired_options
 from nodekit.settings import setting, validate
 
 from .ecu import EcuConfig, PumpEcu
+from .safe import (
+    SAFE_HIGH_HIGH_M,
+    SAFE_LIMITS_V,
+    SAFE_TANK_HEIGHT_M,
+    UNSAFE_OPTION,
+    with_safe_defaults,
+)
 
 
 @dataclass(frozen=True)
@@ -68,10 +79,23 @@ RETIRED = {
 def _arguments(p: argparse.ArgumentParser) -> None:
     add_node_settings(p, EcuSettings(), FLAGS, "ECU (see firmware_sim.ecu and .monitors)")
     add_retired_options(p, RETIRED)
+    lo, hi = SAFE_LIMITS_V
+    p.add_argument(
+        UNSAFE_OPTION,
+        dest="unsafe_ideal_ecu",
+        action="store_true",
+        help="run the model's ideal ECU: no output limits but the DBC's (200 kV), no tank, "
+        "no high-high. Without it, each of those left unset is safe: "
+        f"ecu.limits_v {lo:g},{hi:g} V, ecu.monitors.tank_height_m {SAFE_TANK_HEIGHT_M:g} m, "
+        f"ecu.monitors.high_high_m {SAFE_HIGH_HIGH_M:g} m",
+    )
 
 
 def _build(args: argparse.Namespace, db: Any) -> PumpEcu:
-    return PumpEcu(db, node_settings(args, EcuSettings(), FLAGS).ecu)
+    config = node_settings(args, EcuSettings(), FLAGS).ecu
+    if not args.unsafe_ideal_ecu:
+        config = with_safe_defaults(config)
+    return PumpEcu(db, config)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -28,6 +28,7 @@ from .counters import EcuCounters
 from .fixed_pid import FixedPid, QFormat
 from .monitors import EcuState, MonitorConfig, Monitors
 from .pid import DerivativeOn, Pid, PidTerms
+from .safe import SAFE_LIMITS_V, UNSAFE_OPTION
 
 #: The ECU's task runs this long after the sensors' sampling instant unless told otherwise.
 DEFAULT_PHASE_S = 0.001
@@ -87,7 +88,9 @@ class EcuConfig:
     limits_v: tuple[float, float] | None = setting(
         None,
         "the PID's output limits (min, max), V, where its anti-windup acts; none: "
-        "MotorVoltage.Voltage's DBC range",
+        "MotorVoltage.Voltage's DBC range (the ideal controller), but "
+        f"{SAFE_LIMITS_V[0]:g},{SAFE_LIMITS_V[1]:g} (a 24 V pump) in real time unless "
+        f"{UNSAFE_OPTION}",
         check=volt_range,
     )
     fixed_point: str | None = setting(

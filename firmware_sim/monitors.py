@@ -88,6 +88,7 @@ from nodekit.settings import SettingError, nonnegative, positive, setting, valid
 from pump_dbc import E2EStatus
 
 from .counters import EcuCounters
+from .safe import SAFE_HIGH_HIGH_M, SAFE_TANK_HEIGHT_M, UNSAFE_OPTION
 
 __all__ = ["LATCHED", "EcuState", "Fault", "MonitorConfig", "Monitors", "TankModel"]
 
@@ -207,7 +208,8 @@ class MonitorConfig:
     tank_height_m: float | None = setting(
         None,
         "the tank as the ECU knows it, m: plausible levels [-level_margin_m, it], "
-        "setpoints [0, it]; none: NaN/inf only",
+        "setpoints [0, it]; none: NaN/inf only, but "
+        f"{SAFE_TANK_HEIGHT_M:g} in real time unless {UNSAFE_OPTION}",
         check=positive,
     )
     level_margin_m: float = setting(
@@ -216,7 +218,8 @@ class MonitorConfig:
     high_high_m: float | None = setting(
         None,
         "at or above this level: 0 V, latched until a RESET (FaultHighHigh), m; "
-        "setpoints must lie below it; none: off",
+        f"setpoints must lie below it; none: off, but {SAFE_HIGH_HIGH_M:g} (or the tank's "
+        f"height if lower) in real time unless {UNSAFE_OPTION}",
         check=positive,
     )
     stuck_time_s: float = setting(

@@ -42,6 +42,7 @@ from typing import Any
 from cantools.database.can import Database
 
 from firmware_sim import EcuConfig, TankModel, resolve_timing
+from firmware_sim.safe import SAFE_SETTINGS
 from nodekit.settings import (
     MIN_PERIOD_S,
     SettingError,
@@ -114,6 +115,20 @@ class RunConfig:
         check=_interface,
     )
     channel: str = setting("vcan0", "the virtual-time bus's channel name")
+    busy_listen_s: float = setting(
+        0.3,
+        "real time, node processes: before starting them, listen this long on the bus; "
+        "a frame of the bench's DBC heard (another bench's nodes) refuses the run, s "
+        "(not with --attach, which expects them)",
+        check=positive,
+    )
+    stall_timeout_s: float = setting(
+        1.0,
+        "real time, node processes: a node none of whose frames arrived for this long "
+        "(or 5 of its periods, if longer) has stopped stepping (frozen, overloaded): "
+        "the run stops and says so, exit status 3, s",
+        check=positive,
+    )
 
     def __post_init__(self) -> None:
         validate(self)
@@ -324,10 +339,15 @@ RENAMED = {
 #: Named starting points. ``paper``: the paper's continuous-time loop as near as a bus
 #: comes: ECU and sensors every 1 ms, the task at the sample (phase 0).
 #: ``margin``: the paper's loop, 5 s after the step (a search makes dozens of runs, and the
-#: criteria judge settling within 2 s).
+#: criteria judge settling within 2 s). Both keep the paper's ideal controller (no output
+#: limits, no tank), the one Table I was computed for.
+#: ``safe``: the ECU's real-bus defaults (``firmware_sim.safe``) in virtual time: a 24 V
+#: pump (``ecu.limits_v`` 0,24), a 3 m tank, high-high at 1.9 m; the settings a real-time
+#: run gives every one of them left unset.
 PRESETS: dict[str, tuple[tuple[str, Any], ...]] = {
     "paper": (("ecu.period_s", 0.001), ("ecu.phase_s", 0.0)),
     "margin": (("ecu.period_s", 0.001), ("ecu.phase_s", 0.0), ("run.duration_s", 5.0)),
+    "safe": SAFE_SETTINGS,
 }
 
 

@@ -195,7 +195,8 @@ def add_scenario_options(
         choices=sorted(PRESETS),
         default=preset,
         help="start from a named preset: paper (ECU and sensors every 1 ms, the task "
-        "at the sample), margin (the same, 5 s after the step)"
+        "at the sample), margin (the same, 5 s after the step), safe (the ECU's "
+        "real-bus defaults: ecu.limits_v 0,24 V, a 3 m tank, high-high 1.9 m)"
         + (f" (default: {preset})" if preset else " (default: none, the model's defaults)"),
     )
     s.add_argument(
