@@ -32,15 +32,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the CLI; returns the exit status (0 ok, 2 bad input, 130 Ctrl-C, 141 broken pipe,
-    143 SIGTERM)."""
+    """Run the CLI; returns the exit status (0 ok, 2 bad input, 3 a real-time run's node
+    stopped stepping, 130 Ctrl-C, 141 broken pipe, 143 SIGTERM)."""
     args = build_parser().parse_args(argv)
     try:
         with handling_signals():
             return int(args.func(args))
     except BenchError as err:
         print(f"hilbench {args.command}: error: {err}", file=sys.stderr)
-        return 2
+        return err.exit_status
     except BrokenPipeError:
         # The reader went away (``hilbench paper | head``): say nothing more, as cat does.
         devnull = os.open(os.devnull, os.O_WRONLY)

@@ -8,11 +8,23 @@ status 2. Wrong arguments from code that calls the library get plain ``ValueErro
 
 from __future__ import annotations
 
-__all__ = ["BenchError", "BusOpenError", "ConfigError", "DbcError", "LogError", "RuntimeFault"]
+__all__ = [
+    "BenchError",
+    "BusBusyError",
+    "BusOpenError",
+    "ConfigError",
+    "DbcError",
+    "LogError",
+    "NodeStalledError",
+    "RuntimeFault",
+]
 
 
 class BenchError(Exception):
-    """Root of hilbench's errors: something the user can fix, said in one line."""
+    """Root of hilbench's errors: something the user can fix, said in one line.
+    ``exit_status``: the command line's exit status for it."""
+
+    exit_status = 2
 
 
 class ConfigError(BenchError):
@@ -29,6 +41,17 @@ class LogError(BenchError):
 
 class BusOpenError(BenchError):
     """A bus that cannot be opened (names the interface and why)."""
+
+
+class BusBusyError(BusOpenError):
+    """A real-time run's bus already carries another bench's frames (names the bus)."""
+
+
+class NodeStalledError(BenchError):
+    """A node process stopped stepping during a run (frozen, overloaded): names the node
+    and when. Not bad input: the run failed, exit status 3."""
+
+    exit_status = 3
 
 
 class RuntimeFault(BenchError):

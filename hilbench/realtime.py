@@ -10,20 +10,25 @@ from the recorded frames (ECU period jitter, sensor-to-actuator latency, lost fr
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import os
 import signal
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
 import can
 
+from firmware_sim.safe import UNSAFE_OPTION, with_safe_defaults
 from nodekit import BusSpec, RealTimeRunner, parse_bus_spec, single_threaded_blas
+from nodekit.settings import SettingError
 
 from .dbc import write_dbc
-from .errors import BusOpenError, ConfigError
+from .errors import BusBusyError, BusOpenError, ConfigError, NodeStalledError
 from .gateway import Gateway, gateway_specs, open_gateway_bus
 from .recorder import Recorder
 from .scenario import (
@@ -37,10 +42,31 @@ from .scenario import (
 from .tester import Tester
 from .traffic import TrafficStats
 
-__all__ = ["ATTACH_WAIT_S", "ecu_bus_spec", "node_commands", "run_realtime"]
+__all__ = [
+    "ATTACH_WAIT_S",
+    "STALL_PERIODS",
+    "ecu_bus_spec",
+    "node_commands",
+    "run_realtime",
+    "safe_scenario",
+]
 
 #: With ``attach``, how long to wait for the running ECU's first status frame.
 ATTACH_WAIT_S = 5.0
+#: A node has stopped stepping when none of its frames came for ``run.stall_timeout_s``
+#: or this many of its periods, whichever is longer.
+STALL_PERIODS = 5
+
+
+def safe_scenario(scenario: Scenario) -> Scenario:
+    """``scenario`` with the ECU's real-bus defaults (``firmware_sim.safe``) for each of its
+    output limits, tank height and high-high level left unset; ``ConfigError`` if a set
+    one contradicts them (a high-high above the default tank)."""
+    try:
+        ecu = with_safe_defaults(scenario.ecu)
+    except SettingError as err:
+        raise ConfigError(str(err)) from None
+    return dataclasses.replace(scenario, ecu=ecu)
 
 
 def ecu_bus_spec(spec: BusSpec, ecu_bus: str | None) -> BusSpec:
@@ -72,6 +98,7 @@ def run_realtime(
     attach: bool = False,
     dbc_file: str | Path | None = None,
     ecu_bus: str | None = None,
+    unsafe_ideal_ecu: bool = False,
 ) -> RunResult:
     """Run ``scenario`` in real time (about ``step_at_s + duration_s`` seconds plus up to one
     second to the aligned start), writing its candump log to ``log_path``.
@@ -89,6 +116,18 @@ def run_realtime(
     take ``--dbc PATH``): ``dbc_file`` if it already holds it (``hilbench run`` writes
     ``OUT/variant.dbc``), else it is written beside the log (``LOG.dbc``). Attached nodes
     must have been started with that file; only the harness's decoding follows it here.
+
+    Safe by default: the ECU's output limits, tank height and high-high level that
+    ``scenario`` leaves unset get the real-bus defaults (``safe_scenario``: 0..24 V, 3 m,
+    1.9 m); ``unsafe_ideal_ecu`` runs the ideal controller as the scenario says.
+
+    Node processes are supervised: started with ``--supervised`` and a pipe on their stdin,
+    they stop when this process dies, even by ``kill -9``. Before starting them the run
+    listens ``scenario.run.busy_listen_s`` on the bus (and the ECU's) and refuses, a
+    ``BusBusyError``, if it hears the bench's frames (another bench's nodes; not with
+    ``attach``). A node none of whose frames arrive for ``scenario.run.stall_timeout_s`` (or
+    ``STALL_PERIODS`` of its periods) while the run goes on stops the run with a
+    ``NodeStalledError`` naming it and when (its log is complete).
 
     Nothing is kept in memory per frame: the log streams to disk, timing goes into
     fixed-size histograms, and the plant's true level (threads only) into a spill file
@@ -108,6 +147,13 @@ def run_realtime(
             f"--attach: bus {spec} is python-can's virtual bus, which only this process "
             "sees; nodes started elsewhere need a shared bus (socketcan:IFACE, remote:ws://...)"
         )
+    if attach and unsafe_ideal_ecu:
+        raise ConfigError(
+            f"{UNSAFE_OPTION} with --attach: the attached ECU's settings are its own "
+            f"(start it with python -m firmware_sim {UNSAFE_OPTION})"
+        )
+    if not attach and not unsafe_ideal_ecu:
+        scenario = safe_scenario(scenario)
     if ecu_bus is not None and scenario.wire is None:
         raise ConfigError(
             "--ecu-bus: the ECU gets a bus of its own only behind the gateway: "
@@ -130,6 +176,7 @@ def run_realtime(
             attach=attach,
             dbc_file=None if dbc_file is None else Path(dbc_file),
             ecu_spec=ecu_spec,
+            unsafe_ideal_ecu=unsafe_ideal_ecu,
         )
     log_path = Path(log_path)
     nodes = build_nodes(scenario, truth_spill=log_path.with_name(log_path.name + ".truth"))
@@ -247,6 +294,7 @@ def node_commands(
     dbc: str | Path | None = None,
     *,
     scenario_file: str | Path,
+    unsafe_ideal_ecu: bool = False,
 ) -> dict[str, list[str]]:
     """The command lines that run the plant and the ECU of ``scenario`` as processes.
 
@@ -254,7 +302,8 @@ def node_commands(
     rule written out, ``Scenario.resolved``), so the processes' nodes are the ones
     ``build_nodes`` makes. ``dbc``: the DBC file both use (default ``scenario.dbc.file``);
     with resolutions it must be given, the derived variant written to a file (a process
-    cannot share the harness's database in memory)."""
+    cannot share the harness's database in memory). ``unsafe_ideal_ecu``: the ECU's command
+    has ``--unsafe-ideal-ecu`` (else the ECU process fills in its safe defaults)."""
     if scenario.dbc.resolutions and dbc is None:
         raise ValueError("node_commands: a scenario with resolutions needs the derived DBC's file")
     resolved = scenario.resolved()
@@ -272,7 +321,8 @@ def node_commands(
         "--scenario",
         str(scenario_file),
     ]
-    return {"plant": [*py, "plant_sim", *common], "ecu": [*py, "firmware_sim", *common]}
+    ecu = [*py, "firmware_sim", *common, *([UNSAFE_OPTION] if unsafe_ideal_ecu else [])]
+    return {"plant": [*py, "plant_sim", *common], "ecu": ecu}
 
 
 def _run_with_processes(
@@ -283,6 +333,7 @@ def _run_with_processes(
     attach: bool,
     dbc_file: Path | None = None,
     ecu_spec: BusSpec | None = None,
+    unsafe_ideal_ecu: bool = False,
 ) -> RunResult:
     """Plant and ECU as processes (started here, or already running with ``attach``); tester
     and recorder here. The plant's true level is in another process, so the metrics are
@@ -315,21 +366,33 @@ def _run_with_processes(
         dbc_file,
         attach=attach,
         scenario_file=log_path.with_suffix(".scenario.toml"),
+        unsafe_ideal_ecu=unsafe_ideal_ecu,
     )
+    watch = _FrameWatch(nodes, scenario, attach=attach)
     try:
+        if not attach:  # another bench's nodes on the bus: refuse, before starting ours
+            for s in (spec, *([ecu_spec] if ecu_spec is not None else [])):
+                _refuse_busy_bus(s, nodes, scenario.run.busy_listen_s)
         listen = open_bench_bus(spec)
         buses.append(listen)
-        notifier = can.Notifier(listen, [recorder])
+        notifier = can.Notifier(listen, [recorder, watch])
         tester_bus = open_bench_bus(spec)
         buses.append(tester_bus)
         if ecu_spec is not None:
             gateway = _GatewayThread(ecu_spec, spec, scenario)
         for name, cmd in commands.items():
+            # stdin: a pipe the node watches (--supervised): EOF when this process dies.
             procs[name] = subprocess.Popen(
-                cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+                cmd,
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
             )
         runner = RealTimeRunner(tester, tester_bus)
-        _drive_tester(runner, tester, scenario, procs, spec, attach=attach)
+        _drive_tester(runner, tester, scenario, procs, spec, attach=attach, watch=watch)
+    except NodeStalledError as err:
+        raise NodeStalledError(f"{err}; the log is complete: {log_path}") from None
     finally:
         if runner is not None:
             runner.stop.set()
@@ -355,17 +418,84 @@ def _process_commands(
     *,
     attach: bool,
     scenario_file: Path,
+    unsafe_ideal_ecu: bool = False,
 ) -> dict[str, list[str]]:
     """The node processes to start, by name: the plant and the ECU on ``spec`` (none when
-    attached: they run already), the ECU on ``ecu_spec`` instead when a gateway joins it."""
-    commands = (
-        {} if attach else node_commands(scenario, str(spec), dbc_file, scenario_file=scenario_file)
-    )
+    attached: they run already), the ECU on ``ecu_spec`` instead when a gateway joins it.
+    Each ``--supervised``: it stops when this process dies."""
+    options = {"scenario_file": scenario_file, "unsafe_ideal_ecu": unsafe_ideal_ecu}
+    commands = {} if attach else node_commands(scenario, str(spec), dbc_file, **options)
     if ecu_spec is not None:
-        commands["ecu"] = node_commands(
-            scenario, str(ecu_spec), dbc_file, scenario_file=scenario_file
-        )["ecu"]
-    return commands
+        commands["ecu"] = node_commands(scenario, str(ecu_spec), dbc_file, **options)["ecu"]
+    return {name: [*cmd, "--supervised"] for name, cmd in commands.items()}
+
+
+def _refuse_busy_bus(spec: BusSpec, nodes: BenchNodes, listen_s: float) -> None:
+    """Listen ``listen_s`` on ``spec``; a ``BusBusyError`` naming the frames heard if any
+    is one of the bench's DBC (another bench's nodes run there: a second ECU and plant
+    beside this run's would double every frame and fight over the tank)."""
+    ids = {m.frame_id: m.name for m in nodes.db.messages}
+    heard: dict[str, int] = {}
+    bus = open_bench_bus(spec)
+    try:
+        deadline = time.monotonic() + listen_s
+        while (left := deadline - time.monotonic()) > 0:
+            msg = bus.recv(timeout=left)
+            if msg is not None and msg.arbitration_id in ids:
+                name = ids[msg.arbitration_id]
+                heard[name] = heard.get(name, 0) + 1
+    finally:
+        bus.shutdown()
+    if heard:
+        frames = ", ".join(f"{n} x{c}" for n, c in sorted(heard.items()))
+        raise BusBusyError(
+            f"bus {spec} is in use: another bench's nodes are on it ({frames} in "
+            f"{listen_s:g} s, run.busy_listen_s): stop them, or test them with --attach"
+        )
+
+
+class _FrameWatch(can.Listener):
+    """When each node's frames last arrived (the harness's monotonic clock), to tell a node
+    that stopped stepping (frozen by SIGSTOP, starved) from one that runs: by the DBC's
+    senders, ECU (MotorVoltage, EcuStatus, ...) and PLANT (TankLevel, PumpSpeed)."""
+
+    def __init__(self, nodes: BenchNodes, scenario: Scenario, *, attach: bool) -> None:
+        self.sender = {
+            m.frame_id: s.lower() for m in nodes.db.messages for s in m.senders if s != "TESTER"
+        }
+        self.names = {m.frame_id: m.name for m in nodes.db.messages}
+        self.first: dict[str, float] = {}
+        self.last: dict[str, float] = {}
+        self.started = time.monotonic()
+        resolved = nodes.scenario
+        levels = [p for p in resolved.sensor_periods_s() if p is not None]
+        periods = {
+            "ecu": None if attach else nodes.ecu.period_s,
+            "plant": None if attach or not levels else min(levels),
+        }
+        floor = scenario.run.stall_timeout_s
+        self.timeout_s = {
+            n: max(floor, STALL_PERIODS * p) if p is not None else floor for n, p in periods.items()
+        }
+        self.frames = {
+            n: "/".join(self.names[i] for i, s in self.sender.items() if s == n) for n in periods
+        }
+
+    def on_message_received(self, msg: can.Message) -> None:
+        node = self.sender.get(msg.arbitration_id)
+        if node is not None:
+            now = time.monotonic()
+            self.first.setdefault(node, now)
+            self.last[node] = now
+
+    def stalled(self) -> tuple[str, float, float] | None:
+        """(node, when its last frame came, how long ago) of a node that has sent before
+        and has been silent past its timeout, in s from the watch's start; else None."""
+        now = time.monotonic()
+        for node, last in self.last.items():
+            if now - last > self.timeout_s.get(node, float("inf")):
+                return node, last - self.started, now - last
+        return None
 
 
 def _drive_tester(
@@ -376,11 +506,12 @@ def _drive_tester(
     spec: BusSpec,
     *,
     attach: bool,
+    watch: _FrameWatch | None = None,
 ) -> None:
     """Run the tester's runner in a thread until the step plus the run's duration, looking
     every 0.2 s at the node processes: a ``BusOpenError`` if one stopped, or (attached) if
-    no ECU answered within ``ATTACH_WAIT_S``; the run gives up after a minute without the
-    ECU running."""
+    no ECU answered within ``ATTACH_WAIT_S``; a ``NodeStalledError`` if ``watch`` says a
+    node's frames stopped; the run gives up after a minute without the ECU running."""
 
     def end() -> float:  # the step may wait for the ECU to come up and run
         start = tester.step_time_s if tester.step_time_s is not None else 1e9
@@ -399,6 +530,18 @@ def _drive_tester(
                     f"{name} process stopped (exit {proc.returncode}): "
                     f"{err[-1] if err else 'no message'}"
                 )
+        stalled = watch.stalled() if watch is not None else None
+        if stalled is not None:
+            node, last_s, silent_s = stalled
+            runner.stop.set()
+            thread.join(timeout=5)
+            proc = procs.get(node)
+            who = f"{node} process (pid {proc.pid})" if proc is not None else f"attached {node}"
+            raise NodeStalledError(
+                f"{who} stopped stepping: no {watch.frames[node]} frame since "
+                f"{last_s:.2f} s into the run, {silent_s:.2f} s ago (limit "
+                f"{watch.timeout_s[node]:g} s, run.stall_timeout_s): frozen or overloaded"
+            )
 
     while thread.is_alive():
         thread.join(timeout=0.2)
@@ -461,11 +604,14 @@ def _process_run_result(
 
 
 def _stop_processes(procs: dict[str, subprocess.Popen[str]]) -> dict[str, dict[str, Any]]:
-    """SIGTERM each node (a clean stop) and read the summary line it prints."""
+    """SIGTERM each node (a clean stop; SIGCONT after it, so that a node someone froze with
+    SIGSTOP takes it too) and read the summary line it prints."""
     summaries: dict[str, dict[str, Any]] = {}
     for proc in procs.values():
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)
+            if hasattr(signal, "SIGCONT"):
+                os.kill(proc.pid, signal.SIGCONT)
     for name, proc in procs.items():
         try:
             out, _ = proc.communicate(timeout=10)

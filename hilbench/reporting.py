@@ -11,7 +11,7 @@ from typing import Any
 from .logmetrics import LEVEL, SETPOINT, LogMetrics
 from .margin import PARAMETERS, MarginResult
 from .metrics import PAPER_CRITERIA, StepMetrics
-from .scenario import RunResult
+from .scenario import RunResult, Scenario
 
 __all__ = [
     "actuator_report",
@@ -19,6 +19,7 @@ __all__ = [
     "log_metrics_report",
     "margin_table",
     "metrics_line",
+    "ecu_limits_line",
     "paper_table",
     "quantisation_line",
     "run_report",
@@ -211,6 +212,23 @@ _FIGURES = (
     ("overshoot_pct", "overshoot (%)", 2),
     ("steady_state", "steady state", 3),
 )
+
+
+def ecu_limits_line(scenario: Scenario) -> str:
+    """What the ECU of ``scenario`` is allowed to do, in one line: the ideal controller
+    (Table I's, the model's defaults: no output limits but the DBC's range, no tank, no
+    high-high), or its output limits, tank and high-high as set."""
+    e, m = scenario.ecu, scenario.ecu.monitors
+    if e.limits_v is None and m.tank_height_m is None and m.high_high_m is None:
+        return (
+            "ECU: the ideal controller Table I was computed for (no output limits but the "
+            "DBC's, no tank, no high-high); real-time runs are limited by default "
+            "(hilbench run --realtime, --preset safe)"
+        )
+    limits = "the DBC's" if e.limits_v is None else f"{e.limits_v[0]:g}..{e.limits_v[1]:g} V"
+    tank = "none" if m.tank_height_m is None else f"{m.tank_height_m:g} m"
+    high = "off" if m.high_high_m is None else f"{m.high_high_m:g} m"
+    return f"ECU: output limits {limits}, tank {tank}, high-high {high}"
 
 
 def paper_table(rows: list[dict[str, Any]]) -> str:

@@ -52,6 +52,7 @@ from .dbc import message_named, qualified_signal
 from .errors import ConfigError
 from .faults import Fault, parse_fault
 from .metrics import StepMetrics, step_metrics
+from .realtime import safe_scenario
 from .recorder import Recorder
 from .scenario import BenchNodes, Scenario, build_nodes, slug
 from .settings import PRESETS, RENAMED
@@ -187,6 +188,7 @@ class Bench:
         realtime: bool = False,
         bus: str = "virtual:hilbench-bench",
         settings: Mapping[str, Any] | Iterable[tuple[str, Any]] = (),
+        unsafe_ideal_ecu: bool = False,
         **sections: Any,
     ) -> Self:
         """Build the nodes and start at t = 0, the setpoint at ``run.setpoint_before_m``
@@ -196,8 +198,12 @@ class Bench:
         them. ``sections``: whole sections to replace (``ecu=EcuConfig(kp=9)``); ``settings``:
         dotted paths (``{"ecu.kp": 9, "ecu.period_s": 0.001}``; ``PAPER_TIMING``), applied
         last. Starting again stops the run before (its log stays) and begins a new one at
-        t = 0."""
+        t = 0. In real time the ECU is safe by default, as ``hilbench run --realtime``'s
+        (``hilbench.realtime.safe_scenario``: its output limits, tank and high-high left
+        unset are 0..24 V, 3 m, 1.9 m); ``unsafe_ideal_ecu=True`` keeps the ideal ECU."""
         scenario = _bench_scenario(scenario, realtime, sections, settings)
+        if realtime and not unsafe_ideal_ecu:
+            scenario = safe_scenario(scenario)
         self.stop()
         scenario, nodes = _bench_nodes(scenario, realtime)
         self._runs += 1

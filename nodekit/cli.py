@@ -7,15 +7,25 @@ down and prints one JSON line with its counters and timing. One JSON line before
 the first step, says the node is running (``started_wall_s``: the wall-clock time of its
 time 0), for a script that waits on it. Bad input is one line on
 stderr and exit status 2; a signal is a clean stop, exit 0.
+
+``--supervised`` (what the harness starts its nodes with): the node stops, cleanly, when the
+process that started it dies, even by ``kill -9``: on Linux the kernel sends it SIGTERM
+(``prctl(PR_SET_PDEATHSIG)``), and everywhere the node stops at EOF on its stdin (the
+parent holds the pipe's other end; the kernel closes it when the parent dies). Nodes started
+by hand (``python -m firmware_sim ... &``) are left alone.
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
+import ctypes.util
 import dataclasses
 import json
 import math
+import os
 import signal
+import sys
 import threading
 import typing
 from collections.abc import Callable, Mapping, Sequence
@@ -116,6 +126,12 @@ def node_main(
         metavar="SECONDS",
         help="stop after this much node time (default: until SIGINT/SIGTERM)",
     )
+    parser.add_argument(
+        "--supervised",
+        action="store_true",
+        help="stop when the parent process dies (SIGTERM from the kernel on Linux) or "
+        "closes this process's stdin: how the harness starts its nodes",
+    )
     add_arguments(parser)
     args = parser.parse_args(argv)
     single_threaded_blas()  # OpenBLAS's spinning threads would compete with the deadlines
@@ -125,11 +141,46 @@ def node_main(
         stopping.set()
 
     previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    if args.supervised:
+        supervise(stopping)
     try:
         return _run(prog, parser, args, build, stopping)
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+
+
+PR_SET_PDEATHSIG = 1  #: linux/prctl.h
+
+
+def parent_death_signal(signum: int) -> bool:
+    """Ask the kernel to send ``signum`` to this process when its parent dies (Linux's
+    ``prctl(PR_SET_PDEATHSIG)``); whether that was possible here."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+        return int(libc.prctl(PR_SET_PDEATHSIG, signum, 0, 0, 0)) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def supervise(stopping: threading.Event) -> None:
+    """Stop (set ``stopping``) when the parent dies: the kernel's SIGTERM where there is
+    one (the SIGTERM handler sets ``stopping``), and EOF on stdin everywhere (a thread
+    blocked reading it: no clock, no polling). A parent that died before this ran has
+    closed the pipe already, so the EOF comes at once."""
+    parent_death_signal(signal.SIGTERM)
+
+    def watch_stdin() -> None:
+        try:
+            while os.read(sys.stdin.fileno(), 4096):
+                pass  # the harness writes nothing; anything written is ignored
+        except (OSError, ValueError):
+            pass  # no stdin at all: nothing to watch, as if it were closed
+        stopping.set()
+
+    threading.Thread(target=watch_stdin, name="parent-watch", daemon=True).start()
 
 
 def _run(
@@ -156,7 +207,7 @@ def _run(
 
     def started() -> None:  # a line a script can wait for before starting the next node
         line = {"node": node.name, "bus": args.bus, "started_wall_s": runner.wall0_s}
-        print(json.dumps(line), flush=True)
+        _say(json.dumps(line))
 
     runner.on_first_step = started
     try:
@@ -172,8 +223,17 @@ def _run(
         if is_dataclass(counters) and not isinstance(counters, type)
         else None,
     }
-    print(json.dumps(summary), flush=True)
+    _say(json.dumps(summary))
     return 0
+
+
+def _say(line: str) -> None:
+    """Print ``line`` on stdout; a reader gone (the parent died) is not an error."""
+    try:
+        print(line, flush=True)
+    except BrokenPipeError:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so the interpreter's exit flush is quiet
 
 
 # -- settings as options ------------------------------------------------------------------------

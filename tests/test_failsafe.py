@@ -562,34 +562,41 @@ def test_the_ecu_process_gets_the_scenarios_fail_safe_settings(
 ):
     """``node_commands``' ECU command line, parsed as ``python -m firmware_sim`` parses it,
     builds the ECU ``build_nodes`` builds for the same scenario (a real-time run with node
-    processes must not run another ECU than virtual time does)."""
+    processes must not run another ECU than virtual time does). Both ways a real-time run
+    starts it: safe (``run_realtime`` fills in the real-bus defaults first, the process
+    would too) and ``unsafe_ideal_ecu`` (the scenario as it is: the process is told to keep
+    it ideal, or it would fill in its own safe defaults)."""
     import argparse
 
     from firmware_sim import __main__ as ecu_main
-    from hilbench.realtime import node_commands
+    from hilbench.realtime import node_commands, safe_scenario
     from hilbench.scenario import build_nodes
 
-    scenario = scenario_1ms("x", [("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3), *settings])
+    given = scenario_1ms("x", [("ecu.kp", 12), ("ecu.ki", 15), ("ecu.kd", 3), *settings])
     if model_tolerance_m is not None:
-        scenario = scenario.with_model_check(model_tolerance_m)
+        given = given.with_model_check(model_tolerance_m)
     parser = argparse.ArgumentParser()
     parser.add_argument("--bus")
     parser.add_argument("--dbc", default=str(pump_dbc.DBC_PATH))
     ecu_main._arguments(parser)
-    command = node_commands(scenario, "virtual", scenario_file=tmp_path / "nodes.toml")
-    args = parser.parse_args(command["ecu"][3:])
-    process = ecu_main._build(args, pump_dbc.load(args.dbc)).config.monitors
-    harness = build_nodes(scenario).ecu.config.monitors
-    for key in (
-        "enabled",
-        "level_timeout_s",
-        "tank_height_m",
-        "high_high_m",
-        "speed_timeout_s",
-        "tank_model",
-        "model_tolerance_m",
-    ):
-        assert getattr(process, key) == getattr(harness, key), key
+    for scenario, unsafe in ((safe_scenario(given), False), (given, True)):
+        command = node_commands(
+            scenario, "virtual", scenario_file=tmp_path / "nodes.toml", unsafe_ideal_ecu=unsafe
+        )
+        args = parser.parse_args(command["ecu"][3:])
+        ecu = ecu_main._build(args, pump_dbc.load(args.dbc)).config
+        harness = build_nodes(scenario).ecu.config
+        assert ecu.limits_v == harness.limits_v, unsafe
+        for key in (
+            "enabled",
+            "level_timeout_s",
+            "tank_height_m",
+            "high_high_m",
+            "speed_timeout_s",
+            "tank_model",
+            "model_tolerance_m",
+        ):
+            assert getattr(ecu.monitors, key) == getattr(harness.monitors, key), (key, unsafe)
 
 
 # -- the model check: the level against the tank model driven by the tachometer -----------

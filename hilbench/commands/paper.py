@@ -21,7 +21,7 @@ from ..metrics import PAPER_CRITERIA
 from ..paper import PAPER_CASES, paper_scenarios, run_paper
 from ..pool import worker_init
 from ..reference import reference_metrics, reference_response
-from ..reporting import actuator_report, paper_table
+from ..reporting import actuator_report, ecu_limits_line, paper_table
 from ..results import RunRecord, write_json
 from ..scenario import scenario_database
 from .options import (
@@ -112,6 +112,7 @@ def _main(args: argparse.Namespace) -> int:
         f"hilbench paper: ECU period {_ms(s0.ecu.period_s)}, sensors {_ms(level)}, "
         f"{s0.run.duration_s:g} s after the step, interface {s0.run.interface}"
     )
+    print(ecu_limits_line(s0))
     print(paper_table([r.to_dict() for r in records]))
     for r in results:
         actuator = actuator_report(r.scenario, r.plant, r.ecu)

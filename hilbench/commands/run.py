@@ -8,11 +8,13 @@ import os
 from pathlib import Path
 from typing import Any
 
+from firmware_sim.safe import SAFE_HIGH_HIGH_M, SAFE_LIMITS_V, SAFE_TANK_HEIGHT_M, UNSAFE_OPTION
+
 from ..dbc import write_dbc
 from ..errors import ConfigError
 from ..metrics import StepMetrics
 from ..predict import predict_metrics, prediction_applies
-from ..realtime import run_realtime
+from ..realtime import run_realtime, safe_scenario
 from ..reporting import run_report
 from ..results import RunRecord, write_json
 from ..scenario import Scenario, run_scenario, scenario_database
@@ -33,7 +35,25 @@ def add_subparser(subparsers: Any) -> None:
     )
     add_scenario_options(p, base=Scenario(), positional=True)
     r = p.add_argument_group("real time")
-    r.add_argument("--realtime", action="store_true", help="run against the clock")
+    lo, hi = SAFE_LIMITS_V
+    r.add_argument(
+        "--realtime",
+        action="store_true",
+        help="run against the clock. Safe by default: the ECU's settings left unset "
+        f"(none) are ecu.limits_v {lo:g},{hi:g} V, ecu.monitors.tank_height_m "
+        f"{SAFE_TANK_HEIGHT_M:g} m, ecu.monitors.high_high_m {SAFE_HIGH_HIGH_M:g} m "
+        "(setpoints [0, high-high)); node processes stop when this process dies, the "
+        "run refuses a bus with another bench's frames on it (run.busy_listen_s) and "
+        "stops with exit status 3 when a node stops stepping (run.stall_timeout_s)",
+    )
+    r.add_argument(
+        UNSAFE_OPTION,
+        dest="unsafe_ideal_ecu",
+        action="store_true",
+        help="with --realtime: run the model's ideal ECU as the scenario gives it, no "
+        "output limits but the DBC's 200 kV, no tank, no high-high unless set (what "
+        "virtual time runs); a diverging loop is not stopped",
+    )
     r.add_argument(
         "--bus",
         default=None,
@@ -72,6 +92,8 @@ def _prediction(scenario: Scenario, attach: bool) -> tuple[StepMetrics | None, s
 
 def _main(args: argparse.Namespace) -> int:
     scenario = scenario_from_args(args)
+    if args.realtime and not args.attach and not args.unsafe_ideal_ecu:
+        scenario = safe_scenario(scenario)  # what the run gets: the report and JSON say so
     if args.show_scenario:
         return show_scenario(scenario, "run")
     if args.bus is not None and not args.realtime:
@@ -82,6 +104,11 @@ def _main(args: argparse.Namespace) -> int:
         raise ConfigError(
             "--ecu-bus names a real-time bus: add --realtime (in virtual time the "
             "wire options alone put the wire between the nodes)"
+        )
+    if args.unsafe_ideal_ecu and not args.realtime:
+        raise ConfigError(
+            f"{UNSAFE_OPTION}: virtual time runs the ideal ECU already (the model's "
+            "defaults; --preset safe for the real-bus ones): add --realtime"
         )
     if args.attach and not args.realtime:
         raise ConfigError("--attach joins nodes running against the clock: add --realtime")
@@ -109,7 +136,13 @@ def _main(args: argparse.Namespace) -> int:
     )
     if args.realtime:
         result = run_realtime(
-            scenario, log, bus=args.bus, attach=args.attach, dbc_file=variant, ecu_bus=args.ecu_bus
+            scenario,
+            log,
+            bus=args.bus,
+            attach=args.attach,
+            dbc_file=variant,
+            ecu_bus=args.ecu_bus,
+            unsafe_ideal_ecu=args.unsafe_ideal_ecu,
         )
     else:
         result = run_scenario(scenario, log)
