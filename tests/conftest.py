@@ -116,10 +116,16 @@ def realtime_run(args, out, tries=5):
     """Run the real-time leg until the host kept up (at most 1 % stale commands, the kick
     within 0.1 ms of a period, no control cycle skipped), up to ``tries`` times; skip, saying why,
     if it never did.
-    The caller then checks the bounds."""
+    The caller then checks the bounds.
+
+    The real-time leg runs the ideal ECU (``--unsafe-ideal-ecu``): the callers compare it
+    with virtual time's, which is the model's ideal controller, on bounds and a derivative
+    kick (its width, above) measured for that controller; the safe default's 24 V limit
+    clips the kick and would make it another loop (tests/test_safety.py tests that one)."""
     why = []
     for i in range(tries):
-        assert main([*args, "--realtime", "--out", str(out / f"try{i}")]) == 0
+        argv = [*args, "--realtime", "--unsafe-ideal-ecu", "--out", str(out / f"try{i}")]
+        assert main(argv) == 0
         row = run_json(out / f"try{i}" / "run.json")
         t = row["timing"]
         stale = t["stale_commands"] / max(t["sensor_to_actuator_latency_us"]["n"], 1)

@@ -104,8 +104,9 @@ def _one_real_run(args, out):
     bounds are checked on the last try either way."""
     if not IN_VM:
         return realtime_run(args, out)
-    for i in range(3):
-        assert main([*args, "--realtime", "--out", str(out / f"try{i}")]) == 0
+    for i in range(3):  # the ideal ECU, as virtual time's (see conftest.realtime_run)
+        argv = [*args, "--realtime", "--unsafe-ideal-ecu", "--out", str(out / f"try{i}")]
+        assert main(argv) == 0
         row = run_json(out / f"try{i}" / "run.json")
         row["_dir"] = str(out / f"try{i}")
         late = [r["lateness_us"]["p50"] for r in row["timing"]["runners"].values() if r]

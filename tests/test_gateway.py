@@ -205,14 +205,19 @@ def test_realtime_run_with_latency_overshoots_as_virtual_time_says(tmp_path, cap
     (conftest): a run whose kick the host moved by more than 1 ms, or whose ECU skipped more
     than 10 of its 230 cycles (on a host loaded with 4-5 runnable processes on 2 cores, 3
     runs gave 2.5 % to 50.7 %), is tried again, and a host that never keeps up is a skip
-    that says so."""
+    that says so.
+
+    Real time runs the ideal ECU (``--unsafe-ideal-ecu``), as virtual time does: the
+    figures above are the ideal loop's, and the kick a 24 V limit (the real-time default)
+    clips is what makes the overshoot."""
     args = ["run", "--duration", "2", "--step-at", STEP_AT]
     assert main([*args, "--out", str(tmp_path / "v")]) == 0
     plain = run_json(tmp_path / "v" / "run.json")["bench"]["overshoot_pct"]
     why = []
     for attempt in range(3):
         out = tmp_path / f"r{attempt}"
-        assert main([*args, "--realtime", "--latency", "0.02", "--out", str(out)]) == 0
+        argv = [*args, "--realtime", "--unsafe-ideal-ecu", "--latency", "0.02", "--out", str(out)]
+        assert main(argv) == 0
         data = json.loads((out / "run.json").read_text())
         row = data["runs"][0]
         w = row["wire"]
