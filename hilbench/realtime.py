@@ -423,10 +423,19 @@ def _process_commands(
     """The node processes to start, by name: the plant and the ECU on ``spec`` (none when
     attached: they run already), the ECU on ``ecu_spec`` instead when a gateway joins it.
     Each ``--supervised``: it stops when this process dies."""
-    options = {"scenario_file": scenario_file, "unsafe_ideal_ecu": unsafe_ideal_ecu}
-    commands = {} if attach else node_commands(scenario, str(spec), dbc_file, **options)
+
+    def on(bus: BusSpec) -> dict[str, list[str]]:
+        return node_commands(
+            scenario,
+            str(bus),
+            dbc_file,
+            scenario_file=scenario_file,
+            unsafe_ideal_ecu=unsafe_ideal_ecu,
+        )
+
+    commands = {} if attach else on(spec)
     if ecu_spec is not None:
-        commands["ecu"] = node_commands(scenario, str(ecu_spec), dbc_file, **options)["ecu"]
+        commands["ecu"] = on(ecu_spec)["ecu"]
     return {name: [*cmd, "--supervised"] for name, cmd in commands.items()}
 
 
@@ -531,12 +540,12 @@ def _drive_tester(
                     f"{err[-1] if err else 'no message'}"
                 )
         stalled = watch.stalled() if watch is not None else None
-        if stalled is not None:
+        if watch is not None and stalled is not None:
             node, last_s, silent_s = stalled
             runner.stop.set()
             thread.join(timeout=5)
-            proc = procs.get(node)
-            who = f"{node} process (pid {proc.pid})" if proc is not None else f"attached {node}"
+            frozen = procs.get(node)
+            who = f"{node} process (pid {frozen.pid})" if frozen else f"attached {node}"
             raise NodeStalledError(
                 f"{who} stopped stepping: no {watch.frames[node]} frame since "
                 f"{last_s:.2f} s into the run, {silent_s:.2f} s ago (limit "
