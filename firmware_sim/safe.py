@@ -35,7 +35,6 @@ __all__ = [
     "SAFE_SETTINGS",
     "SAFE_TANK_HEIGHT_M",
     "UNSAFE_OPTION",
-    "is_ideal",
     "with_safe_defaults",
 ]
 
@@ -68,8 +67,3 @@ def with_safe_defaults(config: Any) -> Any:
     limits = SAFE_LIMITS_V if config.limits_v is None else config.limits_v
     return dataclasses.replace(config, limits_v=limits, monitors=monitors)
 
-
-def is_ideal(config: Any) -> bool:
-    """The ECU has none of the safe settings: no output limits, no tank, no high-high."""
-    m = config.monitors
-    return config.limits_v is None and m.tank_height_m is None and m.high_high_m is None
