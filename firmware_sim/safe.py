@@ -66,4 +66,3 @@ def with_safe_defaults(config: Any) -> Any:
         ) from None
     limits = SAFE_LIMITS_V if config.limits_v is None else config.limits_v
     return dataclasses.replace(config, limits_v=limits, monitors=monitors)
-
