@@ -4,6 +4,10 @@ in real time, until SIGINT/SIGTERM.
 The ECU takes the ``[ecu]`` section (and ``[ecu.monitors]``) of a scenario file, the one the
 harness runs; the options below override single settings (``--kp 9``, ``--set
 ecu.monitors.stuck_time_s=3``). The bus and the DBC are the process's own options.
+
+The SecOC key that authenticates the tester's commands comes from ``--key-file FILE``
+(``ecu.key_file``) or the environment (``$HILBENCH_SECOC_KEY``, 32 hex digits), never from
+the command line; without one the process refuses to start.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from typing import Any
 from nodekit.cli import Flag, add_node_settings, node_main, node_settings
 from nodekit.retired import add_retired_options
 from nodekit.settings import setting, validate
+from pump_dbc import secoc
 
 from .ecu import EcuConfig, PumpEcu
 
@@ -47,6 +52,7 @@ FLAGS = (
     Flag("--tank-height", ("ecu.monitors.tank_height_m",), "METRES"),
     Flag("--high-high", ("ecu.monitors.high_high_m",), "METRES"),
     Flag("--level-timeout", ("ecu.monitors.level_timeout_s",), "SECONDS"),
+    Flag("--key-file", ("ecu.key_file",), "FILE"),
 )
 
 
@@ -71,7 +77,18 @@ def _arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _build(args: argparse.Namespace, db: Any) -> PumpEcu:
-    return PumpEcu(db, node_settings(args, EcuSettings(), FLAGS).ecu)
+    config = node_settings(args, EcuSettings(), FLAGS).ecu
+    key: bytes | None
+    if config.key_file is not None:
+        key = secoc.read_key_file(config.key_file)
+    else:
+        key = secoc.key_from_environment()
+        if key is None:
+            raise ValueError(
+                f"no SecOC key: give --key-file FILE (ecu.key_file) or ${secoc.KEY_ENV} "
+                f"({2 * secoc.KEY_BYTES} hex digits)"
+            )
+    return PumpEcu(db, config, key=key)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -22,7 +22,7 @@ from cantools.database.can import Database
 import pump_dbc
 from nodekit.ranges import volt_range
 from nodekit.settings import finite, nonnegative, period, setting, validate
-from pump_dbc import ACCEPTED, E2EStatus
+from pump_dbc import ACCEPTED, E2EStatus, secoc
 
 from .counters import EcuCounters
 from .fixed_pid import FixedPid, QFormat
@@ -98,6 +98,12 @@ class EcuConfig:
     )
     monitors: MonitorConfig = setting(
         doc="the fail-safe monitors (firmware_sim.monitors)", factory=MonitorConfig
+    )
+    key_file: str | None = setting(
+        None,
+        "the SecOC key that authenticates LevelSetpoint: a file of 32 hex digits (AES-128); "
+        f"none: ${secoc.KEY_ENV} in real time, a public fixed key in virtual time",
+        check=secoc.check_key_file,
     )
 
     def __post_init__(self) -> None:
@@ -183,9 +189,18 @@ class PumpEcu:
 
     name = "ecu"
 
-    def __init__(self, db: Database, config: EcuConfig) -> None:
+    def __init__(self, db: Database, config: EcuConfig, *, key: bytes | None = None) -> None:
+        """``key``: the SecOC key of LevelSetpoint; None: ``config.key_file``'s, else the
+        public ``pump_dbc.secoc.VIRTUAL_TIME_KEY`` (a process passes the key it was given:
+        ``firmware_sim.__main__``)."""
         self.config = config
-        c = {m.name: pump_dbc.FrameCodec(db, m.name) for m in db.messages}
+        if key is None:
+            key = (
+                secoc.VIRTUAL_TIME_KEY
+                if config.key_file is None
+                else secoc.read_key_file(config.key_file)
+            )
+        c = {m.name: pump_dbc.FrameCodec(db, m.name, key=key) for m in db.messages}
         self._voltage = c["MotorVoltage"]
         self._status = c["EcuStatus"]
         self._terms1 = c["EcuPidTerms1"]

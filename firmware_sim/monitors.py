@@ -32,6 +32,10 @@ FaultSetpointRange        an AUTO setpoint NaN/inf, with a tank outside [0,     
                           height], or at/above high-high: the last one is kept   counted
 FaultRxCrc/Counter/Length a frame failed its E2E CRC, repeated (or skipped) its   refused,
                           counter, or had the wrong length                       counted
+FaultRxAuth               a LevelSetpoint frame failed its SecOC MAC              refused,
+                                                                                 counted
+FaultRxFreshness          a LevelSetpoint frame with a valid MAC whose freshness  refused,
+                          is not newer than the last accepted one (a replay)     counted
 ========================  =====================================================  ============
 
 The tank-dependent limits are off by default because the bench's plant (the paper's model)
@@ -354,6 +358,9 @@ class Monitors:
         #: A frame failed its CRC / repeated or skipped its counter since the last status frame.
         self.crc_error = False
         self.counter_error = False
+        #: A command failed its MAC / was authentic but stale since the last status frame.
+        self.auth_error = False
+        self.freshness_error = False
         self._level_ok_ns: int | None = None  # when the last good level frame arrived
         self._setpoint_ok_ns: int | None = None
         self._level_good_run = 0  # consecutive good level frames
@@ -384,6 +391,8 @@ class Monitors:
         frame; a level or setpoint frame ends the run of good ones."""
         self.crc_error |= status is E2EStatus.WRONG_CRC
         self.counter_error |= status is E2EStatus.REPEATED
+        self.auth_error |= status is E2EStatus.AUTH_FAILED
+        self.freshness_error |= status is E2EStatus.STALE_FRESHNESS
         if status is E2EStatus.WRONG_LENGTH:
             self._event(Fault.RX_LENGTH)
         if name == "TankLevel":
@@ -574,6 +583,8 @@ class Monitors:
         """Put the fault bits in ``status`` (EcuStatus' values) and forget the events."""
         status["FaultRxCrc"] = int(self.crc_error)
         status["FaultRxCounter"] = int(self.counter_error)
+        status["FaultRxAuth"] = int(self.auth_error)
+        status["FaultRxFreshness"] = int(self.freshness_error)
         # Plain ints: IntFlag arithmetic and iteration are slow Python, and this runs for
         # every status frame (each control cycle at 10 ms).
         latched = int(self.faults)
@@ -581,6 +592,6 @@ class Monitors:
         for bit, signal in _FAULT_BITS:
             status[signal] = 1 if bits & bit else 0
         status["ResetNeeded"] = 1 if latched & _LATCHED_BITS else 0
-        self.crc_error = self.counter_error = False
+        self.crc_error = self.counter_error = self.auth_error = self.freshness_error = False
         if self._events:
             self._events = _NO_FAULT

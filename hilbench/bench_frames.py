@@ -190,14 +190,14 @@ def encode_frame(
     msg = codec.message
     values: dict[str, float] = {}
     for sig in msg.signals:
-        if codec.protected and sig.name in ("Crc", "Counter"):
+        if sig.name in codec.managed:
             continue
         low, high = codec.limits[sig.name]
         values[sig.name] = min(max(0.0, low), high)
     for name, value in signals.items():
         sig = signal_named(msg, name, where)
-        if codec.protected and name in ("Crc", "Counter"):
-            raise ConfigError(f"{where}: {msg.name}.{name} is set by the E2E codec")
+        if name in codec.managed:
+            raise ConfigError(f"{where}: {msg.name}.{name} is set by the E2E/SecOC codec")
         values[name] = _raw_choice(msg, sig, value, where) if isinstance(value, str) else value
     try:
         data = codec.encode(values)

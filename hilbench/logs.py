@@ -16,7 +16,8 @@ are counted per id. A log that is damaged is read as far as it can be:
 Only a log with nothing readable in it, or that cannot be opened, is an error
 (``LogError``, one line naming the file). E2E (profile 2) is checked per protected message
 as a receiver would (``pump_dbc.E2EReceiver``): counter gaps, repeats and CRC errors are
-counted, and a frame that fails its CRC is not decoded.
+counted, and a frame that fails its CRC is not decoded. A command's SecOC MAC is not checked
+(the reader has no key); its Freshness and Mac are decoded like any signal.
 """
 
 from __future__ import annotations
@@ -145,7 +146,8 @@ class _Decoder:
         for m in db.messages:
             codec = pump_dbc.FrameCodec(db, m.name)
             if codec.protected:
-                self.receivers[m.frame_id] = pump_dbc.E2EReceiver(codec)
+                # E2E only: a log's reader has no SecOC key (a run's may have been its own)
+                self.receivers[m.frame_id] = pump_dbc.E2EReceiver(codec, authenticate=False)
 
     def add(self, msg: can.Message) -> None:
         log = self.log

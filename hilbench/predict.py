@@ -578,9 +578,10 @@ def _attempt(scenario: Scenario) -> Prediction | str:
         derivative_filter_s=e.derivative_filter_s,
         open_loop=scenario.run.open_loop,
     )
-    # The setpoint as the ECU decodes it from the frame (1 um steps in pump.dbc); the mode
+    # The setpoint as the ECU decodes it from the frame (1 mm steps in pump.dbc); the mode
     # is only there because the frame needs one.
-    codec = pump_dbc.FrameCodec(nodes.db, "LevelSetpoint")
+    # (any key: only the setpoint's quantisation is wanted here)
+    codec = pump_dbc.FrameCodec(nodes.db, "LevelSetpoint", key=pump_dbc.secoc.VIRTUAL_TIME_KEY)
     mode = min(int(k) for k in codec.message.get_signal_by_name("Mode").choices or {0: ""})
     frame = codec.encode({"Setpoint": scenario.run.setpoint_m, "Mode": mode})
     r = float(codec.decode(frame)["Setpoint"])

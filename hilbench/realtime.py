@@ -11,6 +11,7 @@ from the recorded frames (ECU period jitter, sensor-to-actuator latency, lost fr
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -21,6 +22,7 @@ from typing import Any
 import can
 
 from nodekit import BusSpec, RealTimeRunner, parse_bus_spec, single_threaded_blas
+from pump_dbc import secoc
 
 from .dbc import write_dbc
 from .errors import BusOpenError, ConfigError
@@ -30,6 +32,7 @@ from .scenario import (
     BenchNodes,
     RunResult,
     Scenario,
+    bench_key,
     build_nodes,
     collect_result,
     open_bench_bus,
@@ -132,7 +135,11 @@ def run_realtime(
             ecu_spec=ecu_spec,
         )
     log_path = Path(log_path)
-    nodes = build_nodes(scenario, truth_spill=log_path.with_name(log_path.name + ".truth"))
+    nodes = build_nodes(
+        scenario,
+        truth_spill=log_path.with_name(log_path.name + ".truth"),
+        key=bench_key(scenario, realtime=True),
+    )
     try:
         return _run_threads(scenario, log_path, spec, nodes, ecu_spec)
     finally:
@@ -288,7 +295,10 @@ def _run_with_processes(
     and recorder here. The plant's true level is in another process, so the metrics are
     those of the level on the bus. ``ecu_spec``: the ECU's process on that bus, joined to
     ``spec`` by a gateway thread here."""
-    nodes = build_nodes(scenario)  # checks the settings; the tester runs here
+    # The SecOC key: the one given (file, environment), else one for this run only, which
+    # the node processes get through their environment (never a command line).
+    key = bench_key(scenario, realtime=True, generate=not attach)
+    nodes = build_nodes(scenario, key=key)  # checks the settings; the tester runs here
     if scenario.dbc.resolutions and dbc_file is None and not attach:
         dbc_file = write_dbc(nodes.db, log_path.with_suffix(".dbc"))
     tester = nodes.tester
@@ -324,9 +334,10 @@ def _run_with_processes(
         buses.append(tester_bus)
         if ecu_spec is not None:
             gateway = _GatewayThread(ecu_spec, spec, scenario)
+        env = {**os.environ, secoc.KEY_ENV: key.hex()}
         for name, cmd in commands.items():
             procs[name] = subprocess.Popen(
-                cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+                cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
             )
         runner = RealTimeRunner(tester, tester_bus)
         _drive_tester(runner, tester, scenario, procs, spec, attach=attach)

@@ -8,6 +8,7 @@ the level as it was seen on the bus.
 
 from __future__ import annotations
 
+import os
 import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -20,6 +21,7 @@ from firmware_sim import PumpEcu
 from nodekit import BusSpec, open_bus
 from plant_sim import PlantNode
 from plant_sim.config import plant_kwargs
+from pump_dbc import secoc
 
 from .errors import BusOpenError, ConfigError
 from .faults import FaultPlan
@@ -37,6 +39,7 @@ __all__ = [
     "BenchNodes",
     "RunResult",
     "Scenario",
+    "bench_key",
     "build_nodes",
     "collect_result",
     "open_bus_factory",
@@ -149,18 +152,47 @@ class BenchNodes:
         return [self.tester, self.plant, self.ecu]
 
 
-def build_nodes(scenario: Scenario, *, truth_spill: Path | None = None) -> BenchNodes:
+def bench_key(scenario: Scenario, *, realtime: bool, generate: bool = True) -> bytes:
+    """The SecOC key tester and ECU share in a run of ``scenario``: ``ecu.key_file``'s if it
+    is set; else in virtual time the public ``VIRTUAL_TIME_KEY`` (deterministic logs), in
+    real time ``$HILBENCH_SECOC_KEY``'s, else (``generate``) a random key for this run only.
+    A ``ConfigError`` naming the file or the variable if a key is unusable or missing."""
+    try:
+        if scenario.ecu.key_file is not None:
+            return secoc.read_key_file(scenario.ecu.key_file)
+        if not realtime:
+            return secoc.VIRTUAL_TIME_KEY
+        key = secoc.key_from_environment()
+    except secoc.SecOCKeyError as err:
+        raise ConfigError(str(err)) from None
+    if key is not None:
+        return key
+    if not generate:
+        raise ConfigError(
+            f"no SecOC key for the running nodes: give ecu.key_file (--key-file FILE) or "
+            f"${secoc.KEY_ENV}, the key they were started with"
+        )
+    return os.urandom(secoc.KEY_BYTES)
+
+
+def build_nodes(
+    scenario: Scenario, *, truth_spill: Path | None = None, key: bytes | None = None
+) -> BenchNodes:
     """Load the DBC and build tester, plant and ECU as ``scenario`` says (its derived rules
     applied: ``Scenario.resolved``). ``truth_spill``: a file for the plant's true level
-    while the run lasts (see ``_Truth``)."""
+    while the run lasts (see ``_Truth``). ``key``: the SecOC key tester and ECU share
+    (default: ``bench_key`` in virtual time)."""
     db = scenario_database(scenario)
     s = scenario.resolved(db)
+    if key is None:
+        key = bench_key(s, realtime=False)
     tester = Tester(
         db,
         step_at_s=s.run.step_at_s,
         setpoint_before_m=s.run.setpoint_before_m,
         setpoint_after_m=s.run.setpoint_m,
         mode="OPEN_LOOP" if s.run.open_loop else "AUTO",
+        key=key,
     )
     truth = _Truth(s.run.probe_period_s, truth_spill)
     try:
@@ -171,11 +203,13 @@ def build_nodes(scenario: Scenario, *, truth_spill: Path | None = None) -> Bench
             probe=truth,
             **plant_kwargs(s.sensors, s.tank, s.actuator, s.ecu.period_s),
         )
-        ecu = PumpEcu(db, s.ecu)
+        ecu = PumpEcu(db, s.ecu, key=key)
     except ValueError as err:
         truth.series()  # closes and removes a spill file
         raise ConfigError(str(err)) from err
-    return BenchNodes(db, s, truth, tester, plant, ecu, make_ecu=lambda: PumpEcu(db, s.ecu))
+    return BenchNodes(
+        db, s, truth, tester, plant, ecu, make_ecu=lambda: PumpEcu(db, s.ecu, key=key)
+    )
 
 
 def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:

@@ -1,7 +1,8 @@
 """The bench tester node: holds a setpoint, applies the reference step once the ECU runs.
 
 It speaks only through the DBC: ``LevelSetpoint`` out (cyclically at its cycle time, and at
-once on a change, as ``GenMsgSendType`` says), ``EcuStatus`` in. Mode names come from the
+once on a change, as ``GenMsgSendType`` says), E2E-protected and authenticated with the
+bench's SecOC key (``pump_dbc.secoc``), ``EcuStatus`` in. Mode names come from the
 DBC's value table, so a variant DBC with other numbers still works.
 """
 
@@ -44,8 +45,9 @@ class Tester:
         setpoint_after_m: float,
         mode: str,
         period_s: float | None = None,
+        key: bytes,
     ) -> None:
-        self._setpoint = pump_dbc.FrameCodec(db, "LevelSetpoint")
+        self._setpoint = pump_dbc.FrameCodec(db, "LevelSetpoint", key=key)
         status = pump_dbc.FrameCodec(db, "EcuStatus")
         self._status_id = status.frame_id
         self.rx_ids = frozenset({status.frame_id})  #: what the tester receives (a bus filter)
@@ -123,6 +125,12 @@ class Tester:
         number = self._mode if self._command is None else self._command[2]
         return next(name for name, value in self._modes.items() if value == number)
 
+    @property
+    def setpoint_codec(self) -> pump_dbc.FrameCodec:
+        """The codec of the tester's commands: its counter, freshness and key (a frame a test
+        sends as the tester, ``Bench.send``, goes through it)."""
+        return self._setpoint
+
     def post(self, frame: can.Message, at_s: float) -> None:
         """Send ``frame`` (any frame, as this node) at ``at_s``, after the last instant
         stepped; the cyclic setpoint is not affected."""
@@ -172,12 +180,14 @@ class Tester:
         if not send:
             return posted
         self._due_ns = now_ns + self.period_ns
+        # The posted frames first: a command among them was signed when it was posted, so
+        # its freshness is older than this cycle's frame (the ECU takes only newer ones).
         return [
+            *posted,
             can.Message(
                 timestamp=now,
                 arbitration_id=self._setpoint.frame_id,
                 is_extended_id=False,
                 data=self._setpoint.encode({"Setpoint": self.setpoint_m, "Mode": self._mode}),
             ),
-            *posted,
         ]

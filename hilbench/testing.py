@@ -53,7 +53,7 @@ from .errors import ConfigError
 from .faults import Fault, parse_fault
 from .metrics import StepMetrics, step_metrics
 from .recorder import Recorder
-from .scenario import BenchNodes, Scenario, build_nodes, slug
+from .scenario import BenchNodes, Scenario, bench_key, build_nodes, slug
 from .settings import PRESETS, RENAMED
 from .tester import Tester
 
@@ -134,13 +134,15 @@ def _bench_nodes(scenario: Scenario, realtime: bool) -> tuple[Scenario, BenchNod
     bus is per process, by name)."""
     if not realtime:
         scenario = scenario.with_settings([("run.channel", f"hilbench-bench-{next(_channels)}")])
-    nodes = build_nodes(scenario)
+    key = bench_key(scenario, realtime=realtime)
+    nodes = build_nodes(scenario, key=key)
     nodes.tester = Tester(
         nodes.db,
         step_at_s=None,
         setpoint_before_m=scenario.run.setpoint_before_m,
         setpoint_after_m=scenario.run.setpoint_m,
         mode="OPEN_LOOP" if scenario.run.open_loop else "AUTO",
+        key=key,
     )
     return scenario, nodes
 
@@ -381,13 +383,20 @@ class Bench:
     def send(self, message: str, **signals: float | str) -> None:
         """Send one ``message`` frame as the tester, at ``now``: signals by name (choices by
         name or number), the rest 0 (or the nearest value of their DBC range), with the
-        E2E counter and CRC where the message has them (its own alive counter)."""
+        E2E counter and CRC where the message has them (its own alive counter); a
+        ``LevelSetpoint`` signed as the tester signs its commands (SecOC, the tester's
+        freshness). To send a frame the tester would not, use ``inject``."""
         msg = self._message(message, "bench.send")
+        tester = self._require().tester
         codec = self._codecs.get(msg.name)
         if codec is None:
-            codec = self._codecs[msg.name] = pump_dbc.FrameCodec(self.db, msg.name)
+            # A command goes through the tester's own codec: signed with the bench's key,
+            # its freshness and counter the tester's, so the ECU takes it as the tester's.
+            own = tester.setpoint_codec
+            codec = self._codecs[msg.name] = (
+                own if msg.name == own.message.name else pump_dbc.FrameCodec(self.db, msg.name)
+            )
         frame = encode_frame(codec, signals, "bench.send")
-        tester = self._require().tester
         if self._realtime is not None:
             frame.timestamp = time.time()
             self._realtime.buses[1].send(frame)  # the tester's bus, from the test's thread

@@ -12,6 +12,11 @@ by one DataID byte, and the low nibble of byte 1 is an alive counter 0..15. The 
 from the message attribute ``E2EDataID``; profile 2's DataIDList has every entry equal to it.
 This is exactly what ``cantools.autosar.compute_profile2_crc(payload, data_id)`` computes;
 the tests check our table-driven CRC against it and against AUTOSAR's published vectors.
+
+Frames that also carry ``Freshness`` and ``Mac`` (the ECU's commands, ``LevelSetpoint``) are
+authenticated by AUTOSAR SecOC (``pump_dbc.secoc``): their E2E CRC covers the authentic PDU
+(the first ``SecOCPayloadLength`` bytes), which a freshness value and a truncated AES-128
+CMAC follow. A codec for such a frame needs the key.
 """
 
 from __future__ import annotations
@@ -24,6 +29,8 @@ from pathlib import Path
 import cantools
 from cantools.database.can import Database, Message, Signal
 from cantools.database.errors import EncodeError
+
+from .secoc import SecOCLayout
 
 __all__ = [
     "ACCEPTED",
@@ -38,6 +45,7 @@ __all__ = [
     "cycle_time_s",
     "load",
     "profile2_crc",
+    "secoc",
 ]
 
 _HERE = Path(__file__).parent
@@ -53,9 +61,11 @@ REQUIRED: dict[str, tuple[str, ...]] = {
     "MotorVoltage": ("Crc", "Counter", "Voltage"),
     "TankLevel": ("Crc", "Counter", "Level"),
     "PumpSpeed": ("Crc", "Counter", "Speed"),
-    "LevelSetpoint": ("Setpoint", "Mode"),
+    "LevelSetpoint": ("Crc", "Counter", "Setpoint", "Mode", "Freshness", "Mac"),
     "EcuStatus": (
         "State",
+        "FaultRxAuth",
+        "FaultRxFreshness",
         "Counter",
         "Mode",
         "RxErrorCount",
@@ -119,6 +129,10 @@ def check(db: Database, origin: str | Path) -> None:
             if signal not in have:
                 raise ContractError(f"{path}: signal {message}.{signal} is missing")
         _check_e2e_layout(path, msg)
+        try:
+            SecOCLayout.of(msg)
+        except ValueError as err:
+            raise ContractError(f"{path}: {err}") from None
         for sig in msg.signals:
             _check_range_fits(path, msg, sig)
 
@@ -206,6 +220,9 @@ class E2EStatus(enum.Enum):
     REPEATED = "repeated"  # same counter as the last accepted frame: stale data
     WRONG_CRC = "wrong_crc"
     WRONG_LENGTH = "wrong_length"
+    # SecOC's verification results (a secured frame whose CRC passed):
+    AUTH_FAILED = "auth_failed"  # the MAC does not verify: not from a holder of the key
+    STALE_FRESHNESS = "stale_freshness"  # authentic, but not newer than the last: a replay
 
     @property
     def accepted(self) -> bool:
@@ -240,14 +257,19 @@ class FrameCodec:
         "_counter",
         "counted",
         "data_id",
+        "e2e_length",
         "frame_id",
+        "freshness",
+        "key",
         "length",
         "limits",
+        "managed",
         "message",
         "protected",
+        "secoc",
     )
 
-    def __init__(self, db: Database, name: str) -> None:
+    def __init__(self, db: Database, name: str, *, key: bytes | None = None) -> None:
         self.message: Message = db.get_message_by_name(name)
         self.frame_id: int = self.message.frame_id
         self.length: int = self.message.length
@@ -266,6 +288,19 @@ class FrameCodec:
             for s in self.message.signals
         }
         self._counter = 0
+        #: SecOC (``pump_dbc.secoc``), where the message has Freshness and Mac; its key
+        #: (a sender's codec needs it to encode, a receiver's to check).
+        self.secoc: SecOCLayout | None = SecOCLayout.of(self.message)
+        self.key = key
+        #: The sender's whole freshness value: the last one sent (the next is one more).
+        self.freshness = 0
+        #: The bytes the E2E CRC covers (the authentic PDU of a secured frame).
+        self.e2e_length: int = self.length if self.secoc is None else self.secoc.payload_length
+        #: The signals the codec sets itself (``encode`` must not be given them).
+        self.managed: frozenset[str] = frozenset(
+            (("Crc", "Counter") if self.protected else ("Counter",) if self.counted else ())
+            + (("Freshness", "Mac") if self.secoc is not None else ())
+        )
 
     def clip(self, signal: str, value: float) -> tuple[float, bool]:
         """``value`` limited to the signal's DBC range, and whether it had to be limited.
@@ -300,9 +335,19 @@ class FrameCodec:
             self._counter = (self._counter + 1) & 0x0F
             if self.protected:
                 values["Crc"] = 0
+        secoc = self.secoc
+        if secoc is not None:
+            if self.key is None:
+                raise ValueError(f"{self.message.name} is authenticated (SecOC): no key given")
+            values["Freshness"] = values["Mac"] = 0
         # A bytearray, because can.Message keeps one as it is (it copies anything else).
         raw = bytearray(self.message.encode(values, strict=False))
-        if self.protected:
+        if secoc is not None:
+            assert self.key is not None
+            raw[0] = profile2_crc(raw[: self.e2e_length], self.data_id)
+            self.freshness += 1
+            secoc.sign(self.key, raw, self.freshness)
+        elif self.protected:
             raw[0] = profile2_crc(raw, self.data_id)
         return raw
 
@@ -317,28 +362,52 @@ class FrameCodec:
 
 
 class E2EReceiver:
-    """Receiver side of profile 2 for one message: length, CRC and alive counter."""
+    """Receiver side of profile 2 for one message: length, CRC and alive counter; for a
+    secured message (``codec.secoc``) also SecOC's MAC and freshness, checked after the CRC
+    and before the counter, so that only an authentic frame moves the counter on.
 
-    __slots__ = ("codec", "last_counter")
+    ``last_freshness`` starts at 0: a sender's first freshness value is 1.
+    ``authenticate=False``: E2E only (a log reader, which has no key), the MAC and the
+    freshness unchecked."""
 
-    def __init__(self, codec: FrameCodec) -> None:
+    __slots__ = ("_secoc", "codec", "last_counter", "last_freshness")
+
+    def __init__(self, codec: FrameCodec, *, authenticate: bool = True) -> None:
+        if authenticate and codec.secoc is not None and codec.key is None:
+            raise ValueError(f"{codec.message.name} is authenticated (SecOC): no key given")
         self.codec = codec
+        self._secoc = codec.secoc if authenticate else None
         self.last_counter: int | None = None
+        self.last_freshness = 0
 
     def check(self, data: bytes | bytearray) -> E2EStatus:
-        """Check one received payload and, if it is accepted, remember its counter."""
-        if len(data) != self.codec.length:
+        """Check one received payload and, if it is accepted, remember its counter (and
+        freshness)."""
+        codec = self.codec
+        if len(data) != codec.length:
             return E2EStatus.WRONG_LENGTH
-        if not self.codec.protected:
+        if not codec.protected:
             return E2EStatus.OK
-        if data[0] != profile2_crc(data, self.codec.data_id):
+        if codec.secoc is None:
+            if data[0] != profile2_crc(data, codec.data_id):
+                return E2EStatus.WRONG_CRC
+        elif data[0] != profile2_crc(data[: codec.e2e_length], codec.data_id):
             return E2EStatus.WRONG_CRC
+        secoc = self._secoc
+        freshness = 0
+        if secoc is not None:
+            assert codec.key is not None
+            fresh, stale = secoc.verify(codec.key, data, self.last_freshness)
+            if fresh is None:
+                return E2EStatus.STALE_FRESHNESS if stale else E2EStatus.AUTH_FAILED
+            freshness = fresh
         counter = data[1] & 0x0F
-        last, self.last_counter = self.last_counter, counter
+        last = self.last_counter
+        if last is not None and counter == last:
+            return E2EStatus.REPEATED
+        self.last_counter = counter
+        if secoc is not None:
+            self.last_freshness = freshness
         if last is None:
             return E2EStatus.INITIAL
-        delta = (counter - last) & 0x0F
-        if delta == 0:
-            self.last_counter = last
-            return E2EStatus.REPEATED
-        return E2EStatus.OK if delta == 1 else E2EStatus.OK_SOME_LOST
+        return E2EStatus.OK if (counter - last) & 0x0F == 1 else E2EStatus.OK_SOME_LOST

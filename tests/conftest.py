@@ -28,20 +28,71 @@ DBC = ROOT / "dbc" / "pump.dbc"
 IN_VM = os.environ.get("HILBENCH_IN_VM") == "1"
 
 
-def sender_frame(name, t, db=None, **values):
+#: The key the virtual-time bench and a PumpEcu built without one use (public, by design).
+BENCH_KEY = bytes.fromhex("190d8d990e431dc70285761c83517d50")
+
+
+def oracle_cmac(key, data):
+    """AES-CMAC straight from ``cryptography`` (checked against RFC 4493 in test_secoc)."""
+    from cryptography.hazmat.primitives.ciphers import algorithms
+    from cryptography.hazmat.primitives.cmac import CMAC
+
+    c = CMAC(algorithms.AES(key))
+    c.update(bytes(data))
+    return c.finalize()
+
+
+def sender_frame(name, t, db=None, *, key=BENCH_KEY, strict=True, **values):
     """A frame of message ``name`` as another node would send it, at ``t``: encoded by
     cantools from ``db`` (default pump.dbc), unset signals 0, and where the message has an
     E2E CRC, that CRC computed by cantools' own ``compute_profile2_crc`` (an oracle
-    independent of ``pump_dbc``'s)."""
+    independent of ``pump_dbc``'s). A SecOC-secured message (``Freshness`` and ``Mac``) is
+    signed here, as the DBC's comment says, with ``key``: ``Freshness`` is the whole
+    freshness value (default 1, the first a sender sends), its low 8 bits go in the frame,
+    and ``Mac`` (unless given) is the first 3 bytes of the CMAC over SecOCDataID (2 bytes),
+    bytes 0-3 and the 32-bit freshness, big endian."""
     from cantools.autosar import compute_profile2_crc
 
     db = db or _db()
     m = db.get_message_by_name(name)
+    secured = "Mac" in {s.name for s in m.signals}
+    freshness = values.pop("Freshness", 1) if secured else None
+    mac = values.pop("Mac", None) if secured else None
     signals = {s.name: 0 for s in m.signals} | values
-    data = bytearray(m.encode(signals))
+    if secured:
+        signals["Freshness"] = freshness & 0xFF
+        signals["Mac"] = 0
+    data = bytearray(m.encode(signals, strict=strict))
     if "Crc" in signals:
-        data[0] = compute_profile2_crc(bytes(data), m.dbc.attributes["E2EDataID"].value)
+        n = m.dbc.attributes["SecOCPayloadLength"].value if secured else len(data)
+        data[0] = compute_profile2_crc(bytes(data[:n]), m.dbc.attributes["E2EDataID"].value)
+    if secured:
+        data_id = m.dbc.attributes["SecOCDataID"].value
+        auth = data_id.to_bytes(2, "big") + bytes(data[:4]) + freshness.to_bytes(4, "big")
+        data[5:8] = oracle_cmac(key, auth)[:3] if mac is None else mac.to_bytes(3, "big")
     return can.Message(timestamp=t, arbitration_id=m.frame_id, is_extended_id=False, data=data)
+
+
+class Commander:
+    """A legitimate sender of ``LevelSetpoint`` (``sender_frame``), its alive counter and
+    freshness going up by one per frame, as a tester's do."""
+
+    def __init__(self, db=None, key=BENCH_KEY, freshness=0):
+        self.db, self.key, self.freshness, self.counter = db, key, freshness, 0
+
+    def frame(self, t, **values):
+        self.freshness += 1
+        frame = sender_frame(
+            "LevelSetpoint",
+            t,
+            self.db,
+            key=self.key,
+            Counter=self.counter,
+            Freshness=self.freshness,
+            **values,
+        )
+        self.counter = (self.counter + 1) % 16
+        return frame
 
 
 _DB = None

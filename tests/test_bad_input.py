@@ -81,8 +81,8 @@ FILES = {
     ),
     # The bench's frames, the setpoint never changing.
     "no_step.log": lambda t: (t / "no_step.log").write_text(
-        "(0.000000) vcan0 200#40420F0001000000 R\n(0.000000) vcan0 110#A000000000000000 R\n"
-        "(0.100000) vcan0 200#40420F0001000000 R\n"
+        "(0.000000) vcan0 200#A010E803019A9FEA R\n(0.000000) vcan0 110#A000000000000000 R\n"
+        "(0.100000) vcan0 200#1511E80302B0CF39 R\n"
     ),
     "sweep_folder.toml": lambda t: (t / "sweep_folder.toml").mkdir(),
     "sweep_binary.toml": lambda t: (t / "sweep_binary.toml").write_bytes(b"\xff\xfe\x00[base]"),

@@ -334,7 +334,7 @@ def test_metrics_of_the_last_change_from_the_plant_truth(bench):
         (lambda b: b.expect("NoSuch"), r"bench.expect: no message 'NoSuch'"),
         (lambda b: b.expect("EcuStatus", within=-1), r"within must be a finite number"),
         (lambda b: b.send("NoSuch"), r"bench.send: no message 'NoSuch'"),
-        (lambda b: b.send("TankLevel", Crc=3), r"TankLevel.Crc is set by the E2E codec"),
+        (lambda b: b.send("TankLevel", Crc=3), r"TankLevel.Crc is set by the E2E/SecOC codec"),
         (
             lambda b: b.send("TankLevel", Level=1e9),
             r"bench.send: TankLevel.Level = 1000000000.0 is outside",

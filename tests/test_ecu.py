@@ -77,7 +77,9 @@ def test_open_loop_and_stop_modes():
         ],
     )
     assert _decode(out, "MotorVoltage")[0]["Voltage"] == pytest.approx(1.0)  # 1 V per m
-    out = ecu.step(0.001, [_frame("LevelSetpoint", 0.001, Setpoint=1.0, Mode=0)])
+    out = ecu.step(
+        0.001, [_frame("LevelSetpoint", 0.001, Setpoint=1.0, Mode=0, Counter=1, Freshness=2)]
+    )
     assert _decode(out, "MotorVoltage")[0]["Voltage"] == 0.0
 
 
@@ -148,12 +150,8 @@ def test_bad_period_is_a_value_error(period):
 
 def test_a_setpoint_with_an_unknown_mode_is_refused_and_counted():
     """Mode 7 fits the 4-bit signal but is no mode the DBC names: refused, counted, ignored."""
-    m = DB.get_message_by_name("LevelSetpoint")
-    bad = can.Message(
-        timestamp=0.0,
-        arbitration_id=m.frame_id,
-        is_extended_id=False,
-        data=m.encode({"Setpoint": 0.7, "Mode": 7}, strict=False),
+    bad = sender_frame(
+        "LevelSetpoint", 0.0, DB, strict=False, Setpoint=0.7, Mode=7, Counter=1, Freshness=2
     )
     ecu = _ecu()
     ecu.step(0.0, [_frame("LevelSetpoint", 0.0, Setpoint=0.2, Mode=1), bad])

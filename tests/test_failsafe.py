@@ -19,7 +19,7 @@ import pytest
 from cantools.autosar import compute_profile2_crc
 
 import pump_dbc
-from conftest import DBC, scenario_1ms, sender_frame
+from conftest import DBC, Commander, scenario_1ms, sender_frame
 from firmware_sim import EcuConfig, EcuState, Mode, MonitorConfig, PumpEcu, TankModel
 
 DB = cantools.database.load_file(str(DBC), strict=True)
@@ -32,6 +32,8 @@ FAULT_BITS = (
     "FaultNoLevel",
     "FaultRxCrc",
     "FaultRxCounter",
+    "FaultRxAuth",
+    "FaultRxFreshness",
     "FaultLevelTimeout",
     "FaultLevelRange",
     "FaultLevelStuck",
@@ -67,6 +69,7 @@ class Rig:
         self.setpoint: tuple[float, int] | None = (1.0, Mode.AUTO)
         self.speed: float | None = None
         self.counters = {"TankLevel": 0, "PumpSpeed": 0}
+        self.commander = Commander(DB)  # the tester's counter, freshness and key
         self.pending: list[can.Message] = []
         self.voltage: dict[int, float] = {}  # ms -> commanded V
         self.state: dict[int, EcuState] = {}  # ms -> ecu.state after the step
@@ -98,9 +101,7 @@ class Rig:
                 inbox.append(_frame("PumpSpeed", t, Counter=c, Speed=self.speed))
             if self.setpoint is not None and ms % SETPOINT_CYCLE_MS == 0:
                 inbox.append(
-                    _frame(
-                        "LevelSetpoint", t, Setpoint=self.setpoint[0], Mode=int(self.setpoint[1])
-                    )
+                    self.commander.frame(t, Setpoint=self.setpoint[0], Mode=int(self.setpoint[1]))
                 )
             for msg in self.ecu.step(t, inbox):
                 m = DB.get_message_by_frame_id(msg.arbitration_id)
@@ -287,7 +288,7 @@ def test_stuck_sensor_trips_after_2_s_of_a_hard_command_and_latches_until_reset(
 
     rig.run(3050, moving)
     assert rig.state[3050] is EcuState.FAILSAFE  # latched
-    rig.inject(_frame("LevelSetpoint", 3.051, Setpoint=2.0, Mode=int(Mode.RESET)))
+    rig.inject(rig.commander.frame(3.051, Setpoint=2.0, Mode=int(Mode.RESET)))
     rig.run(3060, moving)
     assert rig.state[3051] is EcuState.RUN and rig.ecu.mode is Mode.STOP
     assert rig.voltage[3051] == 0.0
@@ -330,7 +331,7 @@ def test_high_high_stops_the_pump_whatever_the_setpoint_and_latches(setpoint, mo
     rig.level = 1.0
     rig.run(1000)
     assert rig.state[1000] is EcuState.FAILSAFE and rig.voltage[1000] == 0.0
-    rig.inject(_frame("LevelSetpoint", 1.001, Setpoint=0.0, Mode=int(Mode.RESET)))
+    rig.inject(rig.commander.frame(1.001, Setpoint=0.0, Mode=int(Mode.RESET)))
     rig.run(1010)
     assert rig.state[1001] is EcuState.RUN and not _faults(rig.status[1010])
 
@@ -339,20 +340,20 @@ def test_reset_while_the_condition_holds_latches_again():
     rig = Rig()
     rig.level = 2.6
     rig.run(50)
-    rig.inject(_frame("LevelSetpoint", 0.051, Setpoint=0.0, Mode=int(Mode.RESET)))
+    rig.inject(rig.commander.frame(0.051, Setpoint=0.0, Mode=int(Mode.RESET)))
     rig.run(60)
     assert rig.state[51] is EcuState.FAILSAFE
     assert rig.ecu.counters.faults == {"HIGH_HIGH": 2}
 
 
-@pytest.mark.parametrize("bad", [2.5, 2.6, -0.001, 1999.0])
+@pytest.mark.parametrize("bad", [2.5, 2.6, -0.001, 31.0])
 def test_a_setpoint_outside_the_tank_is_rejected_and_reported(bad):
     """AUTO accepts [0, high-high) = [0, 2.5) m; outside: refused (the last setpoint kept),
     counted, reported once in FaultSetpointRange; the loop keeps running."""
     rig = Rig()
     rig.setpoint = (1.0, Mode.AUTO)
     rig.run(50)
-    rig.inject(_frame("LevelSetpoint", 0.051, Setpoint=bad, Mode=int(Mode.AUTO)))
+    rig.inject(rig.commander.frame(0.051, Setpoint=bad, Mode=int(Mode.AUTO)))
     rig.run(70)
     assert rig.ecu.setpoint_m == 1.0
     assert rig.ecu.counters.rejected == {"LevelSetpoint:setpoint_range": 1}
@@ -419,10 +420,10 @@ def test_only_the_frames_the_dbc_says_the_ecu_receives_are_used():
 
 
 def test_a_dbc_that_does_not_route_the_setpoint_to_the_ecu_is_refused():
-    text = DBC.read_text().replace('[-2000|2000] "m" ECU\n', '[-2000|2000] "m" TESTER\n')
-    text = text.replace(
-        'SG_ Mode : 32|4@1+ (1,0) [0|3] "" ECU', 'SG_ Mode : 32|4@1+ (1,0) [0|3] "" TESTER'
-    )
+    head, block = DBC.read_text().split("BO_ 512 LevelSetpoint:", 1)
+    block, tail = block.split("\n\n", 1)
+    block = (block + "\n").replace(" ECU\n", " TESTER\n")  # every signal's receiver
+    text = head + "BO_ 512 LevelSetpoint:" + block + "\n" + tail
     db = cantools.database.load_string(text, strict=True)
     with pytest.raises(ValueError, match="receives LevelSetpoint"):
         PumpEcu(db, EcuConfig(kp=1, ki=0, kd=0, phase_s=0.0))
@@ -558,7 +559,7 @@ def test_a_scenario_with_a_slow_level_sensor_gets_a_matching_timeout(tmp_path):
     ],
 )
 def test_the_ecu_process_gets_the_scenarios_fail_safe_settings(
-    settings, model_tolerance_m, tmp_path
+    settings, model_tolerance_m, tmp_path, monkeypatch
 ):
     """``node_commands``' ECU command line, parsed as ``python -m firmware_sim`` parses it,
     builds the ECU ``build_nodes`` builds for the same scenario (a real-time run with node
@@ -576,6 +577,7 @@ def test_the_ecu_process_gets_the_scenarios_fail_safe_settings(
     parser.add_argument("--bus")
     parser.add_argument("--dbc", default=str(pump_dbc.DBC_PATH))
     ecu_main._arguments(parser)
+    monkeypatch.setenv("HILBENCH_SECOC_KEY", "00" * 16)  # the harness gives the process a key
     command = node_commands(scenario, "virtual", scenario_file=tmp_path / "nodes.toml")
     args = parser.parse_args(command["ecu"][3:])
     process = ecu_main._build(args, pump_dbc.load(args.dbc)).config.monitors

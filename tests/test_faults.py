@@ -178,7 +178,7 @@ def test_grammar(text, fault):
         ("drop:TankLevel:q=1", "p=PROBABILITY"),
         ("drop:Nope@1-2", "no message 'Nope'"),
         ("silence:pump@1-2", "no node 'pump'"),
-        ("crc:LevelSetpoint@1-2", "no E2E"),
+        ("crc:EcuPidTerms1@1-2", "no E2E"),
         ("freeze:MotorVoltage@1-2", "freeze applies"),
     ],
 )

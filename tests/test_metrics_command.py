@@ -174,7 +174,9 @@ def test_counts_rates_gaps_and_crc_errors(tmp_path, capsys):
     assert "id 110 (TankLevel): 2 frame(s) not decoded: wrong E2E CRC" in got["problems"]
     status, out, _ = _metrics(capsys, log)
     assert status == 0
-    e2e_line = next(line for line in out.splitlines() if "counter gaps" in line)
+    e2e_line = next(
+        line for line in out.splitlines() if "counter gaps" in line and "TankLevel" in line
+    )
     assert e2e_line.split() == [
         "TankLevel",
         "399",

@@ -364,7 +364,7 @@ def test_plant_node_default_is_the_true_level(tmp_path):
         (["--resolution", "Level=-1e-3"], "--resolution"),
         (["--resolution", "Level=inf"], "--resolution"),
         (["--resolution", "Level=1e-12"], "Level=1e-12: needs 52 bits"),
-        (["--resolution", "Setpoint=1e-7"], "overlaps LevelSetpoint.Mode"),
+        (["--resolution", "Setpoint=1e-7"], "overlaps LevelSetpoint.Freshness"),
         (["--resolution", "PTerm=0.1"], "PTerm"),
         (["--resolution", "Mode=1"], "ambiguous"),
         (["--resolution", "TankLevel.Crc=2"], "E2E"),

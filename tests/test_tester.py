@@ -7,7 +7,7 @@ import cantools
 import pytest
 
 import pump_dbc
-from conftest import DBC
+from conftest import BENCH_KEY, DBC, sender_frame
 from hilbench.errors import ConfigError
 from hilbench.tester import Tester as BenchTester  # not "Test*": pytest would collect it
 
@@ -44,7 +44,12 @@ def _drive(tester, until, status_at):
 
 def test_cyclic_then_step_at_once_when_the_ecu_runs():
     tester = BenchTester(
-        pump_dbc.load(DBC), step_at_s=0.25, setpoint_before_m=0.0, setpoint_after_m=1.0, mode="AUTO"
+        pump_dbc.load(DBC),
+        step_at_s=0.25,
+        setpoint_before_m=0.0,
+        setpoint_after_m=1.0,
+        mode="AUTO",
+        key=BENCH_KEY,
     )
     sent = _drive(tester, 0.45, {0.0: 1})
     # 100 ms cycle (the DBC's), the step at 0.25 s on change, then the cycle restarts from it.
@@ -61,12 +66,31 @@ def test_cyclic_then_step_at_once_when_the_ecu_runs():
         DB.decode_message(f.arbitration_id, f.data, decode_choices=False)["Mode"] for f in sent
     }
     assert modes == {1}  # AUTO, looked up by name in the DBC's value table
+    # Every command signed with the key, its freshness 1, 2, 3, ...: the frame the DBC's
+    # SecOC comment describes, built here with cantools and the CMAC (conftest.sender_frame).
+    for k, f in enumerate(sent):
+        values = DB.decode_message(f.arbitration_id, f.data, decode_choices=False)
+        expected = sender_frame(
+            "LevelSetpoint",
+            f.timestamp,
+            DB,
+            Counter=k % 16,
+            Freshness=k + 1,
+            Setpoint=values["Setpoint"],
+            Mode=values["Mode"],
+        )
+        assert bytes(f.data) == bytes(expected.data)
 
 
 def test_the_step_waits_for_run():
     """An ECU still in INIT at the step time: the step goes out at the first tick after RUN."""
     tester = BenchTester(
-        pump_dbc.load(DBC), step_at_s=0.25, setpoint_before_m=0.0, setpoint_after_m=1.0, mode="AUTO"
+        pump_dbc.load(DBC),
+        step_at_s=0.25,
+        setpoint_before_m=0.0,
+        setpoint_after_m=1.0,
+        mode="AUTO",
+        key=BENCH_KEY,
     )
     sent = _drive(tester, 0.65, {0.0: 0, 0.42: 1})
     assert tester.step_time_s == pytest.approx(0.5)
@@ -81,6 +105,7 @@ def test_unknown_mode_is_a_config_error():
             setpoint_before_m=0.0,
             setpoint_after_m=1.0,
             mode="FAST",
+            key=BENCH_KEY,
         )
 
 
@@ -93,4 +118,5 @@ def test_a_setpoint_the_frame_cannot_carry_is_a_config_error(value):
             setpoint_before_m=0.0,
             setpoint_after_m=value,
             mode="AUTO",
+            key=BENCH_KEY,
         )

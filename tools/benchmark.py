@@ -258,7 +258,10 @@ def bare_run(
     Loads the DBC itself (as ``run_scenario`` does) unless ``db`` is given.
     """
     db = load_dbc() if db is None else db
-    codec = {m.name: pump_dbc.FrameCodec(db, m.name) for m in db.messages}
+    codec = {
+        m.name: pump_dbc.FrameCodec(db, m.name, key=pump_dbc.secoc.VIRTUAL_TIME_KEY)
+        for m in db.messages
+    }
     level_c, speed_c, volt_c = codec["TankLevel"], codec["PumpSpeed"], codec["MotorVoltage"]
     status_c, terms1_c, terms2_c = codec["EcuStatus"], codec["EcuPidTerms1"], codec["EcuPidTerms2"]
     setp_c = codec["LevelSetpoint"]
