@@ -238,6 +238,7 @@ class PumpEcu:
                     f"the DBC does not say the ECU receives {name}: no signal of "
                     "it lists ECU as a receiver"
                 )
+        self._command_rx = self._rx[c["LevelSetpoint"].frame_id][0]
         self._accepted = {entry[2]: 0 for entry in self._rx.values()}
         self.counters = EcuCounters(accepted=self._accepted)
         if isinstance(self.pid, FixedPid):
@@ -272,6 +273,17 @@ class PumpEcu:
             )
         self.phase_s = phase_s
         self._control_due_ns = self._status_due_ns = round(phase_s * 1e9)
+
+    @property
+    def command_freshness(self) -> int:
+        """The freshness value of the last command accepted. A real ECU keeps it in
+        non-volatile memory: an ECU that restarted from 0 would take a replay of any command
+        sent since. Set it on a fresh ECU to restore it (``hilbench``'s ECU restarts do)."""
+        return self._command_rx.last_freshness
+
+    @command_freshness.setter
+    def command_freshness(self, value: int) -> None:
+        self._command_rx.last_freshness = int(value)
 
     # -- the node interface ---------------------------------------------------------------
 

@@ -25,9 +25,10 @@ sends of the nodes that get bus errors. Every fault is counted and reported, nev
 
 What "restart" resets: a rebooted node loses its RAM. The ECU comes back as a fresh
 ``PumpEcu`` (INIT, mode STOP, PID reset, counters at 0, its schedule restarting at the
-restart instant) from a factory the plan is given. The plant's *physics* do not reboot (the
-water stays in the tank, the motor's driver holds the last voltage it applied while the
-node is down, or switches it off after ``pump_timeout_s`` if the scenario gives the driver
+restart instant; the freshness of the last command it accepted, which SecOC keeps in
+non-volatile memory, is kept) from a factory the plan is given. The plant's *physics* do
+not reboot (the water stays in the tank, the motor's driver holds the last voltage it
+applied while the node is down, or switches it off after ``pump_timeout_s`` if the scenario gives the driver
 that watchdog): ``PlantNode.reboot`` restarts its CAN node, that is the E2E alive counters
 it sends, the counter it checks on voltage frames, a frozen sensor, and the sensor schedules
 (from the restart instant).

@@ -107,6 +107,33 @@ def actuator_report(scenario: Any, plant: dict[str, Any], ecu: dict[str, Any]) -
     return "; ".join(parts) or None
 
 
+#: The ECU's reasons for refusing a command (``EcuCounters.rejected`` keys), as a report says them.
+_COMMAND_REFUSALS = (
+    ("auth_failed", "not authentic (MAC)"),
+    ("stale_freshness", "replayed (stale freshness)"),
+    ("wrong_crc", "E2E CRC"),
+    ("repeated", "repeated counter"),
+    ("wrong_length", "wrong length"),
+    ("bad_mode", "unknown mode"),
+    ("setpoint_range", "setpoint out of range"),
+)
+
+
+def commands_refused_line(ecu: dict[str, Any]) -> str | None:
+    """One line on the LevelSetpoint frames the ECU refused, by reason (None: none, or the
+    ECU's counters are not here: an attached run)."""
+    rejected = ecu.get("rejected") or {}
+    parts = [
+        f"{rejected[f'LevelSetpoint:{key}']} {words}"
+        for key, words in _COMMAND_REFUSALS
+        if rejected.get(f"LevelSetpoint:{key}")
+    ]
+    if not parts:
+        return None
+    accepted = (ecu.get("accepted") or {}).get("LevelSetpoint", 0)
+    return f"commands refused by the ECU: {', '.join(parts)}; {accepted} accepted"
+
+
 def run_report(
     result: RunResult,
     realtime: bool,
@@ -154,6 +181,9 @@ def run_report(
     actuator = actuator_report(result.scenario, result.plant, result.ecu)
     if actuator is not None:
         lines.append(f"  {actuator}")
+    refused = commands_refused_line(result.ecu)
+    if refused is not None:
+        lines.append(f"  {refused}")
     if result.faults is not None:
         for f in result.faults["faults"]:
             did = [

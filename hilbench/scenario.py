@@ -207,9 +207,16 @@ def build_nodes(
     except ValueError as err:
         truth.series()  # closes and removes a spill file
         raise ConfigError(str(err)) from err
-    return BenchNodes(
-        db, s, truth, tester, plant, ecu, make_ecu=lambda: PumpEcu(db, s.ecu, key=key)
-    )
+    built = [ecu]
+
+    def make_ecu() -> PumpEcu:
+        """The ECU after a restart: RAM lost, the command freshness kept (non-volatile)."""
+        fresh = PumpEcu(db, s.ecu, key=key)
+        fresh.command_freshness = built[-1].command_freshness
+        built.append(fresh)
+        return fresh
+
+    return BenchNodes(db, s, truth, tester, plant, ecu, make_ecu=make_ecu)
 
 
 def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:

@@ -41,6 +41,7 @@ from itertools import count
 from pathlib import Path
 from typing import Any, Self
 
+import can
 import numpy as np
 from cantools.database.can import Database, Message
 
@@ -385,7 +386,7 @@ class Bench:
         name or number), the rest 0 (or the nearest value of their DBC range), with the
         E2E counter and CRC where the message has them (its own alive counter); a
         ``LevelSetpoint`` signed as the tester signs its commands (SecOC, the tester's
-        freshness). To send a frame the tester would not, use ``inject``."""
+        freshness). To send a frame the tester would not, use ``send_frame``."""
         msg = self._message(message, "bench.send")
         tester = self._require().tester
         codec = self._codecs.get(msg.name)
@@ -402,6 +403,23 @@ class Bench:
             self._realtime.buses[1].send(frame)  # the tester's bus, from the test's thread
         else:
             tester.post(frame, self._now_ns * 1e-9)
+
+    def send_frame(self, frame: can.Message) -> None:
+        """Put ``frame`` on the bus at ``now`` as it is: no counter, CRC or MAC added (a
+        foreign node's frame, a forged or a replayed one)."""
+        self._require()
+        frame = can.Message(
+            arbitration_id=frame.arbitration_id,
+            is_extended_id=frame.is_extended_id,
+            is_remote_frame=frame.is_remote_frame,
+            dlc=frame.dlc,
+            data=bytearray(frame.data),
+        )
+        if self._realtime is not None:
+            frame.timestamp = time.time()
+            self._realtime.buses[1].send(frame)
+        else:
+            self._require().tester.post(frame, self._now_ns * 1e-9)
 
     # -- reading the bus -------------------------------------------------------------------
 

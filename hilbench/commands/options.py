@@ -137,6 +137,10 @@ FAILSAFE_FLAGS = (
         Flag("--ecu-high-high", ("ecu.monitors.high_high_m",), "METRES"),
     ),
 )
+AUTH_FLAGS = (
+    "command authentication (SecOC)",
+    (Flag("--key-file", ("ecu.key_file",), "FILE"),),
+)
 QUANTISATION_FLAGS = (
     "quantisation (default: the DBC's resolution, an ideal sensor)",
     (
@@ -153,6 +157,7 @@ ALL_GROUPS = (
     WIRE_FLAGS,
     ACTUATOR_FLAGS,
     FAILSAFE_FLAGS,
+    AUTH_FLAGS,
     QUANTISATION_FLAGS,
 )
 #: What a command that runs the paper's cases takes: everything but a run's gains and step.
