@@ -28,10 +28,10 @@ What "restart" resets: a rebooted node loses its RAM. The ECU comes back as a fr
 restart instant; the freshness of the last command it accepted, which SecOC keeps in
 non-volatile memory, is kept) from a factory the plan is given. The plant's *physics* do
 not reboot (the water stays in the tank, the motor's driver holds the last voltage it
-applied while the node is down, or switches it off after ``pump_timeout_s`` if the scenario gives the driver
-that watchdog): ``PlantNode.reboot`` restarts its CAN node, that is the E2E alive counters
-it sends, the counter it checks on voltage frames, a frozen sensor, and the sensor schedules
-(from the restart instant).
+applied while the node is down, or switches it off after ``pump_timeout_s`` if the
+scenario gives the driver that watchdog): ``PlantNode.reboot`` restarts its CAN node, that
+is the E2E alive counters it sends, the counter it checks on voltage frames, a frozen
+sensor, and the sensor schedules (from the restart instant).
 
 Same plan, same seeds, same frames: the log bytes of a run are reproducible.
 """
