@@ -84,6 +84,12 @@ FILES = {
         "(0.000000) vcan0 200#A010E803019A9FEA R\n(0.000000) vcan0 110#A000000000000000 R\n"
         "(0.100000) vcan0 200#1511E80302B0CF39 R\n"
     ),
+    # SecOC key files: two hex digits short of 16 bytes, and not hex.
+    "short.key": lambda t: (t / "short.key").write_text("00112233445566778899aabbccddee\n"),
+    "nothex.key": lambda t: (t / "nothex.key").write_text("this is not a key, it is a sentence"),
+    "scenario_key.toml": lambda t: (t / "scenario_key.toml").write_text(
+        '[ecu]\nkey_file = "/nonexistent/secoc.key"\n'
+    ),
     "sweep_folder.toml": lambda t: (t / "sweep_folder.toml").mkdir(),
     "sweep_binary.toml": lambda t: (t / "sweep_binary.toml").write_bytes(b"\xff\xfe\x00[base]"),
     "sweep_bad_dbc.toml": lambda t: (t / "sweep_bad_dbc.toml").write_text(
@@ -229,6 +235,21 @@ CASES: list[tuple[str, list[str], str]] = [
         "{tmp}/scenario_plant.toml:2: plant.A",
     ),
     (ECU, ["--bus", "virtual", "--scenario", "{tmp}/missing.toml"], "{tmp}/missing.toml"),
+    # -- SecOC keys (a file or the environment, never a value on the command line) ---------
+    (HB, ["run", "--key-file", "{tmp}/missing.key"], "--key-file: {tmp}/missing.key: no such"),
+    (HB, ["run", "--key-file", "{tmp}/short.key"], "{tmp}/short.key: the SecOC key must be 16"),
+    (HB, ["run", "--key-file", "{tmp}/nothex.key"], "{tmp}/nothex.key: the SecOC key must be hex"),
+    (HB, ["paper", "--key-file", "{tmp}/short.key"], "--key-file: {tmp}/short.key"),
+    (HB, ["run", "--set", "ecu.key_file={tmp}/nothex.key"], "--set ecu.key_file: {tmp}/nothex"),
+    (
+        HB,
+        ["run", "{tmp}/scenario_key.toml"],
+        "{tmp}/scenario_key.toml:2: ecu.key_file: /nonexistent/secoc.key: no such key file",
+    ),
+    (ECU, ["--bus", "virtual", "--key-file", "{tmp}/missing.key"], "{tmp}/missing.key: no such"),
+    (ECU, ["--bus", "virtual", "--key-file", "{tmp}/short.key"], "{tmp}/short.key: the SecOC"),
+    (ECU, ["--bus", "virtual", "--key-file", "{tmp}/nothex.key"], "{tmp}/nothex.key: the SecOC"),
+    (ECU, ["--bus", "virtual", "--scenario", "{tmp}/scenario_key.toml"], "ecu.key_file"),
     # -- CAN logs -------------------------------------------------------------------------
     (HB, ["metrics", "{tmp}/missing.log"], "{tmp}/missing.log"),
     (HB, ["metrics", "{tmp}/empty.log"], "{tmp}/empty.log"),

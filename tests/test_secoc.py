@@ -368,6 +368,7 @@ def test_virtual_time_with_a_key_file_is_signed_with_it(tmp_path):
     assert bytes(first.data) == bytes(expected.data)
 
 
+@pytest.mark.slow
 def test_the_ecu_process_takes_its_key_from_the_environment_only(tmp_path):
     """No key: exit 2, one line; the key is never an option's value (--key-file is a path)."""
     env = {k: v for k, v in os.environ.items() if k != secoc.KEY_ENV}
@@ -381,4 +382,20 @@ def test_the_ecu_process_takes_its_key_from_the_environment_only(tmp_path):
     assert run.stderr.strip().splitlines() == [
         "firmware_sim: error: no SecOC key: give --key-file FILE (ecu.key_file) or "
         "$HILBENCH_SECOC_KEY (32 hex digits)"
+    ]
+
+
+@pytest.mark.slow
+def test_a_bad_key_in_the_environment_is_one_line_naming_the_variable():
+    env = dict(os.environ, HILBENCH_SECOC_KEY="0123")
+    run = subprocess.run(
+        [sys.executable, "-m", "firmware_sim", "--bus", "virtual:k", "--duration", "0.01"],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    assert run.returncode == 2 and "Traceback" not in run.stderr
+    assert run.stderr.strip().splitlines() == [
+        "firmware_sim: error: HILBENCH_SECOC_KEY: the SecOC key must be 16 bytes "
+        "(32 hex digits), got 2"
     ]
