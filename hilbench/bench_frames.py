@@ -92,22 +92,36 @@ class FrameLog(can.Listener):
         t, data = self.by_id.get(frame_id, ([], []))
         return min(len(t), len(data))
 
+    def _sized(self, msg: Message, start: int = 0) -> tuple[list[float], list[bytes]]:
+        """``get``, without the frames on ``msg``'s id whose length is not ``msg``'s: they
+        are not that message (another node's garbage on its id) and do not decode."""
+        t, data = self.get(msg.frame_id, start)
+        n = msg.length
+        if all(len(d) == n for d in data):
+            return t, data
+        keep = [i for i, d in enumerate(data) if len(d) == n]
+        return [t[i] for i in keep], [data[i] for i in keep]
+
     def latest(self, msg: Message) -> Frame | None:
         """The last ``msg`` frame, decoded; None before the first."""
         n = self.count(msg.frame_id)
         if not n:
             return None
         t, data = self.get(msg.frame_id, n - 1)
-        return _decode(msg, t[0], data[0])
+        if len(data[0]) != msg.length:
+            t, data = self._sized(msg)
+            if not data:
+                return None
+        return _decode(msg, t[-1], data[-1])
 
     def series(self, msg: Message, signal: str) -> tuple[np.ndarray, np.ndarray]:
         """``(t, values)`` of ``msg.signal`` in every frame so far (choices as numbers)."""
-        t, data = self.get(msg.frame_id)
+        t, data = self._sized(msg)
         return np.asarray(t, dtype=float), signal_column(msg, signal, data)
 
     def decoded(self, msg: Message) -> list[Frame]:
         """Every ``msg`` frame so far, decoded."""
-        t, data = self.get(msg.frame_id)
+        t, data = self._sized(msg)
         return [_decode(msg, ti, di) for ti, di in zip(t, data)]
 
 
@@ -157,6 +171,8 @@ class Expectation:
         msg = self._msg
         t, data = self._log.get(msg.frame_id, self._seen)  # only the new ones: no copy of all
         for i in range(len(t)):
+            if len(data[i]) != msg.length:
+                continue  # not this message: another node's frame of the wrong length
             self.last = frame = _decode(msg, t[i], data[i])
             if all(_passes(sig, frame[sig.name], want) for sig, want in self.checks):
                 self._seen += i + 1

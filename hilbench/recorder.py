@@ -120,17 +120,24 @@ class Recorder(can.Listener):
 
     def level_series(self) -> tuple[np.ndarray, np.ndarray]:
         """(timestamps in s, level in m) of the level frames, decoded with the DBC. When
-        streaming, they are read back from the log: call after ``stop``."""
+        streaming, they are read back from the log: call after ``stop``. A frame on the
+        level's id with another length is not a level frame (another node's, on the bus
+        the harness shares): it is left out, never decoded."""
+        n = self._level.length
         if self.traffic is not None:
             t_read: list[float] = []
             payloads: list[bytes] = []
             with can.LogReader(str(self.path)) as reader:
                 for msg in reader:
-                    if msg.arbitration_id == self._level_id:
+                    if msg.arbitration_id == self._level_id and len(msg.data) == n:
                         t_read.append(msg.timestamp)
                         payloads.append(bytes(msg.data))
             return np.asarray(t_read, dtype=float), signal_column(
                 self._level, self._level_signal, payloads
             )
         t = np.frombuffer(self._t) if len(self._t) else np.empty(0)
-        return t, signal_column(self._level, self._level_signal, self._payloads)
+        payloads = self._payloads
+        if any(len(p) != n for p in payloads):
+            keep = [i for i, p in enumerate(payloads) if len(p) == n]
+            t, payloads = t[keep], [payloads[i] for i in keep]
+        return t, signal_column(self._level, self._level_signal, payloads)

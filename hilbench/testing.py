@@ -439,6 +439,13 @@ class Bench:
         msg, sig = qualified_signal(self.db, name, "bench.series")
         return self._frames.series(msg, sig.name)
 
+    def payloads(self, message: str) -> list[tuple[float, bytes]]:
+        """Every ``message`` frame so far as it was on the bus: (t in s of bus time, its
+        bytes), as a node listening on the bus captures them (to replay them, say)."""
+        msg = self._message(message, "bench.payloads")
+        t, data = self._frames.get(msg.frame_id)
+        return list(zip(t, data))
+
     def frames(self, message: str) -> list[Frame]:
         """Every ``message`` frame so far, decoded."""
         return self._frames.decoded(self._message(message, "bench.frames"))
