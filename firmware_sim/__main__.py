@@ -78,17 +78,20 @@ def _arguments(p: argparse.ArgumentParser) -> None:
 
 def _build(args: argparse.Namespace, db: Any) -> PumpEcu:
     config = node_settings(args, EcuSettings(), FLAGS).ecu
-    key: bytes | None
-    if config.key_file is not None:
-        key = secoc.read_key_file(config.key_file)
-    else:
-        key = secoc.key_from_environment()
-        if key is None:
-            raise ValueError(
-                f"no SecOC key: give --key-file FILE (ecu.key_file) or ${secoc.KEY_ENV} "
-                f"({2 * secoc.KEY_BYTES} hex digits)"
-            )
-    return PumpEcu(db, config, key=key)
+    key = (
+        secoc.read_key_file(config.key_file)
+        if config.key_file is not None
+        else secoc.key_from_environment()
+    )
+    # The settings are checked first (building the ECU checks them against the DBC), then
+    # the key: a bad option is reported as itself, whatever the environment holds.
+    ecu = PumpEcu(db, config, key=bytes(secoc.KEY_BYTES) if key is None else key)
+    if key is None:
+        raise ValueError(
+            f"no SecOC key: give --key-file FILE (ecu.key_file) or ${secoc.KEY_ENV} "
+            f"({2 * secoc.KEY_BYTES} hex digits)"
+        )
+    return ecu
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,6 +10,7 @@ from the recorded frames (ECU period jitter, sensor-to-actuator latency, lost fr
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import signal
@@ -302,6 +303,11 @@ def _run_with_processes(
     if scenario.dbc.resolutions and dbc_file is None and not attach:
         dbc_file = write_dbc(nodes.db, log_path.with_suffix(".dbc"))
     tester = nodes.tester
+    # Attached nodes outlive a session: the commands go on from the last session's freshness
+    # (the ECU refuses any not newer than the last it took, as replays).
+    freshness_file = freshness_state_path(key) if attach else None
+    if freshness_file is not None:
+        tester.setpoint_codec.freshness = load_freshness(freshness_file)
     # Attached, the ECU's period is its own: the traffic's median interval stands for it.
     traffic = (
         TrafficStats(nodes.db)
@@ -344,6 +350,8 @@ def _run_with_processes(
     finally:
         if runner is not None:
             runner.stop.set()
+        if freshness_file is not None:
+            save_freshness(freshness_file, tester.setpoint_codec.freshness)
         summaries = _stop_processes(procs)
         if gateway is not None:
             wire = gateway.stop()
@@ -356,6 +364,40 @@ def _run_with_processes(
     return _process_run_result(
         scenario, nodes, recorder, traffic, runner, summaries, wire, spec, ecu_spec, attach=attach
     )
+
+
+def freshness_state_path(key: bytes) -> Path:
+    """Where the harness keeps its command freshness for ``key`` between sessions attached
+    to the same nodes (SecOC's sender keeps it in non-volatile memory): in
+    ``$XDG_STATE_HOME/hilbench`` (default ``~/.local/state/hilbench``), named by a hash of
+    the key (the key itself is never written)."""
+    base = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+    digest = hashlib.sha256(b"hilbench freshness " + key).hexdigest()[:16]
+    return Path(base) / "hilbench" / f"secoc-freshness-{digest}"
+
+
+def load_freshness(path: Path) -> int:
+    """The freshness the last session ended at (0: none, or unreadable: said as a
+    ``ConfigError`` naming the file)."""
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return 0
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read the command freshness: {err.strerror}") from None
+    try:
+        value = int(text.strip())
+    except ValueError:
+        raise ConfigError(f"{path}: not a freshness value (delete it to start from 0)") from None
+    return max(value, 0)
+
+
+def save_freshness(path: Path, value: int) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(f"{value}\n")
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot write the command freshness: {err.strerror}") from None
 
 
 def _process_commands(

@@ -289,7 +289,7 @@ def _wait_for_running_ecu(bus_spec):
     raise AssertionError(f"no MotorVoltage frame on {bus_spec} within {START_S} s")
 
 
-def test_attach_to_running_nodes_then_stop_them_with_sigterm(tmp_path, shared_bus):
+def test_attach_to_running_nodes_then_stop_them_with_sigterm(tmp_path, shared_bus, monkeypatch):
     """The vcan bench session of the README: the plant and the ECU are started by hand;
     hilbench run --attach steps them twice (0 -> 1 m, then 1 -> 0.5 m: the nodes keep
     running between sessions); SIGTERM then stops each node cleanly with its summary."""
@@ -305,6 +305,9 @@ def test_attach_to_running_nodes_then_stop_them_with_sigterm(tmp_path, shared_bu
             ("sensors.speed_period_s", 0.01),
         ]
     )
+    # As a user's shell does: the key exported for the nodes they start and for the harness.
+    monkeypatch.setenv("HILBENCH_SECOC_KEY", "5e" * 16)
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state"))  # the sessions' freshness
     procs = {
         name: subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for name, cmd in node_commands(
@@ -367,12 +370,36 @@ def test_attach_to_running_nodes_then_stop_them_with_sigterm(tmp_path, shared_bu
         assert ecu["control_cycles"] > 2 * float(DURATION) / 0.01
 
 
-def test_attach_with_nobody_there_is_one_line(tmp_path, shared_bus, capsys):
+def test_attach_with_nobody_there_is_one_line(tmp_path, shared_bus, capsys, monkeypatch):
     """No ECU on the bus: one line naming the bus, exit 2, after ATTACH_WAIT_S."""
+    monkeypatch.setenv("HILBENCH_SECOC_KEY", "5e" * 16)
     status = main(["run", "--realtime", "--attach", "--bus", shared_bus, "--out", str(tmp_path)])
     assert status == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no ECU on" in err[0] and shared_bus in err[0]
+
+
+def test_attach_without_a_key_is_one_line(tmp_path, capsys, monkeypatch):
+    """Attached nodes have a key of their own: without it the harness's commands would all
+    be refused, so it says so at once (the bus is never opened)."""
+    monkeypatch.delenv("HILBENCH_SECOC_KEY", raising=False)
+    status = main(
+        [
+            "run",
+            "--realtime",
+            "--attach",
+            "--bus",
+            "remote:ws://127.0.0.1:9/",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert status == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        "hilbench run: error: no SecOC key for the running nodes: give ecu.key_file "
+        "(--key-file FILE) or $HILBENCH_SECOC_KEY, the key they were started with"
+    ]
 
 
 @pytest.mark.vm

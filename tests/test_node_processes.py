@@ -8,6 +8,7 @@ checked here: a signal is a clean stop with a summary, and bad input is one line
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -25,6 +26,7 @@ def _start(module, *args):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        env=dict(os.environ, HILBENCH_SECOC_KEY="5e" * 16),  # the ECU's command key
     )
 
 

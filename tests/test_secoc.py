@@ -399,3 +399,19 @@ def test_a_bad_key_in_the_environment_is_one_line_naming_the_variable():
         "firmware_sim: error: HILBENCH_SECOC_KEY: the SecOC key must be 16 bytes "
         "(32 hex digits), got 2"
     ]
+
+
+def test_the_freshness_of_attached_sessions_is_kept_by_key_not_the_key(tmp_path, monkeypatch):
+    from hilbench.realtime import freshness_state_path, load_freshness, save_freshness
+
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path))
+    key = bytes(range(16))
+    path = freshness_state_path(key)
+    assert path.parent == tmp_path / "hilbench" and key.hex() not in path.name
+    assert freshness_state_path(bytes(16)) != path
+    assert load_freshness(path) == 0  # no session yet
+    save_freshness(path, 1234)
+    assert load_freshness(path) == 1234 and path.read_text() == "1234\n"
+    path.write_text("garbage")
+    with pytest.raises(ConfigError, match=f"^{path}: not a freshness value"):
+        load_freshness(path)
