@@ -415,3 +415,20 @@ def test_the_freshness_of_attached_sessions_is_kept_by_key_not_the_key(tmp_path,
     path.write_text("garbage")
     with pytest.raises(ConfigError, match=f"^{path}: not a freshness value"):
         load_freshness(path)
+
+
+def test_the_report_says_what_commands_were_refused():
+    from hilbench.reporting import commands_refused_line
+
+    assert commands_refused_line({"rejected": {"TankLevel:wrong_crc": 3}}) is None
+    assert commands_refused_line({}) is None  # attached: the ECU's counters are elsewhere
+    line = commands_refused_line(
+        {
+            "accepted": {"LevelSetpoint": 40},
+            "rejected": {"LevelSetpoint:stale_freshness": 2, "LevelSetpoint:auth_failed": 3},
+        }
+    )
+    assert line == (
+        "commands refused by the ECU: 3 not authentic (MAC), 2 replayed (stale freshness); "
+        "40 accepted"
+    )
