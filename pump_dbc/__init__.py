@@ -1,10 +1,10 @@
 """The frames between the nodes: ``pump.dbc`` and the codec both nodes use for it.
 
 This package is the only contract between ``firmware_sim`` (the pump ECU) and ``plant_sim``
-(the tank). It depends on cantools alone, so each node can use it without knowing the other
-or the harness. The DBC files themselves live in the top-level ``dbc/`` folder, where
-candump and cantools are pointed at them; a wheel ships ``dbc/pump.dbc`` inside this package
-as ``pump_dbc/data/pump.dbc``.
+(the tank). It depends on cantools and (for SecOC) cryptography alone, so each node can use
+it without knowing the other or the harness. The DBC files themselves live in the top-level
+``dbc/`` folder, where candump and cantools are pointed at them; a wheel ships
+``dbc/pump.dbc`` inside this package as ``pump_dbc/data/pump.dbc``.
 
 Frames that carry ``Crc`` and ``Counter`` signals are protected by AUTOSAR E2E profile 2:
 byte 0 is a CRC8H2F (polynomial 0x2F, init 0xFF, final xor 0xFF) over bytes 1..n-1 followed

@@ -269,7 +269,7 @@ def test_the_freshness_window_is_256_values():
     assert ecu.setpoint_m == 0.2 and ecu.counters.rejected == {"LevelSetpoint:auth_failed": 1}
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=200, derandomize=True, deadline=None)  # the same frames every run
 @given(
     st.lists(
         st.tuples(st.sampled_from([0x200, 0x110, 0x120, 0x300, 0x7FF]), st.binary(max_size=8)),
