@@ -578,7 +578,7 @@ def _attempt(scenario: Scenario) -> Prediction | str:
         derivative_filter_s=e.derivative_filter_s,
         open_loop=scenario.run.open_loop,
     )
-    # The setpoint as the ECU decodes it from the frame (1 mm steps in pump.dbc); the mode
+    # The setpoint as the ECU decodes it from the frame (0.1 mm steps in pump.dbc); the mode
     # is only there because the frame needs one.
     # (any key: only the setpoint's quantisation is wanted here)
     codec = pump_dbc.FrameCodec(nodes.db, "LevelSetpoint", key=pump_dbc.secoc.VIRTUAL_TIME_KEY)

@@ -46,7 +46,7 @@ def _forge_command(rng: random.Random, mode: int) -> bytes:
         "Crc": 0,
         "Counter": rng.randrange(16),
         "Mode": mode,
-        "Setpoint": rng.uniform(-32, 32),
+        "Setpoint": rng.uniform(-13, 13),
         "Freshness": rng.randrange(256),
         "Mac": rng.randrange(1 << 24),
     }

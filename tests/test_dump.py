@@ -47,8 +47,8 @@ def test_one_line_per_frame_with_units_and_choices(tmp_path, capsys):
     assert len(lines) == len(frames)
     fields = [line.split() for line in lines]
     assert fields[0][:3] == ["0.000000", "200", "LevelSetpoint"]
-    assert "Setpoint=0.750" in fields[0] and "Mode=AUTO" in fields[0]
-    assert lines[0].split("Setpoint=0.750")[1].startswith(" m")
+    assert "Setpoint=0.7500" in fields[0] and "Mode=AUTO" in fields[0]
+    assert lines[0].split("Setpoint=0.7500")[1].startswith(" m")
     assert "Level=0.123456" in fields[1]
     assert {"State=FAILSAFE", "Mode=OPEN_LOOP", "FaultNoLevel=1", "ControlError=-0.5"} <= set(
         fields[2]

@@ -149,12 +149,22 @@ def test_bad_period_is_a_value_error(period):
 
 
 def test_a_setpoint_with_an_unknown_mode_is_refused_and_counted():
-    """Mode 7 fits the 4-bit signal but is no mode the DBC names: refused, counted, ignored."""
-    bad = sender_frame(
-        "LevelSetpoint", 0.0, DB, strict=False, Setpoint=0.7, Mode=7, Counter=1, Freshness=2
-    )
-    ecu = _ecu()
-    ecu.step(0.0, [_frame("LevelSetpoint", 0.0, Setpoint=0.2, Mode=1), bad])
+    """pump.dbc's 2-bit Mode carries only the four modes; a variant with a 3-bit Mode can
+    carry 7, which fits the signal but is no mode: refused, counted, ignored."""
+    text = DBC.read_text()
+    for a, b in (
+        (" SG_ Mode : 12|2@1+ (1,0) [0|3]", " SG_ Mode : 12|3@1+ (1,0) [0|7]"),
+        (
+            ' SG_ Setpoint : 14|18@1- (0.0001,0) [-13|13] "m"',
+            ' SG_ Setpoint : 15|17@1- (0.0001,0) [-6|6] "m"',
+        ),
+    ):
+        assert a in text
+        text = text.replace(a, b)
+    db = cantools.database.load_string(text, strict=True)
+    bad = sender_frame("LevelSetpoint", 0.0, db, Setpoint=0.7, Mode=7, Counter=1, Freshness=2)
+    ecu = PumpEcu(db, EcuConfig(kp=12, ki=15, kd=3, period_s=0.001, phase_s=0.0))
+    ecu.step(0.0, [sender_frame("LevelSetpoint", 0.0, db, Setpoint=0.2, Mode=1), bad])
     assert ecu.counters.rejected == {"LevelSetpoint:bad_mode": 1}
     assert ecu.mode is Mode.AUTO and ecu.setpoint_m == pytest.approx(0.2)
     assert ecu.counters.accepted["LevelSetpoint"] == 1

@@ -346,7 +346,7 @@ def test_reset_while_the_condition_holds_latches_again():
     assert rig.ecu.counters.faults == {"HIGH_HIGH": 2}
 
 
-@pytest.mark.parametrize("bad", [2.5, 2.6, -0.001, 31.0])
+@pytest.mark.parametrize("bad", [2.5, 2.6, -0.001, 12.0])
 def test_a_setpoint_outside_the_tank_is_rejected_and_reported(bad):
     """AUTO accepts [0, high-high) = [0, 2.5) m; outside: refused (the last setpoint kept),
     counted, reported once in FaultSetpointRange; the loop keeps running."""

@@ -103,7 +103,7 @@ def test_the_frame_is_cantools_secoc_layout(freshness):
     assert values["Crc"] == compute_profile2_crc(bytes(ours[:4]), 32)
 
 
-@pytest.mark.parametrize("setpoint", [0.0, 0.5, 1.0, 1.5, 2.0, -0.5, 10.0, 31.5])
+@pytest.mark.parametrize("setpoint", [0.0, 0.5, 1.0, 1.5, 2.0, -0.5, 10.0, 12.5])
 def test_the_papers_setpoints_are_exact(setpoint):
     """0 -> 1 m and 0.5 m steps come out of the frame as the same floats."""
     frame = sender_frame("LevelSetpoint", 0.0, Setpoint=setpoint, Mode=1)
@@ -170,10 +170,10 @@ def test_a_forged_mac_is_refused_counted_and_reported():
     cmd = Commander()
     ecu.step(0.0, [cmd.frame(0.0, Setpoint=0.5, Mode=1)])
     forged = sender_frame(
-        "LevelSetpoint", 0.001, Setpoint=31.0, Mode=2, Counter=1, Freshness=2, Mac=0x123456
+        "LevelSetpoint", 0.001, Setpoint=12.0, Mode=2, Counter=1, Freshness=2, Mac=0x123456
     )
     wrong_key = sender_frame(
-        "LevelSetpoint", 0.001, key=bytes(16), Setpoint=31.0, Mode=2, Counter=1, Freshness=2
+        "LevelSetpoint", 0.001, key=bytes(16), Setpoint=12.0, Mode=2, Counter=1, Freshness=2
     )
     ecu.step(0.001, [forged, wrong_key])
     assert (ecu.setpoint_m, ecu.mode) == (0.5, Mode.AUTO)

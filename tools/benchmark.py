@@ -357,6 +357,8 @@ def bare_run(
                     "FaultNoLevel": 0,
                     "FaultRxCrc": 0,
                     "FaultRxCounter": 0,
+                    "FaultRxAuth": 0,
+                    "FaultRxFreshness": 0,
                     "OutputLimited": 0,
                     "Mode": 1,
                     "RxErrorCount": 0,
