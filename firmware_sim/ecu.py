@@ -310,7 +310,9 @@ class PumpEcu:
 
     # -- receiving ------------------------------------------------------------------------
     # Only what the DBC says the ECU receives is looked at; a frame is used only if its
-    # length, CRC and counter pass (pump_dbc.E2EReceiver). Everything else is counted.
+    # length, CRC and counter pass (pump_dbc.E2EReceiver), and a command (LevelSetpoint)
+    # only if its SecOC MAC verifies with a freshness newer than the last one taken.
+    # Everything else is counted.
 
     def _receive(self, inbox: list[can.Message]) -> None:
         rx = self._rx
