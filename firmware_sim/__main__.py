@@ -8,6 +8,10 @@ ecu.monitors.stuck_time_s=3``). The bus and the DBC are the process's own option
 On a real bus the ECU is safe by default (``firmware_sim.safe``): output limits left unset
 are 0..24 V, the tank 3 m, high-high 1.9 m (setpoints in [0, 1.9) m). ``--unsafe-ideal-ecu``
 keeps the model's ideal, unlimited controller.
+
+The SecOC key that authenticates the tester's commands comes from ``--key-file FILE``
+(``ecu.key_file``) or the environment (``$HILBENCH_SECOC_KEY``, 32 hex digits), never from
+the command line; without one the process refuses to start.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from typing import Any
 from nodekit.cli import Flag, add_node_settings, node_main, node_settings
 from nodekit.retired import add_retired_options
 from nodekit.settings import setting, validate
+from pump_dbc import secoc
 
 from .ecu import EcuConfig, PumpEcu
 from .safe import (
@@ -58,6 +63,7 @@ FLAGS = (
     Flag("--tank-height", ("ecu.monitors.tank_height_m",), "METRES"),
     Flag("--high-high", ("ecu.monitors.high_high_m",), "METRES"),
     Flag("--level-timeout", ("ecu.monitors.level_timeout_s",), "SECONDS"),
+    Flag("--key-file", ("ecu.key_file",), "FILE"),
 )
 
 
@@ -95,7 +101,20 @@ def _build(args: argparse.Namespace, db: Any) -> PumpEcu:
     config = node_settings(args, EcuSettings(), FLAGS).ecu
     if not args.unsafe_ideal_ecu:
         config = with_safe_defaults(config)
-    return PumpEcu(db, config)
+    key = (
+        secoc.read_key_file(config.key_file)
+        if config.key_file is not None
+        else secoc.key_from_environment()
+    )
+    # The settings are checked first (building the ECU checks them against the DBC), then
+    # the key: a bad option is reported as itself, whatever the environment holds.
+    ecu = PumpEcu(db, config, key=bytes(secoc.KEY_BYTES) if key is None else key)
+    if key is None:
+        raise ValueError(
+            f"no SecOC key: give --key-file FILE (ecu.key_file) or ${secoc.KEY_ENV} "
+            f"({2 * secoc.KEY_BYTES} hex digits)"
+        )
+    return ecu
 
 
 def main(argv: list[str] | None = None) -> int:

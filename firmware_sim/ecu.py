@@ -22,7 +22,7 @@ from cantools.database.can import Database
 import pump_dbc
 from nodekit.ranges import volt_range
 from nodekit.settings import finite, nonnegative, period, setting, validate
-from pump_dbc import ACCEPTED, E2EStatus
+from pump_dbc import ACCEPTED, E2EStatus, secoc
 
 from .counters import EcuCounters
 from .fixed_pid import FixedPid, QFormat
@@ -101,6 +101,12 @@ class EcuConfig:
     )
     monitors: MonitorConfig = setting(
         doc="the fail-safe monitors (firmware_sim.monitors)", factory=MonitorConfig
+    )
+    key_file: str | None = setting(
+        None,
+        "the SecOC key that authenticates LevelSetpoint: a file of 32 hex digits (AES-128); "
+        f"none: ${secoc.KEY_ENV} in real time, a public fixed key in virtual time",
+        check=secoc.check_key_file,
     )
 
     def __post_init__(self) -> None:
@@ -186,9 +192,18 @@ class PumpEcu:
 
     name = "ecu"
 
-    def __init__(self, db: Database, config: EcuConfig) -> None:
+    def __init__(self, db: Database, config: EcuConfig, *, key: bytes | None = None) -> None:
+        """``key``: the SecOC key of LevelSetpoint; None: ``config.key_file``'s, else the
+        public ``pump_dbc.secoc.VIRTUAL_TIME_KEY`` (a process passes the key it was given:
+        ``firmware_sim.__main__``)."""
         self.config = config
-        c = {m.name: pump_dbc.FrameCodec(db, m.name) for m in db.messages}
+        if key is None:
+            key = (
+                secoc.VIRTUAL_TIME_KEY
+                if config.key_file is None
+                else secoc.read_key_file(config.key_file)
+            )
+        c = {m.name: pump_dbc.FrameCodec(db, m.name, key=key) for m in db.messages}
         self._voltage = c["MotorVoltage"]
         self._status = c["EcuStatus"]
         self._terms1 = c["EcuPidTerms1"]
@@ -226,6 +241,7 @@ class PumpEcu:
                     f"the DBC does not say the ECU receives {name}: no signal of "
                     "it lists ECU as a receiver"
                 )
+        self._command_rx = self._rx[c["LevelSetpoint"].frame_id][0]
         self._accepted = {entry[2]: 0 for entry in self._rx.values()}
         self.counters = EcuCounters(accepted=self._accepted)
         if isinstance(self.pid, FixedPid):
@@ -261,6 +277,17 @@ class PumpEcu:
         self.phase_s = phase_s
         self._control_due_ns = self._status_due_ns = round(phase_s * 1e9)
 
+    @property
+    def command_freshness(self) -> int:
+        """The freshness value of the last command accepted. A real ECU keeps it in
+        non-volatile memory: an ECU that restarted from 0 would take a replay of any command
+        sent since. Set it on a fresh ECU to restore it (``hilbench``'s ECU restarts do)."""
+        return self._command_rx.last_freshness
+
+    @command_freshness.setter
+    def command_freshness(self, value: int) -> None:
+        self._command_rx.last_freshness = int(value)
+
     # -- the node interface ---------------------------------------------------------------
 
     def next_deadline(self) -> float:
@@ -286,7 +313,9 @@ class PumpEcu:
 
     # -- receiving ------------------------------------------------------------------------
     # Only what the DBC says the ECU receives is looked at; a frame is used only if its
-    # length, CRC and counter pass (pump_dbc.E2EReceiver). Everything else is counted.
+    # length, CRC and counter pass (pump_dbc.E2EReceiver), and a command (LevelSetpoint)
+    # only if its SecOC MAC verifies with a freshness newer than the last one taken.
+    # Everything else is counted.
 
     def _receive(self, inbox: list[can.Message]) -> None:
         rx = self._rx

@@ -11,6 +11,7 @@ from the recorded frames (ECU period jitter, sensor-to-actuator latency, lost fr
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import signal
@@ -26,6 +27,7 @@ import can
 from firmware_sim.safe import UNSAFE_OPTION, with_safe_defaults
 from nodekit import BusSpec, RealTimeRunner, parse_bus_spec, single_threaded_blas
 from nodekit.settings import SettingError
+from pump_dbc import secoc
 
 from .dbc import write_dbc
 from .errors import BusBusyError, BusOpenError, ConfigError, NodeStalledError
@@ -35,6 +37,7 @@ from .scenario import (
     BenchNodes,
     RunResult,
     Scenario,
+    bench_key,
     build_nodes,
     collect_result,
     open_bench_bus,
@@ -179,7 +182,11 @@ def run_realtime(
             unsafe_ideal_ecu=unsafe_ideal_ecu,
         )
     log_path = Path(log_path)
-    nodes = build_nodes(scenario, truth_spill=log_path.with_name(log_path.name + ".truth"))
+    nodes = build_nodes(
+        scenario,
+        truth_spill=log_path.with_name(log_path.name + ".truth"),
+        key=bench_key(scenario, realtime=True),
+    )
     try:
         return _run_threads(scenario, log_path, spec, nodes, ecu_spec)
     finally:
@@ -339,10 +346,18 @@ def _run_with_processes(
     and recorder here. The plant's true level is in another process, so the metrics are
     those of the level on the bus. ``ecu_spec``: the ECU's process on that bus, joined to
     ``spec`` by a gateway thread here."""
-    nodes = build_nodes(scenario)  # checks the settings; the tester runs here
+    # The SecOC key: the one given (file, environment), else one for this run only, which
+    # the node processes get through their environment (never a command line).
+    key = bench_key(scenario, realtime=True, generate=not attach)
+    nodes = build_nodes(scenario, key=key)  # checks the settings; the tester runs here
     if scenario.dbc.resolutions and dbc_file is None and not attach:
         dbc_file = write_dbc(nodes.db, log_path.with_suffix(".dbc"))
     tester = nodes.tester
+    # Attached nodes outlive a session: the commands go on from the last session's freshness
+    # (the ECU refuses any not newer than the last it took, as replays).
+    freshness_file = freshness_state_path(key) if attach else None
+    if freshness_file is not None:
+        tester.setpoint_codec.freshness = load_freshness(freshness_file)
     # Attached, the ECU's period is its own: the traffic's median interval stands for it.
     traffic = (
         TrafficStats(nodes.db)
@@ -380,6 +395,7 @@ def _run_with_processes(
         buses.append(tester_bus)
         if ecu_spec is not None:
             gateway = _GatewayThread(ecu_spec, spec, scenario)
+        env = {**os.environ, secoc.KEY_ENV: key.hex()}
         for name, cmd in commands.items():
             # stdin: a pipe the node watches (--supervised): EOF when this process dies.
             procs[name] = subprocess.Popen(
@@ -388,6 +404,7 @@ def _run_with_processes(
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
                 text=True,
+                env=env,
             )
         runner = RealTimeRunner(tester, tester_bus)
         _drive_tester(runner, tester, scenario, procs, spec, attach=attach, watch=watch)
@@ -396,6 +413,8 @@ def _run_with_processes(
     finally:
         if runner is not None:
             runner.stop.set()
+        if freshness_file is not None:
+            save_freshness(freshness_file, tester.setpoint_codec.freshness)
         summaries = _stop_processes(procs)
         if gateway is not None:
             wire = gateway.stop()
@@ -408,6 +427,40 @@ def _run_with_processes(
     return _process_run_result(
         scenario, nodes, recorder, traffic, runner, summaries, wire, spec, ecu_spec, attach=attach
     )
+
+
+def freshness_state_path(key: bytes) -> Path:
+    """Where the harness keeps its command freshness for ``key`` between sessions attached
+    to the same nodes (SecOC's sender keeps it in non-volatile memory): in
+    ``$XDG_STATE_HOME/hilbench`` (default ``~/.local/state/hilbench``), named by a hash of
+    the key (the key itself is never written)."""
+    base = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+    digest = hashlib.sha256(b"hilbench freshness " + key).hexdigest()[:16]
+    return Path(base) / "hilbench" / f"secoc-freshness-{digest}"
+
+
+def load_freshness(path: Path) -> int:
+    """The freshness the last session ended at (0: none, or unreadable: said as a
+    ``ConfigError`` naming the file)."""
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return 0
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read the command freshness: {err.strerror}") from None
+    try:
+        value = int(text.strip())
+    except ValueError:
+        raise ConfigError(f"{path}: not a freshness value (delete it to start from 0)") from None
+    return max(value, 0)
+
+
+def save_freshness(path: Path, value: int) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(f"{value}\n")
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot write the command freshness: {err.strerror}") from None
 
 
 def _process_commands(

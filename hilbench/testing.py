@@ -41,6 +41,7 @@ from itertools import count
 from pathlib import Path
 from typing import Any, Self
 
+import can
 import numpy as np
 from cantools.database.can import Database, Message
 
@@ -54,7 +55,7 @@ from .faults import Fault, parse_fault
 from .metrics import StepMetrics, step_metrics
 from .realtime import safe_scenario
 from .recorder import Recorder
-from .scenario import BenchNodes, Scenario, build_nodes, slug
+from .scenario import BenchNodes, Scenario, bench_key, build_nodes, slug
 from .settings import PRESETS, RENAMED
 from .tester import Tester
 
@@ -135,13 +136,15 @@ def _bench_nodes(scenario: Scenario, realtime: bool) -> tuple[Scenario, BenchNod
     bus is per process, by name)."""
     if not realtime:
         scenario = scenario.with_settings([("run.channel", f"hilbench-bench-{next(_channels)}")])
-    nodes = build_nodes(scenario)
+    key = bench_key(scenario, realtime=realtime)
+    nodes = build_nodes(scenario, key=key)
     nodes.tester = Tester(
         nodes.db,
         step_at_s=None,
         setpoint_before_m=scenario.run.setpoint_before_m,
         setpoint_after_m=scenario.run.setpoint_m,
         mode="OPEN_LOOP" if scenario.run.open_loop else "AUTO",
+        key=key,
     )
     return scenario, nodes
 
@@ -387,18 +390,42 @@ class Bench:
     def send(self, message: str, **signals: float | str) -> None:
         """Send one ``message`` frame as the tester, at ``now``: signals by name (choices by
         name or number), the rest 0 (or the nearest value of their DBC range), with the
-        E2E counter and CRC where the message has them (its own alive counter)."""
+        E2E counter and CRC where the message has them (its own alive counter); a
+        ``LevelSetpoint`` signed as the tester signs its commands (SecOC, the tester's
+        freshness). To send a frame the tester would not, use ``send_frame``."""
         msg = self._message(message, "bench.send")
+        tester = self._require().tester
         codec = self._codecs.get(msg.name)
         if codec is None:
-            codec = self._codecs[msg.name] = pump_dbc.FrameCodec(self.db, msg.name)
+            # A command goes through the tester's own codec: signed with the bench's key,
+            # its freshness and counter the tester's, so the ECU takes it as the tester's.
+            own = tester.setpoint_codec
+            codec = self._codecs[msg.name] = (
+                own if msg.name == own.message.name else pump_dbc.FrameCodec(self.db, msg.name)
+            )
         frame = encode_frame(codec, signals, "bench.send")
-        tester = self._require().tester
         if self._realtime is not None:
             frame.timestamp = time.time()
             self._realtime.buses[1].send(frame)  # the tester's bus, from the test's thread
         else:
             tester.post(frame, self._now_ns * 1e-9)
+
+    def send_frame(self, frame: can.Message) -> None:
+        """Put ``frame`` on the bus at ``now`` as it is: no counter, CRC or MAC added (a
+        foreign node's frame, a forged or a replayed one)."""
+        self._require()
+        frame = can.Message(
+            arbitration_id=frame.arbitration_id,
+            is_extended_id=frame.is_extended_id,
+            is_remote_frame=frame.is_remote_frame,
+            dlc=frame.dlc,
+            data=bytearray(frame.data),
+        )
+        if self._realtime is not None:
+            frame.timestamp = time.time()
+            self._realtime.buses[1].send(frame)
+        else:
+            self._require().tester.post(frame, self._now_ns * 1e-9)
 
     # -- reading the bus -------------------------------------------------------------------
 
@@ -417,6 +444,13 @@ class Bench:
         (choices as numbers): t in s of bus time."""
         msg, sig = qualified_signal(self.db, name, "bench.series")
         return self._frames.series(msg, sig.name)
+
+    def payloads(self, message: str) -> list[tuple[float, bytes]]:
+        """Every ``message`` frame so far as it was on the bus: (t in s of bus time, its
+        bytes), as a node listening on the bus captures them (to replay them, say)."""
+        msg = self._message(message, "bench.payloads")
+        t, data = self._frames.get(msg.frame_id)
+        return list(zip(t, data))
 
     def frames(self, message: str) -> list[Frame]:
         """Every ``message`` frame so far, decoded."""

@@ -42,6 +42,13 @@ DEADLINE_S = 90.0
 MOTOR_VOLTAGE, ECU_STATUS, TANK_LEVEL = 0x100, 0x300, 0x110
 
 
+@pytest.fixture(autouse=True)
+def secoc_key(monkeypatch):
+    """The ECU process needs a key: here the environment's, which the node processes these
+    tests start inherit (runs the harness starts make their own)."""
+    monkeypatch.setenv("HILBENCH_SECOC_KEY", "5a" * 16)
+
+
 def _process_ecu(*argv: str):
     """The ECU config ``python -m firmware_sim ARGV`` builds (its own parser and builder)."""
     parser = argparse.ArgumentParser()

@@ -258,7 +258,10 @@ def bare_run(
     Loads the DBC itself (as ``run_scenario`` does) unless ``db`` is given.
     """
     db = load_dbc() if db is None else db
-    codec = {m.name: pump_dbc.FrameCodec(db, m.name) for m in db.messages}
+    codec = {
+        m.name: pump_dbc.FrameCodec(db, m.name, key=pump_dbc.secoc.VIRTUAL_TIME_KEY)
+        for m in db.messages
+    }
     level_c, speed_c, volt_c = codec["TankLevel"], codec["PumpSpeed"], codec["MotorVoltage"]
     status_c, terms1_c, terms2_c = codec["EcuStatus"], codec["EcuPidTerms1"], codec["EcuPidTerms2"]
     setp_c = codec["LevelSetpoint"]
@@ -354,6 +357,8 @@ def bare_run(
                     "FaultNoLevel": 0,
                     "FaultRxCrc": 0,
                     "FaultRxCounter": 0,
+                    "FaultRxAuth": 0,
+                    "FaultRxFreshness": 0,
                     "OutputLimited": 0,
                     "Mode": 1,
                     "RxErrorCount": 0,
