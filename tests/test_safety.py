@@ -198,6 +198,16 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def _kill_9_then_wait_gone(parent, pids):
+    """``kill -9`` of ``parent``, then wait until every pid in ``pids`` is gone: the seconds
+    that took."""
+    killed = time.monotonic()
+    parent.kill()
+    parent.wait(timeout=DEADLINE_S)
+    _wait_gone(pids)
+    return time.monotonic() - killed
+
+
 def _wait_gone(pids, deadline_s=DEADLINE_S) -> float:
     """Poll until none of ``pids`` is alive; how long that took. Fail at the deadline."""
     start = time.monotonic()
@@ -258,11 +268,7 @@ def test_kill_9_of_the_harness_stops_its_node_processes(tmp_path, remote_server)
     try:
         nodes = _wait_children(run.pid, ("plant_sim", "firmware_sim"))
         _wait_for_frames(remote_server, (MOTOR_VOLTAGE, TANK_LEVEL))
-        killed = time.monotonic()
-        run.kill()
-        run.wait(timeout=DEADLINE_S)
-        _wait_gone(nodes.values())
-        took = time.monotonic() - killed
+        took = _kill_9_then_wait_gone(run, nodes.values())
         print(f"node processes gone {took:.3f} s after kill -9 of the harness")
     finally:
         if run.poll() is None:
@@ -295,11 +301,7 @@ def test_the_parent_death_signal_alone_stops_a_supervised_node(tmp_path, remote_
     try:
         nodes = _wait_children(proc.pid, ("plant_sim",))
         _wait_for_frames(remote_server, (TANK_LEVEL,))
-        killed = time.monotonic()
-        proc.kill()
-        proc.wait(timeout=DEADLINE_S)
-        _wait_gone(nodes.values())
-        took = time.monotonic() - killed
+        took = _kill_9_then_wait_gone(proc, nodes.values())
         print(f"supervised node gone {took:.3f} s after kill -9 of its parent (stdin open)")
     finally:
         os.close(write_end)

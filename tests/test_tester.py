@@ -42,15 +42,20 @@ def _drive(tester, until, status_at):
     return sent
 
 
-def test_cyclic_then_step_at_once_when_the_ecu_runs():
-    tester = BenchTester(
+def _tester(step_at_s=0.25, setpoint_after_m=1.0, mode="AUTO"):
+    """The tester of a 0 -> ``setpoint_after_m`` step, signing with the tests' key."""
+    return BenchTester(
         pump_dbc.load(DBC),
-        step_at_s=0.25,
+        step_at_s=step_at_s,
         setpoint_before_m=0.0,
-        setpoint_after_m=1.0,
-        mode="AUTO",
+        setpoint_after_m=setpoint_after_m,
+        mode=mode,
         key=BENCH_KEY,
     )
+
+
+def test_cyclic_then_step_at_once_when_the_ecu_runs():
+    tester = _tester()
     sent = _drive(tester, 0.45, {0.0: 1})
     # 100 ms cycle (the DBC's), the step at 0.25 s on change, then the cycle restarts from it.
     assert _setpoints(sent) == [
@@ -84,14 +89,7 @@ def test_cyclic_then_step_at_once_when_the_ecu_runs():
 
 def test_the_step_waits_for_run():
     """An ECU still in INIT at the step time: the step goes out at the first tick after RUN."""
-    tester = BenchTester(
-        pump_dbc.load(DBC),
-        step_at_s=0.25,
-        setpoint_before_m=0.0,
-        setpoint_after_m=1.0,
-        mode="AUTO",
-        key=BENCH_KEY,
-    )
+    tester = _tester()
     sent = _drive(tester, 0.65, {0.0: 0, 0.42: 1})
     assert tester.step_time_s == pytest.approx(0.5)
     assert [s for s in _setpoints(sent) if s[1] == 1.0][0] == (0.5, 1.0)
@@ -99,24 +97,10 @@ def test_the_step_waits_for_run():
 
 def test_unknown_mode_is_a_config_error():
     with pytest.raises(ConfigError, match="FAST"):
-        BenchTester(
-            pump_dbc.load(DBC),
-            step_at_s=0.1,
-            setpoint_before_m=0.0,
-            setpoint_after_m=1.0,
-            mode="FAST",
-            key=BENCH_KEY,
-        )
+        _tester(step_at_s=0.1, mode="FAST")
 
 
 @pytest.mark.parametrize("value", [float("nan"), 5000.0, -1e9])
 def test_a_setpoint_the_frame_cannot_carry_is_a_config_error(value):
     with pytest.raises(ConfigError, match="LevelSetpoint.Setpoint"):
-        BenchTester(
-            pump_dbc.load(DBC),
-            step_at_s=0.1,
-            setpoint_before_m=0.0,
-            setpoint_after_m=value,
-            mode="AUTO",
-            key=BENCH_KEY,
-        )
+        _tester(step_at_s=0.1, setpoint_after_m=value)
