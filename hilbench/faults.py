@@ -41,6 +41,7 @@ import math
 import random
 import re
 from collections.abc import Callable, Sequence
+from copy import copy
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -49,7 +50,15 @@ from cantools.database.can import Database
 
 import pump_dbc
 
-__all__ = ["FRAME_KINDS", "KINDS", "NODE_KINDS", "Fault", "FaultPlan", "parse_fault"]
+__all__ = [
+    "FRAME_KINDS",
+    "KINDS",
+    "NODE_KINDS",
+    "Fault",
+    "FaultPlan",
+    "GatewayFaults",
+    "parse_fault",
+]
 
 #: Faults on the frames of one message (the target is a message name of the DBC).
 FRAME_KINDS = ("drop", "delay", "crc", "counter", "freeze")
@@ -223,6 +232,7 @@ class _Active:
         self._rng = random.Random(f"{fault.seed}/{index}")
         self.frame_id = -1
         self.data_id = 0
+        self.protected = False  #: the message has an E2E CRC and counter
         self.stuck_counter: int | None = None
 
     def window_ns(self) -> tuple[int, int] | None:
@@ -341,38 +351,7 @@ class _FaultyNode:
     def _apply(self, now_ns: int, frames: list[can.Message]) -> list[can.Message]:
         out = []
         for msg in frames:
-            keep = True
-            release = None
-            for active in self._frame:
-                if msg.arbitration_id != active.frame_id or active.fault.kind == "freeze":
-                    continue
-                if not active.active(now_ns):
-                    if active.fault.kind == "counter":
-                        active.stuck_counter = None
-                    continue
-                kind = active.fault.kind
-                if kind == "drop":
-                    if active.draw():
-                        active.report.dropped += 1
-                        keep = False
-                        break
-                elif kind == "delay":
-                    release = now_ns + round(active.fault.delay_s * 1e9)
-                    active.report.delayed += 1
-                elif kind == "crc":
-                    data = bytearray(msg.data)
-                    data[0] ^= 0xFF
-                    msg.data = data
-                    active.report.corrupted += 1
-                elif kind == "counter":
-                    if active.stuck_counter is None:
-                        last = self._last_counter.get(msg.arbitration_id)
-                        active.stuck_counter = msg.data[1] & 0x0F if last is None else last
-                    data = bytearray(msg.data)
-                    data[1] = (data[1] & 0xF0) | active.stuck_counter
-                    data[0] = pump_dbc.profile2_crc(data, active.data_id)
-                    msg.data = data
-                    active.report.corrupted += 1
+            keep, release = _hit(self._frame, now_ns, msg, self._last_counter)
             if not keep:
                 continue
             if msg.arbitration_id in self._plan.counted_ids and len(msg.data) > 1:
@@ -382,6 +361,46 @@ class _FaultyNode:
             else:
                 self._delayed.append((release, msg))
         return out
+
+
+def _hit(
+    frame_faults: Sequence[_Active], now_ns: int, msg: can.Message, last_counter: dict[int, int]
+) -> tuple[bool, int | None]:
+    """Apply the frame faults active at ``now_ns`` to ``msg`` (in place: its data may be
+    rewritten): whether it is kept, and the instant it is released if delayed. ``freeze`` is
+    not applied here (the plant's sensor does it in virtual time, ``_freeze`` in a gateway).
+    ``last_counter``: the alive counter of the last frame kept, per id, for ``counter``."""
+    release = None
+    for active in frame_faults:
+        if msg.arbitration_id != active.frame_id or active.fault.kind == "freeze":
+            continue
+        if not active.active(now_ns):
+            if active.fault.kind == "counter":
+                active.stuck_counter = None
+            continue
+        kind = active.fault.kind
+        if kind == "drop":
+            if active.draw():
+                active.report.dropped += 1
+                return False, None
+        elif kind == "delay":
+            release = now_ns + round(active.fault.delay_s * 1e9)
+            active.report.delayed += 1
+        elif kind == "crc":
+            data = bytearray(msg.data)
+            data[0] ^= 0xFF
+            msg.data = data
+            active.report.corrupted += 1
+        elif kind == "counter":
+            if active.stuck_counter is None:
+                last = last_counter.get(msg.arbitration_id)
+                active.stuck_counter = msg.data[1] & 0x0F if last is None else last
+            data = bytearray(msg.data)
+            data[1] = (data[1] & 0xF0) | active.stuck_counter
+            data[0] = pump_dbc.profile2_crc(data, active.data_id)
+            msg.data = data
+            active.report.corrupted += 1
+    return True, release
 
 
 class FaultPlan:
@@ -420,6 +439,7 @@ class FaultPlan:
                 raise ValueError(f"{f.spec()}: {f.target} has no E2E CRC and counter")
             active.frame_id = codec.frame_id
             active.data_id = codec.data_id
+            active.protected = codec.protected
             if f.kind == "counter":
                 self.counted_ids.add(codec.frame_id)
 
@@ -507,3 +527,71 @@ class FaultPlan:
     def report(self) -> list[dict[str, Any]]:
         """Per fault, in the order given: what it did (JSON-ready)."""
         return [a.report.to_dict() for a in self._active]
+
+
+#: What a gateway cannot do to a node, by fault kind: it sees frames, not the node.
+_NOT_IN_A_GATEWAY = {
+    "silence": "a gateway cannot crash or restart node {target} (it only sees frames); "
+    "cut the node's frames instead (drop:MESSAGE for each message it sends)",
+    "send-error": "a gateway cannot make node {target}'s own send fail (it only sees "
+    "the frames that were sent); drop:MESSAGE loses them instead",
+}
+
+
+class GatewayFaults:
+    """The frame faults of ``faults`` as a gateway applies them, in its own time: to each
+    frame it forwards (either way), at the instant it received it, in ns since the
+    gateway's start; after-step windows from ``step_time()``, the step in the gateway's
+    seconds (``None`` until there is one). Same seeds, same decisions as in virtual time
+    for the same sequence of frames (the draws are per fault, ``Random(f"{seed}/{index}")``).
+
+    ``freeze`` is done on the frames: from the first frame of the message in the window,
+    the gateway forwards that frame's payload with each new frame's alive counter and a
+    correct CRC (a stuck sensor as the receiver sees it). Node faults (``silence``,
+    ``send-error``) are a ``ValueError`` naming the fault: a gateway cannot do them."""
+
+    def __init__(
+        self,
+        faults: Sequence[Fault],
+        db: Database,
+        *,
+        step_time: Callable[[], float | None] = lambda: None,
+    ) -> None:
+        for f in faults:
+            if f.kind in _NOT_IN_A_GATEWAY:
+                raise ValueError(f"{f.spec()}: {_NOT_IN_A_GATEWAY[f.kind].format(target=f.target)}")
+        self.plan = FaultPlan(faults, db, step_time=step_time)
+        self._frame = self.plan._active
+        self._freezes = [a for a in self._frame if a.fault.kind == "freeze"]
+        self._frozen: dict[int, bytes] = {}  # fault index -> the payload it holds
+        self._last_counter: dict[int, int] = {}
+
+    def apply(self, now_ns: int, msg: can.Message) -> tuple[can.Message | None, int]:
+        """``msg`` as the faults active at ``now_ns`` leave it: a copy (possibly rewritten),
+        or ``None`` if dropped; and the instant (ns) it is to be sent on, ``now_ns`` unless
+        delayed."""
+        out = copy(msg)
+        out.data = bytearray(msg.data)
+        for i, active in enumerate(self._freezes):
+            if out.arbitration_id != active.frame_id:
+                continue
+            if not active.active(now_ns):
+                self._frozen.pop(i, None)
+                continue
+            held = self._frozen.setdefault(i, bytes(out.data))
+            data = bytearray(held)
+            if active.protected and len(data) > 1 and len(out.data) > 1:
+                data[1] = (held[1] & 0xF0) | (out.data[1] & 0x0F)
+                data[0] = pump_dbc.profile2_crc(data, active.data_id)
+            out.data = data
+            active.report.frozen_samples += 1
+        keep, release = _hit(self._frame, now_ns, out, self._last_counter)
+        if not keep:
+            return None, now_ns
+        if out.arbitration_id in self.plan.counted_ids and len(out.data) > 1:
+            self._last_counter[out.arbitration_id] = out.data[1] & 0x0F
+        return out, now_ns if release is None else release
+
+    def report(self) -> list[dict[str, Any]]:
+        """Per fault, in the order given: what it did (``FaultPlan.report``'s form)."""
+        return self.plan.report()

@@ -49,6 +49,7 @@ import can
 from nodekit import BusSpec, Histogram, parse_bus_spec
 
 from .errors import ConfigError
+from .faults import GatewayFaults
 from .wire import Wire, WireConfig
 
 __all__ = [
@@ -108,6 +109,7 @@ class DirectionStats:
     received: int = 0
     forwarded: int = 0
     lost: int = 0  #: dropped by the wire's seeded loss
+    fault_dropped: int = 0  #: dropped by a ``drop`` fault
     send_errors: int = 0
     in_flight_at_stop: int = 0
     #: measured: send instant on the far side minus receive instant
@@ -127,6 +129,7 @@ class DirectionStats:
             "received": self.received,
             "forwarded": self.forwarded,
             "lost": self.lost,
+            "fault_dropped": self.fault_dropped,
             "send_errors": self.send_errors,
             "in_flight_at_stop": self.in_flight_at_stop,
             "added_delay_us": self.added_delay.summary(),
@@ -185,12 +188,16 @@ class Gateway:
         names: tuple[str, str] = ("A", "B"),
         clock_ns: Callable[[], int] = time.monotonic_ns,
         wall_s: Callable[[], float] = time.time,
+        faults: GatewayFaults | None = None,
     ) -> None:
-        """``config``: the wire; ``None``: frames take no time (a plain forwarder)."""
+        """``config``: the wire; ``None``: frames take no time (a plain forwarder).
+        ``faults``: applied to each frame at its receive instant on the gateway's clock,
+        before it enters the wire (a delayed frame enters it that much later)."""
         if names[0] == names[1]:
             raise ValueError(f"the two sides need different names, got {names!r}")
         self.config = config if config is not None else WireConfig(bitrate=None)
         self.wire = Wire(self.config)
+        self.faults = faults
         self.buses = (bus_a, bus_b)
         self._clock_ns = clock_ns
         self._wall_s = wall_s
@@ -213,6 +220,11 @@ class Gateway:
 
     def _now(self) -> int:
         return self._clock_ns() - self._t0
+
+    @property
+    def wall0_s(self) -> float | None:
+        """The wall-clock instant of the gateway's time 0 (``None`` before ``run``)."""
+        return self._wall0 if self.started.is_set() else None
 
     def run(self, until_s: float | None = None) -> GatewayStats:
         """Forward until ``stop`` is set (or ``until_s`` seconds have passed); the stats."""
@@ -350,11 +362,18 @@ class Gateway:
                         continue
                     d.received += 1
                     rx_ns = self._rx_instant(msg, taken)
+                    at_ns = rx_ns
+                    if self.faults is not None:
+                        faulted, at_ns = self.faults.apply(rx_ns, msg)
+                        if faulted is None:
+                            d.fault_dropped += 1
+                            continue
+                        msg = faulted
                     self._next_tag += 1
                     tagged = copy(msg)
                     tagged.channel = self._next_tag
                     lost = wire.stats.lost
-                    wire.submit(tagged, rx_ns)
+                    wire.submit(tagged, at_ns)
                     if wire.stats.lost != lost:
                         d.lost += 1
                     else:
@@ -399,6 +418,7 @@ def summary_lines(stats: GatewayStats, wire: Wire) -> list[str]:
     for name, d in stats.directions.items():
         lines.append(
             f"  {name}: received {d.received}, forwarded {d.forwarded}, lost {d.lost}"
+            + (f", dropped by faults {d.fault_dropped}" if d.fault_dropped else "")
             + (f", send errors {d.send_errors}" if d.send_errors else "")
         )
     lines.append("  added delay " + delay_text(stats))

@@ -15,15 +15,18 @@ import signal
 import subprocess
 import sys
 import threading
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import can
+from cantools.database.can import Database
 
 from nodekit import BusSpec, RealTimeRunner, parse_bus_spec, single_threaded_blas
 
 from .dbc import write_dbc
 from .errors import BusOpenError, ConfigError
+from .faults import GatewayFaults
 from .gateway import Gateway, gateway_specs, open_gateway_bus
 from .recorder import Recorder
 from .scenario import (
@@ -33,6 +36,7 @@ from .scenario import (
     build_nodes,
     collect_result,
     open_bench_bus,
+    scenario_database,
 )
 from .tester import Tester
 from .traffic import TrafficStats
@@ -43,14 +47,17 @@ __all__ = ["ATTACH_WAIT_S", "ecu_bus_spec", "node_commands", "run_realtime"]
 ATTACH_WAIT_S = 5.0
 
 
-def ecu_bus_spec(spec: BusSpec, ecu_bus: str | None) -> BusSpec:
+def ecu_bus_spec(
+    spec: BusSpec, ecu_bus: str | None, *, because: str = "--bitrate/--latency/--jitter/--loss"
+) -> BusSpec:
     """The ECU's bus when a gateway stands between it and ``spec`` (the plant's): on
     python-can's ``virtual`` bus a derived channel, ``CHANNEL-ecu``, unless ``ecu_bus``
-    names one; on a shared bus ``ecu_bus`` must name it. ``ConfigError`` otherwise."""
+    names one; on a shared bus ``ecu_bus`` must name it. ``ConfigError`` otherwise.
+    ``because``: the options that call for the gateway, as the error names them."""
     if ecu_bus is None:
         if spec.interface != "virtual":
             raise ConfigError(
-                f"--bitrate/--latency/--jitter/--loss in real time put a gateway "
+                f"{because} in real time put a gateway "
                 f"between the ECU's bus and the plant's ({spec}): name the ECU's "
                 "with --ecu-bus SPEC"
             )
@@ -108,20 +115,22 @@ def run_realtime(
             f"--attach: bus {spec} is python-can's virtual bus, which only this process "
             "sees; nodes started elsewhere need a shared bus (socketcan:IFACE, remote:ws://...)"
         )
-    if ecu_bus is not None and scenario.wire is None:
+    if ecu_bus is not None and scenario.wire is None and not scenario.faults:
         raise ConfigError(
             "--ecu-bus: the ECU gets a bus of its own only behind the gateway: "
-            "give the wire options (--bitrate, --latency, --jitter, --loss)"
+            "give the wire options (--bitrate, --latency, --jitter, --loss) or --fault"
         )
     ecu_spec = None
-    if scenario.wire is not None:
+    if scenario.wire is not None or scenario.faults:
+        what = "wire options" if scenario.wire is not None else "--fault"
         if attach:
             raise ConfigError(
-                "--attach with wire options: the nodes run elsewhere; start "
+                f"--attach with {what}: the nodes run elsewhere; start "
                 "`hilbench gateway --from ECU_BUS --to PLANT_BUS ...` between "
                 "them and attach to the plant's bus"
             )
-        ecu_spec = ecu_bus_spec(spec, ecu_bus)
+        ecu_spec = ecu_bus_spec(spec, ecu_bus, because=what)
+        _gateway_faults(scenario, scenario_database(scenario))  # a bad fault: before the run
     if spec.interface != "virtual":
         return _run_with_processes(
             scenario,
@@ -139,17 +148,46 @@ def run_realtime(
         nodes.truth.close()
 
 
-class _GatewayThread:
-    """A gateway between the ECU's bus and the plant's, in a thread of this run."""
+def _gateway_faults(
+    scenario: Scenario, db: Database, step_time: Callable[[], float | None] = lambda: None
+) -> GatewayFaults | None:
+    """The scenario's faults as the gateway applies them; a fault it cannot do (or a bad
+    one) is a ``ConfigError`` naming it."""
+    if not scenario.faults:
+        return None
+    try:
+        return GatewayFaults(scenario.faults, db, step_time=step_time)
+    except ValueError as err:
+        raise ConfigError(f"--fault {err}") from None
 
-    def __init__(self, ecu_spec: BusSpec, plant_spec: BusSpec, scenario: Scenario) -> None:
+
+class _GatewayThread:
+    """A gateway between the ECU's bus and the plant's, in a thread of this run; it
+    applies the scenario's faults. ``step_wall_s()``: the tester's step, wall-clock
+    seconds (``None`` until the step), for the faults' after-step windows."""
+
+    def __init__(
+        self,
+        ecu_spec: BusSpec,
+        plant_spec: BusSpec,
+        scenario: Scenario,
+        db: Database,
+        step_wall_s: Callable[[], float | None] = lambda: None,
+    ) -> None:
+        def step_time() -> float | None:  # the step on the gateway's clock, s
+            step, wall0 = step_wall_s(), self.gateway.wall0_s
+            return None if step is None or wall0 is None else step - wall0
+
+        faults = _gateway_faults(scenario, db, step_time)
         self.buses: list[can.BusABC] = [open_gateway_bus(ecu_spec)]
         try:
             self.buses.append(open_gateway_bus(plant_spec))
         except BaseException:
             self.buses[0].shutdown()
             raise
-        self.gateway = Gateway(self.buses[0], self.buses[1], scenario.wire, names=("ecu", "plant"))
+        self.gateway = Gateway(
+            self.buses[0], self.buses[1], scenario.wire, names=("ecu", "plant"), faults=faults
+        )
         self.thread = threading.Thread(target=self.gateway.run, name="gateway", daemon=True)
         self.thread.start()
         self.gateway.started.wait(timeout=5)
@@ -161,6 +199,11 @@ class _GatewayThread:
         for b in self.buses:
             b.shutdown()
         return {**self.gateway.stats.to_dict(self.gateway.wire), "recorded_side": "plant"}
+
+    def faults(self) -> dict[str, Any] | None:
+        """What the faults did, as the run JSON's ``faults`` (virtual time's form)."""
+        f = self.gateway.faults
+        return None if f is None else {"send_errors": 0, "faults": f.report(), "by": "gateway"}
 
 
 def _run_threads(
@@ -181,12 +224,18 @@ def _run_threads(
     runners: list[RealTimeRunner] = []
     gateway: _GatewayThread | None = None
     wire: dict[str, Any] | None = None
+    faults: dict[str, Any] | None = None
     try:
         listen = open_bench_bus(spec)
         buses.append(listen)
         notifier = can.Notifier(listen, [recorder])
         if ecu_spec is not None:
-            gateway = _GatewayThread(ecu_spec, spec, scenario)
+
+            def step_wall() -> float | None:
+                step, wall0 = nodes.tester.step_time_s, runners[0].wall0_s if runners else None
+                return None if step is None or wall0 is None else wall0 + step
+
+            gateway = _GatewayThread(ecu_spec, spec, scenario, nodes.db, step_wall)
         for node in nodes.in_order():
             node_bus = open_bench_bus(
                 ecu_spec if ecu_spec is not None and node is nodes.ecu else spec
@@ -211,6 +260,7 @@ def _run_threads(
     finally:
         if gateway is not None:
             wire = gateway.stop()
+            faults = gateway.faults()
         if notifier is not None:
             notifier.stop()
         for b in buses:
@@ -238,6 +288,7 @@ def _run_threads(
         timing=timing,
     )
     result.wire = wire
+    result.faults = faults
     return result
 
 
@@ -308,6 +359,7 @@ def _run_with_processes(
     runner = None
     gateway: _GatewayThread | None = None
     wire: dict[str, Any] | None = None
+    faults: dict[str, Any] | None = None
     commands = _process_commands(
         scenario,
         spec,
@@ -323,7 +375,12 @@ def _run_with_processes(
         tester_bus = open_bench_bus(spec)
         buses.append(tester_bus)
         if ecu_spec is not None:
-            gateway = _GatewayThread(ecu_spec, spec, scenario)
+
+            def step_wall() -> float | None:
+                step, wall0 = tester.step_time_s, runner.wall0_s if runner else None
+                return None if step is None or wall0 is None else wall0 + step
+
+            gateway = _GatewayThread(ecu_spec, spec, scenario, nodes.db, step_wall)
         for name, cmd in commands.items():
             procs[name] = subprocess.Popen(
                 cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
@@ -336,15 +393,27 @@ def _run_with_processes(
         summaries = _stop_processes(procs)
         if gateway is not None:
             wire = gateway.stop()
+            faults = gateway.faults()
         if notifier is not None:
             notifier.stop()
         for b in buses:
             b.shutdown()
         recorder.stop()
     assert runner is not None
-    return _process_run_result(
-        scenario, nodes, recorder, traffic, runner, summaries, wire, spec, ecu_spec, attach=attach
+    result = _process_run_result(
+        scenario,
+        nodes,
+        recorder,
+        traffic,
+        runner,
+        summaries,
+        wire,
+        spec,
+        ecu_spec,
+        attach=attach,
     )
+    result.faults = faults
+    return result
 
 
 def _process_commands(

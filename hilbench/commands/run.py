@@ -87,8 +87,6 @@ def _main(args: argparse.Namespace) -> int:
         raise ConfigError("--attach joins nodes running against the clock: add --realtime")
     if args.attach and args.bus is None:
         raise ConfigError("--attach: name the bus the nodes run on with --bus SPEC")
-    if scenario.faults and args.realtime:
-        raise ConfigError("--fault: fault injection runs in virtual time only (drop --realtime)")
     if args.bus is None:  # (an empty --bus "" is the realtime runner's one-line error)
         args.bus = "virtual:hilbench-rt"
     if args.attach:
