@@ -40,12 +40,18 @@ from .scenario import RunResult, Scenario, build_nodes, run_scenario
 __all__ = [
     "BASE",
     "CASES",
+    "REACTION",
+    "REALTIME_KEYS",
+    "RECOVERY",
     "CONTROLLERS",
     "Case",
     "Cell",
+    "RealtimeCell",
     "Thresholds",
     "markdown_table",
+    "realtime_cases",
     "run_cell",
+    "run_cell_realtime",
     "run_matrix",
     "thresholds",
 ]
@@ -327,6 +333,11 @@ class _Log:
                 return t
         return None
 
+    def volts_after(self, t: float) -> float | None:
+        """The voltage of the first MotorVoltage frame at or after ``t`` (in real time the
+        ECU's status and command of one cycle are not stamped at the same instant)."""
+        return next((v for tv, v in self.voltage if tv >= t - _EPS), None)
+
     def states(self, t0: float, t1: float) -> set[int]:
         return {int(s["State"]) for t, s in self.status if t0 - _EPS <= t < t1 - _EPS}
 
@@ -371,15 +382,7 @@ def run_cell(controller: PaperCase, case: Case, directory: Path) -> Cell:
         result=result,
         states_in_window=log.states(start, end),
     )
-    faults = result.faults or {}
-    cell.report = {
-        "pump_off_at_s": [t - result.step_time_s for t in result.plant["voltage_timeout_at_s"]],
-        "ecu_rejected": dict(result.ecu["rejected"]),
-        "ecu_faults": dict(result.ecu["faults"]),
-        "plant_rejected": dict(result.plant["rejected"]),
-        "send_errors": faults.get("send_errors", 0),
-        "faults": faults.get("faults", []),
-    }
+    cell.report = _report(result)
     kind = case.kind
     if kind == "level_loss":
         cell.deadline_s = th.level_timeout_s + th.period_s
@@ -457,6 +460,95 @@ def run_cell(controller: PaperCase, case: Case, directory: Path) -> Cell:
             cell.recovery_deadline_s = th.level_cycle_s + th.period_s
             cell.recovery_s = None if back is None else back - end
     return cell
+
+
+def _report(result: RunResult) -> dict[str, Any]:
+    """What the bench reports about a cell's run: the nodes' counters and the faults'."""
+    faults = result.faults or {}
+    return {
+        "pump_off_at_s": [
+            t - result.step_time_s for t in result.plant.get("voltage_timeout_at_s", [])
+        ],
+        "ecu_rejected": dict(result.ecu.get("rejected", {})),
+        "ecu_faults": dict(result.ecu.get("faults", {})),
+        "plant_rejected": dict(result.plant.get("rejected", {})),
+        "send_errors": faults.get("send_errors", 0),
+        "faults": faults.get("faults", []),
+    }
+
+
+#: The cells of the real-time matrix: the faults a gateway can apply (``hilbench.faults.
+#: GatewayFaults``), on the ECU's sensor frames and on its own output.
+REALTIME_KEYS = ("drop-level", "crc-level", "counter-level", "freeze-level", "crc-voltage")
+#: Per kind of cell: the state the ECU must report in the fault's window and, where it
+#: recovers, the state it must report after the window (the virtual matrix's reactions).
+REACTION: dict[str, EcuState] = {
+    "level_loss": EcuState.FAILSAFE,
+    "model": EcuState.FAILSAFE,
+    "setpoint_loss": EcuState.DEGRADED,
+    "voltage_crc": EcuState.RUN,
+}
+RECOVERY: dict[str, EcuState] = {"level_loss": EcuState.RUN, "setpoint_loss": EcuState.RUN}
+
+
+def realtime_cases() -> tuple[Case, ...]:
+    """The cases of ``REALTIME_KEYS``, as ``CASES`` defines them."""
+    return tuple(c for c in CASES if c.key in REALTIME_KEYS)
+
+
+@dataclass
+class RealtimeCell:
+    """One controller under one case in real time: which states the ECU reported, not when
+    (the host's scheduling is not the model's). Times in s after the step, on the log's
+    wall clock; the fault's window is the gateway's, so its edges are a frame or so off."""
+
+    controller: str
+    case: Case
+    reached: bool  #: ``REACTION[kind]`` reported at or after the fault's start
+    recovered: bool | None  #: ``RECOVERY[kind]`` reported after its end (None: not expected)
+    states_after_start: set[int]
+    peak_m: float  #: the highest level on the bus (the plant's own is in its process)
+    report: dict[str, Any]
+    frames_in_window: dict[str, int]  #: per message, frames the recorder logged in it
+    result: RunResult = field(repr=False)
+
+
+def run_cell_realtime(
+    controller: PaperCase,
+    case: Case,
+    directory: Path,
+    *,
+    bus: str,
+    ecu_bus: str,
+    settings: Iterable[tuple[str, Any]] = (),
+) -> RealtimeCell:
+    """Run one cell with ``hilbench run --realtime``: the plant's and the ECU's processes
+    on ``bus`` and ``ecu_bus``, joined by the gateway, which applies the case's faults.
+    ``settings``: more (path, value) on top of the cell's (e.g. a slow machine's looser
+    level timeout)."""
+    from .realtime import run_realtime  # real time is needed here only
+
+    scenario = scenario_for(controller, case).with_settings(list(settings))
+    result = run_realtime(scenario, directory / f"{case.key}.log", bus=bus, ecu_bus=ecu_bus)
+    log = _Log(result)
+    start = case.start_s
+    end = case.duration_s if case.end_s is None else case.end_s
+    state = REACTION.get(case.kind)
+    hit = None if state is None else log.first_state(state, start)
+    if hit is not None and state == EcuState.FAILSAFE and log.volts_after(hit) != 0.0:
+        hit = None  # FAILSAFE is reported with 0 V commanded
+    back = RECOVERY.get(case.kind)
+    return RealtimeCell(
+        controller.name,
+        case,
+        reached=hit is not None,
+        recovered=None if back is None else log.first_state(back, end) is not None,
+        states_after_start=log.states(start, math.inf),
+        peak_m=float(result.level_m.max()) if result.level_m.size else math.nan,
+        report=_report(result),
+        frames_in_window={name: log.count(name, start, end) for name in log.times},
+        result=result,
+    )
 
 
 def _latched_failsafe(cell: Cell, log: _Log, trigger_s: float | None) -> None:

@@ -30,6 +30,7 @@ import pytest
 
 from conftest import DBC, IN_VM, ROOT, STEP_AT, realtime_run, remote_bus, run_json
 from hilbench.cli import main
+from hilbench.fault_matrix import CONTROLLERS, TANK_HEIGHT_M, realtime_cases, run_cell_realtime
 from hilbench.realtime import node_commands
 from hilbench.scenario import Scenario
 from nodekit import open_bus
@@ -67,6 +68,68 @@ def shared_bus(request):
         return
     with remote_bus("back2back") as spec:
         yield spec
+
+
+@pytest.fixture(
+    params=[
+        "remote",
+        pytest.param("vcan", marks=pytest.mark.vcan),
+    ]
+)
+def gateway_buses(request):
+    """Two buses separate processes share, the plant's and the ECU's, as bus specs."""
+    if request.param == "vcan":
+        if not Path("/sys/class/net/vcan1").exists():
+            pytest.skip("no vcan0 and vcan1 here: test_vcan_part_inside_the_vm runs it")
+        yield "socketcan:vcan0", "socketcan:vcan1"
+        return
+    with remote_bus("rt-plant") as plant, remote_bus("rt-ecu") as ecu:
+        yield plant, ecu
+
+
+#: The real-time fault matrix's controller (one: the cells are about the faults).
+RT_CONTROLLER = CONTROLLERS[0]
+
+
+@pytest.mark.parametrize("case", realtime_cases(), ids=lambda c: c.key)
+def test_realtime_fault_matrix_through_the_gateway(tmp_path, gateway_buses, case):
+    """The virtual-time matrix's cells in real time: the plant and the ECU as processes on
+    two buses, the gateway between them applying the fault in its own time. Asserted: the
+    state the matrix expects is reached (and left again where it recovers), the tank does
+    not spill, and the counts agree: what the gateway says it did against what the ECU or
+    the plant counted and against the frames the recorder logged. No timing: the host's
+    scheduling is not the model's."""
+    bus, ecu_bus = gateway_buses
+    cell = run_cell_realtime(RT_CONTROLLER, case, tmp_path, bus=bus, ecu_bus=ecu_bus)
+    r = cell.report
+    detail = (cell.states_after_start, r, cell.frames_in_window)
+    assert cell.reached, detail
+    assert cell.recovered in (None, True), detail
+    assert cell.peak_m <= TANK_HEIGHT_M, detail
+    assert len(r["faults"]) == 1 and r["faults"][0]["fault"] == case.faults[0], detail
+    did = r["faults"][0]
+    # The recorder is on the plant's side: it logs what the plant sent, before the gateway;
+    # a frame at the window's edge may fall on either side of it on the two clocks.
+    level_frames = cell.frames_in_window["TankLevel"]
+    if case.key == "drop-level":
+        assert abs(did["dropped"] - level_frames) <= 2 and did["dropped"] > 0, detail
+        assert set(cell.result.ecu["faults"]) >= {"LEVEL_TIMEOUT"}, detail
+    elif case.key == "crc-level":
+        assert abs(did["corrupted"] - level_frames) <= 2 and did["corrupted"] > 0, detail
+        assert did["corrupted"] == r["ecu_rejected"]["TankLevel:wrong_crc"], detail
+    elif case.key == "counter-level":
+        assert abs(did["corrupted"] - level_frames) <= 2 and did["corrupted"] > 0, detail
+        assert did["corrupted"] == r["ecu_rejected"]["TankLevel:repeated"], detail
+    elif case.key == "freeze-level":
+        # Every level frame from the fault's start is the first one's payload, re-counted
+        # and re-signed: accepted by the ECU, whose model check latches FAILSAFE.
+        assert did["frozen_samples"] > 0 and "TankLevel:wrong_crc" not in r["ecu_rejected"]
+        assert "LEVEL_MODEL" in cell.result.ecu["faults"], detail
+    elif case.key == "crc-voltage":
+        # The recorder sees the ECU's frames after the gateway: corrupted, each rejected.
+        assert did["corrupted"] == r["plant_rejected"]["wrong_crc"] > 0, detail
+        assert abs(did["corrupted"] - cell.frames_in_window["MotorVoltage"]) <= 2, detail
+        assert len(r["pump_off_at_s"]) >= 1, detail  # the driver's watchdog switched off
 
 
 def _moved_to(metrics, start, target, detail):
@@ -393,6 +456,8 @@ def test_vcan_part_inside_the_vm():
         )
     cmd = [
         str(vm_run),
+        "--vcan",
+        "2",  # vcan0 and vcan1: the plant's bus and the ECU's, a gateway between
         "--timeout",
         "1500",
         "--cwd",
