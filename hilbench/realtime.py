@@ -57,7 +57,7 @@ def ecu_bus_spec(
     if ecu_bus is None:
         if spec.interface != "virtual":
             raise ConfigError(
-                f"{because} in real time put a gateway "
+                f"{because} in real time: a gateway goes "
                 f"between the ECU's bus and the plant's ({spec}): name the ECU's "
                 "with --ecu-bus SPEC"
             )
@@ -122,10 +122,11 @@ def run_realtime(
         )
     ecu_spec = None
     if scenario.wire is not None or scenario.faults:
-        what = "wire options" if scenario.wire is not None else "--fault"
+        what = "--bitrate/--latency/--jitter/--loss" if scenario.wire is not None else "--fault"
         if attach:
             raise ConfigError(
-                f"--attach with {what}: the nodes run elsewhere; start "
+                f"--attach with {'wire options' if scenario.wire else '--fault'}: the nodes "
+                "run elsewhere; start "
                 "`hilbench gateway --from ECU_BUS --to PLANT_BUS ...` between "
                 "them and attach to the plant's bus"
             )

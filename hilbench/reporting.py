@@ -16,6 +16,7 @@ from .scenario import RunResult
 __all__ = [
     "actuator_report",
     "criteria_line",
+    "fault_lines",
     "log_metrics_report",
     "margin_table",
     "metrics_line",
@@ -155,16 +156,8 @@ def run_report(
     if actuator is not None:
         lines.append(f"  {actuator}")
     if result.faults is not None:
-        for f in result.faults["faults"]:
-            did = [
-                f"{k} {f[k]}"
-                for k in ("dropped", "delayed", "corrupted", "send_errors", "frozen_samples")
-                if f[k]
-            ]
-            did += [f"down at {t:g} s" for t in f["down_at_s"]] + [
-                f"up at {t:g} s" for t in f["up_at_s"]
-            ]
-            lines.append(f"  fault {f['fault']}: {', '.join(did) or 'no effect'}")
+        by = " (by the gateway)" if result.faults.get("by") == "gateway" else ""
+        lines += [line + by for line in fault_lines(result.faults["faults"])]
     quant = quantisation_line(result)
     if quant:
         lines.append(quant)
@@ -192,6 +185,22 @@ def run_report(
             f"{t['stale_commands']}; frames lost {sum(t['frames_lost'].values())}"
         )
     return "\n".join(lines)
+
+
+def fault_lines(faults: list[dict[str, Any]]) -> list[str]:
+    """One line per fault (``FaultPlan.report``'s dicts): what it did."""
+    lines = []
+    for f in faults:
+        did = [
+            f"{k} {f[k]}"
+            for k in ("dropped", "delayed", "corrupted", "send_errors", "frozen_samples")
+            if f[k]
+        ]
+        did += [f"down at {t:g} s" for t in f["down_at_s"]] + [
+            f"up at {t:g} s" for t in f["up_at_s"]
+        ]
+        lines.append(f"  fault {f['fault']}: {', '.join(did) or 'no effect'}")
+    return lines
 
 
 def _fixed(value: float | None, digits: int) -> str:

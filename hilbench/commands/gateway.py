@@ -13,8 +13,10 @@ from typing import Any
 from nodekit.cli import positive_seconds
 
 from ..errors import ConfigError
+from ..faults import GatewayFaults
 from ..gateway import Gateway, gateway_specs, open_gateway_bus, summary_lines
-from ..settings import Scenario
+from ..reporting import fault_lines
+from ..settings import Scenario, scenario_database
 from .options import WIRE_FLAGS, add_scenario_options, scenario_from_args
 
 __all__ = ["add_subparser"]
@@ -26,8 +28,9 @@ def add_subparser(subparsers: Any) -> None:
         help="the wire model in real time, between two buses",
         description="Forward every frame between two python-can buses through the wire model "
         "(hilbench.wire): frame time at --bitrate, arbitration by id, --latency, --jitter, "
-        "--loss, seeded. Runs until SIGINT/SIGTERM (or --duration), then prints what it did: "
-        "frames per direction, lost, bus load, and the delay it added against the model's.",
+        "--loss, seeded, and --fault on the frames it forwards (windows from its start). Runs "
+        "until SIGINT/SIGTERM (or --duration), then prints what it did: frames per "
+        "direction, lost, bus load, the delay it added against the model's, and the faults.",
     )
     p.add_argument(
         "--from",
@@ -57,7 +60,7 @@ def add_subparser(subparsers: Any) -> None:
         metavar="FILE",
         help="also write the summary as JSON to FILE",
     )
-    add_scenario_options(p, base=Scenario(), groups=(WIRE_FLAGS,), faults=False)
+    add_scenario_options(p, base=Scenario(), groups=(WIRE_FLAGS,))
     p.set_defaults(func=_main)
 
 
@@ -76,6 +79,18 @@ def _main(args: argparse.Namespace) -> int:
 
         return show_scenario(scenario, "gateway")
     config = scenario.wire
+    faults = None
+    if scenario.faults:
+        steps = [f.spec() for f in scenario.faults if f.after_step]
+        if steps:
+            raise ConfigError(
+                f"--fault {steps[0]}: a gateway on its own sees no setpoint step; "
+                "give the window in seconds from its start (START-END)"
+            )
+        try:
+            faults = GatewayFaults(scenario.faults, scenario_database(scenario))
+        except ValueError as err:
+            raise ConfigError(f"--fault {err}") from None
     if args.json is not None and not args.json.parent.is_dir():
         raise ConfigError(f"--json {args.json}: no such directory {args.json.parent}")
     bus_a = open_gateway_bus(a)
@@ -84,7 +99,7 @@ def _main(args: argparse.Namespace) -> int:
     except BaseException:
         bus_a.shutdown()
         raise
-    gateway = Gateway(bus_a, bus_b, config, names=(str(a), str(b)))
+    gateway = Gateway(bus_a, bus_b, config, names=(str(a), str(b)), faults=faults)
 
     def stop(signum: int, frame: Any) -> None:
         gateway.stop.set()
@@ -103,7 +118,10 @@ def _main(args: argparse.Namespace) -> int:
             signal.signal(s, handler)
         bus_a.shutdown()
         bus_b.shutdown()
-    print("\n".join(summary_lines(gateway.stats, gateway.wire)), flush=True)
+    report = [] if faults is None else faults.report()
+    print(
+        "\n".join([*summary_lines(gateway.stats, gateway.wire), *fault_lines(report)]), flush=True
+    )
     if args.json is not None:
         settings = {
             "from": str(a),
@@ -113,7 +131,12 @@ def _main(args: argparse.Namespace) -> int:
         try:
             args.json.write_text(
                 json.dumps(
-                    {"settings": settings, "gateway": gateway.stats.to_dict(gateway.wire)}, indent=2
+                    {
+                        "settings": settings,
+                        "gateway": gateway.stats.to_dict(gateway.wire),
+                        **({"faults": report} if faults is not None else {}),
+                    },
+                    indent=2,
                 )
                 + "\n"
             )

@@ -244,7 +244,8 @@ def add_scenario_options(
             action="append",
             default=None,
             metavar="SPEC",
-            help="inject a fault (repeatable, virtual time only): KIND:TARGET[:DELAY]"
+            help="inject a fault (repeatable; in real time the gateway applies it to the "
+            "frames it forwards, in its own time, and node faults are refused): KIND:TARGET[:DELAY]"
             "[:p=P,seed=N][@[step+]START-[END]] with KIND drop, delay, crc, counter, "
             "freeze (TARGET a message) or silence, send-error (TARGET a node); e.g. "
             "drop:TankLevel@1-1.5, drop:TankLevel:p=0.2, delay:TankLevel:0.02@1-2, "

@@ -1,0 +1,172 @@
+"""Faults applied by the gateway (``hilbench.faults.GatewayFaults``), as in real time.
+
+The unit tests drive ``GatewayFaults.apply`` with hand-made instants (no clock): which
+frames a window hits, what a rewritten frame holds, decided from the seed. Oracles:
+frames encoded by cantools with cantools' own profile-2 CRC (``conftest.sender_frame``),
+decoded back by cantools; the seeded draws recomputed here with ``random.Random``. The
+gateway test sends through a real ``Gateway`` on python-can virtual buses and counts.
+"""
+
+from __future__ import annotations
+
+import random
+import threading
+import time
+
+import can
+import cantools
+import pytest
+from cantools.autosar import compute_profile2_crc
+
+from conftest import DBC, sender_frame
+from hilbench.faults import GatewayFaults, parse_fault
+from hilbench.gateway import Gateway, open_gateway_bus
+from nodekit import parse_bus_spec
+
+DB = cantools.database.load_file(str(DBC))
+LEVEL = DB.get_message_by_name("TankLevel")
+VOLTAGE = DB.get_message_by_name("MotorVoltage")
+DATA_ID = LEVEL.dbc.attributes["E2EDataID"].value
+MS = 1_000_000
+
+
+def faults(*specs: str, step=lambda: None) -> GatewayFaults:
+    return GatewayFaults([parse_fault(s) for s in specs], DB, step_time=step)
+
+
+def level(i: int, value: float = 0.5) -> can.Message:
+    """The i-th TankLevel frame as the plant sends it (alive counter i mod 16)."""
+    return sender_frame("TankLevel", 0.0, Level=value, Counter=i % 16)
+
+
+def crc_ok(msg: can.Message) -> bool:
+    return msg.data[0] == compute_profile2_crc(bytes(msg.data), DATA_ID)
+
+
+def test_a_window_hits_the_frames_received_in_it_in_the_gateways_time():
+    f = faults("drop:TankLevel@0.1-0.2")
+    kept = [i for i in range(30) if f.apply(i * 10 * MS, level(i))[0] is not None]
+    assert kept == [*range(10), *range(20, 30)]  # 100 ms .. 190 ms dropped: frames 10-19
+    assert f.report()[0]["dropped"] == 10
+
+
+def test_other_messages_pass_untouched():
+    f = faults("crc:TankLevel")
+    speed = sender_frame("PumpSpeed", 0.0, Speed=10)
+    out, at = f.apply(5 * MS, speed)
+    assert out is not None and bytes(out.data) == bytes(speed.data) and at == 5 * MS
+
+
+def test_drop_with_p_draws_from_the_faults_own_seed():
+    f = faults("drop:TankLevel:p=0.3,seed=7")
+    rng = random.Random("7/0")  # the fault's index in the plan is 0
+    expected = [i for i in range(200) if not rng.random() < 0.3]
+    kept = [i for i in range(200) if f.apply(i * MS, level(i))[0] is not None]
+    assert kept == expected and 0 < len(kept) < 200
+
+
+def test_crc_fault_frames_fail_cantools_crc_and_counter_fault_repeats_the_last_counter():
+    crc = faults("crc:TankLevel")
+    out, _ = crc.apply(0, level(3))
+    assert out is not None and not crc_ok(out)
+    stuck = faults("counter:TankLevel@0.05-")
+    counters = []
+    for i in range(10):
+        out, _ = stuck.apply(i * 10 * MS, level(i))
+        assert out is not None and crc_ok(out)  # stale data, correctly signed
+        counters.append(LEVEL.decode(out.data)["Counter"])
+    assert counters == [0, 1, 2, 3, 4, 4, 4, 4, 4, 4]
+
+
+def test_freeze_holds_the_first_payload_with_fresh_counters_and_crcs():
+    f = faults("freeze:TankLevel@0.02-0.05")
+    seen = []
+    for i in range(7):
+        out, _ = f.apply(i * 10 * MS, level(i, value=0.1 * i))
+        assert out is not None and crc_ok(out)
+        d = LEVEL.decode(out.data)
+        seen.append((round(d["Level"], 3), d["Counter"]))
+    assert seen == [(0.0, 0), (0.1, 1), (0.2, 2), (0.2, 3), (0.2, 4), (0.5, 5), (0.6, 6)]
+    assert f.report()[0]["frozen_samples"] == 3
+
+
+def test_delay_says_when_the_frame_goes_on():
+    f = faults("delay:TankLevel:0.02@0-0.1")
+    assert f.apply(10 * MS, level(1))[1] == 30 * MS
+    assert f.apply(200 * MS, level(2))[1] == 200 * MS
+    assert f.report()[0]["delayed"] == 1
+
+
+def test_after_step_windows_wait_for_the_step_on_the_gateways_clock():
+    step: list[float | None] = [None]
+    f = faults("drop:TankLevel@step+0.1-0.2", step=lambda: step[0])
+    assert f.apply(500 * MS, level(0))[0] is not None  # no step yet: inactive
+    step[0] = 1.0
+    assert f.apply(1050 * MS, level(1))[0] is not None
+    assert f.apply(1150 * MS, level(2))[0] is None
+    assert f.apply(1250 * MS, level(3))[0] is not None
+
+
+@pytest.mark.parametrize(
+    "spec, says",
+    [
+        ("silence:plant@1-2", "cannot crash or restart node plant"),
+        ("send-error:ecu", "cannot make node ecu's own send fail"),
+        ("crc:LevelSetpoint", "has no E2E CRC"),
+        ("drop:Nope", "no message 'Nope'"),
+    ],
+)
+def test_what_a_gateway_cannot_do_is_refused_naming_the_fault(spec, says):
+    with pytest.raises(ValueError, match=says) as err:
+        faults(spec)
+    assert str(err.value).startswith(parse_fault(spec).spec())
+
+
+@pytest.mark.slow
+def test_the_gateway_applies_the_faults_to_what_it_forwards():
+    """Through a real gateway (virtual buses, a thread): a seeded drop of TankLevel frames
+    and a CRC fault on every MotorVoltage frame going the other way; the frames that come
+    out are those the seed keeps, in order, and every voltage frame fails cantools' CRC."""
+    plan = faults("drop:TankLevel:p=0.5,seed=3", "crc:MotorVoltage")
+    ga = open_gateway_bus(parse_bus_spec("virtual:gwf-a"))
+    gb = open_gateway_bus(parse_bus_spec("virtual:gwf-b"))
+    send_a, recv_a, send_b, recv_b = (
+        can.Bus(interface="virtual", channel=c) for c in ("gwf-a", "gwf-a", "gwf-b", "gwf-b")
+    )
+    gateway = Gateway(ga, gb, None, faults=plan)
+    thread = threading.Thread(target=gateway.run, daemon=True)
+    thread.start()
+    try:
+        assert gateway.started.wait(5)
+        n = 60
+        for i in range(n):
+            send_a.send(sender_frame("TankLevel", 0.0, Level=0.01 * i, Counter=i % 16))
+            send_b.send(sender_frame("MotorVoltage", 0.0, Voltage=1.0, Counter=i % 16))
+        rng = random.Random("3/0")
+        kept = [i for i in range(n) if not rng.random() < 0.5]
+        got_b: list[can.Message] = []  # TankLevel frames out of the gateway on B
+        got_a: list[can.Message] = []  # MotorVoltage frames out of it on A
+        deadline = time.monotonic() + 30  # a generous bound on a loaded host, not a timing
+        while (len(got_b) < len(kept) or len(got_a) < n) and time.monotonic() < deadline:
+            for bus, got, want in (
+                (recv_b, got_b, LEVEL.frame_id),
+                (recv_a, got_a, VOLTAGE.frame_id),
+            ):
+                msg = bus.recv(0.01)
+                while msg is not None:
+                    if msg.arbitration_id == want and msg is not None:
+                        got.append(msg)
+                    msg = bus.recv(0.0)
+        assert len(got_b) == len(kept) and len(got_a) == n, (len(got_b), len(got_a))
+    finally:
+        gateway.stop.set()
+        thread.join(5)
+        for b in (ga, gb, send_a, recv_a, send_b, recv_b):
+            b.shutdown()
+    levels = [round(LEVEL.decode(m.data)["Level"] * 100) for m in got_b]
+    assert levels == kept
+    vid = VOLTAGE.dbc.attributes["E2EDataID"].value
+    assert all(m.data[0] != compute_profile2_crc(bytes(m.data), vid) for m in got_a)
+    report = plan.report()
+    assert report[0]["dropped"] == n - len(kept) and report[1]["corrupted"] == n
+    assert gateway.stats.direction(0).fault_dropped == n - len(kept)
