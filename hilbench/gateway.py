@@ -46,7 +46,7 @@ from typing import Any
 
 import can
 
-from nodekit import BusSpec, Histogram, parse_bus_spec
+from nodekit import BusSpec, Histogram, kernel_drops, parse_bus_spec
 
 from .errors import ConfigError
 from .faults import GatewayFaults
@@ -147,6 +147,8 @@ class GatewayStats:
     echoes_dropped: int = 0
     receive_errors: int = 0
     elapsed_s: float = 0.0
+    #: per side: frames the kernel dropped in front of the gateway (socketcan only)
+    kernel_drops: dict[str, int] = field(default_factory=dict)
 
     def direction(self, side: int) -> DirectionStats:
         """The direction of frames received on ``side`` (0: A, 1: B)."""
@@ -165,6 +167,7 @@ class GatewayStats:
             "elapsed_s": self.elapsed_s,
             "echoes_dropped": self.echoes_dropped,
             "receive_errors": self.receive_errors,
+            "kernel_drops": dict(self.kernel_drops),
             "added_delay_us": self.overall("added_delay").summary(),
             "model_delay_us": self.overall("model_delay").summary(),
             "lateness_us": self.overall("lateness").summary(),
@@ -252,6 +255,10 @@ class Gateway:
             for thread in receivers:
                 thread.join(timeout=5)
             self.stats.elapsed_s = self._now() * 1e-9
+            for name, bus in zip(self.stats.names, self.buses):
+                drops = kernel_drops(bus)
+                if drops is not None:
+                    self.stats.kernel_drops[name] = drops
             for side, _, _ in self._in_flight.values():
                 self.stats.direction(side).in_flight_at_stop += 1
         return self.stats
@@ -422,6 +429,11 @@ def summary_lines(stats: GatewayStats, wire: Wire) -> list[str]:
             + (f", send errors {d.send_errors}" if d.send_errors else "")
         )
     lines.append("  added delay " + delay_text(stats))
+    if any(stats.kernel_drops.values()):
+        lines.append(
+            "  frames the kernel dropped in front of the gateway: "
+            + ", ".join(f"{k} {v}" for k, v in stats.kernel_drops.items())
+        )
     if stats.echoes_dropped:
         lines.append(f"  own frames seen again and dropped: {stats.echoes_dropped}")
     return lines

@@ -22,7 +22,7 @@ from typing import Any
 import can
 from cantools.database.can import Database
 
-from nodekit import BusSpec, RealTimeRunner, parse_bus_spec, single_threaded_blas
+from nodekit import BusSpec, RealTimeRunner, kernel_drops, parse_bus_spec, single_threaded_blas
 
 from .dbc import write_dbc
 from .errors import BusOpenError, ConfigError
@@ -39,7 +39,7 @@ from .scenario import (
     scenario_database,
 )
 from .tester import Tester
-from .traffic import TrafficStats
+from .traffic import TrafficStats, losses
 
 __all__ = ["ATTACH_WAIT_S", "ecu_bus_spec", "node_commands", "run_realtime"]
 
@@ -264,6 +264,7 @@ def _run_threads(
             faults = gateway.faults()
         if notifier is not None:
             notifier.stop()
+        drops = _bus_drops({"recorder": buses[0]} if buses else {}, wire)
         for b in buses:
             b.shutdown()
         recorder.stop()
@@ -279,7 +280,9 @@ def _run_threads(
         "runners": {r.node.name: r.stats.to_dict() for r in runners},
         "ecu_overruns": nodes.ecu.counters.overruns,
         **traffic.result(),
+        "kernel_drops": drops,
     }
+    timing["losses"] = losses(timing)
     result = collect_result(
         nodes.scenario,
         nodes,
@@ -397,6 +400,10 @@ def _run_with_processes(
             faults = gateway.faults()
         if notifier is not None:
             notifier.stop()
+        drops = _bus_drops(dict(zip(("recorder", "tester"), buses)), wire)
+        for name, summary in summaries.items():
+            if summary.get("kernel_drops") is not None:
+                drops[name] = summary["kernel_drops"]
         for b in buses:
             b.shutdown()
         recorder.stop()
@@ -414,7 +421,18 @@ def _run_with_processes(
         attach=attach,
     )
     result.faults = faults
+    result.timing["kernel_drops"] = drops
+    result.timing["losses"] = losses(result.timing)
     return result
+
+
+def _bus_drops(buses: dict[str, can.BusABC], wire: dict[str, Any] | None) -> dict[str, int]:
+    """Per reader (the recorder, the tester, the gateway's sides as ``gateway:SIDE``): the
+    frames the kernel dropped in front of it; only buses that tell (socketcan)."""
+    drops = {name: n for name, bus in buses.items() if (n := kernel_drops(bus)) is not None}
+    for side, n in ((wire or {}).get("kernel_drops") or {}).items():
+        drops[f"gateway:{side}"] = n
+    return drops
 
 
 def _process_commands(

@@ -12,11 +12,13 @@ from .logmetrics import LEVEL, SETPOINT, LogMetrics
 from .margin import PARAMETERS, MarginResult
 from .metrics import PAPER_CRITERIA, StepMetrics
 from .scenario import RunResult
+from .traffic import losses
 
 __all__ = [
     "actuator_report",
     "criteria_line",
     "fault_lines",
+    "loss_text",
     "log_metrics_report",
     "margin_table",
     "metrics_line",
@@ -184,6 +186,9 @@ def run_report(
             f"{_fmt(lat['p99'], '', 0)}/{_fmt(lat['max'], ' us', 0)}; stale commands "
             f"{t['stale_commands']}; frames lost {sum(t['frames_lost'].values())}"
         )
+        lost = losses(t)
+        if lost["any"]:
+            lines.append("  warning: frames were lost: " + loss_text(lost))
     return "\n".join(lines)
 
 
@@ -201,6 +206,23 @@ def fault_lines(faults: list[dict[str, Any]]) -> list[str]:
         ]
         lines.append(f"  fault {f['fault']}: {', '.join(did) or 'no effect'}")
     return lines
+
+
+def loss_text(lost: dict[str, Any]) -> str:
+    """``hilbench.traffic.losses`` in words."""
+    parts = []
+    if lost["counter_gaps"]:
+        parts.append(
+            "alive-counter gaps in the log: "
+            + ", ".join(f"{k} {v}" for k, v in sorted(lost["counter_gaps"].items()))
+        )
+    drops = {k: v for k, v in lost["kernel_drops"].items() if v}
+    if drops:
+        parts.append(
+            "dropped by the kernel in front of "
+            + ", ".join(f"{k} {v}" for k, v in sorted(drops.items()))
+        )
+    return "; ".join(parts)
 
 
 def _fixed(value: float | None, digits: int) -> str:

@@ -15,7 +15,7 @@ from cantools.database.can import Database
 
 from nodekit import Histogram
 
-__all__ = ["TrafficStats", "traffic_stats"]
+__all__ = ["TrafficStats", "losses", "traffic_stats"]
 
 #: Intervals and latencies are resolved to 1 us up to 200 ms; longer ones count as the max.
 _RANGE_US = 200_000
@@ -118,3 +118,17 @@ def traffic_stats(
     for t, frame_id, data in frames:
         stats.add(t, frame_id, data)
     return stats.result()
+
+
+def losses(timing: dict[str, Any]) -> dict[str, Any]:
+    """What a real-time run lost, from its timing: the alive-counter gaps per message in
+    what the recorder logged (``frames_lost``: any interface), and the frames the kernel
+    dropped in front of each reader that tells (``kernel_drops``: socketcan), with
+    ``any``: whether there was a loss at all. JSON-ready."""
+    gaps = {k: v for k, v in (timing.get("frames_lost") or {}).items() if v}
+    drops = dict(timing.get("kernel_drops") or {})
+    return {
+        "any": bool(gaps) or any(drops.values()),
+        "counter_gaps": gaps,
+        "kernel_drops": drops,
+    }

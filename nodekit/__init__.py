@@ -9,6 +9,7 @@ python-can and the frames' contract (``pump_dbc``) alone.
 from .blas import single_threaded_blas
 from .busspec import BusSpec, open_bus, parse_bus_spec
 from .histogram import Histogram
+from .kerneldrops import kernel_drops
 from .realtime import RealTimeRunner, TimingStats, filter_to_rx_ids
 
 __all__ = [
@@ -17,6 +18,7 @@ __all__ = [
     "RealTimeRunner",
     "TimingStats",
     "filter_to_rx_ids",
+    "kernel_drops",
     "open_bus",
     "parse_bus_spec",
     "single_threaded_blas",

@@ -25,6 +25,8 @@ from typing import Any
 import can
 from can.util import cast_from_string
 
+from .kerneldrops import set_receive_buffer
+
 __all__ = ["BusSpec", "open_bus", "parse_bus_spec"]
 
 #: Interfaces that come from a separate package, with its name, for a helpful error.
@@ -88,12 +90,35 @@ def parse_bus_spec(text: str) -> BusSpec:
 
 
 def open_bus(spec: BusSpec | str, **overrides: Any) -> can.BusABC:
-    """Open the bus a spec names; ``overrides`` win over the spec's options."""
+    """Open the bus a spec names; ``overrides`` win over the spec's options.
+
+    One option is the bench's own, not python-can's: ``rcvbuf=BYTES`` (socketcan only)
+    asks for that receive buffer on the bus's socket (``SO_RCVBUF``): how many frames the
+    kernel queues for a reader that falls behind before it drops them (see
+    ``nodekit.kerneldrops``)."""
     if isinstance(spec, str):
         spec = parse_bus_spec(spec)
     kwargs = spec.kwargs() | overrides
+    rcvbuf = kwargs.pop("rcvbuf", None)
+    if rcvbuf is not None:
+        if spec.interface != "socketcan":
+            raise can.CanInitializationError(
+                f"cannot open bus {spec}: rcvbuf applies to socketcan buses only"
+            )
+        if not (isinstance(rcvbuf, int) and not isinstance(rcvbuf, bool) and rcvbuf > 0):
+            raise can.CanInitializationError(
+                f"cannot open bus {spec}: rcvbuf must be a whole number of bytes > 0, "
+                f"got {rcvbuf!r}"
+            )
     try:
-        return can.Bus(**kwargs)
+        bus = can.Bus(**kwargs)
     except Exception as err:  # each backend fails in its own way; say which and why
         reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise can.CanInitializationError(f"cannot open bus {spec}: {reason}") from err
+    if rcvbuf is not None:
+        try:
+            set_receive_buffer(bus, rcvbuf)
+        except (OSError, ValueError) as err:
+            bus.shutdown()
+            raise can.CanInitializationError(f"cannot open bus {spec}: rcvbuf: {err}") from err
+    return bus

@@ -30,6 +30,7 @@ import pump_dbc
 from . import settings
 from .blas import single_threaded_blas
 from .busspec import open_bus, parse_bus_spec
+from .kerneldrops import kernel_drops
 from .realtime import Node, RealTimeRunner
 
 __all__ = [
@@ -162,12 +163,14 @@ def _run(
     try:
         stats = runner.run(until_s=args.duration)
     finally:
+        drops = kernel_drops(bus)  # socketcan: frames the kernel dropped in front of us
         bus.shutdown()
     counters = getattr(node, "counters", None)
     summary = {
         "node": node.name,
         "bus": args.bus,
         "timing": stats.to_dict(),
+        "kernel_drops": drops,
         "counters": asdict(counters)
         if is_dataclass(counters) and not isinstance(counters, type)
         else None,

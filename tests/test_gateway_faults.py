@@ -170,3 +170,47 @@ def test_the_gateway_applies_the_faults_to_what_it_forwards():
     report = plan.report()
     assert report[0]["dropped"] == n - len(kept) and report[1]["corrupted"] == n
     assert gateway.stats.direction(0).fault_dropped == n - len(kept)
+
+
+def _counter_gaps_in_log(log) -> dict[str, int]:
+    """Frames missing by the alive counters, per message, from the log decoded by cantools."""
+    last: dict[str, int] = {}
+    gaps: dict[str, int] = {}
+    with can.LogReader(str(log)) as reader:
+        for msg in reader:
+            try:
+                m = DB.get_message_by_frame_id(msg.arbitration_id)
+            except KeyError:
+                continue
+            if "Counter" not in [s.name for s in m.signals]:
+                continue
+            c = int(m.decode(msg.data, decode_choices=False)["Counter"])
+            if m.name in last:
+                delta = (c - last[m.name]) % 16
+                if delta > 1:
+                    gaps[m.name] = gaps.get(m.name, 0) + delta - 1
+            last[m.name] = c
+    return gaps
+
+
+@pytest.mark.slow
+def test_a_realtime_run_with_losses_says_so(tmp_path, capsys):
+    """The gateway drops the ECU's MotorVoltage frames for 0.1 s after the step, before the
+    recorder (on the plant's side) sees them: the run's JSON and summary report the alive-
+    counter gaps per message, equal to what the test counts in the log with cantools and
+    to what the fault dropped (ten 10 ms frames: fewer than 16, so a 4-bit counter shows
+    every one)."""
+    from conftest import run_json
+    from hilbench.cli import main
+
+    args = ["run", "--realtime", "--duration", "0.5", "--ecu-period", "0.01"]
+    assert main([*args, "--fault", "drop:MotorVoltage@step+0.1-0.2", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    row = run_json(tmp_path / "run.json")
+    dropped = row["faults"]["faults"][0]["dropped"]
+    gaps = _counter_gaps_in_log(tmp_path / row["log"])
+    assert 0 < dropped < 16
+    assert gaps == {"MotorVoltage": dropped}
+    lost = row["timing"]["losses"]
+    assert lost["any"] and lost["counter_gaps"] == gaps
+    assert f"alive-counter gaps in the log: MotorVoltage {dropped}" in out
