@@ -438,6 +438,141 @@ def test_attach_with_nobody_there_is_one_line(tmp_path, shared_bus, capsys):
     assert len(err) == 1 and "no ECU on" in err[0] and shared_bus in err[0]
 
 
+#: A sender of N frames of id 0x321 on vcan0 as fast as the socket takes them, in a process
+#: of its own (the kernel, not this process, queues them for the reader); it prints how many
+#: it sent, then waits for a line on stdin and sends one more (after the reader drained).
+FLOOD = """
+import select, socket, struct, sys
+n, can_id = int(sys.argv[1]), int(sys.argv[2])
+s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+s.bind(("vcan0",))
+def send(i):
+    frame = struct.pack("=IB3x8s", can_id, 8, i.to_bytes(8, "big"))
+    while True:
+        try:
+            return s.send(frame)
+        except OSError:  # ENOBUFS: the queue is full for a moment; wait until writable
+            select.select([], [s], [], 1.0)
+sent = sum(1 for i in range(n) if send(i))
+print(sent, flush=True)
+sys.stdin.readline()
+send(n)
+print("last", flush=True)
+"""
+
+
+class _Sock:
+    """A raw socket where ``kernel_drops`` looks for a bus's (``bus.socket``)."""
+
+    def __init__(self, sock):
+        self.socket = sock
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not HAVE_VCAN, reason="no vcan0 on this kernel: runs inside tools/vm-run")
+def test_kernel_drops_in_front_of_a_slow_reader_are_counted():
+    """A flood onto vcan0 while two readers with a small receive buffer read nothing: the
+    bench's bus (``rcvbuf=`` option) and a raw socket with ``SO_RXQ_OVFL`` set. Oracles:
+    frames sent = frames received + dropped, for the bench's bus; and the drop count the
+    kernel attaches to a frame received after the flood (``SO_RXQ_OVFL``) equals what
+    ``kernel_drops`` (``SO_MEMINFO``) reads on that same socket. No timing: the flood is
+    over when the sender says so."""
+    import socket
+    import struct
+
+    from nodekit import kernel_drops
+    from nodekit.kerneldrops import SO_RXQ_OVFL
+
+    n, can_id = 5000, 0x321
+    bus = open_bus("socketcan:vcan0,rcvbuf=4096")
+    bus.set_filters([{"can_id": can_id, "can_mask": 0x7FF}])
+    raw = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+    raw.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    raw.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+    raw.bind(("vcan0",))
+    flood = subprocess.Popen(
+        [sys.executable, "-c", FLOOD, str(n), str(can_id)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert kernel_drops(bus) == 0 and kernel_drops(_Sock(raw)) == 0
+        sent = int(flood.stdout.readline())  # the flood is over
+        assert sent == n
+        received = 0
+        while (msg := bus.recv(timeout=0.0)) is not None:
+            received += msg.arbitration_id == can_id
+        drops = kernel_drops(bus)
+        assert drops is not None and drops > 0
+        assert received + drops == sent, (received, drops)
+        raw.setblocking(False)
+        with contextlib.suppress(BlockingIOError):
+            while True:
+                raw.recv(16)
+        raw.setblocking(True)
+        raw.settimeout(60)
+        flood.stdin.write("\n")
+        flood.stdin.flush()
+        assert flood.stdout.readline().strip() == "last"
+        _, ancillary, _, _ = raw.recvmsg(16, socket.CMSG_SPACE(4))
+        reported = [
+            struct.unpack("=I", data[:4])[0]
+            for level, kind, data in ancillary
+            if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL
+        ]
+        assert reported == [kernel_drops(_Sock(raw))] and reported[0] > 0
+    finally:
+        flood.kill()
+        flood.wait(timeout=10)
+        bus.shutdown()
+        raw.close()
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not HAVE_VCAN, reason="no vcan0 on this kernel: runs inside tools/vm-run")
+def test_a_node_process_reports_the_frames_the_kernel_dropped_in_front_of_it():
+    """The ECU as a process on vcan0 with a small receive buffer, flooded with frames of an
+    id it receives (TankLevel, garbage: rejected and counted, never a crash) far faster
+    than its 10 ms steps read them: its summary says the kernel dropped some, and no more
+    than were sent beyond what it read."""
+    n, level_id = 20000, 0x110  # TankLevel
+    ecu = subprocess.Popen(
+        [sys.executable, "-m", "firmware_sim", "--bus", "socketcan:vcan0,rcvbuf=4096"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    flood = None
+    try:
+        started = ecu.stdout.readline()  # its first step is done: it reads its socket
+        assert '"node"' in started, ecu.stderr.read() if ecu.poll() is not None else started
+        flood = subprocess.Popen(
+            [sys.executable, "-c", FLOOD, str(n), str(level_id)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        sent = int(flood.stdout.readline())
+        ecu.send_signal(signal.SIGTERM)
+        out, err = ecu.communicate(timeout=60)
+    finally:
+        if flood is not None:
+            flood.kill()
+            flood.wait(timeout=10)
+        if ecu.poll() is None:
+            ecu.kill()
+            ecu.wait(timeout=10)
+    assert ecu.returncode == 0, err
+    summary = json.loads(out.strip().splitlines()[-1])
+    c = summary["counters"]
+    read = c["accepted"].get("TankLevel", 0) + sum(
+        v for k, v in c["rejected"].items() if k.startswith("TankLevel:")
+    )
+    assert summary["kernel_drops"] > 0, summary
+    assert read + summary["kernel_drops"] <= sent, (read, summary["kernel_drops"], sent)
+
+
 @pytest.mark.vm
 @pytest.mark.skipif(HAVE_VCAN or IN_VM, reason="vcan0 is here: the vcan tests ran above")
 def test_vcan_part_inside_the_vm():
