@@ -188,7 +188,7 @@ class Scenario:
     faults: tuple[Fault, ...] = setting(
         (),
         'faults on the time line, as spec strings ("drop:TankLevel@1-1.5"; see '
-        "hilbench.faults); virtual time only",
+        "hilbench.faults); in real time the gateway applies the frame faults",
         parse=_faults,
         show=_fault_specs,
     )

@@ -270,6 +270,10 @@ CASES: list[tuple[str, list[str], str]] = [
     (ECU, ["--bus", "frobcan:0"], "frobcan"),
     (ECU, ["--bus", "virtual,=1"], "--bus"),
     (PLANT, ["--bus", "socketcan:nosuchcan0"], "nosuchcan0"),
+    (ECU, ["--bus", "virtual:x,rcvbuf=4096"], "rcvbuf applies to socketcan"),
+    (PLANT, ["--bus", "socketcan:vcan0,rcvbuf=abc"], "rcvbuf must be a whole number"),
+    (PLANT, ["--bus", "socketcan:vcan0,rcvbuf=0"], "rcvbuf"),
+    (HB, ["run", "--realtime", "--bus", "virtual:x,rcvbuf=4096"], "rcvbuf"),
     # -- options of every subcommand --------------------------------------------------
     (HB, ["paper", "--loss", "1.5"], "--loss"),
     (HB, ["paper", "--bitrate", "123"], "--bitrate"),
