@@ -523,11 +523,13 @@ def run_cell_realtime(
     settings: Iterable[tuple[str, Any]] = (),
 ) -> RealtimeCell:
     """Run one cell with ``hilbench run --realtime``: the plant's and the ECU's processes
-    on ``bus`` and ``ecu_bus``, joined by the gateway, which applies the case's faults.
-    ``settings``: more (path, value) on top of the cell's (e.g. a slow machine's looser
-    level timeout)."""
+    on ``bus`` and ``ecu_bus`` (shared buses), joined by the gateway, which applies the
+    case's faults. ``settings``: more (path, value) on top of the cell's (e.g. a slow
+    machine's looser level timeout)."""
     from .realtime import run_realtime  # real time is needed here only
 
+    if bus.startswith("virtual"):  # threads: the log's clock is not the step's (plant axis)
+        raise ValueError("run_cell_realtime: give shared buses (remote:..., socketcan:...)")
     scenario = scenario_for(controller, case).with_settings(list(settings))
     result = run_realtime(scenario, directory / f"{case.key}.log", bus=bus, ecu_bus=ecu_bus)
     log = _Log(result)
