@@ -386,10 +386,10 @@ def run_cell(controller: PaperCase, case: Case, directory: Path) -> Cell:
     kind = case.kind
     if kind == "level_loss":
         cell.deadline_s = th.level_timeout_s + th.period_s
-        hit = log.first_state(EcuState.FAILSAFE, start, zero_volts=True)
+        hit = log.first_state(REACTION[kind], start, zero_volts=True)
         cell.reaction_s = None if hit is None else hit - start
         cell.recovery_deadline_s = th.recovery_frames * th.level_cycle_s + th.period_s
-        back = log.first_state(EcuState.RUN, end)
+        back = log.first_state(RECOVERY[kind], end)
         cell.recovery_s = None if back is None else back - end
     elif kind == "stuck":
         cell.deadline_s = th.stuck_time_s + th.period_s
@@ -425,10 +425,10 @@ def run_cell(controller: PaperCase, case: Case, directory: Path) -> Cell:
         _latched_failsafe(cell, log, moved)
     elif kind == "setpoint_loss":
         cell.deadline_s = th.setpoint_timeout_s + th.period_s
-        hit = log.first_state(EcuState.DEGRADED, start)
+        hit = log.first_state(REACTION[kind], start)
         cell.reaction_s = None if hit is None else hit - start
         cell.recovery_deadline_s = th.recovery_frames * th.setpoint_cycle_s + th.period_s
-        back = log.first_state(EcuState.RUN, end)
+        back = log.first_state(RECOVERY[kind], end)
         cell.recovery_s = None if back is None else back - end
     elif kind == "setpoint_range":
         cell.deadline_s = th.status_period_s
