@@ -214,3 +214,57 @@ def test_a_realtime_run_with_losses_says_so(tmp_path, capsys):
     lost = row["timing"]["losses"]
     assert lost["any"] and lost["counter_gaps"] == gaps
     assert f"alive-counter gaps in the log: MotorVoltage {dropped}" in out
+
+
+@pytest.mark.slow
+def test_the_gateway_command_applies_faults_between_two_shared_buses(tmp_path):
+    """``python -m hilbench gateway --fault crc:TankLevel`` between two python-can-remote
+    buses: every TankLevel frame that crosses fails cantools' CRC, the summary and the JSON
+    count exactly the frames that crossed, and a PumpSpeed frame crosses untouched."""
+    import json
+    import signal
+    import subprocess
+    import sys
+
+    from conftest import remote_bus
+
+    with remote_bus("gwf-cmd-a") as a, remote_bus("gwf-cmd-b") as b:
+        summary = tmp_path / "gateway.json"
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "hilbench", "gateway", "--from", a, "--to", b]
+            + ["--fault", "crc:TankLevel", "--json", str(summary)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        bus_a, bus_b = (open_gateway_bus(parse_bus_spec(s)) for s in (a, b))
+        try:
+            got: list[can.Message] = []
+            deadline = time.monotonic() + 60
+            i = 0
+            while len(got) < 10 and time.monotonic() < deadline and proc.poll() is None:
+                bus_a.send(level(i))  # until the gateway is up and forwarding
+                i += 1
+                msg = bus_b.recv(timeout=0.2)
+                while msg is not None:
+                    got.append(msg)
+                    msg = bus_b.recv(timeout=0.0)
+            speed = sender_frame("PumpSpeed", 0.0, Speed=10)
+            bus_a.send(speed)
+            while (msg := bus_b.recv(timeout=10)) is not None:
+                if msg.arbitration_id == speed.arbitration_id:
+                    break
+                got.append(msg)
+            proc.send_signal(signal.SIGTERM)
+            out, err = proc.communicate(timeout=30)
+        finally:
+            bus_a.shutdown()
+            bus_b.shutdown()
+            if proc.poll() is None:
+                proc.kill()
+    assert proc.returncode == 0, err
+    assert msg is not None and bytes(msg.data) == bytes(speed.data)
+    assert len(got) >= 10 and not any(crc_ok(m) for m in got)
+    data = json.loads(summary.read_text())
+    assert data["faults"][0]["corrupted"] == len(got)
+    assert f"fault crc:TankLevel: corrupted {len(got)}" in out
