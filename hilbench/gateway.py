@@ -22,9 +22,12 @@ What a frame must not do:
 - come back as an echo of the gateway's own send and be forwarded again: the buses are
   opened with ``receive_own_messages=False`` where the interface takes it (``virtual``,
   ``socketcan``, ``remote``, unless the spec says otherwise), frames marked ``is_rx=False``
-  (own echoes on ``virtual`` and ``socketcan``) are dropped, and a frame equal to one the
-  gateway sent on that side in the last ``ECHO_WINDOW_S`` is taken for its echo (``remote``
-  does not carry ``is_rx``). Those are counted (``echoes_dropped``).
+  on ``virtual`` (its own echoes) are dropped, and a frame equal to one the gateway sent on
+  that side in the last ``ECHO_WINDOW_S`` is taken for its echo (``remote`` does not carry
+  ``is_rx``). Those are counted (``echoes_dropped``). On ``socketcan`` python-can's
+  ``is_rx`` is False for every frame sent on this host (the kernel's ``MSG_DONTROUTE``:
+  locally generated, whichever process sent it), so there it says nothing about echoes and
+  is not looked at: with ``receive_own_messages=False`` the kernel loops none back.
 
 Stats (fixed memory: ``nodekit.Histogram``): per direction the frames received, forwarded
 and lost (the wire's seeded loss), the measured added delay (send instant on the far side
@@ -45,6 +48,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import can
+from can.interfaces.virtual import VirtualBus
 
 from nodekit import BusSpec, Histogram, kernel_drops, parse_bus_spec
 
@@ -202,6 +206,9 @@ class Gateway:
         self.wire = Wire(self.config)
         self.faults = faults
         self.buses = (bus_a, bus_b)
+        #: per side: whether ``is_rx=False`` marks the bus's own frames (python-can's virtual
+        #: bus; on socketcan it marks every frame sent on this host, see above)
+        self._is_rx_own = tuple(isinstance(b, VirtualBus) for b in self.buses)
         self._clock_ns = clock_ns
         self._wall_s = wall_s
         # Histograms wide enough for the model's own delay plus 100 ms of host lateness.
@@ -324,7 +331,7 @@ class Gateway:
                 del sent[key]
 
     def _is_echo(self, side: int, msg: can.Message, now: int) -> bool:
-        if msg.is_rx is False:  # virtual and socketcan mark the bus's own frames
+        if msg.is_rx is False and self._is_rx_own[side]:  # virtual marks the bus's own frames
             return True
         queue = self._sent[side].get(self._key(msg))
         while queue and now - queue[0] > self._echo_ns:

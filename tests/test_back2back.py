@@ -100,7 +100,13 @@ def test_realtime_fault_matrix_through_the_gateway(tmp_path, gateway_buses, case
     the plant counted and against the frames the recorder logged. No timing: the host's
     scheduling is not the model's."""
     bus, ecu_bus = gateway_buses
-    cell = run_cell_realtime(RT_CONTROLLER, case, tmp_path, bus=bus, ecu_bus=ecu_bus)
+    # The emulated VM runs the plant tens of ms late (see ECU_LEVEL_TIMEOUT_S): there the
+    # level deadline is 0.2 s (still well inside the 0.5 s window) and the run goes on 2 s
+    # after the window, so that a late plant's five good frames come before the end.
+    vm = [("ecu.monitors.level_timeout_s", 0.2), ("run.duration_s", case.duration_s + 2)]
+    cell = run_cell_realtime(
+        RT_CONTROLLER, case, tmp_path, bus=bus, ecu_bus=ecu_bus, settings=vm if IN_VM else ()
+    )
     r = cell.report
     detail = (cell.states_after_start, r, cell.frames_in_window)
     assert cell.reached, detail
