@@ -531,6 +531,7 @@ def run_cell_realtime(
     if bus.startswith("virtual"):  # threads: the log's clock is not the step's (plant axis)
         raise ValueError("run_cell_realtime: give shared buses (remote:..., socketcan:...)")
     scenario = scenario_for(controller, case).with_settings(list(settings))
+    directory.mkdir(parents=True, exist_ok=True)
     result = run_realtime(scenario, directory / f"{case.key}.log", bus=bus, ecu_bus=ecu_bus)
     log = _Log(result)
     start = case.start_s

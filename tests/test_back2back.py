@@ -30,6 +30,7 @@ import pytest
 
 from conftest import DBC, IN_VM, ROOT, STEP_AT, realtime_run, remote_bus, run_json
 from hilbench.cli import main
+from hilbench.errors import ConfigError
 from hilbench.fault_matrix import CONTROLLERS, TANK_HEIGHT_M, realtime_cases, run_cell_realtime
 from hilbench.realtime import node_commands
 from hilbench.scenario import Scenario
@@ -103,10 +104,23 @@ def test_realtime_fault_matrix_through_the_gateway(tmp_path, gateway_buses, case
     # The emulated VM runs the plant tens of ms late (see ECU_LEVEL_TIMEOUT_S): there the
     # level deadline is 0.2 s (still well inside the 0.5 s window) and the run goes on 2 s
     # after the window, so that a late plant's five good frames come before the end.
+    # A cold start there (interpreter, numpy, scipy over 9p) can outlast the minute a run
+    # waits for the ECU to run: then one more try, on warm caches.
     vm = [("ecu.monitors.level_timeout_s", 0.2), ("run.duration_s", case.duration_s + 2)]
-    cell = run_cell_realtime(
-        RT_CONTROLLER, case, tmp_path, bus=bus, ecu_bus=ecu_bus, settings=vm if IN_VM else ()
-    )
+    for attempt in range(2 if IN_VM else 1):
+        try:
+            cell = run_cell_realtime(
+                RT_CONTROLLER,
+                case,
+                tmp_path / f"try{attempt}",
+                bus=bus,
+                ecu_bus=ecu_bus,
+                settings=vm if IN_VM else (),
+            )
+            break
+        except ConfigError as err:
+            if "never reached RUN" not in str(err) or attempt == 1 or not IN_VM:
+                raise
     r = cell.report
     detail = (cell.states_after_start, r, cell.frames_in_window)
     assert cell.reached, detail
