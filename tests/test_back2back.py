@@ -500,6 +500,8 @@ def test_kernel_drops_in_front_of_a_slow_reader_are_counted():
     import socket
     import struct
 
+    from can.interfaces.socketcan.socketcan import bind_socket
+
     from nodekit import kernel_drops
     from nodekit.kerneldrops import SO_RXQ_OVFL
 
@@ -509,7 +511,7 @@ def test_kernel_drops_in_front_of_a_slow_reader_are_counted():
     raw = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
     raw.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     raw.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
-    raw.bind(("vcan0",))
+    bind_socket(raw, "vcan0")  # python-can's: a CAN interface, not a network listener
     flood = subprocess.Popen(
         [sys.executable, "-c", FLOOD, str(n), str(can_id)],
         stdin=subprocess.PIPE,
