@@ -301,6 +301,7 @@ class _Log:
         self.voltage: list[tuple[float, float]] = []
         self.level: list[tuple[float, float]] = []
         self.times: dict[str, list[float]] = {m.name: [] for m in db.messages}
+        self.failed_e2e: dict[str, int] = {}  #: frames per message that fail the E2E check
         t0 = result.step_time_s
         for frame in read_log(result.log, db).frames:
             name, values = frame.name, frame.values
@@ -309,6 +310,7 @@ class _Log:
             t = frame.t - t0
             self.times[name].append(t)
             if values is None:
+                self.failed_e2e[name] = self.failed_e2e.get(name, 0) + 1
                 continue
             if name == "EcuStatus":
                 self.status.append((t, values))
@@ -510,6 +512,8 @@ class RealtimeCell:
     peak_m: float  #: the highest level on the bus (the plant's own is in its process)
     report: dict[str, Any]
     frames_in_window: dict[str, int]  #: per message, frames the recorder logged in it
+    frames_after_start: dict[str, int]  #: per message, logged from the fault's start on
+    failed_e2e_in_log: dict[str, int]  #: per message, logged frames failing the E2E check
     result: RunResult = field(repr=False)
 
 
@@ -550,6 +554,8 @@ def run_cell_realtime(
         peak_m=float(result.level_m.max()) if result.level_m.size else math.nan,
         report=_report(result),
         frames_in_window={name: log.count(name, start, end) for name in log.times},
+        frames_after_start={name: log.count(name, start, math.inf) for name in log.times},
+        failed_e2e_in_log=dict(log.failed_e2e),
         result=result,
     )
 

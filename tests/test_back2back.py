@@ -128,17 +128,20 @@ def test_realtime_fault_matrix_through_the_gateway(tmp_path, gateway_buses, case
     assert cell.peak_m <= TANK_HEIGHT_M, detail
     assert len(r["faults"]) == 1 and r["faults"][0]["fault"] == case.faults[0], detail
     did = r["faults"][0]
-    # The recorder is on the plant's side: it logs what the plant sent, before the gateway;
-    # a frame at the window's edge may fall on either side of it on the two clocks.
-    level_frames = cell.frames_in_window["TankLevel"]
+    # The recorder is on the plant's side: it logs what the plant sent, before the gateway
+    # (so no more frames than it logged from the fault's start can have been hit), and the
+    # ECU's frames after it. Which frames fall in the window is the gateway's clock, not
+    # the log's: no count here depends on the two agreeing.
+    level_frames = cell.frames_after_start["TankLevel"]
     if case.key == "drop-level":
-        assert abs(did["dropped"] - level_frames) <= 2 and did["dropped"] > 0, detail
+        assert 0 < did["dropped"] <= level_frames, detail
         assert set(cell.result.ecu["faults"]) >= {"LEVEL_TIMEOUT"}, detail
     elif case.key == "crc-level":
-        assert abs(did["corrupted"] - level_frames) <= 2 and did["corrupted"] > 0, detail
+        assert 0 < did["corrupted"] <= level_frames, detail
         assert did["corrupted"] == r["ecu_rejected"]["TankLevel:wrong_crc"], detail
+        assert "TankLevel" not in cell.failed_e2e_in_log, detail  # before the gateway
     elif case.key == "counter-level":
-        assert abs(did["corrupted"] - level_frames) <= 2 and did["corrupted"] > 0, detail
+        assert 0 < did["corrupted"] <= level_frames, detail
         assert did["corrupted"] == r["ecu_rejected"]["TankLevel:repeated"], detail
     elif case.key == "freeze-level":
         # Every level frame from the fault's start is the first one's payload, re-counted
@@ -146,9 +149,10 @@ def test_realtime_fault_matrix_through_the_gateway(tmp_path, gateway_buses, case
         assert did["frozen_samples"] > 0 and "TankLevel:wrong_crc" not in r["ecu_rejected"]
         assert "LEVEL_MODEL" in cell.result.ecu["faults"], detail
     elif case.key == "crc-voltage":
-        # The recorder sees the ECU's frames after the gateway: corrupted, each rejected.
+        # The recorder sees the ECU's frames after the gateway: each corrupted one fails the
+        # CRC in the log (decoded with the run's DBC) and is rejected by the plant.
         assert did["corrupted"] == r["plant_rejected"]["wrong_crc"] > 0, detail
-        assert abs(did["corrupted"] - cell.frames_in_window["MotorVoltage"]) <= 2, detail
+        assert cell.failed_e2e_in_log == {"MotorVoltage": did["corrupted"]}, detail
         assert len(r["pump_off_at_s"]) >= 1, detail  # the driver's watchdog switched off
 
 
