@@ -22,9 +22,12 @@ What a frame must not do:
 - come back as an echo of the gateway's own send and be forwarded again: the buses are
   opened with ``receive_own_messages=False`` where the interface takes it (``virtual``,
   ``socketcan``, ``remote``, unless the spec says otherwise), frames marked ``is_rx=False``
-  (own echoes on ``virtual`` and ``socketcan``) are dropped, and a frame equal to one the
-  gateway sent on that side in the last ``ECHO_WINDOW_S`` is taken for its echo (``remote``
-  does not carry ``is_rx``). Those are counted (``echoes_dropped``).
+  on ``virtual`` (its own echoes) are dropped, and a frame equal to one the gateway sent on
+  that side in the last ``ECHO_WINDOW_S`` is taken for its echo (``remote`` does not carry
+  ``is_rx``). Those are counted (``echoes_dropped``). On ``socketcan`` python-can's
+  ``is_rx`` is False for every frame sent on this host (the kernel's ``MSG_DONTROUTE``:
+  locally generated, whichever process sent it), so there it says nothing about echoes and
+  is not looked at: with ``receive_own_messages=False`` the kernel loops none back.
 
 Stats (fixed memory: ``nodekit.Histogram``): per direction the frames received, forwarded
 and lost (the wire's seeded loss), the measured added delay (send instant on the far side
@@ -45,10 +48,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import can
+from can.interfaces.virtual import VirtualBus
 
-from nodekit import BusSpec, Histogram, parse_bus_spec
+from nodekit import BusSpec, Histogram, kernel_drops, parse_bus_spec
 
 from .errors import ConfigError
+from .faults import GatewayFaults
 from .wire import Wire, WireConfig
 
 __all__ = [
@@ -108,6 +113,7 @@ class DirectionStats:
     received: int = 0
     forwarded: int = 0
     lost: int = 0  #: dropped by the wire's seeded loss
+    fault_dropped: int = 0  #: dropped by a ``drop`` fault
     send_errors: int = 0
     in_flight_at_stop: int = 0
     #: measured: send instant on the far side minus receive instant
@@ -127,6 +133,7 @@ class DirectionStats:
             "received": self.received,
             "forwarded": self.forwarded,
             "lost": self.lost,
+            "fault_dropped": self.fault_dropped,
             "send_errors": self.send_errors,
             "in_flight_at_stop": self.in_flight_at_stop,
             "added_delay_us": self.added_delay.summary(),
@@ -144,6 +151,8 @@ class GatewayStats:
     echoes_dropped: int = 0
     receive_errors: int = 0
     elapsed_s: float = 0.0
+    #: per side: frames the kernel dropped in front of the gateway (socketcan only)
+    kernel_drops: dict[str, int] = field(default_factory=dict)
 
     def direction(self, side: int) -> DirectionStats:
         """The direction of frames received on ``side`` (0: A, 1: B)."""
@@ -162,6 +171,7 @@ class GatewayStats:
             "elapsed_s": self.elapsed_s,
             "echoes_dropped": self.echoes_dropped,
             "receive_errors": self.receive_errors,
+            "kernel_drops": dict(self.kernel_drops),
             "added_delay_us": self.overall("added_delay").summary(),
             "model_delay_us": self.overall("model_delay").summary(),
             "lateness_us": self.overall("lateness").summary(),
@@ -185,13 +195,20 @@ class Gateway:
         names: tuple[str, str] = ("A", "B"),
         clock_ns: Callable[[], int] = time.monotonic_ns,
         wall_s: Callable[[], float] = time.time,
+        faults: GatewayFaults | None = None,
     ) -> None:
-        """``config``: the wire; ``None``: frames take no time (a plain forwarder)."""
+        """``config``: the wire; ``None``: frames take no time (a plain forwarder).
+        ``faults``: applied to each frame at its receive instant on the gateway's clock,
+        before it enters the wire (a delayed frame enters it that much later)."""
         if names[0] == names[1]:
             raise ValueError(f"the two sides need different names, got {names!r}")
         self.config = config if config is not None else WireConfig(bitrate=None)
         self.wire = Wire(self.config)
+        self.faults = faults
         self.buses = (bus_a, bus_b)
+        #: per side: whether ``is_rx=False`` marks the bus's own frames (python-can's virtual
+        #: bus; on socketcan it marks every frame sent on this host, see above)
+        self._is_rx_own = tuple(isinstance(b, VirtualBus) for b in self.buses)
         self._clock_ns = clock_ns
         self._wall_s = wall_s
         # Histograms wide enough for the model's own delay plus 100 ms of host lateness.
@@ -213,6 +230,11 @@ class Gateway:
 
     def _now(self) -> int:
         return self._clock_ns() - self._t0
+
+    @property
+    def wall0_s(self) -> float | None:
+        """The wall-clock instant of the gateway's time 0 (``None`` before ``run``)."""
+        return self._wall0 if self.started.is_set() else None
 
     def run(self, until_s: float | None = None) -> GatewayStats:
         """Forward until ``stop`` is set (or ``until_s`` seconds have passed); the stats."""
@@ -240,6 +262,10 @@ class Gateway:
             for thread in receivers:
                 thread.join(timeout=5)
             self.stats.elapsed_s = self._now() * 1e-9
+            for name, bus in zip(self.stats.names, self.buses):
+                drops = kernel_drops(bus)
+                if drops is not None:
+                    self.stats.kernel_drops[name] = drops
             for side, _, _ in self._in_flight.values():
                 self.stats.direction(side).in_flight_at_stop += 1
         return self.stats
@@ -305,7 +331,7 @@ class Gateway:
                 del sent[key]
 
     def _is_echo(self, side: int, msg: can.Message, now: int) -> bool:
-        if msg.is_rx is False:  # virtual and socketcan mark the bus's own frames
+        if msg.is_rx is False and self._is_rx_own[side]:  # virtual marks the bus's own frames
             return True
         queue = self._sent[side].get(self._key(msg))
         while queue and now - queue[0] > self._echo_ns:
@@ -350,11 +376,18 @@ class Gateway:
                         continue
                     d.received += 1
                     rx_ns = self._rx_instant(msg, taken)
+                    at_ns = rx_ns
+                    if self.faults is not None:
+                        faulted, at_ns = self.faults.apply(rx_ns, msg)
+                        if faulted is None:
+                            d.fault_dropped += 1
+                            continue
+                        msg = faulted
                     self._next_tag += 1
                     tagged = copy(msg)
                     tagged.channel = self._next_tag
                     lost = wire.stats.lost
-                    wire.submit(tagged, rx_ns)
+                    wire.submit(tagged, at_ns)
                     if wire.stats.lost != lost:
                         d.lost += 1
                     else:
@@ -399,9 +432,15 @@ def summary_lines(stats: GatewayStats, wire: Wire) -> list[str]:
     for name, d in stats.directions.items():
         lines.append(
             f"  {name}: received {d.received}, forwarded {d.forwarded}, lost {d.lost}"
+            + (f", dropped by faults {d.fault_dropped}" if d.fault_dropped else "")
             + (f", send errors {d.send_errors}" if d.send_errors else "")
         )
     lines.append("  added delay " + delay_text(stats))
+    if any(stats.kernel_drops.values()):
+        lines.append(
+            "  frames the kernel dropped in front of the gateway: "
+            + ", ".join(f"{k} {v}" for k, v in stats.kernel_drops.items())
+        )
     if stats.echoes_dropped:
         lines.append(f"  own frames seen again and dropped: {stats.echoes_dropped}")
     return lines

@@ -12,10 +12,13 @@ from .logmetrics import LEVEL, SETPOINT, LogMetrics
 from .margin import PARAMETERS, MarginResult
 from .metrics import PAPER_CRITERIA, StepMetrics
 from .scenario import RunResult, Scenario
+from .traffic import losses
 
 __all__ = [
     "actuator_report",
     "criteria_line",
+    "fault_lines",
+    "loss_text",
     "log_metrics_report",
     "margin_table",
     "metrics_line",
@@ -186,16 +189,8 @@ def run_report(
     if refused is not None:
         lines.append(f"  {refused}")
     if result.faults is not None:
-        for f in result.faults["faults"]:
-            did = [
-                f"{k} {f[k]}"
-                for k in ("dropped", "delayed", "corrupted", "send_errors", "frozen_samples")
-                if f[k]
-            ]
-            did += [f"down at {t:g} s" for t in f["down_at_s"]] + [
-                f"up at {t:g} s" for t in f["up_at_s"]
-            ]
-            lines.append(f"  fault {f['fault']}: {', '.join(did) or 'no effect'}")
+        by = " (by the gateway)" if result.faults.get("by") == "gateway" else ""
+        lines += [line + by for line in fault_lines(result.faults["faults"])]
     quant = quantisation_line(result)
     if quant:
         lines.append(quant)
@@ -222,7 +217,43 @@ def run_report(
             f"{_fmt(lat['p99'], '', 0)}/{_fmt(lat['max'], ' us', 0)}; stale commands "
             f"{t['stale_commands']}; frames lost {sum(t['frames_lost'].values())}"
         )
+        lost = losses(t)
+        if lost["any"]:
+            lines.append("  warning: frames were lost: " + loss_text(lost))
     return "\n".join(lines)
+
+
+def fault_lines(faults: list[dict[str, Any]]) -> list[str]:
+    """One line per fault (``FaultPlan.report``'s dicts): what it did."""
+    lines = []
+    for f in faults:
+        did = [
+            f"{k} {f[k]}"
+            for k in ("dropped", "delayed", "corrupted", "send_errors", "frozen_samples")
+            if f[k]
+        ]
+        did += [f"down at {t:g} s" for t in f["down_at_s"]] + [
+            f"up at {t:g} s" for t in f["up_at_s"]
+        ]
+        lines.append(f"  fault {f['fault']}: {', '.join(did) or 'no effect'}")
+    return lines
+
+
+def loss_text(lost: dict[str, Any]) -> str:
+    """``hilbench.traffic.losses`` in words."""
+    parts = []
+    if lost["counter_gaps"]:
+        parts.append(
+            "alive-counter gaps in the log: "
+            + ", ".join(f"{k} {v}" for k, v in sorted(lost["counter_gaps"].items()))
+        )
+    drops = {k: v for k, v in lost["kernel_drops"].items() if v}
+    if drops:
+        parts.append(
+            "dropped by the kernel in front of "
+            + ", ".join(f"{k} {v}" for k, v in sorted(drops.items()))
+        )
+    return "; ".join(parts)
 
 
 def _fixed(value: float | None, digits: int) -> str:

@@ -39,6 +39,8 @@ from conftest import (
     run_json,
 )
 from hilbench.cli import main
+from hilbench.errors import ConfigError
+from hilbench.fault_matrix import CONTROLLERS, TANK_HEIGHT_M, realtime_cases, run_cell_realtime
 from hilbench.realtime import node_commands
 from hilbench.scenario import Scenario
 from nodekit import open_bus
@@ -76,6 +78,91 @@ def shared_bus(request):
         return
     with remote_bus("back2back") as spec:
         yield spec
+
+
+@pytest.fixture(
+    params=[
+        "remote",
+        pytest.param("vcan", marks=pytest.mark.vcan),
+    ]
+)
+def gateway_buses(request):
+    """Two buses separate processes share, the plant's and the ECU's, as bus specs."""
+    if request.param == "vcan":
+        if not Path("/sys/class/net/vcan1").exists():
+            pytest.skip("no vcan0 and vcan1 here: test_vcan_part_inside_the_vm runs it")
+        yield "socketcan:vcan0", "socketcan:vcan1"
+        return
+    with remote_bus("rt-plant") as plant, remote_bus("rt-ecu") as ecu:
+        yield plant, ecu
+
+
+#: The real-time fault matrix's controller (one: the cells are about the faults).
+RT_CONTROLLER = CONTROLLERS[0]
+
+
+@pytest.mark.parametrize("case", realtime_cases(), ids=lambda c: c.key)
+def test_realtime_fault_matrix_through_the_gateway(tmp_path, gateway_buses, case):
+    """The virtual-time matrix's cells in real time: the plant and the ECU as processes on
+    two buses, the gateway between them applying the fault in its own time. Asserted: the
+    state the matrix expects is reached (and left again where it recovers), the tank does
+    not spill, and the counts agree: what the gateway says it did against what the ECU or
+    the plant counted and against the frames the recorder logged. No timing: the host's
+    scheduling is not the model's."""
+    bus, ecu_bus = gateway_buses
+    # The emulated VM runs the plant tens of ms late (see ECU_LEVEL_TIMEOUT_S): there the
+    # level deadline is 0.2 s (still well inside the 0.5 s window) and the run goes on 2 s
+    # after the window, so that a late plant's five good frames come before the end.
+    # A cold start there (interpreter, numpy, scipy over 9p) can outlast the minute a run
+    # waits for the ECU to run: then one more try, on warm caches.
+    vm = [("ecu.monitors.level_timeout_s", 0.2), ("run.duration_s", case.duration_s + 2)]
+    for attempt in range(2 if IN_VM else 1):
+        try:
+            cell = run_cell_realtime(
+                RT_CONTROLLER,
+                case,
+                tmp_path / f"try{attempt}",
+                bus=bus,
+                ecu_bus=ecu_bus,
+                settings=vm if IN_VM else (),
+            )
+            break
+        except ConfigError as err:
+            if "never reached RUN" not in str(err) or attempt == 1 or not IN_VM:
+                raise
+    r = cell.report
+    detail = (cell.states_after_start, r, cell.frames_in_window)
+    assert cell.reached, detail
+    assert cell.recovered in (None, True), detail
+    assert cell.peak_m <= TANK_HEIGHT_M, detail
+    assert len(r["faults"]) == 1 and r["faults"][0]["fault"] == case.faults[0], detail
+    did = r["faults"][0]
+    # The recorder is on the plant's side: it logs what the plant sent, before the gateway
+    # (so no more frames than it logged from the fault's start can have been hit), and the
+    # ECU's frames after it. Which frames fall in the window is the gateway's clock, not
+    # the log's: no count here depends on the two agreeing.
+    level_frames = cell.frames_after_start["TankLevel"]
+    if case.key == "drop-level":
+        assert 0 < did["dropped"] <= level_frames, detail
+        assert set(cell.result.ecu["faults"]) >= {"LEVEL_TIMEOUT"}, detail
+    elif case.key == "crc-level":
+        assert 0 < did["corrupted"] <= level_frames, detail
+        assert did["corrupted"] == r["ecu_rejected"]["TankLevel:wrong_crc"], detail
+        assert "TankLevel" not in cell.failed_e2e_in_log, detail  # before the gateway
+    elif case.key == "counter-level":
+        assert 0 < did["corrupted"] <= level_frames, detail
+        assert did["corrupted"] == r["ecu_rejected"]["TankLevel:repeated"], detail
+    elif case.key == "freeze-level":
+        # Every level frame from the fault's start is the first one's payload, re-counted
+        # and re-signed: accepted by the ECU, whose model check latches FAILSAFE.
+        assert did["frozen_samples"] > 0 and "TankLevel:wrong_crc" not in r["ecu_rejected"]
+        assert "LEVEL_MODEL" in cell.result.ecu["faults"], detail
+    elif case.key == "crc-voltage":
+        # The recorder sees the ECU's frames after the gateway: each corrupted one fails the
+        # CRC in the log (decoded with the run's DBC) and is rejected by the plant.
+        assert did["corrupted"] == r["plant_rejected"]["wrong_crc"] > 0, detail
+        assert cell.failed_e2e_in_log == {"MotorVoltage": did["corrupted"]}, detail
+        assert len(r["pump_off_at_s"]) >= 1, detail  # the driver's watchdog switched off
 
 
 def _moved_to(metrics, start, target, detail, behind=None):
@@ -416,6 +503,144 @@ def test_attach_without_a_key_is_one_line(tmp_path, capsys, monkeypatch):
     ]
 
 
+#: A sender of N frames of id 0x321 on vcan0 as fast as the socket takes them, in a process
+#: of its own (the kernel, not this process, queues them for the reader); it prints how many
+#: it sent, then waits for a line on stdin and sends one more (after the reader drained).
+FLOOD = """
+import select, socket, struct, sys
+n, can_id = int(sys.argv[1]), int(sys.argv[2])
+s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+s.bind(("vcan0",))
+def send(i):
+    frame = struct.pack("=IB3x8s", can_id, 8, i.to_bytes(8, "big"))
+    while True:
+        try:
+            return s.send(frame)
+        except OSError:  # ENOBUFS: the queue is full for a moment; wait until writable
+            select.select([], [s], [], 1.0)
+sent = sum(1 for i in range(n) if send(i))
+print(sent, flush=True)
+sys.stdin.readline()
+send(n)
+print("last", flush=True)
+"""
+
+
+class _Sock:
+    """A raw socket where ``kernel_drops`` looks for a bus's (``bus.socket``)."""
+
+    def __init__(self, sock):
+        self.socket = sock
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not HAVE_VCAN, reason="no vcan0 on this kernel: runs inside tools/vm-run")
+def test_kernel_drops_in_front_of_a_slow_reader_are_counted():
+    """A flood onto vcan0 while two readers with a small receive buffer read nothing: the
+    bench's bus (``rcvbuf=`` option) and a raw socket with ``SO_RXQ_OVFL`` set. Oracles:
+    frames sent = frames received + dropped, for the bench's bus; and the drop count the
+    kernel attaches to a frame received after the flood (``SO_RXQ_OVFL``) equals what
+    ``kernel_drops`` (``SO_MEMINFO``) reads on that same socket. No timing: the flood is
+    over when the sender says so."""
+    import socket
+    import struct
+
+    from can.interfaces.socketcan.socketcan import bind_socket
+
+    from nodekit import kernel_drops
+    from nodekit.kerneldrops import SO_RXQ_OVFL
+
+    n, can_id = 5000, 0x321
+    bus = open_bus("socketcan:vcan0,rcvbuf=4096")
+    bus.set_filters([{"can_id": can_id, "can_mask": 0x7FF}])
+    raw = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+    raw.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    raw.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+    bind_socket(raw, "vcan0")  # python-can's: a CAN interface, not a network listener
+    flood = subprocess.Popen(
+        [sys.executable, "-c", FLOOD, str(n), str(can_id)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert kernel_drops(bus) == 0 and kernel_drops(_Sock(raw)) == 0
+        sent = int(flood.stdout.readline())  # the flood is over
+        assert sent == n
+        received = 0
+        while (msg := bus.recv(timeout=0.0)) is not None:
+            received += msg.arbitration_id == can_id
+        drops = kernel_drops(bus)
+        assert drops is not None and drops > 0
+        assert received + drops == sent, (received, drops)
+        raw.setblocking(False)
+        with contextlib.suppress(BlockingIOError):
+            while True:
+                raw.recv(16)
+        raw.setblocking(True)
+        raw.settimeout(60)
+        flood.stdin.write("\n")
+        flood.stdin.flush()
+        assert flood.stdout.readline().strip() == "last"
+        _, ancillary, _, _ = raw.recvmsg(16, socket.CMSG_SPACE(4))
+        reported = [
+            struct.unpack("=I", data[:4])[0]
+            for level, kind, data in ancillary
+            if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL
+        ]
+        assert reported == [kernel_drops(_Sock(raw))] and reported[0] > 0
+    finally:
+        flood.kill()
+        flood.wait(timeout=10)
+        bus.shutdown()
+        raw.close()
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not HAVE_VCAN, reason="no vcan0 on this kernel: runs inside tools/vm-run")
+def test_a_node_process_reports_the_frames_the_kernel_dropped_in_front_of_it():
+    """The ECU as a process on vcan0 with a small receive buffer, flooded with frames of an
+    id it receives (TankLevel, garbage: rejected and counted, never a crash) far faster
+    than its 10 ms steps read them: its summary says the kernel dropped some, and no more
+    than were sent beyond what it read."""
+    n, level_id = 20000, 0x110  # TankLevel
+    ecu = subprocess.Popen(
+        [sys.executable, "-m", "firmware_sim", "--bus", "socketcan:vcan0,rcvbuf=4096"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "HILBENCH_SECOC_KEY": "5a" * 16},  # the process needs a key
+    )
+    flood = None
+    try:
+        started = ecu.stdout.readline()  # its first step is done: it reads its socket
+        assert '"node"' in started, ecu.stderr.read() if ecu.poll() is not None else started
+        flood = subprocess.Popen(
+            [sys.executable, "-c", FLOOD, str(n), str(level_id)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        sent = int(flood.stdout.readline())
+        ecu.send_signal(signal.SIGTERM)
+        out, err = ecu.communicate(timeout=60)
+    finally:
+        if flood is not None:
+            flood.kill()
+            flood.wait(timeout=10)
+        if ecu.poll() is None:
+            ecu.kill()
+            ecu.wait(timeout=10)
+    assert ecu.returncode == 0, err
+    summary = json.loads(out.strip().splitlines()[-1])
+    c = summary["counters"]
+    read = c["accepted"].get("TankLevel", 0) + sum(
+        v for k, v in c["rejected"].items() if k.startswith("TankLevel:")
+    )
+    assert summary["kernel_drops"] > 0, summary
+    assert read + summary["kernel_drops"] <= sent, (read, summary["kernel_drops"], sent)
+
+
 @pytest.mark.vm
 @pytest.mark.skipif(HAVE_VCAN or IN_VM, reason="vcan0 is here: the vcan tests ran above")
 def test_vcan_part_inside_the_vm():
@@ -434,6 +659,8 @@ def test_vcan_part_inside_the_vm():
         )
     cmd = [
         str(vm_run),
+        "--vcan",
+        "2",  # vcan0 and vcan1: the plant's bus and the ECU's, a gateway between
         "--timeout",
         "1500",
         "--cwd",

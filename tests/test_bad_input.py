@@ -85,6 +85,7 @@ FILES = {
         "(0.100000) vcan0 200#1511E80302B0CF39 R\n"
     ),
     # SecOC key files: two hex digits short of 16 bytes, and not hex.
+    "good.key": lambda t: (t / "good.key").write_text("00112233445566778899aabbccddeeff\n"),
     "short.key": lambda t: (t / "short.key").write_text("00112233445566778899aabbccddee\n"),
     "nothex.key": lambda t: (t / "nothex.key").write_text("this is not a key, it is a sentence"),
     "scenario_key.toml": lambda t: (t / "scenario_key.toml").write_text(
@@ -291,6 +292,10 @@ CASES: list[tuple[str, list[str], str]] = [
     (ECU, ["--bus", "frobcan:0"], "frobcan"),
     (ECU, ["--bus", "virtual,=1"], "--bus"),
     (PLANT, ["--bus", "socketcan:nosuchcan0"], "nosuchcan0"),
+    (ECU, ["--bus", "virtual:x,rcvbuf=4096", "--key-file", "{tmp}/good.key"], "rcvbuf applies"),
+    (PLANT, ["--bus", "socketcan:vcan0,rcvbuf=abc"], "rcvbuf must be a whole number"),
+    (PLANT, ["--bus", "socketcan:vcan0,rcvbuf=0"], "rcvbuf"),
+    (HB, ["run", "--realtime", "--bus", "virtual:x,rcvbuf=4096"], "rcvbuf"),
     # -- options of every subcommand --------------------------------------------------
     (HB, ["paper", "--loss", "1.5"], "--loss"),
     (HB, ["paper", "--bitrate", "123"], "--bitrate"),
@@ -316,6 +321,52 @@ CASES: list[tuple[str, list[str], str]] = [
     (HB, ["margin", "--jobs", "-1"], "--jobs"),
     (HB, ["gateway", "--from", "socketcan:vcan0"], "--to"),
     (HB, ["gateway", "--from", "a", "--to", "b", "--duration", "0"], "--duration"),
+    # --fault in real time: the gateway applies it; what a gateway cannot do is refused
+    (HB, ["run", "--realtime", "--fault", "silence:plant@1-2"], "silence:plant"),
+    (HB, ["run", "--realtime", "--fault", "send-error:ecu@1-1.1"], "send-error:ecu"),
+    (HB, ["run", "--realtime", "--fault", "drop:Nope"], "--fault drop:Nope"),
+    (HB, ["run", "--realtime", "--fault", "crc:PumpSped"], "PumpSped"),
+    (
+        HB,
+        ["run", "--realtime", "--fault", "drop:TankLevel", "--bus", "remote:ws://x/"],
+        "--ecu-bus",
+    ),
+    (
+        HB,
+        ["run", "--realtime", "--fault", "drop:TankLevel", "--attach", "--bus", "remote:ws://x/"],
+        "--attach",
+    ),
+    (
+        HB,
+        ["gateway", "--from", "remote:ws://a/", "--to", "remote:ws://b/", "--fault", "silence:ecu"],
+        "silence:ecu",
+    ),
+    (
+        HB,
+        [
+            "gateway",
+            "--from",
+            "remote:ws://a/",
+            "--to",
+            "remote:ws://b/",
+            "--fault",
+            "drop:TankLevel@step+1-2",
+        ],
+        "step+",
+    ),
+    (
+        HB,
+        [
+            "gateway",
+            "--from",
+            "remote:ws://a/",
+            "--to",
+            "remote:ws://b/",
+            "--fault",
+            "frob:TankLevel",
+        ],
+        "--fault",
+    ),
     (HB, ["dbc", "--resolution", "Level=0.001"], "--out"),
     (HB, ["dbc", "--variant", "nope", "--out", "{tmp}/o.dbc"], "--variant"),
     (HB, ["dbc", "--range", "Level=5:1", "--out", "{tmp}/o.dbc"], "--range"),
