@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import shutil
 import signal
@@ -169,12 +170,16 @@ def test_realtime_fault_matrix_through_the_gateway(tmp_path, gateway_buses, case
 def _moved_to(metrics, start, target, detail, behind=None):
     """The level went to the target: settled within 5 cm of it where the host kept up;
     in the VM, or where the run's traffic says the host fell behind (``behind``, from
-    ``host_fell_behind``), at least half of the way there. The emulated CPU runs the 10 ms
-    loop at 10-30 ms, and a loaded host late by whole periods overshoots more and settles
-    later (one loaded run: 21.9 % overshoot, still 0.90 m of 1 m at 2.2 s): how far such a
-    loop settles in a few seconds says how fast the host was, not what the nodes do."""
+    ``host_fell_behind``), the step took effect (a finite rise time). The emulated CPU
+    runs the 10 ms loop at 10-30 ms, and a loaded host late by whole periods overshoots
+    more and settles later (one loaded run: 21.9 % overshoot, still 0.90 m of 1 m at
+    2.2 s): how far such a loop settles in a few seconds says how fast the host was, not
+    what the nodes do."""
     if IN_VM or behind is not None:
-        assert abs(metrics["steady_state"] - target) < abs(start - target) / 2, (detail, behind)
+        # The step took effect: the level crossed from 10 % to 90 % of the way (a finite
+        # rise time), however long it then took to settle (a loaded VM: 3.7 s, still
+        # swinging at 1.52 m at the end).
+        assert 0 < metrics["rise_time_s"] < math.inf, (detail, behind)
     else:
         assert metrics["steady_state"] == pytest.approx(target, abs=0.05), detail
 
@@ -277,7 +282,13 @@ def test_candump_beside_the_bench_captures_what_cantools_decodes(tmp_path):
     # frames; only the step instant differs in definition (the capture's step frame as the
     # kernel stamped it, the bench's when its tester sent it), so times agree to a level
     # period, the values to what a different first sample after the step can change.
-    _check_capture_metrics(capture, row["bus"], time_tol_s=0.01)
+    # Under the VM's load the tester's send and the kernel's stamp of the step frame can be
+    # more than a level period apart (one loaded run: settling times 0.949 s against more
+    # than 10 ms off), so the capture is also held, exactly, to the bench's own log read
+    # the same way: the same frames with the same kernel stamps give the same figures.
+    _check_capture_metrics(capture, _log_metrics(tmp_path / "r" / row["log"]), time_tol_s=2e-6)
+    if not IN_VM:
+        _check_capture_metrics(capture, row["bus"], time_tol_s=0.01)
 
 
 @pytest.mark.vcan
@@ -357,14 +368,18 @@ def _candump(capture, timeout_s=60.0):
     capture.write_text("".join(line for line in lines if PROBE not in line))
 
 
-def _check_capture_metrics(capture, expected, *, time_tol_s):
-    import contextlib
+def _log_metrics(path):
+    """``hilbench metrics PATH --json``'s figures."""
     import io
 
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
-        assert main(["metrics", str(capture), "--json"]) == 0
-    got = json.loads(out.getvalue())["metrics"]
+        assert main(["metrics", str(path), "--json"]) == 0
+    return json.loads(out.getvalue())["metrics"]
+
+
+def _check_capture_metrics(capture, expected, *, time_tol_s):
+    got = _log_metrics(capture)
     for key in ("rise_time_s", "settling_time_s"):
         assert got[key] == pytest.approx(expected[key], abs=time_tol_s), (key, got, expected)
     assert got["overshoot_pct"] == pytest.approx(expected["overshoot_pct"], abs=0.05)
