@@ -127,6 +127,9 @@ ECU = "firmware_sim"  # ... ``python -m firmware_sim`` as a subprocess
 PLANT = "plant_sim"
 
 #: (who, arguments, what the one line must name). ``{tmp}`` is the row's directory.
+#: ``hilbench gateway`` between two remote buses (never opened: the options fail first).
+GATEWAY = ["gateway", "--from", "remote:ws://a/", "--to", "remote:ws://b/"]
+
 CASES: list[tuple[str, list[str], str]] = [
     # -- DBC files, through every command that takes one ------------------------------
     (HB, ["run", "--dbc", "{tmp}/missing.dbc"], "{tmp}/missing.dbc"),
@@ -338,33 +341,17 @@ CASES: list[tuple[str, list[str], str]] = [
     ),
     (
         HB,
-        ["gateway", "--from", "remote:ws://a/", "--to", "remote:ws://b/", "--fault", "silence:ecu"],
+        [*GATEWAY, "--fault", "silence:ecu"],
         "silence:ecu",
     ),
     (
         HB,
-        [
-            "gateway",
-            "--from",
-            "remote:ws://a/",
-            "--to",
-            "remote:ws://b/",
-            "--fault",
-            "drop:TankLevel@step+1-2",
-        ],
+        [*GATEWAY, "--fault", "drop:TankLevel@step+1-2"],
         "step+",
     ),
     (
         HB,
-        [
-            "gateway",
-            "--from",
-            "remote:ws://a/",
-            "--to",
-            "remote:ws://b/",
-            "--fault",
-            "frob:TankLevel",
-        ],
+        [*GATEWAY, "--fault", "frob:TankLevel"],
         "--fault",
     ),
     (HB, ["dbc", "--resolution", "Level=0.001"], "--out"),
