@@ -126,10 +126,10 @@ HB = "hilbench"  # the row runs ``hilbench.cli.main`` in-process
 ECU = "firmware_sim"  # ... ``python -m firmware_sim`` as a subprocess
 PLANT = "plant_sim"
 
-#: (who, arguments, what the one line must name). ``{tmp}`` is the row's directory.
 #: ``hilbench gateway`` between two remote buses (never opened: the options fail first).
 GATEWAY = ["gateway", "--from", "remote:ws://a/", "--to", "remote:ws://b/"]
 
+#: (who, arguments, what the one line must name). ``{tmp}`` is the row's directory.
 CASES: list[tuple[str, list[str], str]] = [
     # -- DBC files, through every command that takes one ------------------------------
     (HB, ["run", "--dbc", "{tmp}/missing.dbc"], "{tmp}/missing.dbc"),
