@@ -512,7 +512,6 @@ class RealtimeCell:
     peak_m: float  #: the highest level on the bus (the plant's own is in its process)
     report: dict[str, Any]
     frames_in_window: dict[str, int]  #: per message, frames the recorder logged in it
-    frames_after_start: dict[str, int]  #: per message, logged from the fault's start on
     failed_e2e_in_log: dict[str, int]  #: per message, logged frames failing the E2E check
     result: RunResult = field(repr=False)
 
@@ -554,7 +553,6 @@ def run_cell_realtime(
         peak_m=float(result.level_m.max()) if result.level_m.size else math.nan,
         report=_report(result),
         frames_in_window={name: log.count(name, start, end) for name in log.times},
-        frames_after_start={name: log.count(name, start, math.inf) for name in log.times},
         failed_e2e_in_log=dict(log.failed_e2e),
         result=result,
     )
