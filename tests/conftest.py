@@ -26,6 +26,14 @@ DBC = ROOT / "dbc" / "pump.dbc"
 
 #: Inside tools/vm-run: an emulated CPU, so real-time bounds are loose there (see test_back2back).
 IN_VM = os.environ.get("HILBENCH_IN_VM") == "1"
+#: The harness's stall detection (``run.stall_timeout_s``, 1 s) inside the VM: its single
+#: emulated CPU on a loaded host can go more than a second without scheduling a node (a
+#: CI-like run beside four busy processes: the plant silent 1.09 s, 34 s into a run). The
+#: VM's tests are about behaviour; stalls are tested on the host (test_safety's SIGSTOP).
+VM_STALL_SETTINGS = [("run.stall_timeout_s", 10.0)] if IN_VM else []
+VM_STALL_ARGS = [a for k, v in VM_STALL_SETTINGS for a in ("--set", f"{k}={v:g}")]
+#: Linux SocketCAN's vcan0 is here (inside tools/vm-run; not on kernels without CAN).
+HAVE_VCAN = Path("/sys/class/net/vcan0").exists()
 
 
 #: The key the virtual-time bench and a PumpEcu built without one use (public, by design).
@@ -293,3 +301,22 @@ def scenario_1ms(name, settings=()):
             *settings,
         ]
     )
+
+
+@pytest.fixture(
+    params=[
+        "remote",
+        pytest.param("vcan", marks=pytest.mark.vcan),
+    ]
+)
+def shared_bus(request):
+    """A bus that separate processes share, as a bus spec: python-can-remote's server on
+    loopback (any machine), or vcan0 where it exists (tests/test_vm.py runs these inside
+    tools/vm-run)."""
+    if request.param == "vcan":
+        if not HAVE_VCAN:
+            pytest.skip("no vcan0 on this kernel: tests/test_vm.py runs it in tools/vm-run")
+        yield "socketcan:vcan0"
+        return
+    with remote_bus(request.node.module.__name__.removeprefix("test_")) as spec:
+        yield spec

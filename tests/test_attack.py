@@ -1,5 +1,6 @@
 """An attacker on the bus against the authenticated commands: in virtual time through the
-``bench`` fixture, and in real time on python-can-remote's bus against the node processes.
+``bench`` fixture, and in real time against the node processes on a shared bus
+(python-can-remote's on loopback, and vcan0 inside ``tools/vm-run``: tests/test_vm.py).
 
 The attacker holds no key. It sends random frames on every id the DBC has (and others),
 floods the command id, forges counters (a captured command with another counter, its E2E
@@ -21,7 +22,7 @@ import cantools
 import pytest
 from cantools.autosar import compute_profile2_crc
 
-from conftest import DBC, remote_bus
+from conftest import DBC, IN_VM, VM_STALL_ARGS
 from firmware_sim import EcuState, Mode
 from hilbench.cli import main
 from nodekit import open_bus
@@ -135,64 +136,71 @@ def test_a_forged_reset_never_leaves_a_latched_failsafe(bench):
     assert ecu.counters.resets == resets + 1 and ecu.state is not EcuState.FAILSAFE
 
 
+#: In the VM (an emulated CPU) the plant runs late by more than the fail-safe ECU's 50 ms
+#: level deadline, which it rightly takes for a lost sensor; this test is about the
+#: commands, so there the deadline is 0.5 s, said on the command line (as test_back2back).
+VM_ARGS = ["--ecu-level-timeout", "0.5", *VM_STALL_ARGS] if IN_VM else []
+
+
 @pytest.mark.slow
-def test_an_attacker_on_the_remote_bus_in_real_time(tmp_path):
-    """The bench's real-time run with the plant and the ECU as processes on
-    python-can-remote's bus, a key of the run's own; the attacker is one more client of
-    that bus. What the ECU refused is in its process's counters, in the run's JSON."""
-    with remote_bus("auth-attack") as spec:
-        stop = threading.Event()
-        counts = {"commands": 0}
-        sent_status: set[bytes] = set()  # the attacker's frames on EcuStatus' id
-        status_id = DB.get_message_by_name("EcuStatus").frame_id
-        errors: list[BaseException] = []
+def test_an_attacker_on_a_shared_bus_in_real_time(tmp_path, shared_bus):
+    """The bench's real-time run with the plant and the ECU as processes on a shared bus,
+    a key of the run's own; the attacker is one more node on that bus. What the ECU
+    refused is in its process's counters, in the run's JSON."""
+    spec = shared_bus
+    stop = threading.Event()
+    counts = {"commands": 0}
+    sent_status: set[bytes] = set()  # the attacker's frames on EcuStatus' id
+    status_id = DB.get_message_by_name("EcuStatus").frame_id
+    errors: list[BaseException] = []
 
-        def attacker() -> None:
-            """Listens; from the ECU's first status frame (the ECU is up), attacks every
-            100 ms for 1 s: inside the run, which lasts 1.5 s after the step."""
-            rng = random.Random(99)
-            try:
-                with open_bus(spec) as bus:
-                    captured: list[bytes] = []
-                    until = None
-                    while not stop.is_set():
-                        ecu_up = False
-                        while (msg := bus.recv(0)) is not None:
-                            if msg.arbitration_id == SETPOINT.frame_id and len(msg.data) == 8:
-                                captured.append(bytes(msg.data))
-                            ecu_up |= msg.arbitration_id == status_id
-                        if ecu_up and captured and until is None:
-                            until = time.monotonic() + 1.0
-                        if until is not None and time.monotonic() < until:
-                            for frame_id, data in _attack(rng, captured[-5:]):
-                                bus.send(_msg(frame_id, data))
-                                counts["commands"] += frame_id == SETPOINT.frame_id
-                                if frame_id == status_id:
-                                    sent_status.add(data)
-                        time.sleep(0.1)
-            except BaseException as err:  # reported below
-                errors.append(err)
-
-        thread = threading.Thread(target=attacker, daemon=True)
-        thread.start()
+    def attacker() -> None:
+        """Listens; from the ECU's first status frame (the ECU is up), attacks every
+        100 ms for 1 s: inside the run, which lasts 1.5 s after the step."""
+        rng = random.Random(99)
         try:
-            status = main(
-                [
-                    "run",
-                    "--realtime",
-                    "--bus",
-                    spec,
-                    "--duration",
-                    "1.5",
-                    "--step-at",
-                    "0.5",
-                    "--out",
-                    str(tmp_path),
-                ]
-            )
-        finally:
-            stop.set()
-            thread.join(timeout=10)
+            with open_bus(spec) as bus:
+                captured: list[bytes] = []
+                until = None
+                while not stop.is_set():
+                    ecu_up = False
+                    while (msg := bus.recv(0)) is not None:
+                        if msg.arbitration_id == SETPOINT.frame_id and len(msg.data) == 8:
+                            captured.append(bytes(msg.data))
+                        ecu_up |= msg.arbitration_id == status_id
+                    if ecu_up and captured and until is None:
+                        until = time.monotonic() + 1.0
+                    if until is not None and time.monotonic() < until:
+                        for frame_id, data in _attack(rng, captured[-5:]):
+                            bus.send(_msg(frame_id, data))
+                            counts["commands"] += frame_id == SETPOINT.frame_id
+                            if frame_id == status_id:
+                                sent_status.add(data)
+                    time.sleep(0.1)
+        except BaseException as err:  # reported below
+            errors.append(err)
+
+    thread = threading.Thread(target=attacker, daemon=True)
+    thread.start()
+    try:
+        status = main(
+            [
+                "run",
+                "--realtime",
+                "--bus",
+                spec,
+                "--duration",
+                "3" if IN_VM else "1.5",
+                "--step-at",
+                "0.5",
+                "--out",
+                str(tmp_path),
+                *VM_ARGS,
+            ]
+        )
+    finally:
+        stop.set()
+        thread.join(timeout=10)
     assert not errors, errors
     assert status == 0
     row = json.loads((tmp_path / "run.json").read_text())["runs"][0]
@@ -223,4 +231,5 @@ def test_an_attacker_on_the_remote_bus_in_real_time(tmp_path):
     ]
     first = modes.index(int(Mode.AUTO))
     assert set(modes[first:]) == {int(Mode.AUTO)}
-    assert row["bus"]["steady_state"] == pytest.approx(1.0, abs=0.2)
+    if not IN_VM:  # the emulated CPU cannot hold the loop: behaviour there, not the level
+        assert row["bus"]["steady_state"] == pytest.approx(1.0, abs=0.2)

@@ -4,10 +4,10 @@ The same tests run on every bus processes can share:
 
 - ``remote``: python-can-remote's server on loopback, always (any machine);
 - ``vcan``: Linux SocketCAN ``socketcan:vcan0``, where the interface exists. The machines
-  here have no CAN in their kernel, so ``test_vcan_part_inside_the_vm`` runs this module's
-  vcan tests inside ``tools/vm-run`` (a QEMU VM with Debian's kernel) and reports them.
+  here have no CAN in their kernel, so ``tests/test_vm.py`` runs the vcan tests inside
+  ``tools/vm-run`` (a QEMU VM with Debian's kernel) and reports them.
 
-On the host, real time must agree with virtual time within the issue's bounds (overshoot
+On the host, real time must agree with virtual time within stated bounds (overshoot
 within 1.5 points, settling within 10 %). Inside the VM the CPU is emulated, many times
 slower: there the point is that it works, so the bounds are that the loop settles to the
 setpoint with nothing lost or rejected.
@@ -31,9 +31,11 @@ import pytest
 
 from conftest import (
     DBC,
+    HAVE_VCAN,
     IN_VM,
-    ROOT,
     STEP_AT,
+    VM_STALL_ARGS,
+    VM_STALL_SETTINGS,
     host_fell_behind,
     realtime_run,
     remote_bus,
@@ -48,7 +50,6 @@ from nodekit import open_bus
 
 pytestmark = pytest.mark.slow  # processes, real time or whole scenarios
 
-HAVE_VCAN = Path("/sys/class/net/vcan0").exists()
 #: Seconds after the step: the emulated VM settles more slowly than the paper's loop.
 DURATION = "5" if IN_VM else "2.2"
 #: How long node processes may take to come up (interpreter, numpy, scipy; in the VM over 9p).
@@ -59,26 +60,7 @@ START_S = 180 if IN_VM else 30
 #: state 0.88). These tests are about processes on a shared bus, not the monitors
 #: (tests/test_failsafe.py), so in the VM the deadline is 0.5 s, said on the command line.
 ECU_LEVEL_TIMEOUT_S = 0.5 if IN_VM else None
-ECU_ARGS = ["--ecu-level-timeout", str(ECU_LEVEL_TIMEOUT_S)] if IN_VM else []
-
-
-@pytest.fixture(
-    params=[
-        "remote",
-        pytest.param("vcan", marks=pytest.mark.vcan),
-    ]
-)
-def shared_bus(request):
-    """A bus that separate processes share, as a bus spec."""
-    if request.param == "vcan":
-        if not HAVE_VCAN:
-            pytest.skip(
-                "no vcan0 on this kernel: test_vcan_part_inside_the_vm runs it in tools/vm-run"
-            )
-        yield "socketcan:vcan0"
-        return
-    with remote_bus("back2back") as spec:
-        yield spec
+ECU_ARGS = ["--ecu-level-timeout", str(ECU_LEVEL_TIMEOUT_S), *VM_STALL_ARGS] if IN_VM else []
 
 
 @pytest.fixture(
@@ -91,7 +73,7 @@ def gateway_buses(request):
     """Two buses separate processes share, the plant's and the ECU's, as bus specs."""
     if request.param == "vcan":
         if not Path("/sys/class/net/vcan1").exists():
-            pytest.skip("no vcan0 and vcan1 here: test_vcan_part_inside_the_vm runs it")
+            pytest.skip("no vcan0 and vcan1 here: tests/test_vm.py runs it")
         yield "socketcan:vcan0", "socketcan:vcan1"
         return
     with remote_bus("rt-plant") as plant, remote_bus("rt-ecu") as ecu:
@@ -116,7 +98,11 @@ def test_realtime_fault_matrix_through_the_gateway(tmp_path, gateway_buses, case
     # after the window, so that a late plant's five good frames come before the end.
     # A cold start there (interpreter, numpy, scipy over 9p) can outlast the minute a run
     # waits for the ECU to run: then one more try, on warm caches.
-    vm = [("ecu.monitors.level_timeout_s", 0.2), ("run.duration_s", case.duration_s + 2)]
+    vm = [
+        ("ecu.monitors.level_timeout_s", 0.2),
+        ("run.duration_s", case.duration_s + 2),
+        *VM_STALL_SETTINGS,
+    ]
     for attempt in range(2 if IN_VM else 1):
         try:
             cell = run_cell_realtime(
@@ -432,6 +418,7 @@ def test_attach_to_running_nodes_then_stop_them_with_sigterm(tmp_path, shared_bu
     try:
         _wait_for_running_ecu(shared_bus)
         common = ["run", "--realtime", "--attach", "--bus", shared_bus, "--duration", DURATION]
+        common += VM_STALL_ARGS
         assert main([*common, "--step-at", "0.3", "--out", str(tmp_path / "up")]) == 0
         up = run_json(tmp_path / "up" / "run.json")
         assert up["timing"]["attached"] is True and up["kp"] is None
@@ -655,45 +642,3 @@ def test_a_node_process_reports_the_frames_the_kernel_dropped_in_front_of_it():
     )
     assert summary["kernel_drops"] > 0, summary
     assert read + summary["kernel_drops"] <= sent, (read, summary["kernel_drops"], sent)
-
-
-@pytest.mark.vm
-@pytest.mark.skipif(HAVE_VCAN or IN_VM, reason="vcan0 is here: the vcan tests ran above")
-def test_vcan_part_inside_the_vm():
-    """The vcan tests of this module inside tools/vm-run, on machines whose kernel has no
-    CAN. Skipped where QEMU is not installed, except in CI (CI=true), where it must run."""
-    vm_run = ROOT / "tools" / "vm-run"
-    if shutil.which("qemu-system-x86_64") is None:
-        if os.environ.get("CI") == "true":
-            pytest.fail(
-                "CI: qemu-system-x86_64 is missing, so the vcan tests cannot run "
-                "(.ci/run installs it)"
-            )
-        pytest.skip(
-            "no vcan0 and no qemu-system-x86_64: install it to run the vcan tests "
-            "inside tools/vm-run (see the README)"
-        )
-    cmd = [
-        str(vm_run),
-        "--vcan",
-        "2",  # vcan0 and vcan1: the plant's bus and the ECU's, a gateway between
-        "--timeout",
-        "1500",
-        "--cwd",
-        str(ROOT),
-        "--",
-        sys.executable,
-        "-m",
-        "pytest",
-        "-p",
-        "no:cacheprovider",
-        "-m",
-        "vcan",
-        "-v",
-        str(Path(__file__).relative_to(ROOT)),
-    ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1800, check=False)
-    report = proc.stdout[-6000:] + proc.stderr[-3000:]
-    print(report)  # shown with -s, and in the failure report below
-    assert proc.returncode == 0, report
-    assert " passed" in proc.stdout and " skipped" not in proc.stdout.splitlines()[-1], report
