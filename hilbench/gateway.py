@@ -96,12 +96,7 @@ def merged(hists: Sequence[Histogram]) -> Histogram:
     """One histogram of several of the same range (the overall figures of both directions)."""
     out = Histogram(hists[0].range_us)
     for h in hists:
-        if not h.n:
-            continue
-        out.counts = [a + b for a, b in zip(out.counts, h.counts)]
-        out.min_ns = h.min_ns if not out.n else min(out.min_ns, h.min_ns)
-        out.max_ns = max(out.max_ns, h.max_ns)
-        out.n += h.n
+        out.merge(h)
     return out
 
 

@@ -15,8 +15,8 @@ window since the last step, so a plant still applies each voltage frame at (clos
 when it arrived.
 
 ``TimingStats`` keeps the lateness of every step (how long after its deadline the node ran)
-in a fixed histogram of 1 us bins (``nodekit.histogram``), so a long run uses no more memory than a
-short one.
+in a fixed histogram (``nodekit.histogram``: 1 us bins to 1 ms, then bins of at most 0.78 %
+of their values up to hours), so a long run uses no more memory than a short one.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ class Node(Protocol):
     def step(self, now: float, inbox: list[can.Message]) -> list[can.Message]: ...
 
 
-_LATENESS_RANGE_US = 100_000  # lateness up to 100 ms is resolved to 1 us, beyond it is "max"
+_LATENESS_RANGE_US = 1000  # lateness to 1 us up to 1 ms, to 1/128 of itself beyond
 
 
 @dataclass
@@ -72,7 +72,8 @@ class TimingStats:
         self.lateness.add_ns(late_ns)
 
     def percentile_us(self, q: float) -> float:
-        """The ``q``-th percentile (0-100) of lateness, in us (1 us resolution)."""
+        """The ``q``-th percentile (0-100) of lateness, in us (to 1 us below 1 ms, to 0.78 %
+        above)."""
         return self.lateness.percentile_us(q)
 
     def to_dict(self) -> dict[str, Any]:
