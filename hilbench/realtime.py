@@ -296,7 +296,7 @@ def _run_threads(
                 ecu_spec if ecu_spec is not None and node is nodes.ecu else spec
             )
             buses.append(node_bus)
-            runners.append(RealTimeRunner(node, node_bus))
+            runners.append(RealTimeRunner(node, node_bus, config=scenario.runtime))
         threads = [
             threading.Thread(target=r.run, kwargs={"until_s": end_s}, name=r.node.name, daemon=True)
             for r in runners
@@ -475,7 +475,7 @@ def _run_with_processes(
 
             gateway = _GatewayThread(ecu_spec, spec, scenario, nodes.db, step_wall)
         _start_processes(commands, key, procs)
-        runner = RealTimeRunner(tester, tester_bus)
+        runner = RealTimeRunner(tester, tester_bus, config=scenario.runtime)
         _drive_tester(runner, tester, scenario, procs, spec, attach=attach, watch=watch)
     except NodeStalledError as err:
         raise NodeStalledError(f"{err}; the log is complete: {log_path}") from None

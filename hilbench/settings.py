@@ -16,6 +16,7 @@ section            what                                       declared in
 ``[sensors]``      the sensors' periods, ADC and noise        ``plant_sim.SensorConfig``
 ``[wire]``         bitrate, latency, jitter, loss (optional)  ``hilbench.wire.WireConfig``
 ``[dbc]``          the DBC file and signal resolutions        ``hilbench.settings``
+``[runtime]``      real time: how the runners wait            ``nodekit.RuntimeConfig``
 ``faults``         faults on the time line                    ``hilbench.faults``
 =================  =========================================  ===========================
 
@@ -43,6 +44,7 @@ from cantools.database.can import Database
 
 from firmware_sim import EcuConfig, TankModel, resolve_timing
 from firmware_sim.safe import SAFE_SETTINGS
+from nodekit.realtime import RuntimeConfig
 from nodekit.settings import (
     MIN_PERIOD_S,
     SettingError,
@@ -200,6 +202,9 @@ class Scenario:
         None, "the wire model; none: frames arrive the instant they are sent"
     )
     dbc: DbcConfig = setting(doc="the DBC and its resolutions", factory=DbcConfig)
+    runtime: RuntimeConfig = setting(
+        doc="real time: how every node's runner waits for its deadlines", factory=RuntimeConfig
+    )
     faults: tuple[Fault, ...] = setting(
         (),
         'faults on the time line, as spec strings ("drop:TankLevel@1-1.5"; see '

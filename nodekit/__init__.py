@@ -10,12 +10,13 @@ from .blas import single_threaded_blas
 from .busspec import BusSpec, open_bus, parse_bus_spec
 from .histogram import Histogram
 from .kerneldrops import kernel_drops
-from .realtime import RealTimeRunner, TimingStats, filter_to_rx_ids
+from .realtime import RealTimeRunner, RuntimeConfig, TimingStats, filter_to_rx_ids
 
 __all__ = [
     "BusSpec",
     "Histogram",
     "RealTimeRunner",
+    "RuntimeConfig",
     "TimingStats",
     "filter_to_rx_ids",
     "kernel_drops",

@@ -41,7 +41,7 @@ from . import settings
 from .blas import single_threaded_blas
 from .busspec import open_bus, parse_bus_spec
 from .kerneldrops import kernel_drops
-from .realtime import Node, RealTimeRunner
+from .realtime import Node, RealTimeRunner, RuntimeConfig
 
 __all__ = [
     "OneLineParser",
@@ -135,6 +135,10 @@ def node_main(
     )
     add_arguments(parser)
     args = parser.parse_args(argv)
+    try:
+        runtime = runtime_settings(args)
+    except ValueError as err:
+        parser.exit(2, f"{prog}: error: {err}\n")
     single_threaded_blas()  # OpenBLAS's spinning threads would compete with the deadlines
     stopping = threading.Event()  # set by SIGINT/SIGTERM, from now on: a clean stop
 
@@ -145,7 +149,7 @@ def node_main(
     if args.supervised:
         supervise(stopping)
     try:
-        return _run(prog, parser, args, build, stopping)
+        return _run(prog, parser, args, build, stopping, runtime)
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
@@ -190,6 +194,7 @@ def _run(
     args: argparse.Namespace,
     build: Callable[[argparse.Namespace, Any], Node],
     stopping: threading.Event,
+    runtime: RuntimeConfig,
 ) -> int:
     try:
         db = pump_dbc.load(args.dbc)
@@ -203,7 +208,7 @@ def _run(
         bus = open_bus(args.bus)
     except can.CanInitializationError as err:
         parser.exit(2, f"{prog}: error: {err}\n")
-    runner = RealTimeRunner(node, bus)
+    runner = RealTimeRunner(node, bus, config=runtime)
     runner.stop = stopping
 
     def started() -> None:  # a line a script can wait for before starting the next node
@@ -366,6 +371,27 @@ def apply_assignments(root: Any, pairs: Sequence[tuple[str, str]]) -> Any:
     return root
 
 
+@dataclass(frozen=True)
+class _Runtime:
+    """What every node process reads of a scenario file besides its own sections."""
+
+    runtime: RuntimeConfig = settings.setting(doc="the real-time runner", factory=RuntimeConfig)
+
+    def __post_init__(self) -> None:
+        settings.validate(self)
+
+
+def runtime_settings(args: argparse.Namespace) -> RuntimeConfig:
+    """The ``[runtime]`` section of ``--scenario`` with the ``--set runtime.*`` given, which
+    it takes out of ``args.assignments`` (the node's own settings take the rest); a
+    ``ValueError`` naming the file and line, or ``--set`` and the path."""
+    given = getattr(args, "assignments", None) or []
+    mine = [(p, v) for p, v in given if p.partition(".")[0] == "runtime"]
+    args.assignments = [a for a in given if a not in mine]
+    view = argparse.Namespace(scenario=getattr(args, "scenario", None), assignments=mine)
+    return node_settings(view, _Runtime(), ()).runtime
+
+
 def add_node_settings(
     parser: argparse.ArgumentParser, root: Any, flags: Sequence[Flag], title: str
 ) -> None:
@@ -375,9 +401,9 @@ def add_node_settings(
     add_file_options(
         g,
         scenario_help="a scenario file (TOML): this node takes its own sections of it "
-        f"({', '.join(f.name for f in dataclasses.fields(root))}), the others are "
-        "the harness's; the options below override it",
-        set_help="set any of this node's settings by its path (repeatable)",
+        f"({', '.join(f.name for f in dataclasses.fields(root))}) and [runtime], the "
+        "others are the harness's; the options below override it",
+        set_help="set any of this node's settings (or runtime.spin_s) by its path (repeatable)",
     )
     add_setting_flags(g, root, flags)
 

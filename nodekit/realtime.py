@@ -14,6 +14,11 @@ with the offset between the two clocks taken at the start, and keeps them within
 window since the last step, so a plant still applies each voltage frame at (close to)
 when it arrived.
 
+How it waits is ``RuntimeConfig`` (the ``[runtime]`` section of a scenario file, the same
+for every node): by default it sleeps in ``recv`` until the deadline; with ``spin_s`` it
+sleeps until ``spin_s`` before it and then polls ``recv(timeout=0)`` until the deadline,
+trading a core's time for waking closer to it.
+
 ``TimingStats`` keeps the lateness of every step (how long after its deadline the node ran)
 in a fixed histogram (``nodekit.histogram``: 1 us bins to 1 ms, then bins of at most 0.78 %
 of their values up to hours), so a long run uses no more memory than a short one.
@@ -32,8 +37,24 @@ from typing import Any, Protocol
 import can
 
 from .histogram import Histogram
+from .settings import nonnegative, setting, validate
 
-__all__ = ["Node", "RealTimeRunner", "TimingStats", "filter_to_rx_ids"]
+__all__ = ["Node", "RealTimeRunner", "RuntimeConfig", "TimingStats", "filter_to_rx_ids"]
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    """``[runtime]``: how every node's real-time runner waits for its deadlines."""
+
+    spin_s: float = setting(
+        0.0,
+        "real time: for this long before each deadline the runner polls the bus "
+        "(recv with timeout 0) instead of sleeping in it; 0: sleep to the deadline, s",
+        check=nonnegative,
+    )
+
+    def __post_init__(self) -> None:
+        validate(self)
 
 
 class Node(Protocol):
@@ -111,14 +132,17 @@ class RealTimeRunner:
         clock_ns: Callable[[], int] = time.monotonic_ns,
         wall_s: Callable[[], float] = time.time,
         align_s: float | None = 1.0,
+        config: RuntimeConfig | None = None,
     ) -> None:
         """``align_s``: node time 0 is the next wall-clock multiple of it (a whole second by
         default), so nodes started apart, in threads or processes, share one grid: a
         plant sampling every 10 ms and an ECU running 1 ms later every 10 ms stay 1 ms
-        apart. ``None`` starts the clock at once."""
+        apart. ``None`` starts the clock at once. ``config``: how it waits (default: the
+        declared defaults, sleeping to each deadline)."""
         if align_s is not None and not align_s > 0:
             raise ValueError(f"align_s must be positive or None, got {align_s!r}")
         self.align_s = align_s
+        self.config = RuntimeConfig() if config is None else config
         self.node = node
         self.bus = bus
         self._clock_ns = clock_ns
@@ -136,6 +160,7 @@ class RealTimeRunner:
         """Step the node until ``stop`` is set or its next deadline is past ``until_s`` (node
         time; a callable is asked again before every step, so the end can move)."""
         clock, node, bus, stats = self._clock_ns, self.node, self.bus, self.stats
+        spin_ns = round(self.config.spin_s * 1e9)
         filter_to_rx_ids(node, bus)
         end = until_s if callable(until_s) else (lambda: until_s)
         t0 = clock()
@@ -153,10 +178,11 @@ class RealTimeRunner:
                 break
             due_ns = t0 + round(due_s * 1e9)
             inbox: list[can.Message] = []
-            # Wait for the deadline, taking frames as they come (recv's timeout is the sleep).
+            # Wait for the deadline, taking frames as they come (recv's timeout is the sleep;
+            # within spin_ns of the deadline, a poll).
             while not self.stop.is_set():
                 remaining_ns = due_ns - clock()
-                msg = bus.recv(timeout=max(remaining_ns, 0) * 1e-9)
+                msg = bus.recv(timeout=max(remaining_ns - spin_ns, 0) * 1e-9)
                 if msg is None:
                     if remaining_ns <= 0:
                         break

@@ -83,9 +83,16 @@ def test_timing_runs_and_writes_every_figure(tmp_path):
         assert all(isinstance(row[key][q], float) for q in ("p50", "p99", "max")), row[key]
     for key in ("ecu_overruns", "stale_commands", "frames_lost"):
         assert isinstance(row[key], int), (key, row[key])
-    assert set(row["runner_lateness_p99_us"]) == {"tester", "plant", "ecu"}
+    assert set(row["runner_lateness_us"]) == {"tester", "plant", "ecu"}
+    # the bare loop ran beside it, as its own process, at the run's period
+    assert row["bare_loop"]["period_s"] == 0.01 and row["bare_loop"]["steps"] > 0
+    assert isinstance(row["bare_loop"]["lateness_us"]["p99"], float)
+    assert set(row["lateness_over_bare_loop"]) == {"tester", "plant", "ecu"}
+    assert any(
+        line.startswith("| virtual | 100 Hz | sleep | bare loop |") for line in out.splitlines()
+    )
     assert {t["met"] for t in data["targets"]} <= {True, False, None}
-    assert (tmp_path / "logs" / "virtual-100hz.log").stat().st_size > 0
+    assert (tmp_path / "logs" / "virtual-100hz-sleep.log").stat().st_size > 0
 
 
 def test_timing_bad_option_is_one_line_and_exit_2(tmp_path):
@@ -93,6 +100,9 @@ def test_timing_bad_option_is_one_line_and_exit_2(tmp_path):
         (["--rates", "abc"], "--rates"),
         (["--buses", "nosuch"], "--buses"),
         (["--memory", "--buses", "virtual,remote"], "--buses"),
+        (["--wait", "busy"], "--wait"),
+        (["--wait", "hybrid", "--spin", "0.001"], "--spin"),  # not under 1 ms at 1 kHz
+        (["--memory", "--buses", "remote", "--wait", "sleep,hybrid"], "--wait"),
     ]:
         status, out, err = _timing(args, tmp_path)
         assert status == 2 and out == "", (args, out, err)

@@ -23,7 +23,17 @@ For each (bus, rate) the table gives, all from ``RunResult.timing``:
   so it is printed a second time with the phase taken off;
 - stale commands (MotorVoltage sent more than the ECU's phase and half a period after the
   last TankLevel frame: computed from the sample before) and frames lost (alive-counter gaps);
-- each runner's lateness p99 (how late its steps started after their deadlines).
+- each runner's lateness p50/p99/max (tester, plant, ECU: how late their steps started after
+  their deadlines), beside the same figures of a bare Python loop (``tools/bare_loop.py``)
+  started as its own process for the same run at the same period: deadlines ``t0 + k *
+  period`` on the monotonic clock, each waited for with ``time.sleep``, nothing else done.
+  It suffers the same load as the bench, so each runner's figure is also given as a ratio
+  to the loop's: the machine's own floor, measured in the same minute.
+
+``--wait sleep,hybrid`` runs every (bus, rate) once per wait mode, back to back, so the
+modes are compared under the same load: ``sleep`` sleeps in ``recv`` to each deadline,
+``hybrid`` sets ``runtime.spin_s`` (``--spin``, default 0.2 ms): sleep until that long
+before the deadline, then poll ``recv(timeout=0)``.
 
 Buses: ``virtual`` (python-can's in-process bus, every node a thread here), ``remote``
 (python-can-remote's server, started here on a free loopback port; plant and ECU are
@@ -34,8 +44,10 @@ processes), ``vcan`` (``socketcan:vcan0``, only where the interface exists, e.g.
 resident set size (VmRSS) of this process and of its child processes (the node processes
 and the remote server) every 10 s, from a thread started before the run.
 
-It is a benchmark, not a test: the targets are printed with met/not met from the measured
-figures and the exit status is 0 whatever the verdict (1 if a run failed, 2 for bad
+It is a benchmark, not a test. The targets are ratios, since absolute microseconds depend
+on the machine and its load: each runner's lateness p99 at most 1.5 times the bare loop's
+p99, at 100 Hz and at 1 kHz. They are printed met/not met and the exit status is 0 whatever
+the verdict (1 if a run failed, 2 for bad
 options, 130 if interrupted). Each configuration runs once: the figures are one run's,
 not medians. The machine line says what they were measured on.
 """
@@ -54,7 +66,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -77,13 +89,17 @@ GAINS = {"kp": 12.0, "ki": 15.0, "kd": 3.0}
 SAMPLE_EVERY_S = 10.0  #: --memory: RSS sampling interval
 GROWTH_FROM_S = 60.0  #: --memory: growth is measured from the sample at this time
 
-#: The issue's targets.
-JITTER_RATE_HZ = 1000.0
-JITTER_P99_MAX_US = 100.0
-OVERRUN_RATE_HZ = 100.0
-OVERRUN_RUN_S = 60.0
-LATENCY_BUS = "virtual"
-LATENCY_P99_MAX_US = 300.0
+OVERRUN_RATE_HZ = 100.0  #: --memory's default rate
+BARE_LOOP = Path(__file__).resolve().with_name("bare_loop.py")
+#: The bare loop may run this much longer than the run's step and duration (the nodes'
+#: start, the aligned start); it is stopped when the run ends.
+BARE_EXTRA_S = 30.0
+#: Targets: each runner's lateness p99 at most this many times the bare loop's p99, in the
+#: same run, at each of these rates.
+RATIO_P99_MAX = 1.5
+RATIO_RATES_HZ = (100.0, 1000.0)
+WAITS = ("sleep", "hybrid")
+RUNNERS = ("tester", "plant", "ecu")
 
 
 def phase_s(period_s: float) -> float:
@@ -127,6 +143,20 @@ def buses_list(text: str) -> list[str]:
     return names
 
 
+def waits_list(text: str) -> list[str]:
+    """argparse type: comma-separated wait modes out of WAITS."""
+    names: list[str] = []
+    for part in text.split(","):
+        name = part.strip()
+        if name not in WAITS:
+            raise argparse.ArgumentTypeError(
+                f"unknown wait {name!r} (choose from {', '.join(WAITS)})"
+            )
+        if name not in names:
+            names.append(name)
+    return names
+
+
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = OneLineParser(
         prog=PROG,
@@ -157,6 +187,22 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         help=f"out of {', '.join(BUSES)} (default virtual,remote; --memory needs exactly one)",
     )
     parser.add_argument(
+        "--wait",
+        type=waits_list,
+        default=["sleep"],
+        metavar="WAIT[,WAIT...]",
+        help="how the runners wait for their deadlines, one run per mode, back to back: "
+        "sleep (in recv, to the deadline) or hybrid (sleep, then poll recv for the last "
+        "--spin seconds: runtime.spin_s); default sleep",
+    )
+    parser.add_argument(
+        "--spin",
+        type=positive_seconds,
+        default=0.0002,
+        metavar="SECONDS",
+        help="runtime.spin_s of the hybrid wait (default 0.0002)",
+    )
+    parser.add_argument(
         "--out",
         type=Path,
         default=Path("hilbench-out/timing"),
@@ -180,8 +226,15 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
             args.rates = [OVERRUN_RATE_HZ]
         elif len(args.rates) != 1:
             parser.error("argument --rates: --memory runs at one rate, e.g. --rates 100")
+        if len(args.wait) != 1:
+            parser.error("argument --wait: --memory runs one wait, e.g. --wait sleep")
     args.rates = args.rates or [100.0, 1000.0]
     args.buses = args.buses or ["virtual", "remote"]
+    if "hybrid" in args.wait and args.spin >= 1.0 / max(args.rates):
+        parser.error(
+            f"argument --spin: {args.spin:g} s is not shorter than the shortest period "
+            f"({1.0 / max(args.rates):g} s): the runners would poll all the time"
+        )
     return args
 
 
@@ -275,10 +328,14 @@ def open_spec(bus: str) -> Iterator[str]:
 
 @dataclass
 class Row:
-    """One (bus, rate) run and what it measured."""
+    """One (bus, rate, wait) run and what it measured, with the bare loop run beside it."""
 
     bus: str
     rate_hz: float
+    wait: str = "sleep"
+    spin_s: float = 0.0  #: runtime.spin_s of the run (0 with wait "sleep")
+    #: the bare loop's JSON line (``tools/bare_loop.py``), or {} if it gave none
+    floor: dict[str, Any] = field(default_factory=dict)
     spec: str = ""
     wall_s: float | None = None
     after_step_s: float | None = None  #: measured: the last level frame after the step
@@ -309,8 +366,29 @@ class Row:
         return None if lost is None else int(sum(lost.values()))
 
     def lateness_p99(self) -> dict[str, float | None]:
+        return {name: s["p99"] for name, s in self.lateness().items()}
+
+    def lateness(self) -> dict[str, dict[str, float | None]]:
+        """Each runner's lateness p50/p99/max in us, tester, plant, ECU first."""
         runners = self.get("runners") or {}
-        return {name: _num((r.get("lateness_us") or {}).get("p99")) for name, r in runners.items()}
+        names = sorted(runners, key=lambda n: ([*RUNNERS, n]).index(n))
+        return {
+            name: {k: _num((runners[name].get("lateness_us") or {}).get(k)) for k in STATS}
+            for name in names
+        }
+
+    def floor_lateness(self) -> dict[str, float | None]:
+        """The bare loop's lateness p50/p99/max in us (None: no figure)."""
+        s = self.floor.get("lateness_us") or {}
+        return {k: _num(s.get(k)) for k in STATS}
+
+    def ratios(self) -> dict[str, dict[str, float | None]]:
+        """Each runner's lateness p50/p99/max over the bare loop's same statistic (None
+        where either is missing or the loop's is 0)."""
+        floor = self.floor_lateness()
+        return {
+            name: {k: _ratio(s[k], floor[k]) for k in STATS} for name, s in self.lateness().items()
+        }
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -327,14 +405,25 @@ class Row:
             "sensor_to_actuator_latency_us": self.get("sensor_to_actuator_latency_us"),
             "stale_commands": self.get("stale_commands"),
             "frames_lost": self.lost,
-            "runner_lateness_p99_us": self.lateness_p99(),
+            "wait": self.wait,
+            "spin_s": self.spin_s,
+            "runner_lateness_us": self.lateness(),
+            "bare_loop": self.floor,
+            "lateness_over_bare_loop": self.ratios(),
             "frames": self.frames,
             "log": self.log,
             "timing": self.timing,
         }
 
 
-def scenario(rate_hz: float, duration_s: float) -> Scenario:
+STATS = ("p50", "p99", "max")
+
+
+def _ratio(value: float | None, floor: float | None) -> float | None:
+    return None if value is None or floor is None or floor <= 0 else value / floor
+
+
+def scenario(rate_hz: float, duration_s: float, spin_s: float = 0.0) -> Scenario:
     period = 1.0 / rate_hz
     return Scenario(name=f"timing {rate_hz:g} Hz").with_settings(
         [
@@ -347,17 +436,52 @@ def scenario(rate_hz: float, duration_s: float) -> Scenario:
             ("sensors.speed_period_s", period),
             ("run.step_at_s", STEP_AT_S),
             ("run.duration_s", duration_s),
+            ("runtime.spin_s", spin_s),
         ]
     )
 
 
-def run_one(row: Row, spec: str, duration_s: float, out: Path) -> None:
-    """Run ``row``'s configuration on ``spec``; fills the row in (``error`` on a failure)."""
+@contextmanager
+def bare_loop(row: Row, duration_s: float) -> Iterator[None]:
+    """``tools/bare_loop.py`` as its own process for the block, at the row's period (at
+    most ``duration_s``); SIGTERM at the block's end stops it, and its JSON line goes into
+    ``row.floor``. Killed if the block ends with an exception (a failure, Ctrl-C)."""
+    proc = subprocess.Popen(
+        [sys.executable, str(BARE_LOOP), repr(row.period_s), repr(duration_s)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
+    ok = False
+    try:
+        yield
+        ok = True
+    finally:
+        if ok:
+            proc.terminate()  # a clean stop at its next deadline, with its summary
+        else:
+            proc.kill()
+        try:
+            out, _ = proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, _ = proc.communicate()
+        lines = (out or "").strip().splitlines()
+        try:
+            row.floor = json.loads(lines[-1]) if lines else {}
+        except json.JSONDecodeError:
+            row.floor = {}
+
+
+def run_one(row: Row, spec: str, duration_s: float, out: Path, *, floor: bool = True) -> None:
+    """Run ``row``'s configuration on ``spec``, with the bare loop beside it if ``floor``;
+    fills the row in (``error`` on a failure)."""
     row.spec = spec
-    log = out / f"{row.bus}-{row.rate_hz:g}hz.log"
+    log = out / f"{row.bus}-{row.rate_hz:g}hz-{row.wait}.log"
     t0 = time.monotonic()
     try:
-        result = run_realtime(scenario(row.rate_hz, duration_s), log, bus=spec)
+        with bare_loop(row, STEP_AT_S + duration_s + BARE_EXTRA_S) if floor else nullcontext():
+            result = run_realtime(scenario(row.rate_hz, duration_s, row.spin_s), log, bus=spec)
     except BenchError as err:
         row.error = str(err)
         return
@@ -540,6 +664,7 @@ def _rate(hz: float) -> str:
 TABLE_HEAD = (
     "bus",
     "rate",
+    "wait",
     "duration s",
     "jitter p50 us",
     "jitter p99 us",
@@ -566,7 +691,9 @@ def timing_table(rows: Sequence[Row]) -> list[str]:
     cells = []
     for r in rows:
         if r.error is not None:
-            cells.append([r.bus, _rate(r.rate_hz), "failed", *["-"] * (len(TABLE_HEAD) - 3)])
+            cells.append(
+                [r.bus, _rate(r.rate_hz), r.wait, "failed", *["-"] * (len(TABLE_HEAD) - 4)]
+            )
             continue
         jit = r.get("ecu_period_jitter_us") or {}
         lat = r.get("sensor_to_actuator_latency_us") or {}
@@ -574,6 +701,7 @@ def timing_table(rows: Sequence[Row]) -> list[str]:
             [
                 r.bus,
                 _rate(r.rate_hz),
+                r.wait,
                 "-" if r.after_step_s is None else f"{r.after_step_s:.1f}",
                 _us(jit.get("p50")),
                 _us(jit.get("p99")),
@@ -586,99 +714,120 @@ def timing_table(rows: Sequence[Row]) -> list[str]:
                 _int(r.lost),
             ]
         )
-    return _md(TABLE_HEAD, cells)
+    return _md(TABLE_HEAD, cells, right_from=3)
+
+
+def _x(v: float | None) -> str:
+    return "-" if v is None else f"{v:.2f}"
 
 
 def lateness_table(rows: Sequence[Row]) -> list[str]:
-    ok = [r for r in rows if r.error is None]
-    names = sorted(
-        {n for r in ok for n in r.lateness_p99()},
-        key=lambda n: (["tester", "plant", "ecu"] + [n]).index(n),
-    )
-    if not names:
+    """Per run: the bare loop's lateness, then each runner's with its ratios to the loop's."""
+    cells = []
+    for r in rows:
+        if r.error is not None:
+            continue
+        floor = r.floor_lateness()
+        head = [r.bus, _rate(r.rate_hz), r.wait]
+        cells.append([*head, "bare loop", *[_us(floor[k]) for k in STATS], "1", "1", "1"])
+        ratios = r.ratios()
+        for name, s in r.lateness().items():
+            cells.append(
+                [*head, name, *[_us(s[k]) for k in STATS], *[_x(ratios[name][k]) for k in STATS]]
+            )
+    if not cells:
         return []
-    cells = [[r.bus, _rate(r.rate_hz), *[_us(r.lateness_p99().get(n)) for n in names]] for r in ok]
-    return _md(["bus", "rate", *[f"{n} lateness p99 us" for n in names]], cells)
+    return _md(
+        [
+            "bus",
+            "rate",
+            "wait",
+            "runner",
+            "lateness p50 us",
+            "p99 us",
+            "max us",
+            "x loop p50",
+            "x loop p99",
+            "x loop max",
+        ],
+        cells,
+        right_from=4,
+    )
 
 
 def targets(rows: Sequence[Row]) -> list[dict[str, Any]]:
-    """The issue's targets, each with the figures it was judged on and met / not met."""
-    ok = [r for r in rows if r.error is None]
+    """The targets, per run and runner: lateness p99 <= RATIO_P99_MAX times the bare loop's
+    p99 of the same run, at each of RATIO_RATES_HZ; met / not met (None: not measured)."""
     out: list[dict[str, Any]] = []
-
-    def add(target: str, row: Row | None, value: Any, met: bool | None, note: str = "") -> None:
-        out.append(
-            {
-                "target": target,
-                "bus": row.bus if row else None,
-                "rate_hz": row.rate_hz if row else None,
-                "value": value,
-                "met": met,
-                "note": note,
-            }
-        )
-
-    t = f"ECU period jitter p99 <= {JITTER_P99_MAX_US:g} us at {_rate(JITTER_RATE_HZ)}"
-    judged = [r for r in ok if r.rate_hz == JITTER_RATE_HZ]
-    for r in judged:
-        v = _num(r.get("ecu_period_jitter_us", "p99"))
-        add(
-            t,
-            r,
-            v,
-            None if v is None else v <= JITTER_P99_MAX_US,
-            "" if v is not None else "no jitter measured",
-        )
-    if not judged:
-        add(t, None, None, None, f"no {_rate(JITTER_RATE_HZ)} run")
-
-    t = f"zero ECU overruns at {_rate(OVERRUN_RATE_HZ)} over a {OVERRUN_RUN_S:g} s run"
-    judged = [r for r in ok if r.rate_hz == OVERRUN_RATE_HZ]
-    for r in judged:
-        v = r.get("ecu_overruns")
-        note = ""
-        if v is None:
-            note = "the ECU reported no overrun count"
-        elif v == 0 and (r.after_step_s or 0) + STEP_AT_S < OVERRUN_RUN_S:
-            note = f"over {(r.after_step_s or 0) + STEP_AT_S:.1f} s only, not {OVERRUN_RUN_S:g} s"
-        add(t, r, v, None if v is None else v == 0, note)
-    if not judged:
-        add(t, None, None, None, f"no {_rate(OVERRUN_RATE_HZ)} run")
-
-    t = f"sensor-to-actuator latency p99 <= {LATENCY_P99_MAX_US:g} us on the {LATENCY_BUS} bus"
-    judged = [r for r in ok if r.bus == LATENCY_BUS]
-    for r in judged:
-        v = _num(r.get("sensor_to_actuator_latency_us", "p99"))
-        note = (
-            "no latency measured"
-            if v is None
-            else (
-                f"includes the ECU's phase of {r.phase_s * 1e6:.0f} us by design; "
-                f"p99 less the phase {v - r.phase_s * 1e6:.0f} us"
+    target = f"runner lateness p99 <= {RATIO_P99_MAX:g}x the bare loop's p99"
+    for hz in RATIO_RATES_HZ:
+        judged = [r for r in rows if r.error is None and r.rate_hz == hz]
+        for r in judged:
+            ratios = r.ratios()
+            if not ratios:
+                out.append(
+                    {
+                        "target": target,
+                        "bus": r.bus,
+                        "rate_hz": hz,
+                        "wait": r.wait,
+                        "runner": None,
+                        "ratio": None,
+                        "met": None,
+                        "note": "no runner reported its lateness",
+                    }
+                )
+            for name, ratio in ratios.items():
+                v = ratio["p99"]
+                out.append(
+                    {
+                        "target": target,
+                        "bus": r.bus,
+                        "rate_hz": hz,
+                        "wait": r.wait,
+                        "runner": name,
+                        "ratio": v,
+                        "met": None if v is None else v <= RATIO_P99_MAX,
+                        "note": "" if v is not None else "no bare-loop figure",
+                    }
+                )
+        if not judged:
+            out.append(
+                {
+                    "target": target,
+                    "bus": None,
+                    "rate_hz": hz,
+                    "wait": None,
+                    "runner": None,
+                    "ratio": None,
+                    "met": None,
+                    "note": f"no {_rate(hz)} run",
+                }
             )
-        )
-        add(t, r, v, None if v is None else v <= LATENCY_P99_MAX_US, note)
-    if not judged:
-        add(t, None, None, None, f"no {LATENCY_BUS} run")
     return out
 
 
 def target_lines(items: Sequence[dict[str, Any]]) -> list[str]:
-    lines = ["Targets (the issue's), judged on the figures above:"]
+    """One line per run: each runner's p99 ratio and the verdict (met when all are)."""
+    verdict = {True: "met", False: "not met", None: "not measured"}
+    lines = [
+        f"Targets: each runner's lateness p99 <= {RATIO_P99_MAX:g}x the bare loop's p99 in "
+        f"the same run, at {' and '.join(_rate(hz) for hz in RATIO_RATES_HZ)}:"
+    ]
+    runs: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
     for item in items:
-        where = "" if item["bus"] is None else f" - {item['bus']} {_rate(item['rate_hz'])}:"
-        verdict = {True: "met", False: "not met", None: "not measured"}[item["met"]]
-        value = item["value"]
-        shown = (
-            ""
-            if value is None
-            else (f" {value:.0f} us" if isinstance(value, float) else f" {value}")
+        runs.setdefault((item["bus"], item["rate_hz"], item["wait"]), []).append(item)
+    for (bus, hz, wait), group in runs.items():
+        if bus is None:
+            lines.append(f"- {_rate(hz)}: not measured ({group[0]['note']})")
+            continue
+        mets = [g["met"] for g in group]
+        overall = None if None in mets else all(mets)
+        shown = ", ".join(
+            f"{g['runner']} {_x(g['ratio'])}x" for g in group if g["runner"] is not None
         )
-        note = f" ({item['note']})" if item["note"] else ""
         lines.append(
-            f"- {item['target']}{where}{shown} {verdict}{note}"
-            if where
-            else f"- {item['target']}: {verdict}{note}"
+            f"- {bus} {_rate(hz)} ({wait}): {shown or group[0]['note']}: {verdict[overall]}"
         )
     return lines
 
@@ -737,27 +886,29 @@ def measure(
     notes: list[str],
     on_spec: Callable[[Row], None] | None = None,
 ) -> None:
-    """Every (bus, rate) run, into ``rows``; skipped buses and failures into ``notes``."""
+    """Every (bus, rate, wait) run, into ``rows``; skipped buses and failures into
+    ``notes``. The waits of one (bus, rate) run back to back, so they share the load."""
     for bus in args.buses:
-        for hz in args.rates:
-            row = Row(bus, hz)
-            try:
-                with open_spec(bus) as spec:
-                    if on_spec is not None:
-                        on_spec(row)
-                    _progress(
-                        f"{bus} ({spec}) at {_rate(hz)}: {STEP_AT_S:g} s + "
-                        f"{args.duration:g} s after the step"
-                    )
-                    run_one(row, spec, args.duration, args.out)
-            except Skipped as why:
-                notes.append(f"note: {why}")
-                break
-            except BenchError as err:
-                row.error = str(err)
-            if row.error is not None:
-                notes.append(f"note: {bus} {_rate(hz)} failed: {row.error}")
-            rows.append(row)
+        try:
+            for hz in args.rates:
+                for wait in args.wait:
+                    row = Row(bus, hz, wait, args.spin if wait == "hybrid" else 0.0)
+                    try:
+                        with open_spec(bus) as spec:
+                            if on_spec is not None:
+                                on_spec(row)
+                            _progress(
+                                f"{bus} ({spec}) at {_rate(hz)}, wait {wait}: {STEP_AT_S:g} s "
+                                f"+ {args.duration:g} s after the step"
+                            )
+                            run_one(row, spec, args.duration, args.out, floor=not args.memory)
+                    except BenchError as err:
+                        row.error = str(err)
+                    if row.error is not None:
+                        notes.append(f"note: {bus} {_rate(hz)} {wait} failed: {row.error}")
+                    rows.append(row)
+        except Skipped as why:
+            notes.append(f"note: {why}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -806,6 +957,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "rates_hz": args.rates,
         "buses": args.buses,
         "memory": args.memory,
+        "waits": args.wait,
+        "spin_s": args.spin if "hybrid" in args.wait else None,
         "runs_per_configuration": 1,
         "statistic": "one run each (no medians)",
     }
