@@ -63,3 +63,70 @@ def test_stop_ends_a_run_promptly():
     # skipped), never more.
     assert 1 <= runner.stats.steps <= elapsed / 0.01 + 1
     assert runner.stats.frames_out >= runner.stats.steps  # a voltage frame each
+
+
+class _Steps:
+    """A node stepping every 10 ms (deadlines 0, 10, 20 ms), sending nothing."""
+
+    name = "steps"
+
+    def __init__(self):
+        self.k = 0
+
+    def next_deadline(self):
+        return self.k * 0.01
+
+    def step(self, now, inbox):
+        self.k += 1
+        return []
+
+
+class _ClockedBus:
+    """Not a real bus: the test is about how the runner waits, against a clock it can
+    step. ``recv(timeout)`` records the timeout and moves the clock on: a sleep by its
+    timeout plus 0.5 ms (a wake-up that comes late, as a loaded host's does), a poll
+    (``timeout=0``) by 0.1 ms. No frame ever comes."""
+
+    def __init__(self):
+        self.t_ns = 0
+        self.timeouts = []
+
+    def clock_ns(self):
+        return self.t_ns
+
+    def recv(self, timeout=None):
+        self.timeouts.append(round(timeout, 9))
+        self.t_ns += round(timeout * 1e9) + 500_000 if timeout > 0 else 100_000
+        return None
+
+    def send(self, msg):
+        raise AssertionError("the node sends nothing")
+
+
+@pytest.mark.parametrize(
+    "spin_s, waits, late_us",
+    [
+        # Deadline 0: a poll (due already) and the drain: the step at 0.2 ms. Deadline 10 ms:
+        # sleep: one recv of 9.8 ms that wakes at 10.5 ms, a poll, the drain: 0.7 ms late.
+        (0.0, [0.0, 0.0, 0.0098, 0.0, 0.0], 700),
+        # hybrid, 1 ms: a sleep to 1 ms before (8.8 ms, waking at 9.5 ms), polls at 9.5,
+        # 9.6, ... 10.0 ms (six), the drain: the step at 10.2 ms, 0.2 ms late.
+        (0.001, [0.0, 0.0, 0.0088, *[0.0] * 7], 200),
+    ],
+)
+def test_spin_s_sleeps_to_spin_s_before_the_deadline_then_polls(spin_s, waits, late_us):
+    from nodekit import RuntimeConfig
+
+    bus = _ClockedBus()
+    runner = RealTimeRunner(
+        _Steps(),
+        bus,
+        clock_ns=bus.clock_ns,
+        wall_s=lambda: 0.0,
+        align_s=None,
+        config=RuntimeConfig(spin_s=spin_s),
+    )
+    stats = runner.run(until_s=0.01)
+    assert stats.steps == 2
+    assert bus.timeouts == waits
+    assert stats.max_late_ns == late_us * 1000
