@@ -19,16 +19,17 @@ For each (bus, rate) the table gives, all from ``RunResult.timing``:
   as the recorder saw them;
 - ECU overruns: control cycles the ECU skipped because it ran a period or more late;
 - sensor-to-actuator latency p50/p99/max: for each MotorVoltage frame, the time since the
-  TankLevel frame before it. It includes the ECU's phase by design (the task waits for it),
-  so it is printed a second time with the phase taken off;
+  TankLevel frame before it. It includes the ECU's phase by design (the task waits for it);
 - stale commands (MotorVoltage sent more than the ECU's phase and half a period after the
   last TankLevel frame: computed from the sample before) and frames lost (alive-counter gaps);
 - each runner's lateness p50/p99/max (tester, plant, ECU: how late their steps started after
   their deadlines), beside the same figures of a bare Python loop (``tools/bare_loop.py``)
   started as its own process for the same run at the same period: deadlines ``t0 + k *
   period`` on the monotonic clock, each waited for with ``time.sleep``, nothing else done.
-  It suffers the same load as the bench, so each runner's figure is also given as a ratio
-  to the loop's: the machine's own floor, measured in the same minute.
+  It starts just before ``run_realtime`` (so it also sees the node processes start) and is
+  stopped when it returns. It suffers the same load as the bench, so each runner's figure
+  is also given as a ratio to the loop's: the machine's own floor, measured in the same
+  minute. With ``--memory`` there is no bare loop.
 
 ``--wait sleep,hybrid`` runs every (bus, rate) once per wait mode, back to back, so the
 modes are compared under the same load: ``sleep`` sleeps in ``recv`` to each deadline,
@@ -47,9 +48,9 @@ and the remote server) every 10 s, from a thread started before the run.
 It is a benchmark, not a test. The targets are ratios, since absolute microseconds depend
 on the machine and its load: each runner's lateness p99 at most 1.5 times the bare loop's
 p99, at 100 Hz and at 1 kHz. They are printed met/not met and the exit status is 0 whatever
-the verdict (1 if a run failed, 2 for bad
-options, 130 if interrupted). Each configuration runs once: the figures are one run's,
-not medians. The machine line says what they were measured on.
+the verdict (1 if a run failed, 2 for bad options, 130 if interrupted). Each configuration
+runs once: the figures are one run's, not medians. The machine line says what they were
+measured on.
 """
 
 from __future__ import annotations
@@ -364,9 +365,6 @@ class Row:
     def lost(self) -> int | None:
         lost = self.get("frames_lost")
         return None if lost is None else int(sum(lost.values()))
-
-    def lateness_p99(self) -> dict[str, float | None]:
-        return {name: s["p99"] for name, s in self.lateness().items()}
 
     def lateness(self) -> dict[str, dict[str, float | None]]:
         """Each runner's lateness p50/p99/max in us, tester, plant, ECU first."""
