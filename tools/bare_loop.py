@@ -10,8 +10,10 @@ wall-clock second, the grid the bench's runners start on), each waited for with 
 same histogram the runners use (``nodekit.Histogram``). A deadline passed before the loop
 got to it is skipped, as a node skips a missed cycle, and counted in ``late_steps`` (a
 whole period or more late). It stops after ``DURATION_S`` or at SIGTERM (at its next
-deadline), whichever comes first, and prints one JSON line: ``steps``, ``late_steps``,
-``lateness_us`` (p50, p99, max), ``period_s``, ``duration_s`` (the time it ran).
+deadline), whichever comes first. It prints two JSON lines: ``{"started": true}`` once it
+is ready (its SIGTERM handler in place), for the caller to wait on, and at the end
+``steps``, ``late_steps``, ``lateness_us`` (p50, p99, max), ``period_s``, ``duration_s``
+(the time it ran).
 """
 
 from __future__ import annotations
@@ -70,6 +72,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("duration_s", type=positive_seconds, metavar="DURATION_S")
     args = parser.parse_args(argv)
     signal.signal(signal.SIGTERM, _stop)
+    print(json.dumps({"started": True}), flush=True)
     print(json.dumps(run(args.period_s, args.duration_s)), flush=True)
     return 0
 

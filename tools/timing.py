@@ -442,8 +442,9 @@ def scenario(rate_hz: float, duration_s: float, spin_s: float = 0.0) -> Scenario
 @contextmanager
 def bare_loop(row: Row, duration_s: float) -> Iterator[None]:
     """``tools/bare_loop.py`` as its own process for the block, at the row's period (at
-    most ``duration_s``); SIGTERM at the block's end stops it, and its JSON line goes into
-    ``row.floor``. Killed if the block ends with an exception (a failure, Ctrl-C)."""
+    most ``duration_s``), the block entered once it says it has started; SIGTERM at the
+    block's end stops it, and its last JSON line goes into ``row.floor``. Killed if the
+    block ends with an exception (a failure, Ctrl-C)."""
     proc = subprocess.Popen(
         [sys.executable, str(BARE_LOOP), repr(row.period_s), repr(duration_s)],
         stdout=subprocess.PIPE,
@@ -452,6 +453,8 @@ def bare_loop(row: Row, duration_s: float) -> Iterator[None]:
     )
     ok = False
     try:
+        assert proc.stdout is not None
+        proc.stdout.readline()  # its "started" line: ready, and SIGTERM is a clean stop
         yield
         ok = True
     finally:
