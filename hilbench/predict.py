@@ -38,6 +38,7 @@ supply that clip, another DBC, quantisation or fixed-point settings, ...).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -547,8 +548,29 @@ def _seconds(ns: NDArray[np.int64]) -> NDArray[np.float64]:
     return np.asarray(ns * 1e-9, dtype=np.float64)
 
 
+@dataclass(frozen=True)
+class _Setup:
+    """What a prediction needs that the gains do not change: the nodes (their periods, the
+    ECU's limits, the DBC), the loop's timing, the setpoint as the ECU decodes it, and the
+    probe grid. A tuner asks for thousands of gains on one timing: this is computed once."""
+
+    nodes: BenchNodes
+    timing: LoopTiming
+    r: float  #: the setpoint after the step, m, as the ECU decodes it from the frame
+    probes_ns: NDArray[np.int64] = field(repr=False)
+
+
+def _without_gains(scenario: Scenario) -> Scenario:
+    """``scenario`` with the gains (and the name, which only labels it) set aside: the key
+    of everything ``_setup`` computes."""
+    ecu = dataclasses.replace(scenario.ecu, kp=0.0, ki=0.0, kd=0.0)
+    return dataclasses.replace(scenario, name=None, ecu=ecu)
+
+
 @lru_cache(maxsize=16)
-def _attempt(scenario: Scenario) -> Prediction | str:
+def _setup(scenario: Scenario) -> _Setup | str:
+    """The gain-independent part of a prediction of ``scenario`` (see ``_without_gains``),
+    or the one-line reason it does not apply whatever the gains."""
     reason = _static_reason(scenario)
     if reason is not None:
         return reason
@@ -559,12 +581,34 @@ def _attempt(scenario: Scenario) -> Prediction | str:
     timing = _timing(scenario, nodes)
     if isinstance(timing, str):
         return timing
-    period = timing.period_ns
-    if timing.delay_ns // period > MAX_DELAY_PERIODS:
+    if timing.delay_ns // timing.period_ns > MAX_DELAY_PERIODS:
         return (
             f"the delay is more than {MAX_DELAY_PERIODS} ECU periods "
             "(the augmented state would be too large)"
         )
+    # The setpoint as the ECU decodes it from the frame (0.1 mm steps in pump.dbc); the mode
+    # is only there because the frame needs one.
+    # (any key: only the setpoint's quantisation is wanted here)
+    codec = pump_dbc.FrameCodec(nodes.db, "LevelSetpoint", key=pump_dbc.secoc.VIRTUAL_TIME_KEY)
+    mode = min(int(k) for k in codec.message.get_signal_by_name("Mode").choices or {0: ""})
+    frame = codec.encode({"Setpoint": scenario.run.setpoint_m, "Mode": mode})
+    r = float(codec.decode(frame)["Setpoint"])
+    probe = timing.probe_period_ns
+    first_probe = -(-timing.step_ns // probe)
+    probes = np.arange(first_probe, timing.end_ns // probe + 1, dtype=np.int64) * probe
+    if probes.size < 2:
+        return "the run is too short for a step response"
+    probes.flags.writeable = False  # shared through the cache
+    return _Setup(nodes=nodes, timing=timing, r=r, probes_ns=probes)
+
+
+@lru_cache(maxsize=16)
+def _attempt(scenario: Scenario) -> Prediction | str:
+    setup = _setup(_without_gains(scenario))
+    if isinstance(setup, str):
+        return setup
+    nodes, timing, r, probes = setup.nodes, setup.timing, setup.r, setup.probes_ns
+    period = timing.period_ns
     model = nodes.plant.model
     e = scenario.ecu
     loop = discrete_loop(
@@ -578,19 +622,7 @@ def _attempt(scenario: Scenario) -> Prediction | str:
         derivative_filter_s=e.derivative_filter_s,
         open_loop=scenario.run.open_loop,
     )
-    # The setpoint as the ECU decodes it from the frame (0.1 mm steps in pump.dbc); the mode
-    # is only there because the frame needs one.
-    # (any key: only the setpoint's quantisation is wanted here)
-    codec = pump_dbc.FrameCodec(nodes.db, "LevelSetpoint", key=pump_dbc.secoc.VIRTUAL_TIME_KEY)
-    mode = min(int(k) for k in codec.message.get_signal_by_name("Mode").choices or {0: ""})
-    frame = codec.encode({"Setpoint": scenario.run.setpoint_m, "Mode": mode})
-    r = float(codec.decode(frame)["Setpoint"])
     s0 = timing.first_control_ns - timing.age_ns  # the first sample the new setpoint meets
-    probe = timing.probe_period_ns
-    first_probe = -(-timing.step_ns // probe)
-    probes = np.arange(first_probe, timing.end_ns // probe + 1, dtype=np.int64) * probe
-    if probes.size < 2:
-        return "the run is too short for a step response"
     n = int((probes[-1] - s0) // period) + 1
     xs, us = loop.response(r, n)
     reason = _limit_reason(scenario, nodes, us, xs[:, 2], loop)
