@@ -25,6 +25,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from nodekit.settings import positive, setting, validate
+
 __all__ = ["PAPER_CRITERIA", "Criteria", "StepMetrics", "last_per_instant", "step_metrics"]
 
 
@@ -62,11 +64,18 @@ class StepMetrics:
 
 @dataclass(frozen=True)
 class Criteria:
-    """Design criteria for a step (the paper: settling < 2 s, overshoot < 5 %, error < 1 %)."""
+    """Design criteria for a step (the paper: settling < 2 s, overshoot < 5 %, error < 1 %).
+    A settings section (``nodekit.settings``): ``hilbench tune``'s criteria options are
+    views of these fields."""
 
-    settling_time_s: float = 2.0
-    overshoot_pct: float = 5.0
-    steady_state_error: float = 0.01
+    settling_time_s: float = setting(2.0, "settling time (2 % band) below this, s", check=positive)
+    overshoot_pct: float = setting(5.0, "overshoot below this, percent of the step", check=positive)
+    steady_state_error: float = setting(
+        0.01, "steady-state error below this, a fraction of the step", check=positive
+    )
+
+    def __post_init__(self) -> None:
+        validate(self)
 
     def check(self, m: StepMetrics, target: float) -> dict[str, bool]:
         """Each criterion: met or not (a NaN figure never meets one)."""

@@ -72,6 +72,8 @@ __all__ = [
 #: The augmented state carries one held voltage per whole period of delay; beyond this many
 #: the matrices grow past what is worth iterating (a 25 ms delay at a 10 us period).
 MAX_DELAY_PERIODS = 400
+#: Sampling instants ``DiscreteLoop.response`` computes in one product.
+_BLOCK = 32
 
 
 @dataclass(frozen=True)
@@ -125,15 +127,25 @@ class DiscreteLoop:
     def response(self, r: float, n: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``n`` sampling instants of the step to ``r``: the plant states ``(n, 3)`` at the
         sampling instants and the voltages ``(n,)`` computed there."""
-        a, b, f, g = self.a, self.b * r, self.f, self.g * r
-        z = np.zeros(len(a))
-        xs = np.empty((n, 3))
-        us = np.empty(n)
-        for k in range(n):
-            xs[k] = z[:3]
-            us[k] = f @ z + g
-            z = a @ z + b
-        return xs, us
+        # In blocks of ``_BLOCK`` instants: from the state ``z[s]`` at a block's start,
+        # ``z[s + j] = a^j z[s] + (a^(j-1) + ... + 1) b`` for every j of the block in one
+        # product (a Python loop over single instants spent 13 us an instant in numpy's call
+        # overhead; a tuner evaluates thousands of loops).
+        size = len(self.a)
+        block = min(_BLOCK, max(n, 1))
+        powers = np.empty((block + 1, size, size))  # a^0 .. a^block
+        sums = np.zeros((block + 1, size))  # (a^(j-1) + ... + 1) b r
+        powers[0] = np.eye(size)
+        for j in range(block):
+            powers[j + 1] = self.a @ powers[j]
+            sums[j + 1] = self.a @ sums[j] + self.b * r
+        zs = np.empty((n, size))
+        z = np.zeros(size)
+        for s in range(0, n, block):
+            m = min(block, n - s)
+            zs[s : s + m] = powers[:m] @ z + sums[:m]
+            z = powers[m] @ z + sums[m]
+        return zs[:, :3].copy(), zs @ self.f + self.g * r
 
 
 @dataclass

@@ -388,3 +388,116 @@ def log_metrics_report(r: LogMetrics, setpoint_unit: str = "m") -> str:
     lines.append("  problems:" + ("" if r.problems else " none"))
     lines.extend(f"    {p}" for p in r.problems)
     return "\n".join(lines)
+
+
+#: How each criterion's slack reads in a report: (label, unit of "to spare", scale).
+_CRITERIA_TEXT = {
+    "settling_time_s": ("settling", "s", 1.0),
+    "overshoot_pct": ("overshoot", "points", 1.0),
+    "steady_state_error": ("steady-state error", "% of the step", 100.0),
+}
+
+
+def _cell(v: float | None, digits: int) -> str:
+    return "-" if v is None else f"{v:.{digits}f}"
+
+
+def tune_report(
+    result: Any,
+    *,
+    given: RunResult,
+    tuned: RunResult,
+    predicted: dict[str, tuple[StepMetrics | None, str | None]],
+    margins: list[MarginResult],
+    search_s: float,
+    margin_skipped: bool = False,
+) -> str:
+    """``hilbench tune``'s text: the search, the given and the new gains' figures
+    (predicted and on the bench), each criterion's slack, the new gains' margins."""
+    from .tune import CRITERIA, figures, slacks
+
+    s = tuned.scenario
+    c = result.config.criteria
+    target = s.run.setpoint_m
+    level, _ = s.sensor_periods_s()
+    ms = 1e3
+    lines = [
+        f"hilbench tune: ECU period {(s.ecu.period_s or 0) * ms:g} ms, task "
+        f"{(s.ecu.phase_s or 0) * ms:g} ms after the sample, sensors {(level or 0) * ms:g} ms, "
+        f"{s.run.duration_s:g} s after a {s.run.setpoint_before_m:g} -> {target:g} m step",
+        f"  criteria: settling < {c.settling_time_s:g} s, overshoot < {c.overshoot_pct:g} %, "
+        f"steady-state error < {c.steady_state_error * 100:g} % of the step",
+        "  objective: maximise the smallest normalised slack, (limit - figure) / limit, "
+        "over the criteria",
+    ]
+    cfg = result.config
+    how = (
+        "by prediction (the exact discrete-time loop; a bench run where it does not apply)"
+        if result.mode == "prediction"
+        else f"by bench runs ({result.mode_reason}; the prediction where it applies)"
+    )
+    lines.append(
+        f"  search {how}: differential evolution, seed {cfg.seed}, popsize "
+        f"{result.popsize}, maxiter {result.maxiter}, tol {cfg.tol:g}"
+        + (", then Nelder-Mead" if cfg.polish else "")
+        + f"; kp {cfg.kp_bounds[0]:g}..{cfg.kp_bounds[1]:g}, ki {cfg.ki_bounds[0]:g}.."
+        f"{cfg.ki_bounds[1]:g}, kd {cfg.kd_bounds[0]:g}..{cfg.kd_bounds[1]:g}"
+    )
+    n = result.evaluations
+    refused = f", {n['refused']} refused by the ECU" if n["refused"] else ""
+    lines.append(
+        f"  evaluated {sum(n.values())} candidates ({n['prediction']} by prediction, "
+        f"{n['bench']} by bench runs{refused}) in {result.generations} generations, "
+        f"{search_s:.1f} s: {result.message}"
+    )
+    head = f"  {'gains':30}{'':11}{'settling s':>12}{'overshoot %':>13}{'ss error %':>12}  criteria"
+    lines += ["", head]
+    for key, run, label in (
+        ("given", given, f"{given.scenario.label} (given)"),
+        ("tuned", tuned, f"{tuned.scenario.label} (new)"),
+    ):
+        pred, why_not = predicted[key]
+        rows = [("predicted", pred)] if pred is not None else []
+        rows.append(("bench", run.bench))
+        for i, (what, m) in enumerate(rows):
+            f = figures(m, target)
+            sse = None if f["steady_state_error"] is None else 100 * f["steady_state_error"]
+            verdict = ""
+            if what == "bench":
+                failed = [k for k, v in slacks(m, target, c).items() if not v > 0]
+                verdict = "met" if not failed else "fails " + ", ".join(failed)
+            lines.append(
+                f"  {label if i == 0 else '':30}{what:11}{_cell(f['settling_time_s'], 3):>12}"
+                f"{_cell(f['overshoot_pct'], 3):>13}{_cell(sse, 4):>12}  {verdict}"
+            )
+        if pred is None:
+            lines.append(f"  {'':30}(no prediction: {why_not})")
+    measured = slacks(tuned.bench, target, c)
+    limits = {k: getattr(c, k) for k in CRITERIA}
+    parts = []
+    for k in CRITERIA:
+        label, unit, scale = _CRITERIA_TEXT[k]
+        v = measured[k]
+        spare = "" if not math.isfinite(v) else f" ({v * limits[k] * scale:.3g} {unit} to spare)"
+        parts.append(f"{label} {v:.3f}{spare}")
+    lines += ["", "  slack of the new gains on the bench: " + ", ".join(parts)]
+    meets = min(measured.values()) > 0
+    binding = min(CRITERIA, key=lambda k: measured[k])
+    if meets:
+        lines.append(f"  nearest to failing: {binding}")
+        if margins:
+            lines += ["  margin of the new gains (bench runs, hilbench margin's search):"]
+            lines += [
+                "  " + line
+                for line in margin_table(margins, [m.parameter for m in margins]).splitlines()
+            ]
+        elif margin_skipped:
+            lines.append("  margins: not searched (--no-margin)")
+    else:
+        value = figures(tuned.bench, target)[binding]
+        shown = "none" if value is None else f"{value:.4g}"
+        lines.append(
+            f"  no gains within the bounds met the criteria: {binding} binds (the best found "
+            f"has {shown}, the criterion is < {limits[binding]:g}); the best found is above"
+        )
+    return "\n".join(lines)

@@ -3,8 +3,8 @@
 The list is explicit (no discovery by directory listing): add a module here to add a command.
 """
 
-from . import dbc, diff, dump, gateway, margin, metrics, paper, replay, run, scenario, sweep
+from . import dbc, diff, dump, gateway, margin, metrics, paper, replay, run, scenario, sweep, tune
 
-COMMANDS = (paper, run, scenario, sweep, margin, gateway, dbc, metrics, dump, replay, diff)
+COMMANDS = (paper, run, scenario, sweep, margin, tune, gateway, dbc, metrics, dump, replay, diff)
 
 __all__ = ["COMMANDS"]

@@ -1,0 +1,443 @@
+"""PID gains that meet the design criteria on the bench's own timing: ``hilbench tune``.
+
+The paper's gains meet its criteria in continuous time; on a bus (a 10 ms ECU, a latency, a
+24 V pump) they may not. ``tune`` searches the gains ``(kp, ki, kd)`` within bounds for the
+ones that meet the criteria with the largest margin, on the scenario as given.
+
+**The objective.** For a step response with figures ``settling``, ``overshoot`` and
+``error`` (the steady-state error, a fraction of the step) and criteria ``S``, ``O``, ``E``
+(met when each figure is below its limit, ``hilbench.metrics.Criteria``), each criterion's
+normalised slack is ``(limit - figure) / limit``: 1 for a perfect figure, 0 on the limit,
+negative when it fails. The search maximises the smallest of the three,
+
+    margin(kp, ki, kd) = min((S - settling) / S, (O - overshoot) / O, (E - error) / E),
+
+so the gains met every criterion exactly when ``margin > 0``, and the winner is the one
+whose worst criterion is furthest from failing. A figure that does not exist (``None``,
+NaN or infinite: a loop that never settles) counts as a failed criterion with the worst
+slack, ``FLOOR``; finite slacks below ``FLOOR`` are raised to it in the objective (not in
+what is reported), so that a diverging candidate does not dominate the population.
+
+**The optimiser** is scipy's: ``scipy.optimize.differential_evolution`` (``rng`` = the
+seed, ``updating='deferred'``, the given gains in the first generation where they are
+within the bounds), then, unless told not to, ``scipy.optimize.minimize`` (Nelder-Mead
+within the bounds) from its best. The same seed gives the same gains, whatever the number
+of workers: a generation is evaluated as a whole and its results kept in order.
+
+**Each candidate** is evaluated exactly: by the discrete-time prediction
+(``hilbench.predict``, about 3 ms at a 10 ms period) where it applies to that candidate,
+else by a virtual-time bench run (``hilbench.scenario.run_scenario``, 0.2-1 s). Where the
+prediction applies to the scenario's own gains the search is *by prediction* and gets the
+larger budget; otherwise (a supply or limits that clip, quantisation, faults, jitter) it is
+*by bench runs*, with a smaller budget (``BUDGETS``). Both give the bench's figures
+(they agree to 1e-4 where both apply: ``tests/test_predict.py``), so the search can mix
+them; the result counts which was used.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tempfile
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import Executor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.optimize import differential_evolution, minimize
+
+from nodekit.settings import positive, setting, validate, whole
+
+from .errors import BenchError
+from .metrics import PAPER_CRITERIA, Criteria, StepMetrics
+from .pool import running
+from .predict import predict_metrics, prediction_applies
+from .scenario import Scenario, run_scenario
+
+__all__ = [
+    "BUDGETS",
+    "CRITERIA",
+    "FLOOR",
+    "GAINS",
+    "Candidate",
+    "TuneConfig",
+    "TuneResult",
+    "evaluate_gains",
+    "slacks",
+    "tune",
+    "with_gains",
+]
+
+GAINS = ("kp", "ki", "kd")
+#: The criteria, in the order reports list them.
+CRITERIA = ("settling_time_s", "overshoot_pct", "steady_state_error")
+#: The worst slack the objective counts: a missing figure, or one more than 11 times its limit.
+FLOOR = -10.0
+#: (popsize, maxiter) where not set: by prediction (ms a candidate), by bench runs (s).
+BUDGETS = {"prediction": (15, 60), "bench": (5, 8)}
+#: Evaluations the polish may spend (Nelder-Mead runs one at a time).
+POLISH_EVALS = {"prediction": 200, "bench": 30}
+#: Every candidate's gains are rounded to this many significant digits before they are
+#: evaluated: the winner is then exactly what is printed and verified (what a user types
+#: into ``hilbench run``), not a neighbour of it. (The largest margin often lies where a
+#: response just touches the settling band, and a change in the fifth digit can move the
+#: settling time by a third.)
+DIGITS = 4
+EVALUATE = ("auto", "bench")
+
+
+def _bounds(value: tuple[float, float]) -> tuple[float, float]:
+    lo, hi = value
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
+        raise ValueError(f"must be LO,HI with 0 <= LO < HI, got {lo:g},{hi:g}")
+    return value
+
+
+def _evaluate(value: str) -> str:
+    if value not in EVALUATE:
+        raise ValueError(f"must be one of {', '.join(EVALUATE)}, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class TuneConfig:
+    """What ``tune`` searches and how: the bounds, the optimiser's budget, the criteria."""
+
+    kp_bounds: tuple[float, float] = setting(
+        (0.0, 50.0), "the proportional gain's search range, V/m", check=_bounds
+    )
+    ki_bounds: tuple[float, float] = setting(
+        (0.0, 50.0), "the integral gain's search range, V/(m s)", check=_bounds
+    )
+    kd_bounds: tuple[float, float] = setting(
+        (0.0, 10.0), "the derivative gain's search range, V s/m", check=_bounds
+    )
+    seed: int = setting(1, "the search's seed: the same seed, the same gains", check=whole(0))
+    popsize: int | None = setting(
+        None,
+        "candidates per generation, per gain (scipy's popsize); none: "
+        f"{BUDGETS['prediction'][0]} by prediction, {BUDGETS['bench'][0]} by bench runs",
+        check=whole(1),
+    )
+    maxiter: int | None = setting(
+        None,
+        "generations at most (scipy's maxiter); none: "
+        f"{BUDGETS['prediction'][1]} by prediction, {BUDGETS['bench'][1]} by bench runs",
+        check=whole(1),
+    )
+    tol: float = setting(
+        0.01,
+        "stop when the population's objectives spread less than this, relative (scipy's tol)",
+        check=positive,
+    )
+    polish: bool = setting(
+        True,
+        "polish the best with scipy.optimize.minimize (Nelder-Mead, at most "
+        f"{POLISH_EVALS['prediction']} evaluations by prediction, "
+        f"{POLISH_EVALS['bench']} by bench runs)",
+    )
+    evaluate: str = setting(
+        "auto",
+        "auto: each candidate by the prediction where it applies, else a bench run; "
+        "bench: bench runs only",
+        check=_evaluate,
+    )
+    criteria: Criteria = setting(doc="the design criteria", factory=Criteria)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    def bounds(self) -> list[tuple[float, float]]:
+        return [self.kp_bounds, self.ki_bounds, self.kd_bounds]
+
+
+def with_gains(scenario: Scenario, gains: Sequence[float]) -> Scenario:
+    """``scenario`` with the PID gains ``(kp, ki, kd)``, named after them."""
+    kp, ki, kd = (float(g) for g in gains)
+    ecu = dataclasses.replace(scenario.ecu, kp=kp, ki=ki, kd=kd)
+    return dataclasses.replace(scenario, name=None, ecu=ecu)
+
+
+def _finite(value: Any) -> float | None:
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    return float(value) if ok else None
+
+
+def figures(m: StepMetrics | None, target: float) -> dict[str, float | None]:
+    """The three figures the criteria judge; ``None`` where one does not exist."""
+    if m is None:
+        return dict.fromkeys(CRITERIA)
+    try:
+        error = m.steady_state_error(target)
+    except (TypeError, ValueError):  # a steady state that does not exist
+        error = None
+    return {
+        "settling_time_s": _finite(getattr(m, "settling_time_s", None)),
+        "overshoot_pct": _finite(getattr(m, "overshoot_pct", None)),
+        "steady_state_error": _finite(error),
+    }
+
+
+def slacks(m: StepMetrics | None, target: float, criteria: Criteria) -> dict[str, float]:
+    """Each criterion's normalised slack ``(limit - figure) / limit``: > 0 met, <= 0 failed,
+    ``-inf`` where the figure does not exist (None, NaN, infinite)."""
+    out = {}
+    for name, value in figures(m, target).items():
+        limit = getattr(criteria, name)
+        out[name] = -math.inf if value is None else (limit - value) / limit
+    return out
+
+
+@dataclass
+class Candidate:
+    """One evaluated set of gains."""
+
+    gains: tuple[float, float, float]
+    how: str  #: "prediction", "bench", or "refused" (the bench would not build these gains)
+    reason: str | None  #: why not the prediction (or why refused); None by prediction
+    metrics: StepMetrics | None = field(repr=False)
+    slacks: dict[str, float]
+
+    @property
+    def margin(self) -> float:
+        """The smallest slack: > 0 iff every criterion is met."""
+        return min(self.slacks.values())
+
+    @property
+    def meets(self) -> bool:
+        return self.margin > 0
+
+    @property
+    def binding(self) -> str:
+        """The criterion nearest to failing (or failing by most)."""
+        return min(CRITERIA, key=lambda k: self.slacks[k])
+
+    @property
+    def objective(self) -> float:
+        """What the optimiser minimises: ``-margin``, the slacks raised to ``FLOOR``."""
+        return -min(max(s, FLOOR) for s in self.slacks.values())
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            **dict(zip(GAINS, self.gains, strict=True)),
+            "how": self.how,
+            "reason": self.reason,
+            "figures": None if self.metrics is None else self.metrics.figures(),
+            "slack": {k: (v if math.isfinite(v) else None) for k, v in self.slacks.items()},
+            "margin": self.margin if math.isfinite(self.margin) else None,
+            "meets": self.meets,
+            "binding": self.binding,
+        }
+
+
+def evaluate_gains(job: tuple[Scenario, Criteria, bool, tuple[float, float, float]]) -> Candidate:
+    """``(scenario, criteria, bench_only, gains)``: the candidate evaluated, by the
+    prediction where it applies (and ``bench_only`` is false), else by a bench run whose
+    log is thrown away. A module-level function, so that a process pool can run it."""
+    scenario, criteria, bench_only, gains = job
+    target = scenario.run.setpoint_m
+    try:
+        s = with_gains(scenario, gains)
+        if s.faults:
+            reason: str | None = "faults are injected"
+        elif bench_only:
+            reason = "bench runs asked for"
+        else:
+            reason = prediction_applies(s)
+        if reason is None:
+            m = predict_metrics(s)
+            return Candidate(gains, "prediction", None, m, slacks(m, target, criteria))
+        with running(), tempfile.TemporaryDirectory(prefix="hilbench-tune-") as tmp:
+            m = run_scenario(s, Path(tmp) / "run.log").bench
+        return Candidate(gains, "bench", reason, m, slacks(m, target, criteria))
+    except BenchError as err:  # gains the ECU refuses (a coefficient its fixed point lacks)
+        return Candidate(gains, "refused", str(err), None, slacks(None, target, criteria))
+
+
+def _rounded(gains: Iterable[float], digits: int = DIGITS) -> tuple[float, float, float]:
+    kp, ki, kd = (float(f"{g:.{digits}g}") for g in gains)
+    return kp, ki, kd
+
+
+@dataclass
+class TuneResult:
+    """What ``tune`` found."""
+
+    scenario: Scenario  #: the base: the scenario as given, its own gains
+    config: TuneConfig
+    mode: str  #: "prediction" or "bench": which budget, and why
+    mode_reason: str | None  #: why bench runs (the prediction's reason on the given gains)
+    popsize: int
+    maxiter: int
+    best: Candidate  #: the winner
+    generations: int
+    message: str  #: differential evolution's
+    polished: bool  #: the polish improved on differential evolution's best
+    seeded: bool  #: the given gains were in the first generation
+    evaluations: dict[str, int]  #: candidates evaluated, by how
+    history: list[dict[str, Any]]  #: per generation: the best so far
+
+    @property
+    def meets(self) -> bool:
+        return self.best.meets
+
+    def to_dict(self) -> dict[str, Any]:
+        c = self.config
+        return {
+            "objective": "maximise min over the criteria of (limit - figure) / limit",
+            "mode": self.mode,
+            "mode_reason": self.mode_reason,
+            "bounds": dict(zip(GAINS, [list(b) for b in c.bounds()], strict=True)),
+            "seed": c.seed,
+            "popsize": self.popsize,
+            "maxiter": self.maxiter,
+            "tol": c.tol,
+            "polish": c.polish,
+            "evaluate": c.evaluate,
+            "generations": self.generations,
+            "message": self.message,
+            "polished": self.polished,
+            "seeded_with_given_gains": self.seeded,
+            "evaluations": self.evaluations,
+            "best": self.best.to_dict(),
+            "history": self.history,
+        }
+
+
+class _Population:
+    """The map differential evolution evaluates a generation with (its ``workers``): every
+    candidate by ``evaluate_gains``, in ``executor`` if given, results in order. DE hands
+    over its wrapper of ``_objective``, the same function; this calls ``evaluate_gains``
+    itself to keep each candidate's figures and how they were found."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        criteria: Criteria,
+        bench_only: bool,
+        executor: Executor | None,
+        workers: int,
+    ) -> None:
+        self.scenario, self.criteria, self.bench_only = scenario, criteria, bench_only
+        self.executor, self.workers = executor, max(1, workers)
+        self.seen: list[Candidate] = []
+
+    def evaluate(self, points: Iterable[Sequence[float]]) -> list[Candidate]:
+        jobs = [(self.scenario, self.criteria, self.bench_only, _rounded(x)) for x in points]
+        if self.executor is None:
+            out = [evaluate_gains(j) for j in jobs]
+        else:
+            chunk = max(1, len(jobs) // (4 * self.workers))
+            out = list(self.executor.map(evaluate_gains, jobs, chunksize=chunk))
+        self.seen += out
+        return out
+
+    def __call__(self, func: Callable[[Any], float], points: Iterable[Any]) -> list[float]:
+        return [c.objective for c in self.evaluate(points)]
+
+    def one(self, x: Sequence[float]) -> float:
+        """One candidate, here: the polish's evaluations."""
+        return self.evaluate([x])[0].objective
+
+    def best(self) -> Candidate:
+        """The best seen; the first of equals (deterministic)."""
+        return min(self.seen, key=lambda c: c.objective)
+
+
+def _objective(x: Sequence[float]) -> float:  # pragma: no cover - see _Population
+    raise AssertionError("evaluated by _Population")
+
+
+def tune(
+    base: Scenario,
+    config: TuneConfig | None = None,
+    *,
+    executor: Executor | None = None,
+    workers: int = 1,
+    progress: Callable[[str], None] | None = None,
+) -> TuneResult:
+    """Search the gains that meet ``config.criteria`` on ``base`` with the largest margin
+    (see the module docstring). ``executor``: where candidates are evaluated (a process
+    pool of ``workers``; default here, one at a time). ``progress``: called with a line
+    per generation."""
+    config = config or TuneConfig(criteria=PAPER_CRITERIA)
+    bench_only = config.evaluate == "bench"
+    if bench_only:
+        mode_reason: str | None = "bench runs asked for"
+    elif base.faults:
+        mode_reason = "faults are injected"
+    else:
+        mode_reason = prediction_applies(base)
+    mode = "prediction" if mode_reason is None else "bench"
+    popsize = config.popsize or BUDGETS[mode][0]
+    maxiter = config.maxiter or BUDGETS[mode][1]
+    bounds = config.bounds()
+    given = tuple(getattr(base.ecu, g) for g in GAINS)
+    seeded = all(lo <= g <= hi for g, (lo, hi) in zip(given, bounds, strict=True))
+    population = _Population(base, config.criteria, bench_only, executor, workers)
+    history: list[dict[str, Any]] = []
+
+    def generation(intermediate_result: Any) -> None:
+        best = population.best()
+        history.append(
+            {
+                "generation": len(history) + 1,
+                "evaluated": len(population.seen),
+                **dict(zip(GAINS, best.gains, strict=True)),
+                "margin": best.margin if math.isfinite(best.margin) else None,
+            }
+        )
+        if progress is not None:
+            kp, ki, kd = best.gains
+            progress(
+                f"generation {len(history)}/{maxiter}: best PID {kp:.4g}/{ki:.4g}/{kd:.4g}, "
+                f"margin {best.margin:.4f}; {len(population.seen)} evaluated"
+            )
+
+    result = differential_evolution(
+        _objective,
+        bounds,
+        popsize=popsize,
+        maxiter=maxiter,
+        tol=config.tol,
+        rng=np.random.default_rng(config.seed),
+        polish=False,
+        updating="deferred",
+        workers=population,
+        x0=list(given) if seeded else None,
+        callback=generation,
+    )
+    de_best = population.best()
+    polished = False
+    if config.polish:
+        if progress is not None:
+            progress(f"polishing from PID {'/'.join(f'{g:.4g}' for g in de_best.gains)}")
+        minimize(
+            population.one,
+            np.array(de_best.gains),
+            method="Nelder-Mead",
+            bounds=bounds,
+            options={"maxfev": POLISH_EVALS[mode], "xatol": 1e-3, "fatol": 1e-4},
+        )
+        polished = population.best().objective < de_best.objective
+    best = population.best()
+    counts = {how: 0 for how in ("prediction", "bench", "refused")}
+    for c in population.seen:
+        counts[c.how] += 1
+    return TuneResult(
+        scenario=base,
+        config=config,
+        mode=mode,
+        mode_reason=mode_reason,
+        popsize=popsize,
+        maxiter=maxiter,
+        best=best,
+        generations=int(result.nit),
+        message=str(result.message),
+        polished=polished,
+        seeded=seeded,
+        evaluations=counts,
+        history=history,
+    )
