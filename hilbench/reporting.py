@@ -454,7 +454,7 @@ def tune_report(
     lines += ["", head]
     for key, run, label in (
         ("given", given, f"{given.scenario.label} (given)"),
-        ("tuned", tuned, f"{tuned.scenario.label} (new)"),
+        ("tuned", tuned, f"{tuned.scenario.label} ({'new' if result.meets else 'best found'})"),
     ):
         pred, why_not = predicted[key]
         rows = [("predicted", pred)] if pred is not None else []
@@ -498,6 +498,6 @@ def tune_report(
         shown = "none" if value is None else f"{value:.4g}"
         lines.append(
             f"  no gains within the bounds met the criteria: {binding} binds (the best found "
-            f"has {shown}, the criterion is < {limits[binding]:g}); the best found is above"
+            f"has {shown}, the criterion is < {limits[binding]:g})"
         )
     return "\n".join(lines)

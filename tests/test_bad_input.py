@@ -322,6 +322,19 @@ CASES: list[tuple[str, list[str], str]] = [
     (HB, ["margin", "--parameters", "frob"], "--parameters"),
     (HB, ["margin", "--tolerance", "overshoot"], "--tolerance"),
     (HB, ["margin", "--jobs", "-1"], "--jobs"),
+    (HB, ["tune", "--dbc", "{tmp}/missing.dbc"], "{tmp}/missing.dbc"),
+    (HB, ["tune", "--kp-bounds", "5,1"], "--kp-bounds"),
+    (HB, ["tune", "--kd-bounds=-1,2"], "--kd-bounds"),
+    (HB, ["tune", "--ki-bounds", "fast"], "--ki-bounds"),
+    (HB, ["tune", "--maxiter", "0"], "--maxiter"),
+    (HB, ["tune", "--popsize", "1.5"], "--popsize"),
+    (HB, ["tune", "--tol", "-0.1"], "--tol"),
+    (HB, ["tune", "--search-seed", "-1"], "--search-seed"),
+    (HB, ["tune", "--evaluate", "guess"], "--evaluate"),
+    (HB, ["tune", "--max-overshoot", "0"], "--max-overshoot"),
+    (HB, ["tune", "--max-settling", "nan"], "--max-settling"),
+    (HB, ["tune", "--jobs", "0"], "--jobs"),
+    (HB, ["tune", "--ecu-period", "0"], "--ecu-period"),
     (HB, ["gateway", "--from", "socketcan:vcan0"], "--to"),
     (HB, ["gateway", "--from", "a", "--to", "b", "--duration", "0"], "--duration"),
     # --fault in real time: the gateway applies it; what a gateway cannot do is refused
@@ -433,7 +446,7 @@ def test_bad_input_is_one_line_exit_2_no_traceback(case, tmp_path, capsys):
     args = _materialise(tmp_path, args)
     culprit = culprit.replace(TMP, str(tmp_path))
     if who == HB:
-        if args[0] in ("run", "paper", "margin", "sweep"):
+        if args[0] in ("run", "paper", "margin", "tune", "sweep"):
             args = [*args, "--out", str(tmp_path / "out")]
         try:
             status = main(args)
