@@ -68,7 +68,9 @@ class Criteria:
     A settings section (``nodekit.settings``): ``hilbench tune``'s criteria options are
     views of these fields."""
 
-    settling_time_s: float = setting(2.0, "settling time (2 % band) below this, s", check=positive)
+    settling_time_s: float = setting(
+        2.0, "settling time (into a band of 2 percent of the step) below this, s", check=positive
+    )
     overshoot_pct: float = setting(5.0, "overshoot below this, percent of the step", check=positive)
     steady_state_error: float = setting(
         0.01, "steady-state error below this, a fraction of the step", check=positive

@@ -13,6 +13,7 @@ from .margin import PARAMETERS, MarginResult
 from .metrics import PAPER_CRITERIA, StepMetrics
 from .scenario import RunResult, Scenario
 from .traffic import losses
+from .tune import CRITERIA, TuneResult, figures, slacks
 
 __all__ = [
     "actuator_report",
@@ -26,6 +27,7 @@ __all__ = [
     "paper_table",
     "quantisation_line",
     "run_report",
+    "tune_report",
 ]
 
 
@@ -403,7 +405,7 @@ def _cell(v: float | None, digits: int) -> str:
 
 
 def tune_report(
-    result: Any,
+    result: TuneResult,
     *,
     given: RunResult,
     tuned: RunResult,
@@ -414,8 +416,6 @@ def tune_report(
 ) -> str:
     """``hilbench tune``'s text: the search, the given and the new gains' figures
     (predicted and on the bench), each criterion's slack, the new gains' margins."""
-    from .tune import CRITERIA, figures, slacks
-
     s = tuned.scenario
     c = result.config.criteria
     target = s.run.setpoint_m
@@ -478,10 +478,16 @@ def tune_report(
     for k in CRITERIA:
         label, unit, scale = _CRITERIA_TEXT[k]
         v = measured[k]
-        spare = "" if not math.isfinite(v) else f" ({v * limits[k] * scale:.3g} {unit} to spare)"
+        amount = abs(v * limits[k] * scale)
+        spare = (
+            ""
+            if not math.isfinite(v)
+            else f" ({amount:.3g} {unit} {'to spare' if v > 0 else 'over'})"
+        )
         parts.append(f"{label} {v:.3f}{spare}")
-    lines += ["", "  slack of the new gains on the bench: " + ", ".join(parts)]
     meets = min(measured.values()) > 0
+    whose = "the new gains" if meets else "the best found"
+    lines += ["", f"  slack of {whose} on the bench: " + ", ".join(parts)]
     binding = min(CRITERIA, key=lambda k: measured[k])
     if meets:
         lines.append(f"  nearest to failing: {binding}")

@@ -21,8 +21,9 @@ what is reported), so that a diverging candidate does not dominate the populatio
 **The optimiser** is scipy's: ``scipy.optimize.differential_evolution`` (``rng`` = the
 seed, ``updating='deferred'``, the given gains in the first generation where they are
 within the bounds), then, unless told not to, ``scipy.optimize.minimize`` (Nelder-Mead
-within the bounds) from its best. The same seed gives the same gains, whatever the number
-of workers: a generation is evaluated as a whole and its results kept in order.
+within the bounds) from its best. Every candidate's gains are rounded to ``DIGITS``
+significant digits before they are evaluated. The same seed gives the same gains, whatever
+the number of workers: a generation is evaluated as a whole and its results kept in order.
 
 **Each candidate** is evaluated exactly: by the discrete-time prediction
 (``hilbench.predict``, about 3 ms at a 10 ms period) where it applies to that candidate,
@@ -309,8 +310,9 @@ class TuneResult:
 class _Population:
     """The map differential evolution evaluates a generation with (its ``workers``): every
     candidate by ``evaluate_gains``, in ``executor`` if given, results in order. DE hands
-    over its wrapper of ``_objective``, the same function; this calls ``evaluate_gains``
-    itself to keep each candidate's figures and how they were found."""
+    over its wrapper of ``one``, which evaluates a single candidate the same way; the map
+    evaluates the generation as a whole instead, keeping each candidate's figures and how
+    they were found."""
 
     def __init__(
         self,
@@ -344,10 +346,6 @@ class _Population:
     def best(self) -> Candidate:
         """The best seen; the first of equals (deterministic)."""
         return min(self.seen, key=lambda c: c.objective)
-
-
-def _objective(x: Sequence[float]) -> float:  # pragma: no cover - see _Population
-    raise AssertionError("evaluated by _Population")
 
 
 def tune(
@@ -397,7 +395,7 @@ def tune(
             )
 
     result = differential_evolution(
-        _objective,
+        population.one,
         bounds,
         popsize=popsize,
         maxiter=maxiter,

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
@@ -190,17 +191,30 @@ def _full_voltage_time_to(level_m, supply_v, duration_s=5.0):
     return math.inf
 
 
+def test_help_states_the_defaults(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["tune", "--help"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    assert "--kp-bounds" in out and "--max-overshoot" in out and "(default: 0.01)" in out
+
+
 @pytest.mark.slow
-def test_no_gains_meet_with_a_supply_too_small_exit_1_naming_settling(tmp_path, capsys):
-    # With 2.05 V at most, even full voltage from the step reaches the 2 % band (0.98 m)
-    # only after 2 s: no gains can settle a 1 m step in time.
-    assert _full_voltage_time_to(0.98, 2.05) > SETTLING_S
+def test_no_gains_meet_with_a_supply_too_small_exits_1_naming_settling(
+    tmp_path, capsys, monkeypatch
+):
+    # A passing run ends within 1 % of 1 m and settles into 2 % of where it ends: its band
+    # starts at 0.98 x 0.99 m at the lowest. With 2.03 V at most, even full voltage from the
+    # step gets there only after 2 s, so no gains can settle in time (with 2.05 V it takes
+    # 1.997 s, and the search finds gains that do).
+    assert _full_voltage_time_to(0.98 * 0.99, 2.03) > SETTLING_S
     json_path = tmp_path / "tune.json"
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)  # progress goes to a terminal
     status = main(
         [
             "tune",
             "--ecu-period", "0.01",
-            "--supply", "0,2.05",
+            "--supply", "0,2.03",
             "--duration", "3",
             "--popsize", "2",
             "--maxiter", "1",
@@ -209,8 +223,10 @@ def test_no_gains_meet_with_a_supply_too_small_exit_1_naming_settling(tmp_path, 
             "--json", str(json_path),
         ]
     )  # fmt: skip
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
     assert status == 1, out
+    assert "hilbench tune: generation 1/1: best PID" in captured.err
     assert "settling_time_s binds" in out
     data = json.loads(json_path.read_text())
     assert data["tune"]["best"]["binding"] == "settling_time_s"
@@ -224,7 +240,9 @@ def test_the_command_verifies_the_winner_and_searches_its_margins(tmp_path, caps
     args = ["tune", "--ecu-period", "0.01", "--duration", "3", "--popsize", "4"]
     args += ["--maxiter", "4", "--out", str(tmp_path / "out"), "--json", str(json_path)]
     assert main(args) == 0
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
+    assert captured.err == ""  # not a terminal: no progress lines
     data = json.loads(json_path.read_text())
     given, tuned = data["runs"]
     assert (given["kp"], given["ki"], given["kd"]) == PAPER_GAINS

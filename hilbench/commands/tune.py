@@ -4,6 +4,7 @@ with the largest margin; verified by a bench run (see ``hilbench.tune``)."""
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from concurrent.futures import Executor, ProcessPoolExecutor
@@ -184,8 +185,8 @@ def _main(args: argparse.Namespace) -> int:
             **result.to_dict(),
             "verified": {
                 "meets": meets,
-                "slack": measured,
-                "given_slack": slacks(given.bench, target, c),
+                "slack": _json(measured),
+                "given_slack": _json(slacks(given.bench, target, c)),
             },
         },
         margins=[m.to_dict() for m in margins],
@@ -203,6 +204,11 @@ def _main(args: argparse.Namespace) -> int:
     )
     print(f"  logs: {runs_dir}   json: {json_path}")
     return 0 if meets else 1
+
+
+def _json(slack: dict[str, float]) -> dict[str, float | None]:
+    """Slacks for JSON, which has no infinity: a figure that does not exist is null."""
+    return {k: (v if math.isfinite(v) else None) for k, v in slack.items()}
 
 
 def _progress(line: str) -> None:
