@@ -31,7 +31,7 @@ can be computed exactly instead of simulated frame by frame:
    sub-intervals) on the bench's probe grid from the step instant, and the metrics come
    from the one metrics function, ``hilbench.metrics.step_metrics``, as for the bench.
 
-``prediction_applies`` says, in one line, why a scenario is outside this (jitter, loss,
+``prediction_applies`` says, in one line, why a scenario is outside this (faults, jitter, loss,
 non-commensurate periods, a wire whose contention makes the delay vary, output limits or a
 supply that clip, another DBC, quantisation or fixed-point settings, ...).
 """
@@ -461,6 +461,8 @@ def discrete_loop(
 
 def _static_reason(scenario: Scenario) -> str | None:
     """What makes a scenario non-linear before anything is computed."""
+    if scenario.faults:
+        return "faults are injected"
     if scenario.run.setpoint_before_m != 0.0:
         return "the setpoint before the step is not 0 (the loop starts from rest at 0)"
     default_dbc = Path(pump_dbc.DBC_PATH).resolve()

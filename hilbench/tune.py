@@ -241,12 +241,7 @@ def evaluate_gains(job: tuple[Scenario, Criteria, bool, tuple[float, float, floa
     target = scenario.run.setpoint_m
     try:
         s = with_gains(scenario, gains)
-        if s.faults:
-            reason: str | None = "faults are injected"
-        elif bench_only:
-            reason = "bench runs asked for"
-        else:
-            reason = prediction_applies(s)
+        reason = "bench runs asked for" if bench_only else prediction_applies(s)
         if reason is None:
             m = predict_metrics(s)
             return Candidate(gains, "prediction", None, m, slacks(m, target, criteria))
@@ -362,12 +357,7 @@ def tune(
     per generation."""
     config = config or TuneConfig(criteria=PAPER_CRITERIA)
     bench_only = config.evaluate == "bench"
-    if bench_only:
-        mode_reason: str | None = "bench runs asked for"
-    elif base.faults:
-        mode_reason = "faults are injected"
-    else:
-        mode_reason = prediction_applies(base)
+    mode_reason = "bench runs asked for" if bench_only else prediction_applies(base)
     mode = "prediction" if mode_reason is None else "bench"
     popsize = config.popsize or BUDGETS[mode][0]
     maxiter = config.maxiter or BUDGETS[mode][1]

@@ -84,8 +84,6 @@ def _prediction(scenario: Scenario, attach: bool) -> tuple[StepMetrics | None, s
     does not apply, why. Attached runs have no scenario of their own to predict."""
     if attach:
         return None, "attached to nodes whose settings are their own"
-    if scenario.faults:
-        return None, "faults are injected"
     reason = prediction_applies(scenario)
     return (None, reason) if reason else (predict_metrics(scenario), None)
 

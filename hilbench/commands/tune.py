@@ -117,8 +117,7 @@ def _margins(winner: Scenario, criteria: Criteria, executor: Executor | None) ->
 
 
 def _prediction(s: Scenario) -> tuple[Any, str | None]:
-    if s.faults:
-        return None, "faults are injected"
+    """The predicted figures of ``s``, or why there are none."""
     reason = prediction_applies(s)
     return (None, reason) if reason else (predict_metrics(s), None)
 
