@@ -31,13 +31,14 @@ can be computed exactly instead of simulated frame by frame:
    sub-intervals) on the bench's probe grid from the step instant, and the metrics come
    from the one metrics function, ``hilbench.metrics.step_metrics``, as for the bench.
 
-``prediction_applies`` says, in one line, why a scenario is outside this (jitter, loss,
+``prediction_applies`` says, in one line, why a scenario is outside this (faults, jitter, loss,
 non-commensurate periods, a wire whose contention makes the delay vary, output limits or a
 supply that clip, another DBC, quantisation or fixed-point settings, ...).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -71,6 +72,8 @@ __all__ = [
 #: The augmented state carries one held voltage per whole period of delay; beyond this many
 #: the matrices grow past what is worth iterating (a 25 ms delay at a 10 us period).
 MAX_DELAY_PERIODS = 400
+#: Sampling instants ``DiscreteLoop.response`` computes in one product.
+_BLOCK = 32
 
 
 @dataclass(frozen=True)
@@ -124,15 +127,25 @@ class DiscreteLoop:
     def response(self, r: float, n: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``n`` sampling instants of the step to ``r``: the plant states ``(n, 3)`` at the
         sampling instants and the voltages ``(n,)`` computed there."""
-        a, b, f, g = self.a, self.b * r, self.f, self.g * r
-        z = np.zeros(len(a))
-        xs = np.empty((n, 3))
-        us = np.empty(n)
-        for k in range(n):
-            xs[k] = z[:3]
-            us[k] = f @ z + g
-            z = a @ z + b
-        return xs, us
+        # In blocks of ``_BLOCK`` instants: from the state ``z[s]`` at a block's start,
+        # ``z[s + j] = a^j z[s] + (a^(j-1) + ... + 1) b`` for every j of the block in one
+        # product (a Python loop over single instants spent 13 us an instant in numpy's call
+        # overhead; a tuner evaluates thousands of loops).
+        size = len(self.a)
+        block = min(_BLOCK, max(n, 1))
+        powers = np.empty((block + 1, size, size))  # a^0 .. a^block
+        sums = np.zeros((block + 1, size))  # (a^(j-1) + ... + 1) b r
+        powers[0] = np.eye(size)
+        for j in range(block):
+            powers[j + 1] = self.a @ powers[j]
+            sums[j + 1] = self.a @ sums[j] + self.b * r
+        zs = np.empty((n, size))
+        z = np.zeros(size)
+        for s in range(0, n, block):
+            m = min(block, n - s)
+            zs[s : s + m] = powers[:m] @ z + sums[:m]
+            z = powers[m] @ z + sums[m]
+        return zs[:, :3].copy(), zs @ self.f + self.g * r
 
 
 @dataclass
@@ -448,6 +461,8 @@ def discrete_loop(
 
 def _static_reason(scenario: Scenario) -> str | None:
     """What makes a scenario non-linear before anything is computed."""
+    if scenario.faults:
+        return "faults are injected"
     if scenario.run.setpoint_before_m != 0.0:
         return "the setpoint before the step is not 0 (the loop starts from rest at 0)"
     default_dbc = Path(pump_dbc.DBC_PATH).resolve()
@@ -547,8 +562,29 @@ def _seconds(ns: NDArray[np.int64]) -> NDArray[np.float64]:
     return np.asarray(ns * 1e-9, dtype=np.float64)
 
 
+@dataclass(frozen=True)
+class _Setup:
+    """What a prediction needs that the gains do not change: the nodes (their periods, the
+    ECU's limits, the DBC), the loop's timing, the setpoint as the ECU decodes it, and the
+    probe grid. A tuner asks for thousands of gains on one timing: this is computed once."""
+
+    nodes: BenchNodes
+    timing: LoopTiming
+    r: float  #: the setpoint after the step, m, as the ECU decodes it from the frame
+    probes_ns: NDArray[np.int64] = field(repr=False)
+
+
+def _without_gains(scenario: Scenario) -> Scenario:
+    """``scenario`` with the gains (and the name, which only labels it) set aside: the key
+    of everything ``_setup`` computes."""
+    ecu = dataclasses.replace(scenario.ecu, kp=0.0, ki=0.0, kd=0.0)
+    return dataclasses.replace(scenario, name=None, ecu=ecu)
+
+
 @lru_cache(maxsize=16)
-def _attempt(scenario: Scenario) -> Prediction | str:
+def _setup(scenario: Scenario) -> _Setup | str:
+    """The gain-independent part of a prediction of ``scenario`` (see ``_without_gains``),
+    or the one-line reason it does not apply whatever the gains."""
     reason = _static_reason(scenario)
     if reason is not None:
         return reason
@@ -559,12 +595,34 @@ def _attempt(scenario: Scenario) -> Prediction | str:
     timing = _timing(scenario, nodes)
     if isinstance(timing, str):
         return timing
-    period = timing.period_ns
-    if timing.delay_ns // period > MAX_DELAY_PERIODS:
+    if timing.delay_ns // timing.period_ns > MAX_DELAY_PERIODS:
         return (
             f"the delay is more than {MAX_DELAY_PERIODS} ECU periods "
             "(the augmented state would be too large)"
         )
+    # The setpoint as the ECU decodes it from the frame (0.1 mm steps in pump.dbc); the mode
+    # is only there because the frame needs one.
+    # (any key: only the setpoint's quantisation is wanted here)
+    codec = pump_dbc.FrameCodec(nodes.db, "LevelSetpoint", key=pump_dbc.secoc.VIRTUAL_TIME_KEY)
+    mode = min(int(k) for k in codec.message.get_signal_by_name("Mode").choices or {0: ""})
+    frame = codec.encode({"Setpoint": scenario.run.setpoint_m, "Mode": mode})
+    r = float(codec.decode(frame)["Setpoint"])
+    probe = timing.probe_period_ns
+    first_probe = -(-timing.step_ns // probe)
+    probes = np.arange(first_probe, timing.end_ns // probe + 1, dtype=np.int64) * probe
+    if probes.size < 2:
+        return "the run is too short for a step response"
+    probes.flags.writeable = False  # shared through the cache
+    return _Setup(nodes=nodes, timing=timing, r=r, probes_ns=probes)
+
+
+@lru_cache(maxsize=16)
+def _attempt(scenario: Scenario) -> Prediction | str:
+    setup = _setup(_without_gains(scenario))
+    if isinstance(setup, str):
+        return setup
+    nodes, timing, r, probes = setup.nodes, setup.timing, setup.r, setup.probes_ns
+    period = timing.period_ns
     model = nodes.plant.model
     e = scenario.ecu
     loop = discrete_loop(
@@ -578,19 +636,7 @@ def _attempt(scenario: Scenario) -> Prediction | str:
         derivative_filter_s=e.derivative_filter_s,
         open_loop=scenario.run.open_loop,
     )
-    # The setpoint as the ECU decodes it from the frame (0.1 mm steps in pump.dbc); the mode
-    # is only there because the frame needs one.
-    # (any key: only the setpoint's quantisation is wanted here)
-    codec = pump_dbc.FrameCodec(nodes.db, "LevelSetpoint", key=pump_dbc.secoc.VIRTUAL_TIME_KEY)
-    mode = min(int(k) for k in codec.message.get_signal_by_name("Mode").choices or {0: ""})
-    frame = codec.encode({"Setpoint": scenario.run.setpoint_m, "Mode": mode})
-    r = float(codec.decode(frame)["Setpoint"])
     s0 = timing.first_control_ns - timing.age_ns  # the first sample the new setpoint meets
-    probe = timing.probe_period_ns
-    first_probe = -(-timing.step_ns // probe)
-    probes = np.arange(first_probe, timing.end_ns // probe + 1, dtype=np.int64) * probe
-    if probes.size < 2:
-        return "the run is too short for a step response"
     n = int((probes[-1] - s0) // period) + 1
     xs, us = loop.response(r, n)
     reason = _limit_reason(scenario, nodes, us, xs[:, 2], loop)
