@@ -23,6 +23,7 @@ from cantools.database.can import Database, Message, Signal
 import pump_dbc
 
 from .errors import ConfigError, DbcError
+from .outputs import write_atomic
 
 __all__ = [
     "VARIANTS",
@@ -294,14 +295,9 @@ def dbc_text(db: Database) -> str:
 
 
 def write_dbc(db: Database, path: str | Path) -> Path:
-    """Write ``db`` to ``path`` as DBC text; a ``ConfigError`` naming the file if it cannot."""
-    path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(dbc_text(db))
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot write the DBC: {err.strerror}") from err
-    return path
+    """Write ``db`` to ``path`` as DBC text, whole or not at all; an ``OutputError``
+    naming the file if it cannot."""
+    return write_atomic(path, dbc_text(db), what="the DBC")
 
 
 @dataclass(frozen=True)

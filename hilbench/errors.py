@@ -16,6 +16,7 @@ __all__ = [
     "DbcError",
     "LogError",
     "NodeStalledError",
+    "OutputError",
     "RuntimeFault",
 ]
 
@@ -37,6 +38,12 @@ class DbcError(BenchError):
 
 class LogError(BenchError):
     """A CAN log that cannot be read, or holds nothing the command needs (names the file)."""
+
+
+class OutputError(BenchError):
+    """An output that cannot be written: a full disk, a read-only folder, no permission, a
+    folder another hilbench writes to, a symbolic link inside the output folder, or a path
+    that is one of the command's inputs (names the file)."""
 
 
 class BusOpenError(BenchError):

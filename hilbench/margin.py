@@ -23,8 +23,9 @@ every run is a full virtual-time bench run, with the log thrown away.
 
 from __future__ import annotations
 
+import contextlib
 import math
-import tempfile
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -185,8 +186,9 @@ def find_margin(
         raise ConfigError(f"tolerance for {parameter.name} must be {need}, got {tol!r}")
     start = parameter.get(base)
     trials: list[Trial] = []
-    with tempfile.TemporaryDirectory(prefix="hilbench-margin-") as tmp:
-        log = Path(tmp) / "run.log"
+    # The runs' logs are thrown away: none is written (a temporary file named after an
+    # interruption would be gone already).
+    with contextlib.nullcontext(Path(os.devnull)) as log:
 
         def trial(value: float) -> Trial:
             result = run(parameter.set(base, value) if value != start else base, log)

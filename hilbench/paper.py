@@ -11,7 +11,7 @@ from .pool import bounded, running
 from .scenario import RunResult, run_scenario, slug
 from .settings import PRESETS, Scenario
 
-__all__ = ["PAPER_CASES", "SETPOINT_M", "PaperCase", "paper_scenarios", "run_paper"]
+__all__ = ["PAPER_CASES", "SETPOINT_M", "PaperCase", "log_path", "paper_scenarios", "run_paper"]
 
 #: The paper's reference: a unit step of the level, in metres.
 SETPOINT_M = 1.0
@@ -73,6 +73,11 @@ def _run_one(job: tuple[Scenario, Path]) -> RunResult:
         return run_scenario(scenario, log)
 
 
+def log_path(out: Path, scenario: Scenario) -> Path:
+    """Where ``run_paper`` writes the log of ``scenario``: ``out/runs/<slug>.log``."""
+    return out / "runs" / f"{slug(scenario.label)}.log"
+
+
 def run_paper(
     scenarios: list[Scenario],
     out: Path,
@@ -84,7 +89,7 @@ def run_paper(
 
     At most ``window`` runs are handed to the executor at a time (``hilbench.pool.bounded``).
     """
-    jobs = [(s, out / "runs" / f"{slug(s.label)}.log") for s in scenarios]
+    jobs = [(s, log_path(out, s)) for s in scenarios]
     if executor is None:
         return [_run_one(job) for job in jobs]
     results: list[RunResult | None] = [None] * len(jobs)

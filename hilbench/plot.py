@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .outputs import write_atomic
+
 __all__ = ["plot_step_responses"]
 
 
@@ -39,8 +41,7 @@ def plot_step_responses(
     ax.grid(True, alpha=0.3)
     ax.legend(loc="lower right", fontsize=9, title=legend_title, title_fontsize=8)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    try:
+        return write_atomic(path, lambda f: fig.savefig(f, format="png"))
+    finally:
+        plt.close(fig)

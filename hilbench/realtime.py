@@ -35,6 +35,7 @@ from .dbc import write_dbc
 from .errors import BusBusyError, BusOpenError, ConfigError, NodeStalledError
 from .faults import GatewayFaults
 from .gateway import Gateway, gateway_specs, open_gateway_bus
+from .outputs import write_atomic
 from .recorder import Recorder
 from .scenario import (
     BenchNodes,
@@ -369,10 +370,11 @@ def node_commands(
     if scenario.dbc.resolutions and dbc is None:
         raise ValueError("node_commands: a scenario with resolutions needs the derived DBC's file")
     resolved = scenario.resolved()
-    Path(scenario_file).write_text(
+    write_atomic(
+        scenario_file,
         resolved.to_toml(
             header="the scenario of a real-time run's node processes (written by hilbench)"
-        )
+        ),
     )
     py = [sys.executable, "-m"]
     path = dbc if dbc is not None else scenario.dbc.file
@@ -557,11 +559,7 @@ def load_freshness(path: Path) -> int:
 
 
 def save_freshness(path: Path, value: int) -> None:
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(f"{value}\n")
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot write the command freshness: {err.strerror}") from None
+    write_atomic(path, f"{value}\n", what="the command freshness")
 
 
 def _process_commands(

@@ -15,6 +15,7 @@ It is one python-can ``Listener``: ``can.Logger`` picks the writer from the file
 
 from __future__ import annotations
 
+import contextlib
 import os
 from array import array
 from pathlib import Path
@@ -24,7 +25,8 @@ import numpy as np
 from cantools.database.can import Message
 
 from .columns import signal_column
-from .errors import ConfigError
+from .errors import ConfigError, OutputError
+from .outputs import check_no_symlink, cut_to_last_line, log_started, write_error
 from .traffic import TrafficStats
 
 __all__ = ["Recorder"]
@@ -75,13 +77,16 @@ class Recorder(can.Listener):
                 "a streaming recorder reads the level back from its log: "
                 f"give a file, not {os.devnull}"
             )
+        check_no_symlink(self.path)  # open() would write where the link points
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._writer = _open_writer(self.path)
         except ValueError as err:  # python-can names the suffixes it writes
             raise ConfigError(f"{self.path}: {err}") from err
         except OSError as err:
-            raise ConfigError(f"{self.path}: cannot write: {err.strerror}") from err
+            raise write_error(self.path, err) from err
+        log_started(self.path)
+        self._stopped = False
         self._write = self._writer.on_message_received
         self._level = level_message
         self._level_signal = level_signal
@@ -96,7 +101,10 @@ class Recorder(can.Listener):
             self.on_message_received = self._stream  # type: ignore[method-assign]
 
     def on_message_received(self, msg: can.Message) -> None:
-        self._write(msg)
+        try:
+            self._write(msg)
+        except OSError as err:
+            self._failed(err)
         frame_id = msg.arbitration_id
         self._append_id(frame_id)
         if frame_id == self._level_id:
@@ -104,12 +112,31 @@ class Recorder(can.Listener):
             self._payloads.append(bytes(msg.data))
 
     def _stream(self, msg: can.Message) -> None:
-        self._write(msg)
+        try:
+            self._write(msg)
+        except OSError as err:
+            self._failed(err)
         self._add(msg.timestamp, msg.arbitration_id, msg.data)  # read, not kept: no copy
 
     def stop(self) -> None:
         """Flush and close the log (idempotent)."""
-        self._writer.stop()
+        if self._stopped:
+            return
+        try:
+            self._writer.stop()
+        except OSError as err:
+            self._failed(err)
+        self._stopped = True
+
+    def _failed(self, err: OSError) -> OutputError:
+        """The log cannot be written on (a full disk): close it, cut it back to its last
+        whole line, and raise the one line that says so."""
+        self._stopped = True
+        # The buffer that did not fit is dropped; the file is closed regardless.
+        with contextlib.suppress(OSError, ValueError):
+            self._writer.stop()
+        cut_to_last_line(self.path)
+        raise write_error(self.path, err, "the log (it ends at its last whole line)") from err
 
     def counts(self) -> dict[int, int]:
         """Frames per id."""

@@ -16,13 +16,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
 from .errors import ConfigError
 from .metrics import PAPER_CRITERIA, StepMetrics
+from .outputs import write_atomic
 from .scenario import RunResult
 from .settings import Scenario
 
@@ -141,22 +141,10 @@ def write_json(
 ) -> None:
     """The command's JSON file, written whole or not at all (a temporary file beside it,
     then renamed): ``settings`` (the resolved scenario), ``mode``, ``runs`` and ``tables``.
-    ``ConfigError`` naming ``option`` if it cannot be written."""
+    ``OutputError`` naming the file if it cannot be written (``hilbench.outputs``)."""
     data: dict[str, Any] = {"settings": scenario.resolved().to_dict()}
     if mode is not None:
         data["mode"] = mode
     data["runs"] = [r.to_dict() for r in runs]
     data.update(tables)
-    text = json.dumps(data, indent=2) + "\n"
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(text)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-    except OSError as err:
-        raise ConfigError(f"{option} {path}: cannot write: {err.strerror}") from err
+    write_atomic(path, json.dumps(data, indent=2) + "\n")

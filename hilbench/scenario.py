@@ -257,7 +257,8 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
         recorder.stop()
         frames = sum(recorder.counts().values())
         now = runtime.now if runtime is not None else 0.0
-        err.args = (f"{recorder.path} holds the {frames} frames sent before t = {now:.6f} s",)
+        if recorder.path != Path(os.devnull):  # a log nobody keeps holds nothing to name
+            err.args = (f"{recorder.path} holds the {frames} frames sent before t = {now:.6f} s",)
         raise
     finally:
         recorder.stop()

@@ -35,8 +35,10 @@ from the CSV (``plot_sweep``).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import difflib
+import io
 import itertools
 import json
 import math
@@ -49,13 +51,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import pump_dbc
 from nodekit.settings import SettingError, field_at, leaves, read_toml, value_at
 
 from .errors import BenchError, ConfigError
 from .faults import FaultPlan
+from .interrupt import deferred
 from .metrics import PAPER_CRITERIA, StepMetrics
+from .outputs import check_no_symlink, lock_folder, log_started, write_atomic, write_error
 from .paper import PAPER_CASES
-from .pool import bounded, running, single_threaded_blas
+from .pool import bounded, running, single_threaded_blas, stop_workers
 from .scenario import Scenario, build_nodes, run_scenario, scenario_database, slug
 from .settings import RENAMED as _RENAMED
 
@@ -74,6 +79,7 @@ __all__ = [
     "plot_sweep",
     "read_csv_rows",
     "run_sweep",
+    "sweep_inputs",
 ]
 
 #: ``predictor(scenario)``: the predicted step metrics, or None where no prediction applies.
@@ -405,6 +411,23 @@ def _default_controllers(source: str, swept: set[str]) -> list[Controller]:
     return list(_paper_controllers())
 
 
+def sweep_inputs(spec: SweepSpec) -> dict[str, Path | None]:
+    """The files the runs of ``spec`` read (DBCs, key files), wherever the file sets them:
+    ``[base]``, a controller or the grid (for ``hilbench.outputs.claim``)."""
+    files: dict[str, Path | None] = {}
+    base = spec.base_scenario_of_file()
+    files["the DBC"] = Path(base.dbc.file or pump_dbc.DBC_PATH)
+    if base.ecu.key_file is not None:
+        files["the key file"] = Path(base.ecu.key_file)
+    settings = [*((f"[[controller]] {c.name}", c.settings) for c in spec.controllers)]
+    settings += [(f"[grid] {k}", tuple((k, v) for v in values)) for k, values in spec.grid]
+    for where, pairs in settings:
+        for n, (key, value) in enumerate(pairs):
+            if key in ("dbc.file", "ecu.key_file") and isinstance(value, str):
+                files[f"{where} {key} ({n + 1})"] = Path(value)
+    return files
+
+
 def load_sweep(path: str | Path) -> SweepSpec:
     """Read and parse a sweep file (``ConfigError`` naming it if it cannot be read)."""
     try:
@@ -546,25 +569,62 @@ def read_csv_rows(path: str | Path, spec: SweepSpec) -> Iterator[dict[str, Any]]
 
 
 class _Writer:
-    """``sweep.csv`` and ``sweep.jsonl``, one row each per finished run, flushed."""
+    """``sweep.csv`` and ``sweep.jsonl``, one row each per finished run, each row written
+    whole to both files or to neither: one ``os.write`` of the row's bytes per file, under
+    ``deferred`` (a signal waits for the row to be written), and a write that fails (a full
+    disk) cuts both files back to the rows before it and raises one ``OutputError`` line."""
 
     def __init__(self, out: Path, columns: Sequence[str]) -> None:
         self.csv_path, self.jsonl_path = out / "sweep.csv", out / "sweep.jsonl"
         self.columns = tuple(columns)
-        self._csv = open(self.csv_path, "w", newline="", encoding="utf-8")  # noqa: SIM115
-        self._jsonl = open(self.jsonl_path, "w", encoding="utf-8")  # noqa: SIM115
-        self._rows = csv.writer(self._csv)
-        self._rows.writerow(self.columns)
+        self.rows = 0
+        self._fds: list[int] = []
+        for path in (self.csv_path, self.jsonl_path):
+            check_no_symlink(path)
+            try:
+                self._fds.append(
+                    os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o666)
+                )
+            except OSError as err:
+                self.close()
+                raise write_error(path, err) from err
+            log_started(path)
+        self._ends = [0, 0]
+        self._append(self._csv_line(self.columns), b"")
+
+    @staticmethod
+    def _csv_line(cells: Sequence[str]) -> bytes:
+        buf = io.StringIO()
+        csv.writer(buf).writerow(cells)
+        return buf.getvalue().encode("utf-8")
+
+    def _append(self, csv_bytes: bytes, jsonl_bytes: bytes) -> None:
+        with deferred():
+            for n, (fd, data, path) in enumerate(
+                zip(self._fds, (csv_bytes, jsonl_bytes), (self.csv_path, self.jsonl_path))
+            ):
+                try:
+                    view = memoryview(data)
+                    while view:
+                        view = view[os.write(fd, view) :]
+                except OSError as err:
+                    for m in range(n + 1):  # back to the last row both files hold
+                        with contextlib.suppress(OSError):
+                            os.ftruncate(self._fds[m], self._ends[m])
+                    raise write_error(path, err, f"(it holds the {self.rows} rows before)") from err
+            self._ends = [self._ends[0] + len(csv_bytes), self._ends[1] + len(jsonl_bytes)]
 
     def write(self, row: Mapping[str, Any]) -> None:
-        self._rows.writerow([_cell(row.get(k)) for k in self.columns])
-        self._jsonl.write(json.dumps({k: _json_value(row.get(k)) for k in self.columns}) + "\n")
-        self._csv.flush()
-        self._jsonl.flush()
+        self._append(
+            self._csv_line([_cell(row.get(k)) for k in self.columns]),
+            (json.dumps({k: _json_value(row.get(k)) for k in self.columns}) + "\n").encode(),
+        )
+        self.rows += 1
 
     def close(self) -> None:
-        self._csv.close()
-        self._jsonl.close()
+        for fd in self._fds:
+            os.close(fd)
+        self._fds = []
 
 
 # -- the sweep -------------------------------------------------------------------------------
@@ -634,9 +694,23 @@ def run_sweep(
     columns empty. ``progress(done, total)`` is called after each row. ``logs``: keep each
     run's candump log under ``out_dir/runs/`` (default: none is written)."""
     out = Path(out_dir)
+    with lock_folder(out):  # one writer per folder (the command holds it already)
+        return _run_sweep(spec, out, executor, predictor, progress, logs, plot, window)
+
+
+def _run_sweep(
+    spec: SweepSpec,
+    out: Path,
+    executor: Executor | None,
+    predictor: Predictor | None,
+    progress: Callable[[int, int], None] | None,
+    logs: bool,
+    plot: bool,
+    window: int | None,
+) -> SweepSummary:
     try:
-        out.mkdir(parents=True, exist_ok=True)
         if logs:
+            check_no_symlink(out / "runs", out)
             (out / "runs").mkdir(exist_ok=True)
     except OSError as err:
         raise ConfigError(f"--out: cannot create {err.filename}: {err.strerror}") from None
@@ -647,20 +721,35 @@ def run_sweep(
     total = spec.total
     jobs = _jobs(spec, out, logs, predictor)
     t0 = time.perf_counter()
+
+    def add(row: dict[str, Any]) -> None:
+        nonlocal done, errors
+        writer.write(row)
+        done += 1
+        ran[row["controller"]] += 1
+        errors += row["status"] == "error"
+        passed[row["controller"]] += bool(row.get("meets_criteria"))
+        if progress is not None:
+            progress(done, total)
+
+    results: bounded[dict[str, Any]] | None = None
     try:
         if executor is None:
-            results: Iterator[tuple[int, dict[str, Any]]] = ((j.index, _run_job(j)) for j in jobs)
+            for job in jobs:
+                add(_run_job(job))
         else:
             workers = getattr(executor, "_max_workers", None) or 2
             results = bounded(executor, _run_job, jobs, window or 2 * workers)
-        for _, row in results:
-            writer.write(row)
-            done += 1
-            ran[row["controller"]] += 1
-            errors += row["status"] == "error"
-            passed[row["controller"]] += bool(row.get("meets_criteria"))
-            if progress is not None:
-                progress(done, total)
+            for _, row in results:
+                add(row)
+    except KeyboardInterrupt as err:
+        if results is not None:
+            # Stop the runs under way (a signal to this process alone does not reach the
+            # workers), and keep the row of every run that finished all the same.
+            for _, row in results.drain(lambda: stop_workers(executor)):
+                add(row)
+        err.args = (f"{writer.csv_path} holds the rows of the {writer.rows} runs that finished",)
+        raise
     finally:
         writer.close()
     wall = time.perf_counter() - t0
@@ -674,7 +763,8 @@ def run_sweep(
         "overshoot_pct": PAPER_CRITERIA.overshoot_pct,
         "steady_state_error": PAPER_CRITERIA.steady_state_error,
     }
-    summary.json.write_text(
+    write_atomic(
+        summary.json,
         json.dumps(
             {
                 "settings": spec.base_scenario_of_file().resolved().to_dict(),
@@ -687,7 +777,7 @@ def run_sweep(
             },
             indent=2,
         )
-        + "\n"
+        + "\n",
     )
     return summary
 
@@ -824,10 +914,10 @@ def _plot_metrics(
     )
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
-    path = out / f"sweep-{slug(key)}.png"
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    try:
+        return write_atomic(out / f"sweep-{slug(key)}.png", lambda f: fig.savefig(f, format="png"))
+    finally:
+        plt.close(fig)
 
 
 def _plot_passfail(
@@ -863,9 +953,10 @@ def _plot_passfail(
     )
     fig.tight_layout()
     path = out / f"sweep-passfail-{slug(a)}-{slug(b)}.png"
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    try:
+        return write_atomic(path, lambda f: fig.savefig(f, format="png"))
+    finally:
+        plt.close(fig)
 
 
 def _passfail_map(

@@ -14,8 +14,11 @@ import math
 from pathlib import Path
 from typing import Any
 
+import pump_dbc
+
 from ..dbc import VARIANTS, derive_dbc, write_dbc
 from ..errors import ConfigError
+from ..outputs import claim
 from .options import resolution
 
 __all__ = ["add_subparser"]
@@ -80,6 +83,7 @@ def add_subparser(subparsers: Any) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
+    claim(None, {"--out": args.out}, {"--dbc": Path(args.dbc or pump_dbc.DBC_PATH)})
     if args.variant is not None:
         if args.resolution or args.range:
             raise ConfigError("--variant is a complete variant: leave out --resolution and --range")

@@ -15,9 +15,10 @@ from nodekit.cli import positive_seconds
 from ..errors import ConfigError
 from ..faults import GatewayFaults
 from ..gateway import Gateway, gateway_specs, open_gateway_bus, summary_lines
+from ..outputs import claim, write_atomic
 from ..reporting import fault_lines
 from ..settings import Scenario, scenario_database
-from .options import WIRE_FLAGS, add_scenario_options, scenario_from_args
+from .options import WIRE_FLAGS, add_scenario_options, scenario_from_args, scenario_inputs
 
 __all__ = ["add_subparser"]
 
@@ -93,6 +94,7 @@ def _main(args: argparse.Namespace) -> int:
             raise ConfigError(f"--fault {err}") from None
     if args.json is not None and not args.json.parent.is_dir():
         raise ConfigError(f"--json {args.json}: no such directory {args.json.parent}")
+    claim(None, {"--json": args.json}, scenario_inputs(args, scenario))
     bus_a = open_gateway_bus(a)
     try:
         bus_b = open_gateway_bus(b)
@@ -128,18 +130,16 @@ def _main(args: argparse.Namespace) -> int:
             "to": str(b),
             "wire": None if config is None else scenario.to_dict()["wire"],
         }
-        try:
-            args.json.write_text(
-                json.dumps(
-                    {
-                        "settings": settings,
-                        "gateway": gateway.stats.to_dict(gateway.wire),
-                        **({"faults": report} if faults is not None else {}),
-                    },
-                    indent=2,
-                )
-                + "\n"
+        write_atomic(
+            args.json,
+            json.dumps(
+                {
+                    "settings": settings,
+                    "gateway": gateway.stats.to_dict(gateway.wire),
+                    **({"faults": report} if faults is not None else {}),
+                },
+                indent=2,
             )
-        except OSError as err:
-            raise ConfigError(f"--json {args.json}: cannot write: {err.strerror}") from err
+            + "\n",
+        )
     return 0

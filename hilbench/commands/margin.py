@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 import math
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor
 from pathlib import Path
 from typing import Any
 
@@ -15,8 +15,9 @@ from ..dbc import load_dbc
 from ..errors import ConfigError
 from ..margin import PARAMETERS, MarginResult, find_margin
 from ..metrics import PAPER_CRITERIA
+from ..outputs import claim
 from ..paper import PAPER_CASES, paper_scenarios
-from ..pool import running, worker_init
+from ..pool import process_pool, running
 from ..reporting import margin_table
 from ..results import write_json
 from ..scenario import Scenario
@@ -27,6 +28,7 @@ from .options import (
     default_jobs,
     preset_scenario,
     scenario_from_args,
+    scenario_inputs,
     show_scenario,
 )
 
@@ -156,13 +158,14 @@ def _main(args: argparse.Namespace) -> int:
     bases = [s for s in paper_scenarios(base) if s.label in wanted]
     out: Path = args.out
     json_path: Path = args.json or out / "margin.json"
+    claim(out, {"--json": json_path}, scenario_inputs(args, base))
     try:
         json_path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise ConfigError(f"--out/--json: cannot create {err.filename}: {err.strerror}") from err
     jobs = min(args.jobs, len(bases) * len(args.parameters))
     if jobs > 1:
-        pool = ProcessPoolExecutor(max_workers=jobs, initializer=worker_init)
+        pool = process_pool(jobs)
         try:
             results = run_margins(
                 bases, args.parameters, tolerances=tolerances, verify=args.verify, executor=pool

@@ -14,6 +14,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+import pump_dbc
 from nodekit.cli import (
     Flag,
     add_file_options,
@@ -355,3 +356,14 @@ def add_log_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--dbc", default=None, metavar="FILE", help="DBC file (default: the bench's dbc/pump.dbc)"
     )
+
+
+def scenario_inputs(args: argparse.Namespace, scenario: Scenario) -> dict[str, Path | None]:
+    """The files a command built from ``scenario`` reads: the scenario file, the DBC and
+    the SecOC key file, each named as a user gives it (for ``hilbench.outputs.claim``)."""
+    file = getattr(args, "scenario", None) or getattr(args, "scenario_file", None)
+    return {
+        "the scenario": None if file is None else Path(file),
+        "the DBC": Path(scenario.dbc.file or pump_dbc.DBC_PATH),
+        "the key file": None if scenario.ecu.key_file is None else Path(scenario.ecu.key_file),
+    }

@@ -9,7 +9,6 @@ the paper's Fig. 9.
 from __future__ import annotations
 
 import argparse
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -18,8 +17,9 @@ from nodekit.cli import positive_int
 from ..dbc import load_dbc, write_dbc
 from ..errors import ConfigError
 from ..metrics import PAPER_CRITERIA
-from ..paper import PAPER_CASES, paper_scenarios, run_paper
-from ..pool import worker_init
+from ..outputs import claim
+from ..paper import PAPER_CASES, log_path, paper_scenarios, run_paper
+from ..pool import process_pool
 from ..reference import reference_metrics, reference_response
 from ..reporting import actuator_report, ecu_limits_line, paper_table
 from ..results import RunRecord, write_json
@@ -31,6 +31,7 @@ from .options import (
     default_jobs,
     preset_scenario,
     scenario_from_args,
+    scenario_inputs,
     show_scenario,
 )
 
@@ -72,6 +73,17 @@ def _main(args: argparse.Namespace) -> int:
     scenarios = paper_scenarios(base)
     out: Path = args.out
     json_path: Path = args.json or out / "paper.json"
+    logs = {f"the log of {s.label}": log_path(out, s) for s in scenarios}
+    claim(
+        out,
+        {
+            "--json": json_path,
+            "the variant DBC": out / "variant.dbc" if base.dbc.resolutions else None,
+            "the plot": None if args.no_plot else out / "paper.png",
+            **logs,
+        },
+        scenario_inputs(args, base),
+    )
     try:
         out.mkdir(parents=True, exist_ok=True)
         json_path.parent.mkdir(parents=True, exist_ok=True)
@@ -83,7 +95,7 @@ def _main(args: argparse.Namespace) -> int:
         write_dbc(scenario_database(base), out / "variant.dbc")
     jobs = min(args.jobs, len(scenarios))
     if jobs > 1:
-        pool = ProcessPoolExecutor(max_workers=jobs, initializer=worker_init)
+        pool = process_pool(jobs)
         try:
             results = run_paper(scenarios, out, executor=pool, window=jobs)
         finally:

@@ -9,10 +9,17 @@ from typing import Any
 
 from ..diff import diff_decoded
 from ..logs import read_log
+from ..outputs import claim
 from ..replay import ecu_messages, replay
 from ..scenario import scenario_database
 from ..settings import Scenario
-from .options import DEFAULT_OUT, add_scenario_options, scenario_from_args, show_scenario
+from .options import (
+    DEFAULT_OUT,
+    add_scenario_options,
+    scenario_from_args,
+    scenario_inputs,
+    show_scenario,
+)
 
 __all__ = ["add_subparser"]
 
@@ -50,9 +57,13 @@ def _main(args: argparse.Namespace) -> int:
     scenario = scenario_from_args(args)
     if args.show_scenario:
         return show_scenario(scenario, "replay")
+    out_log = args.out / "replay.log"
+    claim(
+        args.out, {"the replay log": out_log}, {"LOG": args.log, **scenario_inputs(args, scenario)}
+    )
     db = scenario_database(scenario)
     original = read_log(args.log, db)
-    result = replay(original, scenario, args.out / "replay.log")
+    result = replay(original, scenario, out_log)
     replayed = read_log(result.log, db)
     report = diff_decoded(original, replayed, db, names=ecu_messages(db))
     print(

@@ -13,12 +13,19 @@ from firmware_sim.safe import SAFE_HIGH_HIGH_M, SAFE_LIMITS_V, SAFE_TANK_HEIGHT_
 from ..dbc import write_dbc
 from ..errors import ConfigError
 from ..metrics import StepMetrics
+from ..outputs import claim
 from ..predict import predict_metrics, prediction_applies
 from ..realtime import run_realtime, safe_scenario
 from ..reporting import run_report
 from ..results import RunRecord, write_json
 from ..scenario import Scenario, run_scenario, scenario_database
-from .options import add_output_options, add_scenario_options, scenario_from_args, show_scenario
+from .options import (
+    add_output_options,
+    add_scenario_options,
+    scenario_from_args,
+    scenario_inputs,
+    show_scenario,
+)
 
 __all__ = ["add_subparser"]
 
@@ -121,6 +128,18 @@ def _main(args: argparse.Namespace) -> int:
     out: Path = args.out
     json_path: Path = args.json or out / "run.json"
     log = out / ("realtime.log" if args.realtime else "virtual.log")
+    claim(
+        out,
+        {
+            "--json": json_path,
+            "the log": log,
+            "the variant DBC": out / "variant.dbc" if scenario.dbc.resolutions else None,
+            "the node processes' scenario": log.with_suffix(".scenario.toml")
+            if args.realtime
+            else None,
+        },
+        scenario_inputs(args, scenario),
+    )
     try:
         json_path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:

@@ -9,15 +9,15 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, TextIO
 
 from nodekit.cli import positive_int
 
-from ..pool import worker_init
+from ..outputs import claim
+from ..pool import process_pool
 from ..predict import predict_metrics
-from ..sweep import SweepSpec, SweepSummary, load_sweep, run_sweep
+from ..sweep import SweepSpec, SweepSummary, load_sweep, run_sweep, sweep_inputs
 from .options import DEFAULT_OUT, default_jobs
 
 __all__ = ["ProgressBar", "add_subparser"]
@@ -111,11 +111,17 @@ def summary_text(spec: SweepSpec, summary: SweepSummary, jobs: int) -> str:
 
 def _main(args: argparse.Namespace) -> int:
     spec = load_sweep(args.file)  # a bad file is one line (ConfigError) before any process
+    out: Path = args.out
+    claim(
+        out,
+        {f"OUT/{name}": out / name for name in ("sweep.csv", "sweep.jsonl", "sweep.json")},
+        {"SCENARIO.toml": args.file, **sweep_inputs(spec)},
+    )
     show = not args.quiet and sys.stderr.isatty()
     progress = ProgressBar(sys.stderr) if show else None
     jobs = min(args.jobs, max(1, spec.total))
     if jobs > 1:
-        pool = ProcessPoolExecutor(max_workers=jobs, initializer=worker_init)
+        pool = process_pool(jobs)
         try:
             summary = run_sweep(
                 spec,
