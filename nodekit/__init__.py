@@ -7,7 +7,7 @@ python-can and the frames' contract (``pump_dbc``) alone.
 """
 
 from .blas import single_threaded_blas
-from .busspec import BusSpec, open_bus, parse_bus_spec
+from .busspec import BusSpec, listener_note, open_bus, parse_bus_spec
 from .histogram import Histogram
 from .kerneldrops import kernel_drops
 from .realtime import RealTimeRunner, TimingStats, filter_to_rx_ids
@@ -19,6 +19,7 @@ __all__ = [
     "TimingStats",
     "filter_to_rx_ids",
     "kernel_drops",
+    "listener_note",
     "open_bus",
     "parse_bus_spec",
     "single_threaded_blas",

@@ -27,7 +27,7 @@ from can.util import cast_from_string
 
 from .kerneldrops import set_receive_buffer
 
-__all__ = ["BusSpec", "open_bus", "parse_bus_spec"]
+__all__ = ["BusSpec", "listener_note", "open_bus", "parse_bus_spec"]
 
 #: Interfaces that come from a separate package, with its name, for a helpful error.
 _PLUGINS = {"remote": "python-can-remote"}
@@ -87,6 +87,28 @@ def parse_bus_spec(text: str) -> BusSpec:
             raise ValueError(f"bus spec {text!r}: give the {key} before the first ','")
         options[key] = cast_from_string(m["value"])
     return BusSpec(interface, chan, options)
+
+
+#: Interfaces whose bus listens beyond this machine: python-can's ``udp_multicast`` binds
+#: its port (default 43113) on every network interface (``sock.bind(("", port))``), so any
+#: host on the network can put frames on it. (``remote`` and ``socketcand`` connect to a
+#: server; they listen on nothing.)
+_LISTENS_BEYOND_LOOPBACK = ("udp_multicast",)
+
+
+def listener_note(spec: BusSpec | str) -> str | None:
+    """One line to say on stderr before opening a bus that listens beyond loopback; None
+    for every other bus. Said, not refused: such a bus is a user's choice to share one."""
+    if isinstance(spec, str):
+        spec = parse_bus_spec(spec)
+    if spec.interface not in _LISTENS_BEYOND_LOOPBACK:
+        return None
+    port = spec.options.get("port", 43113)
+    return (
+        f"note: bus {spec} listens on every network interface (UDP port {port} on 0.0.0.0 "
+        "and ::): any host on the network can put frames on it (socketcan:vcan0 or "
+        "remote:ws://127.0.0.1:PORT stay on this machine)"
+    )
 
 
 def open_bus(spec: BusSpec | str, **overrides: Any) -> can.BusABC:

@@ -39,7 +39,7 @@ import pump_dbc
 
 from . import settings
 from .blas import single_threaded_blas
-from .busspec import open_bus, parse_bus_spec
+from .busspec import listener_note, open_bus, parse_bus_spec
 from .kerneldrops import kernel_drops
 from .realtime import Node, RealTimeRunner
 
@@ -199,6 +199,9 @@ def _run(
         node = build(args, db)
     except (ValueError, KeyError) as err:
         parser.exit(2, f"{prog}: error: {err}\n")
+    note = listener_note(args.bus)
+    if note is not None:
+        print(f"{prog}: {note}", file=sys.stderr)
     try:
         bus = open_bus(args.bus)
     except can.CanInitializationError as err:

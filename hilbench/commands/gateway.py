@@ -6,10 +6,12 @@ from __future__ import annotations
 import argparse
 import json
 import signal
+import sys
 import threading
 from pathlib import Path
 from typing import Any
 
+from nodekit import listener_note
 from nodekit.cli import positive_seconds
 
 from ..errors import ConfigError
@@ -95,6 +97,10 @@ def _main(args: argparse.Namespace) -> int:
     if args.json is not None and not args.json.parent.is_dir():
         raise ConfigError(f"--json {args.json}: no such directory {args.json.parent}")
     claim(None, {"--json": args.json}, scenario_inputs(args, scenario))
+    for spec in (a, b):
+        note = listener_note(spec)
+        if note is not None:
+            print(f"hilbench gateway: {note}", file=sys.stderr)
     bus_a = open_gateway_bus(a)
     try:
         bus_b = open_gateway_bus(b)

@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
 from firmware_sim.safe import SAFE_HIGH_HIGH_M, SAFE_LIMITS_V, SAFE_TANK_HEIGHT_M, UNSAFE_OPTION
+from nodekit import listener_note
 
 from ..dbc import write_dbc
 from ..errors import ConfigError
@@ -97,6 +99,18 @@ def _prediction(scenario: Scenario, attach: bool) -> tuple[StepMetrics | None, s
     return (None, reason) if reason else (predict_metrics(scenario), None)
 
 
+def _say_listeners(*specs: str | None) -> None:
+    """One line on stderr per bus that listens beyond this machine (a bad spec is the
+    real-time runner's one-line error, later)."""
+    for text in specs:
+        try:
+            note = None if text is None else listener_note(text)
+        except ValueError:
+            note = None
+        if note is not None:
+            print(f"hilbench run: {note}", file=sys.stderr)
+
+
 def _main(args: argparse.Namespace) -> int:
     scenario = scenario_from_args(args)
     if args.realtime and not args.attach and not args.unsafe_ideal_ecu:
@@ -123,6 +137,8 @@ def _main(args: argparse.Namespace) -> int:
         raise ConfigError("--attach: name the bus the nodes run on with --bus SPEC")
     if args.bus is None:  # (an empty --bus "" is the realtime runner's one-line error)
         args.bus = "virtual:hilbench-rt"
+    if args.realtime:
+        _say_listeners(args.bus, args.ecu_bus)
     if args.attach:
         scenario = scenario.with_settings([("name", "attached ECU")])
     out: Path = args.out
