@@ -132,6 +132,7 @@ class Recorder(can.Listener):
         """The log cannot be written on (a full disk): close it, cut it back to its last
         whole line, and raise the one line that says so."""
         self._stopped = True
+        self._write = _NoLog().on_message_received  # frames handed on after this: not written
         # The buffer that did not fit is dropped; the file is closed regardless.
         with contextlib.suppress(OSError, ValueError):
             self._writer.stop()
