@@ -85,6 +85,11 @@ FILES = {
         "(0.100000) vcan0 200#1511E80302B0CF39 R\n"
     ),
     # SecOC key files: two hex digits short of 16 bytes, and not hex.
+    "copy.dbc": lambda t: (t / "copy.dbc").write_bytes(DBC.read_bytes()),
+    "out/replay.log": lambda t: (
+        (t / "out").mkdir(),
+        (t / "out" / "replay.log").write_text("(0.000000) vcan0 110#A000000000000000 R\n"),
+    ),
     "good.key": lambda t: (t / "good.key").write_text("00112233445566778899aabbccddeeff\n"),
     "short.key": lambda t: (t / "short.key").write_text("00112233445566778899aabbccddee\n"),
     "nothex.key": lambda t: (t / "nothex.key").write_text("this is not a key, it is a sentence"),
@@ -271,6 +276,22 @@ CASES: list[tuple[str, list[str], str]] = [
     (HB, ["dump", "{tmp}/folder.log"], "{tmp}/folder.log"),
     (HB, ["dump", "{tmp}/capture.frob"], "{tmp}/capture.frob"),
     (HB, ["dump", "{tmp}/no_step.log", "--name", "Nope"], "--name"),
+    # -- outputs over inputs (the rest: tests/test_outputs.py) ---------------------------
+    (HB, ["run", "--key-file", "{tmp}/good.key", "--json", "{tmp}/good.key"], "{tmp}/good.key"),
+    (
+        HB,
+        [
+            "dbc",
+            "--dbc",
+            "{tmp}/copy.dbc",
+            "--resolution",
+            "Level=0.001",
+            "--out",
+            "{tmp}/copy.dbc",
+        ],
+        "{tmp}/copy.dbc",
+    ),
+    (HB, ["replay", "{tmp}/out/replay.log", "--out", "{tmp}/out"], "{tmp}/out/replay.log"),
     # -- bus specs ------------------------------------------------------------------------
     (HB, ["run", "--realtime", "--bus", "frobcan:0"], "frobcan"),
     (HB, ["run", "--realtime", "--bus", "virtual,bitrate"], "bitrate"),

@@ -35,9 +35,10 @@ import pytest
 
 from conftest import DBC
 from hilbench.cli import main
-from hilbench.errors import OutputError
-from hilbench.outputs import LOCK_NAME, cut_to_last_line, write_atomic
-from nodekit.busspec import listener_note
+
+#: The lock file's name (``hilbench.outputs.LOCK_NAME``, spelled out so that every test
+#: but the helpers' own runs, and fails, on code without that module).
+LOCK_NAME = ".hilbench.lock"
 
 GOOD_KEY = "00112233445566778899aabbccddeeff\n"
 
@@ -66,7 +67,7 @@ HOLDER = textwrap.dedent(
 
 
 @pytest.fixture
-def held_out(tmp_path: Path) -> Iterator[tuple[Path, int]]:
+def held_out(tmp_path: Path) -> Iterator[tuple[Path, int, subprocess.Popen[str]]]:
     out = tmp_path / "same"
     out.mkdir()
     proc = subprocess.Popen(
@@ -77,7 +78,7 @@ def held_out(tmp_path: Path) -> Iterator[tuple[Path, int]]:
     )
     try:
         assert proc.stdout is not None and proc.stdout.readline() == "locked\n"
-        yield out, proc.pid
+        yield out, proc.pid, proc
     finally:
         proc.communicate("")  # EOF: the holder ends, its lock goes with it
 
@@ -92,23 +93,21 @@ def held_out(tmp_path: Path) -> Iterator[tuple[Path, int]]:
     ids=["run", "replay", "sweep"],
 )
 def test_a_second_writer_on_one_out_is_refused_naming_the_first(args, held_out, tmp_path, capsys):
-    out, pid = held_out
-    log = tmp_path / "in.log"
-    log.write_text("(0.000000) vcan0 110#A000000000000000 R\n")
+    out, pid, holder = held_out
+    main(["run", "--duration", "0.5", "--out", str(tmp_path / "src")])
     sweep = tmp_path / "s.toml"
     sweep.write_text('[base]\nrun.duration_s = 0.2\n[grid]\n"ecu.period_s" = [0.01]\n')
-    args = [{"LOG": str(log), "SWEEP": str(sweep)}.get(a, a) for a in args]
+    args = [
+        {"LOG": str(tmp_path / "src" / "virtual.log"), "SWEEP": str(sweep)}.get(a, a) for a in args
+    ]
+    capsys.readouterr()
     assert main([*args, "--out", str(out)]) == 2
     line = _one_line(capsys)
     assert f"--out {out}" in line and f"pid {pid}" in line, line
     assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]  # nothing written
-
-
-def test_the_lock_is_released_when_a_command_ends(tmp_path, capsys):
-    out = tmp_path / "o"
-    assert main(["run", "--duration", "0.2", "--out", str(out)]) == 0
-    assert main(["run", "--duration", "0.2", "--kp", "2", "--out", str(out)]) == 0
-    assert json.loads((out / "run.json").read_text())["runs"][0]["kp"] == 2.0
+    holder.communicate("")  # the first writer ends: the folder is free again
+    assert main([*args, "--out", str(out)]) in (0, 1)  # (replay: 1, the ECU's frames differ)
+    assert len(list(out.iterdir())) > 1
 
 
 # -- never over an input ---------------------------------------------------------------------
@@ -211,6 +210,11 @@ def test_a_linked_folder_inside_out_is_not_written_through(tmp_path, capsys):
 def test_an_atomic_write_that_fails_leaves_the_old_file_and_no_temporary(tmp_path):
     """A write that fails half way (ENOSPC raised by the writing function itself, a mock of
     the disk) leaves the old contents and nothing beside them."""
+    from hilbench.errors import OutputError
+    from hilbench.outputs import LOCK_NAME as NAME
+    from hilbench.outputs import write_atomic
+
+    assert NAME == LOCK_NAME
     path = tmp_path / "r.json"
     path.write_text("old\n")
 
@@ -227,6 +231,8 @@ def test_an_atomic_write_that_fails_leaves_the_old_file_and_no_temporary(tmp_pat
 
 
 def test_cut_to_last_line(tmp_path):
+    from hilbench.outputs import cut_to_last_line
+
     path = tmp_path / "x.log"
     path.write_bytes(b"a\nbb\nccc")
     cut_to_last_line(path)
@@ -479,6 +485,8 @@ def test_a_sweeps_workers_stop_when_its_parent_is_killed(tmp_path):
 
 
 def test_a_bus_that_listens_beyond_loopback_is_said():
+    from nodekit.busspec import listener_note
+
     note = listener_note("udp_multicast:239.74.163.2,port=43114")
     assert note is not None and "every network interface" in note and "43114" in note
     for spec in ("virtual", "socketcan:vcan0", "remote:ws://127.0.0.1:5000"):
