@@ -23,7 +23,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from types import FrameType
 
-__all__ = ["Terminated", "checkpoint", "deferred", "handling_signals", "request"]
+__all__ = ["Terminated", "checkpoint", "deferred", "forget", "handling_signals", "request"]
 
 
 class Terminated(KeyboardInterrupt):
@@ -50,6 +50,13 @@ def checkpoint() -> None:
     if _pending is not None:
         exc, _pending = _pending, None
         raise exc()
+
+
+def forget() -> None:
+    """Drop the interruption requested and not yet raised, if any (a pool's worker whose
+    run ended before the request reached a ``checkpoint``: there is nothing left to stop)."""
+    global _pending
+    _pending = None
 
 
 @contextmanager

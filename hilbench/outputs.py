@@ -193,9 +193,12 @@ def claim(
     for the rest of the command (the CLI's ``session``; with none, until the process ends).
     ``outputs`` and ``inputs``: the option (or a description) naming each path."""
     check_inputs(outputs, inputs)
-    for path in outputs.values():
-        if path is not None:
-            check_no_symlink(Path(path), None if out is None else Path(out))
+    for key, path in outputs.items():
+        if path is None:
+            continue
+        check_no_symlink(Path(path), None if out is None else Path(out))
+        if Path(path).is_dir():
+            raise OutputError(f"{key} {path}: is a folder; give a file")
     if out is None:
         return
     s = _SESSION.get()

@@ -32,7 +32,7 @@ from typing import Any, TypeVar
 from nodekit.blas import single_threaded_blas
 from nodekit.cli import parent_death_signal
 
-from .interrupt import Terminated, request
+from .interrupt import Terminated, deferred, forget, request
 
 __all__ = [
     "bounded",
@@ -54,6 +54,8 @@ def worker_init(parent_pid: int | None = None) -> None:
     """A process pool's ``initializer``: Ctrl-C interrupts only a run under way, the worker
     stops when its parent dies (``parent_pid``: the pool's process, to catch a parent that
     died before this ran), and BLAS runs in this thread only."""
+    global _IN_WORKER
+    _IN_WORKER = True
     signal.signal(signal.SIGINT, _worker_sigint)
     signal.signal(signal.SIGTERM, _worker_sigterm)
     # The kernel sends SIGTERM when the pool's process dies, SIGKILL included (Linux).
@@ -77,6 +79,8 @@ def _worker_sigint(signum: int, frame: Any) -> None:
 
 #: A worker told to go (SIGTERM: its parent died, or a user): exit once its run stopped.
 _EXIT = False
+#: This process is a pool's worker (``worker_init`` ran).
+_IN_WORKER = False
 
 
 def _worker_sigterm(signum: int, frame: Any) -> None:
@@ -90,11 +94,17 @@ def _worker_sigterm(signum: int, frame: Any) -> None:
 @contextmanager
 def running() -> Iterator[None]:
     """Mark a run under way in this worker, for ``worker_init``'s signal handlers (after a
-    SIGTERM, the worker exits once the run has stopped)."""
+    SIGTERM, the worker exits once the run has stopped). A signal waits for the run's next
+    instant (``hilbench.interrupt.deferred``); in a worker, one that comes after the run's
+    last instant (while its figures are computed) stops nothing: the run has finished and
+    its result is kept."""
     global _RUNNING
     _RUNNING = True
     try:
-        yield
+        with deferred():
+            yield
+            if _IN_WORKER:
+                forget()
     finally:
         _RUNNING = False
         if _EXIT:

@@ -323,6 +323,7 @@ def _run_threads(
         for b in buses:
             b.shutdown()
         recorder.stop()
+    recorder.check()
     tester_runner, plant_runner, _ = runners
     if nodes.tester.step_time_s is None:
         raise ConfigError(f"{scenario.label}: the ECU never reached RUN, so no step was applied")
@@ -496,6 +497,7 @@ def _run_with_processes(
         for b in buses:
             b.shutdown()
         recorder.stop()
+    recorder.check()
     assert runner is not None
     result = _process_run_result(
         scenario,

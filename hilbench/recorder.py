@@ -87,6 +87,8 @@ class Recorder(can.Listener):
             raise write_error(self.path, err) from err
         log_started(self.path)
         self._stopped = False
+        #: Why the log could not be written on (a full disk), once it could not.
+        self.failure: OutputError | None = None
         self._write = self._writer.on_message_received
         self._level = level_message
         self._level_signal = level_signal
@@ -137,7 +139,20 @@ class Recorder(can.Listener):
         with contextlib.suppress(OSError, ValueError):
             self._writer.stop()
         cut_to_last_line(self.path)
-        raise write_error(self.path, err, "the log (it ends at its last whole line)") from err
+        self.failure = write_error(self.path, err, "the log (it ends at its last whole line)")
+        raise self.failure from err
+
+    def on_error(self, exc: Exception) -> None:
+        """A ``can.Notifier``'s listener error: this recorder's own failure is kept (and
+        raised by ``check`` once the run is over), any other is not handled here."""
+        if exc is not self.failure:
+            raise NotImplementedError
+
+    def check(self) -> None:
+        """Raise the failure to write the log, if there was one (a real-time run's
+        recorder is fed in a ``can.Notifier``'s thread: the run ends, then says so)."""
+        if self.failure is not None:
+            raise self.failure
 
     def counts(self) -> dict[int, int]:
         """Frames per id."""

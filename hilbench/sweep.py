@@ -736,7 +736,8 @@ def _run_sweep(
     try:
         if executor is None:
             for job in jobs:
-                add(_run_job(job))
+                with deferred():  # a signal after the run's last instant: its row is kept
+                    add(_run_job(job))
         else:
             workers = getattr(executor, "_max_workers", None) or 2
             results = bounded(executor, _run_job, jobs, window or 2 * workers)

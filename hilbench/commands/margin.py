@@ -17,7 +17,7 @@ from ..margin import PARAMETERS, MarginResult, find_margin
 from ..metrics import PAPER_CRITERIA
 from ..outputs import claim
 from ..paper import PAPER_CASES, paper_scenarios
-from ..pool import process_pool, running
+from ..pool import process_pool, running, stop_workers
 from ..reporting import margin_table
 from ..results import write_json
 from ..scenario import Scenario
@@ -170,6 +170,9 @@ def _main(args: argparse.Namespace) -> int:
             results = run_margins(
                 bases, args.parameters, tolerances=tolerances, verify=args.verify, executor=pool
             )
+        except KeyboardInterrupt:
+            stop_workers(pool)  # a signal to this process alone: stop the runs under way
+            raise
         finally:
             # After Ctrl-C the runs under way stop by themselves (hilbench.pool); the
             # searches not yet started are cancelled.

@@ -19,7 +19,7 @@ from ..errors import ConfigError
 from ..metrics import PAPER_CRITERIA
 from ..outputs import claim
 from ..paper import PAPER_CASES, log_path, paper_scenarios, run_paper
-from ..pool import process_pool
+from ..pool import process_pool, stop_workers
 from ..reference import reference_metrics, reference_response
 from ..reporting import actuator_report, ecu_limits_line, paper_table
 from ..results import RunRecord, write_json
@@ -98,6 +98,9 @@ def _main(args: argparse.Namespace) -> int:
         pool = process_pool(jobs)
         try:
             results = run_paper(scenarios, out, executor=pool, window=jobs)
+        except KeyboardInterrupt:
+            stop_workers(pool)  # a signal to this process alone: stop the runs under way
+            raise
         finally:
             # After Ctrl-C, the runs under way stop by themselves (see _worker_sigint).
             pool.shutdown(wait=True, cancel_futures=True)
