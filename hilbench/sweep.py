@@ -749,7 +749,8 @@ def _run_sweep(
             # workers), and keep the row of every run that finished all the same.
             for _, row in results.drain(lambda: stop_workers(executor)):
                 add(row)
-        err.args = (f"{writer.csv_path} holds the rows of the {writer.rows} runs that finished",)
+        rows = f"{writer.rows} row{'' if writer.rows == 1 else 's'}"
+        err.args = (f"{writer.csv_path} holds {rows}, one per run that finished",)
         raise
     finally:
         writer.close()

@@ -456,7 +456,8 @@ def test_a_sweep_signalled_in_its_parent_keeps_every_finished_runs_row(signum, s
     end = max(logs.values())
     finished = {run for run, last in logs.items() if last == end}
     assert rows == finished and len(rows) >= 1, (rows, logs)
-    assert f"holds the rows of the {len(rows)} runs that finished" in err, err
+    said = f"{len(rows)} row{'' if len(rows) == 1 else 's'}, one per run that finished"
+    assert said in err, err
     for log in (out / "runs").glob("*.log"):
         _whole_log(log)
     _wait_for("the workers to end", lambda: not any(_alive(w) for w in workers), 30)
@@ -506,3 +507,64 @@ def test_a_node_process_on_udp_multicast_says_so_in_one_line():
     assert len(notes) == 1 and notes[0].startswith("plant_sim: note: bus udp_multicast"), (
         proc.stderr
     )
+
+
+# -- what an interruption says ---------------------------------------------------------------
+
+
+def _interrupt_at_instant(monkeypatch: pytest.MonkeyPatch, n: int) -> None:
+    """Ctrl-C as the runtime sees it, at its ``n``-th instant: ``checkpoint`` raises there
+    (a stand-in for the signal's delivery only; the run, its log and the CLI are real)."""
+    import hilbench.runtime
+
+    calls = iter(range(n))
+
+    def checkpoint() -> None:
+        if next(calls, None) is None:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(hilbench.runtime, "checkpoint", checkpoint)
+
+
+def test_an_interrupted_margin_names_no_temporary_log(monkeypatch, tmp_path, capsys):
+    _interrupt_at_instant(monkeypatch, 200)
+    out = tmp_path / "o"
+    code = main(
+        ["margin", "--controller", "P 10", "--parameters", "period", "--jobs", "1"]
+        + ["--out", str(out)]
+    )
+    assert code == 130
+    line = _one_line(capsys)
+    assert line == "hilbench margin: interrupted; nothing written", line
+
+
+def test_an_interrupted_sweep_names_its_rows_not_dev_null(monkeypatch, tmp_path, capsys):
+    sweep = tmp_path / "s.toml"
+    sweep.write_text(
+        '[base]\nrun.duration_s = 0.5\n[[controller]]\nname = "P"\necu.kp = 10\n'
+        '[grid]\n"ecu.period_s" = [0.01, 0.02]\n'
+    )
+    _interrupt_at_instant(monkeypatch, 250)  # in the second run (the first has 201 instants)
+    out = tmp_path / "o"
+    assert main(["sweep", str(sweep), "--out", str(out), "--jobs", "1", "--no-plot"]) == 130
+    line = _one_line(capsys)
+    assert os.devnull not in line, line
+    assert line == (
+        f"hilbench sweep: interrupted; logs written so far are complete; written: "
+        f"{out / 'sweep.csv'}, {out / 'sweep.jsonl'} "
+        f"({out / 'sweep.csv'} holds 1 row, one per run that finished)"
+    )
+    assert len((out / "sweep.csv").read_text().splitlines()) == 2  # the header and run 0
+
+
+def test_an_interrupted_dbc_says_nothing_of_logs(monkeypatch, tmp_path, capsys):
+    import hilbench.commands.dbc
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(hilbench.commands.dbc, "derive_dbc", interrupted)
+    path = tmp_path / "level.dbc"
+    assert main(["dbc", "--resolution", "Level=0.001", "--out", str(path)]) == 130
+    assert _one_line(capsys) == "hilbench dbc: interrupted; nothing written"
+    assert not path.exists()
