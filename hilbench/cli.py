@@ -13,7 +13,7 @@ from . import __version__
 from .commands import COMMANDS
 from .errors import BenchError, OutputError
 from .interrupt import Terminated, handling_signals
-from .outputs import session
+from .outputs import Session, session
 
 __all__ = ["build_parser", "main"]
 
@@ -36,31 +36,34 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit status (0 ok, 2 bad input, 3 a real-time run's node
     stopped stepping, 130 Ctrl-C, 141 broken pipe, 143 SIGTERM)."""
     args = build_parser().parse_args(argv)
-    with session() as outputs:
-        try:
-            with handling_signals():
-                return int(args.func(args))
-        except BenchError as err:
-            # An output that could not be written: the line also says what is whole.
-            done = f" ({outputs.summary()})" if isinstance(err, OutputError) else ""
-            print(f"hilbench {args.command}: error: {err}{done}", file=sys.stderr)
-            return err.exit_status
-        except BrokenPipeError:
-            # The reader went away (``hilbench paper | head``): say nothing more, as cat does.
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(devnull, sys.stdout.fileno())
-            return 141
-        except KeyboardInterrupt as err:
-            # SIGTERM is handled as Ctrl-C (hilbench.interrupt); the status says which it was.
-            terminated = isinstance(err, Terminated)
-            how, status = ("terminated", 143) if terminated else ("interrupted", 130)
-            detail = f" ({err})" if str(err) else ""
-            said = "logs written so far are complete; " if outputs.logs else ""
-            print(
-                f"hilbench {args.command}: {how}; {said}{outputs.summary()}{detail}",
-                file=sys.stderr,
-            )
-            return status
+    with session() as outputs:  # the command's locks are released at its end
+        return _run(args, outputs)
+
+
+def _run(args: argparse.Namespace, outputs: Session) -> int:
+    try:
+        with handling_signals():
+            return int(args.func(args))
+    except BenchError as err:
+        # An output that could not be written: the line also says what is whole.
+        done = f" ({outputs.summary()})" if isinstance(err, OutputError) else ""
+        print(f"hilbench {args.command}: error: {err}{done}", file=sys.stderr)
+        return err.exit_status
+    except BrokenPipeError:
+        # The reader went away (``hilbench paper | head``): say nothing more, as cat does.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141
+    except KeyboardInterrupt as err:
+        # SIGTERM is handled as Ctrl-C (hilbench.interrupt); the status says which it was.
+        how, status = ("terminated", 143) if isinstance(err, Terminated) else ("interrupted", 130)
+        detail = f" ({err})" if str(err) else ""
+        said = "logs written so far are complete; " if outputs.logs else ""
+        print(
+            f"hilbench {args.command}: {how}; {said}{outputs.summary()}{detail}",
+            file=sys.stderr,
+        )
+        return status
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -57,6 +57,7 @@ __all__ = [
     "node_commands",
     "run_realtime",
     "safe_scenario",
+    "side_files",
 ]
 
 #: With ``attach``, how long to wait for the running ECU's first status frame.
@@ -195,7 +196,7 @@ def run_realtime(
     log_path = Path(log_path)
     nodes = build_nodes(
         scenario,
-        truth_spill=log_path.with_name(log_path.name + ".truth"),
+        truth_spill=side_files(log_path)["the true level's spill file"],
         key=bench_key(scenario, realtime=True),
     )
     try:
@@ -352,6 +353,15 @@ def _run_threads(
     return result
 
 
+def side_files(log_path: Path) -> dict[str, Path]:
+    """The files a real-time run writes beside its log, by what they are: the node
+    processes' scenario, and the plant's true level spilled while the run goes on."""
+    return {
+        "the node processes' scenario": log_path.with_suffix(".scenario.toml"),
+        "the true level's spill file": log_path.with_name(log_path.name + ".truth"),
+    }
+
+
 def node_commands(
     scenario: Scenario,
     bus: str,
@@ -457,7 +467,7 @@ def _run_with_processes(
         ecu_spec,
         dbc_file,
         attach=attach,
-        scenario_file=log_path.with_suffix(".scenario.toml"),
+        scenario_file=side_files(log_path)["the node processes' scenario"],
         unsafe_ideal_ecu=unsafe_ideal_ecu,
     )
     watch = _FrameWatch(nodes, scenario, attach=attach)

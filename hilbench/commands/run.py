@@ -17,7 +17,7 @@ from ..errors import ConfigError
 from ..metrics import StepMetrics
 from ..outputs import claim
 from ..predict import predict_metrics, prediction_applies
-from ..realtime import run_realtime, safe_scenario
+from ..realtime import run_realtime, safe_scenario, side_files
 from ..reporting import run_report
 from ..results import RunRecord, write_json
 from ..scenario import Scenario, run_scenario, scenario_database
@@ -150,9 +150,7 @@ def _main(args: argparse.Namespace) -> int:
             "--json": json_path,
             "the log": log,
             "the variant DBC": out / "variant.dbc" if scenario.dbc.resolutions else None,
-            "the node processes' scenario": log.with_suffix(".scenario.toml")
-            if args.realtime
-            else None,
+            **(side_files(log) if args.realtime else {}),
         },
         scenario_inputs(args, scenario),
     )
