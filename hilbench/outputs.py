@@ -41,6 +41,7 @@ __all__ = [
     "Session",
     "check_inputs",
     "check_no_symlink",
+    "check_outside",
     "claim",
     "cut_to_last_line",
     "lock_folder",
@@ -241,6 +242,19 @@ def check_inputs(
         for k_b, p_b in named_out[i + 1 :]:
             if p_a != Path(os.devnull) and _same(p_a, p_b):
                 raise OutputError(f"{k_a} {p_a}: is also {k_b}; give them different paths")
+
+
+def check_outside(folders: Mapping[str, Path], inputs: Mapping[str, str | Path | None]) -> None:
+    """``OutputError`` if an input lies in a folder the command fills with files of its
+    own naming (a sweep's ``runs/``): one of them could be written over it."""
+    for k_dir, folder in folders.items():
+        where = folder.resolve()
+        for k_in, p_in in inputs.items():
+            if p_in is not None and where in Path(p_in).resolve().parents:
+                raise OutputError(
+                    f"{k_in} {p_in}: is inside {k_dir} {folder}, which this command fills; "
+                    "move it out"
+                )
 
 
 def check_no_symlink(path: Path, root: Path | None = None) -> None:

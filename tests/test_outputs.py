@@ -145,6 +145,10 @@ OVER_INPUTS = [
     ),
     (["sweep", "{t}/o/sweep.csv", "--out", "{t}/o"], "{t}/o/sweep.csv"),
     (
+        ["sweep", "{t}/o/runs/000000-p-10.log", "--out", "{t}/o", "--logs"],
+        "{t}/o/runs/000000-p-10.log",
+    ),
+    (
         [
             "gateway",
             "--from",
@@ -166,13 +170,17 @@ OVER_INPUTS = [
 )
 def test_no_command_writes_over_its_inputs(args, named, tmp_path, capsys):
     _inputs(tmp_path)
-    if args[0] == "sweep":  # the sweep file where the sweep's rows would go
+    if args[0] == "sweep":  # the sweep file where the sweep's rows (or logs) would go
         (tmp_path / "o" / "sweep.csv").write_text((tmp_path / "sweep.toml").read_text())
+        (tmp_path / "o" / "runs").mkdir()
+        (tmp_path / "o" / "runs" / "000000-p-10.log").write_text(
+            (tmp_path / "sweep.toml").read_text()
+        )
     before = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
     argv = [a.replace("{t}", str(tmp_path)) for a in args]
     assert main(argv) == 2
     line = _one_line(capsys)
-    said = "is the input" in line or "is also" in line  # an input, or another output
+    said = any(w in line for w in ("is the input", "is also", "which this command fills"))
     assert named.replace("{t}", str(tmp_path)) in line and said, line
     after = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file() and p.name != LOCK_NAME}
     assert after == before

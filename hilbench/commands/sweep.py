@@ -14,7 +14,7 @@ from typing import Any, TextIO
 
 from nodekit.cli import positive_int
 
-from ..outputs import claim
+from ..outputs import check_outside, claim
 from ..pool import process_pool
 from ..predict import predict_metrics
 from ..sweep import SweepSpec, SweepSummary, load_sweep, run_sweep, sweep_inputs
@@ -112,10 +112,13 @@ def summary_text(spec: SweepSpec, summary: SweepSummary, jobs: int) -> str:
 def _main(args: argparse.Namespace) -> int:
     spec = load_sweep(args.file)  # a bad file is one line (ConfigError) before any process
     out: Path = args.out
+    inputs = {"SCENARIO.toml": args.file, **sweep_inputs(spec)}
+    if args.logs:
+        check_outside({"the runs' logs": out / "runs"}, inputs)
     claim(
         out,
         {f"OUT/{name}": out / name for name in ("sweep.csv", "sweep.jsonl", "sweep.json")},
-        {"SCENARIO.toml": args.file, **sweep_inputs(spec)},
+        inputs,
     )
     show = not args.quiet and sys.stderr.isatty()
     progress = ProgressBar(sys.stderr) if show else None
