@@ -272,6 +272,37 @@ def small_disk(tmp_path: Path) -> Iterator[Path]:
         subprocess.run(["umount", "-l", str(disk)], check=False)
 
 
+@pytest.fixture
+def read_only_disk(tmp_path: Path) -> Iterator[Path]:
+    """A read-only tmpfs (EROFS from the kernel); skipped where mounting is not allowed."""
+    disk = tmp_path / "ro"
+    disk.mkdir()
+    got = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(disk)],
+        capture_output=True,
+        text=True,
+    )
+    if got.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {got.stderr.strip()}")
+    try:
+        yield disk
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], check=False)
+
+
+def test_a_read_only_folder_is_one_line(read_only_disk, capsys):
+    path = read_only_disk / "level.dbc"
+    assert main(["dbc", "--resolution", "Level=0.001", "--out", str(path)]) == 2
+    assert _one_line(capsys) == (
+        f"hilbench dbc: error: {path}: cannot write the DBC: the file system is read-only "
+        "(nothing written)"
+    )
+    out = read_only_disk / "o"
+    assert main(["run", "--duration", "0.2", "--out", str(out)]) == 2
+    line = _one_line(capsys)
+    assert line.startswith(f"hilbench run: error: --out {out}: cannot create"), line
+
+
 def _fill(disk: Path, leave: int = 0) -> None:
     """Fill ``disk`` up to ``leave`` bytes (tmpfs counts in pages)."""
     with open(disk / "filler", "wb", buffering=0) as f:
