@@ -83,6 +83,7 @@ def held_out(tmp_path: Path) -> Iterator[tuple[Path, int, subprocess.Popen[str]]
         proc.communicate("")  # EOF: the holder ends, its lock goes with it
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "args",
     [
@@ -290,6 +291,7 @@ def read_only_disk(tmp_path: Path) -> Iterator[Path]:
         subprocess.run(["umount", "-l", str(disk)], check=False)
 
 
+@pytest.mark.slow
 def test_a_read_only_folder_is_one_line(read_only_disk, capsys):
     path = read_only_disk / "level.dbc"
     assert main(["dbc", "--resolution", "Level=0.001", "--out", str(path)]) == 2
@@ -341,6 +343,7 @@ def test_a_full_disk_mid_run_leaves_a_whole_log_and_one_line(small_disk, capsys)
     _no_temporaries(out)
 
 
+@pytest.mark.slow
 def test_a_full_disk_at_the_json_names_it_and_lists_the_log(small_disk, tmp_path, capsys):
     out, json_path = tmp_path / "o", small_disk / "run.json"  # the log fits, the JSON not
     _fill(small_disk)
@@ -355,6 +358,7 @@ def test_a_full_disk_at_the_json_names_it_and_lists_the_log(small_disk, tmp_path
     _no_temporaries(small_disk)
 
 
+@pytest.mark.slow
 def test_a_full_disk_leaves_no_empty_dbc(small_disk, capsys):
     _fill(small_disk)
     path = small_disk / "level.dbc"
@@ -390,6 +394,7 @@ def test_a_full_disk_mid_sweep_leaves_whole_rows(small_disk, tmp_path, capsys):
     _no_temporaries(out)
 
 
+@pytest.mark.slow
 def test_a_full_disk_in_replay_is_one_line(small_disk, tmp_path, capsys):
     src = tmp_path / "src"
     assert main(["run", "--duration", "5", "--out", str(src)]) == 0
@@ -565,6 +570,7 @@ def _interrupt_at_instant(monkeypatch: pytest.MonkeyPatch, n: int) -> None:
     monkeypatch.setattr(hilbench.runtime, "checkpoint", checkpoint)
 
 
+@pytest.mark.slow
 def test_an_interrupted_margin_names_no_temporary_log(monkeypatch, tmp_path, capsys):
     _interrupt_at_instant(monkeypatch, 200)
     out = tmp_path / "o"
@@ -577,6 +583,7 @@ def test_an_interrupted_margin_names_no_temporary_log(monkeypatch, tmp_path, cap
     assert line == "hilbench margin: interrupted; nothing written", line
 
 
+@pytest.mark.slow
 def test_an_interrupted_sweep_names_its_rows_not_dev_null(monkeypatch, tmp_path, capsys):
     sweep = tmp_path / "s.toml"
     sweep.write_text(
