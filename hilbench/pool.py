@@ -132,7 +132,7 @@ class bounded(Iterator[tuple[int, R]]):
         self, executor: Executor, fn: Callable[[J], R], jobs: Iterable[J], window: int
     ) -> None:
         self._executor, self._fn = executor, fn
-        self._todo = iter(enumerate(jobs))
+        self._todo: Iterator[tuple[int, J]] = iter(enumerate(jobs))
         self._pending: dict[Future[R], int] = {}
         self._done: list[Future[R]] = []
         for _ in range(max(1, window)):

@@ -744,7 +744,7 @@ def _run_sweep(
             for _, row in results:
                 add(row)
     except KeyboardInterrupt as err:
-        if results is not None:
+        if results is not None and executor is not None:
             # Stop the runs under way (a signal to this process alone does not reach the
             # workers), and keep the row of every run that finished all the same.
             for _, row in results.drain(lambda: stop_workers(executor)):
