@@ -35,6 +35,7 @@ from .dbc import write_dbc
 from .errors import BusBusyError, BusOpenError, ConfigError, NodeStalledError
 from .faults import GatewayFaults
 from .gateway import Gateway, gateway_specs, open_gateway_bus
+from .outputs import write_atomic
 from .recorder import Recorder
 from .scenario import (
     BenchNodes,
@@ -56,6 +57,7 @@ __all__ = [
     "node_commands",
     "run_realtime",
     "safe_scenario",
+    "side_files",
 ]
 
 #: With ``attach``, how long to wait for the running ECU's first status frame.
@@ -194,7 +196,7 @@ def run_realtime(
     log_path = Path(log_path)
     nodes = build_nodes(
         scenario,
-        truth_spill=log_path.with_name(log_path.name + ".truth"),
+        truth_spill=side_files(log_path)["the true level's spill file"],
         key=bench_key(scenario, realtime=True),
     )
     try:
@@ -322,6 +324,7 @@ def _run_threads(
         for b in buses:
             b.shutdown()
         recorder.stop()
+    recorder.check()
     tester_runner, plant_runner, _ = runners
     if nodes.tester.step_time_s is None:
         raise ConfigError(f"{scenario.label}: the ECU never reached RUN, so no step was applied")
@@ -350,6 +353,15 @@ def _run_threads(
     return result
 
 
+def side_files(log_path: Path) -> dict[str, Path]:
+    """The files a real-time run writes beside its log, by what they are: the node
+    processes' scenario, and the plant's true level spilled while the run goes on."""
+    return {
+        "the node processes' scenario": log_path.with_suffix(".scenario.toml"),
+        "the true level's spill file": log_path.with_name(log_path.name + ".truth"),
+    }
+
+
 def node_commands(
     scenario: Scenario,
     bus: str,
@@ -369,10 +381,11 @@ def node_commands(
     if scenario.dbc.resolutions and dbc is None:
         raise ValueError("node_commands: a scenario with resolutions needs the derived DBC's file")
     resolved = scenario.resolved()
-    Path(scenario_file).write_text(
+    write_atomic(
+        scenario_file,
         resolved.to_toml(
             header="the scenario of a real-time run's node processes (written by hilbench)"
-        )
+        ),
     )
     py = [sys.executable, "-m"]
     path = dbc if dbc is not None else scenario.dbc.file
@@ -454,7 +467,7 @@ def _run_with_processes(
         ecu_spec,
         dbc_file,
         attach=attach,
-        scenario_file=log_path.with_suffix(".scenario.toml"),
+        scenario_file=side_files(log_path)["the node processes' scenario"],
         unsafe_ideal_ecu=unsafe_ideal_ecu,
     )
     watch = _FrameWatch(nodes, scenario, attach=attach)
@@ -494,6 +507,7 @@ def _run_with_processes(
         for b in buses:
             b.shutdown()
         recorder.stop()
+    recorder.check()
     assert runner is not None
     result = _process_run_result(
         scenario,
@@ -557,11 +571,7 @@ def load_freshness(path: Path) -> int:
 
 
 def save_freshness(path: Path, value: int) -> None:
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(f"{value}\n")
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot write the command freshness: {err.strerror}") from None
+    write_atomic(path, f"{value}\n", what="the command freshness")
 
 
 def _process_commands(

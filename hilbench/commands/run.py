@@ -5,20 +5,29 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
 from firmware_sim.safe import SAFE_HIGH_HIGH_M, SAFE_LIMITS_V, SAFE_TANK_HEIGHT_M, UNSAFE_OPTION
+from nodekit import listener_note
 
 from ..dbc import write_dbc
 from ..errors import ConfigError
 from ..metrics import StepMetrics
+from ..outputs import claim
 from ..predict import predict_metrics, prediction_applies
-from ..realtime import run_realtime, safe_scenario
+from ..realtime import run_realtime, safe_scenario, side_files
 from ..reporting import run_report
 from ..results import RunRecord, write_json
 from ..scenario import Scenario, run_scenario, scenario_database
-from .options import add_output_options, add_scenario_options, scenario_from_args, show_scenario
+from .options import (
+    add_output_options,
+    add_scenario_options,
+    scenario_from_args,
+    scenario_inputs,
+    show_scenario,
+)
 
 __all__ = ["add_subparser"]
 
@@ -88,6 +97,18 @@ def _prediction(scenario: Scenario, attach: bool) -> tuple[StepMetrics | None, s
     return (None, reason) if reason else (predict_metrics(scenario), None)
 
 
+def _say_listeners(*specs: str | None) -> None:
+    """One line on stderr per bus that listens beyond this machine (a bad spec is the
+    real-time runner's one-line error, later)."""
+    for text in specs:
+        try:
+            note = None if text is None else listener_note(text)
+        except ValueError:
+            note = None
+        if note is not None:
+            print(f"hilbench run: {note}", file=sys.stderr)
+
+
 def _main(args: argparse.Namespace) -> int:
     scenario = scenario_from_args(args)
     if args.realtime and not args.attach and not args.unsafe_ideal_ecu:
@@ -114,11 +135,23 @@ def _main(args: argparse.Namespace) -> int:
         raise ConfigError("--attach: name the bus the nodes run on with --bus SPEC")
     if args.bus is None:  # (an empty --bus "" is the realtime runner's one-line error)
         args.bus = "virtual:hilbench-rt"
+    if args.realtime:
+        _say_listeners(args.bus, args.ecu_bus)
     if args.attach:
         scenario = scenario.with_settings([("name", "attached ECU")])
     out: Path = args.out
     json_path: Path = args.json or out / "run.json"
     log = out / ("realtime.log" if args.realtime else "virtual.log")
+    claim(
+        out,
+        {
+            "--json": json_path,
+            "the log": log,
+            "the variant DBC": out / "variant.dbc" if scenario.dbc.resolutions else None,
+            **(side_files(log) if args.realtime else {}),
+        },
+        scenario_inputs(args, scenario),
+    )
     try:
         json_path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
