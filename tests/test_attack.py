@@ -16,6 +16,7 @@ import json
 import random
 import threading
 import time
+from dataclasses import dataclass
 
 import can
 import cantools
@@ -142,21 +143,26 @@ def test_a_forged_reset_never_leaves_a_latched_failsafe(bench):
 VM_ARGS = ["--ecu-level-timeout", "0.5", *VM_STALL_ARGS] if IN_VM else []
 
 
-@pytest.mark.slow
-def test_an_attacker_on_a_shared_bus_in_real_time(tmp_path, shared_bus):
-    """The bench's real-time run with the plant and the ECU as processes on a shared bus,
-    a key of the run's own; the attacker is one more node on that bus. What the ECU
-    refused is in its process's counters, in the run's JSON."""
-    spec = shared_bus
+STATUS_ID = DB.get_message_by_name("EcuStatus").frame_id
+
+
+@dataclass
+class _Attacked:
+    """One real-time run with the attacker on its bus: what the attacker sent."""
+
+    status: int
+    commands: int
+    sent_status: set[bytes]  #: the attacker's frames on EcuStatus' id
+    errors: list[BaseException]
+
+
+def _attacked_run(spec: str, out) -> _Attacked:
     stop = threading.Event()
-    counts = {"commands": 0}
-    sent_status: set[bytes] = set()  # the attacker's frames on EcuStatus' id
-    status_id = DB.get_message_by_name("EcuStatus").frame_id
-    errors: list[BaseException] = []
+    done = _Attacked(status=-1, commands=0, sent_status=set(), errors=[])
 
     def attacker() -> None:
         """Listens; from the ECU's first status frame (the ECU is up), attacks every
-        100 ms for 1 s: inside the run, which lasts 1.5 s after the step."""
+        100 ms for 1 s: inside the run, which lasts 1.5 s after the step (3 s in the VM)."""
         rng = random.Random(99)
         try:
             with open_bus(spec) as bus:
@@ -167,23 +173,23 @@ def test_an_attacker_on_a_shared_bus_in_real_time(tmp_path, shared_bus):
                     while (msg := bus.recv(0)) is not None:
                         if msg.arbitration_id == SETPOINT.frame_id and len(msg.data) == 8:
                             captured.append(bytes(msg.data))
-                        ecu_up |= msg.arbitration_id == status_id
+                        ecu_up |= msg.arbitration_id == STATUS_ID
                     if ecu_up and captured and until is None:
                         until = time.monotonic() + 1.0
                     if until is not None and time.monotonic() < until:
                         for frame_id, data in _attack(rng, captured[-5:]):
                             bus.send(_msg(frame_id, data))
-                            counts["commands"] += frame_id == SETPOINT.frame_id
-                            if frame_id == status_id:
-                                sent_status.add(data)
+                            done.commands += frame_id == SETPOINT.frame_id
+                            if frame_id == STATUS_ID:
+                                done.sent_status.add(data)
                     time.sleep(0.1)
-        except BaseException as err:  # reported below
-            errors.append(err)
+        except BaseException as err:  # reported by the test
+            done.errors.append(err)
 
     thread = threading.Thread(target=attacker, daemon=True)
     thread.start()
     try:
-        status = main(
+        done.status = main(
             [
                 "run",
                 "--realtime",
@@ -194,40 +200,53 @@ def test_an_attacker_on_a_shared_bus_in_real_time(tmp_path, shared_bus):
                 "--step-at",
                 "0.5",
                 "--out",
-                str(tmp_path),
+                str(out),
                 *VM_ARGS,
             ]
         )
     finally:
         stop.set()
         thread.join(timeout=10)
-    assert not errors, errors
-    assert status == 0
-    row = json.loads((tmp_path / "run.json").read_text())["runs"][0]
+    return done
+
+
+@pytest.mark.slow
+def test_an_attacker_on_a_shared_bus_in_real_time(tmp_path, shared_bus, capsys):
+    """The bench's real-time run with the plant and the ECU as processes on a shared bus,
+    a key of the run's own; the attacker is one more node on that bus. What the ECU
+    refused is in its process's counters, in the run's JSON. In the VM a cold start
+    (interpreter, numpy, scipy over 9p, a loaded host) can outlast the minute a run waits
+    for the ECU to run: then one more try, on warm caches (as test_back2back does)."""
+    for attempt in range(2 if IN_VM else 1):
+        out = tmp_path / f"try{attempt}"
+        done = _attacked_run(shared_bus, out)
+        if done.status != 2 or "never reached RUN" not in capsys.readouterr().err:
+            break
+    assert not done.errors, done.errors
+    assert done.status == 0
+    row = json.loads((out / "run.json").read_text())["runs"][0]
     ecu = row["ecu"]
-    assert counts["commands"] > 0
+    assert done.commands > 0
     assert ecu["resets"] == 0
     assert ecu["rejected"].get("LevelSetpoint:auth_failed", 0) > 0
     assert ecu["rejected"].get("LevelSetpoint:stale_freshness", 0) > 0
     # Each command on the bus was either the attacker's (every one refused) or the
     # tester's: taken once the ECU was up (the tester starts before the node processes; the
     # ECU may take some queued before its first status frame; one may go out as it stops).
-    with can.LogReader(str(tmp_path / row["log"])) as reader:
+    with can.LogReader(str(out / row["log"])) as reader:
         frames = list(reader)
-    assert _command_refusals(ecu["rejected"]) == counts["commands"]
-    ecu_up = next(m.timestamp for m in frames if m.arbitration_id == status_id)
-    tester_frames = (
-        sum(1 for m in frames if m.arbitration_id == SETPOINT.frame_id) - counts["commands"]
-    )
+    assert _command_refusals(ecu["rejected"]) == done.commands
+    ecu_up = next(m.timestamp for m in frames if m.arbitration_id == STATUS_ID)
+    tester_frames = sum(1 for m in frames if m.arbitration_id == SETPOINT.frame_id) - done.commands
     before = sum(
         1 for m in frames if m.arbitration_id == SETPOINT.frame_id and m.timestamp < ecu_up
     )
     assert tester_frames - before - 1 <= ecu["accepted"]["LevelSetpoint"] <= tester_frames
     # The ECU's own status frames: AUTO from its first command on, never a RESET's STOP.
     modes = [
-        DB.decode_message(status_id, m.data, decode_choices=False)["Mode"]
+        DB.decode_message(STATUS_ID, m.data, decode_choices=False)["Mode"]
         for m in frames
-        if m.arbitration_id == status_id and bytes(m.data) not in sent_status
+        if m.arbitration_id == STATUS_ID and bytes(m.data) not in done.sent_status
     ]
     first = modes.index(int(Mode.AUTO))
     assert set(modes[first:]) == {int(Mode.AUTO)}
