@@ -140,6 +140,7 @@ OVER_INPUTS = [
     (["run", "--key-file", "{t}/k.key", "--json", "{t}/k.key", "--out", "{t}/o"], "{t}/k.key"),
     (["paper", "--dbc", "{t}/my.dbc", "--json", "{t}/my.dbc", "--out", "{t}/o"], "{t}/my.dbc"),
     (["margin", "--scenario", "{t}/s.toml", "--json", "{t}/s.toml"], "{t}/s.toml"),
+    (["tune", "--scenario", "{t}/s.toml", "--json", "{t}/s.toml"], "{t}/s.toml"),
     (
         ["dbc", "--dbc", "{t}/my.dbc", "--resolution", "Level=0.001", "--out", "{t}/my.dbc"],
         "{t}/my.dbc",

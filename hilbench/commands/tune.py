@@ -7,7 +7,7 @@ import argparse
 import math
 import sys
 import time
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +17,8 @@ from ..dbc import load_dbc
 from ..errors import ConfigError
 from ..margin import PARAMETERS, MarginResult, find_margin
 from ..metrics import Criteria
-from ..pool import running, worker_init
+from ..outputs import claim
+from ..pool import process_pool, running, stop_workers
 from ..predict import predict_metrics, prediction_applies
 from ..reporting import tune_report
 from ..results import RunRecord, write_json
@@ -29,6 +30,7 @@ from .options import (
     default_jobs,
     preset_scenario,
     scenario_from_args,
+    scenario_inputs,
     show_scenario,
 )
 
@@ -131,6 +133,7 @@ def _main(args: argparse.Namespace) -> int:
     out: Path = args.out
     json_path: Path = args.json or out / "tune.json"
     runs_dir = out / "runs"
+    claim(out, {"--json": json_path}, scenario_inputs(args, base))
     try:
         json_path.parent.mkdir(parents=True, exist_ok=True)
         runs_dir.mkdir(parents=True, exist_ok=True)
@@ -141,11 +144,7 @@ def _main(args: argparse.Namespace) -> int:
     # one line, before any search.
     given = run_scenario(base, runs_dir / f"given-{slug(base.label)}.log")
     started = time.perf_counter()
-    pool = (
-        ProcessPoolExecutor(max_workers=args.jobs, initializer=worker_init)
-        if args.jobs > 1
-        else None
-    )
+    pool = process_pool(args.jobs) if args.jobs > 1 else None
     try:
         result = tune(base, config, executor=pool, workers=args.jobs, progress=say)
         search_s = time.perf_counter() - started
@@ -161,6 +160,10 @@ def _main(args: argparse.Namespace) -> int:
             if say:
                 say(f"searching the margins of {winner.label}: {', '.join(MARGINS)}")
             margins = _margins(winner, config.criteria, pool)
+    except KeyboardInterrupt:
+        if pool is not None:
+            stop_workers(pool)  # a signal to this process alone: stop the runs under way
+        raise
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
