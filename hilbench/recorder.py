@@ -4,9 +4,10 @@ It is one python-can ``Listener``: ``can.Logger`` picks the writer from the file
 (``.log``: the candump ``-L`` format that ``cantools decode``, ``canplayer`` and python-can's
 ``LogReader`` read). It has two ways of keeping what the metrics need:
 
-- in memory (virtual time, the default): each frame's id and the level frames' payloads.
-  Counting and decoding wait for the end of the run, where numpy does them for all frames
-  at once: per frame there are only two appends besides the log line;
+- in memory (virtual time, the default): a count per id (a dict of a few entries, whatever
+  the run's length) and, per level frame, its timestamp and its payload packed into one
+  ``array``/``bytearray`` (16 bytes a frame, no object per frame). Decoding waits for the
+  end of the run, where numpy does it for all level frames at once;
 - streaming (real time, with ``traffic``): nothing per frame stays in memory. Counts,
   lost frames and timing go into a fixed-size ``TrafficStats``; the level series is read
   back from the log once the run is over. A run of hours uses the memory of a run of
@@ -23,7 +24,7 @@ import can
 import numpy as np
 from cantools.database.can import Message
 
-from .columns import signal_column
+from .columns import packed_signal_column, signal_column
 from .errors import ConfigError
 from .traffic import TrafficStats
 
@@ -86,10 +87,10 @@ class Recorder(can.Listener):
         self._level = level_message
         self._level_signal = level_signal
         self._level_id = level_message.frame_id
-        self._ids = array("I")  # 32 bits: a CAN id has 29 at most
-        self._append_id = self._ids.append
+        self._level_length = level_message.length
+        self._counts: dict[int, int] = {}
         self._t = array("d")
-        self._payloads: list[bytes] = []
+        self._packed = bytearray()  # the level frames' payloads, end to end
         self.traffic = traffic
         if traffic is not None:
             self._add = traffic.add
@@ -98,10 +99,13 @@ class Recorder(can.Listener):
     def on_message_received(self, msg: can.Message) -> None:
         self._write(msg)
         frame_id = msg.arbitration_id
-        self._append_id(frame_id)
-        if frame_id == self._level_id:
+        counts = self._counts
+        counts[frame_id] = counts.get(frame_id, 0) + 1
+        # A frame on the level's id with another length is not a level frame (another
+        # node's, on the bus the harness shares): left out, never decoded.
+        if frame_id == self._level_id and len(msg.data) == self._level_length:
             self._t.append(msg.timestamp)
-            self._payloads.append(bytes(msg.data))
+            self._packed += msg.data
 
     def _stream(self, msg: can.Message) -> None:
         self._write(msg)
@@ -115,8 +119,7 @@ class Recorder(can.Listener):
         """Frames per id."""
         if self.traffic is not None:
             return dict(self.traffic.counts_by_id)
-        ids, n = np.unique(np.array(self._ids, dtype=np.uint32), return_counts=True)
-        return {int(i): int(k) for i, k in zip(ids, n)}
+        return dict(sorted(self._counts.items()))
 
     def level_series(self) -> tuple[np.ndarray, np.ndarray]:
         """(timestamps in s, level in m) of the level frames, decoded with the DBC. When
@@ -135,9 +138,5 @@ class Recorder(can.Listener):
             return np.asarray(t_read, dtype=float), signal_column(
                 self._level, self._level_signal, payloads
             )
-        t = np.frombuffer(self._t) if len(self._t) else np.empty(0)
-        payloads = self._payloads
-        if any(len(p) != n for p in payloads):
-            keep = [i for i, p in enumerate(payloads) if len(p) == n]
-            t, payloads = t[keep], [payloads[i] for i in keep]
-        return t, signal_column(self._level, self._level_signal, payloads)
+        t = np.array(self._t, dtype=float)
+        return t, packed_signal_column(self._level, self._level_signal, self._packed)

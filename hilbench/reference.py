@@ -8,7 +8,6 @@ eq. (14) ``F = C Pm G`` and eq. (15) ``Gsys = F / (1 + F)``. The open loop is ``
 from __future__ import annotations
 
 import numpy as np
-from scipy import signal
 
 from plant_sim import PumpTankParams
 
@@ -61,6 +60,10 @@ def reference_response(
     (``scipy.signal.step`` would integrate sample by sample). The paper's loops have
     distinct poles; with repeated ones it falls back to ``scipy.signal.step``.
     """
+    # Imported here: scipy.signal is about 50 MB of a process's memory, and only the
+    # commands that compute the reference (``hilbench paper``) need it.
+    from scipy import signal
+
     num, den = transfer_function(kp, ki, kd, open_loop=open_loop, params=params)
     t = np.asarray(t, dtype=float)
     residues, poles, direct = signal.residue(num, np.polymul(den, [1.0, 0.0]))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import re
+from array import array
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -80,7 +81,8 @@ class RunResult:
 
 
 class _Truth:
-    """The plant probe: keeps the true level's batches, joined once at the end.
+    """The plant probe: keeps the true level, 8 bytes a sample in one growing ``array``
+    (no object per batch: a run of hours holds its samples and nothing else).
 
     With ``spill`` (a file path), each batch goes to that file instead, as float64, and is
     read back (and the file removed) at the end: a real-time run of any length then holds
@@ -88,16 +90,17 @@ class _Truth:
 
     def __init__(self, period_s: float, spill: Path | None = None) -> None:
         self.period_ns = round(period_s * 1e9)
-        self._h: list[np.ndarray] = []
+        self._done = np.empty(0)  #: the samples ``series`` handed out, never changed again
+        self._h = array("d")  #: the samples since
         self._spill = spill
         self._file = open(spill, "wb") if spill is not None else None  # noqa: SIM115
 
     def __call__(self, first_s: float, rows: np.ndarray) -> None:
-        h = np.ascontiguousarray(rows[:, 2])
+        h = rows[:, 2].tobytes()
         if self._file is not None:
-            self._file.write(h.tobytes())
+            self._file.write(h)
         else:
-            self._h.append(h)
+            self._h.frombytes(h)
 
     def series(self) -> tuple[np.ndarray, np.ndarray]:
         """(t, h): the probe's batches have no gaps, so the n-th sample is at n periods."""
@@ -105,8 +108,14 @@ class _Truth:
             self._file.close()
             h = np.fromfile(self._spill, dtype=np.float64)
             self._spill.unlink()
-            self._file, self._h = None, [h]
-        h = np.concatenate(self._h) if self._h else np.empty(0)
+            self._file, self._done = None, h
+        if len(self._h):
+            # No copy: the array's buffer becomes the numpy array's, and later samples go to
+            # a new array (a buffer numpy holds cannot grow).
+            new = np.frombuffer(self._h, dtype=np.float64)
+            self._done = new if self._done.size == 0 else np.concatenate((self._done, new))
+            self._h = array("d")
+        h = self._done
         return np.arange(h.size) * self.period_ns * 1e-9, h
 
     def close(self) -> None:
@@ -115,7 +124,6 @@ class _Truth:
             self._file.close()
             self._spill.unlink(missing_ok=True)
             self._file = None
-
 
 def open_bench_bus(spec: BusSpec) -> can.BusABC:
     """``nodekit.open_bus`` with the harness's error: a ``BusOpenError`` naming the bus."""
