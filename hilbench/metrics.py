@@ -20,17 +20,28 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = ["PAPER_CRITERIA", "Criteria", "StepMetrics", "last_per_instant", "step_metrics"]
+__all__ = [
+    "FIGURES",
+    "PAPER_CRITERIA",
+    "RETURN_TOLERANCE",
+    "Criteria",
+    "StepMetrics",
+    "last_per_instant",
+    "step_metrics",
+]
 
 
 @dataclass(frozen=True)
 class StepMetrics:
-    """Step-response figures; NaN where a figure does not exist (never rose, never settled)."""
+    """Step-response figures; NaN where a figure does not exist, and then ``undefined``
+    says why (figure name -> reason): a response that never reached 90 % of its step has
+    no rise time, one that ends where it started has no step to measure at all."""
 
     rise_time_s: float
     settling_time_s: float
@@ -39,6 +50,7 @@ class StepMetrics:
     peak: float
     peak_time_s: float
     initial: float
+    undefined: dict[str, str] = field(default_factory=dict)
 
     def steady_state_error(self, target: float) -> float:
         """``|target - steady_state|`` as a fraction of the step ``|target - initial|``."""
@@ -46,18 +58,29 @@ class StepMetrics:
         return abs(target - self.steady_state) / step if step else math.nan
 
     def figures(self) -> dict[str, float | None]:
-        """The four figures of the paper's Table I, JSON-ready."""
+        """The four figures of the paper's Table I, JSON-ready (``None`` where one does not
+        exist: ``undefined`` says why)."""
         d = self.to_dict()
-        return {
-            k: d[k] for k in ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state")
-        }
+        return {k: d[k] for k in FIGURES}
 
-    def to_dict(self) -> dict[str, float | None]:
+    def reasons(self) -> dict[str, str]:
+        """Why each of the four figures that does not exist does not (``figures``' ``None``)."""
+        return {k: v for k, v in self.undefined.items() if k in FIGURES}
+
+    def reasons_text(self) -> str:
+        """``reasons`` on one line, ``figure: reason; ...`` ('' if every figure exists)."""
+        return "; ".join(f"{k}: {v}" for k, v in self.reasons().items())
+
+    def to_dict(self) -> dict[str, Any]:
         """JSON-ready: NaN becomes ``None`` (JSON has no NaN)."""
         return {
             k: (None if isinstance(v, float) and math.isnan(v) else v)
             for k, v in asdict(self).items()
         }
+
+
+#: The figures of the paper's Table I, in its order.
+FIGURES = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state")
 
 
 @dataclass(frozen=True)
@@ -69,12 +92,23 @@ class Criteria:
     steady_state_error: float = 0.01
 
     def check(self, m: StepMetrics, target: float) -> dict[str, bool]:
-        """Each criterion: met or not (a NaN figure never meets one)."""
+        """Each criterion: met or not (a figure that does not exist never meets one)."""
         return {
             "settling_time_s": m.settling_time_s < self.settling_time_s,
             "overshoot_pct": m.overshoot_pct < self.overshoot_pct,
             "steady_state_error": m.steady_state_error(target) < self.steady_state_error,
         }
+
+    def reasons(self, m: StepMetrics, target: float) -> dict[str, str]:
+        """For each criterion that failed because its figure does not exist: why."""
+        out = {k: v for k, v in m.undefined.items() if k in ("settling_time_s", "overshoot_pct")}
+        if math.isnan(m.steady_state_error(target)):
+            out["steady_state_error"] = (
+                f"the target {target:g} is the initial value: no step to measure an error of"
+                if math.isfinite(m.steady_state) and target == m.initial
+                else "the steady state is not a number"
+            )
+        return out
 
     def met(self, m: StepMetrics, target: float) -> bool:
         return all(self.check(m, target).values())
@@ -96,16 +130,54 @@ def last_per_instant(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return t, y
 
 
-def _crossing(t: np.ndarray, s: np.ndarray, level: float) -> float:
-    """First time the normalised response ``s`` reaches ``level`` (interpolated), or NaN."""
-    above = np.flatnonzero(s >= level)
-    if above.size == 0:
-        return math.nan
-    k = int(above[0])
-    if k == 0:
-        return float(t[0])
-    s0, s1 = s[k - 1], s[k]
-    return float(t[k - 1] + (level - s0) / (s1 - s0) * (t[k] - t[k - 1]))
+#: Samples per block: ``step_metrics`` works through a series a block at a time, so what it
+#: allocates besides its input is a few blocks, whatever the run's length.
+_BLOCK = 1 << 16
+
+#: A final value closer to the initial one than this fraction of the response's largest
+#: excursion from it is no step: the response went somewhere and came back (a latched
+#: FAILSAFE that drained the tank), and figures relative to ``y_final - y_initial`` would
+#: divide by rounding noise.
+RETURN_TOLERANCE = 1e-6
+
+
+def _blocks(n: int) -> range:
+    return range(0, n, _BLOCK)
+
+
+def _crossing(t: np.ndarray, y: np.ndarray, t0: float, y0: float, dy: float, level: float) -> float:
+    """First time (after ``t0``) the normalised response ``(y - y0) / dy`` reaches ``level``
+    (interpolated between samples), or NaN."""
+    for lo in _blocks(y.size):
+        s = (y[lo : lo + _BLOCK] - y0) / dy
+        above = np.flatnonzero(s >= level)
+        if above.size == 0:
+            continue
+        k = lo + int(above[0])
+        if k == 0:
+            return float(t[0] - t0)
+        s0, s1 = (y[k - 1] - y0) / dy, (y[k] - y0) / dy
+        ta, tb = t[k - 1] - t0, t[k] - t0
+        return float(ta + (level - s0) / (s1 - s0) * (tb - ta))
+    return math.nan
+
+
+def _settling(t: np.ndarray, y: np.ndarray, t0: float, y0: float, dy: float, band: float) -> float:
+    """When ``|s - 1|`` last leaves ``band`` (interpolated), 0 if never, NaN if it is still
+    outside at the last sample; searched from the end, a block at a time."""
+    for lo in reversed(_blocks(y.size)):
+        err = np.abs((y[lo : lo + _BLOCK] - y0) / dy - 1.0) - band
+        outside = np.flatnonzero(err > 0)
+        if outside.size == 0:
+            continue
+        k = lo + int(outside[-1])
+        if k == y.size - 1:
+            return math.nan
+        e0 = np.abs((y[k] - y0) / dy - 1.0) - band
+        e1 = np.abs((y[k + 1] - y0) / dy - 1.0) - band
+        ta, tb = t[k] - t0, t[k + 1] - t0
+        return float(ta + e0 / (e0 - e1) * (tb - ta))
+    return 0.0
 
 
 def step_metrics(
@@ -121,39 +193,72 @@ def step_metrics(
     """Metrics of the response ``y(t)`` to a step applied at ``t_step`` (default ``t[0]``).
 
     Samples before ``t_step`` are ignored; ``y_initial`` defaults to the first sample at or
-    after the step, ``y_final`` to the last sample.
+    after the step, ``y_final`` to the last sample. A figure that does not exist is NaN,
+    with the reason in ``StepMetrics.undefined``.
     """
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
     if t.ndim != 1 or t.shape != y.shape:
         raise ValueError(f"t and y must be 1-D and of one length, got {t.shape} and {y.shape}")
     if t_step is not None:
-        keep = t >= t_step
-        t, y = t[keep], y[keep]
+        after = t >= t_step
+        first = int(np.argmax(after)) if after.size else 0
+        if after.size and after[first] and after[first:].all():
+            t, y = t[first:], y[first:]  # views: a long series is not copied
+        else:
+            t, y = t[after], y[after]
     if t.size < 2:
         raise ValueError("a step response needs at least two samples after the step")
-    if np.any(np.diff(t) <= 0):
-        raise ValueError("sample times must increase")
-    t = t - (t[0] if t_step is None else t_step)
+    for lo in _blocks(t.size):
+        if np.any(np.diff(t[lo : lo + _BLOCK + 1]) <= 0):
+            raise ValueError("sample times must increase")
+    t0 = float(t[0] if t_step is None else t_step)
     y0 = float(y[0]) if y_initial is None else float(y_initial)
     yf = float(y[-1]) if y_final is None else float(y_final)
     dy = yf - y0
-    peak_k = int(np.argmax(np.abs(y)))
-    peak, peak_time = float(abs(y[peak_k])), float(t[peak_k])
-    if dy == 0 or not math.isfinite(dy):
+    peak, peak_k, low, high = -1.0, 0, math.inf, -math.inf
+    for lo in _blocks(y.size):
+        block = y[lo : lo + _BLOCK]
+        k = int(np.argmax(np.abs(block)))
+        if not math.isnan(peak) and not abs(block[k]) <= peak:  # the first peak; NaN wins
+            peak, peak_k = float(abs(block[k])), lo + k
+        low, high = min(low, float(block.min())), max(high, float(block.max()))
+    peak_time = float(t[peak_k] - t0)
+    excursion = max(abs(high - y0), abs(low - y0))
+    why = _no_step(y0, yf, dy, excursion)
+    if why is not None:
         nan = math.nan
-        return StepMetrics(nan, nan, nan, yf, peak, peak_time, y0)
-    s = (y - y0) / dy  # 0 at the start, 1 at the final value, whatever the step's sign
-    low, high = rise_limits
-    rise = _crossing(t, s, high) - _crossing(t, s, low)
-    err = np.abs(s - 1.0) - settling_band
-    outside = np.flatnonzero(err > 0)
-    if outside.size == 0:
-        settling = 0.0
-    elif outside[-1] == t.size - 1:
-        settling = math.nan  # still outside the band at the last sample
-    else:
-        k = int(outside[-1])
-        settling = float(t[k] + err[k] / (err[k] - err[k + 1]) * (t[k + 1] - t[k]))
-    overshoot = max(0.0, float(np.max(s)) - 1.0) * 100.0
-    return StepMetrics(rise, settling, overshoot, yf, peak, peak_time, y0)
+        undefined = dict.fromkeys(("rise_time_s", "settling_time_s", "overshoot_pct"), why)
+        return StepMetrics(nan, nan, nan, yf, peak, peak_time, y0, undefined)
+    undefined = {}
+    lo_limit, hi_limit = rise_limits
+    t_lo = _crossing(t, y, t0, y0, dy, lo_limit)
+    t_hi = _crossing(t, y, t0, y0, dy, hi_limit)
+    rise = t_hi - t_lo
+    if math.isnan(rise):
+        undefined["rise_time_s"] = (
+            f"the response never reached {hi_limit * 100:g} % of the step"
+            if math.isnan(t_hi)
+            else f"the response never reached {lo_limit * 100:g} % of the step"
+        )
+    settling = _settling(t, y, t0, y0, dy, settling_band)
+    if math.isnan(settling):
+        undefined["settling_time_s"] = (
+            f"the response is still outside the {settling_band * 100:g} % band at the last sample"
+        )
+    top = high if dy > 0 else low
+    overshoot = max(0.0, float((top - y0) / dy) - 1.0) * 100.0
+    return StepMetrics(rise, settling, overshoot, yf, peak, peak_time, y0, undefined)
+
+
+def _no_step(y0: float, yf: float, dy: float, excursion: float) -> str | None:
+    """Why ``y0 -> yf`` is no step to measure figures of, or None if it is one."""
+    if not math.isfinite(dy):
+        return f"the initial ({y0:g}) or final ({yf:g}) value is not a number"
+    if dy == 0 and excursion == 0:
+        return f"the response never moved from {y0:g}: a step of zero"
+    if dy == 0 or abs(dy) <= RETURN_TOLERANCE * excursion:
+        return (
+            f"the response returned to where it started ({y0:g} -> {yf:g}): no step to measure from"
+        )
+    return None

@@ -53,19 +53,38 @@ def _fmt(v: float | None, unit: str, digits: int = 3) -> str:
 
 
 def metrics_line(label: str, m: StepMetrics) -> str:
-    """One report line of step figures (``hilbench metrics`` prints its own with it)."""
+    """One report line of step figures (``hilbench metrics`` prints its own with it), and
+    below it, for figures that do not exist, a line saying why."""
     f = m.figures()
-    return (
-        f"  {label:12} rise {_fmt(f['rise_time_s'], ' s')}  settling "
-        f"{_fmt(f['settling_time_s'], ' s')}  overshoot "
-        f"{_fmt(f['overshoot_pct'], ' %', 2)}  steady state {_fmt(f['steady_state'], '')}"
+
+    def fig(key: str, unit: str, digits: int = 3) -> str:
+        return "none" if key in m.undefined else _fmt(f[key], unit, digits)
+
+    line = (
+        f"  {label:12} rise {fig('rise_time_s', ' s')}  settling "
+        f"{fig('settling_time_s', ' s')}  overshoot "
+        f"{fig('overshoot_pct', ' %', 2)}  steady state {_fmt(f['steady_state'], '')}"
     )
+    by_reason: dict[str, list[str]] = {}
+    for key, why in m.reasons().items():
+        by_reason.setdefault(why, []).append(_SHORT.get(key, key))
+    for why, names in by_reason.items():
+        line += f"\n  {'':12} {', '.join(names)}: none ({why})"
+    return line
+
+
+#: The figures' names as the report line prints them.
+_SHORT = {"rise_time_s": "rise", "settling_time_s": "settling", "overshoot_pct": "overshoot"}
 
 
 def criteria_line(m: StepMetrics, target: float) -> str:
-    """The paper's verdict on ``m`` for a step to ``target``, and which criteria failed."""
+    """The paper's verdict on ``m`` for a step to ``target``, and which criteria failed
+    (with the reason where the figure a criterion needs does not exist)."""
     checks = PAPER_CRITERIA.check(m, target)
-    failed = [k for k, ok in checks.items() if not ok]
+    reasons = PAPER_CRITERIA.reasons(m, target)
+    failed = [
+        f"{k}: no figure, {reasons[k]}" if k in reasons else k for k, ok in checks.items() if not ok
+    ]
     return f"  paper's criteria: {'met' if not failed else 'not met (' + ', '.join(failed) + ')'}"
 
 

@@ -58,8 +58,19 @@ class RunRecord:
     timing: dict[str, Any] | None = None
     wire: dict[str, Any] | None = None
     faults: dict[str, Any] | None = None
+    #: Figures that do not exist (``None`` above), and why: per source (``bench``, ``bus``,
+    #: ``prediction``, ``reference``) figure -> reason, and ``criteria``: criterion ->
+    #: reason for a verdict that failed for want of its figure.
+    undefined: dict[str, dict[str, str]] | None = None
     #: Parts left out of the JSON when absent.
-    OPTIONAL: ClassVar[tuple[str, ...]] = ("paper", "reference", "timing", "wire", "faults")
+    OPTIONAL: ClassVar[tuple[str, ...]] = (
+        "paper",
+        "reference",
+        "timing",
+        "wire",
+        "faults",
+        "undefined",
+    )
 
     @classmethod
     def from_result(
@@ -85,6 +96,19 @@ class RunRecord:
             verdicts["reference"] = PAPER_CRITERIA.met(reference, target)
             sse["reference"] = reference.steady_state_error(target)
             peak["reference"] = reference.peak
+        undefined = {
+            name: m.reasons()
+            for name, m in (
+                ("bench", result.bench),
+                ("bus", result.bus),
+                ("prediction", prediction),
+                ("reference", reference),
+            )
+            if m is not None and m.reasons()
+        }
+        criteria = PAPER_CRITERIA.reasons(result.bench, target)
+        if criteria:
+            undefined["criteria"] = criteria
         gains = (
             (None, None, None) if attached or s.run.open_loop else (s.ecu.kp, s.ecu.ki, s.ecu.kd)
         )
@@ -112,6 +136,7 @@ class RunRecord:
             timing=result.timing if realtime else None,
             wire=result.wire,
             faults=result.faults,
+            undefined=undefined or None,
         )
 
     def to_dict(self) -> dict[str, Any]:

@@ -125,6 +125,7 @@ class _Truth:
             self._spill.unlink(missing_ok=True)
             self._file = None
 
+
 def open_bench_bus(spec: BusSpec) -> can.BusABC:
     """``nodekit.open_bus`` with the harness's error: a ``BusOpenError`` naming the bus."""
     try:

@@ -86,6 +86,7 @@ METRIC_COLUMNS = (
     "overshoot_pct",
     "steady_state",
     "steady_state_error",
+    "undefined",  #: the figures that do not exist, and why: ``figure: reason; ...``
 )
 #: The paper's verdict: ``failed`` names the criteria not met, space-separated.
 CRITERIA_COLUMNS = ("meets_criteria", "failed")
@@ -434,6 +435,7 @@ def _figures(m: StepMetrics, target: float, prefix: str = "") -> dict[str, Any]:
     row: dict[str, Any] = {f"{prefix}{k}": v for k, v in m.figures().items()}
     sse = m.steady_state_error(target)
     row[f"{prefix}steady_state_error"] = None if math.isnan(sse) else sse
+    row[f"{prefix}undefined"] = m.reasons_text() or None
     return row
 
 
@@ -519,7 +521,7 @@ def _json_value(value: Any) -> Any:
 
 _INT_COLUMNS = {"run", "frames_lost"}
 _BOOL_COLUMNS = {"meets_criteria", "pred_meets_criteria"}
-_STR_COLUMNS = {"controller", "status", "failed", "error"}
+_STR_COLUMNS = {"controller", "status", "failed", "error", "undefined", "pred_undefined"}
 
 
 def read_csv_rows(path: str | Path, spec: SweepSpec) -> Iterator[dict[str, Any]]:
