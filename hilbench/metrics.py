@@ -19,7 +19,7 @@ good to well under a millisecond. Times are seconds after the step.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -34,6 +34,7 @@ __all__ = [
     "StepMetrics",
     "last_per_instant",
     "step_metrics",
+    "step_metrics_of_blocks",
 ]
 
 
@@ -141,45 +142,6 @@ _BLOCK = 1 << 16
 RETURN_TOLERANCE = 1e-6
 
 
-def _blocks(n: int) -> range:
-    return range(0, n, _BLOCK)
-
-
-def _crossing(t: np.ndarray, y: np.ndarray, t0: float, y0: float, dy: float, level: float) -> float:
-    """First time (after ``t0``) the normalised response ``(y - y0) / dy`` reaches ``level``
-    (interpolated between samples), or NaN."""
-    for lo in _blocks(y.size):
-        s = (y[lo : lo + _BLOCK] - y0) / dy
-        above = np.flatnonzero(s >= level)
-        if above.size == 0:
-            continue
-        k = lo + int(above[0])
-        if k == 0:
-            return float(t[0] - t0)
-        s0, s1 = (y[k - 1] - y0) / dy, (y[k] - y0) / dy
-        ta, tb = t[k - 1] - t0, t[k] - t0
-        return float(ta + (level - s0) / (s1 - s0) * (tb - ta))
-    return math.nan
-
-
-def _settling(t: np.ndarray, y: np.ndarray, t0: float, y0: float, dy: float, band: float) -> float:
-    """When ``|s - 1|`` last leaves ``band`` (interpolated), 0 if never, NaN if it is still
-    outside at the last sample; searched from the end, a block at a time."""
-    for lo in reversed(_blocks(y.size)):
-        err = np.abs((y[lo : lo + _BLOCK] - y0) / dy - 1.0) - band
-        outside = np.flatnonzero(err > 0)
-        if outside.size == 0:
-            continue
-        k = lo + int(outside[-1])
-        if k == y.size - 1:
-            return math.nan
-        e0 = np.abs((y[k] - y0) / dy - 1.0) - band
-        e1 = np.abs((y[k + 1] - y0) / dy - 1.0) - band
-        ta, tb = t[k] - t0, t[k + 1] - t0
-        return float(ta + e0 / (e0 - e1) * (tb - ta))
-    return 0.0
-
-
 def step_metrics(
     t: ArrayLike,
     y: ArrayLike,
@@ -209,46 +171,131 @@ def step_metrics(
             t, y = t[after], y[after]
     if t.size < 2:
         raise ValueError("a step response needs at least two samples after the step")
-    for lo in _blocks(t.size):
+    for lo in range(0, t.size, _BLOCK):
         if np.any(np.diff(t[lo : lo + _BLOCK + 1]) <= 0):
             raise ValueError("sample times must increase")
-    t0 = float(t[0] if t_step is None else t_step)
-    y0 = float(y[0]) if y_initial is None else float(y_initial)
-    yf = float(y[-1]) if y_final is None else float(y_final)
+    return step_metrics_of_blocks(
+        t.size,
+        lambda lo, hi: (t[lo:hi], y[lo:hi]),
+        t0=float(t[0] if t_step is None else t_step),
+        y_initial=y_initial,
+        y_final=y_final,
+        settling_band=settling_band,
+        rise_limits=rise_limits,
+    )
+
+
+def step_metrics_of_blocks(
+    n: int,
+    read: Callable[[int, int], tuple[np.ndarray, np.ndarray]],
+    *,
+    t0: float,
+    y_initial: float | None = None,
+    y_final: float | None = None,
+    settling_band: float = 0.02,
+    rise_limits: Sequence[float] = (0.1, 0.9),
+) -> StepMetrics:
+    """``step_metrics`` of ``n`` samples from the step on that ``read(lo, hi)`` gives as
+    ``(t, y)`` arrays of samples ``lo..hi-1`` (times increasing, none before ``t0``, the step
+    time). It reads them a block at a time, each block once (and the last one first, for
+    the final value), so a series that is computed (``hilbench.predict``) never has to be
+    in memory whole. ``step_metrics`` itself is this on slices of its arrays."""
+    cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def block(lo: int) -> tuple[np.ndarray, np.ndarray]:
+        if lo not in cache:
+            if len(cache) >= 2:
+                del cache[min(cache)]  # blocks are read in order, but the last one first
+            cache[lo] = read(lo, min(n, lo + _BLOCK))
+        return cache[lo]
+
+    last_lo = (n - 1) // _BLOCK * _BLOCK
+    y0 = float(block(0)[1][0]) if y_initial is None else float(y_initial)
+    yf = float(block(last_lo)[1][-1]) if y_final is None else float(y_final)
     dy = yf - y0
-    peak, peak_k, low, high = -1.0, 0, math.inf, -math.inf
-    for lo in _blocks(y.size):
-        block = y[lo : lo + _BLOCK]
-        k = int(np.argmax(np.abs(block)))
-        if not math.isnan(peak) and not abs(block[k]) <= peak:  # the first peak; NaN wins
-            peak, peak_k = float(abs(block[k])), lo + k
-        low, high = min(low, float(block.min())), max(high, float(block.max()))
-    peak_time = float(t[peak_k] - t0)
+    lo_limit, hi_limit = rise_limits
+    measurable = dy != 0 and math.isfinite(dy)
+    peak, peak_t, low, high = -1.0, math.nan, math.inf, -math.inf
+    cross = {lo_limit: math.nan, hi_limit: math.nan}
+    prev: tuple[float, float] | None = None  # (t, s) of the sample before this block
+    exit_k, exit_at, exit_next = -1, (0.0, 0.0), (0.0, 0.0)  # the band's last exit
+    for lo in range(0, n, _BLOCK):
+        t_b, y_b = block(lo)
+        k = int(np.argmax(np.abs(y_b)))
+        if not math.isnan(peak) and not abs(y_b[k]) <= peak:  # the first peak; NaN wins
+            peak, peak_t = float(abs(y_b[k])), float(t_b[k] - t0)
+        low, high = min(low, float(y_b.min())), max(high, float(y_b.max()))
+        if not measurable:
+            continue
+        s = (y_b - y0) / dy  # 0 at the start, 1 at the final value, whatever the step's sign
+        for level, at in cross.items():
+            if math.isnan(at):
+                cross[level] = _crossing(t_b, s, t0, level, prev, first=lo == 0)
+        err = np.abs(s - 1.0) - settling_band
+        if exit_k >= 0 and exit_k == lo - 1:  # the sample after the last exit, if it was last
+            exit_next = (float(t_b[0] - t0), float(err[0]))
+        outside = np.flatnonzero(err > 0)
+        if outside.size:
+            j = int(outside[-1])
+            exit_k, exit_at = lo + j, (float(t_b[j] - t0), float(err[j]))
+            if j + 1 < err.size:
+                exit_next = (float(t_b[j + 1] - t0), float(err[j + 1]))
+        prev = (float(t_b[-1] - t0), s[-1])
     excursion = max(abs(high - y0), abs(low - y0))
     why = _no_step(y0, yf, dy, excursion)
     if why is not None:
         nan = math.nan
         undefined = dict.fromkeys(("rise_time_s", "settling_time_s", "overshoot_pct"), why)
-        return StepMetrics(nan, nan, nan, yf, peak, peak_time, y0, undefined)
+        return StepMetrics(nan, nan, nan, yf, peak, peak_t, y0, undefined)
     undefined = {}
-    lo_limit, hi_limit = rise_limits
-    t_lo = _crossing(t, y, t0, y0, dy, lo_limit)
-    t_hi = _crossing(t, y, t0, y0, dy, hi_limit)
-    rise = t_hi - t_lo
+    rise = cross[hi_limit] - cross[lo_limit]
     if math.isnan(rise):
-        undefined["rise_time_s"] = (
-            f"the response never reached {hi_limit * 100:g} % of the step"
-            if math.isnan(t_hi)
-            else f"the response never reached {lo_limit * 100:g} % of the step"
-        )
-    settling = _settling(t, y, t0, y0, dy, settling_band)
+        reached = hi_limit if math.isnan(cross[hi_limit]) else lo_limit
+        undefined["rise_time_s"] = f"the response never reached {reached * 100:g} % of the step"
+    settling = _settling(n, exit_k, exit_at, exit_next)
     if math.isnan(settling):
         undefined["settling_time_s"] = (
             f"the response is still outside the {settling_band * 100:g} % band at the last sample"
         )
     top = high if dy > 0 else low
     overshoot = max(0.0, float((top - y0) / dy) - 1.0) * 100.0
-    return StepMetrics(rise, settling, overshoot, yf, peak, peak_time, y0, undefined)
+    return StepMetrics(rise, settling, overshoot, yf, peak, peak_t, y0, undefined)
+
+
+def _crossing(
+    t: np.ndarray,
+    s: np.ndarray,
+    t0: float,
+    level: float,
+    prev: tuple[float, float] | None,
+    *,
+    first: bool,
+) -> float:
+    """When the normalised response ``s`` of one block first reaches ``level``, interpolated
+    from the sample before (``prev``: the previous block's last, as (t - t0, s)); NaN if it
+    does not in this block."""
+    above = np.flatnonzero(s >= level)
+    if above.size == 0:
+        return math.nan
+    j = int(above[0])
+    if j == 0 and (first or prev is None):
+        return float(t[0] - t0)
+    ta, sa = (float(t[j - 1] - t0), s[j - 1]) if j else prev  # type: ignore[misc]
+    tb, sb = t[j] - t0, s[j]
+    return float(ta + (level - sa) / (sb - sa) * (tb - ta))
+
+
+def _settling(
+    n: int, exit_k: int, exit_at: tuple[float, float], exit_next: tuple[float, float]
+) -> float:
+    """The settling time from the band's last exit (sample ``exit_k``, -1 if none; its and
+    the next sample's (t - t0, err)), interpolated; NaN if still outside at the last sample."""
+    if exit_k < 0:
+        return 0.0
+    if exit_k == n - 1:
+        return math.nan
+    (ta, e0), (tb, e1) = exit_at, exit_next
+    return float(ta + e0 / (e0 - e1) * (tb - ta))
 
 
 def _no_step(y0: float, yf: float, dy: float, excursion: float) -> str | None:

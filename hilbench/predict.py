@@ -38,8 +38,9 @@ supply that clip, another DBC, quantisation or fixed-point settings, ...).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 import can
@@ -52,7 +53,7 @@ from firmware_sim import DerivativeOn
 from plant_sim import PumpTankModel
 
 from .errors import BenchError, ConfigError
-from .metrics import StepMetrics, step_metrics
+from .metrics import StepMetrics, step_metrics_of_blocks
 from .scenario import BenchNodes, Scenario, build_nodes
 from .wire import Wire
 
@@ -137,18 +138,58 @@ class DiscreteLoop:
 
 @dataclass
 class Prediction:
-    """The predicted run. Series are seconds after the step, like ``RunResult``'s."""
+    """The predicted run. Series are seconds after the step, like ``RunResult``'s; the
+    level on the probe grid (``t``, ``level_m``) is computed when first asked for (the
+    metrics are computed a block at a time: a run of hours is predicted in the memory of
+    its ECU samples)."""
 
     scenario: Scenario
     metrics: StepMetrics
-    t: NDArray[np.float64] = field(repr=False)  #: the bench's probe grid from the step
-    level_m: NDArray[np.float64] = field(repr=False)  #: the true level there
     timing: LoopTiming
     loop: DiscreteLoop = field(repr=False)
-    sample_t: NDArray[np.float64] = field(repr=False)  #: the ECU's sampling instants used
-    sample_level_m: NDArray[np.float64] = field(repr=False)  #: the level at them
-    voltage_t: NDArray[np.float64] = field(repr=False)  #: when each command takes effect
+    states: NDArray[np.float64] = field(repr=False)  #: plant states at the sampling instants
     voltage_v: NDArray[np.float64] = field(repr=False)  #: the commands
+    #: the probe grid's samples ``lo..hi-1`` as ``(t, level_m)``; ``probes`` of them
+    read: Callable[[int, int], tuple[NDArray[np.float64], NDArray[np.float64]]] = field(repr=False)
+    probes: int = field(repr=False)
+    first_sample_ns: int = field(repr=False)  #: the first sample the new setpoint meets
+
+    @cached_property
+    def _series(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        t, level = self.read(0, self.probes)
+        t.flags.writeable = level.flags.writeable = False  # shared through the cache
+        return t, level
+
+    @property
+    def t(self) -> NDArray[np.float64]:
+        """The bench's probe grid from the step."""
+        return self._series[0]
+
+    @property
+    def level_m(self) -> NDArray[np.float64]:
+        """The true level on ``t``."""
+        return self._series[1]
+
+    @cached_property
+    def _sample_ns(self) -> NDArray[np.int64]:
+        return self.first_sample_ns + np.arange(self.voltage_v.size, dtype=np.int64) * (
+            self.timing.period_ns
+        )
+
+    @property
+    def sample_t(self) -> NDArray[np.float64]:
+        """The ECU's sampling instants used."""
+        return _seconds(self._sample_ns - self.timing.step_ns)
+
+    @property
+    def sample_level_m(self) -> NDArray[np.float64]:
+        """The level at the sampling instants."""
+        return self.states[:, 2]
+
+    @property
+    def voltage_t(self) -> NDArray[np.float64]:
+        """When each command takes effect."""
+        return _seconds(self._sample_ns + self.timing.delay_ns - self.timing.step_ns)
 
     @property
     def step_time_s(self) -> float:
@@ -186,16 +227,24 @@ class _Deliveries:
     latest_level: int | None = None  #: sample instant of the newest level frame delivered
     setpoint_seen: bool | None = None  #: None: no setpoint frame yet; True: the step's value
     status_run: bool = False
-    sent: list[tuple[int, int, bool]] = field(default_factory=list)  #: seq -> (kind, send ns, flag)
-    effect: dict[int, int] = field(default_factory=dict)  #: voltage send ns -> ns it took effect
+    #: seq -> (kind, send ns, flag) of the frames on the wire, not yet delivered (each is
+    #: forgotten once delivered: a run of hours keeps only what is in flight, and lost frames)
+    sent: dict[int, tuple[int, int, bool]] = field(default_factory=dict)
+    seq: int = 0  #: frames sent so far
+    #: control instants (from the first that uses the step's setpoint) whose command has
+    #: not taken effect yet
+    awaiting: set[int] = field(default_factory=set)
+    acts: set[int] = field(default_factory=set)  #: actuation delays seen (ns)
 
-    def deliver(self, seq: int, t_ns: int) -> None:
-        """Frame ``seq`` reaches its receivers at ``t_ns``: record what it tells them."""
-        kind, at, flag = self.sent[seq]
+    def deliver(self, kind: int, at: int, flag: bool, t_ns: int) -> None:
+        """A frame of ``kind`` sent at ``at`` reaches its receivers at ``t_ns``: record what
+        it tells them."""
         if kind == _LEVEL:
             self.latest_level = at
         elif kind == _VOLTAGE:
-            self.effect[at] = t_ns
+            if at in self.awaiting:
+                self.awaiting.discard(at)
+                self.acts.add(t_ns - at)
         elif kind == _SETPOINT:
             self.setpoint_seen = flag
         elif kind == _STATUS:
@@ -204,11 +253,12 @@ class _Deliveries:
     def send(self, kind: int, now: int, flag: bool = False, msg_def: Message | None = None) -> None:
         """A frame of ``kind`` sent at ``now`` (ns); ``msg_def`` names the message where the
         kind has several (the status frames)."""
-        seq = len(self.sent)
-        self.sent.append((kind, now, flag))
+        seq = self.seq
+        self.seq += 1
         if self.wire is None:
-            self.deliver(seq, now)  # in the others' queues at once; order of stepping does the rest
-            return
+            self.deliver(kind, now, flag, now)  # in the others' queues at once; order of
+            return  # stepping does the rest
+        self.sent[seq] = (kind, now, flag)
         m = msg_def if msg_def is not None else self.ids[kind]
         # The frame's id and length are what the wire times; its data carry our index.
         self.wire.submit(
@@ -224,7 +274,8 @@ class _Deliveries:
         """Deliver what the wire has delivered by ``now`` (ns), at the instants it did."""
         assert self.wire is not None
         for msg in self.wire.advance(now):
-            self.deliver(int.from_bytes(msg.data, "little"), round(msg.timestamp * 1e9))
+            kind, at, flag = self.sent.pop(int.from_bytes(msg.data, "little"))
+            self.deliver(kind, at, flag, round(msg.timestamp * 1e9))
 
 
 # The event loop mirrors ``VirtualRuntime.run`` and the nodes' schedules statement for
@@ -257,7 +308,7 @@ def _timing(scenario: Scenario, nodes: BenchNodes) -> LoopTiming | str:  # noqa:
 
     rx = _Deliveries(wire, ids)  # what the receivers know, as of the frames delivered so far
     send, drain = rx.send, rx.drain
-    controls: list[tuple[int, int]] = []  # (control instant, sample instant) from the step on
+    ages: set[int] = set()  # control instant less its sample's instant, from the step on
     first_active: int | None = None  # first control cycle running the loop (PID or open loop)
     first_control: int | None = None
     plant_last = 0
@@ -306,7 +357,8 @@ def _timing(scenario: Scenario, nodes: BenchNodes) -> LoopTiming | str:  # noqa:
             if active and rx.setpoint_seen and first_control is None:
                 first_control = now
             if first_control is not None and latest_level is not None:
-                controls.append((now, latest_level))
+                ages.add(now - latest_level)
+                rx.awaiting.add(now)  # the command sent now: when does it take effect?
             send(_VOLTAGE, now)
             if now >= status_due:
                 for m in status_msgs:
@@ -321,8 +373,8 @@ def _timing(scenario: Scenario, nodes: BenchNodes) -> LoopTiming | str:  # noqa:
         step_ns,
         first_active,
         first_control,
-        controls,
-        rx.effect,
+        ages,
+        rx.acts,
         period_ns=period,
         plant_last_ns=plant_last,
         nodes=nodes,
@@ -333,8 +385,8 @@ def _fixed_delay(
     step_ns: int,
     first_active_ns: int | None,
     first_control_ns: int | None,
-    controls: list[tuple[int, int]],
-    effect: dict[int, int],
+    ages: set[int],
+    acts: set[int],
     *,
     period_ns: int,
     plant_last_ns: int,
@@ -355,8 +407,6 @@ def _fixed_delay(
             f"the level period ({plant.level_period_ns * 1e-6:g} ms) does not divide the "
             f"ECU period ({period_ns * 1e-6:g} ms), so the sample's age varies"
         )
-    ages = {c - s for c, s in controls}
-    acts = {effect[c] - c for c, _ in controls if c in effect}
     if not acts:
         return "no command after the step took effect within the run"
     if len(ages) > 1 or len(acts) > 1:
@@ -588,10 +638,10 @@ def _attempt(scenario: Scenario) -> Prediction | str:
     s0 = timing.first_control_ns - timing.age_ns  # the first sample the new setpoint meets
     probe = timing.probe_period_ns
     first_probe = -(-timing.step_ns // probe)
-    probes = np.arange(first_probe, timing.end_ns // probe + 1, dtype=np.int64) * probe
-    if probes.size < 2:
+    count = timing.end_ns // probe + 1 - first_probe  # the probe instants from the step
+    if count < 2:
         return "the run is too short for a step response"
-    n = int((probes[-1] - s0) // period) + 1
+    n = int(((first_probe + count - 1) * probe - s0) // period) + 1
     xs, us = loop.response(r, n)
     reason = _limit_reason(scenario, nodes, us, xs[:, 2], loop)
     if reason is not None:
@@ -600,31 +650,24 @@ def _attempt(scenario: Scenario) -> Prediction | str:
         vmin, vmax = nodes.ecu.voltage_min_v, nodes.ecu.voltage_max_v
         if not vmin <= r <= vmax:
             return f"the open-loop voltage {r:g} V is outside the ECU's limits"
-    level = _level_between(model, loop, s0, xs, us, probes)
-    t = _seconds(probes - timing.step_ns)
-    sample_ns = s0 + np.arange(n, dtype=np.int64) * period
-    prediction = Prediction(
+    for value in (xs, us):
+        value.flags.writeable = False  # shared through the cache
+
+    def read(lo: int, hi: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        probes = np.arange(first_probe + lo, first_probe + hi, dtype=np.int64) * probe
+        return _seconds(probes - timing.step_ns), _level_between(model, loop, s0, xs, us, probes)
+
+    return Prediction(
         scenario=scenario,
-        metrics=step_metrics(t, level, t_step=0.0),
-        t=t,
-        level_m=level,
+        metrics=step_metrics_of_blocks(count, read, t0=0.0),
         timing=timing,
         loop=loop,
-        sample_t=_seconds(sample_ns - timing.step_ns),
-        sample_level_m=xs[:, 2].copy(),
-        voltage_t=_seconds(sample_ns + timing.delay_ns - timing.step_ns),
+        states=xs,
         voltage_v=us,
+        read=read,
+        probes=count,
+        first_sample_ns=s0,
     )
-    for value in (
-        prediction.t,
-        prediction.level_m,
-        prediction.sample_t,
-        prediction.sample_level_m,
-        prediction.voltage_t,
-        prediction.voltage_v,
-    ):
-        value.flags.writeable = False  # shared through the cache
-    return prediction
 
 
 def prediction_applies(scenario: Scenario) -> str | None:

@@ -82,10 +82,13 @@ def criteria_line(m: StepMetrics, target: float) -> str:
     (with the reason where the figure a criterion needs does not exist)."""
     checks = PAPER_CRITERIA.check(m, target)
     reasons = PAPER_CRITERIA.reasons(m, target)
-    failed = [
-        f"{k}: no figure, {reasons[k]}" if k in reasons else k for k, ok in checks.items() if not ok
-    ]
-    return f"  paper's criteria: {'met' if not failed else 'not met (' + ', '.join(failed) + ')'}"
+    failed = [k for k, ok in checks.items() if not ok and k not in reasons]
+    by_reason: dict[str, list[str]] = {}
+    for k, why in reasons.items():
+        by_reason.setdefault(why, []).append(k)
+    parts = [", ".join(failed)] if failed else []
+    parts += [f"{', '.join(names)}: no figure, {why}" for why, names in by_reason.items()]
+    return f"  paper's criteria: {'met' if not parts else 'not met (' + '; '.join(parts) + ')'}"
 
 
 def _delays(w: dict[str, Any]) -> str:

@@ -104,6 +104,11 @@ class _Truth:
 
     def series(self) -> tuple[np.ndarray, np.ndarray]:
         """(t, h): the probe's batches have no gaps, so the n-th sample is at n periods."""
+        h = self.samples()
+        return np.arange(h.size) * self.period_ns * 1e-9, h
+
+    def samples(self) -> np.ndarray:
+        """The true level at every probe instant so far (``series`` without the times)."""
         if self._file is not None and self._spill is not None:
             self._file.close()
             h = np.fromfile(self._spill, dtype=np.float64)
@@ -115,8 +120,18 @@ class _Truth:
             new = np.frombuffer(self._h, dtype=np.float64)
             self._done = new if self._done.size == 0 else np.concatenate((self._done, new))
             self._h = array("d")
-        h = self._done
-        return np.arange(h.size) * self.period_ns * 1e-9, h
+        return self._done
+
+    def from_step(self, t_step: float) -> tuple[np.ndarray, np.ndarray]:
+        """(t - t_step, h) of the samples at or after ``t_step``: ``series`` cut at the step
+        without building the times before it (for a run of hours, a copy the size of the
+        series saved); the times are the same floats ``series`` gives, less ``t_step``."""
+        h = self.samples()
+        p = self.period_ns
+        k = max(0, int(t_step * 1e9) // p - 1)
+        while k < h.size and np.int64(k) * p * 1e-9 < t_step:
+            k += 1
+        return np.arange(k, h.size) * p * 1e-9 - t_step, h[k:]
 
     def close(self) -> None:
         """Remove a spill file not yet read (a run that was interrupted); idempotent."""
@@ -310,15 +325,17 @@ def collect_result(
     bus_t, bus_h = recorder.level_series()
     bus_t = bus_t - bus_offset_s
     bus_t, bus_h = last_per_instant(bus_t, bus_h)
-    t, h = nodes.truth.series()
-    if t.size == 0:
-        t, h = bus_t, bus_h
+    bus_keep = bus_t >= t_step
+    bus_rel, bus_level = bus_t[bus_keep] - t_step, bus_h[bus_keep]
+    # From the step on only: times as ``series`` gives them, less the step time, so the
+    # figures are those of ``step_metrics(t, h, t_step=t_step)`` on the whole series.
+    t, h = nodes.truth.from_step(t_step)
+    if nodes.truth.samples().size == 0:
+        t, h = bus_rel, bus_level
         timing = {**(timing or {}), "bench_from": "bus"}
-    bench = step_metrics(t, h, t_step=t_step)
+    bench = step_metrics(t, h, t_step=0.0)
     bus = step_metrics(bus_t, bus_h, t_step=t_step)
     names = {m.frame_id: m.name for m in nodes.db.messages}
-    keep = t >= t_step
-    bus_keep = bus_t >= t_step
     return RunResult(
         scenario=scenario,
         step_time_s=t_step,
@@ -330,10 +347,10 @@ def collect_result(
         plant=_counters(nodes.plant.counters),
         runtime=runtime,
         log=recorder.path,
-        t=t[keep] - t_step,
-        level_m=h[keep],
-        bus_t=bus_t[bus_keep] - t_step,
-        bus_level_m=bus_h[bus_keep],
+        t=t,
+        level_m=h,
+        bus_t=bus_rel,
+        bus_level_m=bus_level,
         timing=timing or {},
     )
 

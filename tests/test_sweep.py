@@ -348,6 +348,7 @@ def test_small_sweep_through_the_cli(tmp_path, capsys):
         "overshoot_pct",
         "steady_state",
         "steady_state_error",
+        "undefined",
         "meets_criteria",
         "failed",
         "bus_load",
@@ -358,6 +359,7 @@ def test_small_sweep_through_the_cli(tmp_path, capsys):
         "pred_overshoot_pct",
         "pred_steady_state",
         "pred_steady_state_error",
+        "pred_undefined",
         "pred_meets_criteria",
         "error",
     ]
