@@ -169,8 +169,6 @@ def step_metrics(
             t, y = t[first:], y[first:]  # views: a long series is not copied
         else:
             t, y = t[after], y[after]
-    if t.size < 2:
-        raise ValueError("a step response needs at least two samples after the step")
     for lo in range(0, t.size, _BLOCK):
         if np.any(np.diff(t[lo : lo + _BLOCK + 1]) <= 0):
             raise ValueError("sample times must increase")
@@ -200,6 +198,8 @@ def step_metrics_of_blocks(
     time). It reads them a block at a time, each block once (and the last one first, for
     the final value), so a series that is computed (``hilbench.predict``) never has to be
     in memory whole. ``step_metrics`` itself is this on slices of its arrays."""
+    if n < 2:
+        raise ValueError("a step response needs at least two samples after the step")
     cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def block(lo: int) -> tuple[np.ndarray, np.ndarray]:
@@ -218,7 +218,7 @@ def step_metrics_of_blocks(
     peak, peak_t, low, high = -1.0, math.nan, math.inf, -math.inf
     cross = {lo_limit: math.nan, hi_limit: math.nan}
     prev: tuple[float, float] | None = None  # (t, s) of the sample before this block
-    exit_k, exit_at, exit_next = -1, (0.0, 0.0), (0.0, 0.0)  # the band's last exit
+    exit_k, exit_at, exit_next = -1, (0.0, 0.0), (0.0, 0.0)  # the band's last exit so far
     for lo in range(0, n, _BLOCK):
         t_b, y_b = block(lo)
         k = int(np.argmax(np.abs(y_b)))
@@ -231,15 +231,9 @@ def step_metrics_of_blocks(
         for level, at in cross.items():
             if math.isnan(at):
                 cross[level] = _crossing(t_b, s, t0, level, prev, first=lo == 0)
-        err = np.abs(s - 1.0) - settling_band
-        if exit_k >= 0 and exit_k == lo - 1:  # the sample after the last exit, if it was last
-            exit_next = (float(t_b[0] - t0), float(err[0]))
-        outside = np.flatnonzero(err > 0)
-        if outside.size:
-            j = int(outside[-1])
-            exit_k, exit_at = lo + j, (float(t_b[j] - t0), float(err[j]))
-            if j + 1 < err.size:
-                exit_next = (float(t_b[j + 1] - t0), float(err[j + 1]))
+        exit_k, exit_at, exit_next = _band_exit(
+            np.abs(s - 1.0) - settling_band, t_b, t0, lo, (exit_k, exit_at, exit_next)
+        )
         prev = (float(t_b[-1] - t0), s[-1])
     excursion = max(abs(high - y0), abs(low - y0))
     why = _no_step(y0, yf, dy, excursion)
@@ -250,8 +244,7 @@ def step_metrics_of_blocks(
     undefined = {}
     rise = cross[hi_limit] - cross[lo_limit]
     if math.isnan(rise):
-        reached = hi_limit if math.isnan(cross[hi_limit]) else lo_limit
-        undefined["rise_time_s"] = f"the response never reached {reached * 100:g} % of the step"
+        undefined["rise_time_s"] = _never_reached(cross, lo_limit, hi_limit)
     settling = _settling(n, exit_k, exit_at, exit_next)
     if math.isnan(settling):
         undefined["settling_time_s"] = (
@@ -283,6 +276,30 @@ def _crossing(
     ta, sa = (float(t[j - 1] - t0), s[j - 1]) if j else prev  # type: ignore[misc]
     tb, sb = t[j] - t0, s[j]
     return float(ta + (level - sa) / (sb - sa) * (tb - ta))
+
+
+_Exit = tuple[int, tuple[float, float], tuple[float, float]]
+
+
+def _band_exit(err: np.ndarray, t: np.ndarray, t0: float, lo: int, last: _Exit) -> _Exit:
+    """The band's last exit so far, after the block of samples ``lo..`` whose distance
+    beyond the band is ``err``: (its sample, its (t - t0, err), the next sample's)."""
+    exit_k, exit_at, exit_next = last
+    if exit_k >= 0 and exit_k == lo - 1:  # the sample after the last exit, if it was last
+        exit_next = (float(t[0] - t0), float(err[0]))
+    outside = np.flatnonzero(err > 0)
+    if outside.size:
+        j = int(outside[-1])
+        exit_k, exit_at = lo + j, (float(t[j] - t0), float(err[j]))
+        if j + 1 < err.size:
+            exit_next = (float(t[j + 1] - t0), float(err[j + 1]))
+    return exit_k, exit_at, exit_next
+
+
+def _never_reached(cross: dict[float, float], low: float, high: float) -> str:
+    """Why there is no rise time: the limit the response never reached."""
+    reached = high if math.isnan(cross[high]) else low
+    return f"the response never reached {reached * 100:g} % of the step"
 
 
 def _settling(

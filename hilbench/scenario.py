@@ -11,7 +11,9 @@ from __future__ import annotations
 import os
 import re
 from array import array
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +29,13 @@ from pump_dbc import secoc
 from .errors import BusOpenError, ConfigError
 from .faults import FaultPlan
 from .interrupt import deferred
-from .metrics import PAPER_CRITERIA, StepMetrics, last_per_instant, step_metrics
+from .metrics import (
+    PAPER_CRITERIA,
+    StepMetrics,
+    last_per_instant,
+    step_metrics,
+    step_metrics_of_blocks,
+)
 from .recorder import Recorder
 from .runtime import Node, RuntimeStats, VirtualRuntime
 from .settings import INTERFACES, MIN_PERIOD_S, Scenario, scenario_database
@@ -69,8 +77,7 @@ class RunResult:
     plant: dict[str, Any]
     runtime: RuntimeStats | None  #: virtual time: what the runtime did
     log: Path
-    t: np.ndarray = field(repr=False)
-    level_m: np.ndarray = field(repr=False)
+    level_m: np.ndarray = field(repr=False)  #: the true level from the step (at ``t``)
     bus_t: np.ndarray = field(repr=False)
     bus_level_m: np.ndarray = field(repr=False)
     timing: dict[str, Any] = field(default_factory=dict)  #: real time: jitter, latency, ...
@@ -78,6 +85,15 @@ class RunResult:
     #: with faults: per fault what it did (``hilbench.faults.FaultPlan.report``), and the
     #: runtime's send errors
     faults: dict[str, Any] | None = None
+    #: ``level_times(lo, hi)``: ``t[lo:hi]``, built on request (a long run's times are not
+    #: kept beside its levels)
+    level_times: Callable[[int, int], np.ndarray] | None = field(default=None, repr=False)
+
+    @cached_property
+    def t(self) -> np.ndarray:
+        """Seconds after the step of each ``level_m`` sample."""
+        assert self.level_times is not None, "a RunResult is built by collect_result"
+        return self.level_times(0, self.level_m.size)
 
 
 class _Truth:
@@ -122,16 +138,25 @@ class _Truth:
             self._h = array("d")
         return self._done
 
-    def from_step(self, t_step: float) -> tuple[np.ndarray, np.ndarray]:
-        """(t - t_step, h) of the samples at or after ``t_step``: ``series`` cut at the step
-        without building the times before it (for a run of hours, a copy the size of the
-        series saved); the times are the same floats ``series`` gives, less ``t_step``."""
+    def after_step(self, t_step: float) -> tuple[np.ndarray, Callable[[int, int], np.ndarray]]:
+        """``(h, times)``: the samples at or after ``t_step``, and ``times(lo, hi)``: the
+        times of ``h[lo:hi]`` less ``t_step`` (the same floats ``series`` gives, less
+        ``t_step``), built when asked for: a run of hours holds its samples, not their
+        times as well."""
         h = self.samples()
         p = self.period_ns
         k = max(0, int(t_step * 1e9) // p - 1)
         while k < h.size and np.int64(k) * p * 1e-9 < t_step:
             k += 1
-        return np.arange(k, h.size) * p * 1e-9 - t_step, h[k:]
+
+        def times(lo: int, hi: int) -> np.ndarray:
+            ns = np.arange(k + lo, k + hi)
+            ns *= p  # in place: the same products as ``series``' ``arange * period``
+            t = ns * 1e-9
+            t -= t_step
+            return t
+
+        return h[k:], times
 
     def close(self) -> None:
         """Remove a spill file not yet read (a run that was interrupted); idempotent."""
@@ -327,13 +352,15 @@ def collect_result(
     bus_t, bus_h = last_per_instant(bus_t, bus_h)
     bus_keep = bus_t >= t_step
     bus_rel, bus_level = bus_t[bus_keep] - t_step, bus_h[bus_keep]
-    # From the step on only: times as ``series`` gives them, less the step time, so the
-    # figures are those of ``step_metrics(t, h, t_step=t_step)`` on the whole series.
-    t, h = nodes.truth.from_step(t_step)
-    if nodes.truth.samples().size == 0:
-        t, h = bus_rel, bus_level
+    if nodes.truth.samples().size:
+        # From the step on, a block at a time: the figures of ``step_metrics(t, h,
+        # t_step=t_step)`` on the whole series, without its times in memory.
+        h, times = nodes.truth.after_step(t_step)
+        bench = step_metrics_of_blocks(h.size, lambda lo, hi: (times(lo, hi), h[lo:hi]), t0=0.0)
+    else:
+        h, times = bus_level, lambda lo, hi: bus_rel[lo:hi]
         timing = {**(timing or {}), "bench_from": "bus"}
-    bench = step_metrics(t, h, t_step=0.0)
+        bench = step_metrics(bus_rel, bus_level, t_step=0.0)
     bus = step_metrics(bus_t, bus_h, t_step=t_step)
     names = {m.frame_id: m.name for m in nodes.db.messages}
     return RunResult(
@@ -347,8 +374,8 @@ def collect_result(
         plant=_counters(nodes.plant.counters),
         runtime=runtime,
         log=recorder.path,
-        t=t,
         level_m=h,
+        level_times=times,
         bus_t=bus_rel,
         bus_level_m=bus_level,
         timing=timing or {},

@@ -104,3 +104,33 @@ def test_run_shows_the_analytic_prediction_beside_the_bench(tmp_path, capsys):
     assert "prediction: none (a 0-24 V supply clips" in capsys.readouterr().out
     row = json.loads((tmp_path / "b" / "run.json").read_text())["runs"][0]
     assert row["prediction"] is None and "supply clips" in row["prediction_reason"]
+
+
+@pytest.mark.slow
+def test_a_run_that_drains_back_to_its_start_reports_no_step_figures(tmp_path, capsys):
+    """The level frames stop 0.1 s after the step for good: the ECU goes to FAILSAFE and
+    holds 0 V, and the tank drains back to the empty start (the level ends within 1e-20 m
+    of 0). Rise, settling and overshoot of a step that ends where it began do not exist:
+    None in the JSON with the reason beside them, "none (...)" in the report, and the
+    criteria that need them fail saying so (before: overshoot ~1e260 %, rise 0.000 s)."""
+    args = ["run", "--fault", "drop:TankLevel@step+0.1-", "--duration", "30"]
+    assert main([*args, "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    row = run_json(tmp_path / "run.json")
+    bench = row["bench"]
+    assert abs(bench["steady_state"]) < 1e-20
+    assert bench["rise_time_s"] is None and bench["settling_time_s"] is None
+    assert bench["overshoot_pct"] is None
+    reasons = row["undefined"]["bench"]
+    assert set(reasons) == {"rise_time_s", "settling_time_s", "overshoot_pct"}
+    assert all("returned to where it started" in why for why in reasons.values())
+    assert set(row["undefined"]["criteria"]) == {"settling_time_s", "overshoot_pct"}
+    assert row["criteria_detail"]["bench"] == dict.fromkeys(
+        ("settling_time_s", "overshoot_pct", "steady_state_error"), False
+    )
+    plant = next(line for line in out.splitlines() if "plant level" in line)
+    assert "rise none  settling none  overshoot none" in plant
+    assert "rise, settling, overshoot: none (the response returned to where it started" in out
+    assert "settling_time_s, overshoot_pct: no figure, the response returned" in out
+    # The bus level stopped with the frames, in the rise: it has all its figures.
+    assert "bus" not in row["undefined"]
