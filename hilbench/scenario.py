@@ -11,7 +11,6 @@ from __future__ import annotations
 import os
 import re
 from array import array
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -46,6 +45,7 @@ __all__ = [
     "INTERFACES",
     "MIN_PERIOD_S",
     "BenchNodes",
+    "LevelTimes",
     "RunResult",
     "Scenario",
     "bench_key",
@@ -87,13 +87,36 @@ class RunResult:
     faults: dict[str, Any] | None = None
     #: ``level_times(lo, hi)``: ``t[lo:hi]``, built on request (a long run's times are not
     #: kept beside its levels)
-    level_times: Callable[[int, int], np.ndarray] | None = field(default=None, repr=False)
+    level_times: LevelTimes | None = field(default=None, repr=False)
 
     @cached_property
     def t(self) -> np.ndarray:
         """Seconds after the step of each ``level_m`` sample."""
         assert self.level_times is not None, "a RunResult is built by collect_result"
         return self.level_times(0, self.level_m.size)
+
+
+@dataclass(frozen=True, eq=False)
+class LevelTimes:
+    """``times(lo, hi)``: the times, less ``t_step``, of the probe samples ``first + lo`` to
+    ``first + hi - 1`` (the same floats ``_Truth.series`` gives, less ``t_step``); or, with
+    ``given``, those of ``given`` (a level that came from the bus). Computed on each call:
+    a run of hours keeps its levels, not their times beside them. Picklable, as a
+    ``RunResult`` from another process must be."""
+
+    period_ns: int = 0
+    first: int = 0
+    t_step: float = 0.0
+    given: np.ndarray | None = None
+
+    def __call__(self, lo: int, hi: int) -> np.ndarray:
+        if self.given is not None:
+            return self.given[lo:hi]
+        ns = np.arange(self.first + lo, self.first + hi)
+        ns *= self.period_ns  # in place: the same products as ``series``' ``arange * period``
+        t = ns * 1e-9
+        t -= self.t_step
+        return t
 
 
 class _Truth:
@@ -138,25 +161,16 @@ class _Truth:
             self._h = array("d")
         return self._done
 
-    def after_step(self, t_step: float) -> tuple[np.ndarray, Callable[[int, int], np.ndarray]]:
-        """``(h, times)``: the samples at or after ``t_step``, and ``times(lo, hi)``: the
-        times of ``h[lo:hi]`` less ``t_step`` (the same floats ``series`` gives, less
-        ``t_step``), built when asked for: a run of hours holds its samples, not their
-        times as well."""
+    def after_step(self, t_step: float) -> tuple[np.ndarray, LevelTimes]:
+        """``(h, times)``: the samples at or after ``t_step``, and their times less
+        ``t_step`` (``LevelTimes``: built when asked for, so a run of hours holds its
+        samples, not their times as well)."""
         h = self.samples()
         p = self.period_ns
         k = max(0, int(t_step * 1e9) // p - 1)
         while k < h.size and np.int64(k) * p * 1e-9 < t_step:
             k += 1
-
-        def times(lo: int, hi: int) -> np.ndarray:
-            ns = np.arange(k + lo, k + hi)
-            ns *= p  # in place: the same products as ``series``' ``arange * period``
-            t = ns * 1e-9
-            t -= t_step
-            return t
-
-        return h[k:], times
+        return h[k:], LevelTimes(period_ns=p, first=k, t_step=t_step)
 
     def close(self) -> None:
         """Remove a spill file not yet read (a run that was interrupted); idempotent."""
@@ -358,7 +372,7 @@ def collect_result(
         h, times = nodes.truth.after_step(t_step)
         bench = step_metrics_of_blocks(h.size, lambda lo, hi: (times(lo, hi), h[lo:hi]), t0=0.0)
     else:
-        h, times = bus_level, lambda lo, hi: bus_rel[lo:hi]
+        h, times = bus_level, LevelTimes(given=bus_rel)
         timing = {**(timing or {}), "bench_from": "bus"}
         bench = step_metrics(bus_rel, bus_level, t_step=0.0)
     bus = step_metrics(bus_t, bus_h, t_step=t_step)
