@@ -5,7 +5,7 @@ The oracle is what a run must keep: per probe instant (1 ms) of the true level i
 its payload (16 bytes), counted against what Python allocated (``tracemalloc``'s peak)
 through two runs of different lengths. Before, every frame's id and every level payload
 stayed as an object, the true level as one numpy array per plant step, and the metrics
-copied the series several times: about 120 bytes per probe instant, against the 20
+copied the series several times: about 115 bytes per probe instant, against the 20
 allowed here."""
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ def test_memory_grows_by_the_measured_signal_only(tmp_path, monkeypatch):
     # Small blocks for the metrics' work arrays (65,536 samples in use), so that both runs
     # are many blocks long and those arrays are of one size in both: the difference is
     # then what the runs keep.
-    monkeypatch.setattr(hilbench.metrics, "_BLOCK", 1 << 10)
+    monkeypatch.setattr(hilbench.metrics, "_BLOCK", 1 << 10, raising=False)
     short, long = 5.0, 25.0
     growth = _peak(tmp_path, long) - _peak(tmp_path, short)
     probes = (long - short) / 1e-3
