@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import os
 import re
+from array import array
 from dataclasses import asdict, dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +28,13 @@ from pump_dbc import secoc
 from .errors import BusOpenError, ConfigError
 from .faults import FaultPlan
 from .interrupt import deferred
-from .metrics import PAPER_CRITERIA, StepMetrics, last_per_instant, step_metrics
+from .metrics import (
+    PAPER_CRITERIA,
+    StepMetrics,
+    last_per_instant,
+    step_metrics,
+    step_metrics_of_blocks,
+)
 from .recorder import Recorder
 from .runtime import Node, RuntimeStats, VirtualRuntime
 from .settings import INTERFACES, MIN_PERIOD_S, Scenario, scenario_database
@@ -37,6 +45,7 @@ __all__ = [
     "INTERFACES",
     "MIN_PERIOD_S",
     "BenchNodes",
+    "LevelTimes",
     "RunResult",
     "Scenario",
     "bench_key",
@@ -68,8 +77,7 @@ class RunResult:
     plant: dict[str, Any]
     runtime: RuntimeStats | None  #: virtual time: what the runtime did
     log: Path
-    t: np.ndarray = field(repr=False)
-    level_m: np.ndarray = field(repr=False)
+    level_m: np.ndarray = field(repr=False)  #: the true level from the step (at ``t``)
     bus_t: np.ndarray = field(repr=False)
     bus_level_m: np.ndarray = field(repr=False)
     timing: dict[str, Any] = field(default_factory=dict)  #: real time: jitter, latency, ...
@@ -77,10 +85,43 @@ class RunResult:
     #: with faults: per fault what it did (``hilbench.faults.FaultPlan.report``), and the
     #: runtime's send errors
     faults: dict[str, Any] | None = None
+    #: ``level_times(lo, hi)``: ``t[lo:hi]``, built on request (a long run's times are not
+    #: kept beside its levels)
+    level_times: LevelTimes | None = field(default=None, repr=False)
+
+    @cached_property
+    def t(self) -> np.ndarray:
+        """Seconds after the step of each ``level_m`` sample."""
+        assert self.level_times is not None, "a RunResult is built by collect_result"
+        return self.level_times(0, self.level_m.size)
+
+
+@dataclass(frozen=True, eq=False)
+class LevelTimes:
+    """``times(lo, hi)``: the times, less ``t_step``, of the probe samples ``first + lo`` to
+    ``first + hi - 1`` (the same floats ``_Truth.series`` gives, less ``t_step``); or, with
+    ``given``, those of ``given`` (a level that came from the bus). Computed on each call:
+    a run of hours keeps its levels, not their times beside them. Picklable, as a
+    ``RunResult`` from another process must be."""
+
+    period_ns: int = 0
+    first: int = 0
+    t_step: float = 0.0
+    given: np.ndarray | None = None
+
+    def __call__(self, lo: int, hi: int) -> np.ndarray:
+        if self.given is not None:
+            return self.given[lo:hi]
+        ns = np.arange(self.first + lo, self.first + hi)
+        ns *= self.period_ns  # in place: the same products as ``series``' ``arange * period``
+        t = ns * 1e-9
+        t -= self.t_step
+        return t
 
 
 class _Truth:
-    """The plant probe: keeps the true level's batches, joined once at the end.
+    """The plant probe: keeps the true level, 8 bytes a sample in one growing ``array``
+    (no object per batch: a run of hours holds its samples and nothing else).
 
     With ``spill`` (a file path), each batch goes to that file instead, as float64, and is
     read back (and the file removed) at the end: a real-time run of any length then holds
@@ -88,26 +129,48 @@ class _Truth:
 
     def __init__(self, period_s: float, spill: Path | None = None) -> None:
         self.period_ns = round(period_s * 1e9)
-        self._h: list[np.ndarray] = []
+        self._done = np.empty(0)  #: the samples ``series`` handed out, never changed again
+        self._h = array("d")  #: the samples since
         self._spill = spill
         self._file = open(spill, "wb") if spill is not None else None  # noqa: SIM115
 
     def __call__(self, first_s: float, rows: np.ndarray) -> None:
-        h = np.ascontiguousarray(rows[:, 2])
+        h = rows[:, 2].tobytes()
         if self._file is not None:
-            self._file.write(h.tobytes())
+            self._file.write(h)
         else:
-            self._h.append(h)
+            self._h.frombytes(h)
 
     def series(self) -> tuple[np.ndarray, np.ndarray]:
         """(t, h): the probe's batches have no gaps, so the n-th sample is at n periods."""
+        h = self.samples()
+        return np.arange(h.size) * self.period_ns * 1e-9, h
+
+    def samples(self) -> np.ndarray:
+        """The true level at every probe instant so far (``series`` without the times)."""
         if self._file is not None and self._spill is not None:
             self._file.close()
             h = np.fromfile(self._spill, dtype=np.float64)
             self._spill.unlink()
-            self._file, self._h = None, [h]
-        h = np.concatenate(self._h) if self._h else np.empty(0)
-        return np.arange(h.size) * self.period_ns * 1e-9, h
+            self._file, self._done = None, h
+        if len(self._h):
+            # No copy: the array's buffer becomes the numpy array's, and later samples go to
+            # a new array (a buffer numpy holds cannot grow).
+            new = np.frombuffer(self._h, dtype=np.float64)
+            self._done = new if self._done.size == 0 else np.concatenate((self._done, new))
+            self._h = array("d")
+        return self._done
+
+    def after_step(self, t_step: float) -> tuple[np.ndarray, LevelTimes]:
+        """``(h, times)``: the samples at or after ``t_step``, and their times less
+        ``t_step`` (``LevelTimes``: built when asked for, so a run of hours holds its
+        samples, not their times as well)."""
+        h = self.samples()
+        p = self.period_ns
+        k = max(0, int(t_step * 1e9) // p - 1)
+        while k < h.size and np.int64(k) * p * 1e-9 < t_step:
+            k += 1
+        return h[k:], LevelTimes(period_ns=p, first=k, t_step=t_step)
 
     def close(self) -> None:
         """Remove a spill file not yet read (a run that was interrupted); idempotent."""
@@ -302,15 +365,19 @@ def collect_result(
     bus_t, bus_h = recorder.level_series()
     bus_t = bus_t - bus_offset_s
     bus_t, bus_h = last_per_instant(bus_t, bus_h)
-    t, h = nodes.truth.series()
-    if t.size == 0:
-        t, h = bus_t, bus_h
+    bus_keep = bus_t >= t_step
+    bus_rel, bus_level = bus_t[bus_keep] - t_step, bus_h[bus_keep]
+    if nodes.truth.samples().size:
+        # From the step on, a block at a time: the figures of ``step_metrics(t, h,
+        # t_step=t_step)`` on the whole series, without its times in memory.
+        h, times = nodes.truth.after_step(t_step)
+        bench = step_metrics_of_blocks(h.size, lambda lo, hi: (times(lo, hi), h[lo:hi]), t0=0.0)
+    else:
+        h, times = bus_level, LevelTimes(given=bus_rel)
         timing = {**(timing or {}), "bench_from": "bus"}
-    bench = step_metrics(t, h, t_step=t_step)
+        bench = step_metrics(bus_rel, bus_level, t_step=0.0)
     bus = step_metrics(bus_t, bus_h, t_step=t_step)
     names = {m.frame_id: m.name for m in nodes.db.messages}
-    keep = t >= t_step
-    bus_keep = bus_t >= t_step
     return RunResult(
         scenario=scenario,
         step_time_s=t_step,
@@ -322,10 +389,10 @@ def collect_result(
         plant=_counters(nodes.plant.counters),
         runtime=runtime,
         log=recorder.path,
-        t=t[keep] - t_step,
-        level_m=h[keep],
-        bus_t=bus_t[bus_keep] - t_step,
-        bus_level_m=bus_h[bus_keep],
+        level_m=h,
+        level_times=times,
+        bus_t=bus_rel,
+        bus_level_m=bus_level,
         timing=timing or {},
     )
 
