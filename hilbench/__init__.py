@@ -6,10 +6,41 @@ reference and the CLI. The nodes it drives live in ``firmware_sim`` (the pump EC
 ``pump_dbc``.
 """
 
+from importlib import import_module
+from typing import TYPE_CHECKING, Any
+
 from .errors import BenchError, BusOpenError, ConfigError, DbcError, RuntimeFault
-from .metrics import PAPER_CRITERIA, Criteria, StepMetrics, step_metrics
-from .runtime import Node, VirtualRuntime
-from .scenario import RunResult, Scenario, run_scenario
+
+if TYPE_CHECKING:
+    from .metrics import PAPER_CRITERIA, Criteria, StepMetrics, step_metrics
+    from .runtime import Node, VirtualRuntime
+    from .scenario import RunResult, Scenario, run_scenario
+
+#: The public names of the heavy modules, imported when first used: ``import hilbench``
+#: (and the ``hilbench`` command's start) then loads no numpy, scipy or cantools, so a
+#: Ctrl-C while the command starts lands inside ``hilbench.cli.main``, which says it in
+#: one line, rather than in a module import, which would print a traceback.
+_LAZY = {
+    "PAPER_CRITERIA": "metrics",
+    "Criteria": "metrics",
+    "StepMetrics": "metrics",
+    "step_metrics": "metrics",
+    "Node": "runtime",
+    "VirtualRuntime": "runtime",
+    "RunResult": "scenario",
+    "Scenario": "scenario",
+    "run_scenario": "scenario",
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
 
 __version__ = "0.1.0"
 

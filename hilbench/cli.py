@@ -7,10 +7,7 @@ import os
 import sys
 from collections.abc import Sequence
 
-from nodekit.cli import OneLineParser
-
 from . import __version__
-from .commands import COMMANDS
 from .errors import BenchError
 from .interrupt import Terminated, handling_signals
 
@@ -18,6 +15,12 @@ __all__ = ["build_parser", "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:
+    # Imported here, not at the top: the commands bring numpy, scipy and cantools (most
+    # of a second), and a Ctrl-C during that must reach main's handler (one line, 130).
+    from nodekit.cli import OneLineParser
+
+    from .commands import COMMANDS
+
     parser = OneLineParser(
         prog="hilbench",
         description="Hardware-in-the-loop bench over CAN: pump ECU, water tank, DBC frames.",
@@ -34,7 +37,13 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit status (0 ok, 2 bad input, 3 a real-time run's node
     stopped stepping, 130 Ctrl-C, 141 broken pipe, 143 SIGTERM)."""
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except KeyboardInterrupt:
+        # Ctrl-C (or SIGTERM, handled so only later) while the command starts: nothing
+        # has run, nothing was written.
+        print("hilbench: interrupted while starting; nothing was run", file=sys.stderr)
+        return 130
     try:
         with handling_signals():
             return int(args.func(args))

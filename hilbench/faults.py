@@ -68,6 +68,10 @@ NODE_KINDS = ("silence", "send-error")
 KINDS = FRAME_KINDS + NODE_KINDS
 
 _NEVER_NS = 2**62
+#: The latest time a fault may name (its window's ends, its delay): times are integer
+#: nanoseconds on the run's clock, and a billion seconds (32 years) is far past any run
+#: (``run.max_frames`` refuses one that long) while 1e300 s has no integer nanosecond.
+MAX_FAULT_S = 1e9
 
 
 @dataclass(frozen=True)
@@ -102,6 +106,16 @@ class Fault:
                 f"{self.kind}: the window end must be after its start "
                 f"({self.start_s:g} s), got {self.end_s!r}"
             )
+        for what, value in (
+            ("the window start", self.start_s),
+            ("the window end", self.end_s),
+            ("the delay", self.delay_s),
+        ):
+            if not math.isinf(value) and value > MAX_FAULT_S:
+                raise ValueError(
+                    f"{self.kind}: {what} must be at most {MAX_FAULT_S:g} s (times are whole "
+                    f"nanoseconds of the run), got {value!r}"
+                )
         if not (_real(self.p) and 0 < self.p <= 1):
             raise ValueError(f"{self.kind}: p must be a probability in (0, 1], got {self.p!r}")
         if self.p != 1 and self.kind != "drop":

@@ -592,7 +592,12 @@ def _attempt(scenario: Scenario) -> Prediction | str:
     if probes.size < 2:
         return "the run is too short for a step response"
     n = int((probes[-1] - s0) // period) + 1
-    xs, us = loop.response(r, n)
+    # Huge gains (--kp 1e300) grow the state past the floats: no prediction, said once
+    # in the reason, rather than numpy's overflow warnings on stderr.
+    with np.errstate(over="ignore", invalid="ignore"):
+        xs, us = loop.response(r, n)
+    if not (np.isfinite(xs).all() and np.isfinite(us).all()):
+        return "the loop's response overflows a float (its gains are too large)"
     reason = _limit_reason(scenario, nodes, us, xs[:, 2], loop)
     if reason is not None:
         return reason

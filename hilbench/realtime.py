@@ -42,6 +42,7 @@ from .scenario import (
     Scenario,
     bench_key,
     build_nodes,
+    check_scenario,
     collect_result,
     open_bench_bus,
     scenario_database,
@@ -164,6 +165,7 @@ def run_realtime(
         )
     if not attach and not unsafe_ideal_ecu:
         scenario = safe_scenario(scenario)
+    check_scenario(scenario)  # a run over its bounds: refused before any node starts
     if ecu_bus is not None and scenario.wire is None and not scenario.faults:
         raise ConfigError(
             "--ecu-bus: the ECU gets a bus of its own only behind the gateway: "

@@ -23,6 +23,7 @@ from plant_sim import PlantNode
 from plant_sim.config import plant_kwargs
 from pump_dbc import secoc
 
+from .bounds import RunSize, check_run
 from .errors import BusOpenError, ConfigError
 from .faults import FaultPlan
 from .interrupt import deferred
@@ -41,6 +42,7 @@ __all__ = [
     "Scenario",
     "bench_key",
     "build_nodes",
+    "check_scenario",
     "collect_result",
     "open_bus_factory",
     "run_scenario",
@@ -219,9 +221,24 @@ def build_nodes(
     return BenchNodes(db, s, truth, tester, plant, ecu, make_ecu=make_ecu)
 
 
-def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
-    """Run ``scenario`` in virtual time, writing its candump log to ``log_path``."""
+def check_scenario(scenario: Scenario) -> RunSize:
+    """Refuse, before anything runs, a run of ``scenario`` over its bounds
+    (``hilbench.bounds.check_run``: ``run.max_frames``, two level frames after the step);
+    its estimated size otherwise. Builds the nodes to read their schedules."""
     nodes = build_nodes(scenario)
+    nodes.truth.close()
+    return check_run(nodes)
+
+
+def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
+    """Run ``scenario`` in virtual time, writing its candump log to ``log_path``; a run
+    over its bounds (``check_scenario``) is refused before it starts."""
+    nodes = build_nodes(scenario)
+    try:
+        check_run(nodes)
+    except ConfigError:
+        nodes.truth.close()
+        raise
     tester = nodes.tester
     end_s = scenario.run.step_at_s + scenario.run.duration_s
     recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"))

@@ -44,11 +44,13 @@ from cantools.database.can import Database
 from firmware_sim import EcuConfig, TankModel, resolve_timing
 from firmware_sim.safe import SAFE_SETTINGS
 from nodekit.settings import (
+    MAX_TOML_DEPTH,
     MIN_PERIOD_S,
     SettingError,
     dump_toml,
     from_mapping,
     locate,
+    nesting_depth,
     nonnegative,
     period,
     positive,
@@ -56,6 +58,7 @@ from nodekit.settings import (
     setting,
     to_mapping,
     validate,
+    whole,
     with_value,
 )
 from plant_sim import ActuatorConfig, PumpTankParams, SensorConfig, TankConfig
@@ -68,6 +71,7 @@ from .wire import WireConfig
 
 __all__ = [
     "INTERFACES",
+    "MAX_FRAMES",
     "MIN_PERIOD_S",
     "PRESETS",
     "RENAMED",
@@ -82,6 +86,12 @@ __all__ = [
 #: python-can interfaces the virtual-time runtime can use. ``hilbench`` is our lean bus
 #: (``hilbench.vbus``); ``virtual`` is python-can's own, kept selectable to compare.
 INTERFACES = ("hilbench", "virtual")
+
+
+#: ``run.max_frames``'s default: an hour at the paper's 1 ms loop (six frames a
+#: millisecond, 21.6 million; about 1 GB of candump log) passes with room to spare; a
+#: typo in a duration (``1e308``, ``1e12``) does not.
+MAX_FRAMES = 50_000_000
 
 
 def _interface(value: str) -> str:
@@ -128,6 +138,14 @@ class RunConfig:
         "(or 5 of its periods, if longer) has stopped stepping (frozen, overloaded): "
         "the run stops and says so, exit status 3, s",
         check=positive,
+    )
+
+    max_frames: int = setting(
+        MAX_FRAMES,
+        "the most frames a run may send (and true-level samples it may keep); a longer "
+        "run is refused before it starts, saying its estimate (the default holds an hour "
+        "at the paper's 1 ms loop: about 21.6 million frames, a 1 GB log)",
+        check=whole(1),
     )
 
     def __post_init__(self) -> None:
@@ -374,6 +392,10 @@ def _located(err: Exception, source: str, text: str | None) -> ConfigError:
     return ConfigError(f"{where}: {err}")
 
 
+def _too_deep(path: Path) -> str:
+    return f"{path}: nests objects or arrays more than {MAX_TOML_DEPTH} levels deep"
+
+
 def load_scenario(path: str | Path, base: Scenario | None = None) -> Scenario:
     """Read a scenario file; ``base``: the scenario its settings apply to (default: the
     model's defaults). ``ConfigError`` naming the file, the line and the field."""
@@ -393,6 +415,10 @@ def load_scenario(path: str | Path, base: Scenario | None = None) -> Scenario:
         raise ConfigError(f"{p}: cannot read: {err.strerror}") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise ConfigError(f"{p}: not a JSON file: {err}") from None
+    except RecursionError:  # the json module parses nesting recursively
+        raise ConfigError(_too_deep(p)) from None
+    if nesting_depth(data) > MAX_TOML_DEPTH:
+        raise ConfigError(_too_deep(p))
     if isinstance(data, dict) and isinstance(data.get("settings"), dict):
         data = data["settings"]
     return scenario_from_mapping(data, str(p), None, base)

@@ -36,7 +36,9 @@ from pathlib import Path
 from typing import Any, Union, get_args, get_origin, get_type_hints
 
 __all__ = [
+    "MAX_TOML_DEPTH",
     "MIN_PERIOD_S",
+    "nesting_depth",
     "NONE",
     "SettingError",
     "at_least",
@@ -557,17 +559,49 @@ def _bad(hint: Any, text: str) -> Any:
 # -- TOML files -----------------------------------------------------------------------------
 
 
+#: How deep a settings file may nest tables and arrays. The deepest setting
+#: (``ecu.monitors.tank_model.area_m2``, a sweep's ``[grid]`` list of one) is 5 levels;
+#: thousands of levels would exhaust Python's recursion in ``tomllib`` and in every walk.
+MAX_TOML_DEPTH = 32
+
+
+def nesting_depth(data: Any) -> int:
+    """How deeply ``data`` nests dicts and lists (a scalar: 0), without recursion."""
+    deepest, todo = 0, [(data, 0)]
+    while todo:
+        value, depth = todo.pop()
+        if isinstance(value, dict):
+            items = list(value.values())
+        elif isinstance(value, list):
+            items = value
+        else:
+            continue
+        deepest = max(deepest, depth + 1)
+        if deepest > MAX_TOML_DEPTH:
+            break
+        todo.extend((v, depth + 1) for v in items)
+    return deepest
+
+
 def read_toml(path: str | Path) -> tuple[dict[str, Any], str]:
     """A TOML file as a dict, and its text (for ``locate``); ``SettingError`` (path "")
-    saying the file and what is wrong."""
+    saying the file and what is wrong (nested deeper than ``MAX_TOML_DEPTH`` included)."""
     path = Path(path)
+    too_deep = SettingError(
+        "", f"{path}: nests tables or arrays more than {MAX_TOML_DEPTH} levels deep"
+    )
     try:
         text = path.read_text(encoding="utf-8")
-        return tomllib.loads(text), text
+        data = tomllib.loads(text)
     except OSError as err:
         raise SettingError("", f"{path}: cannot read: {err.strerror}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise SettingError("", f"{path}: not a TOML file: {err}") from None
+    except RecursionError:  # tomllib parses nested inline tables and arrays recursively
+        raise too_deep from None
+    if nesting_depth(data) > MAX_TOML_DEPTH:
+        raise too_deep
+    return data, text
 
 
 _HEADER = re.compile(r"^\s*\[\[?\s*([^\]]+?)\s*\]\]?\s*(#.*)?$")

@@ -22,6 +22,22 @@ from .options import WIRE_FLAGS, add_scenario_options, scenario_from_args
 __all__ = ["add_subparser"]
 
 
+#: The longest ``--duration``: the gateway counts its time in integer nanoseconds, and a
+#: billion seconds (32 years) is "until stopped" for any bench; 1e308 s has no nanosecond.
+MAX_DURATION_S = 1e9
+
+
+def _duration(text: str) -> float:
+    """``--duration``: positive seconds, at most ``MAX_DURATION_S``."""
+    value = positive_seconds(text)
+    if value > MAX_DURATION_S:
+        raise argparse.ArgumentTypeError(
+            f"must be at most {MAX_DURATION_S:g} s (leave it out to run until stopped), "
+            f"got {text!r}"
+        )
+    return value
+
+
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "gateway",
@@ -48,7 +64,7 @@ def add_subparser(subparsers: Any) -> None:
     )
     p.add_argument(
         "--duration",
-        type=positive_seconds,
+        type=_duration,
         default=None,
         metavar="SECONDS",
         help="stop after this long (default: until SIGINT/SIGTERM)",

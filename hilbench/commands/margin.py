@@ -19,7 +19,7 @@ from ..paper import PAPER_CASES, paper_scenarios
 from ..pool import running, worker_init
 from ..reporting import margin_table
 from ..results import write_json
-from ..scenario import Scenario
+from ..scenario import Scenario, check_scenario
 from .options import (
     CASES_GROUPS,
     add_output_options,
@@ -154,6 +154,9 @@ def _main(args: argparse.Namespace) -> int:
         raise ConfigError(f"--verify: must be 0 or more, got {args.verify}")
     wanted = args.controller or _CASES
     bases = [s for s in paper_scenarios(base) if s.label in wanted]
+    # The search lengthens the period and the latency and coarsens the level: no run it
+    # makes sends more frames than its base, so the base's bounds bound the search.
+    check_scenario(bases[0])
     out: Path = args.out
     json_path: Path = args.json or out / "margin.json"
     try:

@@ -23,7 +23,7 @@ from ..pool import worker_init
 from ..reference import reference_metrics, reference_response
 from ..reporting import actuator_report, ecu_limits_line, paper_table
 from ..results import RunRecord, write_json
-from ..scenario import scenario_database
+from ..scenario import check_scenario, scenario_database
 from .options import (
     CASES_GROUPS,
     add_output_options,
@@ -70,6 +70,7 @@ def _main(args: argparse.Namespace) -> int:
         return show_scenario(base, "paper")
     load_dbc(base.dbc.file)  # a bad DBC is a one-line error before any process starts
     scenarios = paper_scenarios(base)
+    check_scenario(scenarios[0])  # the six differ in gains only: one check bounds them all
     out: Path = args.out
     json_path: Path = args.json or out / "paper.json"
     try:

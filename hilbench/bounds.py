@@ -1,0 +1,113 @@
+"""Bounds on a run's work, checked before it starts: how many frames, how much log.
+
+A run's length is the user's (``run.step_at_s + run.duration_s`` of simulated time), and
+its work grows with it: every frame is encoded, sent, decoded and written to the log. A
+typo (``--duration 1e308``, a sweep's ``duration_s = 1e12``) would otherwise run until the
+disk is full. ``run_size`` estimates the frames from the nodes' own schedules (the periods
+the built nodes run at, so nothing here restates their rules), and ``check_run`` refuses,
+in one line that gives the estimate and the setting that raises the limit, a run over
+``run.max_frames`` (or whose true-level probe would keep more samples than that), and a
+run too short to measure: a step response needs two level frames after the step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from .errors import ConfigError
+
+__all__ = ["LOG_BYTES_PER_FRAME", "RunSize", "check_run", "describe_size", "run_size"]
+
+#: The bytes of one candump ``-L`` line of an 8-byte frame, as the recorder writes it:
+#: ``(3600.000000) vcan0 110#A000000000000000 R`` and its newline is 45 (41 before 10 s).
+LOG_BYTES_PER_FRAME = 45
+
+
+@dataclass(frozen=True)
+class RunSize:
+    """What a run will make, estimated from its nodes' schedules (floats: may be inf)."""
+
+    simulated_s: float  #: the step's time plus the duration after it
+    frames: float  #: frames on the bus over the whole run
+    probe_samples: float  #: true-level samples the plant's probe keeps
+
+    @property
+    def log_bytes(self) -> float:
+        return self.frames * LOG_BYTES_PER_FRAME
+
+
+def _per_s(period_ns: int) -> float:
+    return 1e9 / period_ns
+
+
+def run_size(nodes: Any) -> RunSize:
+    """The size of a run of ``nodes`` (``hilbench.scenario.BenchNodes``): every periodic
+    frame of the tester, the plant's two sensors and the ECU (its voltage every period,
+    its three status frames every status period) over ``step_at_s + duration_s``. The wait
+    for the ECU to reach RUN before the step, lost and faulted frames are not counted."""
+    s = nodes.scenario
+    simulated_s = s.run.step_at_s + s.run.duration_s
+    ecu, plant = nodes.ecu, nodes.plant
+    per_s = (
+        _per_s(nodes.tester.period_ns)
+        + _per_s(plant.level_period_ns)
+        + _per_s(plant.speed_period_ns)
+        + _per_s(ecu.period_ns)
+        + 3 * _per_s(ecu.status_period_ns)
+    )
+    return RunSize(simulated_s, simulated_s * per_s, simulated_s * _per_s(plant.probe_period_ns))
+
+
+def _count(x: float) -> str:
+    if not math.isfinite(x):
+        return "more than 1e308"
+    return f"{x:,.0f}" if x < 1e7 else f"{x:.3g}"
+
+
+def _bytes(x: float) -> str:
+    if not math.isfinite(x):
+        return "more than 1e308 bytes"
+    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if x >= size:
+            return f"{x / size:.3g} {unit}"
+    return f"{x:.0f} bytes"
+
+
+def describe_size(frames: float) -> str:
+    """``about N frames (a log of about B)``: how a refusal and a sweep say a size."""
+    if not math.isfinite(frames):
+        return "more frames than a float counts (more than 1e308)"
+    return f"about {_count(frames)} frames (a log of about {_bytes(frames * LOG_BYTES_PER_FRAME)})"
+
+
+def check_run(nodes: Any) -> RunSize:
+    """Refuse (``ConfigError``, one line) a run of ``nodes`` over ``run.max_frames``, or one
+    whose duration holds fewer than two level frames after the step; its size otherwise."""
+    s = nodes.scenario
+    size = run_size(nodes)
+    limit = s.run.max_frames
+    raise_it = "--set run.max_frames=N raises the limit"
+    if not size.frames <= limit:
+        field = "run.step_at_s" if s.run.step_at_s > s.run.duration_s else "run.duration_s"
+        raise ConfigError(
+            f"{field}: a run of {size.simulated_s:g} s (the step at "
+            f"{s.run.step_at_s:g} s, then {s.run.duration_s:g} s) would send "
+            f"{describe_size(size.frames)}, more than run.max_frames = {limit:,} "
+            f"({raise_it})"
+        )
+    if not size.probe_samples <= limit:
+        raise ConfigError(
+            f"run.probe_period_s: {s.run.probe_period_s:g} s over {size.simulated_s:g} s would "
+            f"keep {_count(size.probe_samples)} true-level samples, more than "
+            f"run.max_frames = {limit:,} ({raise_it}, or make the probe period longer)"
+        )
+    level_s = nodes.plant.level_period_ns * 1e-9
+    if s.run.duration_s < 2 * level_s:
+        raise ConfigError(
+            f"run.duration_s: {s.run.duration_s:g} s after the step holds fewer than two "
+            f"level frames (the level sensor's period is {level_s:g} s), and a step "
+            f"response needs two: make it at least {2 * level_s:g} s"
+        )
+    return size
