@@ -18,7 +18,15 @@ from typing import Any
 
 from .errors import ConfigError
 
-__all__ = ["LOG_BYTES_PER_FRAME", "RunSize", "check_run", "describe_size", "run_size"]
+__all__ = [
+    "LOG_BYTES_PER_FRAME",
+    "RunSize",
+    "bytes_text",
+    "check_run",
+    "describe_size",
+    "frames_text",
+    "run_size",
+]
 
 #: The bytes of one candump ``-L`` line of an 8-byte frame, as the recorder writes it:
 #: ``(3600.000000) vcan0 110#A000000000000000 R`` and its newline is 45 (41 before 10 s).
@@ -61,12 +69,11 @@ def run_size(nodes: Any) -> RunSize:
 
 
 def _count(x: float) -> str:
-    if not math.isfinite(x):
-        return "more than 1e308"
     return f"{x:,.0f}" if x < 1e7 else f"{x:.3g}"
 
 
-def _bytes(x: float) -> str:
+def bytes_text(x: float) -> str:
+    """A size in bytes as people read it: ``27.5 TB``, ``82.3 kB``."""
     if not math.isfinite(x):
         return "more than 1e308 bytes"
     for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
@@ -75,11 +82,18 @@ def _bytes(x: float) -> str:
     return f"{x:.0f} bytes"
 
 
-def describe_size(frames: float) -> str:
-    """``about N frames (a log of about B)``: how a refusal and a sweep say a size."""
+def frames_text(frames: float) -> str:
+    """``about N frames``, or that a float cannot count them."""
     if not math.isfinite(frames):
         return "more frames than a float counts (more than 1e308)"
-    return f"about {_count(frames)} frames (a log of about {_bytes(frames * LOG_BYTES_PER_FRAME)})"
+    return f"about {_count(frames)} frames"
+
+
+def describe_size(frames: float) -> str:
+    """``about N frames (a log of about B)``: how a refusal says a run's size."""
+    if not math.isfinite(frames):
+        return frames_text(frames)
+    return f"{frames_text(frames)} (a log of about {bytes_text(frames * LOG_BYTES_PER_FRAME)})"
 
 
 def check_run(nodes: Any) -> RunSize:
@@ -88,7 +102,7 @@ def check_run(nodes: Any) -> RunSize:
     s = nodes.scenario
     size = run_size(nodes)
     limit = s.run.max_frames
-    raise_it = "--set run.max_frames=N raises the limit"
+    raise_it = "set run.max_frames higher to run it"
     if not size.frames <= limit:
         field = "run.step_at_s" if s.run.step_at_s > s.run.duration_s else "run.duration_s"
         raise ConfigError(
@@ -99,9 +113,10 @@ def check_run(nodes: Any) -> RunSize:
         )
     if not size.probe_samples <= limit:
         raise ConfigError(
-            f"run.probe_period_s: {s.run.probe_period_s:g} s over {size.simulated_s:g} s would "
-            f"keep {_count(size.probe_samples)} true-level samples, more than "
-            f"run.max_frames = {limit:,} ({raise_it}, or make the probe period longer)"
+            f"run.probe_period_s: {s.run.probe_period_s:g} s over {size.simulated_s:g} s "
+            f"would keep {frames_text(size.probe_samples).removesuffix(' frames')} true-level "
+            f"samples, more than run.max_frames = {limit:,} ({raise_it}, or make the "
+            "probe period longer)"
         )
     level_s = nodes.plant.level_period_ns * 1e-9
     if s.run.duration_s < 2 * level_s:

@@ -34,7 +34,14 @@ from .errors import ConfigError
 from .metrics import PAPER_CRITERIA, Criteria
 from .scenario import Scenario, run_scenario, scenario_database
 
-__all__ = ["PARAMETERS", "MarginParameter", "MarginResult", "find_margin"]
+__all__ = [
+    "MAX_STEPS",
+    "MAX_VERIFY",
+    "PARAMETERS",
+    "MarginParameter",
+    "MarginResult",
+    "find_margin",
+]
 
 
 @dataclass(frozen=True)
@@ -51,6 +58,8 @@ class MarginParameter:
     #: the base value of a scenario, and a copy of a scenario with another value
     get: Callable[[Scenario], float]
     set: Callable[[Scenario, float], Scenario]
+    #: values closer than this are the same run (the setter rounds to it), SI; 0: none
+    quantum: float = 0.0
 
 
 def _get_period(s: Scenario) -> float:
@@ -90,10 +99,19 @@ PARAMETERS: dict[str, MarginParameter] = {
     p.name: p
     for p in (
         MarginParameter(
-            "period", "ECU period", "ms", 1e3, 1.0, True, 0.02, _get_period, _set_period
+            "period", "ECU period", "ms", 1e3, 1.0, True, 0.02, _get_period, _set_period, 1e-9
         ),
         MarginParameter(
-            "latency", "added latency", "ms", 1e3, 1.0, False, 1e-5, _get_latency, _set_latency
+            "latency",
+            "added latency",
+            "ms",
+            1e3,
+            1.0,
+            False,
+            1e-5,
+            _get_latency,
+            _set_latency,
+            1e-9,
         ),
         MarginParameter(
             "resolution",
@@ -132,6 +150,9 @@ class MarginResult:
     failed: list[str]  #: what the run at ``fails`` (or at the base) missed
     monotonic: bool
     trials: list[Trial] = field(default_factory=list)
+    #: why the search stopped short of the tolerance (``MAX_STEPS`` runs of a scan or a
+    #: bisection, or the bracket as narrow as the values can be), None: it reached it
+    stopped: str | None = None
 
     @property
     def runs(self) -> int:
@@ -148,6 +169,7 @@ class MarginResult:
             "failed": self.failed,
             "monotonic": self.monotonic,
             "runs": self.runs,
+            "stopped": self.stopped,
             "trials": [
                 {"value": t.value, "meets": t.meets, "failed": t.failed} for t in self.trials
             ],
@@ -162,6 +184,13 @@ class MarginResult:
 
 #: How often a bracket is searched again after a verification run failed below it.
 MAX_ROUNDS = 4
+#: The most runs one scan or one bisection makes. Doubling from the smallest tolerance a
+#: float has to the limit takes about 1,100 runs and halving a bracket to a 1e-300
+#: tolerance as many: past this the search stops and says so. 60 halvings narrow any
+#: bracket of floats to its last bit; 60 doublings scan 18 decades.
+MAX_STEPS = 60
+#: The most verification runs a round may ask for (``verify``): each is a bench run.
+MAX_VERIFY = 100
 
 
 def _close(lo: float, hi: float, tol: float, relative: bool) -> bool:
@@ -179,6 +208,8 @@ def find_margin(
     run: Callable[[Scenario, Path], Any] = run_scenario,
 ) -> MarginResult:
     """Search the largest value of ``parameter`` for which ``base`` still meets ``criteria``."""
+    if not 0 <= verify <= MAX_VERIFY:
+        raise ConfigError(f"verify must be from 0 to {MAX_VERIFY} runs, got {verify!r}")
     tol = parameter.default_tol if tolerance is None else tolerance
     if not (math.isfinite(tol) and tol > 0) or (parameter.relative and tol >= 1):
         need = "in (0, 1)" if parameter.relative else "a positive number"
@@ -203,8 +234,16 @@ def find_margin(
             return result
         lo: float = start
         hi: float | None = None
-        value = start * growth if start > 0 else tol
+        value = start * growth if start > 0 else max(tol, parameter.quantum)
+        scans = 0
         while hi is None and lo < parameter.limit:
+            if scans == MAX_STEPS:
+                result.stopped = (
+                    f"the scan stopped after {MAX_STEPS} runs at {lo:g} (limit "
+                    f"{parameter.limit:g}): no failure found yet"
+                )
+                break
+            scans += 1
             value = min(value, parameter.limit)
             t = trial(value)
             if t.meets:
@@ -213,8 +252,25 @@ def find_margin(
                 hi, result.failed = value, t.failed
         for _ in range(MAX_ROUNDS):
             if hi is not None:
+                steps = 0
                 while not _close(lo, hi, tol, parameter.relative):
                     mid = math.sqrt(lo * hi) if parameter.relative and lo > 0 else (lo + hi) / 2
+                    if not lo < mid < hi or hi - lo <= parameter.quantum:
+                        # The tolerance is finer than the values: a float (or, for times,
+                        # the nodes' whole nanoseconds) has nothing between the ends.
+                        result.stopped = (
+                            f"the bracket [{lo:.12g}, {hi:.12g}] is as narrow as the values can be "
+                            f"({'whole nanoseconds' if parameter.quantum else 'float resolution'}"
+                            f"), wider than the tolerance {tol:g}"
+                        )
+                        break
+                    if steps == MAX_STEPS:
+                        result.stopped = (
+                            f"the bisection stopped after {MAX_STEPS} runs at [{lo:.12g}, "
+                            f"{hi:.12g}], wider than the tolerance {tol:g}"
+                        )
+                        break
+                    steps += 1
                     t = trial(mid)
                     if t.meets:
                         lo = mid

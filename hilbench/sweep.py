@@ -51,12 +51,20 @@ from typing import Any
 
 from nodekit.settings import SettingError, field_at, leaves, read_toml, value_at
 
+from .bounds import LOG_BYTES_PER_FRAME
 from .errors import BenchError, ConfigError
 from .faults import FaultPlan
 from .metrics import PAPER_CRITERIA, StepMetrics
 from .paper import PAPER_CASES
 from .pool import bounded, running, single_threaded_blas
-from .scenario import Scenario, build_nodes, run_scenario, scenario_database, slug
+from .scenario import (
+    Scenario,
+    build_nodes,
+    check_scenario,
+    run_scenario,
+    scenario_database,
+    slug,
+)
 from .settings import RENAMED as _RENAMED
 
 __all__ = [
@@ -65,6 +73,7 @@ __all__ = [
     "PREDICTION_COLUMNS",
     "Controller",
     "Predictor",
+    "SweepSize",
     "SweepSpec",
     "SweepSummary",
     "apply_setting",
@@ -74,6 +83,7 @@ __all__ = [
     "plot_sweep",
     "read_csv_rows",
     "run_sweep",
+    "sweep_size",
 ]
 
 #: ``predictor(scenario)``: the predicted step metrics, or None where no prediction applies.
@@ -403,6 +413,56 @@ def _default_controllers(source: str, swept: set[str]) -> list[Controller]:
                 "leave it out",
             )
     return list(_paper_controllers())
+
+
+# -- its size, before it runs ----------------------------------------------------------------
+
+#: Settings that change how many frames a run sends: its length, the nodes' periods, the
+#: DBC (its cycle times). Nothing else does (gains, the wire, the plant, the faults).
+_SIZED = ("run.", "ecu.period_s", "ecu.phase_s", "sensors.", "dbc.")
+
+
+@dataclass(frozen=True)
+class SweepSize:
+    """What a sweep is about to make, estimated (``hilbench.bounds``) before it runs."""
+
+    runs: int
+    frames: float  #: frames over every run (what each run simulates)
+
+    @property
+    def log_bytes(self) -> float:
+        """The logs' size, if kept (``--logs``)."""
+        return self.frames * LOG_BYTES_PER_FRAME
+
+
+def sweep_size(spec: SweepSpec) -> SweepSize:
+    """Every run's frames, summed, from the runs' own schedules (``check_scenario``), each
+    distinct schedule built once; a run over its bounds (``run.max_frames``, too short to
+    measure) refuses the whole sweep here, a ``ConfigError`` naming the file and the run.
+    Only the swept settings that change a run's frames (``_SIZED``) are walked; the rest
+    of the grid multiplies. A run whose settings are refused counts as if it ran."""
+    sized = [(k, v) for k, v in spec.grid if k.startswith(_SIZED)]
+    repeat = math.prod(len(v) for k, v in spec.grid if not k.startswith(_SIZED))
+    cache: dict[Any, float] = {}
+    frames = 0.0
+    for combo in itertools.product(*(v for _, v in sized)):
+        point = dict(zip((k for k, _ in sized), combo))
+        for c in spec.controllers:
+            settings = {**dict(spec.base), **dict(c.settings), **point}
+            try:
+                s = build_scenario(spec.base_scenario, c.name, settings)
+            except ConfigError:
+                continue
+            key = (s.ecu.period_s, s.ecu.phase_s, s.sensors, s.dbc, s.run)
+            if key not in cache:
+                try:
+                    cache[key] = check_scenario(s).frames
+                except ConfigError as err:
+                    where = ", ".join(f"{k} = {_cell(v)}" for k, v in point.items())
+                    run = f"{c.name}{' at ' + where if where else ''}"
+                    raise ConfigError(f"{spec.source}: {run}: {err}") from None
+            frames += cache[key] * repeat
+    return SweepSize(spec.total, frames)
 
 
 def load_sweep(path: str | Path) -> SweepSpec:

@@ -13,7 +13,7 @@ from nodekit.cli import positive_int
 
 from ..dbc import load_dbc
 from ..errors import ConfigError
-from ..margin import PARAMETERS, MarginResult, find_margin
+from ..margin import MAX_VERIFY, PARAMETERS, MarginResult, find_margin
 from ..metrics import PAPER_CRITERIA
 from ..paper import PAPER_CASES, paper_scenarios
 from ..pool import running, worker_init
@@ -150,8 +150,8 @@ def _main(args: argparse.Namespace) -> int:
         if not (math.isfinite(tol) and tol > 0 and (tol < 1 or not p.relative)):
             need = "in (0, 1)" if p.relative else "a positive number of seconds"
             raise ConfigError(f"--tolerance {name}: must be {need}, got {tol!r}")
-    if args.verify < 0:
-        raise ConfigError(f"--verify: must be 0 or more, got {args.verify}")
+    if not 0 <= args.verify <= MAX_VERIFY:
+        raise ConfigError(f"--verify: must be from 0 to {MAX_VERIFY}, got {args.verify}")
     wanted = args.controller or _CASES
     bases = [s for s in paper_scenarios(base) if s.label in wanted]
     # The search lengthens the period and the latency and coarsens the level: no run it
@@ -205,5 +205,8 @@ def _main(args: argparse.Namespace) -> int:
             "(!) a run between the base and the margin failed: the verdict changes more "
             "than once; see the trials in the JSON"
         )
+    for r in results:
+        if r.stopped is not None:
+            print(f"(!) {r.controller}, {r.parameter}: {r.stopped}")
     print(f"json: {json_path}")
     return 0

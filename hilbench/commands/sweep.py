@@ -15,12 +15,23 @@ from typing import Any, TextIO
 
 from nodekit.cli import positive_int
 
+from ..bounds import bytes_text, frames_text
+from ..errors import ConfigError
 from ..pool import worker_init
 from ..predict import predict_metrics
-from ..sweep import SweepSpec, SweepSummary, load_sweep, run_sweep
+from ..sweep import SweepSize, SweepSpec, SweepSummary, load_sweep, run_sweep, sweep_size
 from .options import DEFAULT_OUT, default_jobs
 
 __all__ = ["ProgressBar", "add_subparser"]
+
+
+#: A sweep past any of these asks before it starts (``--yes`` answers; without a terminal
+#: it is refused): 10,000 runs of a second each are hours on a laptop; 100 million frames
+#: are about half an hour of one core at the measured 75,000 frames/s (README,
+#: *Performance*); 1 GB of logs is a disk's business, not a typo's.
+CONFIRM_RUNS = 10_000
+CONFIRM_FRAMES = 100e6
+CONFIRM_LOG_BYTES = 1e9
 
 
 def add_subparser(subparsers: Any) -> None:
@@ -51,6 +62,13 @@ def add_subparser(subparsers: Any) -> None:
         "--logs",
         action="store_true",
         help="keep every run's candump log under DIR/runs/ (default: not kept)",
+    )
+    p.add_argument(
+        "--yes",
+        action="store_true",
+        help=f"run a sweep past the size that asks first (more than {CONFIRM_RUNS:,} runs, "
+        f"{CONFIRM_FRAMES / 1e6:g} million frames, or with --logs "
+        f"{CONFIRM_LOG_BYTES / 1e9:g} GB of logs) without asking",
     )
     p.add_argument("--no-plot", action="store_true", help="skip the PNGs")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -109,8 +127,47 @@ def summary_text(spec: SweepSpec, summary: SweepSummary, jobs: int) -> str:
     return "\n".join(lines)
 
 
+def size_line(spec: SweepSpec, size: SweepSize, logs: bool) -> str:
+    """What the sweep is about to make: runs, frames, logs."""
+    logs_size = bytes_text(size.log_bytes)
+    kept = f"about {logs_size} under OUT/runs" if logs else f"not kept (--logs: {logs_size})"
+    return (
+        f"hilbench sweep: {spec.source}: {size.runs:,} runs to make, "
+        f"{frames_text(size.frames)} in all; logs {kept}"
+    )
+
+
+def _confirm(spec: SweepSpec, size: SweepSize, args: argparse.Namespace) -> None:
+    """Past ``CONFIRM_*``: ask on a terminal; refuse (a ``ConfigError``) without one."""
+    why = [
+        what
+        for what, over in (
+            (f"more than {CONFIRM_RUNS:,} runs", size.runs > CONFIRM_RUNS),
+            (f"more than {CONFIRM_FRAMES / 1e6:g} million frames", size.frames > CONFIRM_FRAMES),
+            (
+                f"more than {CONFIRM_LOG_BYTES / 1e9:g} GB of logs",
+                args.logs and size.log_bytes > CONFIRM_LOG_BYTES,
+            ),
+        )
+        if over
+    ]
+    if not why or args.yes:
+        return
+    if not sys.stdin.isatty():
+        raise ConfigError(
+            f"{spec.source}: {size.runs:,} runs, {frames_text(size.frames)}: "
+            f"{' and '.join(why)}; give --yes to run it"
+        )
+    answer = input(f"{' and '.join(why)}: run it? [y/N] ")
+    if answer.strip().lower() not in ("y", "yes"):
+        raise ConfigError(f"{spec.source}: not run (answered {answer.strip()!r})")
+
+
 def _main(args: argparse.Namespace) -> int:
     spec = load_sweep(args.file)  # a bad file is one line (ConfigError) before any process
+    size = sweep_size(spec)  # a run over its bounds: one line, before any process
+    print(size_line(spec, size, args.logs), flush=True)
+    _confirm(spec, size, args)
     show = not args.quiet and sys.stderr.isatty()
     progress = ProgressBar(sys.stderr) if show else None
     jobs = min(args.jobs, max(1, spec.total))
