@@ -259,9 +259,9 @@ class PumpEcu:
         #: first among equals: a level is compared with the model at the speed sampled
         #: with it.
         self._speed_id = c["PumpSpeed"].frame_id
-        #: The standard ids the ECU receives: a runner on a real bus can filter the rest
-        #: (on socketcan, in the kernel).
-        self.rx_ids = frozenset(self._rx)
+        #: The ids the ECU receives, as (id, extended) pairs: a runner on a real bus can
+        #: filter the rest (on socketcan, in the kernel).
+        self.rx_ids = frozenset((i, entry[0].codec.extended) for i, entry in self._rx.items())
         self.state = EcuState.INIT
         self.mode = Mode.STOP
         self.setpoint_m = 0.0
@@ -326,11 +326,9 @@ class PumpEcu:
             inbox = sorted(inbox, key=lambda m: (m.timestamp, m.arbitration_id != speed_id))
         for msg in inbox:
             entry = (
-                None
-                if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame
-                else rx.get(msg.arbitration_id)
+                None if msg.is_remote_frame or msg.is_error_frame else rx.get(msg.arbitration_id)
             )
-            if entry is None:
+            if entry is None or msg.is_extended_id != entry[0].codec.extended:
                 self.counters.ignored_frames += 1
                 continue
             receiver, handler, name, signal, attribute = entry
@@ -414,12 +412,7 @@ class PumpEcu:
             else:
                 voltage = 0.0
         self.voltage_v = voltage
-        return can.Message(
-            timestamp=now,
-            arbitration_id=self._voltage.frame_id,
-            is_extended_id=False,
-            data=self._voltage.encode({"Voltage": voltage}),
-        )
+        return self._voltage.frame(self._voltage.encode({"Voltage": voltage}), now)
 
     def _status_frames(self, now: float) -> list[can.Message]:
         t = self.terms
@@ -449,12 +442,7 @@ class PumpEcu:
                 "Demand": clip(self._terms2, "Demand", t.demand),
             }
         return [
-            can.Message(
-                timestamp=now,
-                arbitration_id=codec.frame_id,
-                is_extended_id=False,
-                data=codec.encode(values),
-            )
+            codec.frame(codec.encode(values), now)
             for codec, values in (
                 (self._status, status),
                 (self._terms1, terms1),

@@ -219,4 +219,4 @@ def encode_frame(
         data = codec.encode(values)
     except EncodeError as err:  # a value outside the DBC range
         raise ConfigError(f"{where}: {err}") from None
-    return can.Message(arbitration_id=msg.frame_id, is_extended_id=False, data=data)
+    return codec.frame(data)

@@ -6,8 +6,8 @@ typo (``--duration 1e308``, a sweep's ``duration_s = 1e12``) would otherwise run
 disk is full. ``run_size`` estimates the frames from the nodes' own schedules (the periods
 the built nodes run at, so nothing here restates their rules), and ``check_run`` refuses,
 in one line that gives the estimate and the setting that raises the limit, a run over
-``run.max_frames`` (or whose true-level probe would keep more samples than that), and a
-run too short to measure: a step response needs two level frames after the step.
+``run.max_frames``, and a run too short to measure: a step response needs two level frames
+after the step.
 """
 
 from __future__ import annotations
@@ -97,8 +97,9 @@ def describe_size(frames: float) -> str:
 
 
 def check_run(nodes: Any) -> RunSize:
-    """Refuse (``ConfigError``, one line) a run of ``nodes`` over ``run.max_frames``, or one
-    whose duration holds fewer than two level frames after the step; its size otherwise."""
+    """Refuse (``ConfigError``, one line) a run of ``nodes`` over ``run.max_frames``, one
+    whose duration holds fewer than two level frames after the step, or one that times
+    CAN FD frames on the classic wire model; its size otherwise."""
     s = nodes.scenario
     size = run_size(nodes)
     limit = s.run.max_frames
@@ -111,12 +112,12 @@ def check_run(nodes: Any) -> RunSize:
             f"{describe_size(size.frames)}, more than run.max_frames = {limit:,} "
             f"({raise_it})"
         )
-    if not size.probe_samples <= limit:
+    fd = sorted(m.name for m in nodes.db.messages if m.is_fd)
+    if fd and s.wire is not None and s.wire.bitrate is not None:
         raise ConfigError(
-            f"run.probe_period_s: {s.run.probe_period_s:g} s over {size.simulated_s:g} s "
-            f"would keep {frames_text(size.probe_samples).removesuffix(' frames')} true-level "
-            f"samples, more than run.max_frames = {limit:,} ({raise_it}, or make the "
-            "probe period longer)"
+            f"wire.bitrate: the wire model times classic CAN frames, and the DBC's "
+            f"{', '.join(fd)} {'is' if len(fd) == 1 else 'are'} CAN FD (leave the bitrate "
+            "out: frames then take no time)"
         )
     level_s = nodes.plant.level_period_ns * 1e-9
     if s.run.duration_s < 2 * level_s:

@@ -166,6 +166,12 @@ def run_realtime(
     if not attach and not unsafe_ideal_ecu:
         scenario = safe_scenario(scenario)
     check_scenario(scenario)  # a run over its bounds: refused before any node starts
+    fd = sorted(m.name for m in scenario_database(scenario).messages if m.is_fd)
+    if fd and spec.interface != "virtual" and spec.options.get("fd") is not True:
+        raise ConfigError(
+            f"--bus {spec}: the DBC's {', '.join(fd)} is CAN FD, which the bus sends only "
+            f"when opened for it: {spec},fd=True"
+        )
     if ecu_bus is not None and scenario.wire is None and not scenario.faults:
         raise ConfigError(
             "--ecu-bus: the ECU gets a bus of its own only behind the gateway: "

@@ -189,10 +189,10 @@ def replay(source: DecodedLog, scenario: Scenario, log_path: str | Path) -> Repl
     frames = [
         (us_grid_ns(f.t), f.message)
         for f in source.frames
-        if f.message is not None and not f.extended and f.frame_id in rx and f.t == f.t
+        if f.message is not None and (f.frame_id, f.extended) in rx and f.t == f.t
     ]
     if not frames:
-        ids = ", ".join(f"0x{i:03X}" for i in sorted(rx))
+        ids = ", ".join(f"0x{i:08X}" if ext else f"0x{i:03X}" for i, ext in sorted(rx))
         raise LogError(f"{source.path}: no frame the ECU receives (ids {ids}): nothing to replay")
     end_ns = us_grid_ns(max(times))
     player = Player(frames)

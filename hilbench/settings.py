@@ -88,9 +88,10 @@ __all__ = [
 INTERFACES = ("hilbench", "virtual")
 
 
-#: ``run.max_frames``'s default: an hour at the paper's 1 ms loop (six frames a
-#: millisecond, 21.6 million; about 1 GB of candump log) passes with room to spare; a
-#: typo in a duration (``1e308``, ``1e12``) does not.
+#: ``run.max_frames``'s default: an hour at the paper's 1 ms loop (3,310 frames a second:
+#: voltage, level and speed every 1 ms, three status frames every 10 ms, the setpoint
+#: every 100 ms; 11.9 million, about 540 MB of candump log) passes four times over; a typo
+#: in a duration (``1e308``, ``1e12``) does not.
 MAX_FRAMES = 50_000_000
 
 
@@ -142,9 +143,9 @@ class RunConfig:
 
     max_frames: int = setting(
         MAX_FRAMES,
-        "the most frames a run may send (and true-level samples it may keep); a longer "
+        "the most frames a run may send; a longer "
         "run is refused before it starts, saying its estimate (the default holds an hour "
-        "at the paper's 1 ms loop: about 21.6 million frames, a 1 GB log)",
+        "at the paper's 1 ms loop: about 12 million frames, a 540 MB log)",
         check=whole(1),
     )
 

@@ -50,7 +50,8 @@ class Tester:
         self._setpoint = pump_dbc.FrameCodec(db, "LevelSetpoint", key=key)
         status = pump_dbc.FrameCodec(db, "EcuStatus")
         self._status_id = status.frame_id
-        self.rx_ids = frozenset({status.frame_id})  #: what the tester receives (a bus filter)
+        #: what the tester receives, (id, extended) pairs (a bus filter)
+        self.rx_ids = frozenset({(status.frame_id, status.extended)})
         self._status = status
         modes = {
             str(v): int(k)
@@ -157,7 +158,7 @@ class Tester:
 
     def step(self, now: float, inbox: list[can.Message]) -> list[can.Message]:
         for msg in inbox:
-            if msg.arbitration_id == self._status_id and len(msg.data) == self._status.length:
+            if self._status.matches(msg) and len(msg.data) == self._status.length:
                 self.status_frames += 1
                 state = self._status.decode(msg.data)["State"]
                 self.ecu_running = int(state) == self._run_state
@@ -184,10 +185,7 @@ class Tester:
         # its freshness is older than this cycle's frame (the ECU takes only newer ones).
         return [
             *posted,
-            can.Message(
-                timestamp=now,
-                arbitration_id=self._setpoint.frame_id,
-                is_extended_id=False,
-                data=self._setpoint.encode({"Setpoint": self.setpoint_m, "Mode": self._mode}),
+            self._setpoint.frame(
+                self._setpoint.encode({"Setpoint": self.setpoint_m, "Mode": self._mode}), now
             ),
         ]

@@ -37,8 +37,8 @@ __all__ = ["Node", "RealTimeRunner", "TimingStats", "filter_to_rx_ids"]
 
 
 class Node(Protocol):
-    """What a runner steps. A node may also have ``rx_ids`` (the standard ids it
-    receives), which the runner turns into the bus's receive filter."""
+    """What a runner steps. A node may also have ``rx_ids`` (the ids it receives, as
+    ``(id, extended)`` pairs), which the runner turns into the bus's receive filter."""
 
     name: str
 
@@ -88,14 +88,19 @@ class TimingStats:
         }
 
 
+#: The bits an acceptance filter compares: a standard id's 11, an extended id's 29.
+_ID_MASK = {False: 0x7FF, True: 0x1FFFFFFF}
+
+
 def filter_to_rx_ids(node: Any, bus: can.BusABC) -> None:
-    """Make the ids ``node`` receives (its ``rx_ids``, if it has any) ``bus``'s receive
-    filter: on socketcan the kernel then drops the rest, as a CAN controller's acceptance
-    filters would."""
+    """Make the ids ``node`` receives (its ``rx_ids``, ``(id, extended)`` pairs, if it has
+    any) ``bus``'s receive filter: on socketcan the kernel then drops the rest, as a CAN
+    controller's acceptance filters would. An extended id is matched on all 29 bits and as
+    extended, a standard one on 11 bits and as standard."""
     rx_ids = getattr(node, "rx_ids", None)
     if rx_ids:
         bus.set_filters(
-            [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(rx_ids)]
+            [{"can_id": i, "can_mask": _ID_MASK[ext], "extended": ext} for i, ext in sorted(rx_ids)]
         )
 
 

@@ -102,8 +102,9 @@ class PlantNode:
         self._speed = pump_dbc.FrameCodec(db, "PumpSpeed")
         voltage = pump_dbc.FrameCodec(db, "MotorVoltage")
         self._voltage_id = voltage.frame_id
-        #: The standard ids the plant receives (for a runner's bus filter).
-        self.rx_ids = frozenset({voltage.frame_id})
+        self._voltage_extended = voltage.extended
+        #: The ids the plant receives, as (id, extended) pairs (for a runner's bus filter).
+        self.rx_ids = frozenset({(voltage.frame_id, voltage.extended)})
         self._voltage_rx = pump_dbc.E2EReceiver(voltage)
         level_s = sensors.level_period_s or pump_dbc.cycle_time_s(self._level.message)
         speed_s = sensors.speed_period_s or pump_dbc.cycle_time_s(self._speed.message)
@@ -300,9 +301,9 @@ class PlantNode:
 
     def _receive(self, inbox: list[can.Message]) -> None:
         """Each accepted voltage frame, applied through the power stage at its timestamp."""
-        voltage_id = self._voltage_id
+        voltage_id, extended = self._voltage_id, self._voltage_extended
         for msg in inbox:
-            if msg.arbitration_id != voltage_id or msg.is_extended_id:
+            if msg.arbitration_id != voltage_id or msg.is_extended_id != extended:
                 self.counters.ignored_frames += 1
                 continue
             status = self._voltage_rx.check(msg.data)
@@ -344,14 +345,7 @@ class PlantNode:
                 clipped = True
             if clipped:
                 self.counters.sensor_clipped += 1
-            out.append(
-                can.Message(
-                    timestamp=now,
-                    arbitration_id=codec.frame_id,
-                    is_extended_id=False,
-                    data=codec.encode({signal: value}),
-                )
-            )
+            out.append(codec.frame(codec.encode({signal: value}), now))
             # The next instant of the schedule after now (skipping any a late call missed).
             due[k] += period
             if due[k] <= now_ns:

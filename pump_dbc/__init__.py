@@ -1,10 +1,11 @@
 """The frames between the nodes: ``pump.dbc`` and the codec both nodes use for it.
 
 This package is the only contract between ``firmware_sim`` (the pump ECU) and ``plant_sim``
-(the tank). It depends on cantools and (for SecOC) cryptography alone, so each node can use
-it without knowing the other or the harness. The DBC files themselves live in the top-level
-``dbc/`` folder, where candump and cantools are pointed at them; a wheel ships
-``dbc/pump.dbc`` inside this package as ``pump_dbc/data/pump.dbc``.
+(the tank). It depends on cantools, python-can (the frames it builds) and (for SecOC)
+cryptography alone, so each node can use it without knowing the other or the harness. The
+DBC files themselves live in the top-level ``dbc/`` folder, where candump and cantools are
+pointed at them; a wheel ships ``dbc/pump.dbc`` inside this package as
+``pump_dbc/data/pump.dbc``.
 
 Frames that carry ``Crc`` and ``Counter`` signals are protected by AUTOSAR E2E profile 2:
 byte 0 is a CRC8H2F (polynomial 0x2F, init 0xFF, final xor 0xFF) over bytes 1..n-1 followed
@@ -22,10 +23,13 @@ CMAC follow. A codec for such a frame needs the key.
 from __future__ import annotations
 
 import enum
-from collections.abc import Iterable
+import logging
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from itertools import islice
 from pathlib import Path
 
+import can
 import cantools
 from cantools.database.can import Database, Message, Signal
 from cantools.database.errors import EncodeError
@@ -34,6 +38,9 @@ from .secoc import SecOCLayout
 
 __all__ = [
     "ACCEPTED",
+    "CLASSIC_MAX_BYTES",
+    "FD_LENGTHS",
+    "MAX_DBC_BYTES",
     "REQUIRED",
     "ContractError",
     "DBC_PATH",
@@ -85,6 +92,16 @@ REQUIRED: dict[str, tuple[str, ...]] = {
 }
 
 
+#: The largest DBC file the bench reads. Its own contract is 9 kB and a whole vehicle's DBC
+#: a few hundred; cantools' parser holds about 200 times a file's size in memory (a 50 MB
+#: file took 83 s and 10.8 GB), so a file past this is refused before it is parsed.
+MAX_DBC_BYTES = 1_000_000
+
+#: Data bytes a classic CAN frame carries; more is CAN FD, whose lengths are these.
+CLASSIC_MAX_BYTES = 8
+FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+
+
 class ContractError(ValueError):
     """A DBC file that is missing, malformed or not the bench's contract: one line, naming
     the file (and the message or signal)."""
@@ -99,8 +116,15 @@ def load(path: str | Path = DBC_PATH) -> Database:
     path = Path(path)
     if not path.is_file():
         raise ContractError(f"{path}: no such DBC file")
+    size = path.stat().st_size
+    if size > MAX_DBC_BYTES:
+        raise ContractError(
+            f"{path}: {size:,} bytes, more than the {MAX_DBC_BYTES:,} a DBC may have here "
+            "(the bench's own is 9 kB; keep the messages the bench uses)"
+        )
     try:
-        db = cantools.database.load_file(str(path), strict=True)
+        with _quiet_overwrites():
+            db = cantools.database.load_file(str(path), strict=True)
     except Exception as err:  # cantools raises many kinds for a malformed file
         text = str(err).strip()
         detail = text.splitlines()[0] if text else type(err).__name__
@@ -111,6 +135,25 @@ def load(path: str | Path = DBC_PATH) -> Database:
     return db
 
 
+class _DropOverwrites(logging.Filter):
+    """cantools warns through ``logging`` of two messages with one name or id ("Overwriting
+    message ..."), a second line on stderr; ``check`` refuses such a file in one line."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith("Overwriting message")
+
+
+@contextmanager
+def _quiet_overwrites() -> Iterator[None]:
+    logger = logging.getLogger("cantools.database.can.database")
+    drop = _DropOverwrites()
+    logger.addFilter(drop)
+    try:
+        yield
+    finally:
+        logger.removeFilter(drop)
+
+
 def check(db: Database, origin: str | Path) -> None:
     """Check a loaded database carries the contract (``REQUIRED``, E2E layout): a
     ``ContractError`` naming ``origin`` (a file, or what the database was derived from) if not.
@@ -119,6 +162,10 @@ def check(db: Database, origin: str | Path) -> None:
     derived variant is held to the same contract as a file.
     """
     path = origin
+    _check_unique(path, db)
+    fd_bus = _bus_type(db) == "CAN FD"
+    for msg in db.messages:
+        _check_frame(path, msg, fd_bus)
     names = {m.name for m in db.messages}
     for message, signals in REQUIRED.items():
         if message not in names:
@@ -135,6 +182,60 @@ def check(db: Database, origin: str | Path) -> None:
             raise ContractError(f"{path}: {err}") from None
         for sig in msg.signals:
             _check_range_fits(path, msg, sig)
+
+
+def _check_unique(path: str | Path, db: Database) -> None:
+    """One message per name and per id: cantools keeps only the later of two in its look-ups
+    (by name, by id), so the nodes would build one and the log reader decode the other. An
+    id is its number whatever its format: cantools looks messages up by the number alone."""
+    by_name: dict[str, Message] = {}
+    by_id: dict[int, Message] = {}
+    for msg in db.messages:
+        if msg.name in by_name:
+            raise ContractError(
+                f"{path}: two messages are named {msg.name} (ids "
+                f"{_id(by_name[msg.name])} and {_id(msg)})"
+            )
+        if msg.frame_id in by_id:
+            raise ContractError(
+                f"{path}: messages {by_id[msg.frame_id].name} and {msg.name} have one id, "
+                f"{_id(msg)}"
+            )
+        by_name[msg.name] = by_id[msg.frame_id] = msg
+
+
+def _id(message: Message) -> str:
+    """An id as candump writes it: 3 hex digits, or 8 for an extended one."""
+    return f"0x{message.frame_id:08X}" if message.is_extended_frame else f"0x{message.frame_id:03X}"
+
+
+def _bus_type(db: Database) -> str:
+    """The DBC's ``BusType`` attribute (``CAN`` or ``CAN FD``); ``CAN`` where it has none."""
+    attr = db.dbc.attributes.get("BusType") if db.dbc is not None else None
+    return str(attr.value) if attr is not None else "CAN"
+
+
+def _check_frame(path: str | Path, message: Message, fd_bus: bool) -> None:
+    """A frame as long as its bus carries: 8 bytes on classic CAN; more only for a CAN FD
+    message (``VFrameFormat`` ``StandardCAN_FD``/``ExtendedCAN_FD``) of a CAN FD DBC
+    (``BusType`` ``CAN FD``), and then one of FD's lengths."""
+    n = message.length
+    if message.is_fd and not fd_bus:
+        raise ContractError(
+            f'{path}: message {message.name} is CAN FD, but the DBC\'s BusType is not "CAN FD"'
+        )
+    if message.is_fd:
+        if n not in FD_LENGTHS:
+            raise ContractError(
+                f"{path}: message {message.name}: {n} bytes is not a CAN FD length "
+                f"({', '.join(map(str, FD_LENGTHS[9:]))} past 8)"
+            )
+    elif n > CLASSIC_MAX_BYTES:
+        raise ContractError(
+            f"{path}: message {message.name}: {n} bytes, but a classic CAN frame carries "
+            f"{CLASSIC_MAX_BYTES} (a longer one must be CAN FD: VFrameFormat "
+            '"StandardCAN_FD" or "ExtendedCAN_FD", in a DBC whose BusType is "CAN FD")'
+        )
 
 
 def _check_e2e_layout(path: str | Path, message: Message) -> None:
@@ -258,6 +359,8 @@ class FrameCodec:
         "counted",
         "data_id",
         "e2e_length",
+        "extended",
+        "fd",
         "frame_id",
         "freshness",
         "key",
@@ -272,6 +375,9 @@ class FrameCodec:
     def __init__(self, db: Database, name: str, *, key: bytes | None = None) -> None:
         self.message: Message = db.get_message_by_name(name)
         self.frame_id: int = self.message.frame_id
+        #: The frame's format as the DBC says: an extended (29-bit) id, CAN FD.
+        self.extended: bool = self.message.is_extended_frame
+        self.fd: bool = self.message.is_fd
         self.length: int = self.message.length
         names = {s.name for s in self.message.signals}
         #: E2E profile 2 (CRC in byte 0, counter in byte 1); ``counted``: an alive counter.
@@ -350,6 +456,22 @@ class FrameCodec:
         elif self.protected:
             raw[0] = profile2_crc(raw, self.data_id)
         return raw
+
+    def frame(self, data: bytearray, timestamp: float = 0.0) -> can.Message:
+        """The frame that carries ``data`` (``encode``'s), in the DBC's format: its id
+        extended or standard, CAN FD or classic. Every node builds its frames here."""
+        return can.Message(
+            timestamp=timestamp,
+            arbitration_id=self.frame_id,
+            is_extended_id=self.extended,
+            is_fd=self.fd,
+            data=data,
+        )
+
+    def matches(self, msg: can.Message) -> bool:
+        """Whether a received frame is this message's: its id and id format (a standard
+        0x110 and an extended 0x110 are different frames)."""
+        return msg.arbitration_id == self.frame_id and msg.is_extended_id == self.extended
 
     def decode(self, data: bytes | bytearray) -> dict[str, float]:
         """Physical values of a frame (choices as their numbers, not their names)."""

@@ -71,6 +71,30 @@ FILES = {
     "short_frame.dbc": lambda t: _dbc_replacing(
         t, "short_frame.dbc", "BO_ 272 TankLevel: 8", "BO_ 272 TankLevel: 1"
     ),
+    # Past the size a DBC may have (1 MB), refused before cantools parses it.
+    "huge.dbc": lambda t: (t / "huge.dbc").write_text(
+        DBC.read_text() + 'CM_ "' + "x" * 1_000_000 + '";\n'
+    ),
+    # Two messages with one id; two with one name; a classic frame of 64 bytes.
+    "dup_id.dbc": lambda t: _dbc_replacing(
+        t, "dup_id.dbc", "BO_ 272 TankLevel: 8", "BO_ 256 TankLevel: 8"
+    ),
+    "dup_name.dbc": lambda t: _dbc_replacing(
+        t, "dup_name.dbc", "BO_ 770 EcuPidTerms2: 8", "BO_ 770 EcuPidTerms1: 8"
+    ),
+    "classic_64.dbc": lambda t: _dbc_replacing(
+        t, "classic_64.dbc", "BO_ 272 TankLevel: 8", "BO_ 272 TankLevel: 64"
+    ),
+    # Nested thousands of levels deep (tomllib and json parse nesting recursively).
+    "deep.toml": lambda t: (t / "deep.toml").write_text("a = " + "{b = " * 3000 + "1" + "}" * 3000),
+    "deep.json": lambda t: (t / "deep.json").write_text("[" * 100_000 + "]" * 100_000),
+    "sweep_deep.toml": lambda t: (t / "sweep_deep.toml").write_text(
+        "[base]\n" + ".".join(["a"] * 3000) + " = 1\n"
+    ),
+    # A sweep whose runs would fill the disk.
+    "sweep_long.toml": lambda t: (t / "sweep_long.toml").write_text(
+        "[base]\nrun.duration_s = 1e12\n"
+    ),
     "empty.log": lambda t: (t / "empty.log").write_text(""),
     "garbage.log": lambda t: (t / "garbage.log").write_text("not a log\n\x00\xff\n"),
     "folder.log": lambda t: (t / "folder.log").mkdir(),
@@ -157,6 +181,12 @@ CASES: list[tuple[str, list[str], str]] = [
     (HB, ["run", "--dbc", "{tmp}/level_8bit.dbc"], "TankLevel.Level"),
     (HB, ["run", "--dbc", "{tmp}/level_64bit.dbc"], "{tmp}/level_64bit.dbc"),
     (HB, ["run", "--dbc", "{tmp}/short_frame.dbc"], "TankLevel"),
+    (HB, ["run", "--dbc", "{tmp}/huge.dbc"], "{tmp}/huge.dbc: 1,"),
+    (HB, ["run", "--dbc", "{tmp}/dup_id.dbc"], "{tmp}/dup_id.dbc: messages MotorVoltage and "),
+    (HB, ["paper", "--dbc", "{tmp}/dup_name.dbc"], "{tmp}/dup_name.dbc: two messages are named"),
+    (HB, ["run", "--dbc", "{tmp}/classic_64.dbc"], "{tmp}/classic_64.dbc: message TankLevel: 64"),
+    (ECU, ["--bus", "virtual", "--dbc", "{tmp}/dup_id.dbc"], "{tmp}/dup_id.dbc: messages"),
+    (PLANT, ["--bus", "virtual", "--dbc", "{tmp}/classic_64.dbc"], "{tmp}/classic_64.dbc"),
     (
         HB,
         [
@@ -182,6 +212,10 @@ CASES: list[tuple[str, list[str], str]] = [
     (HB, ["sweep", "{tmp}/sweep_bad_dbc.toml"], "/nonexistent/pump.dbc"),
     (HB, ["sweep", "{tmp}/sweep_bad_interface.toml"], "interface"),
     (HB, ["sweep", "{tmp}/sweep_impossible.toml"], "level_period_s"),
+    (HB, ["sweep", "{tmp}/sweep_long.toml"], "run.max_frames = 50,000,000"),
+    (HB, ["sweep", "{tmp}/sweep_deep.toml"], "{tmp}/sweep_deep.toml: nests"),
+    (HB, ["run", "{tmp}/deep.toml"], "{tmp}/deep.toml: nests tables or arrays more than 32"),
+    (HB, ["run", "{tmp}/deep.json"], "{tmp}/deep.json: nests"),
     # -- scenario files, through every command that reads one ----------------------------
     (
         HB,
@@ -324,6 +358,18 @@ CASES: list[tuple[str, list[str], str]] = [
     (HB, ["margin", "--jobs", "-1"], "--jobs"),
     (HB, ["gateway", "--from", "socketcan:vcan0"], "--to"),
     (HB, ["gateway", "--from", "a", "--to", "b", "--duration", "0"], "--duration"),
+    (HB, [*GATEWAY, "--duration", "1e308"], "--duration: must be at most 1e+09 s"),
+    # -- runs that would never end, or end unmeasured: refused up front (hilbench.bounds)
+    (HB, ["run", "--duration", "1e308"], "run.max_frames"),
+    (HB, ["run", "--step-at", "1e9"], "run.step_at_s: a run of 1e+09 s"),
+    (HB, ["paper", "--duration", "1e308"], "run.max_frames"),
+    (HB, ["margin", "--duration", "1e12"], "run.max_frames"),
+    (HB, ["run", "--realtime", "--duration", "1e308"], "run.max_frames"),
+    (HB, ["run", "--ecu-period", "20", "--duration", "1"], "run.duration_s: 1 s after the step"),
+    (HB, ["run", "--sensor-period", "5", "--duration", "1"], "the level sensor's period is 5 s"),
+    (HB, ["run", "--fault", "delay:TankLevel:1e300@0.6-0.7"], "the delay must be at most"),
+    (HB, ["run", "--fault", "drop:TankLevel@1e300-"], "the window start must be at most"),
+    (HB, ["margin", "--verify", "1000000000"], "--verify: must be from 0 to 100"),
     # --fault in real time: the gateway applies it; what a gateway cannot do is refused
     (HB, ["run", "--realtime", "--fault", "silence:plant@1-2"], "silence:plant"),
     (HB, ["run", "--realtime", "--fault", "send-error:ecu@1-1.1"], "send-error:ecu"),

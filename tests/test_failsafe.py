@@ -415,8 +415,10 @@ def test_only_the_frames_the_dbc_says_the_ecu_receives_are_used():
     assert rig.ecu.counters.ignored_frames == 4
     assert rig.ecu.level_m == 0.5 and set(rig.state.values()) == {EcuState.RUN}
     # Every id the ECU uses is one whose signals list ECU as a receiver in the DBC.
-    for frame_id in rig.ecu.rx_ids:
-        assert any("ECU" in s.receivers for s in DB.get_message_by_frame_id(frame_id).signals)
+    for frame_id, extended in rig.ecu.rx_ids:
+        message = DB.get_message_by_frame_id(frame_id)
+        assert message.is_extended_frame == extended
+        assert any("ECU" in s.receivers for s in message.signals)
 
 
 def test_a_dbc_that_does_not_route_the_setpoint_to_the_ecu_is_refused():

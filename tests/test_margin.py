@@ -183,7 +183,7 @@ def test_margin_command_prints_the_table_and_writes_json(tmp_path, capsys):
         (["--tolerance", "period=2"], "--tolerance period: must be in (0, 1)"),
         (["--tolerance", "latency=-1"], "--tolerance latency: must be a positive number"),
         (["--controller", "PID 1/2/3"], "--controller: invalid choice"),
-        (["--verify", "-1"], "--verify: must be 0 or more"),
+        (["--verify", "-1"], "--verify: must be from 0 to 100"),
     ],
 )
 def test_bad_options_are_one_line(argv, needle, capsys, tmp_path):
