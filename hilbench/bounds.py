@@ -22,6 +22,7 @@ __all__ = [
     "LOG_BYTES_PER_FRAME",
     "RunSize",
     "bytes_text",
+    "check_replay",
     "check_run",
     "describe_size",
     "frames_text",
@@ -127,3 +128,18 @@ def check_run(nodes: Any) -> RunSize:
             f"response needs two: make it at least {2 * level_s:g} s"
         )
     return size
+
+
+def check_replay(ecu: Any, inputs: int, end_s: float, max_frames: int, source: str) -> float:
+    """Refuse (``ConfigError``) a replay whose log's last time stamp (``end_s``) would have
+    the ECU send, with the ``inputs`` replayed, more than ``max_frames``: a log whose last
+    line says t = 1e9 s would otherwise replay for ever. The frames, if not."""
+    per_s = _per_s(ecu.period_ns) + 3 * _per_s(ecu.status_period_ns)
+    frames = inputs + end_s * per_s
+    if not frames <= max_frames:
+        raise ConfigError(
+            f"{source}: replayed to its last time stamp, {end_s:g} s, the ECU would send "
+            f"{describe_size(frames)}, more than run.max_frames = {max_frames:,} (set "
+            "run.max_frames higher to run it)"
+        )
+    return frames

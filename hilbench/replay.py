@@ -40,6 +40,7 @@ from cantools.database.can import Database
 
 from firmware_sim import PumpEcu
 
+from .bounds import check_replay
 from .errors import LogError
 from .interrupt import deferred
 from .logs import DecodedLog
@@ -186,6 +187,8 @@ def replay(source: DecodedLog, scenario: Scenario, log_path: str | Path) -> Repl
             f"{source.path}: negative time stamps ({min(times):g} s): a replay "
             "starts at 0, as a run does (shift the log)"
         )
+    # A last time stamp of 1e9 s (or inf) would replay for ever: refused first.
+    check_replay(ecu, len(times), max(times), scenario.run.max_frames, str(source.path))
     frames = [
         (us_grid_ns(f.t), f.message)
         for f in source.frames

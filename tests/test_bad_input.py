@@ -95,6 +95,10 @@ FILES = {
     "sweep_long.toml": lambda t: (t / "sweep_long.toml").write_text(
         "[base]\nrun.duration_s = 1e12\n"
     ),
+    # A log whose last time stamp is a billion seconds: a replay to it would never end.
+    "far.log": lambda t: (t / "far.log").write_text(
+        "(0.000000) vcan0 110#A000000000000000 R\n(1000000000.000000) vcan0 110#A000000000000000 R\n"
+    ),
     "empty.log": lambda t: (t / "empty.log").write_text(""),
     "garbage.log": lambda t: (t / "garbage.log").write_text("not a log\n\x00\xff\n"),
     "folder.log": lambda t: (t / "folder.log").mkdir(),
@@ -370,6 +374,7 @@ CASES: list[tuple[str, list[str], str]] = [
     (HB, ["run", "--fault", "delay:TankLevel:1e300@0.6-0.7"], "the delay must be at most"),
     (HB, ["run", "--fault", "drop:TankLevel@1e300-"], "the window start must be at most"),
     (HB, ["margin", "--verify", "1000000000"], "--verify: must be from 0 to 100"),
+    (HB, ["replay", "{tmp}/far.log", "--out", "{tmp}/o"], "{tmp}/far.log: replayed to its last"),
     # --fault in real time: the gateway applies it; what a gateway cannot do is refused
     (HB, ["run", "--realtime", "--fault", "silence:plant@1-2"], "silence:plant"),
     (HB, ["run", "--realtime", "--fault", "send-error:ecu@1-1.1"], "send-error:ecu"),
