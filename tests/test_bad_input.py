@@ -97,7 +97,8 @@ FILES = {
     ),
     # A log whose last time stamp is a billion seconds: a replay to it would never end.
     "far.log": lambda t: (t / "far.log").write_text(
-        "(0.000000) vcan0 110#A000000000000000 R\n(1000000000.000000) vcan0 110#A000000000000000 R\n"
+        "(0.000000) vcan0 110#A000000000000000 R\n"
+        "(1000000000.000000) vcan0 110#A000000000000000 R\n"
     ),
     "empty.log": lambda t: (t / "empty.log").write_text(""),
     "garbage.log": lambda t: (t / "garbage.log").write_text("not a log\n\x00\xff\n"),
