@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any, Union, get_args, get_origin, get_type_hints
 
 __all__ = [
+    "MAX_SECONDS",
     "MAX_TOML_DEPTH",
     "MIN_PERIOD_S",
     "nesting_depth",
@@ -72,6 +73,12 @@ MIN_PERIOD_S = 1e-5
 def period(value: float) -> float:
     """A check: a node's period, at least ``MIN_PERIOD_S``."""
     return at_least(MIN_PERIOD_S, " s")(value)
+
+
+#: The longest time any setting in seconds (a field named ``*_s``) may hold: the nodes
+#: keep their schedules in whole nanoseconds (numpy's int64 ends at 9.2e9 s), and a
+#: billion seconds (32 years) is past any bench run; 1e308 s is not even a nanosecond count.
+MAX_SECONDS = 1e9
 
 
 #: How a file spells ``None`` for an optional field whose default is not ``None`` (TOML has
@@ -314,6 +321,18 @@ def _checked(cls: type, f: dataclasses.Field[Any], value: Any) -> Any:
         value = _coerce(value, hint)
     except _Mismatch:
         raise SettingError(f.name, f"expected {describe(hint)}, got {value!r}") from None
+    # Before the field's own check, which may compute the time in nanoseconds.
+    if (
+        f.name.endswith("_s")
+        and isinstance(value, int | float)
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+        and abs(value) > MAX_SECONDS
+    ):
+        raise SettingError(
+            f.name,
+            f"must be at most {MAX_SECONDS:g} s (times are whole nanoseconds), got {value!r}",
+        )
     check = f.metadata.get("check")
     if check is not None and value is not None:
         try:

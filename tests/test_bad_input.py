@@ -93,6 +93,9 @@ FILES = {
     ),
     # A sweep whose runs would fill the disk.
     "sweep_long.toml": lambda t: (t / "sweep_long.toml").write_text(
+        "[base]\nrun.duration_s = 1e8\n"
+    ),
+    "sweep_huge.toml": lambda t: (t / "sweep_huge.toml").write_text(
         "[base]\nrun.duration_s = 1e12\n"
     ),
     # A log whose last time stamp is a billion seconds: a replay to it would never end.
@@ -218,6 +221,7 @@ CASES: list[tuple[str, list[str], str]] = [
     (HB, ["sweep", "{tmp}/sweep_bad_interface.toml"], "interface"),
     (HB, ["sweep", "{tmp}/sweep_impossible.toml"], "level_period_s"),
     (HB, ["sweep", "{tmp}/sweep_long.toml"], "run.max_frames = 50,000,000"),
+    (HB, ["sweep", "{tmp}/sweep_huge.toml"], "run.duration_s: must be at most 1e+09 s"),
     (HB, ["sweep", "{tmp}/sweep_deep.toml"], "{tmp}/sweep_deep.toml: nests"),
     (HB, ["run", "{tmp}/deep.toml"], "{tmp}/deep.toml: nests tables or arrays more than 32"),
     (HB, ["run", "{tmp}/deep.json"], "{tmp}/deep.json: nests"),
@@ -365,11 +369,16 @@ CASES: list[tuple[str, list[str], str]] = [
     (HB, ["gateway", "--from", "a", "--to", "b", "--duration", "0"], "--duration"),
     (HB, [*GATEWAY, "--duration", "1e308"], "--duration: must be at most 1e+09 s"),
     # -- runs that would never end, or end unmeasured: refused up front (hilbench.bounds)
-    (HB, ["run", "--duration", "1e308"], "run.max_frames"),
+    (HB, ["run", "--duration", "1e308"], "--duration: must be at most 1e+09 s"),
+    (HB, ["run", "--duration", "1e8"], "about 6.1e+10 frames (a log of about 2.75 TB)"),
     (HB, ["run", "--step-at", "1e9"], "run.step_at_s: a run of 1e+09 s"),
-    (HB, ["paper", "--duration", "1e308"], "run.max_frames"),
-    (HB, ["margin", "--duration", "1e12"], "run.max_frames"),
-    (HB, ["run", "--realtime", "--duration", "1e308"], "run.max_frames"),
+    (HB, ["paper", "--duration", "1e8"], "run.max_frames = 50,000,000"),
+    (HB, ["margin", "--duration", "1e8"], "run.max_frames = 50,000,000"),
+    (HB, ["run", "--realtime", "--duration", "1e8"], "run.max_frames = 50,000,000"),
+    (HB, ["run", "--pump-timeout", "1e308"], "--pump-timeout: must be at most 1e+09 s"),
+    (HB, ["run", "--latency", "1e308"], "--latency: must be at most 1e+09 s"),
+    (HB, ["run", "--set", "run.probe_period_s=1e9"], "samples of the true level"),
+    (ECU, ["--bus", "virtual", "--period", "1e308"], "--period: must be at most 1e+09 s"),
     (HB, ["run", "--ecu-period", "20", "--duration", "1"], "run.duration_s: 1 s after the step"),
     (HB, ["run", "--sensor-period", "5", "--duration", "1"], "the level sensor's period is 5 s"),
     (HB, ["run", "--fault", "delay:TankLevel:1e300@0.6-0.7"], "the delay must be at most"),
