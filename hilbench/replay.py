@@ -40,6 +40,7 @@ from cantools.database.can import Database
 
 from firmware_sim import PumpEcu
 
+from .bounds import check_replay
 from .errors import LogError
 from .interrupt import deferred
 from .logs import DecodedLog
@@ -186,13 +187,15 @@ def replay(source: DecodedLog, scenario: Scenario, log_path: str | Path) -> Repl
             f"{source.path}: negative time stamps ({min(times):g} s): a replay "
             "starts at 0, as a run does (shift the log)"
         )
+    # A last time stamp of 1e9 s (or inf) would replay for ever: refused first.
+    check_replay(ecu, len(times), max(times), scenario.run.max_frames, str(source.path))
     frames = [
         (us_grid_ns(f.t), f.message)
         for f in source.frames
-        if f.message is not None and not f.extended and f.frame_id in rx and f.t == f.t
+        if f.message is not None and (f.frame_id, f.extended) in rx and f.t == f.t
     ]
     if not frames:
-        ids = ", ".join(f"0x{i:03X}" for i in sorted(rx))
+        ids = ", ".join(f"0x{i:08X}" if ext else f"0x{i:03X}" for i, ext in sorted(rx))
         raise LogError(f"{source.path}: no frame the ECU receives (ids {ids}): nothing to replay")
     end_ns = us_grid_ns(max(times))
     player = Player(frames)

@@ -46,11 +46,13 @@ from firmware_sim import EcuConfig, TankModel, resolve_timing
 from firmware_sim.safe import SAFE_SETTINGS
 from nodekit.realtime import RuntimeConfig
 from nodekit.settings import (
+    MAX_TOML_DEPTH,
     MIN_PERIOD_S,
     SettingError,
     dump_toml,
     from_mapping,
     locate,
+    nesting_depth,
     nonnegative,
     period,
     positive,
@@ -58,6 +60,7 @@ from nodekit.settings import (
     setting,
     to_mapping,
     validate,
+    whole,
     with_value,
 )
 from plant_sim import ActuatorConfig, PumpTankParams, SensorConfig, TankConfig
@@ -70,6 +73,7 @@ from .wire import WireConfig
 
 __all__ = [
     "INTERFACES",
+    "MAX_FRAMES",
     "MIN_PERIOD_S",
     "PRESETS",
     "RENAMED",
@@ -84,6 +88,13 @@ __all__ = [
 #: python-can interfaces the virtual-time runtime can use. ``hilbench`` is our lean bus
 #: (``hilbench.vbus``); ``virtual`` is python-can's own, kept selectable to compare.
 INTERFACES = ("hilbench", "virtual")
+
+
+#: ``run.max_frames``'s default: an hour at the paper's 1 ms loop (3,310 frames a second:
+#: voltage, level and speed every 1 ms, three status frames every 10 ms, the setpoint
+#: every 100 ms; 11.9 million, about 540 MB of candump log) passes four times over; a typo
+#: in a duration (``1e308``, ``1e12``) does not.
+MAX_FRAMES = 50_000_000
 
 
 def _interface(value: str) -> str:
@@ -130,6 +141,14 @@ class RunConfig:
         "(or 5 of its periods, if longer) has stopped stepping (frozen, overloaded): "
         "the run stops and says so, exit status 3, s",
         check=positive,
+    )
+
+    max_frames: int = setting(
+        MAX_FRAMES,
+        "the most frames a run may send; a longer "
+        "run is refused before it starts, saying its estimate (the default holds an hour "
+        "at the paper's 1 ms loop: about 12 million frames, a 540 MB log)",
+        check=whole(1),
     )
 
     def __post_init__(self) -> None:
@@ -379,6 +398,10 @@ def _located(err: Exception, source: str, text: str | None) -> ConfigError:
     return ConfigError(f"{where}: {err}")
 
 
+def _too_deep(path: Path) -> str:
+    return f"{path}: nests objects or arrays more than {MAX_TOML_DEPTH} levels deep"
+
+
 def load_scenario(path: str | Path, base: Scenario | None = None) -> Scenario:
     """Read a scenario file; ``base``: the scenario its settings apply to (default: the
     model's defaults). ``ConfigError`` naming the file, the line and the field."""
@@ -398,6 +421,10 @@ def load_scenario(path: str | Path, base: Scenario | None = None) -> Scenario:
         raise ConfigError(f"{p}: cannot read: {err.strerror}") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise ConfigError(f"{p}: not a JSON file: {err}") from None
+    except RecursionError:  # the json module parses nesting recursively
+        raise ConfigError(_too_deep(p)) from None
+    if nesting_depth(data) > MAX_TOML_DEPTH:
+        raise ConfigError(_too_deep(p))
     if isinstance(data, dict) and isinstance(data.get("settings"), dict):
         data = data["settings"]
     return scenario_from_mapping(data, str(p), None, base)

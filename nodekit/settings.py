@@ -36,7 +36,10 @@ from pathlib import Path
 from typing import Any, Union, get_args, get_origin, get_type_hints
 
 __all__ = [
+    "MAX_SECONDS",
+    "MAX_TOML_DEPTH",
     "MIN_PERIOD_S",
+    "nesting_depth",
     "NONE",
     "SettingError",
     "at_least",
@@ -70,6 +73,12 @@ MIN_PERIOD_S = 1e-5
 def period(value: float) -> float:
     """A check: a node's period, at least ``MIN_PERIOD_S``."""
     return at_least(MIN_PERIOD_S, " s")(value)
+
+
+#: The longest time any setting in seconds (a field named ``*_s``) may hold: the nodes
+#: keep their schedules in whole nanoseconds (numpy's int64 ends at 9.2e9 s), and a
+#: billion seconds (32 years) is past any bench run; 1e308 s is not even a nanosecond count.
+MAX_SECONDS = 1e9
 
 
 #: How a file spells ``None`` for an optional field whose default is not ``None`` (TOML has
@@ -312,6 +321,18 @@ def _checked(cls: type, f: dataclasses.Field[Any], value: Any) -> Any:
         value = _coerce(value, hint)
     except _Mismatch:
         raise SettingError(f.name, f"expected {describe(hint)}, got {value!r}") from None
+    # Before the field's own check, which may compute the time in nanoseconds.
+    if (
+        f.name.endswith("_s")
+        and isinstance(value, int | float)
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+        and abs(value) > MAX_SECONDS
+    ):
+        raise SettingError(
+            f.name,
+            f"must be at most {MAX_SECONDS:g} s (times are whole nanoseconds), got {value!r}",
+        )
     check = f.metadata.get("check")
     if check is not None and value is not None:
         try:
@@ -557,17 +578,49 @@ def _bad(hint: Any, text: str) -> Any:
 # -- TOML files -----------------------------------------------------------------------------
 
 
+#: How deep a settings file may nest tables and arrays. The deepest setting
+#: (``ecu.monitors.tank_model.area_m2``, a sweep's ``[grid]`` list of one) is 5 levels;
+#: thousands of levels would exhaust Python's recursion in ``tomllib`` and in every walk.
+MAX_TOML_DEPTH = 32
+
+
+def nesting_depth(data: Any) -> int:
+    """How deeply ``data`` nests dicts and lists (a scalar: 0), without recursion."""
+    deepest, todo = 0, [(data, 0)]
+    while todo:
+        value, depth = todo.pop()
+        if isinstance(value, dict):
+            items = list(value.values())
+        elif isinstance(value, list):
+            items = value
+        else:
+            continue
+        deepest = max(deepest, depth + 1)
+        if deepest > MAX_TOML_DEPTH:
+            break
+        todo.extend((v, depth + 1) for v in items)
+    return deepest
+
+
 def read_toml(path: str | Path) -> tuple[dict[str, Any], str]:
     """A TOML file as a dict, and its text (for ``locate``); ``SettingError`` (path "")
-    saying the file and what is wrong."""
+    saying the file and what is wrong (nested deeper than ``MAX_TOML_DEPTH`` included)."""
     path = Path(path)
+    too_deep = SettingError(
+        "", f"{path}: nests tables or arrays more than {MAX_TOML_DEPTH} levels deep"
+    )
     try:
         text = path.read_text(encoding="utf-8")
-        return tomllib.loads(text), text
+        data = tomllib.loads(text)
     except OSError as err:
         raise SettingError("", f"{path}: cannot read: {err.strerror}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise SettingError("", f"{path}: not a TOML file: {err}") from None
+    except RecursionError:  # tomllib parses nested inline tables and arrays recursively
+        raise too_deep from None
+    if nesting_depth(data) > MAX_TOML_DEPTH:
+        raise too_deep
+    return data, text
 
 
 _HEADER = re.compile(r"^\s*\[\[?\s*([^\]]+?)\s*\]\]?\s*(#.*)?$")

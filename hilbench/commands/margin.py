@@ -13,14 +13,14 @@ from nodekit.cli import positive_int
 
 from ..dbc import load_dbc
 from ..errors import ConfigError
-from ..margin import PARAMETERS, MarginResult, find_margin
+from ..margin import MAX_VERIFY, PARAMETERS, MarginResult, find_margin
 from ..metrics import PAPER_CRITERIA
 from ..outputs import claim
 from ..paper import PAPER_CASES, paper_scenarios
 from ..pool import process_pool, running, stop_workers
 from ..reporting import margin_table
 from ..results import write_json
-from ..scenario import Scenario
+from ..scenario import Scenario, check_scenario
 from .options import (
     CASES_GROUPS,
     add_output_options,
@@ -152,10 +152,13 @@ def _main(args: argparse.Namespace) -> int:
         if not (math.isfinite(tol) and tol > 0 and (tol < 1 or not p.relative)):
             need = "in (0, 1)" if p.relative else "a positive number of seconds"
             raise ConfigError(f"--tolerance {name}: must be {need}, got {tol!r}")
-    if args.verify < 0:
-        raise ConfigError(f"--verify: must be 0 or more, got {args.verify}")
+    if not 0 <= args.verify <= MAX_VERIFY:
+        raise ConfigError(f"--verify: must be from 0 to {MAX_VERIFY}, got {args.verify}")
     wanted = args.controller or _CASES
     bases = [s for s in paper_scenarios(base) if s.label in wanted]
+    # The search lengthens the period and the latency and coarsens the level: no run it
+    # makes sends more frames than its base, so the base's bounds bound the search.
+    check_scenario(bases[0])
     out: Path = args.out
     json_path: Path = args.json or out / "margin.json"
     claim(out, {"--json": json_path}, scenario_inputs(args, base))
@@ -208,5 +211,8 @@ def _main(args: argparse.Namespace) -> int:
             "(!) a run between the base and the margin failed: the verdict changes more "
             "than once; see the trials in the JSON"
         )
+    for r in results:
+        if r.stopped is not None:
+            print(f"(!) {r.controller}, {r.parameter}: {r.stopped}")
     print(f"json: {json_path}")
     return 0
