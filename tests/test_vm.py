@@ -77,4 +77,4 @@ def test_vcan_tests_inside_the_vm():
     assert " passed" in proc.stdout and " skipped" not in proc.stdout.splitlines()[-1], report
     # Every listed module ran something.
     for module in VCAN_MODULES:
-        assert f"{module}::" in proc.stdout, (module, report)
+        assert f"{module}::test_" in proc.stdout, (module, report)
