@@ -23,15 +23,17 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
-from cantools.database.can import Database
+import numpy as np
+from cantools.database.can import Database, Message
+from numpy.typing import NDArray
 
 import pump_dbc
 
 from .dbc import message_named
 from .errors import ConfigError
-from .logs import DecodedLog, LogFrame, read_log
+from .logs import DecodedLog, MessageTrack, read_log
 
 __all__ = ["DiffReport", "MessageDiff", "SignalDiff", "diff_decoded", "diff_logs"]
 
@@ -104,7 +106,7 @@ class DiffReport:
     def diverging_signals(self) -> list[SignalDiff]:
         """The signals that differ, earliest first divergence first."""
         out = [s for m in self.messages for s in m.signals if not s.same]
-        return sorted(out, key=lambda s: s.first_s if s.first_s is not None else math.inf)
+        return sorted(out, key=_when)
 
     def verdict(self) -> str:
         """One line: same, or what differs and where it starts."""
@@ -118,7 +120,7 @@ class DiffReport:
         signals = self.diverging_signals()
         if signals:
             t0 = signals[0].first_s
-            at = [s.qualified for s in signals if s.first_s == t0]
+            at = [s.qualified for s in signals if _when(s) == _when(signals[0])]
             more = f" and {len(at) - 6} more" if len(at) > 6 else ""
             parts.append(
                 f"{len(signals)} signal(s) diverge, first at t = {t0:.6f} s: "
@@ -189,6 +191,12 @@ class DiffReport:
         return "\n".join(lines)
 
 
+def _when(s: SignalDiff) -> tuple[bool, float]:
+    """A signal's first divergence as a sort key: in time, a NaN time stamp last."""
+    t = s.first_s
+    return (True, 0.0) if t is None or math.isnan(t) else (False, t)
+
+
 def _num(v: float | None) -> str:
     return "-" if v is None else f"{v:.9g}"
 
@@ -202,37 +210,70 @@ def _deviation(a: Any, b: Any) -> float:
     return abs(a - b)
 
 
+def _time_differences(ta: NDArray[np.float64], tb: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``|tA - tB|`` per pair, to the ns (no float noise); two equal stamps (NaN and NaN,
+    inf and inf too) differ by 0, a non-finite one and any other by inf."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        dt = np.round(np.abs(ta - tb) * 1e9) * 1e-9
+    same = (ta == tb) | (np.isnan(ta) & np.isnan(tb))
+    dt[same] = 0.0
+    dt[~same & ~(np.isfinite(ta) & np.isfinite(tb))] = math.inf
+    return dt
+
+
+def _decode(message: Message, data: bytearray) -> dict[str, Any]:
+    return dict(cast("dict[str, Any]", message.decode(bytes(data), decode_choices=False)))
+
+
 def _message_diff(
-    name: str,
-    fa: list[LogFrame],
-    fb: list[LogFrame],
+    message: Message,
+    fa: MessageTrack,
+    fb: MessageTrack,
     tolerance: float,
     time_tolerance_s: float,
     signals: Sequence[str],
 ) -> MessageDiff:
-    m = MessageDiff(name, len(fa), len(fb))
-    by_signal = {s: SignalDiff(name, s) for s in signals}
-    for x, y in zip(fa, fb):
-        dt = abs(round(x.t * 1e9) - round(y.t * 1e9)) * 1e-9  # to the ns: no float noise
-        if dt > m.max_timing_s:
-            m.max_timing_s, m.max_timing_at_s = dt, x.t
-        if dt > time_tolerance_s + 1e-12:
-            m.timing_diverging += 1
-            if m.first_timing_s is None:
-                m.first_timing_s = x.t
-        va, vb = x.values or {}, y.values or {}
+    m = MessageDiff(message.name, len(fa), len(fb))
+    by_signal = {s: SignalDiff(message.name, s) for s in signals}
+    m.signals = list(by_signal.values())
+    n = min(len(fa), len(fb))
+    if n == 0:
+        return m
+    ta, tb = fa.times()[:n], fb.times()[:n]
+    dt = _time_differences(ta, tb)
+    worst = int(np.argmax(dt))
+    if dt[worst] > 0:
+        m.max_timing_s, m.max_timing_at_s = float(dt[worst]), float(ta[worst])
+    late = np.flatnonzero(dt > time_tolerance_s + 1e-12)
+    m.timing_diverging = int(late.size)
+    if late.size:
+        m.first_timing_s = float(ta[late[0]])
+    # Equal payloads carry equal values: only the pairs whose bytes differ are decoded
+    # (all of a multiplexed message's, whose signals come and go with the multiplexer).
+    multiplexed = message.is_multiplexed()
+    if multiplexed:
+        rows = np.arange(n)
+    else:
+        rows = np.flatnonzero(np.any(fa.payloads()[:n] != fb.payloads()[:n], axis=1))
+        for d in m.signals:
+            d.pairs = n
+    length = fa.length
+    for i in rows.tolist():
+        va = _decode(message, fa.data[i * length : (i + 1) * length])
+        vb = _decode(message, fb.data[i * length : (i + 1) * length])
+        t = float(ta[i])
         for sig, d in by_signal.items():
             if sig not in va or sig not in vb:
                 continue
-            d.pairs += 1
+            if multiplexed:
+                d.pairs += 1
             dev = _deviation(va[sig], vb[sig])
             if dev > d.max_deviation:
-                d.max_deviation, d.max_at_s = dev, x.t
+                d.max_deviation, d.max_at_s = dev, t
             if dev > tolerance:
                 d.diverging += 1
                 if d.first_s is None:
-                    d.first_s, d.first_a, d.first_b = x.t, float(va[sig]), float(vb[sig])
-    m.signals = list(by_signal.values())
+                    d.first_s, d.first_a, d.first_b = t, float(va[sig]), float(vb[sig])
     return m
 
 
@@ -267,11 +308,14 @@ def diff_decoded(
             message_named(db, name, "--name")
         wanted = list(dict.fromkeys(names))
     else:
-        present = {f.name for f in a.frames} | {f.name for f in b.frames}
+        present = {i.name for log in (a, b) for i in log.ids.values()}
         wanted = [n for n in known if n in present]
+    ta, tb = a.tracks_of(wanted), b.tracks_of(wanted)
     messages = [
-        _message_diff(n, a.of(n), b.of(n), tolerance, time_tolerance_s, _compared(db, n))
-        for n in wanted
+        _message_diff(
+            db.get_message_by_name(n), x, y, tolerance, time_tolerance_s, _compared(db, n)
+        )
+        for n, x, y in zip(wanted, ta, tb, strict=True)
     ]
     keep = set(wanted) if names else None
 
@@ -292,5 +336,11 @@ def diff_decoded(
 
 
 def diff_logs(a: str | Path, b: str | Path, db: Database, **options: Any) -> DiffReport:
-    """``diff_decoded`` of two log files (any format ``hilbench.logs.read_log`` reads)."""
-    return diff_decoded(read_log(a, db), read_log(b, db), db, **options)
+    """``diff_decoded`` of two log files (any format ``hilbench.logs.read_log`` reads),
+    each read once, keeping only the time stamps and payloads of the messages compared."""
+    names = options.get("names") or [m.name for m in db.messages]
+    for name in names:
+        message_named(db, name, "--name")  # before reading two large logs
+    return diff_decoded(
+        read_log(a, db, messages=names), read_log(b, db, messages=names), db, **options
+    )

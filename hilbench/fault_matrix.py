@@ -33,7 +33,7 @@ import pump_dbc
 from firmware_sim import EcuState
 
 from .faults import parse_fault
-from .logs import read_log
+from .logs import scan_log
 from .paper import PAPER_CASES, PaperCase
 from .scenario import RunResult, Scenario, build_nodes, run_scenario
 
@@ -303,7 +303,7 @@ class _Log:
         self.times: dict[str, list[float]] = {m.name: [] for m in db.messages}
         self.failed_e2e: dict[str, int] = {}  #: frames per message that fail the E2E check
         t0 = result.step_time_s
-        for frame in read_log(result.log, db).frames:
+        for frame in scan_log(result.log, db):
             name, values = frame.name, frame.values
             if name is None:
                 continue

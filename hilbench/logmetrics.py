@@ -13,7 +13,6 @@ step frame *arrived*, the JSON measures from when the tester *sent* it (``step_t
 
 from __future__ import annotations
 
-from collections import defaultdict
 from dataclasses import asdict, dataclass
 from itertools import pairwise
 from pathlib import Path
@@ -74,12 +73,15 @@ class LogMetrics:
     signal: str  #: MESSAGE.SIGNAL measured
     unit: str
     step: SetpointStep
-    metrics: StepMetrics
-    criteria: dict[str, bool] | None  #: the paper's, None without a target setpoint
+    #: None when the log's time stamps are no time axis (``refused`` says why)
+    metrics: StepMetrics | None
+    criteria: dict[str, bool] | None  #: the paper's, None without a target or figures
     ids: list[IdStats]
     #: message -> frames, counter gaps (ok_some_lost), repeats, CRC errors, all statuses
     e2e: dict[str, dict[str, Any]]
     problems: list[str]
+    #: why the figures were not computed: the log's time goes backwards or is not finite
+    refused: str | None = None
 
     @property
     def meets_criteria(self) -> bool | None:
@@ -93,8 +95,9 @@ class LogMetrics:
             "signal": self.signal,
             "unit": self.unit,
             "step": asdict(self.step),
-            "metrics": self.metrics.figures(),
-            "all_metrics": self.metrics.to_dict(),
+            "metrics": None if self.metrics is None else self.metrics.figures(),
+            "all_metrics": None if self.metrics is None else self.metrics.to_dict(),
+            "refused": self.refused,
             "meets_criteria": self.meets_criteria,
             "criteria": self.criteria,
             "ids": [asdict(i) for i in self.ids],
@@ -114,11 +117,7 @@ def find_step(log: DecodedLog, step_at: float | None = None) -> SetpointStep:
     """The first change of ``LevelSetpoint.Setpoint`` (or the setpoint around ``step_at``);
     ``LogError`` naming the log if there is none and no ``step_at``."""
     message, signal = SETPOINT
-    frames = [
-        (f.t, float(f.values[signal]))
-        for f in log.of(message)
-        if f.values is not None and signal in f.values
-    ]
+    frames = list(zip(*(a.tolist() for a in log.series(message, signal)), strict=True))
     if step_at is not None:
         before = [v for t, v in frames if t < step_at]
         return SetpointStep(
@@ -140,21 +139,15 @@ def find_step(log: DecodedLog, step_at: float | None = None) -> SetpointStep:
 
 def id_stats(log: DecodedLog) -> list[IdStats]:
     """Frames, rate and median interval of every id in the log, by id."""
-    times: dict[tuple[bool, int], list[float]] = defaultdict(list)
-    names: dict[tuple[bool, int], tuple[str, str | None]] = {}
-    for f in log.frames:
-        key = (f.extended, f.frame_id)
-        times[key].append(f.t)
-        names.setdefault(key, (f.id_text, f.name))
     out = []
-    for key in sorted(times):
-        t = np.sort(np.asarray(times[key], dtype=float))
+    for key in sorted(log.ids):
+        track = log.ids[key]
+        t = np.sort(np.frombuffer(track.t, dtype=np.float64))
         t = t[np.isfinite(t)]
         span = float(t[-1] - t[0]) if t.size > 1 else 0.0
         rate = (t.size - 1) / span if span > 0 else None
         median = float(np.median(np.diff(t))) if t.size > 1 else None
-        id_text, name = names[key]
-        out.append(IdStats(id_text, name, len(times[key]), rate, median))
+        out.append(IdStats(track.id_text, track.name, len(track.t), rate, median))
     return out
 
 
@@ -198,26 +191,32 @@ def log_metrics(
     step_at: float | None = None,
     dbc_name: str = "pump.dbc",
 ) -> LogMetrics:
-    """The report on ``log`` (decoded with ``db``): see the module's docstring."""
+    """The report on ``log`` (decoded with ``db``): see the module's docstring. Read it
+    with ``signals=[(message, signal), SETPOINT]`` to keep what is measured (else both are
+    read again). A log whose time goes backwards, or has a stamp that is not finite, gets
+    no figures (``refused``): a step response is a function of time, and across such a
+    stamp the samples' order and spacing are not the bus's."""
     message, name = signal_of(db, signal)
     t, y = log.series(message.name, name)
     if t.size == 0:
         raise _no_signal(log, message, dbc_name)
     step = find_step(log, step_at)
-    order = np.argsort(t, kind="stable")
-    t, y = last_per_instant(t[order], y[order])
-    after = int(np.count_nonzero(t >= step.time_s))
-    if after < 2:
-        raise LogError(
-            f"{log.path}: {after} {signal} sample(s) at or after the step at "
-            f"{step.time_s:.6f} s: a step response needs two or more"
-        )
-    m = step_metrics(t, y, t_step=step.time_s)
-    criteria = None if step.after is None else PAPER_CRITERIA.check(m, step.after)
+    refused = log.clock_fault()
+    m = criteria = None
+    if refused is None:
+        t, y = last_per_instant(t, y)  # (in time order: nothing went backwards)
+        after = int(np.count_nonzero(t >= step.time_s))
+        if after < 2:
+            raise LogError(
+                f"{log.path}: {after} {signal} sample(s) at or after the step at "
+                f"{step.time_s:.6f} s: a step response needs two or more"
+            )
+        m = step_metrics(t, y, t_step=step.time_s)
+        criteria = None if step.after is None else PAPER_CRITERIA.check(m, step.after)
     unit = message.get_signal_by_name(name).unit or ""
     return LogMetrics(
         log.path,
-        len(log.frames),
+        log.frame_count,
         signal,
         unit,
         step,
@@ -226,4 +225,5 @@ def log_metrics(
         id_stats(log),
         e2e_summary(log),
         log.problems(),
+        None if refused is None else f"no figures: {refused}",
     )

@@ -8,11 +8,17 @@ the ECU sends. Nothing else runs: no plant, no tester. Comparing the replayed EC
 with the recorded one (``hilbench.diff``) then shows what a change to ``firmware_sim`` did,
 on exactly the inputs of the original run.
 
-Time. Nodes' deadlines are integer ns turned into float s (``ns * 1e-9``); the log has
-microseconds. The player's instants are put on the same grid, ``round(t * 1e6) * 1000``
-ns, so a recorded frame and an ECU deadline at the same instant compare equal, and the
-player comes first among the nodes (as the tester and the plant come before the ECU in a
-run): a frame recorded at an ECU instant is in the ECU's inbox then, as it was in the run.
+Time. The replay's virtual 0 is the whole second at or before the log's first time stamp
+(a bench log's 0, whose ECU deadlines it keeps; a ``candump -L`` capture's epoch second),
+and what it records is shifted back onto the log's time base, so the diff compares like
+with like. Nodes' deadlines are integer ns turned into float s (``ns * 1e-9``); the log
+has microseconds. The player's instants are put on the same grid, ``round(t * 1e6) *
+1000`` ns from that 0, so a recorded frame and an ECU deadline at the same instant compare
+equal, and the player comes first among the nodes (as the tester and the plant come
+before the ECU in a run): a frame recorded at an ECU instant is in the ECU's inbox then,
+as it was in the run. A log whose time goes backwards, or jumps ahead more than
+``MAX_GAP_S``, is refused (``LogError`` naming the line); frames whose stamp is not a
+finite number are not sent.
 
 The wire. A run with a wire model recorded each frame when the wire delivered it, so the
 inputs need no wire again. The ECU's own frames were recorded when *they* were delivered:
@@ -31,18 +37,22 @@ exact. What cannot be replayed exactly, and is reported by ``replay_note``:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import copy
+import math
+from array import array
+from collections.abc import Collection, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import can
+import numpy as np
 from cantools.database.can import Database
 
 from firmware_sim import PumpEcu
 
 from .errors import LogError
 from .interrupt import deferred
-from .logs import DecodedLog
+from .logs import DecodedLog, LogScan, scan_log
 from .recorder import Recorder
 from .runtime import Node, RuntimeStats, VirtualRuntime
 from .scenario import Scenario, build_nodes, open_bus_factory
@@ -50,6 +60,7 @@ from .wire import Wire, WireConfig
 
 __all__ = [
     "Player",
+    "MAX_GAP_S",
     "ReplayResult",
     "WiredEcu",
     "ecu_messages",
@@ -77,41 +88,71 @@ class Player:
 
     ``frames`` are ``(t_ns, message)``; they are sent in time order (stable: frames of one
     instant in log order), each a copy stamped ``t_ns * 1e-9`` (the float a node's own
-    deadline would be), with the recorded id, flags and data unchanged."""
+    deadline would be), with the recorded id, flags and data unchanged. They are kept in
+    arrays (about 30 bytes a frame), not as messages: ``frames`` may be a generator over a
+    log of millions of frames, and the messages are built when they are sent."""
 
     name = "player"
 
-    def __init__(self, frames: Sequence[tuple[int, can.Message]]) -> None:
-        ordered = sorted(frames, key=lambda f: f[0])
-        self._t = [t for t, _ in ordered]
-        self._msgs = [
-            can.Message(
-                timestamp=t * 1e-9,
-                arbitration_id=m.arbitration_id,
-                is_extended_id=m.is_extended_id,
-                dlc=m.dlc,
-                data=m.data,
-                is_remote_frame=m.is_remote_frame,
-                is_fd=m.is_fd,
+    def __init__(self, frames: Iterable[tuple[int, can.Message]]) -> None:
+        t, ids, flags, dlcs, ends = array("q"), array("L"), array("B"), array("B"), array("Q")
+        data = bytearray()
+        for t_ns, m in frames:
+            t.append(t_ns)
+            ids.append(m.arbitration_id)
+            flags.append(
+                m.is_extended_id * _EXT
+                | m.is_remote_frame * _REMOTE
+                | m.is_fd * _FD
+                | m.bitrate_switch * _BRS
+                | m.error_state_indicator * _ESI
             )
-            for t, m in ordered
-        ]
+            dlcs.append(m.dlc)
+            data += m.data
+            ends.append(len(data))
+        times = np.frombuffer(t, dtype=np.int64) if t else np.zeros(0, dtype=np.int64)
+        in_order = bool(np.all(np.diff(times) >= 0))
+        self._order = None if in_order else np.argsort(times, kind="stable")
+        self._t = times if in_order else times[self._order]
+        self._ids, self._flags, self._dlcs, self._ends, self._data = ids, flags, dlcs, ends, data
         self._next = 0
         self.sent = 0
+
+    def __len__(self) -> int:
+        return len(self._t)
+
+    def _message(self, i: int) -> can.Message:
+        k = i if self._order is None else int(self._order[i])
+        f = self._flags[k]
+        return can.Message(
+            timestamp=int(self._t[i]) * 1e-9,
+            arbitration_id=self._ids[k],
+            is_extended_id=bool(f & _EXT),
+            dlc=self._dlcs[k],
+            data=self._data[self._ends[k - 1] if k else 0 : self._ends[k]],
+            is_remote_frame=bool(f & _REMOTE),
+            is_fd=bool(f & _FD),
+            bitrate_switch=bool(f & _BRS),
+            error_state_indicator=bool(f & _ESI),
+        )
 
     def next_deadline(self) -> float:
         if self._next >= len(self._t):
             return float("inf")
-        return self._t[self._next] * 1e-9
+        return int(self._t[self._next]) * 1e-9
 
     def step(self, now: float, inbox: list[can.Message]) -> list[can.Message]:
         now_ns = round(now * 1e9)
         i = self._next
         while i < len(self._t) and self._t[i] <= now_ns:
             i += 1
-        out, self._next = self._msgs[self._next : i], i
+        out = [self._message(k) for k in range(self._next, i)]
+        self._next = i
         self.sent += len(out)
         return out
+
+
+_EXT, _REMOTE, _FD, _BRS, _ESI = 1, 2, 4, 8, 16
 
 
 class WiredEcu:
@@ -159,54 +200,122 @@ def replay_note(wire: WireConfig | None) -> str | None:
     return "not replayed exactly: " + "; ".join(parts) + " (see hilbench.replay)"
 
 
+#: The longest step between two frames' time stamps a replay runs through, s. A replay
+#: steps the ECU through every instant of the log; a longer step is a stamp far ahead of
+#: the others (a broken one, or two captures joined) and is refused, naming the line.
+MAX_GAP_S = 60.0
+
+
 @dataclass
 class ReplayResult:
     """What one replay did."""
 
     log: Path  #: the replay's log: the replayed inputs and what the ECU sent
     inputs: int  #: recorded frames sent to the ECU
-    end_s: float  #: the last recorded instant (the replay runs to it)
+    end_s: float  #: the last recorded instant (the replay runs to it), the log's time base
     ecu: PumpEcu  #: the replayed ECU (its counters, state)
     runtime: RuntimeStats
     note: str | None  #: what could not be replayed exactly (``replay_note``)
+    #: the recorded log as read (with the ECU's messages kept, for ``diff_decoded``)
+    source: DecodedLog
+    start_s: float  #: the replay's virtual 0 on the log's time base (see ``_Inputs``)
 
 
-def replay(source: DecodedLog, scenario: Scenario, log_path: str | Path) -> ReplayResult:
-    """Replay the frames of ``source`` the ECU receives into the ECU ``scenario`` builds,
-    in virtual time up to ``source``'s last time stamp; record to ``log_path``."""
+class _Inputs:
+    """The frames of a scanned log the ECU receives, as ``(t_ns, message)`` from the
+    whole second at or before the first frame (``origin_us``: a run's 0 stays 0, so the
+    ECU's deadlines are the run's; a capture's epoch second); ``LogError`` at a
+    frame whose time goes backwards or jumps ahead more than ``MAX_GAP_S``. Frames whose
+    stamp is not finite are not instants: they are not sent (the reader reports them)."""
+
+    def __init__(self, scan: LogScan, rx: Collection[int]) -> None:
+        self.scan = scan
+        self.rx = rx
+        self.origin_us: int | None = None
+        self.last_us = 0
+
+    def __iter__(self) -> Iterator[tuple[int, can.Message]]:
+        log, last = self.scan.log, math.nan
+        for f in self.scan:
+            if not math.isfinite(f.t):
+                continue
+            where = f"{log.path}: {log.unit} {f.position}"
+            if f.clock == "backwards":
+                raise LogError(
+                    f"{where}: time goes backwards ({f.t:.6f} s after {last:.6f} s): a "
+                    "replay sends the frames in time order, as they were recorded"
+                )
+            if f.t - last > MAX_GAP_S:
+                raise LogError(
+                    f"{where}: {f.t - last:.6f} s after the frame before it: a replay runs "
+                    f"every instant between them (at most {MAX_GAP_S:g} s; a stamp far "
+                    "ahead, or two captures joined? cut the log there)"
+                )
+            last = f.t
+            us = round(f.t * 1e6)
+            if self.origin_us is None:
+                self.origin_us = us // 1_000_000 * 1_000_000
+            self.last_us = us
+            if f.message is not None and not f.extended and f.frame_id in self.rx:
+                yield (us - self.origin_us) * 1000, f.message
+
+
+class _Shifted(can.Listener):
+    """Passes each frame to ``listener`` stamped ``origin_ns`` later: the replay runs from
+    virtual 0, its log is on the recorded log's time base (an epoch capture's too)."""
+
+    def __init__(self, listener: can.Listener, origin_ns: int) -> None:
+        self.listener = listener
+        self.origin_ns = origin_ns
+
+    def on_message_received(self, msg: can.Message) -> None:
+        shifted = copy.copy(msg)
+        # int / int is correctly rounded: the log's microseconds survive an epoch origin
+        shifted.timestamp = (self.origin_ns + round(msg.timestamp * 1e9)) / 1_000_000_000
+        self.listener.on_message_received(shifted)
+
+
+def replay(
+    source: str | Path | DecodedLog, scenario: Scenario, log_path: str | Path
+) -> ReplayResult:
+    """Replay the frames of the log ``source`` (a path, or a ``DecodedLog`` whose file is
+    read again) that the ECU receives into the ECU ``scenario`` builds, in virtual time
+    from the whole second of the log's first time stamp to its last; record to
+    ``log_path``, on the log's time base. The log is streamed once (``ReplayResult.source``
+    is it, read)."""
     nodes = build_nodes(scenario)
     nodes.truth.close()  # no plant runs: its probe has nothing to keep
     ecu = nodes.make_ecu()
-    rx = ecu.rx_ids
-    times = [f.t for f in source.frames if f.t == f.t]  # NaN stamps are not instants
-    if not times:
-        raise LogError(f"{source.path}: no frame has a time stamp to replay it at")
-    if min(times) < 0:
-        raise LogError(
-            f"{source.path}: negative time stamps ({min(times):g} s): a replay "
-            "starts at 0, as a run does (shift the log)"
-        )
-    frames = [
-        (us_grid_ns(f.t), f.message)
-        for f in source.frames
-        if f.message is not None and not f.extended and f.frame_id in rx and f.t == f.t
-    ]
-    if not frames:
-        ids = ", ".join(f"0x{i:03X}" for i in sorted(rx))
-        raise LogError(f"{source.path}: no frame the ECU receives (ids {ids}): nothing to replay")
-    end_ns = us_grid_ns(max(times))
-    player = Player(frames)
+    path = source.path if isinstance(source, DecodedLog) else Path(source)
+    scan = scan_log(path, nodes.db, messages=ecu_messages(nodes.db))
+    inputs = _Inputs(scan, ecu.rx_ids)
+    player = Player(inputs)
+    if inputs.origin_us is None:
+        raise LogError(f"{path}: no frame has a time stamp to replay it at")
+    if not len(player):
+        ids = ", ".join(f"0x{i:03X}" for i in sorted(ecu.rx_ids))
+        raise LogError(f"{path}: no frame the ECU receives (ids {ids}): nothing to replay")
+    end_ns = (inputs.last_us - inputs.origin_us) * 1000
     wire = Wire(scenario.wire) if scenario.wire is not None else None
     node: Node = ecu if wire is None else WiredEcu(ecu, wire)
     recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"))
+    origin_ns = inputs.origin_us * 1000
+    listener: can.Listener = recorder if origin_ns == 0 else _Shifted(recorder, origin_ns)
     try:
         with (
-            VirtualRuntime([player, node], open_bus_factory(scenario), [recorder]) as runtime,
+            VirtualRuntime([player, node], open_bus_factory(scenario), [listener]) as runtime,
             deferred(),
         ):
             stats = runtime.run(end_ns * 1e-9)
     finally:
         recorder.stop()
     return ReplayResult(
-        recorder.path, player.sent, end_ns * 1e-9, ecu, stats, replay_note(scenario.wire)
+        recorder.path,
+        player.sent,
+        inputs.last_us * 1e-6,
+        ecu,
+        stats,
+        replay_note(scenario.wire),
+        scan.log,
+        inputs.origin_us * 1e-6,
     )

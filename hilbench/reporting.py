@@ -366,12 +366,17 @@ def log_metrics_report(r: LogMetrics, setpoint_unit: str = "m") -> str:
             f"  step at {s.time_s:.6f} s ({how}): {name} {_value(s.before, setpoint_unit)} -> "
             f"{_value(s.after, setpoint_unit)}"
         ),
-        metrics_line(r.signal if r.signal != LEVEL else "bus level", r.metrics),
     ]
-    if s.after is None:
-        lines.append(f"  paper's criteria: not checked (no {SETPOINT[0]} frame: no target)")
+    label = r.signal if r.signal != LEVEL else "bus level"
+    if r.metrics is None:
+        lines.append(f"  {label:12} {r.refused}")
+        lines.append("  paper's criteria: not checked (no figures)")
     else:
-        lines.append(criteria_line(r.metrics, s.after))
+        lines.append(metrics_line(label, r.metrics))
+        if s.after is None:
+            lines.append(f"  paper's criteria: not checked (no {SETPOINT[0]} frame: no target)")
+        else:
+            lines.append(criteria_line(r.metrics, s.after))
     lines.append("  frames per id:")
     for i in r.ids:
         rate = "-" if i.rate_hz is None else f"{i.rate_hz:.2f}/s"

@@ -70,7 +70,9 @@ def test_one_line_per_frame_with_units_and_choices(tmp_path, capsys):
                 assert float(shown[name]) == pytest.approx(float(value), abs=1e-6), name
             else:
                 assert shown[name] == str(value), name
-    assert err.splitlines()[0].endswith("7 of 7 frames shown, 2 not decoded; problems: 2")
+    summary = err.splitlines()[0]
+    assert ": 7 of 7 frames shown (read in " in summary and " frames/s), " in summary
+    assert summary.endswith(", 2 not decoded; problems: 2")
     assert "  id 7FF: 1 frame(s) not decoded: unknown id (not in the DBC)" in err
     assert "  id 110 (TankLevel): 1 frame(s) not decoded: wrong E2E CRC" in err
 

@@ -64,13 +64,13 @@ def test_every_format_round_trips(tmp_path, suffix):
     path = tmp_path / f"x.{suffix}"
     _write(path, frames)
     log = read_log(path, DB)
-    assert len(log.frames) == len(frames)
+    assert len(list(log.frames())) == len(frames)
     assert log.problems() == [
         "id 01234567: 1 frame(s) not decoded: unknown id (not in the DBC)",
         "id 7FF: 1 frame(s) not decoded: unknown id (not in the DBC)",
     ]
-    t0 = log.frames[0].t - frames[0].timestamp  # .asc counts from its first frame
-    for got, sent in zip(log.frames, frames, strict=True):
+    t0 = list(log.frames())[0].t - frames[0].timestamp  # .asc counts from its first frame
+    for got, sent in zip(list(log.frames()), frames, strict=True):
         assert (got.frame_id, got.extended, got.data) == (
             sent.arbitration_id,
             sent.is_extended_id,
@@ -102,9 +102,9 @@ def test_candump_lines_without_rt_flag_and_other_channels(tmp_path):
         f"(1700000000.100200) slcan3 200#{bytes(b.data).hex().upper()} T\n"
     )
     log = read_log(path, DB)
-    assert [f.name for f in log.frames] == ["TankLevel", "LevelSetpoint"]
-    assert log.frames[0].values["Level"] == pytest.approx(0.25)
-    assert log.frames[1].t - log.frames[0].t == pytest.approx(0.1001, abs=1e-6)
+    assert [f.name for f in list(log.frames())] == ["TankLevel", "LevelSetpoint"]
+    assert list(log.frames())[0].values["Level"] == pytest.approx(0.25)
+    assert list(log.frames())[1].t - list(log.frames())[0].t == pytest.approx(0.1001, abs=1e-6)
     assert log.problems() == []
 
 
@@ -127,7 +127,7 @@ def test_garbage_and_cut_lines_reported_by_number_good_frames_kept(tmp_path):
     path = tmp_path / "damaged.log"
     path.write_text("\n".join(lines))  # the last line cut off, no newline
     log = read_log(path, DB)
-    assert [f.data for f in log.frames] == [bytes(m.data) for m in good[:5]]
+    assert [f.data for f in list(log.frames())] == [bytes(m.data) for m in good[:5]]
     assert log.bad_lines == [3, 5, 8] and log.bad_line_count == 3
     assert log.first_bad_line == "this is not a candump line"
     assert log.problems()[0].startswith("3 line(s) not understood and skipped: 3, 5, 8")
@@ -138,7 +138,7 @@ def test_more_bad_lines_than_reported_are_counted(tmp_path):
     path = tmp_path / "noisy.log"
     path.write_text("\n".join([ok] + ["garbage"] * 25 + [ok]) + "\n")
     log = read_log(path, DB)
-    assert len(log.frames) == 2
+    assert len(list(log.frames())) == 2
     assert log.bad_line_count == 25 and log.bad_lines == list(range(2, 12))
     assert "and 15 more" in log.problems()[0]
 
@@ -151,9 +151,9 @@ def test_truncated_blf_keeps_the_frames_before_the_cut_and_says_where(tmp_path):
     cut = tmp_path / "cut.blf"
     cut.write_bytes(data[: len(data) // 2])
     log = read_log(cut, DB)
-    n = len(log.frames)
+    n = len(list(log.frames()))
     assert 0 < n < len(frames)
-    assert [f.data for f in log.frames] == [bytes(m.data) for m in frames[:n]]
+    assert [f.data for f in list(log.frames())] == [bytes(m.data) for m in frames[:n]]
     assert log.stopped is not None
     assert f"{len(data)} bytes" in log.stopped and f"{len(data) // 2} bytes" in log.stopped
     assert f"after {n} frame(s)" in log.stopped
@@ -187,7 +187,7 @@ def test_bad_frames_are_counted_exactly(tmp_path):
     path = tmp_path / "bad.log"
     _write(path, frames)
     log = read_log(path, DB)
-    assert len(log.frames) == len(frames) == 17
+    assert len(list(log.frames())) == len(frames) == 17
     assert dict(log.undecodable) == {
         ("110", "TankLevel", "wrong E2E CRC"): 2,
         ("120", "PumpSpeed", "wrong length 3 (the DBC says 8)"): 3,
@@ -219,7 +219,7 @@ def test_error_and_remote_frames_are_counted_not_decoded(tmp_path):
     path = tmp_path / "x.blf"
     _write(path, frames)
     log = read_log(path, DB)
-    assert len(log.frames) == 1
+    assert len(list(log.frames())) == 1
     assert dict(log.skipped) == {"remote": 1, "error": 1}
 
 

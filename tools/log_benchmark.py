@@ -64,7 +64,7 @@ def main_(argv: list[str] | None = None) -> int:
             )
         log = out / "virtual.log"
         db = load_dbc()
-        n = len(read_log(log, db).frames)
+        n = read_log(log, db).frame_count
         read_s = _best(args.repeat, lambda: read_log(log, db))
 
         def cli(*argv: str) -> None:

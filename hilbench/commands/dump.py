@@ -13,13 +13,14 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 from cantools.database.can import Database, Signal
 
 from ..dbc import load_dbc, message_named
-from ..logs import DecodedLog, LogFrame, read_log
+from ..logs import LogFrame, scan_log
 from .options import add_log_arguments
 
 __all__ = ["add_subparser", "dump_lines"]
@@ -74,12 +75,16 @@ def _formatters(db: Database) -> dict[str, list[tuple[str, Callable[[Any], str]]
 
 
 def dump_lines(
-    log: DecodedLog, db: Database, names: Iterable[str] | None = None, undecoded_only: bool = False
+    frames: Iterable[LogFrame],
+    db: Database,
+    names: Iterable[str] | None = None,
+    undecoded_only: bool = False,
 ) -> Iterator[str]:
-    """The dump's lines, one per frame of ``log`` (only messages ``names``, if given)."""
+    """The dump's lines, one per frame of ``frames`` (only messages ``names``, if given):
+    a ``scan_log`` streams them, so a log of any length is dumped in bounded memory."""
     fmt = _formatters(db)
     wanted = None if names is None else set(names)
-    for f in log.frames:
+    for f in frames:
         if wanted is not None and f.name not in wanted:
             continue
         if undecoded_only and f.problem is None:
@@ -102,11 +107,13 @@ def _main(args: argparse.Namespace) -> int:
     db = load_dbc(args.dbc)
     for name in args.name or ():
         message_named(db, name, "--name")
-    log = read_log(args.log, db)
+    scan = scan_log(args.log, db)
+    log = scan.log
+    started = time.perf_counter()
     out = sys.stdout
     chunk: list[str] = []
     shown = 0
-    for line in dump_lines(log, db, args.name, args.undecoded):
+    for line in dump_lines(scan, db, args.name, args.undecoded):
         chunk.append(line)
         if len(chunk) == _CHUNK:
             out.write("\n".join(chunk) + "\n")
@@ -116,10 +123,12 @@ def _main(args: argparse.Namespace) -> int:
         out.write("\n".join(chunk) + "\n")
         shown += len(chunk)
     out.flush()
+    seconds = time.perf_counter() - started
     not_decoded = sum(log.undecodable.values())
     problems = log.problems()
     print(
-        f"hilbench dump: {args.log}: {shown} of {len(log.frames)} frames shown, "
+        f"hilbench dump: {args.log}: {shown} of {log.frame_count} frames shown "
+        f"(read in {seconds:.2f} s, {log.frame_count / max(seconds, 1e-9):.0f} frames/s), "
         f"{not_decoded} not decoded; problems: {'none' if not problems else len(problems)}",
         file=sys.stderr,
     )

@@ -54,8 +54,8 @@ def _log_time(text: str) -> float:
 
 def _main(args: argparse.Namespace) -> int:
     db = load_dbc(args.dbc)
-    signal_of(db, args.signal)  # a bad --signal before reading a large log
-    log = read_log(args.log, db)
+    message, signal = signal_of(db, args.signal)  # a bad --signal before reading a large log
+    log = read_log(args.log, db, signals=[(message.name, signal), SETPOINT])
     result = log_metrics(
         log, db, args.signal, args.step_at, Path(args.dbc).name if args.dbc else "pump.dbc"
     )

@@ -51,14 +51,14 @@ def _main(args: argparse.Namespace) -> int:
     if args.show_scenario:
         return show_scenario(scenario, "replay")
     db = scenario_database(scenario)
-    original = read_log(args.log, db)
-    result = replay(original, scenario, args.out / "replay.log")
-    replayed = read_log(result.log, db)
-    report = diff_decoded(original, replayed, db, names=ecu_messages(db))
+    result = replay(args.log, scenario, args.out / "replay.log")
+    names = ecu_messages(db)
+    replayed = read_log(result.log, db, messages=names)
+    report = diff_decoded(result.source, replayed, db, names=names)
     print(
         f"hilbench replay: {result.inputs} recorded frames into the ECU "
-        f"({scenario.label}, period {result.ecu.period_s * 1e3:g} ms) up to t = "
-        f"{result.end_s:.6f} s; log: {result.log}"
+        f"({scenario.label}, period {result.ecu.period_s * 1e3:g} ms) from t = "
+        f"{result.start_s:.6f} s up to t = {result.end_s:.6f} s; log: {result.log}"
     )
     if result.note:
         print(f"  note: {result.note}")
