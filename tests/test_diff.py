@@ -5,6 +5,8 @@ so every expected instant, value and count below is set by hand, not taken from 
 
 from __future__ import annotations
 
+import math
+
 import can
 import pytest
 
@@ -137,3 +139,42 @@ def test_a_garbage_log_is_status_2(tmp_path, capsys):
     g.write_text("this is not a log\n")
     assert main(["diff", str(a), str(g)]) == 2
     assert "no CAN frame could be read" in capsys.readouterr().err
+
+
+def _stamped(path, frames, stamps):
+    """candump lines with the stamps written as given (python-can's writer clamps a stamp
+    that goes back, and never writes NaN)."""
+    path.write_text(
+        "".join(
+            f"({s}) vcan0 {f.arbitration_id:03X}#{bytes(f.data).hex().upper()} R\n"
+            for f, s in zip(frames, stamps, strict=True)
+        )
+    )
+    return path
+
+
+def test_nan_inf_and_huge_time_stamps_are_compared_not_a_traceback(tmp_path, db, capsys):
+    """Pairs by hand: NaN with NaN and 1e300 with 1e300 are on time; inf (read as NaN: not
+    a time) against 0.04 s is infinitely late; the stamps going back at the 4th frame and
+    the ones that are not numbers are reported, by line."""
+    frames = voltages([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
+    a = _stamped(tmp_path / "a.log", frames, ["0.0", "nan", "0.02", "0.01", "inf", "1e300"])
+    b = _stamped(tmp_path / "b.log", frames, ["0.0", "nan", "0.02", "0.01", "0.04", "1e300"])
+    report = diff_logs(a, b, db)
+    (m,) = report.messages
+    assert (m.max_timing_s, m.timing_diverging) == (math.inf, 1)
+    assert math.isnan(m.max_timing_at_s) and math.isnan(m.first_timing_s)
+    assert all(s.same for s in m.signals)
+    assert "time goes backwards 1 time(s): line 4 (0.010000 s after 0.020000 s)" in (
+        report.problems_a
+    )
+    assert (
+        "2 frame(s) with a time stamp that is not a finite number: line 2, line 5"
+        in report.problems_a
+    )
+    assert "1 frame(s) with a time stamp that is not a finite number: line 2" in report.problems_b
+    assert main(["diff", str(a), str(b)]) == 1
+    out = capsys.readouterr()
+    assert "Traceback" not in out.err and "frame timing differs: MotorVoltage" in out.out
+    assert main(["diff", str(a), str(a)]) == 0
+    assert "verdict: same" in capsys.readouterr().out

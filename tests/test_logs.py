@@ -13,6 +13,7 @@ import re
 import subprocess
 import sys
 import threading
+import tracemalloc
 
 import can
 import cantools
@@ -353,3 +354,130 @@ def test_python_can_player_replays_the_bench_log(bench_log, monkeypatch):
     assert [(m.arbitration_id, bytes(m.data)) for m in received] == [
         (m.arbitration_id, bytes(m.data)) for m in expected
     ]
+
+
+def _line(msg: can.Message, stamp: str) -> str:
+    """A candump ``-L`` line with the time stamp written as given (python-can's writer
+    never writes a stamp earlier than the one before, nor NaN)."""
+    return f"({stamp}) vcan0 {msg.arbitration_id:03X}#{bytes(msg.data).hex().upper()} R\n"
+
+
+def _level(k: int) -> can.Message:
+    return sender_frame("TankLevel", 0, Level=0.001 * k, Counter=k % 16)
+
+
+def test_time_stamps_are_checked_as_they_are_read_with_their_lines(tmp_path):
+    """Hand-placed: stamps every 10 ms (TankLevel's cycle), then on line 4 one back in
+    time, on line 6 NaN, on line 7 inf, on line 9 a negative one (backwards too), and on
+    line 11 a 0.5 s gap (50 cycles). The figures' refusal reason names the first."""
+    stamps = [
+        "0.000000",
+        "0.010000",
+        "0.020000",
+        "0.015000",  # 4: backwards
+        "0.030000",
+        "nan",  # 6
+        "inf",  # 7
+        "0.040000",
+        "-0.000500",  # 9: negative, and back from 0.04
+        "0.050000",
+        "0.550000",  # 11: a gap of 0.5 s
+        "0.560000",
+    ]
+    path = tmp_path / "t.log"
+    path.write_text("".join(_line(_level(k), s) for k, s in enumerate(stamps)))
+    log = read_log(path, DB)
+    problems = log.problems()
+    assert (
+        "time goes backwards 2 time(s): line 4 (0.015000 s after 0.020000 s), "
+        "line 9 (-0.000500 s after 0.040000 s)"
+    ) in problems
+    assert "2 frame(s) with a time stamp that is not a finite number: line 6, line 7" in problems
+    assert "1 frame(s) with a negative time stamp: line 9" in problems
+    assert (
+        "id 110 (TankLevel): 1 gap(s) longer than 10 x its 10 ms cycle, the longest "
+        "0.500000 s before line 11"
+    ) in problems
+    assert log.clock_fault() == (
+        "its time stamps go backwards (line 4: 0.015000 s after 0.020000 s); "
+        "a time stamp is not a finite number (line 6: nan)"
+    )
+    assert [f.clock for f in log.frames()] == [
+        *[None] * 3,
+        "backwards",
+        None,
+        "not finite",
+        "not finite",
+        None,
+        "backwards",
+        None,
+        None,
+        None,
+    ]
+
+
+def test_a_gap_is_measured_against_the_ids_own_interval_when_it_is_longer(tmp_path):
+    """TankLevel every 0.2 s (20 DBC cycles, as with a slow sensor period): no gap at 0.2
+    s, one at 2.2 s (11 of its median interval); an unknown id (no DBC cycle) likewise."""
+    times = [0.2 * k for k in range(10)] + [1.8 + 2.2, 4.2]
+    unknown = can.Message(arbitration_id=0x7F0, is_extended_id=False, data=b"\x01")
+    lines = []
+    for k, t in enumerate(times):
+        lines += [_line(_level(k), f"{t:.6f}"), _line(unknown, f"{t + 0.001:.6f}")]
+    path = tmp_path / "slow.log"
+    path.write_text("".join(lines))
+    gaps = [p for p in read_log(path, DB).problems() if "gap" in p]
+    assert gaps == [
+        "id 110 (TankLevel): 1 gap(s) longer than 10 x its 200 ms cycle, the longest "
+        "2.200000 s before line 21",
+        "id 7F0: 1 gap(s) longer than 10 x its 200 ms cycle, the longest 2.200000 s before line 22",
+    ]
+
+
+def test_line_numbers_count_newlines_only(tmp_path):
+    """``\\x1c``, ``\\x1d``, ``\\x85``, U+2028, a form feed and a lone ``\\r`` inside lines
+    (each a line break to ``str.splitlines``), and a line of 100k characters: the bad
+    lines are reported by their number as ``grep -n`` counts them (``\\n`` only), and the
+    good frames between them are kept."""
+    good = [_line(_level(k), f"{0.01 * k:.6f}") for k in range(8)]
+    text = "".join(
+        [
+            good[0],
+            "junk\x1cmore\u2028junk\x85x\n",  # 2
+            good[1],
+            "(0.015000) vcan0 110#00\rjunk\x1d\x0c\n",  # 4
+            good[2],
+            good[3].replace("vcan0", "vcan0\u2028x"),  # 6: one token too many
+            "y" * 100_000 + "\n",  # 7
+            good[4],
+            "\u2028\x1c\n",  # 9: blank to python-can (all white space): skipped quietly
+            good[5],
+        ]
+    )
+    path = tmp_path / "ctl.log"
+    path.write_text(text, encoding="utf-8")
+    assert [n for n, line in enumerate(text.split("\n"), 1) if "junk" in line] == [2, 4]
+    log = read_log(path, DB)
+    assert log.bad_lines == [2, 4, 6, 7] and log.bad_line_count == 4
+    assert [f.position for f in log.frames()] == [1, 3, 5, 8, 10]
+    assert [f.data for f in log.frames()] == [bytes(_level(k).data) for k in (0, 1, 2, 4, 5)]
+
+
+@pytest.mark.slow
+def test_reading_keeps_no_object_per_frame(tmp_path):
+    """A 5,000-frame log: what reading it allocates at its peak (tracemalloc: Python's own
+    heap) is a few dozen bytes a frame (the per-id arrays; measured: about 67 with the
+    constant), not the frames (a ``LogFrame`` with its message is about 1 KB)."""
+    n = 5_000
+    frames = "".join(_line(_level(k), f"{0.001 * k:.6f}") for k in range(n))
+    path = tmp_path / "big.log"
+    path.write_text(frames)
+    read_log(path, DB)  # (the codecs' caches, once)
+    tracemalloc.start()
+    try:
+        log = read_log(path, DB)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 40 * n + 1_000_000, peak  # per frame: its id's t and line (16 B)
+    assert log.problems() == []

@@ -249,3 +249,48 @@ def test_bad_signal(tmp_path, capsys, signal, culprit):
     log = _first_order_log(tmp_path / "fo.log")
     err = _one_line_error(capsys, log, "--signal", signal)
     assert "--signal" in err and culprit in err
+
+
+def _restamp(path, change):
+    """Rewrite each line's time stamp with ``change(t, line) -> text``; the 1-based number
+    of every line it changed."""
+    lines, changed = path.read_text().split("\n"), []
+    for n, line in enumerate(lines, 1):
+        if line:
+            t = float(line[1 : line.index(")")])
+            text = change(t, line)
+            if text != f"{t:.6f}":
+                changed.append(n)
+            lines[n - 1] = f"({text}){line[line.index(')') + 1 :]}"
+    path.write_text("\n".join(lines))
+    return changed
+
+
+@pytest.mark.parametrize("bad", ["backwards", "nan", "inf"])
+def test_no_figures_across_time_that_goes_backwards_or_is_not_a_number(tmp_path, capsys, bad):
+    """The first-order log going back 0.7 s at t = 1.3 s (0.3 s into the rise), or the
+    level frame at 1.5 s stamped NaN or inf: sorted or dropped, the samples still give
+    figures, with "problems: none" (for the jump back: 0.7 s of level samples from after
+    1.3 s put among those of 0.6 to 1.0 s). They are refused, the reason names the line, the problems list it; status 0, as for
+    any problem of a log."""
+    log = _first_order_log(tmp_path / "fo.log")
+    if bad == "backwards":
+        changed = _restamp(log, lambda t, _: f"{t - 0.7 if t >= 1.3 - 1e-9 else t:.6f}")
+        why = "its time stamps go backwards"
+    else:
+        changed = _restamp(
+            log, lambda t, line: bad if abs(t - 1.5) < 1e-9 and " 110#" in line else f"{t:.6f}"
+        )
+        assert len(changed) == 1
+        why = "a time stamp is not a finite number"
+    line = changed[0]
+    got = _json(capsys, log)
+    assert got["metrics"] is None and got["all_metrics"] is None
+    assert got["meets_criteria"] is None and got["criteria"] is None
+    assert got["refused"].startswith(f"no figures: {why} (line {line}: ")
+    assert any(f"line {line}" in p for p in got["problems"]), got["problems"]
+    status, out, _ = _metrics(capsys, log)
+    assert status == 0
+    assert f"  bus level    no figures: {why} (line {line}: " in out
+    assert "paper's criteria: not checked (no figures)" in out
+    assert "problems: none" not in out and "rise" not in out

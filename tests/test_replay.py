@@ -181,3 +181,83 @@ def test_replay_bad_input_is_one_line(tmp_path, capsys):
     assert err.count("\n") == 1 and "no frame the ECU receives" in err
     assert main(["replay", str(tmp_path / "none.log")]) == 2
     assert "no such log file" in capsys.readouterr().err
+
+
+EPOCH_US = 1_700_000_000 * 1_000_000  # a candump -L capture's stamps: s since 1970
+
+
+def _restamped(src, dst, change):
+    """``src``'s lines with each stamp ``t`` (s) rewritten as ``change(t)`` (text)."""
+    out = []
+    for line in src.read_text().splitlines():
+        t = float(line[1 : line.index(")")])
+        out.append(f"({change(t)}){line[line.index(')') + 1 :]}\n")
+    dst.write_text("".join(out))
+    return dst
+
+
+@pytest.mark.slow
+def test_replay_of_an_epoch_capture_runs_from_its_first_second(tmp_path, capsys):
+    """The run's log on an epoch time base (1.7e9 s added, to the us): the replay runs the
+    1.5 s the log spans, not 1.7e9 s, and its log is on the same base: every ECU frame's
+    bytes and stamp are the run's plus the offset (python-can's reader as the oracle)."""
+    run = run_scenario(paper(0.01, 0.001), tmp_path / "run.log")
+
+    def epoch(t):
+        us = EPOCH_US + round(t * 1e6)
+        return f"{us // 1_000_000}.{us % 1_000_000:06d}"
+
+    capture = _restamped(run.log, tmp_path / "capture.log", epoch)
+    out = tmp_path / "again"
+    assert (
+        main(
+            [
+                "replay",
+                str(capture),
+                "--ecu-period",
+                "0.01",
+                "--ecu-phase",
+                "0.001",
+                "--sensor-period",
+                "0.01",
+                "--duration",
+                "1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    text = capsys.readouterr().out
+    assert "from t = 1700000000.000000 s up to t = 1700000001.500000 s" in text
+    assert "verdict: same" in text
+    shifted = [(EPOCH_US + t, i, d) for t, i, d in ecu_frames(run.log)]
+    assert by_id(ecu_frames(out / "replay.log")) == by_id(shifted)
+
+
+@pytest.mark.parametrize(
+    ("change", "line", "says"),
+    [
+        # the 200th line (about 0.28 s) 0.2 s back
+        (lambda t, n: t - 0.2 if n >= 200 else t, 200, "time goes backwards"),
+        # a stamp 1e12 s ahead: the bench would run 1e12 s of ECU steps
+        (lambda t, n: 1e12 if n == 300 else t, 300, "s after the frame before it"),
+        (lambda t, n: 1e300 if n == 300 else t, 300, "s after the frame before it"),
+    ],
+    ids=["back 0.2 s", "1e12 s", "1e300 s"],
+)
+@pytest.mark.slow
+def test_replay_refuses_time_that_goes_back_or_jumps_far_ahead(
+    tmp_path, capsys, change, line, says
+):
+    run = run_scenario(paper(0.01, 0.001), tmp_path / "run.log")
+    lines = run.log.read_text().splitlines()
+    bad = tmp_path / "bad.log"
+    with bad.open("w") as f:
+        for n, text in enumerate(lines, 1):
+            t = float(text[1 : text.index(")")])
+            f.write(f"({change(t, n):f}){text[text.index(')') + 1 :]}\n")
+    assert main(["replay", str(bad), "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert f"{bad}: line {line}: " in err and says in err

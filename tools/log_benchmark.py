@@ -12,6 +12,15 @@ The log is the bench's own: ``hilbench run --ecu-period 0.001 --ecu-phase 0`` (t
 through ``hilbench.cli.main`` with stdout to /dev/null (reading plus formatting and
 writing), and ``hilbench metrics``. The CLI's start-up (importing the bench, about 1 s on a
 shared 2-core machine) is not in these figures: add it for a command typed at a shell.
+
+Memory (``--rss``): each log command run once as its own process under ``/usr/bin/time
+-v`` on ``--log`` (e.g. a million-frame log: ``hilbench run --ecu-period 0.001 --ecu-phase
+0 --duration 303``), its peak resident set size and wall time, start-up included::
+
+    .venv/bin/python tools/log_benchmark.py --rss --log big.log
+    .venv/bin/python tools/log_benchmark.py --rss --log big.log --hilbench OTHER/bin/hilbench
+
+(``--hilbench``: another installation's command, to measure another version the same way.)
 """
 
 from __future__ import annotations
@@ -19,6 +28,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import re
+import subprocess
 import sys
 import tempfile
 import time
@@ -38,11 +49,64 @@ def _best(repeat: int, fn) -> float:  # type: ignore[no-untyped-def]
     return min(times)
 
 
+def _rss(hilbench: str, log: Path) -> int:
+    """Each log command under ``/usr/bin/time -v``: peak RSS, wall time, frames/s."""
+    frames = sum(1 for _ in log.open("rb")) if log.suffix == ".log" else None
+    with tempfile.TemporaryDirectory() as tmp:
+        commands = {
+            "metrics": ["metrics", str(log)],
+            "dump": ["dump", str(log)],
+            "diff": ["diff", str(log), str(log)],
+            "replay": [
+                "replay",
+                str(log),
+                "--ecu-period",
+                "0.001",
+                "--ecu-phase",
+                "0",
+                "--out",
+                tmp,
+            ],
+        }
+        print(f"log: {log} ({log.stat().st_size / 1e6:.1f} MB, {frames} lines); {hilbench}")
+        for name, argv in commands.items():
+            with open(os.devnull, "w") as null:
+                done = subprocess.run(
+                    ["/usr/bin/time", "-v", hilbench, *argv],
+                    stdout=null,
+                    stderr=subprocess.PIPE,
+                    text=True,
+                    check=False,
+                )
+            rss = re.search(r"Maximum resident set size \(kbytes\): (\d+)", done.stderr)
+            wall = re.search(
+                r"Elapsed \(wall clock\) time .*: (?:(\d+):)?(\d+):([\d.]+)", done.stderr
+            )
+            if rss is None or wall is None:
+                print(f"  {name}: no figures (exit {done.returncode})\n{done.stderr}")
+                continue
+            h, m, sec = wall.groups()
+            seconds = int(h or 0) * 3600 + int(m) * 60 + float(sec)
+            rate = f"{frames / seconds / 1e3:6.1f}k frames/s" if frames else ""
+            print(
+                f"  {name:8} exit {done.returncode}  peak RSS {int(rss.group(1)) / 1024:7.1f} MB"
+                f"  wall {seconds:7.2f} s  {rate}"
+            )
+    return 0
+
+
 def main_(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--duration", type=float, default=30.0, help="seconds after the step")
     p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--rss", action="store_true", help="peak memory of each command on --log")
+    p.add_argument("--log", type=Path, default=None, help="the log for --rss")
+    p.add_argument("--hilbench", default=str(Path(sys.executable).parent / "hilbench"))
     args = p.parse_args(argv)
+    if args.rss:
+        if args.log is None or not args.log.is_file():
+            p.error(f"--rss needs --log FILE, an existing log (got {args.log})")
+        return _rss(args.hilbench, args.log)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         with open(os.devnull, "w") as null, contextlib.redirect_stdout(null):
