@@ -271,8 +271,8 @@ def test_no_figures_across_time_that_goes_backwards_or_is_not_a_number(tmp_path,
     """The first-order log going back 0.7 s at t = 1.3 s (0.3 s into the rise), or the
     level frame at 1.5 s stamped NaN or inf: sorted or dropped, the samples still give
     figures, with "problems: none" (for the jump back: 0.7 s of level samples from after
-    1.3 s put among those of 0.6 to 1.0 s). They are refused, the reason names the line, the problems list it; status 0, as for
-    any problem of a log."""
+    1.3 s put among those of 0.6 to 1.0 s). They are refused, the reason names the line,
+    the problems list it; status 0, as for any problem of a log."""
     log = _first_order_log(tmp_path / "fo.log")
     if bad == "backwards":
         changed = _restamp(log, lambda t, _: f"{t - 0.7 if t >= 1.3 - 1e-9 else t:.6f}")
