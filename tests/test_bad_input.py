@@ -84,6 +84,14 @@ FILES = {
         "(0.000000) vcan0 200#A010E803019A9FEA R\n(0.000000) vcan0 110#A000000000000000 R\n"
         "(0.100000) vcan0 200#1511E80302B0CF39 R\n"
     ),
+    # A level frame whose time goes back, and one 1e12 s after the one before it: no
+    # replay (it would run every instant between them).
+    "backwards.log": lambda t: (t / "backwards.log").write_text(
+        "(0.100000) vcan0 110#A000000000000000 R\n(0.050000) vcan0 110#A000000000000000 R\n"
+    ),
+    "jump.log": lambda t: (t / "jump.log").write_text(
+        "(0.000000) vcan0 110#A000000000000000 R\n(1e12) vcan0 110#A000000000000000 R\n"
+    ),
     # SecOC key files: two hex digits short of 16 bytes, and not hex.
     "good.key": lambda t: (t / "good.key").write_text("00112233445566778899aabbccddeeff\n"),
     "short.key": lambda t: (t / "short.key").write_text("00112233445566778899aabbccddee\n"),
@@ -271,6 +279,12 @@ CASES: list[tuple[str, list[str], str]] = [
     (HB, ["dump", "{tmp}/folder.log"], "{tmp}/folder.log"),
     (HB, ["dump", "{tmp}/capture.frob"], "{tmp}/capture.frob"),
     (HB, ["dump", "{tmp}/no_step.log", "--name", "Nope"], "--name"),
+    (
+        HB,
+        ["replay", "{tmp}/backwards.log", "--out", "{tmp}/r"],
+        "{tmp}/backwards.log: line 2: time goes backwards (0.050000 s after 0.100000 s)",
+    ),
+    (HB, ["replay", "{tmp}/jump.log", "--out", "{tmp}/r"], "{tmp}/jump.log: line 2: "),
     # -- bus specs ------------------------------------------------------------------------
     (HB, ["run", "--realtime", "--bus", "frobcan:0"], "frobcan"),
     (HB, ["run", "--realtime", "--bus", "virtual,bitrate"], "bitrate"),

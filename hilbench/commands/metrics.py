@@ -27,7 +27,9 @@ def add_subparser(subparsers: Any) -> None:
         "the DBC, find the step on the setpoint (the first LevelSetpoint frame that changes "
         "Setpoint), and print the step metrics of the level on the bus, the paper's verdict, "
         "frames and rates per id, E2E counter gaps, repeats and CRC errors, and every frame "
-        "or line that could not be read.",
+        "or line that could not be read and every time stamp that is wrong (going backwards, "
+        "NaN, inf, negative, long gaps). A log whose time goes backwards or is not a number "
+        "gets no figures (the reason and the line are printed; exit status 0).",
     )
     add_log_arguments(p)
     p.add_argument(
