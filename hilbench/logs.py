@@ -116,7 +116,7 @@ class IdTrack:
     name: str | None
     cycle_s: float | None  #: the DBC's GenMsgCycleTime, s (None: unknown id or none given)
     t: array[float] = field(default_factory=lambda: array("d"))
-    positions: array[int] = field(default_factory=lambda: array("q"))
+    positions: array[int] = field(default_factory=lambda: array("I"))  #: (4 bytes: 4e9 lines)
 
 
 @dataclass

@@ -356,7 +356,7 @@ def test_python_can_player_replays_the_bench_log(bench_log, monkeypatch):
     ]
 
 
-def _line(msg: can.Message, stamp: str) -> str:
+def _stamped(msg: can.Message, stamp: str) -> str:
     """A candump ``-L`` line with the time stamp written as given (python-can's writer
     never writes a stamp earlier than the one before, nor NaN)."""
     return f"({stamp}) vcan0 {msg.arbitration_id:03X}#{bytes(msg.data).hex().upper()} R\n"
@@ -385,7 +385,7 @@ def test_time_stamps_are_checked_as_they_are_read_with_their_lines(tmp_path):
         "0.560000",
     ]
     path = tmp_path / "t.log"
-    path.write_text("".join(_line(_level(k), s) for k, s in enumerate(stamps)))
+    path.write_text("".join(_stamped(_level(k), s) for k, s in enumerate(stamps)))
     log = read_log(path, DB)
     problems = log.problems()
     assert (
@@ -423,7 +423,7 @@ def test_a_gap_is_measured_against_the_ids_own_interval_when_it_is_longer(tmp_pa
     unknown = can.Message(arbitration_id=0x7F0, is_extended_id=False, data=b"\x01")
     lines = []
     for k, t in enumerate(times):
-        lines += [_line(_level(k), f"{t:.6f}"), _line(unknown, f"{t + 0.001:.6f}")]
+        lines += [_stamped(_level(k), f"{t:.6f}"), _stamped(unknown, f"{t + 0.001:.6f}")]
     path = tmp_path / "slow.log"
     path.write_text("".join(lines))
     gaps = [p for p in read_log(path, DB).problems() if "gap" in p]
@@ -439,7 +439,7 @@ def test_line_numbers_count_newlines_only(tmp_path):
     (each a line break to ``str.splitlines``), and a line of 100k characters: the bad
     lines are reported by their number as ``grep -n`` counts them (``\\n`` only), and the
     good frames between them are kept."""
-    good = [_line(_level(k), f"{0.01 * k:.6f}") for k in range(8)]
+    good = [_stamped(_level(k), f"{0.01 * k:.6f}") for k in range(8)]
     text = "".join(
         [
             good[0],
@@ -469,7 +469,7 @@ def test_reading_keeps_no_object_per_frame(tmp_path):
     heap) is a few dozen bytes a frame (the per-id arrays; measured: about 67 with the
     constant), not the frames (a ``LogFrame`` with its message is about 1 KB)."""
     n = 5_000
-    frames = "".join(_line(_level(k), f"{0.001 * k:.6f}") for k in range(n))
+    frames = "".join(_stamped(_level(k), f"{0.001 * k:.6f}") for k in range(n))
     path = tmp_path / "big.log"
     path.write_text(frames)
     read_log(path, DB)  # (the codecs' caches, once)
