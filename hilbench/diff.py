@@ -14,26 +14,29 @@ NaN in both runs did not change). The E2E ``Crc`` of a protected message is not 
 it is a function of the other bytes, so it differs exactly when they do (and would make
 any ``tolerance`` useless); a frame whose CRC is wrong does not decode and is reported as
 such. The alive ``Counter`` is compared like any signal.
+
+The two logs are streamed side by side (``hilbench.logs.scan_log``), a frame from each in
+turn, each pair compared as soon as both of its frames are read; only pairs whose payloads
+differ are decoded again. Nothing per frame is kept but each log's per-id time stamps and
+the frames one log has read ahead of the other (none, for two runs of one scenario).
 """
 
 from __future__ import annotations
 
 import math
-from collections import Counter
-from collections.abc import Sequence
+from collections import Counter, deque
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, cast
 
-import numpy as np
 from cantools.database.can import Database, Message
-from numpy.typing import NDArray
 
 import pump_dbc
 
 from .dbc import message_named
 from .errors import ConfigError
-from .logs import DecodedLog, MessageTrack, read_log
+from .logs import DecodedLog, LogFrame, scan_log
 
 __all__ = ["DiffReport", "MessageDiff", "SignalDiff", "diff_decoded", "diff_logs"]
 
@@ -210,71 +213,89 @@ def _deviation(a: Any, b: Any) -> float:
     return abs(a - b)
 
 
-def _time_differences(ta: NDArray[np.float64], tb: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``|tA - tB|`` per pair, to the ns (no float noise); two equal stamps (NaN and NaN,
-    inf and inf too) differ by 0, a non-finite one and any other by inf."""
-    with np.errstate(invalid="ignore", over="ignore"):
-        dt = np.round(np.abs(ta - tb) * 1e9) * 1e-9
-    same = (ta == tb) | (np.isnan(ta) & np.isnan(tb))
-    dt[same] = 0.0
-    dt[~same & ~(np.isfinite(ta) & np.isfinite(tb))] = math.inf
-    return dt
+def _decode(message: Message, data: bytes) -> dict[str, Any]:
+    return dict(cast("dict[str, Any]", message.decode(data, decode_choices=False)))
 
 
-def _decode(message: Message, data: bytearray) -> dict[str, Any]:
-    return dict(cast("dict[str, Any]", message.decode(bytes(data), decode_choices=False)))
+def _time_difference(ta: float, tb: float) -> float:
+    """``|tA - tB|`` to the ns (no float noise); two equal stamps (NaN and NaN too) differ
+    by 0, a NaN (a stamp that was not finite) and a number by inf."""
+    if ta == tb or (ta != ta and tb != tb):
+        return 0.0
+    if not (math.isfinite(ta) and math.isfinite(tb)):
+        return math.inf
+    return round(abs(ta - tb) * 1e9) * 1e-9
 
 
-def _message_diff(
-    message: Message,
-    fa: MessageTrack,
-    fb: MessageTrack,
-    tolerance: float,
-    time_tolerance_s: float,
-    signals: Sequence[str],
-) -> MessageDiff:
-    m = MessageDiff(message.name, len(fa), len(fb))
-    by_signal = {s: SignalDiff(message.name, s) for s in signals}
-    m.signals = list(by_signal.values())
-    n = min(len(fa), len(fb))
-    if n == 0:
-        return m
-    ta, tb = fa.times()[:n], fb.times()[:n]
-    dt = _time_differences(ta, tb)
-    worst = int(np.argmax(dt))
-    if dt[worst] > 0:
-        m.max_timing_s, m.max_timing_at_s = float(dt[worst]), float(ta[worst])
-    late = np.flatnonzero(dt > time_tolerance_s + 1e-12)
-    m.timing_diverging = int(late.size)
-    if late.size:
-        m.first_timing_s = float(ta[late[0]])
-    # Equal payloads carry equal values: only the pairs whose bytes differ are decoded
-    # (all of a multiplexed message's, whose signals come and go with the multiplexer).
-    multiplexed = message.is_multiplexed()
-    if multiplexed:
-        rows = np.arange(n)
-    else:
-        rows = np.flatnonzero(np.any(fa.payloads()[:n] != fb.payloads()[:n], axis=1))
-        for d in m.signals:
-            d.pairs = n
-    length = fa.length
-    for i in rows.tolist():
-        va = _decode(message, fa.data[i * length : (i + 1) * length])
-        vb = _decode(message, fb.data[i * length : (i + 1) * length])
-        t = float(ta[i])
-        for sig, d in by_signal.items():
+class _Pairs:
+    """One message's comparison, fed frame by frame from both logs: the n-th decoded frame
+    of A is paired with the n-th of B as soon as both have been read; only the frames one
+    log has read ahead of the other are held."""
+
+    def __init__(
+        self, message: Message, signals: Sequence[str], tolerance: float, time_tolerance_s: float
+    ) -> None:
+        self.message = message
+        self.diff = MessageDiff(message.name, 0, 0)
+        self.by_signal = {s: SignalDiff(message.name, s) for s in signals}
+        self.diff.signals = list(self.by_signal.values())
+        self.tolerance = tolerance
+        self.late_s = time_tolerance_s + 1e-12
+        self.multiplexed = message.is_multiplexed()
+        self.held: tuple[deque[tuple[float, bytes]], deque[tuple[float, bytes]]] = (
+            deque(),
+            deque(),
+        )
+        self.pairs = 0
+
+    def add(self, side: int, t: float, data: bytes) -> None:
+        if side == 0:
+            self.diff.frames_a += 1
+        else:
+            self.diff.frames_b += 1
+        other = self.held[1 - side]
+        if not other:
+            self.held[side].append((t, data))
+            return
+        t2, data2 = other.popleft()
+        if side == 0:
+            self._pair(t, data, t2, data2)
+        else:
+            self._pair(t2, data2, t, data)
+
+    def _pair(self, ta: float, da: bytes, tb: float, db: bytes) -> None:
+        m = self.diff
+        self.pairs += 1
+        dt = _time_difference(ta, tb)
+        if dt > m.max_timing_s:
+            m.max_timing_s, m.max_timing_at_s = dt, ta
+        if dt > self.late_s:
+            m.timing_diverging += 1
+            if m.first_timing_s is None:
+                m.first_timing_s = ta
+        # Equal payloads carry equal values: only pairs whose bytes differ are decoded
+        # (all of a multiplexed message's, whose signals come and go with the multiplexer).
+        if da == db and not self.multiplexed:
+            return
+        va, vb = _decode(self.message, da), _decode(self.message, db)
+        for sig, d in self.by_signal.items():
             if sig not in va or sig not in vb:
                 continue
-            if multiplexed:
+            if self.multiplexed:
                 d.pairs += 1
             dev = _deviation(va[sig], vb[sig])
             if dev > d.max_deviation:
-                d.max_deviation, d.max_at_s = dev, t
-            if dev > tolerance:
+                d.max_deviation, d.max_at_s = dev, ta
+            if dev > self.tolerance:
                 d.diverging += 1
                 if d.first_s is None:
-                    d.first_s, d.first_a, d.first_b = t, float(va[sig]), float(vb[sig])
-    return m
+                    d.first_s, d.first_a, d.first_b = ta, float(va[sig]), float(vb[sig])
+
+    def result(self) -> MessageDiff:
+        if not self.multiplexed:
+            for d in self.diff.signals:
+                d.pairs = self.pairs
+        return self.diff
 
 
 def _compared(db: Database, name: str) -> list[str]:
@@ -285,62 +306,70 @@ def _compared(db: Database, name: str) -> list[str]:
     return signals
 
 
-def diff_decoded(
-    a: DecodedLog,
-    b: DecodedLog,
+def diff_logs(
+    a: str | Path,
+    b: str | Path,
     db: Database,
     *,
     tolerance: float = 0.0,
     time_tolerance_s: float = 0.0,
     names: Sequence[str] | None = None,
 ) -> DiffReport:
-    """Compare two logs read with ``db``. ``names``: only these messages (default: every
-    message of the DBC that either log holds, in DBC order)."""
+    """Compare two log files (any format ``hilbench.logs.read_log`` reads) decoded with
+    ``db``. ``names``: only these messages (default: every message of the DBC that either
+    log holds, in DBC order). Both are streamed side by side, in bounded memory: what is
+    held is each log's per-id time stamps and the frames one log has read ahead of the
+    other."""
     if not (math.isfinite(tolerance) and tolerance >= 0):
         raise ConfigError(f"--tolerance must be a number >= 0, got {tolerance!r}")
     if not (math.isfinite(time_tolerance_s) and time_tolerance_s >= 0):
         raise ConfigError(
             f"--time-tolerance must be a number of seconds >= 0, got {time_tolerance_s!r}"
         )
+    for name in names or ():
+        message_named(db, name, "--name")
     known = [m.name for m in db.messages]
+    compared = list(dict.fromkeys(names)) if names else known
+    pairs = {
+        n: _Pairs(db.get_message_by_name(n), _compared(db, n), tolerance, time_tolerance_s)
+        for n in compared
+    }
+    scans = (scan_log(a, db), scan_log(b, db))
+    sides: list[Iterator[LogFrame] | None] = [iter(scans[0]), iter(scans[1])]
+    while sides[0] is not None or sides[1] is not None:
+        for side, frames in enumerate(sides):
+            if frames is None:
+                continue
+            f = next(frames, None)
+            if f is None:
+                sides[side] = None
+            elif f.values is not None and f.name in pairs:
+                pairs[f.name].add(side, f.t, f.data)
+    la, lb = scans[0].log, scans[1].log
     if names:
-        for name in names:
-            message_named(db, name, "--name")
-        wanted = list(dict.fromkeys(names))
+        wanted = compared
     else:
-        present = {i.name for log in (a, b) for i in log.ids.values()}
+        present = {i.name for log in (la, lb) for i in log.ids.values()}
         wanted = [n for n in known if n in present]
-    ta, tb = a.tracks_of(wanted), b.tracks_of(wanted)
-    messages = [
-        _message_diff(
-            db.get_message_by_name(n), x, y, tolerance, time_tolerance_s, _compared(db, n)
-        )
-        for n, x, y in zip(wanted, ta, tb, strict=True)
-    ]
     keep = set(wanted) if names else None
 
     def undecodable(log: DecodedLog) -> Counter[tuple[str, str | None, str]]:
         return Counter({k: v for k, v in log.undecodable.items() if keep is None or k[1] in keep})
 
     return DiffReport(
-        a.path,
-        b.path,
+        la.path,
+        lb.path,
         tolerance,
         time_tolerance_s,
-        messages,
-        undecodable(a),
-        undecodable(b),
-        a.problems(),
-        b.problems(),
+        [pairs[n].result() for n in wanted],
+        undecodable(la),
+        undecodable(lb),
+        la.problems(),
+        lb.problems(),
     )
 
 
-def diff_logs(a: str | Path, b: str | Path, db: Database, **options: Any) -> DiffReport:
-    """``diff_decoded`` of two log files (any format ``hilbench.logs.read_log`` reads),
-    each read once, keeping only the time stamps and payloads of the messages compared."""
-    names = options.get("names") or [m.name for m in db.messages]
-    for name in names:
-        message_named(db, name, "--name")  # before reading two large logs
-    return diff_decoded(
-        read_log(a, db, messages=names), read_log(b, db, messages=names), db, **options
-    )
+def diff_decoded(a: DecodedLog, b: DecodedLog, db: Database, **options: Any) -> DiffReport:
+    """``diff_logs`` of the files of two logs already read (they are read again, side by
+    side)."""
+    return diff_logs(a.path, b.path, db, **options)

@@ -9,10 +9,10 @@ reasons are counted per id.
 
 It streams. ``scan_log`` yields the frames one at a time (a candump file is read line by
 line, never whole) while it fills a ``DecodedLog``: counters per id and per reason, and,
-compactly (``array``/numpy, never a Python object per frame), each id's time stamps, the
-series of the signals a command asked for (``signals``) and the time stamps and payloads of
-the messages it asked for (``messages``). ``read_log`` is the scan run to its end. What
-was not kept can be read again from the file (``DecodedLog.frames``, ``of``, ``series``).
+compactly (``array``, never a Python object per frame), each id's time stamps and
+positions and the series of the signals a command asked for (``signals``). ``read_log`` is
+the scan run to its end. What was not kept can be read again from the file
+(``DecodedLog.frames``, ``of``, ``series``).
 
 A log that is damaged is read as far as it can be:
 
@@ -45,7 +45,7 @@ from __future__ import annotations
 import math
 from array import array
 from collections import Counter
-from collections.abc import Collection, Iterable, Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, TextIO, cast
@@ -67,7 +67,6 @@ __all__ = [
     "IdTrack",
     "LogFrame",
     "LogScan",
-    "MessageTrack",
     "read_log",
     "scan_log",
 ]
@@ -117,27 +116,6 @@ class IdTrack:
     cycle_s: float | None  #: the DBC's GenMsgCycleTime, s (None: unknown id or none given)
     t: array[float] = field(default_factory=lambda: array("d"))
     positions: array[int] = field(default_factory=lambda: array("I"))  #: (4 bytes: 4e9 lines)
-
-
-@dataclass
-class MessageTrack:
-    """The decoded frames of one message, compactly: time stamps (s) and payloads (each
-    ``length`` bytes: a decoded frame has the DBC's length), in file order."""
-
-    name: str
-    length: int
-    t: array[float] = field(default_factory=lambda: array("d"))
-    data: bytearray = field(default_factory=bytearray)
-
-    def __len__(self) -> int:
-        return len(self.t)
-
-    def times(self) -> NDArray[np.float64]:
-        return np.frombuffer(self.t, dtype=np.float64) if self.t else np.zeros(0)
-
-    def payloads(self) -> NDArray[np.uint8]:
-        """``(frames, length)`` bytes."""
-        return np.frombuffer(bytes(self.data), dtype=np.uint8).reshape(len(self), self.length)
 
 
 @dataclass(frozen=True)
@@ -196,7 +174,6 @@ class DecodedLog:
     ids: dict[tuple[bool, int], IdTrack] = field(default_factory=dict)  #: by (extended, id)
     #: (message, signal) -> (t, value) of the decoded frames, for the ``signals`` asked for
     kept: dict[tuple[str, str], tuple[array[float], array[float]]] = field(default_factory=dict)
-    tracks: dict[str, MessageTrack] = field(default_factory=dict)  #: the ``messages`` asked for
     first_t: float | None = None  #: the first finite time stamp, s
     last_t: float | None = None  #: the last finite one (in file order)
     backwards: _Sites = field(default_factory=_Sites, repr=False)
@@ -221,15 +198,6 @@ class DecodedLog:
             self.kept[key] = again.kept[key]
         t, v = self.kept[key]
         return np.array(t, dtype=np.float64), np.array(v, dtype=np.float64)
-
-    def tracks_of(self, names: Iterable[str]) -> list[MessageTrack]:
-        """The time stamps and payloads of each message's decoded frames (kept if they
-        were asked for, else read again, in one pass)."""
-        names = list(names)
-        missing = [n for n in names if n not in self.tracks]
-        if missing:
-            self.tracks.update(read_log(self.path, self.db, messages=missing).tracks)
-        return [self.tracks[n] for n in names]
 
     def clock_fault(self) -> str | None:
         """Why this log's time stamps are no time axis to measure on (they go backwards,
@@ -333,7 +301,6 @@ class LogScan:
         path: str | Path,
         db: Database,
         signals: Iterable[tuple[str, str]] = (),
-        messages: Collection[str] = (),
     ) -> None:
         path = Path(path)
         if not path.is_file():
@@ -341,7 +308,7 @@ class LogScan:
                 f"{path}: no such log file" if not path.exists() else f"{path}: not a file"
             )
         self.log = DecodedLog(path, db, unit="line" if _is_candump(path) else "frame")
-        self._decoder = _Decoder(db, self.log, signals, messages)
+        self._decoder = _Decoder(db, self.log, signals)
         self._used = False
 
     def __iter__(self) -> Iterator[LogFrame]:
@@ -364,12 +331,11 @@ def scan_log(
     db: Database,
     *,
     signals: Iterable[tuple[str, str]] = (),
-    messages: Collection[str] = (),
 ) -> LogScan:
     """Stream ``path`` (its format from its suffix, as python-can's ``LogReader`` picks it),
-    decoded with ``db``; keep the ``signals`` ``(message, signal)`` and the frames of the
-    ``messages`` named in its ``log``."""
-    return LogScan(path, db, signals, messages)
+    decoded with ``db``; keep the series of the ``signals`` ``(message, signal)`` in its
+    ``log``."""
+    return LogScan(path, db, signals)
 
 
 def read_log(
@@ -377,11 +343,10 @@ def read_log(
     db: Database,
     *,
     signals: Iterable[tuple[str, str]] = (),
-    messages: Collection[str] = (),
 ) -> DecodedLog:
     """Read and decode ``path`` to its end (see ``scan_log``). ``LogError`` if it cannot be
     opened or holds no frame at all."""
-    scan = scan_log(path, db, signals=signals, messages=messages)
+    scan = scan_log(path, db, signals=signals)
     for _ in scan:
         pass
     return scan.log
@@ -393,7 +358,6 @@ class _Decoder:
         db: Database,
         log: DecodedLog,
         signals: Iterable[tuple[str, str]],
-        messages: Collection[str],
     ) -> None:
         self.db = db
         self.log = log
@@ -409,9 +373,6 @@ class _Decoder:
         for name, signal in signals:
             t, v = log.kept.setdefault((name, signal), (array("d"), array("d")))
             self.keep.setdefault(name, []).append((signal, t, v))
-        for name in messages:
-            length = db.get_message_by_name(name).length
-            log.tracks.setdefault(name, MessageTrack(name, length))
         self.last = math.nan  # the last finite stamp
 
     def _clock(self, position: int, t: float) -> str | None:
@@ -484,10 +445,6 @@ class _Decoder:
                 if signal in values:
                     ts.append(t)
                     vs.append(float(values[signal]))
-            kept = log.tracks.get(name)
-            if kept is not None:
-                kept.t.append(t)
-                kept.data += data
         return LogFrame(t, frame_id, ext, data, name, values, problem, e2e, msg, position, clock)
 
 

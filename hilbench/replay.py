@@ -216,7 +216,7 @@ class ReplayResult:
     ecu: PumpEcu  #: the replayed ECU (its counters, state)
     runtime: RuntimeStats
     note: str | None  #: what could not be replayed exactly (``replay_note``)
-    #: the recorded log as read (with the ECU's messages kept, for ``diff_decoded``)
+    #: the recorded log as read (its problems, counts, time stamps per id)
     source: DecodedLog
     start_s: float  #: the replay's virtual 0 on the log's time base (see ``_Inputs``)
 
@@ -287,7 +287,7 @@ def replay(
     nodes.truth.close()  # no plant runs: its probe has nothing to keep
     ecu = nodes.make_ecu()
     path = source.path if isinstance(source, DecodedLog) else Path(source)
-    scan = scan_log(path, nodes.db, messages=ecu_messages(nodes.db))
+    scan = scan_log(path, nodes.db)
     inputs = _Inputs(scan, ecu.rx_ids)
     player = Player(inputs)
     if inputs.origin_us is None:

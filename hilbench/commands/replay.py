@@ -7,8 +7,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from ..diff import diff_decoded
-from ..logs import read_log
+from ..diff import diff_logs
 from ..replay import ecu_messages, replay
 from ..scenario import scenario_database
 from ..settings import Scenario
@@ -52,9 +51,7 @@ def _main(args: argparse.Namespace) -> int:
         return show_scenario(scenario, "replay")
     db = scenario_database(scenario)
     result = replay(args.log, scenario, args.out / "replay.log")
-    names = ecu_messages(db)
-    replayed = read_log(result.log, db, messages=names)
-    report = diff_decoded(result.source, replayed, db, names=names)
+    report = diff_logs(args.log, result.log, db, names=ecu_messages(db))
     print(
         f"hilbench replay: {result.inputs} recorded frames into the ECU "
         f"({scenario.label}, period {result.ecu.period_s * 1e3:g} ms) from t = "
