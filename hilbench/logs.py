@@ -428,7 +428,10 @@ class _Decoder:
             status = None if receiver is None else receiver.check(data)
             if status is not None:
                 e2e = status.value
-                log.e2e.setdefault(message.name, Counter())[e2e] += 1
+                counts = log.e2e.get(message.name)
+                if counts is None:
+                    counts = log.e2e[message.name] = Counter()
+                counts[e2e] += 1
             if status is E2EStatus.WRONG_CRC:
                 problem = "wrong E2E CRC"
             else:
