@@ -14,24 +14,29 @@ NaN in both runs did not change). The E2E ``Crc`` of a protected message is not 
 it is a function of the other bytes, so it differs exactly when they do (and would make
 any ``tolerance`` useless); a frame whose CRC is wrong does not decode and is reported as
 such. The alive ``Counter`` is compared like any signal.
+
+The two logs are streamed side by side (``hilbench.logs.scan_log``), a frame from each in
+turn, each pair compared as soon as both of its frames are read; only pairs whose payloads
+differ are decoded again. Nothing per frame is kept but each log's per-id time stamps and
+the frames one log has read ahead of the other (none, for two runs of one scenario).
 """
 
 from __future__ import annotations
 
 import math
-from collections import Counter
-from collections.abc import Sequence
+from collections import Counter, deque
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
-from cantools.database.can import Database
+from cantools.database.can import Database, Message
 
 import pump_dbc
 
 from .dbc import message_named
 from .errors import ConfigError
-from .logs import DecodedLog, LogFrame, read_log
+from .logs import DecodedLog, LogFrame, scan_log
 
 __all__ = ["DiffReport", "MessageDiff", "SignalDiff", "diff_decoded", "diff_logs"]
 
@@ -104,7 +109,7 @@ class DiffReport:
     def diverging_signals(self) -> list[SignalDiff]:
         """The signals that differ, earliest first divergence first."""
         out = [s for m in self.messages for s in m.signals if not s.same]
-        return sorted(out, key=lambda s: s.first_s if s.first_s is not None else math.inf)
+        return sorted(out, key=_when)
 
     def verdict(self) -> str:
         """One line: same, or what differs and where it starts."""
@@ -118,7 +123,7 @@ class DiffReport:
         signals = self.diverging_signals()
         if signals:
             t0 = signals[0].first_s
-            at = [s.qualified for s in signals if s.first_s == t0]
+            at = [s.qualified for s in signals if _when(s) == _when(signals[0])]
             more = f" and {len(at) - 6} more" if len(at) > 6 else ""
             parts.append(
                 f"{len(signals)} signal(s) diverge, first at t = {t0:.6f} s: "
@@ -189,6 +194,12 @@ class DiffReport:
         return "\n".join(lines)
 
 
+def _when(s: SignalDiff) -> tuple[bool, float]:
+    """A signal's first divergence as a sort key: in time, a NaN time stamp last."""
+    t = s.first_s
+    return (True, 0.0) if t is None or math.isnan(t) else (False, t)
+
+
 def _num(v: float | None) -> str:
     return "-" if v is None else f"{v:.9g}"
 
@@ -202,38 +213,89 @@ def _deviation(a: Any, b: Any) -> float:
     return abs(a - b)
 
 
-def _message_diff(
-    name: str,
-    fa: list[LogFrame],
-    fb: list[LogFrame],
-    tolerance: float,
-    time_tolerance_s: float,
-    signals: Sequence[str],
-) -> MessageDiff:
-    m = MessageDiff(name, len(fa), len(fb))
-    by_signal = {s: SignalDiff(name, s) for s in signals}
-    for x, y in zip(fa, fb):
-        dt = abs(round(x.t * 1e9) - round(y.t * 1e9)) * 1e-9  # to the ns: no float noise
+def _decode(message: Message, data: bytes) -> dict[str, Any]:
+    return dict(cast("dict[str, Any]", message.decode(data, decode_choices=False)))
+
+
+def _time_difference(ta: float, tb: float) -> float:
+    """``|tA - tB|`` to the ns (no float noise); two equal stamps (NaN and NaN too) differ
+    by 0, a NaN (a stamp that was not finite) and a number by inf."""
+    if ta == tb or (ta != ta and tb != tb):
+        return 0.0
+    if not (math.isfinite(ta) and math.isfinite(tb)):
+        return math.inf
+    return round(abs(ta - tb) * 1e9) * 1e-9
+
+
+class _Pairs:
+    """One message's comparison, fed frame by frame from both logs: the n-th decoded frame
+    of A is paired with the n-th of B as soon as both have been read; only the frames one
+    log has read ahead of the other are held."""
+
+    def __init__(
+        self, message: Message, signals: Sequence[str], tolerance: float, time_tolerance_s: float
+    ) -> None:
+        self.message = message
+        self.diff = MessageDiff(message.name, 0, 0)
+        self.by_signal = {s: SignalDiff(message.name, s) for s in signals}
+        self.diff.signals = list(self.by_signal.values())
+        self.tolerance = tolerance
+        self.late_s = time_tolerance_s + 1e-12
+        self.multiplexed = message.is_multiplexed()
+        self.held: tuple[deque[tuple[float, bytes]], deque[tuple[float, bytes]]] = (
+            deque(),
+            deque(),
+        )
+        self.pairs = 0
+
+    def add(self, side: int, t: float, data: bytes) -> None:
+        if side == 0:
+            self.diff.frames_a += 1
+        else:
+            self.diff.frames_b += 1
+        other = self.held[1 - side]
+        if not other:
+            self.held[side].append((t, data))
+            return
+        t2, data2 = other.popleft()
+        if side == 0:
+            self._pair(t, data, t2, data2)
+        else:
+            self._pair(t2, data2, t, data)
+
+    def _pair(self, ta: float, da: bytes, tb: float, db: bytes) -> None:
+        m = self.diff
+        self.pairs += 1
+        dt = _time_difference(ta, tb)
         if dt > m.max_timing_s:
-            m.max_timing_s, m.max_timing_at_s = dt, x.t
-        if dt > time_tolerance_s + 1e-12:
+            m.max_timing_s, m.max_timing_at_s = dt, ta
+        if dt > self.late_s:
             m.timing_diverging += 1
             if m.first_timing_s is None:
-                m.first_timing_s = x.t
-        va, vb = x.values or {}, y.values or {}
-        for sig, d in by_signal.items():
+                m.first_timing_s = ta
+        # Equal payloads carry equal values: only pairs whose bytes differ are decoded
+        # (all of a multiplexed message's, whose signals come and go with the multiplexer).
+        if da == db and not self.multiplexed:
+            return
+        va, vb = _decode(self.message, da), _decode(self.message, db)
+        for sig, d in self.by_signal.items():
             if sig not in va or sig not in vb:
                 continue
-            d.pairs += 1
+            if self.multiplexed:
+                d.pairs += 1
             dev = _deviation(va[sig], vb[sig])
             if dev > d.max_deviation:
-                d.max_deviation, d.max_at_s = dev, x.t
-            if dev > tolerance:
+                d.max_deviation, d.max_at_s = dev, ta
+            if dev > self.tolerance:
                 d.diverging += 1
                 if d.first_s is None:
-                    d.first_s, d.first_a, d.first_b = x.t, float(va[sig]), float(vb[sig])
-    m.signals = list(by_signal.values())
-    return m
+                    d.first_s, d.first_a, d.first_b = ta, float(va[sig]), float(vb[sig])
+
+    def result(self) -> MessageDiff:
+        if not self.multiplexed:
+            for d in self.diff.signals:
+                d.pairs = self.pairs
+        return self.diff
 
 
 def _compared(db: Database, name: str) -> list[str]:
@@ -244,53 +306,70 @@ def _compared(db: Database, name: str) -> list[str]:
     return signals
 
 
-def diff_decoded(
-    a: DecodedLog,
-    b: DecodedLog,
+def diff_logs(
+    a: str | Path,
+    b: str | Path,
     db: Database,
     *,
     tolerance: float = 0.0,
     time_tolerance_s: float = 0.0,
     names: Sequence[str] | None = None,
 ) -> DiffReport:
-    """Compare two logs read with ``db``. ``names``: only these messages (default: every
-    message of the DBC that either log holds, in DBC order)."""
+    """Compare two log files (any format ``hilbench.logs.read_log`` reads) decoded with
+    ``db``. ``names``: only these messages (default: every message of the DBC that either
+    log holds, in DBC order). Both are streamed side by side, in bounded memory: what is
+    held is each log's per-id time stamps and the frames one log has read ahead of the
+    other."""
     if not (math.isfinite(tolerance) and tolerance >= 0):
         raise ConfigError(f"--tolerance must be a number >= 0, got {tolerance!r}")
     if not (math.isfinite(time_tolerance_s) and time_tolerance_s >= 0):
         raise ConfigError(
             f"--time-tolerance must be a number of seconds >= 0, got {time_tolerance_s!r}"
         )
+    for name in names or ():
+        message_named(db, name, "--name")
     known = [m.name for m in db.messages]
+    compared = list(dict.fromkeys(names)) if names else known
+    pairs = {
+        n: _Pairs(db.get_message_by_name(n), _compared(db, n), tolerance, time_tolerance_s)
+        for n in compared
+    }
+    scans = (scan_log(a, db), scan_log(b, db))
+    sides: list[Iterator[LogFrame] | None] = [iter(scans[0]), iter(scans[1])]
+    while sides[0] is not None or sides[1] is not None:
+        for side, frames in enumerate(sides):
+            if frames is None:
+                continue
+            f = next(frames, None)
+            if f is None:
+                sides[side] = None
+            elif f.values is not None and f.name in pairs:
+                pairs[f.name].add(side, f.t, f.data)
+    la, lb = scans[0].log, scans[1].log
     if names:
-        for name in names:
-            message_named(db, name, "--name")
-        wanted = list(dict.fromkeys(names))
+        wanted = compared
     else:
-        present = {f.name for f in a.frames} | {f.name for f in b.frames}
+        present = {i.name for log in (la, lb) for i in log.ids.values()}
         wanted = [n for n in known if n in present]
-    messages = [
-        _message_diff(n, a.of(n), b.of(n), tolerance, time_tolerance_s, _compared(db, n))
-        for n in wanted
-    ]
     keep = set(wanted) if names else None
 
     def undecodable(log: DecodedLog) -> Counter[tuple[str, str | None, str]]:
         return Counter({k: v for k, v in log.undecodable.items() if keep is None or k[1] in keep})
 
     return DiffReport(
-        a.path,
-        b.path,
+        la.path,
+        lb.path,
         tolerance,
         time_tolerance_s,
-        messages,
-        undecodable(a),
-        undecodable(b),
-        a.problems(),
-        b.problems(),
+        [pairs[n].result() for n in wanted],
+        undecodable(la),
+        undecodable(lb),
+        la.problems(),
+        lb.problems(),
     )
 
 
-def diff_logs(a: str | Path, b: str | Path, db: Database, **options: Any) -> DiffReport:
-    """``diff_decoded`` of two log files (any format ``hilbench.logs.read_log`` reads)."""
-    return diff_decoded(read_log(a, db), read_log(b, db), db, **options)
+def diff_decoded(a: DecodedLog, b: DecodedLog, db: Database, **options: Any) -> DiffReport:
+    """``diff_logs`` of the files of two logs already read (they are read again, side by
+    side)."""
+    return diff_logs(a.path, b.path, db, **options)

@@ -27,7 +27,9 @@ def add_subparser(subparsers: Any) -> None:
         "the DBC, find the step on the setpoint (the first LevelSetpoint frame that changes "
         "Setpoint), and print the step metrics of the level on the bus, the paper's verdict, "
         "frames and rates per id, E2E counter gaps, repeats and CRC errors, and every frame "
-        "or line that could not be read.",
+        "or line that could not be read and every time stamp that is wrong (going backwards, "
+        "NaN, inf, negative, long gaps). A log whose time goes backwards or is not a number "
+        "gets no figures (the reason and the line are printed; exit status 0).",
     )
     add_log_arguments(p)
     p.add_argument(
@@ -54,8 +56,8 @@ def _log_time(text: str) -> float:
 
 def _main(args: argparse.Namespace) -> int:
     db = load_dbc(args.dbc)
-    signal_of(db, args.signal)  # a bad --signal before reading a large log
-    log = read_log(args.log, db)
+    message, signal = signal_of(db, args.signal)  # a bad --signal before reading a large log
+    log = read_log(args.log, db, signals=[(message.name, signal), SETPOINT])
     result = log_metrics(
         log, db, args.signal, args.step_at, Path(args.dbc).name if args.dbc else "pump.dbc"
     )

@@ -7,8 +7,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from ..diff import diff_decoded
-from ..logs import read_log
+from ..diff import diff_logs
 from ..outputs import claim
 from ..replay import ecu_messages, replay
 from ..scenario import scenario_database
@@ -62,14 +61,12 @@ def _main(args: argparse.Namespace) -> int:
         args.out, {"the replay log": out_log}, {"LOG": args.log, **scenario_inputs(args, scenario)}
     )
     db = scenario_database(scenario)
-    original = read_log(args.log, db)
-    result = replay(original, scenario, out_log)
-    replayed = read_log(result.log, db)
-    report = diff_decoded(original, replayed, db, names=ecu_messages(db))
+    result = replay(args.log, scenario, out_log)
+    report = diff_logs(args.log, result.log, db, names=ecu_messages(db))
     print(
         f"hilbench replay: {result.inputs} recorded frames into the ECU "
-        f"({scenario.label}, period {result.ecu.period_s * 1e3:g} ms) up to t = "
-        f"{result.end_s:.6f} s; log: {result.log}"
+        f"({scenario.label}, period {result.ecu.period_s * 1e3:g} ms) from t = "
+        f"{result.start_s:.6f} s up to t = {result.end_s:.6f} s; log: {result.log}"
     )
     if result.note:
         print(f"  note: {result.note}")
