@@ -98,10 +98,11 @@ FILES = {
     "sweep_huge.toml": lambda t: (t / "sweep_huge.toml").write_text(
         "[base]\nrun.duration_s = 1e12\n"
     ),
-    # A log whose last time stamp is a billion seconds: a replay to it would never end.
+    # A log whose frames are 50 s apart (each gap a replay takes): with run.max_frames =
+    # 1000 the ECU's 5,000 frames and more to its end are refused before it runs. (A far
+    # jump, 1e12 s at once, is jump.log's row.)
     "far.log": lambda t: (t / "far.log").write_text(
-        "(0.000000) vcan0 110#A000000000000000 R\n"
-        "(1000000000.000000) vcan0 110#A000000000000000 R\n"
+        "(0.000000) vcan0 110#A000000000000000 R\n(50.000000) vcan0 110#A000000000000000 R\n"
     ),
     "empty.log": lambda t: (t / "empty.log").write_text(""),
     "garbage.log": lambda t: (t / "garbage.log").write_text("not a log\n\x00\xff\n"),
@@ -432,7 +433,11 @@ CASES: list[tuple[str, list[str], str]] = [
     (HB, ["run", "--fault", "delay:TankLevel:1e300@0.6-0.7"], "the delay must be at most"),
     (HB, ["run", "--fault", "drop:TankLevel@1e300-"], "the window start must be at most"),
     (HB, ["margin", "--verify", "1000000000"], "--verify: must be from 0 to 100"),
-    (HB, ["replay", "{tmp}/far.log", "--out", "{tmp}/o"], "{tmp}/far.log: replayed to its last"),
+    (
+        HB,
+        ["replay", "{tmp}/far.log", "--out", "{tmp}/o", "--set", "run.max_frames=1000"],
+        "{tmp}/far.log: replayed to its last",
+    ),
     # --fault in real time: the gateway applies it; what a gateway cannot do is refused
     (HB, ["run", "--realtime", "--fault", "silence:plant@1-2"], "silence:plant"),
     (HB, ["run", "--realtime", "--fault", "send-error:ecu@1-1.1"], "send-error:ecu"),

@@ -245,7 +245,7 @@ def test_extended_ids_are_sent_extended_and_the_log_reads_back(tmp_path):
     assert lines and all(line.split()[2].index("#") == 8 for line in lines)  # 8 hex digits
     log = read_log(tmp_path / "x.log", cantools.database.load_file(str(dbc)))
     assert not log.undecodable
-    names = {f.name for f in log.frames if f.values is not None}
+    names = {f.name for f in log.frames() if f.values is not None}
     assert names == {m.name for m in cantools.database.load_file(str(dbc)).messages}
     assert result.ecu["ignored_frames"] == 0 and result.bench.steady_state == pytest.approx(
         1.0, abs=0.02
