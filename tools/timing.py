@@ -130,32 +130,28 @@ def rates_list(text: str) -> list[float]:
     return rates
 
 
-def buses_list(text: str) -> list[str]:
-    """argparse type: comma-separated bus names out of BUSES."""
+def _names(text: str, choices: Sequence[str], what: str) -> list[str]:
+    """Comma-separated names out of ``choices``, each once, in the order given."""
     names: list[str] = []
     for part in text.split(","):
         name = part.strip()
-        if name not in BUSES:
+        if name not in choices:
             raise argparse.ArgumentTypeError(
-                f"unknown bus {name!r} (choose from {', '.join(BUSES)})"
+                f"unknown {what} {name!r} (choose from {', '.join(choices)})"
             )
         if name not in names:
             names.append(name)
     return names
+
+
+def buses_list(text: str) -> list[str]:
+    """argparse type: comma-separated bus names out of BUSES."""
+    return _names(text, BUSES, "bus")
 
 
 def waits_list(text: str) -> list[str]:
     """argparse type: comma-separated wait modes out of WAITS."""
-    names: list[str] = []
-    for part in text.split(","):
-        name = part.strip()
-        if name not in WAITS:
-            raise argparse.ArgumentTypeError(
-                f"unknown wait {name!r} (choose from {', '.join(WAITS)})"
-            )
-        if name not in names:
-            names.append(name)
-    return names
+    return _names(text, WAITS, "wait")
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:

@@ -9,8 +9,6 @@ from concurrent.futures import Executor
 from pathlib import Path
 from typing import Any
 
-from nodekit.cli import positive_int
-
 from ..dbc import load_dbc
 from ..errors import ConfigError
 from ..margin import MAX_VERIFY, PARAMETERS, MarginResult, find_margin
@@ -23,9 +21,9 @@ from ..results import write_json
 from ..scenario import Scenario, check_scenario
 from .options import (
     CASES_GROUPS,
+    add_jobs_option,
     add_output_options,
     add_scenario_options,
-    default_jobs,
     preset_scenario,
     scenario_from_args,
     scenario_inputs,
@@ -109,13 +107,7 @@ def add_subparser(subparsers: Any) -> None:
         metavar="N",
         help="extra runs between the base and the margin that must pass (default 3)",
     )
-    p.add_argument(
-        "--jobs",
-        type=positive_int,
-        default=default_jobs(),
-        metavar="N",
-        help="searches in parallel, one process each (default: the cores available)",
-    )
+    add_jobs_option(p, what="searches")
     add_output_options(p, what="the JSON", json_name="margin.json")
     p.set_defaults(func=_main)
 

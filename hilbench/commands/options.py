@@ -22,6 +22,7 @@ from nodekit.cli import (
     apply_assignments,
     apply_overrides,
     parse_number,
+    positive_int,
     setting_overrides,
 )
 from nodekit.settings import SettingError
@@ -325,6 +326,17 @@ def default_jobs() -> int:
     if hasattr(os, "sched_getaffinity"):
         return max(1, len(os.sched_getaffinity(0)))
     return os.cpu_count() or 1
+
+
+def add_jobs_option(parser: argparse.ArgumentParser, *, what: str) -> None:
+    """``--jobs N``: ``what`` (e.g. "runs") in parallel, one process each."""
+    parser.add_argument(
+        "--jobs",
+        type=positive_int,
+        default=default_jobs(),
+        metavar="N",
+        help=f"{what} in parallel, one process each (default: the cores available)",
+    )
 
 
 DEFAULT_OUT = Path("hilbench-out")

@@ -12,8 +12,6 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from nodekit.cli import positive_int
-
 from ..dbc import load_dbc, write_dbc
 from ..errors import ConfigError
 from ..metrics import PAPER_CRITERIA
@@ -26,9 +24,9 @@ from ..results import RunRecord, write_json
 from ..scenario import check_scenario, scenario_database
 from .options import (
     CASES_GROUPS,
+    add_jobs_option,
     add_output_options,
     add_scenario_options,
-    default_jobs,
     preset_scenario,
     scenario_from_args,
     scenario_inputs,
@@ -54,13 +52,7 @@ def add_subparser(subparsers: Any) -> None:
         p, base=preset_scenario(PRESET), preset=PRESET, faults=False, groups=CASES_GROUPS
     )
     add_output_options(p, what="logs, JSON and plot", json_name="paper.json")
-    p.add_argument(
-        "--jobs",
-        type=positive_int,
-        default=default_jobs(),
-        metavar="N",
-        help="runs in parallel, one process each (default: the cores available)",
-    )
+    add_jobs_option(p, what="runs")
     p.add_argument("--no-plot", action="store_true", help="skip the PNG")
     p.set_defaults(func=_main)
 

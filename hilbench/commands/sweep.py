@@ -12,8 +12,6 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
-from nodekit.cli import positive_int
-
 from ..bounds import bytes_text, frames_text
 from ..errors import ConfigError
 from ..outputs import check_outside, claim
@@ -28,7 +26,7 @@ from ..sweep import (
     sweep_inputs,
     sweep_size,
 )
-from .options import DEFAULT_OUT, default_jobs
+from .options import DEFAULT_OUT, add_jobs_option
 
 __all__ = ["ProgressBar", "add_subparser"]
 
@@ -59,13 +57,7 @@ def add_subparser(subparsers: Any) -> None:
         metavar="DIR",
         help=f"where the rows, summary and plots go (default ./{DEFAULT_OUT})",
     )
-    p.add_argument(
-        "--jobs",
-        type=positive_int,
-        default=default_jobs(),
-        metavar="N",
-        help="runs in parallel, one process each (default: the cores available)",
-    )
+    add_jobs_option(p, what="runs")
     p.add_argument(
         "--logs",
         action="store_true",

@@ -11,7 +11,7 @@ from concurrent.futures import Executor
 from pathlib import Path
 from typing import Any
 
-from nodekit.cli import Flag, add_setting_flags, apply_overrides, positive_int, setting_overrides
+from nodekit.cli import Flag, add_setting_flags, apply_overrides, setting_overrides
 
 from ..dbc import load_dbc
 from ..errors import ConfigError
@@ -25,9 +25,9 @@ from ..results import RunRecord, write_json
 from ..scenario import Scenario, run_scenario, slug
 from ..tune import TuneConfig, slacks, tune, with_gains
 from .options import (
+    add_jobs_option,
     add_output_options,
     add_scenario_options,
-    default_jobs,
     preset_scenario,
     scenario_from_args,
     scenario_inputs,
@@ -81,13 +81,7 @@ def add_subparser(subparsers: Any) -> None:
         action="store_true",
         help="skip the winner's period and latency margins (hilbench margin's search)",
     )
-    p.add_argument(
-        "--jobs",
-        type=positive_int,
-        default=default_jobs(),
-        metavar="N",
-        help="candidates evaluated in parallel, one process each (default: the cores available)",
-    )
+    add_jobs_option(p, what="candidates evaluated")
     add_output_options(p, what="the logs and the JSON", json_name="tune.json")
     p.set_defaults(func=_main)
 
