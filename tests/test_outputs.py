@@ -340,6 +340,20 @@ def test_a_full_disk_mid_run_leaves_a_whole_log_and_one_line(small_disk, capsys)
 
 
 @pytest.mark.slow
+def test_a_full_disk_in_paper_is_one_line_naming_the_log(small_disk, capsys):
+    """The paper's runs (in worker processes) fill the disk: one line naming the log that
+    could not be written, exit 2 (before: a traceback of 61 lines)."""
+    out = small_disk / "o"
+    assert main(["paper", "--out", str(out), "--no-plot"]) == 2
+    line = _one_line(capsys)
+    assert line.startswith(f"hilbench paper: error: {out / 'runs'}/"), line
+    assert "the disk is full" in line
+    for log in (out / "runs").glob("*.log"):
+        _whole_log(log)  # every log that was started ends at a whole line
+    _no_temporaries(out)
+
+
+@pytest.mark.slow
 def test_a_full_disk_at_the_json_names_it_and_lists_the_log(small_disk, tmp_path, capsys):
     out, json_path = tmp_path / "o", small_disk / "run.json"  # the log fits, the JSON not
     _fill(small_disk)
