@@ -2,26 +2,42 @@
 
 from __future__ import annotations
 
+import io
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from .metrics import Criteria
 from .outputs import write_atomic
 
-__all__ = ["plot_step_responses"]
+__all__ = ["plot_step_responses", "step_responses_png"]
+
+Curves = Sequence[tuple[str, np.ndarray, np.ndarray, np.ndarray | None]]
 
 
-def plot_step_responses(
-    curves: Sequence[tuple[str, np.ndarray, np.ndarray, np.ndarray | None]],
-    path: str | Path,
+def plot_step_responses(curves: Curves, path: str | Path, **options: Any) -> Path:
+    """``step_responses_png`` written to ``path`` (whole or not at all)."""
+    return write_atomic(path, step_responses_png(curves, **options))
+
+
+def step_responses_png(
+    curves: Curves,
     *,
     title: str,
     setpoint_m: float = 1.0,
-    legend_title: str = "solid: bench, dashed: continuous reference",
+    legend_title: str = "coloured: bench, black dashed: continuous reference",
     t_max_s: float | None = None,
-) -> Path:
-    """``curves``: (label, t after the step in s, bench level in m, reference level or None)."""
+    criteria: Criteria | None = None,
+    settling_band: float = 0.02,
+) -> bytes:
+    """The plot as PNG bytes. ``curves``: (label, t after the step in s, bench level in m,
+    reference level or None); the reference is drawn black and dashed, on top of the bench's
+    line.
+    With ``criteria``: the settling band around the setpoint (shaded) and the overshoot
+    limit (a red line), for a step from 0 to ``setpoint_m`` (``settling_band``: as
+    ``step_metrics``'s, a fraction of the step)."""
     import matplotlib
 
     matplotlib.use("Agg")  # files only: no display is needed or wanted
@@ -29,10 +45,27 @@ def plot_step_responses(
 
     fig, ax = plt.subplots(figsize=(9, 5.5), dpi=110)
     for label, t, y, ref in curves:
-        (line,) = ax.plot(t, y, lw=1.6, label=label)
+        (line,) = ax.plot(t, y, lw=2.2, alpha=0.75, label=label)
         if ref is not None:
-            ax.plot(t, ref, lw=0.9, ls="--", color=line.get_color(), alpha=0.8)
+            # Black, thin and on top: visible where the bench's line lies under it.
+            ax.plot(t, ref, lw=0.9, ls=(0, (4, 3)), color="k", zorder=3)
     ax.axhline(setpoint_m, color="k", lw=0.6, ls=":")
+    if criteria is not None:
+        band = settling_band * setpoint_m
+        ax.axhspan(
+            setpoint_m - band,
+            setpoint_m + band,
+            color="tab:green",
+            alpha=0.3,
+            label=f"settling band ±{settling_band * 100:g} %",
+        )
+        ax.axhline(
+            setpoint_m * (1 + criteria.overshoot_pct / 100),
+            color="tab:red",
+            lw=0.9,
+            ls="-.",
+            label=f"overshoot limit {criteria.overshoot_pct:g} %",
+        )
     ax.set_xlabel("time after the step (s)")
     ax.set_ylabel("water level h (m)")
     ax.set_title(title, fontsize=10)
@@ -42,6 +75,8 @@ def plot_step_responses(
     ax.legend(loc="lower right", fontsize=9, title=legend_title, title_fontsize=8)
     fig.tight_layout()
     try:
-        return write_atomic(path, lambda f: fig.savefig(f, format="png"))
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png")
+        return buf.getvalue()
     finally:
         plt.close(fig)

@@ -1,0 +1,107 @@
+"""``hilbench report RUN``: a ``hilbench paper`` run as one self-contained HTML page, and
+optionally Markdown and JUnit XML (see ``hilbench.report``)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from ..outputs import claim, write_atomic
+from ..report import html, junit, load_report, markdown
+from .options import DEFAULT_OUT
+
+__all__ = ["add_subparser"]
+
+
+def add_subparser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "report",
+        help="a paper run as one HTML page: Table I and Figs. 4-9 beside the bench's",
+        description="Read a hilbench paper run (its --out folder, or its JSON) and write one "
+        "self-contained HTML page: Table I (the paper, the continuous reference, the bench; "
+        "each value against the design criteria, the deviations), Figs. 4-9 (the bench's "
+        "response from each run's log with the reference on top, the settling band and the "
+        "overshoot limit), timing tables from a margin or tune JSON, the run's settings, the "
+        "versions and the machine, links to the logs.",
+    )
+    p.add_argument(
+        "run",
+        type=Path,
+        nargs="?",
+        default=Path(DEFAULT_OUT),
+        metavar="RUN",
+        help=f"the paper run's --out folder (its paper.json) or its JSON (default ./{DEFAULT_OUT})",
+    )
+    p.add_argument(
+        "--html", type=Path, default=None, metavar="FILE", help="the page (default RUN/report.html)"
+    )
+    p.add_argument(
+        "--markdown",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="also the same as Markdown, its figures as PNG files beside it (FILE-fig4.png ...)",
+    )
+    p.add_argument(
+        "--junit",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="also the bench's verdicts as JUnit XML (a testcase per run and criterion)",
+    )
+    for name in ("sweep", "margin", "tune"):
+        p.add_argument(
+            f"--{name}",
+            type=Path,
+            default=None,
+            metavar="FILE",
+            help=f"the JSON of a hilbench {name} run, shown in the report",
+        )
+    p.set_defaults(func=_main)
+
+
+def _main(args: argparse.Namespace) -> int:
+    report = load_report(args.run, sweep=args.sweep, margin=args.margin, tune=args.tune)
+    folder = report.json_path.parent
+    html_path: Path = args.html or folder / "report.html"
+    md: Path | None = args.markdown
+    pngs = {}
+    if md is not None:
+        from ..report import FIGS
+
+        pngs = {n: md.with_name(f"{md.stem}-fig{n}.png") for n, _, _ in FIGS}
+    inputs: dict[str, Path | None] = {
+        "RUN": report.json_path,
+        "--sweep": args.sweep,
+        "--margin": args.margin,
+        "--tune": args.tune,
+        **{f"the log of {r['name']}": report.log_of(r) for r in report.runs},
+    }
+    claim(
+        html_path.parent,
+        {
+            "--html": html_path,
+            "--markdown": md,
+            "--junit": args.junit,
+            **{f"--markdown's Fig. {n}": path for n, path in pngs.items()},
+        },
+        inputs,
+        option="--html",
+    )
+    from ..report import figure_pngs
+
+    figures = figure_pngs(report)
+    write_atomic(html_path, html(report, html_path, figures))
+    print(f"hilbench report: {html_path}", end="")
+    if md is not None:
+        for number, _, png in figures:
+            write_atomic(pngs[number], png)
+        written = {n: p for n, p in pngs.items() if n in {f[0] for f in figures}}
+        write_atomic(md, markdown(report, md, written))
+        print(f"   markdown: {md}", end="")
+    if args.junit is not None:
+        write_atomic(args.junit, junit(report))
+        print(f"   junit: {args.junit}", end="")
+    print()
+    return 0

@@ -1,0 +1,583 @@
+"""``hilbench report``: a ``hilbench paper`` run as one HTML page (and Markdown, JUnit XML).
+
+``load_report`` reads the paper run's JSON (and, optionally, a sweep's, a margin's and a
+tune's), checks each is the JSON of the command it is given as, and reads the level of each
+run from its log (the bus's series, from the step on). ``html``, ``markdown`` and ``junit``
+render it: Table I beside the continuous reference and the bench, each cell against the
+paper's design criteria; Figs. 4-9 as the paper has them, the bench's response with the
+reference dashed on top, the settling band and the overshoot limit drawn; timing tables from
+the margin and tune JSON; the run's settings; the versions and the machine.
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime
+import html as _html
+import json
+import math
+import os
+import platform
+import sys
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+from xml.etree import ElementTree as ET
+
+import numpy as np
+
+from .dbc import load_dbc
+from .errors import ConfigError, LogError
+from .logmetrics import LEVEL
+from .logs import read_log
+from .metrics import FIGURES, Criteria, StepMetrics, last_per_instant
+
+__all__ = ["FIGS", "Report", "html", "junit", "load_report", "markdown", "table_rows"]
+
+#: The paper's figures: (number, caption, the runs it plots).
+FIGS: tuple[tuple[int, str, tuple[str, ...]], ...] = (
+    (4, "Step response with and without proportional controller", ("Open loop", "P 10")),
+    (5, "Step response with proportional-integral (PI) controller", ("PI 10/10",)),
+    (6, "Step response with proportional-derivative (PD) controller", ("PD 10/5",)),
+    (7, "Step response with PID controller (Kp=12, Ki=15, Kd=3)", ("PID 12/15/3",)),
+    (8, "Step response with PID controller (Kp=9, Ki=15, Kd=2)", ("PID 9/15/2",)),
+    (
+        9,
+        "All the controllers in one plot",
+        ("Open loop", "P 10", "PI 10/10", "PD 10/5", "PID 12/15/3", "PID 9/15/2"),
+    ),
+)
+
+#: A figure's name as a reader says it, and its unit.
+LABELS = {
+    "rise_time_s": ("rise time", "s"),
+    "settling_time_s": ("settling time", "s"),
+    "overshoot_pct": ("overshoot", "%"),
+    "steady_state": ("steady state", "m"),
+    "steady_state_error": ("steady-state error", ""),
+}
+#: The criterion a figure is judged by (rise time has none).
+CRITERION = {
+    "settling_time_s": "settling_time_s",
+    "overshoot_pct": "overshoot_pct",
+    "steady_state": "steady_state_error",
+}
+SOURCES = ("paper", "reference", "bench")
+VERSIONS = ("python-can", "cantools", "numpy", "scipy", "matplotlib", "hilbench")
+
+
+@dataclass
+class Report:
+    """What a report shows: the paper JSON (``data``), where it is, the criteria it was
+    judged by, each run's level from its log, and the optional JSONs."""
+
+    json_path: Path
+    data: dict[str, Any]
+    criteria: Criteria
+    setpoint_m: float
+    curves: dict[str, tuple[np.ndarray, np.ndarray]]  #: run -> (t after the step, level)
+    extra: dict[str, tuple[Path, dict[str, Any]]] = field(default_factory=dict)
+    made: str = ""  #: when the report was made (UTC, ISO 8601)
+
+    @property
+    def runs(self) -> list[dict[str, Any]]:
+        return list(self.data["runs"])
+
+    def log_of(self, run: dict[str, Any]) -> Path:
+        return self.json_path.parent / run["log"]
+
+
+# -- reading ---------------------------------------------------------------------------------
+
+
+def _read_json(path: Path, option: str) -> dict[str, Any]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{option} {path}: no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{option} {path}: is a folder; give the command's JSON file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{option} {path}: cannot read it: {err}") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ConfigError(f"{option} {path}: not JSON: {err}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("settings"), dict):
+        raise ConfigError(f"{option} {path}: not the JSON of a hilbench command (no settings)")
+    return data
+
+
+def command_of(data: dict[str, Any]) -> str:
+    """Which ``hilbench`` command wrote ``data`` (by the tables only it writes)."""
+    if "sweep" in data:
+        return "sweep"
+    if "tune" in data:
+        return "tune"
+    if "margins" in data:
+        return "margin"
+    runs = data.get("runs")
+    if isinstance(runs, list) and runs and all(isinstance(r, dict) and "paper" in r for r in runs):
+        return "paper"
+    return "run"
+
+
+def _expect(path: Path, data: dict[str, Any], option: str, command: str) -> None:
+    found = command_of(data)
+    if found != command:
+        raise ConfigError(
+            f"{option} {path}: is the JSON of hilbench {found}, not of hilbench {command}"
+        )
+
+
+def _criteria(path: Path, data: dict[str, Any]) -> Criteria:
+    table = data.get("criteria")
+    try:
+        return Criteria(**table)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{path}: criteria: {err}") from None
+
+
+def load_report(
+    source: Path,
+    *,
+    sweep: Path | None = None,
+    margin: Path | None = None,
+    tune: Path | None = None,
+    made: str | None = None,
+) -> Report:
+    """The report of the paper run ``source`` (its output folder, or its JSON file).
+    ``ConfigError`` (one line) for a folder without ``paper.json``, a JSON of another
+    command, or a run without its log."""
+    if source.is_dir():
+        json_path = source / "paper.json"
+        if not json_path.is_file():
+            raise ConfigError(
+                f"{source}: no paper.json in this folder: give the --out folder of a "
+                "hilbench paper run (or its JSON)"
+            )
+    elif source.exists():
+        json_path = source
+    else:
+        raise ConfigError(f"{source}: no such folder or file")
+    data = _read_json(json_path, "RUN")
+    _expect(json_path, data, "RUN", "paper")
+    criteria = _criteria(json_path, data)
+    setpoint = data["settings"].get("run", {}).get("setpoint_m", 1.0)
+    extra = {}
+    for option, path, command in (
+        ("--sweep", sweep, "sweep"),
+        ("--margin", margin, "margin"),
+        ("--tune", tune, "tune"),
+    ):
+        if path is not None:
+            other = _read_json(path, option)
+            _expect(path, other, option, command)
+            extra[command] = (path, other)
+    report = Report(json_path, data, criteria, float(setpoint), {}, extra)
+    report.made = made or datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+    dbc = data["settings"].get("dbc", {}).get("file")
+    db = load_dbc(dbc)
+    message, signal = LEVEL.split(".")
+    for run in report.runs:
+        log = report.log_of(run)
+        if not log.is_file():
+            raise LogError(f"{log}: no such log (the log of {run['name']} in {json_path})")
+        t, y = read_log(log, db, signals=[(message, signal)]).series(message, signal)
+        t, y = last_per_instant(t, y)
+        after = t >= run["step_time_s"]
+        report.curves[run["name"]] = (t[after] - run["step_time_s"], y[after])
+    return report
+
+
+# -- Table I ---------------------------------------------------------------------------------
+
+
+def _metrics(figures: dict[str, Any] | None, initial: float = 0.0) -> StepMetrics:
+    f = {k: (math.nan if (figures or {}).get(k) is None else figures[k]) for k in FIGURES}  # type: ignore[index]
+    return StepMetrics(**f, peak=math.nan, peak_time_s=math.nan, initial=initial)
+
+
+def _fmt(value: float | None, unit: str = "") -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "none"
+    return f"{value:.4g}{' ' + unit if unit else ''}"
+
+
+def table_rows(report: Report) -> list[dict[str, Any]]:
+    """Table I, one row per run and figure: each source's value (``None``: it does not
+    exist, ``why`` says why), whether it meets its criterion (``None``: no criterion), and
+    the bench's deviation from the paper and from the reference."""
+    rows = []
+    target = report.setpoint_m
+    for run in report.runs:
+        undefined = run.get("undefined") or {}
+        checks = {
+            "paper": report.criteria.check(_metrics(run.get("paper")), target),
+            "reference": report.criteria.check(_metrics(run.get("reference")), target),
+            "bench": run["criteria_detail"]["bench"],
+        }
+        for fig in FIGURES:
+            cells = {}
+            for src in SOURCES:
+                value = (run.get(src) or {}).get(fig)
+                why = undefined.get(src, {}).get(fig)
+                if value is None and why is None and src == "paper":
+                    why = "not in Table I" if run.get("open_loop") else "not printed"
+                crit = CRITERION.get(fig)
+                # The paper's and the reference's missing figures are not judged; the
+                # bench's are: a figure that does not exist fails its criterion.
+                judged = crit is not None and (value is not None or src == "bench")
+                cells[src] = {
+                    "value": value,
+                    "why": why,
+                    "meets": checks[src][crit] if judged else None,
+                }
+            bench = cells["bench"]["value"]
+            dev = {}
+            for src in ("paper", "reference"):
+                other = cells[src]["value"]
+                if bench is None or other is None:
+                    dev[src] = None
+                else:
+                    dev[src] = (bench - other, (bench - other) / other * 100 if other else None)
+            rows.append({"run": run["name"], "figure": fig, "cells": cells, "deviation": dev})
+    return rows
+
+
+def _cell_text(cell: dict[str, Any], fig: str) -> str:
+    if cell["value"] is None:
+        return f"none ({cell['why']})" if cell["why"] else "none"
+    return _fmt(cell["value"], LABELS[fig][1])
+
+
+def _dev_text(dev: tuple[float, float | None] | None, fig: str) -> str:
+    if dev is None:
+        return "-"
+    diff, pct = dev
+    unit = LABELS[fig][1]
+    unit = " pt" if unit == "%" else f" {unit}"
+    rel = "" if pct is None else f" ({pct:+.2g} %)"
+    return f"{diff:+.3g}{unit}{rel}"
+
+
+def _verdict(meets: bool | None) -> str:
+    return "" if meets is None else ("meets" if meets else "fails")
+
+
+# -- figures ---------------------------------------------------------------------------------
+
+
+def figure_pngs(report: Report) -> list[tuple[int, str, bytes]]:
+    """Figs. 4-9 as PNG bytes: (number, caption, PNG)."""
+    from .plot import step_responses_png
+    from .reference import reference_response
+
+    runs = {r["name"]: r for r in report.runs}
+    duration = report.data["settings"].get("run", {}).get("duration_s")
+    out = []
+    for number, caption, names in FIGS:
+        curves = []
+        for name in names:
+            if name not in runs:
+                continue
+            r = runs[name]
+            t, y = report.curves[name]
+            gains = [r.get(k) or 0.0 for k in ("kp", "ki", "kd")]
+            ref = reference_response(*gains, t, open_loop=bool(r.get("open_loop")))
+            curves.append((name, t, y, ref))
+        if not curves:
+            continue
+        # As the paper's: long enough to show each response settle (three reference
+        # settling times, 2 s at least), not past the run.
+        settle = [(runs[n].get("reference") or {}).get("settling_time_s") for n in names]
+        span = max([2.0] + [3 * s for s in settle if s is not None])
+        t_max = span if duration is None else min(float(duration), span)
+        png = step_responses_png(
+            curves,
+            title=f"Fig. {number}: {caption} (bench and continuous reference)",
+            setpoint_m=report.setpoint_m,
+            t_max_s=t_max,
+            criteria=report.criteria,
+        )
+        out.append((number, caption, png))
+    return out
+
+
+# -- the parts beside the table --------------------------------------------------------------
+
+
+def versions() -> list[tuple[str, str]]:
+    rows = [("Python", sys.version.split()[0])]
+    for name in VERSIONS:
+        try:
+            rows.append((name, metadata.version(name)))
+        except metadata.PackageNotFoundError:
+            rows.append((name, "not installed"))
+    return rows
+
+
+def machine() -> list[tuple[str, str]]:
+    return [
+        ("platform", platform.platform()),
+        ("machine", platform.machine()),
+        ("processor", platform.processor() or "-"),
+        ("cores", str(os.cpu_count())),
+        ("host", platform.node()),
+    ]
+
+
+def flatten(data: Any, prefix: str = "") -> list[tuple[str, str]]:
+    """A nested JSON value as (dotted path, value) rows."""
+    if isinstance(data, dict) and data:
+        rows = []
+        for k, v in data.items():
+            rows += flatten(v, f"{prefix}.{k}" if prefix else str(k))
+        return rows
+    return [(prefix, json.dumps(data))]
+
+
+def timing_tables(report: Report) -> list[tuple[str, list[str], list[list[str]]]]:
+    """The margin and tune JSONs' margins (and the tune's search), the sweep's summary:
+    (title, columns, rows)."""
+    tables = []
+    for command in ("margin", "tune"):
+        if command not in report.extra:
+            continue
+        path, data = report.extra[command]
+        cols = ["controller", "parameter", "base", "tolerance", "passes", "fails", "runs"]
+        rows = [[_plain(m.get(c)) for c in cols] for m in data.get("margins", [])]
+        tables.append((f"hilbench {command}: margins ({path.name})", cols, rows))
+        if command == "tune":
+            t = data.get("tune", {})
+            flat = [[k, v] for k, v in flatten({k: v for k, v in t.items() if k != "history"})]
+            tables.append((f"hilbench tune: search ({path.name})", ["field", "value"], flat))
+    if "sweep" in report.extra:
+        path, data = report.extra["sweep"]
+        rows = [[k, v] for k, v in flatten(data.get("summary", {}))]
+        tables.append((f"hilbench sweep: summary ({path.name})", ["field", "value"], rows))
+    return tables
+
+
+def _plain(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return str(value)
+
+
+def _rel(path: Path, start: Path) -> str:
+    return Path(os.path.relpath(path.resolve(), start.resolve())).as_posix()
+
+
+# -- HTML ------------------------------------------------------------------------------------
+
+_CSS = """
+body{font:14px/1.4 sans-serif;margin:1.5em auto;max-width:1200px;color:#222}
+table{border-collapse:collapse;margin:.5em 0 1.5em}
+th,td{border:1px solid #bbb;padding:3px 7px;text-align:left;vertical-align:top}
+th{background:#eee} td.meets{background:#d7f5d7} td.fails{background:#f8d3d3}
+td.none{color:#777;font-style:italic} img{max-width:100%;border:1px solid #ddd}
+figure{margin:1em 0} figcaption{font-weight:bold} code{font-size:12px}
+"""
+
+
+def _e(text: Any) -> str:
+    return _html.escape(str(text))
+
+
+def _html_table(cols: list[str], rows: list[list[str]]) -> str:
+    head = "".join(f"<th>{_e(c)}</th>" for c in cols)
+    body = "".join("<tr>" + "".join(f"<td>{_e(v)}</td>" for v in r) + "</tr>" for r in rows)
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def _summary_rows(report: Report) -> list[list[str]]:
+    rows = []
+    for run in report.runs:
+        verdicts = run.get("meets_criteria", {})
+        rows.append(
+            [
+                run["name"],
+                "open loop"
+                if run.get("open_loop")
+                else f"{run['kp']:g}/{run['ki']:g}/{run['kd']:g}",
+                _verdict(verdicts.get("reference")),
+                _verdict(verdicts.get("bench")),
+            ]
+        )
+    return rows
+
+
+def _criteria_text(c: Criteria) -> str:
+    return (
+        f"settling time < {c.settling_time_s:g} s (2 % band), overshoot < {c.overshoot_pct:g} %, "
+        f"steady-state error < {c.steady_state_error * 100:g} % of the step"
+    )
+
+
+def html(report: Report, where: Path, figures: list[tuple[int, str, bytes]]) -> str:
+    """The report as one self-contained HTML page (to be written at ``where``)."""
+    p = []
+    p.append("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>")
+    p.append(f"<title>hilbench report: {_e(report.json_path)}</title><style>{_CSS}</style>")
+    p.append("</head><body><h1>hilbench paper: the paper's Table I and Figs. 4-9</h1>")
+    p.append(
+        f"<p>From <code>{_e(_rel(report.json_path, where.parent))}</code>, made {report.made}."
+    )
+    p.append(f" Criteria: {_e(_criteria_text(report.criteria))}.</p>")
+    p.append("<h2>Verdicts</h2>")
+    p.append(_html_table(["run", "gains kp/ki/kd", "reference", "bench"], _summary_rows(report)))
+    p.append("<h2>Table I: paper, continuous reference, bench</h2>")
+    p.append(
+        "<p>Green: meets its criterion; red: fails it; uncoloured: no criterion (rise time). "
+        "Deviation: bench minus paper, bench minus reference.</p>"
+    )
+    cols = ["run", "figure", "paper", "reference", "bench", "bench - paper", "bench - reference"]
+    p.append("<table id='table1'><tr>" + "".join(f"<th>{c}</th>" for c in cols) + "</tr>")
+    for row in table_rows(report):
+        fig = row["figure"]
+        tds = [f"<td>{_e(row['run'])}</td>", f"<td>{_e(LABELS[fig][0])}</td>"]
+        for src in SOURCES:
+            cell = row["cells"][src]
+            cls = [_verdict(cell["meets"])] if cell["meets"] is not None else []
+            if cell["value"] is None:
+                cls.append("none")
+            attr = f" class='{' '.join(cls)}'" if cls else ""
+            tds.append(f"<td{attr}>{_e(_cell_text(cell, fig))}</td>")
+        for src in ("paper", "reference"):
+            tds.append(f"<td>{_e(_dev_text(row['deviation'][src], fig))}</td>")
+        p.append("<tr>" + "".join(tds) + "</tr>")
+    p.append("</table>")
+    p.append("<h2>Figs. 4-9: step responses</h2>")
+    p.append(
+        "<p>Coloured: the bench (the level on the bus, from each run's log); black dashed, on "
+        "top: the continuous reference; shaded: the settling band; red dash-dot: the overshoot limit.</p>"
+    )
+    for number, caption, png in figures:
+        data = base64.b64encode(png).decode("ascii")
+        p.append(
+            f"<figure><img alt='Fig. {number}' src='data:image/png;base64,{data}'>"
+            f"<figcaption>Fig. {number}. {_e(caption)}</figcaption></figure>"
+        )
+    tables = timing_tables(report)
+    p.append("<h2>Timing</h2>")
+    if not tables:
+        p.append("<p>No margin or tune JSON given (--margin, --tune).</p>")
+    for title, tcols, trows in tables:
+        p.append(f"<h3>{_e(title)}</h3>" + _html_table(tcols, trows))
+    p.append("<h2>Logs</h2><ul>")
+    for run in report.runs:
+        href = _rel(report.log_of(run), where.parent)
+        p.append(f"<li>{_e(run['name'])}: <a href='{_e(href)}'>{_e(href)}</a></li>")
+    p.append("</ul><h2>Settings (the effective scenario)</h2>")
+    p.append(_html_table(["setting", "value"], [list(r) for r in flatten(report.data["settings"])]))
+    if "mode" in report.data:
+        p.append(_html_table(["mode", "value"], [list(r) for r in flatten(report.data["mode"])]))
+    p.append("<h2>Versions and machine</h2>")
+    p.append(_html_table(["software", "version"], [list(r) for r in versions()]))
+    p.append(_html_table(["machine", ""], [list(r) for r in machine()]))
+    p.append("</body></html>\n")
+    return "\n".join(p)
+
+
+# -- Markdown --------------------------------------------------------------------------------
+
+
+def _md_cell(text: Any) -> str:
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
+def _md_table(cols: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(_md_cell(c) for c in cols) + " |"]
+    lines.append("|" + "---|" * len(cols))
+    lines += ["| " + " | ".join(_md_cell(v) for v in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def markdown(report: Report, where: Path, pngs: dict[int, Path]) -> str:
+    """The report as Markdown (written at ``where``; the figures are the files ``pngs``)."""
+    p = ["# hilbench paper: the paper's Table I and Figs. 4-9", ""]
+    p.append(f"From `{_rel(report.json_path, where.parent)}`, made {report.made}.")
+    p.append(f"Criteria: {_criteria_text(report.criteria)}.")
+    p += ["", "## Verdicts", ""]
+    p.append(_md_table(["run", "gains kp/ki/kd", "reference", "bench"], _summary_rows(report)))
+    p += ["", "## Table I: paper, continuous reference, bench", ""]
+    p.append("Each value with its verdict against its criterion (rise time has none).")
+    p.append("")
+    cols = ["run", "figure", "paper", "reference", "bench", "bench - paper", "bench - reference"]
+    rows = []
+    for row in table_rows(report):
+        fig = row["figure"]
+        cells = []
+        for src in SOURCES:
+            cell = row["cells"][src]
+            verdict = _verdict(cell["meets"])
+            cells.append(_cell_text(cell, fig) + (f" ({verdict})" if verdict else ""))
+        devs = [_dev_text(row["deviation"][s], fig) for s in ("paper", "reference")]
+        rows.append([row["run"], LABELS[fig][0], *cells, *devs])
+    p.append(_md_table(cols, rows))
+    p += ["", "## Figs. 4-9: step responses", ""]
+    p.append("Coloured: the bench; black dashed: the continuous reference; shaded: the settling")
+    p.append("band; red dash-dot: the overshoot limit.")
+    for number, caption, _ in FIGS:
+        if number in pngs:
+            p += ["", f"![Fig. {number}]({_rel(pngs[number], where.parent)})", ""]
+            p.append(f"Fig. {number}. {caption}")
+    p += ["", "## Timing", ""]
+    tables = timing_tables(report)
+    if not tables:
+        p.append("No margin or tune JSON given (--margin, --tune).")
+    for title, tcols, trows in tables:
+        p += [f"### {title}", "", _md_table(tcols, trows), ""]
+    p += ["", "## Logs", ""]
+    for run in report.runs:
+        href = _rel(report.log_of(run), where.parent)
+        p.append(f"- {run['name']}: [{href}]({href})")
+    p += ["", "## Settings (the effective scenario)", ""]
+    p.append(_md_table(["setting", "value"], [list(r) for r in flatten(report.data["settings"])]))
+    p += ["", "## Versions and machine", ""]
+    p.append(_md_table(["software", "version"], [list(r) for r in versions()]))
+    p.append("")
+    p.append(_md_table(["machine", "value"], [list(r) for r in machine()]))
+    return "\n".join(p) + "\n"
+
+
+# -- JUnit -----------------------------------------------------------------------------------
+
+
+def junit(report: Report) -> str:
+    """The bench's verdicts as JUnit XML: a testcase per run and criterion (classname the
+    run, name the criterion), a failure with the figure and the limit where it fails."""
+    c = report.criteria
+    limits = {
+        "settling_time_s": (c.settling_time_s, "s", "settling_time_s"),
+        "overshoot_pct": (c.overshoot_pct, "%", "overshoot_pct"),
+        "steady_state_error": (c.steady_state_error, "", None),
+    }
+    suites = ET.Element("testsuites", name="hilbench report")
+    suite = ET.SubElement(suites, "testsuite", name=f"hilbench paper: {report.json_path}")
+    tests = failures = 0
+    for run in report.runs:
+        undefined = (run.get("undefined") or {}).get("criteria", {})
+        for crit, met in run["criteria_detail"]["bench"].items():
+            case = ET.SubElement(suite, "testcase", classname=run["name"], name=crit, time="0")
+            tests += 1
+            if met:
+                continue
+            failures += 1
+            limit, unit, key = limits.get(crit, (math.nan, "", None))
+            value = run["steady_state_error"].get("bench") if key is None else run["bench"].get(key)
+            shown = f"none ({undefined.get(crit, 'no figure')})" if value is None else f"{value:g}"
+            sep = f" {unit}" if unit else ""
+            msg = f"{crit} = {shown}{sep}, limit < {limit:g}{sep}"
+            f = ET.SubElement(case, "failure", message=msg, type="criterion")
+            f.text = msg
+    for el in (suites, suite):
+        el.set("tests", str(tests))
+        el.set("failures", str(failures))
+        el.set("errors", "0")
+    ET.indent(suites)
+    return '<?xml version="1.0" encoding="utf-8"?>\n' + ET.tostring(suites, "unicode") + "\n"
