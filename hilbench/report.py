@@ -32,6 +32,7 @@ from .errors import ConfigError, LogError
 from .logmetrics import LEVEL
 from .logs import read_log
 from .metrics import FIGURES, Criteria, StepMetrics, last_per_instant
+from .results import RunRecord
 
 __all__ = ["FIGS", "Report", "html", "junit", "load_report", "markdown", "table_rows"]
 
@@ -139,6 +140,13 @@ def _criteria(path: Path, data: dict[str, Any]) -> Criteria:
         raise ConfigError(f"{path}: criteria: {err}") from None
 
 
+def _setting(path: Path, data: dict[str, Any], section: str, key: str, default: Any) -> Any:
+    table = data["settings"].get(section, {})
+    if not isinstance(table, dict):
+        raise ConfigError(f"{path}: settings.{section}: not a table")
+    return table.get(key, default)
+
+
 def load_report(
     source: Path,
     *,
@@ -164,7 +172,12 @@ def load_report(
     data = _read_json(json_path, "RUN")
     _expect(json_path, data, "RUN", "paper")
     criteria = _criteria(json_path, data)
-    setpoint = data["settings"].get("run", {}).get("setpoint_m", 1.0)
+    for i, run in enumerate(data["runs"]):
+        try:
+            RunRecord.from_dict(run)
+        except (TypeError, ConfigError) as err:
+            raise ConfigError(f"{json_path}: runs[{i}]: not a run record: {err}") from None
+    setpoint = _setting(json_path, data, "run", "setpoint_m", 1.0)
     extra = {}
     for option, path, command in (
         ("--sweep", sweep, "sweep"),
@@ -177,8 +190,7 @@ def load_report(
             extra[command] = (path, other)
     report = Report(json_path, data, criteria, float(setpoint), {}, extra)
     report.made = made or datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
-    dbc = data["settings"].get("dbc", {}).get("file")
-    db = load_dbc(dbc)
+    db = load_dbc(_setting(json_path, data, "dbc", "file", None))
     message, signal = LEVEL.split(".")
     for run in report.runs:
         log = report.log_of(run)
@@ -275,7 +287,7 @@ def figure_pngs(report: Report) -> list[tuple[int, str, bytes]]:
     from .reference import reference_response
 
     runs = {r["name"]: r for r in report.runs}
-    duration = report.data["settings"].get("run", {}).get("duration_s")
+    duration = _setting(report.json_path, report.data, "run", "duration_s", None)
     out = []
     for number, caption, names in FIGS:
         curves = []
@@ -454,7 +466,8 @@ def html(report: Report, where: Path, figures: list[tuple[int, str, bytes]]) -> 
     p.append("<h2>Figs. 4-9: step responses</h2>")
     p.append(
         "<p>Coloured: the bench (the level on the bus, from each run's log); black dashed, on "
-        "top: the continuous reference; shaded: the settling band; red dash-dot: the overshoot limit.</p>"
+        "top: the continuous reference; shaded: the settling band; red dash-dot: the overshoot "
+        "limit.</p>"
     )
     for number, caption, png in figures:
         data = base64.b64encode(png).decode("ascii")

@@ -49,6 +49,18 @@ def _dbc_replacing(tmp: Path, name: str, old: str, new: str) -> Path:
     return path
 
 
+def _paper_json(log: str) -> str:
+    """A paper JSON of one run (P 10) whose log is ``log``, the rest of its record empty."""
+    import dataclasses
+    import json
+
+    from hilbench.results import RunRecord
+
+    fields = {f.name: {} for f in dataclasses.fields(RunRecord)}
+    run = {**fields, "name": "P 10", "open_loop": False, "log": log, "step_time_s": 0.5}
+    return json.dumps({"settings": {}, "criteria": {}, "runs": [run]})
+
+
 #: Files a row can name as ``{tmp}/NAME``: made fresh for each row.
 FILES = {
     "garbage.dbc": lambda t: (t / "garbage.dbc").write_text("this is not a DBC\nBO_ what\n"),
@@ -166,6 +178,13 @@ FILES = {
     "tank_model_bad.toml": lambda t: (t / "tank_model_bad.toml").write_text(
         "[ecu.monitors.tank_model]\narea_m2 = 0.5\noutlet_s_per_m2 = -1\nkf_rad_per_m3 = 1\n"
     ),
+    # hilbench report's inputs: a folder with no paper run, other commands' JSON.
+    "no_paper": lambda t: (t / "no_paper").mkdir(),
+    "margin.json": lambda t: (t / "margin.json").write_text('{"settings": {}, "margins": []}'),
+    "paper_nolog.json": lambda t: (t / "paper_nolog.json").write_text(_paper_json("runs/x.log")),
+    "paper_short.json": lambda t: (t / "paper_short.json").write_text(
+        '{"settings": {}, "criteria": {}, "runs": [{"name": "P 10", "paper": {}}]}'
+    ),
 }
 
 HB = "hilbench"  # the row runs ``hilbench.cli.main`` in-process
@@ -180,6 +199,24 @@ CASES: list[tuple[str, list[str], str]] = [
     # -- DBC files, through every command that takes one ------------------------------
     (HB, ["run", "--dbc", "{tmp}/missing.dbc"], "{tmp}/missing.dbc"),
     (HB, ["paper", "--dbc", "{tmp}/missing.dbc"], "{tmp}/missing.dbc"),
+    # -- hilbench report's inputs -------------------------------------------------------
+    (HB, ["report", "{tmp}/missing"], "{tmp}/missing: no such folder or file"),
+    (HB, ["report", "{tmp}/no_paper"], "{tmp}/no_paper: no paper.json"),
+    (HB, ["report", "{tmp}/garbage.log"], "RUN {tmp}/garbage.log: not JSON"),
+    (HB, ["report", "{tmp}/margin.json"], "is the JSON of hilbench margin, not of hilbench paper"),
+    (HB, ["report", "{tmp}/scenario.json"], "{tmp}/scenario.json: is the JSON of hilbench run"),
+    (HB, ["report", "{tmp}/paper_short.json"], "{tmp}/paper_short.json: runs[0]: not a run"),
+    (HB, ["report", "{tmp}/paper_nolog.json"], "{tmp}/runs/x.log: no such log"),
+    (
+        HB,
+        ["report", "{tmp}/paper_nolog.json", "--tune", "{tmp}/margin.json"],
+        "--tune {tmp}/margin.json: is the JSON of hilbench margin, not of hilbench tune",
+    ),
+    (
+        HB,
+        ["report", "{tmp}/paper_nolog.json", "--margin", "{tmp}/folder.log"],
+        "--margin {tmp}/folder.log: is a folder",
+    ),
     (HB, ["margin", "--dbc", "{tmp}/missing.dbc"], "{tmp}/missing.dbc"),
     (
         HB,
