@@ -358,7 +358,8 @@ def timing_tables(report: Report) -> list[tuple[str, list[str], list[list[str]]]
         if command not in report.extra:
             continue
         path, data = report.extra[command]
-        cols = ["controller", "parameter", "base", "tolerance", "passes", "fails", "runs"]
+        cols = ["controller", "parameter", "base", "tolerance", "passes", "fails", "failed"]
+        cols.append("runs")
         rows = [[_plain(m.get(c)) for c in cols] for m in data.get("margins", [])]
         tables.append((f"hilbench {command}: margins ({path.name})", cols, rows))
         if command == "tune":
@@ -486,6 +487,7 @@ def html(report: Report, where: Path, figures: list[tuple[int, str, bytes]]) -> 
         href = _rel(report.log_of(run), where.parent)
         p.append(f"<li>{_e(run['name'])}: <a href='{_e(href)}'>{_e(href)}</a></li>")
     p.append("</ul><h2>Settings (the effective scenario)</h2>")
+    p.append("<p>Each run is this scenario with its case's name, gains and mode.</p>")
     p.append(_html_table(["setting", "value"], [list(r) for r in flatten(report.data["settings"])]))
     if "mode" in report.data:
         p.append(_html_table(["mode", "value"], [list(r) for r in flatten(report.data["mode"])]))
@@ -550,6 +552,7 @@ def markdown(report: Report, where: Path, pngs: dict[int, Path]) -> str:
         href = _rel(report.log_of(run), where.parent)
         p.append(f"- {run['name']}: [{href}]({href})")
     p += ["", "## Settings (the effective scenario)", ""]
+    p += ["Each run is this scenario with its case's name, gains and mode.", ""]
     p.append(_md_table(["setting", "value"], [list(r) for r in flatten(report.data["settings"])]))
     p += ["", "## Versions and machine", ""]
     p.append(_md_table(["software", "version"], [list(r) for r in versions()]))

@@ -159,6 +159,33 @@ def test_a_figure_that_does_not_exist_is_none_with_its_reason(report, tmp_path):
     assert open_loop == ["none (not in Table I)"] * 3
 
 
+def test_margin_tune_and_sweep_json_are_tables(report, tmp_path):
+    run, _, _, _, _ = report
+    margin = {
+        "settings": {},
+        "margins": [
+            {"controller": "PID 12/15/3", "parameter": "period", "base": 0.001,
+             "tolerance": 0.02, "passes": 0.00171862, "fails": 0.00173733,
+             "failed": "overshoot_pct", "runs": 11},
+        ],
+    }  # fmt: skip
+    tune = {"settings": {}, "tune": {"gains": {"kp": 11.5}}, "margins": []}
+    sweep = {"settings": {}, "sweep": {}, "summary": {"runs": 4}}
+    args = ["report", str(run), "--html", str(tmp_path / "m.html")]
+    for name, data in (("margin", margin), ("tune", tune), ("sweep", sweep)):
+        (tmp_path / f"{name}.json").write_text(json.dumps(data))
+        args += [f"--{name}", str(tmp_path / f"{name}.json")]
+    assert main(args) == 0
+    text = (tmp_path / "m.html").read_text()
+    assert "<td>gains.kp</td><td>11.5</td>" in text
+    assert "<td>runs</td><td>4</td>" in text
+    row = "".join(
+        f"<td>{v}</td>"
+        for v in ("PID 12/15/3", "period", "0.001", "0.02", "0.00171862", "0.00173733")
+    )
+    assert row + "<td>overshoot_pct</td><td>11</td>" in text
+
+
 def _md_tables(text: str) -> list[list[list[str]]]:
     tables, current = [], None
     for line in text.splitlines():
