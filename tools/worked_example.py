@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         curves,
         out / "worked_example.png",
         title="PID 12/15/3 behind a CAN bus (hilbench, virtual time)",
-        legend_title="solid: bench, dashed: analytic prediction",
+        legend_title="coloured: bench, black dashed: analytic prediction",
         t_max_s=3.0,
     )
     print(f"\nplot: {png}")
