@@ -44,8 +44,12 @@ def step_responses_png(
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(9, 5.5), dpi=110)
-    for label, t, y, ref in curves:
-        (line,) = ax.plot(t, y, lw=2.2, alpha=0.75, label=label)
+    n = len(curves)
+    for i, (label, t, y, ref) in enumerate(curves):
+        # Each line thinner than the one before it: two responses that coincide (10 ms and
+        # 10 ms with a 12-bit level) show as a line inside a wider one, not one hidden.
+        width = 4.2 - 2.6 * i / (n - 1) if n > 1 else 2.2
+        ax.plot(t, y, lw=width, alpha=0.85, label=label)
         if ref is not None:
             # Black, thin and on top: visible where the bench's line lies under it.
             ax.plot(t, ref, lw=0.9, ls=(0, (4, 3)), color="k", zorder=3)

@@ -968,8 +968,10 @@ def _plot_metrics(
             ax.axhline(line, color="k", ls="--", lw=0.8, label="paper's criterion")
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
-        if labels is not None:
-            ax.set_xticks(xs, labels)
+        # Ticks at the swept values only, each as the sweep file wrote it, turned so that
+        # close values (0.002 and 0.005 on a 0-0.02 axis) do not run into each other.
+        ax.set_xticks(xs, labels if labels is not None else [f"{v:g}" for v in values])
+        ax.tick_params(axis="x", labelrotation=45, labelsize=8)
     for ax in axes[1]:
         ax.set_xlabel(key)
     others = ", ".join(f"{k} = {ref[k]}" for k in keys if k != key)

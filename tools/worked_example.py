@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 pred = f"none: {why}"
                 curves.append((label, r.t, r.level_m, None))
-            checks = PAPER_CRITERIA.check(r.bench, s.setpoint_m)
+            checks = PAPER_CRITERIA.check(r.bench, s.run.setpoint_m)
             failed = [k for k, ok in checks.items() if not ok]
             verdict = "met" if not failed else "fails " + ", ".join(failed)
             b = r.bench
@@ -93,6 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         title="PID 12/15/3 behind a CAN bus (hilbench, virtual time)",
         legend_title="coloured: bench, black dashed: analytic prediction",
         t_max_s=3.0,
+        criteria=PAPER_CRITERIA,
     )
     print(f"\nplot: {png}")
     return 0

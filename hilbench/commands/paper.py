@@ -144,6 +144,7 @@ def _main(args: argparse.Namespace) -> int:
             curves,
             png,
             title=f"Step responses through the bench (ECU period {_ms(s0.ecu.period_s)})",
+            criteria=PAPER_CRITERIA,
         )
         print(f"   plot: {png}", end="")
     print()
