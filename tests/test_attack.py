@@ -144,6 +144,7 @@ VM_ARGS = ["--ecu-level-timeout", "0.5", *VM_STALL_ARGS] if IN_VM else []
 
 
 STATUS_ID = DB.get_message_by_name("EcuStatus").frame_id
+LEVEL_ID = DB.get_message_by_name("TankLevel").frame_id
 
 
 @dataclass
@@ -161,20 +162,25 @@ def _attacked_run(spec: str, out) -> _Attacked:
     done = _Attacked(status=-1, commands=0, sent_status=set(), errors=[])
 
     def attacker() -> None:
-        """Listens; from the ECU's first status frame (the ECU is up), attacks every
-        100 ms for 1 s: inside the run, which lasts 1.5 s after the step (3 s in the VM)."""
+        """Listens; from the ECU's first status frame and the plant's first level frame (both
+        up), attacks every 100 ms for 1 s: inside the run, which lasts 1.5 s after the step
+        (3 s in the VM)."""
         rng = random.Random(99)
         try:
             with open_bus(spec) as bus:
                 captured: list[bytes] = []
                 until = None
+                heard: set[int] = set()
                 while not stop.is_set():
-                    ecu_up = False
                     while (msg := bus.recv(0)) is not None:
                         if msg.arbitration_id == SETPOINT.frame_id and len(msg.data) == 8:
                             captured.append(bytes(msg.data))
-                        ecu_up |= msg.arbitration_id == STATUS_ID
-                    if ecu_up and captured and until is None:
+                        heard.add(msg.arbitration_id)
+                    # Both nodes up before the first forged frame (in the VM the plant may
+                    # start seconds after the ECU): the harness tells a silent node by its
+                    # frames' ids, and the attacker's frames on the plant's ids would stand
+                    # in for a plant that has not sent yet.
+                    if {STATUS_ID, LEVEL_ID} <= heard and captured and until is None:
                         until = time.monotonic() + 1.0
                     if until is not None and time.monotonic() < until:
                         for frame_id, data in _attack(rng, captured[-5:]):
