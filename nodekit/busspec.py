@@ -27,7 +27,14 @@ from can.util import cast_from_string
 
 from .kerneldrops import set_receive_buffer
 
-__all__ = ["BusSpec", "listener_note", "open_bus", "parse_bus_spec"]
+__all__ = [
+    "BusSpec",
+    "listener_note",
+    "make_bus_spec",
+    "open_bus",
+    "parse_bus_option",
+    "parse_bus_spec",
+]
 
 #: Interfaces that come from a separate package, with its name, for a helpful error.
 _PLUGINS = {"remote": "python-can-remote"}
@@ -63,30 +70,43 @@ def parse_bus_spec(text: str) -> BusSpec:
         raise ValueError("bus spec is empty: give INTERFACE[:CHANNEL], e.g. socketcan:vcan0")
     head, *opts = text.strip().split(",")
     interface, sep, channel = head.partition(":")
-    interface = interface.strip()
+    options: dict[str, Any] = {}
+    for opt in opts:
+        try:
+            key, value = parse_bus_option(opt)
+        except ValueError as err:
+            raise ValueError(f"bus spec {text!r}: {err}") from None
+        if key in ("interface", "channel"):
+            raise ValueError(f"bus spec {text!r}: give the {key} before the first ','")
+        options[key] = value
+    return make_bus_spec(
+        interface.strip(), channel.strip() if sep else None, options, what=f"bus spec {text!r}"
+    )
+
+
+def parse_bus_option(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE``, one keyword argument of ``can.Bus``: the key (``-`` read as ``_``) and
+    the value read with python-can's ``cast_from_string``; ``ValueError`` if not KEY=VALUE."""
+    m = _OPTION.match(text.strip())
+    if not m:
+        raise ValueError(f"option {text!r} is not KEY=VALUE")
+    return m["key"].replace("-", "_"), cast_from_string(m["value"])
+
+
+def make_bus_spec(
+    interface: str, channel: str | None, options: dict[str, Any], *, what: str
+) -> BusSpec:
+    """The spec of these parts, checked as a spec string's are (the interface python-can
+    knows, a channel where one is needed, the interface's default channel where there is
+    one); ``what`` names them in the ``ValueError``."""
     if interface not in can.interfaces.VALID_INTERFACES:
         hint = f" (install {_PLUGINS[interface]})" if interface in _PLUGINS else ""
         known = ", ".join(sorted(can.interfaces.VALID_INTERFACES))
-        raise ValueError(
-            f"bus spec {text!r}: unknown interface {interface!r}{hint}; python-can knows {known}"
-        )
-    chan: str | None = channel.strip() if sep else None
-    if not chan:
-        chan = _DEFAULT_CHANNEL.get(interface)
-        if chan is None and interface in _NEED_CHANNEL:
-            raise ValueError(
-                f"bus spec {text!r}: {interface} needs a channel, e.g. {interface}:NAME"
-            )
-    options: dict[str, Any] = {}
-    for opt in opts:
-        m = _OPTION.match(opt.strip())
-        if not m:
-            raise ValueError(f"bus spec {text!r}: option {opt!r} is not KEY=VALUE")
-        key = m["key"].replace("-", "_")
-        if key in ("interface", "channel"):
-            raise ValueError(f"bus spec {text!r}: give the {key} before the first ','")
-        options[key] = cast_from_string(m["value"])
-    return BusSpec(interface, chan, options)
+        raise ValueError(f"{what}: unknown interface {interface!r}{hint}; python-can knows {known}")
+    chan = channel or _DEFAULT_CHANNEL.get(interface)
+    if chan is None and interface in _NEED_CHANNEL:
+        raise ValueError(f"{what}: {interface} needs a channel, e.g. {interface}:NAME")
+    return BusSpec(interface, chan, dict(options))
 
 
 #: Interfaces whose bus listens beyond this machine: python-can's ``udp_multicast`` binds

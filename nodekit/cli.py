@@ -39,6 +39,7 @@ import pump_dbc
 
 from . import settings
 from .blas import single_threaded_blas
+from .busargs import add_bus_arguments, bus_from_args
 from .busspec import listener_note, open_bus, parse_bus_spec
 from .kerneldrops import kernel_drops
 from .realtime import Node, RealTimeRunner, RuntimeConfig
@@ -50,6 +51,11 @@ __all__ = [
     "positive_int",
     "positive_seconds",
 ]
+
+
+#: The bus a node process opens when nothing names one (``--bus``, the options, python-can's
+#: environment or config file).
+DEFAULT_NODE_BUS = "socketcan:vcan0"
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -109,10 +115,12 @@ def node_main(
     parser.add_argument(
         "--bus",
         type=_bus_spec,
-        default="socketcan:vcan0",
+        default=None,
         metavar="SPEC",
-        help="INTERFACE[:CHANNEL][,KEY=VALUE...] (default socketcan:vcan0)",
+        help="INTERFACE[:CHANNEL][,KEY=VALUE...], or give the bus with the options below "
+        f"(default: python-can's environment and config file, else {DEFAULT_NODE_BUS})",
     )
+    add_bus_arguments(parser.add_argument_group("bus (python-can's options, instead of --bus)"))
     parser.add_argument(
         "--dbc",
         type=Path,
@@ -136,9 +144,15 @@ def node_main(
     add_arguments(parser)
     args = parser.parse_args(argv)
     try:
+        choice = bus_from_args(args, args.bus, default=DEFAULT_NODE_BUS, use_config=True)
         runtime = runtime_settings(args)
     except ValueError as err:
         parser.exit(2, f"{prog}: error: {err}\n")
+    assert choice is not None  # there is a default
+    if choice.note is not None:
+        print(f"{prog}: {choice.note}", file=sys.stderr)
+    args.bus = str(choice.spec)
+    args.bus_spec = choice.spec
     single_threaded_blas()  # OpenBLAS's spinning threads would compete with the deadlines
     stopping = threading.Event()  # set by SIGINT/SIGTERM, from now on: a clean stop
 
@@ -204,11 +218,11 @@ def _run(
         node = build(args, db)
     except (ValueError, KeyError) as err:
         parser.exit(2, f"{prog}: error: {err}\n")
-    note = listener_note(args.bus)
+    note = listener_note(args.bus_spec)
     if note is not None:
         print(f"{prog}: {note}", file=sys.stderr)
     try:
-        bus = open_bus(args.bus)
+        bus = open_bus(args.bus_spec)
     except can.CanInitializationError as err:
         parser.exit(2, f"{prog}: error: {err}\n")
     runner = RealTimeRunner(node, bus, config=runtime)

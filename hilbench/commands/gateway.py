@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from nodekit import listener_note
+from nodekit.busargs import add_bus_arguments, bus_from_args
 from nodekit.cli import positive_seconds
 
 from ..errors import ConfigError
@@ -54,17 +55,25 @@ def add_subparser(subparsers: Any) -> None:
     p.add_argument(
         "--from",
         dest="side_a",
-        required=True,
+        default=None,
         metavar="SPEC",
-        help="one bus, INTERFACE[:CHANNEL][,KEY=VALUE...], e.g. socketcan:vcan0",
+        help="one bus, INTERFACE[:CHANNEL][,KEY=VALUE...], e.g. socketcan:vcan0 (or "
+        "--from-interface/--from-channel/...)",
     )
     p.add_argument(
         "--to",
         dest="side_b",
-        required=True,
+        default=None,
         metavar="SPEC",
-        help="the other bus, e.g. socketcan:vcan1 (frames go both ways)",
+        help="the other bus, e.g. socketcan:vcan1 (frames go both ways; or "
+        "--to-interface/--to-channel/...)",
     )
+    for side, option in (("from", "--from"), ("to", "--to")):
+        add_bus_arguments(
+            p.add_argument_group(f"the {option} bus (python-can's options, instead of {option})"),
+            prefix=side,
+            what=option,
+        )
     p.add_argument(
         "--duration",
         type=_duration,
@@ -83,8 +92,28 @@ def add_subparser(subparsers: Any) -> None:
     p.set_defaults(func=_main)
 
 
+def _sides(args: argparse.Namespace) -> list[str]:
+    """Each side's spec, from ``--from``/``--to`` or python-can's options of that side (two
+    buses: python-can's environment and config file, which name one, are not read)."""
+    specs = []
+    for side, option, text in (("from", "--from", args.side_a), ("to", "--to", args.side_b)):
+        try:
+            choice = bus_from_args(
+                args, text, prefix=side, spec_option=option, default=None, use_config=False
+            )
+        except ValueError as err:
+            raise ConfigError(str(err)) from None
+        if choice is None:
+            raise ConfigError(
+                f"{option}: name this bus, as {option} SPEC or {option}-interface NAME "
+                f"{option}-channel CHANNEL"
+            )
+        specs.append(str(choice.spec))
+    return specs
+
+
 def _main(args: argparse.Namespace) -> int:
-    a, b = gateway_specs(args.side_a, args.side_b, options=("--from", "--to"))
+    a, b = gateway_specs(*_sides(args), options=("--from", "--to"))
     for spec, option in ((a, "--from"), (b, "--to")):
         if spec.interface == "virtual":
             raise ConfigError(

@@ -11,6 +11,7 @@ from typing import Any
 
 from firmware_sim.safe import SAFE_HIGH_HIGH_M, SAFE_LIMITS_V, SAFE_TANK_HEIGHT_M, UNSAFE_OPTION
 from nodekit import listener_note
+from nodekit.busargs import add_bus_arguments, bus_flags_given, bus_from_args
 
 from ..dbc import write_dbc
 from ..errors import ConfigError
@@ -30,6 +31,9 @@ from .options import (
 )
 
 __all__ = ["add_subparser"]
+
+#: The real-time bus when nothing names one: python-can's virtual bus, in this process.
+DEFAULT_REALTIME_BUS = "virtual:hilbench-rt"
 
 
 def add_subparser(subparsers: Any) -> None:
@@ -67,8 +71,11 @@ def add_subparser(subparsers: Any) -> None:
         "--bus",
         default=None,
         metavar="SPEC",
-        help="with --realtime: INTERFACE[:CHANNEL][,KEY=VALUE...] (default virtual:hilbench-rt)",
+        help="with --realtime: INTERFACE[:CHANNEL][,KEY=VALUE...], or give the bus with "
+        "-i/-c/-b/--bus-kwargs (default: python-can's environment and config file, else "
+        f"{DEFAULT_REALTIME_BUS})",
     )
+    add_bus_arguments(r, prefix="bus", what="--bus")
     r.add_argument(
         "--ecu-bus",
         default=None,
@@ -77,6 +84,7 @@ def add_subparser(subparsers: Any) -> None:
         "it to --bus through the wire model (default on virtual buses: CHANNEL-ecu; "
         "required on shared buses, e.g. --bus socketcan:vcan0 --ecu-bus socketcan:vcan1)",
     )
+    add_bus_arguments(r, prefix="ecu", what="--ecu-bus")
     r.add_argument(
         "--attach",
         action="store_true",
@@ -109,19 +117,50 @@ def _say_listeners(*specs: str | None) -> None:
             print(f"hilbench run: {note}", file=sys.stderr)
 
 
+def _choose_buses(args: argparse.Namespace, bus_flags: list[str]) -> None:
+    """``args.bus`` and ``args.ecu_bus`` as specs, from ``--bus``/``--ecu-bus`` or python-can's
+    options; the plant's bus from python-can's environment and config file if neither names
+    it (said on stderr), else ``DEFAULT_REALTIME_BUS``."""
+    try:
+        choice = bus_from_args(
+            args, args.bus, prefix="bus", default=DEFAULT_REALTIME_BUS, use_config=True
+        )
+        ecu = bus_from_args(
+            args,
+            args.ecu_bus,
+            prefix="ecu",
+            spec_option="--ecu-bus",
+            default=None,
+            use_config=False,
+        )
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    assert choice is not None  # there is a default
+    if args.attach and args.bus is None and not bus_flags and choice.note is None:
+        raise ConfigError("--attach: name the bus the nodes run on with --bus SPEC or -i/-c")
+    if choice.note is not None:
+        print(f"hilbench run: {choice.note}", file=sys.stderr)
+    args.bus = str(choice.spec)
+    args.ecu_bus = None if ecu is None else str(ecu.spec)
+
+
 def _main(args: argparse.Namespace) -> int:
     scenario = scenario_from_args(args)
     if args.realtime and not args.attach and not args.unsafe_ideal_ecu:
         scenario = safe_scenario(scenario)  # what the run gets: the report and JSON say so
     if args.show_scenario:
         return show_scenario(scenario, "run")
-    if args.bus is not None and not args.realtime:
+    bus_flags = bus_flags_given(args, "bus")
+    ecu_flags = bus_flags_given(args, "ecu")
+    if (args.bus is not None or bus_flags) and not args.realtime:
+        flag = "--bus" if args.bus is not None else bus_flags[0]
         raise ConfigError(
-            "--bus names a real-time bus: add --realtime (virtual time uses --interface)"
+            f"{flag} names a real-time bus: add --realtime (virtual time uses --interface)"
         )
-    if args.ecu_bus is not None and not args.realtime:
+    if (args.ecu_bus is not None or ecu_flags) and not args.realtime:
+        flag = "--ecu-bus" if args.ecu_bus is not None else ecu_flags[0]
         raise ConfigError(
-            "--ecu-bus names a real-time bus: add --realtime (in virtual time the "
+            f"{flag} names a real-time bus: add --realtime (in virtual time the "
             "wire options alone put the wire between the nodes)"
         )
     if args.unsafe_ideal_ecu and not args.realtime:
@@ -131,10 +170,10 @@ def _main(args: argparse.Namespace) -> int:
         )
     if args.attach and not args.realtime:
         raise ConfigError("--attach joins nodes running against the clock: add --realtime")
-    if args.attach and args.bus is None:
-        raise ConfigError("--attach: name the bus the nodes run on with --bus SPEC")
-    if args.bus is None:  # (an empty --bus "" is the realtime runner's one-line error)
-        args.bus = "virtual:hilbench-rt"
+    if args.realtime:
+        _choose_buses(args, bus_flags)
+    else:
+        args.bus = DEFAULT_REALTIME_BUS
     if args.realtime:
         _say_listeners(args.bus, args.ecu_bus)
     if args.attach:
