@@ -378,6 +378,31 @@ CASES: list[tuple[str, list[str], str]] = [
     (PLANT, ["--bus", "socketcan:vcan0,rcvbuf=abc"], "rcvbuf must be a whole number"),
     (PLANT, ["--bus", "socketcan:vcan0,rcvbuf=0"], "rcvbuf"),
     (HB, ["run", "--realtime", "--bus", "virtual:x,rcvbuf=4096"], "rcvbuf"),
+    # -- python-can's bus options (nodekit.busargs) ---------------------------------------
+    (HB, ["run", "--realtime", "-i", "frobcan"], "-i/--bus-interface: invalid choice"),
+    (ECU, ["-i", "frobcan"], "-i/--interface: invalid choice"),
+    (PLANT, ["-i", "virtual", "--bus-kwargs", "fd"], "--bus-kwargs: option 'fd' is not KEY=VALUE"),
+    (HB, ["run", "--realtime", "--bus-kwargs", "=1"], "--bus-kwargs: option '=1'"),
+    (PLANT, ["-i", "virtual", "-b", "fast"], "-b/--bitrate: expected a bitrate"),
+    (
+        HB,
+        ["run", "--realtime", "--bus", "virtual:x", "-i", "virtual"],
+        "--bus and -i/--bus-interface: name the bus once",
+    ),
+    (ECU, ["--bus", "virtual:x", "-c", "y"], "--bus and -c/--channel: name the bus once"),
+    (HB, ["run", "-c", "x"], "-c/--bus-channel names a real-time bus: add --realtime"),
+    (HB, ["run", "--ecu-channel", "x"], "--ecu-channel names a real-time bus"),
+    (
+        HB,
+        ["run", "--realtime", "--latency", "0.001", "--ecu-channel", "e"],
+        "--ecu-channel: give the bus's interface too (--ecu-interface)",
+    ),
+    (
+        HB,
+        ["gateway", "--from", "socketcan:vcan0", "--from-channel", "vcan2", "--to", "x"],
+        "--from and --from-channel: name the bus once",
+    ),
+    (HB, ["gateway", "--from-channel", "vcan0", "--to", "socketcan:vcan1"], "--from-interface"),
     # -- options of every subcommand --------------------------------------------------
     (HB, ["paper", "--loss", "1.5"], "--loss"),
     (HB, ["paper", "--bitrate", "123"], "--bitrate"),
