@@ -233,7 +233,7 @@ def test_a_bad_interface_in_the_environment_is_one_line_exit_2(no_can_config):
 
 # -- hilbench run --realtime ------------------------------------------------------------------
 
-RUN = ["run", "--realtime", "--duration", "0.3", "--step-at", "0.1"]
+RUN = ["run", "--realtime", "--duration", "1", "--step-at", "0.2"]
 
 
 def _run_json(out: Path) -> dict:
