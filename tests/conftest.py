@@ -16,6 +16,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import can.interfaces.virtual
+import can.util
 import pytest
 
 import hilbench.vbus
@@ -214,6 +215,19 @@ def realtime_run(args, out, tries=5):
             return row
         why.append(behind)
     pytest.skip(f"host too busy for a real-time comparison in {tries} tries: {'; '.join(why)}")
+
+
+#: The config files python-can reads (``~/.canrc``, ...), for the tests that write one.
+CAN_CONFIG_FILES = list(can.util.CONFIG_FILES)
+
+
+@pytest.fixture(autouse=True)
+def no_python_can_config(monkeypatch):
+    """No python-can configuration of the person running the tests (their ``~/.canrc``,
+    their ``CAN_INTERFACE``): a real-time run without ``--bus`` would take its bus from it."""
+    monkeypatch.setattr(can.util, "CONFIG_FILES", [])
+    for name in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(name, raising=False)
 
 
 @pytest.fixture(autouse=True)

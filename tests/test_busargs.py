@@ -16,9 +16,10 @@ import sys
 from pathlib import Path
 
 import can
+import can.util
 import pytest
 
-from conftest import ROOT
+from conftest import CAN_CONFIG_FILES, ROOT
 from hilbench.cli import build_parser, main
 from hilbench.gateway import open_gateway_bus
 from nodekit.busargs import add_bus_arguments, bus_from_args
@@ -28,13 +29,14 @@ KEY = "5e" * 16  # the ECU's SecOC key, for node processes run here
 
 @pytest.fixture
 def no_can_config(tmp_path, monkeypatch):
-    """python-can's configuration empty: a HOME without config files, no CAN_* variables.
+    """python-can's configuration empty: a HOME without config files (no CAN_* variables:
+    conftest removes them).
     Returns the HOME, for a test to write ``.canrc`` into."""
     home = tmp_path / "home"
     home.mkdir()
     monkeypatch.setenv("HOME", str(home))  # python-can expands ~/.canrc, ~/.can, ~/can.conf
-    for name in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
-        monkeypatch.delenv(name, raising=False)
+    # python-can's own list of files, which the suite's guard (conftest) empties
+    monkeypatch.setattr(can.util, "CONFIG_FILES", CAN_CONFIG_FILES)
     return home
 
 
