@@ -153,7 +153,7 @@ def bus_from_args(
     options: dict[str, Any] = dict(given["bus_kwargs"] or ())
     if given["bitrate"] is not None:
         options["bitrate"] = given["bitrate"]
-    wanted = {k: given[k] for k in ("interface", "channel") if given[k] is not None}
+    wanted: dict[str, Any] = {k: given[k] for k in ("interface", "channel") if given[k] is not None}
     sources = dict.fromkeys(wanted, "the command line")
     if use_config:
         config, sources = _configured(wanted)
@@ -188,7 +188,7 @@ def _configured(wanted: dict[str, Any]) -> tuple[dict[str, Any], dict[str, str]]
     """``wanted`` with the interface and channel python-can's environment and config file
     give for what it leaves out, and where each came from."""
     try:
-        config = can.util.load_config(config=dict(wanted))
+        config: dict[str, Any] = dict(can.util.load_config(config=dict(wanted)))
     except can.CanInterfaceNotImplementedError as err:
         env = can.util.load_environment_config()
         if "interface" in env:
