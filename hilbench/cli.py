@@ -15,12 +15,14 @@ from .outputs import Session, session
 __all__ = ["build_parser", "main"]
 
 
-def build_parser() -> argparse.ArgumentParser:
-    # Imported here, not at the top: the commands bring numpy, scipy and cantools (most
-    # of a second), and a Ctrl-C during that must reach main's handler (one line, 130).
-    from nodekit.cli import OneLineParser
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The whole parser; given ``argv``, only the command it names gets its options (its
+    module imported), the others a line in ``hilbench --help`` (``hilbench.commands``)."""
+    # Imported here, not at the top: a command's module brings numpy, scipy and cantools
+    # (most of a second), and a Ctrl-C during that must reach main's handler (one line, 130).
+    from nodekit.oneline import OneLineParser
 
-    from .commands import COMMANDS
+    from .commands import COMMANDS, load
 
     parser = OneLineParser(
         prog="hilbench",
@@ -30,16 +32,22 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(
         title="commands", dest="command", required=True, parser_class=OneLineParser
     )
-    for command in COMMANDS:
-        command.add_subparser(sub)
+    # The top level has no option that takes a value: the first word is the command.
+    named = None if argv is None else next((a for a in argv if not a.startswith("-")), "")
+    for name, help_line in COMMANDS.items():
+        if named is None or name == named:
+            load(name).add_subparser(sub)
+        else:
+            sub.add_parser(name, help=help_line)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit status (0 ok, 2 bad input, 3 a real-time run's node
     stopped stepping, 130 Ctrl-C, 141 broken pipe, 143 SIGTERM)."""
+    argv = sys.argv[1:] if argv is None else argv
     try:
-        args = build_parser().parse_args(argv)
+        args = build_parser(argv).parse_args(argv)
     except KeyboardInterrupt:
         # Ctrl-C (or SIGTERM, handled so only later) while the command starts: nothing
         # has run, nothing was written.

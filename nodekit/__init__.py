@@ -6,11 +6,41 @@ same real-time loop and the same command line, so these live here, beside them, 
 python-can and the frames' contract (``pump_dbc``) alone.
 """
 
-from .blas import single_threaded_blas
-from .busspec import BusSpec, listener_note, open_bus, parse_bus_spec
-from .histogram import Histogram
-from .kerneldrops import kernel_drops
-from .realtime import RealTimeRunner, RuntimeConfig, TimingStats, filter_to_rx_ids
+from importlib import import_module
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from .blas import single_threaded_blas
+    from .busspec import BusSpec, listener_note, open_bus, parse_bus_spec
+    from .histogram import Histogram
+    from .kerneldrops import kernel_drops
+    from .realtime import RealTimeRunner, RuntimeConfig, TimingStats, filter_to_rx_ids
+
+#: The public names, imported when first used (as ``hilbench``'s): importing a light
+#: submodule (``nodekit.settings``, ``nodekit.oneline``) then brings no python-can.
+_LAZY = {
+    "single_threaded_blas": "blas",
+    "BusSpec": "busspec",
+    "listener_note": "busspec",
+    "open_bus": "busspec",
+    "parse_bus_spec": "busspec",
+    "Histogram": "histogram",
+    "kernel_drops": "kerneldrops",
+    "RealTimeRunner": "realtime",
+    "RuntimeConfig": "realtime",
+    "TimingStats": "realtime",
+    "filter_to_rx_ids": "realtime",
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "BusSpec",

@@ -41,6 +41,7 @@ from . import settings
 from .blas import single_threaded_blas
 from .busspec import listener_note, open_bus, parse_bus_spec
 from .kerneldrops import kernel_drops
+from .oneline import OneLineParser
 from .realtime import Node, RealTimeRunner, RuntimeConfig
 
 __all__ = [
@@ -50,13 +51,6 @@ __all__ = [
     "positive_int",
     "positive_seconds",
 ]
-
-
-class OneLineParser(argparse.ArgumentParser):
-    """argparse, but a usage error is one line (naming the option) and exit status 2."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message}\n")
 
 
 # argparse types, one set for the node processes and the harness's command line alike:

@@ -19,6 +19,7 @@ import pump_dbc
 from ..dbc import VARIANTS, derive_dbc, write_dbc
 from ..errors import ConfigError
 from ..outputs import claim
+from . import COMMANDS
 from .options import resolution
 
 __all__ = ["add_subparser"]
@@ -44,7 +45,7 @@ def _range(text: str) -> tuple[str, tuple[float, float]]:
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "dbc",
-        help="write a variant DBC (new resolutions) derived from the bench's",
+        help=COMMANDS["dbc"],
         description="Write a DBC derived from --dbc (default dbc/pump.dbc) with the named "
         "signals at new scales: each keeps its range (or takes --range) and gets the fewest "
         "bits that carry it. The file loads strictly and carries the bench's contract.",

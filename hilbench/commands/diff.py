@@ -11,6 +11,7 @@ from nodekit.cli import parse_number
 
 from ..dbc import load_dbc
 from ..diff import diff_logs
+from . import COMMANDS
 
 __all__ = ["add_subparser"]
 
@@ -22,7 +23,7 @@ def _tolerance(text: str) -> float:
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "diff",
-        help="compare two logs signal by signal",
+        help=COMMANDS["diff"],
         description="Compare two runs' logs: the frames of each message paired in order; per "
         "signal the first divergence (A's time), the largest deviation and when; per message "
         "the frame counts and the largest timing difference; the frames that did not decode; "

@@ -21,6 +21,7 @@ from cantools.database.can import Database, Signal
 
 from ..dbc import load_dbc, message_named
 from ..logs import LogFrame, scan_log
+from . import COMMANDS
 from .options import add_log_arguments
 
 __all__ = ["add_subparser", "dump_lines"]
@@ -32,7 +33,7 @@ _CHUNK = 2000
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "dump",
-        help="every frame of a CAN log, decoded, one line each",
+        help=COMMANDS["dump"],
         description="Print every frame of a CAN log (candump -L text .log, or .asc, .blf, "
         ".csv, .trc) decoded with the DBC, one greppable line each: time, id, message, "
         "signals with units (choices by name). Frames that do not decode are shown with "

@@ -20,6 +20,7 @@ from ..gateway import Gateway, gateway_specs, open_gateway_bus, summary_lines
 from ..outputs import claim, write_atomic
 from ..reporting import fault_lines
 from ..settings import Scenario, scenario_database
+from . import COMMANDS
 from .options import WIRE_FLAGS, add_scenario_options, scenario_from_args, scenario_inputs
 
 __all__ = ["add_subparser"]
@@ -44,7 +45,7 @@ def _duration(text: str) -> float:
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "gateway",
-        help="the wire model in real time, between two buses",
+        help=COMMANDS["gateway"],
         description="Forward every frame between two python-can buses through the wire model "
         "(hilbench.wire): frame time at --bitrate, arbitration by id, --latency, --jitter, "
         "--loss, seeded, and --fault on the frames it forwards (windows from its start). Runs "

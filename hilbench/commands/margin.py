@@ -19,6 +19,7 @@ from ..pool import process_pool, running, stop_workers
 from ..reporting import margin_table
 from ..results import write_json
 from ..scenario import Scenario, check_scenario
+from . import COMMANDS
 from .options import (
     CASES_GROUPS,
     add_jobs_option,
@@ -62,8 +63,7 @@ def _tolerance(text: str) -> tuple[str, float]:
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "margin",
-        help="per controller: the largest period, latency and level resolution that still "
-        "meet the paper's criteria",
+        help=COMMANDS["margin"],
         description="For each controller, search (scan, then bisect) the largest ECU period, "
         "the largest added latency and the coarsest level resolution for which a bench run "
         "still meets the paper's design criteria (settling < 2 s, overshoot < 5 %, steady-state "

@@ -14,6 +14,7 @@ from ..dbc import load_dbc
 from ..logmetrics import LEVEL, SETPOINT, log_metrics, signal_of
 from ..logs import read_log
 from ..reporting import log_metrics_report
+from . import COMMANDS
 from .options import add_log_arguments
 
 __all__ = ["add_subparser"]
@@ -22,7 +23,7 @@ __all__ = ["add_subparser"]
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "metrics",
-        help="step metrics, the paper's verdict and traffic from any CAN log",
+        help=COMMANDS["metrics"],
         description="Decode a CAN log (candump -L text .log, or .asc, .blf, .csv, .trc) with "
         "the DBC, find the step on the setpoint (the first LevelSetpoint frame that changes "
         "Setpoint), and print the step metrics of the level on the bus, the paper's verdict, "

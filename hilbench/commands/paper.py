@@ -22,6 +22,7 @@ from ..reference import reference_metrics, reference_response
 from ..reporting import actuator_report, ecu_limits_line, paper_table
 from ..results import RunRecord, write_json
 from ..scenario import check_scenario, scenario_database
+from . import COMMANDS
 from .options import (
     CASES_GROUPS,
     add_jobs_option,
@@ -42,7 +43,7 @@ PRESET = "paper"
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "paper",
-        help="reproduce the paper's Table I through the bench",
+        help=COMMANDS["paper"],
         description="Run the paper's open loop and its five controllers through the bench and "
         "compare each with Table I and with the continuous reference. The scenario starts "
         "from the 'paper' preset (ECU and sensors every 1 ms, the task at the sample); the "

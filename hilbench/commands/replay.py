@@ -12,6 +12,7 @@ from ..outputs import claim
 from ..replay import ecu_messages, replay
 from ..scenario import scenario_database
 from ..settings import Scenario
+from . import COMMANDS
 from .options import (
     DEFAULT_OUT,
     add_scenario_options,
@@ -26,7 +27,7 @@ __all__ = ["add_subparser"]
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "replay",
-        help="replay a log's ECU inputs into the ECU and diff its output",
+        help=COMMANDS["replay"],
         description="Software-in-the-loop: send the frames of LOG the ECU receives (TankLevel, "
         "PumpSpeed, LevelSetpoint) at their recorded times into the ECU, built from the same "
         "options as `hilbench run` builds it, in virtual time; record the inputs and what the "

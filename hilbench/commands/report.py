@@ -9,6 +9,7 @@ from typing import Any
 
 from ..outputs import claim, write_atomic
 from ..report import html, junit, load_report, markdown
+from . import COMMANDS
 from .options import DEFAULT_OUT
 
 __all__ = ["add_subparser"]
@@ -17,7 +18,7 @@ __all__ = ["add_subparser"]
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "report",
-        help="a paper run as one HTML page: Table I and Figs. 4-9 beside the bench's",
+        help=COMMANDS["report"],
         description="Read a hilbench paper run (its --out folder, or its JSON) and write one "
         "self-contained HTML page: Table I (the paper, the continuous reference, the bench; "
         "each value against the design criteria, the deviations), Figs. 4-9 (the bench's "

@@ -21,6 +21,7 @@ from ..realtime import run_realtime, safe_scenario, side_files
 from ..reporting import run_report
 from ..results import RunRecord, write_json
 from ..scenario import Scenario, run_scenario, scenario_database
+from . import COMMANDS
 from .options import (
     add_output_options,
     add_scenario_options,
@@ -35,7 +36,7 @@ __all__ = ["add_subparser"]
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "run",
-        help="one step test, in virtual time or --realtime",
+        help=COMMANDS["run"],
         description="Run one step test of the pump ECU: the tester steps the setpoint once the "
         "ECU runs; the plant's level is measured from the step. Virtual time by default; "
         "--realtime runs the same nodes against the clock, each in a thread on --bus; with "

@@ -16,6 +16,7 @@ from typing import Any, get_type_hints
 from nodekit.settings import NONE, describe, leaves
 
 from ..settings import Scenario
+from . import COMMANDS
 from .options import add_scenario_options, preset_scenario, scenario_from_args, show_scenario
 
 __all__ = ["add_subparser", "fields_reference"]
@@ -24,7 +25,7 @@ __all__ = ["add_subparser", "fields_reference"]
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "scenario",
-        help="print the effective scenario (a file that reproduces the run), or every setting",
+        help=COMMANDS["scenario"],
         description="Print the scenario the options (and SCENARIO, a TOML file or a run's "
         "JSON) give, with every derived rule written out, as TOML: `hilbench run FILE` "
         "reruns it. --fields lists every setting: path, type, default, meaning.",

@@ -26,6 +26,7 @@ from ..sweep import (
     sweep_inputs,
     sweep_size,
 )
+from . import COMMANDS
 from .options import DEFAULT_OUT, add_jobs_option
 
 __all__ = ["ProgressBar", "add_subparser"]
@@ -43,7 +44,7 @@ CONFIRM_LOG_BYTES = 1e9
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "sweep",
-        help="a grid of settings for a set of controllers, in parallel",
+        help=COMMANDS["sweep"],
         description="Run a grid of bench settings ([grid] in SCENARIO.toml) for each controller "
         "([[controller]], default the paper's five), in virtual time, in parallel; one row per "
         "run in OUT/sweep.csv and OUT/sweep.jsonl, plots of each metric against each swept "

@@ -24,6 +24,7 @@ from ..reporting import tune_report
 from ..results import RunRecord, write_json
 from ..scenario import Scenario, run_scenario, slug
 from ..tune import TuneConfig, slacks, tune, with_gains
+from . import COMMANDS
 from .options import (
     add_jobs_option,
     add_output_options,
@@ -61,7 +62,7 @@ TUNE_FLAGS = (
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "tune",
-        help="PID gains that meet the criteria on this scenario's timing, verified on the bench",
+        help=COMMANDS["tune"],
         description="Search the PID gains (kp, ki, kd) that meet the design criteria (the "
         "paper's by default: settling < 2 s, overshoot < 5 %, steady-state error < 1 %) "
         "with the largest margin on the scenario as given (its ECU period and phase, wire, "

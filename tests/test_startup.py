@@ -1,0 +1,54 @@
+"""Start-up: ``hilbench --help`` builds its parser and prints the commands without importing
+the heavy libraries (numpy, scipy, matplotlib, cantools, python-can). A behaviour test, in a
+fresh interpreter, reading ``sys.modules`` after the CLI has run; no timing (the start-up
+figures come from the README's *Performance* section)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from conftest import ROOT
+
+HEAVY = ("numpy", "scipy", "matplotlib", "cantools", "can")
+
+#: Runs the CLI as ``python -m hilbench ARGS`` does, then prints (on stderr, as the last
+#: line) which of the heavy top-level packages are loaded.
+WRAPPER = f"""
+import json, runpy, sys
+sys.argv = ["hilbench", *sys.argv[1:]]
+try:
+    runpy.run_module("hilbench", run_name="__main__", alter_sys=True)
+except SystemExit:
+    pass
+print(json.dumps(sorted(m for m in {HEAVY!r} if m in sys.modules)), file=sys.stderr)
+"""
+
+
+def _run(*args: str) -> tuple[str, list[str]]:
+    proc = subprocess.run(
+        [sys.executable, "-c", WRAPPER, *args], cwd=ROOT, capture_output=True, text=True
+    )
+    return proc.stdout, json.loads(proc.stderr.splitlines()[-1])
+
+
+@pytest.mark.slow
+def test_help_lists_every_command_without_the_heavy_libraries():
+    stdout, loaded = _run("--help")
+    assert loaded == []
+    for name in ("paper", "run", "sweep", "replay", "diff"):
+        assert f"    {name} " in stdout  # its line in the commands list
+    assert "reproduce the paper's Table I" in stdout  # a command's help line, not only names
+
+
+@pytest.mark.slow
+def test_a_command_named_still_gets_all_its_options():
+    # The lazy table must not cost the named command its parser: the oracle is an option
+    # of run's (from the settings model) and one of diff's (its own), in their --help.
+    stdout, _ = _run("run", "--help")
+    assert "--ecu-period" in stdout
+    stdout, _ = _run("diff", "--help")
+    assert "A.log" in stdout and "B.log" in stdout
