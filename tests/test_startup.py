@@ -42,12 +42,8 @@ def test_help_lists_every_command_without_the_heavy_libraries():
     for name in ("paper", "run", "sweep", "replay", "diff"):
         assert f"    {name} " in stdout  # its line in the commands list
     assert "reproduce the paper's Table I" in stdout  # a command's help line, not only names
-
-
-@pytest.mark.slow
-def test_a_command_named_still_gets_all_its_options():
-    # The lazy table must not cost the named command its parser: the oracle is an option
-    # of run's (from the settings model) and one of diff's (its own), in their --help.
+    # The lazy table must not cost a named command its parser: the oracle is an option of
+    # run's (from the settings model) and diff's positionals, in their --help.
     stdout, _ = _run("run", "--help")
     assert "--ecu-period" in stdout
     stdout, _ = _run("diff", "--help")
