@@ -6,14 +6,16 @@ Each function returns lines (or one line) from a result object; the commands pri
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .logmetrics import LEVEL, SETPOINT, LogMetrics
 from .margin import PARAMETERS, MarginResult
 from .metrics import PAPER_CRITERIA, StepMetrics
 from .scenario import RunResult, Scenario
 from .traffic import losses
-from .tune import CRITERIA, TuneResult, figures, slacks
+
+if TYPE_CHECKING:
+    from .tune import TuneResult
 
 __all__ = [
     "actuator_report",
@@ -443,6 +445,10 @@ def tune_report(
 ) -> str:
     """``hilbench tune``'s text: the search, the given and the new gains' figures
     (predicted and on the bench), each criterion's slack, the new gains' margins."""
+    # Here, not at the top: .tune brings scipy.optimize (a quarter of a second), which
+    # every other command importing this module (run, paper, ...) does not use.
+    from .tune import CRITERIA, figures, slacks
+
     s = tuned.scenario
     c = result.config.criteria
     target = s.run.setpoint_m
