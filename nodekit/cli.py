@@ -22,7 +22,6 @@ import ctypes
 import ctypes.util
 import dataclasses
 import json
-import math
 import os
 import signal
 import sys
@@ -41,7 +40,7 @@ from . import settings
 from .blas import single_threaded_blas
 from .busspec import listener_note, open_bus, parse_bus_spec
 from .kerneldrops import kernel_drops
-from .oneline import OneLineParser
+from .oneline import OneLineParser, parse_number, positive_int, positive_seconds
 from .realtime import Node, RealTimeRunner, RuntimeConfig
 
 __all__ = [
@@ -51,36 +50,6 @@ __all__ = [
     "positive_int",
     "positive_seconds",
 ]
-
-
-# argparse types, one set for the node processes and the harness's command line alike:
-# argparse puts the option's name in front of the message, so each says only what is wrong.
-
-
-def parse_number(
-    text: str, convert: Callable[[str], Any], what: str, ok: Callable[[Any], bool], need: str
-) -> Any:
-    """``convert(text)`` if it is finite and ``ok``; else ``ArgumentTypeError``: "expected
-    WHAT" (not a number) or "must be NEED" (out of range)."""
-    try:
-        value = convert(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
-    if not (math.isfinite(value) and ok(value)):
-        raise argparse.ArgumentTypeError(f"must be {need}, got {text!r}")
-    return value
-
-
-def positive_seconds(text: str) -> float:
-    """argparse type: a finite number of seconds > 0."""
-    return parse_number(
-        text, float, "a number of seconds", lambda v: v > 0, "a positive number of seconds"
-    )
-
-
-def positive_int(text: str) -> int:
-    """argparse type: a whole number >= 1."""
-    return parse_number(text, int, "a whole number", lambda v: v >= 1, "at least 1")
 
 
 def _bus_spec(text: str) -> str:

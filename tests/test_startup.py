@@ -48,3 +48,12 @@ def test_help_lists_every_command_without_the_heavy_libraries():
     assert "--ecu-period" in stdout
     stdout, _ = _run("diff", "--help")
     assert "A.log" in stdout and "B.log" in stdout
+
+
+@pytest.mark.slow
+def test_a_command_without_scenario_options_helps_without_them_too():
+    # diff's options are its own (no settings model): its --help needs no numerics either,
+    # and it still lists them.
+    stdout, loaded = _run("diff", "--help")
+    assert loaded == []
+    assert "--time-tolerance" in stdout

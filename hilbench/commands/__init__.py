@@ -8,6 +8,12 @@ Lazy: ``hilbench --help`` lists the commands from this table alone, and a comman
 imported only when that command is named (its ``--help`` or its run, ``load``), so
 ``hilbench --help`` imports no numpy, scipy, matplotlib or cantools (tests/test_startup.py).
 Import nothing here but the standard library.
+
+A command's module is imported for its own ``--help`` too: keep what ``add_subparser`` needs
+light (argparse types from ``nodekit.oneline``) and import the implementation inside
+``_main``, as ``diff`` does; then ``hilbench NAME --help`` loads no numerics either. (A
+command with scenario options needs the settings model, which still imports the nodes'
+packages, and with them numpy, scipy, python-can and cantools.)
 """
 
 from importlib import import_module

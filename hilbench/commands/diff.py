@@ -7,10 +7,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from nodekit.cli import parse_number
+from nodekit.oneline import parse_number
 
-from ..dbc import load_dbc
-from ..diff import diff_logs
 from . import COMMANDS
 
 __all__ = ["add_subparser"]
@@ -60,6 +58,11 @@ def add_subparser(subparsers: Any) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
+    # Here, not at the top: they bring cantools and numpy, which `hilbench diff --help`
+    # does not need (hilbench/commands/__init__.py).
+    from ..dbc import load_dbc
+    from ..diff import diff_logs
+
     report = diff_logs(
         args.a,
         args.b,
