@@ -7,10 +7,9 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from nodekit.cli import parse_number
+from nodekit.oneline import parse_number
 
-from ..dbc import load_dbc
-from ..diff import diff_logs
+from . import COMMANDS
 
 __all__ = ["add_subparser"]
 
@@ -22,7 +21,7 @@ def _tolerance(text: str) -> float:
 def add_subparser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "diff",
-        help="compare two logs signal by signal",
+        help=COMMANDS["diff"],
         description="Compare two runs' logs: the frames of each message paired in order; per "
         "signal the first divergence (A's time), the largest deviation and when; per message "
         "the frame counts and the largest timing difference; the frames that did not decode; "
@@ -59,6 +58,11 @@ def add_subparser(subparsers: Any) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
+    # Here, not at the top: they bring cantools and numpy, which `hilbench diff --help`
+    # does not need (hilbench/commands/__init__.py).
+    from ..dbc import load_dbc
+    from ..diff import diff_logs
+
     report = diff_logs(
         args.a,
         args.b,
