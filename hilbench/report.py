@@ -134,6 +134,8 @@ def _expect(path: Path, data: dict[str, Any], option: str, command: str) -> None
 
 def _criteria(path: Path, data: dict[str, Any]) -> Criteria:
     table = data.get("criteria")
+    if not isinstance(table, dict):
+        raise ConfigError(f"{path}: criteria: expected a table, got {table!r}")
     try:
         return Criteria(**table)
     except (TypeError, ValueError) as err:
@@ -207,8 +209,18 @@ def load_report(
 
 
 def _metrics(figures: dict[str, Any] | None, initial: float = 0.0) -> StepMetrics:
-    f = {k: (math.nan if (figures or {}).get(k) is None else figures[k]) for k in FIGURES}  # type: ignore[index]
-    return StepMetrics(**f, peak=math.nan, peak_time_s=math.nan, initial=initial)
+    given = figures or {}
+    f = [math.nan if given.get(k) is None else float(given[k]) for k in FIGURES]
+    rise, settling, overshoot, steady = f
+    return StepMetrics(
+        rise_time_s=rise,
+        settling_time_s=settling,
+        overshoot_pct=overshoot,
+        steady_state=steady,
+        peak=math.nan,
+        peak_time_s=math.nan,
+        initial=initial,
+    )
 
 
 def _fmt(value: float | None, unit: str = "") -> str:
@@ -247,7 +259,7 @@ def table_rows(report: Report) -> list[dict[str, Any]]:
                     "meets": checks[src][crit] if judged else None,
                 }
             bench = cells["bench"]["value"]
-            dev = {}
+            dev: dict[str, tuple[float, float | None] | None] = {}
             for src in ("paper", "reference"):
                 other = cells[src]["value"]
                 if bench is None or other is None:
@@ -296,8 +308,8 @@ def figure_pngs(report: Report) -> list[tuple[int, str, bytes]]:
                 continue
             r = runs[name]
             t, y = report.curves[name]
-            gains = [r.get(k) or 0.0 for k in ("kp", "ki", "kd")]
-            ref = reference_response(*gains, t, open_loop=bool(r.get("open_loop")))
+            kp, ki, kd = (float(r.get(k) or 0.0) for k in ("kp", "ki", "kd"))
+            ref = reference_response(kp, ki, kd, t, open_loop=bool(r.get("open_loop")))
             curves.append((name, t, y, ref))
         if not curves:
             continue
