@@ -6,8 +6,9 @@ reference and the CLI. The nodes it drives live in ``firmware_sim`` (the pump EC
 ``pump_dbc``.
 """
 
-from importlib import import_module
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from nodekit.lazy import lazy_getattr
 
 from .errors import BenchError, BusOpenError, ConfigError, DbcError, RuntimeFault
 
@@ -33,13 +34,7 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(import_module(f".{module}", __name__), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 __version__ = "0.1.0"
