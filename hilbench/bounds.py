@@ -120,20 +120,17 @@ def check_run(nodes: Any) -> RunSize:
             f"{', '.join(fd)} {'is' if len(fd) == 1 else 'are'} CAN FD (leave the bitrate "
             "out: frames then take no time)"
         )
-    probe_s = nodes.plant.probe_period_ns * 1e-9
-    if s.run.duration_s < 2 * probe_s:
-        raise ConfigError(
-            f"run.duration_s: {s.run.duration_s:g} s after the step holds fewer than two "
-            f"samples of the true level (run.probe_period_s is {probe_s:g} s), and a step "
-            f"response needs two: make it at least {2 * probe_s:g} s"
-        )
-    level_s = nodes.plant.level_period_ns * 1e-9
-    if s.run.duration_s < 2 * level_s:
-        raise ConfigError(
-            f"run.duration_s: {s.run.duration_s:g} s after the step holds fewer than two "
-            f"level frames (the level sensor's period is {level_s:g} s), and a step "
-            f"response needs two: make it at least {2 * level_s:g} s"
-        )
+    for period_ns, what, period in (
+        (nodes.plant.probe_period_ns, "samples of the true level", "run.probe_period_s is"),
+        (nodes.plant.level_period_ns, "level frames", "the level sensor's period is"),
+    ):
+        period_s = period_ns * 1e-9
+        if s.run.duration_s < 2 * period_s:
+            raise ConfigError(
+                f"run.duration_s: {s.run.duration_s:g} s after the step holds fewer than two "
+                f"{what} ({period} {period_s:g} s), and a step response needs two: make it "
+                f"at least {2 * period_s:g} s"
+            )
     return size
 
 

@@ -794,14 +794,21 @@ def _stop_processes(procs: dict[str, subprocess.Popen[str]]) -> dict[str, dict[s
             if hasattr(signal, "SIGCONT"):
                 os.kill(proc.pid, signal.SIGCONT)
     for name, proc in procs.items():
-        try:
-            out, _ = proc.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            out, _ = proc.communicate()
-        lines = (out or "").strip().splitlines()
-        try:
-            summaries[name] = json.loads(lines[-1]) if lines else {}
-        except json.JSONDecodeError:
-            summaries[name] = {}
+        summaries[name] = last_json_line(proc)
     return summaries
+
+
+def last_json_line(proc: subprocess.Popen[str], timeout_s: float = 10.0) -> dict[str, Any]:
+    """The summary a stopping process prints as its last line of stdout ({} if it printed
+    none, or not JSON), once it has ended; killed if it takes longer than ``timeout_s``."""
+    try:
+        out, _ = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+    lines = (out or "").strip().splitlines()
+    try:
+        summary = json.loads(lines[-1]) if lines else {}
+    except json.JSONDecodeError:
+        return {}
+    return summary if isinstance(summary, dict) else {}

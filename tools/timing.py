@@ -75,7 +75,7 @@ from typing import Any
 from benchmark import cpu_model  # tools/benchmark.py, beside this script
 
 from hilbench.errors import BenchError
-from hilbench.realtime import run_realtime
+from hilbench.realtime import last_json_line, run_realtime
 from hilbench.scenario import MIN_PERIOD_S, Scenario
 from nodekit.cli import OneLineParser, positive_seconds
 
@@ -458,16 +458,7 @@ def bare_loop(row: Row, duration_s: float) -> Iterator[None]:
             proc.terminate()  # a clean stop at its next deadline, with its summary
         else:
             proc.kill()
-        try:
-            out, _ = proc.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            out, _ = proc.communicate()
-        lines = (out or "").strip().splitlines()
-        try:
-            row.floor = json.loads(lines[-1]) if lines else {}
-        except json.JSONDecodeError:
-            row.floor = {}
+        row.floor = last_json_line(proc)
 
 
 def run_one(row: Row, spec: str, duration_s: float, out: Path, *, floor: bool = True) -> None:
