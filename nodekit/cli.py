@@ -47,6 +47,7 @@ from .realtime import Node, RealTimeRunner, RuntimeConfig
 __all__ = [
     "OneLineParser",
     "node_main",
+    "node_parser",
     "parse_number",
     "positive_int",
     "positive_seconds",
@@ -66,14 +67,11 @@ def _bus_spec(text: str) -> str:
     return text
 
 
-def node_main(
-    prog: str,
-    description: str,
-    add_arguments: Callable[[argparse.ArgumentParser], None],
-    build: Callable[[argparse.Namespace, Any], Node],
-    argv: Sequence[str] | None = None,
-) -> int:
-    """Parse ``argv``, build the node, run it on the bus in real time; the exit status."""
+def node_parser(
+    prog: str, description: str, add_arguments: Callable[[argparse.ArgumentParser], None]
+) -> argparse.ArgumentParser:
+    """A node process's whole parser: the common options, then the node's own
+    (``add_arguments``). The docs' CLI reference renders it."""
     parser = OneLineParser(prog=prog, description=description)
     parser.add_argument(
         "--bus",
@@ -105,7 +103,18 @@ def node_main(
         "closes this process's stdin: how the harness starts its nodes",
     )
     add_arguments(parser)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def node_main(
+    prog: str,
+    description: str,
+    add_arguments: Callable[[argparse.ArgumentParser], None],
+    build: Callable[[argparse.Namespace, Any], Node],
+    argv: Sequence[str] | None = None,
+) -> int:
+    """Parse ``argv``, build the node, run it on the bus in real time; the exit status."""
+    args = node_parser(prog, description, add_arguments).parse_args(argv)
     try:
         choice = bus_from_args(args, args.bus, default=DEFAULT_NODE_BUS, use_config=True)
         runtime = runtime_settings(args)

@@ -14,7 +14,7 @@ import sys
 from dataclasses import dataclass
 from typing import Any
 
-from nodekit.cli import Flag, add_node_settings, node_main, node_settings
+from nodekit.cli import Flag, add_node_settings, node_main, node_parser, node_settings
 from nodekit.retired import add_retired_options
 from nodekit.settings import period, setting, validate
 
@@ -82,10 +82,16 @@ def _build(args: argparse.Namespace, db: Any) -> PlantNode:
     )
 
 
+PROG, DESCRIPTION = "plant_sim", "The pump and the tank on a CAN bus, in real time."
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The process's whole command line (the docs' CLI reference renders it)."""
+    return node_parser(PROG, DESCRIPTION, _arguments)
+
+
 def main(argv: list[str] | None = None) -> int:
-    return node_main(
-        "plant_sim", "The pump and the tank on a CAN bus, in real time.", _arguments, _build, argv
-    )
+    return node_main(PROG, DESCRIPTION, _arguments, _build, argv)
 
 
 if __name__ == "__main__":

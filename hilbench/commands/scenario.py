@@ -19,7 +19,7 @@ from ..settings import Scenario
 from . import COMMANDS
 from .options import add_scenario_options, preset_scenario, scenario_from_args, show_scenario
 
-__all__ = ["add_subparser", "fields_reference"]
+__all__ = ["FieldRow", "add_subparser", "field_rows", "fields_reference"]
 
 
 def add_subparser(subparsers: Any) -> None:
@@ -42,10 +42,20 @@ def add_subparser(subparsers: Any) -> None:
 _REQUIRED = object()
 
 
-def fields_reference(base: Scenario | None = None) -> str:
-    """One line per setting: ``path  type  (default X)  meaning``."""
+@dataclasses.dataclass(frozen=True)
+class FieldRow:
+    """One setting as ``--fields`` and the docs' settings reference show it."""
+
+    path: str  #: dotted path, ``ecu.period_s``
+    type: str  #: what a value looks like (``nodekit.settings.describe``)
+    default: str  #: ``default 0.001``, or ``required in the table``
+    doc: str  #: the field's documentation
+
+
+def field_rows(base: Scenario | None = None) -> list[FieldRow]:
+    """Every setting of the model, in order, with ``base``'s value as its default."""
     base = Scenario() if base is None else base
-    lines = []
+    rows = []
     for path, cls, f in leaves(Scenario):
         value: Any = base
         for part in path.split("."):
@@ -64,11 +74,17 @@ def fields_reference(base: Scenario | None = None) -> str:
             if value is _REQUIRED
             else f"default {NONE if value is None else getattr(value, 'value', value)!r}"
         )
-        lines.append(
-            f"{path}: {describe(get_type_hints(cls)[f.name])} ({shown})\n"
-            f"    {f.metadata.get('doc', '')}"
+        rows.append(
+            FieldRow(path, describe(get_type_hints(cls)[f.name]), shown, f.metadata.get("doc", ""))
         )
-    return "\n".join(lines) + "\n"
+    return rows
+
+
+def fields_reference(base: Scenario | None = None) -> str:
+    """One line per setting: ``path  type  (default X)  meaning``."""
+    return "".join(
+        f"{r.path}: {r.type} ({r.default})\n    {r.doc}\n" for r in field_rows(base)
+    )
 
 
 def _main(args: argparse.Namespace) -> int:
