@@ -114,7 +114,8 @@ def node_main(
     argv: Sequence[str] | None = None,
 ) -> int:
     """Parse ``argv``, build the node, run it on the bus in real time; the exit status."""
-    args = node_parser(prog, description, add_arguments).parse_args(argv)
+    parser = node_parser(prog, description, add_arguments)
+    args = parser.parse_args(argv)
     try:
         choice = bus_from_args(args, args.bus, default=DEFAULT_NODE_BUS, use_config=True)
         runtime = runtime_settings(args)

@@ -1,8 +1,9 @@
-"""The README's three example tests of the ``bench`` fixture, as a user would write them.
+"""Three example tests of the ``bench`` fixture, as a user would write them.
 
-Everything between the two marker comments is the README's fenced block, character for
-character (``tests/test_bench_fixture.py`` checks that README.md holds it); the fixture comes
-from the installed plugin (entry point ``pytest11``), not from a conftest.
+The docs' regression how-to (docs/howto/regression.md) includes everything between the two
+marker comments, and the README shows the first test as written here
+(``tests/test_bench_fixture.py`` checks both); the fixture comes from the installed plugin
+(entry point ``pytest11``), not from a conftest.
 """
 
 # bench-examples:begin

@@ -90,18 +90,28 @@ def pytester_dir(tmp_path):
     )
 
 
-def example_block() -> str:
-    """The README block the example file's marked text makes."""
+def example_code() -> str:
+    """The example file's text between its markers."""
     examples = (ROOT / "tests" / "test_bench_examples.py").read_text()
-    code = examples.split("# bench-examples:begin\n")[1].split("# bench-examples:end")[0]
-    code = code.rstrip() + "\n"  # the formatter's blank lines before the end marker aside
-    return f"<!-- bench-examples:begin -->\n```python\n{code}```\n<!-- bench-examples:end -->"
+    return examples.split("# bench-examples:begin\n")[1].split("# bench-examples:end")[0]
 
 
-def test_readme_holds_the_example_tests_as_written():
-    """README.md's block between the markers is the example file's text between its markers:
-    the examples a user copies are the ones the suite runs."""
-    assert example_block() in (ROOT / "README.md").read_text()
+def test_readme_holds_an_example_test_as_written():
+    """README.md's example (its imports and a whole test function) is the example file's
+    text: the example a user copies is one the suite runs."""
+    readme = (ROOT / "README.md").read_text()
+    block = readme.split("<!-- bench-example:begin -->\n```python\n")[1].split("```\n")[0]
+    assert "def test_" in block
+    assert block in example_code().replace("import pytest\n\n", "", 1)
+
+
+def test_the_docs_include_the_example_file_itself():
+    """The how-to page shows the three examples by including the file between its markers,
+    so it cannot hold a copy that drifts."""
+    page = (ROOT / "docs" / "howto" / "regression.md").read_text()
+    assert "```{literalinclude} ../../tests/test_bench_examples.py" in page
+    assert ':start-after: "# bench-examples:begin"' in page
+    assert ':end-before: "# bench-examples:end"' in page
 
 
 # -- time and frames ----------------------------------------------------------------------

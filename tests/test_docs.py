@@ -161,7 +161,9 @@ def _user_pages() -> list[Path]:
 
 def test_the_pages_speak_to_users():
     found = {
-        str(p.relative_to(ROOT)): sorted({m.group(0) for m in PROCESS_WORDS.finditer(p.read_text())})
+        str(p.relative_to(ROOT)): sorted(
+            {m.group(0) for m in PROCESS_WORDS.finditer(p.read_text())}
+        )
         for p in _user_pages()
     }
     assert {k: v for k, v in found.items() if v} == {}

@@ -70,7 +70,7 @@ def provenance(command: list[str]) -> str:
 
 
 def stamp_png(path: Path, command: list[str], source: str) -> None:
-    """Put the command and ``source`` into the PNG's text chunks (Pillow, which matplotlib brings)."""
+    """Put the command and ``source`` into the PNG's text chunks (Pillow: matplotlib's)."""
     from PIL import Image, PngImagePlugin
 
     with Image.open(path) as img:
@@ -90,9 +90,7 @@ def build(name: str) -> Path:
     if done.returncode != 0:
         raise SystemExit(f"{' '.join(command)}: exit status {done.returncode}\n{done.stderr}")
     line = provenance(command)
-    table = "\n".join(
-        t for t in done.stdout.rstrip().splitlines() if not t.startswith("plot: ")
-    )
+    table = "\n".join(t for t in done.stdout.rstrip().splitlines() if not t.startswith("plot: "))
     if not markdown:
         table = f"```text\n{table}\n```"
     OUT.mkdir(exist_ok=True)

@@ -82,9 +82,7 @@ def field_rows(base: Scenario | None = None) -> list[FieldRow]:
 
 def fields_reference(base: Scenario | None = None) -> str:
     """One line per setting: ``path  type  (default X)  meaning``."""
-    return "".join(
-        f"{r.path}: {r.type} ({r.default})\n    {r.doc}\n" for r in field_rows(base)
-    )
+    return "".join(f"{r.path}: {r.type} ({r.default})\n    {r.doc}\n" for r in field_rows(base))
 
 
 def _main(args: argparse.Namespace) -> int:
