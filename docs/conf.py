@@ -31,6 +31,8 @@ exclude_patterns = ["_build", "generated/*.md"]
 myst_enable_extensions = ["colon_fence", "deflist"]
 myst_heading_anchors = 3
 html_theme = "furo"
+# Option names stay as typed: no "--" turned into a dash, no curly quotes in help texts.
+smartquotes = False
 html_title = f"hilbench {release}"
 autodoc_member_order = "bysource"
 autodoc_typehints = "description"

@@ -103,6 +103,9 @@ class CliDirective(_Generated):
                 "   :func: build_parser",
                 "   :prog: hilbench",
                 f"   :path: {name}",
+                # Each help text states its default (from the settings model where it is a
+                # setting); argparse's own default would show this machine's (--jobs).
+                "   :nodefault:",
                 "",
             ]
         return out
@@ -121,6 +124,7 @@ class NodeCliDirective(_Generated):
                 f"   :module: {module}.__main__",
                 "   :func: build_parser",
                 f"   :prog: python -m {module}",
+                "   :nodefault:",
                 "",
             ]
         return out
@@ -136,7 +140,13 @@ def setting_rows() -> list[tuple[str, list[list[Any]]]]:
     for row in field_rows():
         section = row.path.rpartition(".")[0] or "(top level)"
         sections.setdefault(section, []).append(
-            [Literal(row.path), row.type, row.default, unit_of(row.path), row.doc]
+            [
+                Literal(row.path),
+                row.type,
+                row.default.removeprefix("default "),
+                unit_of(row.path),
+                row.doc,
+            ]
         )
     return list(sections.items())
 
