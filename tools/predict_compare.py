@@ -1,7 +1,7 @@
 """Prediction against the bench: the analytic prediction (``hilbench.predict``) beside a
 virtual-time run (``hilbench.scenario.run_scenario``) of the same scenario.
 
-    .venv/bin/python tools/predict_compare.py            # the README's worked cases
+    .venv/bin/python tools/predict_compare.py            # the docs' worked cases
     .venv/bin/python tools/predict_compare.py --grid     # and the grid's worst points
 
 The cases are command lines, parsed by ``hilbench``'s own parser into the scenario that
@@ -28,7 +28,7 @@ from hilbench.predict import predict, prediction_applies
 from hilbench.scenario import Scenario, run_scenario
 from hilbench.wire import WireConfig
 
-#: The README's worked cases, as the commands that run them.
+#: The docs' worked cases, as the commands that run them.
 CASES = (
     "hilbench paper",
     "hilbench paper --ecu-period 0.01",

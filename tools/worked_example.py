@@ -1,4 +1,4 @@
-"""The README's worked example: the paper's PID 12/15/3 behind a CAN bus, five ways.
+"""The docs' worked example: the paper's PID 12/15/3 behind a CAN bus, five ways.
 
     .venv/bin/python tools/worked_example.py [--out DIR]
 
