@@ -121,9 +121,17 @@ class VirtualDriver:
 
 
 class RealTimeDriver:
-    """Plant, ECU and tester in threads against the clock, a recorder fed by a notifier."""
+    """Plant, ECU and tester in threads against the clock, a recorder fed by a notifier.
+    ``external_ecu``: no ECU thread; the ECU under test is on the bus already."""
 
-    def __init__(self, nodes: BenchNodes, bus: str, listeners: Sequence[can.Listener]) -> None:
+    def __init__(
+        self,
+        nodes: BenchNodes,
+        bus: str,
+        listeners: Sequence[can.Listener],
+        *,
+        external_ecu: bool = False,
+    ) -> None:
         try:
             spec = parse_bus_spec(bus)
         except ValueError as err:
@@ -142,9 +150,10 @@ class RealTimeDriver:
         try:
             self.buses.append(open_bench_bus(spec))
             self.notifier = can.Notifier(self.buses[0], list(listeners))
-            for node in nodes.in_order():
+            here = [n for n in nodes.in_order() if not (external_ecu and n is nodes.ecu)]
+            for node in here:
                 self.buses.append(open_bench_bus(spec))
-                # One grid for all three: time 0 at the next 10 ms of the wall clock (not
+                # One grid for all: time 0 at the next 10 ms of the wall clock (not
                 # the harness's whole second: a test waits 5 ms on average, not 500).
                 self.runners.append(RealTimeRunner(node, self.buses[-1], align_s=0.01))
             self.threads = [

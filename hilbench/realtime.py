@@ -52,7 +52,6 @@ from .tester import Tester
 from .traffic import TrafficStats, losses
 
 __all__ = [
-    "ATTACH_WAIT_S",
     "STALL_PERIODS",
     "ecu_bus_spec",
     "node_commands",
@@ -61,8 +60,6 @@ __all__ = [
     "side_files",
 ]
 
-#: With ``attach``, how long to wait for the running ECU's first status frame.
-ATTACH_WAIT_S = 5.0
 #: A node has stopped stepping when none of its frames came for ``run.stall_timeout_s``
 #: or this many of its periods, whichever is longer.
 STALL_PERIODS = 5
@@ -121,6 +118,10 @@ def run_realtime(
     own processes (``python -m plant_sim``, ``python -m firmware_sim``), as on a bench.
     ``attach``: the plant and the ECU are already running on ``bus`` (someone started
     them); only the tester and the recorder run here, and the nodes' own settings apply.
+    ``scenario.run.external_ecu``: the ECU alone is already on ``bus`` (a real ECU, another
+    process): the plant runs here as a process, the tester waits up to
+    ``scenario.run.ecu_wait_s`` for the ECU's first EcuStatus frame, and ``result.ecu`` says
+    what its frames showed (its period from their intervals, its states), not its counters.
     With ``scenario.wire`` the ECU runs on ``ecu_bus`` (see ``ecu_bus_spec``) and a gateway
     in this process joins it to ``bus`` through the wire model; ``result.wire`` has its
     stats (the virtual-time ``wire`` dict's keys, and the gateway's delays).
@@ -155,17 +156,24 @@ def run_realtime(
             "bus hilbench is the virtual-time bus: use virtual[:CHANNEL] in real time"
         )
     single_threaded_blas()  # the node threads here: no spinning BLAS threads beside them
-    if attach and spec.interface == "virtual":
+    external = scenario.run.external_ecu
+    if attach and external:
         raise ConfigError(
-            f"--attach: bus {spec} is python-can's virtual bus, which only this process "
+            "--attach with run.external_ecu (--external-ecu): --attach expects the plant "
+            "and the ECU on the bus already; --external-ecu runs the plant here: give one"
+        )
+    elsewhere = "--attach" if attach else "--external-ecu" if external else None
+    if elsewhere is not None and spec.interface == "virtual":
+        raise ConfigError(
+            f"{elsewhere}: bus {spec} is python-can's virtual bus, which only this process "
             "sees; nodes started elsewhere need a shared bus (socketcan:IFACE, remote:ws://...)"
         )
-    if attach and unsafe_ideal_ecu:
+    if elsewhere is not None and unsafe_ideal_ecu:
         raise ConfigError(
-            f"{UNSAFE_OPTION} with --attach: the attached ECU's settings are its own "
+            f"{UNSAFE_OPTION} with {elsewhere}: the ECU on the bus has settings of its own "
             f"(start it with python -m firmware_sim {UNSAFE_OPTION})"
         )
-    if not attach and not unsafe_ideal_ecu:
+    if elsewhere is None and not unsafe_ideal_ecu:
         scenario = safe_scenario(scenario)
     check_scenario(scenario)  # a run over its bounds: refused before any node starts
     fd = sorted(m.name for m in scenario_database(scenario).messages if m.is_fd)
@@ -182,12 +190,12 @@ def run_realtime(
     ecu_spec = None
     if scenario.wire is not None or scenario.faults:
         what = "--bitrate/--latency/--jitter/--loss" if scenario.wire is not None else "--fault"
-        if attach:
+        if elsewhere is not None:
             raise ConfigError(
-                f"--attach with {'wire options' if scenario.wire else '--fault'}: the nodes "
-                "run elsewhere; start "
+                f"{elsewhere} with {'wire options' if scenario.wire else '--fault'}: the "
+                "ECU runs elsewhere; start "
                 "`hilbench gateway --from ECU_BUS --to PLANT_BUS ...` between "
-                "them and attach to the plant's bus"
+                f"them and {'attach to' if attach else 'run on'} the plant's bus"
             )
         ecu_spec = ecu_bus_spec(spec, ecu_bus, because=what)
         _gateway_faults(scenario, scenario_database(scenario))  # a bad fault: before the run
@@ -436,26 +444,31 @@ def _run_with_processes(
     ecu_spec: BusSpec | None = None,
     unsafe_ideal_ecu: bool = False,
 ) -> RunResult:
-    """Plant and ECU as processes (started here, or already running with ``attach``); tester
-    and recorder here. The plant's true level is in another process, so the metrics are
-    those of the level on the bus. ``ecu_spec``: the ECU's process on that bus, joined to
+    """Plant and ECU as processes (started here, or already running with ``attach``; with
+    ``scenario.run.external_ecu`` the plant only, the ECU already on the bus); tester and
+    recorder here. The plant's true level is in another process, so the metrics are those
+    of the level on the bus. ``ecu_spec``: the ECU's process on that bus, joined to
     ``spec`` by a gateway thread here."""
+    external = scenario.run.external_ecu
+    ecu_here = not attach and not external
     # The SecOC key: the one given (file, environment), else one for this run only, which
-    # the node processes get through their environment (never a command line).
-    key = bench_key(scenario, realtime=True, generate=not attach)
+    # the node processes get through their environment (never a command line). An ECU not
+    # started here has a key of its own: the harness must be given the same one.
+    key = bench_key(scenario, realtime=True, generate=ecu_here)
     nodes = build_nodes(scenario, key=key)  # checks the settings; the tester runs here
     if scenario.dbc.resolutions and dbc_file is None and not attach:
         dbc_file = write_dbc(nodes.db, log_path.with_suffix(".dbc"))
     tester = nodes.tester
-    # Attached nodes outlive a session: the commands go on from the last session's freshness
-    # (the ECU refuses any not newer than the last it took, as replays).
-    freshness_file = freshness_state_path(key) if attach else None
+    # An ECU not started here outlives a session: the commands go on from the last
+    # session's freshness (the ECU refuses any not newer than the last it took, as replays).
+    freshness_file = None if ecu_here else freshness_state_path(key)
     if freshness_file is not None:
         tester.setpoint_codec.freshness = load_freshness(freshness_file)
-    # Attached, the ECU's period is its own: the traffic's median interval stands for it.
+    # An ECU not started here has a period of its own: the traffic's median interval
+    # stands for it.
     traffic = (
         TrafficStats(nodes.db)
-        if attach
+        if not ecu_here
         else TrafficStats(
             nodes.db, ecu_period_s=nodes.ecu.period_s, ecu_phase_s=nodes.scenario.ecu.phase_s
         )
@@ -482,7 +495,7 @@ def _run_with_processes(
     try:
         if not attach:  # another bench's nodes on the bus: refuse, before starting ours
             for s in (spec, *([ecu_spec] if ecu_spec is not None else [])):
-                _refuse_busy_bus(s, nodes, scenario.run.busy_listen_s)
+                _refuse_busy_bus(s, nodes, scenario.run.busy_listen_s, ecu_expected=external)
         listen = open_bench_bus(spec)
         buses.append(listen)
         notifier = can.Notifier(listen, [recorder, watch])
@@ -528,6 +541,7 @@ def _run_with_processes(
         spec,
         ecu_spec,
         attach=attach,
+        watch=watch,
     )
     result.faults = faults
     result.timing["kernel_drops"] = drops
@@ -593,7 +607,8 @@ def _process_commands(
     unsafe_ideal_ecu: bool = False,
 ) -> dict[str, list[str]]:
     """The node processes to start, by name: the plant and the ECU on ``spec`` (none when
-    attached: they run already), the ECU on ``ecu_spec`` instead when a gateway joins it.
+    attached: they run already; the plant only with ``scenario.run.external_ecu``), the ECU
+    on ``ecu_spec`` instead when a gateway joins it.
     Each ``--supervised``: it stops when this process dies."""
 
     def on(bus: BusSpec) -> dict[str, list[str]]:
@@ -606,16 +621,25 @@ def _process_commands(
         )
 
     commands = {} if attach else on(spec)
-    if ecu_spec is not None:
+    if scenario.run.external_ecu:
+        commands.pop("ecu", None)  # it is on the bus already
+    elif ecu_spec is not None:
         commands["ecu"] = on(ecu_spec)["ecu"]
     return {name: [*cmd, "--supervised"] for name, cmd in commands.items()}
 
 
-def _refuse_busy_bus(spec: BusSpec, nodes: BenchNodes, listen_s: float) -> None:
+def _refuse_busy_bus(
+    spec: BusSpec, nodes: BenchNodes, listen_s: float, *, ecu_expected: bool = False
+) -> None:
     """Listen ``listen_s`` on ``spec``; a ``BusBusyError`` naming the frames heard if any
     is one of the bench's DBC (another bench's nodes run there: a second ECU and plant
-    beside this run's would double every frame and fight over the tank)."""
-    ids = {m.frame_id: m.name for m in nodes.db.messages}
+    beside this run's would double every frame and fight over the tank). ``ecu_expected``:
+    the ECU's own frames are the ECU under test (``run.external_ecu``), not refused."""
+    ids = {
+        m.frame_id: m.name
+        for m in nodes.db.messages
+        if not (ecu_expected and m.senders and all(s == "ECU" for s in m.senders))
+    }
     heard: dict[str, int] = {}
     bus = open_bench_bus(spec)
     try:
@@ -632,13 +656,19 @@ def _refuse_busy_bus(spec: BusSpec, nodes: BenchNodes, listen_s: float) -> None:
         raise BusBusyError(
             f"bus {spec} is in use: another bench's nodes are on it ({frames} in "
             f"{listen_s:g} s, run.busy_listen_s): stop them, or test them with --attach"
+            + (" (--external-ecu expects only the ECU's frames)" if ecu_expected else "")
         )
 
 
 class _FrameWatch(can.Listener):
     """When each node's frames last arrived (the harness's monotonic clock), to tell a node
     that stopped stepping (frozen by SIGSTOP, starved) from one that runs: by the DBC's
-    senders, ECU (MotorVoltage, EcuStatus, ...) and PLANT (TankLevel, PumpSpeed)."""
+    senders, ECU (MotorVoltage, EcuStatus, ...) and PLANT (TankLevel, PumpSpeed). It also
+    keeps the ECU's states as its EcuStatus frames said them (``ecu_observed``): what the
+    run knows of an ECU it did not start."""
+
+    #: The most state changes kept (an ECU flapping between states all run long).
+    MAX_STATES = 64
 
     def __init__(self, nodes: BenchNodes, scenario: Scenario, *, attach: bool) -> None:
         self.sender = {
@@ -650,10 +680,14 @@ class _FrameWatch(can.Listener):
         self.started = time.monotonic()
         resolved = nodes.scenario
         levels = [p for p in resolved.sensor_periods_s() if p is not None]
+        ecu_here = not attach and not scenario.run.external_ecu
         periods = {
-            "ecu": None if attach else nodes.ecu.period_s,
+            "ecu": nodes.ecu.period_s if ecu_here else None,
             "plant": None if attach or not levels else min(levels),
         }
+        self._status = nodes.db.get_message_by_name("EcuStatus")
+        #: (state, s from the watch's start) at each change of EcuStatus.State
+        self.states: list[tuple[str, float]] = []
         floor = scenario.run.stall_timeout_s
         self.timeout_s = {
             n: max(floor, STALL_PERIODS * p) if p is not None else floor for n, p in periods.items()
@@ -668,6 +702,26 @@ class _FrameWatch(can.Listener):
             now = time.monotonic()
             self.first.setdefault(node, now)
             self.last[node] = now
+            if msg.arbitration_id == self._status.frame_id:
+                self._note_state(msg, now)
+
+    def _note_state(self, msg: can.Message, now: float) -> None:
+        try:
+            state = str(self._status.decode(msg.data, decode_choices=True)["State"])
+        except Exception:  # a garbled frame says no state
+            return
+        if (not self.states or self.states[-1][0] != state) and len(self.states) < self.MAX_STATES:
+            self.states.append((state, round(now - self.started, 6)))
+
+    def ecu_observed(self) -> dict[str, Any]:
+        """What the bus showed of the ECU, JSON-ready: when its first frame came (s from
+        the watch's start, None: never), and each state its EcuStatus frames said, with
+        when it was first said."""
+        first = self.first.get("ecu")
+        return {
+            "first_frame_s": None if first is None else round(first - self.started, 6),
+            "states": [{"state": st, "at_s": t} for st, t in self.states],
+        }
 
     def stalled(self) -> tuple[str, float, float] | None:
         """(node, when its last frame came, how long ago) of a node that has sent before
@@ -690,14 +744,16 @@ def _drive_tester(
     watch: _FrameWatch | None = None,
 ) -> None:
     """Run the tester's runner in a thread until the step plus the run's duration, looking
-    every 0.2 s at the node processes: a ``BusOpenError`` if one stopped, or (attached) if
-    no ECU answered within ``ATTACH_WAIT_S``; a ``NodeStalledError`` if ``watch`` says a
-    node's frames stopped; the run gives up after a minute without the ECU running."""
+    every 0.2 s at the node processes: a ``BusOpenError`` if one stopped, or (an ECU not
+    started here: attached, external) if no ECU answered within ``run.ecu_wait_s``; a
+    ``NodeStalledError`` if ``watch`` says a node's frames stopped; the run gives up after
+    a minute without the ECU running."""
 
     def end() -> float:  # the step may wait for the ECU to come up and run
         start = tester.step_time_s if tester.step_time_s is not None else 1e9
         return start + scenario.run.duration_s
 
+    external = scenario.run.external_ecu
     thread = threading.Thread(target=runner.run, kwargs={"until_s": end}, daemon=True)
     thread.start()
 
@@ -717,7 +773,11 @@ def _drive_tester(
             runner.stop.set()
             thread.join(timeout=5)
             frozen = procs.get(node)
-            who = f"{node} process (pid {frozen.pid})" if frozen else f"attached {node}"
+            who = (
+                f"{node} process (pid {frozen.pid})"
+                if frozen
+                else f"{'attached' if attach else 'external'} {node}"
+            )
             raise NodeStalledError(
                 f"{who} stopped stepping: no {watch.frames[node]} frame since "
                 f"{last_s:.2f} s into the run, {silent_s:.2f} s ago (limit "
@@ -727,16 +787,19 @@ def _drive_tester(
     while thread.is_alive():
         thread.join(timeout=0.2)
         check_processes()
+        elsewhere = "--attach" if attach else "--external-ecu" if external else None
+        wait_s = scenario.run.ecu_wait_s
         if (
-            attach
+            elsewhere is not None
             and tester.status_frames == 0
-            and runner.stats.steps * tester.period_ns > ATTACH_WAIT_S * 1e9
+            and runner.stats.steps * tester.period_ns > wait_s * 1e9
         ):
             runner.stop.set()
             thread.join(timeout=5)
             raise BusOpenError(
-                f"--attach: no ECU on {spec}: no EcuStatus frame in {ATTACH_WAIT_S:g} s (start "
-                f"python -m firmware_sim --bus {spec} first, or leave out --attach)"
+                f"{elsewhere}: no ECU on {spec}: no EcuStatus frame in {wait_s:g} s "
+                f"(run.ecu_wait_s): start the ECU on it first (the bench's: python -m "
+                f"firmware_sim --bus {spec}), or leave out {elsewhere}"
             )
         if tester.step_time_s is None and runner.stats.steps > 600:
             runner.stop.set()  # a minute without the ECU running
@@ -757,9 +820,12 @@ def _process_run_result(
     ecu_spec: BusSpec | None,
     *,
     attach: bool,
+    watch: _FrameWatch,
 ) -> RunResult:
     """The result of a run with node processes: the step's time on the tester's wall clock,
-    the tester's timing and the processes' own (from their summaries), their counters."""
+    the tester's timing and the processes' own (from their summaries), their counters. An
+    external ECU's counters are its own: ``result.ecu`` says what its frames showed."""
+    external = scenario.run.external_ecu
     tester = nodes.tester
     if tester.step_time_s is None:
         raise ConfigError(f"{scenario.label}: the ECU never reached RUN, so no step was applied")
@@ -769,6 +835,7 @@ def _process_run_result(
         "bus": str(spec),
         **({"ecu_bus": str(ecu_spec), "recorded_side": "plant"} if ecu_spec is not None else {}),
         "attached": attach,
+        **({"external_ecu": True} if external else {}),
         "runners": {
             "tester": runner.stats.to_dict(),
             **{k: v.get("timing", {}) for k, v in summaries.items()},
@@ -779,6 +846,9 @@ def _process_run_result(
     }
     result = collect_result(nodes.scenario, nodes, recorder, t_step=t_step_wall, timing=timing)
     result.ecu = summaries.get("ecu", {}).get("counters") or {}
+    if external:
+        observed = {"period_s": timing["ecu_period_s"], **watch.ecu_observed()}
+        result.ecu = {"external": True, "observed": observed}
     result.plant = summaries.get("plant", {}).get("counters") or {}
     result.wire = wire
     return result

@@ -164,6 +164,11 @@ def commands_refused_line(ecu: dict[str, Any]) -> str | None:
     return f"commands refused by the ECU: {', '.join(parts)}; {accepted} accepted"
 
 
+def _ecu_elsewhere(result: RunResult) -> bool:
+    """The run's ECU was not started by it (attached, external): its figures are its frames'."""
+    return bool(result.timing.get("attached") or result.timing.get("external_ecu"))
+
+
 def run_report(
     result: RunResult,
     realtime: bool,
@@ -172,7 +177,7 @@ def run_report(
     period = result.timing.get("ecu_period_s") or result.scenario.ecu.period_s or 0
     lines = [
         f"hilbench run: {result.scenario.label}, ECU period "
-        f"{period * 1e3:g} ms{' (from its frames)' if result.timing.get('attached') else ''}, "
+        f"{period * 1e3:g} ms{' (from its frames)' if _ecu_elsewhere(result) else ''}, "
         f"{'real time on ' + result.timing['bus'] if realtime else 'virtual time'}"
     ]
     measured = [("bus level", result.bus)]

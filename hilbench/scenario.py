@@ -233,9 +233,14 @@ def bench_key(scenario: Scenario, *, realtime: bool, generate: bool = True) -> b
     if key is not None:
         return key
     if not generate:
+        who, their = (
+            ("the external ECU (run.external_ecu)", "it was")
+            if scenario.run.external_ecu
+            else ("the running nodes", "they were")
+        )
         raise ConfigError(
-            f"no SecOC key for the running nodes: give ecu.key_file (--key-file FILE) or "
-            f"${secoc.KEY_ENV}, the key they were started with"
+            f"no SecOC key for {who}: give ecu.key_file (--key-file FILE) or "
+            f"${secoc.KEY_ENV}, the key {their} started with"
         )
     return os.urandom(secoc.KEY_BYTES)
 
@@ -296,6 +301,11 @@ def check_scenario(scenario: Scenario) -> RunSize:
 def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
     """Run ``scenario`` in virtual time, writing its candump log to ``log_path``; a run
     over its bounds (``check_scenario``) is refused before it starts."""
+    if scenario.run.external_ecu:
+        raise ConfigError(
+            "run.external_ecu (--external-ecu): an ECU on a bus runs against the clock; "
+            "virtual time runs the bench's own: add --realtime, or leave it out"
+        )
     nodes = build_nodes(scenario)
     try:
         check_run(nodes)

@@ -143,6 +143,19 @@ class RunConfig:
         check=positive,
     )
 
+    external_ecu: bool = setting(
+        False,
+        "real time: the ECU under test is not started here but is already on the bus (a "
+        "real ECU, another process); the plant and the tester run here. Its settings are "
+        "its own: of [ecu], only key_file (the key it was started with) applies",
+    )
+    ecu_wait_s: float = setting(
+        5.0,
+        "real time, an ECU not started here (run.external_ecu, --attach): how long the "
+        "tester waits for its first EcuStatus frame before giving up, s",
+        check=positive,
+    )
+
     max_frames: int = setting(
         MAX_FRAMES,
         "the most frames a run may send; a longer "

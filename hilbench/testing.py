@@ -50,10 +50,10 @@ import pump_dbc
 from .bench_drivers import STOPPED, RealTimeDriver, VirtualDriver
 from .bench_frames import Expectation, Frame, FrameLog, encode_frame
 from .dbc import message_named, qualified_signal
-from .errors import ConfigError
+from .errors import BusOpenError, ConfigError
 from .faults import Fault, parse_fault
 from .metrics import StepMetrics, step_metrics
-from .realtime import safe_scenario
+from .realtime import freshness_state_path, load_freshness, safe_scenario, save_freshness
 from .recorder import Recorder
 from .scenario import BenchNodes, Scenario, bench_key, build_nodes, slug
 from .settings import PRESETS, RENAMED
@@ -102,6 +102,7 @@ def _bench_scenario(
     realtime: bool,
     sections: dict[str, Any],
     settings: Mapping[str, Any] | Iterable[tuple[str, Any]],
+    external_ecu: bool = False,
 ) -> Scenario:
     """The scenario ``bench.start`` runs (see there), or a ``ConfigError`` saying why not."""
     if scenario is None:
@@ -116,10 +117,17 @@ def _bench_scenario(
             f"bench.start: {driven[0]} is the test's to drive: call "
             "bench.set_setpoint(...) and bench.advance(...)"
         )
+    if external_ecu:
+        pairs.append(("run.external_ecu", True))
     try:
         scenario = replace(scenario, **sections).with_settings(pairs)
     except (TypeError, ValueError, ConfigError) as err:
         raise ConfigError(f"bench.start: {err}") from None
+    if scenario.run.external_ecu and not realtime:
+        raise ConfigError(
+            "bench.start: an external ECU runs against the clock: "
+            "bench.start(realtime=True, bus=..., external_ecu=True)"
+        )
     if realtime and scenario.faults:
         raise ConfigError("bench.start: faults are virtual time only (hilbench.faults)")
     if realtime and scenario.wire is not None:
@@ -136,7 +144,8 @@ def _bench_nodes(scenario: Scenario, realtime: bool) -> tuple[Scenario, BenchNod
     bus is per process, by name)."""
     if not realtime:
         scenario = scenario.with_settings([("run.channel", f"hilbench-bench-{next(_channels)}")])
-    key = bench_key(scenario, realtime=realtime)
+    # An external ECU was started with a key of its own: the bench must be given it.
+    key = bench_key(scenario, realtime=realtime, generate=not scenario.run.external_ecu)
     nodes = build_nodes(scenario, key=key)
     nodes.tester = Tester(
         nodes.db,
@@ -179,6 +188,7 @@ class Bench:
         self._codecs: dict[str, pump_dbc.FrameCodec] = {}
         self._now_ns = 0
         self._runs = 0
+        self._freshness_file: Path | None = None
         self.scenario: Scenario | None = None
 
     # -- starting and stopping -------------------------------------------------------------
@@ -192,6 +202,7 @@ class Bench:
         bus: str = "virtual:hilbench-bench",
         settings: Mapping[str, Any] | Iterable[tuple[str, Any]] = (),
         unsafe_ideal_ecu: bool = False,
+        external_ecu: bool = False,
         **sections: Any,
     ) -> Self:
         """Build the nodes and start at t = 0, the setpoint at ``run.setpoint_before_m``
@@ -203,9 +214,25 @@ class Bench:
         last. Starting again stops the run before (its log stays) and begins a new one at
         t = 0. In real time the ECU is safe by default, as ``hilbench run --realtime``'s
         (``hilbench.realtime.safe_scenario``: its output limits, tank and high-high left
-        unset are 0..24 V, 3 m, 1.9 m); ``unsafe_ideal_ecu=True`` keeps the ideal ECU."""
-        scenario = _bench_scenario(scenario, realtime, sections, settings)
-        if realtime and not unsafe_ideal_ecu:
+        unset are 0..24 V, 3 m, 1.9 m); ``unsafe_ideal_ecu=True`` keeps the ideal ECU.
+
+        ``external_ecu=True`` (the setting ``run.external_ecu``; real time only): the ECU
+        under test is not built here but is already on ``bus`` (a real ECU, another
+        process): the bench runs the plant and the tester, and returns once the ECU's first
+        EcuStatus frame has come (a ``BusOpenError`` naming the bus if none comes within
+        ``run.ecu_wait_s``, 5 s). Its settings are its own (of ``ecu``, only ``key_file``
+        applies: the key it was started with, else ``$HILBENCH_SECOC_KEY``), and
+        ``bench.ecu`` has nothing to show: read it from the bus (``bench.state``,
+        ``bench.signal``). The command freshness goes on from the last bench's on the
+        same key (``hilbench.realtime.freshness_state_path``): the ECU refuses older ones."""
+        scenario = _bench_scenario(scenario, realtime, sections, settings, external_ecu)
+        external = scenario.run.external_ecu
+        if external and unsafe_ideal_ecu:
+            raise ConfigError(
+                "bench.start: unsafe_ideal_ecu with an external ECU: its settings are its own "
+                "(start it with python -m firmware_sim --unsafe-ideal-ecu)"
+            )
+        if realtime and not unsafe_ideal_ecu and not external:
             scenario = safe_scenario(scenario)
         self.stop()
         scenario, nodes = _bench_nodes(scenario, realtime)
@@ -220,15 +247,31 @@ class Bench:
         self._recorder = Recorder(log, nodes.db.get_message_by_name("TankLevel"))
         listeners = [self._recorder, self._frames]
         try:
+            if external:
+                self._freshness_file = freshness_state_path(nodes.tester.setpoint_codec.key)
+                nodes.tester.setpoint_codec.freshness = load_freshness(self._freshness_file)
             if realtime:
-                self._realtime = RealTimeDriver(nodes, bus, listeners)
+                self._realtime = RealTimeDriver(nodes, bus, listeners, external_ecu=external)
                 self._frames.offset_s = self._realtime.wall0_s
+                if external:
+                    self._wait_for_ecu(bus, scenario.run.ecu_wait_s)
             else:
                 self._virtual = VirtualDriver(nodes, scenario, listeners, scenario.faults)
         except BaseException:
             self.stop()
             raise
         return self
+
+    def _wait_for_ecu(self, bus: str, wait_s: float) -> None:
+        """Until the external ECU's first EcuStatus frame; a ``BusOpenError`` naming the bus
+        and the frame after ``wait_s`` of the wall clock without one."""
+        assert self._realtime is not None
+        status = self.db.get_message_by_name("EcuStatus")
+        if self._realtime.poll(wait_s, lambda: self._frames.latest(status)) is None:
+            raise BusOpenError(
+                f"bench.start: no ECU on {bus}: no EcuStatus frame in {wait_s:g} s "
+                "(run.ecu_wait_s): start the ECU on that bus first"
+            )
 
     def inject(self, spec: str | Fault) -> None:
         """Add a fault (a ``hilbench.faults`` spec, e.g. ``"drop:TankLevel@2-"``) before time
@@ -264,6 +307,12 @@ class Bench:
                 errors.append(err)
         if self._nodes is not None:
             self._nodes.truth.close()
+        if self._freshness_file is not None and self._nodes is not None:
+            freshness_file, self._freshness_file = self._freshness_file, None
+            try:  # where the next bench on this ECU goes on from
+                save_freshness(freshness_file, self._nodes.tester.setpoint_codec.freshness)
+            except BaseException as err:
+                errors.append(err)
         if errors:
             raise errors[0]
 
@@ -310,6 +359,11 @@ class Bench:
         """The ``PumpEcu`` running now (a restarted one after a ``silence`` fault): its
         ``counters``, ``state``, ``pid``."""
         nodes = self._require()
+        if self.scenario is not None and self.scenario.run.external_ecu:
+            raise ConfigError(
+                "bench.ecu: the ECU is external, its state is its own: read it from the bus "
+                "(bench.state, bench.signal('EcuStatus.FaultRxAuth'), bench.frames(...))"
+            )
         if self._virtual is not None:
             return self._virtual.ecu()
         return nodes.ecu

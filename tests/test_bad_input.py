@@ -453,6 +453,28 @@ CASES: list[tuple[str, list[str], str]] = [
     (HB, ["run", "--resolution", "Levl=0.001"], "Levl"),
     (HB, ["run", "--kd", "nan"], "kd"),
     (HB, ["run", "--attach"], "--attach"),
+    # -- an ECU already on the bus (--external-ecu) ------------------------------------
+    (HB, ["run", "--external-ecu"], "--external-ecu (run.external_ecu)"),
+    (HB, ["run", "--set", "run.external_ecu=true"], "the ECU on the bus runs against the clock"),
+    (HB, ["run", "--realtime", "--external-ecu"], "--external-ecu: name the bus"),
+    (HB, ["run", "--realtime", "--external-ecu", "--bus", "virtual:x"], "virtual bus"),
+    (HB, ["run", "--ecu-wait", "0"], "--ecu-wait: must be"),
+    (HB, ["run", "--set", "run.ecu_wait_s=soon"], "run.ecu_wait_s: expected a number"),
+    (
+        HB,
+        ["run", "--realtime", "--external-ecu", "--attach", "--bus", "remote:ws://x/"],
+        "--attach with run.external_ecu",
+    ),
+    (
+        HB,
+        ["run", "--realtime", "--external-ecu", "--unsafe-ideal-ecu", "--bus", "remote:ws://x/"],
+        "--unsafe-ideal-ecu with --external-ecu",
+    ),
+    (
+        HB,
+        ["run", "--realtime", "--external-ecu", "--latency", "0.01", "--bus", "remote:ws://x/"],
+        "--external-ecu with wire options",
+    ),
     (HB, ["run", "--ecu-bus", "virtual:x"], "--ecu-bus"),
     (HB, ["run", "--ecu-model-check", "0"], "--ecu-model-check"),
     (HB, ["run", "--pump-timeout", "never"], "--pump-timeout"),

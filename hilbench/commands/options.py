@@ -152,6 +152,15 @@ QUANTISATION_FLAGS = (
         Flag("--noise-seed", ("sensors.level.seed",), "N"),
     ),
 )
+#: ``hilbench run --realtime`` against an ECU that is already on the bus (only run takes
+#: them: the other commands run the bench's own ECU).
+EXTERNAL_ECU_FLAGS = (
+    "the ECU under test (real time)",
+    (
+        Flag("--external-ecu", ("run.external_ecu",), const=True),
+        Flag("--ecu-wait", ("run.ecu_wait_s",), "SECONDS"),
+    ),
+)
 ALL_GROUPS = (
     RUN_FLAGS,
     GAIN_FLAGS,

@@ -24,6 +24,8 @@ from ..results import RunRecord, write_json
 from ..scenario import Scenario, run_scenario, scenario_database
 from . import COMMANDS
 from .options import (
+    ALL_GROUPS,
+    EXTERNAL_ECU_FLAGS,
     add_output_options,
     add_scenario_options,
     scenario_from_args,
@@ -35,6 +37,8 @@ __all__ = ["add_subparser"]
 
 #: The real-time bus when nothing names one: python-can's virtual bus, in this process.
 DEFAULT_REALTIME_BUS = "virtual:hilbench-rt"
+#: run's scenario options: every command's, and those of an ECU already on the bus.
+RUN_GROUPS = (*ALL_GROUPS, EXTERNAL_ECU_FLAGS)
 
 
 def add_subparser(subparsers: Any) -> None:
@@ -47,7 +51,7 @@ def add_subparser(subparsers: Any) -> None:
         "wire options the ECU is on a bus of its own (--ecu-bus) behind a gateway that runs "
         "the wire model.",
     )
-    add_scenario_options(p, base=Scenario(), positional=True)
+    add_scenario_options(p, base=Scenario(), positional=True, groups=RUN_GROUPS)
     r = p.add_argument_group("real time")
     lo, hi = SAFE_LIMITS_V
     r.add_argument(
@@ -99,9 +103,12 @@ def add_subparser(subparsers: Any) -> None:
 
 def _prediction(scenario: Scenario, attach: bool) -> tuple[StepMetrics | None, str | None]:
     """The exact discrete-time prediction of the run (``hilbench.predict``) and, where it
-    does not apply, why. Attached runs have no scenario of their own to predict."""
+    does not apply, why. Attached runs, and runs against an external ECU, have no ECU
+    settings of their own to predict."""
     if attach:
         return None, "attached to nodes whose settings are their own"
+    if scenario.run.external_ecu:
+        return None, "the ECU is external: its settings are its own"
     reason = prediction_applies(scenario)
     return (None, reason) if reason else (predict_metrics(scenario), None)
 
@@ -118,7 +125,7 @@ def _say_listeners(*specs: str | None) -> None:
             print(f"hilbench run: {note}", file=sys.stderr)
 
 
-def _choose_buses(args: argparse.Namespace, bus_flags: list[str]) -> None:
+def _choose_buses(args: argparse.Namespace, bus_flags: list[str], *, external: bool) -> None:
     """``args.bus`` and ``args.ecu_bus`` as specs, from ``--bus``/``--ecu-bus`` or python-can's
     options; the plant's bus from python-can's environment and config file if neither names
     it (said on stderr), else ``DEFAULT_REALTIME_BUS``."""
@@ -139,6 +146,8 @@ def _choose_buses(args: argparse.Namespace, bus_flags: list[str]) -> None:
     assert choice is not None  # there is a default
     if args.attach and args.bus is None and not bus_flags and choice.note is None:
         raise ConfigError("--attach: name the bus the nodes run on with --bus SPEC or -i/-c")
+    if external and args.bus is None and not bus_flags and choice.note is None:
+        raise ConfigError("--external-ecu: name the bus the ECU is on with --bus SPEC or -i/-c")
     if choice.note is not None:
         print(f"hilbench run: {choice.note}", file=sys.stderr)
     args.bus = str(choice.spec)
@@ -146,8 +155,9 @@ def _choose_buses(args: argparse.Namespace, bus_flags: list[str]) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
-    scenario = scenario_from_args(args)
-    if args.realtime and not args.attach and not args.unsafe_ideal_ecu:
+    scenario = scenario_from_args(args, groups=RUN_GROUPS)
+    external = scenario.run.external_ecu
+    if args.realtime and not args.attach and not external and not args.unsafe_ideal_ecu:
         scenario = safe_scenario(scenario)  # what the run gets: the report and JSON say so
     if args.show_scenario:
         return show_scenario(scenario, "run")
@@ -171,14 +181,21 @@ def _main(args: argparse.Namespace) -> int:
         )
     if args.attach and not args.realtime:
         raise ConfigError("--attach joins nodes running against the clock: add --realtime")
+    if external and not args.realtime:
+        raise ConfigError(
+            "--external-ecu (run.external_ecu): the ECU on the bus runs against the clock: "
+            "add --realtime"
+        )
     if args.realtime:
-        _choose_buses(args, bus_flags)
+        _choose_buses(args, bus_flags, external=external)
     else:
         args.bus = DEFAULT_REALTIME_BUS
     if args.realtime:
         _say_listeners(args.bus, args.ecu_bus)
     if args.attach:
         scenario = scenario.with_settings([("name", "attached ECU")])
+    elif external and scenario.name is None:  # a name from gains it does not have
+        scenario = scenario.with_settings([("name", "external ECU")])
     out: Path = args.out
     json_path: Path = args.json or out / "run.json"
     log = out / ("realtime.log" if args.realtime else "virtual.log")
@@ -221,13 +238,14 @@ def _main(args: argparse.Namespace) -> int:
         json_path.parent,
         prediction=predicted,
         prediction_reason=why_not,
-        attached=args.attach,
+        attached=args.attach or external,
         realtime=args.realtime,
     )
     mode = {
         "realtime": args.realtime,
         "bus": args.bus if args.realtime else None,
         "attach": args.attach,
+        **({"ecu": "external"} if external else {}),
         **(
             {"variant_dbc": os.path.relpath(variant.resolve(), json_path.parent.resolve())}
             if variant is not None

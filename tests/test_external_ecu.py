@@ -1,0 +1,361 @@
+"""The bench against an ECU it did not start: ``bench.start(..., external_ecu=True)`` and
+``hilbench run --realtime --external-ecu``.
+
+The ECU under test here is the bench's own, started as a separate process
+(``python -m firmware_sim``, as a colleague or a script would start it), on the buses
+separate processes share: python-can-remote's server on loopback (any machine) and vcan0
+(inside ``tools/vm-run``, see tests/test_vm.py). The same test body runs against the
+in-process ECU and against the process, and ``hilbench run`` against the process is held to
+virtual time where the host kept up (``conftest.host_fell_behind``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import pytest
+
+from conftest import (
+    HAVE_VCAN,
+    IN_VM,
+    STEP_AT,
+    VM_STALL_ARGS,
+    VM_STALL_SETTINGS,
+    host_fell_behind,
+    remote_bus,
+    run_json,
+)
+from hilbench.cli import main
+from hilbench.errors import BusOpenError, ConfigError
+from hilbench.realtime import node_commands
+from hilbench.scenario import Scenario
+from hilbench.testing import Bench
+from nodekit import open_bus
+
+#: The key the ECU process is started with, and the harness given (``$HILBENCH_SECOC_KEY``).
+KEY_HEX = "5e" * 16
+#: How long an ECU process may take to print its first-step line (interpreter, numpy,
+#: cantools; in the VM over 9p).
+START_S = 180 if IN_VM else 60
+#: The ECU's level deadline in the VM, whose emulated CPU runs the plant tens of ms late
+#: (see test_back2back.ECU_LEVEL_TIMEOUT_S): these tests are about where the ECU runs.
+ECU_ARGS = ["--level-timeout", "0.5"] if IN_VM else []
+DURATION = "5" if IN_VM else "2.2"
+#: The paper's PID 12/15/3 at the DBC's 10 ms, its task 1 ms after the sample (the
+#: model's defaults, written out: the ECU process and the bench's own ECU get the same).
+SCENARIO_SETTINGS = [
+    ("ecu.period_s", 0.01),
+    ("ecu.phase_s", 0.001),
+    *([("ecu.monitors.level_timeout_s", 0.5)] if IN_VM else []),
+]
+SCENARIO = Scenario(name="external").with_settings(SCENARIO_SETTINGS)
+
+
+@pytest.fixture
+def keyed(monkeypatch, tmp_path):
+    """The key in the environment, as a user's shell exports it for the ECU and the bench;
+    the command freshness kept under ``tmp_path`` (not the user's ``~/.local/state``)."""
+    monkeypatch.setenv("HILBENCH_SECOC_KEY", KEY_HEX)
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state"))
+
+
+def _readline_within(proc, timeout_s):
+    """The process's next stdout line, or fail after ``timeout_s`` (readline alone blocks)."""
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.append(proc.stdout.readline()), daemon=True)
+    reader.start()
+    reader.join(timeout_s)
+    if not lines or not lines[0]:
+        proc.kill()
+        pytest.fail(f"no line from the ECU process within {timeout_s} s: {proc.stderr.read()}")
+    return lines[0]
+
+
+class EcuProcess:
+    """``python -m firmware_sim`` on ``bus``, started as a user starts it (the key in its
+    environment), until ``stop``: SIGTERM, and its summary line."""
+
+    def __init__(self, bus: str, cmd: list[str]) -> None:
+        self.proc = subprocess.Popen(
+            cmd,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env={**os.environ, "HILBENCH_SECOC_KEY": KEY_HEX},
+        )
+        started = json.loads(_readline_within(self.proc, START_S))  # its first step is done
+        assert started["node"] == "ecu" and started["bus"] == bus, started
+        self.summary: dict | None = None
+
+    def stop(self) -> dict:
+        """Its summary (``counters``, ``timing``), once it has stopped cleanly."""
+        if self.summary is None:
+            if self.proc.poll() is None:
+                self.proc.send_signal(signal.SIGCONT)  # a test that froze it
+                self.proc.send_signal(signal.SIGTERM)
+            out, err = self.proc.communicate(timeout=60)
+            assert self.proc.returncode == 0 and err == "", (self.proc.returncode, err)
+            self.summary = json.loads(out.strip().splitlines()[-1])
+        return self.summary
+
+
+def _ecu_process(bus: str, tmp_path: Path, *, ideal: bool = False) -> EcuProcess:
+    """The ECU of ``SCENARIO`` as a process on ``bus`` (the command ``hilbench run`` would
+    start it with, minus ``--supervised``: nobody here is its parent to watch)."""
+    cmd = node_commands(SCENARIO, bus, scenario_file=tmp_path / "ecu.toml", unsafe_ideal_ecu=ideal)[
+        "ecu"
+    ]
+    return EcuProcess(bus, [*cmd, *ECU_ARGS])
+
+
+# -- one test body, any ECU -----------------------------------------------------------------
+
+
+@dataclass
+class EcuUnderTest:
+    """Where a test's ECU is: ``bus``, whether it is ``external`` to the bench, and its own
+    counters at the end (``counters(bench)``: the in-process ECU's, or the process's
+    summary once it has stopped)."""
+
+    bus: str
+    external: bool
+    process: EcuProcess | None = None
+
+    def counters(self, bench: Bench) -> dict:
+        if self.process is None:
+            return asdict(bench.ecu.counters)
+        bench.stop()
+        return self.process.stop()["counters"]
+
+
+@pytest.fixture(
+    params=[
+        "ours",
+        "external-remote",
+        pytest.param("external-vcan", marks=pytest.mark.vcan),
+    ]
+)
+def ecu_under_test(request, tmp_path, keyed):
+    """The bench's own ECU in this process (python-can's virtual bus), or the ECU as a
+    separate process on python-can-remote's server or on vcan0."""
+    if request.param == "ours":
+        yield EcuUnderTest("virtual:external-ours", external=False)
+        return
+    if request.param == "external-vcan":
+        if not HAVE_VCAN:
+            pytest.skip("no vcan0 on this kernel: tests/test_vm.py runs it in tools/vm-run")
+        process = _ecu_process("socketcan:vcan0", tmp_path)
+        try:
+            yield EcuUnderTest("socketcan:vcan0", external=True, process=process)
+        finally:
+            process.stop()
+        return
+    with remote_bus("external-ecu") as bus:
+        process = _ecu_process(bus, tmp_path)
+        try:
+            yield EcuUnderTest(bus, external=True, process=process)
+        finally:
+            process.stop()
+
+
+@pytest.mark.slow
+def test_one_test_body_runs_against_our_ecu_and_an_external_one(bench, ecu_under_test):
+    """Written once: the ECU runs, takes the bench's authenticated commands and closes the
+    loop through the bench's plant. Oracles: at setpoint 0 and level 0 the PID's output is
+    0 V; the step to 0.5 m kicks it to the 24 V limit (the derivative on the error alone is
+    3 x 0.5 m / 10 ms = 150 V); and the ECU's own counters: every command accepted."""
+    ecu = ecu_under_test
+    bench.start(
+        realtime=True,
+        bus=ecu.bus,
+        external_ecu=ecu.external,
+        settings=[*SCENARIO_SETTINGS, *VM_STALL_SETTINGS],
+    )
+    bench.expect("EcuStatus", within=START_S, State="RUN")
+    bench.expect("MotorVoltage", within=1.0, Voltage=0.0)
+    bench.set_setpoint(0.5)
+    kick = bench.expect("MotorVoltage", within=1.0, Voltage=24.0)
+    sent = [f for f in bench.frames("LevelSetpoint") if f["Setpoint"] == 0.5]
+    assert sent and sent[0]["Mode"] == "AUTO" and sent[0].t < kick.t
+    bench.expect("TankLevel", within=60.0 if IN_VM else 20.0, Level=lambda h: h > 0.45)
+    assert bench.signal("EcuStatus.FaultRxAuth") == 0
+    assert bench.state in ("RUN", "DEGRADED") if IN_VM else bench.state == "RUN"
+    counters = ecu.counters(bench)
+    assert counters["accepted"]["LevelSetpoint"] > 0
+    assert not any(k.startswith("LevelSetpoint:") for k in counters["rejected"]), counters
+
+
+# -- the bench fixture: what an external ECU needs ------------------------------------------
+
+
+def test_no_ecu_on_the_bus_is_one_line_naming_the_bus_and_the_frame(tmp_path, keyed):
+    with Bench(tmp_path) as bench, pytest.raises(BusOpenError) as err:
+        bench.start(
+            realtime=True,
+            bus="virtual:external-nobody",
+            external_ecu=True,
+            settings={"run.ecu_wait_s": 0.05},
+        )
+    assert str(err.value) == (
+        "bench.start: no ECU on virtual:external-nobody: no EcuStatus frame in 0.05 s "
+        "(run.ecu_wait_s): start the ECU on that bus first"
+    )
+
+
+@pytest.mark.parametrize(
+    "kwargs,says",
+    [
+        ({}, "an external ECU runs against the clock"),
+        ({"realtime": True, "unsafe_ideal_ecu": True}, "unsafe_ideal_ecu with an external ECU"),
+    ],
+)
+def test_what_an_external_ecu_cannot_be_given_is_refused(tmp_path, keyed, kwargs, says):
+    with Bench(tmp_path) as bench, pytest.raises(ConfigError, match=says):
+        bench.start(bus="virtual:external-refused", external_ecu=True, **kwargs)
+
+
+def test_an_external_ecu_needs_the_key_it_was_started_with(tmp_path, monkeypatch):
+    """A bench's own ECU gets a key for the run; an external one has its own, which the
+    bench cannot make up: said at once, naming both ways to give it."""
+    monkeypatch.delenv("HILBENCH_SECOC_KEY", raising=False)
+    with Bench(tmp_path) as bench, pytest.raises(ConfigError) as err:
+        bench.start(realtime=True, bus="virtual:external-nokey", external_ecu=True)
+    assert str(err.value) == (
+        "no SecOC key for the external ECU (run.external_ecu): give ecu.key_file "
+        "(--key-file FILE) or $HILBENCH_SECOC_KEY, the key it was started with"
+    )
+
+
+# -- hilbench run --realtime --external-ecu -------------------------------------------------
+
+
+def _run(args, out, capsys):
+    """``hilbench run`` in this process: (exit status, stderr)."""
+    status = main([*args, "--out", str(out)])
+    return status, capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_hilbench_run_against_an_external_ecu_process(tmp_path, shared_bus, keyed, capsys):
+    """The ECU as a process (the ideal controller, as virtual time's), the plant and the
+    tester from ``hilbench run --realtime --external-ecu``: at least two sessions on the
+    same ECU (the second's commands are accepted only if its freshness goes on from the
+    first's), until one where the host kept up. The JSON says the ECU is external and what
+    its frames showed: its period (10 ms, from their intervals) and its states."""
+    args = ["run", "--duration", DURATION, "--step-at", STEP_AT]
+    assert main([*args, "--out", str(tmp_path / "v")]) == 0
+    virtual = run_json(tmp_path / "v" / "run.json")
+    ecu = _ecu_process(shared_bus, tmp_path, ideal=True)
+    rows, behind = [], None
+    try:
+        for i in range(4):
+            out = tmp_path / f"r{i}"
+            real = [*args, "--realtime", "--external-ecu", "--bus", shared_bus, *VM_STALL_ARGS]
+            status, err = _run(real, out, capsys)
+            if IN_VM and status == 2 and "never reached RUN" in err and i == 0:
+                continue  # a cold plant start in the VM: one more try, on warm caches
+            assert status == 0, err
+            row = run_json(out / "run.json")
+            mode = json.loads((out / "run.json").read_text())["mode"]
+            assert mode["ecu"] == "external" and mode["bus"] == shared_bus
+            rows.append(row)
+            behind = host_fell_behind(row, out / row["log"])
+            if len(rows) >= 2 and (behind is None or IN_VM):
+                break
+    finally:
+        summary = ecu.stop()
+    row = rows[-1]
+    assert len(rows) >= 2, [r["ecu"] for r in rows]
+    for r in rows:
+        observed = r["ecu"]["observed"]
+        assert r["ecu"]["external"] is True and r["timing"]["external_ecu"] is True
+        assert r["kp"] is None and r["prediction"] is None
+        assert r["prediction_reason"] == "the ECU is external: its settings are its own"
+        assert "RUN" in [s["state"] for s in observed["states"]]
+        assert observed["first_frame_s"] is not None
+        assert observed["period_s"] == r["timing"]["ecu_period_s"]
+        if IN_VM:  # the emulated CPU overruns: never shorter than the period
+            assert observed["period_s"] >= 0.0095
+        else:
+            assert observed["period_s"] == pytest.approx(0.01, rel=0.02)
+        assert r["timing"]["frames_lost"] == {}
+    # Every session's commands were the ECU's to take: none refused, a stale freshness above
+    # all (a second session starting again from 0 would have been refused as replays).
+    counters = summary["counters"]
+    assert counters["rejected"] == {}, counters
+    setpoints = sum(r["frames"]["LevelSetpoint"] for r in rows)
+    assert counters["accepted"]["LevelSetpoint"] >= setpoints - len(rows)
+    if IN_VM or behind is not None:
+        assert 0 < row["bus"]["rise_time_s"] < float("inf"), (row["bus"], behind)
+    else:
+        assert row["bus"]["steady_state"] == pytest.approx(1.0, abs=0.05)
+        assert abs(row["bus"]["overshoot_pct"] - virtual["bus"]["overshoot_pct"]) <= 1.5
+        assert row["bus"]["settling_time_s"] == pytest.approx(
+            virtual["bus"]["settling_time_s"], rel=0.10
+        )
+
+
+@pytest.mark.slow
+def test_no_external_ecu_is_one_line_naming_the_bus_exit_2(tmp_path, remote_server, keyed, capsys):
+    """The plant starts, the tester waits ``run.ecu_wait_s`` for the ECU's EcuStatus: none."""
+    status, err = _run(
+        ["run", "--realtime", "--external-ecu", "--bus", remote_server, "--ecu-wait", "0.5"],
+        tmp_path,
+        capsys,
+    )
+    assert status == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith(
+        f"hilbench run: error: --external-ecu: no ECU on {remote_server}: no EcuStatus frame "
+        "in 0.5 s (run.ecu_wait_s)"
+    )
+
+
+def _wait_for_frame(bus_spec: str, frame_id: int, deadline_s: float = 60.0) -> None:
+    deadline = time.monotonic() + deadline_s
+    with open_bus(bus_spec) as bus:
+        while time.monotonic() < deadline:
+            msg = bus.recv(timeout=0.5)
+            if msg is not None and msg.arbitration_id == frame_id:
+                return
+    pytest.fail(f"no frame 0x{frame_id:X} on {bus_spec} in {deadline_s} s")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not hasattr(signal, "SIGSTOP"), reason="no SIGSTOP")
+def test_an_external_ecu_that_stops_mid_run_is_exit_status_3(tmp_path, remote_server, keyed):
+    """``kill -STOP`` of the external ECU once the run's plant is up: the stall watch names
+    it, exit status 3, one line."""
+    ecu = _ecu_process(remote_server, tmp_path)
+    run = subprocess.Popen(
+        [sys.executable, "-m", "hilbench", "run", "--realtime", "--external-ecu",
+         "--bus", remote_server, "--duration", "300", "--out", str(tmp_path / "out")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    try:
+        _wait_for_frame(remote_server, 0x110)  # TankLevel: the run's plant is stepping
+        os.kill(ecu.proc.pid, signal.SIGSTOP)
+        _, err = run.communicate(timeout=120)
+        assert run.returncode == 3, err
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and "Traceback" not in err, err
+        assert lines[0].startswith(
+            "hilbench run: error: external ecu stopped stepping: no "
+            "MotorVoltage/EcuStatus/EcuPidTerms1/EcuPidTerms2 frame since "
+        ), lines[0]
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.communicate()
+        ecu.stop()
