@@ -463,7 +463,7 @@ def _run_with_processes(
     # session's freshness (the ECU refuses any not newer than the last it took, as replays).
     freshness_file = None if ecu_here else freshness_state_path(key)
     if freshness_file is not None:
-        tester.setpoint_codec.freshness = load_freshness(freshness_file)
+        tester.setpoint_codec.resume(load_freshness(freshness_file))
     # An ECU not started here has a period of its own: the traffic's median interval
     # stands for it.
     traffic = (

@@ -249,7 +249,7 @@ class Bench:
         try:
             if external:
                 self._freshness_file = freshness_state_path(nodes.tester.setpoint_codec.key)
-                nodes.tester.setpoint_codec.freshness = load_freshness(self._freshness_file)
+                nodes.tester.setpoint_codec.resume(load_freshness(self._freshness_file))
             if realtime:
                 self._realtime = RealTimeDriver(nodes, bus, listeners, external_ecu=external)
                 self._frames.offset_s = self._realtime.wall0_s

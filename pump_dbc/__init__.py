@@ -408,6 +408,15 @@ class FrameCodec:
             + (("Freshness", "Mac") if self.secoc is not None else ())
         )
 
+    def resume(self, freshness: int) -> None:
+        """Go on as the sender whose last frame had ``freshness`` (a new session of a
+        sender whose receiver runs on: the harness against an ECU it did not start). The
+        next frame's freshness is one more, and its alive counter one after the last one's:
+        each frame moves both by one from 0, so a receiver sees neither a replay nor a
+        repeated counter."""
+        self.freshness = freshness
+        self._counter = freshness & 0x0F
+
     def clip(self, signal: str, value: float) -> tuple[float, bool]:
         """``value`` limited to the signal's DBC range, and whether it had to be limited.
 

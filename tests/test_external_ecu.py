@@ -359,3 +359,31 @@ def test_an_external_ecu_that_stops_mid_run_is_exit_status_3(tmp_path, remote_se
             run.kill()
             run.communicate()
         ecu.stop()
+
+
+def test_a_new_session_goes_on_from_the_last_ones_freshness_and_counter():
+    """An ECU that runs on between sessions keeps the last command's freshness (it refuses
+    older ones: replays) and alive counter (it refuses the same one again): a session that
+    ``resume``s from the last freshness is taken whole. 21 frames, then a new codec:
+    its first frame has Counter 21 mod 16 = 5 and Freshness 22 (its low 8 bits in the
+    frame), decoded by cantools, and the ECU's receiver takes every frame of both."""
+    import cantools
+
+    import pump_dbc
+    from conftest import DBC
+
+    key = bytes.fromhex(KEY_HEX)
+    db = pump_dbc.load(DBC)
+    values = {"Setpoint": 0.5, "Mode": 1}
+    first = pump_dbc.FrameCodec(db, "LevelSetpoint", key=key)
+    frames = [first.encode(dict(values)) for _ in range(21)]
+    second = pump_dbc.FrameCodec(db, "LevelSetpoint", key=key)
+    second.resume(first.freshness)
+    frames += [second.encode(dict(values)) for _ in range(3)]
+    decoded = cantools.database.load_file(str(DBC)).get_message_by_name("LevelSetpoint")
+    signals = decoded.decode(bytes(frames[21]), decode_choices=False)
+    assert (signals["Counter"], signals["Freshness"]) == (5, 22)
+    receiver = pump_dbc.E2EReceiver(pump_dbc.FrameCodec(db, "LevelSetpoint", key=key))
+    statuses = [receiver.check(f) for f in frames]
+    assert statuses[0] is pump_dbc.E2EStatus.INITIAL
+    assert all(s is pump_dbc.E2EStatus.OK for s in statuses[1:]), statuses
