@@ -29,6 +29,10 @@ setpoint goes out at the tester's next wake-up (at most one LevelSetpoint cycle,
 later: the runner sleeps until its node's next deadline); ``send`` goes out at once, from
 the test's thread. The ECU's task runs 1 ms after the sensors' sample (the model's default,
 in both time bases) unless ``ecu.phase_s`` is given. Faults are virtual time only.
+
+An ECU elsewhere (``start(realtime=True, bus=SPEC, external_ecu=True)``): a real ECU or
+another process on a shared bus (``socketcan:can0``, ``remote:ws://...``) is the ECU under
+test; the bench runs the plant and the tester, so one test body runs against either ECU.
 """
 
 from __future__ import annotations
