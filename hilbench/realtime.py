@@ -686,6 +686,8 @@ class _FrameWatch(can.Listener):
             "plant": None if attach or not levels else min(levels),
         }
         self._status = nodes.db.get_message_by_name("EcuStatus")
+        #: Decoded only for an ECU not started here (its counters say the rest of ours).
+        self._observe = not ecu_here
         #: (state, s from the watch's start) at each change of EcuStatus.State
         self.states: list[tuple[str, float]] = []
         floor = scenario.run.stall_timeout_s
@@ -702,7 +704,7 @@ class _FrameWatch(can.Listener):
             now = time.monotonic()
             self.first.setdefault(node, now)
             self.last[node] = now
-            if msg.arbitration_id == self._status.frame_id:
+            if self._observe and msg.arbitration_id == self._status.frame_id:
                 self._note_state(msg, now)
 
     def _note_state(self, msg: can.Message, now: float) -> None:

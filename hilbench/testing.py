@@ -252,7 +252,9 @@ class Bench:
         listeners = [self._recorder, self._frames]
         try:
             if external:
-                self._freshness_file = freshness_state_path(nodes.tester.setpoint_codec.key)
+                key = nodes.tester.setpoint_codec.key
+                assert key is not None  # LevelSetpoint is authenticated: the tester has one
+                self._freshness_file = freshness_state_path(key)
                 nodes.tester.setpoint_codec.resume(load_freshness(self._freshness_file))
             if realtime:
                 self._realtime = RealTimeDriver(nodes, bus, listeners, external_ecu=external)
