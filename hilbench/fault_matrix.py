@@ -1,7 +1,9 @@
 """The fault matrix: the paper's closed-loop controllers under every fault, measured from the log.
 
-One definition, shared by ``tools/fault_matrix.py`` (prints the Markdown table) and
-``tests/test_fault_matrix.py`` (asserts every cell). Each ``Case`` names the faults (the
+One definition, shared by ``hilbench fault-matrix`` (``hilbench/commands/fault_matrix.py``:
+the Markdown table, and with ``--json`` the cells for ``hilbench report --fault-matrix``),
+``tools/fault_matrix.py`` (the same table) and ``tests/test_fault_matrix.py`` (asserts
+every cell). Each ``Case`` names the faults (the
 grammar of ``hilbench.faults``), the state the ECU must reach and the kind of measurement;
 ``run_cell`` runs one controller under one case and measures, from the candump log decoded
 with cantools (``EcuStatus.State``, ``MotorVoltage.Voltage``), the first instant after the
@@ -22,6 +24,7 @@ an overflow shows as a level above it rather than being cut off).
 
 from __future__ import annotations
 
+import json
 import math
 import tempfile
 from collections.abc import Iterable
@@ -49,6 +52,8 @@ __all__ = [
     "RealtimeCell",
     "Thresholds",
     "markdown_table",
+    "matrix_dict",
+    "write_matrix_json",
     "realtime_cases",
     "run_cell",
     "run_cell_realtime",
@@ -269,6 +274,62 @@ class Cell:
     @property
     def overflow(self) -> bool:
         return self.peak_m > TANK_HEIGHT_M
+
+    @property
+    def verdict(self) -> str:
+        """``pass`` (``ok`` and no overflow), ``fail``, or ``not reachable`` (the fault never
+        reached the monitor, and nothing else was expected)."""
+        if not self.ok or self.overflow:
+            return "fail"
+        if not self.reachable:
+            return "not reachable"
+        return "pass"
+
+    def did(self) -> str:
+        """What the ECU did, in one line: the reaction and the recovery against their
+        deadlines, and the states it reported in the fault's window."""
+        parts = []
+        if not self.reachable:
+            parts.append("the fault never reached the monitor")
+        elif self.deadline_s is not None:
+            deadline = self.deadline_s * 1e3
+            parts.append(f"reaction {_ms_or_never(self.reaction_s)} (deadline {deadline:.0f} ms)")
+        if self.recovery_deadline_s is not None:
+            parts.append(
+                f"recovery {_ms_or_never(self.recovery_s)} "
+                f"(deadline {self.recovery_deadline_s * 1e3:.0f} ms)"
+            )
+        states = ", ".join(EcuState(s).name for s in sorted(self.states_in_window)) or "none"
+        parts.append(f"states in the window: {states}")
+        if self.overflow:
+            parts.append(f"overflow: {self.peak_m:.3f} m in a {TANK_HEIGHT_M:g} m tank")
+        return "; ".join(parts)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready (``hilbench fault-matrix --json``): times in s after the fault's start
+        (recovery: after its end), ``None`` where there is none."""
+        case = self.case
+        return {
+            "controller": self.controller,
+            "fault": case.key,
+            "kind": case.kind,
+            "verdict": self.verdict,
+            "did": self.did(),
+            "ok": self.ok,
+            "reachable": self.reachable,
+            "deadline_s": self.deadline_s,
+            "reaction_s": self.reaction_s,
+            "recovery_deadline_s": self.recovery_deadline_s,
+            "recovery_s": self.recovery_s,
+            "peak_m": self.peak_m,
+            "overflow": self.overflow,
+            "states_in_window": [EcuState(s).name for s in sorted(self.states_in_window)],
+            "report": json.loads(json.dumps(self.report, default=str)),
+        }
+
+
+def _ms_or_never(value: float | None) -> str:
+    return "never" if value is None else f"{value * 1e3:.0f} ms"
 
 
 def scenario_for(controller: PaperCase, case: Case) -> Scenario:
@@ -592,6 +653,46 @@ def run_matrix(
             for controller in controllers:
                 cells.append(run_cell(controller, case, Path(tmp)))
     return cells
+
+
+def matrix_dict(cells: list[Cell]) -> dict[str, Any]:
+    """The matrix as ``hilbench fault-matrix --json`` writes it (``hilbench report
+    --fault-matrix`` reads it): the shared settings (``BASE``), the controllers and the
+    faults in the table's order, and one entry per cell (``Cell.to_dict``)."""
+    controllers = list(dict.fromkeys(c.controller for c in cells))
+    keys = {c.case.key for c in cells}
+    return {
+        "settings": {
+            "base": {k: list(v) if isinstance(v, tuple) else v for k, v in BASE.items()},
+            "model_tolerance_m": MODEL_TOLERANCE_M,
+            "tank_height_m": TANK_HEIGHT_M,
+        },
+        "fault_matrix": {
+            "controllers": controllers,
+            "faults": [
+                {
+                    "fault": case.key,
+                    "kind": case.kind,
+                    "expected": case.expected,
+                    "faults": list(case.faults),
+                    "setpoint_m": case.setpoint_m,
+                    "duration_s": case.duration_s,
+                }
+                for case in CASES
+                if case.key in keys
+            ],
+            "cells": [c.to_dict() for c in cells],
+        },
+    }
+
+
+def write_matrix_json(cells: list[Cell], path: Path, option: str = "--json") -> None:
+    """``matrix_dict(cells)`` written whole at ``path`` (``hilbench.outputs``: its folder's
+    lock taken, through no symbolic link, by a rename)."""
+    from .outputs import claim, write_atomic
+
+    claim(path.parent, {option: path}, option=option)
+    write_atomic(path, json.dumps(matrix_dict(cells), indent=2) + "\n")
 
 
 def _ms(values: list[float]) -> str:

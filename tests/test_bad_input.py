@@ -49,6 +49,14 @@ def _dbc_replacing(tmp: Path, name: str, old: str, new: str) -> Path:
     return path
 
 
+def _fault_json(cell: str) -> str:
+    """A ``hilbench fault-matrix --json`` file with the one cell ``cell`` (JSON text)."""
+    return (
+        '{"settings": {}, "fault_matrix": {"controllers": ["P 10"], '
+        '"faults": [{"fault": "drop-level"}], "cells": [' + cell + "]}}"
+    )
+
+
 def _paper_json(log: str) -> str:
     """A paper JSON of one run (P 10) whose log is ``log``, the rest of its record empty."""
     import dataclasses
@@ -182,6 +190,17 @@ FILES = {
     "no_paper": lambda t: (t / "no_paper").mkdir(),
     "margin.json": lambda t: (t / "margin.json").write_text('{"settings": {}, "margins": []}'),
     "paper_nolog.json": lambda t: (t / "paper_nolog.json").write_text(_paper_json("runs/x.log")),
+    # hilbench fault-matrix --json, damaged: a cell short of a field, a verdict it never writes.
+    "fault_short.json": lambda t: (t / "fault_short.json").write_text(
+        _fault_json('{"controller": "P 10", "fault": "drop-level", "verdict": "pass"}')
+    ),
+    "fault_verdict.json": lambda t: (t / "fault_verdict.json").write_text(
+        _fault_json(
+            '{"controller": "P 10", "fault": "drop-level", "verdict": "maybe", "did": "",'
+            ' "deadline_s": 0.06, "reaction_s": 0.05, "recovery_deadline_s": null,'
+            ' "recovery_s": null}'
+        )
+    ),
     "paper_short.json": lambda t: (t / "paper_short.json").write_text(
         '{"settings": {}, "criteria": {}, "runs": [{"name": "P 10", "paper": {}}]}'
     ),
@@ -216,6 +235,22 @@ CASES: list[tuple[str, list[str], str]] = [
         HB,
         ["report", "{tmp}/paper_nolog.json", "--margin", "{tmp}/folder.log"],
         "--margin {tmp}/folder.log: is a folder",
+    ),
+    (
+        HB,
+        ["report", "{tmp}/paper_nolog.json", "--fault-matrix", "{tmp}/margin.json"],
+        "--fault-matrix {tmp}/margin.json: is the JSON of hilbench margin, not of hilbench "
+        "fault-matrix",
+    ),
+    (
+        HB,
+        ["report", "{tmp}/paper_nolog.json", "--fault-matrix", "{tmp}/fault_short.json"],
+        "--fault-matrix {tmp}/fault_short.json: fault_matrix.cells[0]: no 'did'",
+    ),
+    (
+        HB,
+        ["report", "{tmp}/paper_nolog.json", "--fault-matrix", "{tmp}/fault_verdict.json"],
+        "fault_matrix.cells[0].verdict: expected one of pass, fail, not reachable, got 'maybe'",
     ),
     (HB, ["margin", "--dbc", "{tmp}/missing.dbc"], "{tmp}/missing.dbc"),
     (

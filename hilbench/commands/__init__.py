@@ -1,7 +1,8 @@
 """One module per CLI subcommand, each with ``add_subparser(subparsers)`` (cantools' pattern).
 
 The list is explicit (no discovery by directory listing): to add a command, add its name and
-one-line help to ``COMMANDS`` and write ``hilbench/commands/NAME.py`` with
+one-line help to ``COMMANDS`` and write ``hilbench/commands/NAME.py`` (a hyphen in NAME is
+an underscore in the module's name) with
 ``add_subparser(subparsers)``, whose ``add_parser`` takes ``help=COMMANDS["NAME"]``.
 
 Lazy: ``hilbench --help`` lists the commands from this table alone, and a command's module is
@@ -35,12 +36,15 @@ COMMANDS = {
     "replay": "replay a log's ECU inputs into the ECU and diff its output",
     "diff": "compare two logs signal by signal",
     "report": "a paper run as one HTML page: Table I and Figs. 4-9 beside the bench's",
+    "fault-matrix": "the paper's controllers under every fault: what the ECU did, against "
+    "its deadlines",
 }
 
 
 def load(name: str) -> ModuleType:
-    """The module of command ``name`` (``add_subparser``, ``_main``), imported now."""
-    return import_module(f".{name}", __name__)
+    """The module of command ``name`` (``add_subparser``, ``_main``), imported now; a
+    command named with a hyphen (``fault-matrix``) is the module with an underscore."""
+    return import_module(f".{name.replace('-', '_')}", __name__)
 
 
 __all__ = ["COMMANDS", "load"]
