@@ -31,10 +31,21 @@ from .dbc import load_dbc
 from .errors import ConfigError, LogError
 from .logmetrics import LEVEL
 from .logs import read_log
+from .margin import PARAMETERS
 from .metrics import FIGURES, Criteria, StepMetrics, last_per_instant
 from .results import RunRecord
 
-__all__ = ["FIGS", "Report", "html", "junit", "load_report", "markdown", "table_rows"]
+__all__ = [
+    "FIGS",
+    "Report",
+    "fault_cell_text",
+    "fault_matrix_rows",
+    "html",
+    "junit",
+    "load_report",
+    "markdown",
+    "table_rows",
+]
 
 #: The paper's figures: (number, caption, the runs it plots).
 FIGS: tuple[tuple[int, str, tuple[str, ...]], ...] = (
@@ -112,6 +123,8 @@ def _read_json(path: Path, option: str) -> dict[str, Any]:
 
 def command_of(data: dict[str, Any]) -> str:
     """Which ``hilbench`` command wrote ``data`` (by the tables only it writes)."""
+    if "fault_matrix" in data:
+        return "fault-matrix"
     if "sweep" in data:
         return "sweep"
     if "tune" in data:
@@ -155,6 +168,7 @@ def load_report(
     sweep: Path | None = None,
     margin: Path | None = None,
     tune: Path | None = None,
+    fault_matrix: Path | None = None,
     made: str | None = None,
 ) -> Report:
     """The report of the paper run ``source`` (its output folder, or its JSON file).
@@ -185,10 +199,13 @@ def load_report(
         ("--sweep", sweep, "sweep"),
         ("--margin", margin, "margin"),
         ("--tune", tune, "tune"),
+        ("--fault-matrix", fault_matrix, "fault-matrix"),
     ):
         if path is not None:
             other = _read_json(path, option)
             _expect(path, other, option, command)
+            if command == "fault-matrix":
+                _check_fault_matrix(path, other["fault_matrix"])
             extra[command] = (path, other)
     report = Report(json_path, data, criteria, float(setpoint), {}, extra)
     report.made = made or datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
@@ -203,6 +220,90 @@ def load_report(
         after = t >= run["step_time_s"]
         report.curves[run["name"]] = (t[after] - run["step_time_s"], y[after])
     return report
+
+
+# -- the fault matrix ------------------------------------------------------------------------
+
+#: What a fault-matrix cell must hold, and of which type (``hilbench.fault_matrix.Cell.to_dict``).
+_CELL_KEYS: dict[str, type | tuple[type, ...]] = {
+    "controller": str,
+    "fault": str,
+    "verdict": str,
+    "did": str,
+    "deadline_s": (int, float, type(None)),
+    "reaction_s": (int, float, type(None)),
+    "recovery_deadline_s": (int, float, type(None)),
+    "recovery_s": (int, float, type(None)),
+}
+VERDICTS = ("pass", "fail", "not reachable")
+
+
+def _check_fault_matrix(path: Path, table: Any) -> None:
+    """``ConfigError`` (one line, naming the file and the field) unless ``table`` is the
+    ``fault_matrix`` of ``hilbench fault-matrix --json``."""
+    where = f"--fault-matrix {path}: fault_matrix"
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where}: expected a table, got {type(table).__name__}")
+    controllers = table.get("controllers")
+    if not isinstance(controllers, list) or not all(isinstance(c, str) for c in controllers):
+        raise ConfigError(f"{where}.controllers: expected a list of names")
+    faults = table.get("faults")
+    if not isinstance(faults, list) or not all(
+        isinstance(f, dict) and isinstance(f.get("fault"), str) for f in faults
+    ):
+        raise ConfigError(f"{where}.faults: expected a list of tables with a 'fault' name")
+    keys = [f["fault"] for f in faults]
+    cells = table.get("cells")
+    if not isinstance(cells, list):
+        raise ConfigError(f"{where}.cells: expected a list of cells")
+    for i, cell in enumerate(cells):
+        if not isinstance(cell, dict):
+            raise ConfigError(f"{where}.cells[{i}]: expected a table")
+        for key, kind in _CELL_KEYS.items():
+            if key not in cell:
+                raise ConfigError(f"{where}.cells[{i}]: no '{key}'")
+            if not isinstance(cell[key], kind) or isinstance(cell[key], bool):
+                raise ConfigError(f"{where}.cells[{i}].{key}: wrong type ({cell[key]!r})")
+        if cell["verdict"] not in VERDICTS:
+            raise ConfigError(
+                f"{where}.cells[{i}].verdict: expected one of {', '.join(VERDICTS)}, "
+                f"got {cell['verdict']!r}"
+            )
+        if cell["controller"] not in controllers:
+            raise ConfigError(
+                f"{where}.cells[{i}].controller: {cell['controller']!r} is not in controllers"
+            )
+        if cell["fault"] not in keys:
+            raise ConfigError(f"{where}.cells[{i}].fault: {cell['fault']!r} is not in faults")
+
+
+def _ms(value: float | None) -> str:
+    return "never" if value is None else f"{value * 1e3:.0f} ms"
+
+
+def fault_cell_text(cell: dict[str, Any]) -> str:
+    """A fault-matrix cell, short: the verdict, the reaction (and recovery) against its
+    deadline."""
+    parts = [cell["verdict"]]
+    if cell["verdict"] != "not reachable" and cell["deadline_s"] is not None:
+        parts.append(f"{_ms(cell['reaction_s'])} (< {_ms(cell['deadline_s'])})")
+    if cell["recovery_deadline_s"] is not None:
+        parts.append(f"back {_ms(cell['recovery_s'])} (< {_ms(cell['recovery_deadline_s'])})")
+    return ": ".join(parts[:2]) + "".join(f"; {p}" for p in parts[2:])
+
+
+def fault_matrix_rows(report: Report) -> tuple[list[str], list[tuple[str, list[dict | None]]]]:
+    """The fault matrix's faults (the columns) and, per controller (a row), its cells in
+    the columns' order (``None``: not run)."""
+    _, data = report.extra["fault-matrix"]
+    table = data["fault_matrix"]
+    keys = [f["fault"] for f in table["faults"]]
+    cells = {(c["controller"], c["fault"]): c for c in table["cells"]}
+    rows = [(name, [cells.get((name, k)) for k in keys]) for name in table["controllers"]]
+    return keys, rows
+
+
+_FAULT_CLASS = {"pass": "meets", "fail": "fails", "not reachable": "none"}
 
 
 # -- Table I ---------------------------------------------------------------------------------
@@ -329,6 +430,62 @@ def figure_pngs(report: Report) -> list[tuple[int, str, bytes]]:
     return out
 
 
+# -- the worked example ----------------------------------------------------------------------
+
+
+def worked_example_of(report: Report) -> tuple[list[Any], bytes]:
+    """PID 12/15/3 the six ways of ``hilbench.worked_example``, from the run's own scenario
+    (its settings): the rows and the plot's PNG."""
+    from .settings import scenario_from_mapping
+    from .worked_example import worked_example, worked_example_png
+
+    base = scenario_from_mapping(report.data["settings"], source=str(report.json_path))
+    rows = worked_example(base, report.criteria)
+    duration = _setting(report.json_path, report.data, "run", "duration_s", None)
+    t_max = 3.0 if duration is None else min(3.0, float(duration))
+    return rows, worked_example_png(rows, setpoint_m=report.setpoint_m, t_max_s=t_max)
+
+
+WORKED_COLUMNS = [
+    "case",
+    "hilbench paper options",
+    "rise s",
+    "settling s",
+    "overshoot %",
+    "steady state m",
+    "prediction: overshoot %",
+    "criteria",
+]
+
+
+def worked_rows(rows: list[Any]) -> list[list[str]]:
+    out = []
+    for r in rows:
+        m = r.metrics
+        pred = _fmt(r.prediction.overshoot_pct) if r.prediction else f"none: {r.why_not}"
+        out.append(
+            [
+                r.label,
+                "-" if r.options is None else (r.options or "(the run's own)"),
+                _fmt(m.rise_time_s),
+                _fmt(m.settling_time_s),
+                _fmt(m.overshoot_pct),
+                _fmt(m.steady_state),
+                pred,
+                "met" if not r.failed else "fails " + ", ".join(r.failed),
+            ]
+        )
+    return out
+
+
+_WORKED_INTRO = (
+    "The paper's PID 12/15/3 from this run's scenario: the continuous reference, the run's "
+    "own timing, then a 10 ms ECU, with 20 ms of wire latency, with a 12-bit level sensor, "
+    "with a 0-24 V supply; bench runs in virtual time beside the analytic prediction "
+    "(coloured: bench; black dashed: prediction)."
+)
+
+
 # -- the parts beside the table --------------------------------------------------------------
 
 
@@ -373,6 +530,12 @@ def timing_tables(report: Report) -> list[tuple[str, list[str], list[list[str]]]
         cols = ["controller", "parameter", "base", "tolerance", "passes", "fails", "failed"]
         cols.append("runs")
         rows = [[_plain(m.get(c)) for c in cols] for m in data.get("margins", [])]
+        # What each parameter's values are (the JSON's own words where it has them: the
+        # latency is the wire's per frame, the base's included, not an amount added to it).
+        cols.append("the parameter's value is")
+        for m, row in zip(data.get("margins", []), rows, strict=True):
+            p = PARAMETERS.get(str(m.get("parameter")))
+            row.append(str(m.get("meaning") or (p.meaning if p else "-")))
         tables.append((f"hilbench {command}: margins ({path.name})", cols, rows))
         if command == "tune":
             t = data.get("tune", {})
@@ -443,8 +606,14 @@ def _criteria_text(c: Criteria) -> str:
     )
 
 
-def html(report: Report, where: Path, figures: list[tuple[int, str, bytes]]) -> str:
-    """The report as one self-contained HTML page (to be written at ``where``)."""
+def html(
+    report: Report,
+    where: Path,
+    figures: list[tuple[int, str, bytes]],
+    worked: tuple[list[Any], bytes] | None = None,
+) -> str:
+    """The report as one self-contained HTML page (to be written at ``where``); ``worked``:
+    ``worked_example_of(report)``."""
     p = []
     p.append("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>")
     p.append(f"<title>hilbench report: {_e(report.json_path)}</title><style>{_CSS}</style>")
@@ -490,10 +659,25 @@ def html(report: Report, where: Path, figures: list[tuple[int, str, bytes]]) -> 
         )
     tables = timing_tables(report)
     p.append("<h2>Timing</h2>")
+    if worked is not None:
+        rows, png = worked
+        p.append(f"<h3>Worked example</h3><p>{_e(_WORKED_INTRO)}</p>")
+        p.append(
+            _html_table(WORKED_COLUMNS, worked_rows(rows)).replace(
+                "<table>", "<table id='worked'>", 1
+            )
+        )
+        data = base64.b64encode(png).decode("ascii")
+        p.append(
+            f"<figure><img alt='Worked example' src='data:image/png;base64,{data}'>"
+            "<figcaption>PID 12/15/3 behind a CAN bus</figcaption></figure>"
+        )
     if not tables:
         p.append("<p>No margin or tune JSON given (--margin, --tune).</p>")
     for title, tcols, trows in tables:
         p.append(f"<h3>{_e(title)}</h3>" + _html_table(tcols, trows))
+    if "fault-matrix" in report.extra:
+        p.append(_fault_matrix_html(report, where))
     p.append("<h2>Logs</h2><ul>")
     for run in report.runs:
         href = _rel(report.log_of(run), where.parent)
@@ -507,6 +691,47 @@ def html(report: Report, where: Path, figures: list[tuple[int, str, bytes]]) -> 
     p.append(_html_table(["software", "version"], [list(r) for r in versions()]))
     p.append(_html_table(["machine", ""], [list(r) for r in machine()]))
     p.append("</body></html>\n")
+    return "\n".join(p)
+
+
+def _fault_legend(report: Report) -> tuple[list[str], list[list[str]]]:
+    _, data = report.extra["fault-matrix"]
+    rows = [
+        [f["fault"], ", ".join(f.get("faults") or []) or f"step to {f.get('setpoint_m', '?')} m",
+         str(f.get("expected", ""))]
+        for f in data["fault_matrix"]["faults"]
+    ]  # fmt: skip
+    return ["fault", "injected (after the step)", "the ECU must"], rows
+
+
+_FAULT_INTRO = (
+    "Each of the paper's closed-loop controllers under each fault, in virtual time: the "
+    "verdict, the measured reaction after the fault's start and the recovery after its end, "
+    "each against its deadline (from the ECU the run builds). Green: pass; red: fail (late, "
+    "never, or the tank overflowed); grey: the fault never reached the monitor."
+)
+
+
+def _fault_matrix_html(report: Report, where: Path) -> str:
+    path, _ = report.extra["fault-matrix"]
+    keys, rows = fault_matrix_rows(report)
+    p = ["<h2>Fault matrix</h2>"]
+    p.append(f"<p>From <code>{_e(_rel(path, where.parent))}</code>. {_e(_FAULT_INTRO)}</p>")
+    head = "".join(f"<th>{_e(k)}</th>" for k in ["controller", *keys])
+    p.append(f"<table id='fault-matrix'><tr>{head}</tr>")
+    for name, cells in rows:
+        tds = [f"<td>{_e(name)}</td>"]
+        for cell in cells:
+            if cell is None:
+                tds.append("<td class='none'>not run</td>")
+                continue
+            cls = _FAULT_CLASS[cell["verdict"]]
+            tds.append(
+                f"<td class='{cls}' title='{_e(cell['did'])}'>{_e(fault_cell_text(cell))}</td>"
+            )
+        p.append("<tr>" + "".join(tds) + "</tr>")
+    p.append("</table>")
+    p.append("<h3>The faults</h3>" + _html_table(*_fault_legend(report)))
     return "\n".join(p)
 
 
@@ -524,8 +749,14 @@ def _md_table(cols: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-def markdown(report: Report, where: Path, pngs: dict[int, Path]) -> str:
-    """The report as Markdown (written at ``where``; the figures are the files ``pngs``)."""
+def markdown(
+    report: Report,
+    where: Path,
+    pngs: dict[int, Path],
+    worked: tuple[list[Any], Path] | None = None,
+) -> str:
+    """The report as Markdown (written at ``where``; the figures are the files ``pngs``;
+    ``worked``: the worked example's rows and its plot's file)."""
     p = ["# hilbench paper: the paper's Table I and Figs. 4-9", ""]
     p.append(f"From `{_rel(report.json_path, where.parent)}`, made {report.made}.")
     p.append(f"Criteria: {_criteria_text(report.criteria)}.")
@@ -554,11 +785,25 @@ def markdown(report: Report, where: Path, pngs: dict[int, Path]) -> str:
             p += ["", f"![Fig. {number}]({_rel(pngs[number], where.parent)})", ""]
             p.append(f"Fig. {number}. {caption}")
     p += ["", "## Timing", ""]
+    if worked is not None:
+        wrows, wpng = worked
+        p += ["### Worked example", "", _WORKED_INTRO, ""]
+        p += [_md_table(WORKED_COLUMNS, worked_rows(wrows)), ""]
+        p += [f"![Worked example]({_rel(wpng, where.parent)})", ""]
     tables = timing_tables(report)
     if not tables:
         p.append("No margin or tune JSON given (--margin, --tune).")
     for title, tcols, trows in tables:
         p += [f"### {title}", "", _md_table(tcols, trows), ""]
+    if "fault-matrix" in report.extra:
+        path, _ = report.extra["fault-matrix"]
+        keys, frows = fault_matrix_rows(report)
+        p += ["", "## Fault matrix", "", f"From `{_rel(path, where.parent)}`. {_FAULT_INTRO}"]
+        p += ["", _md_table(["controller", *keys], [
+            [name, *("not run" if c is None else fault_cell_text(c) for c in cells)]
+            for name, cells in frows
+        ])]  # fmt: skip
+        p += ["", "### The faults", "", _md_table(*_fault_legend(report))]
     p += ["", "## Logs", ""]
     for run in report.runs:
         href = _rel(report.log_of(run), where.parent)
@@ -578,7 +823,10 @@ def markdown(report: Report, where: Path, pngs: dict[int, Path]) -> str:
 
 def junit(report: Report) -> str:
     """The bench's verdicts as JUnit XML: a testcase per run and criterion (classname the
-    run, name the criterion), a failure with the figure and the limit where it fails."""
+    run, name the criterion), a failure with the figure and the limit where it fails; with
+    a fault matrix, a second suite with a testcase per controller and fault (classname the
+    controller, name the fault): a failure where the cell failed, skipped where the fault
+    never reached the monitor."""
     c = report.criteria
     limits = {
         "settling_time_s": (c.settling_time_s, "s", "settling_time_s"),
@@ -603,9 +851,36 @@ def junit(report: Report) -> str:
             msg = f"{crit} = {shown}{sep}, limit < {limit:g}{sep}"
             f = ET.SubElement(case, "failure", message=msg, type="criterion")
             f.text = msg
-    for el in (suites, suite):
+    for el in (suite,):
         el.set("tests", str(tests))
         el.set("failures", str(failures))
         el.set("errors", "0")
+    total, total_failures = tests, failures
+    if "fault-matrix" in report.extra:
+        path, _ = report.extra["fault-matrix"]
+        keys, rows = fault_matrix_rows(report)
+        fm = ET.SubElement(suites, "testsuite", name=f"hilbench fault-matrix: {path}")
+        n = n_failed = n_skipped = 0
+        for name, cells in rows:
+            for key, cell in zip(keys, cells, strict=True):
+                if cell is None:
+                    continue
+                case = ET.SubElement(fm, "testcase", classname=name, name=key, time="0")
+                n += 1
+                if cell["verdict"] == "fail":
+                    n_failed += 1
+                    f = ET.SubElement(case, "failure", message=cell["did"], type="fault")
+                    f.text = cell["did"]
+                elif cell["verdict"] == "not reachable":
+                    n_skipped += 1
+                    ET.SubElement(case, "skipped", message=cell["did"])
+        fm.set("tests", str(n))
+        fm.set("failures", str(n_failed))
+        fm.set("errors", "0")
+        fm.set("skipped", str(n_skipped))
+        total, total_failures = total + n, total_failures + n_failed
+    suites.set("tests", str(total))
+    suites.set("failures", str(total_failures))
+    suites.set("errors", "0")
     ET.indent(suites)
     return '<?xml version="1.0" encoding="utf-8"?>\n' + ET.tostring(suites, "unicode") + "\n"

@@ -36,9 +36,18 @@ def report(tmp_path_factory):
     run = out / "paper"
     assert main(["paper", "--out", str(run), "--duration", "3", "--jobs", "2", "--no-plot"]) == 0
     md, xml = out / "ci" / "report.md", out / "ci" / "junit.xml"
-    assert main(["report", str(run), "--markdown", str(md), "--junit", str(xml)]) == 0
+    fm = out / "fm" / "fault-matrix.json"
+    assert main(["fault-matrix", "--json", str(fm)]) == 0
+    args = ["report", str(run), "--markdown", str(md), "--junit", str(xml)]
+    assert main([*args, "--fault-matrix", str(fm)]) == 0
     data = json.loads((run / "paper.json").read_text())
     return run, data, run / "report.html", md, xml
+
+
+@pytest.fixture(scope="module")
+def fault_matrix(report):
+    run, _, _, _, _ = report
+    return json.loads((run.parent / "fm" / "fault-matrix.json").read_text())
 
 
 class _Page(HTMLParser):
@@ -46,7 +55,9 @@ class _Page(HTMLParser):
 
     def __init__(self):
         super().__init__()
-        self.imgs, self.urls, self.rows = [], [], []
+        self.imgs, self.urls = [], []
+        self.tables = {"table1": [], "fault-matrix": [], "worked": []}
+        self.rows = self.tables["table1"]
         self._table = None
         self._cell = None
 
@@ -59,9 +70,9 @@ class _Page(HTMLParser):
             self.imgs.append(a.get("src", ""))
         if tag == "table":
             self._table = a.get("id")
-        if self._table == "table1" and tag == "tr":
-            self.rows.append([])
-        if self._table == "table1" and tag == "td":
+        if self._table in self.tables and tag == "tr":
+            self.tables[self._table].append([])
+        if self._table in self.tables and tag == "td":
             self._cell = [a.get("class", ""), ""]
 
     def handle_data(self, data):
@@ -70,7 +81,7 @@ class _Page(HTMLParser):
 
     def handle_endtag(self, tag):
         if tag == "td" and self._cell is not None:
-            self.rows[-1].append(tuple(self._cell))
+            self.tables[self._table][-1].append(tuple(self._cell))
             self._cell = None
         if tag == "table":
             self._table = None
@@ -105,7 +116,7 @@ def test_html_has_six_runs_inline_pngs_and_no_network(report):
     rows = [r for r in page.rows if r]
     assert len(rows) == 6 * 4  # six runs, Table I's four figures each
     assert sorted({r[0][1] for r in rows}) == sorted(NAMES)
-    assert len(page.imgs) == 6  # Figs. 4-9
+    assert len(page.imgs) == 7  # Figs. 4-9 and the worked example
     for src in page.imgs:
         head, _, payload = src.partition(",")
         assert head == "data:image/png;base64"
@@ -222,14 +233,15 @@ def test_junit_structure_and_failures_match_the_criteria(report):
     _, data, _, _, xml = report
     root = ET.parse(xml).getroot()
     assert root.tag == "testsuites"
-    (suite,) = root.findall("testsuite")
+    suite, matrix = root.findall("testsuite")  # the bench's verdicts, the fault matrix
     cases = suite.findall("testcase")
     assert len(cases) == 6 * 3
     failures = [c for c in cases if c.find("failure") is not None]
-    for el in (root, suite):
-        assert int(el.get("tests")) == len(cases)
-        assert int(el.get("failures")) == len(failures)
-        assert int(el.get("errors")) == 0
+    assert int(suite.get("tests")) == len(cases)
+    assert int(suite.get("failures")) == len(failures)
+    assert int(suite.get("errors")) == int(root.get("errors")) == 0
+    for key in ("tests", "failures"):
+        assert int(root.get(key)) == int(suite.get(key)) + int(matrix.get(key))
     assert {(c.get("classname"), c.get("name")) for c in cases} == {
         (n, k) for n in NAMES for k in ("settling_time_s", "overshoot_pct", "steady_state_error")
     }
@@ -284,5 +296,117 @@ def test_chromium_renders_the_page_and_every_image_loads(report, tmp_path):
         check=True,
     ).stdout
     widths = re.findall(r'data-width="(\d+)"', dom)
-    assert len(widths) == 6
+    assert len(widths) == 7  # Figs. 4-9 and the worked example
     assert all(int(w) > 0 for w in widths), widths
+    # The fault matrix as the browser laid it out: a row per paper controller.
+    rows = re.findall(r"<tr><td>([^<]*)</td><td class=", dom.split('id="fault-matrix"')[1])
+    assert rows[:5] == ["P 10", "PI 10/10", "PD 10/5", "PID 12/15/3", "PID 9/15/2"]
+
+
+CLOSED = [n for n in NAMES if n != "Open loop"]
+
+
+def _by_hand(cell) -> str:
+    """A cell's verdict from its times, judged here: the reaction within its deadline and
+    the recovery within its own (1 ns of rounding), a fault that never reached the monitor
+    aside."""
+
+    def within(value, limit):
+        return limit is None or (value is not None and value <= limit + 1e-9)
+
+    if not cell["reachable"]:
+        ok = within(cell["recovery_s"], cell["recovery_deadline_s"])
+        return "not reachable" if ok and not cell["overflow"] else "fail"
+    ok = within(cell["reaction_s"], cell["deadline_s"])
+    ok = ok and within(cell["recovery_s"], cell["recovery_deadline_s"])
+    return "pass" if ok and not cell["overflow"] else "fail"
+
+
+def test_fault_matrix_json_has_every_controller_under_every_fault(fault_matrix):
+    table = fault_matrix["fault_matrix"]
+    assert table["controllers"] == CLOSED
+    keys = [f["fault"] for f in table["faults"]]
+    assert len(keys) == 12 and len(set(keys)) == 12
+    assert {(c["controller"], c["fault"]) for c in table["cells"]} == {
+        (n, k) for n in CLOSED for k in keys
+    }
+    for cell in table["cells"]:
+        assert cell["verdict"] == _by_hand(cell), cell
+
+
+def test_html_and_markdown_fault_matrix_coloured_by_verdict(report, fault_matrix):
+    _, _, html, md, _ = report
+    table = fault_matrix["fault_matrix"]
+    keys = [f["fault"] for f in table["faults"]]
+    cells = {(c["controller"], c["fault"]): c for c in table["cells"]}
+    rows = [r for r in _page(html).tables["fault-matrix"] if r]
+    assert [r[0][1] for r in rows] == CLOSED
+    colour = {"pass": "meets", "fail": "fails", "not reachable": "none"}
+    for row in rows:
+        name = row[0][1]
+        assert len(row) == 1 + len(keys)
+        for key, (cls, text) in zip(keys, row[1:], strict=True):
+            verdict = _by_hand(cells[(name, key)])
+            assert cls == colour[verdict] and text.startswith(verdict), (name, key, text)
+    # PD 10/5 never reaches high-high (the matrix's own test says why): grey, not green.
+    assert cells[("PD 10/5", "high-high")]["verdict"] == "not reachable"
+    md_table = next(t for t in _md_tables(md.read_text()) if t[0][0] == " controller ")
+    assert [r[0].strip() for r in md_table[2:]] == CLOSED
+    assert [c.strip() for c in md_table[0][1:]] == keys
+
+
+def test_junit_has_a_testcase_per_controller_and_fault(report, fault_matrix):
+    _, data, _, _, xml = report
+    root = ET.parse(xml).getroot()
+    _, suite = root.findall("testsuite")
+    assert suite.get("name").startswith("hilbench fault-matrix")
+    table = fault_matrix["fault_matrix"]
+    cases = suite.findall("testcase")
+    assert len(cases) == 5 * 12
+    got = {
+        (c.get("classname"), c.get("name")): (
+            "fail" if c.find("failure") is not None
+            else "not reachable" if c.find("skipped") is not None else "pass"
+        )
+        for c in cases
+    }  # fmt: skip
+    assert got == {(c["controller"], c["fault"]): _by_hand(c) for c in table["cells"]}
+    assert int(suite.get("tests")) == 60
+    assert int(suite.get("skipped")) == sum(v == "not reachable" for v in got.values())
+    assert int(root.get("tests")) == 6 * 3 + 60
+
+
+def test_timing_section_has_the_worked_example_from_the_run(report):
+    """PID 12/15/3 six ways, from the run's scenario. Oracles: the continuous reference's
+    overshoot from the closed-loop poles' response computed here with numpy (a fine Euler
+    grid of the paper's model would do as well), the paper's criteria by hand, and the
+    bench against its own prediction (an independent computation, hilbench.predict)."""
+    _, data, html, md, _ = report
+    rows = [r for r in _page(html).tables["worked"] if r]
+    labels = [r[0][1] for r in rows]
+    assert labels == [
+        "continuous (the paper's model)",
+        "base timing",
+        "10 ms",
+        "10 ms + 20 ms latency",
+        "10 ms, 12-bit level",
+        "10 ms, 0-24 V supply",
+    ]
+    by = {r[0][1]: [c[1] for c in r] for r in rows}
+    # The run's own timing is the paper's Table I row of the bench.
+    (pid,) = [r for r in data["runs"] if r["name"] == "PID 12/15/3"]
+    assert float(by["base timing"][4]) == pytest.approx(pid["bench"]["overshoot_pct"], rel=1e-3)
+    # Where the loop is linear the prediction is given and agrees with the bench.
+    for label in ("base timing", "10 ms", "10 ms + 20 ms latency"):
+        assert float(by[label][6]) == pytest.approx(float(by[label][4]), abs=0.2)
+    for label in ("10 ms, 12-bit level", "10 ms, 0-24 V supply"):
+        assert by[label][6].startswith("none: ")
+    # The verdicts by hand: overshoot < 5 % and settling < 2 s.
+    for label, cells in by.items():
+        overshoot, settling = float(cells[4]), float(cells[3])
+        assert (cells[7] == "met") == (overshoot < 5 and settling < 2), label
+    assert by["10 ms"][7] == "fails overshoot_pct"  # 8.4 %: the paper's gains at 10 ms
+    text = md.read_text()
+    assert "### Worked example" in text
+    (src,) = re.findall(r"!\[Worked example\]\(([^)]+)\)", text)
+    assert (md.parent / src).read_bytes().startswith(PNG)

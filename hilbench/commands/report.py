@@ -59,24 +59,41 @@ def add_subparser(subparsers: Any) -> None:
             metavar="FILE",
             help=f"the JSON of a hilbench {name} run, shown in the report",
         )
+    p.add_argument(
+        "--fault-matrix",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="the JSON of hilbench fault-matrix --json: a table of each controller under "
+        "each fault (and a JUnit testcase per cell)",
+    )
     p.set_defaults(func=_main)
 
 
 def _main(args: argparse.Namespace) -> int:
-    report = load_report(args.run, sweep=args.sweep, margin=args.margin, tune=args.tune)
+    report = load_report(
+        args.run,
+        sweep=args.sweep,
+        margin=args.margin,
+        tune=args.tune,
+        fault_matrix=args.fault_matrix,
+    )
     folder = report.json_path.parent
     html_path: Path = args.html or folder / "report.html"
     md: Path | None = args.markdown
     pngs = {}
+    worked_png: Path | None = None
     if md is not None:
         from ..report import FIGS
 
         pngs = {n: md.with_name(f"{md.stem}-fig{n}.png") for n, _, _ in FIGS}
+        worked_png = md.with_name(f"{md.stem}-worked-example.png")
     inputs: dict[str, Path | None] = {
         "RUN": report.json_path,
         "--sweep": args.sweep,
         "--margin": args.margin,
         "--tune": args.tune,
+        "--fault-matrix": args.fault_matrix,
         **{f"the log of {r['name']}": report.log_of(r) for r in report.runs},
     }
     claim(
@@ -86,20 +103,23 @@ def _main(args: argparse.Namespace) -> int:
             "--markdown": md,
             "--junit": args.junit,
             **{f"--markdown's Fig. {n}": path for n, path in pngs.items()},
+            "--markdown's worked example": worked_png,
         },
         inputs,
         option="--html",
     )
-    from ..report import figure_pngs
+    from ..report import figure_pngs, worked_example_of
 
     figures = figure_pngs(report)
-    write_atomic(html_path, html(report, html_path, figures))
+    worked = worked_example_of(report)
+    write_atomic(html_path, html(report, html_path, figures, worked))
     print(f"hilbench report: {html_path}", end="")
     if md is not None:
         for number, _, png in figures:
             write_atomic(pngs[number], png)
         written = {n: p for n, p in pngs.items() if n in {f[0] for f in figures}}
-        write_atomic(md, markdown(report, md, written))
+        write_atomic(worked_png, worked[1])
+        write_atomic(md, markdown(report, md, written, (worked[0], worked_png)))
         print(f"   markdown: {md}", end="")
     if args.junit is not None:
         write_atomic(args.junit, junit(report))
