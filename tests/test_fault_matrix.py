@@ -9,6 +9,8 @@ against the 3 m tank. About 8 s for the file (60 runs, 0.35 to 4 s of virtual ti
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from firmware_sim import EcuState
@@ -20,6 +22,7 @@ from hilbench.fault_matrix import (
     Cell,
     markdown_table,
     run_matrix,
+    write_matrix_json,
     scenario_for,
     thresholds,
 )
@@ -145,3 +148,48 @@ def test_the_table_has_a_row_per_fault(cells):
     assert len(table) == 2 + len(CASES)
     assert all(row.count("|") == 8 for row in table)
     assert not any("nan" in row for row in table)
+
+
+def test_json_has_every_cell_with_its_times_and_verdict(cells, tmp_path):
+    """``hilbench fault-matrix --json``'s file: every controller under every case, each
+    cell's measured times as the cell has them, and its verdict judged here from them."""
+    path = tmp_path / "out" / "fault-matrix.json"
+    write_matrix_json(list(cells.values()), path)
+    data = json.loads(path.read_text())
+    table = data["fault_matrix"]
+    assert table["controllers"] == [c.name for c in CONTROLLERS]
+    assert [f["fault"] for f in table["faults"]] == [c.key for c in CASES]
+    assert data["settings"]["base"]["ecu.period_s"] == BASE["ecu.period_s"]
+    assert len(table["cells"]) == len(ALL)
+    for d in table["cells"]:
+        cell = cells[(d["fault"], d["controller"])]
+        assert (d["reaction_s"], d["deadline_s"]) == (cell.reaction_s, cell.deadline_s)
+        assert d["recovery_s"] == cell.recovery_s and d["peak_m"] == cell.peak_m
+        late = (
+            d["deadline_s"] is not None
+            and d["reachable"]
+            and (d["reaction_s"] is None or d["reaction_s"] > d["deadline_s"] + 1e-9)
+        )
+        unrecovered = d["recovery_deadline_s"] is not None and (
+            d["recovery_s"] is None or d["recovery_s"] > d["recovery_deadline_s"] + 1e-9
+        )
+        failed = late or unrecovered or d["peak_m"] > TANK_HEIGHT_M
+        expect = "fail" if failed else ("pass" if d["reachable"] else "not reachable")
+        assert d["verdict"] == expect, d
+        assert set(d["states_in_window"]) <= {s.name for s in EcuState}
+
+
+def test_a_late_reaction_is_a_failed_cell_that_says_by_how_much():
+    # A stand-in cell (no run: the test is about the verdict and its words): FAILSAFE came
+    # 70 ms after the fault, the deadline was 60 ms; recovered in 40 ms of 60 ms.
+    case = CASES[0]
+    cell = Cell("PID 12/15/3", case, 0.06, 0.07, recovery_deadline_s=0.06, recovery_s=0.04)
+    cell.peak_m = 1.0
+    assert not cell.ok and cell.verdict == "fail"
+    d = cell.to_dict()
+    assert d["verdict"] == "fail" and d["fault"] == "drop-level"
+    assert "reaction 70 ms (deadline 60 ms)" in d["did"]
+    assert "recovery 40 ms (deadline 60 ms)" in d["did"]
+    never = Cell("PID 12/15/3", case, 0.06, None)
+    never.peak_m = 1.0
+    assert never.verdict == "fail" and "reaction never" in never.did()
