@@ -1,6 +1,6 @@
 """How far each controller is from failing the paper's criteria: ``hilbench margin``.
 
-For one setting at a time (the ECU period, an added latency on the wire, the level
+For one setting at a time (the ECU period, the wire's latency per frame, the level
 sensor's resolution) the search finds the largest value for which the bench run still
 meets the paper's design criteria, starting from a base scenario that meets them:
 
@@ -15,6 +15,14 @@ meets the paper's design criteria, starting from a base scenario that meets them
    the smallest failing value seen, and steps 2-3 repeat below it (at most ``MAX_ROUNDS``
    times). So the reported margin is conservative: every run tried at or below it passed.
    Runs between those tried are not checked: a narrow failing window can hide there.
+
+The latency is the wire's ``wire.latency_s``, the delay every frame gets before it
+competes for the bus, as a value of that setting: the base scenario's own wire latency
+included (0 without a wire), not an amount added to it. Each frame gets it, the level
+frame on its way to the ECU and the voltage command on its way to the plant, so the loop's
+sensor-to-actuator delay (``hilbench.predict.LoopTiming.delay_ns``) grows by about twice
+it, plus the wait for the ECU's next control cycle (at the paper preset's 1 ms ECU: 0 ms
+of delay at 0, 2 ms at 1 ms, 5.5 ms at 2.5 ms).
 
 The result is a bracket ``[passes, fails]``: a run at ``passes`` met the criteria, a run at
 ``fails`` did not (and which criterion it missed). Both are bench runs, not interpolations;
@@ -51,6 +59,7 @@ class MarginParameter:
 
     name: str  #: as the command line names it
     label: str  #: a column title
+    meaning: str  #: what the value is, one line (the JSON's ``meaning``)
     unit: str  #: display unit
     scale: float  #: SI value x scale = display value
     limit: float  #: search no further than this (SI)
@@ -100,11 +109,24 @@ PARAMETERS: dict[str, MarginParameter] = {
     p.name: p
     for p in (
         MarginParameter(
-            "period", "ECU period", "ms", 1e3, 1.0, True, 0.02, _get_period, _set_period, 1e-9
+            "period",
+            "ECU period",
+            "the ECU's control period (ecu.period_s), s; sensors that follow it follow",
+            "ms",
+            1e3,
+            1.0,
+            True,
+            0.02,
+            _get_period,
+            _set_period,
+            1e-9,
         ),
         MarginParameter(
             "latency",
-            "added latency",
+            "wire latency per frame",
+            "the wire's latency on every frame (wire.latency_s), s, the base's included: the "
+            "level frame and the voltage command each get it, so the loop's delay grows by "
+            "about twice it",
             "ms",
             1e3,
             1.0,
@@ -117,6 +139,7 @@ PARAMETERS: dict[str, MarginParameter] = {
         MarginParameter(
             "resolution",
             "level resolution",
+            "the scale of the TankLevel.Level signal on the bus (dbc.resolutions), m",
             "mm",
             1e3,
             0.5,
@@ -160,9 +183,14 @@ class MarginResult:
         return len(self.trials)
 
     def to_dict(self) -> dict[str, Any]:
+        """JSON-ready: ``parameter`` (``period``, ``latency``, ``resolution``) and its
+        ``meaning`` (``MarginParameter.meaning``: for ``latency``, the wire's latency per
+        frame, not an amount added to the base's); ``base``, ``tolerance``, ``passes``,
+        ``fails`` in SI units (s, m); ``failed``: the criteria the run at ``fails`` missed."""
         return {
             "controller": self.controller,
             "parameter": self.parameter,
+            "meaning": PARAMETERS[self.parameter].meaning if self.parameter in PARAMETERS else None,
             "base": self.base,
             "tolerance": self.tolerance,
             "passes": self.passes,
@@ -179,7 +207,7 @@ class MarginResult:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> MarginResult:
         """The result ``to_dict`` wrote (``runs`` is the number of trials, not stored)."""
-        fields = {k: v for k, v in data.items() if k not in ("runs", "trials")}
+        fields = {k: v for k, v in data.items() if k not in ("runs", "trials", "meaning")}
         return cls(**fields, trials=[Trial(**t) for t in data.get("trials", [])])
 
 

@@ -357,7 +357,7 @@ def margin_table(results: list[MarginResult], parameters: list[str]) -> str:
     by_controller: dict[str, dict[str, MarginResult]] = {}
     for r in results:
         by_controller.setdefault(r.controller, {})[r.parameter] = r
-    width = 26
+    width = 30
     head = f"{'controller':14}" + "".join(
         f"{PARAMETERS[n].label + ' (' + PARAMETERS[n].unit + ')':>{width}}" for n in parameters
     )
@@ -369,6 +369,10 @@ def margin_table(results: list[MarginResult], parameters: list[str]) -> str:
             + "".join(f"{_margin_cell(row[n]):>{width}}" for n in parameters)
             + "  "
             + (", ".join(failed) or "-")
+        )
+    if "latency" in parameters:
+        lines.append(
+            f"{PARAMETERS['latency'].label}: {PARAMETERS['latency'].meaning.replace(', s,', ',')}"
         )
     return "\n".join(lines)
 

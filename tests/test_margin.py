@@ -222,3 +222,34 @@ def test_period_margin_brackets_where_the_analytic_prediction_crosses_the_criter
     r = find_margin(base, p, tolerance=0.01, verify=1)
     assert r.failed == ["overshoot_pct"]
     assert r.passes <= crossing + 1e-6 and crossing - 1e-6 <= r.fails, (r.passes, crossing, r.fails)
+
+
+def test_the_latency_margin_is_the_wires_latency_per_frame_and_says_so():
+    """The latency's values are ``wire.latency_s`` as set (the base's own included), not an
+    amount added to the base; every frame gets it, so the loop's sensor-to-actuator delay
+    is, by hand, at a 1 ms ECU whose task runs at the sampling instant: the level frame
+    arrives L after its sample and is used at the next control cycle, ceil(L / 1 ms) ms
+    after it, and the voltage command arrives L after that cycle."""
+    from hilbench.margin import MarginResult
+    from hilbench.predict import loop_timing
+    from hilbench.reporting import margin_table
+
+    latency = PARAMETERS["latency"]
+    based = latency.set(PID, 0.005)
+    run, calls = _stand_in(lambda s: s.wire.latency_s > 0.008)  # the search, not the bench
+    r = find_margin(based, latency, tolerance=1e-4, verify=0, run=run)
+    assert r.base == 0.005 and r.passes <= 0.008 < r.fails  # absolute, not 0.003 "added"
+    assert calls[0].wire.latency_s == 0.005
+    for value, delay_ms in ((0.001, 1 + 1), (0.0025, 3 + 2.5), (0.004, 4 + 4)):
+        timing = loop_timing(latency.set(PID, value))
+        assert timing.delay_ns == round(delay_ms * 1e6), value
+    # The words: the column, the table's note, the JSON's meaning.
+    assert latency.label == "wire latency per frame"
+    result = MarginResult("PID 9/15/2", "latency", 0.0, 1e-5, 0.0037, 0.00371, ["x"], True)
+    table = margin_table([result], ["latency"])
+    assert "wire latency per frame (ms)" in table.splitlines()[0]
+    assert "added latency" not in table
+    assert "wire.latency_s" in table and "twice" in table
+    meaning = result.to_dict()["meaning"]
+    assert "wire.latency_s" in meaning and "the base's included" in meaning
+    assert MarginResult.from_dict(result.to_dict()).passes == 0.0037

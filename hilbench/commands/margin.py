@@ -65,7 +65,8 @@ def add_subparser(subparsers: Any) -> None:
         "margin",
         help=COMMANDS["margin"],
         description="For each controller, search (scan, then bisect) the largest ECU period, "
-        "the largest added latency and the coarsest level resolution for which a bench run "
+        "the largest wire latency per frame (the base's included; the level frame and the "
+        "voltage command each get it) and the coarsest level resolution for which a bench run "
         "still meets the paper's design criteria (settling < 2 s, overshoot < 5 %, steady-state "
         "error < 1 %), one setting at a time from the base scenario (the paper preset by "
         "default). Each bracket's ends are bench runs: one passed, one failed.",
@@ -97,7 +98,7 @@ def add_subparser(subparsers: Any) -> None:
         metavar="PARAMETER=VALUE",
         help="bracket width: relative for period and resolution (default "
         f"{PARAMETERS['period'].default_tol:g} and "
-        f"{PARAMETERS['resolution'].default_tol:g}), seconds for latency (default "
+        f"{PARAMETERS['resolution'].default_tol:g}), seconds for the wire latency (default "
         f"{PARAMETERS['latency'].default_tol:g})",
     )
     g.add_argument(
