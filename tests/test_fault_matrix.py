@@ -22,9 +22,9 @@ from hilbench.fault_matrix import (
     Cell,
     markdown_table,
     run_matrix,
-    write_matrix_json,
     scenario_for,
     thresholds,
+    write_matrix_json,
 )
 
 pytestmark = pytest.mark.slow  # processes, real time or whole scenarios

@@ -224,6 +224,7 @@ def test_period_margin_brackets_where_the_analytic_prediction_crosses_the_criter
     assert r.passes <= crossing + 1e-6 and crossing - 1e-6 <= r.fails, (r.passes, crossing, r.fails)
 
 
+@pytest.mark.slow
 def test_the_latency_margin_is_the_wires_latency_per_frame_and_says_so():
     """The latency's values are ``wire.latency_s`` as set (the base's own included), not an
     amount added to the base; every frame gets it, so the loop's sensor-to-actuator delay
