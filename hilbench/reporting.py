@@ -465,7 +465,14 @@ def tune_report(
         f"  criteria: settling < {c.settling_time_s:g} s, overshoot < {c.overshoot_pct:g} %, "
         f"steady-state error < {c.steady_state_error * 100:g} % of the step",
         "  objective: maximise the smallest normalised slack, (limit - figure) / limit, "
-        "over the criteria",
+        "over the criteria"
+        + (
+            f", each the worse of the nominal timing and {result.config.robust_latency_s * ms:g}"
+            " ms more wire latency per frame"
+            if result.config.robust_latency_s > 0
+            else ""
+        )
+        + " (failing slacks graded: -log(1 - slack))",
     ]
     cfg = result.config
     how = (
@@ -525,6 +532,13 @@ def tune_report(
     meets = min(measured.values()) > 0
     whose = "the new gains" if meets else "the best found"
     lines += ["", f"  slack of {whose} on the bench: " + ", ".join(parts)]
+    robust = result.best.robust
+    if robust is not None:
+        lines.append(
+            f"  slack as the search judged it (the worse of the nominal timing and "
+            f"{result.config.robust_latency_s * ms:g} ms more latency): "
+            + ", ".join(f"{_CRITERIA_TEXT[k][0]} {robust[k]:.3f}" for k in CRITERIA)
+        )
     binding = min(CRITERIA, key=lambda k: measured[k])
     if meets:
         lines.append(f"  nearest to failing: {binding}")

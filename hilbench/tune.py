@@ -13,10 +13,25 @@ negative when it fails. The search maximises the smallest of the three,
     margin(kp, ki, kd) = min((S - settling) / S, (O - overshoot) / O, (E - error) / E),
 
 so the gains met every criterion exactly when ``margin > 0``, and the winner is the one
-whose worst criterion is furthest from failing. A figure that does not exist (``None``,
-NaN or infinite: a loop that never settles) counts as a failed criterion with the worst
-slack, ``FLOOR``; finite slacks below ``FLOOR`` are raised to it in the objective (not in
-what is reported), so that a diverging candidate does not dominate the population.
+whose worst criterion is furthest from failing.
+
+*Graded where it fails.* A failing slack enters the objective compressed, ``-log(1 - s)``
+for ``s < 0`` (the same order, the same value near 0), not cut off: a candidate that
+overshoots by 60 times the limit is still worse than one at 20 times, so a population that
+fails everywhere still has a slope to follow. (Cutting failing slacks off at a floor made
+the objective flat where every candidate fails by much, and differential evolution's
+``tol`` then stopped the search after its first generation.) A figure that does not exist
+(``None``, NaN or infinite: a loop that never settles, gains the ECU refuses) counts as
+``FLOOR``, below every graded value.
+
+*Margin on the bench's timing, not only the ideal one* (``robust_latency_s``). The nominal
+timing is the best case: on a bus, frames come a little late, and at a task that runs at
+the sampling instant any lateness makes the ECU use a sample one period older. A winner
+that is best on the nominal timing alone can lose most of its slack there (at a 10 ms ECU
+the nominal optimum's overshoot goes from 0.93 % to 3.5 % with 0.5 ms of latency). So
+each candidate is also evaluated with ``robust_latency_s`` more wire latency on every
+frame, and each criterion's slack is the worse of the two runs: the winner has margin on
+each criterion in both. ``meets`` is judged on the nominal run.
 
 **The optimiser** is scipy's: ``scipy.optimize.differential_evolution`` (``rng`` = the
 seed, ``updating='deferred'``, the given gains in the first generation where they are
@@ -49,7 +64,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import differential_evolution, minimize
 
-from nodekit.settings import positive, setting, validate, whole
+from nodekit.settings import nonnegative, positive, setting, validate, whole
 
 from .errors import BenchError
 from .metrics import PAPER_CRITERIA, Criteria, StepMetrics
@@ -61,6 +76,7 @@ __all__ = [
     "BUDGETS",
     "CRITERIA",
     "FLOOR",
+    "ROBUST_LATENCY_S",
     "GAINS",
     "Candidate",
     "TuneConfig",
@@ -74,8 +90,11 @@ __all__ = [
 GAINS = ("kp", "ki", "kd")
 #: The criteria, in the order reports list them.
 CRITERIA = ("settling_time_s", "overshoot_pct", "steady_state_error")
-#: The worst slack the objective counts: a missing figure, or one more than 11 times its limit.
-FLOOR = -10.0
+#: The objective's value of a slack whose figure does not exist: below every graded value
+#: (``-log(1 - s)`` is -92 for a figure 1e40 times its limit).
+FLOOR = -100.0
+#: Where not set: the extra wire latency per frame each candidate is also judged with, s.
+ROBUST_LATENCY_S = 0.001
 #: (popsize, maxiter) where not set: by prediction (ms a candidate), by bench runs (s).
 BUDGETS = {"prediction": (15, 60), "bench": (5, 8)}
 #: Evaluations the polish may spend (Nelder-Mead runs one at a time).
@@ -145,6 +164,12 @@ class TuneConfig:
         "bench: bench runs only",
         check=_evaluate,
     )
+    robust_latency_s: float = setting(
+        ROBUST_LATENCY_S,
+        "each candidate is also judged with this much more wire latency on every frame, and "
+        "each criterion's slack is the worse of the two runs, s; 0: the nominal timing only",
+        check=nonnegative,
+    )
     criteria: Criteria = setting(doc="the design criteria", factory=Criteria)
 
     def __post_init__(self) -> None:
@@ -199,12 +224,20 @@ class Candidate:
     how: str  #: "prediction", "bench", or "refused" (the bench would not build these gains)
     reason: str | None  #: why not the prediction (or why refused); None by prediction
     metrics: StepMetrics | None = field(repr=False)
-    slacks: dict[str, float]
+    slacks: dict[str, float]  #: on the nominal timing
+    #: each criterion's slack, the worse of the nominal run and the one with
+    #: ``robust_latency_s`` more latency (None: that run was not made)
+    robust: dict[str, float] | None = None
 
     @property
     def margin(self) -> float:
-        """The smallest slack: > 0 iff every criterion is met."""
+        """The smallest nominal slack: > 0 iff every criterion is met."""
         return min(self.slacks.values())
+
+    @property
+    def robust_margin(self) -> float:
+        """The smallest slack over both timings (the nominal one where there is no other)."""
+        return min((self.robust or self.slacks).values())
 
     @property
     def meets(self) -> bool:
@@ -212,13 +245,14 @@ class Candidate:
 
     @property
     def binding(self) -> str:
-        """The criterion nearest to failing (or failing by most)."""
-        return min(CRITERIA, key=lambda k: self.slacks[k])
+        """The criterion nearest to failing (or failing by most), over both timings."""
+        judged = self.robust or self.slacks
+        return min(CRITERIA, key=lambda k: judged[k])
 
     @property
     def objective(self) -> float:
-        """What the optimiser minimises: ``-margin``, the slacks raised to ``FLOOR``."""
-        return -min(max(s, FLOOR) for s in self.slacks.values())
+        """What the optimiser minimises: minus the smallest graded slack over both timings."""
+        return -min(graded(s) for s in (self.robust or self.slacks).values())
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -228,16 +262,49 @@ class Candidate:
             "figures": None if self.metrics is None else self.metrics.figures(),
             "slack": {k: (v if math.isfinite(v) else None) for k, v in self.slacks.items()},
             "margin": self.margin if math.isfinite(self.margin) else None,
+            "robust_slack": None
+            if self.robust is None
+            else {k: (v if math.isfinite(v) else None) for k, v in self.robust.items()},
             "meets": self.meets,
             "binding": self.binding,
         }
 
 
-def evaluate_gains(job: tuple[Scenario, Criteria, bool, tuple[float, float, float]]) -> Candidate:
-    """``(scenario, criteria, bench_only, gains)``: the candidate evaluated, by the
-    prediction where it applies (and ``bench_only`` is false), else by a bench run whose
-    log is thrown away. A module-level function, so that a process pool can run it."""
-    scenario, criteria, bench_only, gains = job
+def graded(slack: float) -> float:
+    """A slack as the objective counts it: itself where met, ``-log(1 - s)`` where it fails
+    (monotonic, with a slope however far it fails), ``FLOOR`` where its figure is missing."""
+    if not math.isfinite(slack):
+        return FLOOR
+    return slack if slack >= 0 else max(FLOOR, -math.log1p(-slack))
+
+
+def later(scenario: Scenario, latency_s: float) -> Scenario:
+    """``scenario`` with ``latency_s`` more wire latency on every frame."""
+    now = 0.0 if scenario.wire is None else scenario.wire.latency_s
+    return scenario.with_settings([("wire.latency_s", round((now + latency_s) * 1e9) * 1e-9)])
+
+
+def evaluate_gains(
+    job: tuple[Scenario, Criteria, bool, tuple[float, float, float]]
+    | tuple[Scenario, Criteria, bool, tuple[float, float, float], float],
+) -> Candidate:
+    """``(scenario, criteria, bench_only, gains[, robust_latency_s])``: the candidate
+    evaluated, by the prediction where it applies (and ``bench_only`` is false), else by a
+    bench run whose log is thrown away; with ``robust_latency_s`` > 0 also with that much
+    more latency (``Candidate.robust``). A module-level function, so that a process pool
+    can run it."""
+    scenario, criteria, bench_only, gains = job[:4]
+    extra = job[4] if len(job) > 4 else 0.0
+    nominal = _evaluate_one(scenario, criteria, bench_only, gains)
+    if extra > 0 and nominal.how != "refused":
+        other = _evaluate_one(later(scenario, extra), criteria, bench_only, gains)
+        nominal.robust = {k: min(v, other.slacks[k]) for k, v in nominal.slacks.items()}
+    return nominal
+
+
+def _evaluate_one(
+    scenario: Scenario, criteria: Criteria, bench_only: bool, gains: tuple[float, float, float]
+) -> Candidate:
     target = scenario.run.setpoint_m
     try:
         s = with_gains(scenario, gains)
@@ -282,7 +349,10 @@ class TuneResult:
     def to_dict(self) -> dict[str, Any]:
         c = self.config
         return {
-            "objective": "maximise min over the criteria of (limit - figure) / limit",
+            "objective": "maximise min over the criteria of (limit - figure) / limit, on the "
+            "nominal timing and with robust_latency_s more latency; failing slacks graded "
+            "-log(1 - s)",
+            "robust_latency_s": c.robust_latency_s,
             "mode": self.mode,
             "mode_reason": self.mode_reason,
             "bounds": dict(zip(GAINS, [list(b) for b in c.bounds()], strict=True)),
@@ -316,13 +386,18 @@ class _Population:
         bench_only: bool,
         executor: Executor | None,
         workers: int,
+        robust_latency_s: float = 0.0,
     ) -> None:
         self.scenario, self.criteria, self.bench_only = scenario, criteria, bench_only
+        self.robust_latency_s = robust_latency_s
         self.executor, self.workers = executor, max(1, workers)
         self.seen: list[Candidate] = []
 
     def evaluate(self, points: Iterable[Sequence[float]]) -> list[Candidate]:
-        jobs = [(self.scenario, self.criteria, self.bench_only, _rounded(x)) for x in points]
+        jobs = [
+            (self.scenario, self.criteria, self.bench_only, _rounded(x), self.robust_latency_s)
+            for x in points
+        ]
         if self.executor is None:
             out = [evaluate_gains(j) for j in jobs]
         else:
@@ -364,7 +439,9 @@ def tune(
     bounds = config.bounds()
     given = tuple(getattr(base.ecu, g) for g in GAINS)
     seeded = all(lo <= g <= hi for g, (lo, hi) in zip(given, bounds, strict=True))
-    population = _Population(base, config.criteria, bench_only, executor, workers)
+    population = _Population(
+        base, config.criteria, bench_only, executor, workers, config.robust_latency_s
+    )
     history: list[dict[str, Any]] = []
 
     def generation(intermediate_result: Any) -> None:

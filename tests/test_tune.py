@@ -179,6 +179,67 @@ def test_a_candidate_the_ecu_refuses_counts_as_failed():
     assert not c.meets and c.objective == -FLOOR
 
 
+@pytest.mark.slow
+def test_a_search_that_stopped_on_the_flat_objective_now_follows_its_slope(tmp_path):
+    """A 10 ms ECU behind 20 ms of wire latency, kp bounded to 20..50 (the user's input):
+    every candidate of the first generation fails by far (steady-state errors of tens of
+    times the 1 % limit: the loop oscillates). With failing slacks cut off at a floor they
+    were all equal, and differential evolution's tol stopped after one generation (main:
+    1 generation, 30 candidates, best margin -34.5). Graded, the search goes on and
+    improves on its first generation. No gains in these bounds pass (the best found here
+    still overshoots by 11 times the limit): the slope is what is asserted, not a pass."""
+    base = _base(("ecu.period_s", 0.01), ("wire.latency_s", 0.02))
+    config = TuneConfig(popsize=5, maxiter=30, polish=False, kp_bounds=(20, 50))
+    result = tune(base, config)
+    assert result.generations > 1
+    first, last = result.history[0]["margin"], result.history[-1]["margin"]
+    assert last > first  # the best got better after the first generation
+    # What the bench says of the best found, measured here: it still fails, by less than
+    # the first generation's best (the -34.5 of the flat search: an error of 35 %).
+    settling, overshoot, sse = _bench_figures(base, result.best.gains, tmp_path)
+    assert not _meets((settling, overshoot, sse))
+    assert min((SSE - sse) / SSE, (OVERSHOOT_PCT - overshoot) / OVERSHOOT_PCT) > first
+
+
+def test_graded_slack_keeps_the_order_however_far_it_fails():
+    from hilbench.tune import graded
+
+    # -log(1 - s) below 0: -log(2) at twice the limit's slack... by hand.
+    assert graded(0.3) == 0.3 and graded(0.0) == 0.0
+    assert graded(-1.0) == pytest.approx(-math.log(2))
+    assert graded(-100.0) < graded(-30.0) < graded(-10.0) < graded(-1.0) < 0
+    assert graded(-math.inf) == FLOOR and graded(-1e40) >= FLOOR
+
+
+#: Each criterion's slack the winner keeps on the bench, at the scenario's timing and with
+#: 1 ms more latency on every frame (the bench's small timing difference), at least.
+ROBUST_SLACK = 0.3
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("settings", "config", "mode"), HARD)
+def test_the_winner_keeps_margin_on_each_criterion_with_a_little_more_latency(
+    settings, config, mode, tmp_path
+):
+    """The winner's distance from failing on each criterion, on the bench, measured here:
+    ``(limit - figure) / limit`` at the scenario's timing and with 1 ms more wire latency
+    (at a task that runs at the sample, any lateness makes the ECU use a sample one period
+    older). On main, the 10 ms winner (8.855/14.09/2.639) kept 0.23 of its settling and
+    0.16 of its overshoot there; the full-budget 10 ms winner (8.178/11.48/1.836) went from
+    0.93 % to 3.47 % overshoot with 0.5 ms."""
+    base = _base(*settings)
+    result = tune(base, config)
+    later = 0.001 + (base.wire.latency_s if base.wire is not None else 0.0)
+    for timing in (base, base.with_settings([("wire.latency_s", later)])):
+        settling, overshoot, sse = _bench_figures(timing, result.best.gains, tmp_path)
+        distance = {
+            "settling": (SETTLING_S - settling) / SETTLING_S,
+            "overshoot": (OVERSHOOT_PCT - overshoot) / OVERSHOOT_PCT,
+            "steady-state error": (SSE - sse) / SSE,
+        }
+        assert min(distance.values()) >= ROBUST_SLACK, (result.best.gains, distance)
+
+
 def _full_voltage_time_to(level_m, supply_v, duration_s=5.0):
     """When the plant, from rest, with ``supply_v`` held from t = 0 (the most any gains can
     apply), first reaches ``level_m``: the paper's motor and tank, 1 ms steps."""

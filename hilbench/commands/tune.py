@@ -53,6 +53,7 @@ TUNE_FLAGS = (
     Flag("--tol", ("tol",), "X"),
     Flag("--no-polish", ("polish",), const=False, help="no polish after the search"),
     Flag("--evaluate", ("evaluate",), "HOW"),
+    Flag("--robust-latency", ("robust_latency_s",), "SECONDS"),
     Flag("--max-settling", ("criteria.settling_time_s",), "SECONDS"),
     Flag("--max-overshoot", ("criteria.overshoot_pct",), "PCT"),
     Flag("--max-steady-state-error", ("criteria.steady_state_error",), "FRACTION"),
