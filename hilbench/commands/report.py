@@ -114,7 +114,7 @@ def _main(args: argparse.Namespace) -> int:
     worked = worked_example_of(report)
     write_atomic(html_path, html(report, html_path, figures, worked))
     print(f"hilbench report: {html_path}", end="")
-    if md is not None:
+    if md is not None and worked_png is not None:
         for number, _, png in figures:
             write_atomic(pngs[number], png)
         written = {n: p for n, p in pngs.items() if n in {f[0] for f in figures}}
