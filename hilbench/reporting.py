@@ -491,7 +491,9 @@ def tune_report(
     refused = f", {n['refused']} refused by the ECU" if n["refused"] else ""
     lines.append(
         f"  evaluated {sum(n.values())} candidates ({n['prediction']} by prediction, "
-        f"{n['bench']} by bench runs{refused}) in {result.generations} generations, "
+        f"{n['bench']} by bench runs{refused}"
+        + (", each at both timings" if result.config.robust_latency_s > 0 else "")
+        + f") in {result.generations} generations, "
         f"{search_s:.1f} s: {result.message}"
     )
     head = f"  {'gains':30}{'':11}{'settling s':>12}{'overshoot %':>13}{'ss error %':>12}  criteria"
