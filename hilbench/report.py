@@ -286,9 +286,10 @@ def fault_cell_text(cell: dict[str, Any]) -> str:
     deadline."""
     parts = [cell["verdict"]]
     if cell["verdict"] != "not reachable" and cell["deadline_s"] is not None:
-        parts.append(f"{_ms(cell['reaction_s'])} (< {_ms(cell['deadline_s'])})")
+        parts.append(f"{_ms(cell['reaction_s'])} (deadline {_ms(cell['deadline_s'])})")
     if cell["recovery_deadline_s"] is not None:
-        parts.append(f"back {_ms(cell['recovery_s'])} (< {_ms(cell['recovery_deadline_s'])})")
+        back, deadline = _ms(cell["recovery_s"]), _ms(cell["recovery_deadline_s"])
+        parts.append(f"back {back} (deadline {deadline})")
     return ": ".join(parts[:2]) + "".join(f"; {p}" for p in parts[2:])
 
 
