@@ -362,7 +362,7 @@ def margin_table(results: list[MarginResult], parameters: list[str]) -> str:
     by_controller: dict[str, dict[str, MarginResult]] = {}
     for r in results:
         by_controller.setdefault(r.controller, {})[r.parameter] = r
-    width = 26
+    width = 30
     head = f"{'controller':14}" + "".join(
         f"{PARAMETERS[n].label + ' (' + PARAMETERS[n].unit + ')':>{width}}" for n in parameters
     )
@@ -374,6 +374,10 @@ def margin_table(results: list[MarginResult], parameters: list[str]) -> str:
             + "".join(f"{_margin_cell(row[n]):>{width}}" for n in parameters)
             + "  "
             + (", ".join(failed) or "-")
+        )
+    if "latency" in parameters:
+        lines.append(
+            f"{PARAMETERS['latency'].label}: {PARAMETERS['latency'].meaning.replace(', s,', ',')}"
         )
     return "\n".join(lines)
 
@@ -466,7 +470,14 @@ def tune_report(
         f"  criteria: settling < {c.settling_time_s:g} s, overshoot < {c.overshoot_pct:g} %, "
         f"steady-state error < {c.steady_state_error * 100:g} % of the step",
         "  objective: maximise the smallest normalised slack, (limit - figure) / limit, "
-        "over the criteria",
+        "over the criteria"
+        + (
+            f", each the worse of the nominal timing and {result.config.robust_latency_s * ms:g}"
+            " ms more wire latency per frame"
+            if result.config.robust_latency_s > 0
+            else ""
+        )
+        + " (failing slacks graded: -log(1 - slack))",
     ]
     cfg = result.config
     how = (
@@ -485,7 +496,9 @@ def tune_report(
     refused = f", {n['refused']} refused by the ECU" if n["refused"] else ""
     lines.append(
         f"  evaluated {sum(n.values())} candidates ({n['prediction']} by prediction, "
-        f"{n['bench']} by bench runs{refused}) in {result.generations} generations, "
+        f"{n['bench']} by bench runs{refused}"
+        + (", each at both timings" if result.config.robust_latency_s > 0 else "")
+        + f") in {result.generations} generations, "
         f"{search_s:.1f} s: {result.message}"
     )
     head = f"  {'gains':30}{'':11}{'settling s':>12}{'overshoot %':>13}{'ss error %':>12}  criteria"
@@ -526,6 +539,13 @@ def tune_report(
     meets = min(measured.values()) > 0
     whose = "the new gains" if meets else "the best found"
     lines += ["", f"  slack of {whose} on the bench: " + ", ".join(parts)]
+    robust = result.best.robust
+    if robust is not None:
+        lines.append(
+            f"  slack as the search judged it (the worse of the nominal timing and "
+            f"{result.config.robust_latency_s * ms:g} ms more latency): "
+            + ", ".join(f"{_CRITERIA_TEXT[k][0]} {robust[k]:.3f}" for k in CRITERIA)
+        )
     binding = min(CRITERIA, key=lambda k: measured[k])
     if meets:
         lines.append(f"  nearest to failing: {binding}")
