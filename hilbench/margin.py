@@ -89,7 +89,7 @@ def _get_latency(s: Scenario) -> float:
 
 
 def _set_latency(s: Scenario, value: float) -> Scenario:
-    """An added latency on every frame; a scenario without a wire gets a pure latency
+    """The wire's latency per frame (absolute: it replaces the base's own); a scenario without a wire gets a pure latency
     (the wire's defaults: no bitrate, frames take no time), so nothing else changes."""
     return s.with_settings([("wire.latency_s", round(value * 1e9) * 1e-9)])
 
