@@ -74,8 +74,9 @@ def _run_one(job: tuple[Scenario, Path]) -> RunResult:
 
 
 def log_path(out: Path, scenario: Scenario) -> Path:
-    """Where ``run_paper`` writes the log of ``scenario``: ``out/runs/<slug>.log``."""
-    return out / "runs" / f"{slug(scenario.label)}.log"
+    """Where ``run_paper`` writes the log of ``scenario``: ``out/runs/<slug>.log`` (the
+    suffix ``log.format``'s)."""
+    return scenario.log.path(out / "runs", slug(scenario.label))
 
 
 def run_paper(

@@ -165,6 +165,12 @@ def run_realtime(
             f"{UNSAFE_OPTION} with --attach: the attached ECU's settings are its own "
             f"(start it with python -m firmware_sim {UNSAFE_OPTION})"
         )
+    if scenario.log.start is not None:
+        raise ConfigError(
+            f"log.start (--log-start) {scenario.log.start}: a real-time run's log is on the "
+            "wall clock already (python-can's receive times, epoch seconds); it is for "
+            "virtual time"
+        )
     if not attach and not unsafe_ideal_ecu:
         scenario = safe_scenario(scenario)
     check_scenario(scenario)  # a run over its bounds: refused before any node starts
@@ -282,7 +288,7 @@ def _run_threads(
     traffic = TrafficStats(
         nodes.db, ecu_period_s=nodes.ecu.period_s, ecu_phase_s=nodes.scenario.ecu.phase_s
     )
-    recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"), traffic=traffic)
+    recorder = _recorder(log_path, nodes, traffic)
 
     buses: list[can.BusABC] = []
     notifier = None
@@ -358,7 +364,20 @@ def _run_threads(
     )
     result.wire = wire
     result.faults = faults
+    result.log_time_base, result.log_start_unix_s = "wall-clock", plant_runner.wall0_s
     return result
+
+
+def _recorder(log_path: Path, nodes: BenchNodes, traffic: TrafficStats) -> Recorder:
+    """The real-time recorder: the frames' stamps are python-can's (wall-clock, epoch
+    seconds) and logged as they are; the log's header time 0 (ASC, BLF, MF4) is the whole
+    second at or before its opening."""
+    return Recorder(
+        log_path,
+        nodes.db.get_message_by_name("TankLevel"),
+        traffic=traffic,
+        zero_s=float(int(time.time())),
+    )
 
 
 def side_files(log_path: Path) -> dict[str, Path]:
@@ -460,7 +479,7 @@ def _run_with_processes(
             nodes.db, ecu_period_s=nodes.ecu.period_s, ecu_phase_s=nodes.scenario.ecu.phase_s
         )
     )
-    recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"), traffic=traffic)
+    recorder = _recorder(log_path, nodes, traffic)
 
     procs: dict[str, subprocess.Popen[str]] = {}
     buses: list[can.BusABC] = []
@@ -778,6 +797,7 @@ def _process_run_result(
         **traffic.result(),
     }
     result = collect_result(nodes.scenario, nodes, recorder, t_step=t_step_wall, timing=timing)
+    result.log_time_base, result.log_start_unix_s = "wall-clock", runner.wall0_s
     result.ecu = summaries.get("ecu", {}).get("counters") or {}
     result.plant = summaries.get("plant", {}).get("counters") or {}
     result.wire = wire

@@ -1,8 +1,11 @@
 """The recorder: every frame on the bus to a log, and what the metrics need from them.
 
-It is one python-can ``Listener``: ``can.Logger`` picks the writer from the file's suffix
-(``.log``: the candump ``-L`` format that ``cantools decode``, ``canplayer`` and python-can's
-``LogReader`` read). It has two ways of keeping what the metrics need:
+It is one python-can ``Listener`` writing the log in the format its suffix names
+(``log_format``): ``.log``, the candump ``-L`` format that ``cantools decode``, ``canplayer``
+and python-can's ``LogReader`` read (the default), or python-can's writers for ``.asc``,
+``.blf``, ``.csv``, ``.mf4`` and ``.trc``. Every log of the bench (``hilbench run``, real time,
+``paper``, ``sweep``, ``tune``, the fixture) is written here. It has two ways of keeping what
+the metrics need:
 
 - in memory (virtual time, the default): a count per id (a dict of a few entries, whatever
   the run's length) and, per level frame, its timestamp and its payload packed into one
@@ -17,8 +20,12 @@ It is one python-can ``Listener``: ``can.Logger`` picks the writer from the file
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import os
+import tempfile
 from array import array
+from copy import copy
+from datetime import UTC, datetime
 from pathlib import Path
 
 import can
@@ -27,10 +34,12 @@ from cantools.database.can import Message
 
 from .columns import packed_signal_column, signal_column
 from .errors import ConfigError, OutputError
-from .outputs import check_no_symlink, cut_to_last_line, log_started, write_error
+from .interrupt import deferred
+from .outputs import check_no_symlink, cut_to_last_line, log_started, record, write_error
+from .settings import LOG_FORMATS
 from .traffic import TrafficStats
 
-__all__ = ["Recorder"]
+__all__ = ["Recorder", "log_format"]
 
 
 class _NoLog(can.Listener):
@@ -45,18 +54,135 @@ class _NoLog(can.Listener):
         pass
 
 
-def _open_writer(path: Path) -> can.Listener:
-    """``can.Logger(path)``, without its cost for a candump log: ``can.Logger`` reads every
-    installed package's entry points on each call (about 3 ms, some 6 % of a 5 s run at
-    10 ms, which a sweep of thousands of runs pays each time), and for ``.log`` it always
-    returns ``CanutilsLogWriter`` (a plugin cannot take a built-in suffix), so that is
-    built directly: the same class with the same arguments, the same bytes. ``os.devnull``:
-    no log at all."""
+#: What a log's file holds when a write fails half way (a full disk), by format.
+_CUT = {
+    "blf": "the log (it ends at its last whole container of frames)",
+    "mf4": "the log (an MF4 file is written whole when the run ends: none was)",
+}
+_TEXT_CUT = "the log (it ends at its last whole line)"
+
+
+def log_format(path: str | Path, option: str = "the log") -> str:
+    """The format of a log written to ``path``, from its suffix (``mf4``, ``log``, ...);
+    ``ConfigError`` naming ``option`` and the accepted suffixes if it is not one, or if
+    it is MF4 and asammdf is missing. ``os.devnull``: ``log`` (none is written)."""
+    p = Path(path)
+    if p == Path(os.devnull):
+        return "log"
+    fmt = p.suffix.lower().removeprefix(".")
+    if fmt not in LOG_FORMATS:
+        accepted = ", ".join(f".{f}" for f in LOG_FORMATS)
+        raise ConfigError(
+            f"{option} {p}: cannot write a log with the suffix {p.suffix!r} (accepted: {accepted})"
+            if p.suffix
+            else f"{option} {p}: give the log a suffix for its format ({accepted})"
+        )
+    if fmt == "mf4" and importlib.util.find_spec("asammdf") is None:
+        raise ConfigError(
+            f"{option} {p}: an MF4 log needs asammdf: pip install asammdf "
+            "(or pip install hilbench[mf4])"
+        )
+    return fmt
+
+
+class _AscWriter(can.ASCWriter):
+    """python-can's ``ASCWriter`` with the measurement's start at the log's time 0
+    (``zero_s``, epoch seconds): the ``date`` line and ``Begin Triggerblock`` say it (local
+    time, as python-can writes them), and the times in the file are seconds since it (not
+    since the first frame, nor the clock's now when the file was opened)."""
+
+    def __init__(self, path: Path, zero_s: float) -> None:
+        self._zero = datetime.fromtimestamp(zero_s)
+        super().__init__(path)
+        self.started = self.last_timestamp = zero_s
+        self.file.write(f"Begin Triggerblock {self._format_header_datetime(self._zero)}\n")
+        self.header_written = True
+        self.log_event("Start of measurement")
+
+    def _format_header_datetime(self, dt: datetime) -> str:
+        return super()._format_header_datetime(self._zero)
+
+
+class _Mf4Writer(can.Listener):
+    """python-can's ``MF4Writer`` into a temporary file beside ``path``, renamed over it
+    once whole (``stop``): an MF4 file is valid only once asammdf has saved it, so a reader
+    sees a whole log or none (``hilbench.outputs.write_atomic``'s rule). Its time 0 (the
+    header's start time) is ``zero_s`` (python-can takes the clock's now, so virtual times
+    came out at -1.8e9 s); the frames' times are seconds since it."""
+
+    def __init__(self, path: Path, zero_s: float) -> None:
+        self.path = path
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        os.close(fd)  # reopened by name: asammdf's save names the file it writes
+        self._tmp: Path | None = Path(tmp)
+        self._file = open(tmp, "w+b")  # noqa: SIM115 (closed by the writer's stop)
+        try:
+            self._writer = can.MF4Writer(self._file)
+        except BaseException:
+            self._discard()
+            raise
+        # python-can keeps the start in private fields (python-can 4.x, pinned <5).
+        self._writer._mdf.header.start_time = datetime.fromtimestamp(zero_s, UTC)
+        self._writer._start_time = self._writer.last_timestamp = zero_s
+        self.on_message_received = self._writer.on_message_received  # type: ignore[method-assign]
+
+    def on_message_received(self, msg: can.Message) -> None:  # replaced in __init__
+        self._writer.on_message_received(msg)
+
+    def stop(self) -> None:
+        """Save the file and rename it over ``path`` (idempotent); on an error nothing is
+        left but an older file at ``path``, if any."""
+        if self._tmp is None:
+            return
+        try:
+            self._writer.stop()
+            os.chmod(self._tmp, 0o666 & ~_umask())
+            os.replace(self._tmp, self.path)
+        except BaseException:
+            self._discard()
+            raise
+        self._tmp = None
+        record(self.path)
+
+    def _discard(self) -> None:
+        with contextlib.suppress(OSError, ValueError):
+            self._file.close()
+        if self._tmp is not None:
+            with contextlib.suppress(OSError):
+                self._tmp.unlink()
+        self._tmp = None
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _open_writer(path: Path, zero_s: float = 0.0) -> can.Listener:
+    """The writer for ``path``'s format, its time 0 (the header's start, where the format
+    has one: ASC, BLF, MF4) at ``zero_s`` (epoch seconds). Built directly, not through
+    ``can.Logger``, which reads every installed package's entry points on each call (about
+    3 ms, some 6 % of a 5 s run at 10 ms, which a sweep of thousands of runs pays each
+    time), and could not set the start. ``os.devnull``: no log at all."""
     if path == Path(os.devnull):
         return _NoLog()
-    if path.suffix == ".log":
+    fmt = log_format(path)
+    if fmt == "log":
         return can.CanutilsLogWriter(path)
-    return can.Logger(str(path))
+    if fmt == "asc":
+        return _AscWriter(path, zero_s)
+    if fmt == "blf":
+        writer = can.BLFWriter(path)
+        # BLF's header holds its start to the millisecond (none before 1990: a virtual log
+        # reads back from 0); the frames' times are nanoseconds since it.
+        writer.start_timestamp = int(zero_s * 1000) / 1000
+        return writer
+    if fmt == "mf4":
+        return _Mf4Writer(path, zero_s)
+    if fmt == "csv":
+        return can.CSVWriter(path)
+    return can.TRCWriter(path)
 
 
 class Recorder(can.Listener):
@@ -69,10 +195,20 @@ class Recorder(can.Listener):
         level_signal: str = "Level",
         *,
         traffic: TrafficStats | None = None,
+        offset_s: float = 0.0,
+        zero_s: float | None = None,
     ):
         """``traffic``: stream every frame into it and keep nothing per frame here.
-        ``path`` ``os.devnull``: no log (then there is none to read back: not with ``traffic``)."""
+        ``path`` ``os.devnull``: no log (then there is none to read back: not with ``traffic``).
+        The format is the suffix's (``log_format``). ``offset_s``: added to every frame's
+        stamp in the log (virtual time logged on the wall clock: the run's start, epoch
+        seconds); what the recorder keeps and reads back stays on the run's time base.
+        ``zero_s``: the log's time 0 where its header holds one (ASC, BLF, MF4), epoch
+        seconds; default ``offset_s``."""
         self.path = Path(path)
+        self.format = log_format(self.path)
+        self.offset_s = offset_s
+        zero = offset_s if zero_s is None else zero_s
         if traffic is not None and self.path == Path(os.devnull):
             raise ConfigError(
                 "a streaming recorder reads the level back from its log: "
@@ -81,16 +217,19 @@ class Recorder(can.Listener):
         check_no_symlink(self.path)  # open() would write where the link points
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._writer = _open_writer(self.path)
-        except ValueError as err:  # python-can names the suffixes it writes
-            raise ConfigError(f"{self.path}: {err}") from err
+            self._writer = _open_writer(self.path, zero)
         except OSError as err:
             raise write_error(self.path, err) from err
-        log_started(self.path)
+        if self.format != "mf4":  # an MF4 file is recorded once whole (``_Mf4Writer.stop``)
+            log_started(self.path)
+        # ASC is read back (python-can's ``ASCReader``) in seconds since its start.
+        self._read_back_s = (zero if self.format == "asc" else 0.0) - offset_s
         self._stopped = False
         #: Why the log could not be written on (a full disk), once it could not.
         self.failure: OutputError | None = None
         self._write = self._writer.on_message_received
+        if offset_s:
+            self._write = self._shifted
         self._level = level_message
         self._level_signal = level_signal
         self._level_id = level_message.frame_id
@@ -117,6 +256,13 @@ class Recorder(can.Listener):
             self._t.append(msg.timestamp)
             self._packed += msg.data
 
+    def _shifted(self, msg: can.Message) -> None:
+        """Write ``msg`` at its stamp plus ``offset_s``, on a copy: the bus hands the same
+        message to every listener, and the recorder keeps the run's time."""
+        out = copy(msg)
+        out.timestamp = msg.timestamp + self.offset_s
+        self._writer.on_message_received(out)
+
     def _stream(self, msg: can.Message) -> None:
         try:
             self._write(msg)
@@ -125,25 +271,31 @@ class Recorder(can.Listener):
         self._add(msg.timestamp, msg.arbitration_id, msg.data)  # read, not kept: no copy
 
     def stop(self) -> None:
-        """Flush and close the log (idempotent)."""
+        """Flush and close the log (idempotent). A binary log (BLF, MF4) is valid only
+        once stopped: a signal arriving meanwhile waits for the end of it (``deferred``)."""
         if self._stopped:
             return
-        try:
-            self._writer.stop()
-        except OSError as err:
-            self._failed(err)
-        self._stopped = True
+        with deferred():
+            try:
+                self._writer.stop()
+            except OSError as err:
+                self._failed(err)
+            self._stopped = True
 
     def _failed(self, err: OSError) -> OutputError:
-        """The log cannot be written on (a full disk): close it, cut it back to its last
-        whole line, and raise the one line that says so."""
+        """The log cannot be written on (a full disk): close it, cut a text log back to its
+        last whole line (a BLF file keeps its whole containers; an MF4 file is none), and
+        raise the one line that says so."""
         self._stopped = True
         self._write = _NoLog().on_message_received  # frames handed on after this: not written
         # The buffer that did not fit is dropped; the file is closed regardless.
+        if isinstance(self._writer, _Mf4Writer):
+            self._writer._discard()  # half an MF4 file is no file
         with contextlib.suppress(OSError, ValueError):
             self._writer.stop()
-        cut_to_last_line(self.path)
-        self.failure = write_error(self.path, err, "the log (it ends at its last whole line)")
+        if self.format not in _CUT:
+            cut_to_last_line(self.path)
+        self.failure = write_error(self.path, err, _CUT.get(self.format, _TEXT_CUT))
         raise self.failure from err
 
     def on_error(self, exc: Exception) -> None:
@@ -173,10 +325,11 @@ class Recorder(can.Listener):
         if self.traffic is not None:
             t_read: list[float] = []
             payloads: list[bytes] = []
+            shift = self._read_back_s
             with can.LogReader(str(self.path)) as reader:
                 for msg in reader:
                     if msg.arbitration_id == self._level_id and len(msg.data) == n:
-                        t_read.append(msg.timestamp)
+                        t_read.append(msg.timestamp + shift)
                         payloads.append(bytes(msg.data))
             return np.asarray(t_read, dtype=float), signal_column(
                 self._level, self._level_signal, payloads

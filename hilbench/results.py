@@ -51,6 +51,10 @@ class RunRecord:
     ecu: dict[str, Any]
     plant: dict[str, Any]
     log: str
+    #: the log's ``format`` (its suffix), ``time_base`` (``virtual``: t from 0;
+    #: ``wall-clock``: epoch seconds) and ``start_unix_s`` (the run's time 0 on the wall
+    #: clock, or None); ``path`` is ``log``
+    log_info: dict[str, Any] | None = None
     prediction: dict[str, Any] | None = None
     prediction_reason: str | None = None
     paper: dict[str, Any] | None = None
@@ -64,6 +68,7 @@ class RunRecord:
     undefined: dict[str, dict[str, str]] | None = None
     #: Parts left out of the JSON when absent.
     OPTIONAL: ClassVar[tuple[str, ...]] = (
+        "log_info",
         "paper",
         "reference",
         "timing",
@@ -112,6 +117,7 @@ class RunRecord:
         gains = (
             (None, None, None) if attached or s.run.open_loop else (s.ecu.kp, s.ecu.ki, s.ecu.kd)
         )
+        log = os.path.relpath(result.log.resolve(), json_dir.resolve())
         return cls(
             name=s.label,
             open_loop=s.run.open_loop,
@@ -128,7 +134,8 @@ class RunRecord:
             frames=result.frames,
             ecu=result.ecu,
             plant=result.plant,
-            log=os.path.relpath(result.log.resolve(), json_dir.resolve()),
+            log=log,
+            log_info={"path": log, **result.log_info()},
             prediction=None if prediction is None else prediction.figures(),
             prediction_reason=prediction_reason,
             paper=paper,

@@ -1,15 +1,18 @@
 """One bench run in virtual time: tester, plant and ECU on a python-can bus, recorded.
 
 ``Scenario`` says what to run; ``run_scenario`` builds the three nodes, steps them in virtual
-time, records every frame to a candump log through ``can.Logger``, and returns a
+time, records every frame to a log (``hilbench.recorder``: candump text by default, or the
+format of the log's suffix, its stamps on the wall clock with ``log.start``), and returns a
 ``RunResult`` with the step metrics of the plant's true level (what the paper plots) and of
 the level as it was seen on the bus.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import re
+import time
 from array import array
 from dataclasses import asdict, dataclass, field
 from functools import cached_property
@@ -38,7 +41,7 @@ from .metrics import (
 )
 from .recorder import Recorder
 from .runtime import Node, RuntimeStats, VirtualRuntime
-from .settings import INTERFACES, MIN_PERIOD_S, Scenario, scenario_database
+from .settings import INTERFACES, MIN_PERIOD_S, Scenario, scenario_database, start_unix_s
 from .tester import Tester
 from .wire import Wire
 
@@ -53,6 +56,7 @@ __all__ = [
     "build_nodes",
     "check_scenario",
     "collect_result",
+    "log_start_s",
     "open_bus_factory",
     "run_scenario",
     "scenario_database",
@@ -90,6 +94,19 @@ class RunResult:
     #: ``level_times(lo, hi)``: ``t[lo:hi]``, built on request (a long run's times are not
     #: kept beside its levels)
     level_times: LevelTimes | None = field(default=None, repr=False)
+    #: The log's stamps: ``virtual`` (t from 0) or ``wall-clock`` (epoch seconds)
+    log_time_base: str = "virtual"
+    #: with ``wall-clock``: the run's time 0 on the wall clock, epoch seconds (virtual time
+    #: with ``log.start``: exactly; real time: the node runners' time 0)
+    log_start_unix_s: float | None = None
+
+    def log_info(self) -> dict[str, Any]:
+        """The log's format and time base, for the run's JSON (``log_info``)."""
+        return {
+            "format": self.log.suffix.lower().removeprefix(".") or None,
+            "time_base": self.log_time_base,
+            "start_unix_s": self.log_start_unix_s,
+        }
 
     @cached_property
     def t(self) -> np.ndarray:
@@ -293,9 +310,22 @@ def check_scenario(scenario: Scenario) -> RunSize:
     return check_run(nodes)
 
 
+def log_start_s(scenario: Scenario) -> float | None:
+    """``log.start`` as epoch seconds (``now``: this clock, to the whole second at or
+    before it); None for virtual-time stamps. Read here, in the harness: the nodes run on
+    virtual time whatever the log says."""
+    start = scenario.log.start
+    if start is None:
+        return None
+    if start == "now":
+        return float(math.floor(time.time()))
+    return start_unix_s(start)
+
+
 def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
-    """Run ``scenario`` in virtual time, writing its candump log to ``log_path``; a run
-    over its bounds (``check_scenario``) is refused before it starts."""
+    """Run ``scenario`` in virtual time, writing its log to ``log_path`` (the format its
+    suffix names; with ``log.start`` a frame at t is stamped start + t); a run over its
+    bounds (``check_scenario``) is refused before it starts."""
     nodes = build_nodes(scenario)
     try:
         check_run(nodes)
@@ -304,7 +334,8 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
         raise
     tester = nodes.tester
     end_s = scenario.run.step_at_s + scenario.run.duration_s
-    recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"))
+    start = log_start_s(scenario)
+    recorder = Recorder(log_path, nodes.db.get_message_by_name("TankLevel"), offset_s=start or 0.0)
     wire = Wire(scenario.wire) if scenario.wire is not None else None
     plan = None
     runtime: VirtualRuntime | None = None
@@ -356,6 +387,8 @@ def run_scenario(scenario: Scenario, log_path: str | Path) -> RunResult:
     result = collect_result(
         nodes.scenario, nodes, recorder, t_step=tester.step_time_s, runtime=stats
     )
+    if start is not None:
+        result.log_time_base, result.log_start_unix_s = "wall-clock", start
     if wire is not None:
         result.wire = wire.stats.to_dict(stats.end_s)
     if plan is not None:

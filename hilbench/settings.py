@@ -16,6 +16,7 @@ section            what                                       declared in
 ``[sensors]``      the sensors' periods, ADC and noise        ``plant_sim.SensorConfig``
 ``[wire]``         bitrate, latency, jitter, loss (optional)  ``hilbench.wire.WireConfig``
 ``[dbc]``          the DBC file and signal resolutions        ``hilbench.settings``
+``[log]``          the log's format and its time stamps       ``hilbench.settings``
 ``[runtime]``      real time: how the runners wait            ``nodekit.RuntimeConfig``
 ``faults``         faults on the time line                    ``hilbench.faults``
 =================  =========================================  ===========================
@@ -73,11 +74,13 @@ from .wire import WireConfig
 
 __all__ = [
     "INTERFACES",
+    "LOG_FORMATS",
     "MAX_FRAMES",
     "MIN_PERIOD_S",
     "PRESETS",
     "RENAMED",
     "DbcConfig",
+    "LogConfig",
     "RunConfig",
     "Scenario",
     "load_scenario",
@@ -183,6 +186,89 @@ class DbcConfig:
         validate(self)
 
 
+#: The formats a run's log can be written in, by suffix: ``log`` is candump ``-L`` text (the
+#: default), the others python-can's writers (``mf4`` needs asammdf: ``hilbench[mf4]``).
+LOG_FORMATS = ("log", "asc", "blf", "csv", "mf4", "trc")
+
+
+def _log_format(value: str) -> str:
+    v = value.strip().lower().removeprefix(".")
+    if v not in LOG_FORMATS:
+        raise ValueError(f"must be one of {', '.join(LOG_FORMATS)}, got {value!r}")
+    return v
+
+
+def start_unix_s(text: str) -> float:
+    """``log.start`` as epoch seconds (UTC): a number of seconds, or ISO 8601 (a time with no
+    zone is UTC). ``ValueError`` saying what is wrong; ``now`` is the caller's to resolve."""
+    import datetime as dt
+    import math
+
+    t = text.strip()
+    try:
+        seconds = float(t)
+    except ValueError:
+        try:
+            when = dt.datetime.fromisoformat(t.replace("z", "Z"))
+        except ValueError:
+            raise ValueError(
+                "must be now, epoch seconds (1765962000) or an ISO 8601 time "
+                f"(2026-12-17T09:00:00Z), got {text!r}"
+            ) from None
+        if when.tzinfo is None:
+            when = when.replace(tzinfo=dt.UTC)
+        seconds = when.timestamp()
+    if not math.isfinite(seconds) or seconds < 0 or seconds >= 253402300800:  # year 10000
+        raise ValueError(f"must be a time from 1970 to 9999, got {text!r}")
+    if seconds != math.floor(seconds):
+        # A replay's clock and BLF's header start on whole seconds (milliseconds): a whole
+        # second keeps every format's stamps and a replay exact.
+        raise ValueError(f"must be a whole second, got {text!r}")
+    return seconds
+
+
+def _log_start(value: Any) -> str | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, str | int | float):
+        raise ValueError(f"must be now, epoch seconds or an ISO 8601 time, got {value!r}")
+    text = value if isinstance(value, str) else repr(value)
+    if text.strip().lower() == "now":
+        return "now"
+    if text.strip().lower() == "none":
+        return None
+    start_unix_s(text)
+    return text.strip()
+
+
+@dataclass(frozen=True)
+class LogConfig:
+    """``[log]``: the run's log, its format and its time stamps (the run itself is the same
+    whatever they are)."""
+
+    format: str = setting(
+        "log",
+        "the log's format, its file's suffix: log (candump -L text), asc, blf, csv, mf4 "
+        "(needs asammdf), trc",
+        check=_log_format,
+    )
+    start: str | None = setting(
+        None,
+        "wall-clock stamps in virtual time: a frame at t is logged at START + t, START "
+        "epoch seconds or ISO 8601 (no zone: UTC), a whole second, or now (the clock at "
+        "the start of the run, to the second); none: virtual time, t from 0. Real-time "
+        "logs are wall-clock already",
+        parse=_log_start,
+    )
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    def path(self, folder: Path, stem: str) -> Path:
+        """Where a command writes a run's log of its own naming: ``folder/stem.FORMAT``."""
+        return folder / f"{stem}.{self.format}"
+
+
 def _faults(value: Any) -> tuple[Fault, ...]:
     if isinstance(value, str | Fault) or not isinstance(value, tuple | list):
         raise ValueError(f"must be a list of fault specs, got {value!r}")
@@ -221,6 +307,7 @@ class Scenario:
         None, "the wire model; none: frames arrive the instant they are sent"
     )
     dbc: DbcConfig = setting(doc="the DBC and its resolutions", factory=DbcConfig)
+    log: LogConfig = setting(doc="the log's format and time stamps", factory=LogConfig)
     runtime: RuntimeConfig = setting(
         doc="real time: how every node's runner waits for its deadlines", factory=RuntimeConfig
     )

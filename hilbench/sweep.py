@@ -730,7 +730,9 @@ def _jobs(spec: SweepSpec, out: Path, logs: bool, predictor: Predictor | None) -
             scenario = build_scenario(spec.base_scenario, controller.name, settings)
         except ConfigError as err:
             error = f"ConfigError: {err}"
-        log = str(out / "runs" / f"{index:06d}-{slug(controller.name)}.log") if logs else None
+        stem = f"{index:06d}-{slug(controller.name)}"
+        fmt = (scenario or spec.base_scenario).log
+        log = str(fmt.path(out / "runs", stem)) if logs else None
         yield _Job(index, controller.name, tuple(point.items()), scenario, error, log, predictor)
 
 

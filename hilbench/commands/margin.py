@@ -22,6 +22,7 @@ from ..scenario import Scenario, check_scenario
 from . import COMMANDS
 from .options import (
     CASES_GROUPS,
+    NO_LOG,
     add_jobs_option,
     add_output_options,
     add_scenario_options,
@@ -29,6 +30,7 @@ from .options import (
     scenario_from_args,
     scenario_inputs,
     show_scenario,
+    without,
 )
 
 #: The preset a margin search starts from: the paper's loop, 5 s after the step.
@@ -71,7 +73,11 @@ def add_subparser(subparsers: Any) -> None:
         "default). Each bracket's ends are bench runs: one passed, one failed.",
     )
     add_scenario_options(
-        p, base=preset_scenario(PRESET), preset=PRESET, faults=False, groups=CASES_GROUPS
+        p,
+        base=preset_scenario(PRESET),
+        preset=PRESET,
+        faults=False,
+        groups=without(CASES_GROUPS, NO_LOG),
     )
     g = p.add_argument_group("search")
     g.add_argument(
@@ -134,7 +140,7 @@ def run_margins(
 
 
 def _main(args: argparse.Namespace) -> int:
-    base = scenario_from_args(args, preset=PRESET, groups=CASES_GROUPS)
+    base = scenario_from_args(args, preset=PRESET, groups=without(CASES_GROUPS, NO_LOG))
     if args.show_scenario:
         return show_scenario(base, "margin")
     load_dbc(base.dbc.file)

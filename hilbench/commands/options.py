@@ -152,6 +152,13 @@ QUANTISATION_FLAGS = (
         Flag("--noise-seed", ("sensors.level.seed",), "N"),
     ),
 )
+LOG_FLAGS = (
+    "the log",
+    (
+        Flag("--log-format", ("log.format",), "FORMAT"),
+        Flag("--log-start", ("log.start",), "WHEN"),
+    ),
+)
 ALL_GROUPS = (
     RUN_FLAGS,
     GAIN_FLAGS,
@@ -161,9 +168,19 @@ ALL_GROUPS = (
     FAILSAFE_FLAGS,
     AUTH_FLAGS,
     QUANTISATION_FLAGS,
+    LOG_FLAGS,
 )
 #: What a command that runs the paper's cases takes: everything but a run's gains and step.
 CASES_GROUPS = tuple(g for g in ALL_GROUPS if g is not GAIN_FLAGS)
+#: The groups of a command that writes no run log of its own (margin, replay).
+NO_LOG = (LOG_FLAGS,)
+
+
+def without(
+    groups: Sequence[tuple[str, Sequence[Flag]]], left_out: Sequence[tuple[str, Sequence[Flag]]]
+) -> tuple[tuple[str, Sequence[Flag]], ...]:
+    """``groups`` less those of ``left_out``."""
+    return tuple(g for g in groups if all(g is not x for x in left_out))
 
 
 def add_scenario_options(

@@ -18,6 +18,7 @@ from ..metrics import PAPER_CRITERIA
 from ..outputs import claim
 from ..paper import PAPER_CASES, log_path, paper_scenarios, run_paper
 from ..pool import process_pool, stop_workers
+from ..recorder import log_format
 from ..reference import reference_metrics, reference_response
 from ..reporting import actuator_report, ecu_limits_line, paper_table
 from ..results import RunRecord, write_json
@@ -68,6 +69,7 @@ def _main(args: argparse.Namespace) -> int:
     out: Path = args.out
     json_path: Path = args.json or out / "paper.json"
     logs = {f"the log of {s.label}": log_path(out, s) for s in scenarios}
+    log_format(log_path(out, base), "--log-format")  # MF4 without asammdf: before any run
     claim(
         out,
         {

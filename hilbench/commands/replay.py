@@ -14,11 +14,14 @@ from ..scenario import scenario_database
 from ..settings import Scenario
 from . import COMMANDS
 from .options import (
+    ALL_GROUPS,
     DEFAULT_OUT,
+    NO_LOG,
     add_scenario_options,
     scenario_from_args,
     scenario_inputs,
     show_scenario,
+    without,
 )
 
 __all__ = ["add_subparser"]
@@ -42,7 +45,7 @@ def add_subparser(subparsers: Any) -> None:
         metavar="LOG",
         help="the recorded run (candump -L text, or any format python-can reads)",
     )
-    add_scenario_options(p, base=Scenario(), faults=False)
+    add_scenario_options(p, base=Scenario(), faults=False, groups=without(ALL_GROUPS, NO_LOG))
     p.add_argument(
         "--out",
         type=Path,
@@ -54,7 +57,7 @@ def add_subparser(subparsers: Any) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
-    scenario = scenario_from_args(args)
+    scenario = scenario_from_args(args, groups=without(ALL_GROUPS, NO_LOG))
     if args.show_scenario:
         return show_scenario(scenario, "replay")
     out_log = args.out / "replay.log"

@@ -19,6 +19,7 @@ from ..metrics import StepMetrics
 from ..outputs import claim
 from ..predict import predict_metrics, prediction_applies
 from ..realtime import run_realtime, safe_scenario, side_files
+from ..recorder import log_format
 from ..reporting import run_report
 from ..results import RunRecord, write_json
 from ..scenario import Scenario, run_scenario, scenario_database
@@ -94,7 +95,32 @@ def add_subparser(subparsers: Any) -> None:
         "recorder here. The nodes' own settings apply, not the controller options",
     )
     add_output_options(p, what="the log and JSON", json_name="run.json")
+    p.add_argument(
+        "--log",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="the log, in the format its suffix names: .log (candump -L text), .asc, "
+        ".blf, .csv, .mf4 (needs asammdf), .trc (default: DIR/virtual.log, with "
+        "--realtime DIR/realtime.log; --log-format changes the suffix)",
+    )
     p.set_defaults(func=_main)
+
+
+def _log_path(args: argparse.Namespace, scenario: Scenario) -> tuple[Path, Scenario]:
+    """The log's path and the scenario with its ``log.format``: ``--log FILE``'s suffix
+    (then a different ``--log-format`` is refused), else ``OUT/virtual.FORMAT``."""
+    if args.log is None:
+        path = scenario.log.path(args.out, "realtime" if args.realtime else "virtual")
+        log_format(path, "--log-format")
+        return path, scenario
+    fmt = log_format(args.log, "--log")
+    given = getattr(args, "setting:log-format", None)
+    if given is not None and given.strip().lower().removeprefix(".") != fmt:
+        raise ConfigError(
+            f"--log {args.log}: its suffix says {fmt}, --log-format says {given}; give one"
+        )
+    return args.log, scenario.with_settings([("log.format", fmt)])
 
 
 def _prediction(scenario: Scenario, attach: bool) -> tuple[StepMetrics | None, str | None]:
@@ -181,7 +207,7 @@ def _main(args: argparse.Namespace) -> int:
         scenario = scenario.with_settings([("name", "attached ECU")])
     out: Path = args.out
     json_path: Path = args.json or out / "run.json"
-    log = out / ("realtime.log" if args.realtime else "virtual.log")
+    log, scenario = _log_path(args, scenario)
     claim(
         out,
         {

@@ -17,6 +17,7 @@ from ..errors import ConfigError
 from ..outputs import check_outside, claim
 from ..pool import process_pool
 from ..predict import predict_metrics
+from ..recorder import log_format
 from ..sweep import (
     SweepSize,
     SweepSpec,
@@ -62,7 +63,8 @@ def add_subparser(subparsers: Any) -> None:
     p.add_argument(
         "--logs",
         action="store_true",
-        help="keep every run's candump log under DIR/runs/ (default: not kept)",
+        help="keep every run's log under DIR/runs/, in the format the file's [base] "
+        "log.format names (default: candump .log; not kept without --logs)",
     )
     p.add_argument(
         "--yes",
@@ -170,6 +172,7 @@ def _main(args: argparse.Namespace) -> int:
     inputs = {"SCENARIO.toml": args.file, **sweep_inputs(spec)}
     if args.logs:
         check_outside({"the runs' logs": out / "runs"}, inputs)
+        log_format(spec.base_scenario_of_file().log.path(out / "runs", "run"), "log.format")
     size = sweep_size(spec)  # a run over its bounds: one line, before any process
     print(size_line(spec, size, args.logs), flush=True)
     _confirm(spec, size, args)

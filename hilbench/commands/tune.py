@@ -137,7 +137,7 @@ def _main(args: argparse.Namespace) -> int:
     say = _progress if sys.stderr.isatty() else None
     # The scenario's own gains first: a scenario the bench cannot run is refused here, in
     # one line, before any search.
-    given = run_scenario(base, runs_dir / f"given-{slug(base.label)}.log")
+    given = run_scenario(base, base.log.path(runs_dir, f"given-{slug(base.label)}"))
     started = time.perf_counter()
     pool = process_pool(args.jobs) if args.jobs > 1 else None
     try:
@@ -146,7 +146,7 @@ def _main(args: argparse.Namespace) -> int:
         winner = with_gains(base, result.best.gains)
         if say:
             say(f"verifying {winner.label} on the bench")
-        verified = run_scenario(winner, runs_dir / f"tuned-{slug(winner.label)}.log")
+        verified = run_scenario(winner, winner.log.path(runs_dir, f"tuned-{slug(winner.label)}"))
         target = base.run.setpoint_m
         measured = slacks(verified.bench, target, config.criteria)
         meets = min(measured.values()) > 0
