@@ -86,15 +86,15 @@ def log_format(path: str | Path, option: str = "the log") -> str:
 
 
 class _AscWriter(can.ASCWriter):
-    """python-can's ``ASCWriter`` with the measurement's start at the log's time 0
-    (``zero_s``, epoch seconds): the ``date`` line and ``Begin Triggerblock`` say it (local
-    time, as python-can writes them), and the times in the file are seconds since it (not
-    since the first frame, nor the clock's now when the file was opened)."""
+    """python-can's ``ASCWriter`` with the measurement's start at the log's time 0: the
+    ``date`` line and ``Begin Triggerblock`` say ``zero_s`` (epoch seconds; local time, as
+    python-can writes them), and the times in the file are seconds since the frame stamp
+    ``base_s`` (not since the first frame, nor the clock's now when the file was opened)."""
 
-    def __init__(self, path: Path, zero_s: float) -> None:
+    def __init__(self, path: Path, zero_s: float, base_s: float) -> None:
         self._zero = datetime.fromtimestamp(zero_s)
         super().__init__(path)
-        self.started = self.last_timestamp = zero_s
+        self.started = self.last_timestamp = base_s
         self.file.write(f"Begin Triggerblock {self._format_header_datetime(self._zero)}\n")
         self.header_written = True
         self.log_event("Start of measurement")
@@ -108,9 +108,9 @@ class _Mf4Writer(can.Listener):
     once whole (``stop``): an MF4 file is valid only once asammdf has saved it, so a reader
     sees a whole log or none (``hilbench.outputs.write_atomic``'s rule). Its time 0 (the
     header's start time) is ``zero_s`` (python-can takes the clock's now, so virtual times
-    came out at -1.8e9 s); the frames' times are seconds since it."""
+    came out at -1.8e9 s); the frames' times are seconds since the stamp ``base_s``."""
 
-    def __init__(self, path: Path, zero_s: float) -> None:
+    def __init__(self, path: Path, zero_s: float, base_s: float) -> None:
         self.path = path
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         os.close(fd)  # reopened by name: asammdf's save names the file it writes
@@ -123,7 +123,7 @@ class _Mf4Writer(can.Listener):
             raise
         # python-can keeps the start in private fields (python-can 4.x, pinned <5).
         self._writer._mdf.header.start_time = datetime.fromtimestamp(zero_s, UTC)
-        self._writer._start_time = self._writer.last_timestamp = zero_s
+        self._writer._start_time = self._writer.last_timestamp = base_s
         self.on_message_received = self._writer.on_message_received  # type: ignore[method-assign]
 
     def on_message_received(self, msg: can.Message) -> None:  # replaced in __init__
@@ -159,10 +159,16 @@ def _umask() -> int:
     return mask
 
 
-def _open_writer(path: Path, zero_s: float = 0.0) -> can.Listener:
+#: Formats whose file holds times relative to its header's start: they are handed the
+#: run's own stamps (no sum with an epoch start, which would round them to 2.4e-7 s).
+_RELATIVE = ("asc", "mf4")
+
+
+def _open_writer(path: Path, zero_s: float = 0.0, base_s: float = 0.0) -> can.Listener:
     """The writer for ``path``'s format, its time 0 (the header's start, where the format
-    has one: ASC, BLF, MF4) at ``zero_s`` (epoch seconds). Built directly, not through
-    ``can.Logger``, which reads every installed package's entry points on each call (about
+    has one: ASC, BLF, MF4) at ``zero_s`` (epoch seconds); ``_RELATIVE`` formats get
+    stamps whose time 0 is ``base_s``, the others stamps on ``zero_s``'s clock. Built
+    directly, not through ``can.Logger``, which reads every installed package's entry points on each call (about
     3 ms, some 6 % of a 5 s run at 10 ms, which a sweep of thousands of runs pays each
     time), and could not set the start. ``os.devnull``: no log at all."""
     if path == Path(os.devnull):
@@ -171,7 +177,7 @@ def _open_writer(path: Path, zero_s: float = 0.0) -> can.Listener:
     if fmt == "log":
         return can.CanutilsLogWriter(path)
     if fmt == "asc":
-        return _AscWriter(path, zero_s)
+        return _AscWriter(path, zero_s, base_s)
     if fmt == "blf":
         writer = can.BLFWriter(path)
         # BLF's header holds its start to the millisecond (none before 1990: a virtual log
@@ -179,7 +185,7 @@ def _open_writer(path: Path, zero_s: float = 0.0) -> can.Listener:
         writer.start_timestamp = int(zero_s * 1000) / 1000
         return writer
     if fmt == "mf4":
-        return _Mf4Writer(path, zero_s)
+        return _Mf4Writer(path, zero_s, base_s)
     if fmt == "csv":
         return can.CSVWriter(path)
     return can.TRCWriter(path)
@@ -209,6 +215,7 @@ class Recorder(can.Listener):
         self.format = log_format(self.path)
         self.offset_s = offset_s
         zero = offset_s if zero_s is None else zero_s
+        base = zero - offset_s  # the stamp, as this recorder is handed it, at the log's 0
         if traffic is not None and self.path == Path(os.devnull):
             raise ConfigError(
                 "a streaming recorder reads the level back from its log: "
@@ -217,18 +224,19 @@ class Recorder(can.Listener):
         check_no_symlink(self.path)  # open() would write where the link points
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._writer = _open_writer(self.path, zero)
+            self._writer = _open_writer(self.path, zero, base)
         except OSError as err:
             raise write_error(self.path, err) from err
         if self.format != "mf4":  # an MF4 file is recorded once whole (``_Mf4Writer.stop``)
             log_started(self.path)
-        # ASC is read back (python-can's ``ASCReader``) in seconds since its start.
-        self._read_back_s = (zero if self.format == "asc" else 0.0) - offset_s
+        # ASC is read back (python-can's ``ASCReader``) in seconds since its start; the
+        # others with the offset.
+        self._read_back_s = base if self.format == "asc" else -offset_s
         self._stopped = False
         #: Why the log could not be written on (a full disk), once it could not.
         self.failure: OutputError | None = None
         self._write = self._writer.on_message_received
-        if offset_s:
+        if offset_s and self.format not in _RELATIVE:
             self._write = self._shifted
         self._level = level_message
         self._level_signal = level_signal

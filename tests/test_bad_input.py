@@ -583,6 +583,17 @@ CASES: list[tuple[str, list[str], str]] = [
     (PLANT, ["--bus", "virtual", "--voltage-timeout", "0"], "--voltage-timeout"),
     (PLANT, ["--bus", "virtual", "--voltage-timeout", "soon"], "--voltage-timeout"),
     (PLANT, ["--bus", "virtual", "--voltage-timeout", "1e-12"], "--voltage-timeout"),
+    # -- the log's format and time stamps (tests/test_log_formats.py) ---------------------
+    (HB, ["run", "--log", "{tmp}/run.xyz"], "--log {tmp}/run.xyz: cannot write a log with"),
+    (HB, ["run", "--log", "{tmp}/run"], "--log {tmp}/run: give the log a suffix"),
+    (HB, ["run", "--log", "{tmp}/run.blf", "--log-format", "mf4"], "--log {tmp}/run.blf"),
+    (HB, ["run", "--log-format", "xyz"], "--log-format: must be one of log, asc, blf"),
+    (HB, ["paper", "--log-format", "txt"], "--log-format: must be one of"),
+    (HB, ["run", "--set", "log.format=db"], "log.format: must be one of"),
+    (HB, ["run", "--log-start", "yesterday"], "--log-start: must be now, epoch seconds"),
+    (HB, ["run", "--log-start", "2026-12-17T09:00:00.5Z"], "--log-start: must be a whole second"),
+    (HB, ["run", "--log-start", "-5"], "--log-start: must be a time from 1970 to 9999"),
+    (HB, ["run", "--realtime", "--log-start", "now"], "log.start (--log-start) now"),
 ]
 
 
