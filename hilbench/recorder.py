@@ -168,9 +168,10 @@ def _open_writer(path: Path, zero_s: float = 0.0, base_s: float = 0.0) -> can.Li
     """The writer for ``path``'s format, its time 0 (the header's start, where the format
     has one: ASC, BLF, MF4) at ``zero_s`` (epoch seconds); ``_RELATIVE`` formats get
     stamps whose time 0 is ``base_s``, the others stamps on ``zero_s``'s clock. Built
-    directly, not through ``can.Logger``, which reads every installed package's entry points on each call (about
-    3 ms, some 6 % of a 5 s run at 10 ms, which a sweep of thousands of runs pays each
-    time), and could not set the start. ``os.devnull``: no log at all."""
+    directly, not through ``can.Logger``, which reads every installed package's entry
+    points on each call (about 3 ms, some 6 % of a 5 s run at 10 ms, which a sweep of
+    thousands of runs pays each time), and could not set the start. ``os.devnull``: no
+    log at all."""
     if path == Path(os.devnull):
         return _NoLog()
     fmt = log_format(path)
