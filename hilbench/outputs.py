@@ -9,7 +9,9 @@ Every file a command writes goes through here:
   output would be written through a symbolic link inside the folder (or is one itself);
 - ``write_atomic(path, data)``: JSON, CSV, DBC, TOML and PNG results are written to a
   temporary file in the same folder, then renamed over ``path`` (``os.replace``): a reader
-  sees the old file or the new one, never half of one; on a full disk nothing is left;
+  sees the old file or the new one, never half of one; on a full disk nothing is left
+  (``temporary_beside`` and ``replace_with`` are its two halves, for a file written over a
+  run and valid only at its end: an MF4 log);
 - ``cut_to_last_line(path)``: a streamed log (candump lines, sweep rows) that could not
   be written on is cut back to its last whole line;
 - ``write_error(path, err)``: an ``OSError`` while writing (a full disk, a read-only
@@ -47,7 +49,9 @@ __all__ = [
     "lock_folder",
     "log_started",
     "record",
+    "replace_with",
     "session",
+    "temporary_beside",
     "write_atomic",
     "write_error",
 ]
@@ -294,26 +298,41 @@ def write_atomic(
     the path is recorded as completed in the command's session."""
     path = Path(path)
     check_no_symlink(path)
-    tmp: str | None = None
+    tmp: Path | None = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        with os.fdopen(fd, "wb") as f:
+        tmp = temporary_beside(path)
+        with open(tmp, "wb") as f:
             if callable(data):
                 data(f)
             else:
                 f.write(data.encode("utf-8") if isinstance(data, str) else data)
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
+        replace_with(path, tmp)
         tmp = None
     except OSError as err:
         raise write_error(path, err, what) from err
     finally:
         if tmp is not None:
             with contextlib.suppress(OSError):
-                os.unlink(tmp)
-    record(path)
+                tmp.unlink()
     return path
+
+
+def temporary_beside(path: Path) -> Path:
+    """A new empty temporary file in ``path``'s folder (``.NAME.XXXX.tmp``), for a file
+    written whole and then renamed over ``path`` (``replace_with``); ``OSError`` as it
+    comes. A writer that needs the file's name (asammdf) opens it by name."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    return Path(tmp)
+
+
+def replace_with(path: Path, tmp: Path) -> None:
+    """Rename the whole file ``tmp`` (from ``temporary_beside``) over ``path``, with the
+    permissions a new file gets, and record ``path`` as completed; ``OSError`` as it comes."""
+    os.chmod(tmp, 0o666 & ~_umask())
+    os.replace(tmp, path)
+    record(path)
 
 
 def _umask() -> int:

@@ -22,7 +22,6 @@ from __future__ import annotations
 import contextlib
 import importlib.util
 import os
-import tempfile
 from array import array
 from copy import copy
 from datetime import UTC, datetime
@@ -35,7 +34,14 @@ from cantools.database.can import Message
 from .columns import packed_signal_column, signal_column
 from .errors import ConfigError, OutputError
 from .interrupt import deferred
-from .outputs import check_no_symlink, cut_to_last_line, log_started, record, write_error
+from .outputs import (
+    check_no_symlink,
+    cut_to_last_line,
+    log_started,
+    replace_with,
+    temporary_beside,
+    write_error,
+)
 from .settings import LOG_FORMATS
 from .traffic import TrafficStats
 
@@ -112,10 +118,9 @@ class _Mf4Writer(can.Listener):
 
     def __init__(self, path: Path, zero_s: float, base_s: float) -> None:
         self.path = path
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        os.close(fd)  # reopened by name: asammdf's save names the file it writes
-        self._tmp: Path | None = Path(tmp)
-        self._file = open(tmp, "w+b")  # noqa: SIM115 (closed by the writer's stop)
+        self._tmp: Path | None = temporary_beside(path)
+        # Opened by name: asammdf's save names the file it writes.
+        self._file = open(self._tmp, "w+b")  # noqa: SIM115 (closed by the writer's stop)
         try:
             self._writer = can.MF4Writer(self._file)
         except BaseException:
@@ -136,13 +141,11 @@ class _Mf4Writer(can.Listener):
             return
         try:
             self._writer.stop()
-            os.chmod(self._tmp, 0o666 & ~_umask())
-            os.replace(self._tmp, self.path)
+            replace_with(self.path, self._tmp)
         except BaseException:
             self._discard()
             raise
         self._tmp = None
-        record(self.path)
 
     def _discard(self) -> None:
         with contextlib.suppress(OSError, ValueError):
@@ -151,12 +154,6 @@ class _Mf4Writer(can.Listener):
             with contextlib.suppress(OSError):
                 self._tmp.unlink()
         self._tmp = None
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 #: Formats whose file holds times relative to its header's start: they are handed the

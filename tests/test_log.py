@@ -46,7 +46,9 @@ def test_the_log_is_what_can_logger_writes(tmp_path, monkeypatch):
     import hilbench.recorder
 
     fast = run_scenario(_short(), tmp_path / "fast.log")
-    monkeypatch.setattr(hilbench.recorder, "_open_writer", lambda path: can.Logger(str(path)))
+    monkeypatch.setattr(
+        hilbench.recorder, "_open_writer", lambda path, *zero: can.Logger(str(path))
+    )
     slow = run_scenario(_short(), tmp_path / "logger.log")
     assert fast.log.read_bytes() == slow.log.read_bytes()
     assert type(can.Logger(str(tmp_path / "x.log"))) is can.CanutilsLogWriter
