@@ -324,3 +324,37 @@ def test_a_full_disk_with_an_mf4_log_leaves_no_file(small_disk, capsys):  # noqa
     assert "the disk is full" in line
     assert not log.exists()
     assert list(out.glob(".*.tmp")) == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fmt", ["asc", "blf"])
+def test_a_real_time_run_writes_any_format_on_the_wall_clock(fmt, tmp_path, capsys):
+    """``--realtime --log FILE``: the log's stamps are python-can's wall-clock ones, and
+    the run's bus figures (read back from that log once the run is over) are what
+    ``hilbench metrics`` measures on it from the step's wall-clock time (ASC: less its
+    header's start, the time 0 python-can reads ASC times from)."""
+    log = tmp_path / f"rt.{fmt}"
+    data = _run(tmp_path, "--realtime", "--log", str(log))
+    row = data["runs"][0]
+    info = row["log_info"]
+    assert info["format"] == fmt and info["time_base"] == "wall-clock"
+    start = info["start_unix_s"]
+    assert start == int(start) and abs(start - time.time()) < 120
+    step_wall = start + row["step_time_s"]
+    if fmt == "asc":
+        m = re.fullmatch(
+            r"date (\w{3} \w{3} \d\d \d\d:\d\d:\d\d)\.\d+ (\d{4})", log.read_text().splitlines()[0]
+        )
+        assert m
+        zero = datetime.strptime(f"{m[1]} {m[2]}", "%a %b %d %H:%M:%S %Y").timestamp()
+        step_at = step_wall - zero
+    else:
+        step_at = step_wall
+    capsys.readouterr()
+    assert main(["metrics", str(log), "--json", "--step-at", f"{step_at:.6f}"]) == 0
+    got = json.loads(capsys.readouterr().out)["metrics"]
+    for key, value in row["bus"].items():
+        if value is None:
+            assert got[key] is None, key
+        else:
+            assert got[key] == pytest.approx(value, abs=2e-6), key
