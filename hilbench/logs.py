@@ -52,7 +52,7 @@ from typing import IO, Any, TextIO, cast
 
 import can
 import numpy as np
-from cantools.database.can import Database
+from cantools.database.can import Database, Message
 from numpy.typing import NDArray
 
 import pump_dbc
@@ -64,6 +64,7 @@ __all__ = [
     "GAP_CYCLES",
     "MAX_LINE",
     "DecodedLog",
+    "FrameDecoder",
     "IdTrack",
     "LogFrame",
     "LogScan",
@@ -352,6 +353,43 @@ def read_log(
     return scan.log
 
 
+class FrameDecoder:
+    """One frame's bytes to its message, its values, or why not, as a receiver without the
+    SecOC key sees them: the DBC's message by id and id format, its length, E2E profile 2
+    (``pump_dbc.E2EReceiver`` per protected message, its alive counter carried from frame
+    to frame) and cantools' decode. The log reader and ``hilbench monitor`` decode with it."""
+
+    def __init__(self, db: Database) -> None:
+        self.receivers: dict[int, pump_dbc.E2EReceiver] = {}
+        self.messages = {(m.frame_id, m.is_extended_frame): m for m in db.messages}
+        for m in db.messages:
+            codec = pump_dbc.FrameCodec(db, m.name)
+            if codec.protected:
+                # E2E only: a log's reader has no SecOC key (a run's may have been its own)
+                self.receivers[m.frame_id] = pump_dbc.E2EReceiver(codec, authenticate=False)
+
+    def decode(
+        self, frame_id: int, extended: bool, data: bytes
+    ) -> tuple[Message | None, dict[str, Any] | None, str | None, E2EStatus | None]:
+        """``(message, values, problem, e2e)``: the DBC's message (None: unknown id), the
+        raw values (numbers, not choice names; None if not decoded), why not decoded
+        (``problem``), and the E2E status of a protected message (else None)."""
+        message = self.messages.get((frame_id, extended))
+        if message is None:
+            return None, None, "unknown id (not in the DBC)", None
+        if len(data) != message.length:
+            return message, None, f"wrong length {len(data)} (the DBC says {message.length})", None
+        receiver = None if extended else self.receivers.get(frame_id)
+        status = None if receiver is None else receiver.check(data)
+        if status is E2EStatus.WRONG_CRC:
+            return message, None, "wrong E2E CRC", status
+        try:
+            values = dict(cast("dict[str, Any]", message.decode(data, decode_choices=False)))
+        except Exception as err:
+            return message, None, f"does not decode: {err}", status
+        return message, values, None, status
+
+
 class _Decoder:
     def __init__(
         self,
@@ -361,13 +399,7 @@ class _Decoder:
     ) -> None:
         self.db = db
         self.log = log
-        self.receivers: dict[int, pump_dbc.E2EReceiver] = {}
-        self.messages = {(m.frame_id, m.is_extended_frame): m for m in db.messages}
-        for m in db.messages:
-            codec = pump_dbc.FrameCodec(db, m.name)
-            if codec.protected:
-                # E2E only: a log's reader has no SecOC key (a run's may have been its own)
-                self.receivers[m.frame_id] = pump_dbc.E2EReceiver(codec, authenticate=False)
+        self.frames = FrameDecoder(db)
         #: message name -> [(signal, t array, value array)]
         self.keep: dict[str, list[tuple[str, array[float], array[float]]]] = {}
         for name, signal in signals:
@@ -408,7 +440,7 @@ class _Decoder:
         data = bytes(msg.data)
         frame_id, ext = msg.arbitration_id, msg.is_extended_id
         key = (ext, frame_id)
-        message = self.messages.get((frame_id, ext))
+        message, values, problem, status = self.frames.decode(frame_id, ext, data)
         name = None if message is None else message.name
         track = log.ids.get(key)
         if track is None:
@@ -417,30 +449,13 @@ class _Decoder:
             track = log.ids[key] = IdTrack(id_text, name, cycle)
         track.t.append(t)
         track.positions.append(position)
-        values: dict[str, Any] | None = None
-        problem = e2e = None
-        if message is None:
-            problem = "unknown id (not in the DBC)"
-        elif len(data) != message.length:
-            problem = f"wrong length {len(data)} (the DBC says {message.length})"
-        else:
-            receiver = None if ext else self.receivers.get(frame_id)
-            status = None if receiver is None else receiver.check(data)
-            if status is not None:
-                e2e = status.value
-                counts = log.e2e.get(message.name)
-                if counts is None:
-                    counts = log.e2e[message.name] = Counter()
-                counts[e2e] += 1
-            if status is E2EStatus.WRONG_CRC:
-                problem = "wrong E2E CRC"
-            else:
-                try:
-                    values = dict(
-                        cast("dict[str, Any]", message.decode(data, decode_choices=False))
-                    )
-                except Exception as err:
-                    problem = f"does not decode: {err}"
+        e2e = None
+        if status is not None and message is not None:
+            e2e = status.value
+            counts = log.e2e.get(message.name)
+            if counts is None:
+                counts = log.e2e[message.name] = Counter()
+            counts[e2e] += 1
         if problem is not None:
             log.undecodable[(track.id_text, name, problem)] += 1
         elif name is not None and values is not None:

@@ -34,6 +34,7 @@ COMMANDS = {
     "dump": "every frame of a CAN log, decoded, one line each",
     "replay": "replay a log's ECU inputs into the ECU and diff its output",
     "diff": "compare two logs signal by signal",
+    "monitor": "a live terminal view of a bus: level, ECU state, E2E, bus load, step figures",
     "report": "a paper run as one HTML page: Table I and Figs. 4-9 beside the bench's",
 }
 
