@@ -91,6 +91,7 @@ class StepView:
     """The last setpoint step and the level's figures since it, so far."""
 
     time_s: float  #: when the step's frame arrived (the frames' time base)
+    after_first_s: float  #: that, after the first frame the monitor saw
     before: float | None
     after: float
     samples: int  #: level samples at or after the step
@@ -150,6 +151,7 @@ class MonitorView:
             s = self.step
             step = {
                 "time_s": s.time_s,
+                "after_first_frame_s": s.after_first_s,
                 "before": s.before,
                 "after": s.after,
                 "samples": s.samples,
@@ -226,6 +228,7 @@ class MonitorModel:
         self.values: dict[str, float] = {}
         self.status: dict[str, Any] | None = None
         self.last_t = -math.inf
+        self.first_t: float | None = None
         # the last step: (time, setpoint before, after) and the level since it
         self.setpoint: float | None = None
         self.step: tuple[float, float | None, float] | None = None
@@ -248,6 +251,8 @@ class MonitorModel:
             self.faults["stamps back"] += 1
             return
         self.last_t = t
+        if self.first_t is None:
+            self.first_t = t
         self.frames += 1
         data = bytes(msg.data)
         key = (msg.is_extended_id, msg.arbitration_id)
@@ -391,7 +396,8 @@ class MonitorModel:
         if t.size >= 2:
             to_setpoint = step_metrics(t, y, t_step=t_step, y_final=after)
             to_last = step_metrics(t, y, t_step=t_step)
-        return StepView(t_step, before, after, int(t.size), to_setpoint, to_last)
+        first = t_step if self.first_t is None else self.first_t
+        return StepView(t_step, t_step - first, before, after, int(t.size), to_setpoint, to_last)
 
 
 class BusReader:
@@ -653,7 +659,7 @@ def render(view: MonitorView, *, bus: str = "", width: int = 100, height: int = 
 
 def _step_title(step: StepView) -> str:
     before = "?" if step.before is None else f"{step.before:g}"
-    return f"at {step.time_s:.3f} s: {before} -> {step.after:g} m"
+    return f"at +{step.after_first_s:.3f} s: {before} -> {step.after:g} m"
 
 
 def _state_style(state: str | None) -> str:
@@ -687,7 +693,7 @@ def summary_line(view: MonitorView) -> str:
     if step is not None and step.to_last is not None:
         m = step.to_last
         figures = (
-            f"step at {step.time_s:.3f} s: rise {_fmt(m.rise_time_s, 3)} s, overshoot "
+            f"step at +{step.after_first_s:.3f} s: rise {_fmt(m.rise_time_s, 3)} s, overshoot "
             f"{_fmt(m.overshoot_pct, 2)} %, settling {_fmt(m.settling_time_s, 3)} s, "
             f"settled {'yes' if step.settled else 'no'}"
         )

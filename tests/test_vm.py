@@ -17,7 +17,7 @@ from conftest import HAVE_VCAN, IN_VM, ROOT
 
 #: The modules that hold vcan tests: only these are collected inside the VM, whose
 #: emulated CPU makes every import slow. ``test_every_vcan_module_is_listed`` keeps it whole.
-VCAN_MODULES = ("tests/test_back2back.py", "tests/test_attack.py")
+VCAN_MODULES = ("tests/test_back2back.py", "tests/test_attack.py", "tests/test_monitor.py")
 
 
 def test_every_vcan_module_is_listed():

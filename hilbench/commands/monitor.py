@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -163,10 +164,12 @@ def _watch(args: argparse.Namespace, reader: Any, bus: str, render: Any, run_mon
         with Live(console=console, screen=True, auto_refresh=False) as live:
 
             def draw(view: Any) -> None:
-                size = console.size
-                live.update(
-                    render(view, bus=bus, width=size.width, height=size.height), refresh=True
-                )
+                try:  # the terminal's size now (it may have been resized)
+                    width, height = os.get_terminal_size(sys.stdout.fileno())
+                except OSError:
+                    width, height = console.size
+                console.size = (width, height)
+                live.update(render(view, bus=bus, width=width, height=height), refresh=True)
 
             return run_monitor(
                 reader,
