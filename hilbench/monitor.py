@@ -24,13 +24,15 @@ wire come from ``hilbench.wire.frame_bits``. Times are the frames' own time stam
 from __future__ import annotations
 
 import math
+import os
 import queue
+import select
 import threading
 import time
 from array import array
 from collections import Counter, deque
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import can
@@ -62,6 +64,9 @@ DEFAULT_BITRATE = 500_000
 RATE_WINDOW_S = 1.0
 #: Level points the plot keeps over its window (the plot is decimated to these, min-max).
 PLOT_BINS = 512
+#: Level samples since the step past which its figures are computed at most once a second
+#: (``step_metrics`` is linear in them: 100,000 take a few milliseconds).
+_STEP_EVERY_N = 100_000
 #: EcuStatus's one-bit signals the view lists by name when set (besides the Fault* bits).
 _FLAGS = ("ResetNeeded", "OutputLimited")
 #: The EcuStatus fault signals a RESET frame must clear (firmware_sim's LATCHED faults).
@@ -234,6 +239,7 @@ class MonitorModel:
         self.step: tuple[float, float | None, float] | None = None
         self.step_t: array[float] = array("d")
         self.step_y: array[float] = array("d")
+        self._step_cache: tuple[int, float, StepView | None] = (-1, -math.inf, None)
         # the plot: level bins (bin index, min, max), setpoint changes (t, value)
         self.bins: deque[list[float]] = deque()
         self.setpoints: deque[tuple[float, float]] = deque()
@@ -265,10 +271,8 @@ class MonitorModel:
             track = self.tracks[key] = _Track(text, None if message is None else message.name)
         track.frames += 1
         track.recent.append(t)
-        if msg.is_fd or len(data) > 8:
-            bits = frame_bits(8, extended=key[0]) + 8 * (len(data) - 8)  # FD: a lower bound
-        else:
-            bits = frame_bits(len(data), extended=key[0])
+        # classic CAN's bits; a CAN FD frame's data past 8 bytes counted unstuffed (a bound)
+        bits = frame_bits(min(len(data), 8), extended=key[0]) + 8 * max(0, len(data) - 8)
         self.recent_bits.append((t, bits))
         if status is not None:
             track.e2e[status] += 1
@@ -377,7 +381,7 @@ class MonitorModel:
             faults=faults,
             rx_error_count=None if st is None else int(st["RxErrorCount"]),
             messages=rows,
-            step=self._step_view(),
+            step=self._step_view(now),
             bus_faults=bus_faults,
             backlog=0,
             plot=[(k * self._bin_s, lo, hi) for k, lo, hi in self.bins],
@@ -385,9 +389,21 @@ class MonitorModel:
             window_s=self.window_s,
         )
 
-    def _step_view(self) -> StepView | None:
+    def _step_view(self, now: float) -> StepView | None:
+        """The step's figures, computed again when the level has new samples (a step
+        longer than ``_STEP_EVERY_N`` samples: at most once a second)."""
         if self.step is None:
             return None
+        n, when, cached = self._step_cache
+        fresh = n == len(self.step_t) or (n > _STEP_EVERY_N and now - when < 1.0)
+        if cached is not None and cached.time_s == self.step[0] and fresh:
+            return cached
+        view = self._compute_step()
+        self._step_cache = (len(self.step_t), now, view)
+        return view
+
+    def _compute_step(self) -> StepView | None:
+        assert self.step is not None
         t_step, before, after = self.step
         t = np.frombuffer(self.step_t, dtype=np.float64).copy()
         y = np.frombuffer(self.step_y, dtype=np.float64).copy()
@@ -496,8 +512,6 @@ class BusReader:
 
 
 def _with_backlog(v: MonitorView, backlog: int) -> MonitorView:
-    from dataclasses import replace
-
     return replace(v, backlog=backlog)
 
 
@@ -719,9 +733,6 @@ def run_monitor(
     from the file descriptor ``keys`` (a terminal, None: no keys), ``duration_s`` has
     passed, or no frame came for ``until_idle_s``; the last view. Ctrl-C ends it too (the
     ``KeyboardInterrupt`` is the caller's to take)."""
-    import os
-    import select
-
     period = 1.0 / refresh_hz
     start = due = time.monotonic()
     while True:

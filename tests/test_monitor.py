@@ -392,3 +392,27 @@ def test_monitor_in_a_terminal_while_a_log_is_replayed(run_log, shared_bus, tmp_
         assert "Traceback" not in tmux.pane()
     finally:
         tmux("kill-server", check=False)
+
+
+@pytest.mark.slow
+def test_ctrl_c_quits_the_live_view_cleanly(tmp_path):
+    """Ctrl-C in the terminal: the screen is left, the summary line printed, status 0,
+    no traceback (a bus with no frames on it: python-can's virtual bus of its own)."""
+    _need_tmux()
+    tmux = _Tmux(f"hilbench-monitor-c-{os.getpid()}", tmp_path)
+    rc = tmp_path / "rc"
+    monitor = f"{sys.executable} -m hilbench monitor --bus virtual:alone; echo $? > {rc}; sleep 60"
+    tmux("new-session", "-d", "-s", "mon", "-x", "120", "-y", "40", "-c", str(ROOT), monitor)
+    try:
+        tmux.wait_for(lambda t: "q quits" in t, 120)
+        tmux("send-keys", "-t", "mon", "C-c")
+        deadline = time.monotonic() + 30
+        while not rc.exists() or not rc.read_text().strip():
+            assert time.monotonic() < deadline, tmux.pane()
+            time.sleep(0.1)
+        assert rc.read_text().strip() == "0"
+        text = tmux.pane()
+        assert "hilbench monitor: 0 frames, state -" in text and "(Ctrl-C)" in text, text
+        assert "Traceback" not in text, text
+    finally:
+        tmux("kill-server", check=False)

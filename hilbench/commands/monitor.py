@@ -87,7 +87,7 @@ def _main(args: argparse.Namespace) -> int:
 
     from ..dbc import load_dbc
     from ..errors import BusOpenError, ConfigError
-    from ..monitor import BusReader, MonitorModel, render, run_monitor, summary_line
+    from ..monitor import BusReader, MonitorModel, summary_line
     from ..outputs import write_atomic
 
     try:
@@ -115,7 +115,7 @@ def _main(args: argparse.Namespace) -> int:
     reader = BusReader(bus, model).start()
     interrupted = False
     try:
-        view = _watch(args, reader, str(spec), render, run_monitor)
+        view = _watch(args, reader, str(spec))
     except KeyboardInterrupt as err:
         from ..interrupt import Terminated
 
@@ -137,9 +137,11 @@ def _main(args: argparse.Namespace) -> int:
     return 0
 
 
-def _watch(args: argparse.Namespace, reader: Any, bus: str, render: Any, run_monitor: Any) -> Any:
+def _watch(args: argparse.Namespace, reader: Any, bus: str) -> Any:
     """The loop, drawn on the terminal's alternate screen when stdout is a terminal (keys
     read from stdin when it is one), else not drawn at all."""
+    from ..monitor import render, run_monitor
+
     if not sys.stdout.isatty():
         return run_monitor(
             reader,
