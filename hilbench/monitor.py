@@ -27,6 +27,7 @@ import math
 import os
 import queue
 import select
+import sys
 import threading
 import time
 from array import array
@@ -688,10 +689,18 @@ def _plot_text(view: MonitorView, width: int, height: int) -> Any:
     for r in range(height):
         label = f"{high:8.3f} " if r == 0 else f"{low:8.3f} " if r == height - 1 else " " * 9
         out.append(label, style="dim")
-        for c in range(width):
+        run: list[str] = []
+        run_style = ""
+        for c in range(width):  # one append per run of one style, not per cell
             bits = level[r][c] | sp[r][c]
             style = "cyan" if level[r][c] else "yellow" if sp[r][c] else ""
-            out.append(chr(0x2800 + bits) if bits else " ", style=style)
+            if style != run_style and run:
+                out.append("".join(run), style=run_style)
+                run = []
+            run_style = style
+            run.append(chr(0x2800 + bits) if bits else " ")
+        if run:
+            out.append("".join(run), style=run_style)
         if r < height - 1:
             out.append("\n")
     return out
@@ -732,18 +741,47 @@ def run_monitor(
     """Redraw (``draw``) every ``1/refresh_hz`` s on absolute deadlines until ``q`` is read
     from the file descriptor ``keys`` (a terminal, None: no keys), ``duration_s`` has
     passed, or no frame came for ``until_idle_s``; the last view. Ctrl-C ends it too (the
-    ``KeyboardInterrupt`` is the caller's to take)."""
-    period = 1.0 / refresh_hz
+    ``KeyboardInterrupt`` is the caller's to take).
+
+    The reader must never wait for a redraw: while one runs, the GIL is handed over every
+    ``_SWITCH_S`` (Python's default, 5 ms, would let the reader take one frame per 5 ms
+    while the main thread renders), and a redraw that takes more than ``_DRAW_SHARE`` of
+    its period stretches the period (a slow host, an emulated CPU) rather than the
+    decoder's backlog."""
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(min(switch, _SWITCH_S))
+    try:
+        return _loop(reader, draw, keys, 1.0 / refresh_hz, until_idle_s, duration_s)
+    finally:
+        sys.setswitchinterval(switch)
+
+
+#: The GIL's switch interval while the monitor runs, s.
+_SWITCH_S = 0.0005
+#: The most of the time a redraw may take; a slower one waits longer before the next.
+_DRAW_SHARE = 0.25
+
+
+def _loop(
+    reader: BusReader,
+    draw: Callable[[MonitorView], None] | None,
+    keys: int | None,
+    period: float,
+    until_idle_s: float | None,
+    duration_s: float | None,
+) -> MonitorView:
     start = due = time.monotonic()
     while True:
+        began = time.monotonic()
         view = reader.view()
         if draw is not None:
             draw(view)
+        took = time.monotonic() - began
         if duration_s is not None and time.monotonic() - start >= duration_s:
             return view
         if until_idle_s is not None and reader.idle_s() >= until_idle_s:
             return reader.view()
-        due += period
+        due += max(period, took / _DRAW_SHARE)
         wait = due - time.monotonic()
         if wait < 0:  # a redraw overran: skip the missed ones rather than catch up
             due = time.monotonic()

@@ -21,15 +21,17 @@ import time
 
 import can
 import can.interfaces.virtual
+import numpy as np
 import pytest
 
-from conftest import ROOT, Commander, run_json, sender_frame
+from conftest import IN_VM, ROOT, Commander, run_json, sender_frame
 from hilbench.cli import main
 from hilbench.dbc import load_dbc
 from hilbench.logmetrics import log_metrics
 from hilbench.logs import read_log
 from hilbench.metrics import last_per_instant, step_metrics
 from hilbench.monitor import BusReader, MonitorModel, render, summary_line
+from nodekit import open_bus
 
 DB = load_dbc()
 
@@ -330,8 +332,13 @@ def _figure(text, label):
 def test_monitor_in_a_terminal_while_a_log_is_replayed(run_log, shared_bus, tmp_path):
     """The bench's log replayed onto a bus that processes share (python-can's player on the
     remote bus, can-utils' canplayer on vcan0) while ``hilbench monitor`` runs in a tmux
-    pane: the pane shows the ECU's state, the level and the step's figures of the run's
-    JSON (times to 20 ms: the player's timing on a shared host), and ``q`` quits."""
+    pane: the pane shows the ECU's state, the level and the step's figures, and ``q`` quits.
+
+    Two oracles. This test receives the replay too, on its own bus: the remote server and
+    vcan stamp a frame once for every receiver, so ``step_metrics`` on what it received is
+    what the monitor must show, to the digit. And the run's JSON: the overshoot exactly (the
+    level's values are the log's whatever the timing), the times to 50 ms (the player's
+    timing on a loaded host: 21 ms seen beside five other test suites)."""
     _need_tmux()
     row, log = run_log
     vcan = shared_bus.startswith("socketcan:")
@@ -339,8 +346,11 @@ def test_monitor_in_a_terminal_while_a_log_is_replayed(run_log, shared_bus, tmp_
         pytest.skip("can-utils not installed")
     tmux = _Tmux(f"hilbench-monitor-{os.getpid()}", tmp_path)
     rc, out = tmp_path / "rc", tmp_path / "monitor.json"
+    # the VM's emulated CPU renders a screen in about half a second: fewer redraws there
+    refresh = 2 if IN_VM else 10
     monitor = (
-        f"{sys.executable} -m hilbench monitor --bus {shared_bus} --json {out}; "
+        f"{sys.executable} -m hilbench monitor --bus {shared_bus} --refresh {refresh} "
+        f"--json {out}; "
         f"echo $? > {rc}; sleep 60"
     )
     env = {"PYTHONPATH": str(ROOT)}
@@ -348,33 +358,49 @@ def test_monitor_in_a_terminal_while_a_log_is_replayed(run_log, shared_bus, tmp_
         "new-session", "-d", "-s", "mon", "-x", "120", "-y", "40", "-c", str(ROOT),
         *(a for k, v in env.items() for a in ("-e", f"{k}={v}")), monitor,
     )  # fmt: skip
+    total = sum(1 for line in log.read_text().splitlines() if line.startswith("("))
+    received = []
     try:
         tmux.wait_for(lambda t: "q quits" in t and " 0 frames" in t, 120)
-        if vcan:
-            player = ["canplayer", "-I", str(log)]
-        else:
-            interface, channel = shared_bus.split(":", 1)
-            player = [sys.executable, "-m", "can.player", "-i", interface, "-c", channel, str(log)]
-        subprocess.run(player, check=True, timeout=300, capture_output=True)
-        total = sum(1 for line in log.read_text().splitlines() if line.startswith("("))
+        with open_bus(shared_bus) as bus:
+
+            def receive():
+                deadline = time.monotonic() + 300
+                while len(received) < total and time.monotonic() < deadline:
+                    msg = bus.recv(timeout=0.5)
+                    if msg is not None:
+                        received.append(msg)
+
+            receiver = threading.Thread(target=receive, daemon=True)
+            receiver.start()
+            if vcan:
+                player = ["canplayer", "-I", str(log)]
+            else:
+                interface, channel = shared_bus.split(":", 1)
+                player = [sys.executable, "-m", "can.player", "-i", interface, "-c", channel]
+                player.append(str(log))
+            subprocess.run(player, check=True, timeout=300, capture_output=True)
+            receiver.join(timeout=300)
+        assert len(received) == total
         text = tmux.wait_for(lambda t: f" {total} frames" in t, 60)
         assert re.search(r"state\s+RUN", text), text
-        bus = row["bus"]
-        assert re.search(rf"level\s+{bus['steady_state']:.3f} m", text), text
-        assert "step at +0.500 s: 0 -> 1 m" in text, text
-        # to the last level: the run's bus figures; to the setpoint: step_metrics with the
-        # setpoint as the final value, on the log's level
-        t, y = last_per_instant(*read_log(log, DB).series("TankLevel", "Level"))
-        to_setpoint = step_metrics(t, y, t_step=row["step_time_s"], y_final=1.0)
+        bus_figures = row["bus"]
+        assert re.search(rf"level\s+{bus_figures['steady_state']:.3f} m", text), text
+        t, y, t_step = _seen_step(received)
+        # the step 0.5 s after the first frame, as the replay's timing placed it
+        assert f"step at +{t_step - received[0].timestamp:.3f} s: 0 -> 1 m" in text, text
+        assert abs(t_step - received[0].timestamp - 0.5) <= 0.05
         rise, overshoot, settling = (
             _figure(text, label) for label in ("rise time", "overshoot", "settling")
         )
-        for shown, figures in zip((0, 1), (to_setpoint.to_dict(), bus), strict=True):
-            # times to 20 ms (the player's timing on a shared host); the level's values are
-            # the log's whatever the timing, so the overshoot is exact to its digits
-            assert abs(float(rise[shown]) - figures["rise_time_s"]) <= 0.02, text
-            assert abs(float(settling[shown]) - figures["settling_time_s"]) <= 0.02, text
-            assert overshoot[shown] == f"{figures['overshoot_pct']:.2f}", text
+        for column, final in ((0, 1.0), (1, None)):
+            m = step_metrics(t, y, t_step=t_step, y_final=final)
+            assert rise[column] == f"{m.rise_time_s:.3f}", text
+            assert settling[column] == f"{m.settling_time_s:.3f}", text
+            assert overshoot[column] == f"{m.overshoot_pct:.2f}", text
+        assert overshoot[1] == f"{bus_figures['overshoot_pct']:.2f}", text
+        assert abs(float(rise[1]) - bus_figures["rise_time_s"]) <= 0.05, text
+        assert abs(float(settling[1]) - bus_figures["settling_time_s"]) <= 0.05, text
         assert re.search(r"settled\s+yes", text), text
         assert not rc.exists()
         tmux("send-keys", "-t", "mon", "q")
@@ -386,12 +412,31 @@ def test_monitor_in_a_terminal_while_a_log_is_replayed(run_log, shared_bus, tmp_
         data = json.loads(out.read_text())
         assert data["frames"] == total and data["state"] == "RUN"
         assert data["step"]["to_last"]["overshoot_pct"] == pytest.approx(
-            bus["overshoot_pct"], abs=1e-9
+            bus_figures["overshoot_pct"], abs=1e-9
         )
         assert data["step"]["settled"] is True
         assert "Traceback" not in tmux.pane()
     finally:
         tmux("kill-server", check=False)
+
+
+def _seen_step(frames):
+    """``(t, y)`` and the step time of the level in received frames, decoded by cantools:
+    the step is the first LevelSetpoint frame whose Setpoint changes."""
+    setpoint = DB.get_message_by_name("LevelSetpoint")
+    level = DB.get_message_by_name("TankLevel")
+    step, before, t, y = None, None, [], []
+    for f in frames:
+        if f.arbitration_id == setpoint.frame_id:
+            value = setpoint.decode(f.data)["Setpoint"]
+            if step is None and before is not None and value != before:
+                step = f.timestamp
+            before = value
+        elif f.arbitration_id == level.frame_id and step is not None:
+            t.append(f.timestamp)
+            y.append(level.decode(f.data)["Level"])
+    assert step is not None
+    return (*last_per_instant(np.array(t), np.array(y)), step)
 
 
 @pytest.mark.slow
