@@ -435,6 +435,7 @@ class BusReader:
         self.dropped = 0
         self.received = 0
         self.recv_errors = 0
+        self.decode_errors = 0
         self.last_error: str | None = None
         self.started = time.monotonic()
         #: (the last frame's stamp, monotonic time it was received), for ``now``
@@ -474,20 +475,27 @@ class BusReader:
             q.put(msg)
 
     def _decode(self) -> None:
-        q, stop, add, lock = self.queue, self.stop, self.model.add, self.lock
+        q, stop, lock = self.queue, self.stop, self.lock
         while not stop.is_set():
             try:
                 msg = q.get(timeout=0.1)
             except queue.Empty:
                 continue
             with lock:
-                add(msg)
+                self._add(msg)
                 # take what is queued now under the same lock: one acquire per burst
                 for _ in range(256):
                     try:
-                        add(q.get_nowait())
+                        self._add(q.get_nowait())
                     except queue.Empty:
                         break
+
+    def _add(self, msg: can.Message) -> None:
+        try:
+            self.model.add(msg)
+        except Exception as err:  # a frame nothing foresaw: counted and said, never a crash
+            self.decode_errors += 1
+            self.last_error = f"decoding a frame: {type(err).__name__}: {err}".splitlines()[0]
 
     def idle_s(self) -> float:
         """Seconds since the last frame arrived (since the start, if none has)."""
@@ -504,6 +512,7 @@ class BusReader:
     def view(self) -> MonitorView:
         extra = {
             "recv errors": self.recv_errors,
+            "decode errors": self.decode_errors,
             "dropped": self.dropped,
             "kernel drops": kernel_drops(self.bus),
         }

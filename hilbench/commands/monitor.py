@@ -128,9 +128,7 @@ def _main(args: argparse.Namespace) -> int:
         bus.shutdown()
     print(summary_line(view) + (" (Ctrl-C)" if interrupted else ""), flush=True)
     if reader.last_error is not None:
-        print(
-            f"hilbench monitor: the bus's last receive error: {reader.last_error}", file=sys.stderr
-        )
+        print(f"hilbench monitor: the last error: {reader.last_error}", file=sys.stderr)
     if args.json is not None:
         data = {"bus": str(spec), **view.to_dict()}
         write_atomic(args.json, json.dumps(data, indent=2) + "\n")
