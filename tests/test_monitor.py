@@ -344,6 +344,15 @@ def test_monitor_in_a_terminal_while_a_log_is_replayed(run_log, shared_bus, tmp_
     vcan = shared_bus.startswith("socketcan:")
     if vcan and shutil.which("canplayer") is None:
         pytest.skip("can-utils not installed")
+    if IN_VM:
+        # The VM's one emulated CPU runs two Python receivers (the monitor, this test) and
+        # canplayer: at the 10 ms loop's 610 frames/s each received about a quarter (the
+        # kernel dropped the rest), at a 50 ms loop (130 frames/s) they keep up.
+        out_dir = tmp_path / "run50"
+        argv = ["run", "--duration", "3", "--step-at", "0.5", "--out", str(out_dir)]
+        assert main([*argv, "--ecu-period", "0.05", "--sensor-period", "0.05"]) == 0
+        row = run_json(out_dir / "run.json")
+        log = out_dir / row["log"]
     tmux = _Tmux(f"hilbench-monitor-{os.getpid()}", tmp_path)
     rc, out = tmp_path / "rc", tmp_path / "monitor.json"
     # the VM's emulated CPU renders a screen in about half a second: fewer redraws there
