@@ -248,7 +248,8 @@ def test_the_model_on_a_run_log_gives_the_runs_figures(run_log):
 @pytest.mark.slow
 def test_monitor_command_in_a_script_until_the_bus_is_idle(tmp_path, capsys):
     """``hilbench monitor --until-idle`` in this process (stdout is no terminal: nothing is
-    drawn) while a thread plays 1 s of a log onto the same virtual channel."""
+    drawn) while a thread plays frames onto the same virtual channel (idle 3 s: time for
+    that thread to start on a loaded host, or the monitor would end before any frame)."""
     channel = "monitor-cli"
     cmd = Commander()
     frames = [cmd.frame(0.0, Setpoint=0.0, Mode=1), cmd.frame(0.05, Setpoint=0.4, Mode=1)]
@@ -272,7 +273,7 @@ def test_monitor_command_in_a_script_until_the_bus_is_idle(tmp_path, capsys):
     player.start()
     out = tmp_path / "m.json"
     status = main(
-        ["monitor", "--bus", f"virtual:{channel}", "--until-idle", "1", "--json", str(out)]
+        ["monitor", "--bus", f"virtual:{channel}", "--until-idle", "3", "--json", str(out)]
     )
     player.join(timeout=30)
     assert status == 0
@@ -334,11 +335,12 @@ def test_monitor_in_a_terminal_while_a_log_is_replayed(run_log, shared_bus, tmp_
     remote bus, can-utils' canplayer on vcan0) while ``hilbench monitor`` runs in a tmux
     pane: the pane shows the ECU's state, the level and the step's figures, and ``q`` quits.
 
-    Two oracles. This test receives the replay too, on its own bus: the remote server and
-    vcan stamp a frame once for every receiver, so ``step_metrics`` on what it received is
-    what the monitor must show, to the digit. And the run's JSON: the overshoot exactly (the
-    level's values are the log's whatever the timing), the times to 50 ms (the player's
-    timing on a loaded host: 21 ms seen beside five other test suites)."""
+    Two oracles. The run's JSON: the level and the overshoot, exactly (the level's values
+    are the log's whatever the replay's timing). And, for the times, this test receives the
+    replay too, on its own bus: the remote server and vcan stamp a frame once for every
+    receiver, so ``step_metrics`` on what it received is what the monitor must show, to the
+    digit. (The times themselves follow the player's timing on a loaded host, 21 ms off the
+    run's beside five other test suites: no timed assertion on them.)"""
     _need_tmux()
     row, log = run_log
     vcan = shared_bus.startswith("socketcan:")
@@ -398,7 +400,6 @@ def test_monitor_in_a_terminal_while_a_log_is_replayed(run_log, shared_bus, tmp_
         t, y, t_step = _seen_step(received)
         # the step 0.5 s after the first frame, as the replay's timing placed it
         assert f"step at +{t_step - received[0].timestamp:.3f} s: 0 -> 1 m" in text, text
-        assert abs(t_step - received[0].timestamp - 0.5) <= 0.05
         rise, overshoot, settling = (
             _figure(text, label) for label in ("rise time", "overshoot", "settling")
         )
@@ -408,8 +409,6 @@ def test_monitor_in_a_terminal_while_a_log_is_replayed(run_log, shared_bus, tmp_
             assert settling[column] == f"{m.settling_time_s:.3f}", text
             assert overshoot[column] == f"{m.overshoot_pct:.2f}", text
         assert overshoot[1] == f"{bus_figures['overshoot_pct']:.2f}", text
-        assert abs(float(rise[1]) - bus_figures["rise_time_s"]) <= 0.05, text
-        assert abs(float(settling[1]) - bus_figures["settling_time_s"]) <= 0.05, text
         assert re.search(r"settled\s+yes", text), text
         assert not rc.exists()
         tmux("send-keys", "-t", "mon", "q")
