@@ -15,9 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import IntEnum
-
-import can
-from cantools.database.can import Database
+from typing import TYPE_CHECKING
 
 import pump_dbc
 from nodekit.ranges import volt_range
@@ -29,6 +27,10 @@ from .fixed_pid import FixedPid, QFormat
 from .monitors import EcuState, MonitorConfig, Monitors
 from .pid import DerivativeOn, Pid, PidTerms
 from .safe import SAFE_LIMITS_V, UNSAFE_OPTION
+
+if TYPE_CHECKING:
+    import can
+    from cantools.database.can import Database
 
 #: The ECU's task runs this long after the sensors' sampling instant unless told otherwise.
 DEFAULT_PHASE_S = 0.001

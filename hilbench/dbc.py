@@ -16,14 +16,15 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from decimal import Decimal
 from pathlib import Path
-
-import cantools
-from cantools.database.can import Database, Message, Signal
+from typing import TYPE_CHECKING
 
 import pump_dbc
 
 from .errors import ConfigError, DbcError
 from .outputs import write_atomic
+
+if TYPE_CHECKING:
+    from cantools.database.can import Database, Message, Signal
 
 __all__ = [
     "VARIANTS",
@@ -270,6 +271,9 @@ def _check_fits(message: Message, signal: Signal, what: str, bits: int) -> None:
 def _reloaded(db: Database, origin: str, pairs: tuple[tuple[str, float], ...]) -> Database:
     """``db`` written as DBC text and loaded back strictly, then ``pump_dbc.check``-ed: what
     ``write_dbc`` would put in a file; a ``DbcError`` if cantools or the contract rejects it."""
+    import cantools
+    from cantools.database.can import Database
+
     text = dbc_text(db)
     try:
         derived = cantools.database.load_string(text, database_format="dbc", strict=True)

@@ -44,12 +44,13 @@ import re
 from collections.abc import Callable, Sequence
 from copy import copy
 from dataclasses import dataclass, field
-from typing import Any
-
-import can
-from cantools.database.can import Database
+from typing import TYPE_CHECKING, Any
 
 import pump_dbc
+
+if TYPE_CHECKING:
+    import can
+    from cantools.database.can import Database
 
 __all__ = [
     "FRAME_KINDS",
@@ -524,7 +525,9 @@ class FaultPlan:
             for active in errors:
                 if active.active(now_ns):
                     active.report.send_errors += 1
-                    raise can.CanError(f"injected bus error on {name}'s send")
+                    from can import CanError
+
+                    raise CanError(f"injected bus error on {name}'s send")
             send(msg)
 
         return guarded

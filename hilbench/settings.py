@@ -38,9 +38,7 @@ import dataclasses
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-from cantools.database.can import Database
+from typing import TYPE_CHECKING, Any
 
 from firmware_sim import EcuConfig, TankModel, resolve_timing
 from firmware_sim.safe import SAFE_SETTINGS
@@ -70,6 +68,9 @@ from .dbc import derive_dbc, load_dbc
 from .errors import BenchError, ConfigError
 from .faults import Fault, parse_fault
 from .wire import WireConfig
+
+if TYPE_CHECKING:
+    from cantools.database.can import Database
 
 __all__ = [
     "INTERFACES",

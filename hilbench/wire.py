@@ -26,10 +26,12 @@ import heapq
 import math
 import random
 from dataclasses import dataclass, field
-
-import can
+from typing import TYPE_CHECKING
 
 from nodekit.settings import nonnegative, probability, setting, validate, whole
+
+if TYPE_CHECKING:
+    import can
 
 __all__ = ["BITRATES", "Wire", "WireConfig", "WireStats", "frame_bits"]
 
@@ -124,6 +126,9 @@ class Wire:
     happens next, ``advance(now_ns)`` makes it happen."""
 
     def __init__(self, config: WireConfig) -> None:
+        import can  # here, not at the top: WireConfig is a settings section, read without it
+
+        self._frame_type = can.Message
         self.config = c = config
         self._bit_ns = 1e9 / c.bitrate if c.bitrate else 0.0
         self._latency_ns = round(c.latency_s * 1e9)
@@ -190,7 +195,7 @@ class Wire:
                 # ``channel`` goes through unchanged: a caller that drives several buses
                 # through one wire (hilbench.gateway) tags each frame with it.
                 out.append(
-                    can.Message(
+                    self._frame_type(
                         timestamp=end * 1e-9,
                         arbitration_id=msg.arbitration_id,
                         is_extended_id=msg.is_extended_id,

@@ -16,9 +16,6 @@ import argparse
 from dataclasses import dataclass
 from typing import Any
 
-import can
-import can.util
-
 from .busspec import BusSpec, make_bus_spec, parse_bus_option, parse_bus_spec
 
 __all__ = ["BusChoice", "add_bus_arguments", "bus_flags_given", "bus_from_args"]
@@ -69,6 +66,19 @@ def _kwarg(text: str) -> tuple[str, Any]:
     return key, value
 
 
+def _interface(name: str) -> str:
+    """``--interface``'s check: one of python-can's interfaces, its plugins included
+    (``can.VALID_INTERFACES``), in argparse's words for a choice. A check at parse time, not
+    argparse's ``choices``, which its help lists and so would import python-can (and read
+    its plugins' entry points) for every ``--help``."""
+    import can
+
+    if name not in can.VALID_INTERFACES:
+        known = ", ".join(map(repr, sorted(can.VALID_INTERFACES)))
+        raise argparse.ArgumentTypeError(f"invalid choice: {name!r} (choose from {known})")
+    return name
+
+
 def add_bus_arguments(group: Any, *, prefix: str | None = None, what: str = "the bus") -> None:
     """Add the options of one bus to ``group`` (a parser or an argument group). ``prefix``:
     ``--PREFIX-interface`` and so on, for a command with several buses."""
@@ -76,7 +86,7 @@ def add_bus_arguments(group: Any, *, prefix: str | None = None, what: str = "the
     group.add_argument(
         *flags["interface"],
         dest=_dest(prefix, "interface"),
-        choices=sorted(can.VALID_INTERFACES),
+        type=_interface,
         default=None,
         metavar="NAME",
         help=f"python-can interface of {what} (socketcan, virtual, pcan, ...)",
@@ -187,6 +197,8 @@ _ENV = {"interface": "CAN_INTERFACE", "channel": "CAN_CHANNEL"}
 def _configured(wanted: dict[str, Any]) -> tuple[dict[str, Any], dict[str, str]]:
     """``wanted`` with the interface and channel python-can's environment and config file
     give for what it leaves out, and where each came from."""
+    import can.util
+
     try:
         config: dict[str, Any] = dict(can.util.load_config(config=dict(wanted)))
     except can.CanInterfaceNotImplementedError as err:

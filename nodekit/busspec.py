@@ -20,12 +20,15 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass, field
-from typing import Any
-
-import can
-from can.util import cast_from_string
+from typing import TYPE_CHECKING, Any
 
 from .kerneldrops import set_receive_buffer
+
+if TYPE_CHECKING:
+    import can
+
+# python-can is imported by the functions that use it: a parser whose ``--bus`` takes
+# ``parse_bus_spec`` is built (and its ``--help`` printed) without it.
 
 __all__ = [
     "BusSpec",
@@ -90,6 +93,8 @@ def parse_bus_option(text: str) -> tuple[str, Any]:
     m = _OPTION.match(text.strip())
     if not m:
         raise ValueError(f"option {text!r} is not KEY=VALUE")
+    from can.util import cast_from_string
+
     return m["key"].replace("-", "_"), cast_from_string(m["value"])
 
 
@@ -99,6 +104,8 @@ def make_bus_spec(
     """The spec of these parts, checked as a spec string's are (the interface python-can
     knows, a channel where one is needed, the interface's default channel where there is
     one); ``what`` names them in the ``ValueError``."""
+    import can
+
     if interface not in can.interfaces.VALID_INTERFACES:
         hint = f" (install {_PLUGINS[interface]})" if interface in _PLUGINS else ""
         known = ", ".join(sorted(can.interfaces.VALID_INTERFACES))
@@ -138,6 +145,8 @@ def open_bus(spec: BusSpec | str, **overrides: Any) -> can.BusABC:
     asks for that receive buffer on the bus's socket (``SO_RCVBUF``): how many frames the
     kernel queues for a reader that falls behind before it drops them (see
     ``nodekit.kerneldrops``)."""
+    import can
+
     if isinstance(spec, str):
         spec = parse_bus_spec(spec)
     kwargs = spec.kwargs() | overrides

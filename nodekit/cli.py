@@ -32,8 +32,6 @@ from dataclasses import asdict, dataclass, is_dataclass
 from pathlib import Path
 from typing import Any
 
-import can
-
 import pump_dbc
 
 from . import settings
@@ -184,9 +182,11 @@ def _run(
     note = listener_note(args.bus_spec)
     if note is not None:
         print(f"{prog}: {note}", file=sys.stderr)
+    from can import CanInitializationError
+
     try:
         bus = open_bus(args.bus_spec)
-    except can.CanInitializationError as err:
+    except CanInitializationError as err:
         parser.exit(2, f"{prog}: error: {err}\n")
     runner = RealTimeRunner(node, bus, config=runtime)
     runner.stop = stopping

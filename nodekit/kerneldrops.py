@@ -23,9 +23,10 @@ from __future__ import annotations
 
 import socket
 import struct
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import can
+if TYPE_CHECKING:
+    import can
 
 __all__ = ["SO_MEMINFO", "SO_RXQ_OVFL", "kernel_drops", "set_receive_buffer"]
 

@@ -32,12 +32,13 @@ import time
 from collections.abc import Callable
 from copy import copy
 from dataclasses import dataclass, field
-from typing import Any, Protocol
-
-import can
+from typing import TYPE_CHECKING, Any, Protocol
 
 from .histogram import Histogram
 from .settings import nonnegative, setting, validate
+
+if TYPE_CHECKING:
+    import can
 
 __all__ = ["Node", "RealTimeRunner", "RuntimeConfig", "TimingStats", "filter_to_rx_ids"]
 
@@ -164,6 +165,9 @@ class RealTimeRunner:
     def run(self, until_s: float | Callable[[], float] | None = None) -> TimingStats:
         """Step the node until ``stop`` is set or its next deadline is past ``until_s`` (node
         time; a callable is asked again before every step, so the end can move)."""
+        # Here, not at the top: RuntimeConfig is a settings section, read without python-can.
+        from can import CanError
+
         clock, node, bus, stats = self._clock_ns, self.node, self.bus, self.stats
         spin_ns = round(self.config.spin_s * 1e9)
         filter_to_rx_ids(node, bus)
@@ -213,7 +217,7 @@ class RealTimeRunner:
                 try:
                     bus.send(msg)
                     stats.frames_out += 1
-                except can.CanError:
+                except CanError:
                     stats.send_errors += 1  # a full queue or a bus-off: counted, not fatal
             last_now = now
             if node.next_deadline() <= now:

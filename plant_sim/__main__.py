@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from nodekit.cli import Flag, add_node_settings, node_main, node_settings
 from nodekit.retired import add_retired_options
@@ -20,7 +20,9 @@ from nodekit.settings import period, setting, validate
 
 from .config import ActuatorConfig, SensorConfig, TankConfig, plant_kwargs
 from .model import PumpTankParams
-from .node import PlantNode
+
+if TYPE_CHECKING:
+    from .node import PlantNode
 
 
 @dataclass(frozen=True)
@@ -76,6 +78,8 @@ def _arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _build(args: argparse.Namespace, db: Any) -> PlantNode:
+    from .node import PlantNode  # numpy and python-can: not for --help
+
     s = node_settings(args, PlantSettings(), FLAGS, borrowed={"ecu": ("period_s",)})
     return PlantNode(
         db, params=s.plant, **plant_kwargs(s.sensors, s.tank, s.actuator, s.ecu.period_s)

@@ -25,12 +25,16 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from functools import lru_cache
-
-import numpy as np
-from numpy.typing import NDArray
-from scipy.linalg import expm
+from typing import TYPE_CHECKING
 
 from nodekit.settings import positive, setting, validate
+
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
+# numpy and scipy are imported by the functions that compute: ``PumpTankParams`` is a
+# section of the settings model, which every command's ``--help`` builds, and needs neither.
 
 __all__ = [
     "EMPTY",
@@ -71,6 +75,8 @@ class PumpTankModel:
     """Continuous-time matrices and their exact discretisation, cached per step length."""
 
     def __init__(self, params: PumpTankParams | None = None) -> None:
+        import numpy as np
+
         self.params = p = params or PumpTankParams()
         self.a_matrix: NDArray[np.float64] = np.array(
             [
@@ -91,11 +97,16 @@ class PumpTankModel:
     @property
     def dc_gain(self) -> NDArray[np.float64]:
         """Steady state of ``x`` per volt: ``-A^-1 B``."""
+        import numpy as np
+
         return np.asarray(-np.linalg.solve(self.a_matrix, self.b_vector), dtype=np.float64)
 
     def _discretise_ns(self, d_ns: int) -> NDArray[np.float64]:
         # expm of the augmented matrix [[A, B], [0, 0]] d is [[Phi, Gamma], [0, 1]]: it maps
         # [x; u] to [x(t + d); u] for a held u, in one product.
+        import numpy as np
+        from scipy.linalg import expm
+
         m = np.zeros((4, 4))
         m[:3, :3] = self.a_matrix
         m[:3, 3] = self.b_vector
@@ -109,6 +120,9 @@ class PumpTankModel:
     def _omega_integral_ns(self, d_ns: int) -> NDArray[np.float64]:
         # A fifth state W with dW/dt = omega: the last row of expm of the 5x5 matrix, over
         # the first four columns, maps [x; u] (with W(0) = 0) to W(d).
+        import numpy as np
+        from scipy.linalg import expm
+
         m = np.zeros((5, 5))
         m[:3, :3] = self.a_matrix
         m[:3, 3] = self.b_vector

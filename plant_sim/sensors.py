@@ -15,8 +15,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from nodekit.settings import nonnegative, positive, setting, validate, whole
 
 __all__ = ["LevelSensor", "LevelSensorConfig"]
@@ -69,6 +67,9 @@ class LevelSensor:
     def __init__(self, config: LevelSensorConfig) -> None:
         self.config = config
         self._sigma = float(config.noise_m)
+        # Here, not at the top: LevelSensorConfig is a settings section, read without numpy.
+        import numpy as np
+
         self._rng = np.random.default_rng(config.seed) if self._sigma > 0 else None
         self._draws: list[float] = []
         self._next = 0

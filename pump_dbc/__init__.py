@@ -28,13 +28,17 @@ from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from itertools import islice
 from pathlib import Path
-
-import can
-import cantools
-from cantools.database.can import Database, Message, Signal
-from cantools.database.errors import EncodeError
+from typing import TYPE_CHECKING
 
 from .secoc import SecOCLayout
+
+if TYPE_CHECKING:
+    import can
+    from cantools.database.can import Database, Message, Signal
+
+# cantools and python-can are imported where they are used (``load``, ``FrameCodec``): the
+# settings model and every command's ``--help`` read this module's constants (``DBC_PATH``,
+# ``MAX_DBC_BYTES``) and need neither.
 
 __all__ = [
     "ACCEPTED",
@@ -122,6 +126,9 @@ def load(path: str | Path = DBC_PATH) -> Database:
             f"{path}: {size:,} bytes, more than the {MAX_DBC_BYTES:,} a DBC may have here "
             "(the bench's own is 9 kB; keep the messages the bench uses)"
         )
+    import cantools
+    from cantools.database.can import Database
+
     try:
         with _quiet_overwrites():
             db = cantools.database.load_file(str(path), strict=True)
@@ -356,6 +363,7 @@ class FrameCodec:
 
     __slots__ = (
         "_counter",
+        "_frame_type",
         "counted",
         "data_id",
         "e2e_length",
@@ -373,6 +381,11 @@ class FrameCodec:
     )
 
     def __init__(self, db: Database, name: str, *, key: bytes | None = None) -> None:
+        import can
+
+        #: ``can.Message``, kept here: python-can is imported by the first codec, not by
+        #: ``import pump_dbc`` (see the imports above).
+        self._frame_type = can.Message
         self.message: Message = db.get_message_by_name(name)
         self.frame_id: int = self.message.frame_id
         #: The frame's format as the DBC says: an extended (29-bit) id, CAN FD.
@@ -433,6 +446,8 @@ class FrameCodec:
         for name, value in values.items():
             low, high = limits[name]
             if not low <= value <= high:  # also rejects NaN
+                from cantools.database.errors import EncodeError
+
                 raise EncodeError(
                     f"{self.message.name}.{name} = {value!r} is outside [{low}, {high}]"
                 )
@@ -460,7 +475,7 @@ class FrameCodec:
     def frame(self, data: bytearray, timestamp: float = 0.0) -> can.Message:
         """The frame that carries ``data`` (``encode``'s), in the DBC's format: its id
         extended or standard, CAN FD or classic. Every node builds its frames here."""
-        return can.Message(
+        return self._frame_type(
             timestamp=timestamp,
             arbitration_id=self.frame_id,
             is_extended_id=self.extended,

@@ -30,10 +30,10 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from cantools.database.can import Message
-from cryptography.hazmat.primitives.ciphers import algorithms
-from cryptography.hazmat.primitives.cmac import CMAC
+if TYPE_CHECKING:
+    from cantools.database.can import Message
 
 __all__ = [
     "KEY_BYTES",
@@ -62,6 +62,11 @@ class SecOCKeyError(ValueError):
 
 def aes_cmac(key: bytes, data: bytes) -> bytes:
     """The 16-byte AES-CMAC of ``data`` under ``key`` (``cryptography``'s)."""
+    # Imported here (once per frame, a dictionary look-up after the first): a key file's
+    # check and the settings model need this module, not the cipher.
+    from cryptography.hazmat.primitives.ciphers import algorithms
+    from cryptography.hazmat.primitives.cmac import CMAC
+
     mac = CMAC(algorithms.AES(key))
     mac.update(data)
     return mac.finalize()

@@ -19,6 +19,7 @@ from scipy.linalg import expm
 from scipy.optimize import brentq
 
 import plant_sim.__main__ as plant_main
+import plant_sim.node
 import pump_dbc
 from conftest import DBC
 from plant_sim import (
@@ -336,7 +337,9 @@ def test_the_cli_option_reaches_the_plant(monkeypatch):
         seen.append(kw["actuator"].timeout_s)
         raise ValueError("caught")
 
-    monkeypatch.setattr(plant_main, "PlantNode", fake)
+    # The process's builder imports PlantNode from plant_sim.node when it builds (not at
+    # import, so its --help needs no numpy): the fake goes there.
+    monkeypatch.setattr(plant_sim.node, "PlantNode", fake)
     for argv in (["--voltage-timeout", "0.05"], []):
         with pytest.raises(SystemExit) as exit_:
             plant_main.main(["--bus", "virtual", *argv])
