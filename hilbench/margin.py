@@ -33,7 +33,7 @@ from typing import Any
 
 from .errors import ConfigError
 from .metrics import PAPER_CRITERIA, Criteria
-from .scenario import Scenario, run_scenario, scenario_database
+from .settings import Scenario, scenario_database
 
 __all__ = [
     "MAX_STEPS",
@@ -198,6 +198,14 @@ def _close(lo: float, hi: float, tol: float, relative: bool) -> bool:
     return (hi - lo) <= (tol * hi if relative else tol)
 
 
+def _bench_run(scenario: Scenario, log: Path) -> Any:
+    """``run_scenario``, imported when a search runs: ``PARAMETERS`` is read by
+    ``hilbench margin --help``, which imports no numerics."""
+    from .scenario import run_scenario
+
+    return run_scenario(scenario, log)
+
+
 def find_margin(
     base: Scenario,
     parameter: MarginParameter,
@@ -206,7 +214,7 @@ def find_margin(
     criteria: Criteria = PAPER_CRITERIA,
     growth: float = 2.0,
     verify: int = 3,
-    run: Callable[[Scenario, Path], Any] = run_scenario,
+    run: Callable[[Scenario, Path], Any] = _bench_run,
 ) -> MarginResult:
     """Search the largest value of ``parameter`` for which ``base`` still meets ``criteria``."""
     if not 0 <= verify <= MAX_VERIFY:

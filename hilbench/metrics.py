@@ -21,12 +21,16 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any
-
-import numpy as np
-from numpy.typing import ArrayLike
+from typing import TYPE_CHECKING, Any
 
 from nodekit.settings import positive, setting, validate
+
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import ArrayLike
+
+# numpy is imported by the functions that compute: the criteria (``PAPER_CRITERIA``) are
+# command-line defaults, and a command's ``--help`` imports no numpy.
 
 __all__ = [
     "FIGURES",
@@ -136,6 +140,8 @@ def last_per_instant(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarr
     receiver ends up with the later one in bus order, so the series keeps that one, and
     ``step_metrics`` gets the increasing times it needs. The bench's run and ``hilbench
     metrics`` on its log both use this, so they measure the same series."""
+    import numpy as np
+
     if t.size > 1 and not np.all(np.diff(t) > 0):
         last = np.append(np.diff(t) > 0, True)
         return t[last], y[last]
@@ -169,6 +175,8 @@ def step_metrics(
     after the step, ``y_final`` to the last sample. A figure that does not exist is NaN,
     with the reason in ``StepMetrics.undefined``.
     """
+    import numpy as np
+
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
     if t.ndim != 1 or t.shape != y.shape:
@@ -209,6 +217,8 @@ def step_metrics_of_blocks(
     time). It reads them a block at a time, each block once (and the last one first, for
     the final value), so a series that is computed (``hilbench.predict``) never has to be
     in memory whole. ``step_metrics`` itself is this on slices of its arrays."""
+    import numpy as np
+
     if n < 2:
         raise ValueError("a step response needs at least two samples after the step")
     cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -278,6 +288,8 @@ def _crossing(
     """When the normalised response ``s`` of one block first reaches ``level``, interpolated
     from the sample before (``prev``: the previous block's last, as (t - t0, s)); NaN if it
     does not in this block."""
+    import numpy as np
+
     above = np.flatnonzero(s >= level)
     if above.size == 0:
         return math.nan
@@ -295,6 +307,8 @@ _Exit = tuple[int, tuple[float, float], tuple[float, float]]
 def _band_exit(err: np.ndarray, t: np.ndarray, t0: float, lo: int, last: _Exit) -> _Exit:
     """The band's last exit so far, after the block of samples ``lo..`` whose distance
     beyond the band is ``err``: (its sample, its (t - t0, err), the next sample's)."""
+    import numpy as np
+
     exit_k, exit_at, exit_next = last
     if exit_k >= 0 and exit_k == lo - 1:  # the sample after the last exit, if it was last
         exit_next = (float(t[0] - t0), float(err[0]))

@@ -6,10 +6,17 @@ from __future__ import annotations
 from concurrent.futures import Executor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .pool import bounded, running
-from .scenario import RunResult, run_scenario, slug
 from .settings import PRESETS, Scenario
+
+if TYPE_CHECKING:
+    from .scenario import RunResult
+
+# The runs (``.scenario``: numpy, python-can, cantools) are imported by the functions that
+# run them: ``PAPER_CASES`` is the choices of ``hilbench margin --controller``, which its
+# ``--help`` lists.
 
 __all__ = ["PAPER_CASES", "SETPOINT_M", "PaperCase", "log_path", "paper_scenarios", "run_paper"]
 
@@ -69,12 +76,16 @@ def paper_scenarios(base: Scenario | None = None) -> list[Scenario]:
 
 def _run_one(job: tuple[Scenario, Path]) -> RunResult:
     scenario, log = job
+    from .scenario import run_scenario
+
     with running():
         return run_scenario(scenario, log)
 
 
 def log_path(out: Path, scenario: Scenario) -> Path:
     """Where ``run_paper`` writes the log of ``scenario``: ``out/runs/<slug>.log``."""
+    from .scenario import slug
+
     return out / "runs" / f"{slug(scenario.label)}.log"
 
 

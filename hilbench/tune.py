@@ -46,16 +46,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from scipy.optimize import differential_evolution, minimize
-
 from nodekit.settings import positive, setting, validate, whole
 
 from .errors import BenchError
 from .metrics import PAPER_CRITERIA, Criteria, StepMetrics
 from .pool import running
-from .predict import predict_metrics, prediction_applies
-from .scenario import Scenario, run_scenario
+from .settings import Scenario
+
+# numpy, scipy and the bench's runs are imported by the functions that search and run:
+# ``TuneConfig`` is the options of ``hilbench tune``, whose ``--help`` imports no numerics.
 
 __all__ = [
     "BUDGETS",
@@ -237,6 +236,9 @@ def evaluate_gains(job: tuple[Scenario, Criteria, bool, tuple[float, float, floa
     """``(scenario, criteria, bench_only, gains)``: the candidate evaluated, by the
     prediction where it applies (and ``bench_only`` is false), else by a bench run whose
     log is thrown away. A module-level function, so that a process pool can run it."""
+    from .predict import predict_metrics, prediction_applies
+    from .scenario import run_scenario
+
     scenario, criteria, bench_only, gains = job
     target = scenario.run.setpoint_m
     try:
@@ -355,6 +357,11 @@ def tune(
     (see the module docstring). ``executor``: where candidates are evaluated (a process
     pool of ``workers``; default here, one at a time). ``progress``: called with a line
     per generation."""
+    import numpy as np
+    from scipy.optimize import differential_evolution, minimize
+
+    from .predict import prediction_applies
+
     config = config or TuneConfig(criteria=PAPER_CRITERIA)
     bench_only = config.evaluate == "bench"
     mode_reason = "bench runs asked for" if bench_only else prediction_applies(base)

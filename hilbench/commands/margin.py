@@ -16,9 +16,7 @@ from ..metrics import PAPER_CRITERIA
 from ..outputs import claim
 from ..paper import PAPER_CASES, paper_scenarios
 from ..pool import process_pool, running, stop_workers
-from ..reporting import margin_table
-from ..results import write_json
-from ..scenario import Scenario, check_scenario
+from ..settings import Scenario
 from . import COMMANDS
 from .options import (
     CASES_GROUPS,
@@ -134,6 +132,12 @@ def run_margins(
 
 
 def _main(args: argparse.Namespace) -> int:
+    # Imported here: the command's --help needs none of this (numpy, scipy, cantools,
+    # python-can), only a run does.
+    from ..reporting import margin_table
+    from ..results import write_json
+    from ..scenario import check_scenario
+
     base = scenario_from_args(args, preset=PRESET, groups=CASES_GROUPS)
     if args.show_scenario:
         return show_scenario(base, "margin")

@@ -14,14 +14,7 @@ from typing import Any
 
 from ..dbc import load_dbc, write_dbc
 from ..errors import ConfigError
-from ..metrics import PAPER_CRITERIA
 from ..outputs import claim
-from ..paper import PAPER_CASES, log_path, paper_scenarios, run_paper
-from ..pool import process_pool, stop_workers
-from ..reference import reference_metrics, reference_response
-from ..reporting import actuator_report, ecu_limits_line, paper_table
-from ..results import RunRecord, write_json
-from ..scenario import check_scenario, scenario_database
 from . import COMMANDS
 from .options import (
     CASES_GROUPS,
@@ -59,6 +52,16 @@ def add_subparser(subparsers: Any) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
+    # Imported here: the command's --help needs none of this (numpy, scipy, cantools,
+    # python-can), only a run does.
+    from ..metrics import PAPER_CRITERIA
+    from ..paper import PAPER_CASES, log_path, paper_scenarios, run_paper
+    from ..pool import process_pool, stop_workers
+    from ..reference import reference_metrics, reference_response
+    from ..reporting import actuator_report, ecu_limits_line, paper_table
+    from ..results import RunRecord, write_json
+    from ..scenario import check_scenario, scenario_database
+
     base = scenario_from_args(args, preset=PRESET, groups=CASES_GROUPS)
     if args.show_scenario:
         return show_scenario(base, "paper")

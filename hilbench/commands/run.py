@@ -7,7 +7,7 @@ import argparse
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from firmware_sim.safe import SAFE_HIGH_HIGH_M, SAFE_LIMITS_V, SAFE_TANK_HEIGHT_M, UNSAFE_OPTION
 from nodekit import listener_note
@@ -15,13 +15,8 @@ from nodekit.busargs import add_bus_arguments, bus_flags_given, bus_from_args
 
 from ..dbc import write_dbc
 from ..errors import ConfigError
-from ..metrics import StepMetrics
 from ..outputs import claim
-from ..predict import predict_metrics, prediction_applies
-from ..realtime import run_realtime, safe_scenario, side_files
-from ..reporting import run_report
-from ..results import RunRecord, write_json
-from ..scenario import Scenario, run_scenario, scenario_database
+from ..settings import Scenario
 from . import COMMANDS
 from .options import (
     add_output_options,
@@ -30,6 +25,9 @@ from .options import (
     scenario_inputs,
     show_scenario,
 )
+
+if TYPE_CHECKING:
+    from ..metrics import StepMetrics
 
 __all__ = ["add_subparser"]
 
@@ -100,6 +98,10 @@ def add_subparser(subparsers: Any) -> None:
 def _prediction(scenario: Scenario, attach: bool) -> tuple[StepMetrics | None, str | None]:
     """The exact discrete-time prediction of the run (``hilbench.predict``) and, where it
     does not apply, why. Attached runs have no scenario of their own to predict."""
+    # Imported here: the command's --help needs none of this (numpy, scipy, cantools,
+    # python-can), only a run does.
+    from ..predict import predict_metrics, prediction_applies
+
     if attach:
         return None, "attached to nodes whose settings are their own"
     reason = prediction_applies(scenario)
@@ -146,6 +148,13 @@ def _choose_buses(args: argparse.Namespace, bus_flags: list[str]) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
+    # Imported here: the command's --help needs none of this (numpy, scipy, cantools,
+    # python-can), only a run does.
+    from ..realtime import run_realtime, safe_scenario, side_files
+    from ..reporting import run_report
+    from ..results import RunRecord, write_json
+    from ..scenario import run_scenario, scenario_database
+
     scenario = scenario_from_args(args)
     if args.realtime and not args.attach and not args.unsafe_ideal_ecu:
         scenario = safe_scenario(scenario)  # what the run gets: the report and JSON say so

@@ -10,24 +10,16 @@ import argparse
 import sys
 import time
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 from ..bounds import bytes_text, frames_text
 from ..errors import ConfigError
 from ..outputs import check_outside, claim
-from ..pool import process_pool
-from ..predict import predict_metrics
-from ..sweep import (
-    SweepSize,
-    SweepSpec,
-    SweepSummary,
-    load_sweep,
-    run_sweep,
-    sweep_inputs,
-    sweep_size,
-)
 from . import COMMANDS
 from .options import DEFAULT_OUT, add_jobs_option
+
+if TYPE_CHECKING:
+    from ..sweep import SweepSize, SweepSpec, SweepSummary
 
 __all__ = ["ProgressBar", "add_subparser"]
 
@@ -165,6 +157,17 @@ def _confirm(spec: SweepSpec, size: SweepSize, args: argparse.Namespace) -> None
 
 
 def _main(args: argparse.Namespace) -> int:
+    # Imported here: the command's --help needs none of this (numpy, scipy, cantools,
+    # python-can), only a run does.
+    from ..pool import process_pool
+    from ..predict import predict_metrics
+    from ..sweep import (
+        load_sweep,
+        run_sweep,
+        sweep_inputs,
+        sweep_size,
+    )
+
     spec = load_sweep(args.file)  # a bad file is one line (ConfigError) before any process
     out: Path = args.out
     inputs = {"SCENARIO.toml": args.file, **sweep_inputs(spec)}

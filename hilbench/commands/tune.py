@@ -19,10 +19,7 @@ from ..margin import PARAMETERS, MarginResult, find_margin
 from ..metrics import Criteria
 from ..outputs import claim
 from ..pool import process_pool, running, stop_workers
-from ..predict import predict_metrics, prediction_applies
-from ..reporting import tune_report
-from ..results import RunRecord, write_json
-from ..scenario import Scenario, run_scenario, slug
+from ..settings import Scenario
 from ..tune import TuneConfig, slacks, tune, with_gains
 from . import COMMANDS
 from .options import (
@@ -115,11 +112,21 @@ def _margins(winner: Scenario, criteria: Criteria, executor: Executor | None) ->
 
 def _prediction(s: Scenario) -> tuple[Any, str | None]:
     """The predicted figures of ``s``, or why there are none."""
+    # Imported here: the command's --help needs none of this (numpy, scipy, cantools,
+    # python-can), only a run does.
+    from ..predict import predict_metrics, prediction_applies
+
     reason = prediction_applies(s)
     return (None, reason) if reason else (predict_metrics(s), None)
 
 
 def _main(args: argparse.Namespace) -> int:
+    # Imported here: the command's --help needs none of this (numpy, scipy, cantools,
+    # python-can), only a run does.
+    from ..reporting import tune_report
+    from ..results import RunRecord, write_json
+    from ..scenario import run_scenario, slug
+
     base = scenario_from_args(args, preset=PRESET)
     config = tune_config(args)
     if args.show_scenario:
