@@ -16,15 +16,19 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from itertools import pairwise
 from pathlib import Path
-from typing import Any
-
-import numpy as np
-from cantools.database.can import Database, Message
+from typing import TYPE_CHECKING, Any
 
 from .dbc import qualified_signal
 from .errors import LogError
-from .logs import DecodedLog
 from .metrics import PAPER_CRITERIA, StepMetrics, last_per_instant, step_metrics
+
+if TYPE_CHECKING:
+    from cantools.database.can import Database, Message
+
+    from .logs import DecodedLog
+
+# numpy is imported by the functions that compute: ``LEVEL`` is a default of ``hilbench
+# metrics``, whose ``--help`` imports no numerics.
 
 __all__ = [
     "LEVEL",
@@ -139,6 +143,8 @@ def find_step(log: DecodedLog, step_at: float | None = None) -> SetpointStep:
 
 def id_stats(log: DecodedLog) -> list[IdStats]:
     """Frames, rate and median interval of every id in the log, by id."""
+    import numpy as np
+
     out = []
     for key in sorted(log.ids):
         track = log.ids[key]
@@ -196,6 +202,8 @@ def log_metrics(
     read again). A log whose time goes backwards, or has a stamp that is not finite, gets
     no figures (``refused``): a step response is a function of time, and across such a
     stamp the samples' order and spacing are not the bus's."""
+    import numpy as np
+
     message, name = signal_of(db, signal)
     t, y = log.series(message.name, name)
     if t.size == 0:

@@ -15,14 +15,16 @@ import math
 import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
-from typing import Any
-
-from cantools.database.can import Database, Signal
+from typing import TYPE_CHECKING, Any
 
 from ..dbc import load_dbc, message_named
-from ..logs import LogFrame, scan_log
 from . import COMMANDS
 from .options import add_log_arguments
+
+if TYPE_CHECKING:
+    from cantools.database.can import Database, Signal
+
+    from ..logs import LogFrame
 
 __all__ = ["add_subparser", "dump_lines"]
 
@@ -105,6 +107,8 @@ def _line(f: LogFrame, fmt: dict[str, list[tuple[str, Callable[[Any], str]]]]) -
 
 
 def _main(args: argparse.Namespace) -> int:
+    from ..logs import scan_log  # numpy and python-can: not for --help
+
     db = load_dbc(args.dbc)
     for name in args.name or ():
         message_named(db, name, "--name")

@@ -17,9 +17,7 @@ from nodekit.cli import positive_seconds
 
 from ..errors import ConfigError
 from ..faults import GatewayFaults
-from ..gateway import Gateway, gateway_specs, open_gateway_bus, summary_lines
 from ..outputs import claim, write_atomic
-from ..reporting import fault_lines
 from ..settings import Scenario, scenario_database
 from . import COMMANDS
 from .options import WIRE_FLAGS, add_scenario_options, scenario_from_args, scenario_inputs
@@ -114,6 +112,11 @@ def _sides(args: argparse.Namespace) -> list[str]:
 
 
 def _main(args: argparse.Namespace) -> int:
+    # Imported here: the command's --help needs none of this (numpy, scipy, cantools,
+    # python-can), only a run does.
+    from ..gateway import Gateway, gateway_specs, open_gateway_bus, summary_lines
+    from ..reporting import fault_lines
+
     a, b = gateway_specs(*_sides(args), options=("--from", "--to"))
     for spec, option in ((a, "--from"), (b, "--to")):
         if spec.interface == "virtual":

@@ -12,8 +12,6 @@ from nodekit.cli import parse_number
 
 from ..dbc import load_dbc
 from ..logmetrics import LEVEL, SETPOINT, log_metrics, signal_of
-from ..logs import read_log
-from ..reporting import log_metrics_report
 from . import COMMANDS
 from .options import add_log_arguments
 
@@ -56,6 +54,11 @@ def _log_time(text: str) -> float:
 
 
 def _main(args: argparse.Namespace) -> int:
+    # Imported here: the command's --help needs none of this (numpy, scipy, cantools,
+    # python-can), only a run does.
+    from ..logs import read_log
+    from ..reporting import log_metrics_report
+
     db = load_dbc(args.dbc)
     message, signal = signal_of(db, args.signal)  # a bad --signal before reading a large log
     log = read_log(args.log, db, signals=[(message.name, signal), SETPOINT])

@@ -7,10 +7,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from ..diff import diff_logs
 from ..outputs import claim
-from ..replay import ecu_messages, replay
-from ..scenario import scenario_database
 from ..settings import Scenario
 from . import COMMANDS
 from .options import (
@@ -54,6 +51,12 @@ def add_subparser(subparsers: Any) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
+    # Imported here: the command's --help needs none of this (numpy, scipy, cantools,
+    # python-can), only a run does.
+    from ..diff import diff_logs
+    from ..replay import ecu_messages, replay
+    from ..scenario import scenario_database
+
     scenario = scenario_from_args(args)
     if args.show_scenario:
         return show_scenario(scenario, "replay")

@@ -8,7 +8,6 @@ from pathlib import Path
 from typing import Any
 
 from ..outputs import claim, write_atomic
-from ..report import html, junit, load_report, markdown
 from . import COMMANDS
 from .options import DEFAULT_OUT
 
@@ -63,6 +62,10 @@ def add_subparser(subparsers: Any) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
+    # Imported here: the command's --help needs none of this (numpy, scipy, cantools,
+    # python-can), only a run does.
+    from ..report import html, junit, load_report, markdown
+
     report = load_report(args.run, sweep=args.sweep, margin=args.margin, tune=args.tune)
     folder = report.json_path.parent
     html_path: Path = args.html or folder / "report.html"
