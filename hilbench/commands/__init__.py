@@ -10,10 +10,10 @@ imported only when that command is named (its ``--help`` or its run, ``load``), 
 Import nothing here but the standard library.
 
 A command's module is imported for its own ``--help`` too: keep what ``add_subparser`` needs
-light (argparse types from ``nodekit.oneline``) and import the implementation inside
-``_main``, as ``diff`` does; then ``hilbench NAME --help`` loads no numerics either. (A
-command with scenario options needs the settings model, which still imports the nodes'
-packages, and with them numpy, scipy, python-can and cantools.)
+light (argparse types from ``nodekit.oneline``; the settings model, which imports no numerics)
+and import the implementation inside ``_main``, as every command does; then ``hilbench NAME
+--help`` loads no numpy, scipy, matplotlib, cantools or python-can either (tests/test_startup.py
+checks every command).
 """
 
 from importlib import import_module
