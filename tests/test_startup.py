@@ -1,7 +1,8 @@
-"""Start-up: ``hilbench --help`` builds its parser and prints the commands without importing
-the heavy libraries (numpy, scipy, matplotlib, cantools, python-can). A behaviour test, in a
-fresh interpreter, reading ``sys.modules`` after the CLI has run; no timing (the start-up
-figures come from the README's *Performance* section)."""
+"""Start-up: ``hilbench --help``, every command's ``--help`` and the node processes'
+``--help`` build their parsers and print them without importing the heavy libraries (numpy,
+scipy, matplotlib, cantools, python-can). A behaviour test, in a fresh interpreter, reading
+``sys.modules`` after the CLI has run; no timing (the start-up figures come from
+``tools/startup_benchmark.py``)."""
 
 from __future__ import annotations
 
@@ -12,25 +13,27 @@ import sys
 import pytest
 
 from conftest import ROOT
+from hilbench.commands import COMMANDS
 
 HEAVY = ("numpy", "scipy", "matplotlib", "cantools", "can")
 
-#: Runs the CLI as ``python -m hilbench ARGS`` does, then prints (on stderr, as the last
-#: line) which of the heavy top-level packages are loaded.
+#: Runs ``python -m MODULE ARGS`` (``sys.argv[1]`` is MODULE), then prints (on stderr, as
+#: the last line) which of the heavy top-level packages are loaded.
 WRAPPER = f"""
 import json, runpy, sys
-sys.argv = ["hilbench", *sys.argv[1:]]
+module = sys.argv[1]
+sys.argv = [module, *sys.argv[2:]]
 try:
-    runpy.run_module("hilbench", run_name="__main__", alter_sys=True)
+    runpy.run_module(module, run_name="__main__", alter_sys=True)
 except SystemExit:
     pass
 print(json.dumps(sorted(m for m in {HEAVY!r} if m in sys.modules)), file=sys.stderr)
 """
 
 
-def _run(*args: str) -> tuple[str, list[str]]:
+def _run(*args: str, module: str = "hilbench") -> tuple[str, list[str]]:
     proc = subprocess.run(
-        [sys.executable, "-c", WRAPPER, *args], cwd=ROOT, capture_output=True, text=True
+        [sys.executable, "-c", WRAPPER, module, *args], cwd=ROOT, capture_output=True, text=True
     )
     return proc.stdout, json.loads(proc.stderr.splitlines()[-1])
 
@@ -57,3 +60,28 @@ def test_a_command_without_scenario_options_helps_without_them_too():
     stdout, loaded = _run("diff", "--help")
     assert loaded == []
     assert "--time-tolerance" in stdout
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(COMMANDS))
+def test_every_commands_help_without_the_heavy_libraries(name):
+    # Each command's parser is its own module's (and the settings model's, for scenario
+    # options): its --help prints that parser and loads none of the numerics a run needs.
+    stdout, loaded = _run(name, "--help")
+    assert loaded == []
+    assert stdout.startswith(f"usage: hilbench {name}")  # the command's own parser, printed
+    assert "--help" in stdout
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "module, option",
+    [("firmware_sim", "--kp"), ("plant_sim", "--voltage-timeout")],
+)
+def test_the_node_processes_help_without_the_heavy_libraries(module, option):
+    # The node processes' parsers come from the same settings sections (their options from
+    # EcuConfig and the plant's); printing them needs no numpy, cantools or python-can.
+    stdout, loaded = _run("--help", module=module)
+    assert loaded == []
+    assert f"usage: {module}" in stdout
+    assert option in stdout
