@@ -150,11 +150,12 @@ def _choose_buses(args: argparse.Namespace, bus_flags: list[str]) -> None:
 def _main(args: argparse.Namespace) -> int:
     # Imported here: the command's --help needs none of this (numpy, scipy, cantools,
     # python-can), only a run does.
-    from ..realtime import run_realtime, safe_scenario, side_files
     from ..reporting import run_report
     from ..results import RunRecord, write_json
     from ..scenario import run_scenario, scenario_database
 
+    if args.realtime:  # its runners and gateway: no virtual-time run's
+        from ..realtime import run_realtime, safe_scenario, side_files
     scenario = scenario_from_args(args)
     if args.realtime and not args.attach and not args.unsafe_ideal_ecu:
         scenario = safe_scenario(scenario)  # what the run gets: the report and JSON say so
