@@ -186,7 +186,9 @@ def test_a_big_sweep_without_a_terminal_asks_for_yes(tmp_path):
 @pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs Linux /proc")
 def test_ctrl_c_while_starting_is_one_line_and_130(tmp_path):
     """SIGINT once the command is importing its libraries (numpy mapped into the process:
-    polled, no sleep): one line, exit 130, no traceback."""
+    polled, no sleep): one line, exit 130, no traceback. The command imports them itself
+    (its parser needs none, tests/test_startup.py), so the command says it, before it has
+    written anything."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "hilbench", "run", "--out", str(tmp_path)],
         stdout=subprocess.PIPE,
@@ -201,7 +203,7 @@ def test_ctrl_c_while_starting_is_one_line_and_130(tmp_path):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert "Traceback" not in err
-    assert err.strip().splitlines() == ["hilbench: interrupted while starting; nothing was run"]
+    assert err.strip().splitlines() == ["hilbench run: interrupted; nothing written"]
 
 
 @pytest.mark.slow
