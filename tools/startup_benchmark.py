@@ -20,14 +20,20 @@ Rows
     needs, the settings, the DBC, building the nodes and opening the buses. The child runs
     the CLI in-process with that method wrapped, notes ``time.monotonic()`` there (one clock
     for both processes) and leaves at once (``os._exit``), so nothing of the run is timed.
+``run: first step + its imports``
+    The same, with what the first step itself imports (scipy.linalg, for the plant's first
+    exact discretisation, and cryptography, for the first SecOC-signed frame: they are
+    imported where they are first used, no longer when the packages are) imported before the
+    time is noted: the time to a run that is ready to step, all its libraries loaded.
 ``run: whole``
     The same ``hilbench run`` to its end (10 s simulated after the step, the log, the JSON
     and the report): for scale.
 ``floor: ...``
-    ``python -c "import ..."`` of the libraries a virtual-time run cannot do without (numpy,
-    python-can, cantools; then also scipy.linalg for the plant's exact discretisation and
-    cryptography for SecOC, which the run imports at its first step): what no change to the
-    bench's own code can go below.
+    ``python -c "import ...; os._exit(0)"`` of the libraries a virtual-time run cannot do
+    without (numpy, python-can, cantools; then also scipy.linalg for the plant's exact
+    discretisation and cryptography for SecOC, which the run imports at its first step),
+    leaving as the first-step child does: what no change to the bench's own code can go
+    below.
 
 Each row is timed twice: wall seconds, and CPU seconds (user + system of the child, from
 ``RUSAGE_CHILDREN``). On a machine shared with other work the wall figure waits for a core;
@@ -71,7 +77,11 @@ ROOT = Path(__file__).resolve().parent.parent
 FIRST_STEP_CHILD = r"""
 import importlib.abc, importlib.util, os, runpy, sys, time
 
+STEP_IMPORTS = sys.argv.pop(1).split(",") if sys.argv[1:2] != ["run"] else []
+
 def first_step(*args, **kwargs):
+    for name in STEP_IMPORTS:
+        __import__(name)
     os.write(2, f"FIRST-STEP {time.monotonic()!r}\n".encode())
     os._exit(0)
 
@@ -114,6 +124,8 @@ FLOORS = {
     "floor: + scipy.linalg, cryptography": "import numpy, can, cantools, scipy.linalg, "
     "cryptography.hazmat.primitives.cmac",
 }
+#: What the first step imports (``run: first step + its imports``).
+STEP_IMPORTS = "scipy.linalg,cryptography.hazmat.primitives.cmac"
 
 
 def child_env(cache: Path) -> dict[str, str]:
@@ -160,10 +172,18 @@ def measure(
     """``{label: {python: [(wall, cpu), ...]}}``, the pythons interleaved run by run."""
     env = child_env(work / "pycache")
     out = str(work / "out")
-    jobs = [*rows, ("run: first step", ["-c", FIRST_STEP_CHILD, "run", "--out", out])]
+    jobs = [
+        *rows,
+        ("run: first step", ["-c", FIRST_STEP_CHILD, "run", "--out", out]),
+        (
+            "run: first step + its imports",
+            ["-c", FIRST_STEP_CHILD, STEP_IMPORTS, "run", "--out", out],
+        ),
+    ]
     if whole:
         jobs.append(("run: whole", ["-m", "hilbench", "run", "--out", out]))
-    jobs += [(label, ["-c", code]) for label, code in FLOORS.items()]
+    # os._exit, as the first-step child leaves: no interpreter shut-down in either figure.
+    jobs += [(label, ["-c", f"{code}; import os; os._exit(0)"]) for label, code in FLOORS.items()]
     results: dict[str, dict[str, list[Timing]]] = {}
     for label, argv in jobs:
         per = results.setdefault(label, {p: [] for p in pythons})
@@ -179,7 +199,7 @@ def measure(
 def target_of(label: str) -> float | None:
     if label.endswith("--help"):
         return HELP_TARGET_S
-    return FIRST_STEP_TARGET_S if label == "run: first step" else None
+    return FIRST_STEP_TARGET_S if label.startswith("run: first step") else None
 
 
 def medians(xs: list[Timing]) -> Timing:
