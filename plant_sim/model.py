@@ -76,7 +76,11 @@ class PumpTankModel:
 
     def __init__(self, params: PumpTankParams | None = None) -> None:
         import numpy as np
+        from scipy.linalg import expm
 
+        #: scipy's ``expm``, imported here, with the model, not at the first hold: a real-time
+        #: plant's first step must not wait for scipy.
+        self._expm = expm
         self.params = p = params or PumpTankParams()
         self.a_matrix: NDArray[np.float64] = np.array(
             [
@@ -105,12 +109,11 @@ class PumpTankModel:
         # expm of the augmented matrix [[A, B], [0, 0]] d is [[Phi, Gamma], [0, 1]]: it maps
         # [x; u] to [x(t + d); u] for a held u, in one product.
         import numpy as np
-        from scipy.linalg import expm
 
         m = np.zeros((4, 4))
         m[:3, :3] = self.a_matrix
         m[:3, 3] = self.b_vector
-        return np.asarray(expm(m * (d_ns * 1e-9)), dtype=np.float64)
+        return np.asarray(self._expm(m * (d_ns * 1e-9)), dtype=np.float64)
 
     def hold_matrix_uncached_ns(self, d_ns: int) -> NDArray[np.float64]:
         """``hold_matrix_ns`` without the cache: for the one-off lengths of a bisection (a
@@ -121,13 +124,12 @@ class PumpTankModel:
         # A fifth state W with dW/dt = omega: the last row of expm of the 5x5 matrix, over
         # the first four columns, maps [x; u] (with W(0) = 0) to W(d).
         import numpy as np
-        from scipy.linalg import expm
 
         m = np.zeros((5, 5))
         m[:3, :3] = self.a_matrix
         m[:3, 3] = self.b_vector
         m[4, 1] = 1.0
-        return np.asarray(expm(m * (d_ns * 1e-9))[4, :4], dtype=np.float64)
+        return np.asarray(self._expm(m * (d_ns * 1e-9))[4, :4], dtype=np.float64)
 
     def step_matrices(self, d_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(Phi, Gamma)`` for a hold of ``d_s`` seconds, resolved to the nanosecond."""

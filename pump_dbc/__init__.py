@@ -30,7 +30,7 @@ from itertools import islice
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .secoc import SecOCLayout
+from .secoc import KEY_BYTES, SecOCLayout, aes_cmac
 
 if TYPE_CHECKING:
     import can
@@ -411,6 +411,10 @@ class FrameCodec:
         #: (a sender's codec needs it to encode, a receiver's to check).
         self.secoc: SecOCLayout | None = SecOCLayout.of(self.message)
         self.key = key
+        if self.secoc is not None:
+            # One CMAC now, with the codec: the cipher is imported (and OpenSSL set up) here,
+            # not at the first authenticated frame, which a real-time run must not delay.
+            aes_cmac(bytes(KEY_BYTES), b"")
         #: The sender's whole freshness value: the last one sent (the next is one more).
         self.freshness = 0
         #: The bytes the E2E CRC covers (the authentic PDU of a secured frame).
