@@ -9,19 +9,31 @@ own threads for the cores their deadlines need.
 
 from __future__ import annotations
 
+import os
+
 __all__ = ["single_threaded_blas"]
 
 _BLAS_LIMITED = False
 
 
+#: What OpenBLAS, MKL and BLIS read, when they are loaded, for their number of threads.
+_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
+
+
 def single_threaded_blas() -> None:
-    """Limit numpy's and scipy's BLAS to one thread in this process, once (threadpoolctl;
-    without it, nothing is done). Results do not change: a 4x4 product is not split
-    between threads; only the spinning stops."""
+    """Limit numpy's and scipy's BLAS to one thread in this process, once. Results do not
+    change: a 4x4 product is not split between threads; only the spinning stops.
+
+    Both ways, because numpy and scipy are imported where they compute, often after this
+    call (a node process's settings need neither): libraries loaded from now on read the
+    environment variables (which this process's children inherit, as they should: they run
+    nodes too); those loaded already are limited by threadpoolctl (without it, nothing)."""
     global _BLAS_LIMITED
     if _BLAS_LIMITED:
         return
     _BLAS_LIMITED = True
+    for name in _THREAD_VARIABLES:
+        os.environ[name] = "1"
     try:
         from threadpoolctl import threadpool_limits
     except ImportError:  # pragma: no cover - an optional speed-up
