@@ -7,6 +7,7 @@ scipy, matplotlib, cantools, python-can). A behaviour test, in a fresh interpret
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -85,3 +86,30 @@ def test_the_node_processes_help_without_the_heavy_libraries(module, option):
     assert loaded == []
     assert f"usage: {module}" in stdout
     assert option in stdout
+
+
+#: In a fresh interpreter: limit BLAS first, as a node process does before it builds its
+#: node, then load numpy and scipy (as the node's build does now), and print their BLAS
+#: libraries' thread counts.
+LATE_BLAS = """
+import json
+from nodekit.blas import single_threaded_blas
+single_threaded_blas()
+import numpy, scipy.linalg
+from threadpoolctl import threadpool_info
+print(json.dumps([i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]))
+"""
+
+
+@pytest.mark.slow
+def test_blas_loaded_after_the_limit_runs_in_one_thread_too():
+    # The node processes' settings need no numpy, so numpy and scipy are loaded after the
+    # process limits BLAS: they must come up in one thread all the same (their spinning
+    # threads would take the cores the real-time deadlines need).
+    pytest.importorskip("threadpoolctl")
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    proc = subprocess.run(
+        [sys.executable, "-c", LATE_BLAS], cwd=ROOT, capture_output=True, text=True, env=env
+    )
+    threads = json.loads(proc.stdout)
+    assert threads and set(threads) == {1}, proc.stderr
