@@ -61,16 +61,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from scipy.optimize import differential_evolution, minimize
-
 from nodekit.settings import nonnegative, positive, setting, validate, whole
 
 from .errors import BenchError
 from .metrics import PAPER_CRITERIA, Criteria, StepMetrics
 from .pool import running
-from .predict import predict_metrics, prediction_applies
-from .scenario import Scenario, run_scenario
+from .settings import Scenario
+
+# numpy, scipy and the bench's runs are imported by the functions that search and run:
+# ``TuneConfig`` is the options of ``hilbench tune``, whose ``--help`` imports no numerics.
 
 __all__ = [
     "BUDGETS",
@@ -305,6 +304,9 @@ def evaluate_gains(
 def _evaluate_one(
     scenario: Scenario, criteria: Criteria, bench_only: bool, gains: tuple[float, float, float]
 ) -> Candidate:
+    from .predict import predict_metrics, prediction_applies
+    from .scenario import run_scenario
+
     target = scenario.run.setpoint_m
     try:
         s = with_gains(scenario, gains)
@@ -430,6 +432,11 @@ def tune(
     (see the module docstring). ``executor``: where candidates are evaluated (a process
     pool of ``workers``; default here, one at a time). ``progress``: called with a line
     per generation."""
+    import numpy as np
+    from scipy.optimize import differential_evolution, minimize
+
+    from .predict import prediction_applies
+
     config = config or TuneConfig(criteria=PAPER_CRITERIA)
     bench_only = config.evaluate == "bench"
     mode_reason = "bench runs asked for" if bench_only else prediction_applies(base)

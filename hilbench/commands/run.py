@@ -7,7 +7,7 @@ import argparse
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from firmware_sim.safe import SAFE_HIGH_HIGH_M, SAFE_LIMITS_V, SAFE_TANK_HEIGHT_M, UNSAFE_OPTION
 from nodekit import listener_note
@@ -15,14 +15,8 @@ from nodekit.busargs import add_bus_arguments, bus_flags_given, bus_from_args
 
 from ..dbc import write_dbc
 from ..errors import ConfigError
-from ..metrics import StepMetrics
 from ..outputs import claim
-from ..predict import predict_metrics, prediction_applies
-from ..realtime import run_realtime, safe_scenario, side_files
-from ..recorder import log_format
-from ..reporting import run_report
-from ..results import RunRecord, write_json
-from ..scenario import Scenario, run_scenario, scenario_database
+from ..settings import Scenario
 from . import COMMANDS
 from .options import (
     ALL_GROUPS,
@@ -33,6 +27,9 @@ from .options import (
     scenario_inputs,
     show_scenario,
 )
+
+if TYPE_CHECKING:
+    from ..metrics import StepMetrics
 
 __all__ = ["add_subparser"]
 
@@ -114,6 +111,8 @@ def add_subparser(subparsers: Any) -> None:
 def _log_path(args: argparse.Namespace, scenario: Scenario) -> tuple[Path, Scenario]:
     """The log's path and the scenario with its ``log.format``: ``--log FILE``'s suffix
     (then a different ``--log-format`` is refused), else ``OUT/virtual.FORMAT``."""
+    from ..recorder import log_format  # python-can, numpy: not for --help
+
     if args.log is None:
         path = scenario.log.path(args.out, "realtime" if args.realtime else "virtual")
         log_format(path, "--log-format")
@@ -131,6 +130,10 @@ def _prediction(scenario: Scenario, attach: bool) -> tuple[StepMetrics | None, s
     """The exact discrete-time prediction of the run (``hilbench.predict``) and, where it
     does not apply, why. Attached runs, and runs against an external ECU, have no ECU
     settings of their own to predict."""
+    # Imported here: the command's --help needs none of this (numpy, scipy, cantools,
+    # python-can), only a run does.
+    from ..predict import predict_metrics, prediction_applies
+
     if attach:
         return None, "attached to nodes whose settings are their own"
     if scenario.run.external_ecu:
@@ -181,6 +184,14 @@ def _choose_buses(args: argparse.Namespace, bus_flags: list[str], *, external: b
 
 
 def _main(args: argparse.Namespace) -> int:
+    # Imported here: the command's --help needs none of this (numpy, scipy, cantools,
+    # python-can), only a run does.
+    from ..reporting import run_report
+    from ..results import RunRecord, write_json
+    from ..scenario import run_scenario, scenario_database
+
+    if args.realtime:  # its runners and gateway: no virtual-time run's
+        from ..realtime import run_realtime, safe_scenario, side_files
     scenario = scenario_from_args(args, groups=RUN_GROUPS)
     external = scenario.run.external_ecu
     if args.realtime and not args.attach and not external and not args.unsafe_ideal_ecu:
