@@ -119,3 +119,60 @@ def test_a_dbc_without_a_needed_signal_is_refused_as_the_harness_does(tmp_path):
     assert (
         proc.stderr.strip() == f"firmware_sim: error: {broken}: signal TankLevel.Level is missing"
     )
+
+
+# -- the harness waits for its own node processes' cold start ------------------------------
+
+
+def _with_plant(monkeypatch, wrap):
+    """``hilbench run --realtime``'s node commands with the plant's wrapped by ``wrap``."""
+    import hilbench.realtime as realtime
+
+    real = realtime._process_commands
+
+    def commands(*args, **kwargs):
+        cmds = real(*args, **kwargs)
+        cmds["plant"] = wrap(cmds["plant"])
+        return cmds
+
+    monkeypatch.setattr(realtime, "_process_commands", commands)
+    return realtime
+
+
+def test_a_node_process_that_sends_nothing_is_named_in_one_line(
+    tmp_path, remote_server, monkeypatch, capsys
+):
+    """A plant process that runs but never sends (a stand-in: a Python that only waits for
+    its stdin's EOF, as ``--supervised`` does; the test is about the harness's wait, not the
+    plant): after ``NODE_START_S`` the run says which process sent nothing, on which bus,
+    exit 2; the real ECU beside it is stopped cleanly."""
+    from hilbench.cli import main
+
+    realtime = _with_plant(monkeypatch, lambda cmd: [sys.executable, "-c", "input()"])
+    monkeypatch.setattr(realtime, "NODE_START_S", 2.0)
+    args = ["run", "--realtime", "--bus", remote_server, "--out", str(tmp_path)]
+    assert main(args) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines == [
+        f"hilbench run: error: the plant process sent no frame on {remote_server} in 2 s of "
+        "starting: it is running, but not on that bus, or not stepping"
+    ]
+
+
+def test_the_wait_for_run_counts_from_the_node_processes_first_frames(
+    tmp_path, remote_server, monkeypatch
+):
+    """A plant that takes 6 s to start (a slow machine's cold start: the real plant behind a
+    6 s sleep) while the run allows the ECU 3 s to reach RUN (``RUN_WAIT_STEPS``, 30 of the
+    tester's 100 ms steps): the 3 s count from the plant's first frame, so the run steps
+    and the step is applied. Counted from the run's start, as before, it gave up at 3 s."""
+    from hilbench.cli import main
+
+    delay = "import os, sys, time; time.sleep(6); os.execv(sys.argv[1], sys.argv[1:])"
+    realtime = _with_plant(monkeypatch, lambda cmd: [sys.executable, "-c", delay, *cmd])
+    monkeypatch.setattr(realtime, "RUN_WAIT_STEPS", 30)
+    out = tmp_path / "out"
+    args = ["run", "--realtime", "--bus", remote_server, "--duration", "1", "--out", str(out)]
+    assert main(args) == 0
+    row = json.loads((out / "run.json").read_text())["runs"][0]
+    assert row["frames"]["TankLevel"] > 0  # exit 0: the ECU reached RUN, the step was applied
