@@ -49,15 +49,6 @@ START_S = 180 if IN_VM else 60
 #: (see test_back2back.ECU_LEVEL_TIMEOUT_S): these tests are about where the ECU runs.
 ECU_ARGS = ["--level-timeout", "0.5"] if IN_VM else []
 DURATION = "5" if IN_VM else "2.2"
-#: What the one run of these tests inside tools/vm-run (vcan0, one emulated CPU, a loaded
-#: host) gave, and why they are marked xfail there until that is understood: not run in the
-#: VM, so the VM's time goes to the tests that pass there.
-VM_XFAIL = {
-    "bench": "in the one VM run, the bench's plant thread beside the ECU process never moved "
-    "the level (0.0 for 30 s after the 24 V kick, then no TankLevel frame at all)",
-    "run": "in the one VM run, the plant process never brought the waiting ECU to RUN within "
-    "the minute a run allows, in two tries",
-}
 #: The paper's PID 12/15/3 at the DBC's 10 ms, its task 1 ms after the sample (the
 #: model's defaults, written out: the ECU process and the bench's own ECU get the same).
 SCENARIO_SETTINGS = [
@@ -161,8 +152,6 @@ def ecu_under_test(request, tmp_path, keyed):
     if request.param == "external-vcan":
         if not HAVE_VCAN:
             pytest.skip("no vcan0 on this kernel: tests/test_vm.py runs it in tools/vm-run")
-        if IN_VM:
-            pytest.xfail(VM_XFAIL["bench"])
         process = _ecu_process("socketcan:vcan0", tmp_path)
         try:
             yield EcuUnderTest("socketcan:vcan0", external=True, process=process)
@@ -261,8 +250,6 @@ def test_hilbench_run_against_an_external_ecu_process(tmp_path, shared_bus, keye
     same ECU (the second's commands are accepted only if its freshness goes on from the
     first's), until one where the host kept up. The JSON says the ECU is external and what
     its frames showed: its period (10 ms, from their intervals) and its states."""
-    if IN_VM and shared_bus.startswith("socketcan:"):
-        pytest.xfail(VM_XFAIL["run"])
     args = ["run", "--duration", DURATION, "--step-at", STEP_AT]
     assert main([*args, "--out", str(tmp_path / "v")]) == 0
     virtual = run_json(tmp_path / "v" / "run.json")
