@@ -38,6 +38,21 @@ START_S = 1797498000.0
 RUN = ["run", "--duration", "1"]
 
 
+def _needs_asammdf() -> None:
+    """MF4 is read and written through asammdf, an optional dependency (``hilbench[mf4]``:
+    with it installed, ``import can`` imports it too, half a second more for every command).
+    Missing: skipped, except in CI, which installs it (.ci/run)."""
+    if importlib.util.find_spec("asammdf") is None:
+        if os.environ.get("CI") == "true":
+            pytest.fail("CI: asammdf is missing, so the MF4 tests cannot run (.ci/run installs it)")
+        pytest.skip("asammdf is not installed: .venv/bin/pip install -e '.[mf4]' for the MF4 tests")
+
+
+@pytest.fixture
+def asammdf() -> None:
+    _needs_asammdf()
+
+
 def _run(out: Path, *args: str) -> dict:
     assert main([*RUN, "--out", str(out), *args]) == 0
     return json.loads((out / "run.json").read_text())
@@ -73,7 +88,9 @@ def _decoded(path: Path, message: str, signal_name: str) -> tuple[np.ndarray, np
 
 
 @pytest.mark.slow
-def test_an_mf4_log_on_the_wall_clock_decodes_in_asammdf_as_the_candump_log(candump, tmp_path):
+def test_an_mf4_log_on_the_wall_clock_decodes_in_asammdf_as_the_candump_log(
+    candump, tmp_path, asammdf
+):
     """The MF4 log opened with asammdf: its header starts at the start given, and every
     signal's samples and times (relative to the header, as asammdf gives them) are the
     candump log's, decoded by cantools. Before: no --log; python-can's MF4Writer put the
@@ -158,6 +175,8 @@ def test_metrics_on_every_format_and_time_base_are_the_candump_logs(fmt, candump
     """``hilbench metrics`` on the run's log in FORMAT, stamped on the wall clock, gives
     the virtual-time candump log's figures (the step found at start + 0.5 s: nothing
     assumes a log starts at 0)."""
+    if fmt == "mf4":
+        _needs_asammdf()
     base = _metrics(candump, capsys)
     _run(tmp_path, "--log-format", fmt, "--log-start", START_ISO)
     got = _metrics(tmp_path / f"virtual.{fmt}", capsys)
@@ -180,7 +199,7 @@ def test_metrics_on_every_format_and_time_base_are_the_candump_logs(fmt, candump
 
 
 @pytest.mark.slow
-def test_dump_diff_and_replay_read_a_wall_clock_log(candump, tmp_path, capsys):
+def test_dump_diff_and_replay_read_a_wall_clock_log(candump, tmp_path, capsys, asammdf):
     """The same run logged on the wall clock as candump and as MF4: ``diff`` finds them the
     same (every value, every stamp); ``dump`` shows each frame at start + t; ``replay`` of
     the MF4 log into the run's ECU is exact (exit 0)."""
@@ -251,7 +270,7 @@ def test_mf4_without_asammdf_is_one_line_naming_the_package(monkeypatch, tmp_pat
 
 @pytest.mark.slow
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
-def test_an_interrupted_mf4_run_leaves_a_whole_mf4_log(signum, tmp_path):
+def test_an_interrupted_mf4_run_leaves_a_whole_mf4_log(signum, tmp_path, asammdf):
     """Ctrl-C or SIGTERM mid-run: the MF4 file (valid only once asammdf has saved it) is
     written whole at the stop, with every frame the one line says it holds."""
     from asammdf import MDF
@@ -311,7 +330,7 @@ def test_a_full_disk_mid_run_leaves_a_readable_blf_and_one_line(small_disk, caps
 
 
 @pytest.mark.slow
-def test_a_full_disk_with_an_mf4_log_leaves_no_file(small_disk, capsys):  # noqa: F811
+def test_a_full_disk_with_an_mf4_log_leaves_no_file(small_disk, capsys, asammdf):  # noqa: F811
     """An MF4 file is written whole when the run ends: on a full disk there is none (and
     no temporary file), and the one line says so."""
     out = small_disk / "o"
