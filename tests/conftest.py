@@ -10,6 +10,7 @@ import os
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -334,3 +335,16 @@ def shared_bus(request):
         return
     with remote_bus(request.node.module.__name__.removeprefix("test_")) as spec:
         yield spec
+
+
+def readline_within(proc, timeout_s: float) -> str:
+    """The process's next stdout line, or fail (having killed it, with its stderr) after
+    ``timeout_s``: ``readline`` alone blocks as long as the process lives."""
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.append(proc.stdout.readline()), daemon=True)
+    reader.start()
+    reader.join(timeout_s)
+    if not lines or not lines[0]:
+        proc.kill()
+        pytest.fail(f"no line from {proc.args[:3]} within {timeout_s} s: {proc.stderr.read()}")
+    return lines[0]

@@ -16,7 +16,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -30,6 +29,7 @@ from conftest import (
     VM_STALL_ARGS,
     VM_STALL_SETTINGS,
     host_fell_behind,
+    readline_within,
     remote_bus,
     run_json,
 )
@@ -67,18 +67,6 @@ def keyed(monkeypatch, tmp_path):
     monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state"))
 
 
-def _readline_within(proc, timeout_s):
-    """The process's next stdout line, or fail after ``timeout_s`` (readline alone blocks)."""
-    lines: list[str] = []
-    reader = threading.Thread(target=lambda: lines.append(proc.stdout.readline()), daemon=True)
-    reader.start()
-    reader.join(timeout_s)
-    if not lines or not lines[0]:
-        proc.kill()
-        pytest.fail(f"no line from the ECU process within {timeout_s} s: {proc.stderr.read()}")
-    return lines[0]
-
-
 class EcuProcess:
     """``python -m firmware_sim`` on ``bus``, started as a user starts it (the key in its
     environment), until ``stop``: SIGTERM, and its summary line."""
@@ -91,7 +79,7 @@ class EcuProcess:
             text=True,
             env={**os.environ, "HILBENCH_SECOC_KEY": KEY_HEX},
         )
-        started = json.loads(_readline_within(self.proc, START_S))  # its first step is done
+        started = json.loads(readline_within(self.proc, START_S))  # its first step is done
         assert started["node"] == "ecu" and started["bus"] == bus, started
         self.summary: dict | None = None
 

@@ -12,10 +12,11 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import pytest
+
+from conftest import readline_within
 
 pytestmark = pytest.mark.slow  # processes, real time or whole scenarios
 
@@ -30,18 +31,6 @@ def _start(module, *args):
     )
 
 
-def _readline_within(proc, timeout_s):
-    """The process's next stdout line, or fail after ``timeout_s`` (readline alone blocks)."""
-    lines = []
-    reader = threading.Thread(target=lambda: lines.append(proc.stdout.readline()), daemon=True)
-    reader.start()
-    reader.join(timeout_s)
-    if not lines or not lines[0]:
-        proc.kill()
-        pytest.fail(f"no line from the node within {timeout_s} s: {proc.stderr.read()}")
-    return lines[0]
-
-
 @pytest.mark.parametrize(
     "module,args,sig",
     [
@@ -54,7 +43,7 @@ def test_a_signal_stops_the_node_cleanly_with_a_summary(module, args, sig):
     try:
         # Wait for the event, not for a guess at start-up time: the line the node prints
         # after its first step (a generous deadline, for a loaded host).
-        first = _readline_within(proc, 60.0)
+        first = readline_within(proc, 60.0)
         proc.send_signal(sig)
         out, err = proc.communicate(timeout=60)
     finally:
