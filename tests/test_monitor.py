@@ -393,7 +393,10 @@ def test_monitor_in_a_terminal_while_a_log_is_replayed(run_log, shared_bus, tmp_
             subprocess.run(player, check=True, timeout=300, capture_output=True)
             receiver.join(timeout=300)
         assert len(received) == total
-        text = tmux.wait_for(lambda t: f" {total} frames" in t, 60)
+        # every frame read (the header) and decoded (no backlog): then the figures are final
+        text = tmux.wait_for(
+            lambda t: f" {total} frames" in t and re.search(r"backlog 0\b", t) is not None, 60
+        )
         assert re.search(r"state\s+RUN", text), text
         bus_figures = row["bus"]
         assert re.search(rf"level\s+{bus_figures['steady_state']:.3f} m", text), text
