@@ -165,7 +165,8 @@ def _moved_to(metrics, start, target, detail, behind=None):
         # The step took effect: the level crossed from 10 % to 90 % of the way (a finite
         # rise time), however long it then took to settle (a loaded VM: 3.7 s, still
         # swinging at 1.52 m at the end).
-        assert 0 < metrics["rise_time_s"] < math.inf, (detail, behind)
+        rise = metrics["rise_time_s"]  # None: the level never got 90 % of the way
+        assert rise is not None and 0 < rise < math.inf, (detail, behind)
     else:
         assert metrics["steady_state"] == pytest.approx(target, abs=0.05), detail
 
