@@ -528,6 +528,7 @@ def _run_with_processes(
 
             gateway = _GatewayThread(ecu_spec, spec, scenario, nodes.db, step_wall)
         _start_processes(commands, key, procs)
+        _wait_for_node_processes(procs, watch, spec)
         runner = RealTimeRunner(tester, tester_bus, config=scenario.runtime)
         _drive_tester(runner, tester, scenario, procs, spec, attach=attach, watch=watch)
     except NodeStalledError as err:
@@ -757,9 +758,42 @@ class _FrameWatch(can.Listener):
 #: How long a node process started here may take to send its first frame (its interpreter
 #: and imports: 47 s for the plant on tools/vm-run's emulated CPU) before the run says so.
 NODE_START_S = 300.0
-#: How many tester steps (100 ms each: a minute) a run waits for the ECU to reach RUN, once
-#: the node processes started here are all on the bus.
+#: How many tester steps (100 ms each: a minute) a run waits for the ECU to reach RUN; the
+#: tester starts once the node processes started here are all on the bus.
 RUN_WAIT_STEPS = 600
+
+
+def _stopped(name: str, proc: subprocess.Popen[str]) -> BusOpenError:
+    """The error for node process ``name``, which has exited: its status, its last line."""
+    err = (proc.stderr.read() if proc.stderr else "").strip().splitlines()
+    return BusOpenError(
+        f"{name} process stopped (exit {proc.returncode}): {err[-1] if err else 'no message'}"
+    )
+
+
+def _wait_for_node_processes(
+    procs: dict[str, subprocess.Popen[str]], watch: _FrameWatch, spec: BusSpec
+) -> None:
+    """Until every node process started here has sent a frame on ``spec``: the tester's
+    commands start only then. A cold start (an interpreter, numpy, scipy) takes most of a
+    minute on a slow machine (47 s for the plant on tools/vm-run's emulated CPU), and a
+    command sent before the ECU listens is worse than late: SecOC carries only the low 8
+    bits of its freshness, so an ECU that first hears the tester after 256 commands cannot
+    place them and refuses every one as a failed MAC. A ``BusOpenError`` if a process
+    stops, or sends nothing in ``NODE_START_S``."""
+    here = [n for n in procs if n in watch.timeout_s]
+    give_up = time.monotonic() + NODE_START_S
+    while not all(n in watch.first for n in here):
+        for name, proc in procs.items():
+            if proc.poll() is not None:
+                raise _stopped(name, proc)
+        if time.monotonic() > give_up:
+            silent = ", ".join(n for n in here if n not in watch.first)
+            raise BusOpenError(
+                f"the {silent} process sent no frame on {spec} in {NODE_START_S:g} s "
+                "of starting: it is running, but not on that bus, or not stepping"
+            )
+        time.sleep(0.05)
 
 
 def _drive_tester(
@@ -776,16 +810,13 @@ def _drive_tester(
     every 0.2 s at the node processes: a ``BusOpenError`` if one stopped, or (an ECU not
     started here: attached, external) if no ECU answered within ``run.ecu_wait_s``; a
     ``NodeStalledError`` if ``watch`` says a node's frames stopped; the run gives up after
-    a minute without the ECU running, counted from when the node processes started here
-    have all sent a frame (a ``BusOpenError`` if one sends none in ``NODE_START_S``)."""
+    a minute without the ECU running."""
 
     def end() -> float:  # the step may wait for the ECU to come up and run
         start = tester.step_time_s if tester.step_time_s is not None else 1e9
         return start + scenario.run.duration_s
 
     external = scenario.run.external_ecu
-    here = [] if watch is None else [n for n in procs if n in watch.timeout_s]
-    ready_steps: int | None = None
     thread = threading.Thread(target=runner.run, kwargs={"until_s": end}, daemon=True)
     thread.start()
 
@@ -794,11 +825,7 @@ def _drive_tester(
             if proc.poll() is not None:  # a node that died: say so, not hang
                 runner.stop.set()
                 thread.join(timeout=5)
-                err = (proc.stderr.read() if proc.stderr else "").strip().splitlines()
-                raise BusOpenError(
-                    f"{name} process stopped (exit {proc.returncode}): "
-                    f"{err[-1] if err else 'no message'}"
-                )
+                raise _stopped(name, proc)
         stalled = watch.stalled() if watch is not None else None
         if watch is not None and stalled is not None:
             node, last_s, silent_s = stalled
@@ -833,23 +860,8 @@ def _drive_tester(
                 f"(run.ecu_wait_s): start the ECU on it first (the bench's: python -m "
                 f"firmware_sim --bus {spec}), or leave out {elsewhere}"
             )
-        if tester.step_time_s is None:
-            # The minute without the ECU running counts from when every node process
-            # started here has sent its first frame: a cold start (an interpreter, numpy,
-            # scipy) takes most of a minute on a slow machine (47 s for the plant in
-            # tools/vm-run's emulated CPU), and must not eat into it.
-            if ready_steps is None and (watch is None or all(n in watch.first for n in here)):
-                ready_steps = runner.stats.steps
-            if ready_steps is None and runner.stats.steps * tester.period_ns > NODE_START_S * 1e9:
-                runner.stop.set()
-                thread.join(timeout=5)
-                silent = ", ".join(n for n in here if n not in watch.first)
-                raise BusOpenError(
-                    f"the {silent} process sent no frame on {spec} in {NODE_START_S:g} s "
-                    "of starting: it is running, but not on that bus, or not stepping"
-                )
-            if ready_steps is not None and runner.stats.steps - ready_steps > RUN_WAIT_STEPS:
-                runner.stop.set()  # a minute without the ECU running
+        if tester.step_time_s is None and runner.stats.steps > RUN_WAIT_STEPS:
+            runner.stop.set()  # a minute without the ECU running
     # A node that died after the last look (in the run's last 0.2 s) is a crash too,
     # not a run whose node summary is merely empty.
     check_processes()
