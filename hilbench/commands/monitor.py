@@ -6,6 +6,7 @@ of them)."""
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import sys
@@ -140,15 +141,15 @@ def _watch(args: argparse.Namespace, reader: Any, bus: str) -> Any:
     read from stdin when it is one), else not drawn at all."""
     from ..monitor import render, run_monitor
 
+    loop = functools.partial(
+        run_monitor,
+        reader,
+        refresh_hz=args.refresh,
+        until_idle_s=args.until_idle,
+        duration_s=args.duration,
+    )
     if not sys.stdout.isatty():
-        return run_monitor(
-            reader,
-            draw=None,
-            keys=None,
-            refresh_hz=args.refresh,
-            until_idle_s=args.until_idle,
-            duration_s=args.duration,
-        )
+        return loop(draw=None, keys=None)
     import termios
     import tty
 
@@ -171,14 +172,7 @@ def _watch(args: argparse.Namespace, reader: Any, bus: str) -> Any:
                 console.size = (width, height)
                 live.update(render(view, bus=bus, width=width, height=height), refresh=True)
 
-            return run_monitor(
-                reader,
-                draw=draw,
-                keys=keys,
-                refresh_hz=args.refresh,
-                until_idle_s=args.until_idle,
-                duration_s=args.duration,
-            )
+            return loop(draw=draw, keys=keys)
     finally:
         if saved is not None and keys is not None:
             termios.tcsetattr(keys, termios.TCSADRAIN, saved)
