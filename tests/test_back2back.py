@@ -139,7 +139,11 @@ def test_realtime_fault_matrix_through_the_gateway(tmp_path, gateway_buses, case
         assert "TankLevel" not in cell.failed_e2e_in_log, detail  # before the gateway
     elif case.key == "counter-level":
         assert 0 < did["corrupted"] <= level_frames, detail
-        assert did["corrupted"] == r["ecu_rejected"]["TankLevel:repeated"], detail
+        # The alive counter has 4 bits: when the window held 15, 31, ... frames, the first
+        # genuine frame after it carries the stuck counter again and is refused as repeated
+        # too (in the VM the window held 15; tests/test_faults.py shows it in virtual time).
+        aliased = (did["corrupted"] + 1) % 16 == 0
+        assert did["corrupted"] + aliased == r["ecu_rejected"]["TankLevel:repeated"], detail
     elif case.key == "freeze-level":
         # Every level frame from the fault's start is the first one's payload, re-counted
         # and re-signed: accepted by the ECU, whose model check latches FAILSAFE.

@@ -93,6 +93,21 @@ def test_counter_window_repeats_the_last_counter_with_a_good_crc(tmp_path):
     assert r.ecu["rejected"] == {"TankLevel:repeated": 10}
 
 
+def test_a_window_of_fifteen_frames_aliases_the_four_bit_counter_once(tmp_path):
+    """The alive counter has 4 bits. After 15 frames stuck at counter c, the plant's next
+    genuine frame carries c + 16, which is c again: the ECU, whose last accepted counter is
+    still c, sees it as repeated too (AUTOSAR profile 2 cannot tell), and the frame after
+    that (c + 17, one on) is accepted. So 16 rejections for 15 corrupted frames."""
+    r, msgs = _run(tmp_path, "counter:TankLevel@2-2.15")
+    before = _frames(msgs, "TankLevel", 1.99, 2.0)[0].data[1] & 0x0F
+    assert len(_frames(msgs, "TankLevel", 2.0, 2.15)) == 15
+    first_after = _frames(msgs, "TankLevel", 2.15, 2.16)[0]
+    assert first_after.data[1] & 0x0F == before  # genuine, good CRC, and the same counter
+    assert _crc_ok("TankLevel", first_after.data)
+    assert r.faults["faults"][0]["corrupted"] == 15
+    assert r.ecu["rejected"] == {"TankLevel:repeated": 16}
+
+
 def test_freeze_holds_the_sent_level_while_the_true_level_moves(tmp_path):
     r, msgs = _run(tmp_path, "freeze:TankLevel@1-2")
     levels = {
