@@ -29,7 +29,7 @@ from cantools.database.can import Database
 from firmware_sim.safe import UNSAFE_OPTION, with_safe_defaults
 from nodekit import BusSpec, RealTimeRunner, kernel_drops, parse_bus_spec, single_threaded_blas
 from nodekit.settings import SettingError
-from pump_dbc import secoc
+from pump_dbc import ACCEPTED, E2EReceiver, FrameCodec, secoc
 
 from .dbc import write_dbc
 from .errors import BusBusyError, BusOpenError, ConfigError, NodeStalledError
@@ -685,19 +685,44 @@ class _FrameWatch(can.Listener):
     that stopped stepping (frozen by SIGSTOP, starved) from one that runs: by the DBC's
     senders, ECU (MotorVoltage, EcuStatus, ...) and PLANT (TankLevel, PumpSpeed). It also
     keeps the ECU's states as its EcuStatus frames said them (``ecu_observed``): what the
-    run knows of an ECU it did not start."""
+    run knows of an ECU it did not start.
+
+    Where a node sends E2E-protected messages, only their frames that pass the E2E check
+    (length, CRC, and an alive counter that moved on) are signs of life: a CAN controller
+    that goes on resending its last frames after its CPU stopped (cyclic transmission in
+    hardware), or a garbled frame, is not a node that steps. ``clock``: the harness's
+    monotonic clock (a test gives its own)."""
 
     #: The most state changes kept (an ECU flapping between states all run long).
     MAX_STATES = 64
 
-    def __init__(self, nodes: BenchNodes, scenario: Scenario, *, attach: bool) -> None:
+    def __init__(
+        self,
+        nodes: BenchNodes,
+        scenario: Scenario,
+        *,
+        attach: bool,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.sender = {
             m.frame_id: s.lower() for m in nodes.db.messages for s in m.senders if s != "TESTER"
         }
         self.names = {m.frame_id: m.name for m in nodes.db.messages}
+        #: The E2E check of each protected message a watched node sends; a node with one
+        #: shows life only through them (``life``: the ids whose frames count).
+        self._e2e = {
+            i: E2EReceiver(codec, authenticate=False)
+            for i in self.sender
+            if (codec := FrameCodec(nodes.db, self.names[i])).protected
+        }
+        protected_nodes = {self.sender[i] for i in self._e2e}
+        self.life = {
+            i for i, n in self.sender.items() if i in self._e2e or n not in protected_nodes
+        }
+        self._clock = clock
         self.first: dict[str, float] = {}
         self.last: dict[str, float] = {}
-        self.started = time.monotonic()
+        self.started = clock()
         resolved = nodes.scenario
         levels = [p for p in resolved.sensor_periods_s() if p is not None]
         ecu_here = not attach and not scenario.run.external_ecu
@@ -714,18 +739,25 @@ class _FrameWatch(can.Listener):
         self.timeout_s = {
             n: max(floor, STALL_PERIODS * p) if p is not None else floor for n, p in periods.items()
         }
+        #: What a node's signs of life are, for the messages that say it stopped.
         self.frames = {
-            n: "/".join(self.names[i] for i, s in self.sender.items() if s == n) for n in periods
+            n: ("E2E-valid " if any(self.sender[i] == n for i in self._e2e) else "")
+            + "/".join(self.names[i] for i in self.life if self.sender[i] == n)
+            for n in periods
         }
 
     def on_message_received(self, msg: can.Message) -> None:
-        node = self.sender.get(msg.arbitration_id)
-        if node is not None:
-            now = time.monotonic()
+        i = msg.arbitration_id
+        node = self.sender.get(i)
+        if node is None:
+            return
+        now = self._clock()
+        if self._observe and i == self._status.frame_id:
+            self._note_state(msg, now)
+        e2e = self._e2e.get(i)
+        if i in self.life and (e2e is None or e2e.check(msg.data) in ACCEPTED):
             self.first.setdefault(node, now)
             self.last[node] = now
-            if self._observe and msg.arbitration_id == self._status.frame_id:
-                self._note_state(msg, now)
 
     def _note_state(self, msg: can.Message, now: float) -> None:
         try:
@@ -748,7 +780,7 @@ class _FrameWatch(can.Listener):
     def stalled(self) -> tuple[str, float, float] | None:
         """(node, when its last frame came, how long ago) of a node that has sent before
         and has been silent past its timeout, in s from the watch's start; else None."""
-        now = time.monotonic()
+        now = self._clock()
         for node, last in self.last.items():
             if now - last > self.timeout_s.get(node, float("inf")):
                 return node, last - self.started, now - last

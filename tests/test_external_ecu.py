@@ -16,6 +16,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -318,12 +319,56 @@ def _wait_for_frame(bus_spec: str, frame_id: int, deadline_s: float = 60.0) -> N
     pytest.fail(f"no frame 0x{frame_id:X} on {bus_spec} in {deadline_s} s")
 
 
+class _Mailbox(threading.Thread):
+    """A CAN controller whose CPU stopped: once ``frozen`` is set, it goes on sending the
+    last ``MotorVoltage`` and ``EcuStatus`` frames it saw on ``bus_spec`` every 10 ms, byte
+    for byte (cyclic transmission in hardware), until ``done``."""
+
+    IDS = (0x100, 0x300)  # MotorVoltage, EcuStatus
+
+    def __init__(self, bus_spec: str) -> None:
+        super().__init__(daemon=True)
+        self.bus = open_bus(bus_spec)
+        self.frozen = threading.Event()
+        self.done = threading.Event()
+        self.sent = 0
+
+    def run(self) -> None:
+        last = {}
+        try:
+            while not self.frozen.is_set():
+                msg = self.bus.recv(timeout=0.05)
+                if msg is not None and msg.arbitration_id in self.IDS:
+                    last[msg.arbitration_id] = msg
+            time.sleep(0.05)  # what the ECU sent as it froze has arrived
+            while True:
+                msg = self.bus.recv(timeout=0)
+                if msg is None:
+                    break
+                if msg.arbitration_id in self.IDS:
+                    last[msg.arbitration_id] = msg
+            while not self.done.wait(0.01):
+                for msg in last.values():
+                    self.bus.send(msg)
+                    self.sent += 1
+        finally:
+            self.bus.shutdown()
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not hasattr(signal, "SIGSTOP"), reason="no SIGSTOP")
-def test_an_external_ecu_that_stops_mid_run_is_exit_status_3(tmp_path, remote_server, keyed):
+@pytest.mark.parametrize("resent", [False, True], ids=["silent", "last-frames-resent"])
+def test_an_external_ecu_that_stops_mid_run_is_exit_status_3(
+    tmp_path, remote_server, keyed, resent
+):
     """``kill -STOP`` of the external ECU once the run's plant is up: the stall watch names
-    it, exit status 3, one line."""
+    it, exit status 3, one line. Also where its controller goes on resending its last
+    frames (``_Mailbox``): their alive counter no longer moves, so they are no sign of
+    life (the run of 300 s would otherwise go on past the test's two minutes)."""
     ecu = _ecu_process(remote_server, tmp_path)
+    mailbox = _Mailbox(remote_server) if resent else None
+    if mailbox is not None:
+        mailbox.start()
     run = subprocess.Popen(
         [sys.executable, "-m", "hilbench", "run", "--realtime", "--external-ecu",
          "--bus", remote_server, "--duration", "300", "--out", str(tmp_path / "out")],
@@ -334,15 +379,22 @@ def test_an_external_ecu_that_stops_mid_run_is_exit_status_3(tmp_path, remote_se
     try:
         _wait_for_frame(remote_server, 0x110)  # TankLevel: the run's plant is stepping
         os.kill(ecu.proc.pid, signal.SIGSTOP)
+        if mailbox is not None:
+            mailbox.frozen.set()
         _, err = run.communicate(timeout=120)
         assert run.returncode == 3, err
         lines = err.strip().splitlines()
         assert len(lines) == 1 and "Traceback" not in err, err
         assert lines[0].startswith(
-            "hilbench run: error: external ecu stopped stepping: no "
-            "MotorVoltage/EcuStatus/EcuPidTerms1/EcuPidTerms2 frame since "
+            "hilbench run: error: external ecu stopped stepping: no E2E-valid MotorVoltage "
+            "frame since "
         ), lines[0]
+        if mailbox is not None:
+            assert mailbox.sent > 0  # the frames went on: the run stopped all the same
     finally:
+        if mailbox is not None:
+            mailbox.done.set()
+            mailbox.join(timeout=5)
         if run.poll() is None:
             run.kill()
             run.communicate()
