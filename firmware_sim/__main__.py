@@ -11,7 +11,10 @@ keeps the model's ideal, unlimited controller.
 
 The SecOC key that authenticates the tester's commands comes from ``--key-file FILE``
 (``ecu.key_file``) or the environment (``$HILBENCH_SECOC_KEY``, 32 hex digits), never from
-the command line; without one the process refuses to start.
+the command line; without one the process refuses to start. ``--freshness-file FILE``
+keeps the freshness of the last command taken in FILE, as a real ECU keeps it in
+non-volatile memory: a restarted process goes on from it (it refuses a replay of anything it
+took before, and takes the tester's next command). Without it a process starts from 0.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from __future__ import annotations
 import argparse
 import sys
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from nodekit.cli import Flag, add_node_settings, node_main, node_parser, node_settings
@@ -95,9 +99,61 @@ def _arguments(p: argparse.ArgumentParser) -> None:
         f"ecu.limits_v {lo:g},{hi:g} V, ecu.monitors.tank_height_m {SAFE_TANK_HEIGHT_M:g} m, "
         f"ecu.monitors.high_high_m {SAFE_HIGH_HIGH_M:g} m",
     )
+    p.add_argument(
+        "--freshness-file",
+        type=Path,
+        metavar="FILE",
+        help="keep the freshness of the last command taken in FILE (read at start, written "
+        "whenever a command is taken), as a real ECU keeps it in non-volatile memory: a "
+        "restarted process then refuses replays of the commands it took before and takes "
+        "the tester's next one (default: none, start from 0)",
+    )
 
 
-def _build(args: argparse.Namespace, db: Any) -> PumpEcu:
+class KeptFreshness:
+    """The ECU, its command freshness kept in ``path`` (``--freshness-file``): read before
+    the first step, written whenever a step took a command (before that step's frames go
+    out). A write that fails is said once on stderr; the ECU runs on, refusing replays
+    for as long as the process lives."""
+
+    def __init__(self, ecu: PumpEcu, path: Path) -> None:
+        self.ecu = ecu
+        self.path = path
+        self.name = ecu.name
+        self.rx_ids = ecu.rx_ids
+        self.counters = ecu.counters
+        try:
+            ecu.command_freshness = secoc.read_freshness(path)
+        except OSError as err:
+            raise ValueError(f"--freshness-file {path}: cannot read it: {err.strerror}") from None
+        except ValueError as err:
+            raise ValueError(f"--freshness-file {err}") from None
+        self._kept = ecu.command_freshness
+        self._warned = False
+
+    def next_deadline(self) -> float:
+        return self.ecu.next_deadline()
+
+    def step(self, now: float, inbox: list[Any]) -> list[Any]:
+        out = self.ecu.step(now, inbox)
+        fresh = self.ecu.command_freshness
+        if fresh != self._kept:
+            try:
+                secoc.write_freshness(self.path, fresh)
+            except OSError as err:
+                if not self._warned:
+                    self._warned = True
+                    print(
+                        f"{PROG}: --freshness-file {self.path}: cannot write it "
+                        f"({err.strerror}): a restart would take replays of this run's commands",
+                        file=sys.stderr,
+                    )
+            else:
+                self._kept = fresh
+        return out
+
+
+def _build(args: argparse.Namespace, db: Any) -> PumpEcu | KeptFreshness:
     config = node_settings(args, EcuSettings(), FLAGS).ecu
     if not args.unsafe_ideal_ecu:
         config = with_safe_defaults(config)
@@ -114,7 +170,7 @@ def _build(args: argparse.Namespace, db: Any) -> PumpEcu:
             f"no SecOC key: give --key-file FILE (ecu.key_file) or ${secoc.KEY_ENV} "
             f"({2 * secoc.KEY_BYTES} hex digits)"
         )
-    return ecu
+    return ecu if args.freshness_file is None else KeptFreshness(ecu, args.freshness_file)
 
 
 PROG, DESCRIPTION = "firmware_sim", "The pump ECU on a CAN bus, in real time."

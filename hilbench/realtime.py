@@ -600,16 +600,11 @@ def load_freshness(path: Path) -> int:
     """The freshness the last session ended at (0: none, or unreadable: said as a
     ``ConfigError`` naming the file)."""
     try:
-        text = path.read_text()
-    except FileNotFoundError:
-        return 0
+        return secoc.read_freshness(path)
     except OSError as err:
         raise ConfigError(f"{path}: cannot read the command freshness: {err.strerror}") from None
-    try:
-        value = int(text.strip())
-    except ValueError:
-        raise ConfigError(f"{path}: not a freshness value (delete it to start from 0)") from None
-    return max(value, 0)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
 
 
 def save_freshness(path: Path, value: int) -> None:

@@ -24,6 +24,7 @@ virtual-time run deterministic and protects nothing.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import hmac
 import os
@@ -45,7 +46,9 @@ __all__ = [
     "check_key_file",
     "key_from_environment",
     "parse_key",
+    "read_freshness",
     "read_key_file",
+    "write_freshness",
 ]
 
 #: AES-128.
@@ -115,6 +118,43 @@ def key_from_environment(environ: Mapping[str, str] | None = None) -> bytes | No
     env = os.environ if environ is None else environ
     text = env.get(KEY_ENV)
     return None if text is None else parse_key(text, KEY_ENV)
+
+
+def read_freshness(path: str | Path) -> int:
+    """The freshness value kept in ``path`` (one decimal line; 0: no such file), as the
+    sender and the receiver of a secured message keep it between sessions (a real ECU in
+    non-volatile memory). ``ValueError`` naming the file if it holds something else;
+    ``OSError`` as it comes."""
+    try:
+        text = Path(path).read_text(encoding="ascii")
+    except FileNotFoundError:
+        return 0
+    except UnicodeDecodeError:
+        text = ""
+    try:
+        value = int(text.strip())
+    except ValueError:
+        raise ValueError(f"{path}: not a freshness value (delete it to start from 0)") from None
+    return max(value, 0)
+
+
+def write_freshness(path: str | Path, value: int) -> None:
+    """Keep ``value`` in ``path`` whole or not at all (a temporary file beside it, renamed
+    over it): a process killed half way leaves the previous value. ``OSError`` as it
+    comes (the temporary file removed)."""
+    import tempfile
+
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="ascii") as f:
+            f.write(f"{int(value)}\n")
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 @dataclass(frozen=True)

@@ -96,13 +96,16 @@ class EcuProcess:
         return self.summary
 
 
-def _ecu_process(bus: str, tmp_path: Path, *, ideal: bool = False) -> EcuProcess:
+def _ecu_process(
+    bus: str, tmp_path: Path, *, ideal: bool = False, extra: tuple[str, ...] = ()
+) -> EcuProcess:
     """The ECU of ``SCENARIO`` as a process on ``bus`` (the command ``hilbench run`` would
-    start it with, minus ``--supervised``: nobody here is its parent to watch)."""
+    start it with, minus ``--supervised``: nobody here is its parent to watch), and
+    ``extra`` options."""
     cmd = node_commands(SCENARIO, bus, scenario_file=tmp_path / "ecu.toml", unsafe_ideal_ecu=ideal)[
         "ecu"
     ]
-    return EcuProcess(bus, [*cmd, *ECU_ARGS])
+    return EcuProcess(bus, [*cmd, *ECU_ARGS, *extra])
 
 
 # -- one test body, any ECU -----------------------------------------------------------------
@@ -427,3 +430,113 @@ def test_a_new_session_goes_on_from_the_last_ones_freshness_and_counter():
     statuses = [receiver.check(f) for f in frames]
     assert statuses[0] is pump_dbc.E2EStatus.INITIAL
     assert all(s is pump_dbc.E2EStatus.OK for s in statuses[1:]), statuses
+
+
+# -- an ECU process restarted: its freshness kept, or not ------------------------------------
+
+SETPOINT_ID, STATUS_ID = 0x200, 0x300
+
+
+def _commands(out: Path) -> list:
+    """The LevelSetpoint frames of the run in ``out``, from its log."""
+    import can
+
+    row = run_json(out / "run.json")
+    with can.LogReader(str(out / row["log"])) as reader:
+        return [m for m in reader if m.arbitration_id == SETPOINT_ID]
+
+
+def _replay_until(bus_spec: str, frames: list, status: str, deadline_s: float = 60.0) -> None:
+    """Send ``frames`` (an attacker who recorded them) and wait for the ECU's EcuStatus to
+    show ``status`` (``"FaultRxFreshness"``: it refused one as a replay; ``"AUTO"``: it
+    took one): the ECU has seen them before it is stopped."""
+    import can
+    import cantools
+
+    from conftest import DBC
+
+    decode = cantools.database.load_file(str(DBC)).get_message_by_name("EcuStatus").decode
+    with open_bus(bus_spec) as bus:
+        for msg in frames:
+            bus.send(can.Message(arbitration_id=msg.arbitration_id, data=msg.data,
+                                 is_extended_id=False))  # fmt: skip
+        deadline = time.monotonic() + deadline_s
+        while time.monotonic() < deadline:
+            msg = bus.recv(timeout=0.5)
+            if msg is None or msg.arbitration_id != STATUS_ID:
+                continue
+            signals = decode(msg.data, decode_choices=False)
+            if (status == "AUTO" and signals["Mode"] == 1) or signals.get(status) == 1:
+                return
+    pytest.fail(f"the ECU's EcuStatus never showed {status} in {deadline_s} s")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(IN_VM, reason="about the ECU process's file, not the bus: the host's")
+def test_an_ecu_restarted_with_its_freshness_file_refuses_replays_and_takes_the_bench(
+    tmp_path, remote_server, keyed, capsys
+):
+    """``python -m firmware_sim --freshness-file FILE``, as a real ECU keeps its freshness in
+    non-volatile memory. A session of the bench; the ECU stops; FILE holds the freshness of
+    the last command, the same the bench kept on its side (an independent record: the
+    tester's). Restarted with FILE, the ECU refuses session one's commands played again by
+    an attacker (stale freshness) and takes every command of the bench's next session.
+    Restarted without it (the contrast), it takes the attacker's replay."""
+    from hilbench.realtime import freshness_state_path
+    from pump_dbc import secoc
+
+    kept = tmp_path / "ecu-freshness"
+    option = ("--freshness-file", str(kept))
+    run = ["run", "--realtime", "--external-ecu", "--bus", remote_server,
+           "--duration", DURATION, "--step-at", STEP_AT]  # fmt: skip
+    ecu = _ecu_process(remote_server, tmp_path, extra=option)
+    try:
+        status, err = _run(run, tmp_path / "s1", capsys)
+        assert status == 0, err
+    finally:
+        first = ecu.stop()["counters"]
+    recorded = _commands(tmp_path / "s1")
+    bench_side = secoc.read_freshness(freshness_state_path(bytes.fromhex(KEY_HEX)))
+    assert first["rejected"] == {} and first["accepted"]["LevelSetpoint"] > 5, first
+    assert secoc.read_freshness(kept) == bench_side > 5
+
+    ecu = _ecu_process(remote_server, tmp_path, extra=option)
+    try:
+        _replay_until(remote_server, recorded[:5], "FaultRxFreshness")
+        status, err = _run(run, tmp_path / "s2", capsys)
+        assert status == 0, err
+    finally:
+        second = ecu.stop()["counters"]
+    assert second["rejected"] == {"LevelSetpoint:stale_freshness": 5}, second
+    sent = len(_commands(tmp_path / "s2"))
+    assert sent - 1 <= second["accepted"]["LevelSetpoint"] <= sent, (second, sent)
+    assert secoc.read_freshness(kept) == secoc.read_freshness(
+        freshness_state_path(bytes.fromhex(KEY_HEX))
+    )
+
+    ecu = _ecu_process(remote_server, tmp_path)  # no file: it starts from 0
+    try:
+        _replay_until(remote_server, recorded[:5], "AUTO")
+    finally:
+        contrast = ecu.stop()["counters"]
+    assert contrast["rejected"] == {} and contrast["accepted"]["LevelSetpoint"] == 5, contrast
+
+
+def test_a_freshness_file_that_holds_something_else_is_one_line(tmp_path):
+    """``--freshness-file`` naming a file of another kind: exit status 2, one line naming
+    the option and the file, before the process opens a bus."""
+    bad = tmp_path / "fresh"
+    bad.write_text("not a number\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "firmware_sim", "--bus", "virtual:x", "--freshness-file", str(bad)],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "HILBENCH_SECOC_KEY": KEY_HEX},
+        timeout=120,
+        check=False,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip().splitlines() == [
+        f"firmware_sim: error: --freshness-file {bad}: not a freshness value "
+        "(delete it to start from 0)"
+    ]
