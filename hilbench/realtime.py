@@ -675,6 +675,30 @@ def _refuse_busy_bus(
         )
 
 
+class _Alive:
+    """Whether a frame of one message with an alive counter is a sign that its sender
+    steps: the E2E check (length, CRC, a counter that moved) where the message is protected,
+    else a counter (the DBC's ``Counter`` signal) other than the id's last frame's."""
+
+    __slots__ = ("_e2e", "_last", "_message")
+
+    def __init__(self, codec: FrameCodec) -> None:
+        self._e2e = E2EReceiver(codec, authenticate=False) if codec.protected else None
+        self._message = codec.message
+        self._last: object = None
+
+    def check(self, data: bytes | bytearray) -> bool:
+        if self._e2e is not None:
+            return self._e2e.check(data) in ACCEPTED
+        try:
+            signals = self._message.decode(bytes(data), decode_choices=False)
+            counter = signals["Counter"]  # type: ignore[call-overload]
+        except Exception:  # a garbled frame (cantools raises several kinds)
+            return False
+        moved, self._last = counter != self._last, counter
+        return moved
+
+
 class _FrameWatch(can.Listener):
     """When each node's frames last arrived (the harness's monotonic clock), to tell a node
     that stopped stepping (frozen by SIGSTOP, starved) from one that runs: by the DBC's
@@ -682,11 +706,12 @@ class _FrameWatch(can.Listener):
     keeps the ECU's states as its EcuStatus frames said them (``ecu_observed``): what the
     run knows of an ECU it did not start.
 
-    Where a node sends E2E-protected messages, only their frames that pass the E2E check
-    (length, CRC, and an alive counter that moved on) are signs of life: a CAN controller
-    that goes on resending its last frames after its CPU stopped (cyclic transmission in
-    hardware), or a garbled frame, is not a node that steps. ``clock``: the harness's
-    monotonic clock (a test gives its own)."""
+    Where a node sends messages with an alive counter, only their valid frames are signs of
+    life: the counter moved on since the id's last frame, and the E2E CRC passes where the
+    message has one (``_Alive``). A CAN controller that goes on resending its last frames
+    after its CPU stopped (cyclic transmission in hardware), or a garbled frame, is not a
+    node that steps; a fault that drops or corrupts one of its messages leaves it the
+    others. ``clock``: the harness's monotonic clock (a test gives its own)."""
 
     #: The most state changes kept (an ECU flapping between states all run long).
     MAX_STATES = 64
@@ -703,16 +728,16 @@ class _FrameWatch(can.Listener):
             m.frame_id: s.lower() for m in nodes.db.messages for s in m.senders if s != "TESTER"
         }
         self.names = {m.frame_id: m.name for m in nodes.db.messages}
-        #: The E2E check of each protected message a watched node sends; a node with one
-        #: shows life only through them (``life``: the ids whose frames count).
-        self._e2e = {
-            i: E2EReceiver(codec, authenticate=False)
+        #: The validity check of each message with an alive counter a watched node sends;
+        #: a node with one shows life only through them (``life``: the ids that count).
+        self._alive = {
+            i: _Alive(codec)
             for i in self.sender
-            if (codec := FrameCodec(nodes.db, self.names[i])).protected
+            if (codec := FrameCodec(nodes.db, self.names[i])).counted
         }
-        protected_nodes = {self.sender[i] for i in self._e2e}
+        counted_nodes = {self.sender[i] for i in self._alive}
         self.life = {
-            i for i, n in self.sender.items() if i in self._e2e or n not in protected_nodes
+            i for i, n in self.sender.items() if i in self._alive or n not in counted_nodes
         }
         self._clock = clock
         self.first: dict[str, float] = {}
@@ -736,7 +761,7 @@ class _FrameWatch(can.Listener):
         }
         #: What a node's signs of life are, for the messages that say it stopped.
         self.frames = {
-            n: ("E2E-valid " if any(self.sender[i] == n for i in self._e2e) else "")
+            n: ("valid " if any(self.sender[i] == n for i in self._alive) else "")
             + "/".join(self.names[i] for i in self.life if self.sender[i] == n)
             for n in periods
         }
@@ -749,8 +774,8 @@ class _FrameWatch(can.Listener):
         now = self._clock()
         if self._observe and i == self._status.frame_id:
             self._note_state(msg, now)
-        e2e = self._e2e.get(i)
-        if i in self.life and (e2e is None or e2e.check(msg.data) in ACCEPTED):
+        alive = self._alive.get(i)
+        if i in self.life and (alive is None or alive.check(msg.data)):
             self.first.setdefault(node, now)
             self.last[node] = now
 

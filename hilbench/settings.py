@@ -142,8 +142,9 @@ class RunConfig:
     stall_timeout_s: float = setting(
         1.0,
         "real time, node processes: a node none of whose frames arrived for this long "
-        "(or 5 of its periods, if longer; of a node with E2E-protected messages, none that "
-        "passed the E2E check) has stopped stepping (frozen, overloaded): "
+        "(or 5 of its periods, if longer; of a node whose messages have an alive counter, "
+        "none with the counter moved on and a good CRC) has stopped stepping (frozen, "
+        "overloaded): "
         "the run stops and says so, exit status 3, s",
         check=positive,
     )

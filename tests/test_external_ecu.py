@@ -389,7 +389,7 @@ def test_an_external_ecu_that_stops_mid_run_is_exit_status_3(
         lines = err.strip().splitlines()
         assert len(lines) == 1 and "Traceback" not in err, err
         assert lines[0].startswith(
-            "hilbench run: error: external ecu stopped stepping: no E2E-valid MotorVoltage "
+            "hilbench run: error: external ecu stopped stepping: no valid MotorVoltage/EcuStatus "
             "frame since "
         ), lines[0]
         if mailbox is not None:

@@ -413,12 +413,13 @@ def test_a_frozen_ecu_is_reported_by_name_with_exit_status_3(tmp_path, remote_se
         _kill_all(nodes.values())
 
 
-def test_the_stall_watch_takes_only_e2e_valid_frames_as_signs_of_life():
+def test_the_stall_watch_takes_only_valid_frames_as_signs_of_life():
     """The watch of a real-time run on its own clock (a list of instants here, no sleep).
-    The ECU's MotorVoltage frames, encoded by the DBC's codec, keep it alive; the last one
-    resent byte for byte (its alive counter stands still), one with a broken CRC, and its
-    EcuStatus frames (which carry no CRC) do not: past the 1 s stall timeout it is named.
-    The plant, silent from the start, is never said to have stalled (it never sent)."""
+    The ECU's frames, encoded by the DBC's codec, keep it alive. Resent byte for byte (the
+    alive counter stands still: a controller whose CPU stopped), or with a broken CRC, they
+    do not: past the 1 s stall timeout it is named. EcuStatus (a counter, no CRC) with its
+    counter moving keeps it alive on its own (a fault on MotorVoltage is not a frozen
+    ECU). The plant, silent from the start, is never said to have stalled."""
     from hilbench.realtime import _FrameWatch
     from hilbench.scenario import build_nodes
 
@@ -428,6 +429,7 @@ def test_the_stall_watch_takes_only_e2e_valid_frames_as_signs_of_life():
     watch = _FrameWatch(nodes, scenario, attach=False, clock=lambda: now[0])
     voltage = pump_dbc.FrameCodec(nodes.db, "MotorVoltage")
     status = pump_dbc.FrameCodec(nodes.db, "EcuStatus")
+    status_values = {s.name: 0 for s in status.message.signals if s.name != "Counter"}
 
     def at(t, data, codec=voltage):
         now[0] = 100.0 + t
@@ -435,26 +437,22 @@ def test_the_stall_watch_takes_only_e2e_valid_frames_as_signs_of_life():
 
     for k in range(10):  # 0.00 .. 0.09 s: the ECU steps
         at(k * 0.01, voltage.encode({"Voltage": 1.0}))
-    last = voltage.encode({"Voltage": 1.0})
-    at(0.10, last)
+        at(k * 0.01, status.encode(dict(status_values)), status)
+    last_voltage = voltage.encode({"Voltage": 1.0})
+    last_status = status.encode(dict(status_values))
+    at(0.10, last_voltage)
+    at(0.10, last_status, status)
     bad = voltage.encode({"Voltage": 1.0})
     bad[0] ^= 0xFF
-    for k in range(11, 300):  # 0.11 .. 2.99 s: the last frame again, a garbled one, status
-        at(k * 0.01, last)
-        if k == 150:
-            at(k * 0.01, bad)
-        else:
-            at(k * 0.01, status.encode(status_signals()), status)
+    for k in range(11, 300):  # 0.11 .. 2.99 s: the last frames again, and a garbled one
+        at(k * 0.01, bad if k == 150 else last_voltage)
+        at(k * 0.01, last_status, status)
     assert watch.timeout_s["ecu"] == 1.0  # run.stall_timeout_s: more than 5 ECU periods
     assert watch.stalled() == ("ecu", pytest.approx(0.10), pytest.approx(2.89))
-    assert watch.frames["ecu"] == "E2E-valid MotorVoltage"
+    assert watch.frames["ecu"] == "valid MotorVoltage/EcuStatus"
     at(3.0, voltage.encode({"Voltage": 1.0}))  # the counter moves on: alive again
     assert watch.stalled() is None
+    for k in range(301, 600):  # 3.01 .. 5.99 s: MotorVoltage lost, EcuStatus counting
+        at(k * 0.01, status.encode(dict(status_values)), status)
+    assert watch.stalled() is None
     assert "plant" not in watch.first
-
-
-def status_signals() -> dict:
-    """An EcuStatus frame's signals, all zero (INIT, no faults): their values do not matter
-    to the watch, only whose frame it is."""
-    codec = pump_dbc.FrameCodec(scenario_database(Scenario()), "EcuStatus")
-    return {s.name: 0 for s in codec.message.signals if s.name != "Counter"}
