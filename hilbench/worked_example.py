@@ -33,9 +33,11 @@ from .predict import predict, prediction_applies
 from .reference import reference_response
 from .scenario import Scenario, run_scenario
 
-__all__ = ["CASES", "CONTROLLER", "WorkedRow", "worked_example", "worked_example_png"]
+__all__ = ["CASES", "CONTINUOUS", "CONTROLLER", "WorkedRow", "worked_example", "worked_example_png"]
 
 CONTROLLER = "PID 12/15/3"
+#: The first row's label: the paper's continuous-time loop, the reference.
+CONTINUOUS = "continuous (the paper's model)"
 _VARIANT = Path(pump_dbc.DBC_PATH).parent / "variants" / "level_12bit.dbc"
 
 #: (label, the ``hilbench paper`` options, the same as settings on top of the base).
@@ -117,7 +119,7 @@ def worked_example(base: Scenario, criteria: Criteria = PAPER_CRITERIA) -> list[
     rows.insert(
         0,
         WorkedRow(
-            "continuous (the paper's model)",
+            CONTINUOUS,
             None,
             m,
             None,

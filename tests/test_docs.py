@@ -173,3 +173,21 @@ def test_process_words_are_caught():
     assert PROCESS_WORDS.search("see the issue tracker")
     assert PROCESS_WORDS.search("as DESIGN.md says")
     assert not PROCESS_WORDS.search("the leader of the bus; sessionless")
+
+
+def _first_column(table: Path) -> list[str]:
+    """The first cell of each body row of the Markdown table that opens ``table``."""
+    rows = [line for line in table.read_text().splitlines() if line.startswith("|")]
+    return [row.split("|")[1].strip() for row in rows[2:]]
+
+
+def test_the_generated_tables_have_the_rows_of_the_current_code():
+    """``make docs-figures`` writes docs/generated/; a case added to or renamed in the code
+    fails here until the tables are written again (their numbers are measurements, so
+    only their rows are checked)."""
+    from hilbench import fault_matrix, worked_example
+
+    worked = _first_column(DOCS / "generated" / "worked_example.md")
+    assert worked == [worked_example.CONTINUOUS, *(c[0] for c in worked_example.CASES)]
+    faults = _first_column(DOCS / "generated" / "fault_matrix.md")
+    assert len(faults) == len(fault_matrix.CASES)
