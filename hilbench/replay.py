@@ -238,14 +238,10 @@ class _Inputs:
     def __iter__(self) -> Iterator[tuple[int, can.Message]]:
         log, last = self.scan.log, math.nan
         for f in self.scan:
+            _in_time_order(log)  # this frame, or one the scan skipped (a remote frame)
             if not math.isfinite(f.t):
                 continue
             where = f"{log.path}: {log.unit} {f.position}"
-            if f.clock == "backwards":
-                raise LogError(
-                    f"{where}: time goes backwards ({f.t:.6f} s after {last:.6f} s): a "
-                    "replay sends the frames in time order, as they were recorded"
-                )
             if f.t - last > MAX_GAP_S:
                 raise LogError(
                     f"{where}: {f.t - last:.6f} s after the frame before it: a replay runs "
@@ -259,6 +255,19 @@ class _Inputs:
             self.last_us = us
             if f.message is not None and (f.frame_id, f.extended) in self.rx:
                 yield (us - self.origin_us) * 1000, f.message
+        _in_time_order(log)  # the last lines: frames the scan skipped
+
+
+def _in_time_order(log: DecodedLog) -> None:
+    """``LogError`` at the first stamp of ``log`` read so far that went backwards, whether
+    its frame is replayed or not: a replay sends the frames in time order, and a log out of
+    order is not one recording."""
+    if log.backwards.count:
+        position, t, before = log.backwards.first[0]
+        raise LogError(
+            f"{log.path}: {log.unit} {position}: time goes backwards ({t:.6f} s after "
+            f"{before:.6f} s): a replay sends the frames in time order, as they were recorded"
+        )
 
 
 class _Shifted(can.Listener):

@@ -142,6 +142,10 @@ FILES = {
     "backwards.log": lambda t: (t / "backwards.log").write_text(
         "(0.100000) vcan0 110#A000000000000000 R\n(0.050000) vcan0 110#A000000000000000 R\n"
     ),
+    # The same where the frame that goes back is one the replay would skip (remote).
+    "backwards_remote.log": lambda t: (t / "backwards_remote.log").write_text(
+        "(0.100000) vcan0 110#A000000000000000 R\n(0.050000) vcan0 000#R R\n"
+    ),
     "jump.log": lambda t: (t / "jump.log").write_text(
         "(0.000000) vcan0 110#A000000000000000 R\n(1e12) vcan0 110#A000000000000000 R\n"
     ),
@@ -420,6 +424,11 @@ CASES: list[tuple[str, list[str], str]] = [
         HB,
         ["replay", "{tmp}/backwards.log", "--out", "{tmp}/r"],
         "{tmp}/backwards.log: line 2: time goes backwards (0.050000 s after 0.100000 s)",
+    ),
+    (
+        HB,
+        ["replay", "{tmp}/backwards_remote.log", "--out", "{tmp}/r"],
+        "{tmp}/backwards_remote.log: line 2: time goes backwards (0.050000 s after 0.100000 s)",
     ),
     (HB, ["replay", "{tmp}/jump.log", "--out", "{tmp}/r"], "{tmp}/jump.log: line 2: "),
     # -- bus specs ------------------------------------------------------------------------
