@@ -12,7 +12,7 @@ from .errors import BenchError, OutputError
 from .interrupt import Terminated, handling_signals
 from .outputs import Session, session
 
-__all__ = ["build_parser", "main"]
+__all__ = ["build_parser", "console_main", "main"]
 
 
 def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
@@ -40,6 +40,18 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
         else:
             sub.add_parser(name, help=help_line)
     return parser
+
+
+def console_main() -> int:
+    """``hilbench`` as a program (the console script, ``python -m hilbench``): ``main`` in a
+    process whose BLAS runs in one thread (``nodekit.single_threaded_blas``: a bench's
+    numerics are 4x4 products; OpenBLAS's idle threads would spin on the other core, a
+    fifth of a second of CPU at start-up alone). ``main`` itself leaves the calling
+    process's threads alone."""
+    from nodekit.blas import single_threaded_blas
+
+    single_threaded_blas()
+    return main()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -10,6 +10,7 @@ own threads for the cores their deadlines need.
 from __future__ import annotations
 
 import os
+import sys
 
 __all__ = ["single_threaded_blas"]
 
@@ -34,6 +35,8 @@ def single_threaded_blas() -> None:
     _BLAS_LIMITED = True
     for name in _THREAD_VARIABLES:
         os.environ[name] = "1"
+    if "numpy" not in sys.modules:  # nothing loaded yet reads them (no threadpoolctl needed)
+        return
     try:
         from threadpoolctl import threadpool_limits
     except ImportError:  # pragma: no cover - an optional speed-up
