@@ -8,12 +8,16 @@ paired frames; the frames of each log that did not decode; and a one-line verdic
 ``DiffReport.text()`` is the report ``hilbench diff`` prints and a golden test's assertion
 message.
 
-Times in the report are A's (the first log's, "the reference"). Values are the DBC's
-physical values, choices as numbers; two NaNs are equal (a float32 signal that carried a
-NaN in both runs did not change). The E2E ``Crc`` of a protected message is not compared:
-it is a function of the other bytes, so it differs exactly when they do (and would make
-any ``tolerance`` useless); a frame whose CRC is wrong does not decode and is reported as
-such. The alive ``Counter`` is compared like any signal.
+Times in the report are A's (the first log's, "the reference"). With ``align_start`` each
+log's times count from its own first frame, so that a run logged on the wall clock (a
+``candump`` capture, ``--log-start``) compares with one in virtual time; from a wall-clock
+start they are kept to the microsecond (a double holds no more of them at 1.7e9 s).
+
+Values are the DBC's physical values, choices as numbers; two NaNs are equal (a float32
+signal that carried a NaN in both runs did not change). The E2E ``Crc`` of a protected
+message is not compared: it is a function of the other bytes, so it differs exactly when
+they do (and would make any ``tolerance`` useless); a frame whose CRC is wrong does not
+decode and is reported as such. The alive ``Counter`` is compared like any signal.
 
 The two logs are streamed side by side (``hilbench.logs.scan_log``), a frame from each in
 turn, each pair compared as soon as both of its frames are read; only pairs whose payloads
@@ -100,6 +104,8 @@ class DiffReport:
     undecodable_b: Counter[tuple[str, str | None, str]]
     problems_a: list[str] = field(default_factory=list)  #: lines not read, and the like
     problems_b: list[str] = field(default_factory=list)
+    #: With ``align_start``: each log's first frame's time, which its times count from.
+    origins: tuple[float, float] | None = None
 
     @property
     def same(self) -> bool:
@@ -142,9 +148,13 @@ class DiffReport:
     def text(self) -> str:
         """The readable report: one block per message, then what did not decode, then the
         verdict."""
+        times = "times are A's"
+        if self.origins is not None:
+            oa, ob = self.origins
+            times += f" from its first frame at {oa:.6f} s, B's from its first at {ob:.6f} s"
         lines = [
             (
-                f"hilbench diff: A {self.a}  B {self.b}  (times are A's; tolerance "
+                f"hilbench diff: A {self.a}  B {self.b}  ({times}; tolerance "
                 f"{self.tolerance:g}, timing {self.time_tolerance_s:g} s)"
             )
         ]
@@ -314,10 +324,12 @@ def diff_logs(
     tolerance: float = 0.0,
     time_tolerance_s: float = 0.0,
     names: Sequence[str] | None = None,
+    align_start: bool = False,
 ) -> DiffReport:
     """Compare two log files (any format ``hilbench.logs.read_log`` reads) decoded with
     ``db``. ``names``: only these messages (default: every message of the DBC that either
-    log holds, in DBC order). Both are streamed side by side, in bounded memory: what is
+    log holds, in DBC order). ``align_start``: each log's times from its first frame (see
+    the module's docstring). Both are streamed side by side, in bounded memory: what is
     held is each log's per-id time stamps and the frames one log has read ahead of the
     other."""
     if not (math.isfinite(tolerance) and tolerance >= 0):
@@ -336,6 +348,8 @@ def diff_logs(
     }
     scans = (scan_log(a, db), scan_log(b, db))
     sides: list[Iterator[LogFrame] | None] = [iter(scans[0]), iter(scans[1])]
+    origins: list[float | None] = [None, None] if align_start else [0.0, 0.0]
+    digits = [9, 9]
     while sides[0] is not None or sides[1] is not None:
         for side, frames in enumerate(sides):
             if frames is None:
@@ -343,8 +357,14 @@ def diff_logs(
             f = next(frames, None)
             if f is None:
                 sides[side] = None
-            elif f.values is not None and f.name in pairs:
-                pairs[f.name].add(side, f.t, f.data)
+                continue
+            origin = origins[side]
+            if origin is None and math.isfinite(f.t):
+                origins[side] = origin = f.t
+                digits[side] = 6 if abs(f.t) >= 1e6 else 9
+            if f.values is not None and f.name in pairs:
+                t = f.t if not align_start or origin is None else round(f.t - origin, digits[side])
+                pairs[f.name].add(side, t, f.data)
     la, lb = scans[0].log, scans[1].log
     if names:
         wanted = compared
@@ -366,6 +386,7 @@ def diff_logs(
         undecodable(lb),
         la.problems(),
         lb.problems(),
+        (origins[0] or 0.0, origins[1] or 0.0) if align_start else None,
     )
 
 

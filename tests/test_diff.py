@@ -178,3 +178,40 @@ def test_nan_inf_and_huge_time_stamps_are_compared_not_a_traceback(tmp_path, db,
     assert "Traceback" not in out.err and "frame timing differs: MotorVoltage" in out.out
     assert main(["diff", str(a), str(a)]) == 0
     assert "verdict: same" in capsys.readouterr().out
+
+
+def test_align_start_compares_a_wall_clock_log_with_a_virtual_one(tmp_path, db, capsys):
+    """The same frames, once from t = 0 (virtual time) and once from 1765900800.25 s (the
+    wall clock, as ``--log-start`` or a candump capture writes them), the second with one
+    voltage frame 1 ms late and one level 0.2 m off. Without ``--align-start`` every pair
+    is late by the start's difference; with it only the two hand-made changes remain, at
+    A's times counted from its first frame (set by hand here)."""
+    start = 1765900800.25
+    a = write_log(tmp_path / "virtual.log", voltages([1, 2, 3, 4]) + levels(4))
+    times = [start + 0.01 * i for i in range(4)]
+    times[2] += 0.001
+    wall = voltages([1, 2, 3, 4], times=times)
+    wall += [
+        sender_frame("TankLevel", start + 0.01 * i + 0.005, Level=0.1 * i + (0.2 if i == 3 else 0),
+                     Counter=i % 15)
+        for i in range(4)
+    ]  # fmt: skip
+    b = write_log(tmp_path / "wall.log", sorted(wall, key=lambda m: m.timestamp))
+    assert diff_logs(a, b, db).messages[0].timing_diverging == 4  # each 1.7e9 s late
+    report = diff_logs(a, b, db, align_start=True)
+    assert report.origins == (0.0, start)
+    voltage, level = report.messages
+    assert voltage.timing_diverging == 1 and voltage.max_timing_s == pytest.approx(0.001)
+    assert voltage.max_timing_at_s == pytest.approx(0.02)
+    assert [s.diverging for s in voltage.signals if s.signal == "Voltage"] == [0]
+    assert level.timing_diverging == 0
+    (diverged,) = [s for s in level.signals if s.diverging]
+    assert (diverged.signal, diverged.first_s) == ("Level", pytest.approx(0.035))
+    assert diverged.max_deviation == pytest.approx(0.2)
+    assert main(["diff", str(a), str(b), "--align-start", "--time-tolerance", "0.002",
+                 "--tolerance", "0.25"]) == 0  # fmt: skip
+    out = capsys.readouterr().out
+    assert (
+        f"times are A's from its first frame at 0.000000 s, B's from its first at {start:.6f} s"
+        in out
+    )

@@ -47,6 +47,12 @@ def add_subparser(subparsers: Any) -> None:
         help="paired frames at most this far apart in time are on time (default 0)",
     )
     p.add_argument(
+        "--align-start",
+        action="store_true",
+        help="count each log's times from its own first frame: a run logged on the wall "
+        "clock (a candump capture, --log-start) against one in virtual time",
+    )
+    p.add_argument(
         "--name",
         action="append",
         default=None,
@@ -70,6 +76,7 @@ def _main(args: argparse.Namespace) -> int:
         tolerance=args.tolerance,
         time_tolerance_s=args.time_tolerance,
         names=args.name,
+        align_start=args.align_start,
     )
     print(report.text())
     return 0 if report.same else 1
