@@ -261,3 +261,23 @@ def test_replay_refuses_time_that_goes_back_or_jumps_far_ahead(
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err
     assert f"{bad}: line {line}: " in err and says in err
+
+
+@pytest.mark.parametrize(
+    ("recorded", "option", "written"),
+    [("run.asc", [], "replay.asc"), ("run.log", ["--log-format", "blf"], "replay.blf")],
+)
+def test_replay_writes_its_log_in_the_logs_format_or_the_one_asked(
+    tmp_path, capsys, recorded, option, written
+):
+    """An ASC recording replays into an ASC log (a Vector user's tools read it), and
+    ``--log-format`` picks another: read back with python-can's reader, the replay's ECU
+    frames are the run's, bytes and times to the us."""
+    run = run_scenario(paper(0.01, 0.001), tmp_path / recorded)
+    out = tmp_path / "r"
+    args = ["replay", str(run.log), "--out", str(out), "--ecu-period", "0.01",
+            "--ecu-phase", "0.001", "--sensor-period", "0.01", *option]  # fmt: skip
+    assert main(args) == 0, capsys.readouterr().err
+    assert f"log: {out / written}" in capsys.readouterr().out
+    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == [written]
+    assert by_id(ecu_frames(out / written)) == by_id(ecu_frames(run.log))
