@@ -101,20 +101,6 @@ print(json.dumps([i["num_threads"] for i in threadpool_info() if i["user_api"] =
 """
 
 
-@pytest.mark.slow
-def test_blas_loaded_after_the_limit_runs_in_one_thread_too():
-    # The node processes' settings need no numpy, so numpy and scipy are loaded after the
-    # process limits BLAS: they must come up in one thread all the same (their spinning
-    # threads would take the cores the real-time deadlines need).
-    pytest.importorskip("threadpoolctl")
-    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
-    proc = subprocess.run(
-        [sys.executable, "-c", LATE_BLAS], cwd=ROOT, capture_output=True, text=True, env=env
-    )
-    threads = json.loads(proc.stdout)
-    assert threads and set(threads) == {1}, proc.stderr
-
-
 #: ``python -m hilbench`` as a user runs it, its command replaced by one that loads numpy
 #: and scipy (as every run does) and prints their BLAS libraries' thread counts.
 PROGRAM_BLAS = """
@@ -134,14 +120,26 @@ runpy.run_module("hilbench", run_name="__main__")
 
 
 @pytest.mark.slow
-def test_hilbench_as_a_program_runs_blas_in_one_thread():
-    # A bench's numerics are 4x4 products; OpenBLAS's idle workers spin on the other core
-    # (a fifth of a second of CPU at start-up: tools/startup_benchmark.py's cpu column).
+@pytest.mark.parametrize(
+    "program",
+    [
+        # A node process: its settings need no numpy, so numpy and scipy are loaded after
+        # it limits BLAS; they must come up in one thread all the same (their spinning
+        # threads would take the cores the real-time deadlines need).
+        LATE_BLAS,
+        # hilbench: a bench's numerics are 4x4 products, and OpenBLAS's idle workers spin
+        # on the other core (a fifth of a second of CPU at start-up alone:
+        # tools/startup_benchmark.py's cpu column).
+        PROGRAM_BLAS,
+    ],
+    ids=["node-process", "hilbench"],
+)
+def test_blas_runs_in_one_thread(program):
     # The oracle is threadpoolctl's count; on this 2-core host it is 2 without the limit.
     pytest.importorskip("threadpoolctl")
     env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
     proc = subprocess.run(
-        [sys.executable, "-c", PROGRAM_BLAS], cwd=ROOT, capture_output=True, text=True, env=env
+        [sys.executable, "-c", program], cwd=ROOT, capture_output=True, text=True, env=env
     )
     threads = json.loads(proc.stdout.strip().splitlines()[-1])
     assert threads and set(threads) == {1}, proc.stderr
