@@ -32,10 +32,9 @@ def add_subparser(subparsers: Any) -> None:
         "PumpSpeed, LevelSetpoint) at their recorded times into the ECU, built from the same "
         "options as `hilbench run` builds it, in virtual time; record the inputs and what the "
         "ECU sends to OUT/replay.FORMAT (LOG's format); print the diff of the ECU's messages "
-        "against LOG. Exit "
-        "status 0: the ECU sent the same frames at the same times, 1: it did not, 2: bad "
-        "input. Give the options the run was made with (the plant and tester options are "
-        "accepted and unused: the log is the plant and the tester).",
+        "against LOG. Exit status 0: the ECU sent the same frames at the same times, 1: it "
+        "did not, 2: bad input. Give the options the run was made with (the plant and "
+        "tester options are accepted and unused: the log is the plant and the tester).",
     )
     p.add_argument(
         "log",
