@@ -367,7 +367,8 @@ def test_an_external_ecu_that_stops_mid_run_is_exit_status_3(
     """``kill -STOP`` of the external ECU once the run's plant is up: the stall watch names
     it, exit status 3, one line. Also where its controller goes on resending its last
     frames (``_Mailbox``): their alive counter no longer moves, so they are no sign of
-    life (the run of 300 s would otherwise go on past the test's two minutes)."""
+    life (taken as life, they kept the run going until it gave up waiting for RUN a
+    minute later: exit 2, the wrong diagnosis)."""
     ecu = _ecu_process(remote_server, tmp_path)
     mailbox = _Mailbox(remote_server) if resent else None
     if mailbox is not None:
