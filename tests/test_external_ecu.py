@@ -246,12 +246,13 @@ def test_hilbench_run_against_an_external_ecu_process(tmp_path, shared_bus, keye
     assert main([*args, "--out", str(tmp_path / "v")]) == 0
     virtual = run_json(tmp_path / "v" / "run.json")
     ecu = _ecu_process(shared_bus, tmp_path, ideal=True)
-    rows, behind = [], None
+    rows, behind, sessions = [], None, 0
     try:
         for i in range(4):
             out = tmp_path / f"r{i}"
             real = [*args, "--realtime", "--external-ecu", "--bus", shared_bus, *VM_STALL_ARGS]
             status, err = _run(real, out, capsys)
+            sessions += 1
             if IN_VM and status == 2 and "never reached RUN" in err and i == 0:
                 continue  # a cold plant start in the VM: one more try, on warm caches
             assert status == 0, err
@@ -280,9 +281,14 @@ def test_hilbench_run_against_an_external_ecu_process(tmp_path, shared_bus, keye
             assert observed["period_s"] == pytest.approx(0.01, rel=0.02)
         assert r["timing"]["frames_lost"] == {}
     # Every session's commands were the ECU's to take: none refused, a stale freshness above
-    # all (a second session starting again from 0 would have been refused as replays).
+    # all (a second session starting again from 0 would have been refused as replays). The
+    # plant's frames: each session's plant starts its alive counters at 0, so where the
+    # session before ended on 0 too (1 time in 16: CI's VM met it) the ECU refuses the new
+    # plant's first TankLevel and PumpSpeed as repeated, at most once per later session.
     counters = summary["counters"]
-    assert counters["rejected"] == {}, counters
+    rejected = counters["rejected"]
+    assert set(rejected) <= {"TankLevel:repeated", "PumpSpeed:repeated"}, counters
+    assert all(n <= sessions - 1 for n in rejected.values()), (counters, sessions)
     setpoints = sum(r["frames"]["LevelSetpoint"] for r in rows)
     assert counters["accepted"]["LevelSetpoint"] >= setpoints - len(rows)
     if IN_VM or behind is not None:
