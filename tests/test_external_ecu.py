@@ -526,7 +526,9 @@ def test_an_ecu_restarted_with_its_freshness_file_refuses_replays_and_takes_the_
         _replay_until(remote_server, recorded[:5], "AUTO")
     finally:
         contrast = ecu.stop()["counters"]
-    assert contrast["rejected"] == {} and contrast["accepted"]["LevelSetpoint"] == 5, contrast
+    # Stopped once its status says it took one (how many of the five it had read by then
+    # is the host's scheduling: all of them here, one in CI under load): none refused.
+    assert contrast["rejected"] == {} and contrast["accepted"]["LevelSetpoint"] >= 1, contrast
 
 
 def test_a_freshness_file_that_holds_something_else_is_one_line(tmp_path):
