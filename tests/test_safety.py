@@ -159,7 +159,13 @@ def test_the_real_time_bench_fixture_is_limited(bench):
     trip = bench.expect("EcuStatus", FaultHighHigh=1, State="FAILSAFE", within=60)
     bench.advance(0.2)
     t, volts = bench.series("MotorVoltage.Voltage")
-    assert volts.max() == pytest.approx(LIMITS_V[1]) and volts.min() >= LIMITS_V[0]
+    _, demand = bench.series("EcuPidTerms2.Demand")  # the PID's output before the limits
+    # Never outside 0..24 V. How far the demand goes before high-high trips is the host's
+    # timing in real time (a loaded host skips control cycles, and integrates less: 23.04 V
+    # beside stress-ng); where it went past 24 V (always, on a quiet host), 24 V was sent.
+    assert volts.max() <= LIMITS_V[1] and volts.min() >= LIMITS_V[0]
+    if demand.max() > LIMITS_V[1]:
+        assert volts.max() == pytest.approx(LIMITS_V[1])
     assert (volts[t > trip.t + 0.05] == 0).all()
     bench.start(realtime=True, bus="virtual:safety-rt", unsafe_ideal_ecu=True)
     assert bench.scenario.ecu.limits_v is None
